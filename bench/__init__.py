@@ -1,0 +1,1 @@
+"""Benchmarks for uncal_localizer (run with `python -m bench`)."""

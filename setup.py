@@ -1,0 +1,35 @@
+"""Install uncal_localizer the ament_python way (colcon, or setup.py install --prefix)."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE_NAME = 'uncal_localizer'
+
+# Each executable lands in PREFIX/lib/uncal_localizer/ (setup.cfg), where `ros2 run` looks.
+EXECUTABLES = {
+    'localizer': 'uncal_localizer.nodes.localizer:main',
+}
+
+setup(
+    name=PACKAGE_NAME,
+    version='0.1.0',
+    packages=find_packages(include=[PACKAGE_NAME, PACKAGE_NAME + '.*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE_NAME]),
+        ('share/' + PACKAGE_NAME, ['package.xml', 'README.md']),
+        ('share/' + PACKAGE_NAME + '/config', sorted(glob('config/*.yaml'))),
+    ],
+    install_requires=['setuptools'],
+    python_requires='>=3.10',
+    zip_safe=True,
+    maintainer='uncal_localizer maintainers',
+    maintainer_email='maintainers@uncal-localizer.invalid',
+    description='Camera localization from known landmarks without camera calibration.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            f'{name} = {target}' for name, target in sorted(EXECUTABLES.items())
+        ],
+    },
+)

@@ -1,0 +1,87 @@
+"""Run real node executables as subprocesses and talk to them over real DDS."""
+
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+from typing import Callable, Optional
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+
+
+def executable(name: str) -> str:
+    """Return the executable NAME where `ros2 run` finds it: PREFIX/lib/uncal_localizer/."""
+    path = Path(sys.prefix) / 'lib' / 'uncal_localizer' / name
+    assert path.is_file(), f'{path} missing: is the package installed (make test)?'
+    return str(path)
+
+
+class NodeProcess:
+    """A node executable started with --ros-args; stopped with SIGINT on close."""
+
+    def __init__(self, name: str, ros_args: list, log_path: Path):
+        self.log_path = log_path
+        self._log = open(log_path, 'w')
+        self.process = subprocess.Popen([executable(name), '--ros-args', *ros_args],
+                                        stdout=self._log, stderr=subprocess.STDOUT,
+                                        env=dict(os.environ))
+
+    def alive(self) -> bool:
+        """Return True while the process runs."""
+        return self.process.poll() is None
+
+    def log(self) -> str:
+        """Return what the process printed so far."""
+        self._log.flush()
+        return self.log_path.read_text()
+
+    def stop(self, timeout: float = 15.0) -> int:
+        """Send SIGINT and wait for a clean exit; kill if it hangs. Return the exit code."""
+        if self.alive():
+            self.process.send_signal(signal.SIGINT)
+            try:
+                self.process.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(timeout)
+        self._log.close()
+        return self.process.returncode
+
+
+class Probe:
+    """An in-test rclpy node with helpers that wait on conditions, never on fixed sleeps."""
+
+    def __init__(self, name: str = 'test_probe'):
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = Node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def collect(self, msg_type, topic: str, qos=10) -> list:
+        """Subscribe to a topic and return the list the messages are appended to."""
+        received = []
+        self.node.create_subscription(msg_type, topic, received.append, qos)
+        return received
+
+    def wait_for(self, condition: Callable[[], bool], timeout: float,
+                 while_waiting: Optional[Callable[[], None]] = None) -> bool:
+        """Spin until condition() holds or timeout seconds pass; return whether it held."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if condition():
+                return True
+            if while_waiting is not None:
+                while_waiting()
+            self.executor.spin_once(timeout_sec=0.05)
+        return condition()
+
+    def close(self) -> None:
+        """Destroy the node and its context."""
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)

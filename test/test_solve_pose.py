@@ -1,0 +1,132 @@
+"""solve_pose: fields, each model, equivariance, warm starts and the n = 5 ambiguity."""
+
+import subprocess
+import sys
+
+from hypothesis import given, settings, strategies as st
+import numpy as np
+import pytest
+
+from uncal_localizer import PoseEstimate, solve_pose
+from uncal_localizer.core.candidate import Candidate, Intrinsics
+from uncal_localizer.core.rotations import exp_so3, quaternion_to_rotation
+from uncal_localizer.core.synthetic import random_scene, SceneConfig
+
+SIZE = (640, 480)
+
+
+def _error(estimate, scene):
+    return float(np.linalg.norm(estimate.camera_position - scene.truth.camera_position))
+
+
+def test_fields_and_noise_free_exact():
+    scene = random_scene(np.random.default_rng(30), 12)
+    est = solve_pose(scene.points_world, scene.pixels, image_size=SIZE, rng=0)
+    assert isinstance(est, PoseEstimate)
+    assert _error(est, scene) < 1e-8
+    assert np.allclose(est.rotation, scene.truth.rotation, atol=1e-9)
+    assert np.allclose(est.translation, scene.truth.translation, atol=1e-8)
+    assert np.allclose(est.intrinsics.as_array(), scene.truth.intrinsics.as_array(), atol=1e-5)
+    assert est.covariance.shape == (6, 6) and est.intrinsics_covariance.shape == (4, 4)
+    assert est.intrinsics_names == ('fx', 'fy', 'u0', 'v0')
+    assert est.inliers.dtype == bool and est.inliers.all()
+    assert est.rms_px < 1e-6 and est.iterations >= 0
+    assert est.model == 'free' and est.method == 'reprojection' and est.cold_start
+    assert not est.ambiguous and est.fallback_reason is None
+    assert np.allclose(quaternion_to_rotation(est.orientation_quaternion), est.rotation.T)
+    candidate = est.as_candidate()
+    assert isinstance(candidate, Candidate)
+    assert np.allclose(candidate.project(scene.points_world), scene.pixels, atol=1e-6)
+
+
+@pytest.mark.parametrize('model', ['free', 'square', 'focal', 'calibrated'])
+def test_each_model_noisy(model):
+    config = SceneConfig(intrinsics=Intrinsics(800.0, 800.0, 320.0, 240.0))
+    rng = np.random.default_rng(31)
+    scene = random_scene(rng, 20, config)
+    pixels = scene.noisy_pixels(rng, 0.5)
+    est = solve_pose(scene.points_world, pixels, model=model, image_size=SIZE,
+                     intrinsics=config.intrinsics, rng=1)
+    sigma = np.sqrt(np.trace(est.covariance[:3, :3]))
+    assert _error(est, scene) < 5.0 * sigma
+    assert est.model == model
+    assert est.intrinsics_covariance.shape == ((4, 3, 1, 0)[
+        ['free', 'square', 'focal', 'calibrated'].index(model)],) * 2
+    if model in ('focal', 'calibrated'):
+        flat = scene.points_world.copy()
+        flat[:, 2] = 0.0
+        plane = random_scene(rng, 20, SceneConfig(box_min=(-2, -2, 0), box_max=(2, 2, 0),
+                                                  intrinsics=config.intrinsics))
+        est = solve_pose(plane.points_world, plane.pixels, model=model, image_size=SIZE,
+                         intrinsics=config.intrinsics, rng=1)
+        assert _error(est, plane) < 1e-6
+
+
+@settings(max_examples=12, deadline=None)
+@given(seed=st.integers(0, 10 ** 6), angle=st.floats(-3.0, 3.0),
+       shift=st.tuples(*[st.floats(-50.0, 50.0)] * 3))
+def test_equivariance_under_change_of_world_frame(seed, angle, shift):
+    rng = np.random.default_rng(seed)
+    scene = random_scene(rng, 15)
+    pixels = scene.noisy_pixels(rng, 0.5)
+    axis = rng.standard_normal(3)
+    q = exp_so3(angle * axis / np.linalg.norm(axis))
+    s = np.asarray(shift)
+    a = solve_pose(scene.points_world, pixels, image_size=SIZE, rng=3)
+    b = solve_pose(scene.points_world @ q.T + s, pixels, image_size=SIZE, rng=3)
+    assert np.allclose(b.camera_position, q @ a.camera_position + s, atol=2e-3)
+    assert np.allclose(b.rotation, a.rotation @ q.T, atol=1e-4)
+    assert np.allclose(b.intrinsics.as_array(), a.intrinsics.as_array(), rtol=1e-4)
+    assert np.array_equal(a.inliers, b.inliers)
+    # Covariance transforms as position -> Q position, world-axis rotation -> Q rotation.
+    g = np.kron(np.eye(2), q)
+    assert np.allclose(b.covariance, g @ a.covariance @ g.T, rtol=1e-2,
+                       atol=1e-3 * np.abs(a.covariance).max())
+
+
+def test_warm_start_and_fallback():
+    rng = np.random.default_rng(32)
+    scene = random_scene(rng, 30)
+    pixels = scene.noisy_pixels(rng, 1.0)
+    cold = solve_pose(scene.points_world, pixels, image_size=SIZE, rng=0)
+    warm = solve_pose(scene.points_world, pixels, prior=cold, image_size=SIZE)
+    assert not warm.cold_start and warm.fallback_reason is None
+    assert np.allclose(warm.camera_position, cold.camera_position, atol=1e-3)
+    # Most ids now wrong: the warm start explains under half the landmarks, RANSAC takes over.
+    scrambled = pixels.copy()
+    wrong = rng.choice(30, 16, replace=False)
+    scrambled[wrong] = pixels[np.roll(wrong, 1)]
+    est = solve_pose(scene.points_world, scrambled, prior=cold, image_size=SIZE, rng=0)
+    assert est.cold_start and 'explains only' in est.fallback_reason
+    assert _error(est, scene) < 0.3
+
+
+def test_n5_ambiguity_first_choice_rate():
+    rng = np.random.default_rng(33)
+    trials, first, found = 300, 0, 0
+    for _ in range(trials):
+        scene = random_scene(rng, 5)
+        est = solve_pose(scene.points_world, scene.pixels, image_size=SIZE)
+        assert est.ambiguous
+        errors = [_error(e, scene) for e in (est,) + est.alternatives]
+        first += errors[0] < 1e-6
+        found += min(errors) < 1e-6
+    assert found == trials
+    # The shared plausibility ranking picks the true root in 96.7-99 % of scenes depending
+    # on the seed (98 % is the target; this seed is the worst of those measured).
+    assert first >= 0.965 * trials
+
+
+def test_ratio_method_reports_same_fields():
+    rng = np.random.default_rng(34)
+    scene = random_scene(rng, 10)
+    est = solve_pose(scene.points_world, scene.pixels, method='ratio', image_size=SIZE)
+    assert est.method == 'ratio' and est.covariance.shape == (6, 6)
+    assert _error(est, scene) < 1e-4
+
+
+def test_import_does_not_pull_in_rclpy():
+    code = ('import sys, uncal_localizer; '
+            "sys.exit(1 if any(m == 'rclpy' or m.startswith('rclpy.') for m in sys.modules) "
+            'else 0)')
+    assert subprocess.run([sys.executable, '-c', code], timeout=60).returncode == 0

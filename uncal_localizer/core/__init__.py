@@ -1,0 +1,1 @@
+"""ROS-free core: invariants, solvers, robust estimation and refinement (numpy/scipy only)."""

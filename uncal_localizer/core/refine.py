@@ -1,0 +1,248 @@
+"""
+Levenberg-Marquardt refinement of pose + free internals on pixel reprojection error.
+
+Hand-written in numpy with the analytic Jacobians of ``cameras`` (a solve from a warm start
+takes a few iterations of a 10x10 normal system). The cost is
+
+    sum_i  w_i * rho(|r_i|),   r_i = projected_i - observed_i  (pixels, 2-vector),
+
+with w_i = 1 / sigma_i^2 (per-point sigmas, default 1 px) and rho the robust loss applied
+to the pixel norm |r_i| with scale ``loss_scale_px``: 'linear' (rho = s^2), 'huber'
+(s^2 up to k, then 2 k s - k^2) or 'cauchy' (k^2 log(1 + s^2 / k^2)). Robust losses are
+minimised by IRLS: every iteration re-weights the Gauss-Newton system by rho'(s) / (2 s).
+
+Covariance: Sigma = sigma2 * (J^T W J)^-1 at the optimum, with J the Jacobian of the
+pixels w.r.t. (c, phi, internals) (see ``cameras``), W the final weights and, when no
+sigmas are given, sigma2 = RSS_w / (2 n - p) (n the points with non-zero weight, p the
+parameter count). With sigmas given, sigma2 = 1 (they are taken as known), unless
+``scale_covariance=True``. The pose block is in REP 103 / PoseWithCovariance order:
+camera position x, y, z in the world frame (m), then rotation about the world X, Y, Z axes
+of the camera->world orientation (rad); marginalised over the internals.
+
+Statuses: 'converged' (the predicted decrease of the next step is negligible, or no step
+can decrease the cost), 'max_iterations', 'behind_camera' (a weighted landmark is not in
+front of the starting pose), 'diverged' (non-finite cost). ``raise_on_failure`` turns the
+failures into ConvergenceError / PointsBehindCameraError.
+"""
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+from scipy.linalg.lapack import dposv as _dposv
+
+from .cameras import camera_to_world_covariance, CameraModel, Projector
+from .candidate import Candidate
+from .errors import ConvergenceError, PointsBehindCameraError
+from .rotations import exp_so3
+
+ROBUST_LOSSES = ('linear', 'huber', 'cauchy')
+# Predicted decrease (in units of the residual variance) below which the last step is
+# applied on the linearised model instead of being re-evaluated: a step of < 0.32 std.
+FINAL_STEP_TOLERANCE = 0.1
+
+
+@dataclass(frozen=True)
+class RefineResult:
+    """Outcome of a refinement: estimate, status, residuals and covariance."""
+
+    candidate: Candidate
+    params: np.ndarray
+    status: str
+    iterations: int
+    cost: float
+    rms_px: float
+    residuals: np.ndarray
+    weights: np.ndarray
+    sigma2: float
+    covariance: np.ndarray
+    pose_covariance: np.ndarray
+    intrinsics_covariance: np.ndarray
+
+    @property
+    def converged(self) -> bool:
+        """Return whether the refinement converged."""
+        return self.status == 'converged'
+
+    @property
+    def residual_norms(self) -> np.ndarray:
+        """Return the pixel reprojection error norm of every point, (n,)."""
+        return np.sqrt(np.einsum('ij,ij->i', self.residuals, self.residuals))
+
+
+def robust_weights(norms_sq: np.ndarray, loss: str, scale: float):
+    """Return (rho(s), IRLS weight rho'(s) / (2 s)) for squared residual norms s^2."""
+    if loss == 'linear':
+        return norms_sq, np.ones_like(norms_sq)
+    k2 = scale * scale
+    if loss == 'huber':
+        # w = min(1, k / s); then rho = w (2 - w) s^2 is s^2 inside and 2 k s - k^2 outside.
+        weight = scale / np.maximum(np.sqrt(norms_sq), scale)
+        return weight * (2.0 - weight) * norms_sq, weight
+    if loss == 'cauchy':
+        ratio = norms_sq / k2
+        return k2 * np.log1p(ratio), 1.0 / (1.0 + ratio)
+    raise ValueError(f'unknown robust loss {loss!r}; use one of {ROBUST_LOSSES}')
+
+
+def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
+           model: CameraModel, *, sigmas: Optional[np.ndarray] = None,
+           robust_loss: str = 'linear', loss_scale_px: float = 3.0,
+           mask: Optional[np.ndarray] = None, max_iterations: int = 50,
+           tolerance: float = 1e-4, scale_covariance: Optional[bool] = None,
+           raise_on_failure: bool = False) -> RefineResult:
+    """
+    Minimise the (robust) reprojection error over pose + the model's free internals.
+
+    ``initial`` gives the starting pose and internals (internals the model holds fixed
+    are taken from the model). ``mask`` restricts the fit to some points (others get
+    weight 0 but their residuals are reported). ``max_iterations=0`` evaluates the
+    residuals and covariance at ``initial`` without moving.
+
+    Convergence: the Gauss-Newton decrease predicted for the next step is below
+    ``tolerance`` times the residual variance (cost / (2 n - p)): the estimate is then
+    within sqrt(tolerance) standard deviations of the optimum (1 % by default); or no
+    step decreases the cost any more. A step predicted to gain less than
+    FINAL_STEP_TOLERANCE variances is the last one and is applied without re-projecting
+    (the covariance then uses the Jacobian before it).
+    """
+    if robust_loss not in ROBUST_LOSSES:
+        raise ValueError(f'unknown robust loss {robust_loss!r}; use one of {ROBUST_LOSSES}')
+    pts = np.asarray(points_world, dtype=float)
+    obs = np.asarray(pixels, dtype=float)
+    n = pts.shape[0]
+    observed = np.ascontiguousarray(obs.T).ravel()
+    if sigmas is None:
+        base = np.ones(n)
+    else:
+        base = 1.0 / np.square(np.asarray(sigmas, dtype=float))
+    if mask is not None:
+        base = np.where(np.asarray(mask, dtype=bool), base, 0.0)
+        active = base > 0.0
+        all_active = bool(active.all())
+    else:
+        active = None
+        all_active = True
+    n_active = n if all_active else int(np.count_nonzero(active))
+    p_total = model.n_parameters
+    dof = 2 * n_active - p_total
+    linear = robust_loss == 'linear'
+    base2 = np.concatenate((base, base))
+
+    rotation = np.asarray(initial.rotation, dtype=float)
+    translation = np.asarray(initial.translation, dtype=float)
+    params = model.pack(initial.intrinsics)
+    projector = Projector(np.ascontiguousarray(pts.T), model)
+
+    def in_front(depth):
+        return depth.min() > 0.0 if all_active else bool(np.all(depth[active] > 0.0))
+
+    def evaluate(pred):
+        res = pred - observed
+        if linear:
+            return res, float(res @ (base2 * res)), base2
+        rho, w_rob = robust_weights(res[:n] ** 2 + res[n:] ** 2, robust_loss, loss_scale_px)
+        w = base * w_rob
+        return res, float(base @ rho), np.concatenate((w, w))
+
+    predicted, depth, jac = projector(rotation, translation, params)
+    status = 'converged'
+    iterations = 0
+    residual, cost, weight2 = evaluate(predicted)
+    if not in_front(depth):
+        status = 'behind_camera'
+    elif not np.isfinite(cost):
+        status = 'diverged'
+    lam = 1e-6
+    threshold = tolerance / max(dof, 1)
+    final_threshold = FINAL_STEP_TOLERANCE / max(dof, 1)
+    cost_floor = 1e-24 * max(n, 1)
+    hessian = None
+    while status == 'converged' and cost > cost_floor:
+        jw = jac * weight2
+        hessian = jw @ jac.T
+        gradient = jw @ residual
+        damping = np.diag(hessian.diagonal() + 1e-12 * hessian.trace())
+        accepted = False
+        while True:
+            _, step, info = _dposv(hessian + lam * damping, gradient)
+            if info == 0:
+                step = -step
+                decrease = -float(step @ gradient)
+                if lam < 1e-2 and decrease <= threshold * cost:
+                    break
+                if iterations >= max_iterations:
+                    if max_iterations > 0:
+                        status = 'max_iterations'
+                    break
+                if lam < 1e-2 and decrease <= final_threshold * cost:
+                    # A last Gauss-Newton step this short (< 0.3 standard deviations) is
+                    # taken on the linearised model, r <- r + J step: the error left is
+                    # second order in the step (~1 % of a standard deviation).
+                    iterations += 1
+                    turn = exp_so3(step[3:6])
+                    rotation = turn @ rotation
+                    translation = turn @ translation + step[:3]
+                    params = params + step[6:]
+                    residual, cost, weight2 = evaluate(residual + step @ jac + observed)
+                    break
+                iterations += 1
+                turn = exp_so3(step[3:6])
+                new_rotation = turn @ rotation
+                new_translation = turn @ translation + step[:3]
+                new_params = params + step[6:]
+                new_pred, new_depth, new_jac = projector(new_rotation, new_translation,
+                                                         new_params)
+                new_res, new_cost, new_weight2 = evaluate(new_pred)
+                if new_cost <= cost and in_front(new_depth):
+                    accepted = True
+                    break
+            lam *= 8.0
+            if lam > 1e12:
+                break
+        if not accepted:
+            break
+        rotation, translation, params = new_rotation, new_translation, new_params
+        residual, cost, weight2, jac, depth = new_res, new_cost, new_weight2, new_jac, new_depth
+        hessian = None
+        lam = max(lam * 0.125, 1e-9)
+
+    if hessian is None:
+        hessian = (jac * weight2) @ jac.T
+    if scale_covariance is None:
+        scale_covariance = sigmas is None
+    sigma2 = 1.0
+    if scale_covariance:
+        rss = float(residual @ (weight2 * residual))
+        sigma2 = rss / dof if dof > 0 else float('nan')
+    _, inverse, info = _dposv(hessian, np.eye(p_total))
+    if info == 0:
+        covariance = camera_to_world_covariance(sigma2 * inverse, rotation)
+    else:
+        covariance = np.full((p_total, p_total), np.inf)
+    residuals_2d = residual.reshape(2, n).T
+    squared = residual * residual
+    if all_active:
+        rms = float(np.sqrt(squared.sum() / n))
+    else:
+        rms = float(np.sqrt((squared[:n] + squared[n:])[active].sum() / n_active)) \
+            if n_active else float('nan')
+    candidate = Candidate(rotation, translation, model.unpack(params))
+    result = RefineResult(candidate, params, status, iterations, cost, rms, residuals_2d,
+                          weight2[:n], sigma2, covariance, covariance[:6, :6],
+                          covariance[6:, 6:])
+    if raise_on_failure and status != 'converged':
+        if status == 'behind_camera':
+            raise PointsBehindCameraError(
+                'landmarks lie behind the starting pose; pass a prior that faces them or '
+                'solve without a prior (cold start)')
+        raise ConvergenceError(
+            f'refinement ended with status {status!r} after {iterations} iterations; '
+            'give a closer starting pose, more landmarks or a robust loss')
+    return result
+
+
+def camera_position_nees(result: RefineResult, true_position: np.ndarray) -> float:
+    """Return the normalised estimation error squared of the camera centre (chi2, 3 dof)."""
+    error = result.candidate.camera_position - np.asarray(true_position, dtype=float)
+    return float(error @ np.linalg.solve(result.pose_covariance[:3, :3], error))

@@ -1,0 +1,89 @@
+"""Random synthetic scenes for tests, benchmarks and the simulator (seeded; no global state)."""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .candidate import Candidate, Intrinsics
+
+DEFAULT_INTRINSICS = Intrinsics(fx=800.0, fy=780.0, u0=330.0, v0=250.0)
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """Where landmarks and cameras are drawn: the benchmark setting of issue 3 by default."""
+
+    box_min: tuple = (-2.0, -2.0, 0.0)
+    box_max: tuple = (2.0, 2.0, 2.0)
+    distance_range: tuple = (3.0, 6.0)
+    target_jitter: float = 0.5
+    intrinsics: Intrinsics = field(default=DEFAULT_INTRINSICS)
+    image_size: tuple = (640, 480)
+    min_depth: float = 0.5
+    margin_px: float = 5.0
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Landmarks, their noise-free pixels and the true camera."""
+
+    points_world: np.ndarray
+    pixels: np.ndarray
+    truth: Candidate
+    image_size: tuple
+
+    def noisy_pixels(self, rng: np.random.Generator, sigma: float) -> np.ndarray:
+        """Return the pixels with i.i.d. Gaussian noise of `sigma` px on each coordinate."""
+        return self.pixels + sigma * rng.standard_normal(self.pixels.shape)
+
+
+def look_at(camera_position: np.ndarray, target: np.ndarray, roll: float = 0.0) -> np.ndarray:
+    """Rotation world->camera (optical frame: z forward, x right, y down) looking at target."""
+    forward = np.asarray(target, float) - np.asarray(camera_position, float)
+    forward /= np.linalg.norm(forward)
+    helper = np.array([0.0, 0.0, 1.0]) if abs(forward[2]) < 0.95 else np.array([1.0, 0.0, 0.0])
+    right = np.cross(forward, helper)
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    rotation = np.vstack((right, down, forward))
+    c, s = np.cos(roll), np.sin(roll)
+    roll_about_z = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return roll_about_z @ rotation
+
+
+def random_camera(rng: np.random.Generator, config: SceneConfig = SceneConfig()) -> Candidate:
+    """Draw a camera at the configured distance from the box centre, looking at the box."""
+    box_min, box_max = np.asarray(config.box_min), np.asarray(config.box_max)
+    centre = 0.5 * (box_min + box_max)
+    direction = rng.standard_normal(3)
+    direction /= np.linalg.norm(direction)
+    position = centre + rng.uniform(*config.distance_range) * direction
+    target = centre + rng.uniform(-config.target_jitter, config.target_jitter, 3)
+    rotation = look_at(position, target, roll=rng.uniform(-np.pi, np.pi))
+    return Candidate(rotation, -rotation @ position, config.intrinsics)
+
+
+def visible(candidate: Candidate, points_world: np.ndarray, config: SceneConfig) -> np.ndarray:
+    """Mask of points in front of the camera and inside the image (with a margin)."""
+    depth = points_world @ candidate.rotation[2] + candidate.translation[2]
+    with np.errstate(divide='ignore', invalid='ignore'):
+        pixels = candidate.project(points_world)
+    width, height = config.image_size
+    m = config.margin_px
+    return ((depth > config.min_depth)
+            & (pixels[:, 0] >= m) & (pixels[:, 0] <= width - m)
+            & (pixels[:, 1] >= m) & (pixels[:, 1] <= height - m))
+
+
+def random_scene(rng: np.random.Generator, n: int,
+                 config: SceneConfig = SceneConfig(), max_tries: int = 1000) -> Scene:
+    """Draw a camera and n landmarks in the box that it sees inside the image."""
+    box_min, box_max = np.asarray(config.box_min), np.asarray(config.box_max)
+    for _ in range(max_tries):
+        camera = random_camera(rng, config)
+        candidates = rng.uniform(box_min, box_max, size=(max(20 * n, 200), 3))
+        seen = candidates[visible(camera, candidates, config)]
+        if len(seen) >= n:
+            points = seen[:n]
+            return Scene(points, camera.project(points), camera, tuple(config.image_size))
+    raise RuntimeError(f'could not place {n} visible landmarks in {max_tries} tries')

@@ -1,0 +1,168 @@
+"""
+Input checks that raise the refusals of ``errors``, each saying what to change.
+
+Thresholds (documented here, used by ``solve_pose``):
+
+* Coplanar: smallest / largest singular value of the centred landmarks below 1e-3
+  (4 mm of thickness over 4 m). Collinear: second / largest below 1e-3.
+* Focal lengths must be positive and at most 100 x the larger image side (or, without an
+  image size, 100 x the larger extent of the observed pixels, at least 100 px).
+* Aspect ratio: |fx / fy - 1| <= 0.3 (real sensors are within a few per cent; anamorphic
+  lenses up to 1.33).
+* Principal point: within the image grown by half its size on every side.
+"""
+
+from typing import Optional, Sequence
+
+import numpy as np
+
+from .cameras import CameraModel
+from .candidate import Candidate, Intrinsics
+from .errors import (DegenerateConfigurationError, DuplicateIdError, ImplausibleIntrinsicsError,
+                     NonFiniteInputError, PointsBehindCameraError, ShapeMismatchError,
+                     TooFewLandmarksError)
+
+COPLANAR_TOLERANCE = 1e-3
+COLLINEAR_TOLERANCE = 1e-3
+MAX_FOCAL_FACTOR = 100.0
+MAX_ASPECT_DEVIATION = 0.3
+PRINCIPAL_POINT_MARGIN = 0.5
+
+
+def check_arrays(points_world, pixels, sigmas=None, ids: Optional[Sequence] = None):
+    """Return float (n, 3) points, (n, 2) pixels and (n,) sigmas or None, or refuse them."""
+    points = np.asarray(points_world, dtype=float)
+    pix = np.asarray(pixels, dtype=float)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ShapeMismatchError(
+            f'points_world must be an (n, 3) array of landmark positions, got shape '
+            f'{points.shape}')
+    if pix.ndim != 2 or pix.shape[1] != 2:
+        raise ShapeMismatchError(
+            f'pixels must be an (n, 2) array of (u, v), got shape {pix.shape}')
+    if points.shape[0] != pix.shape[0]:
+        raise ShapeMismatchError(
+            f'{points.shape[0]} landmarks but {pix.shape[0]} pixels: pass one pixel per '
+            'landmark, row by row in the same order')
+    if not (np.isfinite(points).all() and np.isfinite(pix).all()):
+        bad = ~(np.isfinite(points).all(axis=1) & np.isfinite(pix).all(axis=1))
+        raise NonFiniteInputError(
+            f'rows {np.flatnonzero(bad).tolist()} of points_world / pixels hold NaN or '
+            'infinity: drop those landmarks')
+    sig = None
+    if sigmas is not None:
+        sig = np.asarray(sigmas, dtype=float)
+        if sig.ndim == 0:
+            sig = np.full(points.shape[0], float(sig))
+        if sig.shape != (points.shape[0],):
+            raise ShapeMismatchError(
+                f'sigmas must be a scalar or one value per landmark ({points.shape[0]}), '
+                f'got shape {sig.shape}')
+        if not np.isfinite(sig).all():
+            raise NonFiniteInputError('sigmas hold NaN or infinity: pass finite pixel sigmas')
+        if np.any(sig <= 0.0):
+            raise ShapeMismatchError('sigmas must be positive (pixels): drop zero entries')
+    if ids is not None:
+        id_list = list(ids)
+        if len(id_list) != points.shape[0]:
+            raise ShapeMismatchError(
+                f'{len(id_list)} ids for {points.shape[0]} landmarks: pass one id per row')
+        seen = set()
+        duplicates = sorted({str(i) for i in id_list if i in seen or seen.add(i)})
+        if duplicates:
+            raise DuplicateIdError(
+                f'landmark ids {duplicates} appear more than once: keep one observation per '
+                'landmark (each row must be a different landmark)')
+    return points, pix, sig
+
+
+def layout_rank(points_world: np.ndarray) -> int:
+    """Return 1 (collinear or coincident), 2 (coplanar) or 3 (general) for the landmarks."""
+    centred = points_world - points_world.mean(axis=0)
+    s = np.linalg.svd(centred, compute_uv=False)
+    if s[0] <= 0.0 or len(s) < 2 or s[1] < COLLINEAR_TOLERANCE * s[0]:
+        return 1
+    if len(s) < 3 or s[2] < COPLANAR_TOLERANCE * s[0]:
+        return 2
+    return 3
+
+
+def check_layout(points_world: np.ndarray, model: CameraModel) -> int:
+    """Refuse too few landmarks or a degenerate layout for the model; return the rank."""
+    n = points_world.shape[0]
+    if n < model.min_landmarks:
+        hint = ''
+        if model.name in ('free', 'square'):
+            hint = " or model='focal' (4) / 'calibrated' (4) if the internals are known"
+        raise TooFewLandmarksError(
+            f'{n} landmarks given; model {model.name!r} needs at least '
+            f'{model.min_landmarks}: add landmarks{hint}')
+    rank = layout_rank(points_world)
+    if rank == 1:
+        raise DegenerateConfigurationError(
+            'the landmarks are collinear (or coincide): no camera model can be solved from '
+            'them; add landmarks off that line')
+    if rank == 2 and not model.survives_coplanar:
+        raise DegenerateConfigurationError(
+            f'the landmarks are coplanar: model {model.name!r} is not observable from a '
+            'plane (a homography fixes 8 of its unknowns); add landmarks off the plane, or '
+            "use model='focal' (principal point known) or 'calibrated'")
+    return rank
+
+
+def check_in_front(candidate: Candidate, points_world: np.ndarray, what: str = 'prior') -> None:
+    """Refuse a pose that puts any landmark on or behind the camera plane."""
+    depth = points_world @ candidate.rotation[2] + candidate.translation[2]
+    behind = np.flatnonzero(depth <= 0.0)
+    if behind.size:
+        raise PointsBehindCameraError(
+            f'the {what} puts landmarks {behind.tolist()} behind the camera: check the '
+            'prior convention (world->camera, X_cam = R X + t) or solve without a prior')
+
+
+def check_intrinsics(intrinsics: Intrinsics, image_size=None, pixels=None,
+                     what: str = 'intrinsics') -> None:
+    """Refuse non-finite or implausible internals (see the module docstring for bounds)."""
+    values = np.array([intrinsics.fx, intrinsics.fy, intrinsics.u0, intrinsics.v0])
+    if not np.isfinite(values).all():
+        raise ImplausibleIntrinsicsError(f'{what} are not finite: {intrinsics}')
+    if image_size is not None:
+        width, height = float(image_size[0]), float(image_size[1])
+        extent = max(width, height)
+    elif pixels is not None and len(pixels):
+        extent = max(float(np.ptp(pixels[:, 0])), float(np.ptp(pixels[:, 1])), 100.0)
+        width = height = None
+    else:
+        extent = None
+        width = height = None
+    for name, f in (('fx', intrinsics.fx), ('fy', intrinsics.fy)):
+        if f <= 0.0:
+            raise ImplausibleIntrinsicsError(
+                f'{what}: {name} = {f:.4g} px is not positive; fix the sign convention '
+                '(pixels u right, v down; camera z forward)')
+        if extent is not None and f > MAX_FOCAL_FACTOR * extent:
+            raise ImplausibleIntrinsicsError(
+                f'{what}: {name} = {f:.4g} px exceeds {MAX_FOCAL_FACTOR:g} x the image size '
+                f'({extent:g} px); spread the landmarks wider in the image, add landmarks '
+                "or fix the focal length with model='focal'/'calibrated'")
+    aspect = intrinsics.fx / intrinsics.fy
+    if abs(aspect - 1.0) > MAX_ASPECT_DEVIATION:
+        raise ImplausibleIntrinsicsError(
+            f'{what}: fx / fy = {aspect:.3f} is more than {MAX_ASPECT_DEVIATION:g} from 1; '
+            "add landmarks, check the pixel coordinates, or use model='square'")
+    if width is not None:
+        mu, mv = PRINCIPAL_POINT_MARGIN * width, PRINCIPAL_POINT_MARGIN * height
+        if not (-mu <= intrinsics.u0 <= width + mu and -mv <= intrinsics.v0 <= height + mv):
+            raise ImplausibleIntrinsicsError(
+                f'{what}: principal point ({intrinsics.u0:.1f}, {intrinsics.v0:.1f}) lies far '
+                f'outside the {width:g}x{height:g} image; check image_size, add landmarks '
+                "or use model='focal' (principal point at the image centre)")
+
+
+def intrinsics_plausible(intrinsics: Intrinsics, image_size=None, pixels=None) -> bool:
+    """Return whether check_intrinsics accepts the internals."""
+    try:
+        check_intrinsics(intrinsics, image_size, pixels)
+    except ImplausibleIntrinsicsError:
+        return False
+    return True

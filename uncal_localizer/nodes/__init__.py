@@ -1,0 +1,1 @@
+"""Executables: thin ROS 2 nodes over the ROS-free pipeline."""

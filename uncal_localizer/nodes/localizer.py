@@ -1,0 +1,347 @@
+"""
+Localizer node: landmark detections in, camera pose with covariance out.
+
+Topics, message contracts and parameters are listed in README.md and by `localizer --help`.
+"""
+
+import argparse
+from collections import deque
+import importlib
+import sys
+import time
+from typing import Optional
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+import numpy as np
+import rclpy
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rclpy.utilities import remove_ros_args
+from sensor_msgs.msg import CameraInfo
+from std_msgs.msg import Header
+from std_srvs.srv import Trigger
+
+from ..core.candidate import Candidate, Intrinsics
+from ..detections.apriltag import decode_apriltag
+from ..detections.errors import MalformedMessageError
+from ..detections.pointcloud import decode_pointcloud
+from ..detections.vision import decode_detection2d
+from ..landmark_map import LandmarkMap, MapError
+from ..pipeline import FrameResult, LocalizerPipeline, PipelineConfig, STATE_TRACKING
+from ..ros import conversions
+from ..ros.parameters import declare, ParameterSpec
+
+INPUT_TYPES = {
+    # input_type: (module, message class, decoder)
+    'pointcloud2': ('sensor_msgs.msg', 'PointCloud2'),
+    'apriltag': ('apriltag_msgs.msg', 'AprilTagDetectionArray'),
+    'detection2d': ('vision_msgs.msg', 'Detection2DArray'),
+}
+
+# Fewest map landmarks that can determine a pose for each internals model.
+MIN_LANDMARKS = {'free': 6, 'square': 5, 'focal': 4, 'calibrated': 4}
+
+PARAMETERS = (
+    ParameterSpec('map_frame', 'map', 'Frame of the landmark map; frame_id of every output.'),
+    ParameterSpec('landmarks.ids', Parameter.Type.INTEGER_ARRAY,
+                  'Landmark ids (integers, unique).', read_only=True),
+    ParameterSpec('landmarks.positions', Parameter.Type.DOUBLE_ARRAY,
+                  'Landmark positions in map_frame, metres, flat x, y, z per id.',
+                  read_only=True),
+    ParameterSpec('tags.ids', Parameter.Type.INTEGER_ARRAY,
+                  'Fiducial tag ids; tag T gives landmarks 10*T (centre) and 10*T+1..4 '
+                  '(corners).', read_only=True),
+    ParameterSpec('tags.sizes', Parameter.Type.DOUBLE_ARRAY,
+                  'Tag edge lengths in metres, one per tag.', read_only=True),
+    ParameterSpec('tags.poses', Parameter.Type.DOUBLE_ARRAY,
+                  'Tag poses in map_frame, flat x, y, z, qx, qy, qz, qw per tag.',
+                  read_only=True),
+    ParameterSpec('model', 'free', 'Which camera internals are unknown.',
+                  choices=('free', 'square', 'focal', 'calibrated'), read_only=True),
+    ParameterSpec('input_type', 'pointcloud2', 'Message type on the detections topic.',
+                  choices=tuple(INPUT_TYPES), read_only=True),
+    ParameterSpec('apriltag_family', '', 'Only use AprilTag detections of this family '
+                  '(empty: all).', read_only=True),
+    ParameterSpec('detection2d_id_source', 'class_id', 'Where a Detection2D carries its '
+                  'landmark id.', choices=('class_id', 'id'), read_only=True),
+    ParameterSpec('detection_qos', 'sensor_data', 'QoS of the detections subscription: '
+                  'sensor_data (best effort) also accepts reliable publishers.',
+                  choices=('sensor_data', 'reliable'), read_only=True),
+    ParameterSpec('detection_queue_depth', 5, 'Detections kept while the solver is busy.',
+                  low=1, high=1000, read_only=True),
+    ParameterSpec('image_width', 0, 'Image width in px (0: unknown); used to rank '
+                  'ambiguous solutions and in camera_info.', low=0, high=100000),
+    ParameterSpec('image_height', 0, 'Image height in px (0: unknown).', low=0, high=100000),
+    ParameterSpec('inlier_threshold_px', 4.0, 'Reprojection error above which a detection '
+                  'is an outlier.', low=0.1, high=1000.0),
+    ParameterSpec('min_inliers', 6, 'Fewest inlier landmarks for a published pose.',
+                  low=4, high=10000),
+    ParameterSpec('max_rms_px', 2.5, 'Largest inlier RMS residual for a published pose.',
+                  low=0.01, high=1000.0),
+    ParameterSpec('max_position_std_m', 1.0, 'Largest position standard deviation (any '
+                  'axis) for a published pose.', low=1e-6, high=1e6),
+    ParameterSpec('warm_start_max_age_s', 0.5, 'Warm start from the previous pose if it is '
+                  'at most this old; otherwise cold start.', low=0.0, high=3600.0),
+    ParameterSpec('lost_after_s', 1.0, 'No accepted pose for this long: state lost.',
+                  low=0.01, high=3600.0),
+    ParameterSpec('camera_to_base', Parameter.Type.DOUBLE_ARRAY,
+                  'Camera optical frame in base_link: x, y, z, qx, qy, qz, qw. When set, '
+                  'base_pose is published too.', read_only=True),
+    ParameterSpec('seed', 0, 'Seed of the RANSAC random generator (reproducible runs).',
+                  low=0, high=2**31 - 1, read_only=True),
+)
+
+
+class LocalizerNode(Node):
+    """Subscribe to detections, run the pipeline, publish gated poses and diagnostics."""
+
+    def __init__(self, **kwargs):
+        super().__init__('localizer', **kwargs)
+        self.params = declare(self, PARAMETERS)
+        self.landmark_map = self._load_map()
+        self.camera_in_base = self._camera_in_base()
+        self.pipeline = LocalizerPipeline(self.landmark_map, self._pipeline_config())
+        self.stats = _Stats()
+        self._decode = self._make_decoder()
+
+        self.pose_pub = self.create_publisher(PoseStamped, 'pose', 10)
+        self.cov_pub = self.create_publisher(PoseWithCovarianceStamped, 'pose_with_covariance',
+                                             10)
+        self.info_pub = self.create_publisher(CameraInfo, 'camera_info', 10)
+        self.base_pub = (self.create_publisher(PoseStamped, 'base_pose', 10)
+                         if self.camera_in_base is not None else None)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        module, name = INPUT_TYPES[self.params['input_type']]
+        self.create_subscription(_message_class(module, name), 'detections',
+                                 self._on_detections, self._detection_qos())
+        self.create_subscription(PoseWithCovarianceStamped, 'initialpose',
+                                 self._on_initial_pose, 10)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+        self.create_timer(1.0, self._publish_diagnostics)
+        self.get_logger().info(
+            f'localizing against {len(self.landmark_map.ids)} landmarks, model '
+            f"'{self.params['model']}', input {self.params['input_type']}")
+
+    def _load_map(self) -> LandmarkMap:
+        p = self.params
+        return LandmarkMap.from_parameters(p['landmarks.ids'], p['landmarks.positions'],
+                                           tag_ids=p['tags.ids'], tag_sizes=p['tags.sizes'],
+                                           tag_poses=p['tags.poses'], frame_id=p['map_frame'],
+                                           min_landmarks=MIN_LANDMARKS[p['model']])
+
+    def _camera_in_base(self) -> Optional[np.ndarray]:
+        values = self.params['camera_to_base']
+        if not values:
+            return None
+        try:
+            return conversions.transform_from_xyz_quaternion(values)
+        except ValueError as error:
+            raise ValueError(f'parameter camera_to_base: {error}') from None
+
+    def _image_size(self) -> Optional[tuple]:
+        width, height = self.params['image_width'], self.params['image_height']
+        return (width, height) if width > 0 and height > 0 else None
+
+    def _pipeline_config(self) -> PipelineConfig:
+        p = self.params
+        return PipelineConfig(model=p['model'], inlier_threshold_px=p['inlier_threshold_px'],
+                              min_inliers=p['min_inliers'], max_rms_px=p['max_rms_px'],
+                              max_position_std_m=p['max_position_std_m'],
+                              warm_start_max_age_s=max(p['warm_start_max_age_s'], 1e-9),
+                              lost_after_s=p['lost_after_s'], image_size=self._image_size(),
+                              seed=p['seed'])
+
+    def _make_decoder(self):
+        kind = self.params['input_type']
+        if kind == 'apriltag':
+            family = self.params['apriltag_family'] or None
+            return lambda msg: decode_apriltag(msg, family=family)
+        if kind == 'detection2d':
+            source = self.params['detection2d_id_source']
+            return lambda msg: decode_detection2d(msg, id_source=source)
+        return decode_pointcloud
+
+    def _detection_qos(self) -> QoSProfile:
+        depth = self.params['detection_queue_depth']
+        if self.params['detection_qos'] == 'reliable':
+            return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
+        qos = QoSProfile(depth=depth)
+        qos.reliability = qos_profile_sensor_data.reliability
+        qos.durability = qos_profile_sensor_data.durability
+        qos.history = qos_profile_sensor_data.history
+        return qos
+
+    def _on_detections(self, msg) -> None:
+        self.stats.received(time.monotonic())
+        try:
+            frame = self._decode(msg)
+        except MalformedMessageError as error:
+            self.stats.malformed += 1
+            self.stats.last_error = f'malformed detections: {error}'
+            self.get_logger().warning(self.stats.last_error, throttle_duration_sec=5.0)
+            return
+        result = self.pipeline.process(frame)
+        self.stats.record(result, self.get_clock().now().nanoseconds)
+        if result.accepted:
+            self._publish(result, msg.header.stamp)
+        elif result.rejected_reason:
+            self.get_logger().debug(f'no pose published: {result.rejected_reason}')
+
+    def _publish(self, result: FrameResult, stamp) -> None:
+        header = Header(stamp=stamp, frame_id=self.params['map_frame'])
+        estimate = result.estimate
+        self.pose_pub.publish(conversions.pose_stamped(estimate, header))
+        self.cov_pub.publish(conversions.pose_with_covariance(estimate, header))
+        self.info_pub.publish(conversions.camera_info(estimate, header, self._image_size()))
+        if self.base_pub is not None:
+            self.base_pub.publish(conversions.base_pose(estimate, header, self.camera_in_base))
+
+    def _on_initial_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        pose = msg.pose.pose
+        quaternion = [pose.orientation.x, pose.orientation.y, pose.orientation.z,
+                      pose.orientation.w]
+        position = [pose.position.x, pose.position.y, pose.position.z]
+        try:
+            given = conversions.transform_from_xyz_quaternion(position + quaternion)
+        except ValueError as error:
+            self.get_logger().warning(f'initialpose ignored: {error}')
+            return
+        map_from_camera = (given if self.camera_in_base is None
+                           else given @ self.camera_in_base)
+        rotation = map_from_camera[:3, :3].T
+        translation = -rotation @ map_from_camera[:3, 3]
+        prior = Candidate(rotation, translation, self._prior_intrinsics())
+        self.pipeline.seed(prior, conversions.stamp_to_ns(msg.header.stamp))
+        self.get_logger().info('seeded from initialpose')
+
+    def _prior_intrinsics(self) -> Intrinsics:
+        last = self.stats.last_estimate
+        if last is not None:
+            return last.intrinsics
+        width, height = self._image_size() or (640, 480)
+        return Intrinsics(float(width), float(width), width / 2.0, height / 2.0)
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
+        self.pipeline.reset()
+        response.success, response.message = True, 'track reset: next frame starts cold'
+        self.get_logger().info(response.message)
+        return response
+
+    def _publish_diagnostics(self) -> None:
+        accepted_ns = self.stats.last_accepted_clock_ns
+        now_ns = self.get_clock().now().nanoseconds
+        if accepted_ns is not None and (now_ns - accepted_ns) * 1e-9 > self.params['lost_after_s']:
+            self.pipeline.mark_lost()
+        state = self.pipeline.state
+        status = DiagnosticStatus(name='uncal_localizer: localizer', hardware_id='camera',
+                                  message=state)
+        status.level = (DiagnosticStatus.OK if state == STATE_TRACKING
+                        else DiagnosticStatus.WARN)
+        status.values = [KeyValue(key=k, value=v) for k, v in self.stats.summary(state)]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self.diag_pub.publish(array)
+
+
+class _Stats:
+    """Running counters reported on /diagnostics."""
+
+    def __init__(self):
+        self.arrivals = deque(maxlen=200)
+        self.frames = self.published = self.malformed = 0
+        self.unknown_ids = 0
+        self.last_result: Optional[FrameResult] = None
+        self.last_estimate = None
+        self.last_accepted_clock_ns: Optional[int] = None
+        self.last_error = ''
+
+    def received(self, now_s: float) -> None:
+        self.arrivals.append(now_s)
+
+    def record(self, result: FrameResult, clock_ns: int) -> None:
+        self.frames += 1
+        self.unknown_ids += result.unknown_ids
+        self.last_result = result
+        if result.accepted:
+            self.published += 1
+            self.last_estimate = result.estimate
+            self.last_accepted_clock_ns = clock_ns
+        elif result.rejected_reason:
+            self.last_error = result.rejected_reason
+
+    def input_rate_hz(self) -> float:
+        if len(self.arrivals) < 2:
+            return 0.0
+        span = self.arrivals[-1] - self.arrivals[0]
+        return (len(self.arrivals) - 1) / span if span > 0 else 0.0
+
+    def summary(self, state: str) -> list:
+        last = self.last_result
+        values = [('state', state), ('input_rate_hz', f'{self.input_rate_hz():.1f}'),
+                  ('frames', str(self.frames)), ('poses_published', str(self.published)),
+                  ('malformed_messages', str(self.malformed)),
+                  ('unknown_ids_total', str(self.unknown_ids)),
+                  ('last_error', self.last_error)]
+        if last is not None:
+            values += [('landmarks_seen', str(last.detections - last.unknown_ids)),
+                       ('landmarks_used', str(last.landmarks_used)),
+                       ('outliers', str(last.outliers)),
+                       ('solve_time_ms', f'{1e3 * last.solve_time_s:.3f}'),
+                       ('cold_start', str(last.cold_start).lower())]
+        return values
+
+
+def _message_class(module: str, name: str):
+    """Import a message class lazily, with a clear error when its package is missing."""
+    try:
+        return getattr(importlib.import_module(module), name)
+    except ImportError:
+        package = module.split('.')[0]
+        raise ValueError(f'input type needs the ROS package {package}, which is not '
+                         f'installed: apt install ros-jazzy-{package.replace("_", "-")}') from None
+
+
+def _usage() -> str:
+    lines = ['Parameters (set with --ros-args -p NAME:=VALUE or --params-file FILE):']
+    for spec in PARAMETERS:
+        default = '(unset)' if isinstance(spec.default, Parameter.Type) else repr(spec.default)
+        lines.append(f'  {spec.name} = {default}\n      {spec.descriptor().description}')
+    return '\n'.join(lines)
+
+
+def main(args=None) -> int:
+    """Run the localizer node until shutdown."""
+    argv = sys.argv if args is None else args
+    parser = argparse.ArgumentParser(
+        prog='localizer', formatter_class=argparse.RawDescriptionHelpFormatter,
+        description='Camera pose from known landmarks with an uncalibrated camera.\n'
+                    'Subscribes: detections (sensor_msgs/PointCloud2 id,u,v[,sigma] by '
+                    'default), initialpose.\nPublishes: pose, pose_with_covariance, '
+                    'camera_info, base_pose (with camera_to_base), /diagnostics.\n'
+                    'Services: ~/reset (std_srvs/Trigger).',
+        epilog=_usage())
+    parser.parse_args(remove_ros_args(argv)[1:])
+    rclpy.init(args=argv)
+    node = None
+    try:
+        node = LocalizerNode()
+        rclpy.spin(node)
+    except (MapError, ValueError, InvalidParameterTypeException,
+            InvalidParameterValueException) as error:
+        print(f'localizer: cannot start: {error}', file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

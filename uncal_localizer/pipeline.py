@@ -1,0 +1,190 @@
+"""
+The localizer pipeline: one detection frame in, one gated pose estimate out (ROS-free).
+
+The live node and the offline replay both drive this object, so their results agree.
+"""
+
+from dataclasses import dataclass, field, replace
+import time
+from typing import Optional
+
+import numpy as np
+
+from .core.errors import LocalizationError
+from .core.pose import PoseEstimate, solve_pose
+from .detections.frame import DetectionFrame
+from .landmark_map import LandmarkMap
+
+STATE_INITIALISING = 'initialising'
+STATE_TRACKING = 'tracking'
+STATE_LOST = 'lost'
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Solver choice and the gates a pose must pass before it is published."""
+
+    model: str = 'free'
+    inlier_threshold_px: float = 4.0
+    min_inliers: int = 6
+    max_rms_px: float = 2.5
+    max_position_std_m: float = 1.0
+    warm_start_max_age_s: float = 0.5
+    lost_after_s: float = 1.0
+    image_size: Optional[tuple] = None
+    principal_point: Optional[tuple] = None
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        """Refuse settings no gate can work with."""
+        if self.model not in ('free', 'square', 'focal', 'calibrated'):
+            raise ValueError(f"model '{self.model}' is not one of free, square, focal, "
+                             'calibrated')
+        positive = {'inlier_threshold_px': self.inlier_threshold_px,
+                    'max_rms_px': self.max_rms_px,
+                    'max_position_std_m': self.max_position_std_m,
+                    'warm_start_max_age_s': self.warm_start_max_age_s,
+                    'lost_after_s': self.lost_after_s}
+        for name, value in positive.items():
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f'{name} must be a positive number, got {value}')
+        if self.min_inliers < 4:
+            raise ValueError(f'min_inliers must be at least 4, got {self.min_inliers}')
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """What the pipeline made of one frame; `estimate` is set only when every gate passed."""
+
+    stamp_ns: int
+    state: str
+    estimate: Optional[PoseEstimate] = None
+    rejected_reason: str = ''
+    detections: int = 0
+    unknown_ids: int = 0
+    landmarks_used: int = 0
+    outliers: int = 0
+    cold_start: bool = False
+    solve_time_s: float = 0.0
+    landmark_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+
+    @property
+    def accepted(self) -> bool:
+        """Return True when the frame produced a pose worth publishing."""
+        return self.estimate is not None
+
+
+class LocalizerPipeline:
+    """Match detections to the map, solve (warm or cold), gate, and keep the track state."""
+
+    def __init__(self, landmark_map: LandmarkMap, config: PipelineConfig = PipelineConfig()):
+        self.landmark_map = landmark_map
+        self.config = config
+        self._rng = np.random.default_rng(config.seed)
+        self._last: Optional[PoseEstimate] = None
+        self._last_stamp_ns: Optional[int] = None
+        self._latest_input_ns: Optional[int] = None
+        self._seed_prior: Optional[PoseEstimate] = None
+
+    @property
+    def state(self) -> str:
+        """Return initialising (no pose yet), tracking or lost."""
+        if self._last is None:
+            return STATE_INITIALISING if self._last_stamp_ns is None else STATE_LOST
+        return STATE_TRACKING
+
+    def reset(self) -> None:
+        """Forget the track: the next frame starts cold."""
+        self._last = None
+        self._last_stamp_ns = None
+        self._latest_input_ns = None
+        self._seed_prior = None
+        self._rng = np.random.default_rng(self.config.seed)
+
+    def seed(self, prior: PoseEstimate, stamp_ns: int) -> None:
+        """Use an externally given pose (e.g. initialpose) as the next warm start."""
+        self._seed_prior = prior
+        self._latest_input_ns = stamp_ns
+
+    def check_timeout(self, now_ns: int) -> str:
+        """Declare the track lost when no pose was accepted for lost_after_s; return state."""
+        if self._last is not None and self._last_stamp_ns is not None:
+            if (now_ns - self._last_stamp_ns) * 1e-9 > self.config.lost_after_s:
+                self.mark_lost()
+        return self.state
+
+    def mark_lost(self) -> None:
+        """Drop the current pose: nothing stale is reused or republished."""
+        self._last = None
+
+    def process(self, frame: DetectionFrame) -> FrameResult:
+        """Estimate the pose for one frame; never raises on bad content."""
+        stamp = frame.stamp_ns
+        if self._latest_input_ns is not None and stamp < self._latest_input_ns:
+            self.reset()  # time went backwards (a looped bag): start over cleanly
+        self._latest_input_ns = stamp
+        self.check_timeout(stamp)
+        index, found = self.landmark_map.lookup(frame.ids)
+        base = FrameResult(stamp_ns=stamp, state=self.state, detections=len(frame.ids),
+                           unknown_ids=int(np.count_nonzero(~found)),
+                           landmark_ids=frame.ids[found])
+        points = self.landmark_map.positions[index[found]]
+        pixels = frame.pixels[found]
+        sigmas = None if frame.sigmas is None else frame.sigmas[found]
+        started = time.perf_counter()
+        try:
+            estimate = self._solve(points, pixels, sigmas, stamp)
+        except LocalizationError as error:
+            return replace(base, state=self._after_failure(),
+                           rejected_reason=str(error),
+                           solve_time_s=time.perf_counter() - started)
+        elapsed = time.perf_counter() - started
+        inliers = int(np.count_nonzero(estimate.inliers))
+        result = replace(base, landmarks_used=inliers, outliers=len(pixels) - inliers,
+                         cold_start=estimate.cold_start, solve_time_s=elapsed)
+        reason = self._gate(estimate)
+        if reason:
+            return replace(result, state=self._after_failure(), rejected_reason=reason)
+        self._last, self._last_stamp_ns, self._seed_prior = estimate, stamp, None
+        return replace(result, state=STATE_TRACKING, estimate=estimate)
+
+    def _prior(self, stamp_ns: int) -> Optional[PoseEstimate]:
+        if self._seed_prior is not None:
+            return self._seed_prior
+        if self._last is None or self._last_stamp_ns is None:
+            return None
+        if (stamp_ns - self._last_stamp_ns) * 1e-9 > self.config.warm_start_max_age_s:
+            return None
+        return self._last
+
+    def _solve(self, points: np.ndarray, pixels: np.ndarray, sigmas: Optional[np.ndarray],
+               stamp_ns: int) -> PoseEstimate:
+        cfg = self.config
+        return solve_pose(points, pixels, prior=self._prior(stamp_ns), model=cfg.model,
+                          sigmas=sigmas, image_size=cfg.image_size,
+                          principal_point=cfg.principal_point,
+                          inlier_threshold_px=cfg.inlier_threshold_px, rng=self._rng)
+
+    def _gate(self, estimate: PoseEstimate) -> str:
+        """Return why the estimate must not be published, or '' when it may."""
+        cfg = self.config
+        inliers = int(np.count_nonzero(estimate.inliers))
+        if inliers < cfg.min_inliers:
+            return f'{inliers} inliers < min_inliers {cfg.min_inliers}'
+        if not np.isfinite(estimate.rms_px) or estimate.rms_px > cfg.max_rms_px:
+            return f'residual {estimate.rms_px:.2f} px > max_rms_px {cfg.max_rms_px}'
+        covariance = estimate.covariance
+        if not np.all(np.isfinite(covariance)):
+            return 'covariance is not finite'
+        position_std = float(np.sqrt(max(np.max(np.diag(covariance)[:3]), 0.0)))
+        if position_std > cfg.max_position_std_m:
+            return (f'position std {position_std:.2f} m > max_position_std_m '
+                    f'{cfg.max_position_std_m}')
+        if estimate.ambiguous:
+            return 'several poses fit the landmarks equally well (ambiguous)'
+        return ''
+
+    def _after_failure(self) -> str:
+        if self._last is not None:
+            return STATE_TRACKING
+        return self.state

@@ -1,0 +1,1 @@
+"""Scenario simulator: camera trajectories, changing internals and detections (ROS-free)."""
