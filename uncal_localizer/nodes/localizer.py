@@ -18,82 +18,30 @@ import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
+from .. import localizer_config
 from ..core.candidate import Candidate, Intrinsics
 from ..detections.apriltag import decode_apriltag
 from ..detections.errors import MalformedMessageError
 from ..detections.pointcloud import decode_pointcloud
 from ..detections.vision import decode_detection2d
-from ..landmark_map import LandmarkMap, MapError
-from ..pipeline import FrameResult, LocalizerPipeline, PipelineConfig, STATE_TRACKING
+from ..landmark_map import MapError
+from ..localizer_config import LOCALIZER_PARAMETERS
+from ..pipeline import FrameResult, LocalizerPipeline, STATE_TRACKING
 from ..ros import conversions
-from ..ros.parameters import declare, ParameterSpec
+from ..ros.parameters import declare
 
-INPUT_TYPES = {
-    # input_type: (module, message class, decoder)
+# input_type -> (message module, message class); imported lazily when selected.
+INPUT_MESSAGES = {
     'pointcloud2': ('sensor_msgs.msg', 'PointCloud2'),
     'apriltag': ('apriltag_msgs.msg', 'AprilTagDetectionArray'),
     'detection2d': ('vision_msgs.msg', 'Detection2DArray'),
 }
-
-# Fewest map landmarks that can determine a pose for each internals model.
-MIN_LANDMARKS = {'free': 6, 'square': 5, 'focal': 4, 'calibrated': 4}
-
-PARAMETERS = (
-    ParameterSpec('map_frame', 'map', 'Frame of the landmark map; frame_id of every output.'),
-    ParameterSpec('landmarks.ids', Parameter.Type.INTEGER_ARRAY,
-                  'Landmark ids (integers, unique).', read_only=True),
-    ParameterSpec('landmarks.positions', Parameter.Type.DOUBLE_ARRAY,
-                  'Landmark positions in map_frame, metres, flat x, y, z per id.',
-                  read_only=True),
-    ParameterSpec('tags.ids', Parameter.Type.INTEGER_ARRAY,
-                  'Fiducial tag ids; tag T gives landmarks 10*T (centre) and 10*T+1..4 '
-                  '(corners).', read_only=True),
-    ParameterSpec('tags.sizes', Parameter.Type.DOUBLE_ARRAY,
-                  'Tag edge lengths in metres, one per tag.', read_only=True),
-    ParameterSpec('tags.poses', Parameter.Type.DOUBLE_ARRAY,
-                  'Tag poses in map_frame, flat x, y, z, qx, qy, qz, qw per tag.',
-                  read_only=True),
-    ParameterSpec('model', 'free', 'Which camera internals are unknown.',
-                  choices=('free', 'square', 'focal', 'calibrated'), read_only=True),
-    ParameterSpec('input_type', 'pointcloud2', 'Message type on the detections topic.',
-                  choices=tuple(INPUT_TYPES), read_only=True),
-    ParameterSpec('apriltag_family', '', 'Only use AprilTag detections of this family '
-                  '(empty: all).', read_only=True),
-    ParameterSpec('detection2d_id_source', 'class_id', 'Where a Detection2D carries its '
-                  'landmark id.', choices=('class_id', 'id'), read_only=True),
-    ParameterSpec('detection_qos', 'sensor_data', 'QoS of the detections subscription: '
-                  'sensor_data (best effort) also accepts reliable publishers.',
-                  choices=('sensor_data', 'reliable'), read_only=True),
-    ParameterSpec('detection_queue_depth', 5, 'Detections kept while the solver is busy.',
-                  low=1, high=1000, read_only=True),
-    ParameterSpec('image_width', 0, 'Image width in px (0: unknown); used to rank '
-                  'ambiguous solutions and in camera_info.', low=0, high=100000),
-    ParameterSpec('image_height', 0, 'Image height in px (0: unknown).', low=0, high=100000),
-    ParameterSpec('inlier_threshold_px', 4.0, 'Reprojection error above which a detection '
-                  'is an outlier.', low=0.1, high=1000.0),
-    ParameterSpec('min_inliers', 6, 'Fewest inlier landmarks for a published pose.',
-                  low=4, high=10000),
-    ParameterSpec('max_rms_px', 2.5, 'Largest inlier RMS residual for a published pose.',
-                  low=0.01, high=1000.0),
-    ParameterSpec('max_position_std_m', 1.0, 'Largest position standard deviation (any '
-                  'axis) for a published pose.', low=1e-6, high=1e6),
-    ParameterSpec('warm_start_max_age_s', 0.5, 'Warm start from the previous pose if it is '
-                  'at most this old; otherwise cold start.', low=0.0, high=3600.0),
-    ParameterSpec('lost_after_s', 1.0, 'No accepted pose for this long: state lost.',
-                  low=0.01, high=3600.0),
-    ParameterSpec('camera_to_base', Parameter.Type.DOUBLE_ARRAY,
-                  'Camera optical frame in base_link: x, y, z, qx, qy, qz, qw. When set, '
-                  'base_pose is published too.', read_only=True),
-    ParameterSpec('seed', 0, 'Seed of the RANSAC random generator (reproducible runs).',
-                  low=0, high=2**31 - 1, read_only=True),
-)
 
 
 class LocalizerNode(Node):
@@ -101,10 +49,11 @@ class LocalizerNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('localizer', **kwargs)
-        self.params = declare(self, PARAMETERS)
-        self.landmark_map = self._load_map()
+        self.params = declare(self, LOCALIZER_PARAMETERS)
+        self.landmark_map = localizer_config.landmark_map(self.params)
         self.camera_in_base = self._camera_in_base()
-        self.pipeline = LocalizerPipeline(self.landmark_map, self._pipeline_config())
+        self.pipeline = LocalizerPipeline(self.landmark_map,
+                                          localizer_config.pipeline_config(self.params))
         self.stats = _Stats()
         self._decode = self._make_decoder()
 
@@ -115,7 +64,7 @@ class LocalizerNode(Node):
         self.base_pub = (self.create_publisher(PoseStamped, 'base_pose', 10)
                          if self.camera_in_base is not None else None)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        module, name = INPUT_TYPES[self.params['input_type']]
+        module, name = INPUT_MESSAGES[self.params['input_type']]
         self.create_subscription(_message_class(module, name), 'detections',
                                  self._on_detections, self._detection_qos())
         self.create_subscription(PoseWithCovarianceStamped, 'initialpose',
@@ -125,13 +74,6 @@ class LocalizerNode(Node):
         self.get_logger().info(
             f'localizing against {len(self.landmark_map.ids)} landmarks, model '
             f"'{self.params['model']}', input {self.params['input_type']}")
-
-    def _load_map(self) -> LandmarkMap:
-        p = self.params
-        return LandmarkMap.from_parameters(p['landmarks.ids'], p['landmarks.positions'],
-                                           tag_ids=p['tags.ids'], tag_sizes=p['tags.sizes'],
-                                           tag_poses=p['tags.poses'], frame_id=p['map_frame'],
-                                           min_landmarks=MIN_LANDMARKS[p['model']])
 
     def _camera_in_base(self) -> Optional[np.ndarray]:
         values = self.params['camera_to_base']
@@ -143,17 +85,7 @@ class LocalizerNode(Node):
             raise ValueError(f'parameter camera_to_base: {error}') from None
 
     def _image_size(self) -> Optional[tuple]:
-        width, height = self.params['image_width'], self.params['image_height']
-        return (width, height) if width > 0 and height > 0 else None
-
-    def _pipeline_config(self) -> PipelineConfig:
-        p = self.params
-        return PipelineConfig(model=p['model'], inlier_threshold_px=p['inlier_threshold_px'],
-                              min_inliers=p['min_inliers'], max_rms_px=p['max_rms_px'],
-                              max_position_std_m=p['max_position_std_m'],
-                              warm_start_max_age_s=max(p['warm_start_max_age_s'], 1e-9),
-                              lost_after_s=p['lost_after_s'], image_size=self._image_size(),
-                              seed=p['seed'])
+        return localizer_config.image_size(self.params)
 
     def _make_decoder(self):
         kind = self.params['input_type']
@@ -307,9 +239,9 @@ def _message_class(module: str, name: str):
 
 def _usage() -> str:
     lines = ['Parameters (set with --ros-args -p NAME:=VALUE or --params-file FILE):']
-    for spec in PARAMETERS:
-        default = '(unset)' if isinstance(spec.default, Parameter.Type) else repr(spec.default)
-        lines.append(f'  {spec.name} = {default}\n      {spec.descriptor().description}')
+    for spec in LOCALIZER_PARAMETERS:
+        default = '(unset)' if spec.is_array else repr(spec.default)
+        lines.append(f'  {spec.name} = {default}\n      {spec.documentation}')
     return '\n'.join(lines)
 
 

@@ -1,57 +1,38 @@
-"""Declare ROS parameters from one table of (name, default, description, range)."""
-
-from dataclasses import dataclass
-from typing import Any, Optional
+"""Declare the ROS-free parameter tables on a node, with descriptors and ranges."""
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from ..parameters import ParameterSpec, resolve
 
-@dataclass(frozen=True)
-class ParameterSpec:
-    """One declared parameter: its default (or type when it has none) and documentation."""
+_ARRAY_TYPES = {'integer': Parameter.Type.INTEGER_ARRAY, 'double': Parameter.Type.DOUBLE_ARRAY}
 
-    name: str
-    default: Any
-    description: str
-    low: Optional[float] = None
-    high: Optional[float] = None
-    read_only: bool = False
-    choices: tuple = ()
 
-    def descriptor(self) -> ParameterDescriptor:
-        """Build the descriptor shown by `ros2 param describe`."""
-        text = self.description
-        if self.choices:
-            text += ' One of: ' + ', '.join(self.choices) + '.'
-        descriptor = ParameterDescriptor(name=self.name, description=text,
-                                         read_only=self.read_only)
-        if self.low is not None and not isinstance(self.default, bool):
-            if isinstance(self.default, int):
-                descriptor.integer_range = [IntegerRange(from_value=int(self.low),
-                                                         to_value=int(self.high), step=0)]
-            elif isinstance(self.default, float):
-                descriptor.floating_point_range = [FloatingPointRange(
-                    from_value=float(self.low), to_value=float(self.high), step=0.0)]
-        return descriptor
+def descriptor(spec: ParameterSpec) -> ParameterDescriptor:
+    """Build the descriptor shown by `ros2 param describe`."""
+    result = ParameterDescriptor(name=spec.name, description=spec.documentation,
+                                 read_only=spec.read_only)
+    if spec.low is not None and isinstance(spec.default, int) and \
+            not isinstance(spec.default, bool):
+        result.integer_range = [IntegerRange(from_value=int(spec.low),
+                                             to_value=int(spec.high), step=0)]
+    elif spec.low is not None and isinstance(spec.default, float):
+        result.floating_point_range = [FloatingPointRange(
+            from_value=float(spec.low), to_value=float(spec.high), step=0.0)]
+    return result
 
 
 def declare(node: Node, specs: tuple) -> dict:
-    """Declare every spec on the node and return {name: value} (empty arrays for unset ones)."""
-    values = {}
+    """Declare every spec on the node; return the checked values (unset arrays: [])."""
+    given = {}
     for spec in specs:
-        if isinstance(spec.default, Parameter.Type):
-            node.declare_parameter(spec.name, spec.default, spec.descriptor())
-            try:
-                values[spec.name] = list(node.get_parameter(spec.name).value)
-            except ParameterUninitializedException:
-                values[spec.name] = []
-        else:
-            node.declare_parameter(spec.name, spec.default, spec.descriptor())
-            values[spec.name] = node.get_parameter(spec.name).value
-        if spec.choices and values[spec.name] not in spec.choices:
-            raise ValueError(f"parameter {spec.name} = '{values[spec.name]}' is not one of "
-                             + ', '.join(spec.choices))
-    return values
+        default = _ARRAY_TYPES[spec.array] if spec.is_array else spec.default
+        node.declare_parameter(spec.name, default, descriptor(spec))
+        try:
+            value = node.get_parameter(spec.name).value
+        except ParameterUninitializedException:
+            continue
+        given[spec.name] = list(value) if spec.is_array else value
+    return resolve(specs, given)

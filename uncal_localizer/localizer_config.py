@@ -1,0 +1,92 @@
+"""
+The localizer's parameters and how they become a landmark map and a pipeline config.
+
+ROS-free: the node declares these, and replay reads the same names from a params file.
+"""
+
+from typing import Mapping, Optional
+
+from .landmark_map import LandmarkMap
+from .parameters import ParameterSpec, resolve
+from .pipeline import PipelineConfig
+
+# Fewest map landmarks that can determine a pose for each internals model.
+MIN_LANDMARKS = {'free': 6, 'square': 5, 'focal': 4, 'calibrated': 4}
+INPUT_TYPES = ('pointcloud2', 'apriltag', 'detection2d')
+
+LOCALIZER_PARAMETERS = (
+    ParameterSpec('map_frame', 'map', 'Frame of the landmark map; frame_id of every output.'),
+    ParameterSpec('landmarks.ids', (), 'Landmark ids (integers, unique).', read_only=True,
+                  array='integer'),
+    ParameterSpec('landmarks.positions', (), 'Landmark positions in map_frame, metres, '
+                  'flat x, y, z per id.', read_only=True, array='double'),
+    ParameterSpec('tags.ids', (), 'Fiducial tag ids; tag T gives landmarks 10*T (centre) '
+                  'and 10*T+1..4 (corners).', read_only=True, array='integer'),
+    ParameterSpec('tags.sizes', (), 'Tag edge lengths in metres, one per tag.',
+                  read_only=True, array='double'),
+    ParameterSpec('tags.poses', (), 'Tag poses in map_frame, flat x, y, z, qx, qy, qz, qw '
+                  'per tag.', read_only=True, array='double'),
+    ParameterSpec('model', 'free', 'Which camera internals are unknown.',
+                  choices=('free', 'square', 'focal', 'calibrated'), read_only=True),
+    ParameterSpec('input_type', 'pointcloud2', 'Message type on the detections topic.',
+                  choices=INPUT_TYPES, read_only=True),
+    ParameterSpec('apriltag_family', '', 'Only use AprilTag detections of this family '
+                  '(empty: all).', read_only=True),
+    ParameterSpec('detection2d_id_source', 'class_id', 'Where a Detection2D carries its '
+                  'landmark id.', choices=('class_id', 'id'), read_only=True),
+    ParameterSpec('detection_qos', 'sensor_data', 'QoS of the detections subscription: '
+                  'sensor_data (best effort) also accepts reliable publishers.',
+                  choices=('sensor_data', 'reliable'), read_only=True),
+    ParameterSpec('detection_queue_depth', 5, 'Detections kept while the solver is busy.',
+                  low=1, high=1000, read_only=True),
+    ParameterSpec('image_width', 0, 'Image width in px (0: unknown); used to rank '
+                  'ambiguous solutions and in camera_info.', low=0, high=100000),
+    ParameterSpec('image_height', 0, 'Image height in px (0: unknown).', low=0, high=100000),
+    ParameterSpec('inlier_threshold_px', 4.0, 'Reprojection error above which a detection '
+                  'is an outlier.', low=0.1, high=1000.0),
+    ParameterSpec('min_inliers', 6, 'Fewest inlier landmarks for a published pose.',
+                  low=4, high=10000),
+    ParameterSpec('max_rms_px', 2.5, 'Largest inlier RMS residual for a published pose.',
+                  low=0.01, high=1000.0),
+    ParameterSpec('max_position_std_m', 1.0, 'Largest position standard deviation (any '
+                  'axis) for a published pose.', low=1e-6, high=1e6),
+    ParameterSpec('warm_start_max_age_s', 0.5, 'Warm start from the previous pose if it is '
+                  'at most this old; otherwise cold start.', low=0.001, high=3600.0),
+    ParameterSpec('lost_after_s', 1.0, 'No accepted pose for this long: state lost.',
+                  low=0.01, high=3600.0),
+    ParameterSpec('camera_to_base', (), 'Camera optical frame in base_link: x, y, z, qx, '
+                  'qy, qz, qw. When set, base_pose is published too.', read_only=True,
+                  array='double'),
+    ParameterSpec('seed', 0, 'Seed of the RANSAC random generator (reproducible runs).',
+                  low=0, high=2**31 - 1, read_only=True),
+)
+
+
+def localizer_parameters(given: Mapping) -> dict:
+    """Return every localizer parameter from `given` (e.g. a params file) or its default."""
+    return resolve(LOCALIZER_PARAMETERS, given)
+
+
+def image_size(params: Mapping) -> Optional[tuple]:
+    """Return (width, height) when both are set, else None."""
+    width, height = params['image_width'], params['image_height']
+    return (width, height) if width > 0 and height > 0 else None
+
+
+def landmark_map(params: Mapping) -> LandmarkMap:
+    """Build and validate the landmark map; MapError names the offending entry."""
+    return LandmarkMap.from_parameters(
+        params['landmarks.ids'], params['landmarks.positions'], tag_ids=params['tags.ids'],
+        tag_sizes=params['tags.sizes'], tag_poses=params['tags.poses'],
+        frame_id=params['map_frame'], min_landmarks=MIN_LANDMARKS[params['model']])
+
+
+def pipeline_config(params: Mapping) -> PipelineConfig:
+    """Build the pipeline's solver and gate settings."""
+    return PipelineConfig(
+        model=params['model'], inlier_threshold_px=params['inlier_threshold_px'],
+        min_inliers=params['min_inliers'], max_rms_px=params['max_rms_px'],
+        max_position_std_m=params['max_position_std_m'],
+        warm_start_max_age_s=params['warm_start_max_age_s'],
+        lost_after_s=params['lost_after_s'], image_size=image_size(params),
+        seed=params['seed'])
