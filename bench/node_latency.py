@@ -1,0 +1,107 @@
+"""
+End-to-end latency of the live localizer: detections published -> pose received.
+
+Starts the real executable, publishes 30-landmark detections at 30 Hz and 200 Hz over DDS
+(localhost), and prints p50/p99 latency and the share of frames answered.
+"""
+
+import argparse
+import json
+import os
+from pathlib import Path
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+
+def _localizer(params: Path) -> subprocess.Popen:
+    installed = Path(sys.prefix) / 'lib' / 'uncal_localizer' / 'localizer'
+    return subprocess.Popen([str(installed), '--ros-args', '--params-file', str(params)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+
+
+def measure(rate_hz: float, seconds: float, landmarks: int = 30, seed: int = 0) -> dict:
+    """Publish at rate_hz for `seconds` and return latency statistics in milliseconds."""
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.node import Node
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import PointCloud2, PointField
+
+    from uncal_localizer.core.synthetic import random_scene
+    from uncal_localizer.detections.frame import DetectionFrame
+    from uncal_localizer.detections.pointcloud import encode_pointcloud
+    from uncal_localizer.landmark_map import LandmarkMap, write_params_file
+
+    rng = np.random.default_rng(seed)
+    scene = random_scene(rng, landmarks)
+    ids = np.arange(1, landmarks + 1)
+    folder = Path(tempfile.mkdtemp(prefix='uncal_latency_'))
+    write_params_file(str(folder / 'map.yaml'), LandmarkMap.from_parameters(
+        ids.tolist(), scene.points_world.reshape(-1).tolist()),
+        extra={'image_width': 640, 'image_height': 480})
+    process = _localizer(folder / 'map.yaml')
+    rclpy.init()
+    node = Node('latency_bench')
+    sent, received = {}, {}
+    node.create_subscription(PoseStamped, 'pose', lambda msg: received.setdefault(
+        msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec, time.perf_counter()), 100)
+    publisher = node.create_publisher(PointCloud2, 'detections', qos_profile_sensor_data)
+    try:
+        deadline = time.monotonic() + 30.0
+        while publisher.get_subscription_count() == 0 and time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.1)
+        count = int(seconds * rate_hz)
+        messages = [encode_pointcloud(DetectionFrame(
+            stamp_ns=10**9 * (i + 1), frame_id='camera', ids=ids,
+            pixels=scene.noisy_pixels(rng, 0.5)), PointCloud2, PointField)
+            for i in range(count + 20)]
+        # 20 warm-up frames, then the measured ones at the requested rate.
+        start = time.perf_counter()
+        for index, msg in enumerate(messages):
+            due = start + index / rate_hz
+            while time.perf_counter() < due:
+                rclpy.spin_once(node, timeout_sec=max(0.0, due - time.perf_counter()))
+            stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+            sent[stamp] = time.perf_counter()
+            publisher.publish(msg)
+        drain = time.perf_counter() + 1.0
+        while time.perf_counter() < drain:
+            rclpy.spin_once(node, timeout_sec=0.05)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        process.terminate()
+        process.wait(15)
+    measured = sorted(sent)[20:]
+    latency = np.array([received[s] - sent[s] for s in measured if s in received]) * 1e3
+    return {'rate_hz': rate_hz, 'frames': len(measured), 'answered': len(latency),
+            'p50_ms': float(np.percentile(latency, 50)) if len(latency) else None,
+            'p99_ms': float(np.percentile(latency, 99)) if len(latency) else None}
+
+
+def main(argv=None) -> int:
+    """Print latency at 30 Hz and 200 Hz; write bench_out/node_latency.json."""
+    parser = argparse.ArgumentParser(description=__doc__.strip().split('\n')[0])
+    parser.add_argument('--seconds', type=float, default=10.0)
+    parser.add_argument('--out', type=Path, default=Path('bench_out'))
+    args = parser.parse_args(argv)
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    os.environ.setdefault('ROS_DOMAIN_ID', str(150 + os.getpid() % 80))
+    results = [measure(rate, args.seconds) for rate in (30.0, 200.0)]
+    print('\n## Localizer node: end-to-end latency (30 landmarks, localhost DDS)\n')
+    print('| rate | frames | answered | p50 ms | p99 ms | target |')
+    print('|---|---|---|---|---|---|')
+    for r in results:
+        print(f"| {r['rate_hz']:g} Hz | {r['frames']} | {r['answered']} | "
+              f"{r['p50_ms']:.2f} | {r['p99_ms']:.2f} | p50 <= 3, p99 <= 10 |")
+    args.out.mkdir(exist_ok=True)
+    (args.out / 'node_latency.json').write_text(json.dumps(results, indent=2))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
