@@ -114,3 +114,27 @@ def test_initialpose_seeds_a_warm_start(setup, scene):
         publisher.publish(encode_pointcloud(frame, PointCloud2, PointField))
     assert probe.wait_for(lambda: len(poses) > 0, 20.0, while_waiting=publish), process.log()
     assert np.allclose(_pose_matrix(poses[-1].pose), map_from_camera, atol=1e-6)
+
+
+@pytest.mark.parametrize('name, value, accepted, reason', [
+    ('max_rms_px', 3.0, True, ''),
+    ('max_rms_px', -1.0, False, ''),
+    ('min_inliers', 2, False, ''),
+    ('model', 'focal', False, 'read-only'),
+    ('max_position_std_m', 'big', False, ''),
+])
+def test_runtime_parameter_updates_are_validated(setup, name, value, accepted, reason):
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    process, probe, _ = setup
+    client = probe.node.create_client(SetParameters, '/localizer/set_parameters')
+    assert probe.wait_for(client.service_is_ready, 10.0)
+    request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+    future = client.call_async(request)
+    assert probe.wait_for(future.done, 10.0)
+    result = future.result().results[0]
+    assert result.successful == accepted, result.reason
+    if not accepted:
+        assert result.reason, 'a rejected update must say why'
+        assert reason in result.reason
+    assert process.alive(), process.log()

@@ -101,6 +101,10 @@ class LocalizerPipeline:
         self._seed_prior = None
         self._rng = np.random.default_rng(self.config.seed)
 
+    def reconfigure(self, config: PipelineConfig) -> None:
+        """Apply new gate and solver settings; the track is kept."""
+        self.config = config
+
     def seed(self, prior: PoseEstimate, stamp_ns: int) -> None:
         """Use an externally given pose (e.g. initialpose) as the next warm start."""
         self._seed_prior = prior

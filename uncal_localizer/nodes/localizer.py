@@ -14,6 +14,7 @@ from typing import Optional
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 import numpy as np
+from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
@@ -35,6 +36,8 @@ from ..localizer_config import LOCALIZER_PARAMETERS
 from ..pipeline import FrameResult, LocalizerPipeline, STATE_TRACKING
 from ..ros import conversions
 from ..ros.parameters import declare
+
+SPECS_BY_NAME = {spec.name: spec for spec in LOCALIZER_PARAMETERS}
 
 # input_type -> (message module, message class); imported lazily when selected.
 INPUT_MESSAGES = {
@@ -71,6 +74,7 @@ class LocalizerNode(Node):
                                  self._on_initial_pose, 10)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.create_timer(1.0, self._publish_diagnostics)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(
             f'localizing against {len(self.landmark_map.ids)} landmarks, model '
             f"'{self.params['model']}', input {self.params['input_type']}")
@@ -156,6 +160,22 @@ class LocalizerNode(Node):
             return last.intrinsics
         width, height = self._image_size() or (640, 480)
         return Intrinsics(float(width), float(width), width / 2.0, height / 2.0)
+
+    def _on_set_parameters(self, parameters) -> SetParametersResult:
+        """Validate run-time updates; apply them to the gates without losing the track."""
+        updated = dict(self.params)
+        try:
+            for parameter in parameters:
+                spec = SPECS_BY_NAME.get(parameter.name)
+                if spec is None:
+                    continue
+                updated[parameter.name] = spec.check(parameter.value)
+            config = localizer_config.pipeline_config(updated)
+        except ValueError as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        self.params = updated
+        self.pipeline.reconfigure(config)
+        return SetParametersResult(successful=True)
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
         self.pipeline.reset()
