@@ -1,0 +1,145 @@
+"""
+Detector node: camera images in, fiducial landmark detections (PointCloud2) out.
+
+Subscribes ``image`` (sensor_msgs/Image, mono8, bgr8 or rgb8), finds AprilTag/ArUco
+markers with OpenCV and publishes ``detections`` (sensor_msgs/PointCloud2 with fields id,
+u, v[, sigma], the contract of uncal_localizer.detections.pointcloud) with the image's
+header. Tag T gives landmark ids 10*T (centre) and 10*T+1..4 (corners, ArUco order), as
+the localizer's ``tags.*`` map parameters expect. Parameters: ``detector --help``.
+"""
+
+import argparse
+import sys
+from typing import Optional
+
+import rclpy
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rclpy.utilities import remove_ros_args
+from sensor_msgs.msg import Image, PointCloud2, PointField
+
+from ..detections.pointcloud import encode_pointcloud
+from ..landmark_map import TAG_ID_STRIDE
+from ..parameters import ParameterSpec
+from ..ros import conversions
+from ..ros.parameters import declare
+from ..vision.fiducials import (DEFAULT_DICTIONARY, DEFAULT_MIN_MARKER_PERIMETER_RATE,
+                                FiducialDetector, IMAGE_ENCODINGS, image_to_gray,
+                                to_detection_frame)
+
+PARAMETERS = (
+    ParameterSpec('dictionary', DEFAULT_DICTIONARY, 'Marker dictionary: an OpenCV '
+                  'cv2.aruco DICT_* name (AprilTag 36h11, 25h9, 16h5, ArUco 4X4_50, ...).',
+                  read_only=True),
+    ParameterSpec('tag_ids', (), 'Only publish these tag ids (unset or empty: every tag '
+                  'found).', read_only=True, array='integer'),
+    ParameterSpec('sigma_px', 0.0, 'Pixel standard deviation written to the sigma field '
+                  'of every point; 0 omits the field.', low=0.0, high=1000.0, read_only=True),
+    ParameterSpec('refine_corners', True, 'Sub-pixel corner refinement (about 0.2 px instead '
+                  'of about 0.7 px on sharp images, a little slower).', read_only=True),
+    ParameterSpec('min_marker_perimeter_rate', DEFAULT_MIN_MARKER_PERIMETER_RATE,
+                  'Smallest marker perimeter as a fraction of the larger image side.',
+                  low=1e-4, high=4.0, read_only=True),
+    ParameterSpec('image_qos', 'sensor_data', 'QoS of the image subscription: sensor_data '
+                  '(best effort) also accepts reliable publishers.',
+                  choices=('sensor_data', 'reliable'), read_only=True),
+    ParameterSpec('image_queue_depth', 2, 'Images kept while the detector is busy (old '
+                  'images are dropped first).', low=1, high=100, read_only=True),
+)
+
+
+class DetectorNode(Node):
+    """Detect fiducials in every image and publish their landmark pixels."""
+
+    def __init__(self, **kwargs):
+        super().__init__('detector', **kwargs)
+        self.params = declare(self, PARAMETERS)
+        p = self.params
+        self.detector = FiducialDetector(
+            p['dictionary'], refine_corners=p['refine_corners'],
+            min_marker_perimeter_rate=p['min_marker_perimeter_rate'],
+            tag_ids=p['tag_ids'] or None)
+        self.sigma_px: Optional[float] = p['sigma_px'] if p['sigma_px'] > 0.0 else None
+        self.images = self.malformed = 0
+        self.publisher = self.create_publisher(PointCloud2, 'detections', 10)
+        self.create_subscription(Image, 'image', self._on_image, self._image_qos())
+        tags = ', '.join(map(str, sorted(self.detector.tag_ids or ()))) or 'all'
+        self.get_logger().info(f"detecting {p['dictionary']} tags ({tags}) on "
+                               f"'{self.resolve_topic_name('image')}'")
+
+    def _image_qos(self) -> QoSProfile:
+        depth = self.params['image_queue_depth']
+        if self.params['image_qos'] == 'reliable':
+            return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
+        qos = QoSProfile(depth=depth)
+        qos.reliability = qos_profile_sensor_data.reliability
+        qos.durability = qos_profile_sensor_data.durability
+        qos.history = qos_profile_sensor_data.history
+        return qos
+
+    def _on_image(self, msg: Image) -> None:
+        self.images += 1
+        try:
+            found = self.detector.detect(image_to_gray(msg))
+        except ValueError as error:  # MalformedMessageError is a ValueError
+            self.malformed += 1
+            self.get_logger().warning(
+                f'image dropped ({self.malformed} of {self.images} so far): {error}',
+                throttle_duration_sec=5.0)
+            return
+        frame = to_detection_frame(found, conversions.stamp_to_ns(msg.header.stamp),
+                                   msg.header.frame_id, self.sigma_px)
+        if frame.dropped_duplicate:
+            tags = sorted({i // TAG_ID_STRIDE for i in frame.duplicate_ids})
+            self.get_logger().warning(f'tags seen twice in one image, dropped: {tags}',
+                                      throttle_duration_sec=5.0)
+        cloud = encode_pointcloud(frame, PointCloud2, PointField)
+        cloud.header = msg.header
+        self.publisher.publish(cloud)
+
+
+def _usage() -> str:
+    lines = ['Parameters (set with --ros-args -p NAME:=VALUE or --params-file FILE):']
+    for spec in PARAMETERS:
+        default = '(unset)' if spec.is_array else repr(spec.default)
+        lines.append(f'  {spec.name} = {default}\n      {spec.documentation}')
+    return '\n'.join(lines)
+
+
+def main(args=None) -> int:
+    """Run the detector node until shutdown."""
+    argv = sys.argv if args is None else args
+    parser = argparse.ArgumentParser(
+        prog='detector', formatter_class=argparse.RawDescriptionHelpFormatter,
+        description='Fiducial (AprilTag/ArUco) detector for the uncal_localizer.\n'
+                    'Subscribes: image (sensor_msgs/Image: '
+                    + ', '.join(IMAGE_ENCODINGS) + ').\n'
+                    'Publishes: detections (sensor_msgs/PointCloud2 id,u,v[,sigma], header '
+                    'of the image).\nTag T gives landmark ids 10*T (centre) and 10*T+1..4 '
+                    '(corners: top-left, top-right,\nbottom-right, bottom-left of the '
+                    'marker), as in the localizer tags.* parameters.',
+        epilog=_usage())
+    parser.parse_args(remove_ros_args(argv)[1:])
+    rclpy.init(args=argv)
+    node = None
+    try:
+        try:
+            node = DetectorNode()
+        except (ValueError, InvalidParameterTypeException,
+                InvalidParameterValueException) as error:
+            print(f'detector: cannot start: {error}', file=sys.stderr)
+            return 2
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
