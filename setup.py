@@ -10,6 +10,9 @@ PACKAGE_NAME = 'uncal_localizer'
 EXECUTABLES = {
     'detector': 'uncal_localizer.nodes.detector:main',
     'localizer': 'uncal_localizer.nodes.localizer:main',
+    'player': 'uncal_localizer.nodes.player:main',
+    'replay': 'uncal_localizer.replay:main',
+    'simulate': 'uncal_localizer.simulate:main',
 }
 
 setup(

@@ -1,0 +1,146 @@
+"""
+Replay throughput (30 landmarks a frame) beside cv2.calibrateCamera on the same frames.
+
+``python -m bench.replay [--frames N] [--calibrate-sample M]`` writes a PointCloud2 bag of
+N frames, replays it end to end (read, decode, pipeline, write the pose bag) and times the
+stages separately: bag read, CDR deserialise, detection decode, pipeline, output write.
+cv2.calibrateCamera (pinhole + distortion from an intrinsic guess, as it needs for
+non-planar points) runs per frame on M of the frames; its time is extrapolated to N.
+"""
+
+import argparse
+from dataclasses import dataclass
+import sys
+import tempfile
+import time
+from typing import List
+
+import numpy as np
+
+from uncal_localizer import replay
+from uncal_localizer.bags import BagReader, BagWriter
+from uncal_localizer.core.candidate import Candidate, Intrinsics
+from uncal_localizer.core.synthetic import look_at
+from uncal_localizer.detections.frame import DetectionFrame
+from uncal_localizer.detections.pointcloud import decode_pointcloud, encode_pointcloud
+from uncal_localizer.landmark_map import LandmarkMap, write_params_file
+from uncal_localizer.pipeline import LocalizerPipeline, PipelineConfig
+
+LANDMARKS = 30
+RATE_HZ = 30.0
+IMAGE = (640, 480)
+
+
+@dataclass(frozen=True)
+class BenchFrame:
+    """One frame: its detections and the true camera."""
+
+    frame: DetectionFrame
+    truth: Candidate
+
+
+def make_frames(count: int, seed: int = 0) -> tuple:
+    """Return (map, frames): 30 landmarks in a box, all seen by a slowly moving camera."""
+    rng = np.random.default_rng(seed)
+    points = rng.uniform((-1.5, -1.2, 4.0), (1.5, 1.2, 6.5), size=(LANDMARKS, 3))
+    the_map = LandmarkMap.from_parameters(list(range(1, LANDMARKS + 1)),
+                                          points.reshape(-1).tolist())
+    frames: List[BenchFrame] = []
+    for index in range(count):
+        t = index / RATE_HZ
+        position = np.array([0.3 * np.cos(0.4 * t), 0.2 * np.sin(0.4 * t), 0.1 * np.sin(t)])
+        rotation = look_at(position, np.array([0.0, 0.0, 5.2]), roll=0.05 * np.sin(0.3 * t))
+        fx = 500.0 * (1.0 + 0.2 * np.sin(0.2 * t))
+        truth = Candidate(rotation, -rotation @ position, Intrinsics(fx, fx, 320.0, 240.0))
+        pixels = truth.project(points) + 0.5 * rng.standard_normal((LANDMARKS, 2))
+        stamp = 1_700_000_000_000_000_000 + int(round(t * 1e9))
+        frames.append(BenchFrame(DetectionFrame(stamp_ns=stamp, frame_id='camera_optical',
+                                                ids=the_map.ids.copy(), pixels=pixels),
+                                 truth))
+    return the_map, frames
+
+
+def write_bag(path: str, frames: List[BenchFrame]) -> None:
+    """Write the frames as /detections PointCloud2 (uncompressed MCAP)."""
+    with BagWriter(path) as writer:
+        types = writer.typestore.types
+        for item in frames:
+            msg = encode_pointcloud(item.frame, types['sensor_msgs/msg/PointCloud2'],
+                                    types['sensor_msgs/msg/PointField'],
+                                    header_class=types['std_msgs/msg/Header'],
+                                    time_class=types['builtin_interfaces/msg/Time'])
+            writer.write('/detections', item.frame.stamp_ns, msg)
+
+
+def time_stages(bag: str, the_map: LandmarkMap) -> dict:
+    """Return seconds spent in each stage of the replay over ``bag`` (without writing)."""
+    stages = {}
+    with BagReader(bag) as reader:
+        started = time.perf_counter()
+        raws = list(reader.raw_messages(['/detections']))
+        stages['bag read'] = time.perf_counter() - started
+        started = time.perf_counter()
+        msgs = [reader.deserialize(raw.data, raw.msgtype) for raw in raws]
+        stages['CDR deserialise'] = time.perf_counter() - started
+    started = time.perf_counter()
+    frames = [decode_pointcloud(msg) for msg in msgs]
+    stages['PointCloud2 decode'] = time.perf_counter() - started
+    pipeline = LocalizerPipeline(the_map, PipelineConfig(image_size=IMAGE))
+    started = time.perf_counter()
+    results = [pipeline.process(frame) for frame in frames]
+    stages['pipeline'] = time.perf_counter() - started
+    stages['accepted'] = sum(r.accepted for r in results)
+    return stages
+
+
+def time_calibrate_camera(frames: List[BenchFrame], the_map: LandmarkMap,
+                          sample: int) -> float:
+    """Return mean seconds of one cv2.calibrateCamera call per frame (single view)."""
+    import cv2
+
+    step = max(1, len(frames) // sample)
+    chosen = frames[::step][:sample]
+    object_points = the_map.positions.astype(np.float32)
+    guess = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
+    started = time.perf_counter()
+    for item in chosen:
+        cv2.calibrateCamera([object_points], [item.frame.pixels.astype(np.float32)], IMAGE,
+                            guess.copy(), np.zeros(5), flags=cv2.CALIB_USE_INTRINSIC_GUESS)
+    return (time.perf_counter() - started) / len(chosen)
+
+
+def main(argv=None) -> int:
+    """Run the benchmark and print the table."""
+    parser = argparse.ArgumentParser(prog='bench.replay', description=__doc__.split('\n')[1])
+    parser.add_argument('--frames', type=int, default=3000)
+    parser.add_argument('--calibrate-sample', type=int, default=100)
+    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    the_map, frames = make_frames(args.frames)
+    with tempfile.TemporaryDirectory() as folder:
+        bag, out, map_file = f'{folder}/bench', f'{folder}/poses', f'{folder}/map.yaml'
+        write_bag(bag, frames)
+        write_params_file(map_file, the_map,
+                          extra={'image_width': IMAGE[0], 'image_height': IMAGE[1]})
+        started = time.perf_counter()
+        report = replay.replay(replay.ReplayOptions(bag=bag, map_file=map_file, out=out))
+        end_to_end = time.perf_counter() - started
+        stages = time_stages(bag, the_map)
+    per_call = time_calibrate_camera(frames, the_map, args.calibrate_sample)
+    n = args.frames
+    print(f'{n} frames, {LANDMARKS} landmarks each; {report.published} poses published')
+    print(f'replay end to end (read + decode + pipeline + write): {end_to_end:.3f} s = '
+          f'{n / end_to_end:,.0f} frames/s')
+    write_time = end_to_end - sum(v for k, v in stages.items() if k != 'accepted')
+    for name, seconds in stages.items():
+        if name != 'accepted':
+            print(f'  {name:<20s} {seconds:8.3f} s  {n / seconds:>10,.0f} frames/s')
+    print(f'  {"output + setup":<20s} {max(write_time, 0.0):8.3f} s  (remainder)')
+    print(f'cv2.calibrateCamera per frame: {1e3 * per_call:.2f} ms (mean of '
+          f'{args.calibrate_sample}); for {n} frames {per_call * n:.2f} s = '
+          f'{1 / per_call:,.0f} frames/s')
+    print(f'target >= 1,000 frames/s: {"met" if n / end_to_end >= 1000 else "NOT met"}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

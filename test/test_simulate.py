@@ -1,0 +1,76 @@
+"""The simulator writes rosbag2 MCAP bags with detections, ground truth and the map."""
+
+from dataclasses import replace
+
+from mcap.reader import make_reader
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+from uncal_localizer import simulate
+from uncal_localizer.bags import BagReader
+from uncal_localizer.detections.pointcloud import decode_pointcloud
+from uncal_localizer.landmark_map import LandmarkMap, load_params_file
+from uncal_localizer.simulation.scenarios import build, SCENARIOS
+
+
+def test_cli_writes_bag_and_map(tmp_path, capsys):
+    out = tmp_path / 'sim'
+    code = simulate.main([str(out), '--scenario', 'dropouts', '--seed', '3',
+                          '--duration', '10', '--rate', '10'])
+    assert code == 0
+    assert 'wrote' in capsys.readouterr().out
+    params = load_params_file(str(out / 'map.yaml'), 'localizer')
+    assert (params['image_width'], params['image_height']) == (640, 480)
+    landmark_map = LandmarkMap.from_params_file(str(out / 'map.yaml'))
+    scenario = replace(build('dropouts', 10.0), rate_hz=10.0)
+    assert np.array_equal(landmark_map.ids, scenario.landmark_map.ids)
+
+    with BagReader(str(out)) as reader:
+        assert reader.topics[simulate.DETECTIONS_TOPIC].message_count == 100
+        assert reader.topics[simulate.GROUND_TRUTH_TOPIC].message_count == 100
+        detections, truths = [], []
+        for message in reader.messages():
+            (detections if message.topic == simulate.DETECTIONS_TOPIC else truths).append(
+                message)
+    frames = [decode_pointcloud(m.msg) for m in detections]
+    assert [f.stamp_ns for f in frames] == [m.log_time_ns for m in detections]
+    counts = np.array([len(f.ids) for f in frames])
+    assert np.any(counts == 0), 'the outage and dropped frames are kept, empty'
+    assert np.median(counts) >= 10
+    assert all(np.isin(f.ids, landmark_map.ids).all() for f in frames)
+
+    expected = list(scenario.frames(3))
+    for message, frame in zip(truths, expected):
+        pose = message.msg.pose
+        assert message.msg.header.frame_id == 'map'
+        assert message.log_time_ns == frame.stamp_ns
+        position = [pose.position.x, pose.position.y, pose.position.z]
+        assert np.allclose(position, frame.truth.camera_position, atol=1e-12)
+        q = pose.orientation
+        rotation = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+        assert np.allclose(rotation, frame.truth.rotation.T, atol=1e-9)
+    for frame, sim in zip(frames, expected):
+        assert np.array_equal(frame.ids, sim.ids) and np.array_equal(frame.pixels, sim.pixels)
+
+    with open(out / f'{out.name}.mcap', 'rb') as stream:
+        mcap = make_reader(stream)
+        assert mcap.get_header().profile == 'ros2'
+        assert {s.encoding for s in mcap.get_summary().schemas.values()} == {'ros2msg'}
+
+
+@pytest.mark.parametrize('name', sorted(SCENARIOS))
+def test_every_scenario_simulates(tmp_path, name):
+    scenario = build(name, 0.5)
+    summary = simulate.simulate(str(tmp_path / name), scenario, seed=0)
+    assert summary.frames == int(round(0.5 * scenario.rate_hz))
+    with BagReader(str(tmp_path / name)) as reader:
+        assert reader.topics[simulate.DETECTIONS_TOPIC].message_count == summary.frames
+
+
+def test_existing_output_is_refused(tmp_path, capsys):
+    out = tmp_path / 'sim'
+    out.mkdir()
+    assert simulate.main([str(out), '--duration', '0.2']) == 2
+    assert 'exists' in capsys.readouterr().err
+    assert simulate.main([str(out), '--duration', '0.2', '--overwrite']) == 0
+    assert simulate.main([str(tmp_path / 'x'), '--duration', '0.2', '--rate', '0']) == 2

@@ -1,0 +1,423 @@
+"""
+Run the localizer pipeline offline over a recorded bag, deterministically (ROS-free).
+
+``python -m uncal_localizer.replay BAG --map MAP.yaml --out OUT [--params PARAMS.yaml]
+[--detections-topic /detections] [--ground-truth TOPIC] [--plot FILE.png]
+[--node-name localizer] [--overwrite]``
+
+The SAME :class:`uncal_localizer.pipeline.LocalizerPipeline` the live node runs is fed
+every detections message in log-time order, as fast as the CPU allows. Accepted poses go
+to OUT, a rosbag2 MCAP directory, on /pose (PoseStamped), /pose_with_covariance and
+/camera_info, stamped with the detection stamps and framed in map_frame, exactly as the
+node publishes them. With ``--ground-truth`` (PoseStamped of the camera optical frame in
+the map) estimates are matched to truth by stamp and the position / rotation errors
+(median, p95, RMS) and the availability (frames with a published pose / frames) printed.
+
+Exit codes: 0 done, 2 bad input (missing bag, bad map or params, absent topic).
+This module never imports rclpy.
+"""
+
+import argparse
+from dataclasses import dataclass, field
+import os
+import sys
+import time
+from typing import Any, Callable, Dict, List, Optional
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from .bags.reader import BagError, BagReader
+from .bags.writer import BagWriter
+from .detections.apriltag import decode_apriltag
+from .detections.errors import MalformedMessageError
+from .detections.pointcloud import decode_pointcloud
+from .detections.vision import decode_detection2d
+from .landmark_map import load_params_file, MapError
+from .localizer_config import image_size, landmark_map, localizer_parameters, pipeline_config
+from .pipeline import FrameResult, LocalizerPipeline
+
+# Recorded message type -> the node's input_type parameter value.
+INPUT_TYPES = {
+    'sensor_msgs/msg/PointCloud2': 'pointcloud2',
+    'apriltag_msgs/msg/AprilTagDetectionArray': 'apriltag',
+    'vision_msgs/msg/Detection2DArray': 'detection2d',
+}
+POSE_TOPIC = '/pose'
+COVARIANCE_TOPIC = '/pose_with_covariance'
+CAMERA_INFO_TOPIC = '/camera_info'
+
+
+class ReplayInputError(ValueError):
+    """The bag, map, params or topic choice cannot be replayed; the message says why."""
+
+
+@dataclass(frozen=True)
+class ErrorStats:
+    """Median, 95th percentile and RMS of a list of errors (NaN when empty)."""
+
+    median: float
+    p95: float
+    rms: float
+    count: int
+
+    @classmethod
+    def of(cls, values: np.ndarray) -> 'ErrorStats':
+        """Summarise ``values``."""
+        values = np.asarray(values, float)
+        if values.size == 0:
+            return cls(float('nan'), float('nan'), float('nan'), 0)
+        return cls(float(np.median(values)), float(np.percentile(values, 95)),
+                   float(np.sqrt(np.mean(values ** 2))), int(values.size))
+
+
+@dataclass(frozen=True)
+class FramePose:
+    """One published estimate: camera optical frame in the map, internals, covariance."""
+
+    stamp_ns: int
+    position: np.ndarray
+    rotation: np.ndarray
+    quaternion: np.ndarray
+    fx: float
+    fy: float
+
+
+@dataclass
+class ReplayReport:
+    """What a replay did; errors are filled when ground truth was given."""
+
+    frames: int = 0
+    published: int = 0
+    malformed: int = 0
+    wall_time_s: float = 0.0
+    pipeline_time_s: float = 0.0
+    poses: List[FramePose] = field(default_factory=list)
+    frame_stamps: List[int] = field(default_factory=list)
+    truth_frames: int = 0
+    position_error_m: Optional[ErrorStats] = None
+    rotation_error_deg: Optional[ErrorStats] = None
+    errors: Dict[int, tuple] = field(default_factory=dict)
+    truth_positions: List[np.ndarray] = field(default_factory=list)
+    rejections: Dict[str, int] = field(default_factory=dict)
+
+    @property
+    def availability(self) -> float:
+        """Return frames with a published pose / frames."""
+        return self.published / self.frames if self.frames else 0.0
+
+    @property
+    def frames_per_second(self) -> float:
+        """Return frames replayed per wall-clock second (read, solve, write)."""
+        return self.frames / self.wall_time_s if self.wall_time_s > 0 else 0.0
+
+
+@dataclass(frozen=True)
+class ReplayOptions:
+    """The replay's inputs (the CLI's arguments)."""
+
+    bag: str
+    map_file: str
+    out: Optional[str] = None
+    params_file: Optional[str] = None
+    detections_topic: str = '/detections'
+    ground_truth_topic: Optional[str] = None
+    plot: Optional[str] = None
+    node_name: str = 'localizer'
+    overwrite: bool = False
+
+
+def load_parameters(map_file: str, params_file: Optional[str], node_name: str) -> tuple:
+    """Return (resolved localizer parameters, the names given) from the map + params files."""
+    given: Dict[str, Any] = {}
+    for path in (map_file, params_file):
+        if path is None:
+            continue
+        if not os.path.isfile(path):
+            raise ReplayInputError(f'params file {path} does not exist')
+        try:
+            given.update(load_params_file(path, node_name))
+        except MapError as error:
+            raise ReplayInputError(str(error)) from None
+    try:
+        return localizer_parameters(given), set(given)
+    except ValueError as error:
+        raise ReplayInputError(f'bad parameter: {error}') from None
+
+
+def make_decoder(msgtype: str, params: dict, given: set) -> Callable[[Any], Any]:
+    """Return the detection decoder for the recorded ``msgtype``, as the node would use."""
+    kind = INPUT_TYPES.get(msgtype)
+    if kind is None:
+        raise ReplayInputError(f'detections of type {msgtype} are not supported; expected '
+                               + ', '.join(INPUT_TYPES))
+    if 'input_type' in given and params['input_type'] != kind:
+        raise ReplayInputError(f"input_type is '{params['input_type']}' but the topic "
+                               f'carries {msgtype} ({kind})')
+    if kind == 'apriltag':
+        family = params['apriltag_family'] or None
+        return lambda msg: decode_apriltag(msg, family=family)
+    if kind == 'detection2d':
+        source = params['detection2d_id_source']
+        return lambda msg: decode_detection2d(msg, id_source=source)
+    return decode_pointcloud
+
+
+class _Outputs:
+    """Build the node's output messages as rosbags dataclasses (mirrors ros/conversions)."""
+
+    def __init__(self, typestore: Any, map_frame: str, size: Optional[tuple]):
+        types = typestore.types
+        self.types = types
+        self.map_frame = map_frame
+        self.size = size
+        self.zero_roi = types['sensor_msgs/msg/RegionOfInterest'](
+            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+
+    def header(self, stamp: Any) -> Any:
+        time_class = self.types['builtin_interfaces/msg/Time']
+        return self.types['std_msgs/msg/Header'](
+            stamp=time_class(sec=int(stamp.sec), nanosec=int(stamp.nanosec)),
+            frame_id=self.map_frame)
+
+    def pose(self, pose: FramePose) -> Any:
+        types = self.types
+        x, y, z = (float(c) for c in pose.position)
+        qx, qy, qz, qw = (float(c) for c in pose.quaternion)
+        return types['geometry_msgs/msg/Pose'](
+            position=types['geometry_msgs/msg/Point'](x=x, y=y, z=z),
+            orientation=types['geometry_msgs/msg/Quaternion'](x=qx, y=qy, z=qz, w=qw))
+
+    def messages(self, stamp: Any, pose: FramePose, result: FrameResult) -> list:
+        types = self.types
+        header = self.header(stamp)
+        estimate = result.estimate
+        covariance = np.asarray(estimate.covariance, dtype=np.float64).reshape(36).copy()
+        stamped = types['geometry_msgs/msg/PoseStamped'](header=header, pose=self.pose(pose))
+        with_cov = types['geometry_msgs/msg/PoseWithCovarianceStamped'](
+            header=header, pose=types['geometry_msgs/msg/PoseWithCovariance'](
+                pose=self.pose(pose), covariance=covariance))
+        k = estimate.intrinsics
+        width, height = self.size if self.size is not None else (0, 0)
+        info = types['sensor_msgs/msg/CameraInfo'](
+            header=header, height=int(height), width=int(width), distortion_model='plumb_bob',
+            d=np.zeros(5), k=np.array([k.fx, 0.0, k.u0, 0.0, k.fy, k.v0, 0.0, 0.0, 1.0]),
+            r=np.eye(3).reshape(9),
+            p=np.array([k.fx, 0.0, k.u0, 0.0, 0.0, k.fy, k.v0, 0.0, 0.0, 0.0, 1.0, 0.0]),
+            binning_x=0, binning_y=0, roi=self.zero_roi)
+        return [(POSE_TOPIC, stamped), (COVARIANCE_TOPIC, with_cov),
+                (CAMERA_INFO_TOPIC, info)]
+
+
+def frame_pose(result: FrameResult) -> FramePose:
+    """Return the published pose of an accepted result (camera->map = R^T, as the node)."""
+    estimate = result.estimate
+    rotation = np.asarray(estimate.rotation).T
+    return FramePose(result.stamp_ns, np.asarray(estimate.camera_position, float).copy(),
+                     rotation, Rotation.from_matrix(rotation).as_quat(),
+                     float(estimate.intrinsics.fx), float(estimate.intrinsics.fy))
+
+
+def replay(options: ReplayOptions) -> ReplayReport:
+    """Replay the bag; raise ReplayInputError on bad input, return the report."""
+    params, given = load_parameters(options.map_file, options.params_file, options.node_name)
+    try:
+        the_map = landmark_map(params)
+    except MapError as error:
+        raise ReplayInputError(f'bad landmark map {options.map_file}: {error}') from None
+    try:
+        reader = BagReader(options.bag)
+    except BagError as error:
+        raise ReplayInputError(str(error)) from None
+    with reader:
+        topic = _require_topic(reader, options.detections_topic, 'detections')
+        if options.ground_truth_topic is not None:
+            _require_topic(reader, options.ground_truth_topic, 'ground truth')
+        decode = make_decoder(topic.msgtype, params, given)
+        pipeline = LocalizerPipeline(the_map, pipeline_config(params))
+        report = ReplayReport()
+        started = time.perf_counter()
+        if options.out is not None:
+            try:
+                writer = BagWriter(options.out, overwrite=options.overwrite)
+            except FileExistsError as error:
+                raise ReplayInputError(f'{error} (use --overwrite)') from None
+            with writer:
+                outputs = _Outputs(writer.typestore, params['map_frame'], image_size(params))
+                _run(reader, topic.name, decode, pipeline, report,
+                     lambda log_time, stamp, pose, result: [
+                         writer.write(name, log_time, msg)
+                         for name, msg in outputs.messages(stamp, pose, result)])
+        else:
+            _run(reader, topic.name, decode, pipeline, report, None)
+        report.wall_time_s = time.perf_counter() - started
+        if options.ground_truth_topic is not None:
+            _evaluate(report, _read_truth(reader, options.ground_truth_topic))
+    if options.plot:
+        plot_report(report, options.plot)
+    return report
+
+
+def _require_topic(reader: BagReader, name: str, what: str) -> Any:
+    info = reader.topics.get(name)
+    if info is None:
+        raise ReplayInputError(f'{what} topic {name} is not in {reader.path}; available '
+                               f'topics:\n{reader.describe_topics()}')
+    return info
+
+
+def _run(reader: BagReader, topic: str, decode: Callable, pipeline: LocalizerPipeline,
+         report: ReplayReport, sink: Optional[Callable]) -> None:
+    for raw in reader.raw_messages([topic]):
+        msg = reader.deserialize(raw.data, raw.msgtype)
+        report.frames += 1
+        try:
+            frame = decode(msg)
+        except MalformedMessageError:
+            report.malformed += 1
+            continue
+        report.frame_stamps.append(frame.stamp_ns)
+        solve_started = time.perf_counter()
+        result = pipeline.process(frame)
+        report.pipeline_time_s += time.perf_counter() - solve_started
+        if not result.accepted:
+            key = _reason_key(result.rejected_reason) or 'no reason given'
+            report.rejections[key] = report.rejections.get(key, 0) + 1
+            continue
+        pose = frame_pose(result)
+        report.published += 1
+        report.poses.append(pose)
+        if sink is not None:
+            sink(raw.log_time_ns, msg.header.stamp, pose, result)
+
+
+def _reason_key(reason: str) -> str:
+    """Group rejection messages by their wording without the numbers."""
+    words = [word for word in reason.split() if not any(ch.isdigit() for ch in word)]
+    return ' '.join(words[:6])
+
+
+def _read_truth(reader: BagReader, topic: str) -> Dict[int, tuple]:
+    truth = {}
+    for message in reader.messages([topic]):
+        msg = message.msg
+        pose = msg.pose.pose if hasattr(msg.pose, 'pose') else msg.pose
+        stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        q = pose.orientation
+        truth[stamp] = (np.array([pose.position.x, pose.position.y, pose.position.z]),
+                        Rotation.from_quat([q.x, q.y, q.z, q.w]))
+    return truth
+
+
+def _evaluate(report: ReplayReport, truth: Dict[int, tuple]) -> None:
+    report.truth_frames = sum(1 for stamp in report.frame_stamps if stamp in truth)
+    report.truth_positions = [truth[stamp][0] for stamp in sorted(truth)]
+    position_errors, rotation_errors = [], []
+    for pose in report.poses:
+        if pose.stamp_ns not in truth:
+            continue
+        true_position, true_rotation = truth[pose.stamp_ns]
+        position_error = float(np.linalg.norm(pose.position - true_position))
+        rotation_error = float(np.degrees(
+            (Rotation.from_quat(pose.quaternion) * true_rotation.inv()).magnitude()))
+        report.errors[pose.stamp_ns] = (position_error, rotation_error)
+        position_errors.append(position_error)
+        rotation_errors.append(rotation_error)
+    report.position_error_m = ErrorStats.of(np.array(position_errors))
+    report.rotation_error_deg = ErrorStats.of(np.array(rotation_errors))
+
+
+def format_report(report: ReplayReport) -> str:
+    """Return the human-readable summary the CLI prints."""
+    lines = [f'frames: {report.frames} ({report.malformed} malformed)',
+             f'published poses: {report.published} (availability '
+             f'{100.0 * report.availability:.1f} %)',
+             f'replay: {report.wall_time_s:.3f} s ({report.frames_per_second:.0f} frames/s; '
+             f'pipeline {report.pipeline_time_s:.3f} s)']
+    for reason, count in sorted(report.rejections.items(), key=lambda kv: -kv[1]):
+        lines.append(f'  rejected {count}x: {reason}')
+    if report.position_error_m is not None:
+        p, r = report.position_error_m, report.rotation_error_deg
+        lines += [f'ground truth: {len(report.errors)} estimates matched by stamp '
+                  f'({report.truth_frames} frames have truth)',
+                  f'position error [m]: median {p.median:.4f}  p95 {p.p95:.4f}  '
+                  f'RMS {p.rms:.4f}',
+                  f'rotation error [deg]: median {r.median:.4f}  p95 {r.p95:.4f}  '
+                  f'RMS {r.rms:.4f}']
+    return '\n'.join(lines)
+
+
+def plot_report(report: ReplayReport, path: str) -> None:
+    """Plot trajectory (top view), error over time and focal length over time to ``path``."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    start = report.frame_stamps[0] if report.frame_stamps else 0
+    t = np.array([(p.stamp_ns - start) * 1e-9 for p in report.poses])
+    xyz = np.array([p.position for p in report.poses]).reshape(-1, 3)
+    figure, axes = plt.subplots(1, 3, figsize=(15, 4.5))
+    if report.truth_positions:
+        truth_xyz = np.array(report.truth_positions)
+        axes[0].plot(truth_xyz[:, 0], truth_xyz[:, 1], '-', color='0.6', label='truth')
+    axes[0].plot(xyz[:, 0], xyz[:, 1], '.', markersize=3, label='estimate')
+    axes[0].legend()
+    axes[0].set(title='trajectory (top view)', xlabel='x [m]', ylabel='y [m]', aspect='equal')
+    if report.errors:
+        stamps = sorted(report.errors)
+        te = np.array([(s - start) * 1e-9 for s in stamps])
+        axes[1].plot(te, [report.errors[s][0] for s in stamps], label='position [m]')
+        twin = axes[1].twinx()
+        twin.plot(te, [report.errors[s][1] for s in stamps], color='tab:red',
+                  label='rotation [deg]')
+        twin.set_ylabel('rotation error [deg]', color='tab:red')
+    axes[1].set(title='error over time', xlabel='t [s]', ylabel='position error [m]')
+    axes[2].plot(t, [p.fx for p in report.poses], label='fx')
+    axes[2].plot(t, [p.fy for p in report.poses], label='fy')
+    axes[2].set(title='estimated focal length', xlabel='t [s]', ylabel='px')
+    axes[2].legend()
+    figure.tight_layout()
+    figure.savefig(path, dpi=90)
+    plt.close(figure)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='replay', description='Run the localizer pipeline offline over a bag and write '
+        'its poses to a new bag (/pose, /pose_with_covariance, /camera_info).')
+    parser.add_argument('bag', metavar='BAG', help='rosbag2 directory or .mcap file')
+    parser.add_argument('--map', required=True, metavar='MAP.yaml',
+                        help='landmark map params file (as the node reads)')
+    parser.add_argument('--out', metavar='OUT', help='bag directory to write the poses to')
+    parser.add_argument('--params', metavar='PARAMS.yaml',
+                        help="the node's params file (may be the map file)")
+    parser.add_argument('--detections-topic', default='/detections', metavar='TOPIC')
+    parser.add_argument('--ground-truth', metavar='TOPIC',
+                        help='PoseStamped of the camera optical frame in the map')
+    parser.add_argument('--plot', metavar='FILE.png', help='write a summary plot')
+    parser.add_argument('--node-name', default='localizer',
+                        help='node whose section of the params files applies')
+    parser.add_argument('--overwrite', action='store_true', help='replace OUT if it exists')
+    return parser
+
+
+def main(argv: Optional[list] = None) -> int:
+    """Run the replay CLI; return 0, or 2 on bad input."""
+    args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
+    options = ReplayOptions(bag=args.bag, map_file=args.map, out=args.out,
+                            params_file=args.params, detections_topic=args.detections_topic,
+                            ground_truth_topic=args.ground_truth, plot=args.plot,
+                            node_name=args.node_name, overwrite=args.overwrite)
+    try:
+        report = replay(options)
+    except (ReplayInputError, BagError) as error:
+        print(f'replay: {error}', file=sys.stderr)
+        return 2
+    print(format_report(report))
+    if options.out:
+        print(f'wrote {options.out}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

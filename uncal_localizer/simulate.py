@@ -1,0 +1,156 @@
+"""
+Write a simulated scenario as a rosbag2 MCAP bag, with its landmark map (ROS-free).
+
+``python -m uncal_localizer.simulate OUT --scenario NAME [--seed N] [--duration S]
+[--rate HZ]`` writes the bag directory OUT with
+
+* ``/detections``: sensor_msgs/msg/PointCloud2 (id, u, v) in the node's input contract,
+  one per frame, empty when the detector saw nothing (dropouts keep their frame);
+* ``/ground_truth/pose``: geometry_msgs/msg/PoseStamped, the camera optical frame in the
+  map at the same stamp;
+
+and OUT/map.yaml, a params file the localizer and replay read (the map plus
+image_width/image_height). Log time = header stamp.
+"""
+
+import argparse
+from dataclasses import dataclass, replace
+import os
+import sys
+from typing import Any, Optional
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from .bags.writer import BagWriter
+from .detections.frame import DetectionFrame
+from .detections.pointcloud import encode_pointcloud
+from .landmark_map import write_params_file
+from .simulation.scenarios import build, Scenario, SCENARIOS, SimFrame
+
+DETECTIONS_TOPIC = '/detections'
+GROUND_TRUTH_TOPIC = '/ground_truth/pose'
+MAP_FILE = 'map.yaml'
+CAMERA_FRAME = 'camera_optical'
+
+
+@dataclass(frozen=True)
+class SimulationSummary:
+    """What was written."""
+
+    bag: str
+    map_file: str
+    scenario: str
+    frames: int
+    empty_frames: int
+    min_landmarks: int
+    median_landmarks: float
+
+
+class _Messages:
+    """Build rosbags messages of the Jazzy typestore."""
+
+    def __init__(self, typestore: Any):
+        types = typestore.types
+        self.time = types['builtin_interfaces/msg/Time']
+        self.header = types['std_msgs/msg/Header']
+        self.cloud = types['sensor_msgs/msg/PointCloud2']
+        self.field = types['sensor_msgs/msg/PointField']
+        self.pose_stamped = types['geometry_msgs/msg/PoseStamped']
+        self.pose = types['geometry_msgs/msg/Pose']
+        self.point = types['geometry_msgs/msg/Point']
+        self.quaternion = types['geometry_msgs/msg/Quaternion']
+
+    def detections(self, frame: SimFrame) -> Any:
+        detection = DetectionFrame(stamp_ns=frame.stamp_ns, frame_id=CAMERA_FRAME,
+                                   ids=frame.ids, pixels=frame.pixels)
+        return encode_pointcloud(detection, self.cloud, self.field,
+                                 header_class=self.header, time_class=self.time)
+
+    def truth(self, frame: SimFrame, map_frame: str) -> Any:
+        rotation = frame.truth.rotation
+        position = frame.truth.camera_position
+        qx, qy, qz, qw = Rotation.from_matrix(rotation.T).as_quat()
+        sec, nanosec = divmod(frame.stamp_ns, 1_000_000_000)
+        header = self.header(stamp=self.time(sec=int(sec), nanosec=int(nanosec)),
+                             frame_id=map_frame)
+        pose = self.pose(position=self.point(x=float(position[0]), y=float(position[1]),
+                                             z=float(position[2])),
+                         orientation=self.quaternion(x=float(qx), y=float(qy), z=float(qz),
+                                                     w=float(qw)))
+        return self.pose_stamped(header=header, pose=pose)
+
+
+def simulate(out: str, scenario: Scenario, seed: int = 0, *, compress: bool = True,
+             overwrite: bool = False) -> SimulationSummary:
+    """Write ``scenario`` (frames from ``seed``) to the bag directory ``out`` plus its map."""
+    with BagWriter(out, compress=compress, overwrite=overwrite) as writer:
+        messages = _Messages(writer.typestore)
+        writer.add_topic(DETECTIONS_TOPIC, 'sensor_msgs/msg/PointCloud2')
+        writer.add_topic(GROUND_TRUTH_TOPIC, 'geometry_msgs/msg/PoseStamped')
+        counts = []
+        for frame in scenario.frames(seed):
+            counts.append(len(frame.ids))
+            writer.write(DETECTIONS_TOPIC, frame.stamp_ns, messages.detections(frame))
+            writer.write(GROUND_TRUTH_TOPIC, frame.stamp_ns,
+                         messages.truth(frame, scenario.landmark_map.frame_id))
+    map_file = os.path.join(out, MAP_FILE)
+    width, height = scenario.image_size
+    write_params_file(map_file, scenario.landmark_map,
+                      extra={'image_width': int(width), 'image_height': int(height)})
+    counts_array = np.asarray(counts or [0])
+    return SimulationSummary(bag=out, map_file=map_file, scenario=scenario.name,
+                             frames=len(counts), empty_frames=int(np.sum(counts_array == 0)),
+                             min_landmarks=int(counts_array.min()),
+                             median_landmarks=float(np.median(counts_array)))
+
+
+def _parser() -> argparse.ArgumentParser:
+    names = '\n'.join(f'  {name}: {text}' for name, (text, _) in SCENARIOS.items())
+    parser = argparse.ArgumentParser(
+        prog='simulate', formatter_class=argparse.RawDescriptionHelpFormatter,
+        description='Write a simulated scenario as a rosbag2 MCAP bag: /detections '
+                    '(PointCloud2 id,u,v), /ground_truth/pose (PoseStamped of the camera '
+                    'optical frame in the map) and OUT/map.yaml (the landmark map params).',
+        epilog='Scenarios:\n' + names)
+    parser.add_argument('out', metavar='OUT', help='bag directory to create')
+    parser.add_argument('--scenario', default='smooth_zoom', choices=sorted(SCENARIOS),
+                        help='scenario name (default smooth_zoom)')
+    parser.add_argument('--seed', type=int, default=0, help='noise seed (default 0)')
+    parser.add_argument('--duration', type=float, default=None, metavar='S',
+                        help="seconds to simulate (default: the scenario's)")
+    parser.add_argument('--rate', type=float, default=None, metavar='HZ',
+                        help="frame rate (default: the scenario's)")
+    parser.add_argument('--no-compress', action='store_true',
+                        help='write uncompressed MCAP chunks (default zstd)')
+    parser.add_argument('--overwrite', action='store_true', help='replace OUT if it exists')
+    return parser
+
+
+def main(argv: Optional[list] = None) -> int:
+    """Run the simulator CLI; return 0, or 2 on bad arguments."""
+    args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
+    scenario = build(args.scenario, args.duration)
+    if args.rate is not None:
+        if not args.rate > 0:
+            print(f'simulate: --rate must be > 0; got {args.rate}', file=sys.stderr)
+            return 2
+        scenario = replace(scenario, rate_hz=args.rate)
+    if not scenario.duration_s > 0:
+        print(f'simulate: --duration must be > 0; got {scenario.duration_s}', file=sys.stderr)
+        return 2
+    try:
+        summary = simulate(args.out, scenario, args.seed, compress=not args.no_compress,
+                           overwrite=args.overwrite)
+    except FileExistsError as error:
+        print(f'simulate: {error} (use --overwrite)', file=sys.stderr)
+        return 2
+    print(f'wrote {summary.bag}: scenario {summary.scenario}, {summary.frames} frames '
+          f'({summary.empty_frames} without detections, landmarks per frame min '
+          f'{summary.min_landmarks}, median {summary.median_landmarks:g}); map '
+          f'{summary.map_file}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
