@@ -157,3 +157,17 @@ def test_failure_statuses():
     with pytest.raises(ConvergenceError):
         refine(scene.points_world, scene.pixels, far, model, max_iterations=1,
                raise_on_failure=True)
+
+
+def test_last_linearised_step_does_not_stop_in_a_curved_valley():
+    # n = 8, free model: the cost valley along depth / focal length curves away from the
+    # Gauss-Newton model, so a short predicted step is no sign of being at the minimum.
+    model = make_camera_model('free')
+    rng = np.random.default_rng([2024, 8, 5])
+    for _ in range(120):
+        scene = random_scene(rng, 8)
+        pixels = scene.noisy_pixels(rng, 0.5)
+        first = refine(scene.points_world, pixels, scene.truth, model)
+        again = refine(scene.points_world, pixels, first.candidate, model, tolerance=1e-12,
+                       max_iterations=200)
+        assert first.cost - again.cost <= 0.05 * first.cost / (16 - 10)

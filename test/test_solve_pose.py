@@ -102,19 +102,21 @@ def test_warm_start_and_fallback():
 
 
 def test_n5_ambiguity_first_choice_rate():
+    # 3000 scenes: the rate is 98.2-98.6 % per seed (12 000 scenes, 4 seeds), so a 98 %
+    # floor is not left to the luck of a few hundred draws.
     rng = np.random.default_rng(33)
-    trials, first, found = 300, 0, 0
+    trials, first = 3000, 0
     for _ in range(trials):
         scene = random_scene(rng, 5)
         est = solve_pose(scene.points_world, scene.pixels, image_size=SIZE)
-        assert est.ambiguous
+        # Every real root fits the 5 points exactly; two or more make the solve ambiguous.
+        assert est.ambiguous == bool(est.alternatives)
+        assert all(alt.rms_px < 1e-6 and _error(alt, scene) != _error(est, scene)
+                   for alt in est.alternatives)
         errors = [_error(e, scene) for e in (est,) + est.alternatives]
+        assert min(errors) < 1e-6
         first += errors[0] < 1e-6
-        found += min(errors) < 1e-6
-    assert found == trials
-    # The shared plausibility ranking picks the true root in 96.7-99 % of scenes depending
-    # on the seed (98 % is the target; this seed is the worst of those measured).
-    assert first >= 0.965 * trials
+    assert first >= 0.98 * trials
 
 
 def test_ratio_method_reports_same_fields():
@@ -130,3 +132,24 @@ def test_import_does_not_pull_in_rclpy():
             "sys.exit(1 if any(m == 'rclpy' or m.startswith('rclpy.') for m in sys.modules) "
             'else 0)')
     assert subprocess.run([sys.executable, '-c', code], timeout=60).returncode == 0
+
+
+def test_few_landmarks_keep_good_points_and_reject_a_gross_one():
+    # Judged by leave-one-out residuals, a good landmark is not dropped for the inflated
+    # residual it has when left out of a fit with few spare equations (n = 8, sigma = 1).
+    rng = np.random.default_rng(40)
+    dropped = flagged = 0
+    for i in range(60):
+        scene = random_scene(rng, 8)
+        pixels = scene.noisy_pixels(rng, 1.0)
+        dropped += not solve_pose(scene.points_world, pixels, image_size=SIZE,
+                                  rng=i).inliers.all()
+        k = int(rng.integers(8))
+        pixels[k] += 40.0 * np.array([0.6, 0.8])
+        try:
+            est = solve_pose(scene.points_world, pixels, image_size=SIZE, rng=i)
+        except ValueError:
+            continue
+        flagged += not est.inliers[k]
+    assert dropped <= 1
+    assert flagged >= 50

@@ -4,8 +4,12 @@ The localizer's parameters and how they become a landmark map and a pipeline con
 ROS-free: the node declares these, and replay reads the same names from a params file.
 """
 
-from typing import Mapping, Optional
+from typing import Any, Callable, Mapping, Optional
 
+from .detections.apriltag import decode_apriltag
+from .detections.frame import DetectionFrame
+from .detections.pointcloud import decode_pointcloud
+from .detections.vision import decode_detection2d
 from .landmark_map import LandmarkMap
 from .parameters import ParameterSpec, resolve
 from .pipeline import PipelineConfig
@@ -50,6 +54,12 @@ LOCALIZER_PARAMETERS = (
                   low=0.01, high=1000.0),
     ParameterSpec('max_position_std_m', 1.0, 'Largest position standard deviation (any '
                   'axis) for a published pose.', low=1e-6, high=1e6),
+    ParameterSpec('max_principal_point_offset', 0.2, 'Largest distance of the estimated '
+                  'principal point from the image centre, as a fraction of the image size '
+                  '(needs image_width/height); real lenses are within a few per cent.',
+                  low=0.01, high=10.0),
+    ParameterSpec('max_aspect_deviation', 0.1, 'Largest |fx/fy - 1| of a published pose; '
+                  'square pixels give 0.', low=0.001, high=1.0),
     ParameterSpec('warm_start_max_age_s', 0.5, 'Warm start from the previous pose if it is '
                   'at most this old; otherwise cold start.', low=0.001, high=3600.0),
     ParameterSpec('lost_after_s', 1.0, 'No accepted pose for this long: state lost.',
@@ -87,6 +97,20 @@ def pipeline_config(params: Mapping) -> PipelineConfig:
         model=params['model'], inlier_threshold_px=params['inlier_threshold_px'],
         min_inliers=params['min_inliers'], max_rms_px=params['max_rms_px'],
         max_position_std_m=params['max_position_std_m'],
+        max_principal_point_offset=params['max_principal_point_offset'],
+        max_aspect_deviation=params['max_aspect_deviation'],
         warm_start_max_age_s=params['warm_start_max_age_s'],
         lost_after_s=params['lost_after_s'], image_size=image_size(params),
         seed=params['seed'])
+
+
+def detection_decoder(params: Mapping) -> Callable[[Any], DetectionFrame]:
+    """Return the message -> DetectionFrame decoder selected by input_type and its options."""
+    kind = params['input_type']
+    if kind == 'apriltag':
+        family = params['apriltag_family'] or None
+        return lambda msg: decode_apriltag(msg, family=family)
+    if kind == 'detection2d':
+        source = params['detection2d_id_source']
+        return lambda msg: decode_detection2d(msg, id_source=source)
+    return decode_pointcloud

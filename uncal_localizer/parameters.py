@@ -82,3 +82,13 @@ def resolve(specs: Sequence[ParameterSpec], given: Mapping[str, Any]) -> dict:
         else:
             values[spec.name] = [] if spec.is_array else spec.default
     return values
+
+
+def markdown_table(specs: Sequence[ParameterSpec]) -> str:
+    """Return the README's parameter table for these specs."""
+    rows = ['| parameter | default | meaning |', '|---|---|---|']
+    for spec in specs:
+        default = '(unset)' if spec.is_array else f'`{spec.default!r}`'
+        note = ' Read-only after start.' if spec.read_only else ''
+        rows.append(f'| `{spec.name}` | {default} | {spec.documentation}{note} |')
+    return '\n'.join(rows)

@@ -29,6 +29,8 @@ class PipelineConfig:
     min_inliers: int = 6
     max_rms_px: float = 2.5
     max_position_std_m: float = 1.0
+    max_principal_point_offset: float = 0.2
+    max_aspect_deviation: float = 0.1
     warm_start_max_age_s: float = 0.5
     lost_after_s: float = 1.0
     image_size: Optional[tuple] = None
@@ -43,6 +45,8 @@ class PipelineConfig:
         positive = {'inlier_threshold_px': self.inlier_threshold_px,
                     'max_rms_px': self.max_rms_px,
                     'max_position_std_m': self.max_position_std_m,
+                    'max_principal_point_offset': self.max_principal_point_offset,
+                    'max_aspect_deviation': self.max_aspect_deviation,
                     'warm_start_max_age_s': self.warm_start_max_age_s,
                     'lost_after_s': self.lost_after_s}
         for name, value in positive.items():
@@ -138,9 +142,11 @@ class LocalizerPipeline:
         started = time.perf_counter()
         try:
             estimate = self._solve(points, pixels, sigmas, stamp)
-        except LocalizationError as error:
-            return replace(base, state=self._after_failure(),
-                           rejected_reason=str(error),
+        except (LocalizationError, ArithmeticError, np.linalg.LinAlgError) as error:
+            # Arithmetic trouble on degenerate input is a refusal too, never a crash.
+            reason = str(error) if isinstance(error, LocalizationError) else \
+                f'numerical failure ({type(error).__name__}: {error})'
+            return replace(base, state=self._after_failure(), rejected_reason=reason,
                            solve_time_s=time.perf_counter() - started)
         elapsed = time.perf_counter() - started
         inliers = int(np.count_nonzero(estimate.inliers))
@@ -184,6 +190,17 @@ class LocalizerPipeline:
         if position_std > cfg.max_position_std_m:
             return (f'position std {position_std:.2f} m > max_position_std_m '
                     f'{cfg.max_position_std_m}')
+        k = estimate.intrinsics
+        if abs(k.fx / k.fy - 1.0) > cfg.max_aspect_deviation:
+            return (f'aspect fx/fy {k.fx / k.fy:.3f} is more than max_aspect_deviation '
+                    f'{cfg.max_aspect_deviation} from 1')
+        if cfg.image_size is not None:
+            width, height = cfg.image_size
+            offset = max(abs(k.u0 - 0.5 * width) / width, abs(k.v0 - 0.5 * height) / height)
+            if offset > cfg.max_principal_point_offset:
+                return (f'principal point ({k.u0:.0f}, {k.v0:.0f}) is {offset:.2f} of the '
+                        f'image from its centre > max_principal_point_offset '
+                        f'{cfg.max_principal_point_offset}')
         if estimate.ambiguous:
             return 'several poses fit the landmarks equally well (ambiguous)'
         return ''

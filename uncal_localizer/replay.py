@@ -29,12 +29,11 @@ from scipy.spatial.transform import Rotation
 
 from .bags.reader import BagError, BagReader
 from .bags.writer import BagWriter
-from .detections.apriltag import decode_apriltag
 from .detections.errors import MalformedMessageError
-from .detections.pointcloud import decode_pointcloud
-from .detections.vision import decode_detection2d
 from .landmark_map import load_params_file, MapError
-from .localizer_config import image_size, landmark_map, localizer_parameters, pipeline_config
+from .localizer_config import (detection_decoder, image_size, landmark_map,
+                               localizer_parameters, pipeline_config)
+from .outputs import published_pose, PublishedPose
 from .pipeline import FrameResult, LocalizerPipeline
 
 # Recorded message type -> the node's input_type parameter value.
@@ -71,18 +70,6 @@ class ErrorStats:
                    float(np.sqrt(np.mean(values ** 2))), int(values.size))
 
 
-@dataclass(frozen=True)
-class FramePose:
-    """One published estimate: camera optical frame in the map, internals, covariance."""
-
-    stamp_ns: int
-    position: np.ndarray
-    rotation: np.ndarray
-    quaternion: np.ndarray
-    fx: float
-    fy: float
-
-
 @dataclass
 class ReplayReport:
     """What a replay did; errors are filled when ground truth was given."""
@@ -92,7 +79,7 @@ class ReplayReport:
     malformed: int = 0
     wall_time_s: float = 0.0
     pipeline_time_s: float = 0.0
-    poses: List[FramePose] = field(default_factory=list)
+    poses: List[PublishedPose] = field(default_factory=list)
     frame_stamps: List[int] = field(default_factory=list)
     truth_frames: int = 0
     position_error_m: Optional[ErrorStats] = None
@@ -154,13 +141,7 @@ def make_decoder(msgtype: str, params: dict, given: set) -> Callable[[Any], Any]
     if 'input_type' in given and params['input_type'] != kind:
         raise ReplayInputError(f"input_type is '{params['input_type']}' but the topic "
                                f'carries {msgtype} ({kind})')
-    if kind == 'apriltag':
-        family = params['apriltag_family'] or None
-        return lambda msg: decode_apriltag(msg, family=family)
-    if kind == 'detection2d':
-        source = params['detection2d_id_source']
-        return lambda msg: decode_detection2d(msg, id_source=source)
-    return decode_pointcloud
+    return detection_decoder({**params, 'input_type': kind})
 
 
 class _Outputs:
@@ -180,7 +161,7 @@ class _Outputs:
             stamp=time_class(sec=int(stamp.sec), nanosec=int(stamp.nanosec)),
             frame_id=self.map_frame)
 
-    def pose(self, pose: FramePose) -> Any:
+    def pose(self, pose: PublishedPose) -> Any:
         types = self.types
         x, y, z = (float(c) for c in pose.position)
         qx, qy, qz, qw = (float(c) for c in pose.quaternion)
@@ -188,34 +169,23 @@ class _Outputs:
             position=types['geometry_msgs/msg/Point'](x=x, y=y, z=z),
             orientation=types['geometry_msgs/msg/Quaternion'](x=qx, y=qy, z=qz, w=qw))
 
-    def messages(self, stamp: Any, pose: FramePose, result: FrameResult) -> list:
+    def messages(self, stamp: Any, pose: PublishedPose, result: FrameResult) -> list:
         types = self.types
         header = self.header(stamp)
-        estimate = result.estimate
-        covariance = np.asarray(estimate.covariance, dtype=np.float64).reshape(36).copy()
+        covariance = pose.covariance.copy()
         stamped = types['geometry_msgs/msg/PoseStamped'](header=header, pose=self.pose(pose))
         with_cov = types['geometry_msgs/msg/PoseWithCovarianceStamped'](
             header=header, pose=types['geometry_msgs/msg/PoseWithCovariance'](
                 pose=self.pose(pose), covariance=covariance))
-        k = estimate.intrinsics
         width, height = self.size if self.size is not None else (0, 0)
         info = types['sensor_msgs/msg/CameraInfo'](
             header=header, height=int(height), width=int(width), distortion_model='plumb_bob',
-            d=np.zeros(5), k=np.array([k.fx, 0.0, k.u0, 0.0, k.fy, k.v0, 0.0, 0.0, 1.0]),
+            d=np.zeros(5), k=pose.camera_matrix,
             r=np.eye(3).reshape(9),
-            p=np.array([k.fx, 0.0, k.u0, 0.0, 0.0, k.fy, k.v0, 0.0, 0.0, 0.0, 1.0, 0.0]),
+            p=pose.projection_matrix,
             binning_x=0, binning_y=0, roi=self.zero_roi)
         return [(POSE_TOPIC, stamped), (COVARIANCE_TOPIC, with_cov),
                 (CAMERA_INFO_TOPIC, info)]
-
-
-def frame_pose(result: FrameResult) -> FramePose:
-    """Return the published pose of an accepted result (camera->map = R^T, as the node)."""
-    estimate = result.estimate
-    rotation = np.asarray(estimate.rotation).T
-    return FramePose(result.stamp_ns, np.asarray(estimate.camera_position, float).copy(),
-                     rotation, Rotation.from_matrix(rotation).as_quat(),
-                     float(estimate.intrinsics.fx), float(estimate.intrinsics.fy))
 
 
 def replay(options: ReplayOptions) -> ReplayReport:
@@ -284,7 +254,7 @@ def _run(reader: BagReader, topic: str, decode: Callable, pipeline: LocalizerPip
             key = _reason_key(result.rejected_reason) or 'no reason given'
             report.rejections[key] = report.rejections.get(key, 0) + 1
             continue
-        pose = frame_pose(result)
+        pose = published_pose(result)
         report.published += 1
         report.poses.append(pose)
         if sink is not None:

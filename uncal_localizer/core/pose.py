@@ -23,7 +23,8 @@ from .ransac import ransac as run_ransac
 from .refine import refine, RefineResult, ROBUST_LOSSES
 from .rotations import exp_so3, rotation_to_quaternion
 from .solvers.plausibility import rank_candidates
-from .validation import check_arrays, check_in_front, check_intrinsics, check_layout
+from .validation import (check_arrays, check_in_front, check_intrinsics, check_layout,
+                         intrinsics_plausible)
 
 METHODS = ('reprojection', 'ratio')
 DEFAULT_INLIER_THRESHOLD_PX = 6.0
@@ -31,8 +32,15 @@ DEFAULT_INLIER_THRESHOLD_PX = 6.0
 # 2-D error norm leaves ~1 % of Gaussian inliers down-weighted.
 AUTO_LOSS_SCALE_SIGMAS = 3.0
 MIN_LOSS_SCALE_PX = 0.5
-# The final inlier cut is max(inlier_threshold_px, 4 x the estimated pixel sigma).
+# Without leverages the inlier cut is max(inlier_threshold_px, 4 x the pixel sigma).
 ADAPTIVE_CUT_SIGMAS = 4.0
+# Share of good landmarks the leave-one-out outlier test rejects: e^-8 = 3e-4, the
+# 4-sigma cut on a 2-D Gaussian error of known scale (wider with few spare equations).
+OUTLIER_TAIL = math.exp(-8.0)
+MAX_LEVERAGE = 0.99
+# The F tail of a scale estimated on very few degrees of freedom is so heavy that a 40 px
+# error passes at n = 8; the quantile uses at least this many (measured on bench scenes).
+MIN_SCALE_DOF = 8.0
 # Warm start is accepted when it converged, keeps at least this share of the landmarks
 # (and the model's minimum) and its inlier RMS is below half the inlier threshold.
 WARM_MIN_INLIER_SHARE = 0.5
@@ -104,31 +112,99 @@ def _loss_scale(given: Optional[float], sigma2: float) -> float:
     return max(AUTO_LOSS_SCALE_SIGMAS * sigma, MIN_LOSS_SCALE_PX)
 
 
+def _outlier_quantile(dof: float) -> float:
+    """
+    Return x with P(T > x) = OUTLIER_TAIL for T = r^T V^-1 r / sigma_hat^2 of a good point.
+
+    With sigma_hat^2 on ``dof`` degrees of freedom (independent of r), T / 2 ~ F(2, dof),
+    whose tail is (1 + x / dof)^(-dof / 2); with the scale known (dof = inf), T ~ chi2_2.
+    """
+    if not math.isfinite(dof):
+        return -2.0 * math.log(OUTLIER_TAIL)
+    if dof <= 0.0:
+        return math.inf
+    return dof * (OUTLIER_TAIL ** (-2.0 / dof) - 1.0)
+
+
+def _classify(result: RefineResult, base: np.ndarray, threshold: float, sigma2: float,
+              dof: float, known_scale: bool, keep: int, external: bool = False) -> np.ndarray:
+    """
+    Return the inlier mask judged by leave-one-out (studentised) residuals.
+
+    Linearised about the fit, a point with robust weight share rho = w / base has residual
+    covariance sigma^2 (S + (1 - 2 rho) L), S = 1 / base and L = J_i (J^T W J)^-1 J_i^T:
+    S - L for a fully weighted point (its own fit pulls it in), S + L for one left out (its
+    prediction error adds). T = r^T (S + (1 - 2 rho) L)^-1 r is the point's share of the
+    residual sum it would not have on its own; fitted points are judged against the scale
+    estimated without them (externally studentised; ``external``: sigma2 on ``dof`` comes
+    from another fit and is used as it is). A point is an outlier when T is beyond
+    the OUTLIER_TAIL quantile AND its leave-one-out error exceeds ``threshold`` pixels. The
+    ``keep`` most consistent points are always kept.
+    """
+    residuals = result.residuals
+    leverage = result.leverage
+    if leverage is None:
+        leverage = np.zeros((len(residuals), 3))
+    scale = 1.0 / base
+    share = np.minimum(result.weights * scale, 1.0)
+    a, b, c = leverage.T
+    largest = 0.5 * (a + b) + np.sqrt(0.25 * (a - b) ** 2 + c * c)
+    # Keep V positive definite: a fitted point's hat block stays below MAX_LEVERAGE.
+    limit = -MAX_LEVERAGE * scale / np.maximum(largest, 1e-300)
+    factor = np.maximum(1.0 - 2.0 * share, limit)
+    vuu, vvv, vuv = scale + factor * a, scale + factor * b, factor * c
+    ru, rv = residuals[:, 0], residuals[:, 1]
+    stat = (vvv * ru * ru - 2.0 * vuv * ru * rv + vuu * rv * rv) / (vuu * vvv - vuv * vuv)
+    if known_scale:
+        excess = stat / (_outlier_quantile(math.inf) * sigma2)
+    elif math.isfinite(sigma2) and sigma2 > 0.0 and dof > 0:
+        fitted = (share > 0.5) & (not external)
+        left_out = np.maximum(dof * sigma2 - stat, 1e-12 * dof * sigma2) / max(dof - 2, 1)
+        own = np.where(fitted, left_out, sigma2)
+        q = np.where(fitted, _outlier_quantile(max(dof - 2.0, MIN_SCALE_DOF)),
+                     _outlier_quantile(max(dof, MIN_SCALE_DOF)))
+        excess = stat / (q * own)
+    else:
+        excess = stat / (threshold * threshold * base)
+    inliers = ~((stat * scale > threshold * threshold) & (excess > 1.0))
+    if np.count_nonzero(inliers) < keep:
+        inliers = np.zeros(len(stat), dtype=bool)
+        inliers[np.argsort(excess)[:keep]] = True
+    return inliers
+
+
+def _in_front(candidate: Candidate, points: np.ndarray) -> np.ndarray:
+    """Return the mask of landmarks with positive depth for the candidate camera."""
+    return points @ candidate.rotation[2] + candidate.translation[2] > 0.0
+
+
 def _final_fit(points, pixels, start: Candidate, model: CameraModel, inliers, sigmas,
                robust_loss, loss_scale_px, threshold, sigma2, passes: int = 4):
-    """Refine on the inliers, re-classify by the threshold, repeat until they settle."""
+    """Refine on the inliers, re-classify (leave-one-out residuals), repeat until settled."""
     result = None
+    fitted = inliers
     iterations = 0
+    base = np.ones(len(points)) if sigmas is None else 1.0 / np.square(sigmas)
+    keep = min(len(points), model.unique_min_landmarks)
     for _ in range(passes):
         if np.count_nonzero(inliers) < model.min_landmarks:
             break
         result = refine(points, pixels, start, model, sigmas=sigmas, robust_loss=robust_loss,
                         loss_scale_px=_loss_scale(loss_scale_px, sigma2),
-                        mask=None if inliers.all() else inliers)
+                        mask=None if inliers.all() else inliers, leverage=True)
         iterations += result.iterations
+        fitted = inliers
         if result.status in ('behind_camera', 'diverged'):
             break
         start = result.candidate
         sigma2 = result.sigma2
-        # Never cut into the Gaussian core: at least 4 estimated sigmas (e^-8 of inliers).
-        cut = threshold
-        if math.isfinite(sigma2) and sigma2 > 0.0:
-            cut = max(threshold, ADAPTIVE_CUT_SIGMAS * math.sqrt(sigma2))
-        new_inliers = _residual_norms(result) < cut
+        dof = 2 * np.count_nonzero(inliers) - model.n_parameters
+        new_inliers = _classify(result, base, threshold, sigma2, dof, sigmas is not None,
+                                keep) & _in_front(result.candidate, points)
         if np.array_equal(new_inliers, inliers):
             break
         inliers = new_inliers
-    return result, inliers, iterations
+    return result, fitted, iterations
 
 
 def _estimate(result: RefineResult, inliers, model: CameraModel, method: str, iterations: int,
@@ -224,7 +300,8 @@ def solve_pose(points_world: np.ndarray, pixels: np.ndarray, *,
     prior_candidate = None
     if prior is not None:
         prior_candidate = _as_candidate(prior)
-        check_in_front(prior_candidate, points)
+        if method == 'ratio':
+            check_in_front(prior_candidate, points)
         prior_candidate = Candidate(np.asarray(prior_candidate.rotation, dtype=float),
                                     np.asarray(prior_candidate.translation, dtype=float),
                                     cam_model.coerce(prior_candidate.intrinsics))
@@ -248,17 +325,32 @@ def _warm_start(points, pixels, prior: Candidate, model: CameraModel, sigmas, ro
                 loss_scale_px, threshold, image_size):
     n = len(points)
     scale = loss_scale_px if loss_scale_px is not None else 0.5 * threshold
+    front = _in_front(prior, points)
+    if not front.any():
+        check_in_front(prior, points)  # every landmark behind: a convention error; refuse
+    if np.count_nonzero(front) < model.min_landmarks:
+        return None, (f'the prior puts {int(np.count_nonzero(~front))} of {n} landmarks '
+                      'behind the camera')
+    # Landmarks behind the prior (e.g. mis-identified ones) cannot be inliers: leave them out.
+    mask = None if front.all() else front
+    needed = max(model.min_landmarks, math.ceil(WARM_MIN_INLIER_SHARE * n))
     first = refine(points, pixels, prior, model, sigmas=sigmas, robust_loss=robust_loss,
-                   loss_scale_px=scale)
+                   loss_scale_px=scale, mask=mask)
+    inliers = (_residual_norms(first) < threshold) & _in_front(first.candidate, points)
+    redescending = first.status != 'converged' or np.count_nonzero(inliers) < needed
+    if redescending:
+        # A convex loss lets many gross outliers drag the fit away; a redescending one
+        # (Cauchy) drops their pull, so try it before giving up on the prior.
+        first = refine(points, pixels, prior, model, sigmas=sigmas, robust_loss='cauchy',
+                       loss_scale_px=scale, mask=mask)
+        inliers = (_residual_norms(first) < threshold) & _in_front(first.candidate, points)
     if first.status != 'converged':
         return None, f'warm start did not converge (status {first.status!r})'
-    inliers = _residual_norms(first) < threshold
     result, iterations = first, first.iterations
-    needed = max(model.min_landmarks, math.ceil(WARM_MIN_INLIER_SHARE * n))
     if np.count_nonzero(inliers) < needed:
         return None, (f'warm start explains only {int(np.count_nonzero(inliers))} of {n} '
                       f'landmarks within {threshold:g} px')
-    if not inliers.all():
+    if redescending or not inliers.all():  # the Cauchy fit is not the final estimate
         norms = _residual_norms(first)[inliers]
         sigma2 = float(norms @ norms) / max(2 * len(norms) - model.n_parameters, 1)
         result, inliers, more = _final_fit(points, pixels, first.candidate, model, inliers,
@@ -285,7 +377,10 @@ def _cold_start(points, pixels, model: CameraModel, sigmas, robust_loss, loss_sc
     starts = []
     inliers = np.ones(n, dtype=bool)
     sigma2 = float('nan')
+    ransac_dof = 0
     alternatives = []
+    base = np.ones(n) if sigmas is None else 1.0 / np.square(sigmas)
+    keep = min(n, model.unique_min_landmarks)
     minimal = model.name == 'free' and n < model.unique_min_landmarks
     if minimal:
         from .solvers.minimal5 import solve_minimal5
@@ -295,15 +390,23 @@ def _cold_start(points, pixels, model: CameraModel, sigmas, robust_loss, loss_sc
                 'no camera with zero skew and all 5 landmarks in front fits these pixels: '
                 'check the landmark identities or add landmarks')
     elif use_ransac and n > model.min_landmarks:
-        found = run_ransac(points, pixels, model, threshold_px=threshold, confidence=confidence,
-                           max_samples=max_samples, rng=rng, image_size=image_size,
-                           sigmas=sigmas)
-        starts = [found.candidate]
-        alternatives = list(found.alternatives)
-        inliers = found.inliers
-        if found.refined is not None:
-            sigma2 = found.refined.sigma2
-    else:
+        try:
+            found = run_ransac(points, pixels, model, threshold_px=threshold,
+                               confidence=confidence, max_samples=max_samples, rng=rng,
+                               image_size=image_size, sigmas=sigmas)
+        except ConvergenceError:
+            # With few landmarks and noise near the threshold no sample's own fit predicts
+            # the others within it (a 6-point DLT at n = 8 has 2 spare equations); a fit
+            # to all points, judged by leave-one-out residuals, still can.
+            found = None
+        if found is not None:
+            starts = [found.candidate]
+            alternatives = list(found.alternatives)
+            inliers = found.inliers
+            if found.refined is not None:
+                sigma2 = found.refined.sigma2
+                ransac_dof = 2 * np.count_nonzero(inliers) - model.n_parameters
+    if not starts and not minimal:
         starts = _linear_start(points, pixels, model, image_size)
         if not starts:
             raise ConvergenceError(
@@ -313,17 +416,24 @@ def _cold_start(points, pixels, model: CameraModel, sigmas, robust_loss, loss_sc
         starts = starts[:1]
 
     fits = []
+    primary_error = None
     for start in starts + alternatives:
+        primary = start is starts[0]
         mask = inliers.copy()
         if not minimal and not mask.all():
             # Re-classify under a fit to all points (Cauchy, redescending): a landmark left
             # out of a fit with few spare equations has an inflated residual, so judging it
             # by the RANSAC inlier fit alone would drop good points at small n.
+            front = _in_front(start, points)
             everyone = refine(points, pixels, start, model, sigmas=sigmas,
-                              robust_loss='cauchy', loss_scale_px=0.5 * threshold)
-            if everyone.status == 'converged':
+                              robust_loss='cauchy', loss_scale_px=0.5 * threshold,
+                              leverage=True, mask=None if front.all() else front)
+            if everyone.status == 'converged' and intrinsics_plausible(
+                    everyone.candidate.intrinsics, image_size, pixels):
                 start = everyone.candidate
-                mask = _residual_norms(everyone) < threshold
+                mask = _classify(everyone, base, threshold, sigma2, ransac_dof,
+                                 sigmas is not None, keep, external=True)
+                mask &= _in_front(start, points)
         result, mask, iterations = _final_fit(points, pixels, start, model, mask, sigmas,
                                               'linear' if minimal else robust_loss,
                                               loss_scale_px, threshold, sigma2)
@@ -332,10 +442,12 @@ def _cold_start(points, pixels, model: CameraModel, sigmas, robust_loss, loss_sc
         try:
             check_intrinsics(result.candidate.intrinsics, image_size, pixels)
         except LocalizationError as error:
-            if minimal or start is not starts[0]:
-                continue
-            raise error
+            # A runner-up may still be right; refuse with this reason only if none is.
+            primary_error = primary_error or (error if primary and not minimal else None)
+            continue
         fits.append((result, mask, iterations))
+    if not fits and primary_error is not None:
+        raise primary_error
     if not fits:
         raise ConvergenceError(
             'no start converged to a camera with landmarks in front: check the landmark '
@@ -360,7 +472,9 @@ def _cold_start(points, pixels, model: CameraModel, sigmas, robust_loss, loss_sc
                 np.linalg.norm(other.camera_position - d.camera_position) > gap
                 for d in distinct):
             distinct.append(other)
-    ambiguous = minimal or any(_similar_fit(best.rms_px, d.rms_px) for d in distinct)
+    # Every real root of the minimal case fits exactly: ambiguous whenever there are two.
+    ambiguous = bool(distinct) if minimal else any(
+        _similar_fit(best.rms_px, d.rms_px) for d in distinct)
     return replace(best, ambiguous=ambiguous, alternatives=tuple(distinct))
 
 

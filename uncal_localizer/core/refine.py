@@ -38,13 +38,26 @@ from .rotations import exp_so3
 
 ROBUST_LOSSES = ('linear', 'huber', 'cauchy')
 # Predicted decrease (in units of the residual variance) below which the last step is
-# applied on the linearised model instead of being re-evaluated: a step of < 0.32 std.
+# applied on the linearised model instead of being re-evaluated: a step of < 0.32 std...
 FINAL_STEP_TOLERANCE = 0.1
+# ... provided the iterations converge fast (this step's predicted decrease at most this
+# share of the previous step's): a slow, linear rate means the model curves away from its
+# linearisation (a flat valley, e.g. depth vs focal length with few landmarks) and the
+# linearised step can overshoot a minimum that is still a standard deviation away. Steps
+# under FINAL_STEP_FLOOR variances (0.1 std) are final whatever the rate.
+FINAL_STEP_RATE = 0.05
+FINAL_STEP_FLOOR = 0.01
 
 
 @dataclass(frozen=True)
 class RefineResult:
-    """Outcome of a refinement: estimate, status, residuals and covariance."""
+    """
+    Outcome of a refinement: estimate, status, residuals and covariance.
+
+    ``leverage`` (with ``refine(..., leverage=True)``) is (n, 3): the entries (uu, vv, uv)
+    of the 2x2 blocks J_i (J^T W J)^-1 J_i^T of every point (J_i its two Jacobian rows, W
+    the final weights), from which the hat matrix and residual variances follow.
+    """
 
     candidate: Candidate
     params: np.ndarray
@@ -58,6 +71,7 @@ class RefineResult:
     covariance: np.ndarray
     pose_covariance: np.ndarray
     intrinsics_covariance: np.ndarray
+    leverage: Optional[np.ndarray] = None
 
     @property
     def converged(self) -> bool:
@@ -90,20 +104,22 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
            robust_loss: str = 'linear', loss_scale_px: float = 3.0,
            mask: Optional[np.ndarray] = None, max_iterations: int = 50,
            tolerance: float = 1e-4, scale_covariance: Optional[bool] = None,
-           raise_on_failure: bool = False) -> RefineResult:
+           raise_on_failure: bool = False, leverage: bool = False) -> RefineResult:
     """
     Minimise the (robust) reprojection error over pose + the model's free internals.
 
     ``initial`` gives the starting pose and internals (internals the model holds fixed
     are taken from the model). ``mask`` restricts the fit to some points (others get
     weight 0 but their residuals are reported). ``max_iterations=0`` evaluates the
-    residuals and covariance at ``initial`` without moving.
+    residuals and covariance at ``initial`` without moving. ``leverage=True`` also
+    returns the per-point leverage blocks (see RefineResult).
 
     Convergence: the Gauss-Newton decrease predicted for the next step is below
     ``tolerance`` times the residual variance (cost / (2 n - p)): the estimate is then
     within sqrt(tolerance) standard deviations of the optimum (1 % by default); or no
     step decreases the cost any more. A step predicted to gain less than
-    FINAL_STEP_TOLERANCE variances is the last one and is applied without re-projecting
+    FINAL_STEP_TOLERANCE variances and under FINAL_STEP_RATE of the step before it (or
+    under FINAL_STEP_FLOOR variances) is the last one and is applied without re-projecting
     (the covariance then uses the Jacobian before it).
     """
     if robust_loss not in ROBUST_LOSSES:
@@ -156,8 +172,10 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
     lam = 1e-6
     threshold = tolerance / max(dof, 1)
     final_threshold = FINAL_STEP_TOLERANCE / max(dof, 1)
+    floor_threshold = FINAL_STEP_FLOOR / max(dof, 1)
     cost_floor = 1e-24 * max(n, 1)
     hessian = None
+    previous_decrease = 0.0
     while status == 'converged' and cost > cost_floor:
         jw = jac * weight2
         hessian = jw @ jac.T
@@ -175,7 +193,9 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
                     if max_iterations > 0:
                         status = 'max_iterations'
                     break
-                if lam < 1e-2 and decrease <= final_threshold * cost:
+                if lam < 1e-2 and (decrease <= floor_threshold * cost or (
+                        decrease <= final_threshold * cost
+                        and decrease <= FINAL_STEP_RATE * previous_decrease)):
                     # A last Gauss-Newton step this short (< 0.3 standard deviations) is
                     # taken on the linearised model, r <- r + J step: the error left is
                     # second order in the step (~1 % of a standard deviation).
@@ -202,6 +222,7 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
                 break
         if not accepted:
             break
+        previous_decrease = decrease
         rotation, translation, params = new_rotation, new_translation, new_params
         residual, cost, weight2, jac, depth = new_res, new_cost, new_weight2, new_jac, new_depth
         hessian = None
@@ -220,6 +241,13 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
         covariance = camera_to_world_covariance(sigma2 * inverse, rotation)
     else:
         covariance = np.full((p_total, p_total), np.inf)
+    blocks = None
+    if leverage and info == 0:
+        spread = inverse @ jac
+        blocks = np.empty((n, 3))
+        np.einsum('ki,ki->i', jac[:, :n], spread[:, :n], out=blocks[:, 0])
+        np.einsum('ki,ki->i', jac[:, n:], spread[:, n:], out=blocks[:, 1])
+        np.einsum('ki,ki->i', jac[:, :n], spread[:, n:], out=blocks[:, 2])
     residuals_2d = residual.reshape(2, n).T
     squared = residual * residual
     if all_active:
@@ -230,7 +258,7 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
     candidate = Candidate(rotation, translation, model.unpack(params))
     result = RefineResult(candidate, params, status, iterations, cost, rms, residuals_2d,
                           weight2[:n], sigma2, covariance, covariance[:6, :6],
-                          covariance[6:, 6:])
+                          covariance[6:, 6:], blocks)
     if raise_on_failure and status != 'converged':
         if status == 'behind_camera':
             raise PointsBehindCameraError(

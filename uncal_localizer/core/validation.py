@@ -5,13 +5,16 @@ Thresholds (documented here, used by ``solve_pose``):
 
 * Coplanar: smallest / largest singular value of the centred landmarks below 1e-3
   (4 mm of thickness over 4 m). Collinear: second / largest below 1e-3.
-* Focal lengths must be positive and at most 100 x the larger image side (or, without an
-  image size, 100 x the larger extent of the observed pixels, at least 100 px).
+* Focal lengths must be at least 0.1 x and at most 100 x the larger image side (or,
+  without an image size, the larger extent of the observed pixels, at least 100 px). The
+  lower bound is a field of view of about 170 degrees: below it lie the degenerate fits
+  that put the camera centre among the landmarks with a vanishing focal length.
 * Aspect ratio: |fx / fy - 1| <= 0.3 (real sensors are within a few per cent; anamorphic
   lenses up to 1.33).
 * Principal point: within the image grown by half its size on every side.
 """
 
+import math
 from typing import Optional, Sequence
 
 import numpy as np
@@ -25,6 +28,7 @@ from .errors import (DegenerateConfigurationError, DuplicateIdError, Implausible
 COPLANAR_TOLERANCE = 1e-3
 COLLINEAR_TOLERANCE = 1e-3
 MAX_FOCAL_FACTOR = 100.0
+MIN_FOCAL_FACTOR = 0.1
 MAX_ASPECT_DEVIATION = 0.3
 PRINCIPAL_POINT_MARGIN = 0.5
 
@@ -44,7 +48,9 @@ def check_arrays(points_world, pixels, sigmas=None, ids: Optional[Sequence] = No
         raise ShapeMismatchError(
             f'{points.shape[0]} landmarks but {pix.shape[0]} pixels: pass one pixel per '
             'landmark, row by row in the same order')
-    if not (np.isfinite(points).all() and np.isfinite(pix).all()):
+    # One sum is NaN/inf whenever an entry is (a finite overflow is re-checked exactly).
+    if not math.isfinite(points.sum() + pix.sum()) and not (
+            np.isfinite(points).all() and np.isfinite(pix).all()):
         bad = ~(np.isfinite(points).all(axis=1) & np.isfinite(pix).all(axis=1))
         raise NonFiniteInputError(
             f'rows {np.flatnonzero(bad).tolist()} of points_world / pixels hold NaN or '
@@ -76,13 +82,42 @@ def check_arrays(points_world, pixels, sigmas=None, ids: Optional[Sequence] = No
     return points, pix, sig
 
 
+def symmetric_eigenvalues(m: list) -> tuple[float, float, float]:
+    """Return the eigenvalues of a symmetric 3x3 (nested list), ascending (closed form)."""
+    (a00, a01, a02), (_, a11, a12), (_, _, a22) = m
+    off = a01 * a01 + a02 * a02 + a12 * a12
+    q = (a00 + a11 + a22) / 3.0
+    d0, d1, d2 = a00 - q, a11 - q, a22 - q
+    p = math.sqrt((d0 * d0 + d1 * d1 + d2 * d2 + 2.0 * off) / 6.0)
+    if p == 0.0:
+        return q, q, q
+    # det((A - q I) / p) / 2 = cos(3 phi) (Smith 1961).
+    r = (d0 * (d1 * d2 - a12 * a12) - a01 * (a01 * d2 - a12 * a02)
+         + a02 * (a01 * a12 - d1 * a02)) / (2.0 * p ** 3)
+    phi = math.acos(min(1.0, max(-1.0, r))) / 3.0
+    largest = q + 2.0 * p * math.cos(phi)
+    smallest = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+    return smallest, 3.0 * q - largest - smallest, largest
+
+
+def layout_spectrum(points_world: np.ndarray):
+    """Return (centred points, 3x3 scatter, its eigenvalues ascending and clipped at 0)."""
+    n = len(points_world)
+    centred = points_world - np.full(n, 1.0 / n) @ points_world
+    scatter = centred.T @ centred
+    eigenvalues = tuple(max(e, 0.0) for e in symmetric_eigenvalues(scatter.tolist()))
+    return centred, scatter, eigenvalues
+
+
 def layout_rank(points_world: np.ndarray) -> int:
     """Return 1 (collinear or coincident), 2 (coplanar) or 3 (general) for the landmarks."""
-    centred = points_world - points_world.mean(axis=0)
-    s = np.linalg.svd(centred, compute_uv=False)
-    if s[0] <= 0.0 or len(s) < 2 or s[1] < COLLINEAR_TOLERANCE * s[0]:
+    if len(points_world) < 2:
         return 1
-    if len(s) < 3 or s[2] < COPLANAR_TOLERANCE * s[0]:
+    # The scatter's eigenvalues are the squared singular values of the centred points.
+    small, middle, large = layout_spectrum(points_world)[2]
+    if not (large > 0.0 and middle >= COLLINEAR_TOLERANCE ** 2 * large):
+        return 1
+    if small < COPLANAR_TOLERANCE ** 2 * large:
         return 2
     return 3
 
@@ -140,6 +175,11 @@ def check_intrinsics(intrinsics: Intrinsics, image_size=None, pixels=None,
             raise ImplausibleIntrinsicsError(
                 f'{what}: {name} = {f:.4g} px is not positive; fix the sign convention '
                 '(pixels u right, v down; camera z forward)')
+        if extent is not None and f < MIN_FOCAL_FACTOR * extent:
+            raise ImplausibleIntrinsicsError(
+                f'{what}: {name} = {f:.4g} px is below {MIN_FOCAL_FACTOR:g} x the image size '
+                f'({extent:g} px), a field of view over 170 degrees: a degenerate fit; check '
+                'the landmark identities or add landmarks')
         if extent is not None and f > MAX_FOCAL_FACTOR * extent:
             raise ImplausibleIntrinsicsError(
                 f'{what}: {name} = {f:.4g} px exceeds {MAX_FOCAL_FACTOR:g} x the image size '

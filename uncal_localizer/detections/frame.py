@@ -68,10 +68,10 @@ class DetectionFrame:
         n = len(ids)
         if n and ids.min() < 0:
             raise MalformedMessageError(f'ids must be >= 0; got {int(ids.min())}')
-        unique, counts = np.unique(ids, return_counts=True)
-        if np.any(counts > 1):
+        repeated = _repeated(ids)
+        if len(repeated):
             raise MalformedMessageError(
-                f'ids must be unique; duplicate ids {unique[counts > 1].tolist()}')
+                f'ids must be unique; duplicate ids {repeated.tolist()}')
         pixels = np.asarray(self.pixels, dtype=np.float64)
         if pixels.size == 0:
             pixels = pixels.reshape(0, 2)
@@ -99,7 +99,7 @@ class DetectionFrame:
             raise MalformedMessageError(
                 f'{len(duplicates)} duplicate ids need at least {2 * len(duplicates)} '
                 f'dropped_duplicate points; got {self.dropped_duplicate}')
-        if np.isin(np.asarray(duplicates, dtype=np.int64), ids).any():
+        if duplicates and np.isin(np.asarray(duplicates, dtype=np.int64), ids).any():
             raise MalformedMessageError('an id listed in duplicate_ids is still in ids')
         object.__setattr__(self, 'duplicate_ids', duplicates)
         object.__setattr__(self, 'ids', _frozen(ids))
@@ -138,9 +138,9 @@ def frame_from_candidates(stamp_ns: int, frame_id: str, ids: np.ndarray, pixels:
     valid = np.ones(n, dtype=bool) if valid_id is None else np.asarray(valid_id, dtype=bool)
     valid = valid & (ids >= 0)
     keep = valid.copy()
-    unique, counts = np.unique(ids[valid], return_counts=True)
-    duplicate_ids = unique[counts > 1]
-    duplicate = valid & np.isin(ids, duplicate_ids)
+    duplicate_ids = _repeated(ids[valid])
+    duplicate = (valid & np.isin(ids, duplicate_ids) if len(duplicate_ids)
+                 else np.zeros(n, dtype=bool))
     if strict_duplicates and len(duplicate_ids):
         raise MalformedMessageError(f'duplicate ids {duplicate_ids.tolist()}')
     keep &= ~duplicate
@@ -163,6 +163,15 @@ def frame_from_candidates(stamp_ns: int, frame_id: str, ids: np.ndarray, pixels:
         dropped_nonfinite=int(np.count_nonzero(nonfinite)),
         dropped_bad_sigma=int(np.count_nonzero(bad_sigma)),
         dropped_filtered=dropped_filtered)
+
+
+def _repeated(ids: np.ndarray) -> np.ndarray:
+    """Return the sorted distinct values that occur more than once (cheap when none do)."""
+    ordered = np.sort(ids)
+    same = ordered[1:] == ordered[:-1]
+    if not same.any():
+        return ordered[:0]
+    return np.unique(ordered[1:][same])
 
 
 def require_attr(obj: Any, name: str, where: str) -> Any:

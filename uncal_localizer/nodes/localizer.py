@@ -27,12 +27,10 @@ from std_srvs.srv import Trigger
 
 from .. import localizer_config
 from ..core.candidate import Candidate, Intrinsics
-from ..detections.apriltag import decode_apriltag
 from ..detections.errors import MalformedMessageError
-from ..detections.pointcloud import decode_pointcloud
-from ..detections.vision import decode_detection2d
 from ..landmark_map import MapError
 from ..localizer_config import LOCALIZER_PARAMETERS
+from ..outputs import published_pose
 from ..pipeline import FrameResult, LocalizerPipeline, STATE_TRACKING
 from ..ros import conversions
 from ..ros.parameters import declare
@@ -58,7 +56,7 @@ class LocalizerNode(Node):
         self.pipeline = LocalizerPipeline(self.landmark_map,
                                           localizer_config.pipeline_config(self.params))
         self.stats = _Stats()
-        self._decode = self._make_decoder()
+        self._decode = localizer_config.detection_decoder(self.params)
 
         self.pose_pub = self.create_publisher(PoseStamped, 'pose', 10)
         self.cov_pub = self.create_publisher(PoseWithCovarianceStamped, 'pose_with_covariance',
@@ -91,16 +89,6 @@ class LocalizerNode(Node):
     def _image_size(self) -> Optional[tuple]:
         return localizer_config.image_size(self.params)
 
-    def _make_decoder(self):
-        kind = self.params['input_type']
-        if kind == 'apriltag':
-            family = self.params['apriltag_family'] or None
-            return lambda msg: decode_apriltag(msg, family=family)
-        if kind == 'detection2d':
-            source = self.params['detection2d_id_source']
-            return lambda msg: decode_detection2d(msg, id_source=source)
-        return decode_pointcloud
-
     def _detection_qos(self) -> QoSProfile:
         depth = self.params['detection_queue_depth']
         if self.params['detection_qos'] == 'reliable':
@@ -129,12 +117,13 @@ class LocalizerNode(Node):
 
     def _publish(self, result: FrameResult, stamp) -> None:
         header = Header(stamp=stamp, frame_id=self.params['map_frame'])
-        estimate = result.estimate
-        self.pose_pub.publish(conversions.pose_stamped(estimate, header))
-        self.cov_pub.publish(conversions.pose_with_covariance(estimate, header))
-        self.info_pub.publish(conversions.camera_info(estimate, header, self._image_size()))
+        published = published_pose(result)
+        self.pose_pub.publish(conversions.pose_stamped(published, header))
+        self.cov_pub.publish(conversions.pose_with_covariance(published, header))
+        self.info_pub.publish(conversions.camera_info(published, header, self._image_size()))
         if self.base_pub is not None:
-            self.base_pub.publish(conversions.base_pose(estimate, header, self.camera_in_base))
+            self.base_pub.publish(conversions.base_pose(published, header,
+                                                        self.camera_in_base))
 
     def _on_initial_pose(self, msg: PoseWithCovarianceStamped) -> None:
         pose = msg.pose.pose

@@ -1,9 +1,10 @@
 """
 Projective helpers shared by the DLT and the minimal 5-point solver.
 
-Input checks, Hartley normalisation, general-position tests, and the RQ decomposition of
-a 3x4 projection matrix into zero-skew internals and a proper rotation. Written for call
-overhead: the minimal solver runs these thousands of times inside RANSAC.
+Input checks (``validation``'s, plus the solver's minimum), Hartley normalisation,
+general-position tests, and the RQ decomposition of a 3x4 projection matrix into zero-skew
+internals and a proper rotation. Written for call overhead: the minimal solver runs these
+thousands of times inside RANSAC.
 """
 
 from dataclasses import dataclass
@@ -12,12 +13,9 @@ import math
 import numpy as np
 
 from ..candidate import Candidate, Intrinsics
-from ..errors import (DegenerateConfigurationError, NonFiniteInputError, ShapeMismatchError,
-                      TooFewLandmarksError)
-
-# Smallest-to-largest singular value ratio of the centred landmarks below which a set counts
-# as coplanar (or, for the second one, collinear). 1e-3 is 4 mm of thickness over 4 m.
-COPLANAR_TOL = 1e-3
+from ..errors import DegenerateConfigurationError, TooFewLandmarksError
+from ..validation import (check_arrays, COPLANAR_TOLERANCE, layout_spectrum,
+                          symmetric_eigenvalues)
 SQRT2 = math.sqrt(2.0)
 SQRT3 = math.sqrt(3.0)
 
@@ -37,22 +35,7 @@ class Normalisation:
 def check_correspondences(points_world: np.ndarray, pixels: np.ndarray,
                           min_points: int) -> tuple[np.ndarray, np.ndarray]:
     """Return (n, 3) world points and (n, 2) pixels as float arrays, or refuse them."""
-    points_world = np.asarray(points_world, dtype=float)
-    pixels = np.asarray(pixels, dtype=float)
-    if points_world.ndim != 2 or points_world.shape[1] != 3:
-        raise ShapeMismatchError(
-            f'points_world must be an (n, 3) array, got shape {points_world.shape}')
-    if pixels.ndim != 2 or pixels.shape[1] != 2:
-        raise ShapeMismatchError(f'pixels must be an (n, 2) array, got shape {pixels.shape}')
-    if len(points_world) != len(pixels):
-        raise ShapeMismatchError(
-            f'{len(points_world)} world points but {len(pixels)} pixels: pass one pixel '
-            'per landmark, in the same order')
-    # One sum is NaN/inf whenever an entry is (a finite overflow is re-checked exactly).
-    if not math.isfinite(points_world.sum() + pixels.sum()) and not (
-            np.isfinite(points_world).all() and np.isfinite(pixels).all()):
-        raise NonFiniteInputError(
-            'points_world or pixels hold NaN or infinity: drop those landmarks first')
+    points_world, pixels, _ = check_arrays(points_world, pixels)
     if len(points_world) < min_points:
         raise TooFewLandmarksError(
             f'{len(points_world)} landmarks given, this solver needs at least {min_points}: '
@@ -97,24 +80,6 @@ def dlt_rows(points_world: np.ndarray, pixels: np.ndarray) -> np.ndarray:
     return rows
 
 
-def _symmetric_eigenvalues(m: list) -> tuple[float, float, float]:
-    """Return the eigenvalues of a symmetric 3x3 (nested list), ascending (closed form)."""
-    (a00, a01, a02), (_, a11, a12), (_, _, a22) = m
-    off = a01 * a01 + a02 * a02 + a12 * a12
-    q = (a00 + a11 + a22) / 3.0
-    d0, d1, d2 = a00 - q, a11 - q, a22 - q
-    p = math.sqrt((d0 * d0 + d1 * d1 + d2 * d2 + 2.0 * off) / 6.0)
-    if p == 0.0:
-        return q, q, q
-    # det((A - q I) / p) / 2 = cos(3 phi) (Smith 1961).
-    r = (d0 * (d1 * d2 - a12 * a12) - a01 * (a01 * d2 - a12 * a02)
-         + a02 * (a01 * a12 - d1 * a02)) / (2.0 * p ** 3)
-    phi = math.acos(min(1.0, max(-1.0, r))) / 3.0
-    largest = q + 2.0 * p * math.cos(phi)
-    smallest = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
-    return smallest, 3.0 * q - largest - smallest, largest
-
-
 def check_general_position(points_world: np.ndarray, leave_one_out: bool) -> None:
     """
     Refuse collinear or coplanar landmarks (with leave_one_out: all but any one coplanar).
@@ -124,14 +89,12 @@ def check_general_position(points_world: np.ndarray, leave_one_out: bool) -> Non
     10 independent equations for the 11 ratios of P (a 2-D null space).
     """
     n = len(points_world)
-    centred = points_world - np.full(n, 1.0 / n) @ points_world
-    scatter = centred.T @ centred
-    small, middle, large = (max(e, 0.0) for e in _symmetric_eigenvalues(scatter.tolist()))
-    if not middle > COPLANAR_TOL ** 2 * large:
+    centred, scatter, (small, middle, large) = layout_spectrum(points_world)
+    if not middle > COPLANAR_TOLERANCE ** 2 * large:
         raise DegenerateConfigurationError(
             'the landmarks are collinear: a line of points cannot fix the camera; '
             'add landmarks off that line')
-    if not small > COPLANAR_TOL ** 2 * large:
+    if not small > COPLANAR_TOLERANCE ** 2 * large:
         raise DegenerateConfigurationError(
             'coplanar landmarks leave pose + free internals undetermined (8 DOF homography '
             "vs 10 unknowns): use model 'focal' or 'calibrated', or add off-plane landmarks")
@@ -148,13 +111,13 @@ def check_general_position(points_world: np.ndarray, leave_one_out: bool) -> Non
     c = n / (n - 1.0)
     det_loo = det - c * ((centred @ adjugate) * centred).sum(axis=1)
     trace_loo = (s00 + s11 + s22) - c * (centred * centred).sum(axis=1)
-    suspect = 4.0 * det_loo < COPLANAR_TOL ** 2 * trace_loo ** 3
+    suspect = 4.0 * det_loo < COPLANAR_TOLERANCE ** 2 * trace_loo ** 3
     if not suspect.any():
         return
     for i in np.flatnonzero(suspect).tolist():
         d = centred[i]
-        small, _, large = _symmetric_eigenvalues((scatter - c * np.outer(d, d)).tolist())
-        if not small > COPLANAR_TOL ** 2 * large:
+        small, _, large = symmetric_eigenvalues((scatter - c * np.outer(d, d)).tolist())
+        if not small > COPLANAR_TOLERANCE ** 2 * large:
             raise DegenerateConfigurationError(
                 f'all landmarks but #{i} are coplanar: one off-plane point leaves the linear '
                 'DLT with a 2-D null space, so pose + free internals stay undetermined; add '
@@ -192,12 +155,16 @@ def decompose_rows(rows: list, norm: Normalisation, points_h: list | None = None
     k23 = a21 * r31 + a22 * r32 + a23 * r33
     w1, w2, w3 = a21 - k23 * r31, a22 - k23 * r32, a23 - k23 * r33
     k22 = math.sqrt(w1 * w1 + w2 * w2 + w3 * w3)
+    if not k22 > 0.0:
+        return None  # rank-deficient left block: no camera (degenerate sample)
     r21, r22, r23 = w1 / k22, w2 / k22, w3 / k22
     k13 = a11 * r31 + a12 * r32 + a13 * r33
     w1, w2, w3 = a11 - k13 * r31, a12 - k13 * r32, a13 - k13 * r33
     k12 = w1 * r21 + w2 * r22 + w3 * r23
     w1, w2, w3 = w1 - k12 * r21, w2 - k12 * r22, w3 - k12 * r23
     k11 = math.sqrt(w1 * w1 + w2 * w2 + w3 * w3)
+    if not k11 > 0.0:
+        return None
     # P~[:, 3] = K~ t~: back-substitution in the upper-triangular K~.
     t3 = a34 / k33
     t2 = (a24 - k23 * t3) / k22

@@ -1,0 +1,91 @@
+"""The shared pipeline: refusals instead of exceptions, gates, warm starts, time reversal."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from uncal_localizer.core.synthetic import random_scene
+from uncal_localizer.detections.frame import DetectionFrame
+from uncal_localizer.landmark_map import LandmarkMap
+from uncal_localizer.pipeline import LocalizerPipeline, PipelineConfig
+
+SIZE = (640, 480)
+
+
+@pytest.fixture()
+def scene():
+    return random_scene(np.random.default_rng(21), 30)
+
+
+def _pipeline(points, **config):
+    ids = np.arange(len(points))
+    landmark_map = LandmarkMap.from_parameters(ids.tolist(), points.reshape(-1).tolist())
+    return LocalizerPipeline(landmark_map, PipelineConfig(image_size=SIZE, **config)), ids
+
+
+def _frame(stamp_ns, ids, pixels):
+    return DetectionFrame(stamp_ns=stamp_ns, frame_id='camera', ids=ids, pixels=pixels)
+
+
+def test_degenerate_frames_are_refused_not_raised(scene):
+    pipeline, ids = _pipeline(scene.points_world)
+    cases = [(ids[:3], scene.pixels[:3]),                      # too few
+             (ids[:10], np.tile(scene.pixels[:1], (10, 1))),   # every pixel the same
+             (ids[:10], np.column_stack((np.arange(10.0), np.arange(10.0))))]  # collinear
+    for stamp, (frame_ids, pixels) in enumerate(cases, start=1):
+        result = pipeline.process(_frame(stamp, frame_ids, pixels))
+        assert not result.accepted and result.rejected_reason
+
+
+def test_landmark_behind_the_prior_is_an_outlier_not_a_refusal(scene):
+    rng = np.random.default_rng(2)
+    points = np.vstack((scene.points_world, 2 * scene.truth.camera_position
+                        - scene.points_world[:1]))  # mirrored: behind the camera
+    pipeline, ids = _pipeline(points)
+    first = pipeline.process(_frame(1, ids[:30], scene.noisy_pixels(rng, 0.5)))
+    assert first.accepted
+    pixels = np.vstack((scene.noisy_pixels(rng, 0.5), [[300.0, 200.0]]))
+    second = pipeline.process(_frame(2, ids, pixels))
+    assert second.accepted, second.rejected_reason
+    assert not second.cold_start
+    assert not second.estimate.inliers[-1]
+    assert np.linalg.norm(second.estimate.camera_position - scene.truth.camera_position) < 0.2
+
+
+def test_time_going_backwards_restarts_cold(scene):
+    rng = np.random.default_rng(3)
+    pipeline, ids = _pipeline(scene.points_world)
+    assert pipeline.process(_frame(10**9, ids, scene.noisy_pixels(rng, 0.5))).accepted
+    warm = pipeline.process(_frame(10**9 + 10**7, ids, scene.noisy_pixels(rng, 0.5)))
+    assert warm.accepted and not warm.cold_start
+    looped = pipeline.process(_frame(10**8, ids, scene.noisy_pixels(rng, 0.5)))
+    assert looped.accepted and looped.cold_start
+
+
+def test_stale_prior_is_not_used(scene):
+    rng = np.random.default_rng(4)
+    pipeline, ids = _pipeline(scene.points_world, warm_start_max_age_s=0.1)
+    pipeline.process(_frame(10**9, ids, scene.noisy_pixels(rng, 0.5)))
+    later = pipeline.process(_frame(2 * 10**9, ids, scene.noisy_pixels(rng, 0.5)))
+    assert later.accepted and later.cold_start
+
+
+def test_principal_point_gate(scene):
+    rng = np.random.default_rng(5)
+    off_centre = replace(scene.truth, intrinsics=replace(scene.truth.intrinsics, u0=560.0))
+    pixels = off_centre.project(scene.points_world) + 0.3 * rng.standard_normal((30, 2))
+    strict, ids = _pipeline(scene.points_world, max_principal_point_offset=0.2)
+    result = strict.process(_frame(1, ids, pixels))
+    assert not result.accepted and 'principal point' in result.rejected_reason
+    lenient, _ = _pipeline(scene.points_world, max_principal_point_offset=0.5)
+    assert lenient.process(_frame(1, ids, pixels)).accepted
+
+
+def test_unknown_ids_are_counted_and_ignored(scene):
+    rng = np.random.default_rng(6)
+    pipeline, ids = _pipeline(scene.points_world)
+    frame_ids = np.concatenate((ids, [1000, 1001]))
+    pixels = np.vstack((scene.noisy_pixels(rng, 0.5), [[1.0, 2.0], [3.0, 4.0]]))
+    result = pipeline.process(_frame(1, frame_ids, pixels))
+    assert result.accepted and result.unknown_ids == 2 and result.detections == 32

@@ -1,0 +1,67 @@
+"""
+What the localizer publishes for an accepted frame, as plain arrays (ROS-free).
+
+The node fills rclpy messages from it and replay fills rosbags messages from it, so the
+two cannot disagree on conventions: the pose is the camera optical frame in the map
+(camera->map rotation R^T, origin at the camera centre), the covariance is the 6x6
+REP 103 matrix row-major, and K / P are the zero-skew pinhole matrices.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .core.candidate import Intrinsics
+from .core.rotations import rotation_to_quaternion
+from .pipeline import FrameResult
+
+
+@dataclass(frozen=True)
+class PublishedPose:
+    """One published estimate: stamp, camera pose in the map, covariance and internals."""
+
+    stamp_ns: int
+    position: np.ndarray
+    rotation: np.ndarray
+    quaternion: np.ndarray
+    covariance: np.ndarray
+    intrinsics: Intrinsics
+
+    @property
+    def fx(self) -> float:
+        """Return the estimated horizontal focal length in pixels."""
+        return self.intrinsics.fx
+
+    @property
+    def fy(self) -> float:
+        """Return the estimated vertical focal length in pixels."""
+        return self.intrinsics.fy
+
+    @property
+    def camera_matrix(self) -> np.ndarray:
+        """Return K row-major (9,), as CameraInfo.k."""
+        return self.intrinsics.matrix.reshape(9)
+
+    @property
+    def projection_matrix(self) -> np.ndarray:
+        """Return P = [K | 0] row-major (12,), as CameraInfo.p."""
+        return np.hstack((self.intrinsics.matrix, np.zeros((3, 1)))).reshape(12)
+
+    def base_pose(self, camera_in_base: np.ndarray) -> tuple:
+        """Return (position, quaternion) of base_link in the map given the camera mount."""
+        map_from_camera = np.eye(4)
+        map_from_camera[:3, :3], map_from_camera[:3, 3] = self.rotation, self.position
+        map_from_base = map_from_camera @ np.linalg.inv(camera_in_base)
+        return map_from_base[:3, 3], rotation_to_quaternion(map_from_base[:3, :3])
+
+
+def published_pose(result: FrameResult) -> PublishedPose:
+    """Return the outputs of an accepted frame (its estimate must be set)."""
+    estimate = result.estimate
+    rotation = np.asarray(estimate.rotation, dtype=float).T
+    return PublishedPose(
+        stamp_ns=result.stamp_ns,
+        position=np.asarray(estimate.camera_position, dtype=float).copy(),
+        rotation=rotation, quaternion=rotation_to_quaternion(rotation),
+        covariance=np.asarray(estimate.covariance, dtype=float).reshape(36).copy(),
+        intrinsics=estimate.intrinsics)
