@@ -5,7 +5,7 @@ import importlib
 import sys
 
 # Each module has main(argv) -> int and prints a markdown section of the report.
-BENCHMARKS = ('pose_core', 'replay', 'node_latency')
+BENCHMARKS = ('pose_core', 'planar', 'replay', 'node_latency')
 
 
 def main(argv=None) -> int:

@@ -1,0 +1,185 @@
+"""Planar motion (Sec. 2.1): minimal yaw polynomial, solve_planar, its CRB and refusals."""
+
+import math
+
+import numpy as np
+import pytest
+
+from uncal_localizer.core.cameras import make_camera_model
+from uncal_localizer.core.candidate import Intrinsics
+from uncal_localizer.core.errors import (DegenerateConfigurationError, ShapeMismatchError,
+                                         TooFewLandmarksError)
+from uncal_localizer.core.planar import (_project, _split_mount, mount_transform,
+                                         planar_candidate, planar_crb, planar_from_candidate,
+                                         solve_planar, yaw_polynomial_roots)
+
+TRUE_K = Intrinsics(800.0, 780.0, 330.0, 250.0)
+MOUNT = mount_transform(0.9, 0.05, forward=0.1)
+
+
+def wall_scene(rng: np.random.Generator, n: int, mount=MOUNT, size=(640, 480)):
+    """Return (x, y, yaw, points, pixels): n visible landmarks on the walls of a 6x6 room."""
+    while True:
+        x, y = rng.uniform(-1.5, 1.5, 2)
+        yaw = rng.uniform(-math.pi, math.pi)
+        cand = planar_candidate(x, y, yaw, TRUE_K, mount)
+        side = rng.integers(0, 4, 600)
+        s = rng.uniform(-3.0, 3.0, 600)
+        z = rng.uniform(0.1, 2.5, 600)
+        wall = np.where(side % 2 == 0, 3.0, -3.0)
+        pts = np.where((side < 2)[:, None], np.column_stack((wall, s, z)),
+                       np.column_stack((s, wall, z)))
+        depth = pts @ cand.rotation[2] + cand.translation[2]
+        with np.errstate(divide='ignore', invalid='ignore'):
+            pix = cand.project(pts)
+        ok = ((depth > 0.3) & (pix[:, 0] > 5) & (pix[:, 0] < size[0] - 5)
+              & (pix[:, 1] > 5) & (pix[:, 1] < size[1] - 5))
+        if ok.sum() >= n:
+            return x, y, yaw, pts[ok][:n], pix[ok][:n]
+
+
+def test_jacobian_matches_finite_differences() -> None:
+    rng = np.random.default_rng(1)
+    _, _, _, pts, _ = wall_scene(rng, 10)
+    mount, model = _split_mount(MOUNT), make_camera_model('free')
+    state = np.array([0.3, -0.2, 0.7, 800.0, 780.0, 330.0, 250.0])
+    _, _, jac = _project(pts, state, mount, model)
+    numeric = np.zeros_like(jac)
+    for k in range(7):
+        d = np.zeros(7)
+        d[k] = 1e-6 * max(1.0, abs(state[k]))
+        numeric[:, k] = (_project(pts, state + d, mount, model)[0]
+                         - _project(pts, state - d, mount, model)[0]) / (2 * d[k])
+    assert np.abs(jac - numeric).max() < 1e-7 * np.abs(jac).max()
+
+
+def test_candidate_round_trip() -> None:
+    cand = planar_candidate(1.2, -0.4, 2.5, TRUE_K, MOUNT)
+    x, y, yaw = planar_from_candidate(cand, MOUNT)
+    assert np.allclose((x, y, yaw), (1.2, -0.4, 2.5), atol=1e-12)
+    # The camera is 0.9 m above the ground, 0.1 m ahead of the base centre.
+    assert cand.camera_position[2] == pytest.approx(0.9)
+
+
+def test_minimal_yaw_polynomial_contains_the_truth() -> None:
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        _, _, yaw, pts, pix = wall_scene(rng, 4)
+        roots = yaw_polynomial_roots(pts, pix, MOUNT)
+        assert np.min(np.abs(np.angle(np.exp(1j * (roots - yaw))))) < 1e-8
+
+
+@pytest.mark.parametrize('model', ['free', 'square', 'focal'])
+def test_noise_free_scenes_are_solved_exactly(model: str) -> None:
+    rng = np.random.default_rng(3)
+    for trial in range(10):
+        x, y, yaw, pts, pix = wall_scene(rng, 8)
+        k = Intrinsics(790.0, 790.0, 330.0, 250.0) if model != 'free' else TRUE_K
+        cand = planar_candidate(x, y, yaw, k, MOUNT)
+        pix = cand.project(pts)
+        est = solve_planar(pts, pix, MOUNT, model=model, principal_point=(330.0, 250.0),
+                           rng=trial)
+        assert np.allclose(est.pose, (x, y, yaw), atol=1e-6)
+        assert np.allclose(est.intrinsics.as_array(), k.as_array(), atol=1e-3)
+        assert est.inliers.all() and est.rms_px < 1e-6
+
+
+def test_four_landmarks_are_enough() -> None:
+    rng = np.random.default_rng(4)
+    solved = 0
+    for trial in range(20):
+        x, y, yaw, pts, pix = wall_scene(rng, 4)
+        est = solve_planar(pts, pix, MOUNT, rng=trial)
+        solved += np.allclose(est.pose, (x, y, yaw), atol=1e-6)
+    # 4 points give 8 equations for 7 unknowns: unique in almost every scene.
+    assert solved >= 19
+
+
+def test_noisy_errors_agree_with_crb_and_covariance() -> None:
+    """Where the linearisation holds (CRB < 10 cm), errors match the CRB and the covariance."""
+    rng = np.random.default_rng(5)
+    err2, crb2, nees = [], [], []
+    trial = 0
+    while len(err2) < 40:
+        trial += 1
+        x, y, yaw, pts, pix = wall_scene(rng, 30)
+        bound = planar_crb(x, y, yaw, TRUE_K, pts, MOUNT, 1.0)
+        if bound.position_rms > 0.1:
+            continue
+        noisy = pix + rng.standard_normal(pix.shape)
+        est = solve_planar(pts, noisy, MOUNT, rng=trial)
+        error = est.pose - (x, y, yaw)
+        error[2] = math.remainder(error[2], 2 * math.pi)
+        err2.append(error[:2] @ error[:2])
+        crb2.append(bound.position_rms ** 2)
+        nees.append(error @ np.linalg.solve(est.covariance, error))
+    ratio = math.sqrt(np.mean(err2) / np.mean(crb2))
+    assert 0.7 < ratio < 1.3
+    assert 2.0 < np.mean(nees) < 4.5  # chi2 with 3 dof has mean 3
+
+
+def test_outliers_are_rejected() -> None:
+    rng = np.random.default_rng(6)
+    for trial in range(10):
+        x, y, yaw, pts, pix = wall_scene(rng, 20)
+        noisy = pix + 0.5 * rng.standard_normal(pix.shape)
+        bad = rng.choice(20, 5, replace=False)
+        noisy[bad] += rng.uniform(40.0, 120.0, (5, 2)) * rng.choice([-1, 1], (5, 2))
+        est = solve_planar(pts, noisy, MOUNT, rng=trial, inlier_threshold_px=3.0)
+        assert not est.inliers[bad].any() and est.num_inliers >= 14
+        inl = np.setdiff1d(np.arange(20), bad)
+        bound = planar_crb(x, y, yaw, TRUE_K, pts[inl], MOUNT, 0.5).position_rms
+        assert np.linalg.norm(est.pose[:2] - (x, y)) < 5.0 * bound
+
+
+def test_coplanar_wall_landmarks_are_accepted() -> None:
+    """One wall is enough for the planar model (7 unknowns < 8 of a homography)."""
+    rng = np.random.default_rng(7)
+    yaw = 0.2
+    cand = planar_candidate(0.0, 0.0, yaw, TRUE_K, MOUNT)
+    pts = np.column_stack((np.full(12, 3.0), rng.uniform(-1.0, 1.0, 12),
+                           rng.uniform(0.2, 2.0, 12)))
+    est = solve_planar(pts, cand.project(pts), MOUNT, rng=0)
+    assert np.allclose(est.pose, (0.0, 0.0, yaw), atol=1e-6)
+
+
+def test_warm_start_from_prior() -> None:
+    rng = np.random.default_rng(8)
+    x, y, yaw, pts, pix = wall_scene(rng, 15)
+    est = solve_planar(pts, pix, MOUNT, prior=(x + 0.05, y - 0.05, yaw + 0.02))
+    assert not est.cold_start and np.allclose(est.pose, (x, y, yaw), atol=1e-6)
+
+
+def test_upward_mount_uses_the_sec31_closed_form() -> None:
+    up = np.eye(4)
+    up[:3, :3] = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    up[:3, 3] = (0.0, 0.0, 0.4)
+    rng = np.random.default_rng(9)
+    pts = np.column_stack((rng.uniform(-2, 2, (8, 2)), np.full(8, 2.8)))
+    pts[5:, 2] = (2.2, 2.0, 2.4)
+    cand = planar_candidate(0.3, -0.2, 1.1, TRUE_K, up)
+    est = solve_planar(pts, cand.project(pts), up, rng=0)
+    assert np.allclose(est.pose, (0.3, -0.2, 1.1), atol=1e-6)
+
+
+def test_refusals() -> None:
+    rng = np.random.default_rng(10)
+    x, y, yaw, pts, pix = wall_scene(rng, 8)
+    with pytest.raises(TooFewLandmarksError):
+        solve_planar(pts[:3], pix[:3], MOUNT)
+    line = np.column_stack((np.full(6, 3.0), np.linspace(-1, 1, 6), np.full(6, 1.5)))
+    cand = planar_candidate(0.0, 0.0, 0.0, TRUE_K, MOUNT)
+    with pytest.raises(DegenerateConfigurationError, match='collinear'):
+        solve_planar(line, cand.project(line), MOUNT)
+    level = mount_transform(0.9, 0.0)
+    ring = np.column_stack((np.full(6, 3.0), np.linspace(-1, 1, 6), np.full(6, 0.9)))
+    ring[::2, 0] = 2.5
+    cand = planar_candidate(0.0, 0.0, 0.0, TRUE_K, level)
+    with pytest.raises(DegenerateConfigurationError, match='one line'):
+        solve_planar(ring, cand.project(ring), level)
+    with pytest.raises(ShapeMismatchError):
+        solve_planar(pts, pix, np.eye(3))
+    skewed = MOUNT.copy()
+    skewed[0, 0] = 2.0
+    with pytest.raises(ShapeMismatchError):
+        solve_planar(pts, pix, skewed)
