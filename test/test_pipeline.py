@@ -89,3 +89,28 @@ def test_unknown_ids_are_counted_and_ignored(scene):
     pixels = np.vstack((scene.noisy_pixels(rng, 0.5), [[1.0, 2.0], [3.0, 4.0]]))
     result = pipeline.process(_frame(1, frame_ids, pixels))
     assert result.accepted and result.unknown_ids == 2 and result.detections == 32
+
+
+def test_planar_motion_localizes_a_ground_robot():
+    from uncal_localizer.core.planar import mount_transform
+    from uncal_localizer.simulation.scenarios import build
+    scenario = build('ground_robot', duration_s=2.0)
+    mount = mount_transform(height=0.9)
+    pipeline = LocalizerPipeline(scenario.landmark_map, PipelineConfig(
+        image_size=SIZE, motion='planar', camera_in_base=mount))
+    errors = []
+    for sim in scenario.frames(seed=3):
+        result = pipeline.process(_frame(sim.stamp_ns, sim.ids, sim.pixels))
+        if result.accepted:
+            errors.append(np.linalg.norm(result.estimate.camera_position
+                                         - sim.truth.camera_position))
+            assert result.estimate.method == 'planar'
+            # Height is fixed by the mount: the camera stays 0.9 m above the floor.
+            assert abs(result.estimate.camera_position[2] - 0.9) < 1e-9
+    assert len(errors) > 0.9 * 60
+    assert np.sqrt(np.mean(np.square(errors))) < 0.05
+
+
+def test_planar_motion_needs_the_mount():
+    with pytest.raises(ValueError, match='camera_to_base'):
+        PipelineConfig(motion='planar')

@@ -6,16 +6,20 @@ ROS-free: the node declares these, and replay reads the same names from a params
 
 from typing import Any, Callable, Mapping, Optional
 
+import numpy as np
+
+from .core.rotations import transform_from_xyz_quaternion
 from .detections.apriltag import decode_apriltag
 from .detections.frame import DetectionFrame
 from .detections.pointcloud import decode_pointcloud
 from .detections.vision import decode_detection2d
 from .landmark_map import LandmarkMap
-from .parameters import ParameterSpec, resolve
+from .parameters import ParameterError, ParameterSpec, resolve
 from .pipeline import PipelineConfig
 
 # Fewest map landmarks that can determine a pose for each internals model.
 MIN_LANDMARKS = {'free': 6, 'square': 5, 'focal': 4, 'calibrated': 4}
+PLANAR_MIN_LANDMARKS = 4
 INPUT_TYPES = ('pointcloud2', 'apriltag', 'detection2d')
 
 LOCALIZER_PARAMETERS = (
@@ -32,6 +36,9 @@ LOCALIZER_PARAMETERS = (
                   'per tag.', read_only=True, array='double'),
     ParameterSpec('model', 'free', 'Which camera internals are unknown.',
                   choices=('free', 'square', 'focal', 'calibrated'), read_only=True),
+    ParameterSpec('motion', 'free', 'free: 6-DOF camera pose; planar: a ground robot '
+                  '(x, y, yaw on the map plane z = 0) through camera_to_base, which must be '
+                  'set.', choices=('free', 'planar'), read_only=True),
     ParameterSpec('input_type', 'pointcloud2', 'Message type on the detections topic.',
                   choices=INPUT_TYPES, read_only=True),
     ParameterSpec('apriltag_family', '', 'Only use AprilTag detections of this family '
@@ -85,16 +92,31 @@ def image_size(params: Mapping) -> Optional[tuple]:
 
 def landmark_map(params: Mapping) -> LandmarkMap:
     """Build and validate the landmark map; MapError names the offending entry."""
+    minimum = (PLANAR_MIN_LANDMARKS if params['motion'] == 'planar'
+               else MIN_LANDMARKS[params['model']])
     return LandmarkMap.from_parameters(
         params['landmarks.ids'], params['landmarks.positions'], tag_ids=params['tags.ids'],
         tag_sizes=params['tags.sizes'], tag_poses=params['tags.poses'],
-        frame_id=params['map_frame'], min_landmarks=MIN_LANDMARKS[params['model']])
+        frame_id=params['map_frame'], min_landmarks=minimum)
+
+
+def camera_in_base(params: Mapping) -> Optional[np.ndarray]:
+    """Return the 4x4 camera mount from camera_to_base, or None when it is not set."""
+    values = params['camera_to_base']
+    if not values:
+        return None
+    try:
+        return transform_from_xyz_quaternion(values)
+    except ValueError as error:
+        raise ParameterError(f'parameter camera_to_base: {error}') from None
 
 
 def pipeline_config(params: Mapping) -> PipelineConfig:
     """Build the pipeline's solver and gate settings."""
     return PipelineConfig(
-        model=params['model'], inlier_threshold_px=params['inlier_threshold_px'],
+        model=params['model'], motion=params['motion'],
+        camera_in_base=camera_in_base(params),
+        inlier_threshold_px=params['inlier_threshold_px'],
         min_inliers=params['min_inliers'], max_rms_px=params['max_rms_px'],
         max_position_std_m=params['max_position_std_m'],
         max_principal_point_offset=params['max_principal_point_offset'],

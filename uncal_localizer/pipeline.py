@@ -25,6 +25,8 @@ class PipelineConfig:
     """Solver choice and the gates a pose must pass before it is published."""
 
     model: str = 'free'
+    motion: str = 'free'
+    camera_in_base: Optional[np.ndarray] = None
     inlier_threshold_px: float = 4.0
     min_inliers: int = 6
     max_rms_px: float = 2.5
@@ -52,6 +54,11 @@ class PipelineConfig:
         for name, value in positive.items():
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f'{name} must be a positive number, got {value}')
+        if self.motion not in ('free', 'planar'):
+            raise ValueError(f"motion '{self.motion}' is not one of free, planar")
+        if self.motion == 'planar' and self.camera_in_base is None:
+            raise ValueError('motion planar needs camera_to_base (the camera mount on the '
+                             'robot base)')
         if self.min_inliers < 4:
             raise ValueError(f'min_inliers must be at least 4, got {self.min_inliers}')
 
@@ -173,7 +180,8 @@ class LocalizerPipeline:
         return solve_pose(points, pixels, prior=self._prior(stamp_ns), model=cfg.model,
                           sigmas=sigmas, image_size=cfg.image_size,
                           principal_point=cfg.principal_point,
-                          inlier_threshold_px=cfg.inlier_threshold_px, rng=self._rng)
+                          inlier_threshold_px=cfg.inlier_threshold_px, rng=self._rng,
+                          motion=cfg.motion, camera_in_base=cfg.camera_in_base)
 
     def _gate(self, estimate: PoseEstimate) -> str:
         """Return why the estimate must not be published, or '' when it may."""

@@ -26,6 +26,7 @@ from .solvers.plausibility import rank_candidates
 from .validation import (check_arrays, check_in_front, check_intrinsics, check_layout,
                          intrinsics_plausible)
 
+MOTIONS = ('free', 'planar')
 METHODS = ('reprojection', 'ratio')
 DEFAULT_INLIER_THRESHOLD_PX = 6.0
 # Huber scale, in units of the estimated pixel noise (per-coordinate RMS): 3 sigma on the
@@ -260,7 +261,8 @@ def solve_pose(points_world: np.ndarray, pixels: np.ndarray, *,
                inlier_threshold_px: float = DEFAULT_INLIER_THRESHOLD_PX,
                robust_loss: str = 'huber', loss_scale_px: Optional[float] = None,
                ransac: bool = True, rng=None, ids: Optional[Sequence] = None,
-               confidence: float = 0.99, max_samples: int = 1000) -> PoseEstimate:
+               confidence: float = 0.99, max_samples: int = 1000,
+               motion: str = 'free', camera_in_base=None) -> PoseEstimate:
     """
     Estimate the camera pose (and the model's free internals) from landmarks.
 
@@ -281,8 +283,17 @@ def solve_pose(points_world: np.ndarray, pixels: np.ndarray, *,
     ``robust_loss`` ('huber', 'cauchy' or 'linear') at ``loss_scale_px`` (default 3x the
     estimated pixel noise) and flags as outliers the landmarks off by more than the
     threshold. Raises the refusals of ``uncal_localizer.core.errors``.
+
+    ``motion='planar'`` constrains the camera to a ground robot (x, y, yaw on the world
+    plane z = 0) through ``camera_in_base``, the 4x4 pose of the camera optical frame in
+    base_link (see ``planar.solve_planar``); 4 landmarks suffice, a single wall too.
     """
     points, pix, sig = check_arrays(points_world, pixels, sigmas, ids)
+    if motion not in MOTIONS:
+        raise LocalizationError(f'unknown motion {motion!r}; use one of {MOTIONS}')
+    if motion == 'planar':
+        return _solve_planar(points, pix, prior, model, camera_in_base, image_size,
+                             principal_point, intrinsics, rng, inlier_threshold_px)
     if method not in METHODS:
         raise LocalizationError(f'unknown method {method!r}; use one of {METHODS}')
     if robust_loss not in ROBUST_LOSSES:
@@ -476,6 +487,37 @@ def _cold_start(points, pixels, model: CameraModel, sigmas, robust_loss, loss_sc
     ambiguous = bool(distinct) if minimal else any(
         _similar_fit(best.rms_px, d.rms_px) for d in distinct)
     return replace(best, ambiguous=ambiguous, alternatives=tuple(distinct))
+
+
+def _solve_planar(points, pixels, prior, model: str, camera_in_base, image_size,
+                  principal_point, intrinsics, rng, threshold) -> PoseEstimate:
+    """Solve with planar motion and express the result as a 6-DOF PoseEstimate."""
+    from .planar import planar_from_candidate, solve_planar
+    if camera_in_base is None:
+        raise LocalizationError("motion='planar' needs camera_in_base, the 4x4 pose of the "
+                                'camera optical frame in base_link')
+    planar_prior = None
+    if prior is not None:
+        candidate = _as_candidate(prior)
+        planar_prior = (*planar_from_candidate(candidate, camera_in_base),
+                        candidate.intrinsics)
+    est = solve_planar(points, pixels, camera_in_base, prior=planar_prior, model=model,
+                       image_size=image_size, principal_point=principal_point,
+                       intrinsics=intrinsics, rng=rng, inlier_threshold_px=threshold)
+    cam = est.candidate
+    # Camera centre c = (x, y, 0) + Rz(yaw) p_bc and the rotation about world Z is the yaw;
+    # height, roll and pitch are fixed by the mount, so their variance is zero.
+    offset = np.asarray(cam.camera_position, dtype=float) - np.array([est.x, est.y, 0.0])
+    jacobian = np.zeros((6, 3))
+    jacobian[0, 0] = jacobian[1, 1] = jacobian[5, 2] = 1.0
+    jacobian[0, 2], jacobian[1, 2] = -offset[1], offset[0]
+    covariance = jacobian @ est.covariance @ jacobian.T
+    names = make_camera_model(model, principal_point=principal_point, intrinsics=intrinsics,
+                              image_size=image_size).internal_names
+    return PoseEstimate(cam.rotation, cam.translation, cam.intrinsics, covariance,
+                        est.intrinsics_covariance, est.inliers.copy(), est.rms_px,
+                        est.iterations, False, (), est.model, 'planar', est.cold_start,
+                        None, est.status, names)
 
 
 def _solve_ratio(points, pixels, prior, model: CameraModel, sigmas, image_size, threshold):

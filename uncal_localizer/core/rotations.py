@@ -7,6 +7,7 @@ cover), the order of geometry_msgs/Quaternion.
 """
 
 import math
+from typing import Sequence
 
 import numpy as np
 
@@ -126,3 +127,17 @@ def is_rotation(matrix: np.ndarray, tolerance: float = 1e-6) -> bool:
         return False
     return bool(np.allclose(m.T @ m, np.eye(3), atol=tolerance)
                 and abs(np.linalg.det(m) - 1.0) < tolerance)
+
+
+def transform_from_xyz_quaternion(values: Sequence[float]) -> np.ndarray:
+    """Build a 4x4 transform from (x, y, z, qx, qy, qz, qw); refuse a non-unit quaternion."""
+    if len(values) != 7 or not np.all(np.isfinite(values)):
+        raise ValueError(f'expected 7 finite values x, y, z, qx, qy, qz, qw; got {list(values)}')
+    quaternion = np.asarray(values[3:], float)
+    norm = np.linalg.norm(quaternion)
+    if abs(norm - 1.0) > 1e-3:
+        raise ValueError(f'quaternion {list(quaternion)} has norm {norm:.4f}, expected 1')
+    transform = np.eye(4)
+    transform[:3, :3] = quaternion_to_rotation(quaternion)
+    transform[:3, 3] = values[:3]
+    return transform

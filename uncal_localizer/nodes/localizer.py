@@ -13,7 +13,6 @@ from typing import Optional
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
-import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
@@ -27,6 +26,7 @@ from std_srvs.srv import Trigger
 
 from .. import localizer_config
 from ..core.candidate import Candidate, Intrinsics
+from ..core.rotations import transform_from_xyz_quaternion
 from ..detections.errors import MalformedMessageError
 from ..landmark_map import MapError
 from ..localizer_config import LOCALIZER_PARAMETERS
@@ -52,7 +52,7 @@ class LocalizerNode(Node):
         super().__init__('localizer', **kwargs)
         self.params = declare(self, LOCALIZER_PARAMETERS)
         self.landmark_map = localizer_config.landmark_map(self.params)
-        self.camera_in_base = self._camera_in_base()
+        self.camera_in_base = localizer_config.camera_in_base(self.params)
         self.pipeline = LocalizerPipeline(self.landmark_map,
                                           localizer_config.pipeline_config(self.params))
         self.stats = _Stats()
@@ -76,15 +76,6 @@ class LocalizerNode(Node):
         self.get_logger().info(
             f'localizing against {len(self.landmark_map.ids)} landmarks, model '
             f"'{self.params['model']}', input {self.params['input_type']}")
-
-    def _camera_in_base(self) -> Optional[np.ndarray]:
-        values = self.params['camera_to_base']
-        if not values:
-            return None
-        try:
-            return conversions.transform_from_xyz_quaternion(values)
-        except ValueError as error:
-            raise ValueError(f'parameter camera_to_base: {error}') from None
 
     def _image_size(self) -> Optional[tuple]:
         return localizer_config.image_size(self.params)
@@ -131,7 +122,7 @@ class LocalizerNode(Node):
                       pose.orientation.w]
         position = [pose.position.x, pose.position.y, pose.position.z]
         try:
-            given = conversions.transform_from_xyz_quaternion(position + quaternion)
+            given = transform_from_xyz_quaternion(position + quaternion)
         except ValueError as error:
             self.get_logger().warning(f'initialpose ignored: {error}')
             return

@@ -8,7 +8,6 @@ import numpy as np
 from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Header
 
-from ..core.rotations import quaternion_to_rotation
 from ..outputs import PublishedPose
 
 
@@ -64,17 +63,3 @@ def camera_info(published: PublishedPose, header: Header,
     msg.r = np.eye(3).reshape(9).tolist()
     msg.p = published.projection_matrix.tolist()
     return msg
-
-
-def transform_from_xyz_quaternion(values: Sequence[float]) -> np.ndarray:
-    """Build a 4x4 transform from (x, y, z, qx, qy, qz, qw); refuse a non-unit quaternion."""
-    if len(values) != 7 or not np.all(np.isfinite(values)):
-        raise ValueError(f'expected 7 finite values x, y, z, qx, qy, qz, qw; got {list(values)}')
-    quaternion = np.asarray(values[3:], float)
-    norm = np.linalg.norm(quaternion)
-    if abs(norm - 1.0) > 1e-3:
-        raise ValueError(f'quaternion {list(quaternion)} has norm {norm:.4f}, expected 1')
-    transform = np.eye(4)
-    transform[:3, :3] = quaternion_to_rotation(quaternion)
-    transform[:3, 3] = values[:3]
-    return transform
