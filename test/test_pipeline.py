@@ -42,7 +42,7 @@ def test_landmark_behind_the_prior_is_an_outlier_not_a_refusal(scene):
     rng = np.random.default_rng(2)
     points = np.vstack((scene.points_world, 2 * scene.truth.camera_position
                         - scene.points_world[:1]))  # mirrored: behind the camera
-    pipeline, ids = _pipeline(points)
+    pipeline, ids = _pipeline(points, prediction_gate_px=0.0)  # the solver's own handling
     first = pipeline.process(_frame(1, ids[:30], scene.noisy_pixels(rng, 0.5)))
     assert first.accepted
     pixels = np.vstack((scene.noisy_pixels(rng, 0.5), [[300.0, 200.0]]))
@@ -114,3 +114,27 @@ def test_planar_motion_localizes_a_ground_robot():
 def test_planar_motion_needs_the_mount():
     with pytest.raises(ValueError, match='camera_to_base'):
         PipelineConfig(motion='planar')
+
+
+def test_prediction_gate_drops_misidentified_detections(scene):
+    rng = np.random.default_rng(8)
+    pipeline, ids = _pipeline(scene.points_world, prediction_gate_px=30.0)
+    assert pipeline.process(_frame(10**9, ids, scene.noisy_pixels(rng, 0.5))).accepted
+    pixels = scene.noisy_pixels(rng, 0.5)
+    wrong = np.arange(9)
+    pixels[wrong] = pixels[np.roll(wrong, 1)]  # nine detections carry another landmark's id
+    far = np.linalg.norm(scene.pixels[wrong] - pixels[wrong], axis=1) > 30.0
+    result = pipeline.process(_frame(10**9 + 10**7, ids, pixels))
+    assert result.accepted and not result.cold_start
+    assert result.gated == np.count_nonzero(far) > 0
+    assert result.outliers >= result.gated
+    assert not np.isin(ids[wrong][far], result.landmark_ids).any()
+    assert np.linalg.norm(result.estimate.camera_position - scene.truth.camera_position) < 0.1
+
+
+def test_prediction_gate_off_keeps_every_detection(scene):
+    rng = np.random.default_rng(9)
+    pipeline, ids = _pipeline(scene.points_world, prediction_gate_px=0.0)
+    pipeline.process(_frame(10**9, ids, scene.noisy_pixels(rng, 0.5)))
+    result = pipeline.process(_frame(10**9 + 10**7, ids, scene.noisy_pixels(rng, 0.5)))
+    assert result.gated == 0 and len(result.landmark_ids) == len(ids)

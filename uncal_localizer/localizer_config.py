@@ -61,6 +61,9 @@ LOCALIZER_PARAMETERS = (
                   low=0.01, high=1000.0),
     ParameterSpec('max_position_std_m', 1.0, 'Largest position standard deviation (any '
                   'axis) for a published pose.', low=1e-6, high=1e6),
+    ParameterSpec('prediction_gate_px', 40.0, 'While tracking, drop detections farther than '
+                  'this from where the previous pose predicts them (Sec. 2.4), before '
+                  'solving; 0 disables.', low=0.0, high=10000.0),
     ParameterSpec('max_principal_point_offset', 0.2, 'Largest distance of the estimated '
                   'principal point from the image centre, as a fraction of the image size '
                   '(needs image_width/height); real lenses are within a few per cent.',
@@ -119,6 +122,7 @@ def pipeline_config(params: Mapping) -> PipelineConfig:
         inlier_threshold_px=params['inlier_threshold_px'],
         min_inliers=params['min_inliers'], max_rms_px=params['max_rms_px'],
         max_position_std_m=params['max_position_std_m'],
+        prediction_gate_px=params['prediction_gate_px'],
         max_principal_point_offset=params['max_principal_point_offset'],
         max_aspect_deviation=params['max_aspect_deviation'],
         warm_start_max_age_s=params['warm_start_max_age_s'],

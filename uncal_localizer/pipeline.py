@@ -31,6 +31,7 @@ class PipelineConfig:
     min_inliers: int = 6
     max_rms_px: float = 2.5
     max_position_std_m: float = 1.0
+    prediction_gate_px: float = 40.0
     max_principal_point_offset: float = 0.2
     max_aspect_deviation: float = 0.1
     warm_start_max_age_s: float = 0.5
@@ -59,6 +60,8 @@ class PipelineConfig:
         if self.motion == 'planar' and self.camera_in_base is None:
             raise ValueError('motion planar needs camera_to_base (the camera mount on the '
                              'robot base)')
+        if not (np.isfinite(self.prediction_gate_px) and self.prediction_gate_px >= 0):
+            raise ValueError('prediction_gate_px must be >= 0 (0 disables the gate)')
         if self.min_inliers < 4:
             raise ValueError(f'min_inliers must be at least 4, got {self.min_inliers}')
 
@@ -73,6 +76,7 @@ class FrameResult:
     rejected_reason: str = ''
     detections: int = 0
     unknown_ids: int = 0
+    gated: int = 0
     landmarks_used: int = 0
     outliers: int = 0
     cold_start: bool = False
@@ -140,12 +144,18 @@ class LocalizerPipeline:
         self._latest_input_ns = stamp
         self.check_timeout(stamp)
         index, found = self.landmark_map.lookup(frame.ids)
-        base = FrameResult(stamp_ns=stamp, state=self.state, detections=len(frame.ids),
-                           unknown_ids=int(np.count_nonzero(~found)),
-                           landmark_ids=frame.ids[found])
         points = self.landmark_map.positions[index[found]]
         pixels = frame.pixels[found]
         sigmas = None if frame.sigmas is None else frame.sigmas[found]
+        keep = self._predicted_agreement(points, pixels, stamp)
+        if keep is not None:
+            points, pixels = points[keep], pixels[keep]
+            sigmas = None if sigmas is None else sigmas[keep]
+        base = FrameResult(stamp_ns=stamp, state=self.state, detections=len(frame.ids),
+                           unknown_ids=int(np.count_nonzero(~found)),
+                           gated=0 if keep is None else int(np.count_nonzero(~keep)),
+                           landmark_ids=frame.ids[found] if keep is None
+                           else frame.ids[found][keep])
         started = time.perf_counter()
         try:
             estimate = self._solve(points, pixels, sigmas, stamp)
@@ -157,13 +167,35 @@ class LocalizerPipeline:
                            solve_time_s=time.perf_counter() - started)
         elapsed = time.perf_counter() - started
         inliers = int(np.count_nonzero(estimate.inliers))
-        result = replace(base, landmarks_used=inliers, outliers=len(pixels) - inliers,
+        result = replace(base, landmarks_used=inliers,
+                         outliers=len(pixels) - inliers + base.gated,
                          cold_start=estimate.cold_start, solve_time_s=elapsed)
         reason = self._gate(estimate)
         if reason:
             return replace(result, state=self._after_failure(), rejected_reason=reason)
         self._last, self._last_stamp_ns, self._seed_prior = estimate, stamp, None
         return replace(result, state=STATE_TRACKING, estimate=estimate)
+
+    def _predicted_agreement(self, points: np.ndarray, pixels: np.ndarray,
+                             stamp_ns: int) -> Optional[np.ndarray]:
+        """
+        Return the detections near where the prior predicts them (Sec. 2.4), or None.
+
+        With known landmarks, interpolating the image measurements at the predicted station
+        is projecting them through the prior pose; its internals fix the affine part. The
+        gate is skipped when it would leave too few detections to solve with.
+        """
+        gate = self.config.prediction_gate_px
+        prior = self._prior(stamp_ns)
+        if gate <= 0.0 or prior is None or len(points) == 0:
+            return None
+        candidate = prior.as_candidate() if isinstance(prior, PoseEstimate) else prior
+        depth = points @ candidate.rotation[2] + candidate.translation[2]
+        with np.errstate(divide='ignore', invalid='ignore'):
+            error = np.linalg.norm(candidate.project(points) - pixels, axis=1)
+        keep = (depth > 0.0) & (error < gate)
+        needed = max(self.config.min_inliers, (len(points) + 1) // 2)
+        return keep if np.count_nonzero(keep) >= needed and not keep.all() else None
 
     def _prior(self, stamp_ns: int) -> Optional[PoseEstimate]:
         if self._seed_prior is not None:
