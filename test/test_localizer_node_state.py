@@ -81,10 +81,14 @@ def test_base_pose_follows_the_mount(setup, scene):
 def test_silence_means_lost_and_no_stale_pose(setup):
     process, probe, _ = setup
     diags = probe.collect(DiagnosticArray, '/diagnostics')
-    poses = probe.collect(PoseStamped, 'pose')
     assert probe.wait_for(lambda: diags and _diag_state(diags[-1]) == 'lost', 10.0), \
         process.log()
+    # Once lost, two more diagnostics periods pass without any pose being republished.
+    poses = probe.collect(PoseStamped, 'pose')
+    seen = len(diags)
+    assert probe.wait_for(lambda: len(diags) >= seen + 2, 10.0)
     assert poses == [], 'a pose was republished without new detections'
+    assert _diag_state(diags[-1]) == 'lost'
 
 
 def test_initialpose_seeds_a_warm_start(setup, scene):

@@ -19,6 +19,7 @@ def scene():
 
 
 def _pipeline(points, **config):
+    config.setdefault('mode', 'frame')
     ids = np.arange(len(points))
     landmark_map = LandmarkMap.from_parameters(ids.tolist(), points.reshape(-1).tolist())
     return LocalizerPipeline(landmark_map, PipelineConfig(image_size=SIZE, **config)), ids
@@ -138,3 +139,40 @@ def test_prediction_gate_off_keeps_every_detection(scene):
     pipeline.process(_frame(10**9, ids, scene.noisy_pixels(rng, 0.5)))
     result = pipeline.process(_frame(10**9 + 10**7, ids, scene.noisy_pixels(rng, 0.5)))
     assert result.gated == 0 and len(result.landmark_ids) == len(ids)
+
+
+def _run(scenario, mode, seed=1):
+    pipeline = LocalizerPipeline(scenario.landmark_map, PipelineConfig(image_size=SIZE,
+                                                                       mode=mode))
+    errors = {}
+    for sim in scenario.frames(seed):
+        result = pipeline.process(_frame(sim.stamp_ns, sim.ids, sim.pixels))
+        if result.accepted:
+            errors[sim.stamp_ns] = np.linalg.norm(result.estimate.camera_position
+                                                  - sim.truth.camera_position)
+    return errors
+
+
+def test_tracking_mode_beats_frame_mode_on_a_smooth_trajectory():
+    from uncal_localizer.simulation.scenarios import build
+    scenario = build('smooth_zoom', duration_s=3.0)
+    tracked, framed = _run(scenario, 'tracking'), _run(scenario, 'frame')
+    common = sorted(set(tracked) & set(framed))
+    assert len(common) > 0.95 * 90
+    rms = [np.sqrt(np.mean([errors[s] ** 2 for s in common])) for errors in (tracked, framed)]
+    assert rms[0] < 0.8 * rms[1], rms
+
+
+def test_tracking_mode_is_the_default_and_seed_starts_the_track(scene):
+    rng = np.random.default_rng(10)
+    ids = np.arange(30)
+    landmark_map = LandmarkMap.from_parameters(ids.tolist(),
+                                               scene.points_world.reshape(-1).tolist())
+    pipeline = LocalizerPipeline(landmark_map, PipelineConfig(image_size=SIZE))
+    assert pipeline.tracking_mode
+    pipeline.seed(scene.truth, 0)
+    result = pipeline.process(_frame(1, ids, scene.noisy_pixels(rng, 0.5)))
+    assert result.accepted and result.state == 'tracking'
+    assert np.linalg.norm(result.estimate.camera_position - scene.truth.camera_position) < 0.1
+    pipeline.reset()
+    assert pipeline.state == 'initialising'

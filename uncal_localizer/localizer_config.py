@@ -36,6 +36,10 @@ LOCALIZER_PARAMETERS = (
                   'per tag.', read_only=True, array='double'),
     ParameterSpec('model', 'free', 'Which camera internals are unknown.',
                   choices=('free', 'square', 'focal', 'calibrated'), read_only=True),
+    ParameterSpec('mode', 'tracking', 'tracking: fuse frames over time (an iterated EKF over '
+                  'pose, velocity and internals; beats the single-frame bound); frame: solve '
+                  'every frame on its own (warm-started).', choices=('tracking', 'frame'),
+                  read_only=True),
     ParameterSpec('motion', 'free', 'free: 6-DOF camera pose; planar: a ground robot '
                   '(x, y, yaw on the map plane z = 0) through camera_to_base, which must be '
                   'set.', choices=('free', 'planar'), read_only=True),
@@ -117,7 +121,7 @@ def camera_in_base(params: Mapping) -> Optional[np.ndarray]:
 def pipeline_config(params: Mapping) -> PipelineConfig:
     """Build the pipeline's solver and gate settings."""
     return PipelineConfig(
-        model=params['model'], motion=params['motion'],
+        model=params['model'], mode=params['mode'], motion=params['motion'],
         camera_in_base=camera_in_base(params),
         inlier_threshold_px=params['inlier_threshold_px'],
         min_inliers=params['min_inliers'], max_rms_px=params['max_rms_px'],

@@ -12,6 +12,7 @@ import numpy as np
 
 from .core.errors import LocalizationError
 from .core.pose import PoseEstimate, solve_pose
+from .core.tracking import Tracker, TrackerConfig
 from .detections.frame import DetectionFrame
 from .landmark_map import LandmarkMap
 
@@ -25,6 +26,7 @@ class PipelineConfig:
     """Solver choice and the gates a pose must pass before it is published."""
 
     model: str = 'free'
+    mode: str = 'tracking'
     motion: str = 'free'
     camera_in_base: Optional[np.ndarray] = None
     inlier_threshold_px: float = 4.0
@@ -55,6 +57,8 @@ class PipelineConfig:
         for name, value in positive.items():
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f'{name} must be a positive number, got {value}')
+        if self.mode not in ('tracking', 'frame'):
+            raise ValueError(f"mode '{self.mode}' is not one of tracking, frame")
         if self.motion not in ('free', 'planar'):
             raise ValueError(f"motion '{self.motion}' is not one of free, planar")
         if self.motion == 'planar' and self.camera_in_base is None:
@@ -83,6 +87,8 @@ class FrameResult:
     solve_time_s: float = 0.0
     landmark_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
+    internals_released: bool = False
+
     @property
     def accepted(self) -> bool:
         """Return True when the frame produced a pose worth publishing."""
@@ -95,11 +101,17 @@ class LocalizerPipeline:
     def __init__(self, landmark_map: LandmarkMap, config: PipelineConfig = PipelineConfig()):
         self.landmark_map = landmark_map
         self.config = config
+        self._tracker = _make_tracker(config)
         self._rng = np.random.default_rng(config.seed)
         self._last: Optional[PoseEstimate] = None
         self._last_stamp_ns: Optional[int] = None
         self._latest_input_ns: Optional[int] = None
         self._seed_prior: Optional[PoseEstimate] = None
+
+    @property
+    def tracking_mode(self) -> bool:
+        """Return True when frames are fused over time (mode tracking, free motion)."""
+        return self._tracker is not None
 
     @property
     def state(self) -> str:
@@ -115,9 +127,13 @@ class LocalizerPipeline:
         self._latest_input_ns = None
         self._seed_prior = None
         self._rng = np.random.default_rng(self.config.seed)
+        if self._tracker is not None:
+            self._tracker.reset()
 
     def reconfigure(self, config: PipelineConfig) -> None:
-        """Apply new gate and solver settings; the track is kept."""
+        """Apply new gate and solver settings; the track is kept unless the tracker changes."""
+        if _tracker_config(config) != _tracker_config(self.config):
+            self._tracker = _make_tracker(config)
         self.config = config
 
     def seed(self, prior: PoseEstimate, stamp_ns: int) -> None:
@@ -135,6 +151,8 @@ class LocalizerPipeline:
     def mark_lost(self) -> None:
         """Drop the current pose: nothing stale is reused or republished."""
         self._last = None
+        if self._tracker is not None:
+            self._tracker.reset()
 
     def process(self, frame: DetectionFrame) -> FrameResult:
         """Estimate the pose for one frame; never raises on bad content."""
@@ -147,6 +165,8 @@ class LocalizerPipeline:
         points = self.landmark_map.positions[index[found]]
         pixels = frame.pixels[found]
         sigmas = None if frame.sigmas is None else frame.sigmas[found]
+        if self._tracker is not None:
+            return self._track(frame, found, points, pixels, sigmas)
         keep = self._predicted_agreement(points, pixels, stamp)
         if keep is not None:
             points, pixels = points[keep], pixels[keep]
@@ -174,6 +194,50 @@ class LocalizerPipeline:
         if reason:
             return replace(result, state=self._after_failure(), rejected_reason=reason)
         self._last, self._last_stamp_ns, self._seed_prior = estimate, stamp, None
+        return replace(result, state=STATE_TRACKING, estimate=estimate)
+
+    def _track(self, frame: DetectionFrame, found: np.ndarray, points: np.ndarray,
+               pixels: np.ndarray, sigmas: Optional[np.ndarray]) -> FrameResult:
+        """Fuse the frame into the track (tracking mode); same gates as frame mode."""
+        stamp = frame.stamp_ns
+        base = FrameResult(stamp_ns=stamp, state=self.state, detections=len(frame.ids),
+                           unknown_ids=int(np.count_nonzero(~found)),
+                           landmark_ids=frame.ids[found])
+        started = time.perf_counter()
+        try:
+            if self._seed_prior is not None and len(points):
+                seeded = solve_pose(points, pixels, prior=self._seed_prior,
+                                    model=self.config.model, sigmas=sigmas,
+                                    image_size=self.config.image_size,
+                                    principal_point=self.config.principal_point,
+                                    inlier_threshold_px=self.config.inlier_threshold_px,
+                                    rng=self._rng)
+                track = self._tracker.start_from(stamp, points, pixels, seeded, sigmas)
+            else:
+                track = self._tracker.update(stamp, points, pixels, sigmas)
+        except (LocalizationError, ArithmeticError, np.linalg.LinAlgError) as error:
+            reason = str(error) if isinstance(error, LocalizationError) else \
+                f'numerical failure ({type(error).__name__}: {error})'
+            return replace(base, state=self._after_failure(), rejected_reason=reason,
+                           solve_time_s=time.perf_counter() - started)
+        elapsed = time.perf_counter() - started
+        self._seed_prior = None
+        if track is None or not track.accepted:
+            if not self._tracker.tracking:
+                self._last = None
+            reason = 'no track and this frame cannot start one (too few landmarks or no ' \
+                'consistent solution)' if track is None else track.reason
+            return replace(base, state=self._after_failure(), rejected_reason=reason,
+                           solve_time_s=elapsed)
+        estimate = track.as_pose_estimate()
+        result = replace(base, landmarks_used=track.num_inliers,
+                         outliers=len(pixels) - track.num_inliers, cold_start=track.cold_start,
+                         solve_time_s=elapsed, internals_released=track.internals_released)
+        # The tracker may update from fewer landmarks than a cold start needs.
+        reason = self._gate(estimate, check_inliers=track.cold_start)
+        if reason:
+            return replace(result, state=self._after_failure(), rejected_reason=reason)
+        self._last, self._last_stamp_ns = estimate, stamp
         return replace(result, state=STATE_TRACKING, estimate=estimate)
 
     def _predicted_agreement(self, points: np.ndarray, pixels: np.ndarray,
@@ -215,11 +279,11 @@ class LocalizerPipeline:
                           inlier_threshold_px=cfg.inlier_threshold_px, rng=self._rng,
                           motion=cfg.motion, camera_in_base=cfg.camera_in_base)
 
-    def _gate(self, estimate: PoseEstimate) -> str:
+    def _gate(self, estimate: PoseEstimate, check_inliers: bool = True) -> str:
         """Return why the estimate must not be published, or '' when it may."""
         cfg = self.config
         inliers = int(np.count_nonzero(estimate.inliers))
-        if inliers < cfg.min_inliers:
+        if check_inliers and inliers < cfg.min_inliers:
             return f'{inliers} inliers < min_inliers {cfg.min_inliers}'
         if not np.isfinite(estimate.rms_px) or estimate.rms_px > cfg.max_rms_px:
             return f'residual {estimate.rms_px:.2f} px > max_rms_px {cfg.max_rms_px}'
@@ -249,3 +313,20 @@ class LocalizerPipeline:
         if self._last is not None:
             return STATE_TRACKING
         return self.state
+
+
+def _tracker_config(config: PipelineConfig) -> Optional[TrackerConfig]:
+    """Return the tracker settings implied by the pipeline config (None in frame mode)."""
+    if config.mode != 'tracking' or config.motion != 'free':
+        return None
+    return TrackerConfig(image_size=config.image_size, principal_point=config.principal_point,
+                         inlier_threshold_px=config.inlier_threshold_px,
+                         max_gap_s=config.lost_after_s, min_init_landmarks=config.min_inliers,
+                         max_init_rms_px=config.max_rms_px,
+                         max_init_position_std_m=config.max_position_std_m, seed=config.seed)
+
+
+def _make_tracker(config: PipelineConfig) -> Optional[Tracker]:
+    """Build the tracker for tracking mode; planar motion and frame mode solve per frame."""
+    tracker_config = _tracker_config(config)
+    return None if tracker_config is None else Tracker(config.model, tracker_config)

@@ -1,0 +1,983 @@
+"""
+Tracking mode: fuse frames over time to beat the single-frame Cramér-Rao bound.
+
+A single frame with unknown internals is limited by its own CRB, dominated by the depth /
+focal-length ambiguity. A robot camera moves smoothly and its internals change slowly (or
+in steps, when it zooms), so information accumulates across frames.
+
+Estimator: an iterated extended Kalman filter (IEKF). Each frame is a maximum a posteriori
+(MAP) solve: Gauss-Newton on the Huber-weighted pixel residuals plus the motion-model
+prediction as a quadratic prior,
+
+    min_x  sum_i rho(|r_i(x)| / sigma_i) + (x [-] x_pred)^T P_pred^-1 (x [-] x_pred),
+
+re-linearising the projection at every iterate (the IEKF is exactly Gauss-Newton on this
+cost), and the posterior covariance is the inverse of the posterior information
+J^T W J + P_pred^-1 at the optimum. One frame's information is kept in the Gaussian
+prior, so the cost per frame is constant (a few 20x20 solves).
+
+State (error-state order; the first 6 + p entries are the order of ``cameras``):
+
+* camera centre c in the world (m) and orientation: a rotation phi about the *world*
+  axes applied on the left to the camera->world orientation (REP 103 order, as
+  ``PoseEstimate.covariance``);
+* the model's free internals (``CameraModel.pack`` order, pixels);
+* ``motion_model='constant_velocity'`` (default): linear velocity v (m/s, world) and
+  angular velocity w (rad/s, world axes) with white-noise acceleration of spectral
+  density ``linear_accel_noise``^2 and ``angular_accel_noise``^2; ``'random_walk'``:
+  no velocities, the pose diffuses with those densities (units m^2/s, rad^2/s);
+* ``internals_model='constant_rate'`` (default): the internals' rates, with white-noise
+  rate changes (a smooth zoom is a slowly varying rate); ``'random_walk'``: internals only.
+  A zoom scales fx and fy together, so the focal noise is one shared relative zoom
+  ``focal_noise * (fx, fy)`` plus a small independent aspect term; the principal point
+  has its own ``principal_point_noise_px``.
+
+Process noise scales with the real time between stamps (dt from stamp_ns), so dropped
+frames and irregular rates widen the prediction as they should; a gap longer than
+``max_gap_s`` since the last accepted update drops the track.
+
+Per frame: predict to the stamp; gate every landmark by its innovation Mahalanobis
+distance (pixel noise + the prediction's spread through the Jacobian) at chi2_2
+``gate_probability``; solve the MAP problem with Huber weights on the gated landmarks;
+re-classify every landmark by its posterior residual (the correct residual covariance
+sigma^2 I -/+ J_i P J_i^T for fitted / left-out points) and re-solve while the set changes.
+The fit is consistent when enough landmarks are inliers, the internals are plausible and
+the MAP cost at the optimum, which for a linear-Gaussian model is the normalised
+innovation squared (NIS) of the frame, chi2 with 2 n_inliers dof, is below its
+1 - ``nis_alpha`` quantile.
+
+Change detection: a frame that fails that test is re-solved with the internals released
+(their covariance inflated to ``release_focal_std`` / ``release_principal_point_std_px``,
+their rates reset, cross-covariances dropped) from the same pose prediction: a zoom step is
+absorbed on the frame it happens (``TrackResult.internals_released``). If that fails too,
+the track is re-initialised by a ``solve_pose`` cold start (LO-RANSAC) on the frame
+('reinitialised'); if that fails, the frame is 'rejected' (its result carries the motion
+prediction, never the old pose, and must not be published).
+
+Verification: a wrong cold start on a weak frame (near-coplanar landmarks plus a
+mis-identified one) can stay self-consistent for a while, so on the ``confirm_frames``
+frames after every (re-)initialisation and then every ``verify_every_s`` a cold start on
+the frame checks the track: if the two disagree beyond their covariances and the cold start
+explains more landmarks, the track is re-initialised from it.
+
+Pixel noise: per-landmark ``sigmas`` are taken as known; without them sigma is estimated
+online from the residuals of accepted frames, RSS / (2 n - tr(hat)) pooled with a
+forgetting factor (``pixel_sigma_px`` fixes it instead).
+"""
+
+from dataclasses import dataclass, field, replace
+import math
+from typing import Optional, Tuple
+
+import numpy as np
+from scipy.stats import chi2
+
+from .cameras import CameraModel, make_camera_model, project_with_jacobian
+from .candidate import Intrinsics
+from .errors import LocalizationError
+from .pose import PoseEstimate, solve_pose
+from .ransac import ransac
+from .refine import refine, robust_weights
+from .rotations import exp_so3, log_so3
+from .validation import check_arrays, intrinsics_plausible
+
+MOTION_MODELS = ('constant_velocity', 'random_walk')
+INTERNALS_MODELS = ('constant_rate', 'random_walk')
+STATUSES = ('initialised', 'tracking', 'reinitialised', 'rejected')
+_FOCAL_NAMES = ('fx', 'fy', 'f')
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """
+    Motion and internals models, gates and recovery settings of the Tracker.
+
+    Defaults are set for a hand-held or robot camera at 10-60 Hz with detections good to
+    about a pixel; on the simulator (orbit at 0.4 m/s, zoom by +-35 % over 10 s) they are
+    several times the true accelerations, so the track never lags the motion. Each field:
+
+    * ``motion_model``: 'constant_velocity' or 'random_walk' (see the module docstring).
+    * ``linear_accel_noise``: sqrt of the white acceleration density, m/s^1.5 (0.5: the
+      velocity may change by 0.5 m/s within a second, 1 sigma). Random walk: m/s^0.5.
+    * ``angular_accel_noise``: the same for rotation, rad/s^1.5 (0.5 rad/s per second).
+    * ``internals_model``: 'constant_rate' or 'random_walk'.
+    * ``focal_noise``: relative zoom noise, 1/s^1.5 for constant rate (0.3: the zoom rate
+      may change by 30 % of the focal length per second within a second), 1/s^0.5 for a
+      random walk.
+    * ``aspect_noise``: independent relative noise on fx and fy beyond the shared zoom
+      (same units); aspect ratios barely change, so 1 % of ``focal_noise``.
+    * ``principal_point_noise_px``: principal point noise, px/s^1.5 (px/s^0.5 walk); 3.
+    * ``initial_speed_std`` (m/s), ``initial_angular_speed_std`` (rad/s),
+      ``initial_focal_rate_std`` (relative, 1/s), ``initial_principal_point_rate_std_px``
+      (px/s): the prior on the velocities and rates at a (re-)initialisation.
+    * ``max_gap_s``: seconds without an accepted update after which the track is dropped
+      and the next frame re-initialises by a cold start (1.0; the pipeline's
+      ``lost_after_s``).
+    * ``pixel_sigma_px``: the pixel noise when no per-landmark sigmas come; None (default)
+      estimates it online; ``min_sigma_px`` floors the estimate; ``sigma_forgetting`` is
+      the per-frame forgetting factor of the pooled estimate (0.98: ~50 frames).
+    * ``gate_probability``: chi2_2 quantile of the innovation / residual gate (0.999:
+      3.7 sigma; a good landmark is dropped once in a thousand).
+    * ``huber_sigmas``: Huber scale of the MAP solve in pixel sigmas (2.5).
+    * ``nis_alpha``: false-alarm rate of the consistency (NIS) test per frame (1e-4).
+    * ``min_inlier_share``: share of the landmarks that must be inliers (0.35).
+    * ``min_update_landmarks``: fewest inliers for a tracking update (3: with the prior
+      even three landmarks add information; the cold start needs ``min_init_landmarks``).
+    * ``max_prediction_spread_px``: a landmark whose predicted pixel has a larger standard
+      deviation (largest axis; nearly in the camera plane) is left out: the linearisation
+      does not hold there (300 px: still admits every landmark after a released zoom).
+    * ``release_focal_std`` (relative, 0.5) and ``release_principal_point_std_px`` (40):
+      the internals prior after a detected change (covers a 2x zoom step).
+    * ``min_init_landmarks`` (6), ``max_init_rms_px`` (2.5), ``max_init_position_std_m``
+      (1.0), ``inlier_threshold_px`` (4.0): the gates of a cold start, as the pipeline's.
+    * ``verify_every_s``: how often a cold start on the frame checks the track (1.0 s;
+      one RANSAC solve per second): a wrong initialisation on a weak frame can stay
+      self-consistent, and the check replaces it when the cold start explains more.
+      ``confirm_frames``: the check also runs on this many frames after every
+      (re-)initialisation (10), when a wrong start is most likely.
+    * ``max_iterations`` (10) and ``tolerance`` (1e-2, in chi2 units of the predicted
+      decrease: the last step is < 0.1 standard deviations) of the Gauss-Newton MAP solve.
+    * ``image_size``, ``principal_point``, ``intrinsics``: as ``solve_pose`` takes them
+      (model 'focal' / 'calibrated' hold values; ``image_size`` bounds the internals).
+    * ``seed``: seeds the cold start's RANSAC (reset() re-seeds).
+    """
+
+    motion_model: str = 'constant_velocity'
+    linear_accel_noise: float = 0.5
+    angular_accel_noise: float = 0.5
+    internals_model: str = 'constant_rate'
+    focal_noise: float = 0.3
+    aspect_noise: float = 0.003
+    principal_point_noise_px: float = 3.0
+    initial_speed_std: float = 1.0
+    initial_angular_speed_std: float = 1.0
+    initial_focal_rate_std: float = 0.5
+    initial_principal_point_rate_std_px: float = 20.0
+    max_gap_s: float = 1.0
+    pixel_sigma_px: Optional[float] = None
+    min_sigma_px: float = 0.05
+    sigma_forgetting: float = 0.98
+    gate_probability: float = 0.999
+    huber_sigmas: float = 2.5
+    nis_alpha: float = 1e-4
+    min_inlier_share: float = 0.35
+    min_update_landmarks: int = 3
+    max_prediction_spread_px: float = 300.0
+    release_focal_std: float = 0.5
+    release_principal_point_std_px: float = 40.0
+    min_init_landmarks: int = 6
+    max_init_rms_px: float = 2.5
+    max_init_position_std_m: float = 1.0
+    inlier_threshold_px: float = 4.0
+    verify_every_s: float = 1.0
+    confirm_frames: int = 10
+    max_iterations: int = 10
+    tolerance: float = 1e-2
+    image_size: Optional[tuple] = None
+    principal_point: Optional[tuple] = None
+    intrinsics: Optional[Intrinsics] = None
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        """Refuse settings the filter cannot work with."""
+        if self.motion_model not in MOTION_MODELS:
+            raise ValueError(f'motion_model {self.motion_model!r} is not one of {MOTION_MODELS}')
+        if self.internals_model not in INTERNALS_MODELS:
+            raise ValueError(
+                f'internals_model {self.internals_model!r} is not one of {INTERNALS_MODELS}')
+        positive = ('linear_accel_noise', 'angular_accel_noise', 'initial_speed_std',
+                    'initial_angular_speed_std', 'initial_focal_rate_std',
+                    'initial_principal_point_rate_std_px', 'max_gap_s', 'min_sigma_px',
+                    'huber_sigmas', 'release_focal_std', 'release_principal_point_std_px',
+                    'max_init_rms_px', 'max_init_position_std_m', 'inlier_threshold_px',
+                    'tolerance', 'verify_every_s')
+        for name in positive:
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f'{name} must be a positive number, got {value}')
+        for name in ('focal_noise', 'aspect_noise', 'principal_point_noise_px'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f'{name} must be a non-negative number, got {value}')
+        if self.pixel_sigma_px is not None and not self.pixel_sigma_px > 0.0:
+            raise ValueError(f'pixel_sigma_px must be positive, got {self.pixel_sigma_px}')
+        for name in ('sigma_forgetting', 'gate_probability', 'nis_alpha', 'min_inlier_share'):
+            value = getattr(self, name)
+            if not 0.0 < value < 1.0:
+                raise ValueError(f'{name} must be inside (0, 1), got {value}')
+        if self.min_update_landmarks < 1 or self.max_iterations < 1 or self.confirm_frames < 0:
+            raise ValueError('min_update_landmarks and max_iterations must be at least 1, '
+                             'confirm_frames at least 0')
+        if self.min_init_landmarks < 4:
+            raise ValueError(f'min_init_landmarks must be at least 4, got '
+                             f'{self.min_init_landmarks}')
+
+
+@dataclass(frozen=True)
+class TrackPrediction:
+    """
+    The motion model's prediction for a stamp: pose, internals and their covariances.
+
+    ``covariance`` is 6x6 (c, phi) as ``PoseEstimate.covariance``; ``measured_covariance``
+    is over (c, phi, internals), the block the pixels depend on.
+    """
+
+    stamp_ns: int
+    rotation: np.ndarray
+    translation: np.ndarray
+    intrinsics: Intrinsics
+    covariance: np.ndarray
+    intrinsics_covariance: np.ndarray
+    measured_covariance: np.ndarray
+    model: CameraModel
+
+    @property
+    def camera_position(self) -> np.ndarray:
+        """Return the predicted camera centre in the world frame, -R^T t."""
+        return -self.rotation.T @ self.translation
+
+    def project(self, points_world: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """
+        Return predicted pixels (n, 2) and their 2x2 covariances (n, 2, 2), pixels^2.
+
+        The covariance is the prediction's spread only (J P J^T); add the detector noise
+        sigma^2 I to gate detections.
+        """
+        points = np.asarray(points_world, dtype=float)
+        n = len(points)
+        predicted, _, jac = project_with_jacobian(points, self.rotation, self.camera_position,
+                                                  self.model,
+                                                  self.model.pack(self.intrinsics))
+        spread = jac @ self.measured_covariance
+        cov = np.empty((n, 2, 2))
+        cov[:, 0, 0] = np.einsum('ij,ij->i', spread[:n], jac[:n])
+        cov[:, 1, 1] = np.einsum('ij,ij->i', spread[n:], jac[n:])
+        cov[:, 0, 1] = cov[:, 1, 0] = np.einsum('ij,ij->i', spread[:n], jac[n:])
+        return predicted.reshape(2, n).T, cov
+
+
+@dataclass(frozen=True)
+class TrackResult:
+    """
+    The tracker's estimate for one frame.
+
+    ``status``: 'initialised' (first cold start after construction or reset()),
+    'tracking' (a filter update), 'reinitialised' (a cold start after a gap, time going
+    backwards or a failed update) or 'rejected' (the frame was not used: the pose fields
+    hold the motion prediction for ``stamp_ns``, for display or gating only; do not
+    publish). ``covariance`` is 6x6 (c, phi) in REP 103 order, marginalised over the
+    internals, as ``PoseEstimate.covariance``. ``inliers`` flags the landmarks used.
+    ``internals_released``: a change of the internals (zoom step) was detected on this
+    frame. ``nis``: the MAP cost over its degrees of freedom (about 1 when consistent).
+    """
+
+    stamp_ns: int
+    status: str
+    rotation: np.ndarray
+    translation: np.ndarray
+    intrinsics: Intrinsics
+    covariance: np.ndarray
+    intrinsics_covariance: np.ndarray
+    inliers: np.ndarray
+    rms_px: float
+    velocity: np.ndarray
+    angular_velocity: np.ndarray
+    sigma_px: float
+    nis: float = float('nan')
+    iterations: int = 0
+    internals_released: bool = False
+    cold_start: bool = False
+    reason: str = ''
+    model: str = 'free'
+    intrinsics_names: Tuple[str, ...] = field(default=())
+
+    @property
+    def accepted(self) -> bool:
+        """Return True when the frame updated the track (the pose may be published)."""
+        return self.status != 'rejected'
+
+    @property
+    def camera_position(self) -> np.ndarray:
+        """Return the camera centre in the world frame, -R^T t."""
+        return -self.rotation.T @ self.translation
+
+    @property
+    def num_inliers(self) -> int:
+        """Return the number of landmarks used by the update."""
+        return int(np.count_nonzero(self.inliers))
+
+    @property
+    def flags(self) -> Tuple[str, ...]:
+        """Return the names of the flags that are set (internals_released, cold_start)."""
+        names = ('internals_released', 'cold_start')
+        return tuple(name for name in names if getattr(self, name))
+
+    def as_pose_estimate(self) -> PoseEstimate:
+        """Return the estimate as a PoseEstimate (method 'tracking'), e.g. for FrameResult."""
+        return PoseEstimate(self.rotation, self.translation, self.intrinsics, self.covariance,
+                            self.intrinsics_covariance, self.inliers.copy(), self.rms_px,
+                            self.iterations, False, (), self.model, 'tracking',
+                            self.cold_start, self.reason or None,
+                            'converged' if self.accepted else 'rejected',
+                            self.intrinsics_names)
+
+
+@dataclass
+class _State:
+    """The filter state at ``stamp_ns``: rotation matrix plus a vector for the rest."""
+
+    stamp_ns: int
+    rotation: np.ndarray
+    vector: np.ndarray
+    covariance: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Fit:
+    """Outcome of one MAP solve."""
+
+    rotation: np.ndarray
+    vector: np.ndarray
+    covariance: np.ndarray
+    inliers: np.ndarray
+    cost: float
+    rss: float
+    hat_trace: float
+    rms_px: float
+    iterations: int
+
+
+class Tracker:
+    """
+    Iterated-EKF camera tracker over pose, velocities, internals and their rates.
+
+    ``update(stamp_ns, points_world, pixels, sigmas=None)`` takes one frame's matched
+    landmarks (world points (n, 3), pixels (n, 2), optional per-landmark pixel sigmas) and
+    returns a TrackResult, or None when there is no track and the frame cannot start one.
+    """
+
+    def __init__(self, model: str = 'free', config: TrackerConfig = TrackerConfig()) -> None:
+        """Build the state layout for the intrinsics ``model`` ('free', 'square', ...)."""
+        self.config = config
+        self.model_name = model
+        self.model = make_camera_model(model, principal_point=config.principal_point,
+                                       intrinsics=config.intrinsics,
+                                       image_size=config.image_size)
+        p = self.model.n_internals
+        self._p = p
+        self._m = 6 + p
+        nxt = self._m
+        self._velocity = None
+        self._omega = None
+        if config.motion_model == 'constant_velocity':
+            self._velocity = slice(nxt, nxt + 3)
+            self._omega = slice(nxt + 3, nxt + 6)
+            nxt += 6
+        self._rates = None
+        if config.internals_model == 'constant_rate' and p:
+            self._rates = slice(nxt, nxt + p)
+            nxt += p
+        self._n = nxt
+        self._internals = slice(6, 6 + p)
+        self._focal = np.array([name in _FOCAL_NAMES for name in self.model.internal_names],
+                               dtype=bool)
+        self._gate = float(chi2.ppf(config.gate_probability, 2))
+        self._nis_limits = {}
+        self.reset()
+
+    # -- public API ------------------------------------------------------------------------
+
+    @property
+    def tracking(self) -> bool:
+        """Return whether a track exists."""
+        return self._state is not None
+
+    @property
+    def sigma_px(self) -> float:
+        """Return the pixel noise in use (the online estimate unless configured)."""
+        if self.config.pixel_sigma_px is not None:
+            return float(self.config.pixel_sigma_px)
+        if self._sigma_dof > 0.0:
+            return max(math.sqrt(self._sigma_rss / self._sigma_dof), self.config.min_sigma_px)
+        return 1.0
+
+    def reset(self) -> None:
+        """Forget the track, the noise estimate and the clock; re-seed the cold start."""
+        self._state: Optional[_State] = None
+        self._latest_ns: Optional[int] = None
+        self._sigma_rss = 0.0
+        self._sigma_dof = 0.0
+        self._ever_initialised = False
+        self._drop_reason = ''
+        self._verified_ns = 0
+        self._since_init = 0
+        self._rng = np.random.default_rng(self.config.seed)
+
+    def predict(self, stamp_ns: int) -> Optional[TrackPrediction]:
+        """
+        Return the motion prediction at ``stamp_ns``, or None when it would be stale.
+
+        None: no track, ``stamp_ns`` before the track's last update, or further than
+        ``max_gap_s`` after it.
+        """
+        state = self._state
+        if state is None:
+            return None
+        dt = (int(stamp_ns) - state.stamp_ns) * 1e-9
+        if dt < 0.0 or dt > self.config.max_gap_s:
+            return None
+        rotation, vector, covariance = self._propagate(state, dt)
+        m = self._m
+        return TrackPrediction(int(stamp_ns), rotation, -rotation @ vector[0:3],
+                               self.model.unpack(vector[self._internals]),
+                               covariance[:6, :6].copy(),
+                               covariance[6:m, 6:m].copy(), covariance[:m, :m].copy(),
+                               self.model)
+
+    def update(self, stamp_ns: int, points_world: np.ndarray, pixels: np.ndarray,
+               sigmas: Optional[np.ndarray] = None) -> Optional[TrackResult]:
+        """
+        Fuse one frame; return its TrackResult, or None when no pose can be given.
+
+        Raises the refusals of ``check_arrays`` for malformed inputs (shapes, NaN); bad
+        content (too few landmarks, outliers, a failed solve) never raises.
+        """
+        stamp_ns = int(stamp_ns)
+        if len(np.asarray(points_world)) == 0:
+            points = np.zeros((0, 3))
+            pix = np.zeros((0, 2))
+            sig = None
+        else:
+            points, pix, sig = check_arrays(points_world, pixels, sigmas)
+        reason = ''
+        if self._latest_ns is not None and stamp_ns < self._latest_ns:
+            self._state = None
+            reason = 'time went backwards: track re-initialised'
+        self._latest_ns = stamp_ns
+        state = self._state
+        if state is not None and (stamp_ns - state.stamp_ns) * 1e-9 > self.config.max_gap_s:
+            gap = (stamp_ns - state.stamp_ns) * 1e-9
+            self._state = None
+            reason = f'no update for {gap:.2f} s > max_gap_s: track re-initialised'
+        if self._state is None:
+            # The reason a track was dropped stays until a cold start succeeds.
+            self._drop_reason = reason or self._drop_reason
+            result = self._initialise(stamp_ns, points, pix, sig, self._drop_reason)
+            if result is not None:
+                self._drop_reason = ''
+            return result
+        return self._track(stamp_ns, points, pix, sig)
+
+    # -- tracking --------------------------------------------------------------------------
+
+    def _variances(self, sigmas: Optional[np.ndarray], n: int) -> np.ndarray:
+        if sigmas is not None:
+            return np.square(sigmas)
+        return np.full(n, self.sigma_px ** 2)
+
+    def _track(self, stamp_ns: int, points: np.ndarray, pixels: np.ndarray,
+               sigmas: Optional[np.ndarray]) -> TrackResult:
+        state = self._state
+        cfg = self.config
+        n = len(points)
+        dt = (stamp_ns - state.stamp_ns) * 1e-9
+        rotation, vector, covariance = self._propagate(state, dt)
+        predicted = _State(stamp_ns, rotation, vector, covariance)
+        if n < cfg.min_update_landmarks:
+            return self._rejected(predicted, n, f'{n} landmarks < min_update_landmarks '
+                                  f'{cfg.min_update_landmarks}')
+        variances = self._variances(sigmas, n)
+        fit, why = self._checked_fit(predicted, points, pixels, variances)
+        released = False
+        if fit is None:
+            fit, why_released = self._checked_fit(self._released(predicted), points, pixels,
+                                                  variances)
+            released = fit is not None
+            if fit is None:
+                why = f'{why}; with internals released: {why_released}'
+        if fit is None:
+            result = self._cold(stamp_ns, points, pixels, sigmas, 'reinitialised',
+                                f'tracking update failed ({why}): re-initialised')
+            if result is not None:
+                return result
+            return self._rejected(predicted, n, f'tracking update failed ({why}) and the '
+                                  'cold start did not pass its gates')
+        if sigmas is None and not released:
+            self._pool_sigma(fit.rss * self.sigma_px ** 2,
+                             2.0 * fit.inliers.sum() - fit.hat_trace)
+        self._state = _State(stamp_ns, fit.rotation, fit.vector, fit.covariance)
+        self._since_init += 1
+        if (self._since_init <= cfg.confirm_frames
+                or (stamp_ns - self._verified_ns) * 1e-9 >= cfg.verify_every_s):
+            self._verified_ns = stamp_ns
+            result = self._verify(stamp_ns, points, pixels, sigmas)
+            if result is not None:
+                return result
+        dof = max(2 * int(fit.inliers.sum()), 1)
+        return self._result(self._state, 'tracking', fit.inliers, fit.rms_px, fit.cost / dof,
+                            fit.iterations, released, False,
+                            'internals released (change detected)' if released else '')
+
+    def _verify(self, stamp_ns, points, pixels, sigmas) -> Optional[TrackResult]:
+        """
+        Check the track against a cold start on this frame; re-initialise if it loses.
+
+        A wrong (re-)initialisation on a weak frame can stay self-consistent for a while.
+        The track loses when the two positions differ beyond chi2_3 at 1 - nis_alpha
+        (both covariances) and the cold start explains more landmarks within
+        ``inlier_threshold_px`` (or as many with a 20 % lower RMS). Returns the
+        re-initialised result, or None when the track stands.
+        """
+        cfg = self.config
+        if len(points) < max(cfg.min_init_landmarks, self.model.min_landmarks):
+            return None
+        state = self._state
+        estimate = self._cold_solve(points, pixels, sigmas)
+        if estimate is None or not self._passes_init_gates(estimate):
+            return None
+        difference = estimate.camera_position - state.vector[0:3]
+        spread = state.covariance[:3, :3] + estimate.covariance[:3, :3]
+        try:
+            distance = float(difference @ np.linalg.solve(spread, difference))
+        except np.linalg.LinAlgError:
+            return None
+        if distance <= float(chi2.ppf(1.0 - cfg.nis_alpha, 3)):
+            return None
+        track_count, track_rms = self._explained(state.rotation, state.vector[0:3],
+                                                 state.vector[self._internals], points, pixels)
+        cold_count, cold_rms = self._explained(estimate.rotation, estimate.camera_position,
+                                               self.model.pack(estimate.intrinsics), points,
+                                               pixels)
+        if cold_count > track_count or (cold_count == track_count
+                                        and cold_rms < 0.8 * track_rms):
+            return self._cold(stamp_ns, points, pixels, sigmas, 'reinitialised',
+                              f'a cold start explains {cold_count} landmarks, the track '
+                              f'{track_count}: re-initialised', estimate)
+        return None
+
+    def _explained(self, rotation, position, params, points, pixels) -> Tuple[int, float]:
+        """Return (landmarks within inlier_threshold_px, their RMS px) for a camera."""
+        predicted, depth, _ = project_with_jacobian(points, rotation, position, self.model,
+                                                    params)
+        n = len(points)
+        error2 = (predicted[:n] - pixels[:, 0]) ** 2 + (predicted[n:] - pixels[:, 1]) ** 2
+        good = (depth > 0.0) & (error2 < self.config.inlier_threshold_px ** 2)
+        count = int(np.count_nonzero(good))
+        return count, float(np.sqrt(error2[good].mean())) if count else float('inf')
+
+    def _checked_fit(self, prior: _State, points, pixels, variances):
+        """Return (fit, '') when the MAP solve passes the consistency tests, else (None, why)."""
+        cfg = self.config
+        n = len(points)
+        fit = self._solve(prior, points, pixels, variances)
+        if fit is None:
+            return None, 'the solve put landmarks behind the camera or did not converge'
+        n_in = int(fit.inliers.sum())
+        if n_in < cfg.min_update_landmarks or n_in < cfg.min_inlier_share * n:
+            return None, f'only {n_in} of {n} landmarks are inliers'
+        limit = self._nis_limits.get(n_in)
+        if limit is None:
+            limit = self._nis_limits[n_in] = float(chi2.ppf(1.0 - cfg.nis_alpha, 2 * n_in))
+        if not fit.cost <= limit:
+            return None, f'NIS {fit.cost:.1f} > {limit:.1f} (chi2, {2 * n_in} dof)'
+        intrinsics = self.model.unpack(fit.vector[self._internals])
+        if not intrinsics_plausible(intrinsics, cfg.image_size, pixels):
+            return None, f'implausible internals {intrinsics}'
+        return fit, ''
+
+    def _pool_sigma(self, rss: float, dof: float) -> None:
+        """Pool a frame's residual sum (px^2) and its degrees of freedom into sigma."""
+        if self.config.pixel_sigma_px is not None or dof <= 0.0:
+            return
+        lam = self.config.sigma_forgetting
+        self._sigma_rss = lam * self._sigma_rss + rss
+        self._sigma_dof = lam * self._sigma_dof + dof
+
+    def _solve(self, prior: _State, points: np.ndarray, pixels: np.ndarray,
+               variances: np.ndarray) -> Optional[_Fit]:
+        """Gate, MAP-solve, re-classify and re-solve until the inlier set settles."""
+        m = self._m
+        n = len(points)
+        try:
+            information = _inverse(prior.covariance)
+        except np.linalg.LinAlgError:
+            return None
+        predicted, depth, jac = project_with_jacobian(points, prior.rotation, prior.vector[0:3],
+                                                      self.model, prior.vector[self._internals])
+        observed = np.ascontiguousarray(pixels.T).ravel()
+        blocks = _blocks(jac, prior.covariance[:m, :m])
+        # Gate on the innovation; a landmark whose predicted pixel is very uncertain (nearly
+        # in the camera plane) is beyond the linearisation and is left out as well.
+        max_spread2 = self.config.max_prediction_spread_px ** 2
+        inliers = ((depth > 0.0)
+                   & (_mahalanobis(predicted - observed, blocks, variances, +1) < self._gate)
+                   & (_largest(blocks) < max_spread2))
+        rotation, vector = prior.rotation, prior.vector
+        fit = None
+        iterations = 0
+        for _ in range(4):
+            n_in = int(inliers.sum())
+            if n_in < 1:
+                return None
+            solved = self._gauss_newton(prior, information, rotation, vector, points, observed,
+                                        variances, inliers)
+            if solved is None:
+                return None
+            rotation, vector, covariance, res, jac, depth, cost, rss, its = solved
+            iterations += its
+            blocks = _blocks(jac, covariance[:m, :m])
+            fitted = _mahalanobis(res, blocks, variances, -1)
+            left_out = _mahalanobis(res, blocks, variances, +1)
+            new_inliers = ((np.where(inliers, fitted, left_out) < self._gate) & (depth > 0.0)
+                           & (_largest(blocks) < max_spread2))
+            norms2 = res[:n] ** 2 + res[n:] ** 2
+            hat_trace = float(((blocks[0] + blocks[1]) / variances)[inliers].sum())
+            fit = _Fit(rotation, vector, covariance, inliers.copy(), cost, rss, hat_trace,
+                       float(math.sqrt(norms2[inliers].sum() / n_in)), iterations)
+            if np.array_equal(new_inliers, inliers):
+                break
+            inliers = new_inliers
+        return fit
+
+    def _gauss_newton(self, prior: _State, information: np.ndarray, rotation: np.ndarray,
+                      vector: np.ndarray, points: np.ndarray, observed: np.ndarray,
+                      variances: np.ndarray, inliers: np.ndarray):
+        """
+        Minimise the Huber pixel cost + the prior; return the optimum and its covariance.
+
+        Steps are halved until the cost decreases. A step predicted to gain less than
+        ``tolerance`` (chi2 units) is the last one and is applied on the linearised model
+        (the error left is second order in a step of < 0.1 standard deviations).
+        """
+        cfg = self.config
+        m = self._m
+        n = len(points)
+        base = inliers / variances
+        base2 = np.concatenate((base, base))
+        in2 = np.concatenate((inliers, inliers))
+        internals = self._internals
+        pts = points
+
+        def evaluate(rot, vec):
+            pred, depth, jac = project_with_jacobian(pts, rot, vec[0:3], self.model,
+                                                     vec[internals])
+            if not np.all(depth[inliers] > 0.0):
+                return None
+            res = pred - observed
+            res[np.concatenate((depth, depth)) <= 0.0] = 1e6
+            rho, weight = robust_weights((res[:n] ** 2 + res[n:] ** 2) / variances, 'huber',
+                                         cfg.huber_sigmas)
+            err = vec - prior.vector
+            err[3:6] = _rotation_error(rot.T @ prior.rotation)
+            prior_cost = float(err @ information @ err)
+            return (res, jac, depth, np.concatenate((weight, weight)) * base2, err,
+                    float(rho[inliers].sum()) + prior_cost)
+
+        current = evaluate(rotation, vector)
+        if current is None:
+            return None
+        res, jac, depth, w2, err, cost = current
+        iterations = 0
+        for iterations in range(1, cfg.max_iterations + 1):
+            jac_in = jac[in2]
+            jw = jac_in.T * w2[in2]
+            hessian = information.copy()
+            hessian[:m, :m] += jw @ jac_in
+            gradient = information @ err
+            gradient[:m] += jw @ res[in2]
+            try:
+                step = -np.linalg.solve(hessian, gradient)
+            except np.linalg.LinAlgError:
+                return None
+            decrease = -float(step @ gradient)
+            if decrease < cfg.tolerance:
+                vector = vector + step
+                vector[3:6] = 0.0
+                rotation = rotation @ exp_so3(-step[3:6])
+                res = res + jac @ step[:m]
+                err = err + step
+                break
+            scale = 1.0
+            for _ in range(8):
+                new_vector = vector + scale * step
+                new_vector[3:6] = 0.0
+                new_rotation = rotation @ exp_so3(-scale * step[3:6])
+                trial = evaluate(new_rotation, new_vector)
+                if trial is not None and trial[5] <= cost + 1e-9 * max(cost, 1.0):
+                    break
+                scale *= 0.5
+            else:
+                break
+            rotation, vector = new_rotation, new_vector
+            res, jac, depth, w2, err, cost = trial
+        # Posterior information with the plain (non-robust) weights of the inliers.
+        jac_in = jac[in2]
+        hessian = information.copy()
+        hessian[:m, :m] += (jac_in.T * base2[in2]) @ jac_in
+        try:
+            covariance = _inverse(hessian)
+        except np.linalg.LinAlgError:
+            return None
+        rss = float(np.sum(np.square(res[in2]) * base2[in2]))
+        prior_cost = float(err @ information @ err)
+        return (rotation, vector, covariance, res, jac, depth, rss + prior_cost, rss,
+                iterations)
+
+    def _propagate(self, state: _State, dt: float):
+        """Return (rotation, vector, covariance) predicted dt seconds ahead."""
+        vector = state.vector.copy()
+        rotation = state.rotation
+        transition = np.eye(self._n)
+        if self._velocity is not None:
+            omega = vector[self._omega]
+            turn = exp_so3(omega * dt)
+            vector[0:3] += vector[self._velocity] * dt
+            rotation = rotation @ turn.T
+            transition[0:3, self._velocity] = dt * np.eye(3)
+            transition[3:6, 3:6] = turn
+            transition[3:6, self._omega] = dt * np.eye(3)
+        if self._rates is not None:
+            vector[self._internals] += vector[self._rates] * dt
+            transition[self._internals, self._rates] = dt * np.eye(self._p)
+        covariance = transition @ state.covariance @ transition.T + self._process_noise(
+            vector, dt)
+        return rotation, vector, 0.5 * (covariance + covariance.T)
+
+    def _internals_density(self, vector: np.ndarray) -> np.ndarray:
+        """Return the spectral density of the internals' noise (p x p)."""
+        cfg = self.config
+        p = self._p
+        params = vector[self._internals]
+        focal = np.where(self._focal, params, 0.0)
+        density = cfg.focal_noise ** 2 * np.outer(focal, focal)
+        density += np.diag(cfg.aspect_noise ** 2 * focal ** 2)
+        density += np.diag(np.where(self._focal, 0.0, cfg.principal_point_noise_px ** 2))
+        return density.reshape(p, p)
+
+    def _process_noise(self, vector: np.ndarray, dt: float) -> np.ndarray:
+        cfg = self.config
+        q = np.zeros((self._n, self._n))
+        eye = np.eye(3)
+        pose_noise = ((slice(0, 3), self._velocity, cfg.linear_accel_noise ** 2),
+                      (slice(3, 6), self._omega, cfg.angular_accel_noise ** 2))
+        for position, rate, density in pose_noise:
+            _add_noise(q, position, rate, density * eye, dt)
+        if self._p:
+            _add_noise(q, self._internals, self._rates, self._internals_density(vector), dt)
+        return q
+
+    def _released(self, prior: _State) -> _State:
+        """Return the prediction with the internals (and their rates) released."""
+        cfg = self.config
+        covariance = prior.covariance.copy()
+        vector = prior.vector.copy()
+        params = vector[self._internals]
+        focal = np.where(self._focal, params, 0.0)
+        block = cfg.release_focal_std ** 2 * np.outer(focal, focal)
+        block += np.diag((0.05 * focal) ** 2)
+        block += np.diag(np.where(self._focal, 0.0, cfg.release_principal_point_std_px ** 2))
+        released = [self._internals] + ([self._rates] if self._rates is not None else [])
+        for part in released:
+            covariance[part, :] = 0.0
+            covariance[:, part] = 0.0
+        covariance[self._internals, self._internals] = block
+        if self._rates is not None:
+            vector[self._rates] = 0.0
+            covariance[self._rates, self._rates] = self._initial_rates(params)
+        return _State(prior.stamp_ns, prior.rotation, vector, covariance)
+
+    def _initial_rates(self, params: np.ndarray) -> np.ndarray:
+        cfg = self.config
+        focal = np.where(self._focal, params, 0.0)
+        block = cfg.initial_focal_rate_std ** 2 * np.outer(focal, focal)
+        block += np.diag((0.01 * cfg.initial_focal_rate_std * focal) ** 2)
+        block += np.diag(np.where(self._focal, 0.0,
+                                  cfg.initial_principal_point_rate_std_px ** 2))
+        return block
+
+    # -- (re-)initialisation ---------------------------------------------------------------
+
+    def start_from(self, stamp_ns: int, points_world: np.ndarray, pixels: np.ndarray,
+                   estimate: PoseEstimate,
+                   sigmas: Optional[np.ndarray] = None) -> Optional[TrackResult]:
+        """Start (or restart) the track from an estimate of this frame, e.g. a seeded solve."""
+        points, pix, sig = check_arrays(points_world, pixels, sigmas)
+        self._latest_ns = int(stamp_ns)
+        status = 'reinitialised' if self._ever_initialised else 'initialised'
+        return self._cold(int(stamp_ns), points, pix, sig, status, 'seeded', estimate)
+
+    def _initialise(self, stamp_ns, points, pixels, sigmas, reason) -> Optional[TrackResult]:
+        status = 'reinitialised' if self._ever_initialised else 'initialised'
+        return self._cold(stamp_ns, points, pixels, sigmas, status, reason)
+
+    def _passes_init_gates(self, estimate: PoseEstimate) -> bool:
+        cfg = self.config
+        return (estimate.num_inliers >= cfg.min_init_landmarks and not estimate.ambiguous
+                and estimate.rms_px <= cfg.max_init_rms_px)
+
+    def _cold(self, stamp_ns, points, pixels, sigmas, status, reason,
+              estimate: Optional[PoseEstimate] = None) -> Optional[TrackResult]:
+        """Start the track from a solve_pose cold start that passes the gates, else None."""
+        cfg = self.config
+        n = len(points)
+        if n < max(cfg.min_init_landmarks, self.model.min_landmarks):
+            return None
+        if estimate is None:
+            estimate = self._cold_solve(points, pixels, sigmas)
+        if estimate is None or not self._passes_init_gates(estimate):
+            return None
+        n_in = estimate.num_inliers
+        # Full covariance (pose + internals, with their cross terms) at the estimate.
+        known = sigmas is not None or self._sigma_dof > 0.0 or cfg.pixel_sigma_px is not None
+        frame_sigmas = sigmas if sigmas is not None else (
+            np.full(n, self.sigma_px) if known else None)
+        full = refine(points, pixels, estimate.as_candidate(), self.model, sigmas=frame_sigmas,
+                      mask=estimate.inliers, max_iterations=0, scale_covariance=not known)
+        covariance = full.covariance
+        if not np.all(np.isfinite(covariance)):
+            return None
+        if math.sqrt(max(np.max(np.diag(covariance)[:3]), 0.0)) > cfg.max_init_position_std_m:
+            return None
+        if sigmas is None and not known:
+            dof = 2.0 * n_in - self.model.n_parameters
+            self._pool_sigma(full.sigma2 * dof, dof)
+        vector = np.zeros(self._n)
+        vector[0:3] = estimate.camera_position
+        vector[self._internals] = self.model.pack(estimate.intrinsics)
+        big = np.zeros((self._n, self._n))
+        m = self._m
+        big[:m, :m] = 0.5 * (covariance + covariance.T)
+        if self._velocity is not None:
+            big[self._velocity, self._velocity] = cfg.initial_speed_std ** 2 * np.eye(3)
+            big[self._omega, self._omega] = cfg.initial_angular_speed_std ** 2 * np.eye(3)
+        if self._rates is not None:
+            big[self._rates, self._rates] = self._initial_rates(vector[self._internals])
+        self._state = _State(stamp_ns, np.asarray(estimate.rotation, dtype=float), vector, big)
+        self._ever_initialised = True
+        self._verified_ns = stamp_ns
+        self._since_init = 0
+        dof = max(2 * n_in - self.model.n_parameters, 1)
+        nis = float(full.cost) / dof if known else 1.0
+        return self._result(self._state, status, estimate.inliers, estimate.rms_px, nis,
+                            estimate.iterations, False, True, reason)
+
+    def _cold_solve(self, points, pixels, sigmas) -> Optional[PoseEstimate]:
+        """
+        Return solve_pose's cold start on the frame, or None.
+
+        If it refuses the whole set (a mis-identified landmark behind the camera can stop
+        its all-point refinement), retry on the inliers of a plain LO-RANSAC; the inlier
+        mask is mapped back to the frame's landmarks.
+        """
+        cfg = self.config
+        options = {'model': self.model_name, 'image_size': cfg.image_size,
+                   'principal_point': cfg.principal_point, 'intrinsics': cfg.intrinsics,
+                   'inlier_threshold_px': cfg.inlier_threshold_px}
+        try:
+            return solve_pose(points, pixels, sigmas=sigmas, rng=self._rng, **options)
+        except LocalizationError:
+            pass
+        try:
+            found = ransac(points, pixels, self.model, threshold_px=cfg.inlier_threshold_px,
+                           rng=self._rng, image_size=cfg.image_size, sigmas=sigmas)
+            keep = found.inliers
+            if np.count_nonzero(keep) < cfg.min_init_landmarks:
+                return None
+            estimate = solve_pose(points[keep], pixels[keep],
+                                  sigmas=None if sigmas is None else sigmas[keep],
+                                  rng=self._rng, **options)
+        except LocalizationError:
+            return None
+        inliers = np.zeros(len(points), dtype=bool)
+        inliers[np.flatnonzero(keep)[estimate.inliers]] = True
+        return replace(estimate, inliers=inliers)
+
+    # -- results ---------------------------------------------------------------------------
+
+    def _result(self, state: _State, status: str, inliers, rms_px, nis, iterations,
+                released, cold, reason) -> TrackResult:
+        m = self._m
+        rotation = state.rotation.copy()
+        vector = state.vector
+        zero = np.zeros(3)
+        velocity = vector[self._velocity].copy() if self._velocity is not None else zero
+        omega = vector[self._omega].copy() if self._velocity is not None else zero
+        return TrackResult(state.stamp_ns, status, rotation, -rotation @ vector[0:3],
+                           self.model.unpack(vector[self._internals]),
+                           state.covariance[:6, :6].copy(), state.covariance[6:m, 6:m].copy(),
+                           np.asarray(inliers, dtype=bool).copy(), float(rms_px), velocity,
+                           omega, self.sigma_px, float(nis), int(iterations), bool(released),
+                           bool(cold), reason, self.model_name, self.model.internal_names)
+
+    def _rejected(self, predicted: _State, n: int, reason: str) -> TrackResult:
+        return self._result(predicted, 'rejected', np.zeros(n, dtype=bool), float('nan'),
+                            float('nan'), 0, False, False, reason)
+
+
+def _add_noise(q: np.ndarray, level: slice, rate: Optional[slice], density: np.ndarray,
+               dt: float) -> None:
+    """Add white-noise-acceleration (rate given) or random-walk noise over dt to q."""
+    if rate is None:
+        q[level, level] += density * dt
+        return
+    q[level, level] += density * (dt ** 3 / 3.0)
+    q[level, rate] += density * (dt ** 2 / 2.0)
+    q[rate, level] += density * (dt ** 2 / 2.0)
+    q[rate, rate] += density * dt
+
+
+def _inverse(matrix: np.ndarray) -> np.ndarray:
+    """Return the inverse of a symmetric positive-definite matrix (Cholesky), symmetrised."""
+    lower = np.linalg.cholesky(matrix)
+    inv_lower = np.linalg.solve(lower, np.eye(len(matrix)))
+    return inv_lower.T @ inv_lower
+
+
+def _rotation_error(relative: np.ndarray) -> np.ndarray:
+    """Return log(relative) (a rotation vector), by the series below 0.1 rad."""
+    axis = 0.5 * np.array([relative[2, 1] - relative[1, 2], relative[0, 2] - relative[2, 0],
+                           relative[1, 0] - relative[0, 1]])
+    sine2 = float(axis @ axis)
+    if sine2 < 1e-2 and relative[0, 0] + relative[1, 1] + relative[2, 2] > 1.0:
+        # |axis| = sin(theta); theta / sin(theta) = 1 + s^2 / 6 + 3 s^4 / 40 + ...
+        return axis * (1.0 + sine2 / 6.0 + 0.075 * sine2 * sine2)
+    return log_so3(relative)
+
+
+def _blocks(jac: np.ndarray, covariance: np.ndarray):
+    """Return the entries (uu, vv, uv) of every landmark's 2x2 block J_i P J_i^T, px^2."""
+    n = jac.shape[0] // 2
+    spread = jac @ covariance
+    return (np.einsum('ij,ij->i', spread[:n], jac[:n]),
+            np.einsum('ij,ij->i', spread[n:], jac[n:]),
+            np.einsum('ij,ij->i', spread[:n], jac[n:]))
+
+
+def _largest(blocks) -> np.ndarray:
+    """Return the largest eigenvalue of every 2x2 block (uu, vv, uv)."""
+    a, b, c = blocks
+    return 0.5 * (a + b) + np.sqrt(0.25 * (a - b) ** 2 + c * c)
+
+
+def _mahalanobis(residuals: np.ndarray, blocks, variances: np.ndarray,
+                 sign: float) -> np.ndarray:
+    """
+    Return r_i^T (sigma_i^2 I + sign J_i P J_i^T)^-1 r_i per landmark.
+
+    ``blocks`` are the (uu, vv, uv) entries of J_i P J_i^T. ``sign`` +1: a prediction (or a
+    landmark left out of the fit); -1: a fitted landmark, whose own measurement pulled the
+    estimate towards it (its hat block is kept below 0.99 so the covariance stays
+    positive).
+    """
+    n = len(variances)
+    a, b, c = blocks
+    if sign < 0:
+        factor = np.minimum(1.0, 0.99 * variances / np.maximum(_largest(blocks), 1e-300))
+        a, b, c = -factor * a, -factor * b, -factor * c
+    vuu, vvv, vuv = variances + a, variances + b, c
+    ru, rv = residuals[:n], residuals[n:]
+    return (vvv * ru * ru - 2.0 * vuv * ru * rv + vuu * rv * rv) / (vuu * vvv - vuv * vuv)
+
+
+__all__ = ['Tracker', 'TrackerConfig', 'TrackPrediction', 'TrackResult', 'MOTION_MODELS',
+           'INTERNALS_MODELS', 'STATUSES']
