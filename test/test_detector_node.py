@@ -139,7 +139,8 @@ def test_bad_images_are_dropped_and_the_node_keeps_answering(running_detector, p
         for msg in bad:
             publisher.publish(msg)
     log = running_detector.log
-    assert probe.wait_for(lambda: 'unsupported image encoding' in log(), 15.0,
+    # The warning is throttled (one line per 5 s), so any of the four may be the one logged.
+    assert probe.wait_for(lambda: 'image dropped' in log(), 15.0,
                           while_waiting=publish_bad), log()
     assert running_detector.alive(), log()
     cloud = _answer(probe, publisher, clouds, image_msg(gray, 'mono8', 6_000_000_000))

@@ -8,22 +8,18 @@ header. Tag T gives landmark ids 10*T (centre) and 10*T+1..4 (corners, ArUco ord
 the localizer's ``tags.*`` map parameters expect. Parameters: ``detector --help``.
 """
 
-import argparse
 import sys
 from typing import Optional
 
-import rclpy
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
-from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import Image, PointCloud2, PointField
 
 from ..detections.pointcloud import encode_pointcloud
 from ..landmark_map import TAG_ID_STRIDE
 from ..parameters import ParameterSpec
 from ..ros import conversions
+from ..ros.node_main import run_node
 from ..ros.parameters import declare
 from ..vision.fiducials import (DEFAULT_DICTIONARY, DEFAULT_MIN_MARKER_PERIMETER_RATE,
                                 FiducialDetector, IMAGE_ENCODINGS, image_to_gray,
@@ -100,45 +96,17 @@ class DetectorNode(Node):
         self.publisher.publish(cloud)
 
 
-def _usage() -> str:
-    lines = ['Parameters (set with --ros-args -p NAME:=VALUE or --params-file FILE):']
-    for spec in PARAMETERS:
-        default = '(unset)' if spec.is_array else repr(spec.default)
-        lines.append(f'  {spec.name} = {default}\n      {spec.documentation}')
-    return '\n'.join(lines)
+DESCRIPTION = (
+    'Fiducial (AprilTag/ArUco) detector for the uncal_localizer.\n'
+    'Subscribes: image (sensor_msgs/Image: ' + ', '.join(IMAGE_ENCODINGS) + ').\n'
+    'Publishes: detections (sensor_msgs/PointCloud2 id,u,v[,sigma], header of the image).\n'
+    'Tag T gives landmark ids 10*T (centre) and 10*T+1..4 (corners: top-left, top-right,\n'
+    'bottom-right, bottom-left of the marker), as in the localizer tags.* parameters.')
 
 
 def main(args=None) -> int:
     """Run the detector node until shutdown."""
-    argv = sys.argv if args is None else args
-    parser = argparse.ArgumentParser(
-        prog='detector', formatter_class=argparse.RawDescriptionHelpFormatter,
-        description='Fiducial (AprilTag/ArUco) detector for the uncal_localizer.\n'
-                    'Subscribes: image (sensor_msgs/Image: '
-                    + ', '.join(IMAGE_ENCODINGS) + ').\n'
-                    'Publishes: detections (sensor_msgs/PointCloud2 id,u,v[,sigma], header '
-                    'of the image).\nTag T gives landmark ids 10*T (centre) and 10*T+1..4 '
-                    '(corners: top-left, top-right,\nbottom-right, bottom-left of the '
-                    'marker), as in the localizer tags.* parameters.',
-        epilog=_usage())
-    parser.parse_args(remove_ros_args(argv)[1:])
-    rclpy.init(args=argv)
-    node = None
-    try:
-        try:
-            node = DetectorNode()
-        except (ValueError, InvalidParameterTypeException,
-                InvalidParameterValueException) as error:
-            print(f'detector: cannot start: {error}', file=sys.stderr)
-            return 2
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node('detector', DESCRIPTION, PARAMETERS, DetectorNode, args)
 
 
 if __name__ == '__main__':

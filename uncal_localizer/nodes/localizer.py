@@ -4,7 +4,6 @@ Localizer node: landmark detections in, camera pose with covariance out.
 Topics, message contracts and parameters are listed in README.md and by `localizer --help`.
 """
 
-import argparse
 from collections import deque
 import importlib
 import sys
@@ -14,12 +13,8 @@ from typing import Optional
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from rcl_interfaces.msg import SetParametersResult
-import rclpy
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
-from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
@@ -28,11 +23,11 @@ from .. import localizer_config
 from ..core.candidate import Candidate, Intrinsics
 from ..core.rotations import transform_from_xyz_quaternion
 from ..detections.errors import MalformedMessageError
-from ..landmark_map import MapError
 from ..localizer_config import LOCALIZER_PARAMETERS
 from ..outputs import published_pose
 from ..pipeline import FrameResult, LocalizerPipeline, STATE_TRACKING
 from ..ros import conversions
+from ..ros.node_main import run_node
 from ..ros.parameters import declare
 
 SPECS_BY_NAME = {spec.name: spec for spec in LOCALIZER_PARAMETERS}
@@ -237,42 +232,16 @@ def _message_class(module: str, name: str):
                          f'installed: apt install ros-jazzy-{package.replace("_", "-")}') from None
 
 
-def _usage() -> str:
-    lines = ['Parameters (set with --ros-args -p NAME:=VALUE or --params-file FILE):']
-    for spec in LOCALIZER_PARAMETERS:
-        default = '(unset)' if spec.is_array else repr(spec.default)
-        lines.append(f'  {spec.name} = {default}\n      {spec.documentation}')
-    return '\n'.join(lines)
+DESCRIPTION = (
+    'Camera pose from known landmarks with an uncalibrated camera.\n'
+    'Subscribes: detections (sensor_msgs/PointCloud2 id,u,v[,sigma] by default), '
+    'initialpose.\nPublishes: pose, pose_with_covariance, camera_info, base_pose (with '
+    'camera_to_base), /diagnostics.\nServices: ~/reset (std_srvs/Trigger).')
 
 
 def main(args=None) -> int:
     """Run the localizer node until shutdown."""
-    argv = sys.argv if args is None else args
-    parser = argparse.ArgumentParser(
-        prog='localizer', formatter_class=argparse.RawDescriptionHelpFormatter,
-        description='Camera pose from known landmarks with an uncalibrated camera.\n'
-                    'Subscribes: detections (sensor_msgs/PointCloud2 id,u,v[,sigma] by '
-                    'default), initialpose.\nPublishes: pose, pose_with_covariance, '
-                    'camera_info, base_pose (with camera_to_base), /diagnostics.\n'
-                    'Services: ~/reset (std_srvs/Trigger).',
-        epilog=_usage())
-    parser.parse_args(remove_ros_args(argv)[1:])
-    rclpy.init(args=argv)
-    node = None
-    try:
-        node = LocalizerNode()
-        rclpy.spin(node)
-    except (MapError, ValueError, InvalidParameterTypeException,
-            InvalidParameterValueException) as error:
-        print(f'localizer: cannot start: {error}', file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node('localizer', DESCRIPTION, LOCALIZER_PARAMETERS, LocalizerNode, args)
 
 
 if __name__ == '__main__':

@@ -1,0 +1,60 @@
+"""The shared entry point of every node: --help, start-up refusals, spin, clean exit."""
+
+import argparse
+import sys
+from typing import Callable, Optional, Sequence
+
+import rclpy
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.utilities import remove_ros_args
+
+from ..parameters import ParameterSpec
+
+# Start-up errors: a bad parameter or map stops the node with exit code 2 and a message.
+STARTUP_ERRORS = (ValueError, InvalidParameterTypeException, InvalidParameterValueException)
+
+
+def parameters_usage(specs: Sequence[ParameterSpec]) -> str:
+    """Return the parameter list that --help prints."""
+    lines = ['Parameters (set with --ros-args -p NAME:=VALUE or --params-file FILE):']
+    for spec in specs:
+        default = '(unset)' if spec.is_array else repr(spec.default)
+        lines.append(f'  {spec.name} = {default}\n      {spec.documentation}')
+    return '\n'.join(lines)
+
+
+def run_node(prog: str, description: str, specs: Sequence[ParameterSpec],
+             make_node: Callable[[], Node], args: Optional[list] = None,
+             on_shutdown: Optional[Callable[[Node], None]] = None) -> int:
+    """
+    Parse --help, build the node, spin until SIGINT/SIGTERM; return the exit code.
+
+    Construction errors (bad parameters, a bad map) print `PROG: cannot start: ...` and
+    return 2; errors while spinning are not disguised as start-up errors. SIGTERM shuts
+    down as cleanly as SIGINT, and `on_shutdown(node)` runs before the node is destroyed.
+    """
+    argv = sys.argv if args is None else args
+    parser = argparse.ArgumentParser(prog=prog, description=description,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter,
+                                     epilog=parameters_usage(specs))
+    parser.parse_args(remove_ros_args(argv)[1:])
+    rclpy.init(args=argv)  # installs rclpy's SIGINT and SIGTERM handlers (shutdown)
+    node = None
+    try:
+        try:
+            node = make_node()
+        except STARTUP_ERRORS as error:
+            print(f'{prog}: cannot start: {error}', file=sys.stderr)
+            return 2
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            if on_shutdown is not None:
+                on_shutdown(node)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
