@@ -274,8 +274,11 @@ def load_params_file(path: str, node_name: str = 'localizer') -> dict:
     ``node_name`` without a leading '/' matches in any namespace. Nested dicts under
     ``ros__parameters`` become dotted names (``landmarks: {ids: ...}`` -> ``landmarks.ids``).
     """
-    with open(path, encoding='utf-8') as stream:
-        text = stream.read()
+    try:
+        with open(path, encoding='utf-8') as stream:
+            text = stream.read()
+    except UnicodeDecodeError as error:
+        raise MapError(f'{path}: not UTF-8 text: {error}') from None
     try:
         tree = yaml.safe_load(text)
     except yaml.YAMLError as error:
@@ -284,12 +287,15 @@ def load_params_file(path: str, node_name: str = 'localizer') -> dict:
         raise MapError(f'{path}: expected a mapping of node names to ros__parameters')
     params: dict = {}
     seen = []
-    for section, values in _sections(tree, ''):
-        seen.append(section)
-        if not isinstance(values, dict):
-            raise MapError(f'{path}: {section}: ros__parameters must be a mapping')
-        if _node_matches(section, node_name):
-            params.update(_flatten(values, ''))
+    try:
+        for section, values in _sections(tree, ''):
+            seen.append(section)
+            if not isinstance(values, dict):
+                raise MapError(f'{path}: {section}: ros__parameters must be a mapping')
+            if _node_matches(section, node_name):
+                params.update(_flatten(values, ''))
+    except RecursionError:
+        raise MapError(f'{path}: the YAML nests too deeply (a recursive alias?)') from None
     if not any(_node_matches(section, node_name) for section in seen):
         raise MapError(f'{path}: no ros__parameters for node {node_name!r}; sections: '
                        f'{seen or "none"}')

@@ -4,10 +4,12 @@ The localizer's parameters and how they become a landmark map and a pipeline con
 ROS-free: the node declares these, and replay reads the same names from a params file.
 """
 
+import math
 from typing import Any, Callable, Mapping, Optional
 
 import numpy as np
 
+from .core.candidate import Intrinsics
 from .core.rotations import transform_from_xyz_quaternion
 from .detections.apriltag import decode_apriltag
 from .detections.frame import DetectionFrame
@@ -36,6 +38,10 @@ LOCALIZER_PARAMETERS = (
                   'per tag.', read_only=True, array='double'),
     ParameterSpec('model', 'free', 'Which camera internals are unknown.',
                   choices=('free', 'square', 'focal', 'calibrated'), read_only=True),
+    ParameterSpec('intrinsics', (), 'Known internals [fx, fy, u0, v0] in pixels; required by '
+                  'model calibrated, ignored otherwise.', read_only=True, array='double'),
+    ParameterSpec('principal_point', (), 'Known principal point [u0, v0] for model focal '
+                  '(default: the image centre).', read_only=True, array='double'),
     ParameterSpec('mode', 'tracking', 'tracking: fuse frames over time (an iterated EKF over '
                   'pose, velocity and internals; beats the single-frame bound); frame: solve '
                   'every frame on its own (warm-started).', choices=('tracking', 'frame'),
@@ -118,9 +124,24 @@ def camera_in_base(params: Mapping) -> Optional[np.ndarray]:
         raise ParameterError(f'parameter camera_to_base: {error}') from None
 
 
+def _known_internals(params: Mapping) -> tuple:
+    """Return (Intrinsics or None, principal point or None) from their parameters."""
+    values, centre = params['intrinsics'], params['principal_point']
+    if values and (len(values) != 4 or not all(math.isfinite(v) for v in values)
+                   or values[0] <= 0 or values[1] <= 0):
+        raise ParameterError(f'parameter intrinsics must be 4 finite values [fx, fy, u0, v0] '
+                             f'with fx, fy > 0; got {values}')
+    if centre and (len(centre) != 2 or not all(math.isfinite(v) for v in centre)):
+        raise ParameterError(f'parameter principal_point must be 2 finite values [u0, v0]; '
+                             f'got {centre}')
+    return (Intrinsics(*values) if values else None), (tuple(centre) if centre else None)
+
+
 def pipeline_config(params: Mapping) -> PipelineConfig:
     """Build the pipeline's solver and gate settings."""
+    intrinsics, principal_point = _known_internals(params)
     return PipelineConfig(
+        intrinsics=intrinsics, principal_point=principal_point,
         model=params['model'], mode=params['mode'], motion=params['motion'],
         camera_in_base=camera_in_base(params),
         inlier_threshold_px=params['inlier_threshold_px'],

@@ -47,7 +47,11 @@ class ParameterSpec:
             return self._check_array(value)
         expected = type(self.default)
         if expected is float and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
+            try:
+                value = float(value)
+            except OverflowError:
+                raise ParameterError(f'parameter {self.name} = {value} is too large for a '
+                                     'double') from None
         if type(value) is not expected:
             raise ParameterError(f'parameter {self.name} must be a {expected.__name__}; '
                                  f'got {value!r}')
@@ -70,7 +74,13 @@ class ParameterSpec:
                 kind = 'integers' if want_int else 'numbers'
                 raise ParameterError(f'parameter {self.name}[{index}] = {item!r}: expected '
                                      f'{kind}')
-        return [int(v) for v in value] if want_int else [float(v) for v in value]
+        if want_int:
+            return [int(v) for v in value]
+        try:
+            return [float(v) for v in value]
+        except OverflowError:
+            raise ParameterError(f'parameter {self.name} holds an integer too large for a '
+                                 'double') from None
 
 
 def resolve(specs: Sequence[ParameterSpec], given: Mapping[str, Any]) -> dict:

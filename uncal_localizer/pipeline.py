@@ -10,6 +10,7 @@ from typing import Optional
 
 import numpy as np
 
+from .core.candidate import Intrinsics
 from .core.errors import LocalizationError
 from .core.pose import PoseEstimate, solve_pose
 from .core.tracking import Tracker, TrackerConfig
@@ -40,6 +41,7 @@ class PipelineConfig:
     lost_after_s: float = 1.0
     image_size: Optional[tuple] = None
     principal_point: Optional[tuple] = None
+    intrinsics: Optional[Intrinsics] = None
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -57,6 +59,9 @@ class PipelineConfig:
         for name, value in positive.items():
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f'{name} must be a positive number, got {value}')
+        if self.model == 'calibrated' and self.intrinsics is None:
+            raise ValueError('model calibrated needs the camera internals: set the '
+                             'intrinsics parameter to [fx, fy, u0, v0]')
         if self.mode not in ('tracking', 'frame'):
             raise ValueError(f"mode '{self.mode}' is not one of tracking, frame")
         if self.motion not in ('free', 'planar'):
@@ -210,6 +215,7 @@ class LocalizerPipeline:
                                     model=self.config.model, sigmas=sigmas,
                                     image_size=self.config.image_size,
                                     principal_point=self.config.principal_point,
+                                    intrinsics=self.config.intrinsics,
                                     inlier_threshold_px=self.config.inlier_threshold_px,
                                     rng=self._rng)
                 track = self._tracker.start_from(stamp, points, pixels, seeded, sigmas)
@@ -275,7 +281,7 @@ class LocalizerPipeline:
         cfg = self.config
         return solve_pose(points, pixels, prior=self._prior(stamp_ns), model=cfg.model,
                           sigmas=sigmas, image_size=cfg.image_size,
-                          principal_point=cfg.principal_point,
+                          principal_point=cfg.principal_point, intrinsics=cfg.intrinsics,
                           inlier_threshold_px=cfg.inlier_threshold_px, rng=self._rng,
                           motion=cfg.motion, camera_in_base=cfg.camera_in_base)
 
@@ -320,6 +326,7 @@ def _tracker_config(config: PipelineConfig) -> Optional[TrackerConfig]:
     if config.mode != 'tracking' or config.motion != 'free':
         return None
     return TrackerConfig(image_size=config.image_size, principal_point=config.principal_point,
+                         intrinsics=config.intrinsics,
                          inlier_threshold_px=config.inlier_threshold_px,
                          max_gap_s=config.lost_after_s, min_init_landmarks=config.min_inliers,
                          max_init_rms_px=config.max_rms_px,

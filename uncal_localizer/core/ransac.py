@@ -31,7 +31,7 @@ import numpy as np
 
 from .cameras import CameraModel
 from .candidate import Candidate, Intrinsics
-from .errors import ConvergenceError
+from .errors import ConvergenceError, TooFewLandmarksError
 from .refine import refine, RefineResult
 from .rotations import exp_so3
 from .solvers.projective import decompose_rows, normalise
@@ -219,6 +219,10 @@ def ransac(points_world: np.ndarray, pixels: np.ndarray, model: CameraModel, *,
         generator = _P3PGenerator(points, pix,
                                   [Intrinsics(f0 * r, f0 * r, u0, v0) for r in FOCAL_SWEEP])
     size = generator.sample_size
+    if n < size:
+        raise TooFewLandmarksError(
+            f'{n} landmarks: RANSAC with {size}-point samples for the {model.name} model '
+            f'needs at least {size}; add landmarks')
 
     best_cost = math.inf
     best: Optional[Tuple[Candidate, np.ndarray, Optional[RefineResult]]] = None

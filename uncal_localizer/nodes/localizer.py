@@ -8,6 +8,7 @@ from collections import deque
 import importlib
 import sys
 import time
+import traceback
 from typing import Optional
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -94,7 +95,14 @@ class LocalizerNode(Node):
             self.stats.last_error = f'malformed detections: {error}'
             self.get_logger().warning(self.stats.last_error, throttle_duration_sec=5.0)
             return
-        result = self.pipeline.process(frame)
+        try:
+            result = self.pipeline.process(frame)
+        except Exception as error:  # a bug must cost one frame, never the node
+            self.stats.internal_errors += 1
+            self.stats.last_error = f'internal error: {type(error).__name__}: {error}'
+            self.get_logger().error(f'{self.stats.last_error}\n{traceback.format_exc()}',
+                                    throttle_duration_sec=5.0)
+            return
         self.stats.record(result, self.get_clock().now().nanoseconds)
         if result.accepted:
             self._publish(result, msg.header.stamp)
@@ -179,7 +187,7 @@ class _Stats:
 
     def __init__(self):
         self.arrivals = deque(maxlen=200)
-        self.frames = self.published = self.malformed = 0
+        self.frames = self.published = self.malformed = self.internal_errors = 0
         self.unknown_ids = 0
         self.last_result: Optional[FrameResult] = None
         self.last_estimate = None
@@ -211,6 +219,7 @@ class _Stats:
         values = [('state', state), ('input_rate_hz', f'{self.input_rate_hz():.1f}'),
                   ('frames', str(self.frames)), ('poses_published', str(self.published)),
                   ('malformed_messages', str(self.malformed)),
+                  ('internal_errors', str(self.internal_errors)),
                   ('unknown_ids_total', str(self.unknown_ids)),
                   ('last_error', self.last_error)]
         if last is not None:
