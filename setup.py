@@ -13,6 +13,7 @@ EXECUTABLES = {
     'player': 'uncal_localizer.nodes.player:main',
     'replay': 'uncal_localizer.replay:main',
     'simulate': 'uncal_localizer.simulate:main',
+    'structure': 'uncal_localizer.nodes.structure:main',
 }
 
 setup(

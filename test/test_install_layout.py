@@ -69,7 +69,7 @@ def test_ament_index_resolves_prefix(install_prefix: Path):
 def test_every_executable_resolves_and_starts(install_prefix: Path):
     executables = _installed_executables(install_prefix)
     setup_py = (SOURCE / 'setup.py').read_text()
-    for expected in ('detector', 'localizer', 'player', 'replay', 'simulate'):
+    for expected in ('detector', 'localizer', 'player', 'replay', 'simulate', 'structure'):
         assert expected in executables, f'{expected} missing from setup.py EXECUTABLES'
     for name in executables:
         assert repr(name) in setup_py

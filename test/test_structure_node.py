@@ -1,0 +1,300 @@
+"""The structure node over real DDS: detections + camera poses in, a landmark map out."""
+
+from dataclasses import replace
+import os
+from pathlib import Path
+import re
+import signal
+import subprocess
+import sys
+from typing import Dict, List, Optional
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped
+import numpy as np
+import pytest
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from ros_harness import Probe
+from scipy.spatial.transform import Rotation
+from sensor_msgs.msg import PointCloud2, PointField
+from std_srvs.srv import Trigger
+from uncal_localizer.detections.frame import DetectionFrame
+from uncal_localizer.detections.pointcloud import encode_pointcloud
+from uncal_localizer.landmark_map import LandmarkMap
+from uncal_localizer.mapping import MapBuilder
+from uncal_localizer.ros.conversions import pose_message, stamp_from_ns
+from uncal_localizer.simulation.scenarios import build
+from visualization_msgs.msg import Marker, MarkerArray
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# Bounded work per triangulation keeps the node quick on 2 shared cores.
+FAST = {'triangulate_period_s': 0.5, 'max_views_per_landmark': 15, 'max_views_per_call': 30}
+
+
+def structure_command() -> List[str]:
+    """Prefer the installed executable (PREFIX/lib/uncal_localizer/structure), else -m."""
+    installed = Path(sys.prefix) / 'lib' / 'uncal_localizer' / 'structure'
+    if installed.is_file():
+        return [str(installed)]
+    return [sys.executable, '-m', 'uncal_localizer.nodes.structure']
+
+
+class StructureProcess:
+    """The structure node as a subprocess with -p NAME:=VALUE parameters."""
+
+    def __init__(self, params: Dict[str, object], log_path: Path):
+        self.log_path = log_path
+        self._log = open(log_path, 'w')
+        args = []
+        for name, value in params.items():
+            args += ['-p', f'{name}:={value}']
+        self.process = subprocess.Popen(structure_command() + ['--ros-args', *args],
+                                        stdout=self._log, stderr=subprocess.STDOUT,
+                                        env=dict(os.environ))
+
+    def alive(self) -> bool:
+        """Return True while the process runs."""
+        return self.process.poll() is None
+
+    def log(self) -> str:
+        """Return what the process printed so far."""
+        if not self._log.closed:
+            self._log.flush()
+        return self.log_path.read_text()
+
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 60.0) -> Optional[int]:
+        """Send ``sig`` and wait for the exit; kill if it hangs. Return the exit code."""
+        if self.alive():
+            self.process.send_signal(sig)
+            try:
+                self.process.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(timeout)
+                self._log.close()
+                return None
+        self._log.close()
+        return self.process.returncode
+
+
+class Feeder:
+    """Publish a scenario's frames: the truth camera pose, then the detections."""
+
+    def __init__(self, probe: Probe, scenario, seed: int = 0):
+        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        self.pose_pub = probe.node.create_publisher(PoseStamped, 'camera_pose', qos)
+        self.cloud_pub = probe.node.create_publisher(PointCloud2, 'detections', qos)
+        self.frames = list(scenario.frames(seed))
+        self.sent = 0
+
+    def connected(self) -> bool:
+        """Return whether the node subscribes to both topics."""
+        return (self.pose_pub.get_subscription_count() > 0
+                and self.cloud_pub.get_subscription_count() > 0)
+
+    def done(self) -> bool:
+        """Return whether every frame was published."""
+        return self.sent >= len(self.frames)
+
+    def publish_next(self) -> None:
+        """Publish the next frame, if any."""
+        if self.done():
+            return
+        frame = self.frames[self.sent]
+        self.sent += 1
+        pose = PoseStamped()
+        pose.header.stamp = stamp_from_ns(frame.stamp_ns)
+        pose.header.frame_id = 'map'
+        pose.pose = pose_message(frame.truth.camera_position,
+                                 Rotation.from_matrix(frame.truth.rotation.T).as_quat())
+        self.pose_pub.publish(pose)
+        detection = DetectionFrame(stamp_ns=frame.stamp_ns, frame_id='camera_optical',
+                                   ids=frame.ids, pixels=frame.pixels)
+        self.cloud_pub.publish(encode_pointcloud(detection, PointCloud2, PointField))
+
+
+@pytest.fixture()
+def probe():
+    probe = Probe('structure_test_probe')
+    yield probe
+    probe.close()
+
+
+def _values(array: DiagnosticArray) -> Dict[str, str]:
+    return {kv.key: kv.value for kv in array.status[0].values}
+
+
+def _settled(diags: list, detections: int) -> bool:
+    """Return whether the node has processed the detections and solved what is ready."""
+    if not diags:
+        return False
+    values = _values(diags[-1])
+    return (int(values['detections']) >= detections and values['landmarks_waiting'] == '0'
+            and int(values['landmarks_determined']) > 0)
+
+
+def _spheres(array: MarkerArray) -> Dict[int, Marker]:
+    return {m.id: m for m in array.markers
+            if m.action == Marker.ADD and m.type == Marker.SPHERE}
+
+
+def _truth(scenario) -> Dict[int, np.ndarray]:
+    return dict(zip(scenario.landmark_map.ids.tolist(), scenario.landmark_map.positions))
+
+
+def _position(marker: Marker) -> np.ndarray:
+    return np.array([marker.pose.position.x, marker.pose.position.y, marker.pose.position.z])
+
+
+def _call(probe: Probe, client) -> Trigger.Response:
+    assert probe.wait_for(client.service_is_ready, 20.0), 'service not offered'
+    future = client.call_async(Trigger.Request())
+    assert probe.wait_for(future.done, 30.0)
+    return future.result()
+
+
+def _feed_until_settled(probe, feeder, diags, process, timeout=45.0) -> None:
+    assert probe.wait_for(feeder.connected, 20.0), process.log()
+    ok = probe.wait_for(lambda: feeder.done() and _settled(diags, len(feeder.frames) - 3),
+                        timeout, while_waiting=feeder.publish_next)
+    assert ok, f'not settled: {diags and _values(diags[-1])}\n{process.log()}'
+
+
+def test_help_and_bad_parameters():
+    result = subprocess.run(structure_command() + ['--help'], capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 0 and 'camera_pose' in result.stdout
+    assert 'min_baseline_deg' in result.stdout and 'save_map' in result.stdout
+    bad = subprocess.run(structure_command() + ['--ros-args', '-p', 'model:=zoom'],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and 'cannot start' in bad.stderr, bad.stderr
+
+
+def test_maps_saves_survives_sigterm_and_restarts(tmp_path, probe):
+    scenario = replace(build('smooth_zoom', 8.0), rate_hz=10.0)
+    map_file, state_file = tmp_path / 'map.yaml', tmp_path / 'state.npz'
+    params = dict(FAST, map_file=map_file, state_file=state_file, autosave_period_s=0.0)
+    process = StructureProcess(params, tmp_path / 'log.txt')
+    markers = probe.collect(MarkerArray, 'landmarks', LATCHED)
+    diags = probe.collect(DiagnosticArray, '/diagnostics')
+    feeder = Feeder(probe, scenario)
+    _feed_until_settled(probe, feeder, diags, process)
+    determined = int(_values(diags[-1])['landmarks_determined'])
+    assert probe.wait_for(lambda: markers and len(_spheres(markers[-1])) == determined, 10.0)
+
+    spheres = _spheres(markers[-1])
+    truth = _truth(scenario)
+    errors = np.array([np.linalg.norm(_position(m) - truth[i]) for i, m in spheres.items()])
+    # Measured offline with these settings: 44 landmarks, median 0.038 m, max 0.14 m.
+    print(f'node map: {len(spheres)} landmarks, error median {np.median(errors):.4f} m, '
+          f'max {errors.max():.4f} m')
+    assert len(spheres) >= 20, process.log()
+    assert np.median(errors) < 0.1 and errors.max() < 0.35, errors
+    labels = {m.id: m.text for m in markers[-1].markers if m.type == Marker.TEXT_VIEW_FACING}
+    assert all(labels[i] == str(i) for i in spheres)
+    for marker in spheres.values():
+        assert marker.header.frame_id == 'map' and min(
+            marker.scale.x, marker.scale.y, marker.scale.z) > 0
+
+    response = _call(probe, probe.node.create_client(Trigger, '/structure/save_map'))
+    assert response.success, response.message
+    saved = LandmarkMap.from_params_file(str(map_file))
+    assert sorted(saved.ids.tolist()) == sorted(spheres)
+    for landmark_id, position in zip(saved.ids.tolist(), saved.positions):
+        assert np.allclose(position, _position(spheres[landmark_id]), atol=1e-9)
+
+    assert process.stop(signal.SIGTERM) == 0, process.log()
+    assert 'final save' in process.log()
+    final = LandmarkMap.from_params_file(str(map_file))
+    state = MapBuilder()
+    state.load_state(str(state_file))
+    assert len(state.keyframes) > 10
+    assert np.array_equal(state.to_landmark_map().ids, final.ids)
+    assert len(final) >= len(saved)
+
+    restarted = StructureProcess(params, tmp_path / 'log2.txt')
+    again = probe.collect(MarkerArray, 'landmarks', LATCHED)
+    try:
+        assert probe.wait_for(lambda: again and len(_spheres(again[-1])) == len(final), 30.0), \
+            restarted.log()
+        assert sorted(_spheres(again[-1])) == sorted(final.ids.tolist())
+        assert 'restored' in restarted.log()
+    finally:
+        assert restarted.stop(signal.SIGINT) == 0, restarted.log()
+
+
+def test_kill_9_leaves_the_previous_map_or_none(tmp_path, probe):
+    scenario = replace(build('smooth_zoom', 8.0), rate_hz=10.0)
+    map_file, state_file = tmp_path / 'map.yaml', tmp_path / 'state.npz'
+    params = dict(FAST, map_file=map_file, state_file=state_file, autosave_period_s=0.1)
+    process = StructureProcess(params, tmp_path / 'log.txt')
+    feeder = Feeder(probe, scenario)
+    inodes = set()
+
+    def watch() -> None:
+        feeder.publish_next()
+        if map_file.exists():
+            inodes.add(os.stat(map_file).st_ino)
+    try:
+        assert probe.wait_for(feeder.connected, 20.0), process.log()
+        # Kill while autosaves keep replacing the file (a new inode each time).
+        assert probe.wait_for(lambda: len(inodes) >= 3, 45.0, while_waiting=watch), \
+            process.log()
+    finally:
+        process.process.kill()
+        process.process.wait(30)
+        process.stop()
+    loaded = LandmarkMap.from_params_file(str(map_file))
+    assert len(loaded) > 0
+    state = MapBuilder()
+    state.load_state(str(state_file))
+    assert len(state.keyframes) > 0
+
+
+def _median_position_error(output: str) -> float:
+    match = re.search(r'position error \[m\]: median ([0-9.]+)', output)
+    assert match, output
+    return float(match.group(1))
+
+
+def test_round_trip_bag_to_map_to_localization(tmp_path, probe):
+    bags = {}
+    for name, seed in (('a', 0), ('b', 5)):
+        bags[name] = tmp_path / f'bag_{name}'
+        result = subprocess.run(
+            [sys.executable, '-m', 'uncal_localizer.simulate', str(bags[name]),
+             '--scenario', 'smooth_zoom', '--duration', '8', '--rate', '10', '--seed',
+             str(seed)], capture_output=True, text=True, timeout=60)
+        assert result.returncode == 0, result.stderr
+    map_file = tmp_path / 'built.yaml'
+    process = StructureProcess(dict(FAST, map_file=map_file), tmp_path / 'log.txt')
+    diags = probe.collect(DiagnosticArray, '/diagnostics')
+    player = subprocess.Popen(
+        [sys.executable, '-m', 'uncal_localizer.nodes.player', str(bags['a']), '--rate', '2',
+         '--topics', '/detections', '/ground_truth/pose', '--wait-for-subscribers', '30',
+         '--ros-args', '-r', '/ground_truth/pose:=/camera_pose'],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert probe.wait_for(lambda: player.poll() is not None, 60.0), 'player hangs'
+        assert player.returncode == 0, player.stdout.read()
+        assert probe.wait_for(lambda: _settled(diags, 77), 120.0), \
+            f'{diags and _values(diags[-1])}\n{process.log()}'
+        response = _call(probe, probe.node.create_client(Trigger, '/structure/save_map'))
+        assert response.success, response.message
+    finally:
+        if player.poll() is None:
+            player.kill()
+            player.wait(10)
+        player.stdout.close()
+        assert process.stop() == 0, process.log()
+    replayed = subprocess.run(
+        [sys.executable, '-m', 'uncal_localizer.replay', str(bags['b']), '--map',
+         str(map_file), '--ground-truth', '/ground_truth/pose'],
+        capture_output=True, text=True, timeout=60)
+    assert replayed.returncode == 0, replayed.stderr
+    print(replayed.stdout)
+    # Measured: median 0.02-0.03 m (6 s bag A -> map of ~30 landmarks -> bag B, seed 5).
+    assert _median_position_error(replayed.stdout) < 0.08, replayed.stdout
+    published = re.search(r'availability ([0-9.]+) %', replayed.stdout)
+    assert published and float(published.group(1)) > 80.0, replayed.stdout
