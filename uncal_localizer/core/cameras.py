@@ -252,7 +252,8 @@ class Projector:
         self.model = model
         n = points_t.shape[1]
         self.n = n
-        jac_t = np.zeros((6 + model.n_internals, 2 * n))
+        rows = 6 + model.n_internals
+        jac_t = np.zeros((rows, 2 * n))
         if model.name == 'free':
             jac_t[8, :n] = 1.0
             jac_t[9, n:] = 1.0
@@ -260,7 +261,19 @@ class Projector:
             jac_t[7, :n] = 1.0
             jac_t[8, n:] = 1.0
         self._jac_t = jac_t
-        self._view = jac_t.reshape(6 + model.n_internals, 2, n)
+        self._view = jac_t.reshape(rows, 2, n)
+        # d(u, v)/d tau diagonal: rows (0, u) and (1, v), one strided (2, n) view.
+        self._diagonal = np.lib.stride_tricks.as_strided(
+            jac_t, shape=(2, n), strides=(jac_t.strides[0] + n * jac_t.strides[1],
+                                          jac_t.strides[1]))
+        self._focal = np.empty((2, 1))
+        self._centre = np.empty((2, 1))
+        self._signed = np.empty((2, 1))
+        # Rows 3, 4 of the (u, v) blocks: (ab, 1 + b^2) and (1 + a^2, ab), filled per call.
+        self._omega = np.empty((2, 2, n))
+        self._squares = self._omega.reshape(4, n)[2:0:-1]
+        self._omega_sign = np.array([[[-1.0], [-1.0]], [[1.0], [1.0]]])
+        self._name = model.name
 
     def __call__(self, rotation: np.ndarray, translation: np.ndarray,
                  params: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -270,26 +283,31 @@ class Projector:
         cam += translation[:, None]
         iz = 1.0 / cam[2]
         ab2 = cam[:2] * iz
-        f2 = np.array([[fx], [fy]])
+        f2 = self._focal
+        f2[0, 0] = fx
+        f2[1, 0] = fy
+        centre = self._centre
+        centre[0, 0] = u0
+        centre[1, 0] = v0
         predicted = ab2 * f2
-        predicted += np.array([[u0], [v0]])
-        fiz2 = f2 * iz
+        predicted += centre
         jv = self._view
-        jv[0, 0] = fiz2[0]
-        jv[1, 1] = fiz2[1]
+        fiz2 = np.multiply(f2, iz, out=self._diagonal)
         np.multiply(fiz2, ab2, out=jv[2])
         np.negative(jv[2], out=jv[2])
         # d(u, v)/d omega = d(u, v)/d X_cam (-[X_cam]x): rows -(ab, -(1 + a^2), b) fx and
         # -(1 + b^2, -ab, -a) fy.
-        ab = ab2[0] * ab2[1]
-        sq = ab2 * ab2
-        sq += 1.0
-        np.multiply(ab, -fx, out=jv[3, 0])
-        np.multiply(sq[1], -fy, out=jv[3, 1])
-        np.multiply(sq[0], fx, out=jv[4, 0])
-        np.multiply(ab, fy, out=jv[4, 1])
-        np.multiply(ab2[::-1], np.array([[-fx], [fy]]), out=jv[5])
-        name = self.model.name
+        omega = self._omega
+        np.multiply(ab2[0], ab2[1], out=omega[0, 0])
+        omega[1, 1] = omega[0, 0]
+        squares = np.multiply(ab2, ab2, out=self._squares)
+        squares += 1.0
+        np.multiply(omega, self._omega_sign * f2, out=jv[3:5])
+        signed = self._signed
+        signed[0, 0] = -fx
+        signed[1, 0] = fy
+        np.multiply(ab2[::-1], signed, out=jv[5])
+        name = self._name
         if name == 'free':
             jv[6, 0] = ab2[0]
             jv[7, 1] = ab2[1]

@@ -180,10 +180,12 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
         jw = jac * weight2
         hessian = jw @ jac.T
         gradient = jw @ residual
-        damping = np.diag(hessian.diagonal() + 1e-12 * hessian.trace())
+        damping = hessian.diagonal() + 1e-12 * hessian.trace()
         accepted = False
         while True:
-            _, step, info = _dposv(hessian + lam * damping, gradient)
+            damped = hessian.copy()
+            damped.flat[::p_total + 1] += lam * damping
+            _, step, info = _dposv(damped, gradient)
             if info == 0:
                 step = -step
                 decrease = -float(step @ gradient)

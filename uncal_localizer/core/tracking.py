@@ -70,14 +70,15 @@ import math
 from typing import Optional, Tuple
 
 import numpy as np
+from scipy.linalg.lapack import dposv as _dposv, dpotrf as _dpotrf, dpotri as _dpotri
 from scipy.stats import chi2
 
-from .cameras import CameraModel, make_camera_model, project_with_jacobian
+from .cameras import CameraModel, make_camera_model, project_with_jacobian, Projector
 from .candidate import Intrinsics
 from .errors import LocalizationError
 from .pose import PoseEstimate, solve_pose
 from .ransac import ransac
-from .refine import refine, robust_weights
+from .refine import refine
 from .rotations import exp_so3, log_so3
 from .validation import check_arrays, intrinsics_plausible
 
@@ -85,6 +86,15 @@ MOTION_MODELS = ('constant_velocity', 'random_walk')
 INTERNALS_MODELS = ('constant_rate', 'random_walk')
 STATUSES = ('initialised', 'tracking', 'reinitialised', 'rejected')
 _FOCAL_NAMES = ('fx', 'fy', 'f')
+# The periodic verification is skipped on a frame whose landmarks are all inliers and whose
+# NIS is below this chi2 quantile (a clean frame; see Tracker._track).
+CLEAN_NIS_PROBABILITY = 0.99
+# A Gauss-Newton step predicted to gain less than FINAL_STEP_DECREASE (chi2 units, half a
+# standard deviation) and at most FINAL_STEP_RATE of the previous step's gain is applied on
+# the linearised model without re-projecting: the quadratic convergence puts the next step
+# orders of magnitude lower (measured on the simulator: 1e-5 after a median 0.08).
+FINAL_STEP_DECREASE = 0.25
+FINAL_STEP_RATE = 0.05
 
 
 @dataclass(frozen=True)
@@ -383,7 +393,42 @@ class Tracker:
                                dtype=bool)
         self._gate = float(chi2.ppf(config.gate_probability, 2))
         self._nis_limits = {}
+        self._healthy_limits = {}
+        self._prepare_process_model()
         self.reset()
+
+    def _prepare_process_model(self) -> None:
+        """Precompute the constant parts of the transition and of the process noise."""
+        cfg = self.config
+        m, n = self._m, self._n
+        self._identity = np.eye(n)
+        rows, cols = [], []
+        pairs = []
+        if self._velocity is not None:
+            pairs += [(range(0, 3), self._velocity), (range(3, 6), self._omega)]
+        if self._rates is not None:
+            pairs.append((range(6, m), self._rates))
+        for level, rate in pairs:
+            rows += list(level)
+            cols += list(range(rate.start, rate.stop))
+        self._dt_entries = (np.array(rows), np.array(cols)) if rows else None
+        # Spectral densities of the levels (c, phi, internals); a level with a rate gets
+        # white-noise acceleration, one without a random walk (see _add_noise).
+        level_density = np.zeros((m, m))
+        level_density[0:3, 0:3] = cfg.linear_accel_noise ** 2 * np.eye(3)
+        level_density[3:6, 3:6] = cfg.angular_accel_noise ** 2 * np.eye(3)
+        self._level_density = level_density
+        self._principal_density = np.where(self._focal, 0.0, cfg.principal_point_noise_px ** 2)
+        first_rated = 0 if self._velocity is not None else 6
+        last_rated = m if self._rates is not None else 6
+        if self._velocity is None and self._rates is None:
+            self._noise_rated = None
+        else:
+            self._noise_rated = (slice(first_rated, last_rated),
+                                 slice(m, m + last_rated - first_rated))
+        walk = [i for i in range(m) if not first_rated <= i < last_rated] \
+            if self._noise_rated is not None else list(range(m))
+        self._noise_walk = slice(walk[0], walk[-1] + 1) if walk else None
 
     # -- public API ------------------------------------------------------------------------
 
@@ -507,8 +552,12 @@ class Tracker:
                              2.0 * fit.inliers.sum() - fit.hat_trace)
         self._state = _State(stamp_ns, fit.rotation, fit.vector, fit.covariance)
         self._since_init += 1
+        # The periodic check is skipped while the frame is clean (every landmark an inlier
+        # and the NIS unremarkable): a cold start can then neither explain more landmarks
+        # nor fit markedly better. It runs on the first frame after that which is not.
         if (self._since_init <= cfg.confirm_frames
-                or (stamp_ns - self._verified_ns) * 1e-9 >= cfg.verify_every_s):
+                or ((stamp_ns - self._verified_ns) * 1e-9 >= cfg.verify_every_s
+                    and not self._clean(fit, n))):
             self._verified_ns = stamp_ns
             result = self._verify(stamp_ns, points, pixels, sigmas)
             if result is not None:
@@ -517,6 +566,17 @@ class Tracker:
         return self._result(self._state, 'tracking', fit.inliers, fit.rms_px, fit.cost / dof,
                             fit.iterations, released, False,
                             'internals released (change detected)' if released else '')
+
+    def _clean(self, fit: _Fit, n: int) -> bool:
+        """Return whether every landmark is an inlier and the NIS is below its 99 % point."""
+        n_in = int(np.count_nonzero(fit.inliers))
+        if n_in < n:
+            return False
+        limit = self._healthy_limits.get(n_in)
+        if limit is None:
+            limit = self._healthy_limits[n_in] = float(chi2.ppf(CLEAN_NIS_PROBABILITY,
+                                                                2 * n_in))
+        return fit.cost <= limit
 
     def _verify(self, stamp_ns, points, pixels, sigmas) -> Optional[TrackResult]:
         """
@@ -602,10 +662,10 @@ class Tracker:
             information = _inverse(prior.covariance)
         except np.linalg.LinAlgError:
             return None
-        predicted, depth, jac = project_with_jacobian(points, prior.rotation, prior.vector[0:3],
-                                                      self.model, prior.vector[self._internals])
+        project = _WorldProjector(points, self.model, self._internals)
+        predicted, depth, jac_t = project(prior.rotation, prior.vector)
         observed = np.ascontiguousarray(pixels.T).ravel()
-        blocks = _blocks(jac, prior.covariance[:m, :m])
+        blocks = _blocks(jac_t, prior.covariance[:m, :m])
         # Gate on the innovation; a landmark whose predicted pixel is very uncertain (nearly
         # in the camera plane) is beyond the linearisation and is left out as well.
         max_spread2 = self.config.max_prediction_spread_px ** 2
@@ -616,20 +676,21 @@ class Tracker:
         fit = None
         iterations = 0
         for _ in range(4):
-            n_in = int(inliers.sum())
+            n_in = int(np.count_nonzero(inliers))
             if n_in < 1:
                 return None
-            solved = self._gauss_newton(prior, information, rotation, vector, points, observed,
-                                        variances, inliers)
+            solved = self._gauss_newton(prior, information, rotation, vector, project,
+                                        observed, variances, inliers)
             if solved is None:
                 return None
-            rotation, vector, covariance, res, jac, depth, cost, rss, its = solved
+            rotation, vector, covariance, res, jac_t, depth, cost, rss, its = solved
             iterations += its
-            blocks = _blocks(jac, covariance[:m, :m])
-            fitted = _mahalanobis(res, blocks, variances, -1)
+            blocks = _blocks(jac_t, covariance[:m, :m])
+            largest = _largest(blocks)
+            fitted = _mahalanobis(res, blocks, variances, -1, largest)
             left_out = _mahalanobis(res, blocks, variances, +1)
             new_inliers = ((np.where(inliers, fitted, left_out) < self._gate) & (depth > 0.0)
-                           & (_largest(blocks) < max_spread2))
+                           & (largest < max_spread2))
             norms2 = res[:n] ** 2 + res[n:] ** 2
             hat_trace = float(((blocks[0] + blocks[1]) / variances)[inliers].sum())
             fit = _Fit(rotation, vector, covariance, inliers.copy(), cost, rss, hat_trace,
@@ -640,61 +701,84 @@ class Tracker:
         return fit
 
     def _gauss_newton(self, prior: _State, information: np.ndarray, rotation: np.ndarray,
-                      vector: np.ndarray, points: np.ndarray, observed: np.ndarray,
+                      vector: np.ndarray, project, observed: np.ndarray,
                       variances: np.ndarray, inliers: np.ndarray):
         """
         Minimise the Huber pixel cost + the prior; return the optimum and its covariance.
 
         Steps are halved until the cost decreases. A step predicted to gain less than
         ``tolerance`` (chi2 units) is the last one and is applied on the linearised model
-        (the error left is second order in a step of < 0.1 standard deviations).
+        (the error left is second order in a step of < 0.1 standard deviations); so is a
+        step predicted to gain less than FINAL_STEP_DECREASE when the iterations converge
+        fast (at most FINAL_STEP_RATE of the previous step's gain): the step after it would
+        be far below the tolerance.
+        ``project`` is the frame's _WorldProjector; Jacobians are transposed, (m, 2 n).
         """
         cfg = self.config
         m = self._m
-        n = len(points)
+        n = len(variances)
         base = inliers / variances
-        base2 = np.concatenate((base, base))
-        in2 = np.concatenate((inliers, inliers))
-        internals = self._internals
-        pts = points
+        scale_k = cfg.huber_sigmas
+        prior_vector = prior.vector
+        prior_rotation = prior.rotation
+        every = bool(inliers.all())
+        if every:
+            columns = None
+            base_in = np.concatenate((base, base))
+        else:
+            index = np.flatnonzero(inliers)
+            columns = np.concatenate((index, index + n))
+            base_in = np.concatenate((base[index], base[index]))
 
         def evaluate(rot, vec):
-            pred, depth, jac = project_with_jacobian(pts, rot, vec[0:3], self.model,
-                                                     vec[internals])
-            if not np.all(depth[inliers] > 0.0):
+            pred, depth, jac_t = project(rot, vec)
+            front = depth > 0.0
+            if not (front.all() if every else front[inliers].all()):
                 return None
             res = pred - observed
-            res[np.concatenate((depth, depth)) <= 0.0] = 1e6
-            rho, weight = robust_weights((res[:n] ** 2 + res[n:] ** 2) / variances, 'huber',
-                                         cfg.huber_sigmas)
-            err = vec - prior.vector
-            err[3:6] = _rotation_error(rot.T @ prior.rotation)
-            prior_cost = float(err @ information @ err)
-            return (res, jac, depth, np.concatenate((weight, weight)) * base2, err,
-                    float(rho[inliers].sum()) + prior_cost)
+            behind = depth <= 0.0
+            if behind.any():
+                res[np.concatenate((behind, behind))] = 1e6
+            s2 = (res[:n] ** 2 + res[n:] ** 2) / variances
+            weight = scale_k / np.maximum(np.sqrt(s2), scale_k)
+            rho = weight * (2.0 - weight) * s2
+            err = vec - prior_vector
+            err[3:6] = _rotation_error(rot.T @ prior_rotation)
+            pulled = information @ err
+            data_cost = float(rho.sum()) if every else float(rho[inliers].sum())
+            weight *= base
+            return (res, jac_t, depth, weight, err, pulled,
+                    data_cost + float(err @ pulled))
 
         current = evaluate(rotation, vector)
         if current is None:
             return None
-        res, jac, depth, w2, err, cost = current
+        res, jac_t, depth, weight, err, pulled, cost = current
         iterations = 0
+        previous = 0.0
         for iterations in range(1, cfg.max_iterations + 1):
-            jac_in = jac[in2]
-            jw = jac_in.T * w2[in2]
+            if every:
+                jac_in, res_in = jac_t, res
+                w2 = np.concatenate((weight, weight))
+            else:
+                jac_in, res_in = jac_t[:, columns], res[columns]
+                w2 = np.concatenate((weight[index], weight[index]))
+            jw = jac_in * w2
             hessian = information.copy()
-            hessian[:m, :m] += jw @ jac_in
-            gradient = information @ err
-            gradient[:m] += jw @ res[in2]
-            try:
-                step = -np.linalg.solve(hessian, gradient)
-            except np.linalg.LinAlgError:
+            hessian[:m, :m] += jw @ jac_in.T
+            gradient = pulled.copy()
+            gradient[:m] += jw @ res_in
+            step = _spd_solve(hessian, gradient)
+            if step is None:
                 return None
+            step = -step
             decrease = -float(step @ gradient)
-            if decrease < cfg.tolerance:
+            if decrease < cfg.tolerance or (decrease < FINAL_STEP_DECREASE
+                                            and decrease <= FINAL_STEP_RATE * previous):
                 vector = vector + step
                 vector[3:6] = 0.0
                 rotation = rotation @ exp_so3(-step[3:6])
-                res = res + jac @ step[:m]
+                res = res + step[:m] @ jac_t
                 err = err + step
                 break
             scale = 1.0
@@ -703,67 +787,79 @@ class Tracker:
                 new_vector[3:6] = 0.0
                 new_rotation = rotation @ exp_so3(-scale * step[3:6])
                 trial = evaluate(new_rotation, new_vector)
-                if trial is not None and trial[5] <= cost + 1e-9 * max(cost, 1.0):
+                if trial is not None and trial[6] <= cost + 1e-9 * max(cost, 1.0):
                     break
                 scale *= 0.5
             else:
                 break
             rotation, vector = new_rotation, new_vector
-            res, jac, depth, w2, err, cost = trial
+            res, jac_t, depth, weight, err, pulled, cost = trial
+            previous = decrease
         # Posterior information with the plain (non-robust) weights of the inliers.
-        jac_in = jac[in2]
+        if every:
+            jac_in, res_in = jac_t, res
+        else:
+            jac_in, res_in = jac_t[:, columns], res[columns]
         hessian = information.copy()
-        hessian[:m, :m] += (jac_in.T * base2[in2]) @ jac_in
+        hessian[:m, :m] += (jac_in * base_in) @ jac_in.T
         try:
             covariance = _inverse(hessian)
         except np.linalg.LinAlgError:
             return None
-        rss = float(np.sum(np.square(res[in2]) * base2[in2]))
-        prior_cost = float(err @ information @ err)
-        return (rotation, vector, covariance, res, jac, depth, rss + prior_cost, rss,
+        rss = float(np.square(res_in) @ base_in)
+        prior_cost = float(err @ (information @ err))
+        return (rotation, vector, covariance, res, jac_t, depth, rss + prior_cost, rss,
                 iterations)
 
     def _propagate(self, state: _State, dt: float):
         """Return (rotation, vector, covariance) predicted dt seconds ahead."""
         vector = state.vector.copy()
         rotation = state.rotation
-        transition = np.eye(self._n)
+        transition = self._identity.copy()
         if self._velocity is not None:
             omega = vector[self._omega]
             turn = exp_so3(omega * dt)
             vector[0:3] += vector[self._velocity] * dt
             rotation = rotation @ turn.T
-            transition[0:3, self._velocity] = dt * np.eye(3)
             transition[3:6, 3:6] = turn
-            transition[3:6, self._omega] = dt * np.eye(3)
         if self._rates is not None:
             vector[self._internals] += vector[self._rates] * dt
-            transition[self._internals, self._rates] = dt * np.eye(self._p)
-        covariance = transition @ state.covariance @ transition.T + self._process_noise(
-            vector, dt)
-        return rotation, vector, 0.5 * (covariance + covariance.T)
+        if self._dt_entries is not None:
+            transition[self._dt_entries] = dt
+        covariance = transition @ state.covariance @ transition.T
+        covariance += self._process_noise(vector, dt)
+        covariance += covariance.T
+        covariance *= 0.5
+        return rotation, vector, covariance
 
     def _internals_density(self, vector: np.ndarray) -> np.ndarray:
         """Return the spectral density of the internals' noise (p x p)."""
         cfg = self.config
         p = self._p
-        params = vector[self._internals]
-        focal = np.where(self._focal, params, 0.0)
+        focal = np.where(self._focal, vector[self._internals], 0.0)
         density = cfg.focal_noise ** 2 * np.outer(focal, focal)
-        density += np.diag(cfg.aspect_noise ** 2 * focal ** 2)
-        density += np.diag(np.where(self._focal, 0.0, cfg.principal_point_noise_px ** 2))
-        return density.reshape(p, p)
+        diagonal = density.reshape(-1)[::p + 1]
+        diagonal += cfg.aspect_noise ** 2 * focal ** 2
+        diagonal += self._principal_density
+        return density
 
     def _process_noise(self, vector: np.ndarray, dt: float) -> np.ndarray:
-        cfg = self.config
-        q = np.zeros((self._n, self._n))
-        eye = np.eye(3)
-        pose_noise = ((slice(0, 3), self._velocity, cfg.linear_accel_noise ** 2),
-                      (slice(3, 6), self._omega, cfg.angular_accel_noise ** 2))
-        for position, rate, density in pose_noise:
-            _add_noise(q, position, rate, density * eye, dt)
+        """Return the white-noise process covariance over dt (see _add_noise)."""
+        density = self._level_density.copy()
         if self._p:
-            _add_noise(q, self._internals, self._rates, self._internals_density(vector), dt)
+            density[self._internals, self._internals] = self._internals_density(vector)
+        q = np.zeros((self._n, self._n))
+        if self._noise_rated is not None:
+            level, rate = self._noise_rated
+            block = density[level, level]
+            q[level, level] = block * (dt ** 3 / 3.0)
+            cross = block * (dt ** 2 / 2.0)
+            q[level, rate] = cross
+            q[rate, level] = cross
+            q[rate, rate] = block * dt
+        if self._noise_walk is not None:
+            walk = self._noise_walk
+            q[walk, walk] = density[walk, walk] * dt
         return q
 
     def _released(self, prior: _State) -> _State:
@@ -928,9 +1024,64 @@ def _add_noise(q: np.ndarray, level: slice, rate: Optional[slice], density: np.n
 
 def _inverse(matrix: np.ndarray) -> np.ndarray:
     """Return the inverse of a symmetric positive-definite matrix (Cholesky), symmetrised."""
-    lower = np.linalg.cholesky(matrix)
-    inv_lower = np.linalg.solve(lower, np.eye(len(matrix)))
-    return inv_lower.T @ inv_lower
+    factor, info = _dpotrf(matrix, lower=1, clean=0, overwrite_a=0)
+    if info != 0:
+        raise np.linalg.LinAlgError('matrix is not positive definite')
+    inverse, info = _dpotri(factor, lower=1, overwrite_c=1)
+    if info != 0:
+        raise np.linalg.LinAlgError('matrix is singular')
+    # dpotri fills the lower triangle; mirror it onto the upper one.
+    upper = _upper_indices(len(matrix))
+    inverse[upper] = inverse.T[upper]
+    return inverse
+
+
+_UPPER_INDICES = {}
+
+
+def _upper_indices(size: int):
+    """Return (cached) the indices of the strict upper triangle of a size x size matrix."""
+    indices = _UPPER_INDICES.get(size)
+    if indices is None:
+        indices = _UPPER_INDICES[size] = np.triu_indices(size, 1)
+    return indices
+
+
+def _spd_solve(matrix: np.ndarray, rhs: np.ndarray) -> Optional[np.ndarray]:
+    """Return matrix^-1 rhs (Cholesky; LU when not positive definite), None when singular."""
+    _, solution, info = _dposv(matrix, rhs)
+    if info == 0:
+        return solution
+    try:
+        return np.linalg.solve(matrix, rhs)
+    except np.linalg.LinAlgError:
+        return None
+
+
+class _WorldProjector:
+    """
+    One frame's projection with the transposed Jacobian in the (c, phi) columns.
+
+    Wraps cameras.Projector (buffers built once per frame): returns (u;v stacked (2n,),
+    depths (n,), J^T (6 + p, 2n)) for the pose (R world->camera, state vector holding c and
+    the internals), the columns of project_with_jacobian, transposed.
+    """
+
+    def __init__(self, points: np.ndarray, model: CameraModel, internals: slice) -> None:
+        """Build the projector for the frame's (n, 3) world points."""
+        self._projector = Projector(np.ascontiguousarray(points.T), model)
+        self._internals = internals
+        self._n2 = 2 * len(points)
+
+    def __call__(self, rotation: np.ndarray, vector: np.ndarray):
+        """Return (predicted, depth, J^T) at the pose and internals of ``vector``."""
+        translation = -(rotation @ vector[0:3])
+        predicted, depth, jac_t = self._projector(rotation, translation,
+                                                  vector[self._internals])
+        # d/d(c, phi) = d/d(tau, omega) (-R, -R): on the transposed rows, -R^T applied.
+        pose = jac_t[0:6].reshape(2, 3, self._n2)
+        jac_t[0:6] = np.matmul(-rotation.T, pose).reshape(6, self._n2)
+        return predicted, depth, jac_t
 
 
 def _rotation_error(relative: np.ndarray) -> np.ndarray:
@@ -944,13 +1095,13 @@ def _rotation_error(relative: np.ndarray) -> np.ndarray:
     return log_so3(relative)
 
 
-def _blocks(jac: np.ndarray, covariance: np.ndarray):
+def _blocks(jac_t: np.ndarray, covariance: np.ndarray):
     """Return the entries (uu, vv, uv) of every landmark's 2x2 block J_i P J_i^T, px^2."""
-    n = jac.shape[0] // 2
-    spread = jac @ covariance
-    return (np.einsum('ij,ij->i', spread[:n], jac[:n]),
-            np.einsum('ij,ij->i', spread[n:], jac[n:]),
-            np.einsum('ij,ij->i', spread[:n], jac[n:]))
+    n = jac_t.shape[1] // 2
+    spread = covariance @ jac_t
+    return (np.einsum('ki,ki->i', spread[:, :n], jac_t[:, :n]),
+            np.einsum('ki,ki->i', spread[:, n:], jac_t[:, n:]),
+            np.einsum('ki,ki->i', spread[:, :n], jac_t[:, n:]))
 
 
 def _largest(blocks) -> np.ndarray:
@@ -960,19 +1111,21 @@ def _largest(blocks) -> np.ndarray:
 
 
 def _mahalanobis(residuals: np.ndarray, blocks, variances: np.ndarray,
-                 sign: float) -> np.ndarray:
+                 sign: float, largest: Optional[np.ndarray] = None) -> np.ndarray:
     """
     Return r_i^T (sigma_i^2 I + sign J_i P J_i^T)^-1 r_i per landmark.
 
     ``blocks`` are the (uu, vv, uv) entries of J_i P J_i^T. ``sign`` +1: a prediction (or a
     landmark left out of the fit); -1: a fitted landmark, whose own measurement pulled the
     estimate towards it (its hat block is kept below 0.99 so the covariance stays
-    positive).
+    positive). ``largest``: _largest(blocks), when already computed.
     """
     n = len(variances)
     a, b, c = blocks
     if sign < 0:
-        factor = np.minimum(1.0, 0.99 * variances / np.maximum(_largest(blocks), 1e-300))
+        if largest is None:
+            largest = _largest(blocks)
+        factor = np.minimum(1.0, 0.99 * variances / np.maximum(largest, 1e-300))
         a, b, c = -factor * a, -factor * b, -factor * c
     vuu, vvv, vuv = variances + a, variances + b, c
     ru, rv = residuals[:n], residuals[n:]

@@ -158,8 +158,8 @@ def check_in_front(candidate: Candidate, points_world: np.ndarray, what: str = '
 def check_intrinsics(intrinsics: Intrinsics, image_size=None, pixels=None,
                      what: str = 'intrinsics') -> None:
     """Refuse non-finite or implausible internals (see the module docstring for bounds)."""
-    values = np.array([intrinsics.fx, intrinsics.fy, intrinsics.u0, intrinsics.v0])
-    if not np.isfinite(values).all():
+    if not (math.isfinite(intrinsics.fx) and math.isfinite(intrinsics.fy)
+            and math.isfinite(intrinsics.u0) and math.isfinite(intrinsics.v0)):
         raise ImplausibleIntrinsicsError(f'{what} are not finite: {intrinsics}')
     if image_size is not None:
         width, height = float(image_size[0]), float(image_size[1])

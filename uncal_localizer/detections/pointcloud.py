@@ -84,18 +84,35 @@ def decode_pointcloud(msg: Any, *, max_points: int = DEFAULT_MAX_POINTS,
         return frame_from_candidates(stamp_ns, frame_id, np.zeros(0, np.int64),
                                      np.zeros((0, 2)), empty_sigmas,
                                      strict_duplicates=strict_duplicates)
-    order = '>' if big_endian else '<'
-    names = sorted(fields)
-    dtype = np.dtype({'names': names,
-                      'formats': [order + _NUMPY_CODES[fields[n][1]] for n in names],
-                      'offsets': [fields[n][0] for n in names], 'itemsize': point_step})
-    rows = data.reshape(height, row_step)[:, :width * point_step]
-    points = np.ascontiguousarray(rows).view(dtype).reshape(count)
+    dtype = _point_dtype(fields, bool(big_endian), point_step)
+    if height == 1 and row_step == width * point_step and data.flags.c_contiguous:
+        points = data.view(dtype)
+    else:
+        rows = data.reshape(height, row_step)[:, :width * point_step]
+        points = np.ascontiguousarray(rows).view(dtype).reshape(count)
     ids = points['id'].astype(np.int64)
     pixels = np.column_stack((points['u'].astype(np.float64), points['v'].astype(np.float64)))
     sigmas = points['sigma'].astype(np.float64) if 'sigma' in fields else None
     return frame_from_candidates(stamp_ns, frame_id, ids, pixels, sigmas,
                                  strict_duplicates=strict_duplicates)
+
+
+_DTYPES = {}
+
+
+def _point_dtype(fields: dict, big_endian: bool, point_step: int) -> np.dtype:
+    """Return (cached: publishers keep one layout) the structured dtype of one point."""
+    key = (tuple(sorted(fields.items())), big_endian, point_step)
+    dtype = _DTYPES.get(key)
+    if dtype is None:
+        order = '>' if big_endian else '<'
+        names = sorted(fields)
+        dtype = np.dtype({'names': names,
+                          'formats': [order + _NUMPY_CODES[fields[n][1]] for n in names],
+                          'offsets': [fields[n][0] for n in names], 'itemsize': point_step})
+        if len(_DTYPES) < 64:
+            _DTYPES[key] = dtype
+    return dtype
 
 
 def pointcloud_layout(has_sigma: bool, float_datatype: int = FLOAT64) -> tuple:
