@@ -95,7 +95,10 @@ class Rig:
                 self.send(frame, stamp, ids, pixels, clock=clock)
                 sent.append(stamp)
         done = (lambda: len(sent) == len(frames)) if until is None else until
-        assert self.probe.wait_for(done, timeout, while_waiting=step), self.process.log()
+        if not self.probe.wait_for(done, timeout, while_waiting=step):
+            last = self.diags[-1].status[0].values if self.diags else []
+            raise AssertionError(f'{self.process.log()}\nsent {len(sent)} of {len(frames)}; '
+                                 f'last diagnostics: { {kv.key: kv.value for kv in last} }')
         return sent
 
     def settle(self, frames, offset_ns: int, clock=False) -> list:
@@ -145,8 +148,9 @@ def _assert_no_gross_pose(rig) -> None:
 
 def test_detector_silence_goes_lost_and_republishes_nothing(rig):
     frames = _frames('fixed_internals', 0.0, 6.0)
-    sent = rig.stream(frames, 0, until=lambda: len(rig.poses) >= 5 and rig.diags and _state(
-        rig.diags[-1]) == 'tracking')
+    # Keep the second half for the return: frames go out faster than diagnostics (1 Hz).
+    sent = rig.stream(frames[:90], 0, until=lambda: len(rig.poses) >= 5 and rig.diags and
+                      _state(rig.diags[-1]) == 'tracking')
     errors = [round(rig.error_m(p), 3) for p in rig.poses]
     assert max(errors[2:]) < ACCURATE_M, errors
     # The detector goes silent.
@@ -160,7 +164,7 @@ def test_detector_silence_goes_lost_and_republishes_nothing(rig):
     assert {_stamp(p) for p in rig.poses} <= set(sent), 'a pose with an unknown stamp'
     assert len({_stamp(p) for p in rig.poses}) == len(rig.poses), 'a pose was republished'
     # The detector comes back: poses resume.
-    resumed = rig.settle(frames[len(sent):], 0)
+    resumed = rig.settle(frames[90:], 0)
     assert rig.poses_for(resumed)
     _assert_no_gross_pose(rig)
 
