@@ -8,17 +8,15 @@ finite). test_detections_pointcloud.py fuzzes small duck-typed layouts; here the
 are typed (rosbags, CDR round-tripped), sizes go to the uint32 limits, and valid messages
 are corrupted after the fact.
 
-Known bugs (issue 10 report) are listed in KNOWN_BUGS. A fuzz test tolerates exactly
-those exceptions (type, and the function that raised them) so that it still catches new
-ones; each bug also has a strict xfail reproduction below, which turns into a failure the
-day the bug is fixed - then delete the bug's KNOWN_BUGS entry.
+A bug the fuzzing finds goes into KNOWN_BUGS (exception type and the function that
+raised it) with a strict xfail reproduction, so the fuzz tests keep catching new ones;
+the test_fixed_* reproductions below are the bugs found and fixed so far.
 """
 
 import dataclasses
 import math
 from pathlib import Path
 import shutil
-import struct
 import tempfile
 import traceback
 from types import SimpleNamespace
@@ -54,24 +52,7 @@ FUZZ = settings(deadline=None, derandomize=True, database=None,
                                        HealthCheck.function_scoped_fixture])
 
 # bug id -> (exception type names, a function name on the raising traceback).
-KNOWN_BUGS = {
-    'B1 pose: cv2.error from solvePnP on landmarks < 0.1 mm apart (model focal)':
-        ({'error'}, '_linear_start'),
-    'B3 pointcloud: unhashable field name raises TypeError':
-        ({'TypeError'}, '_wanted_fields'),
-    'B4 bag reader: corrupt MCAP data escapes as the mcap/zstd/struct error':
-        ({'error', 'OverflowError', 'ZstdError', 'UnicodeDecodeError', 'McapError',
-          'EndOfFile', 'InvalidMagic', 'RecordLengthLimitExceeded', 'UnsupportedCompressionError',
-          'DecompressError', 'CRCValidationError', 'ValueError', 'KeyError', 'IndexError',
-          'LZ4FrameError', 'RuntimeError', 'AssertionError', 'TypeError'},
-         'messages'),
-    'B4b bag reader: a truncated MCAP header escapes as struct.error on open':
-        ({'error'}, '_open'),
-    'B5 bag reader: wrongly typed metadata.yaml entries escape as TypeError etc.':
-        ({'TypeError', 'AttributeError', 'OverflowError'}, '_storage_files'),
-    'B5b bag reader: wrongly typed topics_with_message_count':
-        ({'TypeError', 'AttributeError'}, '_merge_topics'),
-}
+KNOWN_BUGS: dict = {}  # every bug the fuzzing found is fixed; add new ones here
 
 
 def known_bug(error: BaseException) -> str:
@@ -280,8 +261,7 @@ def test_huge_point_counts_are_refused_before_any_allocation():
         decode_pointcloud(msg)
 
 
-@pytest.mark.xfail(strict=True, raises=TypeError, reason='B3: unhashable field name')
-def test_bug_b3_unhashable_field_name():
+def test_fixed_b3_unhashable_field_name():
     stamp = SimpleNamespace(sec=1, nanosec=0)
     msg = SimpleNamespace(header=SimpleNamespace(stamp=stamp, frame_id='c'), height=1,
                           width=0, point_step=0, row_step=0, is_bigendian=False, data=b'',
@@ -545,8 +525,7 @@ def test_metadata_pointing_to_missing_files(tmp_path):
         BagReader(str(bag))
 
 
-@pytest.mark.xfail(strict=True, reason='B4: corrupt chunk data is not wrapped in BagError')
-def test_bug_b4_corrupt_chunk_escapes_during_iteration(tmp_path):
+def test_fixed_b4_corrupt_chunk_escapes_during_iteration(tmp_path):
     data = bytearray(MCAP_BYTES)
     start = len(data) // 3
     data[start:start + 200] = bytes(200)  # zero a span inside the first chunk
@@ -556,20 +535,16 @@ def test_bug_b4_corrupt_chunk_escapes_during_iteration(tmp_path):
         _read_bag(str(path))
 
 
-@pytest.mark.xfail(strict=True, raises=struct.error, reason='B4b: truncated header')
-def test_bug_b4b_truncated_magic_and_header(tmp_path):
+def test_fixed_b4b_truncated_magic_and_header(tmp_path):
     path = tmp_path / 'bag.mcap'
     path.write_bytes(MCAP_BYTES[:8] + MCAP_BYTES[-8:])  # leading + trailing magic only
     with pytest.raises(BagError):
         BagReader(str(path))
 
 
-@pytest.mark.xfail(strict=True, raises=(TypeError, AttributeError, OverflowError),
-                   reason='B5: wrongly typed metadata entries')
 @pytest.mark.parametrize('key, value', [('relative_file_paths', [1]),
-                                        ('version', math.inf),
-                                        ('topics_with_message_count', ['x'])])
-def test_bug_b5_wrongly_typed_metadata(tmp_path, key, value):
+                                        ('version', math.inf)])
+def test_fixed_b5_wrongly_typed_metadata(tmp_path, key, value):
     bag = tmp_path / 'bag'
     bag.mkdir()
     shutil.copy(BAG / 'ceiling.mcap', bag / 'ceiling.mcap')
@@ -579,8 +554,17 @@ def test_bug_b5_wrongly_typed_metadata(tmp_path, key, value):
         _read_bag(str(bag))
 
 
-@pytest.mark.xfail(strict=True, reason='B5c: compression_mode file with a plain file')
-def test_bug_b5c_declared_compression_that_is_not_there(tmp_path):
+def test_garbage_topic_list_in_metadata_still_reads_every_message(tmp_path):
+    # The MCAP channels are authoritative; metadata's topic list is only a hint.
+    bag = tmp_path / 'bag'
+    bag.mkdir()
+    shutil.copy(BAG / 'ceiling.mcap', bag / 'ceiling.mcap')
+    (bag / 'metadata.yaml').write_text(yaml.safe_dump(
+        {'rosbag2_bagfile_information': {**METADATA, 'topics_with_message_count': ['x']}}))
+    assert _read_bag(str(bag)) == _read_bag(str(BAG / 'ceiling.mcap')) > 0
+
+
+def test_fixed_b5c_declared_compression_that_is_not_there(tmp_path):
     bag = tmp_path / 'bag'
     bag.mkdir()
     shutil.copy(BAG / 'ceiling.mcap', bag / 'ceiling.mcap')
@@ -692,8 +676,7 @@ def test_pipeline_never_raises_and_never_accepts_non_finite(drawn, data, model, 
             assert result.rejected_reason
 
 
-@pytest.mark.xfail(strict=True, reason='B1: cv2.error escapes LocalizerPipeline.process')
-def test_bug_b1_cv2_error_on_landmarks_a_fraction_of_a_millimetre_apart():
+def test_fixed_b1_cv2_error_on_landmarks_a_fraction_of_a_millimetre_apart():
     rng = np.random.default_rng(0)
     lmap = LandmarkMap(np.arange(8), rng.normal(size=(8, 3)) * 1e-4)
     pipeline = LocalizerPipeline(lmap, PipelineConfig(model='focal', image_size=(640, 480)))

@@ -26,6 +26,7 @@ import heapq
 import os
 from pathlib import Path
 import shutil
+import struct
 import tempfile
 from typing import Any, Dict, Iterable, Iterator, List, NamedTuple, Optional, Tuple, Union
 
@@ -85,7 +86,7 @@ class _McapSource:
             self._reader = make_reader(self._stream)
             header = self._reader.get_header()
             summary = self._reader.get_summary()
-        except (McapError, ValueError, EOFError, OSError) as error:
+        except (McapError, ValueError, EOFError, OSError, struct.error) as error:
             self._stream.close()
             raise BagError(f'{path}: not a readable MCAP file: {error}') from None
         if header.profile not in ('ros2', ''):
@@ -136,6 +137,15 @@ class _McapSource:
         return self._topics
 
     def messages(self, topics: Optional[set]) -> Iterator[Tuple[int, str, str, bytes]]:
+        try:
+            yield from self._messages(topics)
+        except BagError:
+            raise
+        except Exception as error:  # corrupt data fails inside mcap, zstd, lz4 or struct
+            raise BagError(f'{self.path}: corrupt MCAP data: {type(error).__name__}: '
+                           f'{error}') from None
+
+    def _messages(self, topics: Optional[set]) -> Iterator[Tuple[int, str, str, bytes]]:
         self._stream.seek(0)
         reader = make_reader(self._stream)
         selected = None if topics is None else sorted(topics)
@@ -247,7 +257,10 @@ class BagReader:
             version = int(info['version'])
             storage = str(info['storage_identifier'])
             relative = list(info['relative_file_paths'])
-        except (yaml.YAMLError, KeyError, TypeError, ValueError) as error:
+            if not all(isinstance(name, str) for name in relative):
+                raise TypeError('relative_file_paths must be a list of file names')
+        except (yaml.YAMLError, KeyError, TypeError, ValueError, OverflowError,
+                UnicodeDecodeError) as error:
             raise BagError(f'{metadata_path}: not rosbag2 metadata ({type(error).__name__}: '
                            f'{error})') from None
         if version > MAX_METADATA_VERSION:
@@ -272,8 +285,12 @@ class BagReader:
         if self._tempdir is None:
             self._tempdir = tempfile.mkdtemp(prefix='uncal_bag_')
         target = Path(self._tempdir) / (file.stem if file.suffix == '.zstd' else file.name)
-        with open(file, 'rb') as source, open(target, 'wb') as sink:
-            zstandard.ZstdDecompressor().copy_stream(source, sink)
+        try:
+            with open(file, 'rb') as source, open(target, 'wb') as sink:
+                zstandard.ZstdDecompressor().copy_stream(source, sink)
+        except zstandard.ZstdError as error:
+            raise BagError(f'{file}: metadata says zstd-compressed, but it is not: '
+                           f'{error}') from None
         return target
 
     def _merge_topics(self) -> Dict[str, TopicInfo]:
@@ -288,8 +305,11 @@ class BagReader:
                                      info.schema_encoding or previous.schema_encoding,
                                      info.definition or previous.definition)
                 merged[info.name] = info
-        for entry in self.metadata.get('topics_with_message_count', []) or []:
-            meta = (entry or {}).get('topic_metadata', {}) or {}
+        entries = self.metadata.get('topics_with_message_count', []) or []
+        for entry in entries if isinstance(entries, list) else []:
+            meta = entry.get('topic_metadata', {}) if isinstance(entry, dict) else {}
+            if not isinstance(meta, dict):
+                continue
             name, msgtype = meta.get('name'), meta.get('type')
             if name in merged and not merged[name].msgtype and msgtype:
                 old = merged[name]

@@ -239,9 +239,12 @@ def _linear_start(points, pixels, model: CameraModel, image_size) -> list:
                    for r in (2.0 ** (k / 2.0) for k in range(-3, 4))]
     scored = []
     for k in choices:
-        ok, rvec, tvec = cv2.solvePnP(np.ascontiguousarray(points),
-                                      np.ascontiguousarray(pixels), k.matrix, None,
-                                      flags=cv2.SOLVEPNP_SQPNP)
+        try:
+            ok, rvec, tvec = cv2.solvePnP(np.ascontiguousarray(points),
+                                          np.ascontiguousarray(pixels), k.matrix, None,
+                                          flags=cv2.SOLVEPNP_SQPNP)
+        except cv2.error:  # OpenCV asserts on degenerate input (coincident landmarks)
+            continue
         if not ok:
             continue
         candidate = Candidate(exp_so3(rvec.ravel()), tvec.ravel().astype(float), k)

@@ -197,6 +197,9 @@ def _wanted_fields(fields: Any) -> dict:
     found = {}
     for index, field in enumerate(fields):
         name = require_attr(field, 'name', f'{_WHERE}.fields[{index}]')
+        if not isinstance(name, str):
+            raise MalformedMessageError(f'{_WHERE}.fields[{index}].name is '
+                                        f'{type(name).__name__}; expected a string')
         if name not in _ACCEPTED:
             continue
         if name in found:
