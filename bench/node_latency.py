@@ -23,7 +23,8 @@ def _localizer(params: Path) -> subprocess.Popen:
                             stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
 
 
-def measure(rate_hz: float, seconds: float, landmarks: int = 30, seed: int = 0) -> dict:
+def measure(rate_hz: float, seconds: float, landmarks: int = 30, seed: int = 0,
+            mode: str = 'tracking') -> dict:
     """Publish at rate_hz for `seconds` and return latency statistics in milliseconds."""
     import rclpy
     from geometry_msgs.msg import PoseStamped
@@ -42,7 +43,7 @@ def measure(rate_hz: float, seconds: float, landmarks: int = 30, seed: int = 0) 
     folder = Path(tempfile.mkdtemp(prefix='uncal_latency_'))
     write_params_file(str(folder / 'map.yaml'), LandmarkMap.from_parameters(
         ids.tolist(), scene.points_world.reshape(-1).tolist()),
-        extra={'image_width': 640, 'image_height': 480})
+        extra={'image_width': 640, 'image_height': 480, 'mode': mode})
     process = _localizer(folder / 'map.yaml')
     rclpy.init()
     node = Node('latency_bench')
@@ -78,7 +79,7 @@ def measure(rate_hz: float, seconds: float, landmarks: int = 30, seed: int = 0) 
         process.wait(15)
     measured = sorted(sent)[20:]
     latency = np.array([received[s] - sent[s] for s in measured if s in received]) * 1e3
-    return {'rate_hz': rate_hz, 'frames': len(measured), 'answered': len(latency),
+    return {'mode': mode, 'rate_hz': rate_hz, 'frames': len(measured), 'answered': len(latency),
             'p50_ms': float(np.percentile(latency, 50)) if len(latency) else None,
             'p99_ms': float(np.percentile(latency, 99)) if len(latency) else None}
 
@@ -91,12 +92,13 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_DOMAIN_ID', str(150 + os.getpid() % 80))
-    results = [measure(rate, args.seconds) for rate in (30.0, 200.0)]
+    results = [measure(rate, args.seconds, mode=mode) for mode in ('tracking', 'frame')
+               for rate in (30.0, 200.0)]
     print('\n## Localizer node: end-to-end latency (30 landmarks, localhost DDS)\n')
-    print('| rate | frames | answered | p50 ms | p99 ms | target |')
-    print('|---|---|---|---|---|---|')
+    print('| mode | rate | frames | answered | p50 ms | p99 ms | target |')
+    print('|---|---|---|---|---|---|---|')
     for r in results:
-        print(f"| {r['rate_hz']:g} Hz | {r['frames']} | {r['answered']} | "
+        print(f"| {r['mode']} | {r['rate_hz']:g} Hz | {r['frames']} | {r['answered']} | "
               f"{r['p50_ms']:.2f} | {r['p99_ms']:.2f} | p50 <= 3, p99 <= 10 |")
     args.out.mkdir(exist_ok=True)
     (args.out / 'node_latency.json').write_text(json.dumps(results, indent=2))

@@ -8,6 +8,7 @@ import argparse
 import json
 import os
 from pathlib import Path
+import sys
 import time
 
 import cv2
@@ -178,3 +179,7 @@ def main(argv=None) -> int:
     path.write_text(json.dumps(figures, indent=2))
     print(f'wrote {path}')
     return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

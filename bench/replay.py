@@ -114,13 +114,16 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog='bench.replay', description=__doc__.split('\n')[1])
     parser.add_argument('--frames', type=int, default=3000)
     parser.add_argument('--calibrate-sample', type=int, default=100)
+    parser.add_argument('--mode', choices=('tracking', 'frame'), default='tracking',
+                        help='the localizer mode to replay with')
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     the_map, frames = make_frames(args.frames)
     with tempfile.TemporaryDirectory() as folder:
         bag, out, map_file = f'{folder}/bench', f'{folder}/poses', f'{folder}/map.yaml'
         write_bag(bag, frames)
         write_params_file(map_file, the_map,
-                          extra={'image_width': IMAGE[0], 'image_height': IMAGE[1]})
+                          extra={'image_width': IMAGE[0], 'image_height': IMAGE[1],
+                                 'mode': args.mode})
         started = time.perf_counter()
         report = replay.replay(replay.ReplayOptions(bag=bag, map_file=map_file, out=out))
         end_to_end = time.perf_counter() - started
