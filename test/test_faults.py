@@ -8,6 +8,8 @@ steps, landmarks disappearing, bursts of 50 % outliers, time jumping back (stamp
 /clock, with use_sim_time), and the node restarted mid-stream.
 """
 
+import time
+
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 import numpy as np
@@ -24,6 +26,7 @@ from uncal_localizer.simulation.scenarios import build
 ACCURATE_M = 0.15   # one frame's cold start is within ~10 cm, a tracked pose ~1-3 cm
 GROSS_M = 0.5       # never published, whatever the input
 LOST_AFTER_S = 0.5
+SEND_RATE_HZ = 30.0  # frames are paced like a camera
 
 
 def _stamp(msg) -> int:
@@ -86,9 +89,12 @@ class Rig:
         """
         frames = list(frames)
         sent = [] if sent is None else sent
+        next_send = [time.monotonic()]
 
         def step():
-            if len(sent) < len(frames):
+            # Paced at the camera rate: a burst would outrun the 1 Hz diagnostics.
+            if len(sent) < len(frames) and time.monotonic() >= next_send[0]:
+                next_send[0] += 1.0 / SEND_RATE_HZ
                 frame = frames[len(sent)]
                 ids, pixels = (None, None) if change is None else change(len(sent), frame)
                 stamp = frame.stamp_ns + offset_ns
