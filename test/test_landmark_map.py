@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter, parameter_dict_from_yaml_file
-from uncal_localizer import landmark_map as lm
+from uncal_localizer import atomic_file
 from uncal_localizer.landmark_map import (LandmarkMap, load_params_file, MapError,
                                           TagDefinition, write_params_file)
 import yaml
@@ -177,7 +177,7 @@ def test_atomic_write_keeps_the_old_file_when_fsync_fails(tmp_path, monkeypatch)
     def broken_fsync(handle):
         raise OSError('disk full')
 
-    monkeypatch.setattr(lm.os, 'fsync', broken_fsync)
+    monkeypatch.setattr(atomic_file.os, 'fsync', broken_fsync)
     with pytest.raises(OSError, match='disk full'):
         write_params_file(str(path), LandmarkMap([5], [[1.0, 2.0, 3.0]]))
     assert path.read_bytes() == before and os.listdir(tmp_path) == ['map.yaml']

@@ -33,12 +33,12 @@ from dataclasses import dataclass
 import fnmatch
 import math
 import numbers
-import os
-import tempfile
 from typing import Any, Iterable, Mapping, Optional, Sequence
 
 import numpy as np
 import yaml
+
+from .atomic_file import atomic_write
 
 TAG_ID_STRIDE = 10
 TAG_POINTS = 5
@@ -328,26 +328,11 @@ def write_params_file(path: str, landmark_map: LandmarkMap, node_name: str = '/*
             raise MapError(f'extra parameter {name!r} clashes with a map parameter')
         params[name] = value
     document = {node_name: {'ros__parameters': _nest(params)}}
-    directory = os.path.dirname(os.path.abspath(path))
-    handle, temp_path = tempfile.mkstemp(prefix=f'.{os.path.basename(path)}.', suffix='.tmp',
-                                         dir=directory)
-    try:
-        with os.fdopen(handle, 'w', encoding='utf-8') as stream:
-            stream.write(f'# Landmark map: {len(landmark_map)} landmarks '
-                         f'({len(landmark_map.tags)} tags) in frame '
-                         f"'{landmark_map.frame_id}'. Written by uncal_localizer.\n")
-            yaml.safe_dump(document, stream, sort_keys=False, default_flow_style=None,
-                           width=99)
-            stream.flush()
-            os.fsync(stream.fileno())
-        mode = os.stat(path).st_mode & 0o777 if os.path.exists(path) else 0o644
-        os.chmod(temp_path, mode)
-        os.replace(temp_path, path)
-    except BaseException:
-        if os.path.exists(temp_path):
-            os.unlink(temp_path)
-        raise
-    _fsync_directory(directory)
+    with atomic_write(path) as stream:
+        stream.write(f'# Landmark map: {len(landmark_map)} landmarks '
+                     f'({len(landmark_map.tags)} tags) in frame '
+                     f"'{landmark_map.frame_id}'. Written by uncal_localizer.\n")
+        yaml.safe_dump(document, stream, sort_keys=False, default_flow_style=None, width=99)
 
 
 def _lookup(sorted_ids: np.ndarray, query: np.ndarray) -> tuple:
@@ -493,20 +478,6 @@ def _nest(params: Mapping) -> dict:
             node = node.setdefault(parent, {})
         node[leaf] = value
     return tree
-
-
-def _fsync_directory(directory: str) -> None:
-    """Flush the directory entry of the replaced file (best effort where unsupported)."""
-    try:
-        handle = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(handle)
-    except OSError:
-        pass
-    finally:
-        os.close(handle)
 
 
 def _is_int(value: Any) -> bool:

@@ -28,13 +28,12 @@ that a node can solve outside its lock (``triangulate_ready`` runs all three).
 from dataclasses import asdict, dataclass, field
 import json
 import math
-import os
-import tempfile
 import time
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from .atomic_file import atomic_write
 from .core.candidate import Intrinsics
 from .core.errors import LocalizationError
 from .core.rotations import quaternion_to_rotation, rotation_to_quaternion
@@ -786,32 +785,5 @@ def write_state(path: str, arrays: Dict[str, np.ndarray]) -> None:
     Temp file in the same directory, fsync, os.replace, fsync of the directory: a reader
     (or a restart after a crash) sees the previous complete file or the new one.
     """
-    directory = os.path.dirname(os.path.abspath(path))
-    handle, temp_path = tempfile.mkstemp(prefix=f'.{os.path.basename(path)}.', suffix='.tmp',
-                                         dir=directory)
-    try:
-        with os.fdopen(handle, 'wb') as stream:
-            np.savez(stream, **arrays)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.chmod(temp_path, os.stat(path).st_mode & 0o777 if os.path.exists(path) else 0o644)
-        os.replace(temp_path, path)
-    except BaseException:
-        if os.path.exists(temp_path):
-            os.unlink(temp_path)
-        raise
-    _fsync_directory(directory)
-
-
-def _fsync_directory(directory: str) -> None:
-    """Flush the directory entry of the replaced file (best effort)."""
-    try:
-        handle = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(handle)
-    except OSError:
-        pass
-    finally:
-        os.close(handle)
+    with atomic_write(path, binary=True) as stream:
+        np.savez(stream, **arrays)
