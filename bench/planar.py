@@ -16,8 +16,9 @@ import numpy as np
 from uncal_localizer import solve_pose
 from uncal_localizer.core.bounds import cramer_rao_bound
 from uncal_localizer.core.candidate import Intrinsics
-from uncal_localizer.core.planar import (mount_transform, planar_candidate, planar_crb,
-                                         planar_from_candidate, solve_planar)
+from uncal_localizer.core.planar import (mount_transform, planar_crb, planar_from_candidate,
+                                         solve_planar)
+from uncal_localizer.core.synthetic import random_ground_scene
 
 SIZE = (640, 480)
 TRUE_K = Intrinsics(800.0, 780.0, 330.0, 250.0)
@@ -25,24 +26,9 @@ MOUNT = mount_transform(0.9, math.radians(3.0), forward=0.1)
 
 
 def wall_scene(rng: np.random.Generator, n: int):
-    """Return (x, y, yaw, points, pixels) with n landmarks visible on the room's walls."""
-    while True:
-        x, y = rng.uniform(-2.0, 2.0, 2)
-        yaw = rng.uniform(-math.pi, math.pi)
-        cand = planar_candidate(x, y, yaw, TRUE_K, MOUNT)
-        side = rng.integers(0, 4, 800)
-        s = rng.uniform(-3.0, 3.0, 800)
-        z = rng.uniform(0.0, 2.5, 800)
-        wall = np.where(side % 2 == 0, 3.0, -3.0)
-        pts = np.where((side < 2)[:, None], np.column_stack((wall, s, z)),
-                       np.column_stack((s, wall, z)))
-        depth = pts @ cand.rotation[2] + cand.translation[2]
-        with np.errstate(divide='ignore', invalid='ignore'):
-            pix = cand.project(pts)
-        ok = ((depth > 0.3) & (pix[:, 0] > 5) & (pix[:, 0] < SIZE[0] - 5)
-              & (pix[:, 1] > 5) & (pix[:, 1] < SIZE[1] - 5))
-        if ok.sum() >= n:
-            return x, y, yaw, pts[ok][:n], pix[ok][:n], cand
+    """Return (x, y, yaw, points, pixels, camera) with n landmarks visible on the walls."""
+    return random_ground_scene(rng, n, MOUNT, intrinsics=TRUE_K, image_size=SIZE,
+                               half_range=2.0, draws=800, min_height=0.0)
 
 
 def _rms(values) -> float:

@@ -36,20 +36,24 @@ class NodeProcess:
 
     def log(self) -> str:
         """Return what the process printed so far."""
-        self._log.flush()
+        if not self._log.closed:
+            self._log.flush()
         return self.log_path.read_text()
 
-    def stop(self, timeout: float = 15.0) -> int:
-        """Send SIGINT and wait for a clean exit; kill if it hangs. Return the exit code."""
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 60.0) -> Optional[int]:
+        """Send sig and wait for the exit code; kill it and return None if it hangs."""
+        hung = False
         if self.alive():
-            self.process.send_signal(signal.SIGINT)
+            self.process.send_signal(sig)
             try:
                 self.process.wait(timeout)
             except subprocess.TimeoutExpired:
                 self.process.kill()
                 self.process.wait(timeout)
-        self._log.close()
-        return self.process.returncode
+                hung = True
+        if not self._log.closed:
+            self._log.close()
+        return None if hung else self.process.returncode
 
 
 class Probe:

@@ -1,9 +1,6 @@
 """The real detector executable over real DDS: images in, tag landmark detections out."""
 
-import os
 from pathlib import Path
-import subprocess
-import sys
 
 import cv2
 import numpy as np
@@ -21,22 +18,9 @@ SIGMA_PX = 0.4
 FRAME_ID = 'camera_optical'
 
 
-class _ModuleProcess(NodeProcess):
-    """NodeProcess for `python -m MODULE`: before the entry point is installed."""
-
-    def __init__(self, module: str, ros_args: list, log_path: Path):
-        self.log_path = log_path
-        self._log = open(log_path, 'w')
-        self.process = subprocess.Popen(
-            [sys.executable, '-m', module, '--ros-args', *ros_args], stdout=self._log,
-            stderr=subprocess.STDOUT, env=dict(os.environ))
-
-
 def start_detector(ros_args: list, log_path: Path) -> NodeProcess:
-    """Start PREFIX/lib/uncal_localizer/detector, or the module if it is not installed."""
-    if (Path(sys.prefix) / 'lib' / 'uncal_localizer' / 'detector').is_file():
-        return NodeProcess('detector', ros_args, log_path)
-    return _ModuleProcess('uncal_localizer.nodes.detector', ros_args, log_path)
+    """Start PREFIX/lib/uncal_localizer/detector with these --ros-args."""
+    return NodeProcess('detector', ros_args, log_path)
 
 
 def scene(shape=(320, 400)) -> tuple:

@@ -12,30 +12,16 @@ from uncal_localizer.core.errors import (DegenerateConfigurationError, ShapeMism
 from uncal_localizer.core.planar import (_project, _split_mount, mount_transform,
                                          planar_candidate, planar_crb, planar_from_candidate,
                                          solve_planar, yaw_polynomial_roots)
+from uncal_localizer.core.synthetic import random_ground_scene
 
 TRUE_K = Intrinsics(800.0, 780.0, 330.0, 250.0)
 MOUNT = mount_transform(0.9, 0.05, forward=0.1)
 
 
-def wall_scene(rng: np.random.Generator, n: int, mount=MOUNT, size=(640, 480)):
+def wall_scene(rng: np.random.Generator, n: int, mount=MOUNT):
     """Return (x, y, yaw, points, pixels): n visible landmarks on the walls of a 6x6 room."""
-    while True:
-        x, y = rng.uniform(-1.5, 1.5, 2)
-        yaw = rng.uniform(-math.pi, math.pi)
-        cand = planar_candidate(x, y, yaw, TRUE_K, mount)
-        side = rng.integers(0, 4, 600)
-        s = rng.uniform(-3.0, 3.0, 600)
-        z = rng.uniform(0.1, 2.5, 600)
-        wall = np.where(side % 2 == 0, 3.0, -3.0)
-        pts = np.where((side < 2)[:, None], np.column_stack((wall, s, z)),
-                       np.column_stack((s, wall, z)))
-        depth = pts @ cand.rotation[2] + cand.translation[2]
-        with np.errstate(divide='ignore', invalid='ignore'):
-            pix = cand.project(pts)
-        ok = ((depth > 0.3) & (pix[:, 0] > 5) & (pix[:, 0] < size[0] - 5)
-              & (pix[:, 1] > 5) & (pix[:, 1] < size[1] - 5))
-        if ok.sum() >= n:
-            return x, y, yaw, pts[ok][:n], pix[ok][:n]
+    scene = random_ground_scene(rng, n, mount, intrinsics=TRUE_K)
+    return scene.x, scene.y, scene.yaw, scene.points_world, scene.pixels
 
 
 def test_jacobian_matches_finite_differences() -> None:

@@ -127,7 +127,11 @@ def test_live_localizer_agrees_with_offline_replay(tmp_path, probe):
     assert offline.published > 50
     poses = probe.collect(PoseStamped, '/pose',
                           QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-    localizer = NodeProcess('localizer', ['--params-file', str(LIVE_BAG / 'map.yaml')],
+    # Reliable, deep input queue: the live node must see every frame replay sees, since
+    # tracking mode carries state from frame to frame.
+    localizer = NodeProcess('localizer', ['--params-file', str(LIVE_BAG / 'map.yaml'),
+                                          '-p', 'detection_qos:=reliable',
+                                          '-p', 'detection_queue_depth:=1000'],
                             tmp_path / 'localizer.txt')
     player = None
     try:

@@ -7,14 +7,14 @@ import re
 import signal
 import subprocess
 import sys
-from typing import Dict, List, Optional
+from typing import Dict
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 import numpy as np
 import pytest
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from ros_harness import Probe
+from ros_harness import executable, NodeProcess, Probe
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import PointCloud2, PointField
 from std_srvs.srv import Trigger
@@ -32,50 +32,10 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 FAST = {'triangulate_period_s': 0.5, 'max_views_per_landmark': 15, 'max_views_per_call': 30}
 
 
-def structure_command() -> List[str]:
-    """Prefer the installed executable (PREFIX/lib/uncal_localizer/structure), else -m."""
-    installed = Path(sys.prefix) / 'lib' / 'uncal_localizer' / 'structure'
-    if installed.is_file():
-        return [str(installed)]
-    return [sys.executable, '-m', 'uncal_localizer.nodes.structure']
-
-
-class StructureProcess:
-    """The structure node as a subprocess with -p NAME:=VALUE parameters."""
-
-    def __init__(self, params: Dict[str, object], log_path: Path):
-        self.log_path = log_path
-        self._log = open(log_path, 'w')
-        args = []
-        for name, value in params.items():
-            args += ['-p', f'{name}:={value}']
-        self.process = subprocess.Popen(structure_command() + ['--ros-args', *args],
-                                        stdout=self._log, stderr=subprocess.STDOUT,
-                                        env=dict(os.environ))
-
-    def alive(self) -> bool:
-        """Return True while the process runs."""
-        return self.process.poll() is None
-
-    def log(self) -> str:
-        """Return what the process printed so far."""
-        if not self._log.closed:
-            self._log.flush()
-        return self.log_path.read_text()
-
-    def stop(self, sig: int = signal.SIGINT, timeout: float = 60.0) -> Optional[int]:
-        """Send ``sig`` and wait for the exit; kill if it hangs. Return the exit code."""
-        if self.alive():
-            self.process.send_signal(sig)
-            try:
-                self.process.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(timeout)
-                self._log.close()
-                return None
-        self._log.close()
-        return self.process.returncode
+def start_structure(params: Dict[str, object], log_path: Path) -> NodeProcess:
+    """Start the structure executable with -p NAME:=VALUE parameters."""
+    args = [arg for name, value in params.items() for arg in ('-p', f'{name}:={value}')]
+    return NodeProcess('structure', args, log_path)
 
 
 class Feeder:
@@ -162,11 +122,11 @@ def _feed_until_settled(probe, feeder, diags, process, timeout=45.0) -> None:
 
 
 def test_help_and_bad_parameters():
-    result = subprocess.run(structure_command() + ['--help'], capture_output=True, text=True,
+    result = subprocess.run([executable('structure'), '--help'], capture_output=True, text=True,
                             timeout=60)
     assert result.returncode == 0 and 'camera_pose' in result.stdout
     assert 'min_baseline_deg' in result.stdout and 'save_map' in result.stdout
-    bad = subprocess.run(structure_command() + ['--ros-args', '-p', 'model:=zoom'],
+    bad = subprocess.run([executable('structure'), '--ros-args', '-p', 'model:=zoom'],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and 'cannot start' in bad.stderr, bad.stderr
 
@@ -175,7 +135,7 @@ def test_maps_saves_survives_sigterm_and_restarts(tmp_path, probe):
     scenario = replace(build('smooth_zoom', 8.0), rate_hz=10.0)
     map_file, state_file = tmp_path / 'map.yaml', tmp_path / 'state.npz'
     params = dict(FAST, map_file=map_file, state_file=state_file, autosave_period_s=0.0)
-    process = StructureProcess(params, tmp_path / 'log.txt')
+    process = start_structure(params, tmp_path / 'log.txt')
     markers = probe.collect(MarkerArray, 'landmarks', LATCHED)
     diags = probe.collect(DiagnosticArray, '/diagnostics')
     feeder = Feeder(probe, scenario)
@@ -213,7 +173,7 @@ def test_maps_saves_survives_sigterm_and_restarts(tmp_path, probe):
     assert np.array_equal(state.to_landmark_map().ids, final.ids)
     assert len(final) >= len(saved)
 
-    restarted = StructureProcess(params, tmp_path / 'log2.txt')
+    restarted = start_structure(params, tmp_path / 'log2.txt')
     again = probe.collect(MarkerArray, 'landmarks', LATCHED)
     try:
         assert probe.wait_for(lambda: again and len(_spheres(again[-1])) == len(final), 30.0), \
@@ -228,7 +188,7 @@ def test_kill_9_leaves_the_previous_map_or_none(tmp_path, probe):
     scenario = replace(build('smooth_zoom', 8.0), rate_hz=10.0)
     map_file, state_file = tmp_path / 'map.yaml', tmp_path / 'state.npz'
     params = dict(FAST, map_file=map_file, state_file=state_file, autosave_period_s=0.1)
-    process = StructureProcess(params, tmp_path / 'log.txt')
+    process = start_structure(params, tmp_path / 'log.txt')
     feeder = Feeder(probe, scenario)
     inodes = set()
 
@@ -268,7 +228,7 @@ def test_round_trip_bag_to_map_to_localization(tmp_path, probe):
              str(seed)], capture_output=True, text=True, timeout=60)
         assert result.returncode == 0, result.stderr
     map_file = tmp_path / 'built.yaml'
-    process = StructureProcess(dict(FAST, map_file=map_file), tmp_path / 'log.txt')
+    process = start_structure(dict(FAST, map_file=map_file), tmp_path / 'log.txt')
     diags = probe.collect(DiagnosticArray, '/diagnostics')
     player = subprocess.Popen(
         [sys.executable, '-m', 'uncal_localizer.nodes.player', str(bags['a']), '--rate', '2',

@@ -1,6 +1,7 @@
 """Random synthetic scenes for tests, benchmarks and the simulator (seeded; no global state)."""
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -87,3 +88,40 @@ def random_scene(rng: np.random.Generator, n: int,
             points = seen[:n]
             return Scene(points, camera.project(points), camera, tuple(config.image_size))
     raise RuntimeError(f'could not place {n} visible landmarks in {max_tries} tries')
+
+
+class GroundScene(NamedTuple):
+    """A ground robot's pose (x, y, yaw), the wall landmarks it sees and its camera."""
+
+    x: float
+    y: float
+    yaw: float
+    points_world: np.ndarray
+    pixels: np.ndarray
+    truth: Candidate
+
+
+def random_ground_scene(rng: np.random.Generator, n: int, camera_in_base: np.ndarray, *,
+                        intrinsics: Intrinsics = DEFAULT_INTRINSICS,
+                        image_size: tuple = (640, 480), half_range: float = 1.5,
+                        draws: int = 600, min_height: float = 0.1) -> GroundScene:
+    """Draw a robot pose in a 6x6 m room and n landmarks on its walls that the camera sees."""
+    from .planar import planar_candidate  # planar imports more of the core; keep it lazy
+    while True:
+        x, y = rng.uniform(-half_range, half_range, 2)
+        yaw = rng.uniform(-np.pi, np.pi)
+        camera = planar_candidate(x, y, yaw, intrinsics, camera_in_base)
+        side = rng.integers(0, 4, draws)
+        along = rng.uniform(-3.0, 3.0, draws)
+        height = rng.uniform(min_height, 2.5, draws)
+        wall = np.where(side % 2 == 0, 3.0, -3.0)
+        points = np.where((side < 2)[:, None], np.column_stack((wall, along, height)),
+                          np.column_stack((along, wall, height)))
+        depth = points @ camera.rotation[2] + camera.translation[2]
+        with np.errstate(divide='ignore', invalid='ignore'):
+            pixels = camera.project(points)
+        seen = ((depth > 0.3) & (pixels[:, 0] > 5) & (pixels[:, 0] < image_size[0] - 5)
+                & (pixels[:, 1] > 5) & (pixels[:, 1] < image_size[1] - 5))
+        if seen.sum() >= n:
+            return GroundScene(float(x), float(y), float(yaw), points[seen][:n],
+                               pixels[seen][:n], camera)
