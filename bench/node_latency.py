@@ -56,8 +56,10 @@ def measure(rate_hz: float, seconds: float, landmarks: int = 30, seed: int = 0,
         while publisher.get_subscription_count() == 0 and time.monotonic() < deadline:
             rclpy.spin_once(node, timeout_sec=0.1)
         count = int(seconds * rate_hz)
+        # Capture stamps advance at the publishing rate, as a camera's would: the tracker
+        # treats a gap of more than max_gap_s as a lost track and starts cold.
         messages = [encode_pointcloud(DetectionFrame(
-            stamp_ns=10**9 * (i + 1), frame_id='camera', ids=ids,
+            stamp_ns=10**9 + round(i * 1e9 / rate_hz), frame_id='camera', ids=ids,
             pixels=scene.noisy_pixels(rng, 0.5)), PointCloud2, PointField)
             for i in range(count + 20)]
         # 20 warm-up frames, then the measured ones at the requested rate.
