@@ -167,9 +167,12 @@ class LocalizerPipeline:
         self._latest_input_ns = stamp
         self.check_timeout(stamp)
         index, found = self.landmark_map.lookup(frame.ids)
-        points = self.landmark_map.positions[index[found]]
-        pixels = frame.pixels[found]
-        sigmas = None if frame.sigmas is None else frame.sigmas[found]
+        if found.all():
+            points, pixels, sigmas = self.landmark_map.positions[index], frame.pixels, frame.sigmas
+        else:
+            points = self.landmark_map.positions[index[found]]
+            pixels = frame.pixels[found]
+            sigmas = None if frame.sigmas is None else frame.sigmas[found]
         if self._tracker is not None:
             return self._track(frame, found, points, pixels, sigmas)
         keep = self._predicted_agreement(points, pixels, stamp)
@@ -236,15 +239,20 @@ class LocalizerPipeline:
             return replace(base, state=self._after_failure(), rejected_reason=reason,
                            solve_time_s=elapsed)
         estimate = track.as_pose_estimate()
-        result = replace(base, landmarks_used=track.num_inliers,
-                         outliers=len(pixels) - track.num_inliers, cold_start=track.cold_start,
-                         solve_time_s=elapsed, internals_released=track.internals_released)
         # The tracker may update from fewer landmarks than a cold start needs.
         reason = self._gate(estimate, check_inliers=track.cold_start)
         if reason:
-            return replace(result, state=self._after_failure(), rejected_reason=reason)
-        self._last, self._last_stamp_ns = estimate, stamp
-        return replace(result, state=STATE_TRACKING, estimate=estimate)
+            state, accepted = self._after_failure(), None
+        else:
+            self._last, self._last_stamp_ns = estimate, stamp
+            state, accepted = STATE_TRACKING, estimate
+        used = track.num_inliers
+        return FrameResult(stamp_ns=stamp, state=state, estimate=accepted,
+                           rejected_reason=reason, detections=base.detections,
+                           unknown_ids=base.unknown_ids, landmarks_used=used,
+                           outliers=len(pixels) - used, cold_start=track.cold_start,
+                           solve_time_s=elapsed, landmark_ids=base.landmark_ids,
+                           internals_released=track.internals_released)
 
     def _predicted_agreement(self, points: np.ndarray, pixels: np.ndarray,
                              stamp_ns: int) -> Optional[np.ndarray]:

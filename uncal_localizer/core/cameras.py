@@ -262,10 +262,9 @@ class Projector:
             jac_t[8, n:] = 1.0
         self._jac_t = jac_t
         self._view = jac_t.reshape(rows, 2, n)
-        # d(u, v)/d tau diagonal: rows (0, u) and (1, v), one strided (2, n) view.
-        self._diagonal = np.lib.stride_tricks.as_strided(
-            jac_t, shape=(2, n), strides=(jac_t.strides[0] + n * jac_t.strides[1],
-                                          jac_t.strides[1]))
+        # d(u, v)/d tau diagonal: rows (0, u) and (1, v), at flat offsets 0 and 3 n: one
+        # (2, n) view.
+        self._diagonal = jac_t.reshape(-1)[:4 * n].reshape(4, n)[::3]
         self._focal = np.empty((2, 1))
         self._centre = np.empty((2, 1))
         self._signed = np.empty((2, 1))

@@ -28,7 +28,7 @@ def vee(matrix: np.ndarray) -> np.ndarray:
 
 def exp_so3(rotation_vector: np.ndarray) -> np.ndarray:
     """Return exp([w]x) by Rodrigues' formula, with Taylor series below 1e-4 rad."""
-    x, y, z = (float(c) for c in rotation_vector)
+    x, y, z = np.asarray(rotation_vector, dtype=float).reshape(3).tolist()
     theta2 = x * x + y * y + z * z
     if theta2 < _SMALL_ANGLE ** 2:
         a = 1.0 - theta2 / 6.0

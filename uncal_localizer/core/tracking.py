@@ -394,6 +394,8 @@ class Tracker:
         self._gate = float(chi2.ppf(config.gate_probability, 2))
         self._nis_limits = {}
         self._healthy_limits = {}
+        self._dt_cache = {}
+        self._projectors = {}
         self._prepare_process_model()
         self.reset()
 
@@ -662,7 +664,7 @@ class Tracker:
             information = _inverse(prior.covariance)
         except np.linalg.LinAlgError:
             return None
-        project = _WorldProjector(points, self.model, self._internals)
+        project = self._projector(points)
         predicted, depth, jac_t = project(prior.rotation, prior.vector)
         observed = np.ascontiguousarray(pixels.T).ravel()
         blocks = _blocks(jac_t, prior.covariance[:m, :m])
@@ -675,34 +677,53 @@ class Tracker:
         rotation, vector = prior.rotation, prior.vector
         fit = None
         iterations = 0
+        # The first pass starts at the prediction, whose projection is already at hand.
+        projected = (predicted, depth, jac_t)
         for _ in range(4):
             n_in = int(np.count_nonzero(inliers))
             if n_in < 1:
                 return None
             solved = self._gauss_newton(prior, information, rotation, vector, project,
-                                        observed, variances, inliers)
+                                        observed, variances, inliers, projected)
+            projected = None
             if solved is None:
                 return None
             rotation, vector, covariance, res, jac_t, depth, cost, rss, its = solved
             iterations += its
             blocks = _blocks(jac_t, covariance[:m, :m])
             largest = _largest(blocks)
-            fitted = _mahalanobis(res, blocks, variances, -1, largest)
-            left_out = _mahalanobis(res, blocks, variances, +1)
-            new_inliers = ((np.where(inliers, fitted, left_out) < self._gate) & (depth > 0.0)
-                           & (largest < max_spread2))
+            statistic = _mahalanobis(res, blocks, variances, -1, largest)
+            every = n_in == n
+            if not every:
+                statistic = np.where(inliers, statistic,
+                                     _mahalanobis(res, blocks, variances, +1))
+            new_inliers = (statistic < self._gate) & (depth > 0.0) & (largest < max_spread2)
             norms2 = res[:n] ** 2 + res[n:] ** 2
-            hat_trace = float(((blocks[0] + blocks[1]) / variances)[inliers].sum())
+            hat = (blocks[0] + blocks[1]) / variances
+            hat_trace = float(hat.sum() if every else hat[inliers].sum())
             fit = _Fit(rotation, vector, covariance, inliers.copy(), cost, rss, hat_trace,
-                       float(math.sqrt(norms2[inliers].sum() / n_in)), iterations)
+                       float(math.sqrt((norms2.sum() if every else norms2[inliers].sum())
+                                       / n_in)), iterations)
             if np.array_equal(new_inliers, inliers):
                 break
             inliers = new_inliers
         return fit
 
+    def _projector(self, points: np.ndarray) -> '_WorldProjector':
+        """Return a projector for the frame's points, reusing the buffers of one as long."""
+        projector = self._projectors.get(len(points))
+        if projector is None:
+            if len(self._projectors) >= 16:
+                self._projectors.clear()
+            projector = self._projectors[len(points)] = _WorldProjector(
+                points, self.model, self._internals)
+        else:
+            projector.bind(points)
+        return projector
+
     def _gauss_newton(self, prior: _State, information: np.ndarray, rotation: np.ndarray,
                       vector: np.ndarray, project, observed: np.ndarray,
-                      variances: np.ndarray, inliers: np.ndarray):
+                      variances: np.ndarray, inliers: np.ndarray, projected=None):
         """
         Minimise the Huber pixel cost + the prior; return the optimum and its covariance.
 
@@ -713,12 +734,14 @@ class Tracker:
         fast (at most FINAL_STEP_RATE of the previous step's gain): the step after it would
         be far below the tolerance.
         ``project`` is the frame's _WorldProjector; Jacobians are transposed, (m, 2 n).
+        ``projected``: its output at (rotation, vector), when already computed.
         """
         cfg = self.config
         m = self._m
         n = len(variances)
         base = inliers / variances
         scale_k = cfg.huber_sigmas
+        scale_k2 = scale_k * scale_k
         prior_vector = prior.vector
         prior_rotation = prior.rotation
         every = bool(inliers.all())
@@ -730,30 +753,35 @@ class Tracker:
             columns = np.concatenate((index, index + n))
             base_in = np.concatenate((base[index], base[index]))
 
-        def evaluate(rot, vec):
-            pred, depth, jac_t = project(rot, vec)
-            front = depth > 0.0
-            if not (front.all() if every else front[inliers].all()):
-                return None
+        def evaluate(rot, vec, projection=None):
+            pred, depth, jac_t = project(rot, vec) if projection is None else projection
             res = pred - observed
-            behind = depth <= 0.0
-            if behind.any():
+            if not depth.min() > 0.0:
+                front = depth > 0.0
+                if not (front.all() if every else front[inliers].all()):
+                    return None
+                behind = ~front
                 res[np.concatenate((behind, behind))] = 1e6
             s2 = (res[:n] ** 2 + res[n:] ** 2) / variances
-            weight = scale_k / np.maximum(np.sqrt(s2), scale_k)
-            rho = weight * (2.0 - weight) * s2
+            plain = s2.max() <= scale_k2
+            if plain:  # every residual inside the Huber corner: least squares
+                weight, rho = base.copy(), s2
+            else:
+                weight = scale_k / np.maximum(np.sqrt(s2), scale_k)
+                rho = weight * (2.0 - weight) * s2
+                weight *= base
             err = vec - prior_vector
             err[3:6] = _rotation_error(rot.T @ prior_rotation)
             pulled = information @ err
             data_cost = float(rho.sum()) if every else float(rho[inliers].sum())
-            weight *= base
             return (res, jac_t, depth, weight, err, pulled,
-                    data_cost + float(err @ pulled))
+                    data_cost + float(err @ pulled), plain)
 
-        current = evaluate(rotation, vector)
+        current = evaluate(rotation, vector, projected)
         if current is None:
             return None
-        res, jac_t, depth, weight, err, pulled, cost = current
+        res, jac_t, depth, weight, err, pulled, cost, plain = current
+        final_hessian = None
         iterations = 0
         previous = 0.0
         for iterations in range(1, cfg.max_iterations + 1):
@@ -780,6 +808,8 @@ class Tracker:
                 rotation = rotation @ exp_so3(-step[3:6])
                 res = res + step[:m] @ jac_t
                 err = err + step
+                if plain:  # unit weights at this Jacobian: the posterior information
+                    final_hessian = hessian
                 break
             scale = 1.0
             for _ in range(8):
@@ -793,15 +823,17 @@ class Tracker:
             else:
                 break
             rotation, vector = new_rotation, new_vector
-            res, jac_t, depth, weight, err, pulled, cost = trial
+            res, jac_t, depth, weight, err, pulled, cost, plain = trial
             previous = decrease
         # Posterior information with the plain (non-robust) weights of the inliers.
         if every:
             jac_in, res_in = jac_t, res
         else:
             jac_in, res_in = jac_t[:, columns], res[columns]
-        hessian = information.copy()
-        hessian[:m, :m] += (jac_in * base_in) @ jac_in.T
+        hessian = final_hessian
+        if hessian is None:
+            hessian = information.copy()
+            hessian[:m, :m] += (jac_in * base_in) @ jac_in.T
         try:
             covariance = _inverse(hessian)
         except np.linalg.LinAlgError:
@@ -815,39 +847,62 @@ class Tracker:
         """Return (rotation, vector, covariance) predicted dt seconds ahead."""
         vector = state.vector.copy()
         rotation = state.rotation
-        transition = self._identity.copy()
+        transition, constant_noise = self._dt_terms(dt)
         if self._velocity is not None:
-            omega = vector[self._omega]
-            turn = exp_so3(omega * dt)
+            turn = exp_so3(vector[self._omega] * dt)
             vector[0:3] += vector[self._velocity] * dt
             rotation = rotation @ turn.T
+            transition = transition.copy()
             transition[3:6, 3:6] = turn
         if self._rates is not None:
             vector[self._internals] += vector[self._rates] * dt
-        if self._dt_entries is not None:
-            transition[self._dt_entries] = dt
         covariance = transition @ state.covariance @ transition.T
-        covariance += self._process_noise(vector, dt)
+        covariance += constant_noise
+        if self._p:
+            self._add_internals_noise(covariance, vector, dt)
         covariance += covariance.T
         covariance *= 0.5
         return rotation, vector, covariance
 
+    def _dt_terms(self, dt: float) -> Tuple[np.ndarray, np.ndarray]:
+        """
+        Return the transition (without the rotation block) and the state-independent noise.
+
+        Both depend on dt alone; frames at a steady rate share them, so they are cached
+        (the cache is cleared when irregular stamps fill it).
+        """
+        cached = self._dt_cache.get(dt)
+        if cached is not None:
+            return cached
+        if len(self._dt_cache) >= 64:
+            self._dt_cache.clear()
+        transition = self._identity.copy()
+        if self._dt_entries is not None:
+            transition[self._dt_entries] = dt
+        density = self._level_density.copy()
+        if self._p:
+            density[self._internals, self._internals] = np.diag(self._principal_density)
+        cached = self._dt_cache[dt] = (transition, self._noise(density, dt))
+        return cached
+
     def _internals_density(self, vector: np.ndarray) -> np.ndarray:
-        """Return the spectral density of the internals' noise (p x p)."""
+        """Return the state-dependent spectral density of the internals' noise (p x p)."""
         cfg = self.config
         p = self._p
         focal = np.where(self._focal, vector[self._internals], 0.0)
         density = cfg.focal_noise ** 2 * np.outer(focal, focal)
         diagonal = density.reshape(-1)[::p + 1]
         diagonal += cfg.aspect_noise ** 2 * focal ** 2
-        diagonal += self._principal_density
         return density
 
-    def _process_noise(self, vector: np.ndarray, dt: float) -> np.ndarray:
-        """Return the white-noise process covariance over dt (see _add_noise)."""
-        density = self._level_density.copy()
-        if self._p:
-            density[self._internals, self._internals] = self._internals_density(vector)
+    def _add_internals_noise(self, covariance: np.ndarray, vector: np.ndarray,
+                             dt: float) -> None:
+        """Add the zoom (focal) part of the process noise over dt, which scales with f."""
+        _add_noise(covariance, self._internals, self._rates, self._internals_density(vector),
+                   dt)
+
+    def _noise(self, density: np.ndarray, dt: float) -> np.ndarray:
+        """Return the process covariance over dt for level spectral densities (m x m)."""
         q = np.zeros((self._n, self._n))
         if self._noise_rated is not None:
             level, rate = self._noise_rated
@@ -1072,6 +1127,10 @@ class _WorldProjector:
         self._projector = Projector(np.ascontiguousarray(points.T), model)
         self._internals = internals
         self._n2 = 2 * len(points)
+
+    def bind(self, points: np.ndarray) -> None:
+        """Project another frame's (n, 3) points, as many as before, with the same buffers."""
+        self._projector.points_t = np.ascontiguousarray(points.T)
 
     def __call__(self, rotation: np.ndarray, vector: np.ndarray):
         """Return (predicted, depth, J^T) at the pose and internals of ``vector``."""
