@@ -231,9 +231,17 @@ def camera_to_world_jacobian(jacobian: np.ndarray, rotation: np.ndarray) -> np.n
 
 def camera_to_world_covariance(covariance: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     """Convert a (6 + p)^2 covariance from camera-frame (tau, omega) to REP 103 (c, phi)."""
-    g = np.eye(covariance.shape[0])
+    size = covariance.shape[0]
+    g = np.zeros((size, size))
     g[0:3, 0:3] = g[3:6, 3:6] = -rotation.T
+    if size > 6:
+        g.reshape(-1)[6 * size + 6::size + 1] = 1.0
     return g @ covariance @ g.T
+
+
+# Signs of the (ab, 1 + b^2) and (1 + a^2, ab) rows in d(u, v)/d omega (read only).
+_OMEGA_SIGN = np.array([[[-1.0], [-1.0]], [[1.0], [1.0]]])
+_OMEGA_SIGN.flags.writeable = False
 
 
 class Projector:
@@ -265,13 +273,11 @@ class Projector:
         # d(u, v)/d tau diagonal: rows (0, u) and (1, v), at flat offsets 0 and 3 n: one
         # (2, n) view.
         self._diagonal = jac_t.reshape(-1)[:4 * n].reshape(4, n)[::3]
-        self._focal = np.empty((2, 1))
-        self._centre = np.empty((2, 1))
-        self._signed = np.empty((2, 1))
+        self._focal, self._centre, self._signed = np.empty((3, 2, 1))
         # Rows 3, 4 of the (u, v) blocks: (ab, 1 + b^2) and (1 + a^2, ab), filled per call.
         self._omega = np.empty((2, 2, n))
         self._squares = self._omega.reshape(4, n)[2:0:-1]
-        self._omega_sign = np.array([[[-1.0], [-1.0]], [[1.0], [1.0]]])
+        self._omega_sign = _OMEGA_SIGN
         self._name = model.name
 
     def __call__(self, rotation: np.ndarray, translation: np.ndarray,

@@ -340,13 +340,13 @@ def _warm_start(points, pixels, prior: Candidate, model: CameraModel, sigmas, ro
     n = len(points)
     scale = loss_scale_px if loss_scale_px is not None else 0.5 * threshold
     front = _in_front(prior, points)
-    if not front.any():
+    in_front = int(np.count_nonzero(front))
+    if in_front == 0:
         check_in_front(prior, points)  # every landmark behind: a convention error; refuse
-    if np.count_nonzero(front) < model.min_landmarks:
-        return None, (f'the prior puts {int(np.count_nonzero(~front))} of {n} landmarks '
-                      'behind the camera')
+    if in_front < model.min_landmarks:
+        return None, f'the prior puts {n - in_front} of {n} landmarks behind the camera'
     # Landmarks behind the prior (e.g. mis-identified ones) cannot be inliers: leave them out.
-    mask = None if front.all() else front
+    mask = None if in_front == n else front
     needed = max(model.min_landmarks, math.ceil(WARM_MIN_INLIER_SHARE * n))
     first = refine(points, pixels, prior, model, sigmas=sigmas, robust_loss=robust_loss,
                    loss_scale_px=scale, mask=mask)

@@ -143,6 +143,8 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
     p_total = model.n_parameters
     dof = 2 * n_active - p_total
     linear = robust_loss == 'linear'
+    # Huber is exactly quadratic inside its scale; Cauchy only approximately, so never.
+    loss_scale_sq = loss_scale_px * loss_scale_px if robust_loss == 'huber' else -1.0
     base2 = np.concatenate((base, base))
 
     rotation = np.asarray(initial.rotation, dtype=float)
@@ -157,7 +159,10 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
         res = pred - observed
         if linear:
             return res, float(res @ (base2 * res)), base2
-        rho, w_rob = robust_weights(res[:n] ** 2 + res[n:] ** 2, robust_loss, loss_scale_px)
+        norms_sq = res[:n] ** 2 + res[n:] ** 2
+        if norms_sq.max() <= loss_scale_sq:  # every point inside the loss's quadratic core
+            return res, float(base @ norms_sq), base2
+        rho, w_rob = robust_weights(norms_sq, robust_loss, loss_scale_px)
         w = base * w_rob
         return res, float(base @ rho), np.concatenate((w, w))
 
@@ -180,11 +185,11 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
         jw = jac * weight2
         hessian = jw @ jac.T
         gradient = jw @ residual
-        damping = hessian.diagonal() + 1e-12 * hessian.trace()
+        diagonal = hessian.diagonal()
+        damping = diagonal + 1e-12 * float(diagonal.sum())
         accepted = False
         while True:
-            damped = hessian.copy()
-            damped.flat[::p_total + 1] += lam * damping
+            damped = hessian + np.diag(lam * damping)
             _, step, info = _dposv(damped, gradient)
             if info == 0:
                 step = -step
