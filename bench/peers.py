@@ -1,9 +1,10 @@
 """
 Peers benchmark: accuracy against the free and calibrated Cramér-Rao bounds, and speed.
 
-``python -m bench.peers [--quick] [--scenes N]`` runs, on identical seeded scenes (the
-standard setting of ``core.synthetic``: 4 x 4 x 2 m box, camera 3-6 m away, fx 800, fy 780,
-u0 330, v0 250, 640 x 480), every solver in ``PEERS``:
+``python -m bench.peers [--quick] [--scenes N] [--tracking-scenes K]`` runs, on identical
+seeded scenes (the standard setting of ``core.synthetic``: 4 x 4 x 2 m box, camera 3-6 m
+away, fx 800, fy 780, u0 330, v0 250, 640 x 480), every solver in ``PEERS`` and the two
+``SEQUENCE_ROWS``:
 
 * ``uncal``: this package, ``solve_pose`` free model, frame mode (cold, LO-RANSAC);
 * ``uncal_focal``: this package, focal model (principal point = image centre);
@@ -15,13 +16,36 @@ u0 330, v0 250, 640 x 480), every solver in ``PEERS``:
 * ``poselib``: PoseLib p4pf in a seeded MSAC loop + PoseLib pose refinement (PoseLib 2.0.5's
   Python API has no focal refinement: the focal is that of the best 4-point sample);
 * ``colmap``: pycolmap estimate_and_refine_absolute_pose with focal estimation and
-  refine_focal_length (SIMPLE_PINHOLE, principal point = image centre).
+  refine_focal_length (SIMPLE_PINHOLE, principal point = image centre);
+* ``uncal_tracking``: this package in TRACKING mode (``LocalizerPipeline`` mode 'tracking',
+  free model, the Tracker) over a 30-frame sequence (30 Hz) that ends at the scene;
+* ``uncal_pipeline``: frame mode through the same ``LocalizerPipeline`` and gates, cold,
+  on that sequence's last frame (so tracking / frame is measured on identical frames).
+
+Tracking sequences (the first K scenes of every cell; by default a tenth of the scenes: a
+sequence is 30 pipeline frames, a dozen of them with a cold solve). The last frame IS the
+scene (same landmarks, same noisy pixels and wrong ids as the single-view peers), so both
+rows are normalised by the same single-frame free and calibrated CRBs. Before it, the
+camera moved at a constant 0.3 m/s in a random direction, turning to keep a fixed point of
+the last optical axis (at the landmarks' median depth) at the principal point (so it turns
+at up to ~0.1 rad/s), and zoomed at a constant +5 %/s (fx and fy scale, principal point
+fixed): 0.29 m, up to ~5 degrees and 5 % over the sequence. That is the Tracker's own
+motion model (constant velocity and zoom rate), the regime it is built for: a best case.
+Up to 20 directions are drawn until all n landmarks stay in front and inside the image on
+every frame (else the best one; each frame then has the landmarks in view). Every frame
+has fresh noise sigma, and in ``outliers`` 30 % of the ids in view are wrong. The pipeline
+keeps its defaults (min_inliers 6, position std <= 1 m, aspect and principal-point gates)
+except the inlier threshold (6 px, as every peer) and max_rms_px = 2.5 px x max(1, sigma /
+1 px); no per-landmark sigmas are given (the Tracker estimates the noise). For these two
+rows a failure also includes "not published" (refused by a gate).
 
 Layouts: ``box`` (n x sigma grid), ``thin`` (box 2 cm thick), ``planar`` (0 cm) and
 ``outliers`` (box, 30 % wrong ids). Errors: camera centre (m) and rotation angle (rad).
 A failure is a refusal or an error > 10x the reference bound (the free CRB; the calibrated
 one where the free CRB is infinite, i.e. planar). RMS figures are over the non-failed
-scenes; medians over every solved scene. Writes bench_out/peers.json.
+scenes; medians over every solved scene. ``pos_rms_over_frame`` of ``uncal_tracking``
+is its RMS position error / that of ``uncal_pipeline`` over the scenes neither failed.
+Writes bench_out/peers.json.
 """
 
 import argparse
@@ -38,7 +62,11 @@ import numpy as np
 from uncal_localizer import solve_pose
 from uncal_localizer.core.bounds import cramer_rao_bound
 from uncal_localizer.core.candidate import Candidate, Intrinsics
-from uncal_localizer.core.synthetic import random_scene, SceneConfig
+from uncal_localizer.core.rotations import exp_so3
+from uncal_localizer.core.synthetic import random_scene, Scene, SceneConfig, visible
+from uncal_localizer.detections.frame import DetectionFrame
+from uncal_localizer.landmark_map import LandmarkMap
+from uncal_localizer.pipeline import LocalizerPipeline, PipelineConfig
 
 SIZE = (640, 480)
 CENTRE = (0.5 * SIZE[0], 0.5 * SIZE[1])
@@ -56,6 +84,13 @@ LAYOUTS = {
 }
 PEERS = ('uncal', 'uncal_focal', 'ratio', 'pnp_true', 'pnp_stale', 'calibrate', 'poselib',
          'colmap')
+SEQUENCE_ROWS = ('uncal_tracking', 'uncal_pipeline')
+SEQ_FRAMES = 30
+SEQ_RATE_HZ = 30.0
+SEQ_SPEED_M_S = 0.3
+SEQ_ZOOM_PER_S = 0.05
+SEQ_TRIES = 20
+SEQ_START_NS = 1_000_000_000
 LABELS = {
     'uncal': 'uncal_localizer free (this package)',
     'uncal_focal': 'uncal_localizer focal',
@@ -65,6 +100,8 @@ LABELS = {
     'calibrate': 'cv2.calibrateCamera 1 view',
     'poselib': 'PoseLib p4pf',
     'colmap': 'pycolmap focal',
+    'uncal_tracking': 'uncal_localizer TRACKING mode (LocalizerPipeline; last of 30 frames)',
+    'uncal_pipeline': 'uncal_localizer frame mode via LocalizerPipeline gates (same frame)',
 }
 CALIB_FLAGS = (cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K1
                | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3)
@@ -280,6 +317,95 @@ def swap_ids(rng: np.random.Generator, pixels: np.ndarray, share: float) -> tupl
     return out, good
 
 
+def sequence_cameras(rng: np.random.Generator, truth: Candidate, points: np.ndarray,
+                     config: SceneConfig) -> tuple:
+    """
+    Return (SEQ_FRAMES cameras ending at ``truth``, whether every point is seen in all).
+
+    The camera moved at SEQ_SPEED_M_S in a random direction, turning to keep a fixed point
+    (on the last optical axis, at the points' median depth) at the principal point, and
+    zoomed at SEQ_ZOOM_PER_S. Of up to SEQ_TRIES directions the first that keeps every
+    point in front and inside the image wins, else the one with the most points in view.
+    """
+    k = truth.intrinsics
+    last = truth.camera_position
+    forward = truth.rotation[2]
+    depth = float(np.median(points @ forward + truth.translation[2]))
+    target = last + depth * forward
+    best, best_seen = None, -1
+    for _ in range(SEQ_TRIES):
+        direction = rng.standard_normal(3)
+        direction /= np.linalg.norm(direction)
+        cameras = []
+        for j in range(SEQ_FRAMES):
+            dt = (j - (SEQ_FRAMES - 1)) / SEQ_RATE_HZ  # <= 0: seconds before the last frame
+            centre = last + SEQ_SPEED_M_S * dt * direction
+            view = (target - centre) / np.linalg.norm(target - centre)
+            axis = np.cross(forward, view)
+            norm = float(np.linalg.norm(axis))
+            turn = exp_so3(axis / norm * math.atan2(norm, float(forward @ view))) \
+                if norm > 0.0 else np.eye(3)
+            rotation = truth.rotation @ turn.T  # the optical axis turned onto ``view``
+            zoom = 1.0 + SEQ_ZOOM_PER_S * dt
+            cameras.append(Candidate(rotation, -rotation @ centre,
+                                     Intrinsics(zoom * k.fx, zoom * k.fy, k.u0, k.v0)))
+        cameras[-1] = truth
+        seen = sum(int(np.count_nonzero(visible(c, points, config))) for c in cameras)
+        if seen > best_seen:
+            best, best_seen = cameras, seen
+        if seen == len(points) * SEQ_FRAMES:
+            break
+    return best, best_seen == len(points) * SEQ_FRAMES
+
+
+def pipeline_config(mode: str, sigma: float, seed: int) -> PipelineConfig:
+    """Return the pipeline settings of the sequence rows (defaults but two, see the top)."""
+    return PipelineConfig(mode=mode, image_size=SIZE, inlier_threshold_px=THRESHOLD_PX,
+                          max_rms_px=2.5 * max(1.0, sigma), seed=seed)
+
+
+def _published(result) -> tuple:
+    """Return (rotation, translation, '') of an accepted FrameResult, else (None, None, why)."""
+    if result.accepted:
+        return result.estimate.rotation, result.estimate.translation, ''
+    return None, None, result.rejected_reason or 'not published'
+
+
+def run_sequence(rng: np.random.Generator, scene: Scene, last_pixels: np.ndarray,
+                 layout: str, sigma: float, seed: int) -> dict:
+    """
+    Run tracking mode over a sequence ending at ``scene``, frame mode on its last frame.
+
+    ``last_pixels`` are the last frame's detections (the single-view peers' input). Returns
+    {row: (rotation, translation, why)} for SEQUENCE_ROWS plus 'all_visible' and
+    'seconds' {row: s}.
+    """
+    config = LAYOUTS['box' if layout == 'outliers' else layout]
+    points = scene.points_world
+    n = len(points)
+    cameras, all_visible = sequence_cameras(rng, scene.truth, points, config)
+    landmarks = LandmarkMap(np.arange(n), points)
+    tracking = LocalizerPipeline(landmarks, pipeline_config('tracking', sigma, seed))
+    stamps = [SEQ_START_NS + round(j * 1e9 / SEQ_RATE_HZ) for j in range(SEQ_FRAMES)]
+    started = time.perf_counter()
+    for stamp, camera in zip(stamps[:-1], cameras[:-1]):
+        seen = visible(camera, points, config)
+        pixels = camera.project(points[seen])
+        pixels += sigma * rng.standard_normal(pixels.shape)
+        if layout == 'outliers':
+            pixels, _ = swap_ids(rng, pixels, OUTLIER_SHARE)
+        tracking.process(DetectionFrame(stamp, 'camera', np.flatnonzero(seen), pixels))
+    frame = DetectionFrame(stamps[-1], 'camera', np.arange(n), last_pixels)
+    out = {'uncal_tracking': _published(tracking.process(frame))}
+    middle = time.perf_counter()
+    frame_mode = LocalizerPipeline(landmarks, pipeline_config('frame', sigma, seed))
+    out['uncal_pipeline'] = _published(frame_mode.process(frame))
+    out['seconds'] = {'uncal_tracking': middle - started,
+                      'uncal_pipeline': time.perf_counter() - middle}
+    out['all_visible'] = all_visible
+    return out
+
+
 def _summary(rows: list) -> dict:
     """Summarise per-scene rows (pos, rot, ref_pos, ref_rot, free_pos, cal_pos) of a peer."""
     arr = np.array(rows, dtype=float).reshape(-1, 6)
@@ -307,18 +433,58 @@ def _summary(rows: list) -> dict:
         out['pos_median_over_crb_free'] = med(arr[solved, 0] / arr[solved, 4])
         out['pos_median_over_crb_cal'] = med(arr[solved, 0] / arr[solved, 5])
         out['rot_median_over_crb_ref'] = med(arr[solved, 1] / arr[solved, 3])
+    return _finite(out)
+
+
+def _finite(out: dict) -> dict:
+    """Return ``out`` with non-finite floats as None (JSON has no NaN)."""
     return {k: (v if not isinstance(v, float) or math.isfinite(v) else None)
             for k, v in out.items()}
 
 
-def run_cell(layout: str, n: int, sigma: float, scenes: int, seed: int, peers) -> dict:
-    """Return the bounds and every peer's summary over ``scenes`` scenes of one setting."""
+def _paired(track_rows: list, frame_rows: list) -> dict:
+    """Return tracking / frame RMS errors over the scenes where neither failed."""
+    t = np.array(track_rows, dtype=float).reshape(-1, 6)
+    f = np.array(frame_rows, dtype=float).reshape(-1, 6)
+    with np.errstate(invalid='ignore'):
+        both = (t[:, 0] / t[:, 2] <= GROSS) & (f[:, 0] / f[:, 2] <= GROSS)
+
+    def rms(v):
+        return float(np.sqrt(np.mean(np.square(v)))) if len(v) else math.nan
+
+    with np.errstate(divide='ignore', invalid='ignore'):
+        return _finite({'paired_scenes': int(np.count_nonzero(both)),
+                        'pos_rms_over_frame': rms(t[both, 0]) / rms(f[both, 0]),
+                        'rot_rms_over_frame': rms(t[both, 1]) / rms(f[both, 1])})
+
+
+def _errors(rotation, translation, truth: Candidate) -> tuple:
+    """Return (camera-centre error m, rotation error rad); Refused when non-finite."""
+    if not (np.all(np.isfinite(rotation)) and np.all(np.isfinite(translation))):
+        raise Refused('non-finite pose')
+    centre = -rotation.T @ translation
+    return (float(np.linalg.norm(centre - truth.camera_position)),
+            _rotation_angle(rotation, truth.rotation))
+
+
+def run_cell(layout: str, n: int, sigma: float, scenes: int, seed: int, peers,
+             sequences: int = 0) -> dict:
+    """
+    Return the bounds and every peer's summary over ``scenes`` scenes of one setting.
+
+    The first ``sequences`` scenes also end a tracking sequence (SEQUENCE_ROWS; its
+    randomness is separate, so the single-view peers see the same scenes either way).
+    """
     config = LAYOUTS['box' if layout == 'outliers' else layout]
-    rng = np.random.default_rng([seed, sum(map(ord, layout)), n, int(100 * sigma)])
-    rows = {name: [] for name in peers}
+    key = [seed, sum(map(ord, layout)), n, int(100 * sigma)]
+    rng = np.random.default_rng(key)
+    sequences = min(sequences, scenes)
+    names = list(peers) + (list(SEQUENCE_ROWS) if sequences else [])
+    rows = {name: [] for name in names}
     bounds = []
     reasons = {}
-    spent = dict.fromkeys(peers, 0.0)
+    spent = dict.fromkeys(names, 0.0)
+    all_visible = 0
     for i in range(scenes):
         scene = random_scene(rng, n, config)
         pixels = scene.noisy_pixels(rng, sigma)
@@ -330,23 +496,39 @@ def run_cell(layout: str, n: int, sigma: float, scenes: int, seed: int, peers) -
         ref = free if math.isfinite(free[0]) else cal
         bounds.append((free[0], free[1], cal[0], cal[1]))
         ctx = Context(scene.truth.intrinsics, seed * 100003 + i, layout == 'outliers')
-        truth_c = scene.truth.camera_position
         for name in peers:
             started = time.perf_counter()
             try:
                 rotation, translation, _ = SOLVERS[name](scene.points_world, pixels, ctx)
-                if not (np.all(np.isfinite(rotation)) and np.all(np.isfinite(translation))):
-                    raise Refused('non-finite pose')
-                centre = -rotation.T @ translation
-                pos = float(np.linalg.norm(centre - truth_c))
-                rot = _rotation_angle(rotation, scene.truth.rotation)
+                pos, rot = _errors(rotation, translation, scene.truth)
             except (ValueError, Refused, cv2.error, np.linalg.LinAlgError,
                     RuntimeError) as error:
                 reasons.setdefault(name, f'{type(error).__name__}: {str(error)[:120]}')
                 pos = rot = math.nan
             spent[name] += time.perf_counter() - started
             rows[name].append((pos, rot, ref[0], ref[1], free[0], cal[0]))
+        if i < sequences:
+            ran = run_sequence(np.random.default_rng(key + [i, 1]), scene, pixels, layout,
+                               sigma, ctx.seed)
+            all_visible += ran['all_visible']
+            for name in SEQUENCE_ROWS:
+                rotation, translation, why = ran[name]
+                pos = rot = math.nan
+                if why:
+                    reasons.setdefault(name, why[:120])
+                else:
+                    pos, rot = _errors(rotation, translation, scene.truth)
+                spent[name] += ran['seconds'][name]
+                rows[name].append((pos, rot, ref[0], ref[1], free[0], cal[0]))
     b = np.array(bounds, dtype=float)
+    summaries = {name: _summary(rows[name]) for name in names}
+    extra = {}
+    if sequences:
+        summaries['uncal_tracking'].update(_paired(rows['uncal_tracking'],
+                                                   rows['uncal_pipeline']))
+        extra['sequences'] = {'scenes': sequences, 'all_visible_share': all_visible / sequences,
+                              'tracking_ms_per_frame': 1e3 * spent['uncal_tracking']
+                              / (sequences * SEQ_FRAMES)}
 
     def rms(v):
         v = v[np.isfinite(v)]
@@ -356,8 +538,7 @@ def run_cell(layout: str, n: int, sigma: float, scenes: int, seed: int, peers) -
             'crb_free_pos_rms_m': rms(b[:, 0]), 'crb_free_rot_rms_rad': rms(b[:, 1]),
             'crb_cal_pos_rms_m': rms(b[:, 2]), 'crb_cal_rot_rms_rad': rms(b[:, 3]),
             'crb_free_infinite_share': float(np.mean(~np.isfinite(b[:, 0]))),
-            'peers': {name: _summary(rows[name]) for name in peers},
-            'first_refusal': reasons, 'seconds': spent}
+            'peers': summaries, 'first_refusal': reasons, 'seconds': spent, **extra}
 
 
 def cells(quick: bool) -> list:
@@ -461,10 +642,13 @@ def main(argv=None) -> int:
     parser.add_argument('--scenes', type=int, default=None, help='scenes per cell (100)')
     parser.add_argument('--seed', type=int, default=2024)
     parser.add_argument('--repeats', type=int, default=None, help='timing repeats (10)')
+    parser.add_argument('--tracking-scenes', type=int, default=None,
+                        help='scenes per cell that end a tracking sequence (scenes / 10)')
     parser.add_argument('--out', default='bench_out/peers.json')
     args = parser.parse_args(argv)
     scenes = args.scenes or (20 if args.quick else 100)
     repeats = args.repeats or (5 if args.quick else 10)
+    sequences = scenes // 10 if args.tracking_scenes is None else args.tracking_scenes
     pinned = pin_one_core()
     status, labels = availability()
     peers = [name for name in PEERS if not status[name]]
@@ -474,10 +658,21 @@ def main(argv=None) -> int:
                'threshold_px': THRESHOLD_PX, 'gross_factor': GROSS,
                'peers': {name: {'label': labels[name], 'unavailable': status[name]}
                          for name in PEERS}}
+    if sequences > 0:
+        figures['peers'].update({name: {'label': LABELS[name], 'unavailable': ''}
+                                 for name in SEQUENCE_ROWS})
+        figures['sequences'] = {
+            'scenes_per_cell': sequences, 'frames': SEQ_FRAMES, 'rate_hz': SEQ_RATE_HZ,
+            'speed_m_s': SEQ_SPEED_M_S, 'zoom_per_s': SEQ_ZOOM_PER_S,
+            'pipeline': f'defaults; inlier_threshold_px {THRESHOLD_PX:g}, '
+                        'max_rms_px 2.5 x max(1, sigma)'}
     figures['first_call_ms'] = first_call(peers, args.seed)
-    figures['cells'] = [run_cell(layout, n, sigma, scenes, args.seed, peers)
+    figures['cells'] = [run_cell(layout, n, sigma, scenes, args.seed, peers, sequences)
                         for layout, n, sigma in cells(args.quick)]
     figures['accuracy_seconds'] = time.perf_counter() - started
+    if sequences > 0:
+        figures['sequences']['seconds'] = sum(
+            c['seconds'][name] for c in figures['cells'] for name in SEQUENCE_ROWS)
     timing_scenes = 5 if args.quick else 10
     figures['speed'] = speed(peers, args.seed, timing_scenes, repeats)
     figures['speed_config'] = {'scenes': timing_scenes, 'repeats': repeats, 'sigma': 1.0,

@@ -1,8 +1,9 @@
 """
 Benchmark report: ``python -m bench.report [--out bench_out]`` gathers bench_out/*.json.
 
-Writes REPORT.md (markdown tables of every figure: the peers and scale benchmarks in full,
-the other benchmarks' JSON flattened, and each benchmark's printed section when
+Writes REPORT.md (markdown tables of every figure: the peers benchmark in full, with
+tracking mode against frame mode on the same frames, and the scale benchmark; the other
+benchmarks' JSON flattened, and each benchmark's printed section when
 ``python -m bench`` captured it into bench_out/sections/), results.json (everything in one
 file) and PNG plots: error against n with the bounds, error against noise, time against n,
 and the scale curves.
@@ -17,6 +18,9 @@ import sys
 OWN = ('peers', 'scale')
 HEADLINE_SIGMA = 1.0
 NOISE_N = 12
+TRACKING, TRACKING_FRAME = 'uncal_tracking', 'uncal_pipeline'
+# Not drawn: the frame-mode pipeline row is the 'uncal' estimator behind the gates.
+NOT_PLOTTED = (TRACKING_FRAME,)
 
 
 def _f(value, scale=1.0, digits=2) -> str:
@@ -68,8 +72,40 @@ def _full(figures: dict, layout: str, sigma: float) -> list:
     return lines
 
 
+def _sequences(figures: dict) -> list:
+    """Tracking mode against frame mode on the same last frames, every cell."""
+    seq = figures.get('sequences')
+    if not seq:
+        return []
+    lines = [f'\n**Tracking mode against frame mode on the same frames** ({TRACKING} vs '
+             f"{TRACKING_FRAME}; {seq['scenes_per_cell']} sequences per cell of "
+             f"{seq['frames']} frames at {seq['rate_hz']:g} Hz ending at the cell's first "
+             f"scenes: {seq['speed_m_s']:g} m/s, zoom {100 * seq['zoom_per_s']:+g} %/s; "
+             f"pipeline {seq['pipeline']}). RMS / single-frame CRB of the last frame; "
+             'trk/frame: RMS ratio over the scenes neither failed; a failure includes not '
+             'published.\n',
+             '| layout | n | sigma | trk pos/CRB free | trk pos/CRB cal | frame pos/CRB free | '
+             'frame pos/CRB cal | trk rot/CRB | frame rot/CRB | trk/frame pos | '
+             'trk/frame rot | failed trk | failed frame | ms/frame trk |',
+             '|---|---|---|' + '---|' * 11]
+    for cell in figures['cells']:
+        t, f = cell['peers'].get(TRACKING), cell['peers'].get(TRACKING_FRAME)
+        if t is None or f is None:
+            continue
+        lines.append(
+            f"| {cell['layout']} | {cell['n']} | {cell['sigma']:g} | "
+            f"{_f(t['pos_rms_over_crb_free'])} | {_f(t['pos_rms_over_crb_cal'])} | "
+            f"{_f(f['pos_rms_over_crb_free'])} | {_f(f['pos_rms_over_crb_cal'])} | "
+            f"{_f(t['rot_rms_over_crb_ref'])} | {_f(f['rot_rms_over_crb_ref'])} | "
+            f"{_f(t.get('pos_rms_over_frame'))} | {_f(t.get('rot_rms_over_frame'))} | "
+            f"{_pct(t['failure_rate'])} | {_pct(f['failure_rate'])} | "
+            f"{_f(cell.get('sequences', {}).get('tracking_ms_per_frame'), 1, 1)} |")
+    return lines
+
+
 def _speed(figures: dict) -> list:
-    peers = _peers(figures)
+    timed = figures.get('speed', {}).values()
+    peers = [p for p in _peers(figures) if any(p in per for per in timed)]
     cfg = figures.get('speed_config', {})
     lines = [f"\n**Time per solve, ms (median of {cfg.get('repeats')} repeats, median over "
              f"{cfg.get('scenes')} scenes; box, sigma 1 px; one core). "
@@ -95,7 +131,10 @@ def peers_markdown(figures: dict, full: bool = False) -> str:
              f"{figures['scenes_per_cell']} seeded scenes per cell (seed {figures['seed']}); "
              f"{figures['machine']}. A failure is a refusal or an error > "
              f"{figures['gross_factor']:g}x the free-model CRB (calibrated CRB where the free "
-             'one is infinite: planar). RMS over the non-failed scenes.\n',
+             'one is infinite: planar). RMS over the non-failed scenes.'
+             + (f' {TRACKING} and {TRACKING_FRAME}: the first '
+                f"{figures['sequences']['scenes_per_cell']} scenes of each cell only (see "
+                'the tracking table).' if figures.get('sequences') else '') + '\n',
              '| peer | what |', '|---|---|']
     for name, v in figures['peers'].items():
         what = v['label'] + (f" — **NOT RUN: {v['unavailable']}**" if v['unavailable'] else '')
@@ -116,6 +155,7 @@ def peers_markdown(figures: dict, full: bool = False) -> str:
                      'Planar, 1 px: position RMS / calibrated CRB (failures)')
     lines += _matrix(figures, 'outliers', s, 'pos_rms_over_crb_free',
                      '30 % wrong ids, 1 px: position RMS / free CRB of the good ids (failures)')
+    lines += _sequences(figures)
     lines += _speed(figures)
     if full:
         lines.append('\n### Every figure\n')
@@ -172,8 +212,17 @@ def scale_markdown(figures: dict) -> str:
 
 
 def _style(name: str) -> dict:
-    """Draw this package's line thick and on top (calibrateCamera, also ML, overlaps it)."""
+    """Draw this package's lines thick and on top (calibrateCamera, also ML, overlaps it)."""
+    if name == TRACKING:
+        return {'lw': 3.0, 'zorder': 6, 'color': 'tab:cyan'}
     return {'lw': 3.0, 'zorder': 5} if name == 'uncal' else {'lw': 1.2}
+
+
+def _label(name: str, figures: dict) -> str:
+    """Return the legend entry; the tracking line says on how many sequences it stands."""
+    if name == TRACKING and figures.get('sequences'):
+        return f"{name} ({figures['sequences']['scenes_per_cell']} sequences / cell)"
+    return name
 
 
 def _flatten(value, prefix='') -> list:
@@ -208,7 +257,7 @@ def _plots(results: dict, out: Path) -> list:
     written = []
     peers = results.get('peers')
     if peers:
-        names = _peers(peers)
+        names = [name for name in _peers(peers) if name not in NOT_PLOTTED]
         box = _cells(peers, 'box', HEADLINE_SIGMA)
         fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
         for ax, key, unit, scale in (
@@ -218,7 +267,7 @@ def _plots(results: dict, out: Path) -> list:
             for name in names:
                 ys = [c['peers'][name][key] for c in box]
                 ax.plot(ns, [scale * y if y is not None else float('nan') for y in ys],
-                        'o-', label=name, **_style(name))
+                        'o-', label=_label(name, peers), **_style(name))
             kind = 'pos' if key.startswith('pos') else 'rot'
             for model, style in (('free', 'k--'), ('cal', 'k:')):
                 ys = [c[f'crb_{model}_{kind}_rms_{"m" if kind == "pos" else "rad"}']
@@ -248,7 +297,7 @@ def _plots(results: dict, out: Path) -> list:
         for name in names:
             ys = [c['peers'][name]['pos_rms_m'] for c in noise]
             ax.plot(sig, [1e3 * y if y is not None else float('nan') for y in ys], 'o-',
-                    label=name, **_style(name))
+                    label=_label(name, peers), **_style(name))
         for model, style in (('free', 'k--'), ('cal', 'k:')):
             ax.plot(sig, [1e3 * c[f'crb_{model}_pos_rms_m'] for c in noise], style, lw=2,
                     label=f'CRB {model}')
@@ -271,8 +320,9 @@ def _plots(results: dict, out: Path) -> list:
         if speed:
             fig, axes = plt.subplots(1, 2, figsize=(12, 4.8), sharey=True)
             ns = [int(n) for n in speed]
+            timed = [name for name in names if any(name in per for per in speed.values())]
             for ax, kind in ((axes[0], 'cold'), (axes[1], 'warm')):
-                for name in names:
+                for name in timed:
                     ys = [speed[str(n)].get(name, {}).get(f'{kind}_ms') for n in ns]
                     ax.plot(ns, [y if y is not None else float('nan') for y in ys], 'o-',
                             label=name, **_style(name))
