@@ -153,3 +153,29 @@ def test_few_landmarks_keep_good_points_and_reject_a_gross_one():
         flagged += not est.inliers[k]
     assert dropped <= 1
     assert flagged >= 50
+
+
+def test_cold_start_prefers_the_optimum_near_the_image_centre():
+    # n = 8 at 2 px (seeded): the best-fitting optimum puts the principal point at about
+    # (432, -38) and the camera 2.1 m off; the optimum reached from the image centre fits
+    # about as well, is 4.5 cm off, and is chosen, with the other kept as an alternative.
+    rng = np.random.default_rng([77, 116])
+    scene = random_scene(rng, 8)
+    pixels = scene.noisy_pixels(rng, 2.0)
+    est = solve_pose(scene.points_world, pixels, image_size=(640, 480), rng=0)
+    assert np.hypot(est.intrinsics.u0 - 320.0, est.intrinsics.v0 - 240.0) < 100.0
+    assert np.linalg.norm(est.camera_position - scene.truth.camera_position) < 0.2
+    assert est.ambiguous
+    far = [a for a in est.alternatives
+           if np.hypot(a.intrinsics.u0 - 320.0, a.intrinsics.v0 - 240.0) > 200.0]
+    assert far and np.linalg.norm(far[0].camera_position - scene.truth.camera_position) > 1.0
+
+
+def test_plausibility_step_leaves_a_well_determined_fit_alone():
+    # n = 30: the principal point is well inside the trigger, so nothing else is tried.
+    rng = np.random.default_rng(3)
+    scene = random_scene(rng, 30)
+    est = solve_pose(scene.points_world, scene.noisy_pixels(rng, 1.0), image_size=(640, 480),
+                     rng=0)
+    assert not est.ambiguous and est.alternatives == ()
+    assert np.linalg.norm(est.camera_position - scene.truth.camera_position) < 0.2

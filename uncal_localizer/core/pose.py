@@ -49,6 +49,15 @@ WARM_MIN_INLIER_SHARE = 0.5
 # max(1.5 x, + 0.5 px) of the best one.
 AMBIGUITY_RATIO = 1.5
 AMBIGUITY_MARGIN_PX = 0.5
+# With free internals and few landmarks, a noise draw can make a local optimum with the
+# principal point hundreds of pixels off the image centre fit better than the one near
+# the truth. When the chosen fit's principal point is off the centre by more than
+# PLAUSIBILITY_TRIGGER spreads, the optimum reached from the centre is found as well
+# (focal model, then released) and the two are compared by chi2 + offset^2 / spread^2,
+# the spread being PRINCIPAL_POINT_SPREAD x the image diagonal (200 px at 640 x 480):
+# a weak plausibility term that decides between optima, never biasing the fit itself.
+PRINCIPAL_POINT_SPREAD = 0.25
+PLAUSIBILITY_TRIGGER = 0.25
 
 
 @dataclass(frozen=True)
@@ -285,7 +294,10 @@ def solve_pose(points_world: np.ndarray, pixels: np.ndarray, *,
     seeded by ``rng``) or a linear solve on all points. The final fit re-weights with
     ``robust_loss`` ('huber', 'cauchy' or 'linear') at ``loss_scale_px`` (default 3x the
     estimated pixel noise) and flags as outliers the landmarks off by more than the
-    threshold. Raises the refusals of ``uncal_localizer.core.errors``.
+    threshold. With free or square internals and ``image_size``, a cold fit whose principal
+    point lies far off the image centre is compared with the optimum reached from the
+    centre, and the more plausible one is chosen (see PRINCIPAL_POINT_SPREAD; the other
+    stays among ``alternatives``). Raises the refusals of ``uncal_localizer.core.errors``.
 
     ``motion='planar'`` constrains the camera to a ground robot (x, y, yaw on the world
     plane z = 0) through ``camera_in_base``, the 4x4 pose of the camera optical frame in
@@ -471,7 +483,11 @@ def _cold_start(points, pixels, model: CameraModel, sigmas, robust_loss, loss_sc
         fits.sort(key=lambda f: next(i for i, c in enumerate(order) if c is f[0].candidate))
     else:
         primary = fits[0]
+        centred = _centred_optimum(points, pixels, primary, model, sigmas, robust_loss,
+                                   loss_scale_px, image_size)
         others = sorted(fits[1:], key=lambda f: f[0].rms_px)
+        if centred is not None:
+            primary, others = centred, [primary] + others
         fits = [primary] + others
     estimates = [_estimate(r, m, model, 'reprojection', it, True, fallback_reason)
                  for r, m, it in fits]
@@ -490,6 +506,56 @@ def _cold_start(points, pixels, model: CameraModel, sigmas, robust_loss, loss_sc
     ambiguous = bool(distinct) if minimal else any(
         _similar_fit(best.rms_px, d.rms_px) for d in distinct)
     return replace(best, ambiguous=ambiguous, alternatives=tuple(distinct))
+
+
+def _centred_optimum(points, pixels, fit, model: CameraModel, sigmas, robust_loss,
+                     loss_scale_px, image_size):
+    """
+    Return the fit reached from the image centre when it is the more plausible one, or None.
+
+    ``fit`` is (RefineResult, inlier mask, iterations) of the chosen optimum; see
+    PRINCIPAL_POINT_SPREAD. The other optimum is fitted to the same inliers with the same
+    loss, so the two costs compare; chi2 uses the chosen fit's residual variance.
+    """
+    result, inliers, iterations = fit
+    if model.name not in ('free', 'square') or image_size is None:
+        return None
+    width, height = float(image_size[0]), float(image_size[1])
+    spread = PRINCIPAL_POINT_SPREAD * math.hypot(width, height)
+    centre = np.array([0.5 * width, 0.5 * height])
+
+    def offset2(k: Intrinsics) -> float:
+        return float((k.u0 - centre[0]) ** 2 + (k.v0 - centre[1]) ** 2)
+
+    k = result.candidate.intrinsics
+    dof = 2 * int(np.count_nonzero(inliers)) - model.n_parameters
+    if dof <= 0 or offset2(k) <= (PLAUSIBILITY_TRIGGER * spread) ** 2:
+        return None
+    focal = make_camera_model('focal', principal_point=tuple(centre))
+    mask = None if inliers.all() else inliers
+    scale = _loss_scale(loss_scale_px, result.sigma2)
+    start = Candidate(result.candidate.rotation, result.candidate.translation,
+                      focal.coerce(k))
+    held = refine(points, pixels, start, focal, sigmas=sigmas, robust_loss=robust_loss,
+                  loss_scale_px=scale, mask=mask)
+    if held.status != 'converged':
+        return None
+    other = refine(points, pixels, held.candidate, model, sigmas=sigmas,
+                   robust_loss=robust_loss, loss_scale_px=scale, mask=mask)
+    if other.status != 'converged' or not intrinsics_plausible(
+            other.candidate.intrinsics, image_size, pixels) or not np.all(
+            _in_front(other.candidate, points)[inliers]):
+        return None
+    variance = result.cost / dof
+    if not variance > 0.0:
+        return None
+
+    def score(r: RefineResult) -> float:
+        return r.cost / variance + offset2(r.candidate.intrinsics) / spread ** 2
+
+    if score(other) >= score(result):
+        return None
+    return other, inliers, iterations + held.iterations + other.iterations
 
 
 def _solve_planar(points, pixels, prior, model: str, camera_in_base, image_size,

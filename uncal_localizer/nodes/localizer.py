@@ -103,10 +103,10 @@ class LocalizerNode(Node):
             self.get_logger().error(f'{self.stats.last_error}\n{traceback.format_exc()}',
                                     throttle_duration_sec=5.0)
             return
-        self.stats.record(result, self.get_clock().now().nanoseconds)
-        if result.accepted:
+        if result.accepted:  # publish first: the bookkeeping must not add latency
             self._publish(result, msg.header.stamp)
-        elif result.rejected_reason:
+        self.stats.record(result, self.get_clock().now().nanoseconds)
+        if not result.accepted and result.rejected_reason:
             self.get_logger().debug(f'no pose published: {result.rejected_reason}')
 
     def _publish(self, result: FrameResult, stamp) -> None:
