@@ -157,9 +157,9 @@ def test_few_landmarks_keep_good_points_and_reject_a_gross_one():
 
 def test_cold_start_prefers_the_optimum_near_the_image_centre():
     # n = 8 at 2 px (seeded): the best-fitting optimum puts the principal point at about
-    # (432, -38) and the camera 2.1 m off; the optimum reached from the image centre fits
-    # about as well, is 4.5 cm off, and is chosen, with the other kept as an alternative.
-    rng = np.random.default_rng([77, 116])
+    # (506, 474) and the camera 1.2 m off; the optimum reached from the image centre fits
+    # about as well, is 8 cm off, and is chosen, with the other kept as an alternative.
+    rng = np.random.default_rng([77, 97])
     scene = random_scene(rng, 8)
     pixels = scene.noisy_pixels(rng, 2.0)
     est = solve_pose(scene.points_world, pixels, image_size=(640, 480), rng=0)
@@ -179,3 +179,14 @@ def test_plausibility_step_leaves_a_well_determined_fit_alone():
                      rng=0)
     assert not est.ambiguous and est.alternatives == ()
     assert np.linalg.norm(est.camera_position - scene.truth.camera_position) < 0.2
+
+
+def test_cold_start_replaces_an_implausible_optimum_by_the_centred_one():
+    # n = 7 at 2 px (seeded): the optimum RANSAC leads to has internals check_intrinsics
+    # refuses; the one reached from the image centre is plausible and 3 cm off.
+    rng = np.random.default_rng([78, 59])
+    scene = random_scene(rng, 7)
+    est = solve_pose(scene.points_world, scene.noisy_pixels(rng, 2.0), image_size=(640, 480),
+                     rng=0)
+    assert np.linalg.norm(est.camera_position - scene.truth.camera_position) < 0.1
+    assert abs(est.intrinsics.fx - 800.0) < 40.0

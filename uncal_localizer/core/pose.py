@@ -58,6 +58,7 @@ AMBIGUITY_MARGIN_PX = 0.5
 # a weak plausibility term that decides between optima, never biasing the fit itself.
 PRINCIPAL_POINT_SPREAD = 0.25
 PLAUSIBILITY_TRIGGER = 0.25
+RELEASED_MAX_ITERATIONS = 200
 
 
 @dataclass(frozen=True)
@@ -443,6 +444,7 @@ def _cold_start(points, pixels, model: CameraModel, sigmas, robust_loss, loss_sc
 
     fits = []
     primary_error = None
+    implausible = None
     for start in starts + alternatives:
         primary = start is starts[0]
         mask = inliers.copy()
@@ -469,9 +471,18 @@ def _cold_start(points, pixels, model: CameraModel, sigmas, robust_loss, loss_sc
             check_intrinsics(result.candidate.intrinsics, image_size, pixels)
         except LocalizationError as error:
             # A runner-up may still be right; refuse with this reason only if none is.
-            primary_error = primary_error or (error if primary and not minimal else None)
+            if primary and not minimal:
+                primary_error = primary_error or error
+                implausible = (result, mask, iterations)
             continue
         fits.append((result, mask, iterations))
+    if not fits and implausible is not None:
+        # The optimum found has implausible internals; the one reached from the image
+        # centre may not.
+        centred = _centred_optimum(points, pixels, implausible, model, sigmas, robust_loss,
+                                   loss_scale_px, image_size, required=False)
+        if centred is not None:
+            fits.append(centred)
     if not fits and primary_error is not None:
         raise primary_error
     if not fits:
@@ -509,13 +520,16 @@ def _cold_start(points, pixels, model: CameraModel, sigmas, robust_loss, loss_sc
 
 
 def _centred_optimum(points, pixels, fit, model: CameraModel, sigmas, robust_loss,
-                     loss_scale_px, image_size):
+                     loss_scale_px, image_size, required: bool = True):
     """
     Return the fit reached from the image centre when it is the more plausible one, or None.
 
     ``fit`` is (RefineResult, inlier mask, iterations) of the chosen optimum; see
-    PRINCIPAL_POINT_SPREAD. The other optimum is fitted to the same inliers with the same
-    loss, so the two costs compare; chi2 uses the chosen fit's residual variance.
+    PRINCIPAL_POINT_SPREAD. The start is the chosen pose with its principal point moved to
+    the centre, fitted with the principal point held, then released. Both optima are
+    fitted to the same inliers with the same loss, so the costs compare; chi2 uses the
+    chosen fit's residual variance. ``required=False``: the chosen fit was refused (implausible
+    internals), so any plausible optimum from the centre replaces it.
     """
     result, inliers, iterations = fit
     if model.name not in ('free', 'square') or image_size is None:
@@ -534,18 +548,6 @@ def _centred_optimum(points, pixels, fit, model: CameraModel, sigmas, robust_los
     focal = make_camera_model('focal', principal_point=tuple(centre))
     mask = None if inliers.all() else inliers
     scale = _loss_scale(loss_scale_px, result.sigma2)
-    start = Candidate(result.candidate.rotation, result.candidate.translation,
-                      focal.coerce(k))
-    held = refine(points, pixels, start, focal, sigmas=sigmas, robust_loss=robust_loss,
-                  loss_scale_px=scale, mask=mask)
-    if held.status != 'converged':
-        return None
-    other = refine(points, pixels, held.candidate, model, sigmas=sigmas,
-                   robust_loss=robust_loss, loss_scale_px=scale, mask=mask)
-    if other.status != 'converged' or not intrinsics_plausible(
-            other.candidate.intrinsics, image_size, pixels) or not np.all(
-            _in_front(other.candidate, points)[inliers]):
-        return None
     variance = result.cost / dof
     if not variance > 0.0:
         return None
@@ -553,7 +555,22 @@ def _centred_optimum(points, pixels, fit, model: CameraModel, sigmas, robust_los
     def score(r: RefineResult) -> float:
         return r.cost / variance + offset2(r.candidate.intrinsics) / spread ** 2
 
-    if score(other) >= score(result):
+    start = Candidate(result.candidate.rotation, result.candidate.translation,
+                      focal.coerce(k))
+    held = refine(points, pixels, start, focal, sigmas=sigmas, robust_loss=robust_loss,
+                  loss_scale_px=scale, mask=mask)
+    if held.status != 'converged':
+        return None
+    # Released, the principal point slides along a flat valley: allow the LM its time; an
+    # optimum still creeping when the budget ends is compared as it stands.
+    other = refine(points, pixels, held.candidate, model, sigmas=sigmas,
+                   robust_loss=robust_loss, loss_scale_px=scale, mask=mask,
+                   max_iterations=RELEASED_MAX_ITERATIONS)
+    if other.status not in ('converged', 'max_iterations') or not intrinsics_plausible(
+            other.candidate.intrinsics, image_size, pixels) or not np.all(
+            _in_front(other.candidate, points)[inliers]):
+        return None
+    if required and score(other) >= score(result):
         return None
     return other, inliers, iterations + held.iterations + other.iterations
 

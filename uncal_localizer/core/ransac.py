@@ -23,6 +23,7 @@ falls below 1 - confidence (with the best locally optimised inlier ratio).
 """
 
 from dataclasses import dataclass
+import itertools
 import math
 from typing import List, Optional, Tuple
 
@@ -230,9 +231,18 @@ def ransac(points_world: np.ndarray, pixels: np.ndarray, model: CameraModel, *,
     samples_drawn = 0
     required = math.inf
     t2 = threshold_px * threshold_px
+    # With few landmarks there are fewer distinct samples than the budget (28 of 6 from
+    # 8): try each once, in random order, instead of drawing the same ones again.
+    every_sample = None
+    if math.comb(n, size) <= max_samples:
+        every_sample = rng.permutation(np.array(list(itertools.combinations(range(n), size))))
+        max_samples = len(every_sample)
     while samples_drawn < min(required, max_samples):
         count = min(ROUND_SIZE, max_samples - samples_drawn)
-        samples = _draw(rng, n, size, count)
+        if every_sample is None:
+            samples = _draw(rng, n, size, count)
+        else:
+            samples = every_sample[samples_drawn:samples_drawn + count]
         samples_drawn += count
         if isinstance(generator, _DltGenerator):
             matrices, normalised = generator(samples)
