@@ -1,9 +1,12 @@
 """
 Replay throughput (30 landmarks a frame) beside cv2.calibrateCamera on the same frames.
 
-``python -m bench.replay [--frames N] [--calibrate-sample M]`` writes a PointCloud2 bag of
-N frames, replays it end to end (read, decode, pipeline, write the pose bag) and times the
-stages separately: bag read, CDR deserialise, detection decode, pipeline, output write.
+``python -m bench.replay [--frames N] [--calibrate-sample M] [--mode tracking|frame]``
+writes a PointCloud2 bag of N frames, replays it end to end (read, decode, pipeline, write
+the pose bag), then replays it again timing each stage inside the loop with replay's own
+code and configuration: bag read, CDR decode, detection decode, pipeline (in the bag's
+mode), published pose, output encode + write. What the stages leave of the end-to-end
+time is setup (typestores, params, the output bag's metadata) and loop bookkeeping.
 cv2.calibrateCamera (pinhole + distortion from an intrinsic guess, as it needs for
 non-planar points) runs per frame on M of the frames; its time is extrapolated to N.
 """
@@ -22,9 +25,11 @@ from uncal_localizer.bags import BagReader, BagWriter
 from uncal_localizer.core.candidate import Candidate, Intrinsics
 from uncal_localizer.core.synthetic import look_at
 from uncal_localizer.detections.frame import DetectionFrame
-from uncal_localizer.detections.pointcloud import decode_pointcloud, encode_pointcloud
+from uncal_localizer.detections.pointcloud import encode_pointcloud
 from uncal_localizer.landmark_map import LandmarkMap, write_params_file
-from uncal_localizer.pipeline import LocalizerPipeline, PipelineConfig
+from uncal_localizer.localizer_config import image_size, landmark_map, pipeline_config
+from uncal_localizer.outputs import published_pose
+from uncal_localizer.pipeline import LocalizerPipeline
 
 LANDMARKS = 30
 RATE_HZ = 30.0
@@ -72,24 +77,57 @@ def write_bag(path: str, frames: List[BenchFrame]) -> None:
             writer.write('/detections', item.frame.stamp_ns, msg)
 
 
-def time_stages(bag: str, the_map: LandmarkMap) -> dict:
-    """Return seconds spent in each stage of the replay over ``bag`` (without writing)."""
-    stages = {}
-    with BagReader(bag) as reader:
-        started = time.perf_counter()
-        raws = list(reader.raw_messages(['/detections']))
-        stages['bag read'] = time.perf_counter() - started
-        started = time.perf_counter()
-        msgs = [reader.deserialize(raw.data, raw.msgtype) for raw in raws]
-        stages['CDR deserialise'] = time.perf_counter() - started
-    started = time.perf_counter()
-    frames = [decode_pointcloud(msg) for msg in msgs]
-    stages['PointCloud2 decode'] = time.perf_counter() - started
-    pipeline = LocalizerPipeline(the_map, PipelineConfig(image_size=IMAGE))
-    started = time.perf_counter()
-    results = [pipeline.process(frame) for frame in frames]
-    stages['pipeline'] = time.perf_counter() - started
-    stages['accepted'] = sum(r.accepted for r in results)
+STAGES = ('bag read', 'CDR decode', 'PointCloud2 decode', 'pipeline', 'published pose',
+          'output encode+write')
+
+
+def time_stages(bag: str, map_file: str, out: str) -> dict:
+    """
+    Return seconds spent in each stage of a replay of ``bag`` (writing to ``out``).
+
+    The loop is a copy of replay's (uncal_localizer.replay._run) with a clock read between
+    its steps, and each step is the code replay runs, configured as replay configures it
+    from ``map_file`` (so the pipeline runs in the bag's mode): reading the bag, the CDR
+    decode (replay.message_reader), the detection decode (replay.make_decoder), the
+    pipeline, the published pose and the output (replay.OutputWriter). The stages
+    interleave as in replay, so each pays the cache misses it pays there: timed one stage
+    at a time over all frames, the non-pipeline stages come out about 30 % cheaper.
+    """
+    params, given = replay.load_parameters(map_file, None, 'localizer')
+    stages = dict.fromkeys(STAGES, 0.0)
+    accepted = 0
+    pipeline = LocalizerPipeline(landmark_map(params), pipeline_config(params))
+    with BagReader(bag) as reader, BagWriter(out, overwrite=True) as writer:
+        read = replay.message_reader(reader)
+        decode = replay.make_decoder(reader.topics['/detections'].msgtype, params, given)
+        outputs = replay.OutputWriter(writer, params['map_frame'], image_size(params))
+        raws = reader.raw_messages(['/detections'])
+        clock = time.perf_counter
+        while True:
+            started = clock()
+            raw = next(raws, None)
+            read_at = clock()
+            stages['bag read'] += read_at - started
+            if raw is None:
+                break
+            msg = read(raw)
+            decoded_at = clock()
+            frame = decode(msg)
+            framed_at = clock()
+            result = pipeline.process(frame)
+            solved_at = clock()
+            stages['CDR decode'] += decoded_at - read_at
+            stages['PointCloud2 decode'] += framed_at - decoded_at
+            stages['pipeline'] += solved_at - framed_at
+            if not result.accepted:
+                continue
+            accepted += 1
+            pose = published_pose(result)
+            posed_at = clock()
+            outputs.write(raw.log_time_ns, pose)
+            stages['published pose'] += posed_at - solved_at
+            stages['output encode+write'] += clock() - posed_at
+    stages['accepted'] = accepted
     return stages
 
 
@@ -127,17 +165,19 @@ def main(argv=None) -> int:
         started = time.perf_counter()
         report = replay.replay(replay.ReplayOptions(bag=bag, map_file=map_file, out=out))
         end_to_end = time.perf_counter() - started
-        stages = time_stages(bag, the_map)
+        stages = time_stages(bag, map_file, f'{folder}/stage_poses')
     per_call = time_calibrate_camera(frames, the_map, args.calibrate_sample)
     n = args.frames
     print(f'{n} frames, {LANDMARKS} landmarks each; {report.published} poses published')
     print(f'replay end to end (read + decode + pipeline + write): {end_to_end:.3f} s = '
           f'{n / end_to_end:,.0f} frames/s')
-    write_time = end_to_end - sum(v for k, v in stages.items() if k != 'accepted')
+    rest = end_to_end - sum(v for k, v in stages.items() if k != 'accepted')
     for name, seconds in stages.items():
         if name != 'accepted':
-            print(f'  {name:<20s} {seconds:8.3f} s  {n / seconds:>10,.0f} frames/s')
-    print(f'  {"output + setup":<20s} {max(write_time, 0.0):8.3f} s  (remainder)')
+            print(f'  {name:<20s} {seconds:8.3f} s  {1e3 * seconds / n:7.3f} ms/frame  '
+                  f'{n / seconds:>10,.0f} frames/s')
+    print(f'  {"setup + loop":<20s} {rest:8.3f} s  {1e3 * rest / n:7.3f} ms/frame  '
+          '(remainder of end to end)')
     print(f'cv2.calibrateCamera per frame: {1e3 * per_call:.2f} ms (mean of '
           f'{args.calibrate_sample}); for {n} frames {per_call * n:.2f} s = '
           f'{1 / per_call:,.0f} frames/s')

@@ -39,13 +39,15 @@ class PublishedPose:
 
     @property
     def camera_matrix(self) -> np.ndarray:
-        """Return K row-major (9,), as CameraInfo.k."""
-        return self.intrinsics.matrix.reshape(9)
+        """Return K row-major (9,), as CameraInfo.k (``intrinsics.matrix``, flattened)."""
+        k = self.intrinsics
+        return np.array([k.fx, 0.0, k.u0, 0.0, k.fy, k.v0, 0.0, 0.0, 1.0])
 
     @property
     def projection_matrix(self) -> np.ndarray:
         """Return P = [K | 0] row-major (12,), as CameraInfo.p."""
-        return np.hstack((self.intrinsics.matrix, np.zeros((3, 1)))).reshape(12)
+        k = self.intrinsics
+        return np.array([k.fx, 0.0, k.u0, 0.0, 0.0, k.fy, k.v0, 0.0, 0.0, 0.0, 1.0, 0.0])
 
     def base_pose(self, camera_in_base: np.ndarray) -> tuple:
         """Return (position, quaternion) of base_link in the map given the camera mount."""

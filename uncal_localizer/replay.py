@@ -27,14 +27,17 @@ from typing import Any, Callable, Dict, List, Optional
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .bags.reader import BagError, BagReader
+from .bags.cdr import (CAMERA_INFO, decode_pointcloud2, has_jazzy_pointcloud2, OutputEncoder,
+                       POINT_CLOUD2, POSE_STAMPED, POSE_WITH_COVARIANCE_STAMPED)
+from .bags.reader import BagError, BagReader, RawMessage
 from .bags.writer import BagWriter
 from .detections.errors import MalformedMessageError
+from .detections.frame import NANOSECONDS_PER_SECOND
 from .landmark_map import load_params_file, MapError
 from .localizer_config import (detection_decoder, image_size, landmark_map,
                                localizer_parameters, pipeline_config)
 from .outputs import published_pose, PublishedPose
-from .pipeline import FrameResult, LocalizerPipeline
+from .pipeline import LocalizerPipeline
 
 # Recorded message type -> the node's input_type parameter value.
 INPUT_TYPES = {
@@ -144,48 +147,54 @@ def make_decoder(msgtype: str, params: dict, given: set) -> Callable[[Any], Any]
     return detection_decoder({**params, 'input_type': kind})
 
 
-class _Outputs:
-    """Build the node's output messages as rosbags dataclasses (mirrors ros/conversions)."""
+def message_reader(reader: BagReader) -> Callable[[RawMessage], Any]:
+    """
+    Return the raw message -> message function replay reads detections with.
 
-    def __init__(self, typestore: Any, map_frame: str, size: Optional[tuple]):
-        types = typestore.types
-        self.types = types
-        self.map_frame = map_frame
-        self.size = size
-        self.zero_roi = types['sensor_msgs/msg/RegionOfInterest'](
-            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+    PointCloud2 comes straight from its CDR bytes (:func:`bags.cdr.decode_pointcloud2`,
+    named tuples that decode_pointcloud reads like rosbags' classes) when the reader's
+    typestore defines it as ROS 2 Jazzy does; every other type, and bytes that function
+    defers on, go to ``reader.deserialize`` (rosbags), which decodes or raises BagError.
+    """
+    direct = has_jazzy_pointcloud2(reader.typestore)
+    limit = reader.typestore.max_sequence_length
 
-    def header(self, stamp: Any) -> Any:
-        time_class = self.types['builtin_interfaces/msg/Time']
-        return self.types['std_msgs/msg/Header'](
-            stamp=time_class(sec=int(stamp.sec), nanosec=int(stamp.nanosec)),
-            frame_id=self.map_frame)
+    def read(raw: RawMessage) -> Any:
+        if direct and raw.msgtype == POINT_CLOUD2:
+            msg = decode_pointcloud2(raw.data, limit)
+            if msg is not None:
+                return msg
+        return reader.deserialize(raw.data, raw.msgtype)
 
-    def pose(self, pose: PublishedPose) -> Any:
-        types = self.types
-        x, y, z = (float(c) for c in pose.position)
-        qx, qy, qz, qw = (float(c) for c in pose.quaternion)
-        return types['geometry_msgs/msg/Pose'](
-            position=types['geometry_msgs/msg/Point'](x=x, y=y, z=z),
-            orientation=types['geometry_msgs/msg/Quaternion'](x=qx, y=qy, z=qz, w=qw))
+    return read
 
-    def messages(self, stamp: Any, pose: PublishedPose, result: FrameResult) -> list:
-        types = self.types
-        header = self.header(stamp)
-        covariance = pose.covariance.copy()
-        stamped = types['geometry_msgs/msg/PoseStamped'](header=header, pose=self.pose(pose))
-        with_cov = types['geometry_msgs/msg/PoseWithCovarianceStamped'](
-            header=header, pose=types['geometry_msgs/msg/PoseWithCovariance'](
-                pose=self.pose(pose), covariance=covariance))
-        width, height = self.size if self.size is not None else (0, 0)
-        info = types['sensor_msgs/msg/CameraInfo'](
-            header=header, height=int(height), width=int(width), distortion_model='plumb_bob',
-            d=np.zeros(5), k=pose.camera_matrix,
-            r=np.eye(3).reshape(9),
-            p=pose.projection_matrix,
-            binning_x=0, binning_y=0, roi=self.zero_roi)
-        return [(POSE_TOPIC, stamped), (COVARIANCE_TOPIC, with_cov),
-                (CAMERA_INFO_TOPIC, info)]
+
+class OutputWriter:
+    """
+    Write the node's three output messages for each accepted frame (as ros/conversions).
+
+    The messages are encoded straight to CDR by :class:`OutputEncoder` (byte-identical to
+    rosbags' serialiser, some fifteen times faster), with the stamp of the detections and
+    the map frame: PoseStamped and PoseWithCovarianceStamped of the camera optical frame,
+    CameraInfo with the estimated K, P = [K | 0], plumb_bob with zero D, identity R.
+    """
+
+    def __init__(self, writer: BagWriter, map_frame: str, size: Optional[tuple]):
+        self.writer = writer
+        self.encoder = OutputEncoder(map_frame, size)
+
+    def write(self, log_time_ns: int, pose: PublishedPose) -> None:
+        """Append the three messages of ``pose`` at ``log_time_ns``."""
+        sec, nanosec = divmod(pose.stamp_ns, NANOSECONDS_PER_SECOND)
+        values = pose.position.tolist() + pose.quaternion.tolist()
+        encoder, write = self.encoder, self.writer.write_raw
+        write(POSE_TOPIC, log_time_ns, encoder.pose_stamped(sec, nanosec, values),
+              POSE_STAMPED)
+        write(COVARIANCE_TOPIC, log_time_ns, encoder.pose_with_covariance_stamped(
+            sec, nanosec, values, pose.covariance.tolist()), POSE_WITH_COVARIANCE_STAMPED)
+        write(CAMERA_INFO_TOPIC, log_time_ns, encoder.camera_info(
+            sec, nanosec, pose.camera_matrix.tolist(), pose.projection_matrix.tolist()),
+            CAMERA_INFO)
 
 
 def replay(options: ReplayOptions) -> ReplayReport:
@@ -213,11 +222,8 @@ def replay(options: ReplayOptions) -> ReplayReport:
             except FileExistsError as error:
                 raise ReplayInputError(f'{error} (use --overwrite)') from None
             with writer:
-                outputs = _Outputs(writer.typestore, params['map_frame'], image_size(params))
-                _run(reader, topic.name, decode, pipeline, report,
-                     lambda log_time, stamp, pose, result: [
-                         writer.write(name, log_time, msg)
-                         for name, msg in outputs.messages(stamp, pose, result)])
+                outputs = OutputWriter(writer, params['map_frame'], image_size(params))
+                _run(reader, topic.name, decode, pipeline, report, outputs.write)
         else:
             _run(reader, topic.name, decode, pipeline, report, None)
         report.wall_time_s = time.perf_counter() - started
@@ -237,9 +243,11 @@ def _require_topic(reader: BagReader, name: str, what: str) -> Any:
 
 
 def _run(reader: BagReader, topic: str, decode: Callable, pipeline: LocalizerPipeline,
-         report: ReplayReport, sink: Optional[Callable]) -> None:
+         report: ReplayReport, sink: Optional[Callable[[int, PublishedPose], None]]) -> None:
+    """Feed every message of ``topic`` to the pipeline; hand accepted poses to ``sink``."""
+    read = message_reader(reader)
     for raw in reader.raw_messages([topic]):
-        msg = reader.deserialize(raw.data, raw.msgtype)
+        msg = read(raw)
         report.frames += 1
         try:
             frame = decode(msg)
@@ -258,7 +266,7 @@ def _run(reader: BagReader, topic: str, decode: Callable, pipeline: LocalizerPip
         report.published += 1
         report.poses.append(pose)
         if sink is not None:
-            sink(raw.log_time_ns, msg.header.stamp, pose, result)
+            sink(raw.log_time_ns, pose)
 
 
 def _reason_key(reason: str) -> str:

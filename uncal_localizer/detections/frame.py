@@ -51,11 +51,8 @@ class DetectionFrame:
 
     def __post_init__(self) -> None:
         """Check every invariant and freeze the arrays, so a frame is valid by construction."""
-        if not _is_int(self.stamp_ns):
-            raise MalformedMessageError(f'stamp_ns must be an integer; got {self.stamp_ns!r}')
-        object.__setattr__(self, 'stamp_ns', int(self.stamp_ns))
-        if not isinstance(self.frame_id, str):
-            raise MalformedMessageError(f'frame_id must be a str; got {self.frame_id!r}')
+        object.__setattr__(self, 'stamp_ns', _checked_stamp(self.stamp_ns))
+        _check_frame_id(self.frame_id)
         ids = np.asarray(self.ids)
         if ids.size == 0:
             ids = ids.astype(np.int64).reshape(0)
@@ -90,10 +87,7 @@ class DetectionFrame:
             sigmas = _frozen(sigmas)
         for name in ('dropped_invalid_id', 'dropped_duplicate', 'dropped_nonfinite',
                      'dropped_bad_sigma', 'dropped_filtered'):
-            value = getattr(self, name)
-            if not _is_int(value) or value < 0:
-                raise MalformedMessageError(f'{name} must be an integer >= 0; got {value!r}')
-            object.__setattr__(self, name, int(value))
+            object.__setattr__(self, name, _checked_count(name, getattr(self, name)))
         duplicates = tuple(int(i) for i in self.duplicate_ids)
         if len(duplicates) * 2 > self.dropped_duplicate and duplicates:
             raise MalformedMessageError(
@@ -105,6 +99,26 @@ class DetectionFrame:
         object.__setattr__(self, 'ids', _frozen(ids))
         object.__setattr__(self, 'pixels', _frozen(pixels))
         object.__setattr__(self, 'sigmas', sigmas)
+
+    @classmethod
+    def _from_clean(cls, stamp_ns: int, frame_id: str, ids: np.ndarray, pixels: np.ndarray,
+                    sigmas: Optional[np.ndarray], dropped_filtered: int) -> 'DetectionFrame':
+        """
+        Build a frame of candidates :func:`frame_from_candidates` found all clean.
+
+        ``ids`` int64 (n,) >= 0 and unique, ``pixels`` float64 (n, 2) finite, ``sigmas``
+        float64 (n,) finite and > 0 or None, nothing dropped but ``dropped_filtered``: the
+        array invariants __post_init__ would check again hold already, so only the scalars
+        are checked (with __post_init__'s messages) before the arrays are frozen.
+        """
+        frame = object.__new__(cls)
+        frame.__dict__.update(
+            stamp_ns=_checked_stamp(stamp_ns), frame_id=_check_frame_id(frame_id),
+            ids=_frozen(ids), pixels=_frozen(pixels),
+            sigmas=None if sigmas is None else _frozen(sigmas), dropped_invalid_id=0,
+            dropped_duplicate=0, duplicate_ids=(), dropped_nonfinite=0, dropped_bad_sigma=0,
+            dropped_filtered=_checked_count('dropped_filtered', dropped_filtered))
+        return frame
 
     def __len__(self) -> int:
         """Return the number of kept detections."""
@@ -131,10 +145,17 @@ def frame_from_candidates(stamp_ns: int, frame_id: str, ids: np.ndarray, pixels:
 
     ``ids`` int64 (n,) (entries where ``valid_id`` is False are ignored; negative ids are
     invalid too), ``pixels`` (n, 2), ``sigmas`` (n,) or None. Vectorised: O(n log n).
+    Candidates of which none would be dropped (the usual message) are recognised with a
+    few whole-array tests and frozen into the frame without the per-point masks.
     """
     ids = np.asarray(ids, dtype=np.int64).reshape(-1)
     n = len(ids)
     pixels = np.asarray(pixels, dtype=np.float64).reshape(n, 2)
+    if sigmas is not None:
+        sigmas = np.asarray(sigmas, dtype=np.float64).reshape(n)
+    if valid_id is None and _all_clean(ids, pixels, sigmas):
+        return DetectionFrame._from_clean(stamp_ns, frame_id, ids, pixels, sigmas,
+                                          dropped_filtered)
     valid = np.ones(n, dtype=bool) if valid_id is None else np.asarray(valid_id, dtype=bool)
     valid = valid & (ids >= 0)
     keep = valid.copy()
@@ -149,7 +170,6 @@ def frame_from_candidates(stamp_ns: int, frame_id: str, ids: np.ndarray, pixels:
     keep &= finite
     bad_sigma = np.zeros(n, dtype=bool)
     if sigmas is not None:
-        sigmas = np.asarray(sigmas, dtype=np.float64).reshape(n)
         with np.errstate(invalid='ignore'):
             good = np.isfinite(sigmas) & (sigmas > 0.0)
         bad_sigma = keep & ~good
@@ -163,6 +183,21 @@ def frame_from_candidates(stamp_ns: int, frame_id: str, ids: np.ndarray, pixels:
         dropped_nonfinite=int(np.count_nonzero(nonfinite)),
         dropped_bad_sigma=int(np.count_nonzero(bad_sigma)),
         dropped_filtered=dropped_filtered)
+
+
+def _all_clean(ids: np.ndarray, pixels: np.ndarray, sigmas: Optional[np.ndarray]) -> bool:
+    """
+    Say, cheaply, whether no candidate would be dropped (the common case).
+
+    True only when every id is >= 0 and unique, every pixel finite and every sigma finite
+    and > 0; then the per-point policy would keep every point and drop none.
+    """
+    values = ids.tolist()
+    if not values or min(values) < 0 or len(set(values)) != len(values):
+        return False
+    if not np.isfinite(pixels).all():
+        return False
+    return sigmas is None or bool(((sigmas > 0.0) & (sigmas < np.inf)).all())
 
 
 def _repeated(ids: np.ndarray) -> np.ndarray:
@@ -214,6 +249,27 @@ def header_stamp_and_frame(msg: Any, where: str) -> tuple:
     if not isinstance(frame_id, str):
         raise MalformedMessageError(f'{where}.header.frame_id is {frame_id!r}; expected a str')
     return sec * NANOSECONDS_PER_SECOND + nanosec, frame_id
+
+
+def _checked_stamp(stamp_ns: Any) -> int:
+    """Return ``stamp_ns`` as int, refusing anything but an integer."""
+    if not _is_int(stamp_ns):
+        raise MalformedMessageError(f'stamp_ns must be an integer; got {stamp_ns!r}')
+    return int(stamp_ns)
+
+
+def _check_frame_id(frame_id: Any) -> str:
+    """Return ``frame_id``, refusing anything but a str."""
+    if not isinstance(frame_id, str):
+        raise MalformedMessageError(f'frame_id must be a str; got {frame_id!r}')
+    return frame_id
+
+
+def _checked_count(name: str, value: Any) -> int:
+    """Return the dropped-point count ``name`` as int, refusing all but integers >= 0."""
+    if not _is_int(value) or value < 0:
+        raise MalformedMessageError(f'{name} must be an integer >= 0; got {value!r}')
+    return int(value)
 
 
 def _is_int(value: Any) -> bool:

@@ -24,7 +24,9 @@ Decoding is vectorised: one structured numpy dtype is built from the fields and 
 
 import array
 import dataclasses
-from typing import Any
+from dataclasses import dataclass
+import functools
+from typing import Any, NamedTuple, Optional, Tuple
 
 import numpy as np
 
@@ -55,7 +57,23 @@ def decode_pointcloud(msg: Any, *, max_points: int = DEFAULT_MAX_POINTS,
     Raise MalformedMessageError when the layout breaks the contract (missing or mistyped
     field, short data, more than ``max_points`` points, ...). Non-finite u/v/sigma,
     non-positive sigma, negative and duplicate ids drop points and are counted instead.
+
+    A message whose attributes all have the plain types rosbags and rclpy give (int, str,
+    bool, a list of fields, bytes-like data) and whose layout was seen before takes a
+    short path (:func:`_fast_points`); anything else, and every refusal, goes through
+    :func:`_decode_checked`, which checks one attribute after the other and says what is
+    wrong. Both accept exactly the same messages and return the same frames.
     """
+    fast = _fast_points(msg, max_points)
+    if fast is None:
+        return _decode_checked(msg, max_points, strict_duplicates)
+    stamp_ns, frame_id, ids, pixels, sigmas = fast
+    return frame_from_candidates(stamp_ns, frame_id, ids, pixels, sigmas,
+                                 strict_duplicates=strict_duplicates)
+
+
+def _decode_checked(msg: Any, max_points: int, strict_duplicates: bool) -> DetectionFrame:
+    """Decode ``msg`` checking every attribute in turn; refuse with a precise message."""
     stamp_ns, frame_id = header_stamp_and_frame(msg, _WHERE)
     height = _uint32(msg, 'height')
     width = _uint32(msg, 'width')
@@ -84,12 +102,8 @@ def decode_pointcloud(msg: Any, *, max_points: int = DEFAULT_MAX_POINTS,
         return frame_from_candidates(stamp_ns, frame_id, np.zeros(0, np.int64),
                                      np.zeros((0, 2)), empty_sigmas,
                                      strict_duplicates=strict_duplicates)
-    dtype = _point_dtype(fields, bool(big_endian), point_step)
-    if height == 1 and row_step == width * point_step and data.flags.c_contiguous:
-        points = data.view(dtype)
-    else:
-        rows = data.reshape(height, row_step)[:, :width * point_step]
-        points = np.ascontiguousarray(rows).view(dtype).reshape(count)
+    dtype = _point_dtype(tuple(sorted(fields.items())), bool(big_endian), point_step)
+    points = _points(data, dtype, height, width, point_step, row_step)
     ids = points['id'].astype(np.int64)
     pixels = np.column_stack((points['u'].astype(np.float64), points['v'].astype(np.float64)))
     sigmas = points['sigma'].astype(np.float64) if 'sigma' in fields else None
@@ -97,22 +111,141 @@ def decode_pointcloud(msg: Any, *, max_points: int = DEFAULT_MAX_POINTS,
                                  strict_duplicates=strict_duplicates)
 
 
-_DTYPES = {}
+class _Field(NamedTuple):
+    """A PointField's four attributes, as the layout cache keys and checks them."""
+
+    name: str
+    offset: int
+    datatype: int
+    count: int
 
 
-def _point_dtype(fields: dict, big_endian: bool, point_step: int) -> np.dtype:
+@dataclass(frozen=True)
+class _Layout:
+    """A point layout that passed every field and layout check, ready to read points."""
+
+    dtype: np.dtype  # fields id, then uv (float (2,)) or u and v, then sigma if present
+    paired: bool  # u and v are adjacent and of one type: read as one (n, 2) field 'uv'
+    has_sigma: bool
+
+
+def _fast_points(msg: Any, max_points: int) -> Optional[tuple]:
+    """
+    Return (stamp_ns, frame_id, ids, pixels, sigmas) of a plainly typed, valid message.
+
+    Return None, to have :func:`_decode_checked` decide and explain, when an attribute is
+    missing or not of the exact type rosbags and rclpy produce (int, str, bool, a list of
+    fields, bytes / array('B') / a 1-D uint8 ndarray), or when any check fails: the header
+    ranges, ``0 < width*height <= max_points``, the fields and their layout (checked once
+    per distinct layout by :func:`_fast_layout`, with the checked path's own functions),
+    ``row_step`` and the data length. Empty clouds take the checked path too.
+    """
+    try:
+        header = msg.header
+        stamp = header.stamp
+        sec, nanosec, frame_id = stamp.sec, stamp.nanosec, header.frame_id
+        height, width, point_step, row_step = (msg.height, msg.width, msg.point_step,
+                                               msg.row_step)
+        big_endian, fields, data = msg.is_bigendian, msg.fields, msg.data
+    except Exception:  # whatever an attribute raises, the checked path raises it again
+        return None
+    if not (type(sec) is int and type(nanosec) is int and type(frame_id) is str
+            and type(height) is int and type(width) is int and type(point_step) is int
+            and type(row_step) is int and type(big_endian) is bool
+            and type(fields) in (list, tuple)):
+        return None
+    if not (-2 ** 31 <= sec < 2 ** 31 and 0 <= nanosec < NANOSECONDS_PER_SECOND
+            and 0 <= height <= _UINT32_MAX and 0 <= width <= _UINT32_MAX
+            and 0 <= point_step <= _UINT32_MAX and 0 <= row_step <= _UINT32_MAX):
+        return None
+    count = width * height
+    if not 0 < count <= max_points or row_step < width * point_step:
+        return None
+    key = []
+    for field in fields:
+        try:
+            entry = _Field(field.name, field.offset, field.datatype, field.count)
+        except Exception:  # as above
+            return None
+        if not (type(entry.name) is str and type(entry.offset) is int
+                and type(entry.datatype) is int and type(entry.count) is int):
+            return None
+        key.append(entry)
+    layout = _fast_layout(tuple(key), point_step, big_endian)
+    if layout is None:
+        return None
+    if type(data) is np.ndarray:
+        if data.dtype != np.uint8 or data.ndim != 1:
+            return None
+    elif type(data) is bytes or (type(data) is array.array and data.typecode == 'B'):
+        data = np.frombuffer(data, dtype=np.uint8)
+    else:
+        return None
+    if len(data) != height * row_step:
+        return None
+    points = _points(data, layout.dtype, height, width, point_step, row_step)
+    if layout.paired:
+        pixels = points['uv']
+    else:
+        pixels = np.column_stack((points['u'], points['v']))
+    # Views where the types already match: frame_from_candidates copies what it keeps.
+    return (sec * NANOSECONDS_PER_SECOND + nanosec, frame_id,
+            np.asarray(points['id'], dtype=np.int64), np.asarray(pixels, dtype=np.float64),
+            np.asarray(points['sigma'], dtype=np.float64) if layout.has_sigma else None)
+
+
+@functools.lru_cache(maxsize=64)
+def _fast_layout(fields: Tuple[_Field, ...], point_step: int,
+                 big_endian: bool) -> Optional[_Layout]:
+    """
+    Check a layout with the checked path's functions; return how to read it, or None.
+
+    Cached (publishers keep one layout; the key holds every value the checks read, all of
+    exact types, so a hit implies the checks pass). A refusal is cached as None, which
+    only sends the message to the checked path again.
+    """
+    try:
+        wanted = _wanted_fields(fields)
+        _check_layout(wanted, 0, point_step, 0)
+    except MalformedMessageError:
+        return None
+    order = '>' if big_endian else '<'
+    (u_offset, u_type), (v_offset, v_type) = wanted['u'], wanted['v']
+    paired = u_type == v_type and v_offset == u_offset + np.dtype(_NUMPY_CODES[u_type]).itemsize
+    names, formats, offsets = ['id'], [order + _NUMPY_CODES[wanted['id'][1]]], [wanted['id'][0]]
+    if paired:
+        names.append('uv')
+        formats.append((order + _NUMPY_CODES[u_type], (2,)))
+        offsets.append(u_offset)
+    else:
+        names += ['u', 'v']
+        formats += [order + _NUMPY_CODES[u_type], order + _NUMPY_CODES[v_type]]
+        offsets += [u_offset, v_offset]
+    if 'sigma' in wanted:
+        names.append('sigma')
+        formats.append(order + _NUMPY_CODES[wanted['sigma'][1]])
+        offsets.append(wanted['sigma'][0])
+    dtype = np.dtype({'names': names, 'formats': formats, 'offsets': offsets,
+                      'itemsize': point_step})
+    return _Layout(dtype, paired, 'sigma' in wanted)
+
+
+def _points(data: np.ndarray, dtype: np.dtype, height: int, width: int, point_step: int,
+            row_step: int) -> np.ndarray:
+    """Return the (width*height,) structured view (or copy, with row padding) of the points."""
+    if height == 1 and row_step == width * point_step and data.flags.c_contiguous:
+        return data.view(dtype)
+    rows = data.reshape(height, row_step)[:, :width * point_step]
+    return np.ascontiguousarray(rows).view(dtype).reshape(width * height)
+
+
+@functools.lru_cache(maxsize=64)
+def _point_dtype(fields: tuple, big_endian: bool, point_step: int) -> np.dtype:
     """Return (cached: publishers keep one layout) the structured dtype of one point."""
-    key = (tuple(sorted(fields.items())), big_endian, point_step)
-    dtype = _DTYPES.get(key)
-    if dtype is None:
-        order = '>' if big_endian else '<'
-        names = sorted(fields)
-        dtype = np.dtype({'names': names,
-                          'formats': [order + _NUMPY_CODES[fields[n][1]] for n in names],
-                          'offsets': [fields[n][0] for n in names], 'itemsize': point_step})
-        if len(_DTYPES) < 64:
-            _DTYPES[key] = dtype
-    return dtype
+    order = '>' if big_endian else '<'
+    return np.dtype({'names': [name for name, _ in fields],
+                     'formats': [order + _NUMPY_CODES[datatype] for _, (_, datatype) in fields],
+                     'offsets': [offset for _, (offset, _) in fields], 'itemsize': point_step})
 
 
 def pointcloud_layout(has_sigma: bool, float_datatype: int = FLOAT64) -> tuple:
