@@ -5,6 +5,7 @@ The live node and the offline replay both drive this object, so their results ag
 """
 
 from dataclasses import dataclass, field, replace
+import math
 import time
 from typing import Optional
 
@@ -195,14 +196,18 @@ class LocalizerPipeline:
                            solve_time_s=time.perf_counter() - started)
         elapsed = time.perf_counter() - started
         inliers = int(np.count_nonzero(estimate.inliers))
-        result = replace(base, landmarks_used=inliers,
-                         outliers=len(pixels) - inliers + base.gated,
-                         cold_start=estimate.cold_start, solve_time_s=elapsed)
         reason = self._gate(estimate)
         if reason:
-            return replace(result, state=self._after_failure(), rejected_reason=reason)
-        self._last, self._last_stamp_ns, self._seed_prior = estimate, stamp, None
-        return replace(result, state=STATE_TRACKING, estimate=estimate)
+            state, accepted = self._after_failure(), None
+        else:
+            self._last, self._last_stamp_ns, self._seed_prior = estimate, stamp, None
+            state, accepted = STATE_TRACKING, estimate
+        return FrameResult(stamp_ns=stamp, state=state, estimate=accepted,
+                           rejected_reason=reason, detections=base.detections,
+                           unknown_ids=base.unknown_ids, gated=base.gated,
+                           landmarks_used=inliers, outliers=len(pixels) - inliers + base.gated,
+                           cold_start=estimate.cold_start, solve_time_s=elapsed,
+                           landmark_ids=base.landmark_ids)
 
     def _track(self, frame: DetectionFrame, found: np.ndarray, points: np.ndarray,
                pixels: np.ndarray, sigmas: Optional[np.ndarray]) -> FrameResult:
@@ -268,10 +273,13 @@ class LocalizerPipeline:
         if gate <= 0.0 or prior is None or len(points) == 0:
             return None
         candidate = prior.as_candidate() if isinstance(prior, PoseEstimate) else prior
-        depth = points @ candidate.rotation[2] + candidate.translation[2]
+        k = candidate.intrinsics
+        cam = points @ candidate.rotation.T + candidate.translation
+        depth = cam[:, 2]
         with np.errstate(divide='ignore', invalid='ignore'):
-            error = np.linalg.norm(candidate.project(points) - pixels, axis=1)
-        keep = (depth > 0.0) & (error < gate)
+            du = k.fx * cam[:, 0] / depth + (k.u0 - pixels[:, 0])
+            dv = k.fy * cam[:, 1] / depth + (k.v0 - pixels[:, 1])
+            keep = (depth > 0.0) & (du * du + dv * dv < gate * gate)
         needed = max(self.config.min_inliers, (len(points) + 1) // 2)
         return keep if np.count_nonzero(keep) >= needed and not keep.all() else None
 
@@ -302,9 +310,10 @@ class LocalizerPipeline:
         if not np.isfinite(estimate.rms_px) or estimate.rms_px > cfg.max_rms_px:
             return f'residual {estimate.rms_px:.2f} px > max_rms_px {cfg.max_rms_px}'
         covariance = estimate.covariance
-        if not np.all(np.isfinite(covariance)):
+        # One sum is NaN/inf whenever an entry is (a finite overflow is re-checked exactly).
+        if not math.isfinite(float(covariance.sum())) and not np.all(np.isfinite(covariance)):
             return 'covariance is not finite'
-        position_std = float(np.sqrt(max(np.max(np.diag(covariance)[:3]), 0.0)))
+        position_std = math.sqrt(max(covariance[0, 0], covariance[1, 1], covariance[2, 2], 0.0))
         if position_std > cfg.max_position_std_m:
             return (f'position std {position_std:.2f} m > max_position_std_m '
                     f'{cfg.max_position_std_m}')

@@ -26,6 +26,7 @@ failures into ConvergenceError / PointsBehindCameraError.
 """
 
 from dataclasses import dataclass
+import math
 from typing import Optional
 
 import numpy as np
@@ -128,7 +129,10 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
     obs = np.asarray(pixels, dtype=float)
     n = pts.shape[0]
     observed = np.ascontiguousarray(obs.T).ravel()
-    if sigmas is None:
+    if sigmas is None and mask is None:
+        base2 = np.ones(2 * n)
+        base = base2[:n]
+    elif sigmas is None:
         base = np.ones(n)
     else:
         base = 1.0 / np.square(np.asarray(sigmas, dtype=float))
@@ -145,7 +149,8 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
     linear = robust_loss == 'linear'
     # Huber is exactly quadratic inside its scale; Cauchy only approximately, so never.
     loss_scale_sq = loss_scale_px * loss_scale_px if robust_loss == 'huber' else -1.0
-    base2 = np.concatenate((base, base))
+    if sigmas is not None or mask is not None:
+        base2 = np.concatenate((base, base))
 
     rotation = np.asarray(initial.rotation, dtype=float)
     translation = np.asarray(initial.translation, dtype=float)
@@ -258,7 +263,7 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
     residuals_2d = residual.reshape(2, n).T
     squared = residual * residual
     if all_active:
-        rms = float(np.sqrt(squared.sum() / n))
+        rms = math.sqrt(float(squared.sum()) / n) if n else float('nan')
     else:
         rms = float(np.sqrt((squared[:n] + squared[n:])[active].sum() / n_active)) \
             if n_active else float('nan')

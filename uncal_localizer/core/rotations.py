@@ -48,25 +48,26 @@ def exp_so3(rotation_vector: np.ndarray) -> np.ndarray:
 
 def rotation_to_quaternion(rotation: np.ndarray) -> np.ndarray:
     """Return the unit quaternion (x, y, z, w), w >= 0, of a rotation matrix (Shepperd)."""
-    m = np.asarray(rotation, dtype=float)
-    trace = m[0, 0] + m[1, 1] + m[2, 2]
-    diagonal = (m[0, 0], m[1, 1], m[2, 2])
-    largest = int(np.argmax(diagonal))
+    m = np.asarray(rotation, dtype=float).tolist()  # scalar arithmetic: 9 numbers
+    diagonal = (m[0][0], m[1][1], m[2][2])
+    trace = diagonal[0] + diagonal[1] + diagonal[2]
+    largest = max(range(3), key=diagonal.__getitem__)
     if trace >= diagonal[largest]:
-        s = 2.0 * np.sqrt(max(1.0 + trace, 0.0))
-        q = np.array([(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s,
-                      (m[1, 0] - m[0, 1]) / s, 0.25 * s])
+        s = 2.0 * math.sqrt(max(1.0 + trace, 0.0))
+        q = [(m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s,
+             0.25 * s]
     else:
         i = largest
         j, k = (i + 1) % 3, (i + 2) % 3
-        s = 2.0 * np.sqrt(max(1.0 + m[i, i] - m[j, j] - m[k, k], 0.0))
-        q = np.empty(4)
+        s = 2.0 * math.sqrt(max(1.0 + m[i][i] - m[j][j] - m[k][k], 0.0))
+        q = [0.0, 0.0, 0.0, (m[k][j] - m[j][k]) / s]
         q[i] = 0.25 * s
-        q[j] = (m[j, i] + m[i, j]) / s
-        q[k] = (m[k, i] + m[i, k]) / s
-        q[3] = (m[k, j] - m[j, k]) / s
-    q /= np.linalg.norm(q)
-    return -q if q[3] < 0.0 else q
+        q[j] = (m[j][i] + m[i][j]) / s
+        q[k] = (m[k][i] + m[i][k]) / s
+    scale = 1.0 / math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    if q[3] < 0.0:
+        scale = -scale
+    return np.array([q[0] * scale, q[1] * scale, q[2] * scale, q[3] * scale])
 
 
 def quaternion_to_rotation(quaternion: np.ndarray) -> np.ndarray:
