@@ -421,6 +421,14 @@ class Tracker:
         level_density[3:6, 3:6] = cfg.angular_accel_noise ** 2 * np.eye(3)
         self._level_density = level_density
         self._principal_density = np.where(self._focal, 0.0, cfg.principal_point_noise_px ** 2)
+        # Where the focal lengths' noise goes: their levels (and rates) in the state.
+        self._focal_indices = np.flatnonzero(self._focal) + 6
+        self._focal_block = None
+        if len(self._focal_indices):
+            rows = self._focal_indices.tolist()
+            if self._rates is not None:
+                rows += (self._focal_indices - 6 + self._rates.start).tolist()
+            self._focal_block = np.ix_(rows, rows)
         first_rated = 0 if self._velocity is not None else 6
         last_rated = m if self._rates is not None else 6
         if self._velocity is None and self._rates is None:
@@ -847,7 +855,7 @@ class Tracker:
         """Return (rotation, vector, covariance) predicted dt seconds ahead."""
         vector = state.vector.copy()
         rotation = state.rotation
-        transition, constant_noise = self._dt_terms(dt)
+        transition, constant_noise, _ = self._dt_terms(dt)
         if self._velocity is not None:
             turn = exp_so3(vector[self._omega] * dt)
             vector[0:3] += vector[self._velocity] * dt
@@ -864,11 +872,12 @@ class Tracker:
         covariance *= 0.5
         return rotation, vector, covariance
 
-    def _dt_terms(self, dt: float) -> Tuple[np.ndarray, np.ndarray]:
+    def _dt_terms(self, dt: float) -> Tuple[np.ndarray, np.ndarray, list]:
         """
-        Return the transition (without the rotation block) and the state-independent noise.
+        Return the transition, the state-independent noise and the focal-noise weights.
 
-        Both depend on dt alone; frames at a steady rate share them, so they are cached
+        The transition lacks its rotation block; the weights are the dt coefficients of
+        _add_internals_noise. All depend on dt alone; frames at a steady rate share them, so they are cached
         (the cache is cleared when irregular stamps fill it).
         """
         cached = self._dt_cache.get(dt)
@@ -882,24 +891,32 @@ class Tracker:
         density = self._level_density.copy()
         if self._p:
             density[self._internals, self._internals] = np.diag(self._principal_density)
-        cached = self._dt_cache[dt] = (transition, self._noise(density, dt))
+        if self._rates is not None:
+            coefficients = [[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]]
+        else:
+            coefficients = [[dt]]
+        cached = self._dt_cache[dt] = (transition, self._noise(density, dt), coefficients)
         return cached
-
-    def _internals_density(self, vector: np.ndarray) -> np.ndarray:
-        """Return the state-dependent spectral density of the internals' noise (p x p)."""
-        cfg = self.config
-        p = self._p
-        focal = np.where(self._focal, vector[self._internals], 0.0)
-        density = cfg.focal_noise ** 2 * np.outer(focal, focal)
-        diagonal = density.reshape(-1)[::p + 1]
-        diagonal += cfg.aspect_noise ** 2 * focal ** 2
-        return density
 
     def _add_internals_noise(self, covariance: np.ndarray, vector: np.ndarray,
                              dt: float) -> None:
-        """Add the zoom (focal) part of the process noise over dt, which scales with f."""
-        _add_noise(covariance, self._internals, self._rates, self._internals_density(vector),
-                   dt)
+        """
+        Add the zoom (focal) part of the process noise over dt, which scales with f.
+
+        Its spectral density over the focal lengths f is focal_noise^2 f f^T (one shared
+        relative zoom) + aspect_noise^2 diag(f^2); with rates it enters the (level, rate)
+        blocks as kron([[dt^3/3, dt^2/2], [dt^2/2, dt]], D), else as D dt (_add_noise).
+        """
+        if self._focal_block is None:
+            return
+        cfg = self.config
+        zoom, aspect = cfg.focal_noise ** 2, cfg.aspect_noise ** 2
+        focal = vector[self._focal_indices].tolist()  # one or two numbers: scalar maths
+        density = [[zoom * a * b + (aspect * a * a if i == j else 0.0)
+                    for j, b in enumerate(focal)] for i, a in enumerate(focal)]
+        covariance[self._focal_block] += [[c * d for c in row_c for d in row_d]
+                                          for row_c in self._dt_terms(dt)[2]
+                                          for row_d in density]
 
     def _noise(self, density: np.ndarray, dt: float) -> np.ndarray:
         """Return the process covariance over dt for level spectral densities (m x m)."""
