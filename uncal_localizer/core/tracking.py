@@ -877,8 +877,8 @@ class Tracker:
         Return the transition, the state-independent noise and the focal-noise weights.
 
         The transition lacks its rotation block; the weights are the dt coefficients of
-        _add_internals_noise. All depend on dt alone; frames at a steady rate share them, so they are cached
-        (the cache is cleared when irregular stamps fill it).
+        _add_internals_noise. All depend on dt alone; frames at a steady rate share them,
+        so they are cached (the cache is cleared when irregular stamps fill it).
         """
         cached = self._dt_cache.get(dt)
         if cached is not None:
