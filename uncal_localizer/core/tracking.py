@@ -752,6 +752,7 @@ class Tracker:
         scale_k2 = scale_k * scale_k
         prior_vector = prior.vector
         prior_rotation = prior.rotation
+        zero = np.zeros(len(prior_vector))
         every = bool(inliers.all())
         if every:
             columns = None
@@ -773,32 +774,33 @@ class Tracker:
             s2 = (res[:n] ** 2 + res[n:] ** 2) / variances
             plain = s2.max() <= scale_k2
             if plain:  # every residual inside the Huber corner: least squares
-                weight, rho = base.copy(), s2
+                rho, w2 = s2, base_in
             else:
                 weight = scale_k / np.maximum(np.sqrt(s2), scale_k)
                 rho = weight * (2.0 - weight) * s2
                 weight *= base
+                w2 = (np.concatenate((weight, weight)) if every
+                      else np.concatenate((weight[index], weight[index])))
+            data_cost = float(rho.sum()) if every else float(rho[inliers].sum())
+            if rot is prior_rotation and vec is prior_vector:  # at the prediction itself
+                return res, jac_t, depth, w2, zero, zero, data_cost, plain
             err = vec - prior_vector
             err[3:6] = _rotation_error(rot.T @ prior_rotation)
             pulled = information @ err
-            data_cost = float(rho.sum()) if every else float(rho[inliers].sum())
-            return (res, jac_t, depth, weight, err, pulled,
-                    data_cost + float(err @ pulled), plain)
+            return res, jac_t, depth, w2, err, pulled, data_cost + float(err @ pulled), plain
 
         current = evaluate(rotation, vector, projected)
         if current is None:
             return None
-        res, jac_t, depth, weight, err, pulled, cost, plain = current
+        res, jac_t, depth, w2, err, pulled, cost, plain = current
         final_hessian = None
         iterations = 0
         previous = 0.0
         for iterations in range(1, cfg.max_iterations + 1):
             if every:
                 jac_in, res_in = jac_t, res
-                w2 = np.concatenate((weight, weight))
             else:
                 jac_in, res_in = jac_t[:, columns], res[columns]
-                w2 = np.concatenate((weight[index], weight[index]))
             jw = jac_in * w2
             hessian = information.copy()
             hessian[:m, :m] += jw @ jac_in.T
@@ -831,7 +833,7 @@ class Tracker:
             else:
                 break
             rotation, vector = new_rotation, new_vector
-            res, jac_t, depth, weight, err, pulled, cost, plain = trial
+            res, jac_t, depth, w2, err, pulled, cost, plain = trial
             previous = decrease
         # Posterior information with the plain (non-robust) weights of the inliers.
         if every:
@@ -1175,9 +1177,8 @@ def _blocks(jac_t: np.ndarray, covariance: np.ndarray):
     """Return the entries (uu, vv, uv) of every landmark's 2x2 block J_i P J_i^T, px^2."""
     n = jac_t.shape[1] // 2
     spread = covariance @ jac_t
-    return (np.einsum('ki,ki->i', spread[:, :n], jac_t[:, :n]),
-            np.einsum('ki,ki->i', spread[:, n:], jac_t[:, n:]),
-            np.einsum('ki,ki->i', spread[:, :n], jac_t[:, n:]))
+    diagonal = (spread * jac_t).sum(axis=0)  # uu then vv
+    return diagonal[:n], diagonal[n:], (spread[:, :n] * jac_t[:, n:]).sum(axis=0)
 
 
 def _largest(blocks) -> np.ndarray:
