@@ -1,8 +1,9 @@
 """
 Replay throughput (30 landmarks a frame) beside cv2.calibrateCamera on the same frames.
 
-``python -m bench.replay [--frames N] [--calibrate-sample M] [--mode tracking|frame]``
-writes a PointCloud2 bag of N frames, replays it end to end (read, decode, pipeline, write
+``python -m bench.replay [--frames N] [--calibrate-sample M] [--mode tracking|frame|both]``
+(default both, one after the other) writes a PointCloud2 bag of N frames, replays it end
+to end (read, decode, pipeline, write
 the pose bag), then replays it again timing each stage inside the loop with replay's own
 code and configuration: bag read, CDR decode, detection decode, pipeline (in the bag's
 mode), published pose, output encode + write. What the stages leave of the end-to-end
@@ -147,28 +148,21 @@ def time_calibrate_camera(frames: List[BenchFrame], the_map: LandmarkMap,
     return (time.perf_counter() - started) / len(chosen)
 
 
-def main(argv=None) -> int:
-    """Run the benchmark and print the table."""
-    parser = argparse.ArgumentParser(prog='bench.replay', description=__doc__.split('\n')[1])
-    parser.add_argument('--frames', type=int, default=3000)
-    parser.add_argument('--calibrate-sample', type=int, default=100)
-    parser.add_argument('--mode', choices=('tracking', 'frame'), default='tracking',
-                        help='the localizer mode to replay with')
-    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
-    the_map, frames = make_frames(args.frames)
+def run_mode(mode: str, frames: List[BenchFrame], the_map: LandmarkMap) -> dict:
+    """Replay the frames end to end in one mode, print the stage table, return figures."""
     with tempfile.TemporaryDirectory() as folder:
         bag, out, map_file = f'{folder}/bench', f'{folder}/poses', f'{folder}/map.yaml'
         write_bag(bag, frames)
         write_params_file(map_file, the_map,
                           extra={'image_width': IMAGE[0], 'image_height': IMAGE[1],
-                                 'mode': args.mode})
+                                 'mode': mode})
         started = time.perf_counter()
         report = replay.replay(replay.ReplayOptions(bag=bag, map_file=map_file, out=out))
         end_to_end = time.perf_counter() - started
         stages = time_stages(bag, map_file, f'{folder}/stage_poses')
-    per_call = time_calibrate_camera(frames, the_map, args.calibrate_sample)
-    n = args.frames
-    print(f'{n} frames, {LANDMARKS} landmarks each; {report.published} poses published')
+    n = len(frames)
+    print(f'\nmode {mode}: {n} frames, {LANDMARKS} landmarks each; {report.published} poses '
+          'published')
     print(f'replay end to end (read + decode + pipeline + write): {end_to_end:.3f} s = '
           f'{n / end_to_end:,.0f} frames/s')
     rest = end_to_end - sum(v for k, v in stages.items() if k != 'accepted')
@@ -178,10 +172,30 @@ def main(argv=None) -> int:
                   f'{n / seconds:>10,.0f} frames/s')
     print(f'  {"setup + loop":<20s} {rest:8.3f} s  {1e3 * rest / n:7.3f} ms/frame  '
           '(remainder of end to end)')
-    print(f'cv2.calibrateCamera per frame: {1e3 * per_call:.2f} ms (mean of '
+    print(f'target >= 1,000 frames/s: {"met" if n / end_to_end >= 1000 else "NOT met"}')
+    return {'mode': mode, 'frames': n, 'published': report.published,
+            'frames_per_second': n / end_to_end}
+
+
+def main(argv=None) -> int:
+    """Run the benchmark in each mode and print the tables beside cv2.calibrateCamera."""
+    parser = argparse.ArgumentParser(prog='bench.replay', description=__doc__.split('\n')[1])
+    parser.add_argument('--frames', type=int, default=3000)
+    parser.add_argument('--calibrate-sample', type=int, default=100)
+    parser.add_argument('--mode', choices=('tracking', 'frame', 'both'), default='both',
+                        help='the localizer mode(s) to replay with (default: both)')
+    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    the_map, frames = make_frames(args.frames)
+    modes = ('tracking', 'frame') if args.mode == 'both' else (args.mode,)
+    results = [run_mode(mode, frames, the_map) for mode in modes]
+    per_call = time_calibrate_camera(frames, the_map, args.calibrate_sample)
+    n = args.frames
+    print(f'\ncv2.calibrateCamera per frame: {1e3 * per_call:.2f} ms (mean of '
           f'{args.calibrate_sample}); for {n} frames {per_call * n:.2f} s = '
           f'{1 / per_call:,.0f} frames/s')
-    print(f'target >= 1,000 frames/s: {"met" if n / end_to_end >= 1000 else "NOT met"}')
+    for result in results:
+        print(f"  replay, mode {result['mode']}: {result['frames_per_second']:,.0f} frames/s = "
+              f"{result['frames_per_second'] * per_call:.1f} x cv2.calibrateCamera")
     return 0
 
 
