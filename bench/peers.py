@@ -635,6 +635,14 @@ def pin_one_core() -> str:
     return 'not pinned (no sched_setaffinity)'
 
 
+def machine_load() -> str:
+    """Return the 1-minute load average at the start, so a reader can judge the timings."""
+    if not hasattr(os, 'getloadavg'):
+        return 'load average unknown'
+    load = os.getloadavg()[0]
+    return f'load average {load:.2f} on {os.cpu_count()} cores at the start'
+
+
 def main(argv=None) -> int:
     """Run the benchmark, print its markdown section and write bench_out/peers.json."""
     parser = argparse.ArgumentParser(description=__doc__.strip().split('\n')[0])
@@ -654,7 +662,7 @@ def main(argv=None) -> int:
     peers = [name for name in PEERS if not status[name]]
     started = time.perf_counter()
     figures = {'scenes_per_cell': scenes, 'seed': args.seed, 'quick': args.quick,
-               'machine': f'{pinned}; machine shared with other jobs (timings noisy)',
+               'machine': f'{pinned}; {machine_load()}',
                'threshold_px': THRESHOLD_PX, 'gross_factor': GROSS,
                'peers': {name: {'label': labels[name], 'unavailable': status[name]}
                          for name in PEERS}}

@@ -191,11 +191,11 @@ def main(argv=None) -> int:
     parser.add_argument('--repeats', type=int, default=None, help='frames per setting (50)')
     parser.add_argument('--out', default='bench_out/scale.json')
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
-    from bench.peers import pin_one_core
+    from bench.peers import machine_load, pin_one_core
     pinned = pin_one_core()
     repeats = args.repeats or (15 if args.quick else 50)
     started = time.perf_counter()
-    figures = {'machine': f'{pinned}; machine shared with other jobs (timings noisy)',
+    figures = {'machine': f'{pinned}; {machine_load()}',
                'repeats': repeats, 'seed': args.seed, 'quick': args.quick,
                'visible': visible_sweep(args.seed, VISIBLE, repeats),
                'map_size': map_size_sweep(args.seed, MAP_SIZES, repeats),

@@ -113,6 +113,7 @@ class LocalizerPipeline:
         self._last_stamp_ns: Optional[int] = None
         self._latest_input_ns: Optional[int] = None
         self._seed_prior: Optional[PoseEstimate] = None
+        self._matched: Optional[tuple] = None
 
     @property
     def tracking_mode(self) -> bool:
@@ -167,11 +168,10 @@ class LocalizerPipeline:
             self.reset()  # time went backwards (a looped bag): start over cleanly
         self._latest_input_ns = stamp
         self.check_timeout(stamp)
-        index, found = self.landmark_map.lookup(frame.ids)
+        found, points = self._match(frame.ids)
         if found.all():
-            points, pixels, sigmas = self.landmark_map.positions[index], frame.pixels, frame.sigmas
+            pixels, sigmas = frame.pixels, frame.sigmas
         else:
-            points = self.landmark_map.positions[index[found]]
             pixels = frame.pixels[found]
             sigmas = None if frame.sigmas is None else frame.sigmas[found]
         if self._tracker is not None:
@@ -208,6 +208,23 @@ class LocalizerPipeline:
                            landmarks_used=inliers, outliers=len(pixels) - inliers + base.gated,
                            cold_start=estimate.cold_start, solve_time_s=elapsed,
                            landmark_ids=base.landmark_ids)
+
+    def _match(self, ids: np.ndarray) -> tuple:
+        """
+        Return (found mask, map positions of the found ids) for a frame's ids.
+
+        A camera sees the same landmarks frame after frame, so the last answer is kept
+        (read-only) and reused while the ids are the same.
+        """
+        key = (id(self.landmark_map), ids.dtype.str, ids.tobytes())
+        if self._matched is not None and self._matched[0] == key:
+            return self._matched[1], self._matched[2]
+        index, found = self.landmark_map.lookup(ids)
+        points = self.landmark_map.positions[index[found]]
+        found.flags.writeable = False
+        points.flags.writeable = False
+        self._matched = (key, found, points)
+        return found, points
 
     def _track(self, frame: DetectionFrame, found: np.ndarray, points: np.ndarray,
                pixels: np.ndarray, sigmas: Optional[np.ndarray]) -> FrameResult:
