@@ -111,6 +111,12 @@ def _as_candidate(prior: Union[Candidate, PoseEstimate]) -> Candidate:
         f'prior must be a Candidate or a PoseEstimate, got {type(prior).__name__}')
 
 
+def _within(result: RefineResult, threshold: float) -> np.ndarray:
+    """Return the mask of landmarks whose reprojection error is below ``threshold`` px."""
+    r = result.residuals
+    return r[:, 0] * r[:, 0] + r[:, 1] * r[:, 1] < threshold * threshold
+
+
 def _residual_norms(result: RefineResult) -> np.ndarray:
     r = result.residuals
     return np.sqrt(r[:, 0] * r[:, 0] + r[:, 1] * r[:, 1])
@@ -329,9 +335,12 @@ def solve_pose(points_world: np.ndarray, pixels: np.ndarray, *,
         prior_candidate = _as_candidate(prior)
         if method == 'ratio':
             check_in_front(prior_candidate, points)
+        intrinsics_prior = prior_candidate.intrinsics
+        if cam_model.name != 'free':  # the free model represents any internals as they are
+            intrinsics_prior = cam_model.coerce(intrinsics_prior)
         prior_candidate = Candidate(np.asarray(prior_candidate.rotation, dtype=float),
                                     np.asarray(prior_candidate.translation, dtype=float),
-                                    cam_model.coerce(prior_candidate.intrinsics))
+                                    intrinsics_prior)
 
     if method == 'ratio':
         return _solve_ratio(points, pix, prior_candidate, cam_model, sig, image_size,
@@ -363,14 +372,14 @@ def _warm_start(points, pixels, prior: Candidate, model: CameraModel, sigmas, ro
     needed = max(model.min_landmarks, math.ceil(WARM_MIN_INLIER_SHARE * n))
     first = refine(points, pixels, prior, model, sigmas=sigmas, robust_loss=robust_loss,
                    loss_scale_px=scale, mask=mask)
-    inliers = (_residual_norms(first) < threshold) & _in_front(first.candidate, points)
+    inliers = _within(first, threshold) & _in_front(first.candidate, points)
     redescending = first.status != 'converged' or np.count_nonzero(inliers) < needed
     if redescending:
         # A convex loss lets many gross outliers drag the fit away; a redescending one
         # (Cauchy) drops their pull, so try it before giving up on the prior.
         first = refine(points, pixels, prior, model, sigmas=sigmas, robust_loss='cauchy',
                        loss_scale_px=scale, mask=mask)
-        inliers = (_residual_norms(first) < threshold) & _in_front(first.candidate, points)
+        inliers = _within(first, threshold) & _in_front(first.candidate, points)
     if first.status != 'converged':
         return None, f'warm start did not converge (status {first.status!r})'
     result, iterations = first, first.iterations
