@@ -97,14 +97,16 @@ class LocalizerNode(Node):
             return
         try:
             result = self.pipeline.process(frame)
+            if result.accepted:  # publish first: the bookkeeping must not add latency
+                self._publish(result, msg.header.stamp)
         except Exception as error:  # a bug must cost one frame, never the node
+            if not self.context.ok():
+                return  # shutting down (SIGINT/SIGTERM) while publishing: nothing to report
             self.stats.internal_errors += 1
             self.stats.last_error = f'internal error: {type(error).__name__}: {error}'
             self.get_logger().error(f'{self.stats.last_error}\n{traceback.format_exc()}',
                                     throttle_duration_sec=5.0)
             return
-        if result.accepted:  # publish first: the bookkeeping must not add latency
-            self._publish(result, msg.header.stamp)
         self.stats.record(result, self.get_clock().now().nanoseconds)
         if not result.accepted and result.rejected_reason:
             self.get_logger().debug(f'no pose published: {result.rejected_reason}')

@@ -33,7 +33,8 @@ def run_node(prog: str, description: str, specs: Sequence[ParameterSpec],
 
     Construction errors (bad parameters, a bad map) print `PROG: cannot start: ...` and
     return 2; errors while spinning are not disguised as start-up errors. SIGTERM shuts
-    down as cleanly as SIGINT, and `on_shutdown(node)` runs before the node is destroyed.
+    down as cleanly as SIGINT (also when it lands in the middle of a callback), and
+    `on_shutdown(node)` runs before the node is destroyed.
     """
     argv = sys.argv if args is None else args
     parser = argparse.ArgumentParser(prog=prog, description=description,
@@ -51,6 +52,11 @@ def run_node(prog: str, description: str, specs: Sequence[ParameterSpec],
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        # A signal can shut the context down while a callback is publishing; rcl then
+        # refuses the publish. That is the clean stop that was asked for, not an error.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             if on_shutdown is not None:
