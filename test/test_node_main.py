@@ -6,7 +6,7 @@ import textwrap
 
 # A node whose timer callback sees the context shut down (as SIGINT/SIGTERM does from the
 # signal handler) and then publishes, which rcl refuses with an RCLError.
-SCRIPT = textwrap.dedent('''
+SCRIPT = textwrap.dedent("""
     import sys
     import rclpy
     from rclpy.node import Node
@@ -27,7 +27,7 @@ SCRIPT = textwrap.dedent('''
 
     FAIL_WHILE_RUNNING = sys.argv[1] == 'bug'
     sys.exit(run_node('probe', 'test node', [], Publisher, ['probe']))
-''')
+""")
 
 
 def _run(mode: str) -> subprocess.CompletedProcess:
