@@ -247,6 +247,11 @@ def main(args: Optional[List[str]] = None) -> int:
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        # A signal that shuts the context down mid-publish makes rcl refuse the publish:
+        # the requested stop, not an error (see ros/node_main.run_node).
+        if rclpy.ok():
+            raise
     finally:
         if player is not None:
             player.close()
