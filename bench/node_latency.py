@@ -2,7 +2,9 @@
 End-to-end latency of the live localizer: detections published -> pose received.
 
 Starts the real executable, publishes 30-landmark detections at 30 Hz and 200 Hz over DDS
-(localhost), and prints p50/p99 latency and the share of frames answered.
+(localhost), and prints p50/p99 latency and the share of frames answered. The peer is an
+rclpy node that answers each PointCloud2 with an empty PoseStamped of the same stamp: the
+floor of the rclpy/DDS round trip on this machine, measured in the same run.
 """
 
 import argparse
@@ -17,15 +19,48 @@ import time
 import numpy as np
 
 
+ECHO_NODE = """
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from rclpy.executors import ExternalShutdownException
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import PointCloud2
+
+rclpy.init()
+node = rclpy.create_node('latency_echo')
+publisher = node.create_publisher(PoseStamped, 'pose', 10)
+
+def answer(msg):
+    reply = PoseStamped()
+    reply.header = msg.header
+    publisher.publish(reply)
+
+node.create_subscription(PointCloud2, 'detections', answer, qos_profile_sensor_data)
+try:
+    rclpy.spin(node)
+except (KeyboardInterrupt, ExternalShutdownException):
+    pass
+"""
+
+
 def _localizer(params: Path) -> subprocess.Popen:
     installed = Path(sys.prefix) / 'lib' / 'uncal_localizer' / 'localizer'
     return subprocess.Popen([str(installed), '--ros-args', '--params-file', str(params)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
 
 
+def _echo(params: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, '-c', ECHO_NODE], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.STDOUT)
+
+
 def measure(rate_hz: float, seconds: float, landmarks: int = 30, seed: int = 0,
-            mode: str = 'tracking') -> dict:
-    """Publish at rate_hz for `seconds` and return latency statistics in milliseconds."""
+            mode: str = 'tracking', echo: bool = False) -> dict:
+    """
+    Publish at rate_hz for `seconds` and return latency statistics in milliseconds.
+
+    ``echo``: answer with the echo node instead of the localizer (mode is then 'echo').
+    """
     import rclpy
     from geometry_msgs.msg import PoseStamped
     from rclpy.node import Node
@@ -44,7 +79,7 @@ def measure(rate_hz: float, seconds: float, landmarks: int = 30, seed: int = 0,
     write_params_file(str(folder / 'map.yaml'), LandmarkMap.from_parameters(
         ids.tolist(), scene.points_world.reshape(-1).tolist()),
         extra={'image_width': 640, 'image_height': 480, 'mode': mode})
-    process = _localizer(folder / 'map.yaml')
+    process = (_echo if echo else _localizer)(folder / 'map.yaml')
     rclpy.init()
     node = Node('latency_bench')
     sent, received = {}, {}
@@ -81,7 +116,8 @@ def measure(rate_hz: float, seconds: float, landmarks: int = 30, seed: int = 0,
         process.wait(15)
     measured = sorted(sent)[20:]
     latency = np.array([received[s] - sent[s] for s in measured if s in received]) * 1e3
-    return {'mode': mode, 'rate_hz': rate_hz, 'frames': len(measured), 'answered': len(latency),
+    return {'mode': 'echo' if echo else mode, 'rate_hz': rate_hz, 'frames': len(measured),
+            'answered': len(latency),
             'p50_ms': float(np.percentile(latency, 50)) if len(latency) else None,
             'p99_ms': float(np.percentile(latency, 99)) if len(latency) else None}
 
@@ -96,14 +132,19 @@ def main(argv=None) -> int:
     os.environ.setdefault('ROS_DOMAIN_ID', str(150 + os.getpid() % 80))
     results = [measure(rate, args.seconds, mode=mode) for mode in ('tracking', 'frame')
                for rate in (30.0, 200.0)]
+    floor = {rate: measure(rate, args.seconds, echo=True) for rate in (30.0, 200.0)}
     print('\n## Localizer node: end-to-end latency (30 landmarks, localhost DDS)\n')
-    print('| mode | rate | frames | answered | p50 ms | p99 ms | target |')
-    print('|---|---|---|---|---|---|---|')
-    for r in results:
+    print('| mode | rate | frames | answered | p50 ms | p99 ms | p50 / echo p50 | target |')
+    print('|---|---|---|---|---|---|---|---|')
+    for r in results + list(floor.values()):
+        base = floor[r['rate_hz']]['p50_ms']
+        ratio = f"{r['p50_ms'] / base:.1f}" if r['p50_ms'] and base else '-'
+        target = 'floor' if r['mode'] == 'echo' else 'p50 <= 3, p99 <= 10'
         print(f"| {r['mode']} | {r['rate_hz']:g} Hz | {r['frames']} | {r['answered']} | "
-              f"{r['p50_ms']:.2f} | {r['p99_ms']:.2f} | p50 <= 3, p99 <= 10 |")
+              f"{r['p50_ms']:.2f} | {r['p99_ms']:.2f} | {ratio} | {target} |")
     args.out.mkdir(exist_ok=True)
-    (args.out / 'node_latency.json').write_text(json.dumps(results, indent=2))
+    (args.out / 'node_latency.json').write_text(
+        json.dumps(results + list(floor.values()), indent=2))
     return 0
 
 

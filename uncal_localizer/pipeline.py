@@ -21,6 +21,9 @@ from .landmark_map import LandmarkMap
 STATE_INITIALISING = 'initialising'
 STATE_TRACKING = 'tracking'
 STATE_LOST = 'lost'
+# What a solve may raise on bad content: a refusal, or arithmetic trouble on degenerate
+# input, which is a refusal too, never a crash.
+REFUSALS = (LocalizationError, ArithmeticError, np.linalg.LinAlgError)
 
 
 @dataclass(frozen=True)
@@ -188,11 +191,8 @@ class LocalizerPipeline:
         started = time.perf_counter()
         try:
             estimate = self._solve(points, pixels, sigmas, stamp)
-        except (LocalizationError, ArithmeticError, np.linalg.LinAlgError) as error:
-            # Arithmetic trouble on degenerate input is a refusal too, never a crash.
-            reason = str(error) if isinstance(error, LocalizationError) else \
-                f'numerical failure ({type(error).__name__}: {error})'
-            return replace(base, state=self._after_failure(), rejected_reason=reason,
+        except REFUSALS as error:
+            return replace(base, state=self._after_failure(), rejected_reason=_reason(error),
                            solve_time_s=time.perf_counter() - started)
         elapsed = time.perf_counter() - started
         inliers = int(np.count_nonzero(estimate.inliers))
@@ -246,10 +246,8 @@ class LocalizerPipeline:
                 track = self._tracker.start_from(stamp, points, pixels, seeded, sigmas)
             else:
                 track = self._tracker.update(stamp, points, pixels, sigmas)
-        except (LocalizationError, ArithmeticError, np.linalg.LinAlgError) as error:
-            reason = str(error) if isinstance(error, LocalizationError) else \
-                f'numerical failure ({type(error).__name__}: {error})'
-            return replace(base, state=self._after_failure(), rejected_reason=reason,
+        except REFUSALS as error:
+            return replace(base, state=self._after_failure(), rejected_reason=_reason(error),
                            solve_time_s=time.perf_counter() - started)
         elapsed = time.perf_counter() - started
         self._seed_prior = None
@@ -353,6 +351,13 @@ class LocalizerPipeline:
         if self._last is not None:
             return STATE_TRACKING
         return self.state
+
+
+def _reason(error: Exception) -> str:
+    """Return why a frame was refused, from a refusal or a numerical failure."""
+    if isinstance(error, LocalizationError):
+        return str(error)
+    return f'numerical failure ({type(error).__name__}: {error})'
 
 
 def _tracker_config(config: PipelineConfig) -> Optional[TrackerConfig]:

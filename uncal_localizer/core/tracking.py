@@ -925,15 +925,10 @@ class Tracker:
         q = np.zeros((self._n, self._n))
         if self._noise_rated is not None:
             level, rate = self._noise_rated
-            block = density[level, level]
-            q[level, level] = block * (dt ** 3 / 3.0)
-            cross = block * (dt ** 2 / 2.0)
-            q[level, rate] = cross
-            q[rate, level] = cross
-            q[rate, rate] = block * dt
+            _add_noise(q, level, rate, density[level, level], dt)
         if self._noise_walk is not None:
             walk = self._noise_walk
-            q[walk, walk] = density[walk, walk] * dt
+            _add_noise(q, walk, None, density[walk, walk], dt)
         return q
 
     def _released(self, prior: _State) -> _State:

@@ -232,26 +232,21 @@ def main(args: Optional[List[str]] = None) -> int:
         return 2
 
     import rclpy
-    from rclpy.executors import ExternalShutdownException
+
+    from ..ros.node_main import stopping_cleanly
 
     rclpy.init(args=argv)
     node = rclpy.create_node('player')
     player = None
     try:
-        player = Player(node, options)
-        stats = player.play()
-        node.get_logger().info(f'published {stats.published} messages in '
-                               f'{stats.wall_time_s:.2f} s')
+        with stopping_cleanly():
+            player = Player(node, options)
+            stats = player.play()
+            node.get_logger().info(f'published {stats.published} messages in '
+                                   f'{stats.wall_time_s:.2f} s')
     except (BagError, ValueError) as error:
         print(f'player: {error}', file=sys.stderr)
         return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        # A signal that shuts the context down mid-publish makes rcl refuse the publish:
-        # the requested stop, not an error (see ros/node_main.run_node).
-        if rclpy.ok():
-            raise
     finally:
         if player is not None:
             player.close()

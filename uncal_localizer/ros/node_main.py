@@ -1,8 +1,9 @@
 """The shared entry point of every node: --help, start-up refusals, spin, clean exit."""
 
 import argparse
+import contextlib
 import sys
-from typing import Callable, Optional, Sequence
+from typing import Callable, Iterator, Optional, Sequence
 
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
@@ -25,6 +26,24 @@ def parameters_usage(specs: Sequence[ParameterSpec]) -> str:
     return '\n'.join(lines)
 
 
+@contextlib.contextmanager
+def stopping_cleanly() -> Iterator[None]:
+    """
+    Treat the ways a requested stop surfaces while spinning as a clean stop.
+
+    SIGINT/SIGTERM shut the context down from rclpy's handler; a callback that is
+    publishing at that moment gets an RCLError from rcl. Any exception after the context
+    is down is that stop; one while it is still up is a real error and propagates.
+    """
+    try:
+        yield
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if rclpy.ok():
+            raise
+
+
 def run_node(prog: str, description: str, specs: Sequence[ParameterSpec],
              make_node: Callable[[], Node], args: Optional[list] = None,
              on_shutdown: Optional[Callable[[Node], None]] = None) -> int:
@@ -44,19 +63,13 @@ def run_node(prog: str, description: str, specs: Sequence[ParameterSpec],
     rclpy.init(args=argv)  # installs rclpy's SIGINT and SIGTERM handlers (shutdown)
     node = None
     try:
-        try:
-            node = make_node()
-        except STARTUP_ERRORS as error:
-            print(f'{prog}: cannot start: {error}', file=sys.stderr)
-            return 2
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        # A signal can shut the context down while a callback is publishing; rcl then
-        # refuses the publish. That is the clean stop that was asked for, not an error.
-        if rclpy.ok():
-            raise
+        with stopping_cleanly():
+            try:
+                node = make_node()
+            except STARTUP_ERRORS as error:
+                print(f'{prog}: cannot start: {error}', file=sys.stderr)
+                return 2
+            rclpy.spin(node)
     finally:
         if node is not None:
             if on_shutdown is not None:
