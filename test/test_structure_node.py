@@ -38,6 +38,22 @@ def start_structure(params: Dict[str, object], log_path: Path) -> NodeProcess:
     return NodeProcess('structure', args, log_path)
 
 
+@pytest.fixture()
+def structure():
+    """Start structure nodes for a test; any still running at its end is killed."""
+    started = []
+
+    def launch(params: Dict[str, object], log_path: Path) -> NodeProcess:
+        started.append(start_structure(params, log_path))
+        return started[-1]
+
+    yield launch
+    # A failed assertion must not leave a node behind to answer the next test's probe.
+    for process in started:
+        if process.alive():
+            process.stop(signal.SIGKILL)
+
+
 class Feeder:
     """Publish a scenario's frames: the truth camera pose, then the detections."""
 
@@ -131,11 +147,11 @@ def test_help_and_bad_parameters():
     assert bad.returncode == 2 and 'cannot start' in bad.stderr, bad.stderr
 
 
-def test_maps_saves_survives_sigterm_and_restarts(tmp_path, probe):
+def test_maps_saves_survives_sigterm_and_restarts(tmp_path, probe, structure):
     scenario = replace(build('smooth_zoom', 8.0), rate_hz=10.0)
     map_file, state_file = tmp_path / 'map.yaml', tmp_path / 'state.npz'
     params = dict(FAST, map_file=map_file, state_file=state_file, autosave_period_s=0.0)
-    process = start_structure(params, tmp_path / 'log.txt')
+    process = structure(params, tmp_path / 'log.txt')
     markers = probe.collect(MarkerArray, 'landmarks', LATCHED)
     diags = probe.collect(DiagnosticArray, '/diagnostics')
     feeder = Feeder(probe, scenario)
@@ -173,7 +189,7 @@ def test_maps_saves_survives_sigterm_and_restarts(tmp_path, probe):
     assert np.array_equal(state.to_landmark_map().ids, final.ids)
     assert len(final) >= len(saved)
 
-    restarted = start_structure(params, tmp_path / 'log2.txt')
+    restarted = structure(params, tmp_path / 'log2.txt')
     again = probe.collect(MarkerArray, 'landmarks', LATCHED)
     try:
         assert probe.wait_for(lambda: again and len(_spheres(again[-1])) == len(final), 30.0), \
@@ -184,11 +200,11 @@ def test_maps_saves_survives_sigterm_and_restarts(tmp_path, probe):
         assert restarted.stop(signal.SIGINT) == 0, restarted.log()
 
 
-def test_kill_9_leaves_the_previous_map_or_none(tmp_path, probe):
+def test_kill_9_leaves_the_previous_map_or_none(tmp_path, probe, structure):
     scenario = replace(build('smooth_zoom', 8.0), rate_hz=10.0)
     map_file, state_file = tmp_path / 'map.yaml', tmp_path / 'state.npz'
     params = dict(FAST, map_file=map_file, state_file=state_file, autosave_period_s=0.1)
-    process = start_structure(params, tmp_path / 'log.txt')
+    process = structure(params, tmp_path / 'log.txt')
     feeder = Feeder(probe, scenario)
     inodes = set()
 
@@ -218,7 +234,7 @@ def _median_position_error(output: str) -> float:
     return float(match.group(1))
 
 
-def test_round_trip_bag_to_map_to_localization(tmp_path, probe):
+def test_round_trip_bag_to_map_to_localization(tmp_path, probe, structure):
     bags = {}
     for name, seed in (('a', 0), ('b', 5)):
         bags[name] = tmp_path / f'bag_{name}'
@@ -228,7 +244,7 @@ def test_round_trip_bag_to_map_to_localization(tmp_path, probe):
              str(seed)], capture_output=True, text=True, timeout=60)
         assert result.returncode == 0, result.stderr
     map_file = tmp_path / 'built.yaml'
-    process = start_structure(dict(FAST, map_file=map_file), tmp_path / 'log.txt')
+    process = structure(dict(FAST, map_file=map_file), tmp_path / 'log.txt')
     diags = probe.collect(DiagnosticArray, '/diagnostics')
     player = subprocess.Popen(
         [sys.executable, '-m', 'uncal_localizer.nodes.player', str(bags['a']), '--rate', '2',
