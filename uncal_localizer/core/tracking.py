@@ -826,14 +826,29 @@ class Tracker:
                 new_vector = vector + scale * step
                 new_vector[3:6] = 0.0
                 new_rotation = rotation @ exp_so3(-scale * step[3:6])
-                trial = evaluate(new_rotation, new_vector)
+                trial = evaluate(new_rotation, new_vector, project.pixels(new_rotation,
+                                                                          new_vector))
                 if trial is not None and trial[6] <= cost + 1e-9 * max(cost, 1.0):
                     break
                 scale *= 0.5
             else:
                 break
             rotation, vector = new_rotation, new_vector
-            res, jac_t, depth, w2, err, pulled, cost, plain = trial
+            if scale == 1.0:
+                # The pixels moved as the linearised model said they would (to within
+                # ``tolerance`` chi2): the next step would gain less than that (the hat
+                # matrix is at most I), so the step is the last one and the Jacobian at the
+                # start of it stands, as for a final linear step.
+                miss = trial[0] - (res + step[:m] @ jac_t)
+                if not every:
+                    miss = miss[columns]
+                if float(np.square(miss) @ trial[3]) < cfg.tolerance:
+                    if plain:
+                        final_hessian = hessian
+                    res, _, depth, w2, err, pulled, cost, plain = trial
+                    break
+            res, _, depth, w2, err, pulled, cost, plain = trial
+            jac_t = project(rotation, vector)[2]
             previous = decrease
         # Posterior information with the plain (non-robust) weights of the inliers.
         if every:
@@ -1145,6 +1160,17 @@ class _WorldProjector:
     def bind(self, points: np.ndarray) -> None:
         """Project another frame's (n, 3) points, as many as before, with the same buffers."""
         self._projector.points_t = np.ascontiguousarray(points.T)
+
+    def pixels(self, rotation: np.ndarray, vector: np.ndarray):
+        """Return (predicted, depth, None): the projection alone, without its Jacobian."""
+        cam = rotation @ (self._projector.points_t - vector[0:3, None])
+        fx, fy, u0, v0 = self._projector.model.expand(vector[self._internals])
+        predicted = cam[:2] / cam[2]
+        predicted[0] *= fx
+        predicted[0] += u0
+        predicted[1] *= fy
+        predicted[1] += v0
+        return predicted.ravel(), cam[2], None
 
     def __call__(self, rotation: np.ndarray, vector: np.ndarray):
         """Return (predicted, depth, J^T) at the pose and internals of ``vector``."""
