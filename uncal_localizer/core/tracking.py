@@ -421,14 +421,20 @@ class Tracker:
         level_density[3:6, 3:6] = cfg.angular_accel_noise ** 2 * np.eye(3)
         self._level_density = level_density
         self._principal_density = np.where(self._focal, 0.0, cfg.principal_point_noise_px ** 2)
-        # Where the focal lengths' noise goes: their levels (and rates) in the state.
-        self._focal_indices = np.flatnonzero(self._focal) + 6
-        self._focal_block = None
-        if len(self._focal_indices):
-            rows = self._focal_indices.tolist()
+        # Where the focal lengths' noise goes: their levels (and rates) in the state. The
+        # selector copies each focal length onto its level and rate entries (see
+        # _focal_noise_pattern).
+        focal_indices = np.flatnonzero(self._focal) + 6
+        self._focal_rows = None
+        if len(focal_indices):
+            rows = focal_indices.tolist()
+            sources = focal_indices.tolist()
             if self._rates is not None:
-                rows += (self._focal_indices - 6 + self._rates.start).tolist()
-            self._focal_block = np.ix_(rows, rows)
+                rows += (focal_indices - 6 + self._rates.start).tolist()
+                sources += focal_indices.tolist()
+            self._focal_rows = rows
+            self._focal_selector = np.zeros((n, n))
+            self._focal_selector[rows, sources] = 1.0
         first_rated = 0 if self._velocity is not None else 6
         last_rated = m if self._rates is not None else 6
         if self._velocity is None and self._rates is None:
@@ -706,13 +712,18 @@ class Tracker:
                 statistic = np.where(inliers, statistic,
                                      _mahalanobis(res, blocks, variances, +1))
             new_inliers = (statistic < self._gate) & (depth > 0.0) & (largest < max_spread2)
-            norms2 = res[:n] ** 2 + res[n:] ** 2
-            hat = (blocks[0] + blocks[1]) / variances
-            hat_trace = float(hat.sum() if every else hat[inliers].sum())
+            # Traces of the inliers' hat blocks and their squared residuals (px^2).
+            weights = inliers / variances
+            hat_trace = float((blocks[0] + blocks[1]) @ weights)
+            if every:
+                squares = float(res @ res)
+            else:
+                both = np.concatenate((inliers, inliers))
+                squares = float(res[both] @ res[both])
             fit = _Fit(rotation, vector, covariance, inliers.copy(), cost, rss, hat_trace,
-                       float(math.sqrt((norms2.sum() if every else norms2[inliers].sum())
-                                       / n_in)), iterations)
-            if np.array_equal(new_inliers, inliers):
+                       math.sqrt(squares / n_in), iterations)
+            if (np.count_nonzero(new_inliers) == n if every
+                    else np.array_equal(new_inliers, inliers)):
                 break
             inliers = new_inliers
         return fit
@@ -870,32 +881,32 @@ class Tracker:
 
     def _propagate(self, state: _State, dt: float):
         """Return (rotation, vector, covariance) predicted dt seconds ahead."""
-        vector = state.vector.copy()
+        transition, constant_noise, focal_pattern = self._dt_terms(dt)
+        # Levels advance by their rates; the rotation is carried by the matrix, so phi stays 0.
+        vector = transition @ state.vector
         rotation = state.rotation
-        transition, constant_noise, _ = self._dt_terms(dt)
         if self._velocity is not None:
-            turn = exp_so3(vector[self._omega] * dt)
-            vector[0:3] += vector[self._velocity] * dt
+            vector[3:6] = 0.0
+            turn = exp_so3(state.vector[self._omega] * dt)
             rotation = rotation @ turn.T
             transition = transition.copy()
             transition[3:6, 3:6] = turn
-        if self._rates is not None:
-            vector[self._internals] += vector[self._rates] * dt
         covariance = transition @ state.covariance @ transition.T
         covariance += constant_noise
-        if self._p:
-            self._add_internals_noise(covariance, vector, dt)
+        if focal_pattern is not None:
+            focal = self._focal_selector @ vector
+            covariance += focal_pattern * np.multiply.outer(focal, focal)
         covariance += covariance.T
         covariance *= 0.5
         return rotation, vector, covariance
 
-    def _dt_terms(self, dt: float) -> Tuple[np.ndarray, np.ndarray, list]:
+    def _dt_terms(self, dt: float) -> tuple:
         """
-        Return the transition, the state-independent noise and the focal-noise weights.
+        Return the transition, the state-independent noise and the focal-noise pattern.
 
-        The transition lacks its rotation block; the weights are the dt coefficients of
-        _add_internals_noise. All depend on dt alone; frames at a steady rate share them,
-        so they are cached (the cache is cleared when irregular stamps fill it).
+        The transition lacks its rotation block; the pattern is _focal_noise_pattern's. All
+        depend on dt alone; frames at a steady rate share them, so they are cached (the
+        cache is cleared when irregular stamps fill it).
         """
         cached = self._dt_cache.get(dt)
         if cached is not None:
@@ -908,32 +919,32 @@ class Tracker:
         density = self._level_density.copy()
         if self._p:
             density[self._internals, self._internals] = np.diag(self._principal_density)
-        if self._rates is not None:
-            coefficients = [[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]]
-        else:
-            coefficients = [[dt]]
-        cached = self._dt_cache[dt] = (transition, self._noise(density, dt), coefficients)
+        cached = self._dt_cache[dt] = (transition, self._noise(density, dt),
+                                       self._focal_noise_pattern(dt))
         return cached
 
-    def _add_internals_noise(self, covariance: np.ndarray, vector: np.ndarray,
-                             dt: float) -> None:
+    def _focal_noise_pattern(self, dt: float) -> Optional[np.ndarray]:
         """
-        Add the zoom (focal) part of the process noise over dt, which scales with f.
+        Return M with the zoom (focal) part of the process noise over dt = M * g g^T.
 
-        Its spectral density over the focal lengths f is focal_noise^2 f f^T (one shared
-        relative zoom) + aspect_noise^2 diag(f^2); with rates it enters the (level, rate)
-        blocks as kron([[dt^3/3, dt^2/2], [dt^2/2, dt]], D), else as D dt (_add_noise).
+        The zoom noise scales with f: its spectral density over the focal lengths is
+        focal_noise^2 f f^T (one shared relative zoom) + aspect_noise^2 diag(f^2); with
+        rates it enters the (level, rate) blocks as kron([[dt^3/3, dt^2/2], [dt^2/2, dt]],
+        D), else as D dt (_add_noise). With g = _focal_selector @ x (each focal length on
+        its level and rate entries) that is M * g g^T, M holding kron(C, zoom + aspect I).
+        None when the model estimates no focal length.
         """
-        if self._focal_block is None:
-            return
+        if self._focal_rows is None:
+            return None
         cfg = self.config
-        zoom, aspect = cfg.focal_noise ** 2, cfg.aspect_noise ** 2
-        focal = vector[self._focal_indices].tolist()  # one or two numbers: scalar maths
-        density = [[zoom * a * b + (aspect * a * a if i == j else 0.0)
-                    for j, b in enumerate(focal)] for i, a in enumerate(focal)]
-        covariance[self._focal_block] += [[c * d for c in row_c for d in row_d]
-                                          for row_c in self._dt_terms(dt)[2]
-                                          for row_d in density]
+        k = int(np.count_nonzero(self._focal))
+        coefficients = (np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
+                        if self._rates is not None else np.array([[dt]]))
+        block = np.kron(coefficients, cfg.focal_noise ** 2 * np.ones((k, k))
+                        + cfg.aspect_noise ** 2 * np.eye(k))
+        pattern = np.zeros((self._n, self._n))
+        pattern[np.ix_(self._focal_rows, self._focal_rows)] = block
+        return pattern
 
     def _noise(self, density: np.ndarray, dt: float) -> np.ndarray:
         """Return the process covariance over dt for level spectral densities (m x m)."""
@@ -1183,14 +1194,15 @@ class _WorldProjector:
         return predicted, depth, jac_t
 
 
-def _rotation_error(relative: np.ndarray) -> np.ndarray:
-    """Return log(relative) (a rotation vector), by the series below 0.1 rad."""
-    axis = 0.5 * np.array([relative[2, 1] - relative[1, 2], relative[0, 2] - relative[2, 0],
-                           relative[1, 0] - relative[0, 1]])
-    sine2 = float(axis @ axis)
-    if sine2 < 1e-2 and relative[0, 0] + relative[1, 1] + relative[2, 2] > 1.0:
+def _rotation_error(relative: np.ndarray):
+    """Return log(relative) (a rotation vector, 3 numbers), by the series below 0.1 rad."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = relative.tolist()
+    x, y, z = 0.5 * (r21 - r12), 0.5 * (r02 - r20), 0.5 * (r10 - r01)
+    sine2 = x * x + y * y + z * z
+    if sine2 < 1e-2 and r00 + r11 + r22 > 1.0:
         # |axis| = sin(theta); theta / sin(theta) = 1 + s^2 / 6 + 3 s^4 / 40 + ...
-        return axis * (1.0 + sine2 / 6.0 + 0.075 * sine2 * sine2)
+        scale = 1.0 + sine2 / 6.0 + 0.075 * sine2 * sine2
+        return [x * scale, y * scale, z * scale]
     return log_so3(relative)
 
 
@@ -1223,11 +1235,12 @@ def _mahalanobis(residuals: np.ndarray, blocks, variances: np.ndarray,
     if sign < 0:
         if largest is None:
             largest = _largest(blocks)
-        factor = np.minimum(1.0, 0.99 * variances / np.maximum(largest, 1e-300))
-        a, b, c = -factor * a, -factor * b, -factor * c
-    vuu, vvv, vuv = variances + a, variances + b, c
+        shrink = np.maximum(-1.0, (-0.99 * variances) / np.maximum(largest, 1e-300))
+        vuu, vvv, vuv = variances + shrink * a, variances + shrink * b, shrink * c
+    else:
+        vuu, vvv, vuv = variances + a, variances + b, c
     ru, rv = residuals[:n], residuals[n:]
-    return (vvv * ru * ru - 2.0 * vuv * ru * rv + vuu * rv * rv) / (vuu * vvv - vuv * vuv)
+    return ((vvv * ru - (vuv + vuv) * rv) * ru + vuu * rv * rv) / (vuu * vvv - vuv * vuv)
 
 
 __all__ = ['Tracker', 'TrackerConfig', 'TrackPrediction', 'TrackResult', 'MOTION_MODELS',
