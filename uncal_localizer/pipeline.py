@@ -171,20 +171,20 @@ class LocalizerPipeline:
             self.reset()  # time went backwards (a looped bag): start over cleanly
         self._latest_input_ns = stamp
         self.check_timeout(stamp)
-        found, points = self._match(frame.ids)
-        if found.all():
+        found, points, unknown = self._match(frame.ids)
+        if not unknown:
             pixels, sigmas = frame.pixels, frame.sigmas
         else:
             pixels = frame.pixels[found]
             sigmas = None if frame.sigmas is None else frame.sigmas[found]
         if self._tracker is not None:
-            return self._track(frame, found, points, pixels, sigmas)
+            return self._track(frame, found, unknown, points, pixels, sigmas)
         keep = self._predicted_agreement(points, pixels, stamp)
         if keep is not None:
             points, pixels = points[keep], pixels[keep]
             sigmas = None if sigmas is None else sigmas[keep]
         base = FrameResult(stamp_ns=stamp, state=self.state, detections=len(frame.ids),
-                           unknown_ids=int(np.count_nonzero(~found)),
+                           unknown_ids=unknown,
                            gated=0 if keep is None else int(np.count_nonzero(~keep)),
                            landmark_ids=frame.ids[found] if keep is None
                            else frame.ids[found][keep])
@@ -211,28 +211,28 @@ class LocalizerPipeline:
 
     def _match(self, ids: np.ndarray) -> tuple:
         """
-        Return (found mask, map positions of the found ids) for a frame's ids.
+        Return (found mask, map positions of the found ids, number not found) for ids.
 
         A camera sees the same landmarks frame after frame, so the last answer is kept
         (read-only) and reused while the ids are the same.
         """
         key = (id(self.landmark_map), ids.dtype.str, ids.tobytes())
         if self._matched is not None and self._matched[0] == key:
-            return self._matched[1], self._matched[2]
+            return self._matched[1]
         index, found = self.landmark_map.lookup(ids)
         points = self.landmark_map.positions[index[found]]
         found.flags.writeable = False
         points.flags.writeable = False
-        self._matched = (key, found, points)
-        return found, points
+        answer = (found, points, len(ids) - int(np.count_nonzero(found)))
+        self._matched = (key, answer)
+        return answer
 
-    def _track(self, frame: DetectionFrame, found: np.ndarray, points: np.ndarray,
-               pixels: np.ndarray, sigmas: Optional[np.ndarray]) -> FrameResult:
+    def _track(self, frame: DetectionFrame, found: np.ndarray, unknown: int,
+               points: np.ndarray, pixels: np.ndarray,
+               sigmas: Optional[np.ndarray]) -> FrameResult:
         """Fuse the frame into the track (tracking mode); same gates as frame mode."""
         stamp = frame.stamp_ns
-        base = FrameResult(stamp_ns=stamp, state=self.state, detections=len(frame.ids),
-                           unknown_ids=int(np.count_nonzero(~found)),
-                           landmark_ids=frame.ids[found])
+        landmark_ids = frame.ids[found] if unknown else frame.ids
         started = time.perf_counter()
         try:
             if self._seed_prior is not None and len(points):
@@ -247,17 +247,21 @@ class LocalizerPipeline:
             else:
                 track = self._tracker.update(stamp, points, pixels, sigmas)
         except REFUSALS as error:
-            return replace(base, state=self._after_failure(), rejected_reason=_reason(error),
-                           solve_time_s=time.perf_counter() - started)
+            track, reason = None, _reason(error)
+        else:
+            reason = ''
+            self._seed_prior = None
         elapsed = time.perf_counter() - started
-        self._seed_prior = None
         if track is None or not track.accepted:
-            if not self._tracker.tracking:
-                self._last = None
-            reason = 'no track and this frame cannot start one (too few landmarks or no ' \
-                'consistent solution)' if track is None else track.reason
-            return replace(base, state=self._after_failure(), rejected_reason=reason,
-                           solve_time_s=elapsed)
+            if not reason:
+                if not self._tracker.tracking:
+                    self._last = None
+                reason = 'no track and this frame cannot start one (too few landmarks or ' \
+                    'no consistent solution)' if track is None else track.reason
+            return FrameResult(stamp_ns=stamp, state=self._after_failure(),
+                               rejected_reason=reason, detections=len(frame.ids),
+                               unknown_ids=unknown, solve_time_s=elapsed,
+                               landmark_ids=landmark_ids)
         estimate = track.as_pose_estimate()
         # The tracker may update from fewer landmarks than a cold start needs.
         reason = self._gate(estimate, check_inliers=track.cold_start)
@@ -268,10 +272,10 @@ class LocalizerPipeline:
             state, accepted = STATE_TRACKING, estimate
         used = track.num_inliers
         return FrameResult(stamp_ns=stamp, state=state, estimate=accepted,
-                           rejected_reason=reason, detections=base.detections,
-                           unknown_ids=base.unknown_ids, landmarks_used=used,
+                           rejected_reason=reason, detections=len(frame.ids),
+                           unknown_ids=unknown, landmarks_used=used,
                            outliers=len(pixels) - used, cold_start=track.cold_start,
-                           solve_time_s=elapsed, landmark_ids=base.landmark_ids,
+                           solve_time_s=elapsed, landmark_ids=landmark_ids,
                            internals_released=track.internals_released)
 
     def _predicted_agreement(self, points: np.ndarray, pixels: np.ndarray,

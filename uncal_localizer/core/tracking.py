@@ -684,10 +684,14 @@ class Tracker:
         blocks = _blocks(jac_t, prior.covariance[:m, :m])
         # Gate on the innovation; a landmark whose predicted pixel is very uncertain (nearly
         # in the camera plane) is beyond the linearisation and is left out as well.
+        # A block's trace bounds its largest eigenvalue: while every trace is below a limit,
+        # no landmark's eigenvalue needs computing.
         max_spread2 = self.config.max_prediction_spread_px ** 2
+        unclamped = 0.99 * float(variances.min())  # _mahalanobis' hat limit, at its lowest
         inliers = ((depth > 0.0)
-                   & (_mahalanobis(predicted - observed, blocks, variances, +1) < self._gate)
-                   & (_largest(blocks) < max_spread2))
+                   & (_mahalanobis(predicted - observed, blocks, variances, +1) < self._gate))
+        if not (blocks[0] + blocks[1]).max() < max_spread2:
+            inliers &= _largest(blocks) < max_spread2
         rotation, vector = prior.rotation, prior.vector
         fit = None
         iterations = 0
@@ -705,16 +709,23 @@ class Tracker:
             rotation, vector, covariance, res, jac_t, depth, cost, rss, its = solved
             iterations += its
             blocks = _blocks(jac_t, covariance[:m, :m])
-            largest = _largest(blocks)
-            statistic = _mahalanobis(res, blocks, variances, -1, largest)
+            traces = blocks[0] + blocks[1]
+            largest_trace = traces.max()
+            largest = None
+            if not (largest_trace < max_spread2 and largest_trace < unclamped):
+                largest = _largest(blocks)
+            statistic = _mahalanobis(res, blocks, variances, -1, largest,
+                                     clamp=largest is not None)
             every = n_in == n
             if not every:
                 statistic = np.where(inliers, statistic,
                                      _mahalanobis(res, blocks, variances, +1))
-            new_inliers = (statistic < self._gate) & (depth > 0.0) & (largest < max_spread2)
+            new_inliers = (statistic < self._gate) & (depth > 0.0)
+            if largest is not None:
+                new_inliers &= largest < max_spread2
             # Traces of the inliers' hat blocks and their squared residuals (px^2).
             weights = inliers / variances
-            hat_trace = float((blocks[0] + blocks[1]) @ weights)
+            hat_trace = float(traces @ weights)
             if every:
                 squares = float(res @ res)
             else:
@@ -1220,19 +1231,22 @@ def _largest(blocks) -> np.ndarray:
     return 0.5 * (a + b) + np.sqrt(0.25 * (a - b) ** 2 + c * c)
 
 
-def _mahalanobis(residuals: np.ndarray, blocks, variances: np.ndarray,
-                 sign: float, largest: Optional[np.ndarray] = None) -> np.ndarray:
+def _mahalanobis(residuals: np.ndarray, blocks, variances: np.ndarray, sign: float,
+                 largest: Optional[np.ndarray] = None, clamp: bool = True) -> np.ndarray:
     """
     Return r_i^T (sigma_i^2 I + sign J_i P J_i^T)^-1 r_i per landmark.
 
     ``blocks`` are the (uu, vv, uv) entries of J_i P J_i^T. ``sign`` +1: a prediction (or a
     landmark left out of the fit); -1: a fitted landmark, whose own measurement pulled the
     estimate towards it (its hat block is kept below 0.99 so the covariance stays
-    positive). ``largest``: _largest(blocks), when already computed.
+    positive; ``clamp`` False: the caller knows every block is below it already).
+    ``largest``: _largest(blocks), when already computed.
     """
     n = len(variances)
     a, b, c = blocks
-    if sign < 0:
+    if sign < 0 and not clamp:
+        vuu, vvv, vuv = variances - a, variances - b, -c
+    elif sign < 0:
         if largest is None:
             largest = _largest(blocks)
         shrink = np.maximum(-1.0, (-0.99 * variances) / np.maximum(largest, 1e-300))
