@@ -69,6 +69,7 @@ from dataclasses import dataclass, field, replace
 import math
 from typing import Optional, Tuple
 
+import cv2
 import numpy as np
 from scipy.linalg.lapack import dposv as _dposv, dpotrf as _dpotrf, dpotri as _dpotri
 from scipy.stats import chi2
@@ -674,9 +675,8 @@ class Tracker:
         """Gate, MAP-solve, re-classify and re-solve until the inlier set settles."""
         m = self._m
         n = len(points)
-        try:
-            information = _inverse(prior.covariance)
-        except np.linalg.LinAlgError:
+        information = _information(prior.covariance)
+        if information is None:
             return None
         project = self._projector(points)
         predicted, depth, jac_t = project(prior.rotation, prior.vector)
@@ -1140,6 +1140,17 @@ def _inverse(matrix: np.ndarray) -> np.ndarray:
     upper = _upper_indices(len(matrix))
     inverse[upper] = inverse.T[upper]
     return inverse
+
+
+def _information(covariance: np.ndarray) -> Optional[np.ndarray]:
+    """
+    Return covariance^-1 (Cholesky, by OpenCV), or None when it is not positive definite.
+
+    Symmetric to rounding only (about 1e-18 relative): fine for the prior information,
+    which is only multiplied and handed to a solver that reads one triangle.
+    """
+    ok, inverse = cv2.invert(covariance, flags=cv2.DECOMP_CHOLESKY)
+    return inverse if ok else None
 
 
 _UPPER_INDICES = {}
