@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from uncal_localizer.core.bounds import cramer_rao_bound
-from uncal_localizer.core.candidate import Intrinsics
+from uncal_localizer.core.candidate import Candidate, Intrinsics
 from uncal_localizer.core.errors import LocalizationError
 from uncal_localizer.core.pose import PoseEstimate, solve_pose
+from uncal_localizer.core.synthetic import look_at
 from uncal_localizer.core.tracking import Tracker, TrackerConfig
 from uncal_localizer.simulation.scenarios import build
 
@@ -270,3 +271,50 @@ def test_given_sigmas_and_calibrated_model():
 def test_config_refuses_bad_settings(field, value):
     with pytest.raises(ValueError):
         TrackerConfig(**{field: value})
+
+
+class _CountingTracker(Tracker):
+    """A Tracker that counts its cold-start solves (initialisation and verification)."""
+
+    cold_solves = 0
+
+    def _cold_solve(self, points, pixels, sigmas):
+        self.cold_solves += 1
+        return super()._cold_solve(points, pixels, sigmas)
+
+
+def _box_sequence(thickness_m: float, frames: int = 150, seed: int = 0):
+    """Yield (stamp, points, pixels) at 30 Hz: 30 landmarks in a slab, a slowly moving camera."""
+    rng = np.random.default_rng(seed)
+    points = rng.uniform((-1.5, -1.2, 5.0 - thickness_m / 2), (1.5, 1.2, 5.0 + thickness_m / 2),
+                         size=(30, 3))
+    for index in range(frames):
+        t = index / 30.0
+        position = np.array([0.3 * np.cos(0.4 * t), 0.2 * np.sin(0.4 * t), 0.0])
+        rotation = look_at(position, np.array([0.0, 0.0, 5.0]))
+        camera = Candidate(rotation, -rotation @ position, Intrinsics(500.0, 500.0, 320.0, 240.0))
+        # Every third frame has one gross outlier, so no frame run stays 'clean' for long.
+        pixels = camera.project(points) + 0.5 * rng.standard_normal((30, 2))
+        if index % 3 == 2:
+            pixels[index % 30] += 40.0
+        yield 1_000_000_000 + round(t * 1e9), points, pixels
+
+
+@pytest.mark.parametrize('thickness_m, periodic', [(2.0, False), (0.02, True)])
+def test_periodic_check_runs_on_weak_frames_only(thickness_m, periodic):
+    # A frame whose inliers (>= 80 %, >= 12) spread in depth fixes the camera: the periodic
+    # check is settled without a cold start. A near-planar slab still gets one each second.
+    config = TrackerConfig(image_size=(640, 480), confirm_frames=5)
+    tracker = _CountingTracker('focal', config)  # a slab leaves the free model unsolved
+    history = []  # (status, cold solves so far) per frame
+    for frame in _box_sequence(thickness_m):
+        result = tracker.update(*frame)
+        history.append((None if result is None else result.status, tracker.cold_solves))
+    start = next(i for i, (status, _) in enumerate(history) if status == 'initialised')
+    assert len(history) - start > 120
+    assert all(status == 'tracking' for status, _ in history[start + 1:])
+    periodic_checks = history[-1][1] - history[start][1] - config.confirm_frames
+    if periodic:
+        assert periodic_checks >= 3  # over 4 s of tracking: about one a second
+    else:
+        assert periodic_checks == 0

@@ -58,7 +58,9 @@ Verification: a wrong cold start on a weak frame (near-coplanar landmarks plus a
 mis-identified one) can stay self-consistent for a while, so on the ``confirm_frames``
 frames after every (re-)initialisation and then every ``verify_every_s`` a cold start on
 the frame checks the track: if the two disagree beyond their covariances and the cold start
-explains more landmarks, the track is re-initialised from it.
+explains more landmarks, the track is re-initialised from it. The periodic check needs no
+cold start on a frame that determines the camera by itself: most landmarks inliers, spread
+in depth (Tracker._determined).
 
 Pixel noise: per-landmark ``sigmas`` are taken as known; without them sigma is estimated
 online from the residuals of accepted frames, RSS / (2 n - tr(hat)) pooled with a
@@ -81,7 +83,7 @@ from .pose import PoseEstimate, solve_pose
 from .ransac import ransac
 from .refine import refine
 from .rotations import exp_so3, log_so3
-from .validation import check_arrays, intrinsics_plausible
+from .validation import check_arrays, intrinsics_plausible, layout_spectrum
 
 MOTION_MODELS = ('constant_velocity', 'random_walk')
 INTERNALS_MODELS = ('constant_rate', 'random_walk')
@@ -96,6 +98,10 @@ CLEAN_NIS_PROBABILITY = 0.99
 # orders of magnitude lower (measured on the simulator: 1e-5 after a median 0.08).
 FINAL_STEP_DECREASE = 0.25
 FINAL_STEP_RATE = 0.05
+# A frame settles the periodic check by itself (Tracker._determined) when this share of its
+# landmarks are inliers whose layout is this thick (smallest / largest singular value).
+DETERMINED_INLIER_SHARE = 0.8
+DETERMINED_THICKNESS = 0.1
 
 
 @dataclass(frozen=True)
@@ -143,7 +149,8 @@ class TrackerConfig:
       (1.0), ``inlier_threshold_px`` (4.0): the gates of a cold start, as the pipeline's.
     * ``verify_every_s``: how often a cold start on the frame checks the track (1.0 s;
       one RANSAC solve per second): a wrong initialisation on a weak frame can stay
-      self-consistent, and the check replaces it when the cold start explains more.
+      self-consistent, and the check replaces it when the cold start explains more. A
+      frame that fixes the camera by itself (Tracker._determined) settles it without one.
       ``confirm_frames``: the check also runs on this many frames after every
       (re-)initialisation (10), when a wrong start is most likely.
     * ``max_iterations`` (10) and ``tolerance`` (1e-2, in chi2 units of the predicted
@@ -571,14 +578,16 @@ class Tracker:
         self._since_init += 1
         # The periodic check is skipped while the frame is clean (every landmark an inlier
         # and the NIS unremarkable): a cold start can then neither explain more landmarks
-        # nor fit markedly better. It runs on the first frame after that which is not.
-        if (self._since_init <= cfg.confirm_frames
-                or ((stamp_ns - self._verified_ns) * 1e-9 >= cfg.verify_every_s
-                    and not self._clean(fit, n))):
+        # nor fit markedly better. It is due on the first frame after that which is not,
+        # and that frame settles it without a cold start when it determines the camera.
+        confirming = self._since_init <= cfg.confirm_frames
+        if confirming or ((stamp_ns - self._verified_ns) * 1e-9 >= cfg.verify_every_s
+                          and not self._clean(fit, n)):
             self._verified_ns = stamp_ns
-            result = self._verify(stamp_ns, points, pixels, sigmas)
-            if result is not None:
-                return result
+            if confirming or not self._determined(fit, points):
+                result = self._verify(stamp_ns, points, pixels, sigmas)
+                if result is not None:
+                    return result
         dof = max(2 * int(fit.inliers.sum()), 1)
         return self._result(self._state, 'tracking', fit.inliers, fit.rms_px, fit.cost / dof,
                             fit.iterations, released, False,
@@ -594,6 +603,26 @@ class Tracker:
             limit = self._healthy_limits[n_in] = float(chi2.ppf(CLEAN_NIS_PROBABILITY,
                                                                 2 * n_in))
         return fit.cost <= limit
+
+    def _determined(self, fit: _Fit, points: np.ndarray) -> bool:
+        """
+        Return whether the fit's inliers pin the camera down: no other pose can explain more.
+
+        A wrong track stays self-consistent only on a weak frame (near-coplanar landmarks,
+        where the projection has discrete alternatives). The camera (even with all four
+        internals free: the DLT) is unique given six or more landmarks in general 3-D
+        position, so when at least DETERMINED_INLIER_SHARE of the landmarks, and twice
+        ``min_init_landmarks``, are inliers spread in depth (the smallest singular value of
+        their centred positions at least DETERMINED_THICKNESS of the largest), the inliers
+        alone fix the pose and a cold start would find the same one.
+        """
+        inliers = fit.inliers
+        n_in = int(np.count_nonzero(inliers))
+        if (n_in < DETERMINED_INLIER_SHARE * len(points)
+                or n_in < 2 * self.config.min_init_landmarks):
+            return False
+        small, _, large = layout_spectrum(points[inliers])[2]
+        return small >= DETERMINED_THICKNESS ** 2 * large
 
     def _verify(self, stamp_ns, points, pixels, sigmas) -> Optional[TrackResult]:
         """
