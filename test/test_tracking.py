@@ -300,10 +300,12 @@ def _box_sequence(thickness_m: float, frames: int = 150, seed: int = 0):
         yield 1_000_000_000 + round(t * 1e9), points, pixels
 
 
-@pytest.mark.parametrize('thickness_m, periodic', [(2.0, False), (0.02, True)])
-def test_periodic_check_runs_on_weak_frames_only(thickness_m, periodic):
-    # A frame whose inliers (>= 80 %, >= 12) spread in depth fixes the camera: the periodic
-    # check is settled without a cold start. A near-planar slab still gets one each second.
+@pytest.mark.parametrize('thickness_m, weak', [(2.0, False), (0.02, True)])
+def test_track_checks_run_on_weak_frames_only(thickness_m, weak):
+    # A frame whose inliers (>= 80 %, >= 12) spread in depth fixes the camera: it settles
+    # the confirmation after the start and the periodic check without a cold start. A
+    # near-planar slab still gets both: a cold start on each confirmation frame and then
+    # about one a second.
     config = TrackerConfig(image_size=(640, 480), confirm_frames=5)
     tracker = _CountingTracker('focal', config)  # a slab leaves the free model unsolved
     history = []  # (status, cold solves so far) per frame
@@ -313,8 +315,8 @@ def test_periodic_check_runs_on_weak_frames_only(thickness_m, periodic):
     start = next(i for i, (status, _) in enumerate(history) if status == 'initialised')
     assert len(history) - start > 120
     assert all(status == 'tracking' for status, _ in history[start + 1:])
-    periodic_checks = history[-1][1] - history[start][1] - config.confirm_frames
-    if periodic:
-        assert periodic_checks >= 3  # over 4 s of tracking: about one a second
+    checks = history[-1][1] - history[start][1]
+    if weak:
+        assert checks >= config.confirm_frames + 3  # over 4 s of tracking: ~one a second
     else:
-        assert periodic_checks == 0
+        assert checks == 0

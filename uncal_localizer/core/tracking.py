@@ -58,9 +58,9 @@ Verification: a wrong cold start on a weak frame (near-coplanar landmarks plus a
 mis-identified one) can stay self-consistent for a while, so on the ``confirm_frames``
 frames after every (re-)initialisation and then every ``verify_every_s`` a cold start on
 the frame checks the track: if the two disagree beyond their covariances and the cold start
-explains more landmarks, the track is re-initialised from it. The periodic check needs no
-cold start on a frame that determines the camera by itself: most landmarks inliers, spread
-in depth (Tracker._determined).
+explains more landmarks, the track is re-initialised from it. Neither check needs a cold
+start on a frame that determines the camera by itself: most landmarks inliers, spread in
+depth (Tracker._determined); a wrong track leaves most landmarks unexplained.
 
 Pixel noise: per-landmark ``sigmas`` are taken as known; without them sigma is estimated
 online from the residuals of accepted frames, RSS / (2 n - tr(hat)) pooled with a
@@ -578,13 +578,14 @@ class Tracker:
         self._since_init += 1
         # The periodic check is skipped while the frame is clean (every landmark an inlier
         # and the NIS unremarkable): a cold start can then neither explain more landmarks
-        # nor fit markedly better. It is due on the first frame after that which is not,
-        # and that frame settles it without a cold start when it determines the camera.
-        confirming = self._since_init <= cfg.confirm_frames
-        if confirming or ((stamp_ns - self._verified_ns) * 1e-9 >= cfg.verify_every_s
-                          and not self._clean(fit, n)):
+        # nor fit markedly better. It is due on the first frame after that which is not.
+        # A frame that determines the camera settles a due check (or a confirmation)
+        # without a cold start: a wrong track leaves most landmarks unexplained.
+        if (self._since_init <= cfg.confirm_frames
+                or ((stamp_ns - self._verified_ns) * 1e-9 >= cfg.verify_every_s
+                    and not self._clean(fit, n))):
             self._verified_ns = stamp_ns
-            if confirming or not self._determined(fit, points):
+            if not self._determined(fit, points):
                 result = self._verify(stamp_ns, points, pixels, sigmas)
                 if result is not None:
                     return result
