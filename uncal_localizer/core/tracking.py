@@ -12,9 +12,11 @@ prediction as a quadratic prior,
     min_x  sum_i rho(|r_i(x)| / sigma_i) + (x [-] x_pred)^T P_pred^-1 (x [-] x_pred),
 
 re-linearising the projection at every iterate (the IEKF is exactly Gauss-Newton on this
-cost), and the posterior covariance is the inverse of the posterior information
-J^T W J + P_pred^-1 at the optimum. One frame's information is kept in the Gaussian
-prior, so the cost per frame is constant (a few 20x20 solves).
+cost) until the pixels move as the linearisation predicts (then the next step could gain
+less than ``tolerance``: usually one step from the prediction), and the posterior
+covariance is the inverse of the posterior information J^T W J + P_pred^-1 at the last
+linearisation. One frame's information is kept in the Gaussian prior, so the cost per
+frame is constant (a few 20x20 solves).
 
 State (error-state order; the first 6 + p entries are the order of ``cameras``):
 
@@ -610,7 +612,7 @@ class Tracker:
         Return whether the fit's inliers pin the camera down: no other pose can explain more.
 
         A wrong track stays self-consistent only on a weak frame (near-coplanar landmarks,
-        where the projection has discrete alternatives). The camera (even with all four
+        which leave the projection nearly ambiguous). The camera (even with all four
         internals free: the DLT) is unique given six or more landmarks in general 3-D
         position, so when at least DETERMINED_INLIER_SHARE of the landmarks, and twice
         ``min_init_landmarks``, are inliers spread in depth (the smallest singular value of
@@ -792,7 +794,9 @@ class Tracker:
         (the error left is second order in a step of < 0.1 standard deviations); so is a
         step predicted to gain less than FINAL_STEP_DECREASE when the iterations converge
         fast (at most FINAL_STEP_RATE of the previous step's gain): the step after it would
-        be far below the tolerance.
+        be far below the tolerance. So is a full step whose true residuals (a projection
+        without Jacobian) are within ``tolerance`` chi2 of the linearised ones: the gain
+        of any further step is bounded by that difference.
         ``project`` is the frame's _WorldProjector; Jacobians are transposed, (m, 2 n).
         ``projected``: its output at (rotation, vector), when already computed.
         """
