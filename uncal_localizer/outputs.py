@@ -40,14 +40,24 @@ class PublishedPose:
     @property
     def camera_matrix(self) -> np.ndarray:
         """Return K row-major (9,), as CameraInfo.k (``intrinsics.matrix``, flattened)."""
-        k = self.intrinsics
-        return np.array([k.fx, 0.0, k.u0, 0.0, k.fy, k.v0, 0.0, 0.0, 1.0])
+        return np.array(self.camera_matrix_values())
 
     @property
     def projection_matrix(self) -> np.ndarray:
         """Return P = [K | 0] row-major (12,), as CameraInfo.p."""
+        return np.array(self.projection_matrix_values())
+
+    def camera_matrix_values(self) -> list:
+        """Return K row-major as 9 floats: what a CameraInfo message takes."""
         k = self.intrinsics
-        return np.array([k.fx, 0.0, k.u0, 0.0, 0.0, k.fy, k.v0, 0.0, 0.0, 0.0, 1.0, 0.0])
+        fx, fy, u0, v0 = float(k.fx), float(k.fy), float(k.u0), float(k.v0)
+        return [fx, 0.0, u0, 0.0, fy, v0, 0.0, 0.0, 1.0]
+
+    def projection_matrix_values(self) -> list:
+        """Return P = [K | 0] row-major as 12 floats."""
+        k = self.intrinsics
+        fx, fy, u0, v0 = float(k.fx), float(k.fy), float(k.u0), float(k.v0)
+        return [fx, 0.0, u0, 0.0, 0.0, fy, v0, 0.0, 0.0, 0.0, 1.0, 0.0]
 
     def base_pose(self, camera_in_base: np.ndarray) -> tuple:
         """Return (position, quaternion) of base_link in the map given the camera mount."""

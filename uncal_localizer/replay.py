@@ -192,11 +192,9 @@ class OutputWriter:
               POSE_STAMPED)
         write(COVARIANCE_TOPIC, log_time_ns, encoder.pose_with_covariance_stamped(
             sec, nanosec, values, pose.covariance.tolist()), POSE_WITH_COVARIANCE_STAMPED)
-        k = pose.intrinsics  # K and P row-major, as pose.camera_matrix / projection_matrix
-        fx, fy, u0, v0 = float(k.fx), float(k.fy), float(k.u0), float(k.v0)
         write(CAMERA_INFO_TOPIC, log_time_ns, encoder.camera_info(
-            sec, nanosec, [fx, 0.0, u0, 0.0, fy, v0, 0.0, 0.0, 1.0],
-            [fx, 0.0, u0, 0.0, 0.0, fy, v0, 0.0, 0.0, 0.0, 1.0, 0.0]), CAMERA_INFO)
+            sec, nanosec, pose.camera_matrix_values(), pose.projection_matrix_values()),
+            CAMERA_INFO)
 
 
 def replay(options: ReplayOptions) -> ReplayReport:

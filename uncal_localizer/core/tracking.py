@@ -104,6 +104,9 @@ FINAL_STEP_RATE = 0.05
 # landmarks are inliers whose layout is this thick (smallest / largest singular value).
 DETERMINED_INLIER_SHARE = 0.8
 DETERMINED_THICKNESS = 0.1
+# A fitted landmark's hat block is kept below this share of its pixel variance, so that its
+# residual covariance sigma^2 I - J_i P J_i^T stays positive (see _mahalanobis).
+HAT_LIMIT = 0.99
 
 
 @dataclass(frozen=True)
@@ -719,7 +722,7 @@ class Tracker:
         # A block's trace bounds its largest eigenvalue: while every trace is below a limit,
         # no landmark's eigenvalue needs computing.
         max_spread2 = self.config.max_prediction_spread_px ** 2
-        unclamped = 0.99 * float(variances.min())  # _mahalanobis' hat limit, at its lowest
+        unclamped = HAT_LIMIT * float(variances.min())  # the hat limit, at its lowest
         inliers = ((depth > 0.0)
                    & (_mahalanobis(predicted - observed, blocks, variances, +1) < self._gate))
         if not (blocks[0] + blocks[1]).max() < max_spread2:
@@ -1283,7 +1286,7 @@ def _mahalanobis(residuals: np.ndarray, blocks, variances: np.ndarray, sign: flo
 
     ``blocks`` are the (uu, vv, uv) entries of J_i P J_i^T. ``sign`` +1: a prediction (or a
     landmark left out of the fit); -1: a fitted landmark, whose own measurement pulled the
-    estimate towards it (its hat block is kept below 0.99 so the covariance stays
+    estimate towards it (its hat block is kept below HAT_LIMIT so the covariance stays
     positive; ``clamp`` False: the caller knows every block is below it already).
     ``largest``: _largest(blocks), when already computed.
     """
@@ -1294,7 +1297,7 @@ def _mahalanobis(residuals: np.ndarray, blocks, variances: np.ndarray, sign: flo
     elif sign < 0:
         if largest is None:
             largest = _largest(blocks)
-        shrink = np.maximum(-1.0, (-0.99 * variances) / np.maximum(largest, 1e-300))
+        shrink = np.maximum(-1.0, (-HAT_LIMIT * variances) / np.maximum(largest, 1e-300))
         vuu, vvv, vuv = variances + shrink * a, variances + shrink * b, shrink * c
     else:
         vuu, vvv, vuv = variances + a, variances + b, c

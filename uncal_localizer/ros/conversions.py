@@ -59,7 +59,7 @@ def camera_info(published: PublishedPose, header: Header,
         msg.width, msg.height = int(image_size[0]), int(image_size[1])
     msg.distortion_model = 'plumb_bob'
     msg.d = [0.0] * 5
-    msg.k = published.camera_matrix.tolist()
+    msg.k = published.camera_matrix_values()
     msg.r = np.eye(3).reshape(9).tolist()
-    msg.p = published.projection_matrix.tolist()
+    msg.p = published.projection_matrix_values()
     return msg
