@@ -10,6 +10,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 from rosbags.typesys import get_types_from_msg, get_typestore, Stores
 from uncal_localizer.bags import BagError, BagReader, BagWriter, default_qos
+from uncal_localizer.bags.mcap_chunks import ordered_chunks
 from uncal_localizer.detections.apriltag import decode_apriltag
 from uncal_localizer.detections.frame import DetectionFrame
 from uncal_localizer.detections.msg_definitions import register_detection_types
@@ -264,3 +265,68 @@ def test_failed_write_leaves_no_half_bag(tmp_path):
             writer.write('/detections', 1, _cloud(store, 1)[1])
             raise RuntimeError('simulated failure')
     assert not path.exists()
+
+
+def _timed_mcap(path, compression, chunks):
+    """Write chunks of (topic, log time) messages (one MCAP chunk each), file order kept."""
+    with open(path, 'wb') as stream:
+        writer = McapWriter(stream, compression=compression, chunk_size=1 << 30)
+        writer.start(profile='ros2', library='test')
+        schema = writer.register_schema(BLOB, 'ros2msg', BLOB_DEFINITION.encode())
+        ids = {topic: writer.register_channel(topic, 'cdr', schema) for topic in ('/a', '/b')}
+        for number, chunk in enumerate(chunks):
+            for position, (topic, stamp) in enumerate(chunk):
+                writer.add_message(ids[topic], stamp, f'{number}.{position}'.encode(), stamp)
+            writer._Writer__finalize_chunk()  # one chunk per list, as a recorder's flushes
+        writer.finish()
+
+
+@pytest.mark.parametrize('compression', [CompressionType.NONE, CompressionType.ZSTD,
+                                         CompressionType.LZ4])
+@pytest.mark.parametrize('chunks, chunk_by_chunk', [
+    # in time order, with messages out of order and ties inside chunks and across them
+    ([[('/a', 5), ('/b', 3), ('/a', 3), ('/b', 5)], [('/a', 5), ('/b', 9), ('/a', 7)],
+      [('/b', 12), ('/a', 10)]], True),
+    # chunks written out of time order but disjoint
+    ([[('/a', 20), ('/b', 21)], [('/a', 1), ('/b', 2)], [('/b', 30)]], True),
+    # overlapping chunks: the library interleaves them
+    ([[('/a', 1), ('/b', 10)], [('/a', 5), ('/b', 6)], [('/a', 8), ('/b', 2)]], False),
+    # touching in time with the later chunk first in the file
+    ([[('/a', 10), ('/b', 12)], [('/a', 4), ('/b', 10)]], False),
+])
+def test_indexed_mcap_reads_in_the_libraries_order(tmp_path, compression, chunks,
+                                                   chunk_by_chunk):
+    path = tmp_path / 'timed.mcap'
+    _timed_mcap(path, compression, chunks)
+    for topics in (None, ['/a'], ['/b']):
+        with open(path, 'rb') as stream:
+            reader = make_reader(stream)
+            expected = [(channel.topic, message.log_time, bytes(message.data))
+                        for _, channel, message in reader.iter_messages(
+                            topics=topics, log_time_order=True)]
+            ids = None if topics is None else {
+                cid for cid, channel in reader.get_summary().channels.items()
+                if channel.topic in topics}
+            ordered = ordered_chunks(reader.get_summary().chunk_indexes, ids)
+        assert (ordered is not None) == chunk_by_chunk
+        with BagReader(str(path)) as bag:
+            got = [(raw.topic, raw.log_time_ns, raw.data) for raw in bag.raw_messages(topics)]
+        assert got == expected
+        assert len(got) == sum(1 for chunk in chunks for topic, _ in chunk
+                               if topics is None or topic in topics)
+
+
+def test_a_chunk_cut_short_raises_bag_error(tmp_path):
+    path = tmp_path / 'timed.mcap'
+    _timed_mcap(path, CompressionType.NONE, [[('/a', 1), ('/b', 2)], [('/a', 3)]])
+    with open(path, 'rb') as stream:
+        first = make_reader(stream).get_summary().chunk_indexes[0]
+    data = bytearray(path.read_bytes())
+    # The first chunk's records say they run 100 bytes further than the chunk holds.
+    records_length_at = first.chunk_start_offset + 9 + 28 + 4
+    length = int.from_bytes(data[records_length_at:records_length_at + 8], 'little')
+    data[records_length_at:records_length_at + 8] = (length + 100).to_bytes(8, 'little')
+    path.write_bytes(bytes(data))
+    with BagReader(str(path)) as bag:
+        with pytest.raises(BagError, match='corrupt MCAP data'):
+            list(bag.raw_messages())

@@ -10,10 +10,12 @@ What is read:
   encoding ``ros2msg`` (or ``ros2idl``), message encoding ``cdr``, chunks uncompressed,
   zstd or lz4, indexed or not.
 
-MCAP files are read with the ``mcap`` library straight from their own channels and
-schemas. metadata.yaml only names the files: its QoS profiles are never compared with the
-channels' (rosbags' directory reader pairs connections by QoS, and a bag whose two copies
-differ silently yields nothing). Message types are decoded with a rosbags typestore (ROS 2
+MCAP files are read straight from their own channels and schemas: chunk by chunk
+(:mod:`.mcap_chunks`) when they are indexed and their chunks do not overlap in time, as
+recorders write them, and with the ``mcap`` library otherwise. metadata.yaml only names
+the files: its QoS profiles are never compared with the channels' (rosbags' directory
+reader pairs connections by QoS, and a bag whose two copies differ silently yields
+nothing). Message types are decoded with a rosbags typestore (ROS 2
 Jazzy) extended with the definitions embedded in the bag; types the bag does not describe
 fall back to :func:`uncal_localizer.detections.msg_definitions.register_detection_types`.
 
@@ -35,6 +37,7 @@ from mcap.reader import make_reader
 import yaml
 import zstandard
 
+from .mcap_chunks import channel_table, chunk_messages, ordered_chunks
 from ..detections.msg_definitions import DETECTION_MSGS, register_detection_types
 
 METADATA_FILE = 'metadata.yaml'
@@ -93,6 +96,7 @@ class _McapSource:
             self._stream.close()
             raise BagError(f"{path}: MCAP profile is '{header.profile}', expected 'ros2'")
         self._indexed = summary is not None and len(summary.chunk_indexes) > 0
+        self._summary = summary
         self._topics = self._scan_topics(summary)
 
     def _scan_topics(self, summary) -> List[TopicInfo]:
@@ -146,6 +150,25 @@ class _McapSource:
                            f'{error}') from None
 
     def _messages(self, topics: Optional[set]) -> Iterator[Tuple[int, str, str, bytes]]:
+        chunks = None
+        if self._indexed:
+            summary = self._summary
+            table = channel_table(summary.channels, summary.schemas, topics)
+            chunks = ordered_chunks(summary.chunk_indexes, set(table))
+        if chunks is None:
+            yield from self._library_messages(topics)
+            return
+        wanted = set(table)
+        for chunk_index in chunks:
+            for log_time, channel_id, data in chunk_messages(self._stream, chunk_index,
+                                                             wanted):
+                topic, msgtype = table[channel_id]
+                if self.zstd_messages:
+                    data = zstandard.ZstdDecompressor().decompress(data)
+                yield log_time, topic, msgtype, data
+
+    def _library_messages(self, topics: Optional[set]) -> Iterator[Tuple[int, str, str, bytes]]:
+        """Read through the mcap library (unindexed files, chunks that overlap in time)."""
         self._stream.seek(0)
         reader = make_reader(self._stream)
         selected = None if topics is None else sorted(topics)
