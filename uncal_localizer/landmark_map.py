@@ -39,6 +39,7 @@ import numpy as np
 import yaml
 
 from .atomic_file import atomic_write
+from .yaml_text import safe_dump, safe_load
 
 TAG_ID_STRIDE = 10
 TAG_POINTS = 5
@@ -280,7 +281,7 @@ def load_params_file(path: str, node_name: str = 'localizer') -> dict:
     except UnicodeDecodeError as error:
         raise MapError(f'{path}: not UTF-8 text: {error}') from None
     try:
-        tree = yaml.safe_load(text)
+        tree = safe_load(text)
     except yaml.YAMLError as error:
         raise MapError(f'{path}: not valid YAML: {error}') from None
     if not isinstance(tree, dict):
@@ -332,7 +333,7 @@ def write_params_file(path: str, landmark_map: LandmarkMap, node_name: str = '/*
         stream.write(f'# Landmark map: {len(landmark_map)} landmarks '
                      f'({len(landmark_map.tags)} tags) in frame '
                      f"'{landmark_map.frame_id}'. Written by uncal_localizer.\n")
-        yaml.safe_dump(document, stream, sort_keys=False, default_flow_style=None, width=99)
+        safe_dump(document, stream, sort_keys=False, default_flow_style=None, width=99)
 
 
 def _lookup(sorted_ids: np.ndarray, query: np.ndarray) -> tuple:

@@ -39,6 +39,7 @@ import zstandard
 
 from .mcap_chunks import channel_table, chunk_messages, ordered_chunks
 from ..detections.msg_definitions import DETECTION_MSGS, register_detection_types
+from ..yaml_text import safe_load
 
 METADATA_FILE = 'metadata.yaml'
 MAX_METADATA_VERSION = 9
@@ -275,7 +276,7 @@ class BagReader:
                                'not a rosbag2 bag')
             return files, 'mcap', ''
         try:
-            document = yaml.safe_load(metadata_path.read_text(encoding='utf-8'))
+            document = safe_load(metadata_path.read_text(encoding='utf-8'))
             info = document['rosbag2_bagfile_information']
             version = int(info['version'])
             storage = str(info['storage_identifier'])
