@@ -245,7 +245,7 @@ class LocalizerPipeline:
                                     rng=self._rng)
                 track = self._tracker.start_from(stamp, points, pixels, seeded, sigmas)
             else:
-                track = self._tracker.update(stamp, points, pixels, sigmas)
+                track = self._tracker.update(stamp, points, pixels, sigmas, checked=True)
         except REFUSALS as error:
             track, reason = None, _reason(error)
         else:

@@ -509,15 +509,21 @@ class Tracker:
                                self.model)
 
     def update(self, stamp_ns: int, points_world: np.ndarray, pixels: np.ndarray,
-               sigmas: Optional[np.ndarray] = None) -> Optional[TrackResult]:
+               sigmas: Optional[np.ndarray] = None, *,
+               checked: bool = False) -> Optional[TrackResult]:
         """
         Fuse one frame; return its TrackResult, or None when no pose can be given.
 
         Raises the refusals of ``check_arrays`` for malformed inputs (shapes, NaN); bad
-        content (too few landmarks, outliers, a failed solve) never raises.
+        content (too few landmarks, outliers, a failed solve) never raises. ``checked``:
+        the caller vouches for what check_arrays checks (float (n, 3) points and (n, 2)
+        pixels, finite; sigmas None or (n,) finite and positive), as the pipeline does for
+        its DetectionFrames and validated map, and the check is skipped.
         """
         stamp_ns = int(stamp_ns)
-        if len(np.asarray(points_world)) == 0:
+        if checked and len(points_world):
+            points, pix, sig = points_world, pixels, sigmas
+        elif len(np.asarray(points_world)) == 0:
             points = np.zeros((0, 3))
             pix = np.zeros((0, 2))
             sig = None
@@ -798,8 +804,12 @@ class Tracker:
         step predicted to gain less than FINAL_STEP_DECREASE when the iterations converge
         fast (at most FINAL_STEP_RATE of the previous step's gain): the step after it would
         be far below the tolerance. So is a full step whose true residuals (a projection
-        without Jacobian) are within ``tolerance`` chi2 of the linearised ones: the gain
-        of any further step is bounded by that difference.
+        without Jacobian) are within ``tolerance`` chi2 of the linearised ones: at the
+        step's Huber weights, the gain of any further step is bounded by that difference.
+        The weights are those at the start of the step, so such a stop after one step is
+        one reweighted step from the prediction, not the converged Huber optimum (the
+        few landmarks near the Huber corner may move across it); bench.tracking's
+        accuracy and NEES figures came out the same with and without this stop.
         ``project`` is the frame's _WorldProjector; Jacobians are transposed, (m, 2 n).
         ``projected``: its output at (rotation, vector), when already computed.
         """
@@ -895,9 +905,9 @@ class Tracker:
             rotation, vector = new_rotation, new_vector
             if scale == 1.0:
                 # The pixels moved as the linearised model said they would (to within
-                # ``tolerance`` chi2): the next step would gain less than that (the hat
-                # matrix is at most I), so the step is the last one and the Jacobian at the
-                # start of it stands, as for a final linear step.
+                # ``tolerance`` chi2): at these weights the next step would gain less than
+                # that (the hat matrix is at most I), so the step is the last one and the
+                # Jacobian at the start of it stands, as for a final linear step.
                 miss = trial[0] - (res + step[:m] @ jac_t)
                 if not every:
                     miss = miss[columns]
