@@ -1,13 +1,15 @@
 """Bag I/O: rosbag2 directories (v8, v9), bare MCAP (none/zstd/lz4), embedded types, QoS."""
 
 import shutil
+import zlib
 
 from mcap.reader import make_reader
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer as McapWriter
 import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
-from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StoragePlugin, Writer
 from rosbags.typesys import get_types_from_msg, get_typestore, Stores
 from uncal_localizer.bags import BagError, BagReader, BagWriter, default_qos
 from uncal_localizer.detections.apriltag import decode_apriltag
@@ -15,10 +17,12 @@ from uncal_localizer.detections.frame import DetectionFrame
 from uncal_localizer.detections.msg_definitions import register_detection_types
 from uncal_localizer.detections.pointcloud import decode_pointcloud, encode_pointcloud
 import yaml
+import zstandard
 
 APRILTAG = 'apriltag_msgs/msg/AprilTagDetectionArray'
 CLOUD = 'sensor_msgs/msg/PointCloud2'
 BLOB = 'test_msgs_unknown/msg/Blob'
+POSE = 'geometry_msgs/msg/PoseStamped'
 BLOB_DEFINITION = 'string label\nint32[] values\n'
 
 
@@ -264,3 +268,233 @@ def test_failed_write_leaves_no_half_bag(tmp_path):
             writer.write('/detections', 1, _cloud(store, 1)[1])
             raise RuntimeError('simulated failure')
     assert not path.exists()
+
+
+FAST_TOPICS = (('/detections', CLOUD), ('/tags', APRILTAG), ('/pose', POSE))
+
+
+def _pose(store, stamp_ns: int):
+    types = store.types
+    pose = types['geometry_msgs/msg/Pose'](
+        position=types['geometry_msgs/msg/Point'](x=1.0, y=2.0, z=3.0),
+        orientation=types['geometry_msgs/msg/Quaternion'](x=0.0, y=0.0, z=0.0, w=1.0))
+    return types[POSE](header=_header(store, stamp_ns), pose=pose)
+
+
+def _fast_messages(store, count: int = 60):
+    """Return (topic, msgtype, log time, CDR bytes): three topics, log times shuffled."""
+    stamps = np.random.default_rng(7).permutation(count) * 1_000 + 1_700_000_000_000_000_000
+    pose = _pose(store, 5)
+    messages = []
+    for index, stamp in enumerate(stamps.tolist()):
+        topic, msgtype = FAST_TOPICS[index % 3]
+        msg = (_cloud(store, stamp)[1] if topic == '/detections'
+               else _tags(store, stamp, index) if topic == '/tags' else pose)
+        messages.append((topic, msgtype, stamp, bytes(store.serialize_cdr(msg, msgtype))))
+    return messages
+
+
+def _write_fast(path, store, messages, version, compress, chunk_size=2_000):
+    """Write with BagWriter in chunks of about ``chunk_size`` bytes; return the .mcap."""
+    with BagWriter(str(path), store, version=version, compress=compress,
+                   chunk_size=chunk_size) as writer:
+        writer.add_topic('/tags', APRILTAG, qos=[default_qos(reliable=False, depth=5)])
+        for topic, msgtype, stamp, data in messages:
+            writer.write_raw(topic, stamp, data, msgtype)
+        return writer.mcap_path
+
+
+@pytest.mark.parametrize('version', [8, 9])
+@pytest.mark.parametrize('compress', [False, True])
+def test_packed_mcap_reads_back_identically_everywhere(tmp_path, version, compress):
+    store = _store()
+    messages = _fast_messages(store)
+    mcap_path = _write_fast(tmp_path / 'bag', store, messages, version, compress)
+    expected = sorted(messages, key=lambda m: m[2])  # log times are distinct
+    counts = {topic: sum(1 for m in messages if m[0] == topic) for topic, _ in FAST_TOPICS}
+
+    with open(mcap_path, 'rb') as stream:
+        reader = make_reader(stream, validate_crcs=True)
+        assert reader.get_header().profile == 'ros2'
+        read = [(channel.topic, schema.name, message.log_time, bytes(message.data))
+                for schema, channel, message
+                in reader.iter_messages(log_time_order=True)]
+        summary = reader.get_summary()
+    assert read == expected
+    statistics = summary.statistics
+    assert statistics.message_count == len(messages)
+    assert statistics.chunk_count == len(summary.chunk_indexes) > 3
+    assert statistics.schema_count == statistics.channel_count == 3
+    assert (statistics.message_start_time, statistics.message_end_time) == (
+        expected[0][2], expected[-1][2])
+    assert {summary.channels[cid].topic: n
+            for cid, n in statistics.channel_message_counts.items()} == counts
+    assert {c.message_encoding for c in summary.channels.values()} == {'cdr'}
+    assert {s.encoding for s in summary.schemas.values()} == {'ros2msg'}
+    assert {s.name: s.data.decode() for s in summary.schemas.values()} == {
+        msgtype: store.generate_msgdef(msgtype, ros_version=2)[0]
+        for _, msgtype in FAST_TOPICS}
+    assert {c.topic: c.metadata['topic_type_hash'] for c in summary.channels.values()} == {
+        topic: store.hash_rihs01(msgtype) for topic, msgtype in FAST_TOPICS}
+    assert all(i.compression == ('zstd' if compress else '') for i in summary.chunk_indexes)
+
+    with AnyReader([tmp_path / 'bag'], default_typestore=_store()) as any_reader:
+        assert {c.topic: (c.msgtype, c.msgcount) for c in any_reader.connections} == {
+            topic: (msgtype, counts[topic]) for topic, msgtype in FAST_TOPICS}
+        read = [(c.topic, c.msgtype, stamp, bytes(raw))
+                for c, stamp, raw in any_reader.messages()]
+        assert read == expected
+        tags = [any_reader.deserialize(raw, c.msgtype)
+                for c, _, raw in any_reader.messages() if c.topic == '/tags']
+        assert len(tags) == counts['/tags'] and tags[0].detections[0].family == '36h11'
+    with Reader(tmp_path / 'bag') as rosbag2_reader:
+        assert rosbag2_reader.message_count == len(messages)
+        assert [stamp for _, stamp, _ in rosbag2_reader.messages()] == [
+            e[2] for e in expected]
+        tags_qos = next(c for c in rosbag2_reader.connections if c.topic == '/tags').ext
+        assert tags_qos.offered_qos_profiles == [default_qos(reliable=False, depth=5)]
+
+    with BagReader(str(tmp_path / 'bag')) as bag_reader:
+        assert {t.name: (t.msgtype, t.message_count) for t in bag_reader.topics.values()} == {
+            topic: (msgtype, counts[topic]) for topic, msgtype in FAST_TOPICS}
+        assert [tuple(m) for m in bag_reader.raw_messages()] == expected
+
+
+def _rosbags_bag(path, store, messages, version, compress):
+    """Write ``messages`` with rosbags' own Writer, as BagWriter did before."""
+    writer = Writer(path, version=version, storage_plugin=StoragePlugin.MCAP)
+    if compress:
+        writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    with writer:
+        connections = {'/tags': writer.add_connection(
+            '/tags', APRILTAG, typestore=store,
+            offered_qos_profiles=[default_qos(reliable=False, depth=5)])}
+        for topic, msgtype, stamp, data in messages:
+            if topic not in connections:
+                connections[topic] = writer.add_connection(
+                    topic, msgtype, typestore=store, offered_qos_profiles=[default_qos()])
+            writer.write(connections[topic], stamp, data)
+    return path / f'{path.name}.mcap'
+
+
+def _without_paths(info):
+    info = dict(info)
+    assert info.pop('relative_file_paths') == [info['files'][0]['path']]
+    info['files'] = [{k: v for k, v in f.items() if k != 'path'} for f in info['files']]
+    return info
+
+
+@pytest.mark.parametrize('version', [8, 9])
+@pytest.mark.parametrize('compress', [False, True])
+@pytest.mark.parametrize('count', [0, 1, 60])
+def test_packed_bag_metadata_is_what_rosbags_writes(tmp_path, version, compress, count):
+    store = _store()
+    messages = _fast_messages(store, count)
+    ours = _write_fast(tmp_path / 'ours', store, messages, version, compress)
+    theirs = _rosbags_bag(tmp_path / 'theirs', store, messages, version, compress)
+    ours_info, theirs_info = (
+        yaml.safe_load((p.parent / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+        for p in (ours, theirs))
+    assert ours_info['files'][0]['path'] == ours.name
+    assert _without_paths(ours_info) == _without_paths(theirs_info)
+    assert ours_info['version'] == version and ours_info['message_count'] == count
+
+    summaries, records = [], []
+    for path in (ours, theirs):
+        with open(path, 'rb') as stream:
+            reader = make_reader(stream, validate_crcs=True)
+            summaries.append(reader.get_summary())
+            records.append(list(reader.iter_metadata()))
+    (our_summary, their_summary), (our_records, their_records) = summaries, records
+    assert ({s.name: (s.encoding, s.data) for s in our_summary.schemas.values()}
+            == {s.name: (s.encoding, s.data) for s in their_summary.schemas.values()})
+    # The channel's QoS is byte for byte rosbags'; rosbag2 adds the type hash.
+    assert ({c.topic: (c.message_encoding, c.metadata['offered_qos_profiles'],
+                       c.metadata['topic_type_hash']) for c in our_summary.channels.values()}
+            == {c.topic: (c.message_encoding, c.metadata['offered_qos_profiles'],
+                          store.hash_rihs01(next(m for t, m in FAST_TOPICS if t == c.topic)))
+                for c in their_summary.channels.values()})
+    for summary in summaries:
+        for channel in summary.channels.values():
+            entry = next(e['topic_metadata'] for e in ours_info['topics_with_message_count']
+                         if e['topic_metadata']['name'] == channel.topic)
+            profiles = entry['offered_qos_profiles']
+            assert yaml.safe_load(channel.metadata['offered_qos_profiles']) == (
+                yaml.safe_load(profiles) if version == 8 else profiles)
+    assert [r.name for r in our_records] == [r.name for r in their_records] == ['rosbag2']
+    assert _without_paths(yaml.safe_load(our_records[0].metadata['serialized_metadata'])) == \
+        _without_paths(yaml.safe_load(their_records[0].metadata['serialized_metadata']))
+    statistics = our_summary.statistics
+    assert statistics.message_count == their_summary.statistics.message_count == count
+    assert statistics.channel_message_counts == their_summary.statistics.channel_message_counts
+
+
+def _uint(data, at: int, size: int) -> int:
+    return int.from_bytes(data[at:at + size], 'little')
+
+
+def test_packed_mcap_indexes_point_at_their_records(tmp_path):
+    store = _store()
+    messages = _fast_messages(store)
+    mcap_path = _write_fast(tmp_path / 'bag', store, messages, 8, True, chunk_size=3_000)
+    data = mcap_path.read_bytes()
+    with open(mcap_path, 'rb') as stream:
+        summary = make_reader(stream).get_summary()
+    chunk, message_index, message = 0x06, 0x07, 0x05
+    seen = 0
+    for index in summary.chunk_indexes:
+        assert data[index.chunk_start_offset] == chunk
+        indexes_start = index.chunk_start_offset + index.chunk_length
+        assert min(index.message_index_offsets.values()) == indexes_start
+        records = zstandard.ZstdDecompressor().decompress(
+            data[indexes_start - index.compressed_size:indexes_start],
+            max_output_size=index.uncompressed_size)
+        assert len(records) == index.uncompressed_size
+        index_bytes = 0
+        for channel_id, offset in index.message_index_offsets.items():
+            assert data[offset] == message_index and _uint(data, offset + 9, 2) == channel_id
+            length = _uint(data, offset + 1, 8)
+            index_bytes += 9 + length
+            entries = np.frombuffer(data[offset + 15:offset + 9 + length], dtype='<u8')
+            for log_time, position in entries.reshape(-1, 2).tolist():
+                assert records[position] == message
+                assert _uint(records, position + 9, 2) == channel_id
+                assert _uint(records, position + 15, 8) == log_time
+                assert index.message_start_time <= log_time <= index.message_end_time
+                seen += 1
+        assert index.message_index_length == index_bytes
+    assert seen == len(messages)
+
+    kinds = [type(record).__name__ for record in StreamReader(
+        str(mcap_path), emit_chunks=True, validate_crcs=True).records]
+    assert kinds[0] == 'Header' and kinds[-1] == 'Footer'
+    data_end = kinds.index('DataEnd')
+    assert set(kinds[1:data_end - 1]) == {'Chunk', 'MessageIndex'}
+    assert kinds[data_end - 1] == 'Metadata'
+    offsets = [r for r in StreamReader(str(mcap_path)).records
+               if type(r).__name__ == 'SummaryOffset']
+    assert sorted(o.group_opcode for o in offsets) == [0x03, 0x04, 0x08, 0x0B, 0x0D]
+    for summary_offset in offsets:  # schemas, channels, statistics, chunk/metadata indexes
+        assert data[summary_offset.group_start] == summary_offset.group_opcode
+    # The footer's summary CRC covers the summary through the footer's summary_offset_start
+    # (the mcap library does not check it).
+    footer = len(data) - 8 - 29
+    assert data[footer] == 0x02 and data[-8:] == data[:8] == b'\x89MCAP0\r\n'
+    summary_start = _uint(data, footer + 9, 8)
+    assert zlib.crc32(data[summary_start:footer + 25]) == _uint(data, footer + 25, 4)
+
+
+def test_writer_refuses_a_topic_twice_and_writes_after_close(tmp_path):
+    store = _store()
+    writer = BagWriter(str(tmp_path / 'bag'), store)
+    writer.add_topic('/pose', POSE)
+    with pytest.raises(ValueError, match='added already'):
+        writer.add_topic('/pose', POSE)
+    data = bytes(store.serialize_cdr(_pose(store, 1), POSE))
+    writer.write_raw('/pose', 1.9, data, POSE)  # a float log time: int() of it, as before
+    writer.close()
+    writer.close()
+    with pytest.raises(ValueError, match='closed'):
+        writer.write_raw('/pose', 2, b'\x00\x01\x00\x00', POSE)
+    with BagReader(str(tmp_path / 'bag')) as reader:
+        assert [m.log_time_ns for m in reader.raw_messages()] == [1]
