@@ -7,7 +7,7 @@ the same safe types several times faster, and its emitter writes the same text. 
 raise ``yaml.YAMLError`` on bad text.
 """
 
-from typing import Any
+from typing import Any, IO, Optional
 
 import yaml
 
@@ -20,6 +20,6 @@ def safe_load(text: str) -> Any:
     return yaml.load(text, Loader=SAFE_LOADER)
 
 
-def safe_dump(document: Any, stream, **options: Any) -> None:
-    """Write ``document`` (plain types only) to ``stream`` as ``yaml.safe_dump`` would."""
-    yaml.dump(document, stream, Dumper=SAFE_DUMPER, **options)
+def safe_dump(document: Any, stream: Optional[IO[str]] = None, **options: Any) -> Optional[str]:
+    """Write ``document`` (plain types) to ``stream`` as yaml.safe_dump; no stream: return it."""
+    return yaml.dump(document, stream, Dumper=SAFE_DUMPER, **options)
