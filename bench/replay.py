@@ -3,11 +3,11 @@ Replay throughput (30 landmarks a frame) beside cv2.calibrateCamera on the same 
 
 ``python -m bench.replay [--frames N] [--calibrate-sample M] [--mode tracking|frame|both]``
 (default both, one after the other) writes a PointCloud2 bag of N frames, replays it end
-to end (read, decode, pipeline, write
-the pose bag), then replays it again timing each stage inside the loop with replay's own
-code and configuration: bag read, CDR decode, detection decode, pipeline (in the bag's
-mode), published pose, output encode + write. What the stages leave of the end-to-end
-time is setup (typestores, params, the output bag's metadata) and loop bookkeeping.
+to end (read, decode, pipeline, write the pose bag), then replays it again timing each
+stage inside the loop with replay's own code and configuration: bag read, detection
+decode (CDR bytes to DetectionFrame), pipeline (in the bag's mode), published pose,
+output encode + write. What the stages leave of the end-to-end time is setup
+(typestores, params, the output bag's metadata) and loop bookkeeping.
 cv2.calibrateCamera (pinhole + distortion from an intrinsic guess, as it needs for
 non-planar points) runs per frame on M of the frames; its time is extrapolated to N.
 """
@@ -78,8 +78,7 @@ def write_bag(path: str, frames: List[BenchFrame]) -> None:
             writer.write('/detections', item.frame.stamp_ns, msg)
 
 
-STAGES = ('bag read', 'CDR decode', 'PointCloud2 decode', 'pipeline', 'published pose',
-          'output encode+write')
+STAGES = ('bag read', 'detection decode', 'pipeline', 'published pose', 'output encode+write')
 
 
 def time_stages(bag: str, map_file: str, out: str) -> dict:
@@ -88,9 +87,9 @@ def time_stages(bag: str, map_file: str, out: str) -> dict:
 
     The loop is a copy of replay's (uncal_localizer.replay._run) with a clock read between
     its steps, and each step is the code replay runs, configured as replay configures it
-    from ``map_file`` (so the pipeline runs in the bag's mode): reading the bag, the CDR
-    decode (replay.message_reader), the detection decode (replay.make_decoder), the
-    pipeline, the published pose and the output (replay.OutputWriter). The stages
+    from ``map_file`` (so the pipeline runs in the bag's mode): reading the bag, the
+    detection decode from CDR bytes to frame (replay.frame_reader over replay.make_decoder),
+    the pipeline, the published pose and the output (replay.OutputWriter). The stages
     interleave as in replay, so each pays the cache misses it pays there: timed one stage
     at a time over all frames, the non-pipeline stages come out about 30 % cheaper.
     """
@@ -99,8 +98,8 @@ def time_stages(bag: str, map_file: str, out: str) -> dict:
     accepted = 0
     pipeline = LocalizerPipeline(landmark_map(params), pipeline_config(params))
     with BagReader(bag) as reader, BagWriter(out, overwrite=True) as writer:
-        read = replay.message_reader(reader)
         decode = replay.make_decoder(reader.topics['/detections'].msgtype, params, given)
+        read = replay.frame_reader(reader, decode)
         outputs = replay.OutputWriter(writer, params['map_frame'], image_size(params))
         raws = reader.raw_messages(['/detections'])
         clock = time.perf_counter
@@ -111,14 +110,11 @@ def time_stages(bag: str, map_file: str, out: str) -> dict:
             stages['bag read'] += read_at - started
             if raw is None:
                 break
-            msg = read(raw)
-            decoded_at = clock()
-            frame = decode(msg)
+            frame = read(raw)
             framed_at = clock()
             result = pipeline.process(frame)
             solved_at = clock()
-            stages['CDR decode'] += decoded_at - read_at
-            stages['PointCloud2 decode'] += framed_at - decoded_at
+            stages['detection decode'] += framed_at - read_at
             stages['pipeline'] += solved_at - framed_at
             if not result.accepted:
                 continue

@@ -14,13 +14,16 @@ from hypothesis import given, HealthCheck, settings, strategies as st
 import numpy as np
 import pytest
 from rosbags.typesys import get_typestore, Stores
+from test_decode_fast_paths import assert_same_frame
 from uncal_localizer import replay
 from uncal_localizer.bags import BagError, BagReader, BagWriter, RawMessage
-from uncal_localizer.bags.cdr import (CAMERA_INFO, decode_pointcloud2, has_jazzy_pointcloud2,
-                                      OutputEncoder, POINT_CLOUD2, PointCloud2, POSE_STAMPED,
-                                      POSE_WITH_COVARIANCE_STAMPED)
+from uncal_localizer.bags.cdr import (CAMERA_INFO, CloudFrameReader, decode_pointcloud2,
+                                      has_jazzy_pointcloud2, OutputEncoder, POINT_CLOUD2,
+                                      PointCloud2, POSE_STAMPED, POSE_WITH_COVARIANCE_STAMPED)
 from uncal_localizer.core.candidate import Intrinsics
-from uncal_localizer.detections.pointcloud import decode_pointcloud
+from uncal_localizer.detections.errors import MalformedMessageError
+from uncal_localizer.detections.pointcloud import (decode_pointcloud, FLOAT32, FLOAT64,
+                                                   pointcloud_layout)
 from uncal_localizer.localizer_config import image_size
 from uncal_localizer.outputs import PublishedPose
 
@@ -310,3 +313,92 @@ def test_message_reader_reads_pointclouds_directly_and_the_rest_with_rosbags(tmp
             with pytest.raises(BagError) as expected:
                 reader.deserialize(garbage, cloud.msgtype)
             assert str(raised.value) == str(expected.value)
+
+
+@st.composite
+def cloud_pair(draw):
+    """Draw two detection clouds of one point layout, of any sizes and point values."""
+    has_sigma = draw(st.booleans())
+    float_datatype = draw(st.sampled_from([FLOAT32, FLOAT64]))
+    layout, point_step = pointcloud_layout(has_sigma, float_datatype)
+    code = 'f4' if float_datatype == FLOAT32 else 'f8'
+    dtype = np.dtype({'names': [name for name, _, _ in layout],
+                      'formats': ['i4'] + [code] * (len(layout) - 1),
+                      'offsets': [offset for _, offset, _ in layout], 'itemsize': point_step})
+    floats = st.one_of(st.floats(-1e4, 1e4), st.sampled_from([np.nan, np.inf, 0.0, -1.0]))
+    raws = []
+    for _ in range(2):
+        n = draw(st.integers(1, 12))
+        points = np.zeros(n, dtype)
+        points['id'] = draw(st.lists(st.integers(-3, 20), min_size=n, max_size=n))
+        for name, _, _ in layout[1:]:
+            points[name] = draw(st.lists(floats, min_size=n, max_size=n))
+        msg = T[POINT_CLOUD2](
+            header=T['std_msgs/msg/Header'](
+                stamp=T['builtin_interfaces/msg/Time'](sec=draw(st.integers(0, 2 ** 31 - 1)),
+                                                       nanosec=draw(st.integers(0, 10 ** 9))),
+                frame_id=draw(st.text(max_size=9))),
+            height=1, width=n, is_bigendian=False, point_step=point_step,
+            row_step=n * point_step, is_dense=True, data=points.view(np.uint8).copy(),
+            fields=[T['sensor_msgs/msg/PointField'](name=name, offset=offset,
+                                                    datatype=datatype, count=1)
+                    for name, offset, datatype in layout])
+        raws.append(bytes(TYPESTORE.serialize_cdr(msg, POINT_CLOUD2, little_endian=True)))
+    return raws
+
+
+def full_route(raw):
+    """Return what replay read PointCloud2 CDR as before CloudFrameReader: frame or refusal."""
+    msg = decode_pointcloud2(raw)
+    if msg is None:
+        return 'deferred', None
+    try:
+        return 'frame', decode_pointcloud(msg)
+    except MalformedMessageError as error:
+        return 'refused', str(error)
+
+
+@settings(FUZZ, max_examples=400)
+@given(raws=cloud_pair(), kind=st.sampled_from(['none', 'cut', 'byte', 'append', 'splice']),
+       where=st.integers(0, 10 ** 6), value=st.integers(0, 255),
+       extra=st.binary(min_size=1, max_size=9))
+def test_cloud_frame_reader_reads_repeated_layouts_as_the_full_route(raws, kind, where, value,
+                                                                     extra):
+    first, second = raws
+    position = 2 + where % (len(second) - 2)
+    if kind == 'cut':
+        second = second[:position]
+    elif kind == 'byte':
+        second = second[:position] + bytes([value]) + second[position + 1:]
+    elif kind == 'append':
+        second = second + extra
+    elif kind == 'splice':
+        second = second[:position] + extra + second[position:]
+    reader = CloudFrameReader()
+    for raw in (first, second):
+        expected = full_route(raw)
+        try:
+            frame = reader(raw)
+            got = ('deferred', None) if frame is None else ('frame', frame)
+        except MalformedMessageError as error:
+            got = ('refused', str(error))
+        assert got[0] == expected[0]
+        if got[0] == 'frame':
+            assert_same_frame(got[1], expected[1])
+        else:
+            assert got[1] == expected[1]
+    first_plain = full_route(first)[0] == 'frame' and decode_pointcloud2(first) is not None
+    if kind == 'none' and first_plain and full_route(second)[0] == 'frame':
+        assert reader.repeats == 1  # the second message took the short route
+
+
+def test_replay_reads_every_detection_of_a_bag_by_the_short_route():
+    with BagReader(str(DATA / 'smooth_zoom')) as reader:
+        direct = CloudFrameReader(reader.typestore.max_sequence_length)
+        read = replay.frame_reader(reader, decode_pointcloud, direct)
+        raws = list(reader.raw_messages(['/detections']))
+        frames = [read(raw) for raw in raws]
+        for raw, frame in zip(raws, frames):
+            assert_same_frame(frame, decode_pointcloud(reader.deserialize(raw.data,
+                                                                          raw.msgtype)))
+    assert len(frames) > 50 and direct.repeats == len(frames) - 1

@@ -1,7 +1,7 @@
 """
 The short paths of PointCloud2 decoding and frame building agree with the checked ones.
 
-decode_pointcloud tries _fast_points first and falls back on _decode_checked (the full,
+decode_pointcloud tries plain_cloud first and falls back on _decode_checked (the full,
 attribute-by-attribute validation); frame_from_candidates skips the per-point policy and
 the DetectionFrame re-check when no candidate would be dropped. Here random messages and
 candidates go through both ways and must give the same frame or the same refusal.

@@ -27,12 +27,14 @@ from typing import Any, Callable, Dict, List, Optional
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .bags.cdr import (CAMERA_INFO, decode_pointcloud2, has_jazzy_pointcloud2, OutputEncoder,
-                       POINT_CLOUD2, POSE_STAMPED, POSE_WITH_COVARIANCE_STAMPED)
+from .bags.cdr import (CAMERA_INFO, CloudFrameReader, decode_pointcloud2,
+                       has_jazzy_pointcloud2, OutputEncoder, POINT_CLOUD2, POSE_STAMPED,
+                       POSE_WITH_COVARIANCE_STAMPED)
 from .bags.reader import BagError, BagReader, RawMessage
 from .bags.writer import BagWriter
 from .detections.errors import MalformedMessageError
 from .detections.frame import NANOSECONDS_PER_SECOND
+from .detections.pointcloud import decode_pointcloud
 from .landmark_map import load_params_file, MapError
 from .localizer_config import (detection_decoder, image_size, landmark_map,
                                localizer_parameters, pipeline_config)
@@ -169,6 +171,34 @@ def message_reader(reader: BagReader) -> Callable[[RawMessage], Any]:
     return read
 
 
+def frame_reader(reader: BagReader, decode: Callable[[Any], Any],
+                 direct: Optional[CloudFrameReader] = None) -> Callable[[RawMessage], Any]:
+    """
+    Return the raw message -> DetectionFrame function replay reads detections with.
+
+    ``decode`` is make_decoder's. PointCloud2 that decode_pointcloud (the node's decoder
+    for it) would read goes from its CDR bytes to the frame in one step
+    (:class:`bags.cdr.CloudFrameReader`, which skips the layout checks while the layout
+    repeats) when the typestore defines the type as ROS 2 Jazzy does; everything else is
+    read by :func:`message_reader` and decoded by ``decode``. Raises what they raise.
+    ``direct``: the CloudFrameReader to use (to read its counts), else a new one.
+    """
+    read = message_reader(reader)
+    if decode is not decode_pointcloud or not has_jazzy_pointcloud2(reader.typestore):
+        return lambda raw: decode(read(raw))
+    if direct is None:
+        direct = CloudFrameReader(reader.typestore.max_sequence_length)
+
+    def frame(raw: RawMessage) -> Any:
+        if raw.msgtype == POINT_CLOUD2:
+            found = direct(raw.data)
+            if found is not None:
+                return found
+        return decode(read(raw))
+
+    return frame
+
+
 class OutputWriter:
     """
     Write the node's three output messages for each accepted frame (as ros/conversions).
@@ -245,12 +275,11 @@ def _require_topic(reader: BagReader, name: str, what: str) -> Any:
 def _run(reader: BagReader, topic: str, decode: Callable, pipeline: LocalizerPipeline,
          report: ReplayReport, sink: Optional[Callable[[int, PublishedPose], None]]) -> None:
     """Feed every message of ``topic`` to the pipeline; hand accepted poses to ``sink``."""
-    read = message_reader(reader)
+    read = frame_reader(reader, decode)
     for raw in reader.raw_messages([topic]):
-        msg = read(raw)
         report.frames += 1
         try:
-            frame = decode(msg)
+            frame = read(raw)
         except MalformedMessageError:
             report.malformed += 1
             continue

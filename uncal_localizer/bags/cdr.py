@@ -29,6 +29,10 @@ from typing import Any, List, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 
+from ..detections.frame import DetectionFrame, frame_from_candidates, NANOSECONDS_PER_SECOND
+from ..detections.pointcloud import (CloudLayout, decode_pointcloud, DEFAULT_MAX_POINTS,
+                                     plain_cloud, read_points)
+
 POSE_STAMPED = 'geometry_msgs/msg/PoseStamped'
 POSE_WITH_COVARIANCE_STAMPED = 'geometry_msgs/msg/PoseWithCovarianceStamped'
 CAMERA_INFO = 'sensor_msgs/msg/CameraInfo'
@@ -218,6 +222,7 @@ def has_jazzy_pointcloud2(typestore: Any) -> bool:
 _STAMP = struct.Struct('<iI')
 _UINT32 = struct.Struct('<I')
 _THREE_UINT32 = struct.Struct('<3I')
+_TWO_UINT32 = struct.Struct('<2I')
 _OFFSET_DATATYPE = struct.Struct('<IB')
 
 
@@ -233,10 +238,16 @@ def decode_pointcloud2(raw: Any,
     means rosbags would refuse the bytes, or they are not bytes or not little-endian CDR:
     either way ``typestore.deserialize_cdr`` then decides.
     """
+    parts = _pointcloud2_parts(raw, max_sequence_length)
+    return None if parts is None else parts[0]
+
+
+def _pointcloud2_parts(raw: Any, limit: int) -> Optional[Tuple[PointCloud2, int, int]]:
+    """Return (the message, where its layout starts, where its data starts), or None."""
     if type(raw) is not bytes or raw[:2] != ENCAPSULATION_LE[:2]:
         return None
     try:
-        return _pointcloud2(raw, max_sequence_length)
+        return _pointcloud2(raw, limit)
     except (struct.error, IndexError, UnicodeDecodeError, ValueError):
         return None
 
@@ -250,8 +261,8 @@ def _string(raw: bytes, pos: int) -> Tuple[Optional[str], int]:
     return raw[pos + 4:end - 1].decode(), end
 
 
-def _pointcloud2(raw: bytes, limit: int) -> Optional[PointCloud2]:
-    """Decode as :func:`decode_pointcloud2` says; may raise struct.error and the like."""
+def _pointcloud2(raw: bytes, limit: int) -> Optional[Tuple[PointCloud2, int, int]]:
+    """Decode as :func:`_pointcloud2_parts` says; may raise struct.error and the like."""
     # Positions count from the start of ``raw``; the payload starts at 4, so 4-byte
     # alignment (the largest in PointCloud2) is the same counted from either.
     sec, nanosec = _STAMP.unpack_from(raw, 4)
@@ -259,6 +270,7 @@ def _pointcloud2(raw: bytes, limit: int) -> Optional[PointCloud2]:
     if frame_id is None:
         return None
     pos = (pos + 3) & -4
+    layout_start = pos
     height, width, count = _THREE_UINT32.unpack_from(raw, pos)
     pos += 12
     if pos + count > len(raw) or count > limit:
@@ -281,9 +293,87 @@ def _pointcloud2(raw: bytes, limit: int) -> Optional[PointCloud2]:
     if pos + size > len(raw) or size > limit:
         return None
     data = np.frombuffer(raw, dtype=np.uint8, count=size, offset=pos)
+    data_start = pos
     pos += size
     is_dense = raw[pos] != 0
     if pos + 1 + 3 < len(raw):
         return None
-    return PointCloud2(Header(Time(sec, nanosec), frame_id), height, width, fields,
-                       is_bigendian, point_step, row_step, data, is_dense)
+    return (PointCloud2(Header(Time(sec, nanosec), frame_id), height, width, fields,
+                        is_bigendian, point_step, row_step, data, is_dense),
+            layout_start, data_start)
+
+
+class CloudFrameReader:
+    """
+    PointCloud2 CDR -> DetectionFrame as decode_pointcloud(decode_pointcloud2(raw)) gives.
+
+    A publisher keeps one point layout, so in every message of a recording the bytes from
+    the field count to point_step (the fields, is_bigendian, point_step) are the previous
+    message's. When they are the last decoded message's, the rest (height, width,
+    row_step, the data length, the header and the trailing bytes) is checked as
+    decode_pointcloud2 and decode_pointcloud check it, the points are read with that
+    message's checked layout and the frame is built as decode_pointcloud builds it, with
+    no message object and no field checks; anything else takes the full route. Returns
+    None where decode_pointcloud2 does (the caller then decodes with rosbags); raises what
+    decode_pointcloud raises.
+    """
+
+    def __init__(self, max_sequence_length: int = 2 ** 32 - 1) -> None:
+        """Read messages whose sequences hold at most ``max_sequence_length`` items."""
+        self._limit = max_sequence_length
+        self._repeated: Optional[Tuple[bytes, int, Any]] = None
+        self.repeats = 0  # messages read by the short route
+
+    def __call__(self, raw: Any) -> Optional[DetectionFrame]:
+        """Return the frame of ``raw``, or None when decode_pointcloud2 defers it."""
+        repeated = self._repeated
+        if repeated is not None and type(raw) is bytes:
+            frame = self._read_repeated(raw, *repeated)
+            if frame is not None:
+                self.repeats += 1
+                return frame
+        parts = _pointcloud2_parts(raw, self._limit)
+        if parts is None:
+            return None
+        msg, layout_start, data_start = parts
+        frame = decode_pointcloud(msg)
+        plain = plain_cloud(msg)
+        if plain is not None:
+            # From the field count (after height and width) to point_step (before row_step
+            # and the data length).
+            self._repeated = (raw[layout_start + 8:data_start - 8], msg.point_step,
+                              plain.layout.fields)
+        return frame
+
+    def _read_repeated(self, raw: bytes, fields_bytes: bytes, point_step: int,
+                       fields: Any) -> Optional[DetectionFrame]:
+        if raw[:2] != ENCAPSULATION_LE[:2] or len(raw) < 16:
+            return None
+        sec, nanosec = _STAMP.unpack_from(raw, 4)
+        (length,) = _UINT32.unpack_from(raw, 12)
+        end = 16 + length
+        if (length < 1 or end > len(raw) or raw[end - 1] != 0
+                or nanosec >= NANOSECONDS_PER_SECOND):
+            return None
+        start = (end + 3) & -4
+        fields_end = start + 8 + len(fields_bytes)
+        data_start = fields_end + 8
+        if data_start > len(raw) or raw[start + 8:fields_end] != fields_bytes:
+            return None
+        height, width = _TWO_UINT32.unpack_from(raw, start)
+        row_step, size = _TWO_UINT32.unpack_from(raw, fields_end)
+        data_end = data_start + size
+        count = width * height
+        if (not 0 < count <= DEFAULT_MAX_POINTS or row_step < width * point_step
+                or size != height * row_step or size > self._limit
+                or not data_end < len(raw) <= data_end + 4):
+            return None
+        try:
+            frame_id = raw[16:end - 1].decode()
+        except UnicodeDecodeError:
+            return None
+        data = np.frombuffer(raw, dtype=np.uint8, count=size, offset=data_start)
+        ids, pixels, sigmas = read_points(CloudLayout(fields, height, width, point_step,
+                                                      row_step), data)
+        return frame_from_candidates(sec * NANOSECONDS_PER_SECOND + nanosec, frame_id, ids,
+                                     pixels, sigmas)

@@ -107,15 +107,16 @@ class DetectionFrame:
         Build a frame of candidates :func:`frame_from_candidates` found all clean.
 
         ``ids`` int64 (n,) >= 0 and unique, ``pixels`` float64 (n, 2) finite, ``sigmas``
-        float64 (n,) finite and > 0 or None, nothing dropped but ``dropped_filtered``: the
-        array invariants __post_init__ would check again hold already, so only the scalars
-        are checked (with __post_init__'s messages) before the arrays are frozen.
+        float64 (n,) finite and > 0 or None, all contiguous copies the frame may own,
+        nothing dropped but ``dropped_filtered``: the array invariants __post_init__ would
+        check again hold already, so only the scalars are checked (with __post_init__'s
+        messages) before the arrays are made read-only.
         """
         frame = object.__new__(cls)
         frame.__dict__.update(
             stamp_ns=_checked_stamp(stamp_ns), frame_id=_check_frame_id(frame_id),
-            ids=_frozen(ids), pixels=_frozen(pixels),
-            sigmas=None if sigmas is None else _frozen(sigmas), dropped_invalid_id=0,
+            ids=_read_only(ids), pixels=_read_only(pixels),
+            sigmas=None if sigmas is None else _read_only(sigmas), dropped_invalid_id=0,
             dropped_duplicate=0, duplicate_ids=(), dropped_nonfinite=0, dropped_bad_sigma=0,
             dropped_filtered=_checked_count('dropped_filtered', dropped_filtered))
         return frame
@@ -148,11 +149,13 @@ def frame_from_candidates(stamp_ns: int, frame_id: str, ids: np.ndarray, pixels:
     Candidates of which none would be dropped (the usual message) are recognised with a
     few whole-array tests and frozen into the frame without the per-point masks.
     """
-    ids = np.asarray(ids, dtype=np.int64).reshape(-1)
+    # Fresh contiguous copies (decoders hand in strided views of the message's points):
+    # the clean path checks and freezes them as they are.
+    ids = np.array(ids, dtype=np.int64).reshape(-1)
     n = len(ids)
-    pixels = np.asarray(pixels, dtype=np.float64).reshape(n, 2)
+    pixels = np.array(pixels, dtype=np.float64).reshape(n, 2)
     if sigmas is not None:
-        sigmas = np.asarray(sigmas, dtype=np.float64).reshape(n)
+        sigmas = np.array(sigmas, dtype=np.float64).reshape(n)
     if valid_id is None and _all_clean(ids, pixels, sigmas):
         return DetectionFrame._from_clean(stamp_ns, frame_id, ids, pixels, sigmas,
                                           dropped_filtered)
@@ -275,6 +278,12 @@ def _checked_count(name: str, value: Any) -> int:
 def _is_int(value: Any) -> bool:
     """Say whether ``value`` is a Python or numpy integer (bool is not an id or a count)."""
     return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    """Return ``array`` (a copy the frame owns) made read-only."""
+    array.setflags(write=False)
+    return array
 
 
 def _frozen(array: np.ndarray) -> np.ndarray:

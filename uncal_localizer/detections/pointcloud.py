@@ -60,15 +60,15 @@ def decode_pointcloud(msg: Any, *, max_points: int = DEFAULT_MAX_POINTS,
 
     A message whose attributes all have the plain types rosbags and rclpy give (int, str,
     bool, a list of fields, bytes-like data) and whose layout was seen before takes a
-    short path (:func:`_fast_points`); anything else, and every refusal, goes through
+    short path (:func:`plain_cloud`); anything else, and every refusal, goes through
     :func:`_decode_checked`, which checks one attribute after the other and says what is
     wrong. Both accept exactly the same messages and return the same frames.
     """
-    fast = _fast_points(msg, max_points)
-    if fast is None:
+    plain = plain_cloud(msg, max_points)
+    if plain is None:
         return _decode_checked(msg, max_points, strict_duplicates)
-    stamp_ns, frame_id, ids, pixels, sigmas = fast
-    return frame_from_candidates(stamp_ns, frame_id, ids, pixels, sigmas,
+    ids, pixels, sigmas = read_points(plain.layout, plain.data)
+    return frame_from_candidates(plain.stamp_ns, plain.frame_id, ids, pixels, sigmas,
                                  strict_duplicates=strict_duplicates)
 
 
@@ -129,9 +129,28 @@ class _Layout:
     has_sigma: bool
 
 
-def _fast_points(msg: Any, max_points: int) -> Optional[tuple]:
+class PlainCloud(NamedTuple):
+    """A plainly typed, valid message's stamp, frame, uint8 data and checked layout."""
+
+    stamp_ns: int
+    frame_id: str
+    data: np.ndarray
+    layout: 'CloudLayout'
+
+
+class CloudLayout(NamedTuple):
+    """A point layout that passed every check, with the size the data must have."""
+
+    fields: '_Layout'
+    height: int
+    width: int
+    point_step: int
+    row_step: int
+
+
+def plain_cloud(msg: Any, max_points: int = DEFAULT_MAX_POINTS) -> Optional[PlainCloud]:
     """
-    Return (stamp_ns, frame_id, ids, pixels, sigmas) of a plainly typed, valid message.
+    Return the stamp, frame_id, data and layout of a plainly typed, valid message.
 
     Return None, to have :func:`_decode_checked` decide and explain, when an attribute is
     missing or not of the exact type rosbags and rclpy produce (int, str, bool, a list of
@@ -183,15 +202,22 @@ def _fast_points(msg: Any, max_points: int) -> Optional[tuple]:
         return None
     if len(data) != height * row_step:
         return None
-    points = _points(data, layout.dtype, height, width, point_step, row_step)
-    if layout.paired:
+    return PlainCloud(sec * NANOSECONDS_PER_SECOND + nanosec, frame_id, data,
+                      CloudLayout(layout, height, width, point_step, row_step))
+
+
+def read_points(layout: CloudLayout, data: np.ndarray) -> tuple:
+    """Return (ids, pixels, sigmas or None) of uint8 ``data`` of ``layout``'s size."""
+    fields = layout.fields
+    points = _points(data, fields.dtype, layout.height, layout.width, layout.point_step,
+                     layout.row_step)
+    if fields.paired:
         pixels = points['uv']
     else:
         pixels = np.column_stack((points['u'], points['v']))
     # Views where the types already match: frame_from_candidates copies what it keeps.
-    return (sec * NANOSECONDS_PER_SECOND + nanosec, frame_id,
-            np.asarray(points['id'], dtype=np.int64), np.asarray(pixels, dtype=np.float64),
-            np.asarray(points['sigma'], dtype=np.float64) if layout.has_sigma else None)
+    return (np.asarray(points['id'], dtype=np.int64), np.asarray(pixels, dtype=np.float64),
+            np.asarray(points['sigma'], dtype=np.float64) if fields.has_sigma else None)
 
 
 @functools.lru_cache(maxsize=64)
