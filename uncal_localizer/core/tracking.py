@@ -742,8 +742,10 @@ class Tracker:
             n_in = int(np.count_nonzero(inliers))
             if n_in < 1:
                 return None
+            every = n_in == n
+            base = inliers / variances
             solved = self._gauss_newton(prior, information, rotation, vector, project,
-                                        observed, variances, inliers, projected)
+                                        observed, variances, inliers, every, base, projected)
             projected = None
             if solved is None:
                 return None
@@ -757,16 +759,16 @@ class Tracker:
                 largest = _largest(blocks)
             statistic = _mahalanobis(res, blocks, variances, -1, largest,
                                      clamp=largest is not None)
-            every = n_in == n
-            if not every:
+            if every:  # every landmark was fitted, so each is in front (the solve checks)
+                new_inliers = statistic < self._gate
+            else:
                 statistic = np.where(inliers, statistic,
                                      _mahalanobis(res, blocks, variances, +1))
-            new_inliers = (statistic < self._gate) & (depth > 0.0)
+                new_inliers = (statistic < self._gate) & (depth > 0.0)
             if largest is not None:
                 new_inliers &= largest < max_spread2
             # Traces of the inliers' hat blocks and their squared residuals (px^2).
-            weights = inliers / variances
-            hat_trace = float(traces @ weights)
+            hat_trace = float(traces @ base)
             if every:
                 squares = float(res @ res)
             else:
@@ -794,7 +796,8 @@ class Tracker:
 
     def _gauss_newton(self, prior: _State, information: np.ndarray, rotation: np.ndarray,
                       vector: np.ndarray, project, observed: np.ndarray,
-                      variances: np.ndarray, inliers: np.ndarray, projected=None):
+                      variances: np.ndarray, inliers: np.ndarray, every: bool,
+                      base: np.ndarray, projected=None):
         """
         Minimise the Huber pixel cost + the prior; return the optimum and its covariance.
 
@@ -811,18 +814,17 @@ class Tracker:
         few landmarks near the Huber corner may move across it); bench.tracking's
         accuracy and NEES figures came out the same with and without this stop.
         ``project`` is the frame's _WorldProjector; Jacobians are transposed, (m, 2 n).
+        ``every``: all landmarks are inliers; ``base``: inliers / variances.
         ``projected``: its output at (rotation, vector), when already computed.
         """
         cfg = self.config
         m = self._m
         n = len(variances)
-        base = inliers / variances
         scale_k = cfg.huber_sigmas
         scale_k2 = scale_k * scale_k
         prior_vector = prior.vector
         prior_rotation = prior.rotation
         zero = np.zeros(len(prior_vector))
-        every = bool(inliers.all())
         if every:
             columns = None
             base_in = np.concatenate((base, base))
@@ -873,13 +875,12 @@ class Tracker:
             jw = jac_in * w2
             hessian = information.copy()
             hessian[:m, :m] += jw @ jac_in.T
-            gradient = pulled.copy()
-            gradient[:m] += jw @ res_in
-            step = _spd_solve(hessian, gradient)
+            descent = -pulled  # minus the gradient
+            descent[:m] -= jw @ res_in
+            step = _spd_solve(hessian, descent)
             if step is None:
                 return None
-            step = -step
-            decrease = -float(step @ gradient)
+            decrease = float(step @ descent)
             if decrease < cfg.tolerance or (decrease < FINAL_STEP_DECREASE
                                             and decrease <= FINAL_STEP_RATE * previous):
                 vector = vector + step
@@ -887,14 +888,16 @@ class Tracker:
                 rotation = rotation @ exp_so3(-step[3:6])
                 res = res + step[:m] @ jac_t
                 err = err + step
+                pulled = None  # information @ err is computed below
                 if plain:  # unit weights at this Jacobian: the posterior information
                     final_hessian = hessian
                 break
             scale = 1.0
             for _ in range(8):
-                new_vector = vector + scale * step
+                scaled = step if scale == 1.0 else scale * step
+                new_vector = vector + scaled
                 new_vector[3:6] = 0.0
-                new_rotation = rotation @ exp_so3(-scale * step[3:6])
+                new_rotation = rotation @ exp_so3(-scaled[3:6])
                 trial = evaluate(new_rotation, new_vector, project.pixels(new_rotation,
                                                                           new_vector))
                 if trial is not None and trial[6] <= cost + 1e-9 * max(cost, 1.0):
@@ -933,7 +936,7 @@ class Tracker:
         except np.linalg.LinAlgError:
             return None
         rss = float(np.square(res_in) @ base_in)
-        prior_cost = float(err @ (information @ err))
+        prior_cost = float(err @ (information @ err if pulled is None else pulled))
         return (rotation, vector, covariance, res, jac_t, depth, rss + prior_cost, rss,
                 iterations)
 
@@ -1183,10 +1186,9 @@ def _inverse(matrix: np.ndarray) -> np.ndarray:
     inverse, info = _dpotri(factor, lower=1, overwrite_c=1)
     if info != 0:
         raise np.linalg.LinAlgError('matrix is singular')
-    # dpotri fills the lower triangle; mirror it onto the upper one.
-    upper = _upper_indices(len(matrix))
-    inverse[upper] = inverse.T[upper]
-    return inverse
+    # dpotri fills the lower triangle (of a Fortran-ordered array): mirror it onto the upper
+    # one, in place, through the C-ordered transpose.
+    return cv2.completeSymm(inverse.T, False)
 
 
 def _information(covariance: np.ndarray) -> Optional[np.ndarray]:
@@ -1198,17 +1200,6 @@ def _information(covariance: np.ndarray) -> Optional[np.ndarray]:
     """
     ok, inverse = cv2.invert(covariance, flags=cv2.DECOMP_CHOLESKY)
     return inverse if ok else None
-
-
-_UPPER_INDICES = {}
-
-
-def _upper_indices(size: int):
-    """Return (cached) the indices of the strict upper triangle of a size x size matrix."""
-    indices = _UPPER_INDICES.get(size)
-    if indices is None:
-        indices = _UPPER_INDICES[size] = np.triu_indices(size, 1)
-    return indices
 
 
 def _spd_solve(matrix: np.ndarray, rhs: np.ndarray) -> Optional[np.ndarray]:
