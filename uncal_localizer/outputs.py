@@ -16,9 +16,9 @@ from .core.rotations import rotation_to_quaternion
 from .pipeline import FrameResult
 
 
-@dataclass(frozen=True)
+@dataclass
 class PublishedPose:
-    """One published estimate: stamp, camera pose in the map, covariance and internals."""
+    """One published estimate: stamp, camera pose in the map, covariance, internals (read-only)."""
 
     stamp_ns: int
     position: np.ndarray

@@ -79,9 +79,14 @@ class PipelineConfig:
             raise ValueError(f'min_inliers must be at least 4, got {self.min_inliers}')
 
 
-@dataclass(frozen=True)
+@dataclass
 class FrameResult:
-    """What the pipeline made of one frame; `estimate` is set only when every gate passed."""
+    """
+    What the pipeline made of one frame; `estimate` is set only when every gate passed.
+
+    Read-only by convention: the per-frame results (this, PoseEstimate, TrackResult,
+    PublishedPose) are plain dataclasses, as a frozen one costs ten times as much to build.
+    """
 
     stamp_ns: int
     state: str

@@ -61,9 +61,9 @@ PLAUSIBILITY_TRIGGER = 0.25
 RELEASED_MAX_ITERATIONS = 200
 
 
-@dataclass(frozen=True)
+@dataclass
 class PoseEstimate:
-    """A solved camera: pose (world->camera), internals, uncertainty and diagnostics."""
+    """A solved camera: pose, internals, uncertainty and diagnostics (read-only by convention)."""
 
     rotation: np.ndarray
     translation: np.ndarray

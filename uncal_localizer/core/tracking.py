@@ -279,7 +279,7 @@ class TrackPrediction:
         return predicted.reshape(2, n).T, cov
 
 
-@dataclass(frozen=True)
+@dataclass
 class TrackResult:
     """
     The tracker's estimate for one frame.
@@ -292,6 +292,7 @@ class TrackResult:
     internals, as ``PoseEstimate.covariance``. ``inliers`` flags the landmarks used.
     ``internals_released``: a change of the internals (zoom step) was detected on this
     frame. ``nis``: the MAP cost over its degrees of freedom (about 1 when consistent).
+    Read-only by convention (a plain dataclass: one is built every frame).
     """
 
     stamp_ns: int
@@ -355,7 +356,7 @@ class _State:
     covariance: np.ndarray
 
 
-@dataclass(frozen=True)
+@dataclass
 class _Fit:
     """Outcome of one MAP solve."""
 
