@@ -28,7 +28,11 @@ def vee(matrix: np.ndarray) -> np.ndarray:
 
 def exp_so3(rotation_vector: np.ndarray) -> np.ndarray:
     """Return exp([w]x) by Rodrigues' formula, with Taylor series below 1e-4 rad."""
-    x, y, z = np.asarray(rotation_vector, dtype=float).reshape(3).tolist()
+    if (type(rotation_vector) is np.ndarray and rotation_vector.shape == (3,)
+            and rotation_vector.dtype == np.float64):
+        x, y, z = rotation_vector.tolist()  # the filter's case, without the conversions
+    else:
+        x, y, z = np.asarray(rotation_vector, dtype=float).reshape(3).tolist()
     theta2 = x * x + y * y + z * z
     if theta2 < _SMALL_ANGLE ** 2:
         a = 1.0 - theta2 / 6.0
@@ -41,9 +45,9 @@ def exp_so3(rotation_vector: np.ndarray) -> np.ndarray:
     xx, yy, zz = b * x * x, b * y * y, b * z * z
     xy, xz, yz = b * x * y, b * x * z, b * y * z
     ax, ay, az = a * x, a * y, a * z
-    return np.array([[1.0 - yy - zz, xy - az, xz + ay],
-                     [xy + az, 1.0 - xx - zz, yz - ax],
-                     [xz - ay, yz + ax, 1.0 - xx - yy]])
+    return np.array([1.0 - yy - zz, xy - az, xz + ay,
+                     xy + az, 1.0 - xx - zz, yz - ax,
+                     xz - ay, yz + ax, 1.0 - xx - yy]).reshape(3, 3)
 
 
 def rotation_to_quaternion(rotation: np.ndarray) -> np.ndarray:

@@ -364,6 +364,7 @@ class _Fit:
     vector: np.ndarray
     covariance: np.ndarray
     inliers: np.ndarray
+    n_inliers: int
     cost: float
     rss: float
     hat_trace: float
@@ -585,7 +586,7 @@ class Tracker:
                                   'cold start did not pass its gates')
         if sigmas is None and not released:
             self._pool_sigma(fit.rss * self.sigma_px ** 2,
-                             2.0 * fit.inliers.sum() - fit.hat_trace)
+                             2.0 * fit.n_inliers - fit.hat_trace)
         self._state = _State(stamp_ns, fit.rotation, fit.vector, fit.covariance)
         self._since_init += 1
         # The periodic check is skipped while the frame is clean (every landmark an inlier
@@ -601,7 +602,7 @@ class Tracker:
                 result = self._verify(stamp_ns, points, pixels, sigmas)
                 if result is not None:
                     return result
-        dof = max(2 * int(fit.inliers.sum()), 1)
+        dof = max(2 * fit.n_inliers, 1)
         return self._result(self._state, 'tracking', fit.inliers, fit.rms_px, fit.cost / dof,
                             fit.iterations, released, False,
                             'internals released (change detected)' if released else '')
@@ -691,7 +692,7 @@ class Tracker:
         fit = self._solve(prior, points, pixels, variances)
         if fit is None:
             return None, 'the solve put landmarks behind the camera or did not converge'
-        n_in = int(fit.inliers.sum())
+        n_in = fit.n_inliers
         if n_in < cfg.min_update_landmarks or n_in < cfg.min_inlier_share * n:
             return None, f'only {n_in} of {n} landmarks are inliers'
         limit = self._nis_limits.get(n_in)
@@ -775,8 +776,8 @@ class Tracker:
             else:
                 both = np.concatenate((inliers, inliers))
                 squares = float(res[both] @ res[both])
-            fit = _Fit(rotation, vector, covariance, inliers.copy(), cost, rss, hat_trace,
-                       math.sqrt(squares / n_in), iterations)
+            fit = _Fit(rotation, vector, covariance, inliers.copy(), n_in, cost, rss,
+                       hat_trace, math.sqrt(squares / n_in), iterations)
             if (np.count_nonzero(new_inliers) == n if every
                     else np.array_equal(new_inliers, inliers)):
                 break
