@@ -73,7 +73,7 @@ def published_pose(result: FrameResult) -> PublishedPose:
     rotation = np.asarray(estimate.rotation, dtype=float).T
     return PublishedPose(
         stamp_ns=result.stamp_ns,
-        position=np.asarray(estimate.camera_position, dtype=float).copy(),
+        position=np.asarray(estimate.camera_position, dtype=float),  # a new array
         rotation=rotation, quaternion=rotation_to_quaternion(rotation),
         covariance=np.asarray(estimate.covariance, dtype=float).reshape(36).copy(),
         intrinsics=estimate.intrinsics)

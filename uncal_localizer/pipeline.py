@@ -328,10 +328,11 @@ class LocalizerPipeline:
     def _gate(self, estimate: PoseEstimate, check_inliers: bool = True) -> str:
         """Return why the estimate must not be published, or '' when it may."""
         cfg = self.config
-        inliers = int(np.count_nonzero(estimate.inliers))
-        if check_inliers and inliers < cfg.min_inliers:
-            return f'{inliers} inliers < min_inliers {cfg.min_inliers}'
-        if not np.isfinite(estimate.rms_px) or estimate.rms_px > cfg.max_rms_px:
+        if check_inliers:
+            inliers = int(np.count_nonzero(estimate.inliers))
+            if inliers < cfg.min_inliers:
+                return f'{inliers} inliers < min_inliers {cfg.min_inliers}'
+        if not math.isfinite(estimate.rms_px) or estimate.rms_px > cfg.max_rms_px:
             return f'residual {estimate.rms_px:.2f} px > max_rms_px {cfg.max_rms_px}'
         covariance = estimate.covariance
         # One sum is NaN/inf whenever an entry is (a finite overflow is re-checked exactly).
