@@ -186,6 +186,20 @@ def pointcloud_cdr(draw):
     return bytes(TYPESTORE.serialize_cdr(msg, POINT_CLOUD2, little_endian=True))
 
 
+def corrupt(raw: bytes, kind: str, where: int, value: int, extra: bytes) -> bytes:
+    """Cut, overwrite one byte, append or splice in bytes past the encapsulation header."""
+    position = 2 + where % (len(raw) - 2)  # keep the little-endian encapsulation
+    if kind == 'cut':
+        return raw[:position]
+    if kind == 'byte':
+        return raw[:position] + bytes([value]) + raw[position + 1:]
+    if kind == 'append':
+        return raw + extra
+    if kind == 'splice':
+        return raw[:position] + extra + raw[position:]
+    return raw
+
+
 def rosbags_or_none(raw):
     """Return rosbags' decoding of ``raw``, or None when it refuses the bytes."""
     try:
@@ -221,15 +235,7 @@ def test_pointcloud2_decodes_as_rosbags_does(raw):
        extra=st.binary(min_size=1, max_size=9))
 def test_corrupted_pointcloud2_is_refused_exactly_when_rosbags_refuses(raw, kind, where,
                                                                        value, extra):
-    position = 2 + where % (len(raw) - 2)  # keep the little-endian encapsulation
-    if kind == 'cut':
-        raw = raw[:position]
-    elif kind == 'byte':
-        raw = raw[:position] + bytes([value]) + raw[position + 1:]
-    elif kind == 'append':
-        raw = raw + extra
-    else:
-        raw = raw[:position] + extra + raw[position:]
+    raw = corrupt(raw, kind, where, value, extra)
     expected = rosbags_or_none(raw)
     got = decode_pointcloud2(raw)
     assert (got is None) == (expected is None)
@@ -364,16 +370,7 @@ def full_route(raw):
        extra=st.binary(min_size=1, max_size=9))
 def test_cloud_frame_reader_reads_repeated_layouts_as_the_full_route(raws, kind, where, value,
                                                                      extra):
-    first, second = raws
-    position = 2 + where % (len(second) - 2)
-    if kind == 'cut':
-        second = second[:position]
-    elif kind == 'byte':
-        second = second[:position] + bytes([value]) + second[position + 1:]
-    elif kind == 'append':
-        second = second + extra
-    elif kind == 'splice':
-        second = second[:position] + extra + second[position:]
+    first, second = raws[0], corrupt(raws[1], kind, where, value, extra)
     reader = CloudFrameReader()
     for raw in (first, second):
         expected = full_route(raw)
