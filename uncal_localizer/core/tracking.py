@@ -814,7 +814,7 @@ class Tracker:
         The weights are those at the start of the step, so such a stop after one step is
         one reweighted step from the prediction, not the converged Huber optimum (the
         few landmarks near the Huber corner may move across it); bench.tracking's
-        accuracy and NEES figures came out the same with and without this stop.
+        accuracy and NEES figures agree with and without this stop to within their noise.
         ``project`` is the frame's _WorldProjector; Jacobians are transposed, (m, 2 n).
         ``every``: all landmarks are inliers; ``base``: inliers / variances.
         ``projected``: its output at (rotation, vector), when already computed.
@@ -1190,7 +1190,7 @@ def _inverse(matrix: np.ndarray) -> np.ndarray:
         raise np.linalg.LinAlgError('matrix is singular')
     # dpotri fills the lower triangle (of a Fortran-ordered array): mirror it onto the upper
     # one, in place, through the C-ordered transpose.
-    return cv2.completeSymm(inverse.T, False)
+    return cv2.completeSymm(np.ascontiguousarray(inverse.T), False)
 
 
 def _information(covariance: np.ndarray) -> Optional[np.ndarray]:
