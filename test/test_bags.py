@@ -558,6 +558,9 @@ def test_writer_refuses_a_topic_twice_and_writes_after_close(tmp_path):
         writer.add_topic('/pose', POSE)
     data = bytes(store.serialize_cdr(_pose(store, 1), POSE))
     writer.write_raw('/pose', 1.9, data, POSE)  # a float log time: int() of it, as before
+    for bad in (-1, 2 ** 64, float('nan'), 'soon'):
+        with pytest.raises(ValueError, match='not a time in nanoseconds'):
+            writer.write_raw('/pose', bad, data, POSE)
     writer.close()
     writer.close()
     with pytest.raises(ValueError, match='closed'):

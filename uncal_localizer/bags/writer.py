@@ -156,8 +156,12 @@ class BagWriter:
             channel_id = self._channels[topic]
         try:
             self._mcap.add_message(channel_id, log_time_ns, data)
-        except struct.error:  # not an int (a float, say): as int() makes it, or fail there
-            self._mcap.add_message(channel_id, int(log_time_ns), data)
+        except struct.error:  # not an int (a float, say): as int() makes it, or refuse it
+            try:
+                self._mcap.add_message(channel_id, int(log_time_ns), data)
+            except (struct.error, TypeError, ValueError, OverflowError):
+                raise ValueError(f'log time {log_time_ns!r} on {topic} is not a time in '
+                                 'nanoseconds from 0 to 2^64 - 1') from None
 
     def _metadata(self) -> Dict[str, Any]:
         counts = self._mcap.message_counts()
