@@ -337,12 +337,13 @@ class CloudFrameReader:
             return None
         msg, layout_start, data_start = parts
         frame = decode_pointcloud(msg)
-        plain = plain_cloud(msg)
-        if plain is not None:
-            # From the field count (after height and width) to point_step (before row_step
-            # and the data length).
-            self._repeated = (raw[layout_start + 8:data_start - 8], msg.point_step,
-                              plain.layout.fields)
+        # From the field count (after height and width) to point_step (before row_step and
+        # the data length).
+        fields_bytes = raw[layout_start + 8:data_start - 8]
+        if repeated is None or repeated[0] != fields_bytes:  # a layout not seen last time
+            plain = plain_cloud(msg)
+            if plain is not None:
+                self._repeated = (fields_bytes, msg.point_step, plain.layout.fields)
         return frame
 
     def _read_repeated(self, raw: bytes, fields_bytes: bytes, point_step: int,
@@ -350,10 +351,11 @@ class CloudFrameReader:
         if raw[:2] != ENCAPSULATION_LE[:2] or len(raw) < 16:
             return None
         sec, nanosec = _STAMP.unpack_from(raw, 4)
-        (length,) = _UINT32.unpack_from(raw, 12)
-        end = 16 + length
-        if (length < 1 or end > len(raw) or raw[end - 1] != 0
-                or nanosec >= NANOSECONDS_PER_SECOND):
+        try:
+            frame_id, end = _string(raw, 12)
+        except UnicodeDecodeError:
+            return None
+        if frame_id is None or nanosec >= NANOSECONDS_PER_SECOND:
             return None
         start = (end + 3) & -4
         fields_end = start + 8 + len(fields_bytes)
@@ -367,10 +369,6 @@ class CloudFrameReader:
         if (not 0 < count <= DEFAULT_MAX_POINTS or row_step < width * point_step
                 or size != height * row_step or size > self._limit
                 or not data_end < len(raw) <= data_end + 4):
-            return None
-        try:
-            frame_id = raw[16:end - 1].decode()
-        except UnicodeDecodeError:
             return None
         data = np.frombuffer(raw, dtype=np.uint8, count=size, offset=data_start)
         ids, pixels, sigmas = read_points(CloudLayout(fields, height, width, point_step,

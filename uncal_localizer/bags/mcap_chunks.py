@@ -11,6 +11,7 @@ must order the messages); :func:`chunk_messages` unpacks one chunk. Both follow 
 specification's record layouts; bad bytes raise ValueError or struct.error.
 """
 
+from operator import itemgetter
 import struct
 from typing import Dict, List, Optional, Sequence, Tuple
 
@@ -106,12 +107,8 @@ def _messages(records: bytes, channel_ids: Optional[set]) -> List[MessageTuple]:
         latest = log_time
         found.append((log_time, channel_id, records[start + _MESSAGE.size:pos]))
     if not in_order:
-        found.sort(key=_log_time)
+        found.sort(key=itemgetter(0))  # stable: ties keep record order
     return found
-
-
-def _log_time(message: MessageTuple) -> int:
-    return message[0]
 
 
 def channel_table(channels: Dict[int, object], schemas: Dict[int, object],

@@ -155,11 +155,11 @@ class _McapSource:
         if self._indexed:
             summary = self._summary
             table = channel_table(summary.channels, summary.schemas, topics)
-            chunks = ordered_chunks(summary.chunk_indexes, set(table))
+            wanted = set(table)
+            chunks = ordered_chunks(summary.chunk_indexes, wanted)
         if chunks is None:
             yield from self._library_messages(topics)
             return
-        wanted = set(table)
         for chunk_index in chunks:
             for log_time, channel_id, data in chunk_messages(self._stream, chunk_index,
                                                              wanted):
