@@ -62,6 +62,9 @@ INFORMATION_RCOND = 1e-12
 # |log |z|| of a root of the degree-10 yaw polynomial accepted as a real yaw.
 ROOT_RADIUS_TOLERANCE = 0.1
 SAMPLES_PER_ROUND = 16
+# A rejected landmark is re-tested (see _readmit) when the fit predicts it within this many
+# thresholds; farther ones cannot be pulled in without breaking the others.
+READMIT_GATE = 20.0
 
 
 @dataclass(frozen=True)
@@ -273,12 +276,31 @@ def _levenberg_marquardt(points: np.ndarray, observed: np.ndarray, state: np.nda
         decrease = cost - t_cost
         state, residual, jac, cost = trial, t_res, t_jac, t_cost
         lam = max(lam * 0.2, 1e-10)
-        if decrease <= 1e-10 * max(cost, 1e-12) or decrease < 1e-20:
+        if (decrease <= 1e-10 * max(cost, 1e-12) or decrease < 1e-20) and \
+                _gauss_newton_decrease(jac, residual, w) <= 1e-10 * max(cost, 1e-12):
             status = 'converged'
             break
     state = state.copy()
     state[2] = math.remainder(state[2], 2.0 * math.pi)
     return _Fit(state, cost, residual, jac, iterations, status)
+
+
+def _gauss_newton_decrease(jac: np.ndarray, residual: np.ndarray, w: np.ndarray) -> float:
+    """
+    Return the cost decrease an undamped Gauss-Newton step would make, g^T (J^T W J)^-1 g.
+
+    A tiny accepted LM step only means convergence when this is tiny too: with a large
+    damping (after rejected steps in a long curved valley, the focal length against depth)
+    the steps shrink long before the minimum.
+    """
+    jw = jac.T * w
+    gradient = jw @ residual
+    try:
+        step = np.linalg.lstsq(jw @ jac, gradient, rcond=None)[0]
+    except np.linalg.LinAlgError:
+        return 0.0
+    value = float(gradient @ step)
+    return value if math.isfinite(value) else 0.0
 
 
 def _fit_internals(a: np.ndarray, b: np.ndarray, pixels: np.ndarray,
@@ -452,20 +474,26 @@ def _msac_score(points, pixels, state, mount, model, threshold):
 
 
 def _settle(points, pixels, state, mount, model, inliers, threshold, passes=5):
-    """LM on the inliers, re-classify with max(threshold, 4 sigma), repeat until stable."""
+    """
+    LM on the inliers, re-classify with max(threshold, 4 sigma), repeat until stable.
+
+    The returned fit is always the one on the returned inlier set (after the last
+    re-classification a fit on the new set is run, whatever the pass count).
+    """
     observed = np.concatenate((pixels[:, 0], pixels[:, 1]))
     fit = None
+    fitted = None
     iterations = 0
     p = 3 + model.n_internals
     n = len(points)
-    for _ in range(passes):
+    for _ in range(passes + 1):
         if np.count_nonzero(inliers) < MIN_LANDMARKS:
             break
         fit = _levenberg_marquardt(points, observed, state, mount, model, inliers)
         iterations += fit.iterations
         if fit.status == 'behind_camera' or not math.isfinite(fit.cost):
             return None, inliers, iterations
-        state = fit.state
+        state, fitted = fit.state, inliers
         dof = 2 * int(np.count_nonzero(inliers)) - p
         sigma = math.sqrt(fit.cost / dof) if dof > 0 else 0.0
         cut = max(threshold, ADAPTIVE_CUT_SIGMAS * sigma)
@@ -475,7 +503,45 @@ def _settle(points, pixels, state, mount, model, inliers, threshold, passes=5):
         if np.array_equal(new, inliers):
             break
         inliers = new
-    return fit, inliers, iterations
+    if fit is None:
+        return None, inliers, iterations
+    return fit, fitted, iterations
+
+
+def _readmit(points, pixels, fit: _Fit, inliers, mount, model, threshold):
+    """
+    Re-test the rejected landmarks against fits that include them; keep what lowers MSAC.
+
+    A fit settled without a landmark can predict it far off (a high-leverage landmark at
+    the edge of the view) although the fit with it explains every landmark within the
+    threshold: a local minimum of the truncated cost that re-classifying alone never
+    leaves. Each rejected landmark, nearest first, is added, the set re-settled from the
+    current state and the result kept when its MSAC score (over all landmarks) is lower.
+    Wrong identities are far off under any fit and are refused by the score.
+    """
+    n = len(points)
+    iterations = 0
+    score, _ = _msac_score(points, pixels, fit.state, mount, model, threshold)
+    tried = set()
+    while True:
+        r = fit.residual
+        norms = np.sqrt(r[:n] ** 2 + r[n:] ** 2)
+        order = [j for j in np.argsort(norms) if not inliers[j] and j not in tried
+                 and norms[j] < READMIT_GATE * threshold]
+        if not order:
+            return fit, inliers, iterations
+        j = int(order[0])
+        tried.add(j)
+        trial = inliers.copy()
+        trial[j] = True
+        new_fit, new_inliers, its = _settle(points, pixels, fit.state, mount, model, trial,
+                                            threshold)
+        iterations += its
+        if new_fit is None:
+            continue
+        new_score, _ = _msac_score(points, pixels, new_fit.state, mount, model, threshold)
+        if new_score < score:
+            fit, inliers, score = new_fit, new_inliers, new_score
 
 
 def _as_state(prior, model: CameraModel, points, pixels, mount) -> np.ndarray:
@@ -547,6 +613,10 @@ def solve_planar(points_world: np.ndarray, pixels: np.ndarray, camera_in_base, *
         state = _as_state(prior, cam_model, points, pix, mount)
         fit, inliers, iterations = _settle(points, pix, state, mount, cam_model,
                                            np.ones(n, dtype=bool), threshold)
+        if fit is not None and not inliers.all():
+            fit, inliers, more = _readmit(points, pix, fit, inliers, mount, cam_model,
+                                          threshold)
+            iterations += more
         if (fit is not None and np.count_nonzero(inliers) >= max(MIN_LANDMARKS, n / 2)
                 and math.sqrt(fit.cost / max(np.count_nonzero(inliers), 1)) < 0.5 * threshold):
             result, cold = (fit, inliers, iterations), False
@@ -579,6 +649,11 @@ def _cold_start(points, pixels, mount, model, threshold, rng, confidence, max_sa
         if fit is None:
             return
         score, inl = _msac_score(points, pixels, fit.state, mount, model, threshold)
+        if score < best_score and not inliers.all():
+            fit, inliers, more = _readmit(points, pixels, fit, inliers, mount, model,
+                                          threshold)
+            iterations += more
+            score, inl = _msac_score(points, pixels, fit.state, mount, model, threshold)
         if score < best_score:
             best_score, best = score, (fit, inliers, iterations)
             share = np.count_nonzero(inl) / n
