@@ -1,28 +1,45 @@
 """
-Planar-motion benchmark: solve_planar against its CRB and against the free 6-DOF solve_pose.
+Planar-motion benchmark: solve_planar against its CRB, the free 6-DOF solve_pose and the ML fit.
 
-Ground-robot scenes: a horizontal camera 0.9 m high with a small downward tilt, landmarks
-on the walls of a 6 x 6 x 2.5 m room, 640 x 480 image, free internals. Every figure is a
-ratio measured in the same run. Run: `python -m bench.planar [--scenes N]`.
+Accuracy: ground-robot scenes, a horizontal camera 0.9 m high with a small downward tilt,
+landmarks on the walls of a 6 x 6 x 2.5 m room, 640 x 480 image, free internals.
+
+Optimum (issue 21): a camera 0.4 m up pitched 10 degrees up, landmarks anywhere in a
+10 x 8 x 3 m room seen from inside, fx 620, fy 610, (328, 236), sigma 1 px, no outliers,
+against an independent Levenberg-Marquardt fit of the same model (scipy) started from the
+truth; then 30 % wrong ids at n = 30; cold solve time as a ratio to the solver before
+issue 21 (BASELINE_REF, loaded from git in the same run; skipped without git).
+
+Every figure is a ratio measured in the same run.
+Run: `python -m bench.planar [--scenes N] [--optimum-scenes N]`.
 """
 
 import argparse
 import json
 import math
 from pathlib import Path
+import subprocess
+import time
+import types
+from typing import Optional
 
 import numpy as np
+from scipy.optimize import least_squares
 
 from uncal_localizer import solve_pose
 from uncal_localizer.core.bounds import cramer_rao_bound
 from uncal_localizer.core.candidate import Intrinsics
-from uncal_localizer.core.planar import (mount_transform, planar_crb, planar_from_candidate,
-                                         solve_planar)
+from uncal_localizer.core.planar import (mount_transform, planar_candidate, planar_crb,
+                                         planar_from_candidate, solve_planar)
 from uncal_localizer.core.synthetic import random_ground_scene
 
 SIZE = (640, 480)
 TRUE_K = Intrinsics(800.0, 780.0, 330.0, 250.0)
 MOUNT = mount_transform(0.9, math.radians(3.0), forward=0.1)
+ROOM_K = Intrinsics(620.0, 610.0, 328.0, 236.0)
+ROOM_MOUNT = mount_transform(0.4, math.radians(-10.0))
+# The planar solver as it was when issue 21 was filed: the peer of the cold-solve time.
+BASELINE_REF = '4cef15a'
 
 
 def wall_scene(rng: np.random.Generator, n: int):
@@ -94,14 +111,141 @@ def run(scenes: int, seed: int) -> dict:
     return out
 
 
+def room_scene(rng: np.random.Generator, n: int):
+    """Return (x, y, yaw, points, pixels): n landmarks seen anywhere in a 10 x 8 x 3 m room."""
+    while True:
+        x, y = rng.uniform(-4.0, 4.0), rng.uniform(-3.0, 3.0)
+        yaw = rng.uniform(-math.pi, math.pi)
+        camera = planar_candidate(x, y, yaw, ROOM_K, ROOM_MOUNT)
+        points = np.column_stack((rng.uniform(-5.0, 5.0, 2000), rng.uniform(-4.0, 4.0, 2000),
+                                  rng.uniform(0.0, 3.0, 2000)))
+        depth = points @ camera.rotation[2] + camera.translation[2]
+        with np.errstate(divide='ignore', invalid='ignore'):
+            pixels = camera.project(points)
+        seen = ((depth > 0.5) & (pixels[:, 0] > 0.0) & (pixels[:, 0] < SIZE[0])
+                & (pixels[:, 1] > 0.0) & (pixels[:, 1] < SIZE[1]))
+        if seen.sum() >= n:
+            return x, y, yaw, points[seen][:n], pixels[seen][:n]
+
+
+def truth_started_fit(x, y, yaw, points, pixels) -> np.ndarray:
+    """Return (x, y, yaw, fx, fy, u0, v0) of scipy's LM on all landmarks from the truth."""
+    def residual(state):
+        k = Intrinsics(*state[3:])
+        return (planar_candidate(*state[:3], k, ROOM_MOUNT).project(points) - pixels).ravel()
+    start = np.array([x, y, yaw, *ROOM_K.as_array()])
+    return least_squares(residual, start, method='lm', x_scale='jac').x
+
+
+def baseline_solver(ref: str = BASELINE_REF):
+    """Return solve_planar as of git ``ref`` (run inside today's package), or None."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        source = subprocess.run(['git', '-C', str(root), 'show',
+                                 f'{ref}:uncal_localizer/core/planar.py'],
+                                capture_output=True, text=True, check=True, timeout=30).stdout
+    except (OSError, subprocess.SubprocessError):
+        return None
+    module = types.ModuleType(f'uncal_localizer.core._planar_{ref}')
+    module.__package__ = 'uncal_localizer.core'
+    exec(compile(source, f'planar.py@{ref}', 'exec'), module.__dict__)  # noqa: S102
+    return module.solve_planar
+
+
+def _timed(solver, points, pixels, seed):
+    start = time.perf_counter()
+    estimate = solver(points, pixels, ROOM_MOUNT, rng=seed)
+    return estimate, time.perf_counter() - start
+
+
+def optimum(scenes: int, seed: int, baseline) -> dict:
+    """
+    Return, per n, how often solve_planar misses the ML optimum on clean data, and timings.
+
+    'other optimum': (x, y) error > 2 x the truth-started fit's + 1 cm; 'flagged': a true
+    landmark marked as an outlier; 'gross': error > 0.5 m. The baseline solver (if any)
+    runs on the same scenes, alternating with today's, and its figures are given too.
+    """
+    solvers = {'today': solve_planar}
+    if baseline is not None:
+        solvers['baseline'] = baseline
+    out = {}
+    settings = [(n, 0.0) for n in (8, 15, 30)] + [(30, 0.3)]
+    for n, wrong in settings:
+        rng = np.random.default_rng([seed, n, int(100 * wrong)])
+        figures = {name: {'err2': [], 'other': 0, 'flagged': 0, 'gross': 0, 'time_s': 0.0,
+                          'refusals': 0} for name in solvers}
+        ref2 = []
+        for i in range(scenes):
+            x, y, yaw, pts, pix = room_scene(rng, n)
+            noisy = pix + rng.standard_normal(pix.shape)
+            good = np.ones(n, dtype=bool)
+            if wrong:
+                bad = rng.choice(n, int(round(wrong * n)), replace=False)
+                noisy[bad] = noisy[np.roll(bad, 1)]
+                good[bad] = False
+            ref = truth_started_fit(x, y, yaw, pts[good], noisy[good])
+            ref_err = math.hypot(ref[0] - x, ref[1] - y)
+            ref2.append(ref_err ** 2)
+            names = list(solvers) if i % 2 == 0 else list(solvers)[::-1]
+            for name in names:
+                f = figures[name]
+                try:
+                    est, elapsed = _timed(solvers[name], pts, noisy, i)
+                except ValueError:
+                    f['refusals'] += 1
+                    f['gross'] += 1
+                    continue
+                f['time_s'] += elapsed
+                err = math.hypot(est.x - x, est.y - y)
+                f['err2'].append(err ** 2)
+                f['other'] += err > 2.0 * ref_err + 0.01
+                f['gross'] += err > 0.5
+                f['flagged'] += not est.inliers[good].all()
+        key = f'n={n},wrong_ids={wrong:g}'
+        out[key] = {}
+        for name, f in figures.items():
+            out[key][name] = {
+                'rms_over_truth_started': _rms(f['err2']) / _rms(ref2),
+                'other_optimum': f['other'], 'flagged_true_landmark': f['flagged'],
+                'gross': f['gross'], 'refusals': f['refusals'], 'scenes': scenes,
+                'mean_time_ms': 1e3 * f['time_s'] / max(scenes - f['refusals'], 1)}
+        if 'baseline' in figures:
+            out[key]['time_over_baseline'] = (figures['today']['time_s']
+                                              / figures['baseline']['time_s'])
+    return out
+
+
+def _print_optimum(figures: dict, baseline_ref: Optional[str]) -> None:
+    print('\nplanar optimum on room scenes (sigma 1 px; vs scipy LM from the truth; '
+          f"baseline = solver at {baseline_ref or 'n/a (no git)'}; machine possibly loaded)")
+    for key, by_solver in figures.items():
+        for name in ('today', 'baseline'):
+            if name not in by_solver:
+                continue
+            v = by_solver[name]
+            line = (f"  {key:18s} {name:8s} RMS/truth-started {v['rms_over_truth_started']:.3f}"
+                    f"  other optimum {v['other_optimum']}/{v['scenes']}  true landmark "
+                    f"flagged {v['flagged_true_landmark']}/{v['scenes']}  gross "
+                    f"{v['gross']}/{v['scenes']}  {v['mean_time_ms']:.1f} ms/solve")
+            if name == 'today' and 'time_over_baseline' in by_solver:
+                line += f"  time/baseline {by_solver['time_over_baseline']:.2f}"
+            print(line)
+
+
 def main(argv=None) -> int:
     """Run the benchmark, print the ratios and write bench_out/planar.json."""
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument('--scenes', type=int, default=200, help='scenes per setting')
+    parser.add_argument('--optimum-scenes', type=int, default=300,
+                        help='room scenes per n for the optimum figures (issue 21)')
     parser.add_argument('--seed', type=int, default=2024)
     parser.add_argument('--out', default='bench_out/planar.json')
     args = parser.parse_args(argv)
-    figures = {'scenes': args.scenes, 'seed': args.seed, 'accuracy': run(args.scenes, args.seed)}
+    baseline = baseline_solver()
+    figures = {'scenes': args.scenes, 'seed': args.seed, 'accuracy': run(args.scenes, args.seed),
+               'optimum': optimum(args.optimum_scenes, args.seed, baseline),
+               'baseline_ref': BASELINE_REF if baseline is not None else None}
     print('planar (x, y) error vs its CRB and vs the free 6-DOF solve_pose (same scenes); '
           'errors are RMS over scenes')
     for key, v in figures['accuracy'].items():
@@ -113,6 +257,7 @@ def main(argv=None) -> int:
               f"gross {v['planar_gross_rate_5crb']:.3f}  (planar CRB "
               f"{1e3 * v['rms_planar_crb_m']:.0f} mm, paired {v['paired_scenes']}, "
               f"refusals {v['refusals']})")
+    _print_optimum(figures['optimum'], figures['baseline_ref'])
     path = Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(figures, indent=2))
