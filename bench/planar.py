@@ -31,7 +31,7 @@ from uncal_localizer.core.bounds import cramer_rao_bound
 from uncal_localizer.core.candidate import Intrinsics
 from uncal_localizer.core.planar import (mount_transform, planar_candidate, planar_crb,
                                          planar_from_candidate, solve_planar)
-from uncal_localizer.core.synthetic import random_ground_scene
+from uncal_localizer.core.synthetic import random_ground_scene, random_room_scene
 
 SIZE = (640, 480)
 TRUE_K = Intrinsics(800.0, 780.0, 330.0, 250.0)
@@ -113,19 +113,8 @@ def run(scenes: int, seed: int) -> dict:
 
 def room_scene(rng: np.random.Generator, n: int):
     """Return (x, y, yaw, points, pixels): n landmarks seen anywhere in a 10 x 8 x 3 m room."""
-    while True:
-        x, y = rng.uniform(-4.0, 4.0), rng.uniform(-3.0, 3.0)
-        yaw = rng.uniform(-math.pi, math.pi)
-        camera = planar_candidate(x, y, yaw, ROOM_K, ROOM_MOUNT)
-        points = np.column_stack((rng.uniform(-5.0, 5.0, 2000), rng.uniform(-4.0, 4.0, 2000),
-                                  rng.uniform(0.0, 3.0, 2000)))
-        depth = points @ camera.rotation[2] + camera.translation[2]
-        with np.errstate(divide='ignore', invalid='ignore'):
-            pixels = camera.project(points)
-        seen = ((depth > 0.5) & (pixels[:, 0] > 0.0) & (pixels[:, 0] < SIZE[0])
-                & (pixels[:, 1] > 0.0) & (pixels[:, 1] < SIZE[1]))
-        if seen.sum() >= n:
-            return x, y, yaw, points[seen][:n], pixels[seen][:n]
+    scene = random_room_scene(rng, n, ROOM_MOUNT, intrinsics=ROOM_K, image_size=SIZE)
+    return scene.x, scene.y, scene.yaw, scene.points_world, scene.pixels
 
 
 def truth_started_fit(x, y, yaw, points, pixels) -> np.ndarray:

@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy.optimize import least_squares
 
 from uncal_localizer.core.cameras import make_camera_model
 from uncal_localizer.core.candidate import Intrinsics
@@ -12,7 +13,7 @@ from uncal_localizer.core.errors import (DegenerateConfigurationError, ShapeMism
 from uncal_localizer.core.planar import (_project, _split_mount, mount_transform,
                                          planar_candidate, planar_crb, planar_from_candidate,
                                          solve_planar, yaw_polynomial_roots)
-from uncal_localizer.core.synthetic import random_ground_scene
+from uncal_localizer.core.synthetic import random_ground_scene, random_room_scene
 
 TRUE_K = Intrinsics(800.0, 780.0, 330.0, 250.0)
 MOUNT = mount_transform(0.9, 0.05, forward=0.1)
@@ -169,3 +170,76 @@ def test_refusals() -> None:
     skewed[0, 0] = 2.0
     with pytest.raises(ShapeMismatchError):
         solve_planar(pts, pix, skewed)
+
+
+ROOM_K = Intrinsics(620.0, 610.0, 328.0, 236.0)
+ROOM_MOUNT = mount_transform(0.4, math.radians(-10.0))  # 0.4 m up, pitched 10 degrees up
+
+
+def _ml_fit(state, points, pixels, mount=ROOM_MOUNT) -> np.ndarray:
+    """Return scipy's LM optimum of the planar model on all given landmarks from ``state``."""
+    def residual(s):
+        return (planar_candidate(*s[:3], Intrinsics(*s[3:]), mount).project(points)
+                - pixels).ravel()
+    return least_squares(residual, np.asarray(state, dtype=float), method='lm',
+                         x_scale='jac').x
+
+
+def _room_scenes(seed: int, n: int, count: int):
+    """Yield (truth state, points, noisy pixels) of issue 21's room scenes, sigma 1 px."""
+    rng = np.random.default_rng(seed)
+    for _ in range(count):
+        scene = random_room_scene(rng, n, ROOM_MOUNT, intrinsics=ROOM_K)
+        noisy = scene.pixels + rng.standard_normal(scene.pixels.shape)
+        yield (np.array([scene.x, scene.y, scene.yaw, *ROOM_K.as_array()]),
+               scene.points_world, noisy)
+
+
+@pytest.mark.parametrize('n', [8, 15])
+def test_clean_data_reaches_the_ml_optimum_and_keeps_every_landmark(n: int) -> None:
+    """
+    Issue 21: on clean data the solve ends where LM from the truth does, with no outlier.
+
+    A fit settled without a high-leverage landmark (near the camera, at the image edge)
+    predicts it 6-50 px off, so re-classifying never takes it back although the fit with
+    it explains every landmark within 1-3 px. Before the fix 3-5 of these 60 scenes ended
+    there.
+    """
+    for trial, (truth, pts, noisy) in enumerate(_room_scenes(21 + n, n, 60)):
+        est = solve_planar(pts, noisy, ROOM_MOUNT, rng=trial)
+        ml = _ml_fit(truth, pts, noisy)
+        error = np.hypot(*(est.pose[:2] - truth[:2]))
+        ml_error = np.hypot(*(ml[:2] - truth[:2]))
+        assert est.inliers.all(), f'scene {trial}: true landmarks flagged as outliers'
+        assert error <= 2.0 * ml_error + 0.01, f'scene {trial}: another optimum'
+
+
+def test_fit_is_the_optimum_on_its_own_inliers() -> None:
+    """
+    The returned pose minimises the error of exactly the landmarks it calls inliers.
+
+    In scene 119 the last re-classification used to admit landmarks the returned fit had
+    not been fitted to (all 30 inliers, 10 cm from their optimum).
+    """
+    for trial, (truth, pts, noisy) in enumerate(_room_scenes([21, 30], 30, 120)):
+        if trial < 110:
+            continue
+        est = solve_planar(pts, noisy, ROOM_MOUNT, rng=trial)
+        keep = est.inliers
+        state = np.concatenate((est.pose, est.intrinsics.as_array()))
+        polished = _ml_fit(state, pts[keep], noisy[keep])
+        assert np.hypot(*(polished[:2] - state[:2])) < 1e-4, f'scene {trial}'
+
+
+def test_wrong_ids_are_still_refused_after_readmission() -> None:
+    """Re-testing rejected landmarks must not take back wrong identities (30 % at n = 30)."""
+    rng = np.random.default_rng(30)
+    for trial, (truth, pts, noisy) in enumerate(_room_scenes(31, 30, 10)):
+        bad = rng.choice(30, 9, replace=False)
+        right = noisy[bad]
+        noisy[bad] = noisy[np.roll(bad, 1)]
+        est = solve_planar(pts, noisy, ROOM_MOUNT, rng=trial)
+        good = np.setdiff1d(np.arange(30), bad)
+        far = np.hypot(*(noisy[bad] - right).T) > 12.0
+        assert est.inliers[good].all() and not est.inliers[bad[far]].any()
+        assert np.hypot(*(est.pose[:2] - truth[:2])) < 0.1

@@ -276,31 +276,12 @@ def _levenberg_marquardt(points: np.ndarray, observed: np.ndarray, state: np.nda
         decrease = cost - t_cost
         state, residual, jac, cost = trial, t_res, t_jac, t_cost
         lam = max(lam * 0.2, 1e-10)
-        if (decrease <= 1e-10 * max(cost, 1e-12) or decrease < 1e-20) and \
-                _gauss_newton_decrease(jac, residual, w) <= 1e-10 * max(cost, 1e-12):
+        if decrease <= 1e-10 * max(cost, 1e-12) or decrease < 1e-20:
             status = 'converged'
             break
     state = state.copy()
     state[2] = math.remainder(state[2], 2.0 * math.pi)
     return _Fit(state, cost, residual, jac, iterations, status)
-
-
-def _gauss_newton_decrease(jac: np.ndarray, residual: np.ndarray, w: np.ndarray) -> float:
-    """
-    Return the cost decrease an undamped Gauss-Newton step would make, g^T (J^T W J)^-1 g.
-
-    A tiny accepted LM step only means convergence when this is tiny too: with a large
-    damping (after rejected steps in a long curved valley, the focal length against depth)
-    the steps shrink long before the minimum.
-    """
-    jw = jac.T * w
-    gradient = jw @ residual
-    try:
-        step = np.linalg.lstsq(jw @ jac, gradient, rcond=None)[0]
-    except np.linalg.LinAlgError:
-        return 0.0
-    value = float(gradient @ step)
-    return value if math.isfinite(value) else 0.0
 
 
 def _fit_internals(a: np.ndarray, b: np.ndarray, pixels: np.ndarray,

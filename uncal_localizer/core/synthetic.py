@@ -125,3 +125,35 @@ def random_ground_scene(rng: np.random.Generator, n: int, camera_in_base: np.nda
         if seen.sum() >= n:
             return GroundScene(float(x), float(y), float(yaw), points[seen][:n],
                                pixels[seen][:n], camera)
+
+
+def random_room_scene(rng: np.random.Generator, n: int, camera_in_base: np.ndarray, *,
+                      intrinsics: Intrinsics = DEFAULT_INTRINSICS,
+                      image_size: tuple = (640, 480), room: tuple = (10.0, 8.0, 3.0),
+                      margin: float = 1.0, draws: int = 2000,
+                      min_depth: float = 0.5) -> GroundScene:
+    """
+    Draw a robot pose in a room and n landmarks anywhere in its volume that the camera sees.
+
+    The room spans (+-room[0]/2, +-room[1]/2, 0..room[2]); the robot stays ``margin`` from
+    the walls. Landmarks fill the volume (not only the walls), so some are near the camera
+    and far off-centre: the high-leverage layouts of issue 21.
+    """
+    from .planar import planar_candidate  # planar imports more of the core; keep it lazy
+    half_x, half_y, height = 0.5 * room[0], 0.5 * room[1], room[2]
+    while True:
+        x = rng.uniform(-half_x + margin, half_x - margin)
+        y = rng.uniform(-half_y + margin, half_y - margin)
+        yaw = rng.uniform(-np.pi, np.pi)
+        camera = planar_candidate(x, y, yaw, intrinsics, camera_in_base)
+        points = np.column_stack((rng.uniform(-half_x, half_x, draws),
+                                  rng.uniform(-half_y, half_y, draws),
+                                  rng.uniform(0.0, height, draws)))
+        depth = points @ camera.rotation[2] + camera.translation[2]
+        with np.errstate(divide='ignore', invalid='ignore'):
+            pixels = camera.project(points)
+        seen = ((depth > min_depth) & (pixels[:, 0] > 0.0) & (pixels[:, 0] < image_size[0])
+                & (pixels[:, 1] > 0.0) & (pixels[:, 1] < image_size[1]))
+        if seen.sum() >= n:
+            return GroundScene(float(x), float(y), float(yaw), points[seen][:n],
+                               pixels[seen][:n], camera)
