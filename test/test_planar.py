@@ -243,3 +243,55 @@ def test_wrong_ids_are_still_refused_after_readmission() -> None:
         far = np.hypot(*(noisy[bad] - right).T) > 12.0
         assert est.inliers[good].all() and not est.inliers[bad[far]].any()
         assert np.hypot(*(est.pose[:2] - truth[:2])) < 0.1
+
+
+def _drive_planar_pipeline(seed: int, frames: int = 90):
+    """Return (published frames, problems) of the pipeline on a spinning ground robot."""
+    from uncal_localizer.detections.frame import DetectionFrame
+    from uncal_localizer.landmark_map import LandmarkMap
+    from uncal_localizer.pipeline import LocalizerPipeline, PipelineConfig
+    rng = np.random.default_rng(seed)
+    pts = np.column_stack((rng.uniform(-5, 5, 60), rng.uniform(-4, 4, 60),
+                           rng.uniform(0, 3, 60)))
+    pipe = LocalizerPipeline(LandmarkMap(np.arange(60, dtype=np.int64), pts),
+                             PipelineConfig(motion='planar', camera_in_base=ROOM_MOUNT,
+                                            image_size=(640, 480)))
+    published, problems = 0, []
+    for frame_index in range(frames):
+        t = frame_index / 30.0
+        x, y, yaw = math.cos(0.3 * t) - 1.0, math.sin(0.3 * t), 3.0 * t
+        cam = planar_candidate(x, y, yaw, ROOM_K, ROOM_MOUNT)
+        with np.errstate(divide='ignore', invalid='ignore'):
+            pix = cam.project(pts)
+        depth = pts @ cam.rotation[2] + cam.translation[2]
+        ids = np.flatnonzero((depth > 0.5) & (pix[:, 0] > 0) & (pix[:, 0] < 640)
+                             & (pix[:, 1] > 0) & (pix[:, 1] < 480))
+        if len(ids) < 8:
+            continue
+        noisy = pix[ids] + rng.standard_normal((len(ids), 2))
+        result = pipe.process(DetectionFrame(10 ** 9 + int(t * 1e9), 'camera', ids, noisy))
+        if not result.accepted:
+            problems.append(f'frame {frame_index}: {result.rejected_reason}')
+            continue
+        published += 1
+        if result.outliers:
+            problems.append(f'frame {frame_index}: {result.outliers} true landmarks flagged')
+        ml = _ml_fit([x, y, yaw, *ROOM_K.as_array()], pts[ids], noisy)
+        ex, ey, _ = planar_from_candidate(result.estimate.as_candidate(), ROOM_MOUNT)
+        if math.hypot(ex - x, ey - y) > 2.0 * math.hypot(*(ml[:2] - (x, y))) + 0.01:
+            problems.append(f'frame {frame_index}: another optimum')
+    return published, problems
+
+
+def test_pipeline_planar_tracking_keeps_every_landmark() -> None:
+    """
+    mode tracking with motion planar (one warm-started solve per frame) on a spinning robot.
+
+    Clean detections (1 px) of a room map through the pipeline's default gates (inlier
+    threshold 4 px): every frame is published, no true landmark is counted as an outlier
+    and the pose is the ML one. Before the fix frame 21 kept a pose 2 cm off the ML one
+    that called a true landmark an outlier.
+    """
+    published, problems = _drive_planar_pipeline(44)
+    assert not problems
+    assert published >= 30
