@@ -36,7 +36,10 @@ Start (``solve_planar``):
 
 Then Levenberg-Marquardt over (x, y, yaw, internals) with the analytic Jacobian chained
 through the mount, on the inliers, re-classified until they settle (cut
-max(threshold, 4 sigma)). Covariance: sigma2 (J^T J)^-1 with sigma2 = RSS / (2 n - p),
+max(threshold, 4 sigma)). The chosen fit's rejected landmarks are then re-tested one by one
+against fits that include them (``_readmit``): a fit settled without a high-leverage
+landmark can predict it tens of pixels off although the fit with it explains all within
+the noise (issue 21). Covariance: sigma2 (J^T J)^-1 with sigma2 = RSS / (2 n - p),
 marginalised to (x, y, yaw) (m, m, rad).
 """
 
@@ -630,11 +633,6 @@ def _cold_start(points, pixels, mount, model, threshold, rng, confidence, max_sa
         if fit is None:
             return
         score, inl = _msac_score(points, pixels, fit.state, mount, model, threshold)
-        if score < best_score and not inliers.all():
-            fit, inliers, more = _readmit(points, pixels, fit, inliers, mount, model,
-                                          threshold)
-            iterations += more
-            score, inl = _msac_score(points, pixels, fit.state, mount, model, threshold)
         if score < best_score:
             best_score, best = score, (fit, inliers, iterations)
             share = np.count_nonzero(inl) / n
@@ -660,7 +658,11 @@ def _cold_start(points, pixels, mount, model, threshold, rng, confidence, max_sa
         raise ConvergenceError(
             'no planar pose with the landmarks in front fits these pixels: check the mount '
             '(camera_in_base), the landmark identities, or add landmarks')
-    return best
+    fit, inliers, iterations = best
+    if not inliers.all():
+        fit, inliers, more = _readmit(points, pixels, fit, inliers, mount, model, threshold)
+        iterations += more
+    return fit, inliers, iterations
 
 
 def _estimate(points, fit: _Fit, inliers, iterations, mount, model: CameraModel,
