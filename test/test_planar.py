@@ -285,7 +285,7 @@ def _drive_planar_pipeline(seed: int, frames: int = 90):
 
 def test_pipeline_planar_tracking_keeps_every_landmark() -> None:
     """
-    mode tracking with motion planar (one warm-started solve per frame) on a spinning robot.
+    Mode tracking with motion planar (one warm-started solve per frame) on a spinning robot.
 
     Clean detections (1 px) of a room map through the pipeline's default gates (inlier
     threshold 4 px): every frame is published, no true landmark is counted as an outlier
