@@ -4,6 +4,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import official_tags
 import pytest
 from rclpy.qos import qos_profile_sensor_data
 from ros_harness import NodeProcess, Probe
@@ -11,7 +12,6 @@ from sensor_msgs.msg import Image, PointCloud2
 from uncal_localizer.detections.pointcloud import decode_pointcloud
 from uncal_localizer.nodes import detector
 
-APRILTAG = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
 SIDE = 96
 PLACEMENTS = {1: (40, 40), 12: (200, 60), 300: (90, 170)}  # tag id -> column, row
 SIGMA_PX = 0.4
@@ -24,12 +24,14 @@ def start_detector(ros_args: list, log_path: Path) -> NodeProcess:
 
 
 def scene(shape=(320, 400)) -> tuple:
-    """Markers on a white canvas and {landmark id: true pixel} (centre and corners)."""
+    """Official tags on a white canvas and {landmark id: true pixel} (centre and corners)."""
+    if not official_tags.PRESENT:
+        pytest.skip(f'official AprilTag images absent: {official_tags.ROOT}')
     canvas = np.full(shape, 255, np.uint8)
     truth = {}
     for tag_id, (col, row) in PLACEMENTS.items():
-        canvas[row:row + SIDE, col:col + SIDE] = cv2.aruco.generateImageMarker(
-            APRILTAG, tag_id, SIDE, borderBits=1)
+        canvas[row:row + SIDE, col:col + SIDE] = official_tags.official_tag('tag36h11', tag_id,
+                                                                            SIDE)
         x0, y0, x1, y1 = col - 0.5, row - 0.5, col + SIDE - 0.5, row + SIDE - 0.5
         points = [((x0 + x1) / 2, (y0 + y1) / 2), (x0, y0), (x1, y0), (x1, y1), (x0, y1)]
         truth.update({10 * tag_id + k: np.array(p) for k, p in enumerate(points)})

@@ -1,41 +1,49 @@
-"""Fiducial detection on rendered images: ids, sub-pixel corners, centres, id convention."""
+"""Fiducial detection on rendered official tags: ids, sub-pixel corners, centres, corner ids."""
 
 import array
 from types import SimpleNamespace
 
 import cv2
 import numpy as np
+import official_tags
+from official_tags import FAMILIES, needs_official_tags, official_bits, official_tag
 import pytest
 from scipy.spatial.transform import Rotation
 from uncal_localizer.detections.errors import MalformedMessageError
 from uncal_localizer.landmark_map import TagDefinition
+from uncal_localizer.vision import apriltag_orientation
+from uncal_localizer.vision.apriltag_orientation import (OFFICIAL_CODES, official_image,
+                                                         official_quarter_turns,
+                                                         OrientationError)
+from uncal_localizer.vision.aruco_api import marker_image, predefined_dictionary
 from uncal_localizer.vision.fiducials import (DEFAULT_DICTIONARY, detect_fiducials,
-                                              diagonal_centres, dictionary_names,
-                                              FiducialDetector, image_to_gray,
-                                              to_detection_frame)
+                                              diagonal_centres, dictionary_id,
+                                              dictionary_names, FiducialDetector,
+                                              image_to_gray, to_detection_frame)
 
-APRILTAG = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
-MARKER_PX = 160  # 8 bits (6 data + 2 border) of 20 px
+MARKER_PX = 168  # a multiple of 8, 7 and 6 cells (36h11, 25h9, 16h5 with their borders)
 CORNER_TOLERANCE_PX = 1.0
 TYPICAL_CORNER_PX = 0.5
 
 
-def marker(tag_id: int, side: int = MARKER_PX, dictionary=APRILTAG) -> np.ndarray:
-    return cv2.aruco.generateImageMarker(dictionary, tag_id, side, borderBits=1)
+def marker(tag_id: int, side: int = MARKER_PX, family: str = 'tag36h11') -> np.ndarray:
+    """Return the official (printed) image of a tag, upright."""
+    return official_tag(family, tag_id, side)
 
 
 def canvas_with_markers(placements: dict, shape=(600, 800), side: int = MARKER_PX,
-                        dictionary=APRILTAG) -> tuple:
+                        render=marker) -> tuple:
     """
     Paste markers (id -> top-left column, row) on a white canvas.
 
-    Return the canvas and {id: (4, 2) true outer corners in ArUco order}: a marker covering
-    pixels c..c+side-1 has its edge at c - 0.5 in OpenCV's pixel-centre coordinates.
+    Return the canvas and {id: (4, 2) true outer corners: top-left, top-right, bottom-right,
+    bottom-left of the upright image}: a marker covering pixels c..c+side-1 has its edge at
+    c - 0.5 in OpenCV's pixel-centre coordinates.
     """
     canvas = np.full(shape, 255, np.uint8)
     truth = {}
     for tag_id, (col, row) in placements.items():
-        canvas[row:row + side, col:col + side] = marker(tag_id, side, dictionary)
+        canvas[row:row + side, col:col + side] = render(tag_id, side)
         x0, y0, x1, y1 = col - 0.5, row - 0.5, col + side - 0.5, row + side - 0.5
         truth[tag_id] = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
     return canvas, truth
@@ -46,6 +54,15 @@ def apply_homography(homography: np.ndarray, points: np.ndarray) -> np.ndarray:
     return mapped[:, :2] / mapped[:, 2:]
 
 
+def _turn(degrees: float, shape=(600, 800)) -> np.ndarray:
+    """Return the in-plane rotation of the whole image about its centre (pixel centres)."""
+    cx, cy = (shape[1] - 1) / 2.0, (shape[0] - 1) / 2.0
+    c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
+    to_centre = np.array([[1.0, 0.0, -cx], [0.0, 1.0, -cy], [0.0, 0.0, 1.0]])
+    back = np.array([[1.0, 0.0, cx], [0.0, 1.0, cy], [0.0, 0.0, 1.0]])
+    return back @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ to_centre
+
+
 PLACEMENTS = {0: (60, 60), 17: (320, 80), 586: (560, 60), 42: (120, 340), 300: (430, 360)}
 HOMOGRAPHIES = {
     'identity': np.eye(3),
@@ -53,10 +70,30 @@ HOMOGRAPHIES = {
     'perspective': np.array([[0.9, 0.12, 40.0], [-0.08, 0.95, 30.0], [4e-4, 2e-4, 1.0]]),
     'strong_perspective': np.array([[1.0, 0.1, 20.0], [0.0, 1.0, 40.0], [6e-4, 2e-4, 1.0]]),
 }
+# In-plane turns of the whole picture (a tag upside down, on its side, tilted), and a
+# turned perspective view: every corner must keep its id.
+VIEW_SHAPE = (900, 900)  # square, tags within the inscribed circle: any turn keeps them in
+VIEWS = {
+    'upright': np.eye(3),
+    'turned_90': _turn(90.0, VIEW_SHAPE),
+    'turned_180': _turn(180.0, VIEW_SHAPE),
+    'turned_270': _turn(270.0, VIEW_SHAPE),
+    'turned_35': _turn(35.0, VIEW_SHAPE),
+    'perspective': HOMOGRAPHIES['perspective'],
+    'turned_160_perspective': HOMOGRAPHIES['strong_perspective'] @ _turn(160.0, VIEW_SHAPE),
+}
+FAMILY_PLACEMENTS = {  # a few ids per family, spread over its range
+    'tag36h11': {0: (190, 190), 1: (400, 170), 586: (610, 230), 137: (230, 450),
+                 400: (470, 540)},
+    'tag25h9': {0: (190, 190), 7: (400, 170), 34: (610, 230), 20: (330, 470)},
+    'tag16h5': {0: (190, 190), 3: (400, 170), 29: (610, 230), 15: (330, 470)},
+}
 
 
 @pytest.fixture(scope='module')
 def warped_scenes() -> dict:
+    if not official_tags.PRESENT:
+        pytest.skip(f'official AprilTag images absent: {official_tags.ROOT}')
     canvas, truth = canvas_with_markers(PLACEMENTS)
     scenes = {}
     for name, homography in HOMOGRAPHIES.items():
@@ -64,6 +101,81 @@ def warped_scenes() -> dict:
                                     flags=cv2.INTER_LINEAR, borderValue=255)
         scenes[name] = (image, {i: apply_homography(homography, c) for i, c in truth.items()})
     return scenes
+
+
+@needs_official_tags
+@pytest.mark.parametrize('family', sorted(FAMILIES))
+def test_embedded_codes_are_the_official_images(family):
+    """The code words the detector compares OpenCV with are the official tags' bits."""
+    bits, codes = OFFICIAL_CODES[FAMILIES[family][1]]
+    for tag_id, code in enumerate(codes):
+        assert np.array_equal(official_image(bits, code), official_bits(family, tag_id))
+
+
+@needs_official_tags
+@pytest.mark.parametrize('family', sorted(FAMILIES))
+def test_measured_turn_holds_for_every_tag_of_the_family(family):
+    """The turn measured on tags 0 and 1 is OpenCV's turn for every official image."""
+    _, name, count = FAMILIES[family]
+    dictionary = predefined_dictionary(dictionary_id(name))
+    turns = official_quarter_turns(name, dictionary)
+    side = official_bits(family, 0).shape[0]
+    for tag_id in range(count):
+        opencv = marker_image(dictionary, tag_id, side)
+        assert np.array_equal(np.rot90(opencv, turns), official_bits(family, tag_id)), tag_id
+
+
+def test_a_future_opencv_with_official_markers_needs_no_relabelling(monkeypatch):
+    """Decided from what OpenCV renders, not its version: official markers give turn 0."""
+    bits, codes = OFFICIAL_CODES['DICT_APRILTAG_36h11']
+    monkeypatch.setattr(apriltag_orientation, 'marker_image',
+                        lambda dictionary, tag_id, side: official_image(bits, codes[tag_id]))
+    assert official_quarter_turns('DICT_APRILTAG_36h11', None) == 0
+    assert FiducialDetector().corner_order.tolist() == [0, 1, 2, 3]
+    monkeypatch.setattr(apriltag_orientation, 'marker_image',
+                        lambda dictionary, tag_id, side: np.rot90(
+                            official_image(bits, codes[tag_id]), -1))
+    assert official_quarter_turns('DICT_APRILTAG_36h11', None) == 1
+    assert FiducialDetector().corner_order.tolist() == [1, 2, 3, 0]
+
+
+def test_markers_that_are_no_rotation_of_the_official_ones_are_refused(monkeypatch):
+    bits, codes = OFFICIAL_CODES['DICT_APRILTAG_36h11']
+    monkeypatch.setattr(apriltag_orientation, 'marker_image',
+                        lambda dictionary, tag_id, side: official_image(bits, codes[tag_id])[
+                            :, ::-1].copy())
+    with pytest.raises(OrientationError, match='no rotation of the official AprilTag'):
+        FiducialDetector()
+
+
+@needs_official_tags
+@pytest.mark.parametrize('view', sorted(VIEWS))
+@pytest.mark.parametrize('family', sorted(FAMILY_PLACEMENTS))
+def test_every_corner_of_an_official_tag_gets_its_official_id(family, view):
+    """
+    Corner k of a printed tag is landmark 10*T + k however the tag is turned or viewed.
+
+    k = 1..4: top-left, top-right, bottom-right, bottom-left of the official image, the
+    convention of the map's tags.* and the apriltag_msgs adapter. Under a half turn the
+    wrong (OpenCV) order would put every corner on the diagonally opposite one.
+    """
+    placements = FAMILY_PLACEMENTS[family]
+    canvas, truth = canvas_with_markers(
+        placements, VIEW_SHAPE, render=lambda tag_id, side: official_tag(family, tag_id, side))
+    homography = VIEWS[view]
+    image = cv2.warpPerspective(canvas, homography, (canvas.shape[1], canvas.shape[0]),
+                                flags=cv2.INTER_LINEAR, borderValue=255)
+    found = detect_fiducials(image, FAMILIES[family][1])
+    assert found.ids.tolist() == sorted(placements)
+    frame = to_detection_frame(found, 0, 'cam')
+    expected = {}
+    for tag_id, corners in truth.items():
+        projected = apply_homography(homography, corners)
+        expected.update({10 * tag_id + k + 1: projected[k] for k in range(4)})
+    pixels = dict(zip(frame.ids.tolist(), frame.pixels))
+    for landmark, where in expected.items():
+        error = np.linalg.norm(pixels[landmark] - where)
+        assert error < CORNER_TOLERANCE_PX, (landmark, error)
 
 
 @pytest.mark.parametrize('name', sorted(HOMOGRAPHIES))
@@ -111,14 +223,18 @@ def test_without_refinement_ids_and_pixel_level_corners(warped_scenes):
         assert np.linalg.norm(corners - truth[int(tag_id)], axis=1).max() < 2.5
 
 
-def test_colour_image_and_other_dictionary():
-    dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50)
-    canvas, truth = canvas_with_markers({3: (50, 50), 49: (300, 200)}, shape=(480, 640),
-                                        side=120, dictionary=dictionary)
+def test_colour_image_and_aruco_dictionary_keep_opencvs_corner_order():
+    """Keep OpenCV's order for ArUco: its generator's image is the upright ArUco marker."""
+    dictionary = predefined_dictionary(dictionary_id('DICT_4X4_50'))
+    canvas, truth = canvas_with_markers(
+        {3: (50, 50), 49: (300, 200)}, shape=(480, 640), side=120,
+        render=lambda tag_id, side: marker_image(dictionary, tag_id, side))
     bgr = cv2.cvtColor(canvas, cv2.COLOR_GRAY2BGR)
     found = detect_fiducials(bgr, 'DICT_4X4_50')
     assert found.ids.tolist() == [3, 49]
     assert np.abs(found.corners[0] - truth[3]).max() < CORNER_TOLERANCE_PX
+    assert np.abs(found.corners[1] - truth[49]).max() < CORNER_TOLERANCE_PX
+    assert FiducialDetector('DICT_4X4_50').corner_order.tolist() == [0, 1, 2, 3]
     assert len(detect_fiducials(bgr)) == 0, 'an AprilTag detector must not read 4x4 markers'
 
 
@@ -147,6 +263,7 @@ def test_bad_sigma_refused(warped_scenes, sigma):
         to_detection_frame(found, 0, 'cam', sigma_px=sigma)
 
 
+@needs_official_tags
 def test_the_same_tag_twice_drops_both_copies():
     canvas, _ = canvas_with_markers({7: (40, 40), 8: (600, 40)})
     canvas[300:300 + MARKER_PX, 300:300 + MARKER_PX] = marker(7)
@@ -309,7 +426,7 @@ def _render(tags: list, rotation: np.ndarray, centre: np.ndarray) -> np.ndarray:
     upsample = np.array([[s, 0.0, (s - 1) / 2.0], [0.0, s, (s - 1) / 2.0], [0.0, 0.0, 1.0]])
     image = np.full((height * s, width * s), 255, np.uint8)
     for tag in tags:
-        pixels = marker(tag.tag_id, 8 * 40)
+        pixels = marker(tag.tag_id, 8 * 40)  # the official image: its top side is tag +y
         n, size = pixels.shape[0], tag.size
         to_tag_plane = np.array([[size / n, 0.0, size / (2 * n) - size / 2],
                                  [0.0, -size / n, size / 2 - size / (2 * n)],
@@ -324,6 +441,7 @@ def _render(tags: list, rotation: np.ndarray, centre: np.ndarray) -> np.ndarray:
     return cv2.resize(image, IMAGE_SIZE, interpolation=cv2.INTER_AREA)
 
 
+@needs_official_tags
 def test_detected_corner_k_is_the_map_corner_k():
     """Proves the corner order of detection matches uncal_localizer.landmark_map."""
     tags = [_wall_tag(3, (-0.55, 2.5, 1.45), 0.0, 0.0),
@@ -344,6 +462,7 @@ def test_detected_corner_k_is_the_map_corner_k():
     assert np.median(errors) < TYPICAL_CORNER_PX
 
 
+@needs_official_tags
 def test_tag_seen_from_behind_is_not_detected():
     """The printed face is on the tag's +z side: from -z a tag is mirrored and unreadable."""
     rotation, centre = _camera()

@@ -23,10 +23,12 @@ k     id             tag frame         where in an upright image of the tag
 4     10*T + 4       (-h, -h, 0)       bottom-left corner
 ====  =============  ================  ==============================================
 
-Corners 1..4 follow OpenCV ArUco detectMarkers (top-left, top-right, bottom-right,
-bottom-left; its square object points are the same coordinates). The AprilTag library
-orders corners the other way round (bottom-left, bottom-right, top-right, top-left), so
-the apriltag adapter maps its corner i to k = 4 - i.
+"Upright" is the official image of the tag (AprilRobotics/apriltag-imgs, what people
+print) for AprilTag families and OpenCV's marker image for ArUco dictionaries. The detector
+node gives these corners in this order on every OpenCV (it re-labels OpenCV's AprilTag
+corners, which are turned by 180 degrees; see uncal_localizer.vision.apriltag_orientation).
+The AprilTag library orders corners the other way round (bottom-left, bottom-right,
+top-right, top-left), so the apriltag adapter maps its corner i to k = 4 - i.
 """
 
 from dataclasses import dataclass

@@ -4,8 +4,10 @@ Detector node: camera images in, fiducial landmark detections (PointCloud2) out.
 Subscribes ``image`` (sensor_msgs/Image, mono8, bgr8 or rgb8), finds AprilTag/ArUco
 markers with OpenCV and publishes ``detections`` (sensor_msgs/PointCloud2 with fields id,
 u, v[, sigma], the contract of uncal_localizer.detections.pointcloud) with the image's
-header. Tag T gives landmark ids 10*T (centre) and 10*T+1..4 (corners, ArUco order), as
-the localizer's ``tags.*`` map parameters expect. Parameters: ``detector --help``.
+header. Tag T gives landmark ids 10*T (centre) and 10*T+1..4 (corners: top-left,
+top-right, bottom-right, bottom-left of the official AprilTag image, or of OpenCV's marker
+for ArUco dictionaries), as the localizer's ``tags.*`` map parameters and the apriltag_msgs
+adapter expect. Parameters: ``detector --help``.
 """
 
 import sys
@@ -101,7 +103,8 @@ DESCRIPTION = (
     'Subscribes: image (sensor_msgs/Image: ' + ', '.join(IMAGE_ENCODINGS) + ').\n'
     'Publishes: detections (sensor_msgs/PointCloud2 id,u,v[,sigma], header of the image).\n'
     'Tag T gives landmark ids 10*T (centre) and 10*T+1..4 (corners: top-left, top-right,\n'
-    'bottom-right, bottom-left of the marker), as in the localizer tags.* parameters.')
+    'bottom-right, bottom-left of the printed tag in its official orientation), as in the\n'
+    'localizer tags.* parameters and the apriltag_msgs adapter.')
 
 
 def main(args=None) -> int:

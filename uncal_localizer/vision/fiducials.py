@@ -1,16 +1,21 @@
 """
 Square fiducials (AprilTag, ArUco) in an image -> tag corners, centres and landmark ids.
 
-ROS-free: OpenCV (``cv2.aruco.ArucoDetector``, OpenCV >= 4.7) and numpy only. Messages are
-duck-typed, so a live rclpy ``sensor_msgs/msg/Image`` and a rosbags-deserialised one both
-work with :func:`image_to_gray`.
+ROS-free: OpenCV ``cv2.aruco`` (4.6 and later, through :mod:`.aruco_api`) and numpy only.
+Messages are duck-typed, so a live rclpy ``sensor_msgs/msg/Image`` and a
+rosbags-deserialised one both work with :func:`image_to_gray`.
 
 Pixels are in OpenCV's convention: u right, v down, the centre of pixel (row r, column c)
-at (c, r). Corners are the outer corners of the black border, in ArUco detectMarkers order:
-top-left, top-right, bottom-right, bottom-left *of the marker itself* (so they stay
-attached to the same physical corner however the tag is rotated in the image). The centre
-is the intersection of the diagonals (corner 1 - corner 3 and corner 2 - corner 4), which
-is where the tag's centre projects under any perspective view; the corner mean is not.
+at (c, r). Corners are the outer corners of the black border: top-left, top-right,
+bottom-right, bottom-left *of the marker itself* (so they stay attached to the same
+physical corner however the tag is rotated in the image). For AprilTag families that is
+the printed tag in the official image orientation (AprilRobotics/apriltag-imgs, the
+apriltag library and apriltag_msgs), which OpenCV's own order is not: OpenCV stores these
+families turned by 180 degrees, and :mod:`.apriltag_orientation` measures the turn of the
+installed OpenCV at construction and re-labels the corners. ArUco dictionaries keep
+OpenCV's order, which is theirs. The centre is the intersection of the diagonals
+(corner 1 - corner 3 and corner 2 - corner 4), which is where the tag's centre projects
+under any perspective view; the corner mean is not.
 
 Tag T gives landmarks ``10*T + k`` (see :mod:`uncal_localizer.landmark_map`): k = 0 the
 centre, k = 1..4 the corners in the order above.
@@ -25,6 +30,8 @@ from typing import Any, Iterable, Optional
 import cv2
 import numpy as np
 
+from .apriltag_orientation import official_corner_order, official_quarter_turns
+from .aruco_api import detector_parameters, MarkerDetector, predefined_dictionary
 from ..detections.errors import MalformedMessageError
 from ..detections.frame import (DetectionFrame, frame_from_candidates, require_attr,
                                 require_int)
@@ -61,10 +68,10 @@ class FiducialDetections:
     """
     The fiducials found in one image, sorted by tag id.
 
-    ``ids`` int64 (n,); ``corners`` float64 (n, 4, 2) in ArUco order (top-left, top-right,
-    bottom-right, bottom-left of the marker); ``centres`` float64 (n, 2), the diagonal
-    intersections; ``filtered`` counts markers found but left out because their id was
-    not in the detector's ``tag_ids``. Arrays are read-only copies.
+    ``ids`` int64 (n,); ``corners`` float64 (n, 4, 2): top-left, top-right, bottom-right,
+    bottom-left of the marker (of the official image for AprilTag families); ``centres``
+    float64 (n, 2), the diagonal intersections; ``filtered`` counts markers found but left
+    out because their id was not in the detector's ``tag_ids``. Arrays are read-only copies.
     """
 
     dictionary: str
@@ -97,19 +104,21 @@ class FiducialDetections:
 
 class FiducialDetector:
     """
-    A configured cv2.aruco.ArucoDetector; build once, call :meth:`detect` per image.
+    A configured cv2.aruco marker detector; build once, call :meth:`detect` per image.
 
     ``refine_corners`` turns on OpenCV's sub-pixel corner refinement (CORNER_REFINE_SUBPIX;
     without it corners are contour vertices, good to about a pixel).
     ``min_marker_perimeter_rate`` (0 < rate <= 4): smallest marker perimeter as a fraction
     of the image's larger side. ``tag_ids``: keep only these ids (None: all).
+    ``corner_order`` holds, for corner k of the result, the index of OpenCV's corner (the
+    identity for ArUco dictionaries; for AprilTag families measured on this OpenCV).
     """
 
     def __init__(self, dictionary: str = DEFAULT_DICTIONARY, *, refine_corners: bool = True,
                  min_marker_perimeter_rate: float = DEFAULT_MIN_MARKER_PERIMETER_RATE,
                  tag_ids: Optional[Iterable[int]] = None):
         self.dictionary = dictionary
-        marker_dictionary = cv2.aruco.getPredefinedDictionary(dictionary_id(dictionary))
+        marker_dictionary = predefined_dictionary(dictionary_id(dictionary))
         self.dictionary_size = int(marker_dictionary.bytesList.shape[0])
         self.tag_ids = _tag_id_set(tag_ids, dictionary, self.dictionary_size)
         rate = min_marker_perimeter_rate
@@ -118,21 +127,24 @@ class FiducialDetector:
             raise ValueError(f'min_marker_perimeter_rate must be in (0, 4]; got {rate!r}')
         if not isinstance(refine_corners, (bool, np.bool_)):
             raise ValueError(f'refine_corners must be a bool; got {refine_corners!r}')
-        parameters = cv2.aruco.DetectorParameters()
+        parameters = detector_parameters()
         parameters.minMarkerPerimeterRate = float(rate)
         parameters.cornerRefinementMethod = (cv2.aruco.CORNER_REFINE_SUBPIX if refine_corners
                                              else cv2.aruco.CORNER_REFINE_NONE)
-        self._detector = cv2.aruco.ArucoDetector(marker_dictionary, parameters)
+        self.corner_order = official_corner_order(
+            official_quarter_turns(dictionary, marker_dictionary))
+        self._detector = MarkerDetector(marker_dictionary, parameters)
 
     def detect(self, image: np.ndarray) -> FiducialDetections:
         """Find the markers in a uint8 (H, W) grey or (H, W, 3) BGR image."""
         gray = _as_gray(image)
-        corners, ids, _ = self._detector.detectMarkers(gray)
+        corners, ids = self._detector(gray)
         if ids is None or len(ids) == 0:
             return FiducialDetections(self.dictionary, np.zeros(0, np.int64),
                                       np.zeros((0, 4, 2)), np.zeros((0, 2)))
         ids = np.asarray(ids, dtype=np.int64).reshape(-1)
         corners = np.asarray(corners, dtype=np.float64).reshape(len(ids), 4, 2)
+        corners = corners[:, self.corner_order]
         filtered = 0
         if self.tag_ids is not None:
             keep = np.isin(ids, np.fromiter(self.tag_ids, np.int64, len(self.tag_ids)))
