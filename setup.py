@@ -14,6 +14,7 @@ EXECUTABLES = {
     'replay': 'uncal_localizer.replay:main',
     'simulate': 'uncal_localizer.simulate:main',
     'structure': 'uncal_localizer.nodes.structure:main',
+    'wpilib_layout': 'uncal_localizer.wpilib_layout:main',
 }
 
 setup(

@@ -8,13 +8,14 @@ Each helper here picks whichever the installed OpenCV has, by looking for the at
 (feature detection, never a version number), so a build with either API works.
 """
 
+from dataclasses import dataclass
 from typing import Any, Tuple
 
 import cv2
 import numpy as np
 
-__all__ = ['charuco_board', 'detector_parameters', 'MarkerDetector', 'marker_image',
-           'predefined_dictionary']
+__all__ = ['charuco_board', 'CharucoCorners', 'detect_charuco', 'detector_parameters',
+           'MarkerDetector', 'marker_image', 'predefined_dictionary']
 
 
 def predefined_dictionary(dictionary_id: int) -> Any:
@@ -61,6 +62,21 @@ class MarkerDetector:
         return corners, ids
 
 
+def _board(squares: Tuple[int, int], square_m: float, marker_m: float, dictionary: Any) -> Any:
+    """Return OpenCV's ChArUco board object; ``squares`` is (columns, rows)."""
+    columns, rows = (int(n) for n in squares)
+    if hasattr(cv2.aruco, 'CharucoBoard_create'):
+        return cv2.aruco.CharucoBoard_create(columns, rows, float(square_m), float(marker_m),
+                                             dictionary)
+    return cv2.aruco.CharucoBoard((columns, rows), float(square_m), float(marker_m),
+                                  dictionary)
+
+
+def _board_part(board: Any, getter: str, attribute: str) -> Any:
+    """Read a board property through its 4.7+ getter or its 4.6 attribute."""
+    return getattr(board, getter)() if hasattr(board, getter) else getattr(board, attribute)
+
+
 def charuco_board(squares: Tuple[int, int], square_m: float, marker_m: float,
                   dictionary: Any) -> Tuple[np.ndarray, np.ndarray]:
     """
@@ -70,15 +86,44 @@ def charuco_board(squares: Tuple[int, int], square_m: float, marker_m: float,
     are OpenCV's own board definition (metres, z = 0, in detectMarkers corner order), so a
     board printed by this OpenCV matches them.
     """
-    columns, rows = (int(n) for n in squares)
-    if hasattr(cv2.aruco, 'CharucoBoard_create'):
-        board = cv2.aruco.CharucoBoard_create(columns, rows, float(square_m), float(marker_m),
-                                              dictionary)
-        ids, corners = board.ids, board.objPoints
-    else:
-        board = cv2.aruco.CharucoBoard((columns, rows), float(square_m), float(marker_m),
-                                       dictionary)
-        ids, corners = board.getIds(), board.getObjPoints()
-    ids = np.asarray(ids, dtype=np.int64).reshape(-1)
-    corners = np.asarray(corners, dtype=np.float64).reshape(len(ids), 4, 3)
+    board = _board(squares, square_m, marker_m, dictionary)
+    ids = np.asarray(_board_part(board, 'getIds', 'ids'), dtype=np.int64).reshape(-1)
+    corners = np.asarray(_board_part(board, 'getObjPoints', 'objPoints'),
+                         dtype=np.float64).reshape(len(ids), 4, 3)
     return ids, corners
+
+
+@dataclass(frozen=True)
+class CharucoCorners:
+    """The chessboard corners of a ChArUco board found in an image."""
+
+    ids: np.ndarray
+    pixels: np.ndarray
+    points: np.ndarray  # (n, 3) board-frame positions, metres
+
+
+def detect_charuco(gray: np.ndarray, squares: Tuple[int, int], square_m: float,
+                   marker_m: float, dictionary: Any) -> CharucoCorners:
+    """
+    Find a ChArUco board's chessboard corners (sub-pixel, interpolated from its markers).
+
+    OpenCV 4.7+ ``CharucoDetector.detectBoard``, or 4.6 ``detectMarkers`` +
+    ``interpolateCornersCharuco``, with OpenCV's default parameters.
+    """
+    board = _board(squares, square_m, marker_m, dictionary)
+    if hasattr(cv2.aruco, 'CharucoDetector'):
+        corners, ids, _, _ = cv2.aruco.CharucoDetector(board).detectBoard(gray)
+    else:
+        marker_corners, marker_ids, _ = cv2.aruco.detectMarkers(
+            gray, dictionary, parameters=detector_parameters())
+        corners, ids = None, None
+        if marker_ids is not None and len(marker_ids):
+            _, corners, ids = cv2.aruco.interpolateCornersCharuco(marker_corners, marker_ids,
+                                                                  gray, board)
+    if ids is None or len(ids) == 0:
+        return CharucoCorners(np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 3)))
+    ids = np.asarray(ids, dtype=np.int64).reshape(-1)
+    table = np.asarray(_board_part(board, 'getChessboardCorners', 'chessboardCorners'),
+                       dtype=np.float64).reshape(-1, 3)
+    return CharucoCorners(ids, np.asarray(corners, dtype=np.float64).reshape(-1, 2),
+                          table[ids])

@@ -40,6 +40,7 @@ from ..landmark_map import tag_landmark_ids, TAG_POINTS
 DEFAULT_DICTIONARY = 'DICT_APRILTAG_36h11'
 # OpenCV's default: a marker's perimeter must be at least 3 % of the image's larger side.
 DEFAULT_MIN_MARKER_PERIMETER_RATE = 0.03
+PIXELS_PER_CELL = 8
 # sensor_msgs/Image encodings understood by image_to_gray, with their channel counts.
 IMAGE_ENCODINGS = {'mono8': 1, 'bgr8': 3, 'rgb8': 3}
 _GRAY_CONVERSIONS = {'bgr8': cv2.COLOR_BGR2GRAY, 'rgb8': cv2.COLOR_RGB2GRAY}
@@ -129,6 +130,10 @@ class FiducialDetector:
             raise ValueError(f'refine_corners must be a bool; got {refine_corners!r}')
         parameters = detector_parameters()
         parameters.minMarkerPerimeterRate = float(rate)
+        # Cells are read from a canonical image of this many pixels per cell. OpenCV 4.6's
+        # default, 4, misreads small distant tags (none found in the FRC photo
+        # GeneralField3.jpg); 8 reads them on 4.6 and on 5.x.
+        parameters.perspectiveRemovePixelPerCell = PIXELS_PER_CELL
         parameters.cornerRefinementMethod = (cv2.aruco.CORNER_REFINE_SUBPIX if refine_corners
                                              else cv2.aruco.CORNER_REFINE_NONE)
         self.corner_order = official_corner_order(
