@@ -103,8 +103,9 @@ class Rig:
         done = (lambda: len(sent) == len(frames)) if until is None else until
         if not self.probe.wait_for(done, timeout, while_waiting=step):
             last = self.diags[-1].status[0].values if self.diags else []
+            values = {kv.key: kv.value for kv in last}
             raise AssertionError(f'{self.process.log()}\nsent {len(sent)} of {len(frames)}; '
-                                 f'last diagnostics: { {kv.key: kv.value for kv in last} }')
+                                 f'last diagnostics: {values}')
         return sent
 
     def settle(self, frames, offset_ns: int, clock=False) -> list:
