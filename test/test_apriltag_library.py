@@ -3,8 +3,9 @@ The two input paths agree on every corner's landmark id.
 
 The real AprilTag library (pupil-apriltags) through the apriltag_msgs adapter gives the
 same landmark ids and pixels as the OpenCV detector. Before the detector re-labelled
-OpenCV's corners, the two disagreed by half a turn on every printed tag. Renders the official bitmaps (skips without ../shared/data/apriltag) and reads
-two real FRC photos (skips without ../shared/data/photos).
+OpenCV's corners, the two disagreed by half a turn on every printed tag. Renders the
+official bitmaps (skips without ../shared/data/apriltag) and reads two real FRC photos
+(skips without ../shared/data/photos).
 """
 
 from types import SimpleNamespace
