@@ -11,6 +11,7 @@ from ros_harness import NodeProcess, Probe
 from sensor_msgs.msg import Image, PointCloud2
 from uncal_localizer.detections.pointcloud import decode_pointcloud
 from uncal_localizer.nodes import detector
+from uncal_localizer.vision.fiducials import FiducialDetector
 
 SIDE = 96
 PLACEMENTS = {1: (40, 40), 12: (200, 60), 300: (90, 170)}  # tag id -> column, row
@@ -142,6 +143,18 @@ def test_image_without_tags_gives_an_empty_cloud(running_detector, probe):
     blank = np.full((120, 160), 255, np.uint8)
     cloud = _answer(probe, publisher, clouds, image_msg(blank, 'mono8', 7_000_000_000))
     assert cloud.width == 0 and len(decode_pointcloud(cloud)) == 0
+
+
+def test_start_up_log_says_how_opencvs_corners_are_relabelled(running_detector, probe):
+    """The measured turn is in the log (it answered an image, so start-up is done)."""
+    test_image_without_tags_gives_an_empty_cloud(running_detector, probe)
+    turns = FiducialDetector().quarter_turns
+    log = running_detector.log()
+    assert 'detecting DICT_APRILTAG_36h11 tags (all)' in log
+    if turns:
+        assert f'corners re-labelled by {90 * turns} degrees to the official tag' in log
+    else:
+        assert 're-labelled' not in log
 
 
 def test_tag_filter_without_sigma(tmp_path, probe):

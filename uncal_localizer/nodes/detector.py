@@ -13,6 +13,7 @@ adapter expect. Parameters: ``detector --help``.
 import sys
 from typing import Optional
 
+import cv2
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, PointCloud2, PointField
@@ -64,8 +65,11 @@ class DetectorNode(Node):
         self.publisher = self.create_publisher(PointCloud2, 'detections', 10)
         self.create_subscription(Image, 'image', self._on_image, self._image_qos())
         tags = ', '.join(map(str, sorted(self.detector.tag_ids or ()))) or 'all'
+        turns = self.detector.quarter_turns
+        relabel = (f'; OpenCV {cv2.__version__} corners re-labelled by {90 * turns} degrees to '
+                   f'the official tag' if turns else '')
         self.get_logger().info(f"detecting {p['dictionary']} tags ({tags}) on "
-                               f"'{self.resolve_topic_name('image')}'")
+                               f"'{self.resolve_topic_name('image')}'{relabel}")
 
     def _image_qos(self) -> QoSProfile:
         depth = self.params['image_queue_depth']

@@ -112,7 +112,8 @@ class FiducialDetector:
     ``min_marker_perimeter_rate`` (0 < rate <= 4): smallest marker perimeter as a fraction
     of the image's larger side. ``tag_ids``: keep only these ids (None: all).
     ``corner_order`` holds, for corner k of the result, the index of OpenCV's corner (the
-    identity for ArUco dictionaries; for AprilTag families measured on this OpenCV).
+    identity for ArUco dictionaries; for AprilTag families measured on this OpenCV:
+    ``quarter_turns`` from OpenCV's marker image to the official one).
     """
 
     def __init__(self, dictionary: str = DEFAULT_DICTIONARY, *, refine_corners: bool = True,
@@ -136,8 +137,8 @@ class FiducialDetector:
         parameters.perspectiveRemovePixelPerCell = PIXELS_PER_CELL
         parameters.cornerRefinementMethod = (cv2.aruco.CORNER_REFINE_SUBPIX if refine_corners
                                              else cv2.aruco.CORNER_REFINE_NONE)
-        self.corner_order = official_corner_order(
-            official_quarter_turns(dictionary, marker_dictionary))
+        self.quarter_turns = official_quarter_turns(dictionary, marker_dictionary)
+        self.corner_order = official_corner_order(self.quarter_turns)
         self._detector = MarkerDetector(marker_dictionary, parameters)
 
     def detect(self, image: np.ndarray) -> FiducialDetections:
