@@ -4,13 +4,16 @@ Detector node: camera images in, fiducial landmark detections (PointCloud2) out.
 Subscribes ``image`` (sensor_msgs/Image, mono8, bgr8 or rgb8), finds AprilTag/ArUco
 markers with OpenCV and publishes ``detections`` (sensor_msgs/PointCloud2 with fields id,
 u, v[, sigma], the contract of uncal_localizer.detections.pointcloud) with the image's
-header. Tag T gives landmark ids 10*T (centre) and 10*T+1..4 (corners, ArUco order), as
-the localizer's ``tags.*`` map parameters expect. Parameters: ``detector --help``.
+header. Tag T gives landmark ids 10*T (centre) and 10*T+1..4 (corners: top-left,
+top-right, bottom-right, bottom-left of the official AprilTag image, or of OpenCV's marker
+for ArUco dictionaries), as the localizer's ``tags.*`` map parameters and the apriltag_msgs
+adapter expect. Parameters: ``detector --help``.
 """
 
 import sys
 from typing import Optional
 
+import cv2
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, PointCloud2, PointField
@@ -62,8 +65,11 @@ class DetectorNode(Node):
         self.publisher = self.create_publisher(PointCloud2, 'detections', 10)
         self.create_subscription(Image, 'image', self._on_image, self._image_qos())
         tags = ', '.join(map(str, sorted(self.detector.tag_ids or ()))) or 'all'
+        turns = self.detector.quarter_turns
+        relabel = (f'; OpenCV {cv2.__version__} corners re-labelled by {90 * turns} degrees to '
+                   f'the official tag' if turns else '')
         self.get_logger().info(f"detecting {p['dictionary']} tags ({tags}) on "
-                               f"'{self.resolve_topic_name('image')}'")
+                               f"'{self.resolve_topic_name('image')}'{relabel}")
 
     def _image_qos(self) -> QoSProfile:
         depth = self.params['image_queue_depth']
@@ -101,7 +107,8 @@ DESCRIPTION = (
     'Subscribes: image (sensor_msgs/Image: ' + ', '.join(IMAGE_ENCODINGS) + ').\n'
     'Publishes: detections (sensor_msgs/PointCloud2 id,u,v[,sigma], header of the image).\n'
     'Tag T gives landmark ids 10*T (centre) and 10*T+1..4 (corners: top-left, top-right,\n'
-    'bottom-right, bottom-left of the marker), as in the localizer tags.* parameters.')
+    'bottom-right, bottom-left of the printed tag in its official orientation), as in the\n'
+    'localizer tags.* parameters and the apriltag_msgs adapter.')
 
 
 def main(args=None) -> int:
