@@ -1,9 +1,10 @@
 """
 Run the localizer pipeline offline over a recorded bag, deterministically (ROS-free).
 
-``python -m uncal_localizer.replay BAG --map MAP.yaml --out OUT [--params PARAMS.yaml]
-[--detections-topic /detections] [--ground-truth TOPIC] [--plot FILE.png]
-[--node-name localizer] [--overwrite]``
+``python -m uncal_localizer.replay BAG [BAG ...] --map MAP.yaml --out OUT
+[--params PARAMS.yaml] [--detections-topic /detections] [--ground-truth TOPIC]
+[--plot FILE.png] [--node-name localizer] [--overwrite] [--jobs N] [--expect FILE.yaml]
+[--summary-md FILE.md] [--summary-json FILE.json]``
 
 The SAME :class:`uncal_localizer.pipeline.LocalizerPipeline` the live node runs is fed
 every detections message in log-time order, as fast as the CPU allows. Accepted poses go
@@ -13,7 +14,13 @@ node publishes them. With ``--ground-truth`` (PoseStamped of the camera optical 
 the map) estimates are matched to truth by stamp and the position / rotation errors
 (median, p95, RMS) and the availability (frames with a published pose / frames) printed.
 
-Exit codes: 0 done, 2 bad input (missing bag, bad map or params, absent topic).
+A bag file cut short (no summary or footer) is replayed up to its last complete message,
+and the report says so (``RECOVERED ...: recovered N messages; file ends inside a chunk
+at byte ...``). Several bags, a folder of bags, ``--jobs``, ``--expect`` (thresholds for
+CI) and the summary table are :mod:`uncal_localizer.batch`'s.
+
+Exit codes: 0 done, 1 a bag missed an ``--expect`` threshold, 2 bad input (missing bag,
+bad map or params, absent topic, bad expectations; in a batch, any bag that failed).
 This module never imports rclpy.
 """
 
@@ -31,6 +38,7 @@ from .bags.cdr import (CAMERA_INFO, CloudFrameReader, decode_pointcloud2,
                        has_jazzy_pointcloud2, OutputEncoder, POINT_CLOUD2, POSE_STAMPED,
                        POSE_WITH_COVARIANCE_STAMPED)
 from .bags.reader import BagError, BagReader, RawMessage
+from .bags.recovery import Recovery
 from .bags.writer import BagWriter
 from .detections.errors import MalformedMessageError
 from .detections.frame import NANOSECONDS_PER_SECOND
@@ -92,6 +100,13 @@ class ReplayReport:
     errors: Dict[int, tuple] = field(default_factory=dict)
     truth_positions: List[np.ndarray] = field(default_factory=list)
     rejections: Dict[str, int] = field(default_factory=dict)
+    recovered: List[Recovery] = field(default_factory=list)
+    """One entry per bag file that was cut short and read up to its last complete message."""
+
+    @property
+    def is_recovered(self) -> bool:
+        """Return True when (part of) the bag was recovered from files cut short."""
+        return bool(self.recovered)
 
     @property
     def availability(self) -> float:
@@ -244,7 +259,7 @@ def replay(options: ReplayOptions) -> ReplayReport:
             _require_topic(reader, options.ground_truth_topic, 'ground truth')
         decode = make_decoder(topic.msgtype, params, given)
         pipeline = LocalizerPipeline(the_map, pipeline_config(params))
-        report = ReplayReport()
+        report = ReplayReport(recovered=reader.recovered)
         started = time.perf_counter()
         if options.out is not None:
             try:
@@ -267,8 +282,9 @@ def replay(options: ReplayOptions) -> ReplayReport:
 def _require_topic(reader: BagReader, name: str, what: str) -> Any:
     info = reader.topics.get(name)
     if info is None:
+        cut = ''.join(f'\n(cut short: {item.describe()})' for item in reader.recovered)
         raise ReplayInputError(f'{what} topic {name} is not in {reader.path}; available '
-                               f'topics:\n{reader.describe_topics()}')
+                               f'topics:\n{reader.describe_topics()}{cut}')
     return info
 
 
@@ -336,7 +352,8 @@ def _evaluate(report: ReplayReport, truth: Dict[int, tuple]) -> None:
 
 def format_report(report: ReplayReport) -> str:
     """Return the human-readable summary the CLI prints."""
-    lines = [f'frames: {report.frames} ({report.malformed} malformed)',
+    lines = [f'RECOVERED {item.describe()}' for item in report.recovered]
+    lines += [f'frames: {report.frames} ({report.malformed} malformed)',
              f'published poses: {report.published} (availability '
              f'{100.0 * report.availability:.1f} %)',
              f'replay: {report.wall_time_s:.3f} s ({report.frames_per_second:.0f} frames/s; '
@@ -390,40 +407,49 @@ def plot_report(report: ReplayReport, path: str) -> None:
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog='replay', description='Run the localizer pipeline offline over a bag and write '
-        'its poses to a new bag (/pose, /pose_with_covariance, /camera_info).')
-    parser.add_argument('bag', metavar='BAG', help='rosbag2 directory or .mcap file')
+        prog='replay', description='Run the localizer pipeline offline over bags and write '
+        'their poses to new bags (/pose, /pose_with_covariance, /camera_info); many bags in '
+        'parallel, with a summary and pass/fail thresholds.',
+        epilog='exit codes: 0 done (every expectation met), 1 a bag missed a threshold of '
+        '--expect, 2 bad input (bad arguments or expectations, a bag that cannot be '
+        'replayed).')
+    parser.add_argument('bags', nargs='+', metavar='BAG',
+                        help='rosbag2 directory or .mcap file, or a folder of bags')
     parser.add_argument('--map', required=True, metavar='MAP.yaml',
-                        help='landmark map params file (as the node reads)')
-    parser.add_argument('--out', metavar='OUT', help='bag directory to write the poses to')
+                        help="landmark map params file (as the node reads); '{bag}' and "
+                        "'{name}' are replaced by each bag's path and name")
+    parser.add_argument('--out', metavar='OUT', help='bag directory to write the poses to '
+                        '(with several bags: a folder receiving one bag per input)')
     parser.add_argument('--params', metavar='PARAMS.yaml',
-                        help="the node's params file (may be the map file)")
+                        help="the node's params file (may be the map file; '{bag}' as --map)")
     parser.add_argument('--detections-topic', default='/detections', metavar='TOPIC')
     parser.add_argument('--ground-truth', metavar='TOPIC',
                         help='PoseStamped of the camera optical frame in the map')
-    parser.add_argument('--plot', metavar='FILE.png', help='write a summary plot')
+    parser.add_argument('--plot', metavar='FILE.png', help='write a summary plot (with '
+                        'several bags: a folder receiving NAME.png per bag)')
     parser.add_argument('--node-name', default='localizer',
                         help='node whose section of the params files applies')
     parser.add_argument('--overwrite', action='store_true', help='replace OUT if it exists')
+    parser.add_argument('--jobs', type=int, default=1, metavar='N',
+                        help='bags replayed at once, in worker processes (default 1)')
+    parser.add_argument('--expect', metavar='FILE.yaml',
+                        help='thresholds per bag or glob; a bag that misses one exits 1')
+    parser.add_argument('--summary-md', metavar='FILE.md', help='write the per-bag table')
+    parser.add_argument('--summary-json', metavar='FILE.json',
+                        help='write the per-bag figures and totals as JSON')
     return parser
 
 
 def main(argv: Optional[list] = None) -> int:
-    """Run the replay CLI; return 0, or 2 on bad input."""
+    """Run the replay CLI; return 0, 1 when a bag regressed (--expect), 2 on bad input."""
+    from .batch import run_cli
+
     args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
-    options = ReplayOptions(bag=args.bag, map_file=args.map, out=args.out,
-                            params_file=args.params, detections_topic=args.detections_topic,
-                            ground_truth_topic=args.ground_truth, plot=args.plot,
-                            node_name=args.node_name, overwrite=args.overwrite)
-    try:
-        report = replay(options)
-    except (ReplayInputError, BagError) as error:
-        print(f'replay: {error}', file=sys.stderr)
-        return 2
-    print(format_report(report))
-    if options.out:
-        print(f'wrote {options.out}')
-    return 0
+    template = ReplayOptions(bag='', map_file=args.map, out=args.out,
+                             params_file=args.params, detections_topic=args.detections_topic,
+                             ground_truth_topic=args.ground_truth, plot=args.plot,
+                             node_name=args.node_name, overwrite=args.overwrite)
+    return run_cli(args, template)
 
 
 if __name__ == '__main__':

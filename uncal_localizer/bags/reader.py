@@ -19,11 +19,16 @@ nothing). Message types are decoded with a rosbags typestore (ROS 2
 Jazzy) extended with the definitions embedded in the bag; types the bag does not describe
 fall back to :func:`uncal_localizer.detections.msg_definitions.register_detection_types`.
 
+An MCAP file cut short (a recorder killed or without power: no summary, no footer, the
+file cut inside a chunk or a record; typically the last file of a split bag) is read in
+order up to its last complete message by :mod:`.recovery`; :attr:`BagReader.recovered`
+says what was recovered of which file and where it ends.
+
 Messages come out in log-time order (ties keep file order) as
 ``BagMessage(topic, msgtype, log_time_ns, msg)``, or undecoded as :class:`RawMessage`.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import heapq
 import os
 from pathlib import Path
@@ -38,6 +43,7 @@ import yaml
 import zstandard
 
 from .mcap_chunks import channel_table, chunk_messages, ordered_chunks
+from .recovery import needs_recovery, read_messages, RecoveredFile, Recovery, RecoveryError, scan
 from ..detections.msg_definitions import DETECTION_MSGS, register_detection_types
 from ..yaml_text import safe_load
 
@@ -85,20 +91,49 @@ class _McapSource:
     def __init__(self, path: Path, zstd_messages: bool):
         self.path = path
         self.zstd_messages = zstd_messages
+        self.recovery: Optional[Recovery] = None
+        self._found: Optional[RecoveredFile] = None
         self._stream = open(path, 'rb')
         try:
-            self._reader = make_reader(self._stream)
-            header = self._reader.get_header()
-            summary = self._reader.get_summary()
-        except (McapError, ValueError, EOFError, OSError, struct.error) as error:
+            if needs_recovery(self._stream):
+                self._recover(None)
+                return
+            try:
+                self._reader = make_reader(self._stream)
+                header = self._reader.get_header()
+                summary = self._reader.get_summary()
+            except (McapError, ValueError, EOFError, OSError, struct.error) as error:
+                self._recover(error)  # a summary that does not read: recover, or refuse
+                return
+            self._check_profile(header.profile)
+            self._indexed = summary is not None and len(summary.chunk_indexes) > 0
+            self._summary = summary
+            self._topics = self._scan_topics(summary)
+        except BaseException:
             self._stream.close()
-            raise BagError(f'{path}: not a readable MCAP file: {error}') from None
-        if header.profile not in ('ros2', ''):
-            self._stream.close()
-            raise BagError(f"{path}: MCAP profile is '{header.profile}', expected 'ros2'")
-        self._indexed = summary is not None and len(summary.chunk_indexes) > 0
-        self._summary = summary
-        self._topics = self._scan_topics(summary)
+            raise
+
+    def _check_profile(self, profile: str) -> None:
+        if profile not in ('ros2', ''):
+            raise BagError(f"{self.path}: MCAP profile is '{profile}', expected 'ros2'")
+
+    def _recover(self, error: Optional[Exception]) -> None:
+        """Read a file cut short (or whose summary is unreadable) in order (:mod:`.recovery`)."""
+        try:
+            found = scan(self._stream, str(self.path))
+        except RecoveryError as failure:
+            if error is not None:
+                raise BagError(f'{self.path}: not a readable MCAP file: {error}') from None
+            raise BagError(str(failure)) from None
+        except OSError as failure:
+            raise BagError(f'{self.path}: cannot be read: {failure}') from None
+        self._check_profile(found.profile)
+        if error is not None:
+            found.recovery = replace(found.recovery, detail=f'its summary is unreadable '
+                                     f'({type(error).__name__}: {error})')
+        self._found, self.recovery = found, found.recovery
+        self._indexed, self._summary = False, None
+        self._topics = self._topic_infos(found.channels, found.schemas, found.counts)
 
     def _scan_topics(self, summary) -> List[TopicInfo]:
         if summary is None:
@@ -107,6 +142,10 @@ class _McapSource:
             channels, schemas = summary.channels, summary.schemas
             counts = (dict(summary.statistics.channel_message_counts)
                       if summary.statistics is not None else self._scan_linear()[2])
+        return self._topic_infos(channels, schemas, counts)
+
+    @staticmethod
+    def _topic_infos(channels: dict, schemas: dict, counts: dict) -> List[TopicInfo]:
         found = {}
         for channel_id, channel in sorted(channels.items()):
             schema = schemas.get(channel.schema_id)
@@ -151,6 +190,9 @@ class _McapSource:
                            f'{error}') from None
 
     def _messages(self, topics: Optional[set]) -> Iterator[Tuple[int, str, str, bytes]]:
+        if self._found is not None:
+            yield from self._recovered_messages(topics)
+            return
         chunks = None
         if self._indexed:
             summary = self._summary
@@ -167,6 +209,17 @@ class _McapSource:
                 if self.zstd_messages:
                     data = zstandard.ZstdDecompressor().decompress(data)
                 yield log_time, topic, msgtype, data
+
+    def _recovered_messages(self, topics: Optional[set]
+                            ) -> Iterator[Tuple[int, str, str, bytes]]:
+        found = self._found
+        table = channel_table(found.channels, found.schemas, topics)
+        decompress = zstandard.ZstdDecompressor().decompress
+        for log_time, channel_id, data in read_messages(self._stream, found, set(table)):
+            topic, msgtype = table[channel_id]
+            if self.zstd_messages:
+                data = decompress(data)
+            yield log_time, topic, msgtype, data
 
     def _library_messages(self, topics: Optional[set]) -> Iterator[Tuple[int, str, str, bytes]]:
         """Read through the mcap library (unindexed files, chunks that overlap in time)."""
@@ -401,6 +454,12 @@ class BagReader:
         if self._tempdir is not None:
             shutil.rmtree(self._tempdir, ignore_errors=True)
             self._tempdir = None
+
+    @property
+    def recovered(self) -> List[Recovery]:
+        """Return what was recovered of each file that was cut short (empty: none was)."""
+        return [source.recovery for source in self._sources
+                if getattr(source, 'recovery', None) is not None]
 
     @property
     def message_count(self) -> int:
