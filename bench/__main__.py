@@ -9,9 +9,9 @@ import sys
 
 # Each module has main(argv) -> int and prints a markdown section of the report; 'report'
 # runs last and gathers bench_out/*.json (and the captured sections) into REPORT.md.
-BENCHMARKS = ('pose_core', 'planar', 'tracking', 'replay', 'node_latency', 'load', 'peers',
-              'scale', 'report')
-QUICK_AWARE = ('peers', 'scale')
+BENCHMARKS = ('pose_core', 'planar', 'tracking', 'replay', 'batch', 'node_latency', 'load',
+              'peers', 'scale', 'report')
+QUICK_AWARE = ('peers', 'scale', 'batch')
 
 
 class _Tee(io.TextIOBase):
@@ -35,7 +35,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument('--only', nargs='*', choices=BENCHMARKS, default=list(BENCHMARKS))
     parser.add_argument('--quick', action='store_true',
-                        help='short runs of the peers and scale benchmarks')
+                        help='short runs of the peers, scale and batch benchmarks')
     parser.add_argument('--sections', default='bench_out/sections',
                         help="where each benchmark's printed section is kept for the report")
     args, rest = parser.parse_known_args(argv)

@@ -367,3 +367,29 @@ def test_replay_of_a_cut_bag_processes_what_came_back_and_says_so(tmp_path, caps
     assert [p.stamp_ns for p in cut.poses] == [p.stamp_ns for p in whole.poses][:len(cut.poses)]
     for a, b in zip(cut.poses, whole.poses):
         assert np.array_equal(a.position, b.position)
+
+
+def test_a_file_compressed_bag_cut_short_gives_back_a_prefix(tmp_path):
+    """rosbag2's file compression (.mcap.zstd): the whole zstd blocks of the cut file."""
+    store = _store()
+    messages = _messages(store, 2 * COUNT)
+    writer = Writer(tmp_path / 'bag', version=8, storage_plugin=StoragePlugin.MCAP)
+    writer.set_compression(CompressionMode.FILE, CompressionFormat.ZSTD)
+    with writer:
+        connections = {}
+        for topic, msgtype, stamp, data in messages:
+            if topic not in connections:
+                connections[topic] = writer.add_connection(topic, msgtype, typestore=store)
+            writer.write(connections[topic], stamp, data)
+    (path,) = (tmp_path / 'bag').glob('*.mcap.zstd')
+    with BagReader(str(tmp_path / 'bag'), store) as reader:
+        whole = [(m.topic, m.log_time_ns, m.data) for m in reader.raw_messages()]
+        assert reader.recovered == []
+    assert len(whole) == len(messages)
+    data = path.read_bytes()
+    path.write_bytes(data[:int(0.7 * len(data))])
+    with BagReader(str(tmp_path / 'bag'), store) as reader:
+        got = [(m.topic, m.log_time_ns, m.data) for m in reader.raw_messages()]
+        (recovery,) = reader.recovered
+    assert 0 < len(got) < len(whole) and got == whole[:len(got)]
+    assert recovery.messages == len(got)

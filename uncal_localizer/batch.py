@@ -6,7 +6,7 @@ Replay many bags in parallel processes, summarise them, and check them against t
 
 Each bag is replayed by :func:`uncal_localizer.replay.replay`, exactly as a one-bag run
 replays it (same options, same output bag, same figures), in a pool of ``--jobs`` worker
-processes (started by a fork server that has imported the replay code once; ``--jobs 1``
+processes (started by a fork server that has imported the heavy modules once; ``--jobs 1``
 replays in this process). A worker replays its bags one after another and hands back only
 a :class:`BagSummary` (figures, not poses), so its memory does not grow with the number of
 bags. A bag that cannot be replayed (unreadable, no such topic, a bad map) fails alone,
@@ -177,11 +177,18 @@ def bag_options(template: ReplayOptions, bags: Sequence[str], many: bool) -> Lis
     return result
 
 
+# Imported once by the fork server, so that each worker starts warm. Not replay itself:
+# `python -m uncal_localizer.replay` is re-run in each worker as its main module, and runpy
+# warns when that module was imported before.
+_PRELOAD = ['numpy', 'scipy.spatial.transform', 'rosbags.typesys', 'uncal_localizer.pipeline',
+            'uncal_localizer.bags.reader', 'uncal_localizer.bags.writer']
+
+
 def _pool_context():
     """Return the fork-server context (workers forked from a clean process), else spawn."""
     if 'forkserver' in multiprocessing.get_all_start_methods():
         context = multiprocessing.get_context('forkserver')
-        context.set_forkserver_preload(['uncal_localizer.batch'])
+        context.set_forkserver_preload(_PRELOAD)
         return context
     return multiprocessing.get_context('spawn')
 

@@ -354,10 +354,10 @@ def format_report(report: ReplayReport) -> str:
     """Return the human-readable summary the CLI prints."""
     lines = [f'RECOVERED {item.describe()}' for item in report.recovered]
     lines += [f'frames: {report.frames} ({report.malformed} malformed)',
-             f'published poses: {report.published} (availability '
-             f'{100.0 * report.availability:.1f} %)',
-             f'replay: {report.wall_time_s:.3f} s ({report.frames_per_second:.0f} frames/s; '
-             f'pipeline {report.pipeline_time_s:.3f} s)']
+              f'published poses: {report.published} (availability '
+              f'{100.0 * report.availability:.1f} %)',
+              f'replay: {report.wall_time_s:.3f} s ({report.frames_per_second:.0f} frames/s; '
+              f'pipeline {report.pipeline_time_s:.3f} s)']
     for reason, count in sorted(report.rejections.items(), key=lambda kv: -kv[1]):
         lines.append(f'  rejected {count}x: {reason}')
     if report.position_error_m is not None:

@@ -85,7 +85,7 @@ class Recovery:
 class Channel:
     """A Channel record (the fields the reader needs)."""
 
-    id: int
+    channel_id: int
     schema_id: int
     topic: str
     message_encoding: str
@@ -95,7 +95,7 @@ class Channel:
 class Schema:
     """A Schema record."""
 
-    id: int
+    schema_id: int
     name: str
     encoding: str
     data: bytes
@@ -340,10 +340,10 @@ def _scan_records(found: RecoveredFile, records: bytes) -> Dict[int, int]:
                 counts[channel_id] = counts.get(channel_id, 0) + 1
             elif opcode == _SCHEMA:
                 schema = _parse_schema(body)
-                found.schemas.setdefault(schema.id, schema)
+                found.schemas.setdefault(schema.schema_id, schema)
             elif opcode == _CHANNEL:
                 channel = _parse_channel(body)
-                found.channels.setdefault(channel.id, channel)
+                found.channels.setdefault(channel.channel_id, channel)
         except struct.error:
             break
     for channel_id, count in counts.items():
