@@ -3,22 +3,24 @@ Replay at fleet scale: many bags in worker processes, and what recovery costs in
 
 ``python -m bench.batch [--bags 32] [--frames 3000] [--quick]`` writes BAGS PointCloud2
 bags of FRAMES frames (30 landmarks a frame, bench.replay's scene; four distinct bags,
-copied), replays them all with ``--jobs 1`` and with ``--jobs 2`` (uncal_localizer.batch,
-output bags written) and prints the throughput of each and their ratio (target >= 1.7 on
-two cores), and the peak memory of each worker with a quarter of the bags and with all of
-them (flat: the ratio near 1). Recovery on intact bags costs one check of the file's last
-eight bytes: timed alone, against the bag's replay, and as an A/B of reading the bag with
-the check and with it switched off (interleaved, medians). The machine's load average is
-printed beside the figures: on a shared machine the --jobs 2 ratio is depressed by the
-other processes competing for the two cores.
+copied), replays them all with the replay CLI, ``--jobs 1`` and ``--jobs 2`` (wall time of
+the command, output bags written, one BLAS thread a process), and prints the throughput
+of each and their ratio (target >= 1.7 on two cores) and the peak memory of the workers
+with a quarter of the bags and with all of them (flat: a ratio near 1). Recovery costs an
+intact bag one look at the file's last eight bytes: timed alone against the bag's replay,
+and as an A/B of reading the bag with the check and with it switched off (interleaved,
+medians). A bag cut short is replayed beside the intact one. The machine's load average
+is printed with the figures: other processes on the two cores depress the --jobs 2 ratio.
 """
 
 import argparse
 import json
 import os
 from pathlib import Path
+import resource
 import shutil
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -60,25 +62,42 @@ def make_bags(folder: Path, count: int, frames: int) -> List[str]:
 
 
 def run(bags: Sequence[str], jobs: int, out: Path) -> dict:
-    """Replay ``bags`` with ``jobs`` workers (outputs into ``out``); return the figures."""
+    """
+    Replay ``bags`` with the real CLI, ``--jobs`` ``jobs`` (outputs into ``out``).
+
+    Both runs get one BLAS thread (the workers of ``--jobs 2`` get it anyway; ``--jobs 1``
+    replays in the CLI's own process, which would otherwise start an OpenBLAS thread per
+    core and, on a loaded machine, lose far more to them than it gains).
+    """
     shutil.rmtree(out, ignore_errors=True)
-    template = replay.ReplayOptions(bag='', map_file='{bag}/map.yaml', out=str(out))
-    options = batch.bag_options(template, bags, many=True)
+    summary = out.parent / f'{out.name}.json'
+    env = {**os.environ, **dict.fromkeys(batch._BLAS_THREADS, '1')}
+    command = [sys.executable, '-m', 'uncal_localizer.replay', *bags, '--map',
+               '{bag}/map.yaml', '--out', str(out), '--jobs', str(jobs), '--summary-json',
+               str(summary)]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     started = time.perf_counter()
-    summaries = batch.run_batch(options, jobs)
+    result = subprocess.run(command, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - started
-    failed = [s.error for s in summaries if not s.ok]
-    if failed:
-        raise RuntimeError(f'{len(failed)} bags failed: {failed[0]}')
-    frames = sum(s.frames for s in summaries)
-    rss = {}
-    for summary in summaries:
-        rss[summary.worker_pid] = max(rss.get(summary.worker_pid, 0),
-                                      summary.worker_max_rss_kib)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if result.returncode != 0:
+        raise RuntimeError(f'replay --jobs {jobs} exited {result.returncode}: '
+                           f'{result.stderr.strip()[-500:]}')
+    rows = json.loads(summary.read_text())['bags']
+    frames = sum(row['frames'] for row in rows)
+    rss, cpu = {}, {}
+    for row in rows:
+        pid = row['worker']['pid']
+        rss[pid] = max(rss.get(pid, 0), row['worker']['max_rss_kib'])
+        cpu[pid] = max(cpu.get(pid, 0.0), row['worker']['cpu_s'])
+    total_cpu = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
     return {'bags': len(bags), 'jobs': jobs, 'frames': frames, 'wall_time_s': wall,
             'frames_per_second': frames / wall, 'workers': len(rss),
             'worker_max_rss_mib': max(rss.values()) / 1024.0,
-            'published': sum(s.published for s in summaries)}
+            'cpu_s': total_cpu, 'worker_cpu_s': sorted(cpu.values()),
+            # on an idle machine: what no worker runs (start-up, the parent) + the busiest
+            'idle_wall_estimate_s': total_cpu - sum(cpu.values()) + max(cpu.values()),
+            'published': sum(row['published'] for row in rows)}
 
 
 def _read_all(bag: str) -> float:
@@ -154,24 +173,30 @@ def main(argv=None) -> int:
         cut = cut_bag_cost(bags[0], folder)
     load_after = os.getloadavg()
     speedup = two['frames_per_second'] / one['frames_per_second']
+    projected = one['idle_wall_estimate_s'] / two['idle_wall_estimate_s']
     memory = two['worker_max_rss_mib'] / quarter['worker_max_rss_mib']
     figures = {'bags': args.bags, 'frames_per_bag': args.frames, 'cpus': os.cpu_count(),
                'load_average_before': list(load_before), 'load_average_after': list(load_after),
                'jobs_1': one, 'jobs_2': two, 'jobs_2_quarter': quarter,
                'jobs_2_over_jobs_1': speedup, 'jobs_target': JOBS_TARGET,
+               'jobs_2_over_jobs_1_idle_estimate': projected,
                'worker_rss_all_over_quarter': memory, 'recovery': recovery, 'cut_bag': cut}
     print(f'\n## Replay at fleet scale ({args.bags} bags x {args.frames:,} frames, 30 landmarks '
           f'a frame, output bags written; {os.cpu_count()} CPUs)\n')
     print(f'load average before {load_before[0]:.2f} / after {load_after[0]:.2f} (1 min): '
           'other processes share these cores, which depresses the --jobs 2 figure\n')
-    print('| run | bags | workers | wall s | frames/s | worker peak RSS MiB |')
-    print('|---|---:|---:|---:|---:|---:|')
+    print('| run | bags | workers | wall s | frames/s | CPU s (all processes) | CPU s per '
+          'worker | worker peak RSS MiB |')
+    print('|---|---:|---:|---:|---:|---:|---|---:|')
     for label, item in (('--jobs 1', one), ('--jobs 2', two), ('--jobs 2, a quarter', quarter)):
-        rss = '(in process)' if item['jobs'] == 1 else f"{item['worker_max_rss_mib']:.0f}"
+        workers = ', '.join(f'{value:.1f}' for value in item['worker_cpu_s'])
         print(f"| {label} | {item['bags']} | {item['workers']} | {item['wall_time_s']:.1f} | "
-              f"{item['frames_per_second']:,.0f} | {rss} |")
+              f"{item['frames_per_second']:,.0f} | {item['cpu_s']:.1f} | {workers} | "
+              f"{item['worker_max_rss_mib']:.0f} |")
     print(f'\n--jobs 2 / --jobs 1 throughput: {speedup:.2f} x (target >= {JOBS_TARGET}: '
           f"{'met' if speedup >= JOBS_TARGET else 'NOT met'} at this load)")
+    print(f'the same from CPU times, for an idle machine (start-up + the busiest worker): '
+          f'{projected:.2f} x')
     print(f"worker peak memory, {two['bags']} bags / {quarter['bags']} bags: {memory:.2f} "
           f"(flat: {'yes' if memory <= 1.1 else 'NO'})")
     print(f"recovery check on an intact bag: {1e6 * recovery['check_s']:.0f} us = "

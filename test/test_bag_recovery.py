@@ -78,13 +78,15 @@ def _rosbags(folder: Path, store, messages, compression: str) -> Path:
         writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
     elif compression == 'zstd-message':
         writer.set_compression(CompressionMode.MESSAGE, CompressionFormat.ZSTD)
+    elif compression == 'zstd-file':
+        writer.set_compression(CompressionMode.FILE, CompressionFormat.ZSTD)
     with writer:
         connections = {}
         for topic, msgtype, stamp, data in messages:
             if topic not in connections:
                 connections[topic] = writer.add_connection(topic, msgtype, typestore=store)
             writer.write(connections[topic], stamp, data)
-    return next((folder / 'bag').glob('*.mcap'))
+    return next((folder / 'bag').glob('*.mcap*'))
 
 
 def _library(folder: Path, store, messages, compression: str) -> Path:
@@ -373,15 +375,8 @@ def test_a_file_compressed_bag_cut_short_gives_back_a_prefix(tmp_path):
     """rosbag2's file compression (.mcap.zstd): the whole zstd blocks of the cut file."""
     store = _store()
     messages = _messages(store, 2 * COUNT)
-    writer = Writer(tmp_path / 'bag', version=8, storage_plugin=StoragePlugin.MCAP)
-    writer.set_compression(CompressionMode.FILE, CompressionFormat.ZSTD)
-    with writer:
-        connections = {}
-        for topic, msgtype, stamp, data in messages:
-            if topic not in connections:
-                connections[topic] = writer.add_connection(topic, msgtype, typestore=store)
-            writer.write(connections[topic], stamp, data)
-    (path,) = (tmp_path / 'bag').glob('*.mcap.zstd')
+    path = _rosbags(tmp_path, store, messages, 'zstd-file')
+    assert path.name.endswith('.mcap.zstd')
     with BagReader(str(tmp_path / 'bag'), store) as reader:
         whole = [(m.topic, m.log_time_ns, m.data) for m in reader.raw_messages()]
         assert reader.recovered == []

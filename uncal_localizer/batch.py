@@ -9,8 +9,9 @@ replays it (same options, same output bag, same figures), in a pool of ``--jobs`
 processes (started by a fork server that has imported the heavy modules once; ``--jobs 1``
 replays in this process). A worker replays its bags one after another and hands back only
 a :class:`BagSummary` (figures, not poses), so its memory does not grow with the number of
-bags. A bag that cannot be replayed (unreadable, no such topic, a bad map) fails alone,
-with its reason; the others still run.
+bags; its BLAS runs one thread (N workers already fill N cores). A bag that cannot be
+replayed (unreadable, no such topic, a bad map) fails alone, with its reason; the others
+still run.
 
 A folder argument that is not itself a bag (no metadata.yaml, no .mcap files directly in
 it) stands for the bags inside it (sub-folders that are bags, and loose .mcap / .db3
@@ -25,6 +26,7 @@ replayed (reported beside the others' figures).
 """
 
 import concurrent.futures
+import contextlib
 from dataclasses import asdict, dataclass, field, replace
 import json
 import math
@@ -34,7 +36,7 @@ from pathlib import Path
 import resource
 import sys
 import time
-from typing import Callable, List, Optional, Sequence, Tuple
+from typing import Callable, Iterator, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -74,6 +76,8 @@ class BagSummary:
     """The report a one-bag replay prints."""
     worker_pid: int = 0
     worker_max_rss_kib: int = 0
+    worker_cpu_s: float = 0.0
+    """CPU time of the worker process so far (user + system), when the bag finished."""
     regressions: List[Regression] = field(default_factory=list)
 
     @property
@@ -106,8 +110,10 @@ def summarize(options: ReplayOptions, report: ReplayReport) -> BagSummary:
 
 
 def _worker_figures(summary: BagSummary) -> BagSummary:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
     summary.worker_pid = os.getpid()
-    summary.worker_max_rss_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    summary.worker_max_rss_kib = usage.ru_maxrss
+    summary.worker_cpu_s = usage.ru_utime + usage.ru_stime
     return summary
 
 
@@ -184,6 +190,26 @@ _PRELOAD = ['numpy', 'scipy.spatial.transform', 'rosbags.typesys', 'uncal_locali
             'uncal_localizer.bags.reader', 'uncal_localizer.bags.writer']
 
 
+# BLAS thread pools, one thread each in the workers (unless the caller set them): N workers
+# already occupy the cores and the pipeline's matrices are tiny, while OpenBLAS threads
+# that outnumber free cores spin; on a loaded two-core machine that made a replay some
+# twenty times slower (bench.batch).
+_BLAS_THREADS = ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS')
+
+
+@contextlib.contextmanager
+def _single_threaded_blas() -> Iterator[None]:
+    """Give the processes started inside the block one BLAS thread each (env, restored)."""
+    added = [name for name in _BLAS_THREADS if name not in os.environ]
+    for name in added:
+        os.environ[name] = '1'
+    try:
+        yield
+    finally:
+        for name in added:
+            os.environ.pop(name, None)
+
+
 def _pool_context():
     """Return the fork-server context (workers forked from a clean process), else spawn."""
     if 'forkserver' in multiprocessing.get_all_start_methods():
@@ -211,8 +237,8 @@ def run_batch(options: Sequence[ReplayOptions], jobs: int = 1,
                 done(results[index])
         return results
     workers = min(jobs, len(options))
-    with concurrent.futures.ProcessPoolExecutor(max_workers=workers,
-                                                mp_context=_pool_context()) as pool:
+    with _single_threaded_blas(), concurrent.futures.ProcessPoolExecutor(
+            max_workers=workers, mp_context=_pool_context()) as pool:
         futures = {pool.submit(replay_one, item): index for index, item in enumerate(options)}
         for future in concurrent.futures.as_completed(futures):
             index = futures[future]
@@ -289,7 +315,9 @@ def summary_json(summaries: Sequence[BagSummary], wall_time_s: float, jobs: int,
             'gross_errors': item.gross_errors if item.ground_truth else None,
             'wall_time_s': item.wall_time_s, 'frames_per_second': item.frames_per_second,
             'recovered': bool(item.recovered), 'recovery': list(item.recovered),
-            'out': item.out, 'regressions': [asdict(r) for r in item.regressions]})
+            'out': item.out, 'regressions': [asdict(r) for r in item.regressions],
+            'worker': {'pid': item.worker_pid, 'max_rss_kib': item.worker_max_rss_kib,
+                       'cpu_s': item.worker_cpu_s}})
     frames = sum(item.frames for item in summaries)
     return {'bags': bags, 'totals': {
         'bags': len(summaries), 'failed': sum(not item.ok for item in summaries),
