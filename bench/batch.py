@@ -90,14 +90,27 @@ def run(bags: Sequence[str], jobs: int, out: Path) -> dict:
         pid = row['worker']['pid']
         rss[pid] = max(rss.get(pid, 0), row['worker']['max_rss_kib'])
         cpu[pid] = max(cpu.get(pid, 0.0), row['worker']['cpu_s'])
+    # the CLI's own process (the fork server and its workers are not waited for by it)
     total_cpu = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
+    if jobs == 1:
+        idle = total_cpu
+    else:  # serial: the CLI's process, the fork server's imports; then the busiest worker
+        idle = total_cpu + fork_server_cpu_s(env) + max(cpu.values())
     return {'bags': len(bags), 'jobs': jobs, 'frames': frames, 'wall_time_s': wall,
             'frames_per_second': frames / wall, 'workers': len(rss),
             'worker_max_rss_mib': max(rss.values()) / 1024.0,
-            'cpu_s': total_cpu, 'worker_cpu_s': sorted(cpu.values()),
-            # on an idle machine: what no worker runs (start-up, the parent) + the busiest
-            'idle_wall_estimate_s': total_cpu - sum(cpu.values()) + max(cpu.values()),
+            'cli_process_cpu_s': total_cpu, 'worker_cpu_s': sorted(cpu.values()),
+            'idle_wall_estimate_s': idle,
             'published': sum(row['published'] for row in rows)}
+
+
+def fork_server_cpu_s(env: dict) -> float:
+    """Return the CPU time of a process importing what the batch's fork server imports."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    imports = '; '.join(f'import {name}' for name in batch._PRELOAD)
+    subprocess.run([sys.executable, '-c', imports], env=env, check=True)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
 
 
 def _read_all(bag: str) -> float:
@@ -185,18 +198,18 @@ def main(argv=None) -> int:
           f'a frame, output bags written; {os.cpu_count()} CPUs)\n')
     print(f'load average before {load_before[0]:.2f} / after {load_after[0]:.2f} (1 min): '
           'other processes share these cores, which depresses the --jobs 2 figure\n')
-    print('| run | bags | workers | wall s | frames/s | CPU s (all processes) | CPU s per '
+    print('| run | bags | workers | wall s | frames/s | CPU s of the CLI process | CPU s per '
           'worker | worker peak RSS MiB |')
     print('|---|---:|---:|---:|---:|---:|---|---:|')
     for label, item in (('--jobs 1', one), ('--jobs 2', two), ('--jobs 2, a quarter', quarter)):
         workers = ', '.join(f'{value:.1f}' for value in item['worker_cpu_s'])
         print(f"| {label} | {item['bags']} | {item['workers']} | {item['wall_time_s']:.1f} | "
-              f"{item['frames_per_second']:,.0f} | {item['cpu_s']:.1f} | {workers} | "
+              f"{item['frames_per_second']:,.0f} | {item['cli_process_cpu_s']:.1f} | {workers} | "
               f"{item['worker_max_rss_mib']:.0f} |")
     print(f'\n--jobs 2 / --jobs 1 throughput: {speedup:.2f} x (target >= {JOBS_TARGET}: '
           f"{'met' if speedup >= JOBS_TARGET else 'NOT met'} at this load)")
-    print(f'the same from CPU times, for an idle machine (start-up + the busiest worker): '
-          f'{projected:.2f} x')
+    print(f'the same from CPU times, for an idle machine (--jobs 1: its CPU time; --jobs 2: '
+          f'the CLI process + the fork server start-up + the busiest worker): {projected:.2f} x')
     print(f"worker peak memory, {two['bags']} bags / {quarter['bags']} bags: {memory:.2f} "
           f"(flat: {'yes' if memory <= 1.1 else 'NO'})")
     print(f"recovery check on an intact bag: {1e6 * recovery['check_s']:.0f} us = "
