@@ -9,9 +9,13 @@ replays it (same options, same output bag, same figures), in a pool of ``--jobs`
 processes (started by a fork server that has imported the heavy modules once; ``--jobs 1``
 replays in this process). A worker replays its bags one after another and hands back only
 a :class:`BagSummary` (figures, not poses), so its memory does not grow with the number of
-bags; its BLAS runs one thread (N workers already fill N cores). A bag that cannot be
-replayed (unreadable, no such topic, a bad map) fails alone, with its reason; the others
-still run.
+bags. Workers inherit the environment, BLAS threads included: OpenBLAS's thread count
+changes the last bits of the poses, so a batch equals one-bag runs made with the same
+setting, and ``OPENBLAS_NUM_THREADS=1`` is the one to use with ``--jobs`` on a busy
+machine (its threads spin when they outnumber free cores: a 300-frame replay took 11.8 s
+with the default threads and 0.44 s with one, on a loaded two-core machine). A bag that
+cannot be replayed (unreadable, no such topic, a bad map) fails alone, with its reason;
+the others still run.
 
 A folder argument that is not itself a bag (no metadata.yaml, no .mcap files directly in
 it) stands for the bags inside it (sub-folders that are bags, and loose .mcap / .db3
@@ -26,7 +30,6 @@ replayed (reported beside the others' figures).
 """
 
 import concurrent.futures
-import contextlib
 from dataclasses import asdict, dataclass, field, replace
 import json
 import math
@@ -36,7 +39,7 @@ from pathlib import Path
 import resource
 import sys
 import time
-from typing import Callable, Iterator, List, Optional, Sequence, Tuple
+from typing import Callable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -190,26 +193,6 @@ _PRELOAD = ['numpy', 'scipy.spatial.transform', 'rosbags.typesys', 'uncal_locali
             'uncal_localizer.bags.reader', 'uncal_localizer.bags.writer']
 
 
-# BLAS thread pools, one thread each in the workers (unless the caller set them): N workers
-# already occupy the cores and the pipeline's matrices are tiny, while OpenBLAS threads
-# that outnumber free cores spin; on a loaded two-core machine that made a replay some
-# twenty times slower (bench.batch).
-_BLAS_THREADS = ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS')
-
-
-@contextlib.contextmanager
-def _single_threaded_blas() -> Iterator[None]:
-    """Give the processes started inside the block one BLAS thread each (env, restored)."""
-    added = [name for name in _BLAS_THREADS if name not in os.environ]
-    for name in added:
-        os.environ[name] = '1'
-    try:
-        yield
-    finally:
-        for name in added:
-            os.environ.pop(name, None)
-
-
 def _pool_context():
     """Return the fork-server context (workers forked from a clean process), else spawn."""
     if 'forkserver' in multiprocessing.get_all_start_methods():
@@ -237,8 +220,8 @@ def run_batch(options: Sequence[ReplayOptions], jobs: int = 1,
                 done(results[index])
         return results
     workers = min(jobs, len(options))
-    with _single_threaded_blas(), concurrent.futures.ProcessPoolExecutor(
-            max_workers=workers, mp_context=_pool_context()) as pool:
+    with concurrent.futures.ProcessPoolExecutor(max_workers=workers,
+                                                mp_context=_pool_context()) as pool:
         futures = {pool.submit(replay_one, item): index for index, item in enumerate(options)}
         for future in concurrent.futures.as_completed(futures):
             index = futures[future]

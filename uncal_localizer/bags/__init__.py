@@ -6,7 +6,8 @@ writes rosbag2 MCAP directories that rosbag2 and Foxglove open.
 """
 
 from .reader import BagError, BagMessage, BagReader, RawMessage, TopicInfo
+from .recovery import Recovery
 from .writer import BagWriter, default_qos
 
-__all__ = ['BagError', 'BagMessage', 'BagReader', 'BagWriter', 'RawMessage', 'TopicInfo',
-           'default_qos']
+__all__ = ['BagError', 'BagMessage', 'BagReader', 'BagWriter', 'RawMessage', 'Recovery',
+           'TopicInfo', 'default_qos']
