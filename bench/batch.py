@@ -133,7 +133,7 @@ def _fastest_pair(first: str, second: str, rounds: int) -> tuple:
     return min(times[first]), min(times[second])
 
 
-def recovery_cost(bag: str, replay_seconds: float, rounds: int = 15) -> dict:
+def recovery_cost(bag: str, replay_seconds: float, rounds: int = 41) -> dict:
     """
     Return what the recovery check costs an intact bag: alone, and as a read A/B.
 
@@ -161,6 +161,7 @@ def recovery_cost(bag: str, replay_seconds: float, rounds: int = 15) -> dict:
                 bag_reader.needs_recovery = original
     a, b = min(times[True]), min(times[False])
     return {'check_s': check_s, 'check_share_of_replay': check_s / replay_seconds,
+            'check_share_of_read': check_s / b,
             'read_with_check_s': a, 'read_without_check_s': b,
             'read_ratio': a / b, 'rounds': rounds}
 
@@ -273,8 +274,10 @@ def print_figures(figures: dict, recovery_only: bool) -> None:
     share = recovery['check_share_of_replay']
     print(f"what recovery costs an intact bag: its check, {1e6 * recovery['check_s']:.0f} us "
           f"= {100 * share:.4f} % of the bag's replay (target <= {100 * RECOVERY_TARGET:.0f} "
-          f"%: {'met' if share <= RECOVERY_TARGET else 'NOT met'}); reading the bag with / "
-          f"without the check: {recovery['read_ratio']:.3f} (fastest of {recovery['rounds']} "
+          f"%: {'met' if share <= RECOVERY_TARGET else 'NOT met'}), "
+          f"{100 * recovery['check_share_of_read']:.2f} % of reading it alone; reading the "
+          f"bag with / without the check: {recovery['read_ratio']:.3f} (fastest of "
+          f"{recovery['rounds']} reads of {1e3 * recovery['read_without_check_s']:.0f} ms "
           'each, ABBA)')
     print(f"a bag cut 64 kB short: {cut['cut']['frames']:,} of {cut['intact']['frames']:,} "
           f"frames recovered and replayed ({cut['cut']['published']:,} poses); reading it "
