@@ -278,9 +278,9 @@ class _CountingTracker(Tracker):
 
     cold_solves = 0
 
-    def _cold_solve(self, points, pixels, sigmas):
+    def _cold_solves(self, points, pixels, sigmas):
         self.cold_solves += 1
-        return super()._cold_solve(points, pixels, sigmas)
+        return super()._cold_solves(points, pixels, sigmas)
 
 
 def _box_sequence(thickness_m: float, frames: int = 150, seed: int = 0):

@@ -81,11 +81,12 @@ from scipy.stats import chi2
 from .cameras import CameraModel, make_camera_model, project_with_jacobian, Projector
 from .candidate import Intrinsics
 from .errors import LocalizationError
+from .internals_prior import DEFAULT_ASPECT_STD, InternalsPrior
 from .pose import PoseEstimate, solve_pose
 from .ransac import ransac
 from .refine import refine
 from .rotations import exp_so3, log_so3
-from .validation import check_arrays, intrinsics_plausible, layout_spectrum
+from .validation import check_arrays, intrinsics_plausible, layout_rank, layout_spectrum
 
 MOTION_MODELS = ('constant_velocity', 'random_walk')
 INTERNALS_MODELS = ('constant_rate', 'random_walk')
@@ -107,6 +108,13 @@ DETERMINED_THICKNESS = 0.1
 # A fitted landmark's hat block is kept below this share of its pixel variance, so that its
 # residual covariance sigma^2 I - J_i P J_i^T stays positive (see _mahalanobis).
 HAT_LIMIT = 0.99
+# A cold start's MAP solve puts no prior on the pose or the zoom: these spreads (a
+# kilometre, a thousand radians, 1000 x the focal length, 1e4 px for a principal point
+# without InternalsPrior) only keep the information matrix positive definite.
+UNINFORMED_POSITION_STD_M = 1e3
+UNINFORMED_ANGLE_STD_RAD = 1e3
+UNINFORMED_FOCAL_SPREAD = 1e3
+UNINFORMED_PRINCIPAL_POINT_STD_PX = 1e4
 
 
 @dataclass(frozen=True)
@@ -170,12 +178,12 @@ class TrackerConfig:
     angular_accel_noise: float = 0.5
     internals_model: str = 'constant_rate'
     focal_noise: float = 0.3
-    aspect_noise: float = 0.003
-    principal_point_noise_px: float = 3.0
+    aspect_noise: float = 0.0003
+    principal_point_noise_px: float = 0.3
     initial_speed_std: float = 1.0
     initial_angular_speed_std: float = 1.0
     initial_focal_rate_std: float = 0.5
-    initial_principal_point_rate_std_px: float = 20.0
+    initial_principal_point_rate_std_px: float = 0.3
     max_gap_s: float = 1.0
     pixel_sigma_px: Optional[float] = None
     min_sigma_px: float = 0.05
@@ -199,6 +207,9 @@ class TrackerConfig:
     image_size: Optional[tuple] = None
     principal_point: Optional[tuple] = None
     intrinsics: Optional[Intrinsics] = None
+    principal_point_std_px: Optional[float] = None
+    aspect: float = 1.0
+    aspect_std: float = DEFAULT_ASPECT_STD
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -234,6 +245,14 @@ class TrackerConfig:
         if self.min_init_landmarks < 4:
             raise ValueError(f'min_init_landmarks must be at least 4, got '
                              f'{self.min_init_landmarks}')
+        if self.principal_point_std_px is not None and self.principal_point is None \
+                and self.image_size is None:
+            raise ValueError('principal_point_std_px needs principal_point or image_size '
+                             '(the prior principal point is the image centre by default)')
+        if self.aspect_std is None or self.aspect is None:
+            raise ValueError('aspect and aspect_std must be numbers')
+        InternalsPrior.from_settings(self.image_size, self.principal_point,
+                                     self.principal_point_std_px, self.aspect, self.aspect_std)
 
 
 @dataclass(frozen=True)
@@ -372,6 +391,17 @@ class _Fit:
     iterations: int
 
 
+@dataclass
+class _Start:
+    """A cold start: its MAP fit, the cold solve it came from and the noise it measured."""
+
+    fit: _Fit
+    estimate: PoseEstimate
+    nis: float
+    pooled_rss: float
+    pooled_dof: float
+
+
 class Tracker:
     """
     Iterated-EKF camera tracker over pose, velocities, internals and their rates.
@@ -385,9 +415,19 @@ class Tracker:
         """Build the state layout for the intrinsics ``model`` ('free', 'square', ...)."""
         self.config = config
         self.model_name = model
-        self.model = make_camera_model(model, principal_point=config.principal_point,
-                                       intrinsics=config.intrinsics,
-                                       image_size=config.image_size)
+        # The cold solves use the model as named; the state carries every internal the
+        # model could get wrong: 'focal' holds its principal point and square pixels as a
+        # prior (InternalsPrior), not as facts, so the state is the free model's.
+        self._start_model = make_camera_model(model, principal_point=config.principal_point,
+                                              intrinsics=config.intrinsics,
+                                              image_size=config.image_size)
+        self.model = (make_camera_model('free') if model == 'focal' else self._start_model)
+        centre = config.principal_point
+        if model == 'focal':
+            centre = (self._start_model.fixed.u0, self._start_model.fixed.v0)
+        self._prior = InternalsPrior.from_settings(
+            config.image_size, centre, config.principal_point_std_px, config.aspect,
+            config.aspect_std)
         p = self.model.n_internals
         self._p = p
         self._m = 6 + p
@@ -644,19 +684,19 @@ class Tracker:
 
         A wrong (re-)initialisation on a weak frame can stay self-consistent for a while.
         The track loses when the two positions differ beyond chi2_3 at 1 - nis_alpha
-        (both covariances) and the cold start explains more landmarks within
-        ``inlier_threshold_px`` (or as many with a 20 % lower RMS). Returns the
-        re-initialised result, or None when the track stands.
+        (both covariances; the cold start's is its MAP start's, with the internals prior)
+        and the cold start explains more landmarks within ``inlier_threshold_px`` (or as
+        many with a 20 % lower RMS). Returns the re-initialised result, or None when the
+        track stands.
         """
         cfg = self.config
-        if len(points) < max(cfg.min_init_landmarks, self.model.min_landmarks):
-            return None
         state = self._state
-        estimate = self._cold_solve(points, pixels, sigmas)
-        if estimate is None or not self._passes_init_gates(estimate):
+        start = self._start(points, pixels, sigmas)
+        if start is None:
             return None
-        difference = estimate.camera_position - state.vector[0:3]
-        spread = state.covariance[:3, :3] + estimate.covariance[:3, :3]
+        cold = start.fit
+        difference = cold.vector[0:3] - state.vector[0:3]
+        spread = state.covariance[:3, :3] + cold.covariance[:3, :3]
         try:
             distance = float(difference @ np.linalg.solve(spread, difference))
         except np.linalg.LinAlgError:
@@ -665,14 +705,13 @@ class Tracker:
             return None
         track_count, track_rms = self._explained(state.rotation, state.vector[0:3],
                                                  state.vector[self._internals], points, pixels)
-        cold_count, cold_rms = self._explained(estimate.rotation, estimate.camera_position,
-                                               self.model.pack(estimate.intrinsics), points,
-                                               pixels)
+        cold_count, cold_rms = self._explained(cold.rotation, cold.vector[0:3],
+                                               cold.vector[self._internals], points, pixels)
         if cold_count > track_count or (cold_count == track_count
                                         and cold_rms < 0.8 * track_rms):
             return self._cold(stamp_ns, points, pixels, sigmas, 'reinitialised',
                               f'a cold start explains {cold_count} landmarks, the track '
-                              f'{track_count}: re-initialised', estimate)
+                              f'{track_count}: re-initialised', start.estimate)
         return None
 
     def _explained(self, rotation, position, params, points, pixels) -> Tuple[int, float]:
@@ -1071,68 +1110,176 @@ class Tracker:
 
     def _cold(self, stamp_ns, points, pixels, sigmas, status, reason,
               estimate: Optional[PoseEstimate] = None) -> Optional[TrackResult]:
-        """Start the track from a solve_pose cold start that passes the gates, else None."""
-        cfg = self.config
-        n = len(points)
-        if n < max(cfg.min_init_landmarks, self.model.min_landmarks):
+        """Start the track from a cold start that passes the gates, else None."""
+        start = self._start(points, pixels, sigmas, estimate)
+        if start is None:
             return None
-        if estimate is None:
-            estimate = self._cold_solve(points, pixels, sigmas)
-        if estimate is None or not self._passes_init_gates(estimate):
-            return None
-        n_in = estimate.num_inliers
-        # Full covariance (pose + internals, with their cross terms) at the estimate.
-        known = sigmas is not None or self._sigma_dof > 0.0 or cfg.pixel_sigma_px is not None
-        frame_sigmas = sigmas if sigmas is not None else (
-            np.full(n, self.sigma_px) if known else None)
-        full = refine(points, pixels, estimate.as_candidate(), self.model, sigmas=frame_sigmas,
-                      mask=estimate.inliers, max_iterations=0, scale_covariance=not known)
-        covariance = full.covariance
-        if not np.all(np.isfinite(covariance)):
-            return None
-        if math.sqrt(max(np.max(np.diag(covariance)[:3]), 0.0)) > cfg.max_init_position_std_m:
-            return None
-        if sigmas is None and not known:
-            dof = 2.0 * n_in - self.model.n_parameters
-            self._pool_sigma(full.sigma2 * dof, dof)
-        vector = np.zeros(self._n)
-        vector[0:3] = estimate.camera_position
-        vector[self._internals] = self.model.pack(estimate.intrinsics)
-        big = np.zeros((self._n, self._n))
-        m = self._m
-        big[:m, :m] = 0.5 * (covariance + covariance.T)
-        if self._velocity is not None:
-            big[self._velocity, self._velocity] = cfg.initial_speed_std ** 2 * np.eye(3)
-            big[self._omega, self._omega] = cfg.initial_angular_speed_std ** 2 * np.eye(3)
-        if self._rates is not None:
-            big[self._rates, self._rates] = self._initial_rates(vector[self._internals])
-        self._state = _State(stamp_ns, np.asarray(estimate.rotation, dtype=float), vector, big)
+        if start.pooled_dof > 0.0:
+            self._pool_sigma(start.pooled_rss, start.pooled_dof)
+        self._state = _State(stamp_ns, start.fit.rotation, start.fit.vector,
+                             start.fit.covariance)
         self._ever_initialised = True
         self._verified_ns = stamp_ns
         self._since_init = 0
-        dof = max(2 * n_in - self.model.n_parameters, 1)
-        nis = float(full.cost) / dof if known else 1.0
-        return self._result(self._state, status, estimate.inliers, estimate.rms_px, nis,
-                            estimate.iterations, False, True, reason)
+        return self._result(self._state, status, start.fit.inliers, start.fit.rms_px,
+                            start.nis, start.fit.iterations, False, True, reason)
 
-    def _cold_solve(self, points, pixels, sigmas) -> Optional[PoseEstimate]:
+    def _start(self, points, pixels, sigmas,
+               estimate: Optional[PoseEstimate] = None) -> Optional['_Start']:
         """
-        Return solve_pose's cold start on the frame, or None.
+        Return the state a cold start on the frame gives, or None when none passes the gates.
+
+        The state is the MAP estimate of pose and internals from this frame alone and the
+        internals prior (InternalsPrior; the pose and the zoom carry no prior), started from
+        the cold solves of ``_cold_solves`` (or ``estimate``): the best MAP cost wins. With
+        the prior a plane gives what it can: a pose whose covariance holds the spread of
+        the principal point and aspect that one view cannot fix.
+        """
+        cfg = self.config
+        n = len(points)
+        if n < max(cfg.min_init_landmarks, self._start_model.min_landmarks):
+            return None
+        estimates = [estimate] if estimate is not None else self._cold_solves(points, pixels,
+                                                                              sigmas)
+        best = None
+        for candidate in estimates:
+            if not self._passes_init_gates(candidate):
+                continue
+            start = self._map_start(points, pixels, sigmas, candidate)
+            if start is not None and (best is None or start.fit.cost < best.fit.cost):
+                best = start
+        if best is None:
+            return None
+        covariance = best.fit.covariance
+        if math.sqrt(max(np.max(np.diag(covariance)[:3]), 0.0)) > cfg.max_init_position_std_m:
+            return None
+        return best
+
+    def _map_start(self, points, pixels, sigmas, estimate: PoseEstimate) -> Optional['_Start']:
+        """Return the MAP start from one cold solve, or None when the solve fails."""
+        cfg = self.config
+        n = len(points)
+        inliers = np.asarray(estimate.inliers, dtype=bool)
+        n_in = int(np.count_nonzero(inliers))
+        params = self.model.pack(estimate.intrinsics)
+        prior_vector = np.zeros(self._n)
+        prior_vector[0:3] = estimate.camera_position
+        prior_vector[self._internals] = params
+        information = np.zeros((self._n, self._n))
+        information[0:6, 0:6] = np.diag([UNINFORMED_POSITION_STD_M ** -2] * 3
+                                        + [UNINFORMED_ANGLE_STD_RAD ** -2] * 3)
+        if self._p:
+            names = self.model.internal_names
+            if self._prior is not None:
+                prior_vector[self._internals] = self._prior.mean(names, params)
+                information[self._internals, self._internals] = self._prior.information(
+                    names, params)
+            focal = np.where(self._focal, np.abs(params), 0.0)
+            information[self._internals, self._internals] += np.diag(
+                np.where(self._focal, (UNINFORMED_FOCAL_SPREAD * focal + 1e-9) ** -2.0,
+                         UNINFORMED_PRINCIPAL_POINT_STD_PX ** -2.0))
+        # Velocities and rates: their initial prior, independent of the frame.
+        if self._velocity is not None:
+            information[self._velocity, self._velocity] = \
+                cfg.initial_speed_std ** -2 * np.eye(3)
+            information[self._omega, self._omega] = \
+                cfg.initial_angular_speed_std ** -2 * np.eye(3)
+        if self._rates is not None:
+            information[self._rates, self._rates] = np.linalg.inv(self._initial_rates(params))
+        rotation = np.asarray(estimate.rotation, dtype=float)
+        prior = _State(0, rotation, prior_vector, np.zeros((self._n, self._n)))
+        start_vector = prior_vector.copy()
+        start_vector[self._internals] = params
+        known = sigmas is not None or self._sigma_dof > 0.0 or cfg.pixel_sigma_px is not None
+        variances = self._variances(sigmas, n) if known else np.ones(n)
+        project = self._projector(points)
+        observed = np.ascontiguousarray(pixels.T).ravel()
+        solved = None
+        pooled_rss = pooled_dof = 0.0
+        for _ in range(2):
+            every = n_in == n
+            base = inliers / variances
+            solved = self._gauss_newton(prior, information, rotation, start_vector, project,
+                                        observed, variances, inliers, every, base)
+            if solved is None:
+                return None
+            if known:
+                break
+            # Unknown pixel noise: estimate it from this fit (RSS over the residual degrees
+            # of freedom, 2 n - tr(hat)) and solve again with it, so the prior weighs right.
+            rss, hat = self._residual_dof(solved, inliers, base)
+            if hat >= 2.0 * n_in:
+                return None
+            sigma2 = max(rss / (2.0 * n_in - hat), cfg.min_sigma_px ** 2)
+            pooled_rss, pooled_dof = rss, 2.0 * n_in - hat
+            variances = np.full(n, sigma2)
+            known = True
+        rotation, vector, covariance, res, _, depth, cost, rss, its = solved
+        if not (np.all(np.isfinite(covariance)) and depth[inliers].min() > 0.0):
+            return None
+        both = np.concatenate((inliers, inliers))
+        rms = math.sqrt(float(res[both] @ res[both]) / max(n_in, 1))
+        fit = _Fit(rotation, vector, covariance, inliers.copy(), n_in, cost, rss, 0.0, rms,
+                   its + estimate.iterations)
+        dof = max(2 * n_in - self.model.n_parameters, 1)
+        return _Start(fit, estimate, float(rss) / dof, pooled_rss, pooled_dof)
+
+    def _residual_dof(self, solved, inliers, base) -> Tuple[float, float]:
+        """Return a MAP solve's inlier residual sum (px^2) and the trace of its hat matrix."""
+        _, _, covariance, res, jac_t, _, _, _, _ = solved
+        m = self._m
+        blocks = _blocks(jac_t, covariance[:m, :m])
+        both = np.concatenate((inliers, inliers))
+        return float(res[both] @ res[both]), float((blocks[0] + blocks[1]) @ base)
+
+    def _cold_solves(self, points, pixels, sigmas) -> list:
+        """
+        Return the cold solves that start the MAP search on the frame (at most two).
+
+        The model's own solve (solve_pose), unless the landmarks are coplanar and the model
+        cannot see them; and, for a model with a free principal point on a thin layout
+        (near-coplanar: thickness below DETERMINED_THICKNESS), the solve with the principal
+        point held at the prior's and the focal length free: there a free solve can land
+        far from the prior, and the MAP cost decides.
+        """
+        found = []
+        rank = layout_rank(points)
+        if rank == 3 or self._start_model.survives_coplanar:
+            estimate = self._cold_solve(points, pixels, sigmas, self.model_name, None)
+            if estimate is not None:
+                found.append(estimate)
+        if self._prior is not None and not self._start_model.survives_coplanar and rank >= 2:
+            small, _, large = layout_spectrum(points)[2]
+            if rank == 2 or small < DETERMINED_THICKNESS ** 2 * large:
+                estimate = self._cold_solve(points, pixels, sigmas, 'focal',
+                                            self._prior.principal_point)
+                if estimate is not None:
+                    found.append(estimate)
+        return found
+
+    def _cold_solve(self, points, pixels, sigmas, model: str,
+                    principal_point) -> Optional[PoseEstimate]:
+        """
+        Return solve_pose's cold start on the frame with ``model``, or None.
 
         If it refuses the whole set (a mis-identified landmark behind the camera can stop
         its all-point refinement), retry on the inliers of a plain LO-RANSAC; the inlier
         mask is mapped back to the frame's landmarks.
         """
         cfg = self.config
-        options = {'model': self.model_name, 'image_size': cfg.image_size,
-                   'principal_point': cfg.principal_point, 'intrinsics': cfg.intrinsics,
+        if principal_point is None:
+            principal_point = cfg.principal_point
+        options = {'model': model, 'image_size': cfg.image_size,
+                   'principal_point': principal_point, 'intrinsics': cfg.intrinsics,
                    'inlier_threshold_px': cfg.inlier_threshold_px}
         try:
             return solve_pose(points, pixels, sigmas=sigmas, rng=self._rng, **options)
         except LocalizationError:
             pass
+        solver = make_camera_model(model, principal_point=principal_point,
+                                   intrinsics=cfg.intrinsics, image_size=cfg.image_size)
         try:
-            found = ransac(points, pixels, self.model, threshold_px=cfg.inlier_threshold_px,
+            found = ransac(points, pixels, solver, threshold_px=cfg.inlier_threshold_px,
                            rng=self._rng, image_size=cfg.image_size, sigmas=sigmas)
             keep = found.inliers
             if np.count_nonzero(keep) < cfg.min_init_landmarks:

@@ -214,3 +214,7 @@ SCENARIOS = {
                 lambda: _room(landmark_map=ceiling_map(), camera_at=_ceiling_camera(),
                               intrinsics_at=_zoom(base=420.0, swing=0.2))),
 }
+
+# The wall scenarios (walls.py) are built from Scenario above.
+from .walls import WALL_SCENARIOS  # noqa: E402
+SCENARIOS.update(WALL_SCENARIOS)
