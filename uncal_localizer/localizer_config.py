@@ -40,8 +40,18 @@ LOCALIZER_PARAMETERS = (
                   choices=('free', 'square', 'focal', 'calibrated'), read_only=True),
     ParameterSpec('intrinsics', (), 'Known internals [fx, fy, u0, v0] in pixels; required by '
                   'model calibrated, ignored otherwise.', read_only=True, array='double'),
-    ParameterSpec('principal_point', (), 'Known principal point [u0, v0] for model focal '
-                  '(default: the image centre).', read_only=True, array='double'),
+    ParameterSpec('principal_point', (), 'Principal point [u0, v0] in px (datasheet or old '
+                  'calibration; default: the image centre): model focal holds it, and in '
+                  'tracking mode it is the prior of models free and focal, within '
+                  'principal_point_std_px.', read_only=True, array='double'),
+    ParameterSpec('principal_point_std_px', 0.0, 'Standard deviation of that principal '
+                  'point, px (0: 5 % of the image diagonal). Tracking mode learns the '
+                  'principal point from views of a plane; until it has, this spread is in '
+                  'the published covariance.', low=0.0, high=1e5, read_only=True),
+    ParameterSpec('aspect', 1.0, 'Prior pixel aspect fx / fy (tracking mode, models free and '
+                  'focal).', low=0.5, high=2.0, read_only=True),
+    ParameterSpec('aspect_std', 0.02, 'Standard deviation of that aspect (relative).',
+                  low=1e-6, high=0.5, read_only=True),
     ParameterSpec('mode', 'tracking', 'tracking: fuse frames over time (an iterated EKF over '
                   'pose, velocity and internals; beats the single-frame bound); frame: solve '
                   'every frame on its own (warm-started).', choices=('tracking', 'frame'),
@@ -137,11 +147,25 @@ def _known_internals(params: Mapping) -> tuple:
     return (Intrinsics(*values) if values else None), (tuple(centre) if centre else None)
 
 
+def _internals_prior(params: Mapping, principal_point: Optional[tuple]) -> dict:
+    """Return the internals prior settings, refusing a spread with nothing to centre it."""
+    spread = params['principal_point_std_px']
+    if not math.isfinite(spread) or spread < 0.0:
+        raise ParameterError(f'parameter principal_point_std_px must be >= 0 px (0: 5 % of '
+                             f'the image diagonal); got {spread}')
+    if spread > 0.0 and principal_point is None and image_size(params) is None:
+        raise ParameterError('parameter principal_point_std_px needs principal_point or '
+                             'image_width/image_height (its default centre)')
+    return {'principal_point_std_px': spread if spread > 0.0 else None,
+            'aspect': params['aspect'], 'aspect_std': params['aspect_std']}
+
+
 def pipeline_config(params: Mapping) -> PipelineConfig:
     """Build the pipeline's solver and gate settings."""
     intrinsics, principal_point = _known_internals(params)
     return PipelineConfig(
         intrinsics=intrinsics, principal_point=principal_point,
+        **_internals_prior(params, principal_point),
         model=params['model'], mode=params['mode'], motion=params['motion'],
         camera_in_base=camera_in_base(params),
         inlier_threshold_px=params['inlier_threshold_px'],

@@ -13,6 +13,7 @@ import numpy as np
 
 from .core.candidate import Intrinsics
 from .core.errors import LocalizationError
+from .core.internals_prior import InternalsPrior
 from .core.pose import PoseEstimate, solve_pose
 from .core.tracking import Tracker, TrackerConfig
 from .detections.frame import DetectionFrame
@@ -46,6 +47,9 @@ class PipelineConfig:
     image_size: Optional[tuple] = None
     principal_point: Optional[tuple] = None
     intrinsics: Optional[Intrinsics] = None
+    principal_point_std_px: Optional[float] = None
+    aspect: float = 1.0
+    aspect_std: float = 0.02
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -77,6 +81,8 @@ class PipelineConfig:
             raise ValueError('prediction_gate_px must be >= 0 (0 disables the gate)')
         if self.min_inliers < 4:
             raise ValueError(f'min_inliers must be at least 4, got {self.min_inliers}')
+        InternalsPrior.from_settings(self.image_size, self.principal_point,
+                                     self.principal_point_std_px, self.aspect, self.aspect_std)
 
 
 @dataclass
@@ -112,10 +118,17 @@ class FrameResult:
 class LocalizerPipeline:
     """Match detections to the map, solve (warm or cold), gate, and keep the track state."""
 
-    def __init__(self, landmark_map: LandmarkMap, config: PipelineConfig = PipelineConfig()):
+    def __init__(self, landmark_map: LandmarkMap, config: PipelineConfig = PipelineConfig(),
+                 tracker_config: Optional[TrackerConfig] = None):
+        """
+        Build the pipeline; ``tracker_config`` replaces the tracker settings ``config`` implies.
+
+        (E.g. a benchmark's tracker with other process noise; the pipeline's gates stay.)
+        """
         self.landmark_map = landmark_map
         self.config = config
-        self._tracker = _make_tracker(config)
+        self._tracker_override = tracker_config
+        self._tracker = _make_tracker(config, tracker_config)
         self._rng = np.random.default_rng(config.seed)
         self._last: Optional[PoseEstimate] = None
         self._last_stamp_ns: Optional[int] = None
@@ -148,7 +161,7 @@ class LocalizerPipeline:
     def reconfigure(self, config: PipelineConfig) -> None:
         """Apply new gate and solver settings; the track is kept unless the tracker changes."""
         if _tracker_config(config) != _tracker_config(self.config):
-            self._tracker = _make_tracker(config)
+            self._tracker = _make_tracker(config, self._tracker_override)
         self.config = config
 
     def seed(self, prior: PoseEstimate, stamp_ns: int) -> None:
@@ -376,13 +389,18 @@ def _tracker_config(config: PipelineConfig) -> Optional[TrackerConfig]:
         return None
     return TrackerConfig(image_size=config.image_size, principal_point=config.principal_point,
                          intrinsics=config.intrinsics,
+                         principal_point_std_px=config.principal_point_std_px,
+                         aspect=config.aspect, aspect_std=config.aspect_std,
                          inlier_threshold_px=config.inlier_threshold_px,
                          max_gap_s=config.lost_after_s, min_init_landmarks=config.min_inliers,
                          max_init_rms_px=config.max_rms_px,
                          max_init_position_std_m=config.max_position_std_m, seed=config.seed)
 
 
-def _make_tracker(config: PipelineConfig) -> Optional[Tracker]:
+def _make_tracker(config: PipelineConfig,
+                  override: Optional[TrackerConfig] = None) -> Optional[Tracker]:
     """Build the tracker for tracking mode; planar motion and frame mode solve per frame."""
     tracker_config = _tracker_config(config)
+    if tracker_config is not None and override is not None:
+        tracker_config = override
     return None if tracker_config is None else Tracker(config.model, tracker_config)

@@ -179,14 +179,14 @@ class TrackerConfig:
     internals_model: str = 'constant_rate'
     focal_noise: float = 0.3
     aspect_noise: float = 0.0003
-    principal_point_noise_px: float = 0.3
+    principal_point_noise_px: float = 0.5
     initial_speed_std: float = 1.0
     initial_angular_speed_std: float = 1.0
     initial_focal_rate_std: float = 0.5
-    initial_principal_point_rate_std_px: float = 0.3
+    initial_principal_point_rate_std_px: float = 0.5
     max_gap_s: float = 1.0
     pixel_sigma_px: Optional[float] = None
-    min_sigma_px: float = 0.05
+    min_sigma_px: float = 0.15
     sigma_forgetting: float = 0.98
     gate_probability: float = 0.999
     huber_sigmas: float = 2.5
