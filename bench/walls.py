@@ -105,7 +105,7 @@ def main(argv=None) -> int:
           f'after the first {SETTLE_S:g} s)')
     print('default: model free, tracking, image size given; focal: model focal; oracle: the '
           'same tracker given the true principal point and aspect. Targets: availability '
-          '>= 95 %, median error <= 1.5 x the oracle\'s, NEES mean <= 5, NEES > 16.3 on '
+          ">= 95 %, median error <= 1.5 x the oracle's, NEES mean <= 5, NEES > 16.3 on "
           '<= 1 % of published poses')
     print('| scenario | config | availability | median error | / oracle | p95 error | '
           'NEES mean | NEES > 16.3 |')

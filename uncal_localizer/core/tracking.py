@@ -32,7 +32,18 @@ State (error-state order; the first 6 + p entries are the order of ``cameras``):
   rate changes (a smooth zoom is a slowly varying rate); ``'random_walk'``: internals only.
   A zoom scales fx and fy together, so the focal noise is one shared relative zoom
   ``focal_noise * (fx, fy)`` plus a small independent aspect term; the principal point
-  has its own ``principal_point_noise_px``.
+  has its own ``principal_point_noise_px``. Principal point and aspect drift slowly (their
+  noise is small), so views of a plane from different directions fix them over time
+  (Zhang's calibration) while the focal length follows the zoom.
+* Model 'focal' keeps all four internals in the state, as 'free': its principal point and
+  square pixels are the mean of the internals prior, not facts, so a principal point off
+  the image centre is learned rather than turned into a confidently wrong pose.
+
+Cold start: the MAP fit of the frame and the internals prior (``InternalsPrior``:
+``principal_point`` +- ``principal_point_std_px``, ``aspect`` +- ``aspect_std``; no prior
+on the pose or the zoom), from the model's own solve_pose and, on a planar or thin layout,
+the solve with the principal point held at the prior's (the lower MAP cost wins). A plane
+gives what it can: 8 of the 10 unknowns, the prior the rest, and the covariance says so.
 
 Process noise scales with the real time between stamps (dt from stamp_ns), so dropped
 frames and irregular rates widen the prediction as they should; a gap longer than
@@ -84,7 +95,6 @@ from .errors import LocalizationError
 from .internals_prior import DEFAULT_ASPECT_STD, InternalsPrior
 from .pose import PoseEstimate, solve_pose
 from .ransac import ransac
-from .refine import refine
 from .rotations import exp_so3, log_so3
 from .validation import check_arrays, intrinsics_plausible, layout_rank, layout_spectrum
 
@@ -135,8 +145,10 @@ class TrackerConfig:
       may change by 30 % of the focal length per second within a second), 1/s^0.5 for a
       random walk.
     * ``aspect_noise``: independent relative noise on fx and fy beyond the shared zoom
-      (same units); aspect ratios barely change, so 1 % of ``focal_noise``.
-    * ``principal_point_noise_px``: principal point noise, px/s^1.5 (px/s^0.5 walk); 3.
+      (same units); aspect ratios barely change, so 0.1 % of ``focal_noise`` (3e-4).
+    * ``principal_point_noise_px``: principal point noise, px/s^1.5 (px/s^0.5 walk); 0.5:
+      a principal point moves little (a few px over a zoom range), and a small noise lets
+      the track learn it from views of a plane and keep it.
     * ``initial_speed_std`` (m/s), ``initial_angular_speed_std`` (rad/s),
       ``initial_focal_rate_std`` (relative, 1/s), ``initial_principal_point_rate_std_px``
       (px/s): the prior on the velocities and rates at a (re-)initialisation.
@@ -146,6 +158,9 @@ class TrackerConfig:
     * ``pixel_sigma_px``: the pixel noise when no per-landmark sigmas come; None (default)
       estimates it online; ``min_sigma_px`` floors the estimate; ``sigma_forgetting`` is
       the per-frame forgetting factor of the pooled estimate (0.98: ~50 frames).
+      ``min_sigma_px`` is 0.15: below it the errors of real detections (landmark map, lens
+      model) repeat from frame to frame, and fusing frames as if they were independent
+      understates the covariance (the darien_wall sequence: 0.07 px estimated, NEES 7).
     * ``gate_probability``: chi2_2 quantile of the innovation / residual gate (0.999:
       3.7 sigma; a good landmark is dropped once in a thousand).
     * ``huber_sigmas``: Huber scale of the MAP solve in pixel sigmas (2.5).
@@ -170,6 +185,11 @@ class TrackerConfig:
       decrease: the last step is < 0.1 standard deviations) of the Gauss-Newton MAP solve.
     * ``image_size``, ``principal_point``, ``intrinsics``: as ``solve_pose`` takes them
       (model 'focal' / 'calibrated' hold values; ``image_size`` bounds the internals).
+    * ``principal_point_std_px`` (None: 5 % of the image diagonal), ``aspect`` (fx / fy, 1)
+      and ``aspect_std`` (0.02): the internals prior (``InternalsPrior``) around
+      ``principal_point`` (default: the image centre) for models 'free', 'square' (its
+      principal point) and 'focal'; without an image size or a principal point there is
+      none, and a planar frame cannot start a track.
     * ``seed``: seeds the cold start's RANSAC (reset() re-seeds).
     """
 

@@ -216,5 +216,5 @@ SCENARIOS = {
 }
 
 # The wall scenarios (walls.py) are built from Scenario above.
-from .walls import WALL_SCENARIOS  # noqa: E402
+from .walls import WALL_SCENARIOS  # noqa: E402, I100
 SCENARIOS.update(WALL_SCENARIOS)

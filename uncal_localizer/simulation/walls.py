@@ -15,10 +15,10 @@ from typing import Callable, Dict, Tuple
 
 import numpy as np
 
+from .scenarios import Scenario
 from ..core.candidate import Intrinsics
 from ..core.synthetic import look_at
 from ..landmark_map import LandmarkMap
-from .scenarios import Scenario
 
 IMAGE_SIZE = (640, 480)
 
