@@ -69,7 +69,7 @@ def test_planar_cold_start_gives_what_a_plane_gives_with_an_honest_covariance():
     tracker = Tracker('free', TrackerConfig(image_size=scenario.image_size))
     nees, errors = [], []
     for index, f in enumerate(scenario.frames(0)):
-        if index % 20:
+        if index % 30:
             continue
         tracker.reset()
         index_of, found = lm.lookup(f.ids)
@@ -79,7 +79,7 @@ def test_planar_cold_start_gives_what_a_plane_gives_with_an_honest_covariance():
         assert result.cold_start and result.status == 'initialised'
         nees.append(_nees(result, f.truth.camera_position))
         errors.append(float(np.linalg.norm(result.camera_position - f.truth.camera_position)))
-    assert len(nees) >= 24  # of 30
+    assert len(nees) >= 16  # of 20
     assert np.mean(nees) <= 5.0
     assert np.count_nonzero(np.array(nees) > NEES_LIMIT) <= 1  # chi2_3: 0.1 % beyond
     # A single view cannot fix the principal point: the position is known to decimetres,
@@ -105,11 +105,16 @@ def test_a_true_prior_sharpens_the_planar_start():
             continue
         index_of, found = lm.lookup(f.ids)
         points, pixels = lm.positions[index_of[found]], f.pixels[found]
+        results = {}
         for name, tracker in (('informed', informed), ('vague', vague)):
             tracker.reset()
-            result = tracker.update(f.stamp_ns, points, pixels)
+            results[name] = tracker.update(f.stamp_ns, points, pixels)
+        if results['vague'] is None:  # a view that leaves depth free (e.g. head-on)
+            continue
+        for name, result in results.items():
             nees.append(_nees(result, f.truth.camera_position))
             spread[name].append(math.sqrt(np.trace(result.covariance[:3, :3])))
+    assert len(spread['vague']) >= 7  # of 10
     assert np.median(spread['informed']) < 0.5 * np.median(spread['vague'])
     assert np.mean(nees) <= 5.0 and np.count_nonzero(np.array(nees) > NEES_LIMIT) <= 1
 

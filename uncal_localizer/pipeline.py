@@ -81,6 +81,9 @@ class PipelineConfig:
             raise ValueError('prediction_gate_px must be >= 0 (0 disables the gate)')
         if self.min_inliers < 4:
             raise ValueError(f'min_inliers must be at least 4, got {self.min_inliers}')
+        if (self.principal_point_std_px is not None and self.principal_point is None
+                and self.image_size is None):
+            raise ValueError('principal_point_std_px needs principal_point or image_size')
         InternalsPrior.from_settings(self.image_size, self.principal_point,
                                      self.principal_point_std_px, self.aspect, self.aspect_std)
 
