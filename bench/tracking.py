@@ -41,6 +41,7 @@ from uncal_localizer.core.errors import LocalizationError
 from uncal_localizer.core.pose import solve_pose
 from uncal_localizer.core.tracking import Tracker, TrackerConfig
 from uncal_localizer.simulation.scenarios import build, Scenario, SCENARIOS, SimFrame
+from uncal_localizer.simulation.walls import WALL_SCENARIOS
 
 EXTRA = ('few_landmarks', 'irregular_rate', 'fast_zoom', 'small_zoom_steps')
 FRAME_PRIOR_AGE_S = 0.5
@@ -222,7 +223,8 @@ def summarise(runs: List[Dict[str, np.ndarray]]) -> dict:
 def main(argv=None) -> int:
     """Run the benchmark, print the figures and write bench_out/tracking.json."""
     parser = argparse.ArgumentParser(description=__doc__)
-    names = tuple(SCENARIOS) + EXTRA
+    # The wall scenarios have their own benchmark (bench.walls): no single-frame bound there.
+    names = tuple(name for name in SCENARIOS if name not in WALL_SCENARIOS) + EXTRA
     parser.add_argument('--runs', type=int, default=3, help='runs (seeds) per scenario')
     parser.add_argument('--duration', type=float, default=20.0, help='seconds per run')
     parser.add_argument('--only', nargs='*', choices=names, default=list(names))

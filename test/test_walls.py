@@ -156,6 +156,7 @@ def test_prior_parameters_reach_the_tracker():
     {'aspect_std': -0.1, 'image_size': (640, 480)},
     {'aspect': float('nan'), 'image_size': (640, 480)},
     {'principal_point_std_px': 3.0},
+    {'max_principal_point_noise_px': 0.1},
 ])
 def test_tracker_refuses_an_improper_prior(settings):
     with pytest.raises(ValueError):

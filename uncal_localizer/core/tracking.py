@@ -149,6 +149,14 @@ class TrackerConfig:
     * ``principal_point_noise_px``: principal point noise, px/s^1.5 (px/s^0.5 walk); 0.5:
       a principal point moves little (a few px over a zoom range), and a small noise lets
       the track learn it from views of a plane and keep it.
+    * ``max_principal_point_noise_px`` (4.0) and ``principal_point_noise_forgetting``
+      (0.95, ~20 frames): with internals rates, the principal point's noise adapts between
+      ``principal_point_noise_px`` and this bound by covariance matching on the rate's
+      corrections (Mehra 1972; Mohamed & Schwarz 1999): q = mean(d^2 - (P_pred - P_post))
+      / dt + q_used. A principal point that moves with a zoom (most zoom lenses) shows up
+      as corrections larger than predicted where the frames fix it (landmarks off a
+      plane) and raises the noise; on a wall, whose single views barely fix it, the
+      corrections stay small and the noise low, so the track learns it over many views.
     * ``initial_speed_std`` (m/s), ``initial_angular_speed_std`` (rad/s),
       ``initial_focal_rate_std`` (relative, 1/s), ``initial_principal_point_rate_std_px``
       (px/s): the prior on the velocities and rates at a (re-)initialisation.
@@ -200,6 +208,8 @@ class TrackerConfig:
     focal_noise: float = 0.3
     aspect_noise: float = 0.0003
     principal_point_noise_px: float = 0.5
+    max_principal_point_noise_px: float = 4.0
+    principal_point_noise_forgetting: float = 0.95
     initial_speed_std: float = 1.0
     initial_angular_speed_std: float = 1.0
     initial_focal_rate_std: float = 0.5
@@ -255,7 +265,12 @@ class TrackerConfig:
                 raise ValueError(f'{name} must be a non-negative number, got {value}')
         if self.pixel_sigma_px is not None and not self.pixel_sigma_px > 0.0:
             raise ValueError(f'pixel_sigma_px must be positive, got {self.pixel_sigma_px}')
-        for name in ('sigma_forgetting', 'gate_probability', 'nis_alpha', 'min_inlier_share'):
+        if not (math.isfinite(self.max_principal_point_noise_px)
+                and self.max_principal_point_noise_px >= self.principal_point_noise_px):
+            raise ValueError('max_principal_point_noise_px must be at least '
+                             'principal_point_noise_px')
+        for name in ('sigma_forgetting', 'gate_probability', 'nis_alpha', 'min_inlier_share',
+                     'principal_point_noise_forgetting'):
             value = getattr(self, name)
             if not 0.0 < value < 1.0:
                 raise ValueError(f'{name} must be inside (0, 1), got {value}')
@@ -496,6 +511,11 @@ class Tracker:
         level_density[3:6, 3:6] = cfg.angular_accel_noise ** 2 * np.eye(3)
         self._level_density = level_density
         self._principal_density = np.where(self._focal, 0.0, cfg.principal_point_noise_px ** 2)
+        # The principal point's level and rate entries, for its adaptive noise.
+        self._pp_rows = None
+        centre = np.flatnonzero(~self._focal)
+        if self._rates is not None and len(centre):
+            self._pp_rows = (6 + centre, self._rates.start + centre)
         # Where the focal lengths' noise goes: their levels (and rates) in the state. The
         # selector copies each focal length onto its level and rate entries (see
         # _focal_noise_pattern).
@@ -543,6 +563,7 @@ class Tracker:
         self._latest_ns: Optional[int] = None
         self._sigma_rss = 0.0
         self._sigma_dof = 0.0
+        self._pp_density = self.config.principal_point_noise_px ** 2
         self._ever_initialised = False
         self._drop_reason = ''
         self._verified_ns = 0
@@ -647,6 +668,8 @@ class Tracker:
         if sigmas is None and not released:
             self._pool_sigma(fit.rss * self.sigma_px ** 2,
                              2.0 * fit.n_inliers - fit.hat_trace)
+        if not released:
+            self._match_principal_noise(predicted, fit, dt)
         self._state = _State(stamp_ns, fit.rotation, fit.vector, fit.covariance)
         self._since_init += 1
         # The periodic check is skipped while the frame is clean (every landmark an inlier
@@ -666,6 +689,20 @@ class Tracker:
         return self._result(self._state, 'tracking', fit.inliers, fit.rms_px, fit.cost / dof,
                             fit.iterations, released, False,
                             'internals released (change detected)' if released else '')
+
+    def _match_principal_noise(self, predicted: _State, fit: _Fit, dt: float) -> None:
+        """Adapt the principal point's rate noise to its corrections (covariance matching)."""
+        if self._pp_rows is None or dt <= 0.0:
+            return
+        cfg = self.config
+        _, rate = self._pp_rows
+        correction = fit.vector[rate] - predicted.vector[rate]
+        shrink = np.diag(predicted.covariance)[rate] - np.diag(fit.covariance)[rate]
+        sample = float(np.mean(correction ** 2 - shrink)) / dt + self._pp_density
+        lam = cfg.principal_point_noise_forgetting
+        density = lam * self._pp_density + (1.0 - lam) * sample
+        self._pp_density = min(max(density, cfg.principal_point_noise_px ** 2),
+                               cfg.max_principal_point_noise_px ** 2)
 
     def _clean(self, fit: _Fit, n: int) -> bool:
         """Return whether every landmark is an inlier and the NIS is below its 99 % point."""
@@ -1015,6 +1052,14 @@ class Tracker:
             transition[3:6, 3:6] = turn
         covariance = transition @ state.covariance @ transition.T
         covariance += constant_noise
+        if self._pp_rows is not None:
+            extra = self._pp_density - self.config.principal_point_noise_px ** 2
+            if extra > 0.0:
+                level, rate = self._pp_rows
+                covariance[level, level] += extra * dt ** 3 / 3.0
+                covariance[level, rate] += extra * dt ** 2 / 2.0
+                covariance[rate, level] += extra * dt ** 2 / 2.0
+                covariance[rate, rate] += extra * dt
         if focal_pattern is not None:
             focal = self._focal_selector @ vector
             covariance += focal_pattern * np.multiply.outer(focal, focal)
