@@ -1256,6 +1256,8 @@ class Tracker:
         start_vector = prior_vector.copy()
         start_vector[self._internals] = params
         known = sigmas is not None or self._sigma_dof > 0.0 or cfg.pixel_sigma_px is not None
+        if not known and 2 * n_in - self._start_model.n_parameters < 1:
+            return None  # an exact fit: nothing tells the pixel noise, nor any misfit
         variances = self._variances(sigmas, n) if known else np.ones(n)
         project = self._projector(points)
         observed = np.ascontiguousarray(pixels.T).ravel()
