@@ -132,6 +132,10 @@ class CameraModel:
             return f, f, fixed.u0, fixed.v0
         return fixed.fx, fixed.fy, fixed.u0, fixed.v0
 
+    def projector(self, points_t: np.ndarray) -> 'Projector':
+        """Return the projection + Jacobian evaluator for (3, n) points (see Projector)."""
+        return Projector(points_t, self)
+
     def internals_jacobian(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """Return d(u; v)/d(internals), (2n, p), given normalised coordinates a = x/z, b = y/z."""
         n = a.shape[0]
@@ -208,7 +212,7 @@ def project_with_jacobian(points_world: np.ndarray, rotation: np.ndarray,
     Columns: (c, phi) as in the module docstring (REP 103 order), then the model's free
     internals.
     """
-    projector = Projector(np.ascontiguousarray(np.asarray(points_world, dtype=float).T), model)
+    projector = model.projector(np.ascontiguousarray(np.asarray(points_world, dtype=float).T))
     rotation = np.asarray(rotation, dtype=float)
     translation = -rotation @ np.asarray(camera_position, dtype=float)
     predicted, depth, jac_t = projector(rotation, translation, params)

@@ -38,8 +38,13 @@ class Candidate:
         return -self.rotation.T @ self.translation
 
     def project(self, points_world: np.ndarray) -> np.ndarray:
-        """Project (n, 3) world points to (n, 2) pixels with Eq. 4."""
+        """Project (n, 3) world points to (n, 2) pixels with Eq. 4 (and radial distortion)."""
         cam = points_world @ self.rotation.T + self.translation
         k = self.intrinsics
-        return np.column_stack((k.fx * cam[:, 0] / cam[:, 2] + k.u0,
-                                k.fy * cam[:, 1] / cam[:, 2] + k.v0))
+        a, b = cam[:, 0] / cam[:, 2], cam[:, 1] / cam[:, 2]
+        k1, k2 = getattr(k, 'k1', 0.0), getattr(k, 'k2', 0.0)
+        if k1 or k2:  # plumb_bob radial terms of a RadialIntrinsics (see ``radial``)
+            r2 = a * a + b * b
+            lens = 1.0 + r2 * (k1 + k2 * r2)
+            a, b = a * lens, b * lens
+        return np.column_stack((k.fx * a + k.u0, k.fy * b + k.v0))

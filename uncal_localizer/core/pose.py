@@ -20,6 +20,7 @@ from .cameras import CameraModel, make_camera_model
 from .candidate import Candidate, Intrinsics
 from .errors import ConvergenceError, LocalizationError
 from .ransac import ransac as run_ransac
+from .radial import DistortionEstimate
 from .refine import refine, RefineResult, ROBUST_LOSSES
 from .rotations import exp_so3, rotation_to_quaternion
 from .solvers.plausibility import rank_candidates
@@ -81,6 +82,8 @@ class PoseEstimate:
     fallback_reason: Optional[str] = None
     status: str = 'converged'
     intrinsics_names: Tuple[str, ...] = field(default=())
+    distortion: Optional[DistortionEstimate] = None
+    flags: Tuple[str, ...] = ()
 
     @property
     def camera_position(self) -> np.ndarray:
@@ -281,7 +284,8 @@ def solve_pose(points_world: np.ndarray, pixels: np.ndarray, *,
                robust_loss: str = 'huber', loss_scale_px: Optional[float] = None,
                ransac: bool = True, rng=None, ids: Optional[Sequence] = None,
                confidence: float = 0.99, max_samples: int = 1000,
-               motion: str = 'free', camera_in_base=None) -> PoseEstimate:
+               motion: str = 'free', camera_in_base=None,
+               distortion: str = 'none') -> PoseEstimate:
     """
     Estimate the camera pose (and the model's free internals) from landmarks.
 
@@ -309,8 +313,43 @@ def solve_pose(points_world: np.ndarray, pixels: np.ndarray, *,
     ``motion='planar'`` constrains the camera to a ground robot (x, y, yaw on the world
     plane z = 0) through ``camera_in_base``, the 4x4 pose of the camera optical frame in
     base_link (see ``planar.solve_planar``); 4 landmarks suffice, a single wall too.
+
+    ``distortion``: 'none' (pinhole; a fit whose residuals show a radial pattern gets the
+    flag 'unmodelled_radial_distortion' in ``flags``), 'radial1' / 'radial2' (plumb_bob
+    k1, or k1 and k2, estimated with the model's internals; at least 7 landmarks, not
+    coplanar for 'free' / 'square') or 'auto' (distortion only where a nested test on the
+    residuals says it pays); the coefficients and their covariance are in
+    ``estimate.distortion`` and in ``estimate.intrinsics`` (a RadialIntrinsics). See
+    ``pose_radial``.
     """
     points, pix, sig = check_arrays(points_world, pixels, sigmas, ids)
+    if distortion != 'none':
+        return _solve_distortion(points, pix, sig, distortion, prior=prior, model=model,
+                                 method=method, image_size=image_size,
+                                 principal_point=principal_point, intrinsics=intrinsics,
+                                 inlier_threshold_px=inlier_threshold_px,
+                                 robust_loss=robust_loss, loss_scale_px=loss_scale_px,
+                                 ransac=ransac, rng=rng, confidence=confidence,
+                                 max_samples=max_samples, motion=motion)
+    estimate = _pinhole_pose(points, pix, sig, prior=prior, model=model, method=method,
+                             image_size=image_size, principal_point=principal_point,
+                             intrinsics=intrinsics, inlier_threshold_px=inlier_threshold_px,
+                             robust_loss=robust_loss, loss_scale_px=loss_scale_px,
+                             ransac=ransac, rng=rng, confidence=confidence,
+                             max_samples=max_samples, motion=motion,
+                             camera_in_base=camera_in_base)
+    if motion == 'free' and method == 'reprojection':
+        from .pose_radial import flag_pinhole
+        estimate = flag_pinhole(points, pix, estimate, make_camera_model(
+            model, principal_point=principal_point, intrinsics=intrinsics,
+            image_size=image_size), sig, image_size, inlier_threshold_px)
+    return estimate
+
+
+def _pinhole_pose(points, pix, sig, *, prior, model, method, image_size, principal_point,
+                  intrinsics, inlier_threshold_px, robust_loss, loss_scale_px, ransac, rng,
+                  confidence, max_samples, motion, camera_in_base) -> PoseEstimate:
+    """Return solve_pose's pinhole estimate (checked arrays), before the flag test."""
     if motion not in MOTIONS:
         raise LocalizationError(f'unknown motion {motion!r}; use one of {MOTIONS}')
     if motion == 'planar':
@@ -355,6 +394,59 @@ def solve_pose(points_world: np.ndarray, pixels: np.ndarray, *,
         fallback_reason = reason
     return _cold_start(points, pix, cam_model, sig, robust_loss, loss_scale_px, threshold,
                        image_size, ransac, rng, confidence, max_samples, fallback_reason, n)
+
+
+def _solve_distortion(points, pixels, sigmas, distortion: str, *, prior, model: str,
+                      method: str, image_size, principal_point, intrinsics, rng,
+                      **options) -> PoseEstimate:
+    """Solve with distortion 'radial1', 'radial2' or 'auto' (see ``pose_radial``)."""
+    from . import pose_radial
+    from .radial import make_radial_model
+    if distortion not in pose_radial.DISTORTION_CHOICES:
+        raise LocalizationError(f'unknown distortion {distortion!r}; use one of '
+                                f'{pose_radial.DISTORTION_CHOICES}')
+    if method != 'reprojection' or options['motion'] != 'free':
+        raise LocalizationError(
+            f"distortion {distortion!r} needs method='reprojection' and motion='free'; "
+            "undistort the pixels first or use distortion='none'")
+    cam_model = make_camera_model(model, principal_point=principal_point,
+                                  intrinsics=intrinsics, image_size=image_size)
+    if rng is None or isinstance(rng, (int, np.integer)):
+        rng = np.random.default_rng(rng)
+    settings = dict(image_size=image_size, principal_point=principal_point,
+                    intrinsics=intrinsics, rng=rng, model=model,
+                    inlier_threshold_px=options['inlier_threshold_px'],
+                    robust_loss=options['robust_loss'],
+                    loss_scale_px=options['loss_scale_px'], ransac=options['ransac'],
+                    confidence=options['confidence'], max_samples=options['max_samples'])
+    threshold = float(options['inlier_threshold_px'])
+    prior_candidate = None if prior is None else _as_candidate(prior)
+    if distortion == 'auto':
+        pinhole_prior = None if prior_candidate is None else Candidate(
+            prior_candidate.rotation, prior_candidate.translation,
+            Intrinsics(prior_candidate.intrinsics.fx, prior_candidate.intrinsics.fy,
+                       prior_candidate.intrinsics.u0, prior_candidate.intrinsics.v0))
+        fit = _solve_pinhole(points, pixels, sigmas, pinhole_prior, settings)
+        return pose_radial.solve_auto(points, pixels, fit, cam_model, sigmas, prior_candidate,
+                                      image_size, threshold, options['robust_loss'],
+                                      options['loss_scale_px'], rng)
+    radial_model = make_radial_model(cam_model, distortion)
+    pose_radial.check_distortion(points, cam_model, distortion)
+    pinhole_fit = None
+    if prior_candidate is None:
+        try:
+            pinhole_fit = _solve_pinhole(points, pixels, sigmas, None, settings)
+        except LocalizationError:
+            pinhole_fit = None
+    return pose_radial.fit_distorted(points, pixels, radial_model, sigmas, prior_candidate,
+                                     image_size, threshold, options['robust_loss'],
+                                     options['loss_scale_px'], rng, pinhole_fit=pinhole_fit)
+
+
+def _solve_pinhole(points, pixels, sigmas, prior, settings) -> PoseEstimate:
+    """Return solve_pose's pinhole estimate without the radial-pattern flag test."""
+    return _pinhole_pose(points, pixels, sigmas, prior=prior, motion='free',
+                         method='reprojection', camera_in_base=None, **settings)
 
 
 def _warm_start(points, pixels, prior: Candidate, model: CameraModel, sigmas, robust_loss,

@@ -32,7 +32,7 @@ from typing import Optional
 import numpy as np
 from scipy.linalg.lapack import dposv as _dposv
 
-from .cameras import camera_to_world_covariance, CameraModel, Projector
+from .cameras import camera_to_world_covariance, CameraModel
 from .candidate import Candidate
 from .errors import ConvergenceError, PointsBehindCameraError
 from .rotations import exp_so3
@@ -155,7 +155,7 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
     rotation = np.asarray(initial.rotation, dtype=float)
     translation = np.asarray(initial.translation, dtype=float)
     params = model.pack(initial.intrinsics)
-    projector = Projector(np.ascontiguousarray(pts.T), model)
+    projector = model.projector(np.ascontiguousarray(pts.T))
 
     def in_front(depth):
         return depth.min() > 0.0 if all_active else bool(np.all(depth[active] > 0.0))

@@ -1,0 +1,341 @@
+"""
+Pose with radial lens distortion: ``solve_pose(..., distortion=...)`` beyond 'none'.
+
+* ``'radial1'`` / ``'radial2'``: the pose, the model's internals and plumb_bob k1 (k2),
+  from a warm start (the prior, its coefficients or zeros) or cold: a 1-D radial camera
+  (``solvers.radial1d``, distortion-invariant, in a small RANSAC) with the linear upgrade,
+  and the pinhole solve with k = 0, each refined in plumb_bob with the outlier tests of
+  ``pose``; the lower cost wins.
+* ``'auto'``: the pinhole fit first; a score (Lagrange multiplier) test of k1 at that fit
+  decides whether distortion could pay; only then the distorted fits, kept when a nested
+  F test on the same landmarks (likelihood ratio; chi2 with known sigmas) says the extra
+  coefficient explains more than noise would (SELECTION_ALPHA), so undistorted data keep
+  the pinhole fit.
+* Every pinhole fit is checked by the same score test: a radial pattern in its residuals
+  the pinhole cannot absorb sets the flag RADIAL_FLAG in ``PoseEstimate.flags``.
+"""
+
+from dataclasses import replace
+import math
+from typing import Optional
+
+import numpy as np
+from scipy.special import chdtri, fdtri
+
+from .cameras import CameraModel
+from .candidate import Candidate
+from .errors import ConvergenceError, DegenerateConfigurationError, TooFewLandmarksError
+from .radial import (DistortionEstimate, MIN_RADIAL_LANDMARKS, RadialCameraModel,
+                     RadialIntrinsics, distortion_coefficients, make_radial_model)
+from .refine import refine
+from .solvers import radial1d
+from .validation import intrinsics_plausible, layout_rank
+
+DISTORTION_CHOICES = ('none', 'radial1', 'radial2', 'auto')
+RADIAL_FLAG = 'unmodelled_radial_distortion'
+# Tail probability of the score and F tests on undistorted data.
+SELECTION_ALPHA = 1e-3
+# The score test flags only a pattern worth this share of the residual sum (a real but
+# negligible distortion on many landmarks is significant without mattering).
+MIN_EXPLAINED_SHARE = 0.1
+# 1-D radial RANSAC: a landmark agrees within max(3 x the inlier threshold, this share of
+# the image diagonal) of its radial line (the distortion centre is only the image centre).
+RADIAL_LINE_SHARE = 0.03
+MAX_RADIAL_SAMPLES = 100
+# Iterations of the quick radial fit behind the flag of a cold pinhole fit.
+QUICK_ITERATIONS = 10
+
+
+class DistortionUnobservableError(DegenerateConfigurationError):
+    """The landmark layout cannot separate the distortion from the internals and pose."""
+
+
+class TooFewForDistortionError(TooFewLandmarksError):
+    """Fewer landmarks than a distorted camera model needs."""
+
+
+def check_distortion(points: np.ndarray, pinhole: CameraModel, distortion: str) -> None:
+    """Refuse too few landmarks or a coplanar layout for a distorted model."""
+    n = len(points)
+    if n < MIN_RADIAL_LANDMARKS:
+        raise TooFewForDistortionError(
+            f'{n} landmarks given; distortion {distortion!r} needs at least '
+            f"{MIN_RADIAL_LANDMARKS}: add landmarks or use distortion='none'")
+    if pinhole.name in ('free', 'square') and layout_rank(points) < 3:
+        raise DistortionUnobservableError(
+            f'the landmarks are coplanar: model {pinhole.name!r} with distortion is not '
+            "observable from a plane; use model='focal' (principal point known), add "
+            'landmarks off the plane, or give distortion_coefficients from a calibration')
+
+
+def _monotonic(intrinsics: RadialIntrinsics, points, candidate: Candidate) -> bool:
+    """Return whether the distortion keeps radii increasing out to the farthest landmark."""
+    cam = points @ candidate.rotation.T + candidate.translation
+    ab = cam[:, :2] / cam[:, 2:3]
+    r2 = float(np.max(np.einsum('ij,ij->i', ab, ab)))
+    k1, k2 = distortion_coefficients(intrinsics)
+    return 1.0 + 3.0 * k1 * r2 + 5.0 * k2 * r2 * r2 > 0.0 and 1.0 + r2 * (k1 + k2 * r2) > 0.0
+
+
+def radial_score(points, pixels, estimate, pinhole: CameraModel, sigmas) -> tuple:
+    """
+    Return (statistic, dof) of the score test of k1 = 0 at a pinhole fit (Rao 1948).
+
+    At the pinhole optimum the gradient of the cost is zero in the fitted parameters; its
+    component along k1, g, measured in its own variance, g^T (J^T W J)^-1 g / sigma^2, is
+    chi2 with 1 dof when there is no distortion. sigma^2 is the fit's residual variance
+    (or 1 with known sigmas). Only the inliers count.
+    """
+    inliers = np.asarray(estimate.inliers, dtype=bool)
+    model = RadialCameraModel(pinhole.name, pinhole.fixed, 1)
+    pts, pix = points[inliers], pixels[inliers]
+    n = len(pts)
+    dof = 2 * n - pinhole.n_parameters
+    if dof <= 1:
+        return 0.0, dof
+    projector = model.projector(np.ascontiguousarray(pts.T))
+    params = model.pack(estimate.intrinsics)
+    params[-1] = 0.0
+    predicted, _, jac_t = projector(np.asarray(estimate.rotation, dtype=float),
+                                    np.asarray(estimate.translation, dtype=float), params)
+    residual = predicted - np.ascontiguousarray(pix.T).ravel()
+    if sigmas is None:
+        weight = np.ones(2 * n)
+    else:
+        w = 1.0 / np.square(np.asarray(sigmas, dtype=float)[inliers])
+        weight = np.concatenate((w, w))
+    jw = jac_t * weight
+    hessian = jw @ jac_t.T
+    gradient = jw @ residual
+    rss = float(residual @ (weight * residual))
+    sigma2 = 1.0 if sigmas is not None else rss / dof
+    if not sigma2 > 0.0:
+        return 0.0, dof
+    try:
+        solved = np.linalg.solve(hessian, gradient)
+    except np.linalg.LinAlgError:
+        return 0.0, dof
+    return float(gradient @ solved) / sigma2, dof
+
+
+def radial_pattern(statistic: float, dof: int) -> bool:
+    """Return whether a score statistic says a radial pattern is left in a pinhole fit."""
+    return statistic > max(chdtri(1, SELECTION_ALPHA), MIN_EXPLAINED_SHARE * dof)
+
+
+def flag_pinhole(points, pixels, estimate, pinhole: CameraModel, sigmas, image_size=None,
+                 threshold: float = 6.0, rng=None):
+    """
+    Return the estimate with RADIAL_FLAG added when its residuals show distortion.
+
+    The score test at the fit (cheap) decides; when it does not fire and the fit is a cold
+    start, the 1-D radial start refined for a few iterations is tested against the fit by
+    the nested F test (a pinhole optimum that absorbed the distortion into a displaced
+    principal point shows no local slope in k1, only a better optimum elsewhere).
+    """
+    inliers = np.asarray(estimate.inliers, dtype=bool)
+    if pinhole.name == 'calibrated' or np.count_nonzero(inliers) < MIN_RADIAL_LANDMARKS:
+        return estimate
+    statistic, dof = radial_score(points, pixels, estimate, pinhole, sigmas)
+    found = radial_pattern(statistic, dof)
+    if not found and estimate.cold_start and not (
+            pinhole.name in ('free', 'square') and layout_rank(points) < 3):
+        found = _radial_start_pays(points[inliers], pixels[inliers], estimate, pinhole,
+                                   None if sigmas is None else sigmas[inliers], image_size,
+                                   threshold, rng)
+    if found:
+        return replace(estimate, flags=tuple(estimate.flags) + (RADIAL_FLAG,))
+    return estimate
+
+
+def _radial_start_pays(points, pixels, estimate, pinhole: CameraModel, sigmas, image_size,
+                       threshold, rng) -> bool:
+    """Return whether a quick radial1 fit from the 1-D radial start beats the pinhole fit."""
+    model = make_radial_model(pinhole, 'radial1')
+    rng = np.random.default_rng(0) if rng is None else rng
+    starts = radial_starts(points, pixels, model, image_size, threshold, rng)
+    if not starts:
+        return False
+    everyone = np.ones(len(points), dtype=bool)
+    zero = _rss_on(points, pixels, estimate, pinhole, everyone, sigmas, max_iterations=0)
+    fit = refine(points, pixels, starts[0], model, sigmas=sigmas, max_iterations=QUICK_ITERATIONS)
+    dof1 = 2 * len(points) - model.n_parameters
+    if zero is None or fit.status == 'behind_camera' or dof1 <= 0 or not fit.cost < zero[0]:
+        return False
+    stat, critical = _f_statistic(zero[0], fit.cost, 1, dof1, sigmas is not None)
+    return stat > critical
+
+
+def _centre(pinhole: CameraModel, pixels, image_size) -> tuple:
+    if pinhole.name == 'focal':
+        return pinhole.fixed.u0, pinhole.fixed.v0
+    if image_size is not None:
+        return 0.5 * float(image_size[0]), 0.5 * float(image_size[1])
+    low, high = pixels.min(axis=0), pixels.max(axis=0)
+    return tuple(float(v) for v in 0.5 * (low + high))
+
+
+def _scale(pixels, image_size) -> float:
+    if image_size is not None:
+        return 0.5 * math.hypot(float(image_size[0]), float(image_size[1]))
+    return 0.5 * float(math.hypot(*np.ptp(pixels, axis=0))) or 1.0
+
+
+def radial_starts(points, pixels, model: RadialCameraModel, image_size, threshold,
+                  rng) -> list:
+    """Return 1-D radial starts (Candidates with RadialIntrinsics) for a distorted model."""
+    if layout_rank(points) < 3:
+        return []
+    centre = _centre(model.pinhole, pixels, image_size)
+    offsets = pixels - np.asarray(centre)
+    scale = _scale(pixels, image_size)
+    line = max(3.0 * threshold, RADIAL_LINE_SHARE * 2.0 * scale)
+    p12, inliers = radial1d.robust_radial_camera(points, offsets, line, rng,
+                                                 MAX_RADIAL_SAMPLES)
+    if p12 is None:
+        return []
+    return radial1d.upgrade(points[inliers], offsets[inliers], p12, centre,
+                            model.name != 'free', model.terms, scale)
+
+
+def fit_distorted(points, pixels, model: RadialCameraModel, sigmas, prior, image_size,
+                  threshold, robust_loss, loss_scale_px, rng, pinhole_fit=None):
+    """
+    Return the best distorted PoseEstimate (without selection statistics) or raise.
+
+    Starts: the prior (warm; its coefficients or zeros), else the 1-D radial start and the
+    pinhole fit ``pinhole_fit`` (an estimate of the same landmarks, k = 0), each refined
+    with ``pose``'s outlier handling. The lowest inlier cost among the plausible wins.
+    """
+    from . import pose as _pose
+    n = len(points)
+    if prior is not None:
+        start = Candidate(prior.rotation, prior.translation, model.coerce(prior.intrinsics))
+        warm, reason = _pose._warm_start(points, pixels, start, model, sigmas, robust_loss,
+                                         loss_scale_px, threshold, image_size)
+        if warm is not None and _monotonic(warm.intrinsics, points, warm.as_candidate()):
+            return _with_distortion(warm, model)
+        fallback = reason or 'warm start with distortion failed'
+    else:
+        fallback = None
+    starts = radial_starts(points, pixels, model, image_size, threshold, rng)
+    if pinhole_fit is not None:
+        starts.append(Candidate(pinhole_fit.rotation, pinhole_fit.translation,
+                                model.coerce(pinhole_fit.intrinsics)))
+    base = np.ones(n) if sigmas is None else 1.0 / np.square(sigmas)
+    keep = min(n, model.unique_min_landmarks)
+    best = None
+    for start in starts:
+        front = _pose._in_front(start, points)
+        if np.count_nonzero(front) < model.min_landmarks:
+            continue
+        everyone = refine(points, pixels, start, model, sigmas=sigmas, robust_loss='cauchy',
+                          loss_scale_px=0.5 * threshold, leverage=True,
+                          mask=None if front.all() else front)
+        if everyone.status not in ('converged', 'max_iterations'):
+            continue
+        mask = _pose._classify(everyone, base, threshold, everyone.sigma2,
+                               2 * n - model.n_parameters, sigmas is not None, keep)
+        mask &= _pose._in_front(everyone.candidate, points)
+        result, mask, iterations = _pose._final_fit(
+            points, pixels, everyone.candidate, model, mask, sigmas, robust_loss,
+            loss_scale_px, threshold, everyone.sigma2)
+        if result is None or result.status != 'converged':
+            continue
+        if not intrinsics_plausible(result.candidate.intrinsics, image_size, pixels) or \
+                not _monotonic(result.candidate.intrinsics, points, result.candidate):
+            continue
+        score = (-int(np.count_nonzero(mask)), result.cost)
+        if best is None or score < best[0]:
+            best = (score, result, mask, iterations + everyone.iterations)
+    if best is None:
+        raise ConvergenceError(
+            f'no camera with distortion {model.distortion!r} fits these landmarks: check '
+            "the landmark identities, add landmarks or use distortion='none'")
+    _, result, mask, iterations = best
+    estimate = _pose._estimate(result, mask, model, 'reprojection', iterations, True,
+                               fallback)
+    return _with_distortion(estimate, model)
+
+
+def _with_distortion(estimate, model: RadialCameraModel, statistic=float('nan'),
+                     threshold=float('nan')):
+    k1, k2 = distortion_coefficients(estimate.intrinsics)
+    start = model.n_pinhole
+    block = np.array(estimate.intrinsics_covariance[start:, start:], dtype=float)
+    pinhole_names = estimate.intrinsics_names[:start]
+    distortion = DistortionEstimate(model.distortion, np.array([k1, k2]), block, statistic,
+                                    threshold)
+    return replace(estimate, distortion=distortion,
+                   intrinsics_covariance=np.array(
+                       estimate.intrinsics_covariance[:start, :start], dtype=float),
+                   intrinsics_names=pinhole_names)
+
+
+def _rss_on(points, pixels, fit, model: CameraModel, mask, sigmas,
+            max_iterations: int = 50) -> Optional[tuple]:
+    """Return (weighted RSS, dof) of ``model`` refitted from ``fit`` on ``mask`` (linear loss)."""
+    result = refine(points, pixels, fit.as_candidate(), model, sigmas=sigmas,
+                    robust_loss='linear', mask=None if mask.all() else mask,
+                    max_iterations=max_iterations)
+    if result.status not in ('converged', 'max_iterations'):
+        return None
+    return result.cost, 2 * int(np.count_nonzero(mask)) - model.n_parameters
+
+
+def _f_statistic(rss0: float, rss1: float, q: int, dof1: int, known_scale: bool) -> tuple:
+    """
+    Return (statistic, critical value) of a nested least-squares test at SELECTION_ALPHA.
+
+    Unknown noise: F = ((RSS_0 - RSS_1) / q) / (RSS_1 / dof_1) against F(q, dof_1); known
+    sigmas: RSS_0 - RSS_1 against chi2(q).
+    """
+    if known_scale:
+        return rss0 - rss1, float(chdtri(q, SELECTION_ALPHA))
+    critical = float(fdtri(q, dof1, 1.0 - SELECTION_ALPHA))
+    if not rss1 > 0.0:
+        return math.inf, critical
+    return (rss0 - rss1) / q / (rss1 / dof1), critical
+
+
+def _nested_test(points, pixels, simple, simple_model, rich, rich_model, sigmas) -> tuple:
+    """Return (statistic, critical value) of the rich fit against the simple one, both
+    refitted by plain least squares on the rich fit's inliers (see _f_statistic)."""
+    mask = np.asarray(rich.inliers, dtype=bool)
+    q = rich_model.n_parameters - simple_model.n_parameters
+    zero = _rss_on(points, pixels, simple, simple_model, mask, sigmas)
+    one = _rss_on(points, pixels, rich, rich_model, mask, sigmas)
+    if zero is None or one is None or one[1] <= 0:
+        return float('nan'), float('nan')
+    return _f_statistic(zero[0], one[0], q, one[1], sigmas is not None)
+
+
+def solve_auto(points, pixels, pinhole_fit, pinhole: CameraModel, sigmas, prior, image_size,
+               threshold, robust_loss, loss_scale_px, rng):
+    """
+    Return the pinhole fit, or a distorted one where the nested tests say it pays.
+
+    ``pinhole_fit`` is the pinhole estimate of the same landmarks (without the flag test).
+    """
+    if pinhole.name == 'calibrated' or len(points) < MIN_RADIAL_LANDMARKS or (
+            pinhole.name in ('free', 'square') and layout_rank(points) < 3):
+        return flag_pinhole(points, pixels, pinhole_fit, pinhole, sigmas, image_size,
+                            threshold, rng)
+    best, best_model = pinhole_fit, pinhole
+    for distortion in ('radial1', 'radial2'):
+        model = make_radial_model(pinhole, distortion)
+        try:
+            fit = fit_distorted(points, pixels, model, sigmas, prior, image_size, threshold,
+                                robust_loss, loss_scale_px, rng, pinhole_fit=pinhole_fit)
+        except (ConvergenceError, np.linalg.LinAlgError, ArithmeticError):
+            break
+        stat, critical = _nested_test(points, pixels, best, best_model, fit, model, sigmas)
+        if not stat > critical:
+            break
+        best = replace(fit, distortion=replace(fit.distortion, statistic=stat,
+                                               threshold=critical))
+        best_model = model
+    if best is pinhole_fit:
+        return flag_pinhole(points, pixels, pinhole_fit, pinhole, sigmas, image_size,
+                            threshold, rng)
+    return best

@@ -1,0 +1,305 @@
+"""
+Camera models with radial lens distortion: the ROS plumb_bob model with k1 (and k2) free.
+
+A landmark at normalised camera coordinates (a, b) = (X / Z, Y / Z), r^2 = a^2 + b^2, is
+seen at the pixel
+
+    u = fx a L + u0,   v = fy b L + v0,   L = 1 + k1 r^2 + k2 r^4,
+
+which is OpenCV's and ROS CameraInfo's ``plumb_bob`` with D = [k1, k2, 0, 0, 0] (Brown's
+radial terms; tangential p1 = p2 = 0 and k3 = 0). The estimate is published in that model
+as it is, so image_proc, ``cv2.undistortPoints`` and every rectifier read it unchanged.
+``'radial1'`` frees k1 (k2 = 0), ``'radial2'`` both; they combine with the pinhole models of
+``cameras`` (free, square, focal): the distortion coefficients follow the internals in the
+parameter vector.
+
+The Jacobians are those of ``cameras.Projector`` (camera-frame tau, omega inner-loop
+parameterisation, columns tau, omega, internals) with the distortion's chain rule:
+d(u, v) / d(a, b) = diag(fx, fy) (L I + 2 L' (a, b)^T (a, b)), L' = k1 + 2 k2 r^2.
+"""
+
+from dataclasses import dataclass
+from typing import Optional, Tuple
+
+import numpy as np
+
+from .cameras import _INTERNAL_NAMES, CameraModel
+from .candidate import Intrinsics
+from .errors import LocalizationError
+
+DISTORTIONS = ('none', 'radial1', 'radial2')
+RADIAL_TERMS = {'none': 0, 'radial1': 1, 'radial2': 2}
+_COEFFICIENT_NAMES = ('k1', 'k2')
+# Fewest landmarks for a distorted model: the 1-D radial camera that starts it is linear in
+# 8 unknowns up to scale (7 points), and with 'free' + k1, k2 (12 parameters) 7 points
+# leave 2 spare equations.
+MIN_RADIAL_LANDMARKS = 7
+# Undistortion by fixed-point iteration (as cv2.undistortPoints): iterations, and the largest
+# r^2 (normalised, 72 degrees off axis) beyond which the polynomial is not trusted.
+UNDISTORT_ITERATIONS = 20
+
+
+@dataclass(frozen=True)
+class RadialIntrinsics(Intrinsics):
+    """Pinhole internals plus plumb_bob radial coefficients k1, k2 (normalised coordinates)."""
+
+    k1: float = 0.0
+    k2: float = 0.0
+
+    @property
+    def plumb_bob(self) -> Tuple[float, float, float, float, float]:
+        """Return CameraInfo's D for distortion_model plumb_bob: (k1, k2, p1, p2, k3)."""
+        return (float(self.k1), float(self.k2), 0.0, 0.0, 0.0)
+
+
+def distortion_coefficients(intrinsics: Intrinsics) -> Tuple[float, float]:
+    """Return (k1, k2) of ``intrinsics``: zeros for a pinhole camera."""
+    if isinstance(intrinsics, RadialIntrinsics):
+        return float(intrinsics.k1), float(intrinsics.k2)
+    return 0.0, 0.0
+
+
+def plumb_bob(intrinsics: Intrinsics) -> Tuple[float, float, float, float, float]:
+    """Return the CameraInfo D (plumb_bob) of any internals: five zeros for a pinhole."""
+    k1, k2 = distortion_coefficients(intrinsics)
+    return (k1, k2, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class DistortionEstimate:
+    """
+    Estimated radial distortion: the model, its plumb_bob coefficients and their covariance.
+
+    ``coefficients`` is (k1, k2) (k2 = 0 for 'radial1'); ``covariance`` is over the free
+    ones ((1, 1) or (2, 2)), marginalised over pose and internals. ``statistic`` is the
+    model-selection F statistic against the pinhole fit on the same landmarks and
+    ``threshold`` its critical value (NaN when no test was run).
+    """
+
+    model: str
+    coefficients: np.ndarray
+    covariance: np.ndarray
+    statistic: float = float('nan')
+    threshold: float = float('nan')
+
+    @property
+    def plumb_bob(self) -> Tuple[float, float, float, float, float]:
+        """Return CameraInfo's D: (k1, k2, 0, 0, 0)."""
+        return (float(self.coefficients[0]), float(self.coefficients[1]), 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class RadialCameraModel(CameraModel):
+    """A pinhole CameraModel (free, square, focal) with ``terms`` (1 or 2) radial coefficients."""
+
+    terms: int = 1
+
+    @property
+    def distortion(self) -> str:
+        """Return the distortion name: 'radial1' or 'radial2'."""
+        return f'radial{self.terms}'
+
+    @property
+    def internal_names(self) -> Tuple[str, ...]:
+        """Return the names of the free internals, then of the free coefficients."""
+        return _INTERNAL_NAMES[self.name] + _COEFFICIENT_NAMES[:self.terms]
+
+    @property
+    def n_internals(self) -> int:
+        """Return the number of free internals including the distortion coefficients."""
+        return len(_INTERNAL_NAMES[self.name]) + self.terms
+
+    @property
+    def n_pinhole(self) -> int:
+        """Return the number of free pinhole internals (before the coefficients)."""
+        return len(_INTERNAL_NAMES[self.name])
+
+    @property
+    def min_landmarks(self) -> int:
+        """Return the fewest landmarks this model accepts."""
+        return MIN_RADIAL_LANDMARKS
+
+    @property
+    def unique_min_landmarks(self) -> int:
+        """Return the fewest landmarks that give a generically unique solution."""
+        return MIN_RADIAL_LANDMARKS
+
+    @property
+    def pinhole(self) -> CameraModel:
+        """Return the same internals model without distortion."""
+        return CameraModel(self.name, self.fixed)
+
+    def pack(self, intrinsics: Intrinsics) -> np.ndarray:
+        """Return the free internals and coefficients of ``intrinsics`` as a vector."""
+        base = self.pinhole.pack(intrinsics)
+        k1, k2 = distortion_coefficients(intrinsics)
+        return np.concatenate((base, (k1, k2)[:self.terms]))
+
+    def unpack(self, params: np.ndarray) -> RadialIntrinsics:
+        """Return the RadialIntrinsics for a parameter vector (held values fill the rest)."""
+        p = np.asarray(params, dtype=float)
+        fx, fy, u0, v0 = self.expand(p)
+        m = self.n_pinhole
+        k1 = float(p[m])
+        k2 = float(p[m + 1]) if self.terms > 1 else 0.0
+        return RadialIntrinsics(fx, fy, u0, v0, k1, k2)
+
+    def coerce(self, intrinsics: Intrinsics) -> RadialIntrinsics:
+        """Return the nearest internals this model can represent (held values imposed)."""
+        return self.unpack(self.pack(intrinsics))
+
+    def internals_jacobian(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Not used for distorted models (their Jacobian depends on the coefficients)."""
+        raise NotImplementedError('use RadialProjector for distorted models')
+
+    def projector(self, points_t: np.ndarray) -> 'RadialProjector':
+        """Return the projection + Jacobian evaluator for (3, n) points."""
+        return RadialProjector(points_t, self)
+
+
+def make_radial_model(pinhole: CameraModel, distortion: str) -> CameraModel:
+    """Return ``pinhole`` with the radial terms of ``distortion`` ('none' returns it as is)."""
+    if distortion not in DISTORTIONS:
+        raise LocalizationError(
+            f'unknown distortion {distortion!r}; use one of {DISTORTIONS + ("auto",)}')
+    terms = RADIAL_TERMS[distortion]
+    if terms == 0:
+        return pinhole
+    if pinhole.name == 'calibrated':
+        raise LocalizationError(
+            "model 'calibrated' holds every internal fixed: with distortion to estimate use "
+            "model 'focal' (or 'free'), or undistort the pixels with the known calibration")
+    return RadialCameraModel(pinhole.name, pinhole.fixed, terms)
+
+
+def distort_normalised(ab: np.ndarray, k1: float, k2: float) -> np.ndarray:
+    """Return plumb_bob-distorted normalised coordinates of (n, 2) undistorted ones."""
+    r2 = np.einsum('ij,ij->i', ab, ab)
+    return ab * (1.0 + r2 * (k1 + k2 * r2))[:, None]
+
+
+def undistort_normalised(ab: np.ndarray, k1: float, k2: float) -> np.ndarray:
+    """
+    Invert ``distort_normalised`` on (n, 2) distorted normalised coordinates.
+
+    Newton on the radius (the radial model moves points along their ray): solve
+    rho (1 + k1 rho^2 + k2 rho^4) = r_d for rho from rho = r_d.
+    """
+    rd = np.sqrt(np.einsum('ij,ij->i', ab, ab))
+    rho = rd.copy()
+    for _ in range(UNDISTORT_ITERATIONS):
+        r2 = rho * rho
+        g = rho * (1.0 + r2 * (k1 + k2 * r2)) - rd
+        dg = 1.0 + r2 * (3.0 * k1 + 5.0 * k2 * r2)
+        step = g / np.where(np.abs(dg) > 1e-12, dg, 1e-12)
+        rho -= step
+        if np.max(np.abs(step), initial=0.0) < 1e-14:
+            break
+    with np.errstate(divide='ignore', invalid='ignore'):
+        scale = np.where(rd > 0.0, rho / rd, 1.0)
+    return ab * scale[:, None]
+
+
+def project(points_world: np.ndarray, rotation: np.ndarray, translation: np.ndarray,
+            intrinsics: Intrinsics) -> np.ndarray:
+    """Project (n, 3) world points to (n, 2) pixels with X_cam = R X + t, distortion included."""
+    cam = np.asarray(points_world, dtype=float) @ np.asarray(rotation).T + translation
+    with np.errstate(divide='ignore', invalid='ignore'):
+        ab = cam[:, :2] / cam[:, 2:3]
+    k1, k2 = distortion_coefficients(intrinsics)
+    if k1 or k2:
+        ab = distort_normalised(ab, k1, k2)
+    k = intrinsics
+    return np.column_stack((k.fx * ab[:, 0] + k.u0, k.fy * ab[:, 1] + k.v0))
+
+
+def undistort_pixels(pixels: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """Return the pinhole pixels (same K) of (n, 2) plumb_bob-distorted radial pixels."""
+    k1, k2 = distortion_coefficients(intrinsics)
+    pix = np.asarray(pixels, dtype=float)
+    if not (k1 or k2):
+        return pix.copy()
+    k = intrinsics
+    ab = np.column_stack(((pix[:, 0] - k.u0) / k.fx, (pix[:, 1] - k.v0) / k.fy))
+    ab = undistort_normalised(ab, k1, k2)
+    return np.column_stack((k.fx * ab[:, 0] + k.u0, k.fy * ab[:, 1] + k.v0))
+
+
+class RadialProjector:
+    """
+    Projection + transposed Jacobian of a RadialCameraModel, the interface of Projector.
+
+    ``__call__(R, t, params)`` returns (u; v stacked (2n,), depths (n,), J^T (6 + p, 2n))
+    for X_cam = R X + t with rows (tau, omega, internals, coefficients).
+    """
+
+    def __init__(self, points_t: np.ndarray, model: RadialCameraModel) -> None:
+        """Keep the (3, n) points and the model."""
+        self.points_t = points_t
+        self.model = model
+        self.n = points_t.shape[1]
+        self._m = model.n_pinhole
+        self._rows = 6 + model.n_internals
+
+    def __call__(self, rotation: np.ndarray, translation: np.ndarray,
+                 params: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return (u;v stacked (2n,), depths (n,), J^T (6 + p, 2n)) for X_cam = R X + t."""
+        model, n, m = self.model, self.n, self._m
+        fx, fy, u0, v0 = model.expand(params)
+        k1 = float(params[m])
+        k2 = float(params[m + 1]) if model.terms > 1 else 0.0
+        cam = rotation @ self.points_t
+        cam += translation[:, None]
+        x, y, z = cam
+        iz = 1.0 / z
+        a, b = x * iz, y * iz
+        r2 = a * a + b * b
+        lens = 1.0 + r2 * (k1 + k2 * r2)
+        slope2 = 2.0 * (k1 + 2.0 * k2 * r2)
+        predicted = np.concatenate((fx * a * lens + u0, fy * b * lens + v0))
+        # d(u, v)/d(a, b) = diag(fx, fy) (L I + 2 L' (a, b)^T (a, b))
+        m11 = fx * (lens + slope2 * a * a)
+        m12 = fx * slope2 * a * b
+        m21 = fy * slope2 * a * b
+        m22 = fy * (lens + slope2 * b * b)
+        # d(u, v)/d X_cam = d(u, v)/d(a, b) (1 / z) [[1, 0, -a], [0, 1, -b]]
+        gu = np.stack((m11 * iz, m12 * iz, -(m11 * a + m12 * b) * iz))
+        gv = np.stack((m21 * iz, m22 * iz, -(m21 * a + m22 * b) * iz))
+        jac_t = np.empty((self._rows, 2 * n))
+        for half, g in ((slice(0, n), gu), (slice(n, 2 * n), gv)):
+            jac_t[0:3, half] = g
+            # d X_cam / d omega = -[X_cam]x
+            jac_t[3, half] = -g[1] * z + g[2] * y
+            jac_t[4, half] = g[0] * z - g[2] * x
+            jac_t[5, half] = -g[0] * y + g[1] * x
+        al, bl = a * lens, b * lens
+        internals = jac_t[6:6 + m]
+        internals[:] = 0.0
+        if model.name == 'free':
+            internals[0, :n] = al
+            internals[1, n:] = bl
+            internals[2, :n] = 1.0
+            internals[3, n:] = 1.0
+        elif model.name == 'square':
+            internals[0, :n] = al
+            internals[0, n:] = bl
+            internals[1, :n] = 1.0
+            internals[2, n:] = 1.0
+        elif model.name == 'focal':
+            internals[0, :n] = al
+            internals[0, n:] = bl
+        jac_t[6 + m, :n] = fx * a * r2
+        jac_t[6 + m, n:] = fy * b * r2
+        if model.terms > 1:
+            r4 = r2 * r2
+            jac_t[7 + m, :n] = fx * a * r4
+            jac_t[7 + m, n:] = fy * b * r4
+        return predicted, z, jac_t
+
+
+def coefficient_covariance(model: CameraModel, covariance: np.ndarray) -> Optional[np.ndarray]:
+    """Return the covariance block of the distortion coefficients, or None for a pinhole."""
+    if not isinstance(model, RadialCameraModel):
+        return None
+    start = 6 + model.n_pinhole
+    return np.array(covariance[start:, start:], dtype=float)
