@@ -19,8 +19,8 @@ import numpy as np
 from .cameras import CameraModel, make_camera_model
 from .candidate import Candidate, Intrinsics
 from .errors import ConvergenceError, LocalizationError
-from .ransac import ransac as run_ransac
 from .radial import DistortionEstimate
+from .ransac import ransac as run_ransac
 from .refine import refine, RefineResult, ROBUST_LOSSES
 from .rotations import exp_so3, rotation_to_quaternion
 from .solvers.plausibility import rank_candidates
@@ -413,12 +413,12 @@ def _solve_distortion(points, pixels, sigmas, distortion: str, *, prior, model: 
                                   intrinsics=intrinsics, image_size=image_size)
     if rng is None or isinstance(rng, (int, np.integer)):
         rng = np.random.default_rng(rng)
-    settings = dict(image_size=image_size, principal_point=principal_point,
-                    intrinsics=intrinsics, rng=rng, model=model,
-                    inlier_threshold_px=options['inlier_threshold_px'],
-                    robust_loss=options['robust_loss'],
-                    loss_scale_px=options['loss_scale_px'], ransac=options['ransac'],
-                    confidence=options['confidence'], max_samples=options['max_samples'])
+    settings = {'image_size': image_size, 'principal_point': principal_point,
+                'intrinsics': intrinsics, 'rng': rng, 'model': model,
+                'inlier_threshold_px': options['inlier_threshold_px'],
+                'robust_loss': options['robust_loss'],
+                'loss_scale_px': options['loss_scale_px'], 'ransac': options['ransac'],
+                'confidence': options['confidence'], 'max_samples': options['max_samples']}
     threshold = float(options['inlier_threshold_px'])
     prior_candidate = None if prior is None else _as_candidate(prior)
     if distortion == 'auto':

@@ -25,8 +25,8 @@ from scipy.special import chdtri, fdtri
 from .cameras import CameraModel
 from .candidate import Candidate
 from .errors import ConvergenceError, DegenerateConfigurationError, TooFewLandmarksError
-from .radial import (DistortionEstimate, MIN_RADIAL_LANDMARKS, RadialCameraModel,
-                     RadialIntrinsics, distortion_coefficients, make_radial_model)
+from .radial import (distortion_coefficients, DistortionEstimate, make_radial_model,
+                     MIN_RADIAL_LANDMARKS, RadialCameraModel, RadialIntrinsics)
 from .refine import refine
 from .solvers import radial1d
 from .validation import intrinsics_plausible, layout_rank
@@ -299,8 +299,11 @@ def _f_statistic(rss0: float, rss1: float, q: int, dof1: int, known_scale: bool)
 
 
 def _nested_test(points, pixels, simple, simple_model, rich, rich_model, sigmas) -> tuple:
-    """Return (statistic, critical value) of the rich fit against the simple one, both
-    refitted by plain least squares on the rich fit's inliers (see _f_statistic)."""
+    """
+    Return (statistic, critical value) of the rich fit against the simple one.
+
+    Both are refitted by plain least squares on the rich fit's inliers (see _f_statistic).
+    """
     mask = np.asarray(rich.inliers, dtype=bool)
     q = rich_model.n_parameters - simple_model.n_parameters
     zero = _rss_on(points, pixels, simple, simple_model, mask, sigmas)

@@ -1,0 +1,193 @@
+"""Radial distortion models: projection, Jacobians, solve_pose(distortion=...), refusals, flag."""
+
+import cv2
+import numpy as np
+import pytest
+
+from uncal_localizer import solve_pose
+from uncal_localizer.core.cameras import make_camera_model
+from uncal_localizer.core.candidate import Candidate, Intrinsics
+from uncal_localizer.core.errors import LocalizationError
+from uncal_localizer.core.pose_radial import (DistortionUnobservableError, RADIAL_FLAG,
+                                              TooFewForDistortionError)
+from uncal_localizer.core.radial import (distort_normalised, make_radial_model, project,
+                                         RadialIntrinsics, undistort_normalised,
+                                         undistort_pixels)
+from uncal_localizer.core.rotations import exp_so3
+from uncal_localizer.core.synthetic import random_scene, SceneConfig
+
+SIZE = (640, 480)
+TRUE_K = Intrinsics(800.0, 790.0, 330.0, 250.0)
+CONFIG = SceneConfig(intrinsics=TRUE_K)
+
+
+def distorted_scene(rng, n, k1, k2=0.0):
+    """Return (scene, distorted noise-free pixels, the true RadialIntrinsics)."""
+    scene = random_scene(rng, n, CONFIG)
+    truth = RadialIntrinsics(TRUE_K.fx, TRUE_K.fy, TRUE_K.u0, TRUE_K.v0, k1, k2)
+    camera = Candidate(scene.truth.rotation, scene.truth.translation, truth)
+    return scene, camera.project(scene.points_world), truth
+
+
+@pytest.mark.parametrize('name,distortion', [('free', 'radial1'), ('free', 'radial2'),
+                                             ('square', 'radial1'), ('focal', 'radial2')])
+def test_radial_jacobian_matches_finite_differences(name, distortion):
+    rng = np.random.default_rng(3)
+    scene, _, _ = distorted_scene(rng, 12, -0.2, 0.05)
+    model = make_radial_model(make_camera_model(name, image_size=SIZE), distortion)
+    params = model.pack(RadialIntrinsics(800.0, 790.0, 330.0, 250.0, -0.2, 0.05))
+    projector = model.projector(np.ascontiguousarray(scene.points_world.T))
+    rotation, translation = scene.truth.rotation, scene.truth.translation
+    predicted, _, jac_t = projector(rotation, translation, params)
+    numeric = np.empty_like(jac_t)
+    h = 1e-6
+    for j in range(jac_t.shape[0]):
+        step = np.zeros(jac_t.shape[0])
+        step[j] = h
+        turn = exp_so3(step[3:6])
+        plus, _, _ = projector(turn @ rotation, turn @ translation + step[:3],
+                               params + step[6:])
+        numeric[j] = (plus - predicted) / h
+    assert np.allclose(jac_t, numeric, rtol=1e-4, atol=1e-3)
+    # The prediction is plumb_bob's projection.
+    pixels = project(scene.points_world, rotation, translation, model.unpack(params))
+    assert np.allclose(predicted, pixels.T.ravel())
+
+
+def test_undistortion_inverts_distortion_and_agrees_with_opencv():
+    rng = np.random.default_rng(4)
+    ab = rng.uniform(-0.5, 0.5, (200, 2))
+    distorted = distort_normalised(ab, -0.25, 0.08)
+    assert np.allclose(undistort_normalised(distorted, -0.25, 0.08), ab, atol=1e-12)
+    k = RadialIntrinsics(800.0, 790.0, 330.0, 250.0, -0.25, 0.08)
+    pixels = np.column_stack((k.fx * distorted[:, 0] + k.u0, k.fy * distorted[:, 1] + k.v0))
+    ours = undistort_pixels(pixels, k)
+    theirs = cv2.undistortPoints(pixels.reshape(-1, 1, 2), k.matrix, np.array(k.plumb_bob),
+                                 P=k.matrix,
+                                 criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS,
+                                           100, 1e-12)).reshape(-1, 2)
+    assert np.allclose(ours, theirs, atol=1e-6)
+
+
+@pytest.mark.parametrize('distortion,k1,k2', [('radial1', -0.3, 0.0), ('radial2', -0.25, 0.1)])
+def test_radial_fit_recovers_pose_and_coefficients(distortion, k1, k2):
+    rng = np.random.default_rng(5)
+    errors, pinhole_errors, nees = [], [], []
+    for _ in range(20):
+        scene, pixels, truth = distorted_scene(rng, 30, k1, k2)
+        noisy = pixels + 0.5 * rng.standard_normal(pixels.shape)
+        est = solve_pose(scene.points_world, noisy, image_size=SIZE, distortion=distortion,
+                         rng=1)
+        plain = solve_pose(scene.points_world, noisy, image_size=SIZE, rng=1)
+        errors.append(np.linalg.norm(est.camera_position - scene.truth.camera_position))
+        pinhole_errors.append(np.linalg.norm(plain.camera_position
+                                             - scene.truth.camera_position))
+        d = est.distortion
+        assert d.model == distortion and isinstance(est.intrinsics, RadialIntrinsics)
+        assert np.allclose(d.plumb_bob, est.intrinsics.plumb_bob)
+        free = 1 if distortion == 'radial1' else 2
+        delta = d.coefficients[:free] - np.array([k1, k2])[:free]
+        nees.append(float(delta @ np.linalg.solve(d.covariance, delta)))
+        assert est.intrinsics_names[-1] == 'v0'  # the coefficients are in est.distortion
+    assert np.median(errors) < 0.04
+    assert np.median(errors) < 0.5 * np.median(pinhole_errors)
+    # The coefficients' covariance does not understate their error (NEES ~ its dof).
+    assert np.mean(nees) < 2.5 * (1 if distortion == 'radial1' else 2)
+
+
+def test_published_distortion_undistorts_as_the_truth():
+    """
+    The published K and D (plumb_bob) undistort the detections nearly as the true lens does.
+
+    The residual mismatch is the principal point's uncertainty (the distortion centre):
+    about 10 px at n = 30, sigma = 0.5 px with free internals; pinhole D = 0 would leave
+    the whole distortion (6 px RMS here, up to 60 px at the corners).
+    """
+    rng = np.random.default_rng(6)
+    rms, raw = [], []
+    for _ in range(20):
+        scene, pixels, truth = distorted_scene(rng, 30, -0.3)
+        noisy = pixels + 0.5 * rng.standard_normal(pixels.shape)
+        est = solve_pose(scene.points_world, noisy, image_size=SIZE, distortion='radial1',
+                         rng=2)
+        k = est.intrinsics
+        ours = cv2.undistortPoints(noisy.reshape(-1, 1, 2), k.matrix, np.array(k.plumb_bob),
+                                   P=k.matrix).reshape(-1, 2)
+        true = cv2.undistortPoints(noisy.reshape(-1, 1, 2), truth.matrix,
+                                   np.array(truth.plumb_bob), P=truth.matrix).reshape(-1, 2)
+        # Each into its own pinhole image (P = K): the published one is the image a
+        # rectifier makes from CameraInfo; the truth is the truly undistorted detection.
+        rms.append(np.sqrt(np.mean(np.sum((ours - true) ** 2, axis=1))))
+        raw.append(np.sqrt(np.mean(np.sum((noisy - true) ** 2, axis=1))))
+    assert np.median(rms) < 1.0
+    assert np.median(rms) < 0.2 * np.median(raw)
+
+
+def test_auto_keeps_undistorted_data_pinhole_and_frees_distorted_data():
+    rng = np.random.default_rng(7)
+    kept, freed = 0, 0
+    for _ in range(15):
+        scene = random_scene(rng, 20, CONFIG)
+        noisy = scene.pixels + rng.standard_normal(scene.pixels.shape)
+        auto = solve_pose(scene.points_world, noisy, image_size=SIZE, distortion='auto', rng=1)
+        plain = solve_pose(scene.points_world, noisy, image_size=SIZE, rng=1)
+        if auto.distortion is None:
+            kept += 1
+            assert np.allclose(auto.camera_position, plain.camera_position)
+        assert RADIAL_FLAG not in plain.flags or auto.distortion is not None
+        _, pixels, _ = distorted_scene(rng, 20, -0.3)
+        scene2 = random_scene(rng, 20, CONFIG)
+        truth = RadialIntrinsics(*TRUE_K.as_array(), -0.3, 0.0)
+        pixels = Candidate(scene2.truth.rotation, scene2.truth.translation,
+                           truth).project(scene2.points_world)
+        noisy = pixels + rng.standard_normal(pixels.shape)
+        auto = solve_pose(scene2.points_world, noisy, image_size=SIZE, distortion='auto',
+                          rng=1)
+        freed += auto.distortion is not None
+    assert kept >= 14
+    assert freed >= 14
+
+
+def test_pinhole_fit_of_distorted_pixels_is_flagged():
+    rng = np.random.default_rng(8)
+    flagged = clean = 0
+    for _ in range(10):
+        scene, pixels, _ = distorted_scene(rng, 20, -0.3)
+        noisy = pixels + rng.standard_normal(pixels.shape)
+        est = solve_pose(scene.points_world, noisy, image_size=SIZE, rng=1)
+        flagged += RADIAL_FLAG in est.flags
+        noisy = scene.pixels + rng.standard_normal(pixels.shape)
+        est = solve_pose(scene.points_world, noisy, image_size=SIZE, rng=1)
+        clean += RADIAL_FLAG not in est.flags
+    assert flagged >= 9 and clean >= 9
+
+
+def test_warm_start_keeps_the_coefficients():
+    rng = np.random.default_rng(9)
+    scene, pixels, truth = distorted_scene(rng, 20, -0.2)
+    noisy = pixels + 0.5 * rng.standard_normal(pixels.shape)
+    prior = Candidate(scene.truth.rotation, scene.truth.translation,
+                      RadialIntrinsics(780.0, 780.0, 320.0, 240.0, -0.15, 0.0))
+    est = solve_pose(scene.points_world, noisy, prior=prior, image_size=SIZE,
+                     distortion='radial1')
+    assert not est.cold_start
+    assert abs(est.distortion.coefficients[0] + 0.2) < 4 * np.sqrt(est.distortion.covariance[0, 0])
+
+
+def test_refusals():
+    rng = np.random.default_rng(10)
+    scene, pixels, _ = distorted_scene(rng, 12, -0.2)
+    with pytest.raises(TooFewForDistortionError, match='at least 7'):
+        solve_pose(scene.points_world[:6], pixels[:6], image_size=SIZE, distortion='radial1')
+    with pytest.raises(LocalizationError, match='unknown distortion'):
+        solve_pose(scene.points_world, pixels, image_size=SIZE, distortion='fisheye')
+    with pytest.raises(LocalizationError, match='calibrated'):
+        solve_pose(scene.points_world, pixels, model='calibrated', intrinsics=TRUE_K,
+                   distortion='radial1')
+    flat = scene.points_world.copy()
+    flat[:, 2] = 0.0
+    with pytest.raises(DistortionUnobservableError, match='coplanar'):
+        solve_pose(flat, pixels, image_size=SIZE, distortion='radial2')
+    with pytest.raises(LocalizationError, match="method='reprojection'"):
+        solve_pose(scene.points_world, pixels, image_size=SIZE, distortion='radial1',
+                   method='ratio')
