@@ -39,7 +39,8 @@ LOCALIZER_PARAMETERS = (
     ParameterSpec('model', 'free', 'Which camera internals are unknown.',
                   choices=('free', 'square', 'focal', 'calibrated'), read_only=True),
     ParameterSpec('intrinsics', (), 'Known internals [fx, fy, u0, v0] in pixels; required by '
-                  'model calibrated, ignored otherwise.', read_only=True, array='double'),
+                  'model calibrated and by distortion_coefficients (the calibration they '
+                  'belong to), ignored otherwise.', read_only=True, array='double'),
     ParameterSpec('principal_point', (), 'Known principal point [u0, v0] for model focal '
                   '(default: the image centre).', read_only=True, array='double'),
     ParameterSpec('mode', 'tracking', 'tracking: fuse frames over time (an iterated EKF over '
@@ -87,6 +88,18 @@ LOCALIZER_PARAMETERS = (
     ParameterSpec('camera_to_base', (), 'Camera optical frame in base_link: x, y, z, qx, '
                   'qy, qz, qw. When set, base_pose is published too.', read_only=True,
                   array='double'),
+    ParameterSpec('distortion', 'none', 'Lens distortion to estimate (frame mode: every '
+                  'solve; tracking mode: the cold start, then frozen): none (pinhole; fits '
+                  'with a radial pattern are flagged), radial1 (plumb_bob k1), radial2 (k1, '
+                  'k2) or auto (only where a test on the residuals says it pays).',
+                  choices=('none', 'radial1', 'radial2', 'auto'), read_only=True),
+    ParameterSpec('distortion_model', 'plumb_bob', 'Model of distortion_coefficients: '
+                  'plumb_bob (k1, k2, p1, p2, k3), rational_polynomial (8) or equidistant '
+                  '(fisheye k1..k4), as CameraInfo.', read_only=True,
+                  choices=('plumb_bob', 'rational_polynomial', 'equidistant')),
+    ParameterSpec('distortion_coefficients', (), 'Known lens distortion D of a calibration '
+                  '(with its K in intrinsics): detections are undistorted before the solver; '
+                  'empty: none known.', read_only=True, array='double'),
     ParameterSpec('seed', 0, 'Seed of the RANSAC random generator (reproducible runs).',
                   low=0, high=2**31 - 1, read_only=True),
 )
@@ -152,7 +165,9 @@ def pipeline_config(params: Mapping) -> PipelineConfig:
         max_aspect_deviation=params['max_aspect_deviation'],
         warm_start_max_age_s=params['warm_start_max_age_s'],
         lost_after_s=params['lost_after_s'], image_size=image_size(params),
-        seed=params['seed'])
+        seed=params['seed'], distortion=params['distortion'],
+        distortion_model=params['distortion_model'],
+        distortion_coefficients=tuple(params['distortion_coefficients']))
 
 
 def detection_decoder(params: Mapping) -> Callable[[Any], DetectionFrame]:

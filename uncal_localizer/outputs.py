@@ -4,7 +4,8 @@ What the localizer publishes for an accepted frame, as plain arrays (ROS-free).
 The node fills rclpy messages from it and replay fills rosbags messages from it, so the
 two cannot disagree on conventions: the pose is the camera optical frame in the map
 (camera->map rotation R^T, origin at the camera centre), the covariance is the 6x6
-REP 103 matrix row-major, and K / P are the zero-skew pinhole matrices.
+REP 103 matrix row-major, and K / P are the zero-skew pinhole matrices, with the lens's
+distortion model and D (plumb_bob's five zeros for a pinhole camera).
 """
 
 from dataclasses import dataclass
@@ -26,6 +27,8 @@ class PublishedPose:
     quaternion: np.ndarray
     covariance: np.ndarray
     intrinsics: Intrinsics
+    distortion_model: str = 'plumb_bob'
+    distortion: tuple = ()
 
     @property
     def fx(self) -> float:
@@ -59,6 +62,10 @@ class PublishedPose:
         fx, fy, u0, v0 = float(k.fx), float(k.fy), float(k.u0), float(k.v0)
         return [fx, 0.0, u0, 0.0, 0.0, fy, v0, 0.0, 0.0, 0.0, 1.0, 0.0]
 
+    def distortion_values(self) -> list:
+        """Return CameraInfo's D: the lens's coefficients, or plumb_bob's five zeros."""
+        return [float(d) for d in self.distortion] if self.distortion else [0.0] * 5
+
     def base_pose(self, camera_in_base: np.ndarray) -> tuple:
         """Return (position, quaternion) of base_link in the map given the camera mount."""
         map_from_camera = np.eye(4)
@@ -76,4 +83,5 @@ def published_pose(result: FrameResult) -> PublishedPose:
         position=np.asarray(estimate.camera_position, dtype=float),  # a new array
         rotation=rotation, quaternion=rotation_to_quaternion(rotation),
         covariance=np.asarray(estimate.covariance, dtype=float).reshape(36).copy(),
-        intrinsics=estimate.intrinsics)
+        intrinsics=estimate.intrinsics, distortion_model=result.distortion_model,
+        distortion=result.distortion)

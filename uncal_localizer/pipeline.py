@@ -14,10 +14,14 @@ import numpy as np
 from .core.candidate import Intrinsics
 from .core.errors import LocalizationError
 from .core.pose import PoseEstimate, solve_pose
+from .core.radial import project as project_distorted
+from .core.radial import RadialIntrinsics
 from .core.tracking import Tracker, TrackerConfig
 from .detections.frame import DetectionFrame
 from .landmark_map import LandmarkMap
+from .lens import lens_from_parameters, LensCorrection
 
+DISTORTION_CHOICES = ('none', 'radial1', 'radial2', 'auto')
 STATE_INITIALISING = 'initialising'
 STATE_TRACKING = 'tracking'
 STATE_LOST = 'lost'
@@ -47,6 +51,9 @@ class PipelineConfig:
     principal_point: Optional[tuple] = None
     intrinsics: Optional[Intrinsics] = None
     seed: int = 0
+    distortion: str = 'none'
+    distortion_model: str = 'plumb_bob'
+    distortion_coefficients: tuple = ()
 
     def __post_init__(self) -> None:
         """Refuse settings no gate can work with."""
@@ -77,6 +84,17 @@ class PipelineConfig:
             raise ValueError('prediction_gate_px must be >= 0 (0 disables the gate)')
         if self.min_inliers < 4:
             raise ValueError(f'min_inliers must be at least 4, got {self.min_inliers}')
+        if self.distortion not in DISTORTION_CHOICES:
+            raise ValueError(f"distortion '{self.distortion}' is not one of "
+                             f"{', '.join(DISTORTION_CHOICES)}")
+        if self.distortion_coefficients and self.distortion != 'none':
+            raise ValueError('distortion_coefficients give a known lens: set distortion to '
+                             'none (or leave the coefficients empty to estimate them)')
+        if self.distortion != 'none' and self.motion != 'free':
+            raise ValueError(f'distortion {self.distortion} is estimated with motion free '
+                             'only; give distortion_coefficients for motion planar')
+        lens_from_parameters(self.distortion_coefficients, self.distortion_model,
+                             self.intrinsics)
 
 
 @dataclass
@@ -102,6 +120,9 @@ class FrameResult:
     landmark_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
     internals_released: bool = False
+    flags: tuple = ()
+    distortion_model: str = 'plumb_bob'
+    distortion: tuple = ()
 
     @property
     def accepted(self) -> bool:
@@ -122,6 +143,8 @@ class LocalizerPipeline:
         self._latest_input_ns: Optional[int] = None
         self._seed_prior: Optional[PoseEstimate] = None
         self._matched: Optional[tuple] = None
+        self._lens = _known_lens(config)
+        self._frozen: Optional[LensCorrection] = None
 
     @property
     def tracking_mode(self) -> bool:
@@ -142,6 +165,7 @@ class LocalizerPipeline:
         self._latest_input_ns = None
         self._seed_prior = None
         self._rng = np.random.default_rng(self.config.seed)
+        self._frozen = None
         if self._tracker is not None:
             self._tracker.reset()
 
@@ -149,6 +173,8 @@ class LocalizerPipeline:
         """Apply new gate and solver settings; the track is kept unless the tracker changes."""
         if _tracker_config(config) != _tracker_config(self.config):
             self._tracker = _make_tracker(config)
+        if _lens_settings(config) != _lens_settings(self.config):
+            self._lens, self._frozen = _known_lens(config), None
         self.config = config
 
     def seed(self, prior: PoseEstimate, stamp_ns: int) -> None:
@@ -182,8 +208,13 @@ class LocalizerPipeline:
         else:
             pixels = frame.pixels[found]
             sigmas = None if frame.sigmas is None else frame.sigmas[found]
+        lens = self._lens or self._frozen
+        if lens is not None:
+            pixels = lens.undistort(pixels)
         if self._tracker is not None:
-            return self._track(frame, found, unknown, points, pixels, sigmas)
+            if lens is None and self.config.distortion != 'none' and not self._tracker.tracking:
+                return self._start_distorted(frame, found, unknown, points, pixels, sigmas)
+            return self._with_lens(self._track(frame, found, unknown, points, pixels, sigmas))
         keep = self._predicted_agreement(points, pixels, stamp)
         if keep is not None:
             points, pixels = points[keep], pixels[keep]
@@ -207,12 +238,64 @@ class LocalizerPipeline:
         else:
             self._last, self._last_stamp_ns, self._seed_prior = estimate, stamp, None
             state, accepted = STATE_TRACKING, estimate
-        return FrameResult(stamp_ns=stamp, state=state, estimate=accepted,
-                           rejected_reason=reason, detections=base.detections,
-                           unknown_ids=base.unknown_ids, gated=base.gated,
-                           landmarks_used=inliers, outliers=len(pixels) - inliers + base.gated,
-                           cold_start=estimate.cold_start, solve_time_s=elapsed,
-                           landmark_ids=base.landmark_ids)
+        return self._with_lens(FrameResult(
+            stamp_ns=stamp, state=state, estimate=accepted, rejected_reason=reason,
+            detections=base.detections, unknown_ids=base.unknown_ids, gated=base.gated,
+            landmarks_used=inliers, outliers=len(pixels) - inliers + base.gated,
+            cold_start=estimate.cold_start, solve_time_s=elapsed,
+            landmark_ids=base.landmark_ids, flags=tuple(estimate.flags)))
+
+    def _with_lens(self, result: FrameResult) -> FrameResult:
+        """Return the result with the distortion camera_info publishes (see ``lens``)."""
+        lens = self._lens or self._frozen
+        if lens is not None:
+            result.distortion_model, result.distortion = lens.camera_info_distortion()
+        elif result.estimate is not None and isinstance(result.estimate.intrinsics,
+                                                        RadialIntrinsics):
+            result.distortion = result.estimate.intrinsics.plumb_bob
+        return result
+
+    def _start_distorted(self, frame: DetectionFrame, found: np.ndarray, unknown: int,
+                         points: np.ndarray, pixels: np.ndarray,
+                         sigmas: Optional[np.ndarray]) -> FrameResult:
+        """
+        Start the track with estimated distortion (tracking mode): a frame-mode cold solve.
+
+        When the solve (distortion ``radial1`` / ``radial2``, or ``auto`` where it pays)
+        passes the gates with distortion, its lens is frozen (``lens.LensCorrection`` in
+        the solve's K) and the tracker starts from the same solve in that undistorted
+        image; frames then reach the tracker undistorted. Without distortion found (auto
+        on a pinhole lens), the track starts as usual.
+        """
+        stamp = frame.stamp_ns
+        landmark_ids = frame.ids[found] if unknown else frame.ids
+        started = time.perf_counter()
+        try:
+            estimate = self._solve(points, pixels, sigmas, stamp)
+        except REFUSALS as error:
+            if self.config.distortion == 'auto':
+                return self._with_lens(self._track(frame, found, unknown, points, pixels,
+                                                   sigmas))
+            return FrameResult(stamp_ns=stamp, state=self._after_failure(),
+                               rejected_reason=_reason(error), detections=len(frame.ids),
+                               unknown_ids=unknown, landmark_ids=landmark_ids,
+                               solve_time_s=time.perf_counter() - started)
+        if estimate.distortion is None or self._gate(estimate):
+            if self.config.distortion == 'auto':
+                return self._with_lens(self._track(frame, found, unknown, points, pixels,
+                                                   sigmas))
+            reason = self._gate(estimate) or 'no distortion estimated'
+            return FrameResult(stamp_ns=stamp, state=self._after_failure(),
+                               rejected_reason=reason, detections=len(frame.ids),
+                               unknown_ids=unknown, landmark_ids=landmark_ids,
+                               solve_time_s=time.perf_counter() - started)
+        k = estimate.intrinsics
+        pinhole = Intrinsics(k.fx, k.fy, k.u0, k.v0)
+        self._frozen = LensCorrection(pinhole, 'plumb_bob', k.plumb_bob)
+        undistorted = self._frozen.undistort(pixels)
+        self._seed_prior = replace(estimate, intrinsics=pinhole, distortion=None)
+        return self._with_lens(self._track(frame, found, unknown, points, undistorted,
+                                           sigmas))
 
     def _match(self, ids: np.ndarray) -> tuple:
         """
@@ -301,8 +384,12 @@ class LocalizerPipeline:
         cam = points @ candidate.rotation.T + candidate.translation
         depth = cam[:, 2]
         with np.errstate(divide='ignore', invalid='ignore'):
-            du = k.fx * cam[:, 0] / depth + (k.u0 - pixels[:, 0])
-            dv = k.fy * cam[:, 1] / depth + (k.v0 - pixels[:, 1])
+            if isinstance(k, RadialIntrinsics):
+                du, dv = (project_distorted(points, candidate.rotation,
+                                            candidate.translation, k) - pixels).T
+            else:
+                du = k.fx * cam[:, 0] / depth + (k.u0 - pixels[:, 0])
+                dv = k.fy * cam[:, 1] / depth + (k.v0 - pixels[:, 1])
             keep = (depth > 0.0) & (du * du + dv * dv < gate * gate)
         needed = max(self.config.min_inliers, (len(points) + 1) // 2)
         return keep if np.count_nonzero(keep) >= needed and not keep.all() else None
@@ -323,7 +410,8 @@ class LocalizerPipeline:
                           sigmas=sigmas, image_size=cfg.image_size,
                           principal_point=cfg.principal_point, intrinsics=cfg.intrinsics,
                           inlier_threshold_px=cfg.inlier_threshold_px, rng=self._rng,
-                          motion=cfg.motion, camera_in_base=cfg.camera_in_base)
+                          motion=cfg.motion, camera_in_base=cfg.camera_in_base,
+                          distortion=cfg.distortion)
 
     def _gate(self, estimate: PoseEstimate, check_inliers: bool = True) -> str:
         """Return why the estimate must not be published, or '' when it may."""
@@ -368,6 +456,17 @@ def _reason(error: Exception) -> str:
     if isinstance(error, LocalizationError):
         return str(error)
     return f'numerical failure ({type(error).__name__}: {error})'
+
+
+def _lens_settings(config: PipelineConfig) -> tuple:
+    return (config.distortion_coefficients, config.distortion_model, config.intrinsics,
+            config.distortion)
+
+
+def _known_lens(config: PipelineConfig) -> Optional[LensCorrection]:
+    """Return the known lens of distortion_coefficients, or None."""
+    return lens_from_parameters(config.distortion_coefficients, config.distortion_model,
+                                config.intrinsics)
 
 
 def _tracker_config(config: PipelineConfig) -> Optional[TrackerConfig]:

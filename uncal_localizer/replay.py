@@ -206,12 +206,14 @@ class OutputWriter:
     The messages are encoded straight to CDR by :class:`OutputEncoder` (byte-identical to
     rosbags' serialiser, some fifteen times faster), with the stamp of the detections and
     the map frame: PoseStamped and PoseWithCovarianceStamped of the camera optical frame,
-    CameraInfo with the estimated K, P = [K | 0], plumb_bob with zero D, identity R.
+    CameraInfo with the estimated K, P = [K | 0], the lens's distortion model and D
+    (plumb_bob: estimated or zero; a known lens's own), identity R.
     """
 
-    def __init__(self, writer: BagWriter, map_frame: str, size: Optional[tuple]):
+    def __init__(self, writer: BagWriter, map_frame: str, size: Optional[tuple],
+                 distortion_model: str = 'plumb_bob', distortion_count: int = 5):
         self.writer = writer
-        self.encoder = OutputEncoder(map_frame, size)
+        self.encoder = OutputEncoder(map_frame, size, distortion_model, distortion_count)
 
     def write(self, log_time_ns: int, pose: PublishedPose) -> None:
         """Append the three messages of ``pose`` at ``log_time_ns``."""
@@ -223,8 +225,8 @@ class OutputWriter:
         write(COVARIANCE_TOPIC, log_time_ns, encoder.pose_with_covariance_stamped(
             sec, nanosec, values, pose.covariance.tolist()), POSE_WITH_COVARIANCE_STAMPED)
         write(CAMERA_INFO_TOPIC, log_time_ns, encoder.camera_info(
-            sec, nanosec, pose.camera_matrix_values(), pose.projection_matrix_values()),
-            CAMERA_INFO)
+            sec, nanosec, pose.camera_matrix_values(), pose.projection_matrix_values(),
+            pose.distortion_values()), CAMERA_INFO)
 
 
 def replay(options: ReplayOptions) -> ReplayReport:
@@ -252,7 +254,10 @@ def replay(options: ReplayOptions) -> ReplayReport:
             except FileExistsError as error:
                 raise ReplayInputError(f'{error} (use --overwrite)') from None
             with writer:
-                outputs = OutputWriter(writer, params['map_frame'], image_size(params))
+                known = params['distortion_coefficients']
+                outputs = OutputWriter(writer, params['map_frame'], image_size(params),
+                                       params['distortion_model'] if known else 'plumb_bob',
+                                       len(known) if known else 5)
                 _run(reader, topic.name, decode, pipeline, report, outputs.write)
         else:
             _run(reader, topic.name, decode, pipeline, report, None)

@@ -120,11 +120,13 @@ class OutputEncoder:
     CDR bytes of /pose, /pose_with_covariance and /camera_info for one frame_id.
 
     ``image_size`` (width, height) fills CameraInfo's width and height, 0 x 0 when None.
-    D is plumb_bob's five zeros, R the identity, binning 0 and the ROI all zero, as the
-    node publishes them (ros/conversions.camera_info).
+    The distortion model is fixed (``distortion_model``, with ``distortion_count``
+    coefficients, given per message: plumb_bob's five zeros by default), R the identity,
+    binning 0 and the ROI all zero, as the node publishes them (ros/conversions.camera_info).
     """
 
-    def __init__(self, frame_id: str, image_size: Optional[Tuple[int, int]] = None):
+    def __init__(self, frame_id: str, image_size: Optional[Tuple[int, int]] = None,
+                 distortion_model: str = 'plumb_bob', distortion_count: int = 5):
         self.frame_id = frame_id
         width, height = image_size if image_size is not None else (0, 0)
         self.image_size = (int(width), int(height))
@@ -142,8 +144,11 @@ class OutputEncoder:
         layout = _Layout()
         _header(layout, frame_id)
         layout.constant('2I', self.image_size[1], self.image_size[0])  # height, width
-        layout.constant_string('plumb_bob')
-        layout.constant_double_sequence([0.0] * 5)
+        layout.constant_string(distortion_model)
+        layout.constant('I', distortion_count)
+        self._zeros = (0.0,) * distortion_count
+        if distortion_count:
+            layout.values('d', distortion_count)  # D
         layout.values('d', 9)  # K
         layout.constant_doubles(np.eye(3).reshape(9))  # R
         layout.values('d', 12)  # P
@@ -164,12 +169,16 @@ class OutputEncoder:
                                    *pose, *covariance)
 
     def camera_info(self, sec: int, nanosec: int, k: Sequence[float],
-                    p: Sequence[float]) -> bytes:
-        """Return a CameraInfo with K (9 values) and P (12 values) row-major."""
+                    p: Sequence[float], d: Optional[Sequence[float]] = None) -> bytes:
+        """Return a CameraInfo with K (9 values), P (12 values) row-major and D."""
         if len(k) != 9 or len(p) != 12:
             raise ValueError(f'K has {len(k)} values and P {len(p)}; expected 9 and 12')
+        d = self._zeros if d is None else d
+        if len(d) != len(self._zeros):
+            raise ValueError(f'D has {len(d)} values; this encoder writes {len(self._zeros)}')
         head, middle, tail = self._info_constants
-        return self._info.pack(ENCAPSULATION_LE, sec, nanosec, head, *k, middle, *p, tail)
+        return self._info.pack(ENCAPSULATION_LE, sec, nanosec, head, *d, *k, middle, *p,
+                               tail)
 
 
 # Input: sensor_msgs/msg/PointCloud2 ----------------------------------------------------

@@ -426,8 +426,11 @@ def _solve_distortion(points, pixels, sigmas, distortion: str, *, prior, model: 
             prior_candidate.rotation, prior_candidate.translation,
             Intrinsics(prior_candidate.intrinsics.fx, prior_candidate.intrinsics.fy,
                        prior_candidate.intrinsics.u0, prior_candidate.intrinsics.v0))
-        fit = _solve_pinhole(points, pixels, sigmas, pinhole_prior, settings)
-        return pose_radial.solve_auto(points, pixels, fit, cam_model, sigmas, prior_candidate,
+        def pinhole_solve() -> PoseEstimate:
+            return _solve_pinhole(points, pixels, sigmas, pinhole_prior, settings)
+
+        return pose_radial.solve_auto(points, pixels, pinhole_solve, cam_model, sigmas,
+                                      prior_candidate,
                                       image_size, threshold, options['robust_loss'],
                                       options['loss_scale_px'], rng)
     radial_model = make_radial_model(cam_model, distortion)

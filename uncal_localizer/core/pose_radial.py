@@ -313,22 +313,50 @@ def _nested_test(points, pixels, simple, simple_model, rich, rich_model, sigmas)
     return _f_statistic(zero[0], one[0], q, one[1], sigmas is not None)
 
 
-def solve_auto(points, pixels, pinhole_fit, pinhole: CameraModel, sigmas, prior, image_size,
+def _terms(prior) -> int:
+    """Return how many radial coefficients a prior carries (0, 1 or 2)."""
+    if prior is None:
+        return 0
+    k1, k2 = distortion_coefficients(prior.intrinsics)
+    return 2 if k2 else (1 if k1 else 0)
+
+
+def solve_auto(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, prior, image_size,
                threshold, robust_loss, loss_scale_px, rng):
     """
     Return the pinhole fit, or a distorted one where the nested tests say it pays.
 
-    ``pinhole_fit`` is the pinhole estimate of the same landmarks (without the flag test).
+    ``pinhole_solve()`` returns the pinhole estimate of the same landmarks (without the
+    flag test). Cold (or from a pinhole prior): the pinhole fit, then radial1 and radial2
+    in turn while each pays against the one before. From a prior with distortion, its
+    model is fitted warm and kept while it pays against the pinhole model refitted from
+    it (the cold start chose the order; a warm solve does not revisit it), else the full
+    selection runs.
     """
     if pinhole.name == 'calibrated' or len(points) < MIN_RADIAL_LANDMARKS or (
             pinhole.name in ('free', 'square') and layout_rank(points) < 3):
-        return flag_pinhole(points, pixels, pinhole_fit, pinhole, sigmas, image_size,
+        return flag_pinhole(points, pixels, pinhole_solve(), pinhole, sigmas, image_size,
                             threshold, rng)
+    terms = _terms(prior)
+    if terms:
+        model = make_radial_model(pinhole, f'radial{terms}')
+        try:
+            fit = fit_distorted(points, pixels, model, sigmas, prior, image_size, threshold,
+                                robust_loss, loss_scale_px, rng)
+        except (ConvergenceError, np.linalg.LinAlgError, ArithmeticError):
+            fit = None
+        if fit is not None and not fit.cold_start:
+            stat, critical = _nested_test(points, pixels, fit, pinhole, fit, model, sigmas)
+            if stat > critical:
+                return replace(fit, distortion=replace(fit.distortion, statistic=stat,
+                                                       threshold=critical))
+    pinhole_fit = pinhole_solve()
     best, best_model = pinhole_fit, pinhole
+    start = None if terms else prior
     for distortion in ('radial1', 'radial2'):
         model = make_radial_model(pinhole, distortion)
         try:
-            fit = fit_distorted(points, pixels, model, sigmas, prior, image_size, threshold,
+            fit = fit_distorted(points, pixels, model, sigmas, start, image_size, threshold,
                                 robust_loss, loss_scale_px, rng, pinhole_fit=pinhole_fit)
         except (ConvergenceError, np.linalg.LinAlgError, ArithmeticError):
             break

@@ -53,12 +53,12 @@ def base_pose(published: PublishedPose, header: Header,
 
 def camera_info(published: PublishedPose, header: Header,
                 image_size: Optional[tuple]) -> CameraInfo:
-    """Return the estimated pinhole internals (no distortion is estimated)."""
+    """Return the estimated internals with the lens's distortion model and D."""
     msg = CameraInfo(header=header)
     if image_size is not None:
         msg.width, msg.height = int(image_size[0]), int(image_size[1])
-    msg.distortion_model = 'plumb_bob'
-    msg.d = [0.0] * 5
+    msg.distortion_model = published.distortion_model
+    msg.d = published.distortion_values()
     msg.k = published.camera_matrix_values()
     msg.r = np.eye(3).reshape(9).tolist()
     msg.p = published.projection_matrix_values()

@@ -1,0 +1,326 @@
+"""
+Distortion axis of the peers benchmark: pose with unknown internals AND lens distortion.
+
+``python -m bench.distortion [--quick] [--scenes N]`` draws seeded scenes as issue 17 does
+(4 x 4 x 2 m box, camera 3-6 m away, fx = fy = 800, principal point (330, 250), 640 x 480)
+and distorts the pixels with
+
+* ``none``; ``div-0.1`` / ``div-0.2``: the one-parameter division model on offsets from the
+  principal point normalised by the half-diagonal (400 px), q_u = q_d / (1 + k |q_d|^2 / s0^2),
+  k = -0.2 moves the corners by about 80 px;
+* ``brown-0.15`` / ``brown-0.3``: plumb_bob k1 (normalised coordinates),
+
+then Gaussian noise sigma. Rows (median camera-centre error in m, failure share = refused or
+> 0.5 m off, median ms):
+
+* ``uncal_none``: ``solve_pose`` free, distortion 'none' (today's model; the control);
+* ``uncal_auto``, ``uncal_radial1``, ``uncal_radial2``: the same with distortion 'auto',
+  'radial1', 'radial2';
+* ``ml_truth``: the maximum-likelihood fit of the data's own model (fx, fy, u0, v0, its k)
+  started from the truth (scipy least_squares; the floor the issue's targets refer to);
+* ``calibrate_k1`` / ``calibrate_k1k2``: cv2.calibrateCamera on the one view, zero
+  tangential, k1 (and k2) free, from the fixed initial K = diag(800, 800) at the image
+  centre;
+* ``colmap_simple_radial`` / ``colmap_radial``: pycolmap estimate_and_refine_absolute_pose
+  with SIMPLE_RADIAL / RADIAL (principal point at the image centre, focal and k refined);
+* ``poselib_1d``: PoseLib 2.0.5's 1-D radial pose (its RANSAC + refinement, centre at the
+  image centre) + the linear upgrade of ``core.solvers.radial1d`` (no further refinement).
+
+Ratios printed: each uncal row's median over ml_truth's; speed of radial1 / auto against
+the pinhole solve and calibrate_k1 in the same run (cold and warm, n = 30; the machine is
+shared, so only ratios mean anything). Writes bench_out/distortion.json.
+"""
+
+import argparse
+import json
+import math
+import os
+from pathlib import Path
+import time
+
+import cv2
+import numpy as np
+from scipy.optimize import least_squares
+
+from uncal_localizer import solve_pose
+from uncal_localizer.core.candidate import Candidate, Intrinsics
+from uncal_localizer.core.radial import RadialIntrinsics
+from uncal_localizer.core.rotations import exp_so3
+from uncal_localizer.core.solvers import radial1d
+from uncal_localizer.core.synthetic import random_scene, SceneConfig
+
+SIZE = (640, 480)
+CENTRE = np.array([0.5 * SIZE[0], 0.5 * SIZE[1]])
+HALF_DIAGONAL = 0.5 * math.hypot(*SIZE)
+TRUE_K = Intrinsics(800.0, 800.0, 330.0, 250.0)
+CONFIG = SceneConfig(intrinsics=TRUE_K)
+THRESHOLD_PX = 6.0
+GROSS_M = 0.5
+DISTORTIONS = {'none': ('none', 0.0), 'div-0.1': ('division', -0.1),
+               'div-0.2': ('division', -0.2), 'brown-0.15': ('brown', -0.15),
+               'brown-0.3': ('brown', -0.3)}
+NS = (8, 12, 20, 30, 50)
+SIGMAS = (0.5, 1.0, 2.0)
+ROWS = ('uncal_none', 'uncal_auto', 'uncal_radial1', 'uncal_radial2', 'ml_truth',
+        'calibrate_k1', 'calibrate_k1k2', 'colmap_simple_radial', 'colmap_radial',
+        'poselib_1d')
+
+
+class Refused(Exception):
+    """A peer gave no pose."""
+
+
+def division_distort(q_u: np.ndarray, k: float) -> np.ndarray:
+    """Return distorted offsets q_d with q_u = q_d / (1 + k |q_d|^2 / s0^2)."""
+    ru = np.linalg.norm(q_u, axis=1) / HALF_DIAGONAL
+    if k == 0.0:
+        return q_u.copy()
+    # k ru rd^2 - rd + ru = 0, the root that tends to ru as k -> 0.
+    disc = np.sqrt(np.maximum(1.0 - 4.0 * k * ru * ru, 0.0))
+    with np.errstate(divide='ignore', invalid='ignore'):
+        rd = np.where(ru > 1e-12, (1.0 - disc) / (2.0 * k * ru), 0.0)
+        scale = np.where(ru > 1e-12, rd / ru, 1.0)
+    return q_u * scale[:, None]
+
+
+def project_model(kind: str, points, rotation, translation, k: np.ndarray) -> np.ndarray:
+    """Project with internals k = (fx, fy, u0, v0, c[, c2]) of the data's model."""
+    cam = points @ rotation.T + translation
+    ab = cam[:, :2] / cam[:, 2:3]
+    if kind == 'brown':
+        r2 = np.sum(ab * ab, axis=1)
+        c2 = k[5] if len(k) > 5 else 0.0
+        ab = ab * (1.0 + r2 * (k[4] + c2 * r2))[:, None]
+        return ab * k[:2] + k[2:4]
+    q = ab * k[:2]
+    if kind == 'division':
+        q = division_distort(q, k[4])
+    return q + k[2:4]
+
+
+def distorted_pixels(kind: str, coefficient: float, scene) -> np.ndarray:
+    """Return the scene's noise-free pixels through the distortion."""
+    truth = scene.truth
+    k = np.array([*truth.intrinsics.as_array(), coefficient])
+    return project_model(kind, scene.points_world, truth.rotation, truth.translation, k)
+
+
+def ml_truth(kind: str, coefficient: float, points, pixels, truth: Candidate) -> np.ndarray:
+    """Return the camera centre of the ML fit of the data's model started from the truth."""
+    k0 = np.array([*truth.intrinsics.as_array(), coefficient])
+    model = kind if kind != 'none' else 'brown'
+
+    def residuals(x):
+        rotation = exp_so3(x[:3]) @ truth.rotation
+        return (project_model(model, points, rotation, x[3:6], x[6:]) - pixels).ravel()
+
+    x0 = np.concatenate((np.zeros(3), truth.translation, k0))
+    fit = least_squares(residuals, x0, method='lm', x_scale='jac')
+    rotation = exp_so3(fit.x[:3]) @ truth.rotation
+    return -rotation.T @ fit.x[3:6]
+
+
+def _uncal(distortion):
+    def solve(points, pixels, seed, prior=None):
+        est = solve_pose(points, pixels, image_size=SIZE, inlier_threshold_px=THRESHOLD_PX,
+                         rng=seed, distortion=distortion, prior=prior)
+        return est.camera_position, est
+    return solve
+
+
+def _calibrate(terms: int):
+    flags = (cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K3
+             | (cv2.CALIB_FIX_K2 if terms == 1 else 0))
+    guess = np.array([[800.0, 0.0, CENTRE[0]], [0.0, 800.0, CENTRE[1]], [0.0, 0.0, 1.0]])
+
+    def solve(points, pixels, seed, prior=None):
+        try:
+            _, _, _, rvecs, tvecs = cv2.calibrateCamera(
+                [points.astype(np.float32)], [pixels.astype(np.float32)], SIZE, guess.copy(),
+                np.zeros(5), flags=flags)
+        except cv2.error as error:
+            raise Refused(str(error)[-60:]) from None
+        rotation = cv2.Rodrigues(rvecs[0])[0]
+        return -rotation.T @ np.asarray(tvecs[0]).ravel(), None
+    return solve
+
+
+def _colmap(model: str):
+    def solve(points, pixels, seed, prior=None):
+        import pycolmap
+        params = [800.0, CENTRE[0], CENTRE[1], 0.0] + ([0.0] if model == 'RADIAL' else [])
+        camera = pycolmap.Camera(model=model, width=SIZE[0], height=SIZE[1], params=params)
+        estimation = pycolmap.AbsolutePoseEstimationOptions()
+        estimation.estimate_focal_length = True
+        estimation.ransac.max_error = THRESHOLD_PX
+        estimation.ransac.random_seed = seed
+        refinement = pycolmap.AbsolutePoseRefinementOptions()
+        refinement.refine_focal_length = True
+        refinement.refine_extra_params = True
+        result = pycolmap.estimate_and_refine_absolute_pose(pixels, points, camera,
+                                                            estimation, refinement)
+        if result is None:
+            raise Refused('pycolmap returned no pose')
+        pose = result['cam_from_world']
+        rotation = pose.rotation.matrix()
+        return -rotation.T @ np.asarray(pose.translation).ravel(), None
+    return solve
+
+
+def _poselib(points, pixels, seed, prior=None):
+    import poselib
+    offsets = pixels - CENTRE
+    pose, _ = poselib.estimate_1D_radial_absolute_pose(
+        offsets, points, {'max_reproj_error': THRESHOLD_PX, 'seed': seed})
+    p12 = np.column_stack((pose.R[:2], pose.t[:2]))
+    found = radial1d.upgrade(points, offsets, p12, tuple(CENTRE), True, 1, HALF_DIAGONAL)
+    if not found:
+        raise Refused('upgrade found no camera')
+    return found[0].camera_position, None
+
+
+SOLVERS = {'uncal_none': _uncal('none'), 'uncal_auto': _uncal('auto'),
+           'uncal_radial1': _uncal('radial1'), 'uncal_radial2': _uncal('radial2'),
+           'calibrate_k1': _calibrate(1), 'calibrate_k1k2': _calibrate(2),
+           'colmap_simple_radial': _colmap('SIMPLE_RADIAL'), 'colmap_radial': _colmap('RADIAL'),
+           'poselib_1d': _poselib}
+
+
+def available() -> dict:
+    """Return {row: '' or why it cannot run}."""
+    status = dict.fromkeys(ROWS, '')
+    for row, module in (('colmap_simple_radial', 'pycolmap'), ('colmap_radial', 'pycolmap'),
+                        ('poselib_1d', 'poselib')):
+        try:
+            __import__(module)
+        except ImportError:
+            status[row] = f'{module} not installed (pip install -r bench/requirements.txt)'
+    return status
+
+
+def run_cell(name: str, n: int, sigma: float, scenes: int, seed: int, rows) -> dict:
+    """Return {row: {median_m, fail, ms}} over ``scenes`` seeded scenes."""
+    kind, coefficient = DISTORTIONS[name]
+    rng = np.random.default_rng([seed, n, int(1000 * sigma), list(DISTORTIONS).index(name)])
+    errors = {row: [] for row in rows}
+    times = {row: [] for row in rows}
+    for index in range(scenes):
+        scene = random_scene(rng, n, CONFIG)
+        clean = distorted_pixels(kind, coefficient, scene)
+        pixels = clean + sigma * rng.standard_normal(clean.shape)
+        centre = scene.truth.camera_position
+        for row in rows:
+            started = time.perf_counter()
+            try:
+                if row == 'ml_truth':
+                    position = ml_truth(kind, coefficient, scene.points_world, pixels,
+                                        scene.truth)
+                else:
+                    position, _ = SOLVERS[row](scene.points_world, pixels, index)
+                error = float(np.linalg.norm(position - centre))
+            except Exception:  # noqa: B902 - a refusal or a peer's failure counts as failed
+                error = math.inf
+            times[row].append(time.perf_counter() - started)
+            errors[row].append(error if math.isfinite(error) else math.inf)
+    out = {}
+    for row in rows:
+        e = np.array(errors[row])
+        out[row] = {'median_m': float(np.median(e)), 'fail': float(np.mean(e > GROSS_M)),
+                    'ms': 1000.0 * float(np.median(times[row]))}
+    return out
+
+
+def speed(seed: int, repeats: int) -> dict:
+    """Return median cold and warm times (ms, n = 30, brown k1 = -0.15, sigma 1) per solver."""
+    rng = np.random.default_rng(seed)
+    scenes = []
+    for _ in range(repeats):
+        scene = random_scene(rng, 30, CONFIG)
+        clean = distorted_pixels('brown', -0.15, scene)
+        scenes.append((scene, clean + rng.standard_normal(clean.shape),
+                       clean + rng.standard_normal(clean.shape)))
+    out = {}
+    for row, distortion in (('none', 'none'), ('radial1', 'radial1'), ('auto', 'auto')):
+        solve = _uncal(distortion)
+        cold, warm = [], []
+        for index, (scene, first, second) in enumerate(scenes):
+            started = time.perf_counter()
+            _, est = solve(scene.points_world, first, index)
+            cold.append(time.perf_counter() - started)
+            started = time.perf_counter()
+            solve(scene.points_world, second, index, prior=est)
+            warm.append(time.perf_counter() - started)
+        out[row] = {'cold_ms': 1000 * float(np.median(cold)),
+                    'warm_ms': 1000 * float(np.median(warm))}
+    calibrate = _calibrate(1)
+    times = []
+    for index, (scene, first, _) in enumerate(scenes):
+        started = time.perf_counter()
+        calibrate(scene.points_world, first, index)
+        times.append(time.perf_counter() - started)
+    out['calibrate_k1'] = {'cold_ms': 1000 * float(np.median(times))}
+    return out
+
+
+def cells(quick: bool) -> list:
+    """Return the (distortion, n, sigma) cells to run."""
+    out = [(name, n, 1.0) for name in DISTORTIONS for n in NS]
+    out += [(name, 30, sigma) for name in ('none', 'div-0.2', 'brown-0.3')
+            for sigma in SIGMAS if sigma != 1.0]
+    if quick:
+        out = [(name, n, 1.0) for name in ('none', 'div-0.2', 'brown-0.3') for n in (8, 12, 30)]
+    return out
+
+
+def main(argv=None) -> int:
+    """Run the distortion cells and the speed check; print a markdown section."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[1])
+    parser.add_argument('--quick', action='store_true')
+    parser.add_argument('--scenes', type=int, default=None)
+    parser.add_argument('--seed', type=int, default=17)
+    args = parser.parse_args(argv)
+    scenes = args.scenes or (30 if args.quick else 100)
+    if hasattr(os, 'sched_setaffinity'):
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    status = available()
+    rows = [row for row in ROWS if not status[row]]
+    print('## Distortion (issue 17): median camera-centre error [m] (failure share)\n')
+    print(f'{scenes} scenes a cell; fx = fy = 800, principal point (330, 250); '
+          f'failure = refused or > {GROSS_M} m. One core; the machine may be shared.')
+    for row, why in status.items():
+        if why:
+            print(f'- {row}: skipped, {why}')
+    results = []
+    header = '| distortion | n | sigma | ' + ' | '.join(rows) + ' | auto / ml | radial1 / ml |'
+    print('\n' + header)
+    print('|' + '---|' * (header.count('|') - 1))
+    for name, n, sigma in cells(args.quick):
+        cell = run_cell(name, n, sigma, scenes, args.seed, rows)
+        results.append({'distortion': name, 'n': n, 'sigma': sigma, 'rows': cell})
+        ml = cell['ml_truth']['median_m']
+        text = ' | '.join(f"{cell[row]['median_m']:.4f} ({cell[row]['fail']:.2f})"
+                          for row in rows)
+        print(f"| {name} | {n} | {sigma:g} | {text} | "
+              f"{cell['uncal_auto']['median_m'] / ml:.2f} | "
+              f"{cell['uncal_radial1']['median_m'] / ml:.2f} |", flush=True)
+    timing = speed(args.seed, 15 if args.quick else 60)
+    print('\nSpeed at n = 30 (brown k1 = -0.15, sigma 1 px; median ms, one core; ratios are '
+          'what counts on a shared machine):\n')
+    print('| solve | cold ms | warm ms | cold / pinhole cold | warm / pinhole warm | '
+          'cold / calibrate_k1 |')
+    print('|---|---|---|---|---|---|')
+    base = timing['none']
+    for row in ('none', 'radial1', 'auto'):
+        t = timing[row]
+        print(f"| {row} | {t['cold_ms']:.2f} | {t['warm_ms']:.2f} | "
+              f"{t['cold_ms'] / base['cold_ms']:.2f} | {t['warm_ms'] / base['warm_ms']:.2f} | "
+              f"{t['cold_ms'] / timing['calibrate_k1']['cold_ms']:.2f} |")
+    out = Path('bench_out')
+    out.mkdir(exist_ok=True)
+    (out / 'distortion.json').write_text(json.dumps(
+        {'scenes': scenes, 'cells': results, 'speed': timing}, indent=1))
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
