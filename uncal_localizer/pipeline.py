@@ -13,7 +13,9 @@ import numpy as np
 
 from .core.candidate import Intrinsics
 from .core.errors import LocalizationError
+from .core.cameras import make_camera_model
 from .core.pose import PoseEstimate, solve_pose
+from .core.pose_radial import flag_pinhole, RADIAL_FLAG
 from .core.radial import project as project_distorted
 from .core.radial import RadialIntrinsics
 from .core.tracking import Tracker, TrackerConfig
@@ -351,6 +353,16 @@ class LocalizerPipeline:
                                unknown_ids=unknown, solve_time_s=elapsed,
                                landmark_ids=landmark_ids)
         estimate = track.as_pose_estimate()
+        if track.cold_start and self._lens is None and self._frozen is None:
+            estimate = self._flag_lens(points, pixels, sigmas, estimate)
+        elif self._frozen is not None:
+            # An estimated lens, frozen: when the residuals in its undistorted image show a
+            # radial pattern again (a zoom changed the distortion), the next frame
+            # re-estimates it and restarts the track.
+            estimate = self._flag_lens(points, pixels, sigmas, estimate)
+            if RADIAL_FLAG in estimate.flags:
+                self._frozen = None
+                self._tracker.reset()
         # The tracker may update from fewer landmarks than a cold start needs.
         reason = self._gate(estimate, check_inliers=track.cold_start)
         if reason:
@@ -364,7 +376,20 @@ class LocalizerPipeline:
                            unknown_ids=unknown, landmarks_used=used,
                            outliers=len(pixels) - used, cold_start=track.cold_start,
                            solve_time_s=elapsed, landmark_ids=landmark_ids,
-                           internals_released=track.internals_released)
+                           internals_released=track.internals_released,
+                           flags=tuple(estimate.flags))
+
+    def _flag_lens(self, points: np.ndarray, pixels: np.ndarray,
+                   sigmas: Optional[np.ndarray], estimate: PoseEstimate) -> PoseEstimate:
+        """Return a tracker cold start's estimate flagged when it leaves a radial pattern."""
+        cfg = self.config
+        try:
+            model = make_camera_model(cfg.model, principal_point=cfg.principal_point,
+                                      intrinsics=cfg.intrinsics, image_size=cfg.image_size)
+            return flag_pinhole(points, pixels, estimate, model, sigmas, cfg.image_size,
+                                cfg.inlier_threshold_px)
+        except REFUSALS:
+            return estimate
 
     def _predicted_agreement(self, points: np.ndarray, pixels: np.ndarray,
                              stamp_ns: int) -> Optional[np.ndarray]:

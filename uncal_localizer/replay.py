@@ -32,6 +32,7 @@ from .bags.cdr import (CAMERA_INFO, CloudFrameReader, decode_pointcloud2,
                        POSE_WITH_COVARIANCE_STAMPED)
 from .bags.reader import BagError, BagReader, RawMessage
 from .bags.writer import BagWriter
+from .core.pose_radial import RADIAL_FLAG
 from .detections.errors import MalformedMessageError
 from .detections.frame import NANOSECONDS_PER_SECOND
 from .detections.pointcloud import decode_pointcloud
@@ -92,6 +93,7 @@ class ReplayReport:
     errors: Dict[int, tuple] = field(default_factory=dict)
     truth_positions: List[np.ndarray] = field(default_factory=list)
     rejections: Dict[str, int] = field(default_factory=dict)
+    distortion_flagged: int = 0
 
     @property
     def availability(self) -> float:
@@ -292,6 +294,8 @@ def _run(reader: BagReader, topic: str, decode: Callable, pipeline: LocalizerPip
         solve_started = time.perf_counter()
         result = pipeline.process(frame)
         report.pipeline_time_s += time.perf_counter() - solve_started
+        if result.flags and RADIAL_FLAG in result.flags:
+            report.distortion_flagged += 1
         if not result.accepted:
             key = _reason_key(result.rejected_reason) or 'no reason given'
             report.rejections[key] = report.rejections.get(key, 0) + 1
@@ -348,6 +352,9 @@ def format_report(report: ReplayReport) -> str:
              f'pipeline {report.pipeline_time_s:.3f} s)']
     for reason, count in sorted(report.rejections.items(), key=lambda kv: -kv[1]):
         lines.append(f'  rejected {count}x: {reason}')
+    if report.distortion_flagged:
+        lines.append(f'  {report.distortion_flagged} frames flagged: the pinhole fit leaves a '
+                     'radial pattern (set distortion auto or distortion_coefficients)')
     if report.position_error_m is not None:
         p, r = report.position_error_m, report.rotation_error_deg
         lines += [f'ground truth: {len(report.errors)} estimates matched by stamp '

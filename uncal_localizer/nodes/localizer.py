@@ -22,6 +22,7 @@ from std_srvs.srv import Trigger
 
 from .. import localizer_config
 from ..core.candidate import Candidate, Intrinsics
+from ..core.pose_radial import RADIAL_FLAG
 from ..core.rotations import transform_from_xyz_quaternion
 from ..detections.errors import MalformedMessageError
 from ..localizer_config import LOCALIZER_PARAMETERS
@@ -178,6 +179,11 @@ class LocalizerNode(Node):
                                   message=state)
         status.level = (DiagnosticStatus.OK if state == STATE_TRACKING
                         else DiagnosticStatus.WARN)
+        last = self.stats.last_result
+        if last is not None and RADIAL_FLAG in last.flags:
+            status.level = DiagnosticStatus.WARN
+            status.message = (f'{state}; the pinhole fit leaves a radial pattern: set '
+                              'distortion auto or distortion_coefficients')
         status.values = [KeyValue(key=k, value=v) for k, v in self.stats.summary(state)]
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
@@ -191,6 +197,7 @@ class _Stats:
         self.arrivals = deque(maxlen=200)
         self.frames = self.published = self.malformed = self.internal_errors = 0
         self.unknown_ids = 0
+        self.distortion_flagged = 0
         self.last_result: Optional[FrameResult] = None
         self.last_estimate = None
         self.last_accepted_clock_ns: Optional[int] = None
@@ -202,6 +209,7 @@ class _Stats:
     def record(self, result: FrameResult, clock_ns: int) -> None:
         self.frames += 1
         self.unknown_ids += result.unknown_ids
+        self.distortion_flagged += RADIAL_FLAG in result.flags
         self.last_result = result
         if result.accepted:
             self.published += 1
@@ -223,13 +231,16 @@ class _Stats:
                   ('malformed_messages', str(self.malformed)),
                   ('internal_errors', str(self.internal_errors)),
                   ('unknown_ids_total', str(self.unknown_ids)),
+                  ('unmodelled_distortion_frames', str(self.distortion_flagged)),
                   ('last_error', self.last_error)]
         if last is not None:
             values += [('landmarks_seen', str(last.detections - last.unknown_ids)),
                        ('landmarks_used', str(last.landmarks_used)),
                        ('outliers', str(last.outliers)),
                        ('solve_time_ms', f'{1e3 * last.solve_time_s:.3f}'),
-                       ('cold_start', str(last.cold_start).lower())]
+                       ('cold_start', str(last.cold_start).lower()),
+                       ('flags', ','.join(last.flags)),
+                       ('distortion_d', ' '.join(f'{d:.6g}' for d in last.distortion))]
         return values
 
 

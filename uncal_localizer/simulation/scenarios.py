@@ -12,6 +12,7 @@ from typing import Callable, Dict, Optional, Tuple
 import numpy as np
 
 from ..core.candidate import Candidate, Intrinsics
+from ..core.radial import RadialIntrinsics
 from ..core.synthetic import look_at
 from ..landmark_map import LandmarkMap
 
@@ -48,6 +49,7 @@ class Scenario:
     start_ns: int = 1_700_000_000_000_000_000
     margin_px: float = 4.0
     extra: Dict[str, float] = field(default_factory=dict)
+    distortion_at: Optional[Callable[[float, Intrinsics], Tuple[float, float]]] = None
 
     def frames(self, seed: int = 0):
         """Yield the scenario's frames in time order."""
@@ -57,12 +59,19 @@ class Scenario:
             t = index / self.rate_hz
             stamp_ns = self.start_ns + int(round(t * 1e9))
             rotation, position = self.camera_at(t)
-            truth = Candidate(rotation, -rotation @ position, self.intrinsics_at(t))
+            truth = Candidate(rotation, -rotation @ position, self.internals_at(t))
             if self._dropped(t, rng):
                 yield SimFrame(stamp_ns, np.zeros(0, np.int64), np.zeros((0, 2)), truth,
                                np.zeros(0, bool))
                 continue
             yield self._observe(stamp_ns, truth, rng)
+
+    def internals_at(self, t: float) -> Intrinsics:
+        """Return the true internals at t: a RadialIntrinsics when the lens distorts."""
+        k = self.intrinsics_at(t)
+        if self.distortion_at is None:
+            return k
+        return RadialIntrinsics(k.fx, k.fy, k.u0, k.v0, *self.distortion_at(t, k))
 
     def _dropped(self, t: float, rng: np.random.Generator) -> bool:
         in_gap = any(start <= t < end for start, end in self.gaps_s)
@@ -78,6 +87,15 @@ class Scenario:
         m = self.margin_px
         seen = (front & (pixels[:, 0] >= m) & (pixels[:, 0] <= width - m)
                 & (pixels[:, 1] >= m) & (pixels[:, 1] <= height - m))
+        k1, k2 = getattr(truth.intrinsics, 'k1', 0.0), getattr(truth.intrinsics, 'k2', 0.0)
+        if k1 or k2:
+            # A real lens's field ends before its radial polynomial folds back: only rays
+            # where the distorted radius still grows steadily reach the sensor.
+            cam = points[front] @ truth.rotation.T + truth.translation
+            r2 = np.einsum('ij,ij->i', cam[:, :2], cam[:, :2]) / cam[:, 2] ** 2
+            steep = np.zeros(len(points), bool)
+            steep[front] = 1.0 + r2 * (3.0 * k1 + 5.0 * k2 * r2) > 0.3
+            seen &= steep
         ids = self.landmark_map.ids[seen].copy()
         observed = pixels[seen] + self.sigma_px * rng.standard_normal((len(ids), 2))
         wrong = np.zeros(len(ids), bool)
@@ -182,6 +200,20 @@ def _steps(levels=(480.0, 760.0, 560.0, 900.0), every_s: float = 5.0):
     return intrinsics_at
 
 
+def _zoom_distortion(base: float = 520.0, wide: float = -0.15, tele: float = -0.05,
+                     swing: float = 0.35):
+    """
+    Barrel distortion that follows the zoom (plumb_bob k1; k2 = 0).
+
+    k1 goes linearly from ``wide`` at the widest focal length base (1 - swing) to ``tele``
+    at the longest, base (1 + swing), as a zoom lens's barrel fades towards its tele end.
+    """
+    def distortion_at(t: float, k: Intrinsics) -> Tuple[float, float]:
+        share = (k.fx / base - (1.0 - swing)) / (2.0 * swing)
+        return wide + (tele - wide) * float(np.clip(share, 0.0, 1.0)), 0.0
+    return distortion_at
+
+
 def build(name: str, duration_s: Optional[float] = None) -> Scenario:
     """Return the named scenario (see SCENARIOS for the names)."""
     if name not in SCENARIOS:
@@ -210,6 +242,12 @@ SCENARIOS = {
                  lambda: _room(wrong_id_fraction=0.25)),
     'ground_robot': ('horizontal camera on a ground robot (rotation about the vertical)',
                      lambda: _room(camera_at=_ground_robot(), intrinsics_at=_zoom(swing=0.2))),
+    'distorted_zoom': ('smooth zoom through a barrel lens whose k1 follows the zoom '
+                       '(-0.15 wide to -0.05 tele)',
+                       lambda: _room(distortion_at=_zoom_distortion())),
+    'distorted_fixed': ('internals constant, barrel lens k1 = -0.25, k2 = 0.05',
+                        lambda: _room(intrinsics_at=_fixed(),
+                                      distortion_at=lambda t, k: (-0.25, 0.05))),
     'ceiling': ('upward-looking camera under ceiling landmarks',
                 lambda: _room(landmark_map=ceiling_map(), camera_at=_ceiling_camera(),
                               intrinsics_at=_zoom(base=420.0, swing=0.2))),
