@@ -44,7 +44,6 @@ from scipy.optimize import least_squares
 
 from uncal_localizer import solve_pose
 from uncal_localizer.core.candidate import Candidate, Intrinsics
-from uncal_localizer.core.radial import RadialIntrinsics
 from uncal_localizer.core.rotations import exp_so3
 from uncal_localizer.core.solvers import radial1d
 from uncal_localizer.core.synthetic import random_scene, SceneConfig
@@ -300,7 +299,7 @@ def main(argv=None) -> int:
         ml = cell['ml_truth']['median_m']
         text = ' | '.join(f"{cell[row]['median_m']:.4f} ({cell[row]['fail']:.2f})"
                           for row in rows)
-        print(f"| {name} | {n} | {sigma:g} | {text} | "
+        print(f'| {name} | {n} | {sigma:g} | {text} | '
               f"{cell['uncal_auto']['median_m'] / ml:.2f} | "
               f"{cell['uncal_radial1']['median_m'] / ml:.2f} |", flush=True)
     timing = speed(args.seed, 15 if args.quick else 60)

@@ -58,15 +58,29 @@ class LensCorrection:
         k = self.intrinsics.matrix
         raw = np.ascontiguousarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
         d = np.asarray(self.coefficients, dtype=np.float64)
-        if self.model == 'equidistant':
-            out = cv2.fisheye.undistortPoints(raw, k, d, P=k, criteria=_CRITERIA)
-        else:
-            out = cv2.undistortPoints(raw, k, d, P=k, criteria=_CRITERIA)
-        return out.reshape(-1, 2)
+        return _undistort(raw, k, d, self.model == 'equidistant').reshape(-1, 2)
 
     def camera_info_distortion(self) -> Tuple[str, Tuple[float, ...]]:
         """Return (distortion_model, D) for CameraInfo."""
         return self.model, tuple(float(c) for c in self.coefficients)
+
+
+def _undistort(raw: np.ndarray, k: np.ndarray, d: np.ndarray, fisheye: bool) -> np.ndarray:
+    """
+    Call OpenCV's undistortion with a tight stopping rule where this OpenCV takes one.
+
+    OpenCV 4.6 (Ubuntu 24.04's) has no criteria argument on fisheye.undistortPoints and
+    names the iterative plumb_bob one undistortPointsIter; 4.7+ and 5.x take criteria.
+    """
+    if fisheye:
+        try:
+            return cv2.fisheye.undistortPoints(raw, k, d, P=k, criteria=_CRITERIA)
+        except (TypeError, cv2.error):
+            return cv2.fisheye.undistortPoints(raw, k, d, P=k)
+    iterative = getattr(cv2, 'undistortPointsIter', None)
+    if iterative is not None:
+        return iterative(raw, k, d, None, k, _CRITERIA)
+    return cv2.undistortPoints(raw, k, d, P=k, criteria=_CRITERIA)
 
 
 def lens_from_parameters(coefficients: Sequence[float], model: str,

@@ -88,7 +88,7 @@ LOCALIZER_PARAMETERS = (
     ParameterSpec('camera_to_base', (), 'Camera optical frame in base_link: x, y, z, qx, '
                   'qy, qz, qw. When set, base_pose is published too.', read_only=True,
                   array='double'),
-    ParameterSpec('distortion', 'none', 'Lens distortion to estimate (frame mode: every '
+    ParameterSpec('distortion', 'auto', 'Lens distortion to estimate (frame mode: every '
                   'solve; tracking mode: the cold start, then frozen): none (pinhole; fits '
                   'with a radial pattern are flagged), radial1 (plumb_bob k1), radial2 (k1, '
                   'k2) or auto (only where a test on the residuals says it pays).',

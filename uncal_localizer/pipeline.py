@@ -11,9 +11,9 @@ from typing import Optional
 
 import numpy as np
 
+from .core.cameras import make_camera_model
 from .core.candidate import Intrinsics
 from .core.errors import LocalizationError
-from .core.cameras import make_camera_model
 from .core.pose import PoseEstimate, solve_pose
 from .core.pose_radial import flag_pinhole, RADIAL_FLAG
 from .core.radial import project as project_distorted

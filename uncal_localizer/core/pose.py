@@ -426,6 +426,7 @@ def _solve_distortion(points, pixels, sigmas, distortion: str, *, prior, model: 
             prior_candidate.rotation, prior_candidate.translation,
             Intrinsics(prior_candidate.intrinsics.fx, prior_candidate.intrinsics.fy,
                        prior_candidate.intrinsics.u0, prior_candidate.intrinsics.v0))
+
         def pinhole_solve() -> PoseEstimate:
             return _solve_pinhole(points, pixels, sigmas, pinhole_prior, settings)
 

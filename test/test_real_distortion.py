@@ -1,0 +1,56 @@
+"""
+Real lenses (../shared/data/sequences, skipped when absent): the distortion parameters.
+
+``darien_wall``: a distorting pinhole (radtan, k1 -0.233) before 15 nearly coplanar
+landmarks; ``darien_stairs``: a fisheye (equidistant) with points up to 73 degrees off
+axis. Today's pinhole fit is 2.4 m and 0.35 m off (PROVENANCE.md). The thresholds are the
+figures measured on them (README) with margin.
+"""
+
+from pathlib import Path
+
+import pytest
+from uncal_localizer import replay
+
+SEQUENCES = Path(__file__).resolve().parents[2] / 'shared' / 'data' / 'sequences'
+WALL_CALIBRATION = {
+    'intrinsics': [1506.9, 1506.28, 641.176, 524.495], 'distortion_model': 'plumb_bob',
+    'distortion_coefficients': [-0.233024, 0.217972, 0.000104351, -9.65731e-05, -0.0913426]}
+STAIRS_CALIBRATION = {
+    'intrinsics': [286.712, 286.784, 420.914, 396.892], 'distortion_model': 'equidistant',
+    'distortion_coefficients': [-0.006671324837952852, 0.03932977095246315,
+                                -0.03556782007217407, 0.005536118987947702]}
+SIZES = {'darien_wall': (1280, 1024), 'darien_stairs': (848, 800)}
+
+pytestmark = pytest.mark.skipif(not SEQUENCES.is_dir(), reason=f'{SEQUENCES} is absent')
+
+
+def _run(tmp_path, case: str, **values) -> replay.ReplayReport:
+    width, height = SIZES[case]
+    values = {'image_width': width, 'image_height': height, **values}
+    lines = ['/**:', '  ros__parameters:'] + [f'    {k}: {v}' for k, v in values.items()]
+    params = tmp_path / 'params.yaml'
+    params.write_text('\n'.join(lines) + '\n')
+    folder = SEQUENCES / case
+    report = replay.replay(replay.ReplayOptions(
+        bag=str(folder / 'bag'), map_file=str(folder / 'map.yaml'), params_file=str(params),
+        ground_truth_topic='/ground_truth/pose'))
+    print(case, values, replay.format_report(report))
+    return report
+
+
+@pytest.mark.parametrize('case,values,availability,median', [
+    # Known calibration: detections undistorted before the solver (frame mode).
+    ('darien_wall', dict(WALL_CALIBRATION, mode='frame', distortion='none'), 0.8, 0.4),
+    ('darien_stairs', dict(STAIRS_CALIBRATION, mode='frame', distortion='none'), 0.8, 0.01),
+    # Estimated plumb_bob: the wall with the principal point at the image centre, which
+    # survives its nearly coplanar landmarks; the fisheye with k1, k2.
+    ('darien_wall', {'mode': 'frame', 'model': 'focal', 'distortion': 'radial2'}, 0.95, 0.12),
+    ('darien_wall', {'mode': 'tracking', 'model': 'focal', 'distortion': 'radial1'}, 0.95,
+     0.12),
+    ('darien_stairs', {'mode': 'frame', 'distortion': 'radial2'}, 0.75, 0.04),
+])
+def test_real_lens(tmp_path, case, values, availability, median):
+    report = _run(tmp_path, case, **values)
+    assert report.availability >= availability
+    assert report.position_error_m.median < median
