@@ -261,11 +261,11 @@ def speed(seed: int, repeats: int) -> dict:
     return out
 
 
-def cells(quick: bool) -> list:
-    """Return the (distortion, n, sigma) cells to run."""
-    out = [(name, n, 1.0) for name in DISTORTIONS for n in NS]
-    out += [(name, 30, sigma) for name in ('none', 'div-0.2', 'brown-0.3')
-            for sigma in SIGMAS if sigma != 1.0]
+def cells(quick: bool, full: bool) -> list:
+    """Return the (distortion, n, sigma) cells to run (``full``: every n of NS)."""
+    ns = NS if full else (8, 12, 30, 50)
+    out = [(name, n, 1.0) for name in DISTORTIONS for n in ns]
+    out += [(name, 30, sigma) for name in ('div-0.2',) for sigma in SIGMAS if sigma != 1.0]
     if quick:
         out = [(name, n, 1.0) for name in ('none', 'div-0.2', 'brown-0.3') for n in (8, 12, 30)]
     return out
@@ -277,8 +277,9 @@ def main(argv=None) -> int:
     parser.add_argument('--quick', action='store_true')
     parser.add_argument('--scenes', type=int, default=None)
     parser.add_argument('--seed', type=int, default=17)
+    parser.add_argument('--full', action='store_true', help='every n of NS, 100 scenes')
     args = parser.parse_args(argv)
-    scenes = args.scenes or (30 if args.quick else 100)
+    scenes = args.scenes or (30 if args.quick else (100 if args.full else 50))
     if hasattr(os, 'sched_setaffinity'):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     status = available()
@@ -293,7 +294,7 @@ def main(argv=None) -> int:
     header = '| distortion | n | sigma | ' + ' | '.join(rows) + ' | auto / ml | radial1 / ml |'
     print('\n' + header)
     print('|' + '---|' * (header.count('|') - 1))
-    for name, n, sigma in cells(args.quick):
+    for name, n, sigma in cells(args.quick, args.full):
         cell = run_cell(name, n, sigma, scenes, args.seed, rows)
         results.append({'distortion': name, 'n': n, 'sigma': sigma, 'rows': cell})
         ml = cell['ml_truth']['median_m']

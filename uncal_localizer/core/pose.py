@@ -436,12 +436,13 @@ def _solve_distortion(points, pixels, sigmas, distortion: str, *, prior, model: 
                                       options['loss_scale_px'], rng)
     radial_model = make_radial_model(cam_model, distortion)
     pose_radial.check_distortion(points, cam_model, distortion)
-    pinhole_fit = None
-    if prior_candidate is None:
+
+    def pinhole_fit() -> Optional[PoseEstimate]:
         try:
-            pinhole_fit = _solve_pinhole(points, pixels, sigmas, None, settings)
+            return _solve_pinhole(points, pixels, sigmas, None, settings)
         except LocalizationError:
-            pinhole_fit = None
+            return None
+
     return pose_radial.fit_distorted(points, pixels, radial_model, sigmas, prior_candidate,
                                      image_size, threshold, options['robust_loss'],
                                      options['loss_scale_px'], rng, pinhole_fit=pinhole_fit)

@@ -34,7 +34,7 @@ from .validation import intrinsics_plausible, layout_rank
 DISTORTION_CHOICES = ('none', 'radial1', 'radial2', 'auto')
 RADIAL_FLAG = 'unmodelled_radial_distortion'
 # Tail probability of the score and F tests on undistorted data.
-SELECTION_ALPHA = 1e-3
+SELECTION_ALPHA = 1e-2
 # The score test flags only a pattern worth this share of the residual sum (a real but
 # negligible distortion on many landmarks is significant without mattering).
 MIN_EXPLAINED_SHARE = 0.1
@@ -42,6 +42,9 @@ MIN_EXPLAINED_SHARE = 0.1
 # the image diagonal) of its radial line (the distortion centre is only the image centre).
 RADIAL_LINE_SHARE = 0.03
 MAX_RADIAL_SAMPLES = 100
+# A distorted cold start from the 1-D radial camera that keeps this share of the
+# landmarks (within half the inlier threshold RMS) skips the pinhole start.
+GOOD_START_SHARE = 0.9
 # Iterations of the quick radial fit behind the flag of a cold pinhole fit.
 QUICK_ITERATIONS = 10
 
@@ -204,7 +207,8 @@ def fit_distorted(points, pixels, model: RadialCameraModel, sigmas, prior, image
     Return the best distorted PoseEstimate (without selection statistics) or raise.
 
     Starts: the prior (warm; its coefficients or zeros), else the 1-D radial start and the
-    pinhole fit ``pinhole_fit`` (an estimate of the same landmarks, k = 0), each refined
+    pinhole fit ``pinhole_fit`` (an estimate of the same landmarks, k = 0, or a callable
+    returning one or None, called only when needed), each refined
     with ``pose``'s outlier handling. The lowest inlier cost among the plausible wins.
     """
     from . import pose as _pose
@@ -218,14 +222,22 @@ def fit_distorted(points, pixels, model: RadialCameraModel, sigmas, prior, image
         fallback = reason or 'warm start with distortion failed'
     else:
         fallback = None
-    starts = radial_starts(points, pixels, model, image_size, threshold, rng)
-    if pinhole_fit is not None:
-        starts.append(Candidate(pinhole_fit.rotation, pinhole_fit.translation,
-                                model.coerce(pinhole_fit.intrinsics)))
     base = np.ones(n) if sigmas is None else 1.0 / np.square(sigmas)
     keep = min(n, model.unique_min_landmarks)
     best = None
-    for start in starts:
+
+    def starts():
+        yield from radial_starts(points, pixels, model, image_size, threshold, rng)
+        # The pinhole fit as a second start only when the 1-D radial one did not already
+        # explain (nearly) every landmark: it costs a pinhole cold start.
+        if best is not None and best[1].rms_px <= 0.5 * threshold and \
+                np.count_nonzero(best[2]) >= GOOD_START_SHARE * n:
+            return
+        fit = pinhole_fit() if callable(pinhole_fit) else pinhole_fit
+        if fit is not None:
+            yield Candidate(fit.rotation, fit.translation, model.coerce(fit.intrinsics))
+
+    for start in starts():
         front = _pose._in_front(start, points)
         if np.count_nonzero(front) < model.min_landmarks:
             continue
@@ -327,8 +339,9 @@ def solve_auto(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, prio
     Return the pinhole fit, or a distorted one where the nested tests say it pays.
 
     ``pinhole_solve()`` returns the pinhole estimate of the same landmarks (without the
-    flag test). Cold (or from a pinhole prior): the pinhole fit, then radial1 and radial2
-    in turn while each pays against the one before. From a prior with distortion, its
+    flag test). Cold: the pinhole fit, then radial1 and radial2 in turn while each pays
+    against the one before; from a pinhole prior the same once the score test at the warm
+    pinhole fit says distortion could pay (else that fit). From a prior with distortion, its
     model is fitted warm and kept while it pays against the pinhole model refitted from
     it (the cold start chose the order; a warm solve does not revisit it), else the full
     selection runs.
@@ -351,10 +364,18 @@ def solve_auto(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, prio
                 return replace(fit, distortion=replace(fit.distortion, statistic=stat,
                                                        threshold=critical))
     pinhole_fit = pinhole_solve()
+    if prior is not None and not terms and not pinhole_fit.cold_start:
+        # A warm pinhole fit from a pinhole prior: the cold start found no distortion
+        # worth its coefficient; the local score test says whether that changed.
+        statistic, dof = radial_score(points, pixels, pinhole_fit, pinhole, sigmas)
+        if not radial_pattern(statistic, dof):
+            return pinhole_fit
     best, best_model = pinhole_fit, pinhole
     start = None if terms else prior
     for distortion in ('radial1', 'radial2'):
         model = make_radial_model(pinhole, distortion)
+        if best is not pinhole_fit:
+            start = best.as_candidate()  # radial2 from the radial1 fit (k2 = 0)
         try:
             fit = fit_distorted(points, pixels, model, sigmas, start, image_size, threshold,
                                 robust_loss, loss_scale_px, rng, pinhole_fit=pinhole_fit)

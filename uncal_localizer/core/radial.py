@@ -234,17 +234,30 @@ class RadialProjector:
     """
 
     def __init__(self, points_t: np.ndarray, model: RadialCameraModel) -> None:
-        """Keep the (3, n) points and the model."""
+        """Keep the (3, n) points and the model; write the constant Jacobian rows once."""
         self.points_t = points_t
         self.model = model
-        self.n = points_t.shape[1]
+        n = points_t.shape[1]
+        self.n = n
         self._m = model.n_pinhole
-        self._rows = 6 + model.n_internals
+        rows = 6 + model.n_internals
+        jac_t = np.zeros((rows, 2 * n))
+        view = jac_t.reshape(rows, 2, n)
+        if model.name == 'free':
+            view[8, 0] = 1.0
+            view[9, 1] = 1.0
+        elif model.name == 'square':
+            view[7, 0] = 1.0
+            view[8, 1] = 1.0
+        self._jac_t = jac_t
+        self._view = view
+        self._focal = np.empty((2, 1))
+        self._centre = np.empty((2, 1))
 
     def __call__(self, rotation: np.ndarray, translation: np.ndarray,
                  params: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return (u;v stacked (2n,), depths (n,), J^T (6 + p, 2n)) for X_cam = R X + t."""
-        model, n, m = self.model, self.n, self._m
+        model, m = self.model, self._m
         fx, fy, u0, v0 = model.expand(params)
         k1 = float(params[m])
         k2 = float(params[m + 1]) if model.terms > 1 else 0.0
@@ -252,49 +265,44 @@ class RadialProjector:
         cam += translation[:, None]
         x, y, z = cam
         iz = 1.0 / z
-        a, b = x * iz, y * iz
-        r2 = a * a + b * b
+        ab = cam[:2] * iz
+        r2 = ab[0] * ab[0] + ab[1] * ab[1]
         lens = 1.0 + r2 * (k1 + k2 * r2)
-        slope2 = 2.0 * (k1 + 2.0 * k2 * r2)
-        predicted = np.concatenate((fx * a * lens + u0, fy * b * lens + v0))
-        # d(u, v)/d(a, b) = diag(fx, fy) (L I + 2 L' (a, b)^T (a, b))
-        m11 = fx * (lens + slope2 * a * a)
-        m12 = fx * slope2 * a * b
-        m21 = fy * slope2 * a * b
-        m22 = fy * (lens + slope2 * b * b)
-        # d(u, v)/d X_cam = d(u, v)/d(a, b) (1 / z) [[1, 0, -a], [0, 1, -b]]
-        gu = np.stack((m11 * iz, m12 * iz, -(m11 * a + m12 * b) * iz))
-        gv = np.stack((m21 * iz, m22 * iz, -(m21 * a + m22 * b) * iz))
-        jac_t = np.empty((self._rows, 2 * n))
-        for half, g in ((slice(0, n), gu), (slice(n, 2 * n), gv)):
-            jac_t[0:3, half] = g
-            # d X_cam / d omega = -[X_cam]x
-            jac_t[3, half] = -g[1] * z + g[2] * y
-            jac_t[4, half] = g[0] * z - g[2] * x
-            jac_t[5, half] = -g[0] * y + g[1] * x
-        al, bl = a * lens, b * lens
-        internals = jac_t[6:6 + m]
-        internals[:] = 0.0
-        if model.name == 'free':
-            internals[0, :n] = al
-            internals[1, n:] = bl
-            internals[2, :n] = 1.0
-            internals[3, n:] = 1.0
-        elif model.name == 'square':
-            internals[0, :n] = al
-            internals[0, n:] = bl
-            internals[1, :n] = 1.0
-            internals[2, n:] = 1.0
-        elif model.name == 'focal':
-            internals[0, :n] = al
-            internals[0, n:] = bl
-        jac_t[6 + m, :n] = fx * a * r2
-        jac_t[6 + m, n:] = fy * b * r2
+        slope = 2.0 * (k1 + 2.0 * k2 * r2)
+        focal = self._focal
+        focal[0, 0], focal[1, 0] = fx, fy
+        centre = self._centre
+        centre[0, 0], centre[1, 0] = u0, v0
+        scaled = ab * lens
+        predicted = scaled * focal
+        predicted += centre
+        jv = self._view
+        # d(u, v)/d X_cam = diag(fx, fy) (L I + L'' (a, b)^T (a, b)) (1 / z) [I | -(a, b)]
+        # with L'' = 2 (k1 + 2 k2 r^2): rows (m11, m12, -(m11 a + m12 b)) / z for u.
+        fiz = focal * iz
+        sab = slope * ab
+        g0, g1, g2 = jv[0], jv[1], jv[2]
+        np.multiply(fiz[0], lens + sab[0] * ab[0], out=g0[0])
+        np.multiply(fiz[1], sab[0] * ab[1], out=g0[1])
+        np.multiply(fiz[0], sab[0] * ab[1], out=g1[0])
+        np.multiply(fiz[1], lens + sab[1] * ab[1], out=g1[1])
+        np.multiply(fiz * ab, -(lens + slope * r2), out=g2)
+        # d X_cam / d omega = -[X_cam]x
+        np.subtract(g2 * y, g1 * z, out=jv[3])
+        np.subtract(g0 * z, g2 * x, out=jv[4])
+        np.subtract(g1 * x, g0 * y, out=jv[5])
+        name = model.name
+        if name == 'free':
+            jv[6, 0] = scaled[0]
+            jv[7, 1] = scaled[1]
+        elif name == 'square' or name == 'focal':
+            jv[6] = scaled
+        radial = ab * focal
+        radial *= r2
+        jv[6 + m] = radial
         if model.terms > 1:
-            r4 = r2 * r2
-            jac_t[7 + m, :n] = fx * a * r4
-            jac_t[7 + m, n:] = fy * b * r4
-        return predicted, z, jac_t
+            np.multiply(radial, r2, out=jv[7 + m])
+        return predicted.ravel(), z, self._jac_t.copy()
 
 
 def coefficient_covariance(model: CameraModel, covariance: np.ndarray) -> Optional[np.ndarray]:
