@@ -24,6 +24,9 @@ from .landmark_map import LandmarkMap
 from .lens import lens_from_parameters, LensCorrection
 
 DISTORTION_CHOICES = ('none', 'radial1', 'radial2', 'auto')
+# While tracking with distortion to estimate and none found, the radial-pattern test runs
+# on the track's estimate this often (and on every frame while a lens is frozen).
+LENS_CHECK_NS = 1_000_000_000
 STATE_INITIALISING = 'initialising'
 STATE_TRACKING = 'tracking'
 STATE_LOST = 'lost'
@@ -147,6 +150,7 @@ class LocalizerPipeline:
         self._matched: Optional[tuple] = None
         self._lens = _known_lens(config)
         self._frozen: Optional[LensCorrection] = None
+        self._next_lens_check_ns = 0
 
     @property
     def tracking_mode(self) -> bool:
@@ -263,7 +267,7 @@ class LocalizerPipeline:
         """
         Start the track with estimated distortion (tracking mode): a frame-mode cold solve.
 
-        When the solve (distortion ``radial1`` / ``radial2``, or ``auto`` where it pays)
+        When the cold solve (distortion ``radial1`` / ``radial2``, or ``auto`` where it pays)
         passes the gates with distortion, its lens is frozen (``lens.LensCorrection`` in
         the solve's K) and the tracker starts from the same solve in that undistorted
         image; frames then reach the tracker undistorted. Without distortion found (auto
@@ -273,7 +277,7 @@ class LocalizerPipeline:
         landmark_ids = frame.ids[found] if unknown else frame.ids
         started = time.perf_counter()
         try:
-            estimate = self._solve(points, pixels, sigmas, stamp)
+            estimate = self._solve(points, pixels, sigmas, stamp, cold=True)
         except REFUSALS as error:
             if self.config.distortion == 'auto':
                 return self._with_lens(self._track(frame, found, unknown, points, pixels,
@@ -353,14 +357,14 @@ class LocalizerPipeline:
                                unknown_ids=unknown, solve_time_s=elapsed,
                                landmark_ids=landmark_ids)
         estimate = track.as_pose_estimate()
-        if track.cold_start and self._lens is None and self._frozen is None:
+        if self._lens is None and (track.cold_start or self._frozen is not None or (
+                self.config.distortion != 'none' and stamp >= self._next_lens_check_ns)):
+            # Estimated distortion (frozen, or none found yet: checked once a second):
+            # when the residuals show a radial pattern (again: a zoom changed the
+            # distortion), the next frame re-estimates the lens and restarts the track.
             estimate = self._flag_lens(points, pixels, sigmas, estimate)
-        elif self._frozen is not None:
-            # An estimated lens, frozen: when the residuals in its undistorted image show a
-            # radial pattern again (a zoom changed the distortion), the next frame
-            # re-estimates it and restarts the track.
-            estimate = self._flag_lens(points, pixels, sigmas, estimate)
-            if RADIAL_FLAG in estimate.flags:
+            self._next_lens_check_ns = stamp + LENS_CHECK_NS
+            if RADIAL_FLAG in estimate.flags and self.config.distortion != 'none':
                 self._frozen = None
                 self._tracker.reset()
         # The tracker may update from fewer landmarks than a cold start needs.
@@ -429,9 +433,10 @@ class LocalizerPipeline:
         return self._last
 
     def _solve(self, points: np.ndarray, pixels: np.ndarray, sigmas: Optional[np.ndarray],
-               stamp_ns: int) -> PoseEstimate:
+               stamp_ns: int, cold: bool = False) -> PoseEstimate:
         cfg = self.config
-        return solve_pose(points, pixels, prior=self._prior(stamp_ns), model=cfg.model,
+        prior = None if cold else self._prior(stamp_ns)
+        return solve_pose(points, pixels, prior=prior, model=cfg.model,
                           sigmas=sigmas, image_size=cfg.image_size,
                           principal_point=cfg.principal_point, intrinsics=cfg.intrinsics,
                           inlier_threshold_px=cfg.inlier_threshold_px, rng=self._rng,
