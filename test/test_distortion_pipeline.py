@@ -40,7 +40,7 @@ def _replay(tmp_path, name='distorted_zoom', out=None, **values):
 def test_distorted_regression_bag_with_auto(tmp_path, mode, limits):
     """The zoom lens whose k1 follows the zoom (-0.15 wide, -0.05 tele), distortion auto."""
     availability, median, p95 = limits
-    pinhole = _replay(tmp_path, mode=mode)
+    pinhole = _replay(tmp_path, mode=mode, distortion='none')
     auto = _replay(tmp_path, mode=mode, distortion='auto')
     print(mode, replay.format_report(auto))
     assert auto.availability >= availability
@@ -130,8 +130,8 @@ def test_lens_correction_matches_the_distortion_it_undoes():
     ({'distortion_coefficients': [-0.2, 0.0, 0.0, 0.0, 0.0]}, 'need the calibration'),
     ({'distortion_coefficients': [-0.2, 0.0], 'intrinsics': [500.0, 500.0, 320.0, 240.0]},
      'takes 5 coefficients'),
-    ({'distortion_coefficients': [-0.2, 0.0, 0.0, 0.0, 0.0], 'distortion': 'auto',
-      'intrinsics': [500.0, 500.0, 320.0, 240.0]}, 'set distortion to none'),
+    ({'distortion_coefficients': [-0.2, 0.0, 0.0, 0.0, 0.0], 'distortion': 'radial1',
+      'intrinsics': [500.0, 500.0, 320.0, 240.0]}, 'set distortion to none or auto'),
     ({'distortion': 'radial1', 'motion': 'planar',
       'camera_to_base': [0.0, 0.0, 0.5, -0.5, 0.5, -0.5, 0.5]}, 'motion free'),
 ])

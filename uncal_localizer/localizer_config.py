@@ -91,15 +91,17 @@ LOCALIZER_PARAMETERS = (
     ParameterSpec('distortion', 'auto', 'Lens distortion to estimate (frame mode: every '
                   'solve; tracking mode: the cold start, then frozen): none (pinhole; fits '
                   'with a radial pattern are flagged), radial1 (plumb_bob k1), radial2 (k1, '
-                  'k2) or auto (only where a test on the residuals says it pays).',
+                  'k2) or auto (only where a test on the residuals says it pays; motion '
+                  'free only).',
                   choices=('none', 'radial1', 'radial2', 'auto'), read_only=True),
     ParameterSpec('distortion_model', 'plumb_bob', 'Model of distortion_coefficients: '
                   'plumb_bob (k1, k2, p1, p2, k3), rational_polynomial (8) or equidistant '
                   '(fisheye k1..k4), as CameraInfo.', read_only=True,
                   choices=('plumb_bob', 'rational_polynomial', 'equidistant')),
     ParameterSpec('distortion_coefficients', (), 'Known lens distortion D of a calibration '
-                  '(with its K in intrinsics): detections are undistorted before the solver; '
-                  'empty: none known.', read_only=True, array='double'),
+                  '(with its K in intrinsics): detections are undistorted before the solver '
+                  'and distortion auto estimates nothing; empty: none known.', read_only=True,
+                  array='double'),
     ParameterSpec('seed', 0, 'Seed of the RANSAC random generator (reproducible runs).',
                   low=0, high=2**31 - 1, read_only=True),
 )

@@ -92,10 +92,10 @@ class PipelineConfig:
         if self.distortion not in DISTORTION_CHOICES:
             raise ValueError(f"distortion '{self.distortion}' is not one of "
                              f"{', '.join(DISTORTION_CHOICES)}")
-        if self.distortion_coefficients and self.distortion != 'none':
+        if self.distortion_coefficients and self.distortion in ('radial1', 'radial2'):
             raise ValueError('distortion_coefficients give a known lens: set distortion to '
-                             'none (or leave the coefficients empty to estimate them)')
-        if self.distortion != 'none' and self.motion != 'free':
+                             'none or auto (or leave the coefficients empty to estimate them)')
+        if self.distortion in ('radial1', 'radial2') and self.motion != 'free':
             raise ValueError(f'distortion {self.distortion} is estimated with motion free '
                              'only; give distortion_coefficients for motion planar')
         lens_from_parameters(self.distortion_coefficients, self.distortion_model,
@@ -436,12 +436,15 @@ class LocalizerPipeline:
                stamp_ns: int, cold: bool = False) -> PoseEstimate:
         cfg = self.config
         prior = None if cold else self._prior(stamp_ns)
+        # A known lens undistorted the pixels already; planar motion has no distortion model.
+        distortion = 'none' if self._lens is not None or cfg.motion != 'free' \
+            else cfg.distortion
         return solve_pose(points, pixels, prior=prior, model=cfg.model,
                           sigmas=sigmas, image_size=cfg.image_size,
                           principal_point=cfg.principal_point, intrinsics=cfg.intrinsics,
                           inlier_threshold_px=cfg.inlier_threshold_px, rng=self._rng,
                           motion=cfg.motion, camera_in_base=cfg.camera_in_base,
-                          distortion=cfg.distortion)
+                          distortion=distortion)
 
     def _gate(self, estimate: PoseEstimate, check_inliers: bool = True) -> str:
         """Return why the estimate must not be published, or '' when it may."""
