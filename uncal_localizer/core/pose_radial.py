@@ -310,6 +310,29 @@ def _f_statistic(rss0: float, rss1: float, q: int, dof1: int, known_scale: bool)
     return (rss0 - rss1) / q / (rss1 / dof1), critical
 
 
+def _wald_test(fit, model: RadialCameraModel, known_scale: bool) -> tuple:
+    """
+    Return (statistic, critical value) of the Wald test of zero distortion at a fit.
+
+    k^T Sigma_k^-1 k / q with Sigma_k the coefficients' covariance (scaled by the fit's
+    residual variance), against F(q, dof) (chi2(q) / q with known sigmas): the large-sample
+    twin of the nested F test, without refitting the pinhole model.
+    """
+    q = model.terms
+    k = np.asarray(fit.distortion.coefficients[:q], dtype=float)
+    covariance = np.asarray(fit.distortion.covariance, dtype=float)
+    dof = 2 * fit.num_inliers - model.n_parameters
+    if dof <= 0 or not np.all(np.isfinite(covariance)):
+        return float('nan'), float('nan')
+    try:
+        statistic = float(k @ np.linalg.solve(covariance, k)) / q
+    except np.linalg.LinAlgError:
+        return float('nan'), float('nan')
+    if known_scale:
+        return statistic, float(chdtri(q, SELECTION_ALPHA)) / q
+    return statistic, float(fdtri(q, dof, 1.0 - SELECTION_ALPHA))
+
+
 def _nested_test(points, pixels, simple, simple_model, rich, rich_model, sigmas) -> tuple:
     """
     Return (statistic, critical value) of the rich fit against the simple one.
@@ -342,9 +365,8 @@ def solve_auto(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, prio
     flag test). Cold: the pinhole fit, then radial1 and radial2 in turn while each pays
     against the one before; from a pinhole prior the same once the score test at the warm
     pinhole fit says distortion could pay (else that fit). From a prior with distortion, its
-    model is fitted warm and kept while it pays against the pinhole model refitted from
-    it (the cold start chose the order; a warm solve does not revisit it), else the full
-    selection runs.
+    model is fitted warm and kept while its coefficients pass the Wald test (the cold start
+    chose the order; a warm solve does not revisit it), else the full selection runs.
     """
     if pinhole.name == 'calibrated' or len(points) < MIN_RADIAL_LANDMARKS or (
             pinhole.name in ('free', 'square') and layout_rank(points) < 3):
@@ -359,7 +381,7 @@ def solve_auto(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, prio
         except (ConvergenceError, np.linalg.LinAlgError, ArithmeticError):
             fit = None
         if fit is not None and not fit.cold_start:
-            stat, critical = _nested_test(points, pixels, fit, pinhole, fit, model, sigmas)
+            stat, critical = _wald_test(fit, model, sigmas is not None)
             if stat > critical:
                 return replace(fit, distortion=replace(fit.distortion, statistic=stat,
                                                        threshold=critical))
