@@ -19,7 +19,7 @@ d(u, v) / d(a, b) = diag(fx, fy) (L I + 2 L' (a, b)^T (a, b)), L' = k1 + 2 k2 r^
 """
 
 from dataclasses import dataclass
-from typing import Optional, Tuple
+from typing import Tuple
 
 import numpy as np
 
@@ -34,8 +34,7 @@ _COEFFICIENT_NAMES = ('k1', 'k2')
 # 8 unknowns up to scale (7 points), and with 'free' + k1, k2 (12 parameters) 7 points
 # leave 2 spare equations.
 MIN_RADIAL_LANDMARKS = 7
-# Undistortion by fixed-point iteration (as cv2.undistortPoints): iterations, and the largest
-# r^2 (normalised, 72 degrees off axis) beyond which the polynomial is not trusted.
+# Newton iterations of the undistortion (radius by radius; converges in a few).
 UNDISTORT_ITERATIONS = 20
 
 
@@ -303,11 +302,3 @@ class RadialProjector:
         if model.terms > 1:
             np.multiply(radial, r2, out=jv[7 + m])
         return predicted.ravel(), z, self._jac_t.copy()
-
-
-def coefficient_covariance(model: CameraModel, covariance: np.ndarray) -> Optional[np.ndarray]:
-    """Return the covariance block of the distortion coefficients, or None for a pinhole."""
-    if not isinstance(model, RadialCameraModel):
-        return None
-    start = 6 + model.n_pinhole
-    return np.array(covariance[start:, start:], dtype=float)
