@@ -11,6 +11,12 @@ bags:
     max_position_p95_m: 0.15
     max_rotation_median_deg: 0.45
     max_rotation_p95_deg: 1.0
+  distorted_zoom:             # k1 follows the zoom; distortion auto (the default)
+    min_availability: 0.95
+    max_position_median_m: 0.05
+    max_position_p95_m: 0.22
+    max_rotation_median_deg: 0.5
+    max_rotation_p95_deg: 1.1
   dropouts:
     min_availability: 0.75     # frames without detections, on purpose
     max_position_median_m: 0.045

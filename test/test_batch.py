@@ -21,7 +21,7 @@ from uncal_localizer.expectations import (check, ExpectationError, gross_errors,
 
 DATA = Path(__file__).resolve().parent / 'data'
 TRUTH = '/ground_truth/pose'
-NAMES = ('ceiling', 'dropouts', 'ground_robot', 'smooth_zoom')
+NAMES = ('ceiling', 'distorted_zoom', 'dropouts', 'ground_robot', 'smooth_zoom')
 EXAMPLE = str(DATA.parents[1] / 'config' / 'replay_expectations.yaml')  # the README's
 
 
@@ -39,12 +39,12 @@ def test_a_folder_with_two_jobs_gives_each_bag_what_a_one_bag_run_gives(tmp_path
                         '--summary-md', str(tmp_path / 'summary.md'), '--expect', EXAMPLE])
     printed = capsys.readouterr().out
     assert code == 0, printed
-    assert 'replaying 4 bags with 2 jobs' in printed
-    assert 'expectations' in printed and '4 of 4 bags pass' in printed
+    assert 'replaying 5 bags with 2 jobs' in printed
+    assert 'expectations' in printed and '5 of 5 bags pass' in printed
     figures = json.loads(summary.read_text())
     rows = {row['name']: row for row in figures['bags']}
     assert list(rows) == list(NAMES) and figures['exit_code'] == 0
-    assert figures['totals']['bags'] == 4 and figures['totals']['failed'] == 0
+    assert figures['totals']['bags'] == 5 and figures['totals']['failed'] == 0
     table = (tmp_path / 'summary.md').read_text()
     for name in NAMES:
         single = _single(name, tmp_path / 'single' / name)

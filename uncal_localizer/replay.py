@@ -40,6 +40,7 @@ from .bags.cdr import (CAMERA_INFO, CloudFrameReader, decode_pointcloud2,
 from .bags.reader import BagError, BagReader, RawMessage
 from .bags.recovery import Recovery
 from .bags.writer import BagWriter
+from .core.pose_radial import RADIAL_FLAG
 from .detections.errors import MalformedMessageError
 from .detections.frame import NANOSECONDS_PER_SECOND
 from .detections.pointcloud import decode_pointcloud
@@ -102,6 +103,7 @@ class ReplayReport:
     rejections: Dict[str, int] = field(default_factory=dict)
     recovered: List[Recovery] = field(default_factory=list)
     """One entry per bag file that was cut short and read up to its last complete message."""
+    distortion_flagged: int = 0
 
     @property
     def is_recovered(self) -> bool:
@@ -221,12 +223,14 @@ class OutputWriter:
     The messages are encoded straight to CDR by :class:`OutputEncoder` (byte-identical to
     rosbags' serialiser, some fifteen times faster), with the stamp of the detections and
     the map frame: PoseStamped and PoseWithCovarianceStamped of the camera optical frame,
-    CameraInfo with the estimated K, P = [K | 0], plumb_bob with zero D, identity R.
+    CameraInfo with the estimated K, P = [K | 0], the lens's distortion model and D
+    (plumb_bob: estimated or zero; a known lens's own), identity R.
     """
 
-    def __init__(self, writer: BagWriter, map_frame: str, size: Optional[tuple]):
+    def __init__(self, writer: BagWriter, map_frame: str, size: Optional[tuple],
+                 distortion_model: str = 'plumb_bob', distortion_count: int = 5):
         self.writer = writer
-        self.encoder = OutputEncoder(map_frame, size)
+        self.encoder = OutputEncoder(map_frame, size, distortion_model, distortion_count)
 
     def write(self, log_time_ns: int, pose: PublishedPose) -> None:
         """Append the three messages of ``pose`` at ``log_time_ns``."""
@@ -238,8 +242,8 @@ class OutputWriter:
         write(COVARIANCE_TOPIC, log_time_ns, encoder.pose_with_covariance_stamped(
             sec, nanosec, values, pose.covariance.tolist()), POSE_WITH_COVARIANCE_STAMPED)
         write(CAMERA_INFO_TOPIC, log_time_ns, encoder.camera_info(
-            sec, nanosec, pose.camera_matrix_values(), pose.projection_matrix_values()),
-            CAMERA_INFO)
+            sec, nanosec, pose.camera_matrix_values(), pose.projection_matrix_values(),
+            pose.distortion_values()), CAMERA_INFO)
 
 
 def replay(options: ReplayOptions) -> ReplayReport:
@@ -267,7 +271,10 @@ def replay(options: ReplayOptions) -> ReplayReport:
             except FileExistsError as error:
                 raise ReplayInputError(f'{error} (use --overwrite)') from None
             with writer:
-                outputs = OutputWriter(writer, params['map_frame'], image_size(params))
+                known = params['distortion_coefficients']
+                outputs = OutputWriter(writer, params['map_frame'], image_size(params),
+                                       params['distortion_model'] if known else 'plumb_bob',
+                                       len(known) if known else 5)
                 _run(reader, topic.name, decode, pipeline, report, outputs.write)
         else:
             _run(reader, topic.name, decode, pipeline, report, None)
@@ -303,6 +310,8 @@ def _run(reader: BagReader, topic: str, decode: Callable, pipeline: LocalizerPip
         solve_started = time.perf_counter()
         result = pipeline.process(frame)
         report.pipeline_time_s += time.perf_counter() - solve_started
+        if result.flags and RADIAL_FLAG in result.flags:
+            report.distortion_flagged += 1
         if not result.accepted:
             key = _reason_key(result.rejected_reason) or 'no reason given'
             report.rejections[key] = report.rejections.get(key, 0) + 1
@@ -360,6 +369,10 @@ def format_report(report: ReplayReport) -> str:
               f'pipeline {report.pipeline_time_s:.3f} s)']
     for reason, count in sorted(report.rejections.items(), key=lambda kv: -kv[1]):
         lines.append(f'  rejected {count}x: {reason}')
+    if report.distortion_flagged:
+        lines.append(f'  {report.distortion_flagged} frames flagged: a pinhole fit left a '
+                     'radial pattern (distortion auto re-estimates the lens after them; none '
+                     'does not: set auto, or distortion_coefficients for a known lens)')
     if report.position_error_m is not None:
         p, r = report.position_error_m, report.rotation_error_deg
         lines += [f'ground truth: {len(report.errors)} estimates matched by stamp '
