@@ -1,7 +1,5 @@
 """The real localizer executable over real DDS: detections in, gated pose out."""
 
-from pathlib import Path
-
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 import numpy as np
@@ -156,13 +154,11 @@ def test_reset_service(localizer, probe):
     assert future.result().success
 
 
-def test_bad_map_stops_at_startup_with_message(tmp_path):
+def test_bad_map_fails_configure_with_message_and_the_node_stays_up(tmp_path, probe):
     params = tmp_path / 'bad.yaml'
     params.write_text('/**:\n  ros__parameters:\n    landmarks:\n      ids: [1, 2, 2]\n'
                       '      positions: [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]\n')
     process = NodeProcess('localizer', ['--params-file', str(params)], tmp_path / 'log.txt')
-    code = process.process.wait(60)
-    log = Path(process.log_path).read_text()
-    process.stop()
-    assert code == 2, log
-    assert 'id 2' in log and 'cannot start' in log, log
+    assert probe.wait_for(lambda: 'configure failed' in process.log(), 30.0), process.log()
+    assert 'id 2' in process.log() and process.alive(), process.log()
+    assert process.stop() == 0, process.log()

@@ -137,14 +137,20 @@ def _feed_until_settled(probe, feeder, diags, process, timeout=45.0) -> None:
     assert ok, f'not settled: {diags and _values(diags[-1])}\n{process.log()}'
 
 
-def test_help_and_bad_parameters():
+def test_help_and_bad_parameters(tmp_path, probe):
     result = subprocess.run([executable('structure'), '--help'], capture_output=True, text=True,
                             timeout=60)
     assert result.returncode == 0 and 'camera_pose' in result.stdout
     assert 'min_baseline_deg' in result.stdout and 'save_map' in result.stdout
-    bad = subprocess.run([executable('structure'), '--ros-args', '-p', 'model:=zoom'],
-                         capture_output=True, text=True, timeout=60)
-    assert bad.returncode == 2 and 'cannot start' in bad.stderr, bad.stderr
+    # A managed node: a bad value fails configure with its message; the node stays up.
+    bad = NodeProcess('structure', ['-p', 'model:=zoom'], tmp_path / 'bad.txt')
+    assert probe.wait_for(lambda: 'configure failed' in bad.log(), 30.0), bad.log()
+    assert "model = 'zoom' is not one of" in bad.log() and bad.alive()
+    assert bad.stop() == 0, bad.log()
+    # A value of the wrong type cannot even be declared: exit 2 with the message.
+    wrong = subprocess.run([executable('structure'), '--ros-args', '-p', 'min_views:=many'],
+                           capture_output=True, text=True, timeout=60)
+    assert wrong.returncode == 2 and 'cannot start' in wrong.stderr, wrong.stderr
 
 
 def test_maps_saves_survives_sigterm_and_restarts(tmp_path, probe, structure):

@@ -1,7 +1,9 @@
 """
-Localizer node: landmark detections in, camera pose with covariance out.
+Localizer node: landmark detections in, camera and base poses with covariance and TF out.
 
-Topics, message contracts and parameters are listed in README.md and by `localizer --help`.
+A managed (lifecycle) node: configure loads and validates the map, activate subscribes,
+deactivate pauses, cleanup releases (ros/lifecycle.py; autostart by default). Topics,
+message contracts and parameters are listed in README.md and by `localizer --help`.
 """
 
 from collections import deque
@@ -14,8 +16,8 @@ from typing import Optional
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rclpy.qos import (DurabilityPolicy, qos_profile_sensor_data, QoSProfile,
+                       ReliabilityPolicy)
 from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
@@ -23,15 +25,28 @@ from std_srvs.srv import Trigger
 from .. import localizer_config
 from ..core.candidate import Candidate, Intrinsics
 from ..core.rotations import transform_from_xyz_quaternion
+from ..core.transforms import compose
 from ..detections.errors import MalformedMessageError
 from ..localizer_config import LOCALIZER_PARAMETERS
+from ..map_odom import base_pose, MapOdom
+from ..nav_parameters import LIFECYCLE_PARAMETERS, map_odom_config, NAV_PARAMETERS
 from ..outputs import published_pose
 from ..pipeline import FrameResult, LocalizerPipeline, STATE_TRACKING
 from ..ros import conversions
+from ..ros.lifecycle import ManagedNode
 from ..ros.node_main import run_node
-from ..ros.parameters import declare
+from ..ros.parameters import declare_all, read_parameters
+from ..ros.tf import TfBroadcaster, TfListener, to_message
+from ..tf_tree import TransformLookupError, TransformTree
 
-SPECS_BY_NAME = {spec.name: spec for spec in LOCALIZER_PARAMETERS}
+NODE_PARAMETERS = LOCALIZER_PARAMETERS + NAV_PARAMETERS
+SPECS_BY_NAME = {spec.name: spec for spec in NODE_PARAMETERS}
+
+# Pose streams: reliable, volatile, depth 10. base_pose_with_covariance is latched like
+# AMCL's amcl_pose (transient local, depth 1): a late subscriber gets the last pose.
+POSE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 # input_type -> (message module, message class); imported lazily when selected.
 INPUT_MESSAGES = {
@@ -41,38 +56,109 @@ INPUT_MESSAGES = {
 }
 
 
-class LocalizerNode(Node):
-    """Subscribe to detections, run the pipeline, publish gated poses and diagnostics."""
+class LocalizerNode(ManagedNode):
+    """Subscribe to detections, run the pipeline, publish gated poses, TF and diagnostics."""
 
     def __init__(self, **kwargs):
         super().__init__('localizer', **kwargs)
-        self.params = declare(self, LOCALIZER_PARAMETERS)
+        declare_all(self, NODE_PARAMETERS)
+        self.params = None
+        self.pipeline = None
+        self.stats = _Stats()
+        self.tree = TransformTree()
+        self.map_odom = None
+        self._handles = []  # what activate creates and deactivate destroys
+        self._publishers = []
+        self._tf_listener = None
+        self._tf_broadcaster = None
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    # ------------------------------------------------------------ lifecycle
+    def configure(self) -> None:
+        """Read the parameters, load and validate the map, create the publishers."""
+        self.params = read_parameters(self, NODE_PARAMETERS)
         self.landmark_map = localizer_config.landmark_map(self.params)
         self.camera_in_base = localizer_config.camera_in_base(self.params)
         self.pipeline = LocalizerPipeline(self.landmark_map,
                                           localizer_config.pipeline_config(self.params))
-        self.stats = _Stats()
         self._decode = localizer_config.detection_decoder(self.params)
-
-        self.pose_pub = self.create_publisher(PoseStamped, 'pose', 10)
-        self.cov_pub = self.create_publisher(PoseWithCovarianceStamped, 'pose_with_covariance',
-                                             10)
-        self.info_pub = self.create_publisher(CameraInfo, 'camera_info', 10)
-        self.base_pub = (self.create_publisher(PoseStamped, 'base_pose', 10)
-                         if self.camera_in_base is not None else None)
-        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        module, name = INPUT_MESSAGES[self.params['input_type']]
-        self.create_subscription(_message_class(module, name), 'detections',
-                                 self._on_detections, self._detection_qos())
-        self.create_subscription(PoseWithCovarianceStamped, 'initialpose',
-                                 self._on_initial_pose, 10)
-        self.create_service(Trigger, '~/reset', self._on_reset)
-        self.create_timer(1.0, self._publish_diagnostics)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._detection_type = _message_class(*INPUT_MESSAGES[self.params['input_type']])
+        self.stats = _Stats()
+        self.tree = TransformTree()
+        self.map_odom = MapOdom(map_odom_config(self.params))
+        self._warned_dropped = 0
+        self._mount_frame = None
+        try:
+            self._tf_listener = TfListener(self, self.tree)
+        except ValueError as error:
+            if self.params['publish_tf']:
+                raise
+            self.get_logger().warning(f'{error}; the camera mount comes only from '
+                                      'camera_to_base')
+        if self.params['publish_tf']:
+            self._tf_broadcaster = TfBroadcaster(self, lifecycle=True)
+        publish = self.create_lifecycle_publisher
+        self.pose_pub = publish(PoseStamped, 'pose', POSE_QOS)
+        self.cov_pub = publish(PoseWithCovarianceStamped, 'pose_with_covariance', POSE_QOS)
+        self.info_pub = publish(CameraInfo, 'camera_info', POSE_QOS)
+        self.base_pub = publish(PoseStamped, 'base_pose', POSE_QOS)
+        self.base_cov_pub = publish(PoseWithCovarianceStamped, 'base_pose_with_covariance',
+                                    LATCHED_QOS)
+        self.diag_pub = publish(DiagnosticArray, '/diagnostics', 10)
+        self._publishers = [self.pose_pub, self.cov_pub, self.info_pub, self.base_pub,
+                            self.base_cov_pub, self.diag_pub]
+        self._reset_service = self.create_service(Trigger, '~/reset', self._on_reset)
         self.get_logger().info(
             f'localizing against {len(self.landmark_map.ids)} landmarks, model '
             f"'{self.params['model']}', input {self.params['input_type']}")
 
+    def activate(self) -> None:
+        """Subscribe to detections and initial poses; start the TF and diagnostics timers."""
+        self._handles = [
+            self.create_subscription(self._detection_type, 'detections',
+                                     self._on_detections, self._detection_qos()),
+            self.create_subscription(PoseWithCovarianceStamped, 'initialpose',
+                                     self._on_initial_pose, 10),
+            self.create_subscription(PoseWithCovarianceStamped, 'set_pose',
+                                     self._on_set_pose, 10),
+            self.create_timer(1.0, self._publish_diagnostics),
+        ]
+        rate = self.params['tf_publish_rate']
+        if self._tf_broadcaster is not None and rate > 0:
+            self._handles.append(self.create_timer(1.0 / rate, self._republish_tf))
+
+    def deactivate(self) -> None:
+        """Stop listening: no detection is processed and nothing is published."""
+        for handle in self._handles:
+            if hasattr(handle, 'timer_period_ns'):
+                self.destroy_timer(handle)
+            else:
+                self.destroy_subscription(handle)
+        self._handles = []
+
+    def cleanup(self) -> None:
+        """Release the publishers, the service, the TF listener and the pipeline."""
+        self.deactivate()
+        for publisher in self._publishers:
+            self.destroy_lifecycle_publisher(publisher)
+        self._publishers = []
+        if getattr(self, '_reset_service', None) is not None:
+            self.destroy_service(self._reset_service)
+            self._reset_service = None
+        for tf in (self._tf_listener, self._tf_broadcaster):
+            if tf is not None:
+                tf.destroy()
+        self._tf_listener = self._tf_broadcaster = None
+        self.pipeline = None
+        self.map_odom = None
+
+    def release_threads(self) -> None:
+        """Stop the TF listener's thread."""
+        if self._tf_listener is not None:
+            self._tf_listener.destroy()
+            self._tf_listener = None
+
+    # ------------------------------------------------------------ callbacks
     def _image_size(self) -> Optional[tuple]:
         return localizer_config.image_size(self.params)
 
@@ -98,7 +184,7 @@ class LocalizerNode(Node):
         try:
             result = self.pipeline.process(frame)
             if result.accepted:  # publish first: the bookkeeping must not add latency
-                self._publish(result, msg.header.stamp)
+                self._publish(result, msg.header.stamp, frame.frame_id)
         except Exception as error:  # a bug must cost one frame, never the node
             if not self.context.ok():
                 return  # shutting down (SIGINT/SIGTERM) while publishing: nothing to report
@@ -111,17 +197,69 @@ class LocalizerNode(Node):
         if not result.accepted and result.rejected_reason:
             self.get_logger().debug(f'no pose published: {result.rejected_reason}')
 
-    def _publish(self, result: FrameResult, stamp) -> None:
+    def _publish(self, result: FrameResult, stamp, camera_frame: str) -> None:
         header = Header(stamp=stamp, frame_id=self.params['map_frame'])
         published = published_pose(result)
         self.pose_pub.publish(conversions.pose_stamped(published, header))
         self.cov_pub.publish(conversions.pose_with_covariance(published, header))
         self.info_pub.publish(conversions.camera_info(published, header, self._image_size()))
-        if self.base_pub is not None:
-            self.base_pub.publish(conversions.base_pose(published, header,
-                                                        self.camera_in_base))
+        mount = self._mount(camera_frame, published.stamp_ns)
+        if mount is None:
+            return
+        base = base_pose(published, mount)
+        self.base_pub.publish(conversions.base_pose_stamped(base, header))
+        self.base_cov_pub.publish(conversions.base_pose_with_covariance(base, header))
+        if self._tf_broadcaster is not None:
+            self._send_tf(self.map_odom.update(base, self.tree,
+                                               self.get_clock().now().nanoseconds))
+
+    def _mount(self, camera_frame: str, stamp_ns: int) -> Optional[object]:
+        """Return T_base_camera: camera_to_base, else from TF; None (and a warning) if unknown."""
+        if self.camera_in_base is not None:
+            return self.camera_in_base
+        if self._tf_listener is None:
+            return None
+        try:
+            mount = self.tree.lookup(self.params['base_frame'], camera_frame, stamp_ns)
+        except TransformLookupError as error:
+            base_frame = self.params['base_frame']
+            self.stats.last_error = (f'camera mount unknown ({error}): set camera_to_base or '
+                                     f'publish {base_frame} -> {camera_frame} on /tf_static')
+            self.get_logger().warning(self.stats.last_error, throttle_duration_sec=10.0)
+            return None
+        if self._mount_frame != camera_frame:
+            self._mount_frame = camera_frame
+            self.get_logger().info(f"camera mount {self.params['base_frame']} -> "
+                                   f'{camera_frame} from TF')
+        return mount
+
+    def _send_tf(self, stamped: list) -> None:
+        if not stamped:
+            return
+        frames = self.params['map_frame'], self.map_odom.config.child_frame
+        self._tf_broadcaster.send(*(to_message(*frames, stamp_ns, transform)
+                                    for stamp_ns, transform in stamped))
+
+    def _republish_tf(self) -> None:
+        self._send_tf(self.map_odom.retry(self.tree))  # poses whose odometry came since
+        stamped = self.map_odom.republish(self.get_clock().now().nanoseconds)
+        if stamped is not None:
+            self._send_tf([stamped])
+        if self.map_odom.dropped > self._warned_dropped:  # poses whose odometry never came
+            self._warned_dropped = self.map_odom.dropped
+            self.stats.last_error = self.map_odom.last_error
+            self.get_logger().warning(f'{self.map_odom.dropped} poses without odometry so far; '
+                                      f'last: {self.map_odom.last_error}',
+                                      throttle_duration_sec=5.0)
 
     def _on_initial_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        self._seed(msg, 'initialpose', reset=False)
+
+    def _on_set_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        self._seed(msg, 'set_pose', reset=True)
+
+    def _seed(self, msg: PoseWithCovarianceStamped, topic: str, reset: bool) -> None:
+        """Warm-start from a given base (or camera) pose; set_pose first forgets the track."""
         pose = msg.pose.pose
         quaternion = [pose.orientation.x, pose.orientation.y, pose.orientation.z,
                       pose.orientation.w]
@@ -129,15 +267,29 @@ class LocalizerNode(Node):
         try:
             given = transform_from_xyz_quaternion(position + quaternion)
         except ValueError as error:
-            self.get_logger().warning(f'initialpose ignored: {error}')
+            self.get_logger().warning(f'{topic} ignored: {error}')
             return
+        frame = msg.header.frame_id.lstrip('/')
+        map_frame = self.params['map_frame']
+        stamp_ns = conversions.stamp_to_ns(msg.header.stamp)
+        if frame and frame != map_frame:
+            try:
+                given = compose(self.tree.lookup(map_frame, frame, stamp_ns), given)
+            except TransformLookupError as error:
+                self.get_logger().warning(
+                    f"{topic} in frame '{frame}' ignored: no transform to '{map_frame}' "
+                    f'({error})')
+                return
         map_from_camera = (given if self.camera_in_base is None
                            else given @ self.camera_in_base)
         rotation = map_from_camera[:3, :3].T
         translation = -rotation @ map_from_camera[:3, 3]
         prior = Candidate(rotation, translation, self._prior_intrinsics())
-        self.pipeline.seed(prior, conversions.stamp_to_ns(msg.header.stamp))
-        self.get_logger().info('seeded from initialpose')
+        if reset:
+            self.pipeline.reset()
+            self.map_odom.clear()
+        self.pipeline.seed(prior, stamp_ns)
+        self.get_logger().info(f'seeded from {topic}')
 
     def _prior_intrinsics(self) -> Intrinsics:
         last = self.stats.last_estimate
@@ -148,6 +300,8 @@ class LocalizerNode(Node):
 
     def _on_set_parameters(self, parameters) -> SetParametersResult:
         """Validate run-time updates; apply them to the gates without losing the track."""
+        if self.params is None:  # unconfigured: checked by configure
+            return SetParametersResult(successful=True)
         updated = dict(self.params)
         try:
             for parameter in parameters:
@@ -159,11 +313,13 @@ class LocalizerNode(Node):
         except ValueError as error:
             return SetParametersResult(successful=False, reason=str(error))
         self.params = updated
-        self.pipeline.reconfigure(config)
+        if self.pipeline is not None:
+            self.pipeline.reconfigure(config)
         return SetParametersResult(successful=True)
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
         self.pipeline.reset()
+        self.map_odom.clear()
         response.success, response.message = True, 'track reset: next frame starts cold'
         self.get_logger().info(response.message)
         return response
@@ -173,12 +329,16 @@ class LocalizerNode(Node):
         now_ns = self.get_clock().now().nanoseconds
         if accepted_ns is not None and (now_ns - accepted_ns) * 1e-9 > self.params['lost_after_s']:
             self.pipeline.mark_lost()
+            self.map_odom.clear()
         state = self.pipeline.state
         status = DiagnosticStatus(name='uncal_localizer: localizer', hardware_id='camera',
                                   message=state)
         status.level = (DiagnosticStatus.OK if state == STATE_TRACKING
                         else DiagnosticStatus.WARN)
-        status.values = [KeyValue(key=k, value=v) for k, v in self.stats.summary(state)]
+        values = self.stats.summary(state)
+        if self._tf_broadcaster is not None:
+            values.append(('tf_poses_without_odometry', str(self.map_odom.dropped)))
+        status.values = [KeyValue(key=k, value=v) for k, v in values]
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
         self.diag_pub.publish(array)
@@ -246,13 +406,16 @@ def _message_class(module: str, name: str):
 DESCRIPTION = (
     'Camera pose from known landmarks with an uncalibrated camera.\n'
     'Subscribes: detections (sensor_msgs/PointCloud2 id,u,v[,sigma] by default), '
-    'initialpose.\nPublishes: pose, pose_with_covariance, camera_info, base_pose (with '
-    'camera_to_base), /diagnostics.\nServices: ~/reset (std_srvs/Trigger).')
+    'initialpose, set_pose (geometry_msgs/PoseWithCovarianceStamped), /tf, /tf_static.\n'
+    'Publishes: pose, pose_with_covariance, camera_info, base_pose and '
+    'base_pose_with_covariance (when the camera mount is known), /tf (map -> odom), '
+    '/diagnostics.\nServices: ~/reset (std_srvs/Trigger), the lifecycle services.')
 
 
 def main(args=None) -> int:
     """Run the localizer node until shutdown."""
-    return run_node('localizer', DESCRIPTION, LOCALIZER_PARAMETERS, LocalizerNode, args)
+    return run_node('localizer', DESCRIPTION, NODE_PARAMETERS + LIFECYCLE_PARAMETERS,
+                    LocalizerNode, args)
 
 
 if __name__ == '__main__':

@@ -6,7 +6,9 @@ each detection message is paired with the camera pose interpolated at its stamp,
 a keyframe when it adds something (``uncal_localizer.mapping.MapBuilder``), and the ready
 landmarks are triangulated periodically on a worker thread, never in a callback. The map
 is written in the params format the localizer loads. Topics, services and parameters are
-listed by ``structure --help``.
+listed by ``structure --help``. A managed (lifecycle) node: configure loads the saved
+state and the known map (a bad one fails the transition with its message), activate
+subscribes, deactivate pauses, cleanup saves and releases; autostart by default.
 """
 
 from collections import deque
@@ -19,7 +21,6 @@ from typing import Deque, Dict, List
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 import numpy as np
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
@@ -32,10 +33,12 @@ from ..detections.pointcloud import decode_pointcloud
 from ..landmark_map import LandmarkMap, MapError, write_params_file
 from ..mapping import (camera_pose_from_position_quaternion, MapBuilder, MapBuilderConfig,
                        MappingError, PoseBuffer, solve_job, write_state)
+from ..nav_parameters import LIFECYCLE_PARAMETERS
 from ..parameters import ParameterSpec
 from ..ros import conversions
+from ..ros.lifecycle import ManagedNode
 from ..ros.node_main import run_node
-from ..ros.parameters import declare
+from ..ros.parameters import declare_all, read_parameters
 
 STRUCTURE_PARAMETERS = (
     ParameterSpec('map_frame', 'map', 'Frame of the camera poses and of the landmarks.',
@@ -159,55 +162,96 @@ class _Stats:
         self.last_triangulation_landmarks = 0
 
 
-class StructureNode(Node):
+class StructureNode(ManagedNode):
     """Pair detections with camera poses, keep keyframes, triangulate, publish and save."""
 
     def __init__(self, **kwargs):
-        """Declare parameters, restore the saved state, create the ROS interfaces."""
+        """Declare the parameters; configure (or autostart) does the rest."""
         super().__init__('structure', **kwargs)
-        self.params = declare(self, STRUCTURE_PARAMETERS)
-        self.builder = MapBuilder(builder_config(self.params))
+        declare_all(self, STRUCTURE_PARAMETERS)
+        self.params = None
+        self.builder = None
         self.stats = _Stats()
         self._lock = threading.Lock()
         self._save_lock = threading.Lock()
-        if self.params['state_file'] and os.path.exists(self.params['state_file']):
-            self.builder.load_state(self.params['state_file'])
-            state_file = self.params['state_file']
-            self.get_logger().info(
-                f'restored {len(self.builder.keyframes)} keyframes and '
-                f'{len(self.builder.determined())} landmarks from {state_file}')
-        if self.params['known_map_file']:
-            known = load_known_map(self.params['known_map_file'], self.get_name())
-            self.builder.set_fixed(known)
-        self.poses = PoseBuffer(int(round(self.params['pose_tolerance_s'] * 1e9)),
-                                POSE_HORIZON_NS)
+        self._worker = None
+        self._handles = []
+        self._publishers = []
+        self._service = None
         self._pending: Deque[DetectionFrame] = deque()
 
-        qos = QoSProfile(depth=self.params['queue_depth'],
-                         reliability=ReliabilityPolicy.BEST_EFFORT)
+    # ----------------------------------------------------------- lifecycle
+    def configure(self) -> None:
+        """Read the parameters, restore the saved state, load the known map, start the worker."""
+        self.params = read_parameters(self, STRUCTURE_PARAMETERS)
+        builder = MapBuilder(builder_config(self.params))
+        if self.params['state_file'] and os.path.exists(self.params['state_file']):
+            builder.load_state(self.params['state_file'])
+            self.get_logger().info(
+                f'restored {len(builder.keyframes)} keyframes and '
+                f"{len(builder.determined())} landmarks from {self.params['state_file']}")
+        if self.params['known_map_file']:
+            builder.set_fixed(load_known_map(self.params['known_map_file'], self.get_name()))
+        self.builder = builder
+        self.stats = _Stats()
+        self.poses = PoseBuffer(int(round(self.params['pose_tolerance_s'] * 1e9)),
+                                POSE_HORIZON_NS)
+        self._pending = deque()
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.marker_pub = self.create_publisher(MarkerArray, 'landmarks', latched)
-        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(PointCloud2, 'detections', self._on_detections, qos)
-        self.create_subscription(PoseStamped, 'camera_pose', self._on_camera_pose, qos)
-        self.create_service(Trigger, '~/save_map', self._on_save_map)
-
+        self.marker_pub = self.create_lifecycle_publisher(MarkerArray, 'landmarks', latched)
+        self.diag_pub = self.create_lifecycle_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._publishers = [self.marker_pub, self.diag_pub]
+        self._service = self.create_service(Trigger, '~/save_map', self._on_save_map)
         self._stop = threading.Event()
         self._wake = threading.Event()
         self._want_triangulation = threading.Event()
         self._want_autosave = threading.Event()
         self._worker = threading.Thread(target=self._work, name='structure_worker',
                                         daemon=True)
-        self.create_timer(self.params['triangulate_period_s'], self._request_triangulation)
-        if self.params['autosave_period_s'] > 0:
-            self.create_timer(self.params['autosave_period_s'], self._request_autosave)
-        self.create_timer(1.0, self._publish_diagnostics)
         self._worker.start()
-        self._publish_markers()
         self.get_logger().info(
             f"mapping with model '{self.params['model']}', {len(self.builder.fixed)} fixed "
             f"landmarks, map_file '{self.params['map_file']}'")
+
+    def activate(self) -> None:
+        """Subscribe to detections and camera poses; start the periodic work."""
+        qos = QoSProfile(depth=self.params['queue_depth'],
+                         reliability=ReliabilityPolicy.BEST_EFFORT)
+        self._handles = [
+            self.create_subscription(PointCloud2, 'detections', self._on_detections, qos),
+            self.create_subscription(PoseStamped, 'camera_pose', self._on_camera_pose, qos),
+            self.create_timer(self.params['triangulate_period_s'],
+                              self._request_triangulation),
+            self.create_timer(1.0, self._publish_diagnostics),
+        ]
+        if self.params['autosave_period_s'] > 0:
+            self._handles.append(self.create_timer(self.params['autosave_period_s'],
+                                                   self._request_autosave))
+        self._publish_markers()
+
+    def deactivate(self) -> None:
+        """Stop listening and the periodic work; the keyframes are kept."""
+        for handle in self._handles:
+            if hasattr(handle, 'timer_period_ns'):
+                self.destroy_timer(handle)
+            else:
+                self.destroy_subscription(handle)
+        self._handles = []
+
+    def cleanup(self) -> None:
+        """Stop the worker, save, and release everything configure created."""
+        self.deactivate()
+        if self.builder is not None:
+            _, message = self.close()
+            self.get_logger().info(f'cleanup: {message}')
+        for publisher in self._publishers:
+            self.destroy_lifecycle_publisher(publisher)
+        self._publishers = []
+        if self._service is not None:
+            self.destroy_service(self._service)
+            self._service = None
+        self.builder = None
 
     # ----------------------------------------------------------- callbacks
     def _on_camera_pose(self, msg: PoseStamped) -> None:
@@ -427,9 +471,13 @@ class StructureNode(Node):
 
     def close(self) -> tuple:
         """Stop the worker (letting a running solve finish) and save a last time."""
-        self._stop.set()
-        self._wake.set()
-        self._worker.join(WORKER_JOIN_TIMEOUT_S)
+        if self.builder is None:
+            return False, 'not configured: nothing to save'
+        if self._worker is not None:
+            self._stop.set()
+            self._wake.set()
+            self._worker.join(WORKER_JOIN_TIMEOUT_S)
+            self._worker = None
         return self.save()
 
 
@@ -454,8 +502,8 @@ def _final_save(node: 'StructureNode') -> None:
 
 def main(args=None) -> int:
     """Run the structure node until SIGINT or SIGTERM; save the map and state on the way out."""
-    return run_node('structure', DESCRIPTION, STRUCTURE_PARAMETERS, StructureNode, args,
-                    on_shutdown=_final_save)
+    return run_node('structure', DESCRIPTION, STRUCTURE_PARAMETERS + LIFECYCLE_PARAMETERS,
+                    StructureNode, args, on_shutdown=_final_save)
 
 
 if __name__ == '__main__':

@@ -8,6 +8,8 @@ import numpy as np
 from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Header
 
+from ..core.transforms import translation_quaternion
+from ..map_odom import BasePose
 from ..outputs import PublishedPose
 
 
@@ -45,10 +47,18 @@ def pose_with_covariance(published: PublishedPose,
     return msg
 
 
-def base_pose(published: PublishedPose, header: Header,
-              camera_in_base: np.ndarray) -> PoseStamped:
-    """Return base_link in the map, given the camera optical frame's 4x4 pose in base_link."""
-    return PoseStamped(header=header, pose=pose_message(*published.base_pose(camera_in_base)))
+def base_pose_stamped(base: BasePose, header: Header) -> PoseStamped:
+    """Return base_frame in the map."""
+    return PoseStamped(header=header,
+                       pose=pose_message(*translation_quaternion(base.map_from_base)))
+
+
+def base_pose_with_covariance(base: BasePose, header: Header) -> PoseWithCovarianceStamped:
+    """Return base_frame in the map with the covariance carried through the mount."""
+    msg = PoseWithCovarianceStamped(header=header)
+    msg.pose.pose = pose_message(*translation_quaternion(base.map_from_base))
+    msg.pose.covariance = np.asarray(base.covariance, dtype=float).reshape(36).tolist()
+    return msg
 
 
 def camera_info(published: PublishedPose, header: Header,

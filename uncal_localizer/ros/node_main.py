@@ -50,8 +50,10 @@ def run_node(prog: str, description: str, specs: Sequence[ParameterSpec],
     """
     Parse --help, build the node, spin until SIGINT/SIGTERM; return the exit code.
 
-    Construction errors (bad parameters, a bad map) print `PROG: cannot start: ...` and
-    return 2; errors while spinning are not disguised as start-up errors. SIGTERM shuts
+    Construction errors (a parameter of the wrong type; a bad map for a plain node) print
+    `PROG: cannot start: ...` and return 2; a managed node configures and activates itself
+    when its autostart parameter is true, and a failed configure leaves it alive and
+    unconfigured. Errors while spinning are not disguised as start-up errors. SIGTERM shuts
     down as cleanly as SIGINT (also when it lands in the middle of a callback), and
     `on_shutdown(node)` runs before the node is destroyed.
     """
@@ -69,6 +71,9 @@ def run_node(prog: str, description: str, specs: Sequence[ParameterSpec],
             except STARTUP_ERRORS as error:
                 print(f'{prog}: cannot start: {error}', file=sys.stderr)
                 return 2
+            autostart = getattr(node, 'autostart', None)  # managed nodes (ros/lifecycle.py)
+            if autostart is not None:
+                autostart()
             rclpy.spin(node)
     finally:
         if node is not None:

@@ -24,15 +24,26 @@ def descriptor(spec: ParameterSpec) -> ParameterDescriptor:
     return result
 
 
-def declare(node: Node, specs: tuple) -> dict:
-    """Declare every spec on the node; return the checked values (unset arrays: [])."""
-    given = {}
+def declare_all(node: Node, specs: tuple) -> None:
+    """Declare every spec on the node with its descriptor (values are read later)."""
     for spec in specs:
         default = _ARRAY_TYPES[spec.array] if spec.is_array else spec.default
         node.declare_parameter(spec.name, default, descriptor(spec))
+
+
+def read_parameters(node: Node, specs: tuple) -> dict:
+    """Return the checked values of declared specs (unset arrays: []); ParameterError if bad."""
+    given = {}
+    for spec in specs:
         try:
             value = node.get_parameter(spec.name).value
         except ParameterUninitializedException:
             continue
         given[spec.name] = list(value) if spec.is_array else value
     return resolve(specs, given)
+
+
+def declare(node: Node, specs: tuple) -> dict:
+    """Declare every spec on the node; return the checked values (unset arrays: [])."""
+    declare_all(node, specs)
+    return read_parameters(node, specs)
