@@ -4,6 +4,7 @@ import configparser
 import os
 from pathlib import Path
 import shutil
+import signal
 import subprocess
 import sys
 
@@ -79,3 +80,122 @@ def test_every_executable_resolves_and_starts(install_prefix: Path):
         result = _run_sourced(install_prefix, f'{path} --help')
         assert result.returncode == 0, f'{name} --help failed:\n{result.stderr}'
         assert 'usage' in result.stdout.lower(), result.stdout
+
+
+# ---- launch files and the ros2 command line, as a robot user runs them -------------------
+ROS2 = Path(sys.executable).with_name('ros2')
+needs_ros2cli = pytest.mark.skipif(
+    not ROS2.is_file(), reason='ros2cli/launch not installed: make installs them from '
+    '../shared/ros2-python when that folder is there')
+BAG_START_NS = 1_700_000_000_000_000_000  # the simulator's bag time
+
+
+def _sourced_process(prefix: Path, command: str, log: Path) -> subprocess.Popen:
+    """Start a shell command after `source install/setup.bash`; exec so SIGINT reaches it."""
+    env = {k: v for k, v in os.environ.items() if k not in ('AMENT_PREFIX_PATH', 'PYTHONPATH')}
+    env['PATH'] = f'{ROS2.parent}{os.pathsep}{env.get("PATH", "")}'
+    return subprocess.Popen(['bash', '-c', f'source {prefix}/setup.bash && exec {command}'],
+                            env=env, stdout=open(log, 'w'), stderr=subprocess.STDOUT,
+                            start_new_session=True)
+
+
+def _interrupt(process: subprocess.Popen, timeout: float = 60.0):
+    """Send SIGINT to the process group, as Ctrl-C in a terminal; return the exit code."""
+    os.killpg(process.pid, signal.SIGINT)
+    try:
+        return process.wait(timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait(timeout)
+        return None
+
+
+def test_launch_files_installed(install_prefix: Path):
+    launch = install_prefix / 'share' / PACKAGE / 'launch'
+    assert sorted(p.name for p in launch.glob('*.launch.py')) == [
+        'localizer.launch.py', 'structure.launch.py']
+
+
+@needs_ros2cli
+def test_ros2_launch_localizes_a_played_bag_on_sim_time_and_stops_on_sigint(
+        install_prefix: Path, tmp_path: Path):
+    import tf2_msgs.msg
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from ros_harness import Probe
+    from uncal_localizer.ros.conversions import stamp_to_ns
+    from uncal_localizer.ros.tf import DYNAMIC_QOS
+
+    bag = tmp_path / 'bag'
+    subprocess.run([str(install_prefix / 'lib' / PACKAGE / 'simulate'), '--scenario',
+                    'fixed_internals', '--duration', '6', str(bag)], check=True, timeout=120)
+    nav = tmp_path / 'nav.yaml'  # keyed by node name, applied after the map file (/**)
+    nav.write_text('localizer:\n  ros__parameters:\n    odom_frame: ""\n'
+                   '    camera_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]\n'
+                   '    tf_publish_rate: 10.0\n    lost_after_s: 30.0\n')
+    probe = Probe('launch_probe')
+    poses = probe.collect(PoseWithCovarianceStamped, '/base_pose_with_covariance')
+    tf_messages = probe.collect(tf2_msgs.msg.TFMessage, '/tf', DYNAMIC_QOS)
+    launch = _sourced_process(
+        install_prefix, f'ros2 launch {PACKAGE} localizer.launch.py params_file:={bag}/map.yaml'
+        f' nav_params_file:={nav} use_sim_time:=true log_level:=info', tmp_path / 'launch.txt')
+    player = None
+    try:
+        assert probe.wait_for(lambda: probe.node.count_subscribers('/detections') > 0, 60.0), \
+            (tmp_path / 'launch.txt').read_text()
+        player = subprocess.Popen(
+            [str(install_prefix / 'lib' / PACKAGE / 'player'), str(bag), '--rate', '2',
+             '--wait-for-subscribers', '30'],
+            stdout=open(tmp_path / 'player.txt', 'w'), stderr=subprocess.STDOUT)
+        assert probe.wait_for(lambda: len(poses) >= 10 and player.poll() is not None, 60.0), \
+            (tmp_path / 'launch.txt').read_text() + (tmp_path / 'player.txt').read_text()
+        map_base = [t for m in tf_messages for t in m.transforms
+                    if (t.header.frame_id, t.child_frame_id) == ('map', 'base_link')]
+        assert len(map_base) >= 10
+        # use_sim_time: republished transforms carry the player's /clock (bag time + the
+        # tolerance), not the wall clock, which is years later.
+        stamps = [stamp_to_ns(t.header.stamp) for t in map_base]
+        assert all(BAG_START_NS <= s < BAG_START_NS + 60 * 10**9 for s in stamps), stamps[-3:]
+        assert stamp_to_ns(poses[-1].header.stamp) >= BAG_START_NS
+    finally:
+        if player is not None and player.poll() is None:
+            player.kill()
+            player.wait(10)
+        probe.close()
+        code = _interrupt(launch)
+    log = (tmp_path / 'launch.txt').read_text()
+    assert code == 0, log
+    assert 'Traceback' not in log and 'process has finished cleanly' in log, log
+
+
+@needs_ros2cli
+def test_ros2_lifecycle_and_param_drive_the_installed_localizer(install_prefix: Path,
+                                                                 tmp_path: Path):
+    params = tmp_path / 'map.yaml'
+    params.write_text((SOURCE / 'config' / 'landmarks.yaml').read_text())
+    node = _sourced_process(install_prefix, f'ros2 run {PACKAGE} localizer --ros-args '
+                            f'--params-file {params} -p autostart:=false',
+                            tmp_path / 'node.txt')
+
+    def ros2(*args: str) -> str:
+        result = _run_sourced(install_prefix, f'{ROS2} ' + ' '.join(args), timeout=120)
+        assert result.returncode == 0, result.stdout + result.stderr
+        return result.stdout
+    try:
+        for _ in range(30):  # the node may take a while to appear under load
+            result = _run_sourced(install_prefix, f'{ROS2} lifecycle get /localizer',
+                                  timeout=120)
+            if result.returncode == 0 and 'unconfigured' in result.stdout:
+                break
+        assert 'unconfigured' in result.stdout, result.stdout + result.stderr + (tmp_path / 'node.txt').read_text()
+        assert 'Transitioning successful' in ros2('lifecycle set /localizer configure')
+        assert 'inactive' in ros2('lifecycle get /localizer')
+        assert 'Transitioning successful' in ros2('lifecycle set /localizer activate')
+        assert 'active' in ros2('lifecycle get /localizer')
+        assert 'odom' in ros2('param get /localizer odom_frame')
+        assert 'Transitioning successful' in ros2('lifecycle set /localizer deactivate')
+        assert 'Transitioning successful' in ros2('lifecycle set /localizer cleanup')
+        assert 'Transitioning successful' in ros2('lifecycle set /localizer shutdown')
+        assert 'finalized' in ros2('lifecycle get /localizer')
+    finally:
+        code = _interrupt(node)
+    assert code == 0, (tmp_path / 'node.txt').read_text()
