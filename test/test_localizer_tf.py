@@ -225,3 +225,25 @@ def test_tf_continues_through_a_gap_and_stops_when_lost(nodes, scene):
     stamps = map_odom_arrivals()
     assert max(stamps) <= lost_ns + int(TOLERANCE_S * 1e9) + 200_000_000, \
         'map->odom republished after the state was lost'
+
+
+def test_initialpose_is_taken_through_tf_or_refused_and_set_pose_resets(nodes, scene):
+    a, _, probe = nodes
+    initial = probe.node.create_publisher(PoseWithCovarianceStamped, '/a/initialpose', 10)
+    set_pose = probe.node.create_publisher(PoseWithCovarianceStamped, '/a/set_pose', 10)
+    assert probe.wait_for(lambda: initial.get_subscription_count() > 0
+                          and set_pose.get_subscription_count() > 0, 20.0)
+
+    def message(frame: str) -> PoseWithCovarianceStamped:
+        msg = PoseWithCovarianceStamped()
+        msg.header.frame_id = frame  # stamp 0: the latest transform, as tf2
+        msg.pose.pose.orientation.w = 1.0
+        return msg
+    initial.publish(message('nowhere'))
+    assert probe.wait_for(lambda: "initialpose in frame 'nowhere' ignored" in a.log(), 10.0), \
+        a.log()
+    # odom is in A's tree: its own map->odom from the earlier tests and the odometry.
+    initial.publish(message('odom'))
+    set_pose.publish(message('map'))
+    assert probe.wait_for(lambda: 'seeded from initialpose' in a.log()
+                          and 'seeded from set_pose' in a.log(), 10.0), a.log()

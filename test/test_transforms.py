@@ -106,6 +106,7 @@ def test_tree_refuses_extrapolation_and_unknown_frames():
         tree.lookup('odom', 'base_link', 2_000_000_001)
     with pytest.raises(TransformLookupError, match='extrapolation into the past'):
         tree.lookup('odom', 'base_link', 999_999_999)
+    np.testing.assert_allclose(tree.lookup('odom', 'base_link', 0), _planar(2.0, 0.0))
     with pytest.raises(TransformLookupError, match="'camera' has not been received"):
         tree.lookup('odom', 'camera', 1_500_000_000)
     tree.set_transform('elsewhere', 'other', 0, np.eye(4), static=True)

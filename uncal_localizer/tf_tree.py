@@ -82,7 +82,11 @@ class TransformTree:
             return edge.stamps[-1]
 
     def lookup(self, target: str, source: str, stamp_ns: int) -> np.ndarray:
-        """Return T_target_source at the stamp; raise TransformLookupError saying why not."""
+        """
+        Return T_target_source at the stamp; raise TransformLookupError saying why not.
+
+        A stamp of 0 asks for the newest transform of every edge, as tf2's Time(0).
+        """
         target, source = target.lstrip('/'), source.lstrip('/')
         if target == source:
             return np.eye(4)
@@ -127,6 +131,8 @@ class TransformTree:
         if edge.static:
             return edge.transforms[0]
         stamps = edge.stamps
+        if stamp_ns == 0:  # tf2's "latest available" (here: each edge's newest)
+            return edge.transforms[stamps[-1]]
         index = bisect_left(stamps, stamp_ns)
         if index < len(stamps) and stamps[index] == stamp_ns:
             return edge.transforms[stamp_ns]
