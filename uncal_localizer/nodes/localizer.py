@@ -129,11 +129,7 @@ class LocalizerNode(ManagedNode):
 
     def deactivate(self) -> None:
         """Stop listening: no detection is processed and nothing is published."""
-        for handle in self._handles:
-            if hasattr(handle, 'timer_period_ns'):
-                self.destroy_timer(handle)
-            else:
-                self.destroy_subscription(handle)
+        self.destroy_handles(self._handles)
         self._handles = []
 
     def cleanup(self) -> None:

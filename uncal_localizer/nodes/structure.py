@@ -232,11 +232,7 @@ class StructureNode(ManagedNode):
 
     def deactivate(self) -> None:
         """Stop listening and the periodic work; the keyframes are kept."""
-        for handle in self._handles:
-            if hasattr(handle, 'timer_period_ns'):
-                self.destroy_timer(handle)
-            else:
-                self.destroy_subscription(handle)
+        self.destroy_handles(self._handles)
         self._handles = []
 
     def cleanup(self) -> None:

@@ -12,6 +12,7 @@ works without a manager.
 import traceback
 
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.timer import Timer
 
 from .parameters import declare
 from ..nav_parameters import LIFECYCLE_PARAMETERS
@@ -41,6 +42,14 @@ class ManagedNode(LifecycleNode):
 
     def cleanup(self) -> None:
         """Release what configure created."""
+
+    def destroy_handles(self, handles: list) -> None:
+        """Destroy the subscriptions and timers that activate created."""
+        for handle in handles:
+            if isinstance(handle, Timer):
+                self.destroy_timer(handle)
+            else:
+                self.destroy_subscription(handle)
 
     def release_threads(self) -> None:
         """Stop the threads the node runs (called before the node is destroyed)."""
