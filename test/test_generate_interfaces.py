@@ -28,7 +28,7 @@ def test_usage_without_the_target_python():
 
 
 def test_generated_packages_are_stamped_with_their_definitions():
-    """make ran it: every package is stamped, so a second run rebuilds nothing."""
+    """Every package make generated is stamped, so a second run rebuilds nothing."""
     for name in ('tf2_msgs', 'composition_interfaces', 'apriltag_msgs', 'vision_msgs'):
         stamp = Path(sys.prefix) / 'share' / name / '.uncal_localizer_generated'
         assert stamp.is_file(), f'{name} was not generated into {sys.prefix}'
