@@ -168,8 +168,8 @@ def test_ros2_launch_localizes_a_played_bag_on_sim_time_and_stops_on_sigint(
 
 
 @needs_ros2cli
-def test_ros2_lifecycle_and_param_drive_the_installed_localizer(install_prefix: Path,
-                                                                 tmp_path: Path):
+def test_ros2_lifecycle_and_param_drive_the_installed_localizer(
+        install_prefix: Path, tmp_path: Path):
     params = tmp_path / 'map.yaml'
     params.write_text((SOURCE / 'config' / 'landmarks.yaml').read_text())
     node = _sourced_process(install_prefix, f'ros2 run {PACKAGE} localizer --ros-args '
@@ -186,7 +186,8 @@ def test_ros2_lifecycle_and_param_drive_the_installed_localizer(install_prefix: 
                                   timeout=120)
             if result.returncode == 0 and 'unconfigured' in result.stdout:
                 break
-        assert 'unconfigured' in result.stdout, result.stdout + result.stderr + (tmp_path / 'node.txt').read_text()
+        assert 'unconfigured' in result.stdout, \
+            result.stdout + result.stderr + (tmp_path / 'node.txt').read_text()
         assert 'Transitioning successful' in ros2('lifecycle set /localizer configure')
         assert 'inactive' in ros2('lifecycle get /localizer')
         assert 'Transitioning successful' in ros2('lifecycle set /localizer activate')
