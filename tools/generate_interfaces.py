@@ -29,19 +29,19 @@ ROS2CLI_PINS = Path(__file__).resolve().parent / 'ros2cli-requirements.txt'
 # Wheels of ros2cli and launch (Jazzy branches; not on PyPI), beside a checkout at /work/NAME.
 ROS2CLI_WHEELS = ROOT.parent / 'shared' / 'ros2-python'
 
-# package -> (interface files, dependencies); the lists of the packages' own CMakeLists.txt.
+# package -> (interface files, dependencies). Only what the package and launch_ros use is
+# generated (each type's hash depends on it and its fields alone, so these are the types of
+# apt's packages): the C++ type support rosidl builds for every type is most of the time.
 PACKAGES = {
-    'tf2_msgs': (['msg/TF2Error.msg', 'msg/TFMessage.msg', 'srv/FrameGraph.srv',
-                  'action/LookupTransform.action'], ['builtin_interfaces', 'geometry_msgs']),
+    'tf2_msgs': (['msg/TF2Error.msg', 'msg/TFMessage.msg'],
+                 ['builtin_interfaces', 'geometry_msgs']),
     'composition_interfaces': (['srv/LoadNode.srv', 'srv/ListNodes.srv', 'srv/UnloadNode.srv'],
                                ['rcl_interfaces']),
     'apriltag_msgs': (['msg/Point.msg', 'msg/AprilTagDetection.msg',
                        'msg/AprilTagDetectionArray.msg'], ['std_msgs']),
     'vision_msgs': ([f'msg/{name}.msg' for name in (
-        'BoundingBox2D', 'BoundingBox2DArray', 'BoundingBox3D', 'BoundingBox3DArray',
-        'Classification', 'Detection2DArray', 'Detection2D', 'Detection3DArray', 'Detection3D',
-        'LabelInfo', 'ObjectHypothesis', 'ObjectHypothesisWithPose', 'VisionClass', 'Point2D',
-        'Pose2D', 'VisionInfo')], ['std_msgs', 'geometry_msgs']),
+        'Point2D', 'Pose2D', 'BoundingBox2D', 'ObjectHypothesis', 'ObjectHypothesisWithPose',
+        'Detection2D', 'Detection2DArray')], ['std_msgs', 'geometry_msgs']),
 }
 
 CMAKE_LISTS = """cmake_minimum_required(VERSION 3.5)
@@ -141,6 +141,7 @@ def _replace_builder_paths(line: str, paths: dict) -> str:
 def _fingerprint(name: str) -> str:
     digest = hashlib.sha256(PINS.read_bytes())
     digest.update(CMAKE_LISTS.encode())
+    digest.update(repr(PACKAGES[name]).encode())
     for path in sorted((DEFINITIONS / name).rglob('*')):
         if path.is_file():
             digest.update(str(path.relative_to(DEFINITIONS)).encode())
