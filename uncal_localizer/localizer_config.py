@@ -39,9 +39,20 @@ LOCALIZER_PARAMETERS = (
     ParameterSpec('model', 'free', 'Which camera internals are unknown.',
                   choices=('free', 'square', 'focal', 'calibrated'), read_only=True),
     ParameterSpec('intrinsics', (), 'Known internals [fx, fy, u0, v0] in pixels; required by '
-                  'model calibrated, ignored otherwise.', read_only=True, array='double'),
-    ParameterSpec('principal_point', (), 'Known principal point [u0, v0] for model focal '
-                  '(default: the image centre).', read_only=True, array='double'),
+                  'model calibrated and by distortion_coefficients (the calibration they '
+                  'belong to), ignored otherwise.', read_only=True, array='double'),
+    ParameterSpec('principal_point', (), 'Principal point [u0, v0] in px (datasheet or old '
+                  'calibration; default: the image centre): model focal holds it, and in '
+                  'tracking mode it is the prior of models free and focal, within '
+                  'principal_point_std_px.', read_only=True, array='double'),
+    ParameterSpec('principal_point_std_px', 0.0, 'Standard deviation of that principal '
+                  'point, px (0: 5 % of the image diagonal). Tracking mode learns the '
+                  'principal point from views of a plane; until it has, this spread is in '
+                  'the published covariance.', low=0.0, high=1e5, read_only=True),
+    ParameterSpec('aspect', 1.0, 'Prior pixel aspect fx / fy (tracking mode, models free and '
+                  'focal).', low=0.5, high=2.0, read_only=True),
+    ParameterSpec('aspect_std', 0.02, 'Standard deviation of that aspect (relative).',
+                  low=1e-6, high=0.5, read_only=True),
     ParameterSpec('mode', 'tracking', 'tracking: fuse frames over time (an iterated EKF over '
                   'pose, velocity and internals; beats the single-frame bound); frame: solve '
                   'every frame on its own (warm-started).', choices=('tracking', 'frame'),
@@ -86,6 +97,20 @@ LOCALIZER_PARAMETERS = (
                   low=0.01, high=3600.0),
     ParameterSpec('camera_to_base', (), 'Camera optical frame in base_link: x, y, z, qx, '
                   'qy, qz, qw. When set, base_pose is published too.', read_only=True,
+                  array='double'),
+    ParameterSpec('distortion', 'auto', 'Lens distortion to estimate (frame mode: every '
+                  'solve; tracking mode: the cold start, then frozen): none (pinhole; fits '
+                  'with a radial pattern are flagged), radial1 (plumb_bob k1), radial2 (k1, '
+                  'k2) or auto (only where a test on the residuals says it pays; motion '
+                  'free only).',
+                  choices=('none', 'radial1', 'radial2', 'auto'), read_only=True),
+    ParameterSpec('distortion_model', 'plumb_bob', 'Model of distortion_coefficients: '
+                  'plumb_bob (k1, k2, p1, p2, k3), rational_polynomial (8) or equidistant '
+                  '(fisheye k1..k4), as CameraInfo.', read_only=True,
+                  choices=('plumb_bob', 'rational_polynomial', 'equidistant')),
+    ParameterSpec('distortion_coefficients', (), 'Known lens distortion D of a calibration '
+                  '(with its K in intrinsics): detections are undistorted before the solver '
+                  'and distortion auto estimates nothing; empty: none known.', read_only=True,
                   array='double'),
     ParameterSpec('seed', 0, 'Seed of the RANSAC random generator (reproducible runs).',
                   low=0, high=2**31 - 1, read_only=True),
@@ -137,11 +162,25 @@ def _known_internals(params: Mapping) -> tuple:
     return (Intrinsics(*values) if values else None), (tuple(centre) if centre else None)
 
 
+def _internals_prior(params: Mapping, principal_point: Optional[tuple]) -> dict:
+    """Return the internals prior settings, refusing a spread with nothing to centre it."""
+    spread = params['principal_point_std_px']
+    if not math.isfinite(spread) or spread < 0.0:
+        raise ParameterError(f'parameter principal_point_std_px must be >= 0 px (0: 5 % of '
+                             f'the image diagonal); got {spread}')
+    if spread > 0.0 and principal_point is None and image_size(params) is None:
+        raise ParameterError('parameter principal_point_std_px needs principal_point or '
+                             'image_width/image_height (its default centre)')
+    return {'principal_point_std_px': spread if spread > 0.0 else None,
+            'aspect': params['aspect'], 'aspect_std': params['aspect_std']}
+
+
 def pipeline_config(params: Mapping) -> PipelineConfig:
     """Build the pipeline's solver and gate settings."""
     intrinsics, principal_point = _known_internals(params)
     return PipelineConfig(
         intrinsics=intrinsics, principal_point=principal_point,
+        **_internals_prior(params, principal_point),
         model=params['model'], mode=params['mode'], motion=params['motion'],
         camera_in_base=camera_in_base(params),
         inlier_threshold_px=params['inlier_threshold_px'],
@@ -152,7 +191,9 @@ def pipeline_config(params: Mapping) -> PipelineConfig:
         max_aspect_deviation=params['max_aspect_deviation'],
         warm_start_max_age_s=params['warm_start_max_age_s'],
         lost_after_s=params['lost_after_s'], image_size=image_size(params),
-        seed=params['seed'])
+        seed=params['seed'], distortion=params['distortion'],
+        distortion_model=params['distortion_model'],
+        distortion_coefficients=tuple(params['distortion_coefficients']))
 
 
 def detection_decoder(params: Mapping) -> Callable[[Any], DetectionFrame]:

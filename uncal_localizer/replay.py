@@ -1,9 +1,10 @@
 """
 Run the localizer pipeline offline over a recorded bag, deterministically (ROS-free).
 
-``python -m uncal_localizer.replay BAG --map MAP.yaml --out OUT [--params PARAMS.yaml]
-[--detections-topic /detections] [--ground-truth TOPIC] [--plot FILE.png]
-[--node-name localizer] [--overwrite]``
+``python -m uncal_localizer.replay BAG [BAG ...] --map MAP.yaml --out OUT
+[--params PARAMS.yaml] [--detections-topic /detections] [--ground-truth TOPIC]
+[--plot FILE.png] [--node-name localizer] [--overwrite] [--jobs N] [--expect FILE.yaml]
+[--summary-md FILE.md] [--summary-json FILE.json]``
 
 The SAME :class:`uncal_localizer.pipeline.LocalizerPipeline` the live node runs is fed
 every detections message in log-time order, as fast as the CPU allows. Accepted poses go
@@ -13,7 +14,13 @@ node publishes them. With ``--ground-truth`` (PoseStamped of the camera optical 
 the map) estimates are matched to truth by stamp and the position / rotation errors
 (median, p95, RMS) and the availability (frames with a published pose / frames) printed.
 
-Exit codes: 0 done, 2 bad input (missing bag, bad map or params, absent topic).
+A bag file cut short (no summary or footer) is replayed up to its last complete message,
+and the report says so (``RECOVERED ...: recovered N messages; file ends inside a chunk
+at byte ...``). Several bags, a folder of bags, ``--jobs``, ``--expect`` (thresholds for
+CI) and the summary table are :mod:`uncal_localizer.batch`'s.
+
+Exit codes: 0 done, 1 a bag missed an ``--expect`` threshold, 2 bad input (missing bag,
+bad map or params, absent topic, bad expectations; in a batch, any bag that failed).
 This module never imports rclpy.
 """
 
@@ -31,7 +38,9 @@ from .bags.cdr import (CAMERA_INFO, CloudFrameReader, decode_pointcloud2,
                        has_jazzy_pointcloud2, OutputEncoder, POINT_CLOUD2, POSE_STAMPED,
                        POSE_WITH_COVARIANCE_STAMPED)
 from .bags.reader import BagError, BagReader, RawMessage
+from .bags.recovery import Recovery
 from .bags.writer import BagWriter
+from .core.pose_radial import RADIAL_FLAG
 from .detections.errors import MalformedMessageError
 from .detections.frame import NANOSECONDS_PER_SECOND
 from .detections.pointcloud import decode_pointcloud
@@ -92,6 +101,14 @@ class ReplayReport:
     errors: Dict[int, tuple] = field(default_factory=dict)
     truth_positions: List[np.ndarray] = field(default_factory=list)
     rejections: Dict[str, int] = field(default_factory=dict)
+    recovered: List[Recovery] = field(default_factory=list)
+    """One entry per bag file that was cut short and read up to its last complete message."""
+    distortion_flagged: int = 0
+
+    @property
+    def is_recovered(self) -> bool:
+        """Return True when (part of) the bag was recovered from files cut short."""
+        return bool(self.recovered)
 
     @property
     def availability(self) -> float:
@@ -206,12 +223,14 @@ class OutputWriter:
     The messages are encoded straight to CDR by :class:`OutputEncoder` (byte-identical to
     rosbags' serialiser, some fifteen times faster), with the stamp of the detections and
     the map frame: PoseStamped and PoseWithCovarianceStamped of the camera optical frame,
-    CameraInfo with the estimated K, P = [K | 0], plumb_bob with zero D, identity R.
+    CameraInfo with the estimated K, P = [K | 0], the lens's distortion model and D
+    (plumb_bob: estimated or zero; a known lens's own), identity R.
     """
 
-    def __init__(self, writer: BagWriter, map_frame: str, size: Optional[tuple]):
+    def __init__(self, writer: BagWriter, map_frame: str, size: Optional[tuple],
+                 distortion_model: str = 'plumb_bob', distortion_count: int = 5):
         self.writer = writer
-        self.encoder = OutputEncoder(map_frame, size)
+        self.encoder = OutputEncoder(map_frame, size, distortion_model, distortion_count)
 
     def write(self, log_time_ns: int, pose: PublishedPose) -> None:
         """Append the three messages of ``pose`` at ``log_time_ns``."""
@@ -223,8 +242,8 @@ class OutputWriter:
         write(COVARIANCE_TOPIC, log_time_ns, encoder.pose_with_covariance_stamped(
             sec, nanosec, values, pose.covariance.tolist()), POSE_WITH_COVARIANCE_STAMPED)
         write(CAMERA_INFO_TOPIC, log_time_ns, encoder.camera_info(
-            sec, nanosec, pose.camera_matrix_values(), pose.projection_matrix_values()),
-            CAMERA_INFO)
+            sec, nanosec, pose.camera_matrix_values(), pose.projection_matrix_values(),
+            pose.distortion_values()), CAMERA_INFO)
 
 
 def replay(options: ReplayOptions) -> ReplayReport:
@@ -244,7 +263,7 @@ def replay(options: ReplayOptions) -> ReplayReport:
             _require_topic(reader, options.ground_truth_topic, 'ground truth')
         decode = make_decoder(topic.msgtype, params, given)
         pipeline = LocalizerPipeline(the_map, pipeline_config(params))
-        report = ReplayReport()
+        report = ReplayReport(recovered=reader.recovered)
         started = time.perf_counter()
         if options.out is not None:
             try:
@@ -252,7 +271,10 @@ def replay(options: ReplayOptions) -> ReplayReport:
             except FileExistsError as error:
                 raise ReplayInputError(f'{error} (use --overwrite)') from None
             with writer:
-                outputs = OutputWriter(writer, params['map_frame'], image_size(params))
+                known = params['distortion_coefficients']
+                outputs = OutputWriter(writer, params['map_frame'], image_size(params),
+                                       params['distortion_model'] if known else 'plumb_bob',
+                                       len(known) if known else 5)
                 _run(reader, topic.name, decode, pipeline, report, outputs.write)
         else:
             _run(reader, topic.name, decode, pipeline, report, None)
@@ -267,8 +289,9 @@ def replay(options: ReplayOptions) -> ReplayReport:
 def _require_topic(reader: BagReader, name: str, what: str) -> Any:
     info = reader.topics.get(name)
     if info is None:
+        cut = ''.join(f'\n(cut short: {item.describe()})' for item in reader.recovered)
         raise ReplayInputError(f'{what} topic {name} is not in {reader.path}; available '
-                               f'topics:\n{reader.describe_topics()}')
+                               f'topics:\n{reader.describe_topics()}{cut}')
     return info
 
 
@@ -287,6 +310,8 @@ def _run(reader: BagReader, topic: str, decode: Callable, pipeline: LocalizerPip
         solve_started = time.perf_counter()
         result = pipeline.process(frame)
         report.pipeline_time_s += time.perf_counter() - solve_started
+        if result.flags and RADIAL_FLAG in result.flags:
+            report.distortion_flagged += 1
         if not result.accepted:
             key = _reason_key(result.rejected_reason) or 'no reason given'
             report.rejections[key] = report.rejections.get(key, 0) + 1
@@ -336,13 +361,18 @@ def _evaluate(report: ReplayReport, truth: Dict[int, tuple]) -> None:
 
 def format_report(report: ReplayReport) -> str:
     """Return the human-readable summary the CLI prints."""
-    lines = [f'frames: {report.frames} ({report.malformed} malformed)',
-             f'published poses: {report.published} (availability '
-             f'{100.0 * report.availability:.1f} %)',
-             f'replay: {report.wall_time_s:.3f} s ({report.frames_per_second:.0f} frames/s; '
-             f'pipeline {report.pipeline_time_s:.3f} s)']
+    lines = [f'RECOVERED {item.describe()}' for item in report.recovered]
+    lines += [f'frames: {report.frames} ({report.malformed} malformed)',
+              f'published poses: {report.published} (availability '
+              f'{100.0 * report.availability:.1f} %)',
+              f'replay: {report.wall_time_s:.3f} s ({report.frames_per_second:.0f} frames/s; '
+              f'pipeline {report.pipeline_time_s:.3f} s)']
     for reason, count in sorted(report.rejections.items(), key=lambda kv: -kv[1]):
         lines.append(f'  rejected {count}x: {reason}')
+    if report.distortion_flagged:
+        lines.append(f'  {report.distortion_flagged} frames flagged: a pinhole fit left a '
+                     'radial pattern (distortion auto re-estimates the lens after them; none '
+                     'does not: set auto, or distortion_coefficients for a known lens)')
     if report.position_error_m is not None:
         p, r = report.position_error_m, report.rotation_error_deg
         lines += [f'ground truth: {len(report.errors)} estimates matched by stamp '
@@ -390,40 +420,49 @@ def plot_report(report: ReplayReport, path: str) -> None:
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog='replay', description='Run the localizer pipeline offline over a bag and write '
-        'its poses to a new bag (/pose, /pose_with_covariance, /camera_info).')
-    parser.add_argument('bag', metavar='BAG', help='rosbag2 directory or .mcap file')
+        prog='replay', description='Run the localizer pipeline offline over bags and write '
+        'their poses to new bags (/pose, /pose_with_covariance, /camera_info); many bags in '
+        'parallel, with a summary and pass/fail thresholds.',
+        epilog='exit codes: 0 done (every expectation met), 1 a bag missed a threshold of '
+        '--expect, 2 bad input (bad arguments or expectations, a bag that cannot be '
+        'replayed).')
+    parser.add_argument('bags', nargs='+', metavar='BAG',
+                        help='rosbag2 directory or .mcap file, or a folder of bags')
     parser.add_argument('--map', required=True, metavar='MAP.yaml',
-                        help='landmark map params file (as the node reads)')
-    parser.add_argument('--out', metavar='OUT', help='bag directory to write the poses to')
+                        help="landmark map params file (as the node reads); '{bag}' and "
+                        "'{name}' are replaced by each bag's path and name")
+    parser.add_argument('--out', metavar='OUT', help='bag directory to write the poses to '
+                        '(with several bags: a folder receiving one bag per input)')
     parser.add_argument('--params', metavar='PARAMS.yaml',
-                        help="the node's params file (may be the map file)")
+                        help="the node's params file (may be the map file; '{bag}' as --map)")
     parser.add_argument('--detections-topic', default='/detections', metavar='TOPIC')
     parser.add_argument('--ground-truth', metavar='TOPIC',
                         help='PoseStamped of the camera optical frame in the map')
-    parser.add_argument('--plot', metavar='FILE.png', help='write a summary plot')
+    parser.add_argument('--plot', metavar='FILE.png', help='write a summary plot (with '
+                        'several bags: a folder receiving NAME.png per bag)')
     parser.add_argument('--node-name', default='localizer',
                         help='node whose section of the params files applies')
     parser.add_argument('--overwrite', action='store_true', help='replace OUT if it exists')
+    parser.add_argument('--jobs', type=int, default=1, metavar='N',
+                        help='bags replayed at once, in worker processes (default 1)')
+    parser.add_argument('--expect', metavar='FILE.yaml',
+                        help='thresholds per bag or glob; a bag that misses one exits 1')
+    parser.add_argument('--summary-md', metavar='FILE.md', help='write the per-bag table')
+    parser.add_argument('--summary-json', metavar='FILE.json',
+                        help='write the per-bag figures and totals as JSON')
     return parser
 
 
 def main(argv: Optional[list] = None) -> int:
-    """Run the replay CLI; return 0, or 2 on bad input."""
+    """Run the replay CLI; return 0, 1 when a bag regressed (--expect), 2 on bad input."""
+    from .batch import run_cli
+
     args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
-    options = ReplayOptions(bag=args.bag, map_file=args.map, out=args.out,
-                            params_file=args.params, detections_topic=args.detections_topic,
-                            ground_truth_topic=args.ground_truth, plot=args.plot,
-                            node_name=args.node_name, overwrite=args.overwrite)
-    try:
-        report = replay(options)
-    except (ReplayInputError, BagError) as error:
-        print(f'replay: {error}', file=sys.stderr)
-        return 2
-    print(format_report(report))
-    if options.out:
-        print(f'wrote {options.out}')
-    return 0
+    template = ReplayOptions(bag='', map_file=args.map, out=args.out,
+                             params_file=args.params, detections_topic=args.detections_topic,
+                             ground_truth_topic=args.ground_truth, plot=args.plot,
+                             node_name=args.node_name, overwrite=args.overwrite)
+    return run_cli(args, template)
 
 
 if __name__ == '__main__':
