@@ -19,14 +19,16 @@ PIP := -m pip install --quiet --disable-pip-version-check
 
 # $(call venv_rule,VENV,REQUIREMENTS,PYTHON,VERSION_TEST,WANTED,OTHER_PREREQUISITES):
 # build VENV with PYTHON (whose version v must pass VERSION_TEST, described by WANTED),
-# install REQUIREMENTS and the package (editable), and stamp VENV/.installed.
+# install REQUIREMENTS and the package (editable), generate the ROS interface packages
+# PyPI lacks into it (tools/generate_interfaces.py), and stamp VENV/.installed.
 define venv_rule
-$(1)/.installed: $(2) $(6) setup.py setup.cfg
+$(1)/.installed: $(2) $(6) setup.py setup.cfg tools/generate_interfaces.py
 	@$(3) -c 'import sys; v = sys.version_info[:2]; sys.exit(0 if $(4) else 1)' 2>/dev/null \
 		|| { echo "make: $(1) needs $(5); '$(3)' is missing or another version. Install it or name another interpreter, e.g. make PYTHON=python3.11 ROBOT_PYTHON=python3.12" >&2; exit 1; }
 	@test -x $(1)/bin/python || $(3) -m venv $(1)
 	$(1)/bin/python $(PIP) -r $(2)
 	$(1)/bin/python $(PIP) --no-deps --no-build-isolation -e .
+	$(1)/bin/python tools/generate_interfaces.py $(1)/bin/python
 	@touch $$@
 endef
 
