@@ -45,3 +45,34 @@ def test_an_error_while_running_is_not_disguised():
     done = _run('bug')
     assert done.returncode != 0
     assert 'a real bug' in done.stderr
+
+
+# Ctrl-C under `ros2 launch`: the terminal's SIGINT, then launch's, while the node is
+# shutting down. The second one lands inside on_shutdown (where the structure node saves).
+SECOND_SIGINT = textwrap.dedent("""
+    import os
+    import signal
+    import sys
+    import rclpy
+    from rclpy.node import Node
+    from uncal_localizer.ros.node_main import run_node
+
+    class Quitter(Node):
+        def __init__(self):
+            super().__init__('second_sigint')
+            self.create_timer(0.01, lambda: os.kill(os.getpid(), signal.SIGINT))
+
+    def on_shutdown(node):
+        os.kill(os.getpid(), signal.SIGINT)
+        print('saved after the second SIGINT', flush=True)
+
+    sys.exit(run_node('probe', 'test node', [], Quitter, ['probe'], on_shutdown=on_shutdown))
+""")
+
+
+def test_a_second_sigint_does_not_cut_the_shutdown():
+    done = subprocess.run([sys.executable, '-c', SECOND_SIGINT], capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert 'saved after the second SIGINT' in done.stdout, (done.stdout, done.stderr)
+    assert 'Traceback' not in done.stderr, done.stderr

@@ -2,6 +2,7 @@
 
 import argparse
 import contextlib
+import signal
 import sys
 from typing import Callable, Iterator, Optional, Sequence
 
@@ -76,6 +77,9 @@ def run_node(prog: str, description: str, specs: Sequence[ParameterSpec],
                 autostart()
             rclpy.spin(node)
     finally:
+        # Ctrl-C in a terminal under `ros2 launch` sends SIGINT twice (to the process group,
+        # then forwarded by launch): a second one must not cut the final save or the teardown.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         if node is not None:
             if on_shutdown is not None:
                 on_shutdown(node)
