@@ -62,10 +62,13 @@ def test_undistortion_inverts_distortion_and_agrees_with_opencv():
     k = RadialIntrinsics(800.0, 790.0, 330.0, 250.0, -0.25, 0.08)
     pixels = np.column_stack((k.fx * distorted[:, 0] + k.u0, k.fy * distorted[:, 1] + k.v0))
     ours = undistort_pixels(pixels, k)
-    theirs = cv2.undistortPoints(pixels.reshape(-1, 1, 2), k.matrix, np.array(k.plumb_bob),
-                                 P=k.matrix,
-                                 criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS,
-                                           100, 1e-12)).reshape(-1, 2)
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+    raw, d = pixels.reshape(-1, 1, 2), np.array(k.plumb_bob)
+    if hasattr(cv2, 'undistortPointsIter'):  # OpenCV 4.6 (the robot's): no criteria keyword
+        theirs = cv2.undistortPointsIter(raw, k.matrix, d, None, k.matrix, criteria)
+    else:
+        theirs = cv2.undistortPoints(raw, k.matrix, d, P=k.matrix, criteria=criteria)
+    theirs = theirs.reshape(-1, 2)
     assert np.allclose(ours, theirs, atol=1e-6)
 
 
