@@ -1,12 +1,12 @@
 """
-Known or frozen lens distortion applied to detections before the solver (ROS-free).
+Known lens distortion applied to detections before the solver (ROS-free).
 
 A camera calibrated once (K_cal, D) whose internals then drift or zoom: every detection is
 mapped through the calibration's undistortion into the pinhole image of K_cal (OpenCV's
 ``undistortPoints`` with P = K_cal; ``fisheye.undistortPoints`` for ``equidistant``), and
 the solver estimates the pinhole internals of that image as usual, in frame and tracking
-mode alike (the tracker sees pinhole pixels and needs no change). The same correction
-holds a distortion estimated by a cold start and frozen for tracking (``frozen``).
+mode alike (the tracker sees pinhole pixels and needs no change). An estimated distortion
+is not applied here: tracking mode carries it in the filter state (``core.tracking_lens``).
 
 What camera_info then publishes: the estimated K with this D and its distortion model.
 With K unchanged since the calibration that is exact; after a zoom it is the calibration's

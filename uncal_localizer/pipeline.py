@@ -20,13 +20,14 @@ from .core.pose_radial import flag_pinhole, RADIAL_FLAG
 from .core.radial import project as project_distorted
 from .core.radial import RadialIntrinsics
 from .core.tracking import Tracker, TrackerConfig
+from .core.tracking_lens import RadialTracker
 from .detections.frame import DetectionFrame
 from .landmark_map import LandmarkMap
 from .lens import lens_from_parameters, LensCorrection
 
 DISTORTION_CHOICES = ('none', 'radial1', 'radial2', 'auto')
-# While tracking with distortion to estimate and none found, the radial-pattern test runs
-# on the track's estimate this often (and on every frame while a lens is frozen).
+# While a pinhole track runs with distortion to estimate (auto on a lens the cold start
+# found undistorted), the radial-pattern test runs on the track's estimate this often.
 LENS_CHECK_NS = 1_000_000_000
 STATE_INITIALISING = 'initialising'
 STATE_TRACKING = 'tracking'
@@ -165,7 +166,10 @@ class LocalizerPipeline:
         self._seed_prior: Optional[PoseEstimate] = None
         self._matched: Optional[tuple] = None
         self._lens = _known_lens(config)
-        self._frozen: Optional[LensCorrection] = None
+        # Tracking with estimated distortion: a RadialTracker per radial model the cold
+        # start selects (distortion in the filter state); the pinhole tracker otherwise.
+        self._radial: dict = {}
+        self._active: Optional[Tracker] = self._tracker
         self._next_lens_check_ns = 0
 
     @property
@@ -187,16 +191,35 @@ class LocalizerPipeline:
         self._latest_input_ns = None
         self._seed_prior = None
         self._rng = np.random.default_rng(self.config.seed)
-        self._frozen = None
+        self._reset_trackers()
+
+    def _reset_trackers(self) -> None:
+        """Forget every track (pinhole and distorted); the pinhole tracker is the active one."""
         if self._tracker is not None:
             self._tracker.reset()
+        for tracker in self._radial.values():
+            tracker.reset()
+        self._active = self._tracker
+
+    def _radial_tracker(self, distortion: str) -> RadialTracker:
+        """Return the tracker with ``distortion`` ('radial1', 'radial2') in its state."""
+        tracker = self._radial.get(distortion)
+        if tracker is None:
+            tracker = self._radial[distortion] = RadialTracker(
+                self.config.model, self._tracker.config, distortion)
+        return tracker
 
     def reconfigure(self, config: PipelineConfig) -> None:
         """Apply new gate and solver settings; the track is kept unless the tracker changes."""
-        if _tracker_config(config) != _tracker_config(self.config):
+        tracker_changed = _tracker_config(config) != _tracker_config(self.config)
+        lens_changed = _lens_settings(config) != _lens_settings(self.config)
+        if tracker_changed:
             self._tracker = _make_tracker(config, self._tracker_override)
-        if _lens_settings(config) != _lens_settings(self.config):
-            self._lens, self._frozen = _known_lens(config), None
+        if tracker_changed or lens_changed:
+            # A distorted track is dropped with its settings; the next frame starts cold.
+            self._radial, self._active = {}, self._tracker
+        if lens_changed:
+            self._lens = _known_lens(config)
         self.config = config
 
     def seed(self, prior: PoseEstimate, stamp_ns: int) -> None:
@@ -214,8 +237,7 @@ class LocalizerPipeline:
     def mark_lost(self) -> None:
         """Drop the current pose: nothing stale is reused or republished."""
         self._last = None
-        if self._tracker is not None:
-            self._tracker.reset()
+        self._reset_trackers()
 
     def process(self, frame: DetectionFrame) -> FrameResult:
         """Estimate the pose for one frame; never raises on bad content."""
@@ -230,11 +252,11 @@ class LocalizerPipeline:
         else:
             pixels = frame.pixels[found]
             sigmas = None if frame.sigmas is None else frame.sigmas[found]
-        lens = self._lens or self._frozen
+        lens = self._lens
         if lens is not None:
             pixels = lens.undistort(pixels)
         if self._tracker is not None:
-            if lens is None and self.config.distortion != 'none' and not self._tracker.tracking:
+            if lens is None and self.config.distortion != 'none' and not self._active.tracking:
                 return self._start_distorted(frame, found, unknown, points, pixels, sigmas)
             return self._with_lens(self._track(frame, found, unknown, points, pixels, sigmas))
         keep = self._predicted_agreement(points, pixels, stamp)
@@ -269,7 +291,7 @@ class LocalizerPipeline:
 
     def _with_lens(self, result: FrameResult) -> FrameResult:
         """Return the result with the distortion camera_info publishes (see ``lens``)."""
-        lens = self._lens or self._frozen
+        lens = self._lens
         if lens is not None:
             result.distortion_model, result.distortion = lens.camera_info_distortion()
         elif result.estimate is not None and isinstance(result.estimate.intrinsics,
@@ -284,10 +306,10 @@ class LocalizerPipeline:
         Start the track with estimated distortion (tracking mode): a frame-mode cold solve.
 
         When the cold solve (distortion ``radial1`` / ``radial2``, or ``auto`` where it pays)
-        passes the gates with distortion, its lens is frozen (``lens.LensCorrection`` in
-        the solve's K) and the tracker starts from the same solve in that undistorted
-        image; frames then reach the tracker undistorted. Without distortion found (auto
-        on a pinhole lens), the track starts as usual.
+        passes the gates with distortion, the RadialTracker of the model it chose (k1, or
+        k1 and k2, in the filter state: ``core.tracking_lens``) starts from it and tracks
+        the distortion with the pose and the internals from then on. Without distortion
+        found (auto on a pinhole lens), the pinhole track starts as usual.
         """
         stamp = frame.stamp_ns
         landmark_ids = frame.ids[found] if unknown else frame.ids
@@ -304,6 +326,7 @@ class LocalizerPipeline:
                                solve_time_s=time.perf_counter() - started)
         if estimate.distortion is None or self._gate(estimate):
             if self.config.distortion == 'auto':
+                self._reset_trackers()
                 return self._with_lens(self._track(frame, found, unknown, points, pixels,
                                                    sigmas))
             reason = self._gate(estimate) or 'no distortion estimated'
@@ -311,13 +334,11 @@ class LocalizerPipeline:
                                rejected_reason=reason, detections=len(frame.ids),
                                unknown_ids=unknown, landmark_ids=landmark_ids,
                                solve_time_s=time.perf_counter() - started)
-        k = estimate.intrinsics
-        pinhole = Intrinsics(k.fx, k.fy, k.u0, k.v0)
-        self._frozen = LensCorrection(pinhole, 'plumb_bob', k.plumb_bob)
-        undistorted = self._frozen.undistort(pixels)
-        self._seed_prior = replace(estimate, intrinsics=pinhole, distortion=None)
-        return self._with_lens(self._track(frame, found, unknown, points, undistorted,
-                                           sigmas))
+        self._reset_trackers()
+        self._active = self._radial_tracker(estimate.distortion.model)
+        self._seed_prior = None
+        return self._with_lens(self._track(frame, found, unknown, points, pixels, sigmas,
+                                           start=estimate))
 
     def _match(self, ids: np.ndarray) -> tuple:
         """
@@ -338,24 +359,33 @@ class LocalizerPipeline:
         return answer
 
     def _track(self, frame: DetectionFrame, found: np.ndarray, unknown: int,
-               points: np.ndarray, pixels: np.ndarray,
-               sigmas: Optional[np.ndarray]) -> FrameResult:
-        """Fuse the frame into the track (tracking mode); same gates as frame mode."""
+               points: np.ndarray, pixels: np.ndarray, sigmas: Optional[np.ndarray],
+               start: Optional[PoseEstimate] = None) -> FrameResult:
+        """
+        Fuse the frame into the track (tracking mode); same gates as frame mode.
+
+        ``start``: a cold solve of this frame to (re)start the active tracker from.
+        """
         stamp = frame.stamp_ns
         landmark_ids = frame.ids[found] if unknown else frame.ids
+        tracker = self._active
+        radial = isinstance(tracker, RadialTracker)
         started = time.perf_counter()
         try:
-            if self._seed_prior is not None and len(points):
+            if start is not None:
+                track = tracker.start_from(stamp, points, pixels, start, sigmas)
+            elif self._seed_prior is not None and len(points):
                 seeded = solve_pose(points, pixels, prior=self._seed_prior,
                                     model=self.config.model, sigmas=sigmas,
                                     image_size=self.config.image_size,
                                     principal_point=self.config.principal_point,
                                     intrinsics=self.config.intrinsics,
                                     inlier_threshold_px=self.config.inlier_threshold_px,
-                                    rng=self._rng)
-                track = self._tracker.start_from(stamp, points, pixels, seeded, sigmas)
+                                    rng=self._rng,
+                                    distortion=tracker.distortion if radial else 'none')
+                track = tracker.start_from(stamp, points, pixels, seeded, sigmas)
             else:
-                track = self._tracker.update(stamp, points, pixels, sigmas, checked=True)
+                track = tracker.update(stamp, points, pixels, sigmas, checked=True)
         except REFUSALS as error:
             track, reason = None, _reason(error)
         else:
@@ -364,7 +394,7 @@ class LocalizerPipeline:
         elapsed = time.perf_counter() - started
         if track is None or not track.accepted:
             if not reason:
-                if not self._tracker.tracking:
+                if not tracker.tracking:
                     self._last = None
                 reason = 'no track and this frame cannot start one (too few landmarks or ' \
                     'no consistent solution)' if track is None else track.reason
@@ -373,16 +403,15 @@ class LocalizerPipeline:
                                unknown_ids=unknown, solve_time_s=elapsed,
                                landmark_ids=landmark_ids)
         estimate = track.as_pose_estimate()
-        if self._lens is None and (track.cold_start or self._frozen is not None or (
+        if self._lens is None and not radial and (track.cold_start or (
                 self.config.distortion != 'none' and stamp >= self._next_lens_check_ns)):
-            # Estimated distortion (frozen, or none found yet: checked once a second):
-            # when the residuals show a radial pattern (again: a zoom changed the
-            # distortion), the next frame re-estimates the lens and restarts the track.
+            # A pinhole track (distortion none, or auto and none found yet: checked once a
+            # second): when the residuals show a radial pattern (a zoom that brought
+            # distortion in), the next frame re-runs the distorted cold start.
             estimate = self._flag_lens(points, pixels, sigmas, estimate)
             self._next_lens_check_ns = stamp + LENS_CHECK_NS
             if RADIAL_FLAG in estimate.flags and self.config.distortion != 'none':
-                self._frozen = None
-                self._tracker.reset()
+                tracker.reset()
         # The tracker may update from fewer landmarks than a cold start needs.
         reason = self._gate(estimate, check_inliers=track.cold_start)
         if reason:

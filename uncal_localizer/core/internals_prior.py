@@ -111,24 +111,25 @@ class InternalsPrior:
 
         Only (fx, fy, u0, v0) models carry the prior in full; a model with a shared focal
         'f' and free (u0, v0) ('square') carries the principal point part; other models
-        (focal length only, or none) carry nothing: zeros.
+        (focal length only, or none) carry nothing: zeros. Names after those (the radial
+        coefficients k1, k2 of a distorted model) get no prior here: zeros.
         """
         p = len(names)
         out = np.zeros((p, p))
-        if names == ('fx', 'fy', 'u0', 'v0'):
+        if names[:4] == ('fx', 'fy', 'u0', 'v0'):
             focal = math.sqrt(max(float(params[0]) * float(params[1]), 1e-12))
-            out[:, :] = np.linalg.inv(self.mean_covariance(focal)[1])
-        elif names == ('f', 'u0', 'v0'):
+            out[:4, :4] = np.linalg.inv(self.mean_covariance(focal)[1])
+        elif names[:3] == ('f', 'u0', 'v0'):
             out[1, 1] = out[2, 2] = self.principal_point_std_px ** -2
         return out
 
     def mean(self, names: Tuple[str, ...], params: np.ndarray) -> np.ndarray:
         """Return the prior mean over a model's internals, the focal lengths at ``params``."""
         out = np.asarray(params, dtype=float).copy()
-        if names == ('fx', 'fy', 'u0', 'v0'):
+        if names[:4] == ('fx', 'fy', 'u0', 'v0'):
             focal = math.sqrt(max(float(params[0]) * float(params[1]), 1e-12))
-            out[:] = self.mean_covariance(focal)[0]
-        elif names == ('f', 'u0', 'v0'):
+            out[:4] = self.mean_covariance(focal)[0]
+        elif names[:3] == ('f', 'u0', 'v0'):
             out[1:3] = self.principal_point
         return out
 

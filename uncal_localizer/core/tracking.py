@@ -446,6 +446,10 @@ class Tracker:
     returns a TrackResult, or None when there is no track and the frame cannot start one.
     """
 
+    # The distortion of the cold solves (solve_pose's): the pinhole tracker's is 'none';
+    # tracking_lens.RadialTracker solves with its radial terms.
+    cold_distortion = 'none'
+
     def __init__(self, model: str = 'free', config: TrackerConfig = TrackerConfig()) -> None:
         """Build the state layout for the intrinsics ``model`` ('free', 'square', ...)."""
         self.config = config
@@ -456,7 +460,8 @@ class Tracker:
         self._start_model = make_camera_model(model, principal_point=config.principal_point,
                                               intrinsics=config.intrinsics,
                                               image_size=config.image_size)
-        self.model = (make_camera_model('free') if model == 'focal' else self._start_model)
+        self.model = self._state_model(make_camera_model('free') if model == 'focal'
+                                       else self._start_model)
         centre = config.principal_point
         if model == 'focal':
             centre = (self._start_model.fixed.u0, self._start_model.fixed.v0)
@@ -886,11 +891,18 @@ class Tracker:
         if projector is None:
             if len(self._projectors) >= 16:
                 self._projectors.clear()
-            projector = self._projectors[len(points)] = _WorldProjector(
-                points, self.model, self._internals)
+            projector = self._projectors[len(points)] = self._new_projector(points)
         else:
             projector.bind(points)
         return projector
+
+    def _new_projector(self, points: np.ndarray) -> '_WorldProjector':
+        """Return a new projector for the frame's points (a subclass's camera model's)."""
+        return _WorldProjector(points, self.model, self._internals)
+
+    def _state_model(self, pinhole: CameraModel) -> CameraModel:
+        """Return the camera model the state carries (a subclass adds lens distortion)."""
+        return pinhole
 
     def _gauss_newton(self, prior: _State, information: np.ndarray, rotation: np.ndarray,
                       vector: np.ndarray, project, observed: np.ndarray,
@@ -1338,7 +1350,8 @@ class Tracker:
             principal_point = cfg.principal_point
         options = {'model': model, 'image_size': cfg.image_size,
                    'principal_point': principal_point, 'intrinsics': cfg.intrinsics,
-                   'inlier_threshold_px': cfg.inlier_threshold_px}
+                   'inlier_threshold_px': cfg.inlier_threshold_px,
+                   'distortion': self.cold_distortion}
         try:
             return solve_pose(points, pixels, sigmas=sigmas, rng=self._rng, **options)
         except LocalizationError:
