@@ -21,12 +21,21 @@ Scenarios added here: ``few_landmarks`` (smooth_zoom, 8 random detections per fr
 ``fast_zoom`` (focal length +-50 % over a 4 s period) and ``small_zoom_steps`` (10 %
 steps, near the detection limit).
 
+Distortion section (the scenarios of DISTORTED: ``distorted_zoom``, k1 following the zoom,
+and ``distorted_fixed``, k1 = -0.25, k2 = 0.05): the bound is the single-frame CRB of the
+distorted model with the data's terms (radial1 for k2 = 0, else radial2: pose, fx, fy, u0,
+v0 and the coefficients unknown), and the trackers are the pinhole Tracker (what tracking
+mode had without distortion in its state), ``RadialTracker`` with radial1 and radial2
+(core.tracking_lens) and the pipeline in tracking mode with ``distortion: auto`` (the cold
+start's model selection picks the tracker); frame mode solves with distortion 'auto'
+(target: tracker / CRB <= 0.6, NEES mean <= 5).
+
 Run: ``.venv/bin/python -m bench.tracking [--runs 3] [--duration 20] [--only NAME ...]``.
 Writes bench_out/tracking.json.
 """
 
 import argparse
-from dataclasses import replace
+from dataclasses import dataclass, replace
 import json
 from pathlib import Path
 import time
@@ -36,14 +45,22 @@ import numpy as np
 from scipy.stats import chi2
 
 from uncal_localizer.core.bounds import cramer_rao_bound
+from uncal_localizer.core.cameras import CameraModel
 from uncal_localizer.core.candidate import Intrinsics
 from uncal_localizer.core.errors import LocalizationError
 from uncal_localizer.core.pose import solve_pose
+from uncal_localizer.core.radial import (distortion_coefficients, make_radial_model,
+                                         RadialCameraModel)
 from uncal_localizer.core.tracking import Tracker, TrackerConfig
+from uncal_localizer.core.tracking_lens import RadialTracker
+from uncal_localizer.detections.frame import DetectionFrame
+from uncal_localizer.pipeline import LocalizerPipeline, PipelineConfig
 from uncal_localizer.simulation.scenarios import build, Scenario, SCENARIOS, SimFrame
 from uncal_localizer.simulation.walls import WALL_SCENARIOS
 
 EXTRA = ('few_landmarks', 'irregular_rate', 'fast_zoom', 'small_zoom_steps')
+DISTORTED = ('distorted_zoom', 'distorted_fixed')
+TRACKERS = ('pinhole', 'radial1', 'radial2', 'auto')
 FRAME_PRIOR_AGE_S = 0.5
 STEP_OFFSETS = 6
 
@@ -93,10 +110,65 @@ def _frame_mode_gates(estimate) -> bool:
             and not estimate.ambiguous)
 
 
-def run(sc: Scenario, seed: int, config: TrackerConfig) -> Dict[str, np.ndarray]:
+@dataclass
+class _Published:
+    """The pipeline's answer for a frame, as the benchmark reads a TrackResult."""
+
+    accepted: bool
+    camera_position: np.ndarray = None
+    covariance: np.ndarray = None
+    internals_released: bool = False
+
+
+class _PipelineTracker:
+    """The pipeline in tracking mode with distortion auto, behind Tracker.update's call."""
+
+    def __init__(self, sc: Scenario, seed: int, config: TrackerConfig) -> None:
+        self.pipeline = LocalizerPipeline(
+            sc.landmark_map, PipelineConfig(image_size=sc.image_size, distortion='auto',
+                                            seed=seed),
+            tracker_config=replace(config, image_size=sc.image_size, seed=seed))
+
+    def update(self, frame: SimFrame) -> _Published:
+        result = self.pipeline.process(DetectionFrame(frame.stamp_ns, 'camera', frame.ids,
+                                                      frame.pixels))
+        if not result.accepted:
+            return _Published(False)
+        return _Published(True, result.estimate.camera_position, result.estimate.covariance,
+                          result.internals_released)
+
+
+def _tracker(kind: str, sc: Scenario, seed: int, config: TrackerConfig):
+    """Return (tracker, update(frame, points, pixels)) for a TRACKERS kind."""
+    config = replace(config, image_size=sc.image_size, seed=seed)
+    if kind == 'auto':
+        tracker = _PipelineTracker(sc, seed, config)
+        return tracker, lambda frame, points, pixels: tracker.update(frame)
+    if kind == 'pinhole':
+        tracker = Tracker('free', config)
+    else:
+        tracker = RadialTracker('free', config, kind)
+
+    def update(frame, points, pixels):
+        return tracker.update(frame.stamp_ns, points, pixels)
+    return tracker, update
+
+
+def bound_model(sc: Scenario) -> CameraModel:
+    """Return the camera model of the scenario's single-frame bound (its lens's terms)."""
+    k1, k2 = distortion_coefficients(sc.internals_at(0.0))
+    if not (k1 or k2):
+        return CameraModel('free')
+    return make_radial_model(CameraModel('free'), 'radial2' if k2 else 'radial1')
+
+
+def run(sc: Scenario, seed: int, config: TrackerConfig,
+        kind: str = 'pinhole') -> Dict[str, np.ndarray]:
     """Return per-frame squared errors, CRBs, NEES and flags for tracker and frame mode."""
     lm = sc.landmark_map
-    tracker = Tracker('free', replace(config, image_size=sc.image_size, seed=seed))
+    tracker, update = _tracker(kind, sc, seed, config)
+    model = bound_model(sc)
+    distortion = 'auto' if isinstance(model, RadialCameraModel) else 'none'
     rng = np.random.default_rng(seed)
     prior, prior_ns = None, None
     rows: List[tuple] = []
@@ -109,7 +181,7 @@ def run(sc: Scenario, seed: int, config: TrackerConfig) -> Dict[str, np.ndarray]
         good = ~f.wrong_id[found]
         truth = f.truth.camera_position
         started = time.perf_counter()
-        result = tracker.update(f.stamp_ns, points, pixels)
+        result = update(f, points, pixels)
         tracker_time += time.perf_counter() - started
         t_err2 = t_nees = np.nan
         if result is not None and result.accepted:
@@ -124,7 +196,8 @@ def run(sc: Scenario, seed: int, config: TrackerConfig) -> Dict[str, np.ndarray]
                 f.stamp_ns - prior_ns) * 1e-9 <= FRAME_PRIOR_AGE_S else None
             try:
                 estimate = solve_pose(points, pixels, prior=warm, image_size=sc.image_size,
-                                      inlier_threshold_px=4.0, rng=rng)
+                                      inlier_threshold_px=4.0, rng=rng,
+                                      distortion=distortion)
             except LocalizationError:
                 estimate = None
             if estimate is not None and not _frame_mode_gates(estimate):
@@ -139,8 +212,8 @@ def run(sc: Scenario, seed: int, config: TrackerConfig) -> Dict[str, np.ndarray]
         if np.count_nonzero(good) >= 6:
             try:
                 with np.errstate(invalid='ignore'):
-                    crb2 = cramer_rao_bound(f.truth, points[good],
-                                            sc.sigma_px).position_rms ** 2
+                    crb2 = cramer_rao_bound(f.truth, points[good], sc.sigma_px,
+                                            model).position_rms ** 2
             except np.linalg.LinAlgError:
                 crb2 = np.nan  # singular Fisher information: no finite bound
         fx = f.truth.intrinsics.fx
@@ -220,6 +293,31 @@ def summarise(runs: List[Dict[str, np.ndarray]]) -> dict:
     return out
 
 
+def distortion_section(names, runs: int, duration: float, config: TrackerConfig) -> dict:
+    """Run and print the distortion section: every TRACKERS kind on each scenario."""
+    print(f'\n## Tracking with lens distortion ({runs} runs x {duration:g} s, 30 Hz)')
+    print('trk/CRB: tracker RMS error / RMS single-frame CRB of the distorted model (the '
+          "data's terms) [per-frame normalised]; frame: frame mode with distortion auto; "
+          'target trk/CRB <= 0.6, NEES mean <= 5')
+    print('| scenario | bound model | tracker | trk/CRB | frame/CRB | trk/frame | NEES trk '
+          '| accepted trk/frame | fps trk |')
+    print('|---|---|---|---|---|---|---|---|---|')
+    out = {}
+    for name in names:
+        sc = scenario(name, duration)
+        model = bound_model(sc)
+        for kind in TRACKERS:
+            s = summarise([run(sc, seed, config, kind) for seed in range(runs)])
+            out[f'{name}/{kind}'] = s
+            print(f"| {name} | {model.distortion} | {kind} | {s['tracker_over_crb']:.2f} "
+                  f"[{s['tracker_over_crb_per_frame']:.2f}] | {s['frame_over_crb']:.2f} | "
+                  f"{s['tracker_over_frame']:.2f} | {s['tracker_nees']:.2f} "
+                  f"[{s['tracker_nees_median']:.2f}] | {s['tracker_accepted']}/"
+                  f"{s['frame_accepted']} of {s['frames']} | {s['tracker_fps']:.0f} |",
+                  flush=True)
+    return out
+
+
 def main(argv=None) -> int:
     """Run the benchmark, print the figures and write bench_out/tracking.json."""
     parser = argparse.ArgumentParser(description=__doc__)
@@ -239,7 +337,7 @@ def main(argv=None) -> int:
     print('| scenario | trk/CRB | frame/CRB | trk/frame | NEES trk | NEES frame | in band '
           '| accepted trk/frame | fps trk/frame |')
     print('|---|---|---|---|---|---|---|---|---|')
-    for name in args.only:
+    for name in [name for name in args.only if name not in DISTORTED]:
         sc = scenario(name, args.duration)
         runs = [run(sc, seed, config) for seed in range(args.runs)]
         s = summarise(runs)
@@ -257,6 +355,10 @@ def main(argv=None) -> int:
         if 'after_step_over_crb' in s:
             ratios = ', '.join(f'{x:.2f}' for x in s['after_step_over_crb'])
             print(f"  {name}: {ratios} (steps {s['steps']}, releases {s['releases']})")
+    distorted = [name for name in args.only if name in DISTORTED]
+    if distorted:
+        figures['distortion'] = distortion_section(distorted, args.runs, args.duration,
+                                                   config)
     path = Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(figures, indent=2))

@@ -36,7 +36,7 @@ def _replay(tmp_path, name='distorted_zoom', out=None, **values):
 
 
 @pytest.mark.parametrize('mode,limits', [('frame', (1.0, 0.04, 0.15)),
-                                         ('tracking', (0.97, 0.05, 0.17))])
+                                         ('tracking', (1.0, 0.025, 0.09))])
 def test_distorted_regression_bag_with_auto(tmp_path, mode, limits):
     """The zoom lens whose k1 follows the zoom (-0.15 wide, -0.05 tele), distortion auto."""
     availability, median, p95 = limits
@@ -49,8 +49,9 @@ def test_distorted_regression_bag_with_auto(tmp_path, mode, limits):
     # Today's pinhole fit is several times worse, and says so.
     assert pinhole.position_error_m.median > 3 * auto.position_error_m.median
     assert pinhole.distortion_flagged > 0
-    if mode == 'frame':  # tracking flags the frames where the frozen lens stops fitting
-        assert auto.distortion_flagged == 0
+    # Frame mode fits the lens on every frame; tracking carries k1 in the filter state, so
+    # no frame is left with a radial pattern as the zoom changes it.
+    assert auto.distortion_flagged == 0
 
 
 def test_camera_info_publishes_the_estimated_plumb_bob(tmp_path):

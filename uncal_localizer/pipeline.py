@@ -306,39 +306,47 @@ class LocalizerPipeline:
         Start the track with estimated distortion (tracking mode): a frame-mode cold solve.
 
         When the cold solve (distortion ``radial1`` / ``radial2``, or ``auto`` where it pays)
-        passes the gates with distortion, the RadialTracker of the model it chose (k1, or
-        k1 and k2, in the filter state: ``core.tracking_lens``) starts from it and tracks
-        the distortion with the pose and the internals from then on. Without distortion
-        found (auto on a pinhole lens), the pinhole track starts as usual.
+        passes the gates with distortion, the RadialTracker (k1, or k1 and k2, in the
+        filter state: ``core.tracking_lens``) starts from it and tracks the distortion with
+        the pose and the internals from then on. Without distortion found (auto on a
+        pinhole lens), the pinhole track starts as usual.
         """
-        stamp = frame.stamp_ns
-        landmark_ids = frame.ids[found] if unknown else frame.ids
         started = time.perf_counter()
+        result, reason = self._distorted_start(frame, found, unknown, points, pixels, sigmas)
+        if result is not None:
+            return result
+        if self.config.distortion == 'auto':
+            self._reset_trackers()
+            return self._with_lens(self._track(frame, found, unknown, points, pixels, sigmas))
+        return FrameResult(stamp_ns=frame.stamp_ns, state=self._after_failure(),
+                           rejected_reason=reason, detections=len(frame.ids),
+                           unknown_ids=unknown,
+                           landmark_ids=frame.ids[found] if unknown else frame.ids,
+                           solve_time_s=time.perf_counter() - started)
+
+    def _distorted_start(self, frame: DetectionFrame, found: np.ndarray, unknown: int,
+                         points: np.ndarray, pixels: np.ndarray,
+                         sigmas: Optional[np.ndarray]) -> tuple:
+        """
+        Return (the distorted track's first result, '') or (None, why it did not start).
+
+        The cold solve with ``distortion`` must select a distortion (auto: its model
+        selection says it pays) and pass the gates; then the RadialTracker of
+        ``_tracked_distortion`` starts from it on this frame.
+        """
         try:
-            estimate = self._solve(points, pixels, sigmas, stamp, cold=True)
+            estimate = self._solve(points, pixels, sigmas, frame.stamp_ns, cold=True)
         except REFUSALS as error:
-            if self.config.distortion == 'auto':
-                return self._with_lens(self._track(frame, found, unknown, points, pixels,
-                                                   sigmas))
-            return FrameResult(stamp_ns=stamp, state=self._after_failure(),
-                               rejected_reason=_reason(error), detections=len(frame.ids),
-                               unknown_ids=unknown, landmark_ids=landmark_ids,
-                               solve_time_s=time.perf_counter() - started)
-        if estimate.distortion is None or self._gate(estimate):
-            if self.config.distortion == 'auto':
-                self._reset_trackers()
-                return self._with_lens(self._track(frame, found, unknown, points, pixels,
-                                                   sigmas))
-            reason = self._gate(estimate) or 'no distortion estimated'
-            return FrameResult(stamp_ns=stamp, state=self._after_failure(),
-                               rejected_reason=reason, detections=len(frame.ids),
-                               unknown_ids=unknown, landmark_ids=landmark_ids,
-                               solve_time_s=time.perf_counter() - started)
+            return None, _reason(error)
+        reason = self._gate(estimate)
+        if estimate.distortion is None or reason:
+            return None, reason or 'no distortion estimated'
         self._reset_trackers()
-        self._active = self._radial_tracker(estimate.distortion.model)
+        self._active = self._radial_tracker(_tracked_distortion(self.config.distortion,
+                                                                estimate.distortion.model))
         self._seed_prior = None
         return self._with_lens(self._track(frame, found, unknown, points, pixels, sigmas,
-                                           start=estimate))
+                                           start=estimate)), ''
 
     def _match(self, ids: np.ndarray) -> tuple:
         """
@@ -407,11 +415,15 @@ class LocalizerPipeline:
                 self.config.distortion != 'none' and stamp >= self._next_lens_check_ns)):
             # A pinhole track (distortion none, or auto and none found yet: checked once a
             # second): when the residuals show a radial pattern (a zoom that brought
-            # distortion in), the next frame re-runs the distorted cold start.
+            # distortion in), the distorted cold start runs on the frame, and the track
+            # moves to the RadialTracker only when its model selection says it pays.
             estimate = self._flag_lens(points, pixels, sigmas, estimate)
             self._next_lens_check_ns = stamp + LENS_CHECK_NS
             if RADIAL_FLAG in estimate.flags and self.config.distortion != 'none':
-                tracker.reset()
+                switched, _ = self._distorted_start(frame, found, unknown, points, pixels,
+                                                    sigmas)
+                if switched is not None:
+                    return switched
         # The tracker may update from fewer landmarks than a cold start needs.
         reason = self._gate(estimate, check_inliers=track.cold_start)
         if reason:
@@ -534,6 +546,18 @@ def _reason(error: Exception) -> str:
     if isinstance(error, LocalizationError):
         return str(error)
     return f'numerical failure ({type(error).__name__}: {error})'
+
+
+def _tracked_distortion(setting: str, selected: str) -> str:
+    """
+    Return the radial model a distorted track carries for a cold start that selected one.
+
+    ``auto``: k1 and k2 ('radial2') whenever the cold start found distortion at all: one
+    frame's F test often keeps k2 out where the frames pooled by the filter fix it
+    (bench.tracking, distorted_fixed: k2 = 0.05 tracked 0.55 x the bound, 0.63 without;
+    on k2 = 0 it costs 0.52 against 0.50). ``radial1`` / ``radial2``: as set.
+    """
+    return 'radial2' if setting == 'auto' else selected
 
 
 def _lens_settings(config: PipelineConfig) -> tuple:

@@ -87,7 +87,11 @@ def radial_score(points, pixels, estimate, pinhole: CameraModel, sigmas) -> tupl
     At the pinhole optimum the gradient of the cost is zero in the fitted parameters; its
     component along k1, g, measured in its own variance, g^T (J^T W J)^-1 g / sigma^2, is
     chi2 with 1 dof when there is no distortion. sigma^2 is the fit's residual variance
-    (or 1 with known sigmas). Only the inliers count.
+    (or 1 with known sigmas). Only the inliers count. The statistic is Neyman's C(alpha)
+    form, the k1 gradient less its regression on the others' (g_k - H_kt H_tt^-1 g_t,
+    variance H_kk - H_kt H_tt^-1 H_tk): equal to the score test at the optimum, and still
+    chi2(1) at a fit that is not the frame's own optimum (a tracker's posterior, pulled by
+    its prior), where the plain score would count the prior's pull as distortion.
     """
     inliers = np.asarray(estimate.inliers, dtype=bool)
     model = RadialCameraModel(pinhole.name, pinhole.fixed, 1)
@@ -114,11 +118,17 @@ def radial_score(points, pixels, estimate, pinhole: CameraModel, sigmas) -> tupl
     sigma2 = 1.0 if sigmas is not None else rss / dof
     if not sigma2 > 0.0:
         return 0.0, dof
+    others = hessian[:-1, :-1]
+    cross = hessian[:-1, -1]
     try:
-        solved = np.linalg.solve(hessian, gradient)
+        solved = np.linalg.solve(others, np.column_stack((gradient[:-1], cross)))
     except np.linalg.LinAlgError:
         return 0.0, dof
-    return float(gradient @ solved) / sigma2, dof
+    effective = float(gradient[-1] - cross @ solved[:, 0])
+    variance = float(hessian[-1, -1] - cross @ solved[:, 1])
+    if not variance > 0.0:
+        return 0.0, dof
+    return effective * effective / variance / sigma2, dof
 
 
 def radial_pattern(statistic: float, dof: int) -> bool:
