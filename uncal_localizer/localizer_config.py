@@ -99,10 +99,10 @@ LOCALIZER_PARAMETERS = (
                   'qy, qz, qw. When set, base_pose is published too.', read_only=True,
                   array='double'),
     ParameterSpec('distortion', 'auto', 'Lens distortion to estimate (frame mode: every '
-                  'solve; tracking mode: the cold start, then frozen): none (pinhole; fits '
-                  'with a radial pattern are flagged), radial1 (plumb_bob k1), radial2 (k1, '
-                  'k2) or auto (only where a test on the residuals says it pays; motion '
-                  'free only).',
+                  'solve; tracking mode: in the filter state, from the cold start on): none '
+                  '(pinhole; fits with a radial pattern are flagged), radial1 (plumb_bob '
+                  'k1), radial2 (k1, k2) or auto (only where a test on the residuals says it '
+                  'pays; tracking then carries k1 and k2; motion free only).',
                   choices=('none', 'radial1', 'radial2', 'auto'), read_only=True),
     ParameterSpec('distortion_model', 'plumb_bob', 'Model of distortion_coefficients: '
                   'plumb_bob (k1, k2, p1, p2, k3), rational_polynomial (8) or equidistant '

@@ -53,6 +53,7 @@ from .candidate import Candidate, Intrinsics
 from .errors import (DegenerateConfigurationError, DuplicateIdError, LocalizationError,
                      NonFiniteInputError, ShapeMismatchError)
 from .pose import solve_pose
+from .radial import distortion_coefficients, RADIAL_TERMS, RadialIntrinsics, undistort_normalised
 from .refine import robust_weights
 from .rotations import angle_between, exp_so3, is_rotation
 
@@ -263,6 +264,18 @@ def _sum_rows(index: np.ndarray, values: np.ndarray, size: int) -> np.ndarray:
     return out.reshape((size,) + values.shape[1:])
 
 
+def _lens(k: np.ndarray, a: np.ndarray, b: np.ndarray):
+    """Return (L, r^2) of plumb_bob's radial factor for internals rows k (fx, fy, u0, v0, k..)."""
+    r2 = a * a + b * b
+    terms = k.shape[1] - 4
+    if terms == 0:
+        return np.ones_like(r2), r2
+    lens = 1.0 + k[:, 4] * r2
+    if terms > 1:
+        lens += k[:, 5] * r2 * r2
+    return lens, r2
+
+
 def _project(data: _Data, points, internals, rotation, translation):
     """Return (camera coordinates (M, 3), pixels (M, 2)) of every observation."""
     rot = rotation[data.view]
@@ -271,6 +284,9 @@ def _project(data: _Data, points, internals, rotation, translation):
     with np.errstate(divide='ignore', invalid='ignore'):
         a = cam[:, 0] / cam[:, 2]
         b = cam[:, 1] / cam[:, 2]
+        if k.shape[1] > 4:
+            lens, _ = _lens(k, a, b)
+            a, b = a * lens, b * lens
     return cam, np.column_stack((k[:, 0] * a + k[:, 2], k[:, 1] * b + k[:, 3]))
 
 
@@ -282,21 +298,25 @@ def _robust_cost(norms_sq, weight, loss: str, scale: float):
 class _Layout:
     """Column layout of the camera-side parameters: internals, then the unknown pose."""
 
-    def __init__(self, model: str, n_views: int, unknown: Optional[int]) -> None:
+    def __init__(self, model: str, n_views: int, unknown: Optional[int],
+                 terms: int = 0) -> None:
         self.model = model
         self.unknown = unknown
-        self.n_internal = {'free': 4 * n_views, 'shared': 4, 'calibrated': 0}[model]
-        self.q_int = 0 if model == 'calibrated' else 4
+        self.terms = terms
+        self.q_int = 0 if model == 'calibrated' else 4 + terms
+        self.n_internal = {'free': self.q_int * n_views, 'shared': self.q_int,
+                           'calibrated': 0}[model]
         self.size = self.n_internal + (6 if unknown is not None else 0)
         self.q = self.q_int + (6 if unknown is not None else 0)
 
     def columns(self, views: np.ndarray) -> np.ndarray:
         """Return the (M, q) camera-parameter columns each observation touches."""
         cols = []
+        q = self.q_int
         if self.model == 'free':
-            cols.append(4 * views[:, None] + np.arange(4))
+            cols.append(q * views[:, None] + np.arange(q))
         elif self.model == 'shared':
-            cols.append(np.broadcast_to(np.arange(4), (len(views), 4)))
+            cols.append(np.broadcast_to(np.arange(q), (len(views), q)))
         if self.unknown is not None:
             cols.append(np.broadcast_to(self.n_internal + np.arange(6), (len(views), 6)))
         if not cols:
@@ -314,18 +334,37 @@ def _linearise(data: _Data, layout: _Layout, points, internals, rotation, transl
     z = cam[:, 2]
     a, b = cam[:, 0] / z, cam[:, 1] / z
     d = np.zeros((m, 2, 3))
-    d[:, 0, 0] = k[:, 0] / z
-    d[:, 0, 2] = -k[:, 0] * a / z
-    d[:, 1, 1] = k[:, 1] / z
-    d[:, 1, 2] = -k[:, 1] * b / z
+    terms = k.shape[1] - 4
+    if terms:
+        # d(u, v) / d X_cam = diag(fx, fy) (L I + L'' (a, b)^T (a, b)) (1 / z) [I | -(a, b)]
+        # with L'' = 2 (k1 + 2 k2 r^2), as radial.RadialProjector.
+        lens, r2 = _lens(k, a, b)
+        slope = 2.0 * (k[:, 4] + (2.0 * k[:, 5] * r2 if terms > 1 else 0.0))
+        m11, m12, m22 = lens + slope * a * a, slope * a * b, lens + slope * b * b
+        d[:, 0, 0] = k[:, 0] * m11 / z
+        d[:, 0, 1] = k[:, 0] * m12 / z
+        d[:, 0, 2] = -k[:, 0] * (m11 * a + m12 * b) / z
+        d[:, 1, 0] = k[:, 1] * m12 / z
+        d[:, 1, 1] = k[:, 1] * m22 / z
+        d[:, 1, 2] = -k[:, 1] * (m12 * a + m22 * b) / z
+    else:
+        lens = r2 = None
+        d[:, 0, 0] = k[:, 0] / z
+        d[:, 0, 2] = -k[:, 0] * a / z
+        d[:, 1, 1] = k[:, 1] / z
+        d[:, 1, 2] = -k[:, 1] * b / z
     jx = np.einsum('mik,mkj->mij', d, rotation[data.view])
     blocks = []
     if layout.q_int:
-        ji = np.zeros((m, 2, 4))
-        ji[:, 0, 0] = a
-        ji[:, 1, 1] = b
+        ji = np.zeros((m, 2, layout.q_int))
+        ji[:, 0, 0] = a if lens is None else a * lens
+        ji[:, 1, 1] = b if lens is None else b * lens
         ji[:, 0, 2] = 1.0
         ji[:, 1, 3] = 1.0
+        for term in range(layout.terms):
+            power = r2 ** (term + 1)
+            ji[:, 0, 4 + term] = k[:, 0] * a * power
+            ji[:, 1, 4 + term] = k[:, 1] * b * power
         blocks.append(ji)
     if layout.unknown is not None:
         # Left perturbation in the camera frame: X_cam <- X_cam + tau + omega x X_cam, so
@@ -411,9 +450,9 @@ def _apply_step(layout, points, internals, rotation, translation, dc, dp):
     pts = points + dp.reshape(-1, 3)
     ints = internals.copy()
     if layout.model == 'free':
-        ints += dc[:layout.n_internal].reshape(-1, 4)
+        ints += dc[:layout.n_internal].reshape(-1, layout.q_int)
     elif layout.model == 'shared':
-        ints += dc[:4]
+        ints += dc[:layout.q_int]
     rot, tra = rotation, translation
     if layout.unknown is not None:
         rot, tra = rotation.copy(), translation.copy()
@@ -494,8 +533,9 @@ def _covariances(data: _Data, layout: _Layout, fit: _Fit, base_weight, sigma2: f
     weight = base_weight / np.square(data.sigma)
     u, v, w_mat, _, _ = _linearise(data, layout, fit.points, fit.internals, fit.rotation,
                                    fit.translation, weight, cam, res)
+    q = layout.q_int
     for k in pinned:
-        u[4 * k:4 * k + 4, 4 * k:4 * k + 4] += np.eye(4)
+        u[q * k:q * k + q, q * k:q * k + q] += np.eye(q)
     unseen = np.bincount(data.point[active], minlength=data.n_points) == 0
     v[unseen] += np.eye(3)
     eig = np.linalg.eigvalsh(v)
@@ -525,8 +565,15 @@ def _covariances(data: _Data, layout: _Layout, fit: _Fit, base_weight, sigma2: f
 def _midpoint(data: _Data, internals, rotation, translation, weight):
     """Linear mid-point triangulation: X minimising sum w |(I - d d^T)(X - c)|^2."""
     k = internals[data.view]
-    rays = np.column_stack(((data.uv[:, 0] - k[:, 2]) / k[:, 0],
-                            (data.uv[:, 1] - k[:, 3]) / k[:, 1], np.ones(len(data.view))))
+    ab = np.column_stack(((data.uv[:, 0] - k[:, 2]) / k[:, 0],
+                          (data.uv[:, 1] - k[:, 3]) / k[:, 1]))
+    if k.shape[1] > 4 and np.any(k[:, 4:]):
+        k2 = k[:, 5] if k.shape[1] > 5 else np.zeros(len(k))
+        for group in np.unique(data.view):  # the coefficients differ between views
+            rows = data.view == group
+            ab[rows] = undistort_normalised(ab[rows], float(k[rows][0, 4]),
+                                            float(k2[rows][0]))
+    rays = np.column_stack((ab, np.ones(len(data.view))))
     dirs = np.einsum('mji,mj->mi', rotation[data.view], rays)
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     centres = -np.einsum('mji,mj->mi', rotation[data.view], translation[data.view])
@@ -550,8 +597,10 @@ def _fit_internals(data: _Data, model: str, points, rotation, translation, weigh
     group = data.view if model == 'free' else np.zeros(len(data.view), dtype=int)
     size = data.n_views if model == 'free' else 1
     out = previous.copy()
+    # With radial terms the coefficients are held (u = fx a L + u0 is linear in fx, u0).
+    lens = _lens(previous[data.view], cam[:, 0] / z, cam[:, 1] / z)[0]
     for axis in range(2):
-        a = cam[:, axis] / z
+        a = cam[:, axis] / z * lens
         obs = data.uv[:, axis]
         sw = np.bincount(group, w, size)
         sa = np.bincount(group, w * a, size)
@@ -711,10 +760,10 @@ def _prune(data: _Data, model: str, mask: np.ndarray, min_views: int,
 
 
 def _check_counts(data: _Data, model: str, mask: np.ndarray, extra: int = 0,
-                  what: str = 'triangulate') -> None:
+                  what: str = 'triangulate', per_view: int = 4) -> None:
     views = np.unique(data.view[mask])
     points = np.unique(data.point[mask])
-    n_int = {'free': 4 * len(views), 'shared': 4, 'calibrated': 0}[model]
+    n_int = {'free': per_view * len(views), 'shared': per_view, 'calibrated': 0}[model]
     equations = 2 * int(np.count_nonzero(mask))
     unknowns = n_int + 3 * len(points) + extra
     if equations < unknowns:
@@ -728,7 +777,13 @@ def _check_counts(data: _Data, model: str, mask: np.ndarray, extra: int = 0,
 def _solve_structure(data: _Data, model: str, internals0, search: bool, min_views: int,
                      robust: bool, inlier_threshold_px: float, max_iterations: int,
                      layout_unknown: Optional[int] = None, mask0=None):
-    """Run pruning, linear start, robust LM and outlier rejection; return the state."""
+    """
+    Run pruning, linear start, robust LM and outlier rejection; return the state.
+
+    ``internals0`` is (N, 4 + terms): radial terms (plumb_bob k1, k2) after the pinhole
+    internals are estimated with them (the linear start holds them at their start).
+    """
+    per_view = internals0.shape[1]
     undetermined: Dict[int, str] = {}
     unused: Dict[int, str] = {}
     mask = np.ones(len(data.view), dtype=bool) if mask0 is None else mask0.copy()
@@ -740,11 +795,11 @@ def _solve_structure(data: _Data, model: str, internals0, search: bool, min_view
     n_used = len(np.unique(data.view[mask]))
     if model == 'free' and n_used < 3:
         raise TwoViewAmbiguityError(_two_view_message(n_used))
-    _check_counts(data, model, mask)
+    _check_counts(data, model, mask, per_view=per_view)
     rot, tra = data.rotation, data.translation
     starts = _linear_start(data, model, internals0, rot, tra, mask / np.square(data.sigma),
                            search)
-    layout = _Layout(model, data.n_views, layout_unknown)
+    layout = _Layout(model, data.n_views, layout_unknown, per_view - 4)
 
     def sigma_of(fit_, mask_):
         norms_ = np.where(fit_.depth > 0, np.linalg.norm(fit_.residuals, axis=1), np.inf)
@@ -794,7 +849,7 @@ def _solve_structure(data: _Data, model: str, internals0, search: bool, min_view
         n_used = len(np.unique(data.view[new]))
         if model == 'free' and n_used < 3:
             raise TwoViewAmbiguityError(_two_view_message(n_used))
-        _check_counts(data, model, new)
+        _check_counts(data, model, new, per_view=per_view)
         fit = _lm(data, layout, fit.points, fit.internals, rot, tra, new / 1.0, 'linear',
                   1.0, max_iterations)
         if np.array_equal(new, mask):
@@ -809,7 +864,8 @@ def _assemble(data: _Data, model: str, fit: _Fit, mask, layout, undetermined, un
     m_in = int(np.count_nonzero(mask))
     used_points = np.unique(data.point[mask])
     used_views = np.unique(data.view[mask])
-    n_int = {'free': 4 * len(used_views), 'shared': 4, 'calibrated': 0}[model]
+    q = layout.q_int
+    n_int = {'free': q * len(used_views), 'shared': q, 'calibrated': 0}[model]
     dof = 2 * m_in - 3 * len(used_points) - n_int - (6 if layout.unknown is not None else 0)
     weighted = np.sum(np.square(fit.residuals[mask]) / np.square(data.sigma[mask])[:, None])
     if data.given_sigmas:
@@ -835,11 +891,12 @@ def _assemble(data: _Data, model: str, fit: _Fit, mask, layout, undetermined, un
             intr_cov.append(None)
             unused.setdefault(k, 'none of its landmarks is determined')
             continue
-        intrinsics.append(Intrinsics(*(float(x) for x in fit.internals[k])))
+        row = [float(x) for x in fit.internals[k]]
+        intrinsics.append(Intrinsics(*row) if len(row) == 4 else RadialIntrinsics(*row))
         if model == 'free':
-            intr_cov.append(cam_cov[4 * k:4 * k + 4, 4 * k:4 * k + 4])
+            intr_cov.append(cam_cov[q * k:q * k + q, q * k:q * k + q])
         elif model == 'shared':
-            intr_cov.append(cam_cov[:4, :4])
+            intr_cov.append(cam_cov[:q, :q])
         else:
             intr_cov.append(None)
     inliers = tuple(mask[rows] for rows in data.local)
@@ -858,7 +915,7 @@ def triangulate(views: Sequence[View], *, model: str = 'free',
                 intrinsics: Optional[Union[Intrinsics, Sequence[Intrinsics]]] = None,
                 min_views: Optional[int] = None, robust: bool = True,
                 inlier_threshold_px: float = DEFAULT_INLIER_THRESHOLD_PX,
-                max_iterations: int = 100) -> StructureResult:
+                max_iterations: int = 100, distortion: str = 'none') -> StructureResult:
     """
     Triangulate landmarks from views with known poses and unknown internals (Sec. 2.2).
 
@@ -870,12 +927,24 @@ def triangulate(views: Sequence[View], *, model: str = 'free',
     views a landmark needs to be estimated (default 3 for 'free', 2 otherwise); the others
     are reported in ``undetermined`` with the reason. ``robust``: Huber IRLS and rejection
     of observations off by more than max(``inlier_threshold_px``, 4 sigma), reported in
-    ``inliers``. Raises TwoViewAmbiguityError for 'free' on 2 views (appendix),
-    InsufficientConstraintsError when the pixels are fewer than the unknowns, and the
-    input refusals of ``errors``.
+    ``inliers``. ``distortion``: 'none', or 'radial1' / 'radial2' to estimate plumb_bob k1
+    (k2) with the internals (per view with 'free', one lens with 'shared'; started at the
+    coefficients of a given RadialIntrinsics, else 0); ``intrinsics`` are then
+    RadialIntrinsics and ``intrinsics_covariances`` cover (fx, fy, u0, v0, k1[, k2]). A lens
+    known from a calibration is undistorted before (``radial.undistort_pixels`` or the
+    structure node's distortion_coefficients). Raises TwoViewAmbiguityError for 'free' on 2
+    views (appendix), InsufficientConstraintsError when the pixels are fewer than the
+    unknowns, and the input refusals of ``errors``.
     """
     if model not in STRUCTURE_MODELS:
         raise LocalizationError(f'unknown model {model!r}; use one of {STRUCTURE_MODELS}')
+    if distortion not in RADIAL_TERMS:
+        raise LocalizationError(f'unknown distortion {distortion!r}; use one of '
+                                f'{tuple(RADIAL_TERMS)}')
+    if distortion != 'none' and model == 'calibrated':
+        raise LocalizationError(
+            "model 'calibrated' holds the internals fixed: with distortion to estimate use "
+            "model 'shared' or 'free', or undistort the pixels with the known calibration")
     if not inlier_threshold_px > 0:
         raise LocalizationError('inlier_threshold_px must be positive (pixels)')
     views = list(views)
@@ -891,11 +960,23 @@ def triangulate(views: Sequence[View], *, model: str = 'free',
     if min_views < 2:
         raise LocalizationError('min_views must be at least 2 (one view gives only a ray)')
     internals0, search = _initial_internals(data, model, intrinsics)
+    terms = RADIAL_TERMS[distortion]
+    if terms:
+        start = _start_coefficients(intrinsics, data.n_views)
+        internals0 = np.column_stack((internals0, start[:, :terms]))
     fit, mask, layout, undetermined, unused = _solve_structure(
         data, model, internals0, search, min_views, robust, inlier_threshold_px,
         max_iterations)
     result, _ = _assemble(data, model, fit, mask, layout, undetermined, unused)
     return result
+
+
+def _start_coefficients(intrinsics, n_views: int) -> np.ndarray:
+    """Return (N, 2) plumb_bob (k1, k2) to start from: a given RadialIntrinsics', else 0."""
+    if intrinsics is None:
+        return np.zeros((n_views, 2))
+    rows = [intrinsics] * n_views if isinstance(intrinsics, Intrinsics) else list(intrinsics)
+    return np.array([distortion_coefficients(k) for k in rows], dtype=float)
 
 
 def _pose_starts(points, pixels, model: str, internals: Optional[np.ndarray], robust: bool):
