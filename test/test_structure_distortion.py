@@ -1,5 +1,6 @@
 """Structure with radial lens distortion per view (issue 17 item 3): plumb_bob k1, k2."""
 
+from dataclasses import replace
 from typing import List, Tuple
 
 import numpy as np
@@ -9,6 +10,8 @@ from uncal_localizer.core.errors import LocalizationError
 from uncal_localizer.core.radial import project, RadialIntrinsics, undistort_pixels
 from uncal_localizer.core.structure import triangulate, View
 from uncal_localizer.core.synthetic import look_at
+from uncal_localizer.mapping import MapBuilder, MapBuilderConfig, MappingError
+from uncal_localizer.simulation.scenarios import build
 
 
 def _scene(rng: np.random.Generator, n_views: int, n_points: int, noise: float = 0.0,
@@ -92,3 +95,44 @@ def test_distortion_settings_are_checked():
         triangulate(views, distortion='fisheye')
     with pytest.raises(LocalizationError, match='calibrated'):
         triangulate(views, model='calibrated', intrinsics=lenses, distortion='radial1')
+
+
+def _mapped(name: str, **settings) -> np.ndarray:
+    """Return the landmark errors of the map builder on 8 s of a scenario at 10 Hz."""
+    sc = replace(build(name, 8.0), rate_hz=10.0)
+    builder = MapBuilder(MapBuilderConfig(**{'max_views_per_landmark': 15,
+                                             'max_views_per_call': 30, **settings}))
+    for frame in sc.frames(0):
+        builder.add_view(frame.stamp_ns, frame.truth.rotation, frame.truth.translation,
+                         frame.ids, frame.pixels, np.full(len(frame.ids), sc.sigma_px))
+    builder.triangulate_ready()
+    builder.triangulate_ready()
+    truth = dict(zip(sc.landmark_map.ids.tolist(), sc.landmark_map.positions))
+    return np.array([np.linalg.norm(e.position - truth[i])
+                     for i, e in builder.determined().items()])
+
+
+def test_map_builder_estimates_or_undoes_the_lens():
+    """The structure node's builder: a pinhole map through these lenses is metres off."""
+    lens = build('distorted_fixed').internals_at(0.0)
+    known = _mapped('distorted_fixed', model='free',
+                    intrinsics=(lens.fx, lens.fy, lens.u0, lens.v0),
+                    distortion_coefficients=(lens.k1, lens.k2, 0.0, 0.0, 0.0))
+    shared = _mapped('distorted_fixed', model='shared', distortion='radial2')
+    zoom = _mapped('distorted_zoom', model='free', distortion='radial1')
+    pinhole = _mapped('distorted_zoom', model='free')
+    for errors in (known, shared, zoom):
+        assert len(errors) >= 40
+        assert np.median(errors) < 0.1
+    assert np.median(pinhole) > 10 * np.median(zoom)
+
+
+@pytest.mark.parametrize('settings,message', [
+    ({'distortion': 'radial3'}, 'distortion'),
+    ({'model': 'calibrated', 'intrinsics': (500.0, 500.0, 320.0, 240.0),
+      'distortion': 'radial1'}, 'calibrated'),
+    ({'distortion_coefficients': (-0.2, 0.0, 0.0, 0.0, 0.0)}, 'intrinsics'),
+])
+def test_map_builder_refuses_inconsistent_lens_settings(settings, message):
+    with pytest.raises(MappingError, match=message):
+        MapBuilderConfig(**settings)

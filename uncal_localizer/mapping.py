@@ -36,9 +36,11 @@ import numpy as np
 from .atomic_file import atomic_write
 from .core.candidate import Intrinsics
 from .core.errors import LocalizationError
+from .core.radial import RADIAL_TERMS
 from .core.rotations import quaternion_to_rotation, rotation_to_quaternion
 from .core.structure import STRUCTURE_MODELS, StructureResult, triangulate, View
 from .landmark_map import LandmarkMap
+from .lens import lens_from_parameters, LensCorrection
 
 STATE_VERSION = 1
 NANOSECONDS_PER_SECOND = 1_000_000_000
@@ -195,7 +197,11 @@ class MapBuilderConfig:
     landmark no keyframe saw; views with fewer than ``min_landmarks_per_view`` landmarks
     are refused. An estimate is exported only when its baseline is at least
     ``min_baseline_deg`` and the largest axis of its covariance at most
-    ``max_position_sigma_m`` (1 sigma).
+    ``max_position_sigma_m`` (1 sigma). Lens distortion: ``distortion`` 'radial1' /
+    'radial2' estimates plumb_bob k1 (k2) with the internals in every solve (per view with
+    'free'); a lens known from a calibration (``distortion_coefficients`` in
+    ``distortion_model``, with its K in ``intrinsics``) is undistorted as views arrive
+    (``lens.LensCorrection``), so keyframes hold pinhole pixels of that K.
     """
 
     model: str = 'free'
@@ -211,9 +217,23 @@ class MapBuilderConfig:
     inlier_threshold_px: float = 3.0
     max_position_sigma_m: float = 0.2
     intrinsics: Optional[Tuple[float, float, float, float]] = None
+    distortion: str = 'none'
+    distortion_model: str = 'plumb_bob'
+    distortion_coefficients: Tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         """Refuse inconsistent settings with a message naming the setting."""
+        if self.distortion not in RADIAL_TERMS:
+            raise MappingError(f'distortion {self.distortion!r} is not one of '
+                               f'{tuple(RADIAL_TERMS)}')
+        if self.distortion != 'none' and (self.model == 'calibrated'
+                                          or self.distortion_coefficients):
+            raise MappingError('distortion radial1 / radial2 estimates the lens: not with '
+                               'model calibrated nor with known distortion_coefficients')
+        try:
+            self.lens()
+        except ValueError as error:
+            raise MappingError(str(error)) from None
         if self.model not in STRUCTURE_MODELS:
             raise MappingError(f'model {self.model!r} is not one of {STRUCTURE_MODELS}')
         floor = 3 if self.model == 'free' else 2
@@ -232,6 +252,12 @@ class MapBuilderConfig:
             raise MappingError("model 'calibrated' needs intrinsics (fx, fy, u0, v0)")
         if self.intrinsics is not None and len(self.intrinsics) != 4:
             raise MappingError('intrinsics must be 4 values: fx, fy, u0, v0')
+
+    def lens(self) -> Optional[LensCorrection]:
+        """Return the known lens of ``distortion_coefficients``, or None."""
+        intrinsics = None if self.intrinsics is None else Intrinsics(*self.intrinsics)
+        return lens_from_parameters(self.distortion_coefficients, self.distortion_model,
+                                    intrinsics)
 
 
 @dataclass
@@ -285,6 +311,7 @@ class TriangulationJob:
     intrinsics: Optional[Tuple[float, float, float, float]]
     min_views: int
     inlier_threshold_px: float
+    distortion: str = 'none'
 
 
 @dataclass
@@ -364,6 +391,7 @@ class MapBuilder:
     def __init__(self, config: MapBuilderConfig = MapBuilderConfig()):
         """Create an empty builder."""
         self.config = config
+        self._lens = config.lens()
         self.keyframes: List[Keyframe] = []
         self.estimates: Dict[int, LandmarkEstimate] = {}
         self.fixed: Dict[int, np.ndarray] = {}
@@ -431,6 +459,9 @@ class MapBuilder:
                 raise MappingError('sigmas must be one value per landmark')
             keep &= np.isfinite(sigmas) & (sigmas > 0)
         ids = ids.astype(np.int64)
+        if self._lens is not None and np.any(keep):
+            pixels = pixels.copy()
+            pixels[keep] = self._lens.undistort(pixels[keep])
         # An id seen twice in one view is ambiguous: drop every copy of it.
         values, counts = np.unique(ids, return_counts=True)
         keep &= ~np.isin(ids, values[counts > 1])
@@ -577,7 +608,8 @@ class MapBuilder:
             views=tuple(views), keyframe_indices=tuple(used), landmark_ids=tuple(ready),
             seen_counts={i: self.seen_count(i) for i in ready}, model=self.config.model,
             intrinsics=self.config.intrinsics, min_views=self.config.min_views,
-            inlier_threshold_px=self.config.inlier_threshold_px)
+            inlier_threshold_px=self.config.inlier_threshold_px,
+            distortion=self.config.distortion)
 
     def apply_result(self, job: TriangulationJob, result: Optional[StructureResult],
                      error: str = '', duration_s: float = 0.0) -> TriangulationReport:
@@ -740,6 +772,7 @@ class MapBuilder:
             saved = json.loads(str(arrays['config']))
             if saved.get('intrinsics') is not None:
                 saved['intrinsics'] = tuple(saved['intrinsics'])
+            saved['distortion_coefficients'] = tuple(saved.get('distortion_coefficients', ()))
             config = MapBuilderConfig(**saved)
         restored = MapBuilder(config)
         offsets = arrays['kf_offsets']
@@ -772,7 +805,8 @@ def solve_job(job: TriangulationJob) -> Tuple[Optional[StructureResult], str, fl
     try:
         result = triangulate(list(job.views), model=job.model, intrinsics=intrinsics,
                              min_views=job.min_views,
-                             inlier_threshold_px=job.inlier_threshold_px)
+                             inlier_threshold_px=job.inlier_threshold_px,
+                             distortion=job.distortion)
     except (LocalizationError, np.linalg.LinAlgError) as error:
         return None, f'{type(error).__name__}: {error}', time.monotonic() - started
     return result, '', time.monotonic() - started

@@ -55,6 +55,17 @@ STRUCTURE_PARAMETERS = (
                   read_only=True),
     ParameterSpec('intrinsics', (), 'fx, fy, u0, v0 in pixels: required by model '
                   'calibrated, a starting point otherwise.', array='double', read_only=True),
+    ParameterSpec('distortion', 'none', 'Lens distortion to estimate with the internals in '
+                  'every solve: none (pinhole, or a known lens), radial1 (plumb_bob k1) or '
+                  'radial2 (k1, k2); per view with model free.',
+                  choices=('none', 'radial1', 'radial2'), read_only=True),
+    ParameterSpec('distortion_model', 'plumb_bob', 'Model of distortion_coefficients: '
+                  'plumb_bob, rational_polynomial or equidistant, as CameraInfo.',
+                  choices=('plumb_bob', 'rational_polynomial', 'equidistant'),
+                  read_only=True),
+    ParameterSpec('distortion_coefficients', (), 'Known lens distortion D of a calibration '
+                  '(with its K in intrinsics): detections are undistorted as they arrive. '
+                  'Empty: none known.', array='double', read_only=True),
     ParameterSpec('min_views', 3, 'Keyframes a landmark needs before it is triangulated.',
                   low=2, high=1000, read_only=True),
     ParameterSpec('min_baseline_deg', 5.0, 'Least angle two keyframe centres must subtend '
@@ -107,7 +118,9 @@ def builder_config(params: Dict) -> MapBuilderConfig:
         keyframe_min_translation_m=params['keyframe_min_translation_m'],
         keyframe_min_rotation_deg=params['keyframe_min_rotation_deg'],
         max_keyframes=params['max_keyframes'],
-        intrinsics=tuple(intrinsics) if intrinsics else None)
+        intrinsics=tuple(intrinsics) if intrinsics else None,
+        distortion=params['distortion'], distortion_model=params['distortion_model'],
+        distortion_coefficients=tuple(params['distortion_coefficients']))
 
 
 def load_known_map(path: str, node_name: str) -> LandmarkMap:
