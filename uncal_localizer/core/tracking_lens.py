@@ -15,10 +15,11 @@ from -0.15 at the widest focal length to -0.05 at the longest while the focal le
 by +-35 % over 10 s, so k1(t) = -0.1 + 0.05 sin(2 pi t / 10)): its rate peaks at 0.031 / s
 and its rate changes at 0.020 / s^2. The default 0.05 (1 / s^1.5) is 2.5 times that
 acceleration, as the zoom's own ``focal_noise`` (0.3) is about twice the simulator zoom's
-(0.14 relative / s^2): the track never lags the lens, and on a fixed lens the coefficient
-diffuses by only 0.05 (dt^3 / 3)^0.5 = 5e-4 over a 30 Hz frame interval's second (far
-below what a frame fixes, a few 1e-3). A random walk with the same number lets k1 move by
-0.05 / s^0.5, covering the zoom's 0.031 / s.
+(0.14 relative / s^2): the track does not lag the lens, and on a fixed lens the level's
+process spread over one 30 Hz frame is 0.05 (dt^3 / 3)^0.5 = 1.8e-4, well below what one
+frame fixes (k1 to a few 1e-3 on the simulator). A random walk with the same number lets k1
+move by 0.05 / s^0.5, covering the zoom's 0.031 / s. Measured (bench.tracking's distortion
+section, 3 runs x 20 s): 0.46-0.47 x the single-frame bound on distorted_zoom, NEES 2.5.
 
 Cold start: the tracker's own cold solves run ``solve_pose(distortion='radial1' or
 'radial2')`` (``Tracker.cold_distortion``), and the MAP start carries the coefficients with
