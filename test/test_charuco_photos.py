@@ -11,6 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from scipy.stats import chi2
 from uncal_localizer import solve_pose
 from uncal_localizer.datasets.calibration import load_opencv_calibration
 from uncal_localizer.vision.aruco_api import charuco_board, detect_charuco, predefined_dictionary
@@ -75,40 +76,58 @@ def test_calibration_reprojects_the_detected_board(name, calibration, dictionary
     assert rms < 2.0 * SIGMA_PX, rms
 
 
-def _focal_estimate(name, calibration, dictionary, principal_point=None):
+def _focal_estimate(name, calibration, dictionary, principal_point=None, **options):
     corners = detect_charuco(gray(name), *BOARD, dictionary)
     return solve_pose(corners.points, corners.pixels, model='focal',
                       image_size=calibration.image_size, principal_point=principal_point,
                       sigmas=np.full(len(corners.ids), SIGMA_PX),
-                      rng=np.random.default_rng(0))
+                      rng=np.random.default_rng(0), **options)
 
 
 @pytest.mark.parametrize('name', CALIBRATION_VIEWS)
-def test_uncalibrated_focal_fits_as_well_whatever_the_principal_point(
-        name, calibration, dictionary):
+def test_a_held_principal_point_fits_as_well_wherever_it_is(name, calibration, dictionary):
     """
-    One view of a plane: model focal fits to the pixel noise with either principal point.
+    One view of a plane: with the principal point held, any point fits to the pixel noise.
 
     The image centre (38 px above the calibrated point) and the calibrated point both
     leave residuals at the calibration's own level, with focal lengths far apart: the
-    pixels of one planar view cannot tell the principal point (issue #16 part 3).
+    pixels of one planar view cannot tell the principal point (issue #16 part 3), so
+    holding it as a fact (hold_principal_point) is confidently wrong.
     """
-    centred = _focal_estimate(name, calibration, dictionary)
+    centred = _focal_estimate(name, calibration, dictionary, hold_principal_point=True)
     given = _focal_estimate(name, calibration, dictionary,
-                            (calibration.intrinsics.u0, calibration.intrinsics.v0))
+                            (calibration.intrinsics.u0, calibration.intrinsics.v0),
+                            hold_principal_point=True)
     for estimate in (centred, given):
         assert estimate.rms_px < 2.0 * SIGMA_PX and estimate.inliers.all()
+        assert estimate.intrinsics_names == ('f',)
     std = np.hypot(np.sqrt(centred.intrinsics_covariance[0, 0]),
                    np.sqrt(given.intrinsics_covariance[0, 0]))
     assert abs(centred.intrinsics.fx - given.intrinsics.fx) > 5.0 * std
 
 
-@pytest.mark.xfail(strict=True, reason='issue #16 part 3: model focal with the principal point '
-                   'at the image centre is confidently wrong on one plane (f 13-15 % long, '
-                   'claimed +-1 %); it must test or learn the principal point or hold back')
 @pytest.mark.parametrize('name', CALIBRATION_VIEWS)
 def test_uncalibrated_focal_covariance_covers_the_calibration(name, calibration, dictionary):
+    """
+    Model focal (principal point and aspect under their default prior) covers the truth.
+
+    The calibration's focal lengths are within 3 sigma; the four internals jointly within
+    the 99.9 % point of chi2 with 4 dof (the covariance ties the focal length to v0, which
+    one plane cannot fix); the camera centre of PnP with the full calibration within the
+    99.9 % point of chi2 with 3 dof. The fit still explains the pixels to their noise.
+    """
     estimate = _focal_estimate(name, calibration, dictionary)
-    reference = 0.5 * (calibration.intrinsics.fx + calibration.intrinsics.fy)
-    std = np.sqrt(estimate.intrinsics_covariance[0, 0])
-    assert abs(estimate.intrinsics.fx - reference) < 3.0 * std
+    assert estimate.intrinsics_names == ('fx', 'fy', 'u0', 'v0')
+    assert estimate.rms_px < 2.0 * SIGMA_PX and estimate.inliers.all()
+    reference = calibration.intrinsics.as_array()
+    std = np.sqrt(np.diag(estimate.intrinsics_covariance))
+    assert np.all(np.abs(estimate.intrinsics.as_array()[:2] - reference[:2]) < 3.0 * std[:2])
+    error = estimate.intrinsics.as_array() - reference
+    assert error @ np.linalg.solve(estimate.intrinsics_covariance, error) < chi2.ppf(0.999, 4)
+    corners = detect_charuco(gray(name), *BOARD, dictionary)
+    ok, rvec, tvec = cv2.solvePnP(corners.points, corners.pixels, calibration.camera_matrix,
+                                  calibration.distortion)
+    assert ok
+    rotation = cv2.Rodrigues(rvec)[0]
+    offset = estimate.camera_position + rotation.T @ tvec.ravel()
+    assert offset @ np.linalg.solve(estimate.covariance[:3, :3], offset) < chi2.ppf(0.999, 3)

@@ -43,9 +43,11 @@ def _run(tmp_path, case: str, **values) -> replay.ReplayReport:
     # Known calibration: detections undistorted before the solver (frame mode).
     ('darien_wall', dict(WALL_CALIBRATION, mode='frame', distortion='none'), 0.8, 0.4),
     ('darien_stairs', dict(STAIRS_CALIBRATION, mode='frame', distortion='none'), 0.8, 0.01),
-    # Estimated plumb_bob: the wall with the principal point at the image centre, which
-    # survives its nearly coplanar landmarks; the fisheye with k1, k2.
-    ('darien_wall', {'mode': 'frame', 'model': 'focal', 'distortion': 'radial2'}, 0.95, 0.12),
+    # Estimated plumb_bob: the wall with model focal, which survives its nearly coplanar
+    # landmarks; the fisheye with k1, k2. In frame mode focal's principal point and aspect
+    # are under their prior (82 px here), not held at the centre: the median error is
+    # 0.18 m (0.08 m held, 12 px from the true point, but with NEES 25 where it is now 4).
+    ('darien_wall', {'mode': 'frame', 'model': 'focal', 'distortion': 'radial2'}, 0.95, 0.25),
     ('darien_wall', {'mode': 'tracking', 'model': 'focal', 'distortion': 'radial1'}, 0.95,
      0.12),
     ('darien_stairs', {'mode': 'frame', 'distortion': 'radial2'}, 0.75, 0.04),

@@ -50,7 +50,8 @@ def test_each_model_noisy(model):
     sigma = np.sqrt(np.trace(est.covariance[:3, :3]))
     assert _error(est, scene) < 5.0 * sigma
     assert est.model == model
-    assert est.intrinsics_covariance.shape == ((4, 3, 1, 0)[
+    # focal: its principal point and aspect are under a prior, so all four are estimated
+    assert est.intrinsics_covariance.shape == ((4, 3, 4, 0)[
         ['free', 'square', 'focal', 'calibrated'].index(model)],) * 2
     if model in ('focal', 'calibrated'):
         flat = scene.points_world.copy()

@@ -352,7 +352,7 @@ class LocalizerPipeline:
                                     principal_point=self.config.principal_point,
                                     intrinsics=self.config.intrinsics,
                                     inlier_threshold_px=self.config.inlier_threshold_px,
-                                    rng=self._rng)
+                                    rng=self._rng, **_internals_prior(self.config))
                 track = self._tracker.start_from(stamp, points, pixels, seeded, sigmas)
             else:
                 track = self._tracker.update(stamp, points, pixels, sigmas, checked=True)
@@ -460,7 +460,7 @@ class LocalizerPipeline:
                           principal_point=cfg.principal_point, intrinsics=cfg.intrinsics,
                           inlier_threshold_px=cfg.inlier_threshold_px, rng=self._rng,
                           motion=cfg.motion, camera_in_base=cfg.camera_in_base,
-                          distortion=distortion)
+                          distortion=distortion, **_internals_prior(cfg))
 
     def _gate(self, estimate: PoseEstimate, check_inliers: bool = True) -> str:
         """Return why the estimate must not be published, or '' when it may."""
@@ -505,6 +505,21 @@ def _reason(error: Exception) -> str:
     if isinstance(error, LocalizationError):
         return str(error)
     return f'numerical failure ({type(error).__name__}: {error})'
+
+
+def _internals_prior(config: PipelineConfig) -> dict:
+    """
+    Return solve_pose's options for the principal point and aspect of model focal.
+
+    Frame mode: their prior (the published pose is solve_pose's MAP fit). Tracking mode:
+    held, as the tracker's own cold start does, since its solves only start the tracker's
+    MAP fit, which carries the same prior (and the lens frozen at a cold start is that of
+    the held fit, in whose image the tracker then learns the principal point).
+    """
+    if config.mode == 'tracking' and config.motion == 'free':
+        return {'hold_principal_point': True}
+    return {'principal_point_std_px': config.principal_point_std_px, 'aspect': config.aspect,
+            'aspect_std': config.aspect_std}
 
 
 def _lens_settings(config: PipelineConfig) -> tuple:

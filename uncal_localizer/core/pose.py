@@ -19,6 +19,7 @@ import numpy as np
 from .cameras import CameraModel, make_camera_model
 from .candidate import Candidate, Intrinsics
 from .errors import ConvergenceError, LocalizationError
+from .internals_prior import DEFAULT_ASPECT_STD, InternalsPrior
 from .radial import DistortionEstimate
 from .ransac import ransac as run_ransac
 from .refine import refine, RefineResult, ROBUST_LOSSES
@@ -199,8 +200,12 @@ def _in_front(candidate: Candidate, points: np.ndarray) -> np.ndarray:
 
 
 def _final_fit(points, pixels, start: Candidate, model: CameraModel, inliers, sigmas,
-               robust_loss, loss_scale_px, threshold, sigma2, passes: int = 4):
-    """Refine on the inliers, re-classify (leave-one-out residuals), repeat until settled."""
+               robust_loss, loss_scale_px, threshold, sigma2, passes: int = 4, prior=None):
+    """
+    Refine on the inliers, re-classify (leave-one-out residuals), repeat until settled.
+
+    ``prior``: refine's Gaussian prior on the internals (with known ``sigmas``).
+    """
     result = None
     fitted = inliers
     iterations = 0
@@ -211,7 +216,8 @@ def _final_fit(points, pixels, start: Candidate, model: CameraModel, inliers, si
             break
         result = refine(points, pixels, start, model, sigmas=sigmas, robust_loss=robust_loss,
                         loss_scale_px=_loss_scale(loss_scale_px, sigma2),
-                        mask=None if inliers.all() else inliers, leverage=True)
+                        mask=None if inliers.all() else inliers, leverage=True,
+                        prior=prior)
         iterations += result.iterations
         fitted = inliers
         if result.status in ('behind_camera', 'diverged'):
@@ -285,7 +291,9 @@ def solve_pose(points_world: np.ndarray, pixels: np.ndarray, *,
                ransac: bool = True, rng=None, ids: Optional[Sequence] = None,
                confidence: float = 0.99, max_samples: int = 1000,
                motion: str = 'free', camera_in_base=None,
-               distortion: str = 'none') -> PoseEstimate:
+               distortion: str = 'none', principal_point_std_px: Optional[float] = None,
+               aspect: float = 1.0, aspect_std: float = DEFAULT_ASPECT_STD,
+               hold_principal_point: bool = False) -> PoseEstimate:
     """
     Estimate the camera pose (and the model's free internals) from landmarks.
 
@@ -321,8 +329,43 @@ def solve_pose(points_world: np.ndarray, pixels: np.ndarray, *,
     residuals says it pays); the coefficients and their covariance are in
     ``estimate.distortion`` and in ``estimate.intrinsics`` (a RadialIntrinsics). See
     ``pose_radial``.
+
+    Model 'focal' (motion 'free') does not hold its principal point and square pixels as
+    facts: they are the mean of an ``InternalsPrior`` (``principal_point`` or the image
+    centre +- ``principal_point_std_px``, default 5 % of the image diagonal; ``aspect`` +-
+    ``aspect_std``), and the fit with the principal point held is followed by the MAP fit
+    of all four internals under that prior (``focal_map``), so one view of a plane gives
+    a pose whose covariance holds what the view cannot fix. ``estimate.intrinsics_names``
+    is then (fx, fy, u0, v0). ``hold_principal_point=True`` skips that step (the fit with
+    the principal point and square pixels as given facts).
     """
     points, pix, sig = check_arrays(points_world, pixels, sigmas, ids)
+    internals_prior = None
+    if model == 'focal' and motion == 'free' and not hold_principal_point:
+        centre = principal_point
+        if centre is None and intrinsics is not None:
+            centre = (intrinsics.u0, intrinsics.v0)
+        internals_prior = InternalsPrior.from_settings(image_size, centre,
+                                                       principal_point_std_px, aspect,
+                                                       aspect_std)
+    estimate = _solve_held(points, pix, sig, prior=prior, model=model, method=method,
+                           image_size=image_size, principal_point=principal_point,
+                           intrinsics=intrinsics, inlier_threshold_px=inlier_threshold_px,
+                           robust_loss=robust_loss, loss_scale_px=loss_scale_px,
+                           ransac=ransac, rng=rng, confidence=confidence,
+                           max_samples=max_samples, motion=motion,
+                           camera_in_base=camera_in_base, distortion=distortion)
+    if internals_prior is None or method != 'reprojection':
+        return estimate
+    from .focal_map import map_internals
+    return map_internals(points, pix, estimate, internals_prior, sig, robust_loss,
+                         loss_scale_px, float(inlier_threshold_px), image_size)
+
+
+def _solve_held(points, pix, sig, *, prior, model, method, image_size, principal_point,
+                intrinsics, inlier_threshold_px, robust_loss, loss_scale_px, ransac, rng,
+                confidence, max_samples, motion, camera_in_base, distortion) -> PoseEstimate:
+    """Return solve_pose's estimate with the model's held internals as given (checked arrays)."""
     if distortion != 'none':
         return _solve_distortion(points, pix, sig, distortion, prior=prior, model=model,
                                  method=method, image_size=image_size,

@@ -19,6 +19,12 @@ parameter count). With sigmas given, sigma2 = 1 (they are taken as known), unles
 camera position x, y, z in the world frame (m), then rotation about the world X, Y, Z axes
 of the camera->world orientation (rad); marginalised over the internals.
 
+A Gaussian ``prior`` on the internals, (mean m, information L) in the model's parameter
+order, adds (k - m)^T L (k - m) to the cost and L to the normal matrix, so the fit is the
+MAP estimate and the covariance the inverse posterior information (J^T W J + L)^-1; the
+pixel weights must then be the true 1 / sigma^2 (sigmas given, ``scale_covariance`` off),
+as L is in those units.
+
 Statuses: 'converged' (the predicted decrease of the next step is negligible, or no step
 can decrease the cost), 'max_iterations', 'behind_camera' (a weighted landmark is not in
 front of the starting pose), 'diverged' (non-finite cost). ``raise_on_failure`` turns the
@@ -27,7 +33,7 @@ failures into ConvergenceError / PointsBehindCameraError.
 
 from dataclasses import dataclass
 import math
-from typing import Optional
+from typing import Optional, Tuple
 
 import numpy as np
 from scipy.linalg.lapack import dposv as _dposv
@@ -105,7 +111,8 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
            robust_loss: str = 'linear', loss_scale_px: float = 3.0,
            mask: Optional[np.ndarray] = None, max_iterations: int = 50,
            tolerance: float = 1e-4, scale_covariance: Optional[bool] = None,
-           raise_on_failure: bool = False, leverage: bool = False) -> RefineResult:
+           raise_on_failure: bool = False, leverage: bool = False,
+           prior: Optional[Tuple[np.ndarray, np.ndarray]] = None) -> RefineResult:
     """
     Minimise the (robust) reprojection error over pose + the model's free internals.
 
@@ -113,7 +120,8 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
     are taken from the model). ``mask`` restricts the fit to some points (others get
     weight 0 but their residuals are reported). ``max_iterations=0`` evaluates the
     residuals and covariance at ``initial`` without moving. ``leverage=True`` also
-    returns the per-point leverage blocks (see RefineResult).
+    returns the per-point leverage blocks (see RefineResult). ``prior``: (mean,
+    information) over the free internals (module docstring); ``cost`` then includes it.
 
     Convergence: the Gauss-Newton decrease predicted for the next step is below
     ``tolerance`` times the residual variance (cost / (2 n - p)): the estimate is then
@@ -171,10 +179,21 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
         w = base * w_rob
         return res, float(base @ rho), np.concatenate((w, w))
 
+    internals = slice(6, p_total)
+    if prior is not None:
+        prior_mean = np.asarray(prior[0], dtype=float)
+        prior_information = np.asarray(prior[1], dtype=float)
+
+        def prior_cost(values):
+            error = values - prior_mean
+            return float(error @ prior_information @ error)
+
     predicted, depth, jac = projector(rotation, translation, params)
     status = 'converged'
     iterations = 0
     residual, cost, weight2 = evaluate(predicted)
+    if prior is not None:
+        cost += prior_cost(params)
     if not in_front(depth):
         status = 'behind_camera'
     elif not np.isfinite(cost):
@@ -183,13 +202,17 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
     threshold = tolerance / max(dof, 1)
     final_threshold = FINAL_STEP_TOLERANCE / max(dof, 1)
     floor_threshold = FINAL_STEP_FLOOR / max(dof, 1)
-    cost_floor = 1e-24 * max(n, 1)
+    # Noise-free input: stop at a 1e-12 px RMS residual, whatever the weights.
+    cost_floor = 1e-24 * max(float(base.sum()), 1e-300)
     hessian = None
     previous_decrease = 0.0
     while status == 'converged' and cost > cost_floor:
         jw = jac * weight2
         hessian = jw @ jac.T
         gradient = jw @ residual
+        if prior is not None:
+            hessian[internals, internals] += prior_information
+            gradient[internals] += prior_information @ (params - prior_mean)
         diagonal = hessian.diagonal()
         damping = diagonal + 1e-12 * float(diagonal.sum())
         accepted = False
@@ -217,6 +240,8 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
                     translation = turn @ translation + step[:3]
                     params = params + step[6:]
                     residual, cost, weight2 = evaluate(residual + step @ jac + observed)
+                    if prior is not None:
+                        cost += prior_cost(params)
                     break
                 iterations += 1
                 turn = exp_so3(step[3:6])
@@ -226,6 +251,8 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
                 new_pred, new_depth, new_jac = projector(new_rotation, new_translation,
                                                          new_params)
                 new_res, new_cost, new_weight2 = evaluate(new_pred)
+                if prior is not None:
+                    new_cost += prior_cost(new_params)
                 if new_cost <= cost and in_front(new_depth):
                     accepted = True
                     break
@@ -242,6 +269,8 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
 
     if hessian is None:
         hessian = (jac * weight2) @ jac.T
+        if prior is not None:
+            hessian[internals, internals] += prior_information
     if scale_covariance is None:
         scale_covariance = sigmas is None
     sigma2 = 1.0

@@ -1338,7 +1338,8 @@ class Tracker:
             principal_point = cfg.principal_point
         options = {'model': model, 'image_size': cfg.image_size,
                    'principal_point': principal_point, 'intrinsics': cfg.intrinsics,
-                   'inlier_threshold_px': cfg.inlier_threshold_px}
+                   'inlier_threshold_px': cfg.inlier_threshold_px,
+                   'hold_principal_point': True}  # the MAP start below holds nothing
         try:
             return solve_pose(points, pixels, sigmas=sigmas, rng=self._rng, **options)
         except LocalizationError:
