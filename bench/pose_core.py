@@ -17,8 +17,9 @@ import numpy as np
 from uncal_localizer import solve_pose
 from uncal_localizer.core.bounds import cramer_rao_bound
 from uncal_localizer.core.cameras import make_camera_model
+from uncal_localizer.core.candidate import Intrinsics
 from uncal_localizer.core.refine import refine
-from uncal_localizer.core.synthetic import random_scene
+from uncal_localizer.core.synthetic import random_scene, SceneConfig
 
 SIZE = (640, 480)
 FREE = make_camera_model('free')
@@ -97,6 +98,61 @@ def outliers(scenes: int, seed: int) -> dict:
             'median_error_over_crb': float(np.median(ratios))}
 
 
+def focal_model(scenes: int, seed: int, repeats: int) -> dict:
+    """
+    Return model focal on non-planar box scenes: MAP (principal point under its prior) / held.
+
+    Two truths: the standard camera (principal point 14 px off the centre, aspect 1.026)
+    and a centred, square one (where holding the point is the oracle). Figures per
+    setting: RMS camera-centre error of the MAP fit over that of the held fit, the NEES
+    means of both, and the median warm (from the truth) and cold solve times over the held.
+    """
+    out = {}
+    truths = {'standard': SceneConfig(), 'centred': SceneConfig(
+        intrinsics=Intrinsics(800.0, 800.0, 320.0, 240.0))}
+    for label, config in truths.items():
+        for n in (8, 12, 30):
+            for sigma in (0.5, 1.0):
+                rng = np.random.default_rng([seed, n, int(10 * sigma), len(label)])
+                errors = {True: [], False: []}
+                nees = {True: [], False: []}
+                times = {(h, w): [] for h in (True, False) for w in (True, False)}
+                for i in range(scenes):
+                    scene = random_scene(rng, n, config)
+                    pixels = scene.noisy_pixels(rng, sigma)
+                    truth = scene.truth.camera_position
+                    for held in (True, False):
+                        try:
+                            est = solve_pose(scene.points_world, pixels, model='focal',
+                                             image_size=SIZE, rng=i, hold_principal_point=held)
+                        except ValueError:
+                            continue
+                        d = est.camera_position - truth
+                        errors[held].append(d @ d)
+                        nees[held].append(d @ np.linalg.solve(est.covariance[:3, :3], d))
+                        if i < 10 and repeats:
+                            for warm in (True, False):
+                                times[held, warm].append(_median_ms(
+                                    lambda: solve_pose(scene.points_world, pixels,
+                                                       model='focal', image_size=SIZE, rng=i,
+                                                       prior=scene.truth if warm else None,
+                                                       hold_principal_point=held),
+                                    repeats if warm else max(3, repeats // 10)))
+                entry = {'rms_error_over_held': float(np.sqrt(np.mean(errors[False])
+                                                              / np.mean(errors[True]))),
+                         'nees_mean': float(np.mean(nees[False])),
+                         'held_nees_mean': float(np.mean(nees[True])),
+                         'refusals': scenes - len(errors[False]),
+                         'held_refusals': scenes - len(errors[True])}
+                if repeats:
+                    for warm, name in ((True, 'warm'), (False, 'cold')):
+                        entry[f'{name}_ms'] = float(np.median(times[False, warm]))
+                        entry[f'{name}_over_held'] = entry[f'{name}_ms'] / float(
+                            np.median(times[True, warm]))
+                out[f'{label},n={n},sigma={sigma}'] = entry
+    return out
+
+
 def _median_ms(fn, repeats):
     times = []
     for _ in range(repeats):
@@ -164,6 +220,14 @@ def main(argv=None) -> int:
     o = figures['outliers']
     print(f"(c) 30 % wrong ids, n=30, sigma=1: gross-error rate {o['gross_error_rate']:.4f} "
           f"(target <= 0.01), median error/CRB {o['median_error_over_crb']:.2f}")
+    figures['focal'] = focal_model(max(args.scenes // 5, 20), args.seed, args.repeats // 5)
+    print('(e) model focal, box scenes: principal point and aspect under their prior (MAP) '
+          'vs held at the centre')
+    for key, v in figures['focal'].items():
+        timing = (f"   warm {v['warm_ms']:.2f} ms x{v['warm_over_held']:.2f}, cold "
+                  f"{v['cold_ms']:.2f} ms x{v['cold_over_held']:.2f}" if 'warm_ms' in v else '')
+        print(f"  {key:28s} RMS error / held {v['rms_error_over_held']:.3f}   NEES "
+              f"{v['nees_mean']:.2f} (held {v['held_nees_mean']:.2f}){timing}")
     figures['speed'] = speed(args.seed, args.repeats)
     s = figures['speed']
     print(f"(d) one core, n=30: warm solve_pose {s['warm_solve_pose_ms']:.3f} ms (target <= 0.5;"

@@ -46,8 +46,8 @@ def test_planar_single_frames_in_frame_mode_are_honest_or_refused():
 
     Half the frames carry their pixel sigma, half leave it to be estimated. The same
     frames solved with the principal point held (the behaviour before) are far from
-    honest, so the check can fail. Measured (seed 16, 120 frames): 95 % published, NEES
-    mean 2.51, 0.9 % above 16.3 (held: NEES mean 165, median 25).
+    honest, so the check can fail. Measured (seed 16, 120 frames): 94 % published, NEES
+    mean 1.87, none above 16.3 (held: NEES mean 165, median 25).
     """
     rng = np.random.default_rng(16)
     published, nees, held = [], [], []

@@ -57,16 +57,24 @@ PINHOLE_NAMES = FREE.internal_names
 # Floor of the estimated pixel noise: keeps the weights finite on noise-free input (the
 # optimum is then exact anyway); no detector is better than 0.01 px.
 MIN_SIGMA_PX = 0.01
-RESOLVE_SIGMA_CHANGE = 0.1
+# A smaller change of sigma^2 (sigma within 12 %) moves the prior's weight too little to
+# pay for another fit; with few landmarks the estimate itself is that uncertain.
+RESOLVE_SIGMA_CHANGE = 0.25
 
 
 def _prior_terms(prior: InternalsPrior, model, params: np.ndarray):
-    """Return the prior (mean, information) over ``model``'s parameters, zero for k1, k2."""
+    """
+    Return the prior (mean, information) over ``model``'s parameters, zero for k1, k2.
+
+    No information along the zoom: the mean focal length would be the held fit's, from
+    the same pixels, and even a weak prior there would count them twice (a frame that
+    cannot fix its focal length says so with an unbounded covariance, and is refused).
+    """
     p = model.n_internals
     mean = np.asarray(params, dtype=float).copy()
     information = np.zeros((p, p))
     mean[:4] = prior.mean(PINHOLE_NAMES, params[:4])
-    information[:4, :4] = prior.information(PINHOLE_NAMES, params[:4])
+    information[:4, :4] = prior.information(PINHOLE_NAMES, params[:4], focal_prior=False)
     return mean, information
 
 

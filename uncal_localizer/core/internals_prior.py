@@ -105,17 +105,26 @@ class InternalsPrior:
         covariance[2, 2] = covariance[3, 3] = self.principal_point_std_px ** 2
         return mean, covariance
 
-    def information(self, names: Tuple[str, ...], params: np.ndarray) -> np.ndarray:
+    def information(self, names: Tuple[str, ...], params: np.ndarray,
+                    focal_prior: bool = True) -> np.ndarray:
         """
         Return the prior information over a model's internals (``names``) at ``params``.
 
         Only (fx, fy, u0, v0) models carry the prior in full; a model with a shared focal
         'f' and free (u0, v0) ('square') carries the principal point part; other models
-        (focal length only, or none) carry nothing: zeros.
+        (focal length only, or none) carry nothing: zeros. ``focal_prior=False`` leaves out
+        the weak focal term (the limit FOCAL_PRIOR_SPREAD -> infinity): the information of
+        a = fx / fy linearised at ``params``, g g^T / aspect_std^2 with g = da / d(fx, fy) =
+        (1 / fy, -fx / fy^2), and of the principal point; nothing along the zoom.
         """
         p = len(names)
         out = np.zeros((p, p))
-        if names == ('fx', 'fy', 'u0', 'v0'):
+        if names == ('fx', 'fy', 'u0', 'v0') and not focal_prior:
+            fx, fy = float(params[0]), float(params[1])
+            g = np.array([1.0 / fy, -fx / (fy * fy)])
+            out[:2, :2] = np.outer(g, g) / self.aspect_std ** 2
+            out[2, 2] = out[3, 3] = self.principal_point_std_px ** -2
+        elif names == ('fx', 'fy', 'u0', 'v0'):
             focal = math.sqrt(max(float(params[0]) * float(params[1]), 1e-12))
             out[:, :] = np.linalg.inv(self.mean_covariance(focal)[1])
         elif names == ('f', 'u0', 'v0'):
