@@ -42,15 +42,16 @@ LOCALIZER_PARAMETERS = (
                   'model calibrated and by distortion_coefficients (the calibration they '
                   'belong to), ignored otherwise.', read_only=True, array='double'),
     ParameterSpec('principal_point', (), 'Principal point [u0, v0] in px (datasheet or old '
-                  'calibration; default: the image centre): model focal holds it, and in '
-                  'tracking mode it is the prior of models free and focal, within '
-                  'principal_point_std_px.', read_only=True, array='double'),
+                  'calibration; default: the image centre): the prior of model focal, and '
+                  'in tracking mode of model free too, within principal_point_std_px.',
+                  read_only=True, array='double'),
     ParameterSpec('principal_point_std_px', 0.0, 'Standard deviation of that principal '
                   'point, px (0: 5 % of the image diagonal). Tracking mode learns the '
                   'principal point from views of a plane; until it has, this spread is in '
-                  'the published covariance.', low=0.0, high=1e5, read_only=True),
-    ParameterSpec('aspect', 1.0, 'Prior pixel aspect fx / fy (tracking mode, models free and '
-                  'focal).', low=0.5, high=2.0, read_only=True),
+                  'the published covariance (in frame mode, model focal, always).', low=0.0,
+                  high=1e5, read_only=True),
+    ParameterSpec('aspect', 1.0, 'Prior pixel aspect fx / fy (model focal; model free in '
+                  'tracking mode).', low=0.5, high=2.0, read_only=True),
     ParameterSpec('aspect_std', 0.02, 'Standard deviation of that aspect (relative).',
                   low=1e-6, high=0.5, read_only=True),
     ParameterSpec('mode', 'tracking', 'tracking: fuse frames over time (an iterated EKF over '
