@@ -96,7 +96,8 @@ from .internals_prior import DEFAULT_ASPECT_STD, InternalsPrior
 from .pose import PoseEstimate, solve_pose
 from .ransac import ransac
 from .rotations import exp_so3, log_so3
-from .validation import check_arrays, intrinsics_plausible, layout_rank, layout_spectrum
+from .validation import (check_arrays, intrinsics_plausible, layout_rank, layout_spectrum,
+                         thinness_without)
 
 MOTION_MODELS = ('constant_velocity', 'random_walk')
 INTERNALS_MODELS = ('constant_rate', 'random_walk')
@@ -732,8 +733,9 @@ class Tracker:
         if (n_in < DETERMINED_INLIER_SHARE * len(points)
                 or n_in < 2 * self.config.min_init_landmarks):
             return False
-        small, _, large = layout_spectrum(points[inliers])[2]
-        return small >= DETERMINED_THICKNESS ** 2 * large
+        # Spread in depth by more than two landmarks (see thinness_without: one or two off
+        # a plane fix free internals whatever their ids).
+        return thinness_without(points[inliers]) >= DETERMINED_THICKNESS ** 2
 
     def _verify(self, stamp_ns, points, pixels, sigmas) -> Optional[TrackResult]:
         """
@@ -1211,13 +1213,13 @@ class Tracker:
             if not self._passes_init_gates(candidate):
                 continue
             start = self._map_start(points, pixels, sigmas, candidate)
-            if start is not None and (best is None or start.fit.cost < best.fit.cost):
+            # A start the position gate refuses does not compete (a held-point solve that
+            # drops the few landmarks off a plane can cost less and determine nothing).
+            if start is None or math.sqrt(max(np.max(np.diag(start.fit.covariance)[:3]),
+                                              0.0)) > cfg.max_init_position_std_m:
+                continue
+            if best is None or start.fit.cost < best.fit.cost:
                 best = start
-        if best is None:
-            return None
-        covariance = best.fit.covariance
-        if math.sqrt(max(np.max(np.diag(covariance)[:3]), 0.0)) > cfg.max_init_position_std_m:
-            return None
         return best
 
     def _map_start(self, points, pixels, sigmas, estimate: PoseEstimate) -> Optional['_Start']:
@@ -1317,7 +1319,10 @@ class Tracker:
                 found.append(estimate)
         if self._prior is not None and not self._start_model.survives_coplanar and rank >= 2:
             small, _, large = layout_spectrum(points)[2]
-            if rank == 2 or small < DETERMINED_THICKNESS ** 2 * large:
+            # Also when a solve's inliers are spread off a plane by two landmarks or fewer.
+            if rank == 2 or small < DETERMINED_THICKNESS ** 2 * large or any(
+                    thinness_without(points[e.inliers]) < DETERMINED_THICKNESS ** 2
+                    for e in found):
                 estimate = self._cold_solve(points, pixels, sigmas, 'focal',
                                             self._prior.principal_point)
                 if estimate is not None:

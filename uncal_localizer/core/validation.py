@@ -109,6 +109,37 @@ def layout_spectrum(points_world: np.ndarray):
     return centred, scatter, eigenvalues
 
 
+def thinness_without(points_world: np.ndarray, count: int = 2) -> float:
+    """
+    Return the smallest / largest scatter eigenvalue of the layout without ``count`` landmarks.
+
+    The landmarks left out are, one at a time, the one of largest leverage c_i^T S^-1 c_i
+    (c_i its offset from the centroid, S the scatter): the one the layout's spread in some
+    direction rests on most, as a single landmark off a plane does (its leverage is near
+    1). So the result is how thin the layout is when its spread off a plane is not counted
+    on its ``count`` most out-of-plane landmarks. Why: one view of a plane leaves two
+    internals of a free camera undetermined, and the two equations of one landmark off the
+    plane fix them exactly whatever its pixel (a mis-identified landmark included), leaving
+    no residual to test it by; with two off the plane, one good and one wrong, the misfit
+    is shared between them and neither stands out. Only a third lets the good ones outvote
+    a wrong one.
+    """
+    points = np.asarray(points_world, dtype=float)
+    for _ in range(count):
+        if len(points) < 4:
+            return 0.0
+        centred = points - points.mean(axis=0)
+        scatter = centred.T @ centred
+        try:
+            solved = np.linalg.solve(scatter, centred.T)
+        except np.linalg.LinAlgError:
+            return 0.0  # already coplanar (or collinear)
+        leverage = np.einsum('ij,ji->i', centred, solved)
+        points = np.delete(points, int(np.argmax(leverage)), axis=0)
+    small, _, large = layout_spectrum(points)[2]
+    return small / large if large > 0.0 else 0.0
+
+
 def layout_rank(points_world: np.ndarray) -> int:
     """Return 1 (collinear or coincident), 2 (coplanar) or 3 (general) for the landmarks."""
     if len(points_world) < 2:
