@@ -1,5 +1,5 @@
 """
-Pose core benchmark: accuracy vs the Cramér-Rao bound, n = 5, outliers, speed.
+Pose core benchmark: accuracy vs the Cramér-Rao bound, n = 5, outliers, model focal, speed.
 
 Every figure is a ratio measured in the same run. Writes bench_out/pose_core.json.
 """
