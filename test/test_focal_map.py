@@ -115,3 +115,15 @@ def test_a_bad_prior_is_refused_with_a_clear_error():
     with pytest.raises(ValueError, match='aspect'):
         solve_pose(scene.points_world, pixels, model='focal', image_size=SIZE, aspect=3.0)
     assert issubclass(LocalizationError, ValueError)
+
+
+def test_four_landmarks_are_refused_unless_the_principal_point_is_held():
+    """Four landmarks cannot test a fit with the principal point free: a clear refusal."""
+    rng = np.random.default_rng(6)
+    scene = random_scene(rng, 4)
+    pixels = scene.noisy_pixels(rng, 0.5)
+    with pytest.raises(LocalizationError, match='hold_principal_point'):
+        solve_pose(scene.points_world, pixels, model='focal', image_size=SIZE)
+    held = solve_pose(scene.points_world, pixels, model='focal', image_size=SIZE,
+                      hold_principal_point=True)
+    assert held.num_inliers == 4 and held.intrinsics_names == ('f',)

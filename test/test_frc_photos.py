@@ -87,7 +87,7 @@ def test_calibrated_reference_pose(field, name):
 
 @pytest.mark.parametrize('name', PHOTOS)
 def test_uncalibrated_pose(field, name):
-    """No calibration: free internals on two planes, a focal length (centre) on one."""
+    """No calibration: free internals on two planes, model focal (its prior) on one."""
     layout, _, seen = field
     model = 'free' if name in TWO_PLANES else 'focal'
     estimate = frc.solve(seen[name], model)

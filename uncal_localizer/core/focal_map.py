@@ -47,7 +47,7 @@ import numpy as np
 
 from .cameras import make_camera_model
 from .candidate import Candidate
-from .errors import ConvergenceError
+from .errors import ConvergenceError, TooFewLandmarksError
 from .internals_prior import InternalsPrior
 from .radial import make_radial_model
 from .validation import check_intrinsics
@@ -96,6 +96,11 @@ def map_internals(points, pixels, estimate, prior: InternalsPrior, sigmas, robus
     inliers = np.asarray(estimate.inliers, dtype=bool) & _in_front(estimate.as_candidate(),
                                                                    points)
     n_in = int(np.count_nonzero(inliers))
+    if n_in < model.min_landmarks:
+        raise TooFewLandmarksError(
+            f"model 'focal' with the principal point and aspect under their prior needs "
+            f'{model.min_landmarks} inlier landmarks, got {n_in}: add landmarks, or hold '
+            'the principal point (hold_principal_point=True) if it is known')
     held_parameters = 7 + (0 if distortion is None else model.n_internals - 4)
     start = Candidate(estimate.rotation, estimate.translation,
                       model.coerce(estimate.intrinsics))
