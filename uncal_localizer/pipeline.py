@@ -390,7 +390,8 @@ class LocalizerPipeline:
                                     intrinsics=self.config.intrinsics,
                                     inlier_threshold_px=self.config.inlier_threshold_px,
                                     rng=self._rng,
-                                    distortion=tracker.distortion if radial else 'none')
+                                    distortion=tracker.distortion if radial else 'none',
+                                    **_internals_prior(self.config))
                 track = tracker.start_from(stamp, points, pixels, seeded, sigmas)
             else:
                 track = tracker.update(stamp, points, pixels, sigmas, checked=True)
@@ -501,7 +502,7 @@ class LocalizerPipeline:
                           principal_point=cfg.principal_point, intrinsics=cfg.intrinsics,
                           inlier_threshold_px=cfg.inlier_threshold_px, rng=self._rng,
                           motion=cfg.motion, camera_in_base=cfg.camera_in_base,
-                          distortion=distortion)
+                          distortion=distortion, **_internals_prior(cfg))
 
     def _gate(self, estimate: PoseEstimate, check_inliers: bool = True) -> str:
         """Return why the estimate must not be published, or '' when it may."""
@@ -558,6 +559,19 @@ def _tracked_distortion(setting: str, selected: str) -> str:
     on k2 = 0 it costs 0.52 against 0.50). ``radial1`` / ``radial2``: as set.
     """
     return 'radial2' if setting == 'auto' else selected
+def _internals_prior(config: PipelineConfig) -> dict:
+    """
+    Return solve_pose's options for the principal point and aspect of model focal.
+
+    Frame mode: their prior (the published pose is solve_pose's MAP fit). Tracking mode:
+    held, as the tracker's own cold start does, since its solves only start the tracker's
+    MAP fit, which carries the same prior (and the lens frozen at a cold start is that of
+    the held fit, in whose image the tracker then learns the principal point).
+    """
+    if config.mode == 'tracking' and config.motion == 'free':
+        return {'hold_principal_point': True}
+    return {'principal_point_std_px': config.principal_point_std_px, 'aspect': config.aspect,
+            'aspect_std': config.aspect_std}
 
 
 def _lens_settings(config: PipelineConfig) -> tuple:

@@ -105,7 +105,8 @@ class InternalsPrior:
         covariance[2, 2] = covariance[3, 3] = self.principal_point_std_px ** 2
         return mean, covariance
 
-    def information(self, names: Tuple[str, ...], params: np.ndarray) -> np.ndarray:
+    def information(self, names: Tuple[str, ...], params: np.ndarray,
+                    focal_prior: bool = True) -> np.ndarray:
         """
         Return the prior information over a model's internals (``names``) at ``params``.
 
@@ -113,10 +114,19 @@ class InternalsPrior:
         'f' and free (u0, v0) ('square') carries the principal point part; other models
         (focal length only, or none) carry nothing: zeros. Names after those (the radial
         coefficients k1, k2 of a distorted model) get no prior here: zeros.
+        ``focal_prior=False`` leaves out the weak focal term (the limit FOCAL_PRIOR_SPREAD ->
+        infinity): the information of a = fx / fy linearised at ``params``, g g^T /
+        aspect_std^2 with g = da / d(fx, fy) = (1 / fy, -fx / fy^2), and of the principal
+        point; nothing along the zoom.
         """
         p = len(names)
         out = np.zeros((p, p))
-        if names[:4] == ('fx', 'fy', 'u0', 'v0'):
+        if names[:4] == ('fx', 'fy', 'u0', 'v0') and not focal_prior:
+            fx, fy = float(params[0]), float(params[1])
+            g = np.array([1.0 / fy, -fx / (fy * fy)])
+            out[:2, :2] = np.outer(g, g) / self.aspect_std ** 2
+            out[2, 2] = out[3, 3] = self.principal_point_std_px ** -2
+        elif names[:4] == ('fx', 'fy', 'u0', 'v0'):
             focal = math.sqrt(max(float(params[0]) * float(params[1]), 1e-12))
             out[:4, :4] = np.linalg.inv(self.mean_covariance(focal)[1])
         elif names[:3] == ('f', 'u0', 'v0'):
