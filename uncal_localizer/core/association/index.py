@@ -1,0 +1,187 @@
+"""
+The off-line invariants database of a map (the paper's Sec. 5), for coplanar groups.
+
+What is stored and why: a map of anonymous landmarks in general 3-D position has no
+single-view invariant at all (no function of one image of general 3-D points is
+independent of the camera), so only coplanar groups give keys that hold for any pose
+*and* any internals: the two five-point projective invariants (``five_point``). The
+builder therefore
+
+1. finds the planes the landmarks lie on (greedy seeded RANSAC, ``plane_tolerance``
+   metres; walls, ceilings, floors - where reflectors and lights are);
+2. forms the co-visible groups of each plane: a landmark and 4 of its ``neighbours``
+   nearest landmarks on that plane (near in space is seen together and near in the image;
+   C(neighbours, 4) groups per landmark, so memory is linear in M);
+3. stores per group its five landmark indices in one hull-consistent order, its plane and
+   its features, in one KD-tree per hull size.
+
+``map_digest`` hashes ids and positions, so a stale index (map changed) is detectable.
+Landmarks on no plane of at least five are not indexed (they still verify a pose).
+"""
+
+from dataclasses import dataclass, field
+from hashlib import sha256
+from itertools import combinations
+import time
+from typing import Dict, List, Optional, Tuple
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .five_point import features, invariants, ordered_groups
+
+DEFAULT_NEIGHBOURS = 8
+MIN_PLANE_POINTS = 5
+
+
+@dataclass(frozen=True, eq=False)
+class Plane:
+    """Landmarks on one plane: map indices, origin and orthonormal (e1, e2, normal)."""
+
+    members: np.ndarray
+    origin: np.ndarray
+    basis: np.ndarray  # rows e1, e2, n with e1 x e2 = n
+
+    def coordinates(self, points: np.ndarray) -> np.ndarray:
+        """Return the (k, 2) plane coordinates of world points."""
+        return (np.asarray(points) - self.origin) @ self.basis[:2].T
+
+
+@dataclass(eq=False)
+class InvariantIndex:
+    """The invariants database: planes, ordered groups and a KD-tree per hull size."""
+
+    ids: np.ndarray
+    positions: np.ndarray
+    planes: Tuple[Plane, ...]
+    groups: np.ndarray  # (g, 5) map indices in the stored order
+    group_plane: np.ndarray  # (g,)
+    group_hull: np.ndarray  # (g,)
+    group_features: np.ndarray  # (g, 4)
+    map_digest: str
+    build_seconds: float
+    trees: Dict[int, Tuple[cKDTree, np.ndarray]] = field(default_factory=dict)
+
+    @property
+    def nbytes(self) -> int:
+        """Return the memory held by the arrays and trees (trees counted as their data)."""
+        total = sum(a.nbytes for a in (self.ids, self.positions, self.groups,
+                                       self.group_plane, self.group_hull, self.group_features))
+        total += sum(p.members.nbytes + p.origin.nbytes + p.basis.nbytes for p in self.planes)
+        for tree, rows in self.trees.values():
+            total += 2 * tree.data.nbytes + tree.indices.nbytes + rows.nbytes
+        return int(total)
+
+    def query(self, hull: int, feats: np.ndarray, radius: float) -> List[np.ndarray]:
+        """Return, per feature row, the group numbers of hull size ``hull`` within radius."""
+        if hull not in self.trees:
+            return [np.zeros(0, np.int64) for _ in range(len(feats))]
+        tree, rows = self.trees[hull]
+        hits = tree.query_ball_point(feats, r=radius)
+        return [rows[np.asarray(h, dtype=np.int64)] for h in hits]
+
+
+def map_digest(ids: np.ndarray, positions: np.ndarray) -> str:
+    """Return a hex digest of the map's ids and positions (to refuse a stale index)."""
+    digest = sha256()
+    digest.update(np.ascontiguousarray(ids, dtype='<i8').tobytes())
+    digest.update(np.ascontiguousarray(positions, dtype='<f8').tobytes())
+    return digest.hexdigest()
+
+
+def find_planes(positions: np.ndarray, tolerance: float, rng: np.random.Generator,
+                min_points: int = MIN_PLANE_POINTS, samples: int = 400) -> List[Plane]:
+    """Greedily extract planes holding >= ``min_points`` landmarks (seeded RANSAC)."""
+    remaining = np.arange(len(positions))
+    planes: List[Plane] = []
+    while len(remaining) >= min_points:
+        pts = positions[remaining]
+        triples = np.array([rng.choice(len(pts), 3, replace=False) for _ in range(samples)])
+        a, b, c = pts[triples[:, 0]], pts[triples[:, 1]], pts[triples[:, 2]]
+        normals = np.cross(b - a, c - a)
+        norms = np.linalg.norm(normals, axis=1)
+        ok = norms > 1e-9
+        if not ok.any():
+            break
+        normals = normals[ok] / norms[ok, None]
+        offsets = np.einsum('ij,ij->i', normals, a[ok])
+        distances = np.abs(pts @ normals.T - offsets)  # (k, s)
+        counts = (distances < tolerance).sum(axis=0)
+        best = int(np.argmax(counts))
+        if counts[best] < min_points:
+            break
+        inliers = distances[:, best] < tolerance
+        members = pts[inliers]
+        centre = members.mean(axis=0)
+        _, _, vt = np.linalg.svd(members - centre)
+        normal = vt[2]
+        inliers = np.abs((pts - centre) @ normal) < tolerance
+        members = pts[inliers]
+        if len(members) < min_points:
+            break
+        e1 = vt[0]
+        e2 = np.cross(normal, e1)
+        planes.append(Plane(remaining[inliers], centre, np.vstack((e1, e2, normal))))
+        remaining = remaining[~inliers]
+    return planes
+
+
+def build_index(ids, positions, *, neighbours: int = DEFAULT_NEIGHBOURS,
+                plane_tolerance: Optional[float] = None, anonymous_ids=None,
+                rng: Optional[np.random.Generator] = None) -> InvariantIndex:
+    """
+    Build the invariants database of a map (``ids`` (m,), ``positions`` (m, 3)).
+
+    ``anonymous_ids`` restricts the indexed landmarks (default: all). ``plane_tolerance``
+    defaults to 1e-4 x the map's extent (surveyed planes); raise it for a sloppy survey.
+    Raise ValueError on bad input.
+    """
+    start = time.perf_counter()
+    ids = np.asarray(ids, dtype=np.int64).reshape(-1)
+    positions = np.asarray(positions, dtype=float)
+    if positions.shape != (len(ids), 3) or not np.isfinite(positions).all():
+        raise ValueError(f'positions must be finite with shape ({len(ids)}, 3); got '
+                         f'{positions.shape}')
+    if len(np.unique(ids)) != len(ids):
+        raise ValueError('map ids must be unique')
+    if neighbours < 4:
+        raise ValueError(f'neighbours must be >= 4; got {neighbours}')
+    rng = np.random.default_rng(0) if rng is None else rng
+    use = np.arange(len(ids)) if anonymous_ids is None else np.flatnonzero(
+        np.isin(ids, np.asarray(anonymous_ids, dtype=np.int64)))
+    extent = float(np.ptp(positions, axis=0).max()) if len(positions) else 0.0
+    tolerance = 1e-4 * max(extent, 1e-9) if plane_tolerance is None else float(plane_tolerance)
+    planes = find_planes(positions[use], tolerance, rng) if len(use) >= MIN_PLANE_POINTS else []
+    planes = [Plane(use[p.members], p.origin, p.basis) for p in planes]
+    all_sizes, all_rows, all_planes = [], [], []
+    for number, plane in enumerate(planes):
+        coords = plane.coordinates(positions[plane.members])
+        k = min(neighbours, len(coords) - 1)
+        _, near = cKDTree(coords).query(coords, k=k + 1)
+        groups = set()
+        for row in near:
+            for rest in combinations(sorted(row[1:].tolist()), 4):
+                groups.add(tuple(sorted((int(row[0]),) + rest)))
+        groups = sorted(groups)
+        sizes, rows, _ = ordered_groups(coords, groups, all_orders=False)
+        all_sizes.append(sizes)
+        all_rows.append(plane.members[rows])
+        all_planes.append(np.full(len(rows), number))
+    if all_rows:
+        sizes = np.concatenate(all_sizes)
+        rows = np.concatenate(all_rows)
+        plane_of = np.concatenate(all_planes)
+    else:
+        sizes, rows, plane_of = np.zeros(0, int), np.zeros((0, 5), np.int64), np.zeros(0, int)
+    feats = np.zeros((0, 4))
+    if len(rows):
+        coords = np.stack([planes[p].coordinates(positions[r]) for p, r in zip(plane_of, rows)])
+        feats = features(invariants(coords))
+    good = np.isfinite(feats).all(axis=1) if len(rows) else np.zeros(0, bool)
+    index = InvariantIndex(ids, positions, tuple(planes), rows[good], plane_of[good],
+                           sizes[good], feats[good], map_digest(ids, positions), 0.0)
+    for hull in np.unique(index.group_hull):
+        members = np.flatnonzero(index.group_hull == hull)
+        index.trees[int(hull)] = (cKDTree(index.group_features[members]), members)
+    index.build_seconds = time.perf_counter() - start
+    return index

@@ -1,0 +1,87 @@
+"""Seeded synthetic rooms of anonymous landmarks on walls and ceiling (tests, bench)."""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..candidate import Candidate, Intrinsics
+from ..synthetic import look_at
+
+ROOM = (6.0, 4.0, 2.5)  # x, y, z extent in metres, floor at z = 0
+WIDE_INTRINSICS = Intrinsics(fx=460.0, fy=450.0, u0=330.0, v0=245.0)
+IMAGE_SIZE = (640, 480)
+
+
+@dataclass(frozen=True)
+class AnonymousFrame:
+    """Anonymous pixels (shuffled; clutter included) and what they truly are."""
+
+    pixels: np.ndarray
+    truth_index: np.ndarray  # (n,) map index per pixel, -1 for clutter
+    camera: Candidate
+    image_size: tuple
+
+
+def room_map(rng: np.random.Generator, m: int, room=ROOM) -> np.ndarray:
+    """Return (m, 3) landmarks at random on the 4 walls and the ceiling of a room."""
+    lx, ly, lz = room
+    areas = np.array([lx * lz, lx * lz, ly * lz, ly * lz, lx * ly])
+    face = rng.choice(5, size=m, p=areas / areas.sum())
+    a, b = rng.uniform(0.05, 0.95, m), rng.uniform(0.1, 0.9, m)
+    points = np.zeros((m, 3))
+    for i, f in enumerate(face):
+        if f == 0:
+            points[i] = (a[i] * lx, 0.0, b[i] * lz)
+        elif f == 1:
+            points[i] = (a[i] * lx, ly, b[i] * lz)
+        elif f == 2:
+            points[i] = (0.0, a[i] * ly, b[i] * lz)
+        elif f == 3:
+            points[i] = (lx, a[i] * ly, b[i] * lz)
+        else:
+            points[i] = (a[i] * lx, b[i] * ly, lz)
+    return points
+
+
+def anonymous_frame(rng: np.random.Generator, positions: np.ndarray, n: int = 12,
+                    clutter: float = 0.3, sigma_px: float = 1.0,
+                    intrinsics: Intrinsics = WIDE_INTRINSICS, image_size=IMAGE_SIZE,
+                    room=ROOM, max_missed: int = 2,
+                    max_tries: int = 100_000) -> AnonymousFrame:
+    """
+    Draw a camera seeing n..n + max_missed landmarks, not all on one plane; keep ``n``.
+
+    Adds round(clutter x n) false detections uniform in the image, pixel noise
+    ``sigma_px``, and shuffles, so the order says nothing.
+    """
+    width, height = image_size
+    lx, ly, lz = room
+    for _ in range(max_tries):
+        position = np.array([rng.uniform(0.5, lx - 0.5), rng.uniform(0.5, ly - 0.5),
+                             rng.uniform(1.0, 1.8)])
+        target = np.array([rng.uniform(0, lx), rng.uniform(0, ly), rng.uniform(0.8, 2.5)])
+        if np.linalg.norm(target - position) < 1.5:
+            continue
+        rotation = look_at(position, target, roll=rng.uniform(-0.3, 0.3))
+        camera = Candidate(rotation, -rotation @ position, intrinsics)
+        depth = positions @ rotation[2] + camera.translation[2]
+        with np.errstate(divide='ignore', invalid='ignore'):
+            proj = camera.project(positions)
+        seen = np.flatnonzero((depth > 0.3) & (proj[:, 0] > 5) & (proj[:, 0] < width - 5)
+                              & (proj[:, 1] > 5) & (proj[:, 1] < height - 5))
+        if not n <= len(seen) <= n + max_missed:
+            continue
+        keep = rng.choice(seen, size=n, replace=False)
+        spread = np.linalg.svd(positions[keep] - positions[keep].mean(axis=0),
+                               compute_uv=False)
+        if spread[2] < 0.05 * spread[0]:
+            continue  # all on one plane: free internals are not observable
+        pixels = proj[keep] + sigma_px * rng.standard_normal((n, 2))
+        false = int(round(clutter * n))
+        fake = rng.uniform((0.0, 0.0), (width, height), size=(false, 2))
+        all_pixels = np.vstack((pixels, fake))
+        truth = np.concatenate((keep, np.full(false, -1)))
+        order = rng.permutation(len(all_pixels))
+        return AnonymousFrame(all_pixels[order], truth[order].astype(np.int64), camera,
+                              tuple(image_size))
+    raise RuntimeError(f'no camera saw {n} landmarks off one plane in {max_tries} tries')
