@@ -13,7 +13,8 @@ coplanar landmarks". Hypotheses are verified best-first (smallest feature distan
    coarse gate; too few matches reject the hypothesis (cheap: no least squares yet);
 4. ``solve_pose`` with free internals from that start, the plausibility gates of issue 19
    (|fy/fx - 1| < 0.2, principal point inside the image, landmarks in front), a second
-   guided matching at the inlier threshold and a final fit.
+   guided matching at the inlier threshold and a final fit, which must explain at least
+   ``min_inliers`` detections, MIN_OFF_PLANE of them off the plane of the others.
 
 A hypothesis already explained by an accepted pose is skipped. When two accepted poses
 associate the detections differently and explain about as many of them, the answer is
@@ -38,7 +39,10 @@ from .index import InvariantIndex
 MAX_ASPECT_ERROR = 0.2  # |fy / fx - 1| (issue 19's gate)
 COARSE_GATE_SHARE = 0.04  # of the image diagonal: the homography pose is rough
 DEFAULT_RADIUS = 0.12  # feature distance (log-invariants) accepted as a match
-AMBIGUITY_SLACK = 1  # another pose explaining within this many detections is a rival
+AMBIGUITY_SLACK = 1
+# Free internals need depth: with fewer matched landmarks off the plane holding most of
+# them, a wrong association still fits (bench rooms: fx 1040 for a true 460 px, 3.4 m off).
+MIN_OFF_PLANE = 3  # another pose explaining within this many detections is a rival
 
 
 @dataclass(frozen=True)
@@ -314,6 +318,10 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
         pose, association = _fit(positions, pixels, association, pose, (width, height),
                                  inlier_threshold_px, rng)
         if pose is None or np.count_nonzero(association >= 0) < min_inliers:
+            continue
+        matched_planes = index.landmark_plane[association[association >= 0]]
+        on_main = np.bincount(matched_planes[matched_planes >= 0]).max(initial=0)
+        if len(matched_planes) - on_main < MIN_OFF_PLANE:
             continue
         entry = _Accepted(pose, association)
         same = [i for i, a in enumerate(accepted) if not _distinct(a.association, association)]

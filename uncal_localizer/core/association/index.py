@@ -60,6 +60,7 @@ class InvariantIndex:
     group_features: np.ndarray  # (g, 4)
     map_digest: str
     build_seconds: float
+    landmark_plane: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     trees: Dict[int, Tuple[cKDTree, np.ndarray]] = field(default_factory=dict)
 
     @property
@@ -180,6 +181,9 @@ def build_index(ids, positions, *, neighbours: int = DEFAULT_NEIGHBOURS,
     good = np.isfinite(feats).all(axis=1) if len(rows) else np.zeros(0, bool)
     index = InvariantIndex(ids, positions, tuple(planes), rows[good], plane_of[good],
                            sizes[good], feats[good], map_digest(ids, positions), 0.0)
+    index.landmark_plane = np.full(len(ids), -1, dtype=np.int64)
+    for number, plane in enumerate(planes):
+        index.landmark_plane[plane.members] = number
     for hull in np.unique(index.group_hull):
         members = np.flatnonzero(index.group_hull == hull)
         index.trees[int(hull)] = (cKDTree(index.group_features[members]), members)

@@ -1,0 +1,113 @@
+"""Anonymous landmarks (issue 19): contract, five-point invariants, index, cold start."""
+
+import numpy as np
+import pytest
+
+from uncal_localizer.core.association import (anonymous_ids_from_params, anonymous_mask,
+                                              build_index, localize_anonymous)
+from uncal_localizer.core.association.five_point import (features, hull_orders,
+                                                         invariants)
+from uncal_localizer.core.association.index import map_digest
+from uncal_localizer.core.association.scenes import anonymous_frame, ROOM, room_map
+
+
+def test_anonymous_ids_in_either_id_type():
+    assert anonymous_mask(np.array([-1, 0, 7, -2]), 5).tolist() == [True, False, False,
+                                                                    False]
+    assert anonymous_mask(np.array([0xFFFFFFFF, 3]), 6).tolist() == [True, False]
+    with pytest.raises(ValueError, match='neither INT32'):
+        anonymous_mask(np.array([1]), 7)
+
+
+def test_map_marks_anonymous_landmarks():
+    ids = np.array([3, 5, 9])
+    assert anonymous_ids_from_params({}, ids).tolist() == []
+    assert anonymous_ids_from_params({'landmarks.all_anonymous': True}, ids).tolist() == [
+        3, 5, 9]
+    assert anonymous_ids_from_params({'landmarks.anonymous_ids': [9, 3]}, ids).tolist() == [
+        3, 9]
+    with pytest.raises(ValueError, match='not a landmark of the map'):
+        anonymous_ids_from_params({'landmarks.anonymous_ids': [4]}, ids)
+    with pytest.raises(ValueError, match='not both'):
+        anonymous_ids_from_params({'landmarks.anonymous_ids': [3],
+                                   'landmarks.all_anonymous': True}, ids)
+
+
+def test_five_point_invariants_survive_any_homography_and_order():
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        plane = rng.uniform(-1.0, 1.0, (5, 2))
+        _, (stored,) = hull_orders(plane, all_orders=False)
+        key = features(invariants(plane[list(stored)][None]))[0]
+        if not np.isfinite(key).all():
+            continue
+        h = np.eye(3) + 0.3 * rng.standard_normal((3, 3))
+        h[2] = (0.1 * rng.standard_normal(2)).tolist() + [1.0]  # vanishing line far away
+        q = np.column_stack((plane, np.ones(5))) @ h.T
+        assert np.all(q[:, 2] > 0.0)
+        image = q[:, :2] / q[:, 2:] * 300.0 + 200.0
+        image = image[rng.permutation(5)]
+        _, orders = hull_orders(image, all_orders=True)
+        keys = features(invariants(image[np.asarray(orders)]))
+        assert np.min(np.linalg.norm(keys - key, axis=1)) < 1e-8
+
+
+def test_index_finds_the_room_planes_and_detects_a_changed_map():
+    rng = np.random.default_rng(1)
+    positions = room_map(rng, 100)
+    ids = np.arange(100) * 3 + 7
+    index = build_index(ids, positions)
+    assert sum(len(p.members) for p in index.planes) == 100
+    for plane in index.planes:
+        assert np.abs((positions[plane.members] - plane.origin) @ plane.basis[2]).max() < 1e-6
+    assert len(index.groups) > 0 and index.nbytes > index.groups.nbytes
+    moved = positions.copy()
+    moved[10, 0] += 1e-3
+    assert map_digest(ids, moved) != index.map_digest
+    with pytest.raises(ValueError, match='unique'):
+        build_index(np.zeros(100, int), positions)
+
+
+def test_cold_start_finds_the_pose_and_the_association():
+    rng = np.random.default_rng(1)
+    positions = room_map(rng, 100)
+    ids = np.arange(100) * 3 + 7
+    index = build_index(ids, positions)
+    frame = anonymous_frame(np.random.default_rng(11), positions, sigma_px=0.5)
+    result = localize_anonymous(index, frame.pixels, frame.image_size, time_budget_s=30.0)
+    assert result.status == 'localized' and not result.ambiguous
+    error = np.linalg.norm(result.pose.camera_position - frame.camera.camera_position)
+    assert error < 0.05
+    truth = np.where(frame.truth_index >= 0, ids[np.maximum(frame.truth_index, 0)], -1)
+    matched = result.association >= 0
+    assert np.count_nonzero(matched) >= 9
+    assert np.array_equal(result.association[matched], truth[matched])
+    assert result.stats.tried >= 1 and result.stats.seconds > 0.0
+
+
+def test_symmetric_map_is_ambiguous_not_guessed():
+    rng = np.random.default_rng(2)
+    half = room_map(rng, 50)
+    lx, ly, _ = ROOM
+    twin = half * [-1.0, -1.0, 1.0] + [lx, ly, 0.0]  # a half turn about the room's axis
+    positions = np.vstack((half, twin))
+    index = build_index(np.arange(100), positions)
+    frame = anonymous_frame(np.random.default_rng(5), positions, clutter=0.0, sigma_px=0.3)
+    result = localize_anonymous(index, frame.pixels, frame.image_size, time_budget_s=30.0)
+    assert result.status == 'ambiguous'
+    assert result.pose is None and np.all(result.association == -1)
+    assert len(result.rivals) >= 2
+
+
+def test_bad_input_is_refused_and_too_little_is_not_found():
+    rng = np.random.default_rng(1)
+    index = build_index(np.arange(100), room_map(rng, 100))
+    with pytest.raises(ValueError, match='finite'):
+        localize_anonymous(index, np.array([[np.nan, 1.0]] * 9), (640, 480))
+    with pytest.raises(ValueError, match='image_size'):
+        localize_anonymous(index, np.zeros((9, 2)), (0, 480))
+    few = localize_anonymous(index, rng.uniform(0, 400, (4, 2)), (640, 480))
+    assert few.status == 'not_found' and few.pose is None
+    clutter = localize_anonymous(index, rng.uniform(0, 480, (16, 2)), (640, 480),
+                                 time_budget_s=5.0)
+    assert clutter.status == 'not_found' and np.all(clutter.association == -1)
