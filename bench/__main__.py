@@ -9,8 +9,8 @@ import sys
 
 # Each module has main(argv) -> int and prints a markdown section of the report; 'report'
 # runs last and gathers bench_out/*.json (and the captured sections) into REPORT.md.
-BENCHMARKS = ('pose_core', 'planar', 'tracking', 'replay', 'node_latency', 'load', 'peers',
-              'scale', 'report')
+BENCHMARKS = ('pose_core', 'planar', 'tracking', 'anonymous', 'replay', 'node_latency', 'load',
+              'peers', 'scale', 'report')
 QUICK_AWARE = ('peers', 'scale')
 
 

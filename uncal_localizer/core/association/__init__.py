@@ -8,7 +8,7 @@ queries it with anonymous pixels and verifies the candidates with ``solve_pose``
 """
 
 from .cold_start import ColdStartResult, ColdStartStats, localize_anonymous
-from .contract import ANONYMOUS_ID, anonymous_mask, anonymous_ids_from_params
+from .contract import ANONYMOUS_ID, anonymous_ids_from_params, anonymous_mask
 from .index import build_index, InvariantIndex
 
 __all__ = ['ANONYMOUS_ID', 'anonymous_ids_from_params', 'anonymous_mask', 'build_index',

@@ -13,8 +13,9 @@ coplanar landmarks". Hypotheses are verified best-first (smallest feature distan
    coarse gate; too few matches reject the hypothesis (cheap: no least squares yet);
 4. ``solve_pose`` with free internals from that start, the plausibility gates of issue 19
    (|fy/fx - 1| < 0.2, principal point inside the image, landmarks in front), a second
-   guided matching at the inlier threshold and a final fit, which must explain at least
-   ``min_inliers`` detections, MIN_OFF_PLANE of them off the plane of the others.
+   guided matching at the inlier threshold and a final fit (twice), which must explain at
+   least ``min_inliers`` detections, MIN_OFF_PLANE of them off the plane of the others,
+   with a chi^2 the pixel noise explains.
 
 A hypothesis already explained by an accepted pose is skipped. When two accepted poses
 associate the detections differently and explain about as many of them, the answer is
@@ -29,20 +30,26 @@ from typing import List, Optional
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.stats import chi2
 
+from .five_point import features, invariants, ordered_groups
+from .index import InvariantIndex
 from ..candidate import Candidate, Intrinsics
 from ..errors import LocalizationError
 from ..pose import PoseEstimate, solve_pose
-from .five_point import features, invariants, ordered_groups
-from .index import InvariantIndex
 
 MAX_ASPECT_ERROR = 0.2  # |fy / fx - 1| (issue 19's gate)
 COARSE_GATE_SHARE = 0.04  # of the image diagonal: the homography pose is rough
-DEFAULT_RADIUS = 0.12  # feature distance (log-invariants) accepted as a match
+DEFAULT_RADIUS = 0.05  # feature distance (log-invariants) accepted as a match
 AMBIGUITY_SLACK = 1
 # Free internals need depth: with fewer matched landmarks off the plane holding most of
 # them, a wrong association still fits (bench rooms: fx 1040 for a true 460 px, 3.4 m off).
-MIN_OFF_PLANE = 3  # another pose explaining within this many detections is a rival
+MIN_OFF_PLANE = 3
+REMATCH_ROUNDS = 2
+# The final fit's chi^2 (sum of squared pixel errors / sigma^2, 2k - 10 dof) must not lie
+# in this upper tail: one wrong match absorbed by the free internals shows up there
+# (bench rooms: 2.2 px RMS at sigma 0.5 px, 0.9 m off).
+CHI2_TAIL = 1e-4  # another pose explaining within this many detections is a rival
 
 
 @dataclass(frozen=True)
@@ -51,6 +58,7 @@ class ColdStartStats:
 
     groups: int
     hypotheses: int
+    promising: int  # hypotheses whose rough pose explains >= min_inliers detections
     tried: int
     skipped_explained: int
     full_fits: int
@@ -145,6 +153,127 @@ def _pose_from_homography(h: np.ndarray, plane, centre: tuple, diagonal: float,
     rotation = rp @ basis
     translation = t - rotation @ plane.origin
     return Candidate(rotation, translation, Intrinsics(f, f, centre[0], centre[1]))
+
+
+def _rough_support(index: InvariantIndex, pixels: np.ndarray, rows: np.ndarray,
+                   groups: np.ndarray, centre: tuple, diagonal: float, gate: float,
+                   chunk_cells: int = 2_000_000) -> np.ndarray:
+    """
+    Return, per hypothesis, how many detections its rough pose explains within ``gate``.
+
+    Steps 1-3 of the module docstring for all hypotheses at once: the homography of the
+    first four pairs (the fifth agrees: that is what the invariants matched), the rough
+    pose of ``_pose_from_homography`` (Gram-Schmidt instead of the SVD), all landmarks
+    projected, detections near a projected landmark counted (``_detection_table``).
+    """
+    count = len(groups)
+    support = np.zeros(count, dtype=np.int64)
+    if not count:
+        return support
+    src = index.group_coords[groups]  # (h, 5, 2)
+    dst = pixels[rows] - np.asarray(centre)
+    # Normalise each side (centroid, mean distance) for a well-conditioned solve.
+    s_mean = src.mean(axis=1, keepdims=True)
+    s_scale = np.linalg.norm(src - s_mean, axis=2).mean(axis=1)[:, None, None] + 1e-12
+    d_mean = dst.mean(axis=1, keepdims=True)
+    d_scale = np.linalg.norm(dst - d_mean, axis=2).mean(axis=1)[:, None, None] + 1e-12
+    a, b = (src - s_mean) / s_scale, (dst - d_mean) / d_scale
+    system = np.zeros((count, 8, 8))
+    rhs = np.zeros((count, 8))
+    x, y, u, v = a[:, :4, 0], a[:, :4, 1], b[:, :4, 0], b[:, :4, 1]
+    system[:, 0::2, 0], system[:, 0::2, 1], system[:, 0::2, 2] = x, y, 1.0
+    system[:, 0::2, 6], system[:, 0::2, 7] = -u * x, -u * y
+    system[:, 1::2, 3], system[:, 1::2, 4], system[:, 1::2, 5] = x, y, 1.0
+    system[:, 1::2, 6], system[:, 1::2, 7] = -v * x, -v * y
+    rhs[:, 0::2], rhs[:, 1::2] = u, v
+    solvable = np.abs(np.linalg.det(system)) > 1e-12
+    h = np.zeros((count, 9))
+    h[solvable, :8] = np.linalg.solve(system[solvable], rhs[solvable][..., None])[..., 0]
+    h[:, 8] = 1.0
+    h = h.reshape(count, 3, 3)
+    ts = np.zeros((count, 3, 3))
+    ts[:, 0, 0] = ts[:, 1, 1] = 1.0 / s_scale[:, 0, 0]
+    ts[:, :2, 2] = -s_mean[:, 0] / s_scale[:, 0]
+    ts[:, 2, 2] = 1.0
+    td_inv = np.zeros((count, 3, 3))
+    td_inv[:, 0, 0] = td_inv[:, 1, 1] = d_scale[:, 0, 0]
+    td_inv[:, :2, 2] = d_mean[:, 0]
+    td_inv[:, 2, 2] = 1.0
+    hc = td_inv @ h @ ts  # plane coords -> centred pixels
+    h1, h2 = hc[:, :, 0], hc[:, :, 1]
+    a1 = h1[:, 0] * h2[:, 0] + h1[:, 1] * h2[:, 1]
+    a2 = h1[:, 0] ** 2 + h1[:, 1] ** 2 - h2[:, 0] ** 2 - h2[:, 1] ** 2
+    b1, b2 = h1[:, 2] * h2[:, 2], h1[:, 2] ** 2 - h2[:, 2] ** 2
+    with np.errstate(divide='ignore', invalid='ignore'):
+        w = -(a1 * b1 + a2 * b2) / (a1 * a1 + a2 * a2)
+        f = np.where(w > 0.0, 1.0 / np.sqrt(np.abs(w)), diagonal)
+    f = np.where((f > 0.05 * diagonal) & (f < 20.0 * diagonal), f, diagonal)
+    m = hc.copy()
+    m[:, :2, :] /= f[:, None, None]
+    scale = 2.0 / (np.linalg.norm(m[:, :, 0], axis=1) + np.linalg.norm(m[:, :, 1], axis=1))
+    depth = (np.einsum('hkj,hj->hk', src, m[:, 2, :2]) + m[:, 2, 2:3]) * scale[:, None]
+    flip = np.all(depth < 0.0, axis=1)
+    valid = solvable & (flip | np.all(depth > 0.0, axis=1))
+    scale = np.where(flip, -scale, scale)
+    r1, r2, t = (m[:, :, k] * scale[:, None] for k in range(3))
+    r1 = r1 / np.linalg.norm(r1, axis=1, keepdims=True)
+    r2 = r2 - np.sum(r1 * r2, axis=1, keepdims=True) * r1
+    r2 = r2 / np.linalg.norm(r2, axis=1, keepdims=True)
+    rp = np.stack((r1, r2, np.cross(r1, r2)), axis=2)
+    origins = np.stack([p.origin for p in index.planes])[index.group_plane[groups]]
+    bases = np.stack([p.basis for p in index.planes])[index.group_plane[groups]]
+    rotation = rp @ bases
+    translation = t - np.matmul(rotation, origins[:, :, None])[:, :, 0]
+    table = _detection_table(pixels, gate, centre)
+    cell = 0.5 * gate
+    rows_n, cols_n, words = table.shape
+    positions32 = index.positions.astype(np.float32)
+    per = max(1, chunk_cells // max(1, len(positions32)))
+    for lo in range(0, count, per):
+        sl = slice(lo, min(count, lo + per))
+        # Pixels in cell units: rows of R scaled by f / cell, centre folded into the shift.
+        rot = rotation[sl].astype(np.float32)
+        cam = np.matmul(positions32, rot.transpose(0, 2, 1)) + translation[
+            sl, None, :].astype(np.float32)
+        z = cam[:, :, 2]
+        front = z > 1e-6
+        fz = (f[sl, None] / cell).astype(np.float32) / np.where(front, z, np.float32(1.0))
+        cu = np.floor(cam[:, :, 0] * fz + np.float32(centre[0] / cell))
+        cv = np.floor(cam[:, :, 1] * fz + np.float32(centre[1] / cell))
+        inside = front & (cu >= 0) & (cu < cols_n) & (cv >= 0) & (cv < rows_n)
+        flat = np.where(inside, cv * cols_n + cu, rows_n * cols_n).astype(np.int64)
+        masks = table.reshape(-1, words)
+        masks = np.vstack((masks, np.zeros((1, words), np.uint64)))[flat]  # (h, m, words)
+        hit = np.bitwise_or.reduce(masks, axis=1)  # (h, words)
+        support[sl] = np.unpackbits(hit.view(np.uint8), axis=1).sum(axis=1)
+    support[~valid] = 0
+    return support
+
+
+def _detection_table(pixels: np.ndarray, gate: float, centre: tuple) -> np.ndarray:
+    """
+    Return (rows, cols, words) uint64 bit masks of the detections near each grid cell.
+
+    Bit d of a cell is set when detection d lies within ``gate`` of the centre of the
+    cell, on a grid of ``gate / 2`` pixels over the image the detections span.
+
+    A projected landmark's cell then says in one lookup which detections it may explain
+    (to within half a cell diagonal, enough for ranking rough poses).
+    """
+    cell = 0.5 * gate
+    top = np.maximum(pixels.max(axis=0), 2.0 * np.asarray(centre)) + gate
+    cols, rows = (int(np.ceil(x / cell)) + 1 for x in top)
+    words = (len(pixels) + 63) // 64
+    cu = (np.arange(cols) + 0.5) * cell
+    cv = (np.arange(rows) + 0.5) * cell
+    du = cu[None, :, None] - pixels[None, None, :, 0]
+    dv = cv[:, None, None] - pixels[None, None, :, 1]
+    near = du * du + dv * dv < gate * gate  # (rows, cols, n)
+    table = np.zeros((rows, cols, words), dtype=np.uint64)
+    for d in range(len(pixels)):
+        word, bit = divmod(d, 64)
+        table[:, :, word] |= near[:, :, d].astype(np.uint64) << np.uint64(bit)
+    return table
 
 
 def _guided(candidate: Candidate, positions: np.ndarray, pixels: np.ndarray, gate: float,
@@ -249,7 +378,8 @@ def _query_hypotheses(index: InvariantIndex, pixels: np.ndarray, image_neighbour
 
 
 def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tuple, *,
-                       inlier_threshold_px: float = 5.0, radius: float = DEFAULT_RADIUS,
+                       sigma_px: float = 1.0, inlier_threshold_px: float = 5.0,
+                       radius: float = DEFAULT_RADIUS,
                        image_neighbours: int = 7, min_inliers: int = 9,
                        max_hypotheses: int = 4000, time_budget_s: float = 2.0,
                        rng: Optional[np.random.Generator] = None) -> ColdStartResult:
@@ -258,7 +388,9 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
 
     ``image_size`` (width, height) is required: the plausibility gates need it. A pose is
     accepted when at least ``min_inliers`` detections are explained within
-    ``inlier_threshold_px``; the search stops after ``max_hypotheses`` verifications or
+    ``inlier_threshold_px`` and the fit's chi^2 at the pixel noise ``sigma_px`` (per
+    coordinate; do not understate it) is not in the CHI2_TAIL upper tail; the search
+    stops after ``max_hypotheses`` verifications or
     ``time_budget_s`` seconds. Raise ValueError on bad input.
     """
     start = time.perf_counter()
@@ -266,13 +398,15 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     if pixels.ndim != 2 or pixels.shape[1] != 2 or not np.isfinite(pixels).all():
         raise ValueError(f'pixels must be a finite (n, 2) array; got shape {pixels.shape}')
     width, height = (float(x) for x in image_size)
+    if not sigma_px > 0.0:
+        raise ValueError(f'sigma_px must be > 0 pixels; got {sigma_px}')
     if not (width > 0.0 and height > 0.0):
         raise ValueError(f'image_size must be a positive (width, height); got {image_size}')
     rng = np.random.default_rng(0) if rng is None else rng
     n = len(pixels)
     none = np.full(n, -1, dtype=np.int64)
     if n < max(5, min_inliers) or not len(index.groups):
-        stats = ColdStartStats(0, 0, 0, 0, 0, 0, time.perf_counter() - start)
+        stats = ColdStartStats(0, 0, 0, 0, 0, 0, 0, time.perf_counter() - start)
         return ColdStartResult('not_found', None, none, stats)
     positions = index.positions
     diagonal = math.hypot(width, height)
@@ -280,6 +414,11 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     coarse = COARSE_GATE_SHARE * diagonal
     tree = cKDTree(pixels)
     n_groups, hyp_rows, hyp_groups = _query_hypotheses(index, pixels, image_neighbours, radius)
+    n_hypotheses = len(hyp_groups)
+    support = _rough_support(index, pixels, hyp_rows, hyp_groups, centre, diagonal, coarse)
+    promising = np.flatnonzero(support >= min_inliers)
+    promising = promising[np.argsort(-support[promising], kind='stable')]
+    hyp_rows, hyp_groups = hyp_rows[promising], hyp_groups[promising]
     accepted: List[_Accepted] = []
     tried = skipped = full = 0
     check_gate = max(3.0, 0.5 * inlier_threshold_px) * 2.0
@@ -311,14 +450,22 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
                                  inlier_threshold_px, rng)
         if pose is None:
             continue
-        association = _guided(pose.as_candidate(), positions, pixels, inlier_threshold_px,
-                              tree)
-        if np.count_nonzero(association >= 0) < min_inliers:
-            continue
-        pose, association = _fit(positions, pixels, association, pose, (width, height),
-                                 inlier_threshold_px, rng)
+        for _ in range(REMATCH_ROUNDS):
+            association = _guided(pose.as_candidate(), positions, pixels,
+                                  inlier_threshold_px, tree)
+            if np.count_nonzero(association >= 0) < min_inliers:
+                pose = None
+                break
+            pose, association = _fit(positions, pixels, association, pose, (width, height),
+                                     inlier_threshold_px, rng)
+            if pose is None:
+                break
         if pose is None or np.count_nonzero(association >= 0) < min_inliers:
             continue
+        explained = int(np.count_nonzero(association >= 0))
+        dof = 2 * explained - 10
+        if explained * pose.rms_px ** 2 / sigma_px ** 2 > chi2.isf(CHI2_TAIL, dof):
+            continue  # residuals too large for the noise: a wrong match is being absorbed
         matched_planes = index.landmark_plane[association[association >= 0]]
         on_main = np.bincount(matched_planes[matched_planes >= 0]).max(initial=0)
         if len(matched_planes) - on_main < MIN_OFF_PLANE:
@@ -331,7 +478,8 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
         else:
             accepted.append(entry)
     elapsed = time.perf_counter() - start
-    stats = ColdStartStats(n_groups, len(hyp_groups), tried, skipped, full, len(accepted),
+    stats = ColdStartStats(n_groups, n_hypotheses, len(hyp_groups), tried, skipped, full,
+                           len(accepted),
                            elapsed)
     if not accepted:
         return ColdStartResult('not_found', None, none, stats)

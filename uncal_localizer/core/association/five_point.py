@@ -99,7 +99,7 @@ def invariants(points: np.ndarray) -> np.ndarray:
 
 
 def features(values: np.ndarray) -> np.ndarray:
-    """Return (g, 4) lookup features (log|I1|, log|I2|, signs x SIGN_SEPARATION)."""
+    """Return the (g, 4) lookup features: log|I1|, log|I2| and the signs x SIGN_SEPARATION."""
     values = np.asarray(values, dtype=float)
     with np.errstate(divide='ignore', invalid='ignore'):
         logs = np.log(np.abs(values))

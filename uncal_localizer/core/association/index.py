@@ -61,13 +61,15 @@ class InvariantIndex:
     map_digest: str
     build_seconds: float
     landmark_plane: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    group_coords: np.ndarray = field(default_factory=lambda: np.zeros((0, 5, 2)))
     trees: Dict[int, Tuple[cKDTree, np.ndarray]] = field(default_factory=dict)
 
     @property
     def nbytes(self) -> int:
         """Return the memory held by the arrays and trees (trees counted as their data)."""
         total = sum(a.nbytes for a in (self.ids, self.positions, self.groups,
-                                       self.group_plane, self.group_hull, self.group_features))
+                                       self.group_plane, self.group_hull, self.group_features,
+                                       self.group_coords, self.landmark_plane))
         total += sum(p.members.nbytes + p.origin.nbytes + p.basis.nbytes for p in self.planes)
         for tree, rows in self.trees.values():
             total += 2 * tree.data.nbytes + tree.indices.nbytes + rows.nbytes
@@ -174,13 +176,14 @@ def build_index(ids, positions, *, neighbours: int = DEFAULT_NEIGHBOURS,
         plane_of = np.concatenate(all_planes)
     else:
         sizes, rows, plane_of = np.zeros(0, int), np.zeros((0, 5), np.int64), np.zeros(0, int)
-    feats = np.zeros((0, 4))
+    feats, coords = np.zeros((0, 4)), np.zeros((0, 5, 2))
     if len(rows):
         coords = np.stack([planes[p].coordinates(positions[r]) for p, r in zip(plane_of, rows)])
         feats = features(invariants(coords))
     good = np.isfinite(feats).all(axis=1) if len(rows) else np.zeros(0, bool)
     index = InvariantIndex(ids, positions, tuple(planes), rows[good], plane_of[good],
                            sizes[good], feats[good], map_digest(ids, positions), 0.0)
+    index.group_coords = coords[good] if len(rows) else coords
     index.landmark_plane = np.full(len(ids), -1, dtype=np.int64)
     for number, plane in enumerate(planes):
         index.landmark_plane[plane.members] = number

@@ -43,13 +43,26 @@ def room_map(rng: np.random.Generator, m: int, room=ROOM) -> np.ndarray:
     return points
 
 
+def room_faces(points: np.ndarray, room=ROOM) -> np.ndarray:
+    """Return the face (0..4 as in room_map, 5 for none) each room landmark lies on."""
+    lx, ly, lz = room
+    p = np.asarray(points, dtype=float)
+    on = np.column_stack((np.isclose(p[:, 1], 0.0), np.isclose(p[:, 1], ly),
+                          np.isclose(p[:, 0], 0.0), np.isclose(p[:, 0], lx),
+                          np.isclose(p[:, 2], lz), np.ones(len(p), bool)))
+    return np.argmax(on, axis=1)
+
+
 def anonymous_frame(rng: np.random.Generator, positions: np.ndarray, n: int = 12,
                     clutter: float = 0.3, sigma_px: float = 1.0,
                     intrinsics: Intrinsics = WIDE_INTRINSICS, image_size=IMAGE_SIZE,
-                    room=ROOM, max_missed: int = 2,
+                    room=ROOM, max_missed: int = 2, min_off_plane: int = 3,
                     max_tries: int = 100_000) -> AnonymousFrame:
     """
-    Draw a camera seeing n..n + max_missed landmarks, not all on one plane; keep ``n``.
+    Draw a camera seeing n..n + max_missed landmarks and keep ``n`` of them.
+
+    At least ``min_off_plane`` kept landmarks lie off the face holding most (fewer leave
+    free internals unobservable: solve_pose refuses all-but-one coplanar landmarks).
 
     Adds round(clutter x n) false detections uniform in the image, pixel noise
     ``sigma_px``, and shuffles, so the order says nothing.
@@ -72,10 +85,9 @@ def anonymous_frame(rng: np.random.Generator, positions: np.ndarray, n: int = 12
         if not n <= len(seen) <= n + max_missed:
             continue
         keep = rng.choice(seen, size=n, replace=False)
-        spread = np.linalg.svd(positions[keep] - positions[keep].mean(axis=0),
-                               compute_uv=False)
-        if spread[2] < 0.05 * spread[0]:
-            continue  # all on one plane: free internals are not observable
+        faces = room_faces(positions[keep], room)
+        if n - np.bincount(faces).max() < min_off_plane:
+            continue  # (nearly) one plane: free internals are (nearly) unobservable
         pixels = proj[keep] + sigma_px * rng.standard_normal((n, 2))
         false = int(round(clutter * n))
         fake = rng.uniform((0.0, 0.0), (width, height), size=(false, 2))
