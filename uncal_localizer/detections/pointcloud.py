@@ -346,7 +346,7 @@ def _uint32(msg: Any, name: str) -> int:
     return require_int(require_attr(msg, name, _WHERE), f'{_WHERE}.{name}', 0, _UINT32_MAX)
 
 
-def _wanted_fields(fields: Any) -> dict:
+def _wanted_fields(fields: Any, required: Tuple[str, ...] = _REQUIRED) -> dict:
     """Return {name: (offset, datatype)} of the contract's fields, checking each one."""
     try:
         fields = list(fields)
@@ -376,7 +376,7 @@ def _wanted_fields(fields: Any) -> dict:
         offset = require_int(require_attr(field, 'offset', where), f'{where}.offset',
                              0, _UINT32_MAX)
         found[name] = (offset, datatype)
-    for name in _REQUIRED:
+    for name in required:
         if name not in found:
             raise MalformedMessageError(f'missing field {name!r}')
     return found
