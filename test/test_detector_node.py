@@ -4,14 +4,15 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import official_tags
 import pytest
 from rclpy.qos import qos_profile_sensor_data
 from ros_harness import NodeProcess, Probe
 from sensor_msgs.msg import Image, PointCloud2
 from uncal_localizer.detections.pointcloud import decode_pointcloud
 from uncal_localizer.nodes import detector
+from uncal_localizer.vision.fiducials import FiducialDetector
 
-APRILTAG = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
 SIDE = 96
 PLACEMENTS = {1: (40, 40), 12: (200, 60), 300: (90, 170)}  # tag id -> column, row
 SIGMA_PX = 0.4
@@ -24,12 +25,14 @@ def start_detector(ros_args: list, log_path: Path) -> NodeProcess:
 
 
 def scene(shape=(320, 400)) -> tuple:
-    """Markers on a white canvas and {landmark id: true pixel} (centre and corners)."""
+    """Official tags on a white canvas and {landmark id: true pixel} (centre and corners)."""
+    if not official_tags.PRESENT:
+        pytest.skip(f'official AprilTag images absent: {official_tags.ROOT}')
     canvas = np.full(shape, 255, np.uint8)
     truth = {}
     for tag_id, (col, row) in PLACEMENTS.items():
-        canvas[row:row + SIDE, col:col + SIDE] = cv2.aruco.generateImageMarker(
-            APRILTAG, tag_id, SIDE, borderBits=1)
+        canvas[row:row + SIDE, col:col + SIDE] = official_tags.official_tag('tag36h11', tag_id,
+                                                                            SIDE)
         x0, y0, x1, y1 = col - 0.5, row - 0.5, col + SIDE - 0.5, row + SIDE - 0.5
         points = [((x0 + x1) / 2, (y0 + y1) / 2), (x0, y0), (x1, y0), (x1, y1), (x0, y1)]
         truth.update({10 * tag_id + k: np.array(p) for k, p in enumerate(points)})
@@ -140,6 +143,18 @@ def test_image_without_tags_gives_an_empty_cloud(running_detector, probe):
     blank = np.full((120, 160), 255, np.uint8)
     cloud = _answer(probe, publisher, clouds, image_msg(blank, 'mono8', 7_000_000_000))
     assert cloud.width == 0 and len(decode_pointcloud(cloud)) == 0
+
+
+def test_start_up_log_says_how_opencvs_corners_are_relabelled(running_detector, probe):
+    """The measured turn is in the log (it answered an image, so start-up is done)."""
+    test_image_without_tags_gives_an_empty_cloud(running_detector, probe)
+    turns = FiducialDetector().quarter_turns
+    log = running_detector.log()
+    assert 'detecting DICT_APRILTAG_36h11 tags (all)' in log
+    if turns:
+        assert f'corners re-labelled by {90 * turns} degrees to the official tag' in log
+    else:
+        assert 're-labelled' not in log
 
 
 def test_tag_filter_without_sigma(tmp_path, probe):

@@ -11,13 +11,23 @@ from typing import Optional
 
 import numpy as np
 
+from .core.cameras import make_camera_model
 from .core.candidate import Intrinsics
 from .core.errors import LocalizationError
+from .core.internals_prior import InternalsPrior
 from .core.pose import PoseEstimate, solve_pose
+from .core.pose_radial import flag_pinhole, RADIAL_FLAG
+from .core.radial import project as project_distorted
+from .core.radial import RadialIntrinsics
 from .core.tracking import Tracker, TrackerConfig
 from .detections.frame import DetectionFrame
 from .landmark_map import LandmarkMap
+from .lens import lens_from_parameters, LensCorrection
 
+DISTORTION_CHOICES = ('none', 'radial1', 'radial2', 'auto')
+# While tracking with distortion to estimate and none found, the radial-pattern test runs
+# on the track's estimate this often (and on every frame while a lens is frozen).
+LENS_CHECK_NS = 1_000_000_000
 STATE_INITIALISING = 'initialising'
 STATE_TRACKING = 'tracking'
 STATE_LOST = 'lost'
@@ -46,7 +56,13 @@ class PipelineConfig:
     image_size: Optional[tuple] = None
     principal_point: Optional[tuple] = None
     intrinsics: Optional[Intrinsics] = None
+    principal_point_std_px: Optional[float] = None
+    aspect: float = 1.0
+    aspect_std: float = 0.02
     seed: int = 0
+    distortion: str = 'none'
+    distortion_model: str = 'plumb_bob'
+    distortion_coefficients: tuple = ()
 
     def __post_init__(self) -> None:
         """Refuse settings no gate can work with."""
@@ -77,6 +93,22 @@ class PipelineConfig:
             raise ValueError('prediction_gate_px must be >= 0 (0 disables the gate)')
         if self.min_inliers < 4:
             raise ValueError(f'min_inliers must be at least 4, got {self.min_inliers}')
+        if (self.principal_point_std_px is not None and self.principal_point is None
+                and self.image_size is None):
+            raise ValueError('principal_point_std_px needs principal_point or image_size')
+        InternalsPrior.from_settings(self.image_size, self.principal_point,
+                                     self.principal_point_std_px, self.aspect, self.aspect_std)
+        if self.distortion not in DISTORTION_CHOICES:
+            raise ValueError(f"distortion '{self.distortion}' is not one of "
+                             f"{', '.join(DISTORTION_CHOICES)}")
+        if self.distortion_coefficients and self.distortion in ('radial1', 'radial2'):
+            raise ValueError('distortion_coefficients give a known lens: set distortion to '
+                             'none or auto (or leave the coefficients empty to estimate them)')
+        if self.distortion in ('radial1', 'radial2') and self.motion != 'free':
+            raise ValueError(f'distortion {self.distortion} is estimated with motion free '
+                             'only; give distortion_coefficients for motion planar')
+        lens_from_parameters(self.distortion_coefficients, self.distortion_model,
+                             self.intrinsics)
 
 
 @dataclass
@@ -102,6 +134,9 @@ class FrameResult:
     landmark_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
     internals_released: bool = False
+    flags: tuple = ()
+    distortion_model: str = 'plumb_bob'
+    distortion: tuple = ()
 
     @property
     def accepted(self) -> bool:
@@ -112,16 +147,26 @@ class FrameResult:
 class LocalizerPipeline:
     """Match detections to the map, solve (warm or cold), gate, and keep the track state."""
 
-    def __init__(self, landmark_map: LandmarkMap, config: PipelineConfig = PipelineConfig()):
+    def __init__(self, landmark_map: LandmarkMap, config: PipelineConfig = PipelineConfig(),
+                 tracker_config: Optional[TrackerConfig] = None):
+        """
+        Build the pipeline; ``tracker_config`` replaces the tracker settings ``config`` implies.
+
+        (E.g. a benchmark's tracker with other process noise; the pipeline's gates stay.)
+        """
         self.landmark_map = landmark_map
         self.config = config
-        self._tracker = _make_tracker(config)
+        self._tracker_override = tracker_config
+        self._tracker = _make_tracker(config, tracker_config)
         self._rng = np.random.default_rng(config.seed)
         self._last: Optional[PoseEstimate] = None
         self._last_stamp_ns: Optional[int] = None
         self._latest_input_ns: Optional[int] = None
         self._seed_prior: Optional[PoseEstimate] = None
         self._matched: Optional[tuple] = None
+        self._lens = _known_lens(config)
+        self._frozen: Optional[LensCorrection] = None
+        self._next_lens_check_ns = 0
 
     @property
     def tracking_mode(self) -> bool:
@@ -142,13 +187,16 @@ class LocalizerPipeline:
         self._latest_input_ns = None
         self._seed_prior = None
         self._rng = np.random.default_rng(self.config.seed)
+        self._frozen = None
         if self._tracker is not None:
             self._tracker.reset()
 
     def reconfigure(self, config: PipelineConfig) -> None:
         """Apply new gate and solver settings; the track is kept unless the tracker changes."""
         if _tracker_config(config) != _tracker_config(self.config):
-            self._tracker = _make_tracker(config)
+            self._tracker = _make_tracker(config, self._tracker_override)
+        if _lens_settings(config) != _lens_settings(self.config):
+            self._lens, self._frozen = _known_lens(config), None
         self.config = config
 
     def seed(self, prior: PoseEstimate, stamp_ns: int) -> None:
@@ -182,8 +230,13 @@ class LocalizerPipeline:
         else:
             pixels = frame.pixels[found]
             sigmas = None if frame.sigmas is None else frame.sigmas[found]
+        lens = self._lens or self._frozen
+        if lens is not None:
+            pixels = lens.undistort(pixels)
         if self._tracker is not None:
-            return self._track(frame, found, unknown, points, pixels, sigmas)
+            if lens is None and self.config.distortion != 'none' and not self._tracker.tracking:
+                return self._start_distorted(frame, found, unknown, points, pixels, sigmas)
+            return self._with_lens(self._track(frame, found, unknown, points, pixels, sigmas))
         keep = self._predicted_agreement(points, pixels, stamp)
         if keep is not None:
             points, pixels = points[keep], pixels[keep]
@@ -207,12 +260,64 @@ class LocalizerPipeline:
         else:
             self._last, self._last_stamp_ns, self._seed_prior = estimate, stamp, None
             state, accepted = STATE_TRACKING, estimate
-        return FrameResult(stamp_ns=stamp, state=state, estimate=accepted,
-                           rejected_reason=reason, detections=base.detections,
-                           unknown_ids=base.unknown_ids, gated=base.gated,
-                           landmarks_used=inliers, outliers=len(pixels) - inliers + base.gated,
-                           cold_start=estimate.cold_start, solve_time_s=elapsed,
-                           landmark_ids=base.landmark_ids)
+        return self._with_lens(FrameResult(
+            stamp_ns=stamp, state=state, estimate=accepted, rejected_reason=reason,
+            detections=base.detections, unknown_ids=base.unknown_ids, gated=base.gated,
+            landmarks_used=inliers, outliers=len(pixels) - inliers + base.gated,
+            cold_start=estimate.cold_start, solve_time_s=elapsed,
+            landmark_ids=base.landmark_ids, flags=tuple(estimate.flags)))
+
+    def _with_lens(self, result: FrameResult) -> FrameResult:
+        """Return the result with the distortion camera_info publishes (see ``lens``)."""
+        lens = self._lens or self._frozen
+        if lens is not None:
+            result.distortion_model, result.distortion = lens.camera_info_distortion()
+        elif result.estimate is not None and isinstance(result.estimate.intrinsics,
+                                                        RadialIntrinsics):
+            result.distortion = result.estimate.intrinsics.plumb_bob
+        return result
+
+    def _start_distorted(self, frame: DetectionFrame, found: np.ndarray, unknown: int,
+                         points: np.ndarray, pixels: np.ndarray,
+                         sigmas: Optional[np.ndarray]) -> FrameResult:
+        """
+        Start the track with estimated distortion (tracking mode): a frame-mode cold solve.
+
+        When the cold solve (distortion ``radial1`` / ``radial2``, or ``auto`` where it pays)
+        passes the gates with distortion, its lens is frozen (``lens.LensCorrection`` in
+        the solve's K) and the tracker starts from the same solve in that undistorted
+        image; frames then reach the tracker undistorted. Without distortion found (auto
+        on a pinhole lens), the track starts as usual.
+        """
+        stamp = frame.stamp_ns
+        landmark_ids = frame.ids[found] if unknown else frame.ids
+        started = time.perf_counter()
+        try:
+            estimate = self._solve(points, pixels, sigmas, stamp, cold=True)
+        except REFUSALS as error:
+            if self.config.distortion == 'auto':
+                return self._with_lens(self._track(frame, found, unknown, points, pixels,
+                                                   sigmas))
+            return FrameResult(stamp_ns=stamp, state=self._after_failure(),
+                               rejected_reason=_reason(error), detections=len(frame.ids),
+                               unknown_ids=unknown, landmark_ids=landmark_ids,
+                               solve_time_s=time.perf_counter() - started)
+        if estimate.distortion is None or self._gate(estimate):
+            if self.config.distortion == 'auto':
+                return self._with_lens(self._track(frame, found, unknown, points, pixels,
+                                                   sigmas))
+            reason = self._gate(estimate) or 'no distortion estimated'
+            return FrameResult(stamp_ns=stamp, state=self._after_failure(),
+                               rejected_reason=reason, detections=len(frame.ids),
+                               unknown_ids=unknown, landmark_ids=landmark_ids,
+                               solve_time_s=time.perf_counter() - started)
+        k = estimate.intrinsics
+        pinhole = Intrinsics(k.fx, k.fy, k.u0, k.v0)
+        self._frozen = LensCorrection(pinhole, 'plumb_bob', k.plumb_bob)
+        undistorted = self._frozen.undistort(pixels)
+        self._seed_prior = replace(estimate, intrinsics=pinhole, distortion=None)
+        return self._with_lens(self._track(frame, found, unknown, points, undistorted,
+                                           sigmas))
 
     def _match(self, ids: np.ndarray) -> tuple:
         """
@@ -268,6 +373,16 @@ class LocalizerPipeline:
                                unknown_ids=unknown, solve_time_s=elapsed,
                                landmark_ids=landmark_ids)
         estimate = track.as_pose_estimate()
+        if self._lens is None and (track.cold_start or self._frozen is not None or (
+                self.config.distortion != 'none' and stamp >= self._next_lens_check_ns)):
+            # Estimated distortion (frozen, or none found yet: checked once a second):
+            # when the residuals show a radial pattern (again: a zoom changed the
+            # distortion), the next frame re-estimates the lens and restarts the track.
+            estimate = self._flag_lens(points, pixels, sigmas, estimate)
+            self._next_lens_check_ns = stamp + LENS_CHECK_NS
+            if RADIAL_FLAG in estimate.flags and self.config.distortion != 'none':
+                self._frozen = None
+                self._tracker.reset()
         # The tracker may update from fewer landmarks than a cold start needs.
         reason = self._gate(estimate, check_inliers=track.cold_start)
         if reason:
@@ -281,7 +396,20 @@ class LocalizerPipeline:
                            unknown_ids=unknown, landmarks_used=used,
                            outliers=len(pixels) - used, cold_start=track.cold_start,
                            solve_time_s=elapsed, landmark_ids=landmark_ids,
-                           internals_released=track.internals_released)
+                           internals_released=track.internals_released,
+                           flags=tuple(estimate.flags))
+
+    def _flag_lens(self, points: np.ndarray, pixels: np.ndarray,
+                   sigmas: Optional[np.ndarray], estimate: PoseEstimate) -> PoseEstimate:
+        """Return a tracker cold start's estimate flagged when it leaves a radial pattern."""
+        cfg = self.config
+        try:
+            model = make_camera_model(cfg.model, principal_point=cfg.principal_point,
+                                      intrinsics=cfg.intrinsics, image_size=cfg.image_size)
+            return flag_pinhole(points, pixels, estimate, model, sigmas, cfg.image_size,
+                                cfg.inlier_threshold_px)
+        except REFUSALS:
+            return estimate
 
     def _predicted_agreement(self, points: np.ndarray, pixels: np.ndarray,
                              stamp_ns: int) -> Optional[np.ndarray]:
@@ -301,8 +429,12 @@ class LocalizerPipeline:
         cam = points @ candidate.rotation.T + candidate.translation
         depth = cam[:, 2]
         with np.errstate(divide='ignore', invalid='ignore'):
-            du = k.fx * cam[:, 0] / depth + (k.u0 - pixels[:, 0])
-            dv = k.fy * cam[:, 1] / depth + (k.v0 - pixels[:, 1])
+            if isinstance(k, RadialIntrinsics):
+                du, dv = (project_distorted(points, candidate.rotation,
+                                            candidate.translation, k) - pixels).T
+            else:
+                du = k.fx * cam[:, 0] / depth + (k.u0 - pixels[:, 0])
+                dv = k.fy * cam[:, 1] / depth + (k.v0 - pixels[:, 1])
             keep = (depth > 0.0) & (du * du + dv * dv < gate * gate)
         needed = max(self.config.min_inliers, (len(points) + 1) // 2)
         return keep if np.count_nonzero(keep) >= needed and not keep.all() else None
@@ -317,13 +449,18 @@ class LocalizerPipeline:
         return self._last
 
     def _solve(self, points: np.ndarray, pixels: np.ndarray, sigmas: Optional[np.ndarray],
-               stamp_ns: int) -> PoseEstimate:
+               stamp_ns: int, cold: bool = False) -> PoseEstimate:
         cfg = self.config
-        return solve_pose(points, pixels, prior=self._prior(stamp_ns), model=cfg.model,
+        prior = None if cold else self._prior(stamp_ns)
+        # A known lens undistorted the pixels already; planar motion has no distortion model.
+        distortion = 'none' if self._lens is not None or cfg.motion != 'free' \
+            else cfg.distortion
+        return solve_pose(points, pixels, prior=prior, model=cfg.model,
                           sigmas=sigmas, image_size=cfg.image_size,
                           principal_point=cfg.principal_point, intrinsics=cfg.intrinsics,
                           inlier_threshold_px=cfg.inlier_threshold_px, rng=self._rng,
-                          motion=cfg.motion, camera_in_base=cfg.camera_in_base)
+                          motion=cfg.motion, camera_in_base=cfg.camera_in_base,
+                          distortion=distortion)
 
     def _gate(self, estimate: PoseEstimate, check_inliers: bool = True) -> str:
         """Return why the estimate must not be published, or '' when it may."""
@@ -370,19 +507,35 @@ def _reason(error: Exception) -> str:
     return f'numerical failure ({type(error).__name__}: {error})'
 
 
+def _lens_settings(config: PipelineConfig) -> tuple:
+    return (config.distortion_coefficients, config.distortion_model, config.intrinsics,
+            config.distortion)
+
+
+def _known_lens(config: PipelineConfig) -> Optional[LensCorrection]:
+    """Return the known lens of distortion_coefficients, or None."""
+    return lens_from_parameters(config.distortion_coefficients, config.distortion_model,
+                                config.intrinsics)
+
+
 def _tracker_config(config: PipelineConfig) -> Optional[TrackerConfig]:
     """Return the tracker settings implied by the pipeline config (None in frame mode)."""
     if config.mode != 'tracking' or config.motion != 'free':
         return None
     return TrackerConfig(image_size=config.image_size, principal_point=config.principal_point,
                          intrinsics=config.intrinsics,
+                         principal_point_std_px=config.principal_point_std_px,
+                         aspect=config.aspect, aspect_std=config.aspect_std,
                          inlier_threshold_px=config.inlier_threshold_px,
                          max_gap_s=config.lost_after_s, min_init_landmarks=config.min_inliers,
                          max_init_rms_px=config.max_rms_px,
                          max_init_position_std_m=config.max_position_std_m, seed=config.seed)
 
 
-def _make_tracker(config: PipelineConfig) -> Optional[Tracker]:
+def _make_tracker(config: PipelineConfig,
+                  override: Optional[TrackerConfig] = None) -> Optional[Tracker]:
     """Build the tracker for tracking mode; planar motion and frame mode solve per frame."""
     tracker_config = _tracker_config(config)
+    if tracker_config is not None and override is not None:
+        tracker_config = override
     return None if tracker_config is None else Tracker(config.model, tracker_config)
