@@ -8,6 +8,7 @@ PACKAGE_NAME = 'uncal_localizer'
 
 # Each executable lands in PREFIX/lib/uncal_localizer/ (setup.cfg), where `ros2 run` looks.
 EXECUTABLES = {
+    'anonymous_index': 'uncal_localizer.index_cli:main',
     'detector': 'uncal_localizer.nodes.detector:main',
     'localizer': 'uncal_localizer.nodes.localizer:main',
     'player': 'uncal_localizer.nodes.player:main',

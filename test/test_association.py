@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from uncal_localizer.core.association import (anonymous_ids_from_params, anonymous_mask,
-                                              build_index, localize_anonymous)
+from uncal_localizer.core.association import anonymous_mask, build_index, localize_anonymous
 from uncal_localizer.core.association.five_point import (features, hull_orders,
                                                          invariants)
 from uncal_localizer.core.association.index import map_digest
 from uncal_localizer.core.association.scenes import anonymous_frame, ROOM, room_map
+from uncal_localizer.landmark_map import LandmarkMap, MapError
 
 
 def test_anonymous_ids_in_either_id_type():
@@ -20,17 +20,20 @@ def test_anonymous_ids_in_either_id_type():
 
 
 def test_map_marks_anonymous_landmarks():
-    ids = np.array([3, 5, 9])
-    assert anonymous_ids_from_params({}, ids).tolist() == []
-    assert anonymous_ids_from_params({'landmarks.all_anonymous': True}, ids).tolist() == [
-        3, 5, 9]
-    assert anonymous_ids_from_params({'landmarks.anonymous_ids': [9, 3]}, ids).tolist() == [
-        3, 9]
-    with pytest.raises(ValueError, match='not a landmark of the map'):
-        anonymous_ids_from_params({'landmarks.anonymous_ids': [4]}, ids)
-    with pytest.raises(ValueError, match='not both'):
-        anonymous_ids_from_params({'landmarks.anonymous_ids': [3],
-                                   'landmarks.all_anonymous': True}, ids)
+    def anonymous(**params):
+        return LandmarkMap.from_parameters([9, 3, 5], [0.0] * 9, **params).anonymous_ids
+
+    assert anonymous().tolist() == []
+    assert anonymous(all_anonymous=True).tolist() == [3, 5, 9]
+    assert anonymous(anonymous_ids=[9, 3]).tolist() == [3, 9]
+    with pytest.raises(MapError, match='not a landmark of the map'):
+        anonymous(anonymous_ids=[4])
+    with pytest.raises(MapError, match='not both'):
+        anonymous(anonymous_ids=[3], all_anonymous=True)
+    with pytest.raises(MapError, match='twice'):
+        anonymous(anonymous_ids=[3, 3])
+    with pytest.raises(MapError, match='true or false'):
+        anonymous(all_anonymous='yes')
 
 
 def test_five_point_invariants_survive_any_homography_and_order():

@@ -135,13 +135,17 @@ class LandmarkMap:
     Known landmarks sorted by id: ``ids`` int64 (m,), ``positions`` float64 (m, 3).
 
     ``tags`` records which landmarks came from tag definitions (their five points are in
-    ``ids``), so :func:`write_params_file` can write them back as tags.
+    ``ids``), so :func:`write_params_file` can write them back as tags. ``anonymous_ids``
+    (sorted int64, a subset of ``ids``) are the landmarks whose detections carry no id
+    (issue 19: ``landmarks.anonymous_ids`` or ``landmarks.all_anonymous`` in the params
+    file); they are found by association, the others by id.
     """
 
     ids: np.ndarray
     positions: np.ndarray
     frame_id: str = 'map'
     tags: tuple = ()
+    anonymous_ids: Any = ()
 
     def __post_init__(self) -> None:
         """Validate, sort by id and freeze; lookups rely on the sort."""
@@ -183,9 +187,26 @@ class LandmarkMap:
                                                   rtol=0.0, atol=1e-9):
                 raise MapError(f'tag {tag.tag_id}: its five landmarks are not in the map at '
                                f'the positions its pose and size give')
+        anonymous = np.asarray(self.anonymous_ids)
+        if anonymous.size == 0:
+            anonymous = np.zeros(0, dtype=np.int64)
+        if anonymous.ndim != 1 or anonymous.dtype.kind not in 'iu':
+            raise MapError('anonymous_ids must be a 1-D integer array')
+        anonymous = np.unique(anonymous.astype(np.int64))
+        if len(anonymous) != np.asarray(self.anonymous_ids).size:
+            raise MapError('anonymous_ids lists an id twice')
+        missing = anonymous[~np.isin(anonymous, ids)]
+        if len(missing):
+            raise MapError(f'anonymous id {missing[0]} is not a landmark of the map')
         object.__setattr__(self, 'ids', _frozen(ids))
         object.__setattr__(self, 'positions', _frozen(positions))
         object.__setattr__(self, 'tags', tags)
+        object.__setattr__(self, 'anonymous_ids', _frozen(anonymous))
+
+    @property
+    def has_anonymous(self) -> bool:
+        """Return True when some landmarks are detected without ids."""
+        return len(self.anonymous_ids) > 0
 
     def __len__(self) -> int:
         """Return the number of landmarks (tag points included)."""
@@ -205,13 +226,15 @@ class LandmarkMap:
     @classmethod
     def from_parameters(cls, ids: Any, positions: Any, tag_ids: Any = (), tag_sizes: Any = (),
                         tag_poses: Any = (), *, frame_id: str = 'map',
-                        min_landmarks: int = 1) -> 'LandmarkMap':
+                        min_landmarks: int = 1, anonymous_ids: Any = (),
+                        all_anonymous: bool = False) -> 'LandmarkMap':
         """
         Build a map from the flat ROS parameters, naming the bad entry on refusal.
 
         ``positions`` holds 3 values per id, ``tag_sizes`` 1 and ``tag_poses`` 7 per tag
-        (x, y, z, qx, qy, qz, qw). Raise MapError on any inconsistency, or when fewer than
-        ``min_landmarks`` landmarks (tag points included) result.
+        (x, y, z, qx, qy, qz, qw). ``anonymous_ids`` / ``all_anonymous``: which landmarks
+        are detected without ids (see the class). Raise MapError on any inconsistency, or
+        when fewer than ``min_landmarks`` landmarks (tag points included) result.
         """
         ids = _integers(ids, 'landmarks.ids')
         positions = _reals(positions, 'landmarks.positions')
@@ -237,9 +260,23 @@ class LandmarkMap:
         if len(all_ids) < min_landmarks:
             raise MapError(f'the map has {len(all_ids)} landmarks; at least {min_landmarks} '
                            f'required')
+        if not isinstance(all_anonymous, (bool, np.bool_)):
+            raise MapError(f'landmarks.all_anonymous is {all_anonymous!r}; expected true or '
+                           'false')
+        listed = _integers(anonymous_ids, 'landmarks.anonymous_ids')
+        if all_anonymous and listed:
+            raise MapError('give landmarks.all_anonymous or landmarks.anonymous_ids, not both')
+        known = set(all_ids)
+        for index, value in enumerate(listed):
+            if value not in known:
+                raise MapError(f'landmarks.anonymous_ids[{index}] is {value}, which is not a '
+                               'landmark of the map')
+        if len(set(listed)) != len(listed):
+            raise MapError('landmarks.anonymous_ids lists an id twice')
         return cls(np.asarray(all_ids, dtype=np.int64).reshape(-1),
                    np.concatenate(all_positions).reshape(-1, 3), frame_id=frame_id,
-                   tags=tuple(tags))
+                   tags=tuple(tags),
+                   anonymous_ids=list(all_ids) if all_anonymous else listed)
 
     @classmethod
     def from_params_file(cls, path: str, node_name: str = 'localizer', *,
@@ -263,7 +300,9 @@ class LandmarkMap:
             return cls.from_parameters(
                 params.get('landmarks.ids', ()), params.get('landmarks.positions', ()),
                 params.get('tags.ids', ()), params.get('tags.sizes', ()),
-                params.get('tags.poses', ()), frame_id=frame_id, min_landmarks=min_landmarks)
+                params.get('tags.poses', ()), frame_id=frame_id, min_landmarks=min_landmarks,
+                anonymous_ids=params.get('landmarks.anonymous_ids', ()),
+                all_anonymous=params.get('landmarks.all_anonymous', False))
         except MapError as error:
             raise MapError(f'{path}: {error}') from None
 
@@ -326,6 +365,11 @@ def write_params_file(path: str, landmark_map: LandmarkMap, node_name: str = '/*
         params['tags.sizes'] = [tag.size for tag in landmark_map.tags]
         params['tags.poses'] = [float(v) for tag in landmark_map.tags
                                 for v in (*tag.position, *tag.quaternion)]
+    if landmark_map.has_anonymous:
+        if len(landmark_map.anonymous_ids) == len(landmark_map.ids):
+            params['landmarks.all_anonymous'] = True
+        else:
+            params['landmarks.anonymous_ids'] = landmark_map.anonymous_ids.tolist()
     for name, value in _flatten(dict(extra or {}), '').items():
         if name in params or any(key.startswith(name + '.') for key in params):
             raise MapError(f'extra parameter {name!r} clashes with a map parameter')

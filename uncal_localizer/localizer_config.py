@@ -9,10 +9,13 @@ from typing import Any, Callable, Mapping, Optional
 
 import numpy as np
 
+from .anonymous import anonymous_index, StaleIndexError
+from .core.association.index import InvariantIndex
+from .core.association.storage import default_index_path, load_index
 from .core.candidate import Intrinsics
 from .core.rotations import transform_from_xyz_quaternion
+from .detections.anonymous import decode_mixed_pointcloud
 from .detections.apriltag import decode_apriltag
-from .detections.frame import DetectionFrame
 from .detections.pointcloud import decode_pointcloud
 from .detections.vision import decode_detection2d
 from .landmark_map import LandmarkMap
@@ -30,6 +33,20 @@ LOCALIZER_PARAMETERS = (
                   array='integer'),
     ParameterSpec('landmarks.positions', (), 'Landmark positions in map_frame, metres, '
                   'flat x, y, z per id.', read_only=True, array='double'),
+    ParameterSpec('landmarks.anonymous_ids', (), 'Landmarks whose detections carry no id '
+                  '(issue 19): found by association (prediction while tracking, the '
+                  'invariants index at a cold start), never by id.', read_only=True,
+                  array='integer'),
+    ParameterSpec('landmarks.all_anonymous', False, 'Every landmark of the map is detected '
+                  'without an id (instead of listing them in landmarks.anonymous_ids).',
+                  read_only=True),
+    ParameterSpec('anonymous_index', '', 'Invariants index file of the anonymous landmarks, '
+                  'written by the anonymous_index executable (empty: built at start; replay '
+                  'reads <map>.index.npz beside its map when present). An index of another '
+                  'map (landmarks changed since) is refused at start.', read_only=True),
+    ParameterSpec('anonymous_time_budget_s', 2.0, 'Longest cold-start search over the '
+                  'invariants index for one frame (no pose yet, too few identified '
+                  'landmarks).', low=0.01, high=60.0),
     ParameterSpec('tags.ids', (), 'Fiducial tag ids; tag T gives landmarks 10*T (centre) '
                   'and 10*T+1..4 (corners).', read_only=True, array='integer'),
     ParameterSpec('tags.sizes', (), 'Tag edge lengths in metres, one per tag.',
@@ -135,7 +152,9 @@ def landmark_map(params: Mapping) -> LandmarkMap:
     return LandmarkMap.from_parameters(
         params['landmarks.ids'], params['landmarks.positions'], tag_ids=params['tags.ids'],
         tag_sizes=params['tags.sizes'], tag_poses=params['tags.poses'],
-        frame_id=params['map_frame'], min_landmarks=minimum)
+        frame_id=params['map_frame'], min_landmarks=minimum,
+        anonymous_ids=params['landmarks.anonymous_ids'],
+        all_anonymous=params['landmarks.all_anonymous'])
 
 
 def camera_in_base(params: Mapping) -> Optional[np.ndarray]:
@@ -193,12 +212,50 @@ def pipeline_config(params: Mapping) -> PipelineConfig:
         lost_after_s=params['lost_after_s'], image_size=image_size(params),
         seed=params['seed'], distortion=params['distortion'],
         distortion_model=params['distortion_model'],
-        distortion_coefficients=tuple(params['distortion_coefficients']))
+        distortion_coefficients=tuple(params['distortion_coefficients']),
+        anonymous_time_budget_s=params['anonymous_time_budget_s'])
 
 
-def detection_decoder(params: Mapping) -> Callable[[Any], DetectionFrame]:
-    """Return the message -> DetectionFrame decoder selected by input_type and its options."""
+def has_anonymous(params: Mapping) -> bool:
+    """Return True when the map says some landmarks are detected without ids."""
+    return bool(params['landmarks.anonymous_ids']) or params['landmarks.all_anonymous']
+
+
+def load_anonymous_index(params: Mapping, the_map: LandmarkMap,
+                         map_file: Optional[str] = None) -> Optional[InvariantIndex]:
+    """
+    Return the checked invariants index the pipeline should use, or None to build one.
+
+    From ``anonymous_index`` when set, else (replay) ``<map>.index.npz`` beside
+    ``map_file`` when that exists. Raise StaleIndexError (a ValueError) naming the file
+    when it was built from another map, ValueError when it cannot be read.
+    """
+    if not the_map.has_anonymous:
+        return None
+    path = params['anonymous_index']
+    if not path and map_file is not None and default_index_path(map_file).is_file():
+        path = str(default_index_path(map_file))
+    if not path:
+        return None
+    try:
+        return anonymous_index(the_map, load_index(path))
+    except StaleIndexError as error:
+        raise StaleIndexError(f'{path}: {error}') from None
+
+
+def detection_decoder(params: Mapping) -> Callable[[Any], Any]:
+    """
+    Return the message decoder selected by input_type and its options.
+
+    It returns a DetectionFrame, or MixedDetections (identified and anonymous points) when
+    the map has anonymous landmarks (PointCloud2 only: its id may be absent or -1).
+    """
     kind = params['input_type']
+    if has_anonymous(params):
+        if kind != 'pointcloud2':
+            raise ParameterError(f'anonymous landmarks need input_type pointcloud2 (points '
+                                 f'without an id field, or id -1); got {kind}')
+        return decode_mixed_pointcloud
     if kind == 'apriltag':
         family = params['apriltag_family'] or None
         return lambda msg: decode_apriltag(msg, family=family)

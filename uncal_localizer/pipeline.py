@@ -11,6 +11,9 @@ from typing import Optional
 
 import numpy as np
 
+from .anonymous import (anonymous_index, AnonymousAssociator, Association,
+                        frame_mode_variance, METHOD_NONE, MIN_INDEX_INLIERS)
+from .core.association.index import InvariantIndex
 from .core.cameras import make_camera_model
 from .core.candidate import Intrinsics
 from .core.errors import LocalizationError
@@ -20,6 +23,7 @@ from .core.pose_radial import flag_pinhole, RADIAL_FLAG
 from .core.radial import project as project_distorted
 from .core.radial import RadialIntrinsics
 from .core.tracking import Tracker, TrackerConfig
+from .detections.anonymous import MixedDetections
 from .detections.frame import DetectionFrame
 from .landmark_map import LandmarkMap
 from .lens import lens_from_parameters, LensCorrection
@@ -63,6 +67,7 @@ class PipelineConfig:
     distortion: str = 'none'
     distortion_model: str = 'plumb_bob'
     distortion_coefficients: tuple = ()
+    anonymous_time_budget_s: float = 2.0
 
     def __post_init__(self) -> None:
         """Refuse settings no gate can work with."""
@@ -75,7 +80,8 @@ class PipelineConfig:
                     'max_principal_point_offset': self.max_principal_point_offset,
                     'max_aspect_deviation': self.max_aspect_deviation,
                     'warm_start_max_age_s': self.warm_start_max_age_s,
-                    'lost_after_s': self.lost_after_s}
+                    'lost_after_s': self.lost_after_s,
+                    'anonymous_time_budget_s': self.anonymous_time_budget_s}
         for name, value in positive.items():
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f'{name} must be a positive number, got {value}')
@@ -137,6 +143,7 @@ class FrameResult:
     flags: tuple = ()
     distortion_model: str = 'plumb_bob'
     distortion: tuple = ()
+    association: Optional[Association] = None
 
     @property
     def accepted(self) -> bool:
@@ -148,11 +155,14 @@ class LocalizerPipeline:
     """Match detections to the map, solve (warm or cold), gate, and keep the track state."""
 
     def __init__(self, landmark_map: LandmarkMap, config: PipelineConfig = PipelineConfig(),
-                 tracker_config: Optional[TrackerConfig] = None):
+                 tracker_config: Optional[TrackerConfig] = None,
+                 index: Optional[InvariantIndex] = None):
         """
         Build the pipeline; ``tracker_config`` replaces the tracker settings ``config`` implies.
 
         (E.g. a benchmark's tracker with other process noise; the pipeline's gates stay.)
+        ``index``: the invariants index of the map's anonymous landmarks (built here when
+        the map has some and none is given; a stale one raises ``StaleIndexError``).
         """
         self.landmark_map = landmark_map
         self.config = config
@@ -167,6 +177,8 @@ class LocalizerPipeline:
         self._lens = _known_lens(config)
         self._frozen: Optional[LensCorrection] = None
         self._next_lens_check_ns = 0
+        self._anonymous = (AnonymousAssociator(landmark_map, anonymous_index(landmark_map, index))
+                           if landmark_map.has_anonymous else None)
 
     @property
     def tracking_mode(self) -> bool:
@@ -266,6 +278,115 @@ class LocalizerPipeline:
             landmarks_used=inliers, outliers=len(pixels) - inliers + base.gated,
             cold_start=estimate.cold_start, solve_time_s=elapsed,
             landmark_ids=base.landmark_ids, flags=tuple(estimate.flags)))
+
+    def process_detections(self, detections) -> FrameResult:
+        """Process a DetectionFrame or MixedDetections (what the decoders return)."""
+        if isinstance(detections, MixedDetections):
+            return self.process_mixed(detections)
+        return self.process(detections)
+
+    def process_mixed(self, detections: MixedDetections) -> FrameResult:
+        """
+        Estimate the pose from identified and anonymous detections; never raises on content.
+
+        Anonymous pixels are matched to the map's anonymous landmarks (``anonymous``): by
+        prediction while a pose is known, else by the invariants index when the identified
+        detections alone cannot start (an ambiguous or failed search: no pose). The
+        result's ``association`` says which landmark each anonymous detection became.
+        """
+        frame, pixels = detections.identified, detections.anonymous_pixels
+        sigmas, k = detections.anonymous_sigmas, len(detections.anonymous_pixels)
+        none = np.full(k, -1, dtype=np.int64)
+        if self._anonymous is None or k == 0:
+            result = self.process(frame)
+            result.detections += k
+            result.association = Association(none, METHOD_NONE, 'none' if k == 0 else
+                                             'no_anonymous_landmarks')
+            return result
+        stamp, cfg = frame.stamp_ns, self.config
+        if self._latest_input_ns is not None and stamp < self._latest_input_ns:
+            self.reset()
+        self.check_timeout(stamp)
+        lens = self._lens or self._frozen
+        seen = pixels if lens is None else lens.undistort(pixels)
+        identified = int(np.count_nonzero(self.landmark_map.lookup(frame.ids)[1]))
+        association = self._associate_predicted(stamp, seen, sigmas,
+                                                max(cfg.min_inliers - identified, 0))
+        if association is not None and identified + association.associated < \
+                cfg.min_inliers and k >= MIN_INDEX_INLIERS and self.config.image_size:
+            # The prediction explains too little (a zoom step, a jump): ask the index,
+            # which holds for any internals; keep the prediction's answer if it fails.
+            spent = association.seconds
+            fresh, _ = self._cold_association(seen, sigmas)
+            fresh.seconds += spent
+            if fresh.status == 'localized':
+                association = fresh
+        if association is None:
+            if identified >= cfg.min_inliers:
+                result = self.process(frame)
+                result.detections += k
+                result.association = Association(none, METHOD_NONE, 'identified')
+                return result
+            association, _ = self._cold_association(seen, sigmas)
+            if association.status != 'localized':
+                self._latest_input_ns = stamp
+                return FrameResult(stamp_ns=stamp, state=self._after_failure(),
+                                   rejected_reason=_COLD_REASONS.get(
+                                       association.status, association.status),
+                                   detections=len(frame.ids) + k, cold_start=True,
+                                   solve_time_s=association.seconds, association=association)
+        result = self.process(_combined(frame, pixels, sigmas, association.landmark_ids))
+        result.detections = len(frame.ids) + k
+        result.solve_time_s += association.seconds
+        result.association = association
+        return result
+
+    def _cold_association(self, pixels: np.ndarray, sigmas: Optional[np.ndarray]) -> tuple:
+        """Return (Association, ColdStartResult or None) of a search of the index."""
+        cfg = self.config
+        sigma = 1.0 if sigmas is None else float(np.median(sigmas))
+        return self._anonymous.by_index(pixels, cfg.image_size, sigma_px=sigma,
+                                        inlier_threshold_px=cfg.inlier_threshold_px,
+                                        min_inliers=cfg.min_inliers,
+                                        time_budget_s=cfg.anonymous_time_budget_s,
+                                        rng=self._rng)
+
+    def _associate_predicted(self, stamp_ns: int, pixels: np.ndarray,
+                             sigmas: Optional[np.ndarray],
+                             needed: int) -> Optional[Association]:
+        """
+        Return the association by prediction, or None when no pose predicts this frame.
+
+        ``needed``: fewer associations than this make the associator look for a zoom step.
+        """
+        cfg = self.config
+        if self._tracker is not None:
+            prediction = self._tracker.predict(stamp_ns)
+            if prediction is None:
+                return None
+            variances = (np.full(len(pixels), self._tracker.sigma_px ** 2) if sigmas is None
+                         else np.square(sigmas))
+            model = prediction.model
+            return self._anonymous.by_prediction(
+                prediction.rotation, prediction.camera_position, model,
+                model.pack(prediction.intrinsics), prediction.measured_covariance, pixels,
+                variances, cfg.image_size, needed=needed,
+                principal_point=(prediction.intrinsics.u0, prediction.intrinsics.v0))
+        prior = self._prior(stamp_ns)
+        if prior is None:
+            return None
+        try:
+            model = make_camera_model(cfg.model, principal_point=cfg.principal_point,
+                                      intrinsics=cfg.intrinsics, image_size=cfg.image_size)
+        except REFUSALS:
+            return None
+        variances = np.ones(len(pixels)) if sigmas is None else np.square(sigmas)
+        gate = cfg.prediction_gate_px if cfg.prediction_gate_px > 0.0 else 40.0
+        return self._anonymous.by_prediction(
+            prior.rotation, prior.camera_position, model, model.pack(prior.intrinsics),
+            np.asarray(getattr(prior, 'covariance', np.zeros((6, 6)))), pixels, variances,
+            cfg.image_size, extra_variance=frame_mode_variance(gate), needed=needed,
+            principal_point=(prior.intrinsics.u0, prior.intrinsics.v0))
 
     def _with_lens(self, result: FrameResult) -> FrameResult:
         """Return the result with the distortion camera_info publishes (see ``lens``)."""
@@ -498,6 +619,36 @@ class LocalizerPipeline:
         if self._last is not None:
             return STATE_TRACKING
         return self.state
+
+
+_COLD_REASONS = {
+    'ambiguous': 'anonymous cold start: ambiguous (several poses explain the detections '
+                 'about equally well; a symmetric map is refused, not guessed)',
+    'not_found': 'anonymous cold start: no pose of the invariants index explains the '
+                 'detections',
+    'no_index': 'anonymous cold start: no invariants index',
+    'no_image_size': 'anonymous cold start needs image_width and image_height',
+}
+
+
+def _combined(frame: DetectionFrame, pixels: np.ndarray, sigmas: Optional[np.ndarray],
+              landmark_ids: np.ndarray) -> DetectionFrame:
+    """Return ``frame`` with the associated anonymous detections added under their ids."""
+    take = (landmark_ids >= 0) & ~np.isin(landmark_ids, frame.ids)
+    if not take.any():
+        return frame
+    if frame.sigmas is None and sigmas is None:
+        merged = None
+    else:
+        own = frame.sigmas if frame.sigmas is not None else np.full(
+            len(frame.ids), float(np.median(sigmas)))
+        other = sigmas[take] if sigmas is not None else np.full(
+            int(np.count_nonzero(take)), float(np.median(frame.sigmas)) if len(frame.sigmas)
+            else 1.0)
+        merged = np.concatenate((own, other))
+    return DetectionFrame(frame.stamp_ns, frame.frame_id,
+                          np.concatenate((frame.ids, landmark_ids[take])),
+                          np.vstack((frame.pixels, pixels[take])), merged)
 
 
 def _reason(error: Exception) -> str:

@@ -34,6 +34,7 @@ from typing import Any, Callable, Dict, List, Optional
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from .anonymous import ASSOCIATION_TOPIC, association_values
 from .bags.cdr import (CAMERA_INFO, CloudFrameReader, decode_pointcloud2,
                        has_jazzy_pointcloud2, OutputEncoder, POINT_CLOUD2, POSE_STAMPED,
                        POSE_WITH_COVARIANCE_STAMPED)
@@ -46,9 +47,9 @@ from .detections.frame import NANOSECONDS_PER_SECOND
 from .detections.pointcloud import decode_pointcloud
 from .landmark_map import load_params_file, MapError
 from .localizer_config import (detection_decoder, image_size, landmark_map,
-                               localizer_parameters, pipeline_config)
+                               load_anonymous_index, localizer_parameters, pipeline_config)
 from .outputs import published_pose, PublishedPose
-from .pipeline import LocalizerPipeline
+from .pipeline import FrameResult, LocalizerPipeline
 
 # Recorded message type -> the node's input_type parameter value.
 INPUT_TYPES = {
@@ -57,6 +58,11 @@ INPUT_TYPES = {
     'vision_msgs/msg/Detection2DArray': 'detection2d',
 }
 POSE_TOPIC = '/pose'
+DIAGNOSTIC_ARRAY = 'diagnostic_msgs/msg/DiagnosticArray'
+DIAGNOSTIC_STATUS = 'diagnostic_msgs/msg/DiagnosticStatus'
+KEY_VALUE = 'diagnostic_msgs/msg/KeyValue'
+HEADER = 'std_msgs/msg/Header'
+TIME = 'builtin_interfaces/msg/Time'
 COVARIANCE_TOPIC = '/pose_with_covariance'
 CAMERA_INFO_TOPIC = '/camera_info'
 
@@ -104,6 +110,8 @@ class ReplayReport:
     recovered: List[Recovery] = field(default_factory=list)
     """One entry per bag file that was cut short and read up to its last complete message."""
     distortion_flagged: int = 0
+    anonymous_detections: int = 0
+    associated: int = 0
 
     @property
     def is_recovered(self) -> bool:
@@ -230,7 +238,24 @@ class OutputWriter:
     def __init__(self, writer: BagWriter, map_frame: str, size: Optional[tuple],
                  distortion_model: str = 'plumb_bob', distortion_count: int = 5):
         self.writer = writer
+        self.map_frame = map_frame
         self.encoder = OutputEncoder(map_frame, size, distortion_model, distortion_count)
+
+    def write_association(self, log_time_ns: int, result: FrameResult) -> None:
+        """Append the frame's association as a diagnostic_msgs/DiagnosticArray."""
+        types = self.writer.typestore.types
+        sec, nanosec = divmod(result.stamp_ns, NANOSECONDS_PER_SECOND)
+        header = types[HEADER](stamp=types[TIME](sec=sec, nanosec=nanosec),
+                               frame_id=self.map_frame)
+        values = [types[KEY_VALUE](key=k, value=v)
+                  for k, v in association_values(result.association, result.stamp_ns)]
+        status = types[DIAGNOSTIC_STATUS](level=0 if result.accepted else 1,
+                                          name='uncal_localizer: association',
+                                          message=result.association.status,
+                                          hardware_id='camera', values=values)
+        self.writer.write(ASSOCIATION_TOPIC, log_time_ns,
+                          types[DIAGNOSTIC_ARRAY](header=header, status=[status]),
+                          DIAGNOSTIC_ARRAY)
 
     def write(self, log_time_ns: int, pose: PublishedPose) -> None:
         """Append the three messages of ``pose`` at ``log_time_ns``."""
@@ -262,7 +287,11 @@ def replay(options: ReplayOptions) -> ReplayReport:
         if options.ground_truth_topic is not None:
             _require_topic(reader, options.ground_truth_topic, 'ground truth')
         decode = make_decoder(topic.msgtype, params, given)
-        pipeline = LocalizerPipeline(the_map, pipeline_config(params))
+        try:
+            index = load_anonymous_index(params, the_map, options.map_file)
+        except ValueError as error:
+            raise ReplayInputError(str(error)) from None
+        pipeline = LocalizerPipeline(the_map, pipeline_config(params), index=index)
         report = ReplayReport(recovered=reader.recovered)
         started = time.perf_counter()
         if options.out is not None:
@@ -275,7 +304,8 @@ def replay(options: ReplayOptions) -> ReplayReport:
                 outputs = OutputWriter(writer, params['map_frame'], image_size(params),
                                        params['distortion_model'] if known else 'plumb_bob',
                                        len(known) if known else 5)
-                _run(reader, topic.name, decode, pipeline, report, outputs.write)
+                _run(reader, topic.name, decode, pipeline, report, outputs.write,
+                     outputs.write_association if the_map.has_anonymous else None)
         else:
             _run(reader, topic.name, decode, pipeline, report, None)
         report.wall_time_s = time.perf_counter() - started
@@ -296,8 +326,13 @@ def _require_topic(reader: BagReader, name: str, what: str) -> Any:
 
 
 def _run(reader: BagReader, topic: str, decode: Callable, pipeline: LocalizerPipeline,
-         report: ReplayReport, sink: Optional[Callable[[int, PublishedPose], None]]) -> None:
-    """Feed every message of ``topic`` to the pipeline; hand accepted poses to ``sink``."""
+         report: ReplayReport, sink: Optional[Callable[[int, PublishedPose], None]],
+         association_sink: Optional[Callable[[int, FrameResult], None]] = None) -> None:
+    """
+    Feed every message of ``topic`` to the pipeline; hand accepted poses to ``sink``.
+
+    ``association_sink`` gets every frame's result that carries an association.
+    """
     read = frame_reader(reader, decode)
     for raw in reader.raw_messages([topic]):
         report.frames += 1
@@ -306,10 +341,15 @@ def _run(reader: BagReader, topic: str, decode: Callable, pipeline: LocalizerPip
         except MalformedMessageError:
             report.malformed += 1
             continue
-        report.frame_stamps.append(frame.stamp_ns)
         solve_started = time.perf_counter()
-        result = pipeline.process(frame)
+        result = pipeline.process_detections(frame)
         report.pipeline_time_s += time.perf_counter() - solve_started
+        report.frame_stamps.append(result.stamp_ns)
+        if result.association is not None:
+            report.anonymous_detections += len(result.association.landmark_ids)
+            report.associated += result.association.associated
+            if association_sink is not None:
+                association_sink(raw.log_time_ns, result)
         if result.flags and RADIAL_FLAG in result.flags:
             report.distortion_flagged += 1
         if not result.accepted:
@@ -373,6 +413,9 @@ def format_report(report: ReplayReport) -> str:
         lines.append(f'  {report.distortion_flagged} frames flagged: a pinhole fit left a '
                      'radial pattern (distortion auto re-estimates the lens after them; none '
                      'does not: set auto, or distortion_coefficients for a known lens)')
+    if report.anonymous_detections:
+        lines.append(f'anonymous detections: {report.anonymous_detections}, associated '
+                     f'{report.associated} ({ASSOCIATION_TOPIC} in the output bag)')
     if report.position_error_m is not None:
         p, r = report.position_error_m, report.rotation_error_deg
         lines += [f'ground truth: {len(report.errors)} estimates matched by stamp '

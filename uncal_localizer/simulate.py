@@ -10,7 +10,10 @@ Write a simulated scenario as a rosbag2 MCAP bag, with its landmark map (ROS-fre
   map at the same stamp;
 
 and OUT/map.yaml, a params file the localizer and replay read (the map plus
-image_width/image_height). Log time = header stamp.
+image_width/image_height). Log time = header stamp. ``--anonymous`` makes every landmark
+anonymous (issue 19): the points carry id -1, ``--missed`` of them are lost and
+``--clutter`` false ones added (``simulation.anonymous``); the map says
+``all_anonymous: true``.
 """
 
 import argparse
@@ -23,9 +26,11 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .bags.writer import BagWriter
+from .detections.anonymous import encode_mixed_pointcloud
 from .detections.frame import DetectionFrame
 from .detections.pointcloud import encode_pointcloud
-from .landmark_map import write_params_file
+from .landmark_map import LandmarkMap, write_params_file
+from .simulation.anonymous import anonymize
 from .simulation.scenarios import build, Scenario, SCENARIOS, SimFrame
 
 DETECTIONS_TOPIC = '/detections'
@@ -82,8 +87,18 @@ class _Messages:
 
 
 def simulate(out: str, scenario: Scenario, seed: int = 0, *, compress: bool = True,
-             overwrite: bool = False) -> SimulationSummary:
-    """Write ``scenario`` (frames from ``seed``) to the bag directory ``out`` plus its map."""
+             overwrite: bool = False, anonymous: bool = False, clutter: float = 0.2,
+             missed: float = 0.2) -> SimulationSummary:
+    """
+    Write ``scenario`` (frames from ``seed``) to the bag directory ``out`` plus its map.
+
+    ``anonymous``: all landmarks anonymous, with ``clutter`` and ``missed`` (see above).
+    """
+    the_map = scenario.landmark_map
+    if anonymous:
+        the_map = LandmarkMap(the_map.ids, the_map.positions, the_map.frame_id,
+                              the_map.tags, anonymous_ids=the_map.ids)
+    rng = np.random.default_rng([seed, 19])
     with BagWriter(out, compress=compress, overwrite=overwrite) as writer:
         messages = _Messages(writer.typestore)
         writer.add_topic(DETECTIONS_TOPIC, 'sensor_msgs/msg/PointCloud2')
@@ -91,12 +106,21 @@ def simulate(out: str, scenario: Scenario, seed: int = 0, *, compress: bool = Tr
         counts = []
         for frame in scenario.frames(seed):
             counts.append(len(frame.ids))
-            writer.write(DETECTIONS_TOPIC, frame.stamp_ns, messages.detections(frame))
+            if anonymous:
+                mixed = anonymize(frame, rng, the_map.anonymous_ids, scenario.image_size,
+                                  clutter=clutter, missed=missed, sigma_px=scenario.sigma_px,
+                                  frame_id=CAMERA_FRAME).detections
+                cloud = encode_mixed_pointcloud(mixed, messages.cloud, messages.field,
+                                                header_class=messages.header,
+                                                time_class=messages.time)
+            else:
+                cloud = messages.detections(frame)
+            writer.write(DETECTIONS_TOPIC, frame.stamp_ns, cloud)
             writer.write(GROUND_TRUTH_TOPIC, frame.stamp_ns,
                          messages.truth(frame, scenario.landmark_map.frame_id))
     map_file = os.path.join(out, MAP_FILE)
     width, height = scenario.image_size
-    write_params_file(map_file, scenario.landmark_map,
+    write_params_file(map_file, the_map,
                       extra={'image_width': int(width), 'image_height': int(height)})
     counts_array = np.asarray(counts or [0])
     return SimulationSummary(bag=out, map_file=map_file, scenario=scenario.name,
@@ -124,6 +148,12 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--no-compress', action='store_true',
                         help='write uncompressed MCAP chunks (default zstd)')
     parser.add_argument('--overwrite', action='store_true', help='replace OUT if it exists')
+    parser.add_argument('--anonymous', action='store_true',
+                        help='landmarks without ids (id -1), with clutter and misses')
+    parser.add_argument('--clutter', type=float, default=0.2,
+                        help='false detections per true one with --anonymous (default 0.2)')
+    parser.add_argument('--missed', type=float, default=0.2,
+                        help='share of landmarks missed with --anonymous (default 0.2)')
     return parser
 
 
@@ -141,7 +171,11 @@ def main(argv: Optional[list] = None) -> int:
         return 2
     try:
         summary = simulate(args.out, scenario, args.seed, compress=not args.no_compress,
-                           overwrite=args.overwrite)
+                           overwrite=args.overwrite, anonymous=args.anonymous,
+                           clutter=args.clutter, missed=args.missed)
+    except ValueError as error:
+        print(f'simulate: {error}', file=sys.stderr)
+        return 2
     except FileExistsError as error:
         print(f'simulate: {error} (use --overwrite)', file=sys.stderr)
         return 2

@@ -7,8 +7,9 @@ follows :mod:`.pointcloud`: the same layout checks and refusals, the same drop p
 the identified points. Anonymous points with non-finite u/v or a bad sigma are dropped
 and counted too.
 
-Not yet used by the node or the replay (:func:`.pointcloud.decode_pointcloud` still
-reads 0xFFFFFFFF as an id and -1 as an invalid one): this is the decoder they will call.
+The node and replay use it when the map has anonymous landmarks
+(``localizer_config.detection_decoder``); otherwise :func:`.pointcloud.decode_pointcloud`
+reads 0xFFFFFFFF as an id and -1 as an invalid one, as before.
 """
 
 from dataclasses import dataclass
@@ -19,7 +20,7 @@ import numpy as np
 from .errors import MalformedMessageError
 from .frame import DetectionFrame, frame_from_candidates, header_stamp_and_frame, require_attr
 from .pointcloud import (_check_layout, _data_bytes, _point_dtype, _points, _uint32,
-                         _wanted_fields, DEFAULT_MAX_POINTS)
+                         _wanted_fields, DEFAULT_MAX_POINTS, encode_pointcloud)
 from ..core.association.contract import anonymous_mask
 
 _WHERE = 'PointCloud2'
@@ -88,3 +89,36 @@ def decode_mixed_pointcloud(msg: Any, *, max_points: int = DEFAULT_MAX_POINTS,
     return MixedDetections(identified, pixels[good].copy(),
                            None if sigmas is None else sigmas[good].copy(),
                            int(np.count_nonzero(anonymous & ~good)))
+
+
+@dataclass(frozen=True, eq=False)
+class _Points:
+    """Duck-typed frame for encode_pointcloud: ids may be -1 (anonymous)."""
+
+    stamp_ns: int
+    frame_id: str
+    ids: np.ndarray
+    pixels: np.ndarray
+    sigmas: Optional[np.ndarray]
+
+
+def encode_mixed_pointcloud(detections: MixedDetections, msg_class: Any, field_class: Any,
+                            **options: Any) -> Any:
+    """
+    Build a PointCloud2 of identified and anonymous points (id -1 in the INT32 field).
+
+    As :func:`.pointcloud.encode_pointcloud` (same ``options``); when only one side has
+    sigmas, the other's points get sigma 1 px.
+    """
+    frame = detections.identified
+    k = len(detections.anonymous_pixels)
+    sigmas = None
+    if frame.sigmas is not None or detections.anonymous_sigmas is not None:
+        own = frame.sigmas if frame.sigmas is not None else np.ones(len(frame.ids))
+        other = (detections.anonymous_sigmas if detections.anonymous_sigmas is not None
+                 else np.ones(k))
+        sigmas = np.concatenate((own, other))
+    points = _Points(frame.stamp_ns, frame.frame_id,
+                     np.concatenate((frame.ids, np.full(k, -1, dtype=np.int64))),
+                     np.vstack((frame.pixels, detections.anonymous_pixels)), sigmas)
+    return encode_pointcloud(points, msg_class, field_class, **options)

@@ -21,6 +21,7 @@ from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
 from .. import localizer_config
+from ..anonymous import association_values
 from ..core.candidate import Candidate, Intrinsics
 from ..core.pose_radial import RADIAL_FLAG
 from ..core.rotations import transform_from_xyz_quaternion
@@ -50,8 +51,9 @@ class LocalizerNode(Node):
         self.params = declare(self, LOCALIZER_PARAMETERS)
         self.landmark_map = localizer_config.landmark_map(self.params)
         self.camera_in_base = localizer_config.camera_in_base(self.params)
-        self.pipeline = LocalizerPipeline(self.landmark_map,
-                                          localizer_config.pipeline_config(self.params))
+        self.pipeline = LocalizerPipeline(
+            self.landmark_map, localizer_config.pipeline_config(self.params),
+            index=localizer_config.load_anonymous_index(self.params, self.landmark_map))
         self.stats = _Stats()
         self._decode = localizer_config.detection_decoder(self.params)
 
@@ -62,6 +64,8 @@ class LocalizerNode(Node):
         self.base_pub = (self.create_publisher(PoseStamped, 'base_pose', 10)
                          if self.camera_in_base is not None else None)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.association_pub = (self.create_publisher(DiagnosticArray, 'association', 10)
+                                if self.landmark_map.has_anonymous else None)
         module, name = INPUT_MESSAGES[self.params['input_type']]
         self.create_subscription(_message_class(module, name), 'detections',
                                  self._on_detections, self._detection_qos())
@@ -97,9 +101,11 @@ class LocalizerNode(Node):
             self.get_logger().warning(self.stats.last_error, throttle_duration_sec=5.0)
             return
         try:
-            result = self.pipeline.process(frame)
+            result = self.pipeline.process_detections(frame)
             if result.accepted:  # publish first: the bookkeeping must not add latency
                 self._publish(result, msg.header.stamp)
+            if self.association_pub is not None and result.association is not None:
+                self._publish_association(result, msg.header.stamp)
         except Exception as error:  # a bug must cost one frame, never the node
             if not self.context.ok():
                 return  # shutting down (SIGINT/SIGTERM) while publishing: nothing to report
@@ -121,6 +127,15 @@ class LocalizerNode(Node):
         if self.base_pub is not None:
             self.base_pub.publish(conversions.base_pose(published, header,
                                                         self.camera_in_base))
+
+    def _publish_association(self, result: FrameResult, stamp) -> None:
+        status = DiagnosticStatus(name='uncal_localizer: association', hardware_id='camera',
+                                  message=result.association.status)
+        status.values = [KeyValue(key=k, value=v)
+                         for k, v in association_values(result.association, result.stamp_ns)]
+        array = DiagnosticArray(status=[status])
+        array.header = Header(stamp=stamp, frame_id=self.params['map_frame'])
+        self.association_pub.publish(array)
 
     def _on_initial_pose(self, msg: PoseWithCovarianceStamped) -> None:
         pose = msg.pose.pose
@@ -241,6 +256,9 @@ class _Stats:
                        ('cold_start', str(last.cold_start).lower()),
                        ('flags', ','.join(last.flags)),
                        ('distortion_d', ' '.join(f'{d:.6g}' for d in last.distortion))]
+            if last.association is not None:
+                values += [(f'association_{k}', v) for k, v in
+                           association_values(last.association, last.stamp_ns)[1:]]
         return values
 
 
@@ -258,7 +276,8 @@ DESCRIPTION = (
     'Camera pose from known landmarks with an uncalibrated camera.\n'
     'Subscribes: detections (sensor_msgs/PointCloud2 id,u,v[,sigma] by default), '
     'initialpose.\nPublishes: pose, pose_with_covariance, camera_info, base_pose (with '
-    'camera_to_base), /diagnostics.\nServices: ~/reset (std_srvs/Trigger).')
+    'camera_to_base), association (diagnostic_msgs/DiagnosticArray, with anonymous '
+    'landmarks), /diagnostics.\nServices: ~/reset (std_srvs/Trigger).')
 
 
 def main(args=None) -> int:

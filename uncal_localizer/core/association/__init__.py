@@ -8,8 +8,8 @@ queries it with anonymous pixels and verifies the candidates with ``solve_pose``
 """
 
 from .cold_start import ColdStartResult, ColdStartStats, localize_anonymous
-from .contract import ANONYMOUS_ID, anonymous_ids_from_params, anonymous_mask
+from .contract import ANONYMOUS_ID, anonymous_mask
 from .index import build_index, InvariantIndex
 
-__all__ = ['ANONYMOUS_ID', 'anonymous_ids_from_params', 'anonymous_mask', 'build_index',
+__all__ = ['ANONYMOUS_ID', 'anonymous_mask', 'build_index',
            'ColdStartResult', 'ColdStartStats', 'InvariantIndex', 'localize_anonymous']

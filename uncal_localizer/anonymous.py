@@ -1,0 +1,219 @@
+"""
+The pipeline's side of anonymous landmarks (issue 19): which map landmark each detection is.
+
+ROS-free. :class:`AnonymousAssociator` turns a frame's anonymous pixels into map ids, by
+prediction while a pose is known (``core.association.predicted``: the tracker's predicted
+pixels and joint covariance, gated assignment, joint compatibility, ambiguous detections
+left out) and by the invariants index otherwise (``core.association.cold_start``; an
+ambiguous answer gives no pose). :class:`Association` is what a user can inspect: per
+anonymous detection (in the message's order) the map id it was matched to, or -1.
+"""
+
+from dataclasses import dataclass
+import time
+from typing import Optional
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.stats import chi2
+
+from .core.association.cold_start import localize_anonymous
+from .core.association.index import build_index, InvariantIndex, map_digest
+from .core.association.predicted import (associate, DEFAULT_GATE_PROBABILITY,
+                                         predict_pixels)
+from .landmark_map import LandmarkMap
+
+METHOD_NONE = 'none'
+METHOD_PREDICTION = 'prediction'
+METHOD_INDEX = 'index'
+# Fewest landmarks a cold start from the index must explain: fewer let a wrong
+# association fit with free internals (bench rooms, see core.association.cold_start).
+MIN_INDEX_INLIERS = 9
+# Zoom-step search: agreement radius, and the variance (px^2) the 2 % factor grid and the
+# principal point's drift add to a scaled prediction.
+ZOOM_GATE_PX = 8.0
+ZOOM_VARIANCE = 16.0
+
+
+class StaleIndexError(ValueError):
+    """The invariants index was built from another map (ids or positions changed)."""
+
+
+@dataclass
+class Association:
+    """
+    Per anonymous detection the map id it was matched to, or -1 (clutter, unmatched, left out).
+
+    ``method``: prediction (a pose was known), index (cold start) or none; ``status``:
+    associated, or the cold start's localized / ambiguous / not_found, or why nothing was
+    tried (no_index, no_image_size, identified); ``ambiguous``: detections left out because
+    two landmarks could explain them; ``seconds``: time spent associating.
+    """
+
+    landmark_ids: np.ndarray
+    method: str = METHOD_NONE
+    status: str = 'none'
+    ambiguous: int = 0
+    seconds: float = 0.0
+
+    @property
+    def associated(self) -> int:
+        """Return how many anonymous detections were matched to a landmark."""
+        return int(np.count_nonzero(self.landmark_ids >= 0))
+
+    def describe(self) -> str:
+        """Return 'detection:id' pairs of the matched detections, e.g. '0:12 3:7'."""
+        matched = np.flatnonzero(self.landmark_ids >= 0)
+        return ' '.join(f'{i}:{self.landmark_ids[i]}' for i in matched)
+
+
+ASSOCIATION_TOPIC = '/association'
+
+
+def association_values(association: Association, stamp_ns: int) -> list:
+    """
+    Return the (key, value) strings of an association, as diagnostic KeyValues.
+
+    ``landmark_ids`` lists, per anonymous detection in the message's order, the map id it
+    was matched to or -1. The node publishes these on ``association`` and replay writes
+    them to the output bag (diagnostic_msgs/DiagnosticArray, one status a frame).
+    """
+    return [('stamp_ns', str(int(stamp_ns))), ('method', association.method),
+            ('status', association.status),
+            ('anonymous_detections', str(len(association.landmark_ids))),
+            ('associated', str(association.associated)),
+            ('ambiguous', str(association.ambiguous)),
+            ('landmark_ids', ' '.join(str(int(i)) for i in association.landmark_ids)),
+            ('association_ms', f'{1e3 * association.seconds:.3f}')]
+
+
+def anonymous_index(landmark_map: LandmarkMap,
+                    index: Optional[InvariantIndex] = None) -> Optional[InvariantIndex]:
+    """
+    Return the index to use for ``landmark_map``: ``index`` checked, or one built now.
+
+    Raise StaleIndexError when ``index`` was built from other landmarks than the map's
+    anonymous ones. None when the map has no anonymous landmarks.
+    """
+    if not landmark_map.has_anonymous:
+        return None
+    rows = np.flatnonzero(np.isin(landmark_map.ids, landmark_map.anonymous_ids))
+    ids, positions = landmark_map.ids[rows], landmark_map.positions[rows]
+    if index is None:
+        return build_index(ids, positions)
+    if index.map_digest != map_digest(ids, positions):
+        raise StaleIndexError(
+            'the invariants index was built from another map (landmark ids or positions of '
+            'the anonymous landmarks changed): rebuild it with uncal_localizer_index')
+    return index
+
+
+class AnonymousAssociator:
+    """Associate a frame's anonymous detections with the map's anonymous landmarks."""
+
+    def __init__(self, landmark_map: LandmarkMap, index: Optional[InvariantIndex]) -> None:
+        """Keep the anonymous landmarks of ``landmark_map`` and the (checked) ``index``."""
+        rows = np.flatnonzero(np.isin(landmark_map.ids, landmark_map.anonymous_ids))
+        self.ids = landmark_map.ids[rows]
+        self.positions = landmark_map.positions[rows]
+        self.index = index
+
+    def by_prediction(self, rotation: np.ndarray, camera_position: np.ndarray, model,
+                      params: np.ndarray, covariance: np.ndarray, pixels: np.ndarray,
+                      variances: np.ndarray, image_size: Optional[tuple] = None,
+                      extra_variance: float = 0.0, needed: int = 0,
+                      principal_point: Optional[tuple] = None) -> Association:
+        """
+        Match ``pixels`` to the landmarks predicted in front of the camera (and in view).
+
+        ``covariance`` is over (c, phi, free internals of ``model``); ``extra_variance``
+        px^2 is added to every prediction (frame mode: motion since the last pose). When
+        fewer than ``needed`` detections are associated and ``principal_point`` is given,
+        a zoom step is looked for (``zoom_scale``): the predictions scaled about the
+        principal point by the factor most detections agree with, then associated again.
+        """
+        started = time.perf_counter()
+        none = np.full(len(pixels), -1, dtype=np.int64)
+        if not len(self.ids) or not len(pixels):
+            return Association(none, METHOD_PREDICTION, 'associated', 0,
+                               time.perf_counter() - started)
+        with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
+            predicted, joint, depth = predict_pixels(self.positions, rotation,
+                                                     camera_position, model, params,
+                                                     covariance)
+        visible = (depth > 0.0) & np.isfinite(predicted).all(axis=1)
+        if image_size is not None:
+            width, height = image_size
+            slack = 0.1 * max(width, height)
+            visible &= ((predicted[:, 0] > -slack) & (predicted[:, 0] < width + slack)
+                        & (predicted[:, 1] > -slack) & (predicted[:, 1] < height + slack))
+        rows = np.flatnonzero(visible)
+        index = np.empty(2 * len(rows), dtype=np.int64)
+        index[0::2], index[1::2] = 2 * rows, 2 * rows + 1
+        joint = joint[np.ix_(index, index)]
+        if extra_variance > 0.0:
+            joint = joint + extra_variance * np.eye(len(joint))
+        answer = associate(predicted[rows], joint, pixels, variances)
+        status = 'associated'
+        if answer.count < needed and principal_point is not None and len(rows) >= needed:
+            centre = np.asarray(principal_point, dtype=float)
+            scale = zoom_scale(predicted[rows], pixels, centre, needed)
+            if scale is not None:
+                zoomed = centre + scale * (predicted[rows] - centre)
+                spread = scale * scale * joint + ZOOM_VARIANCE * np.eye(len(joint))
+                again = associate(zoomed, spread, pixels, variances)
+                if again.count > answer.count:
+                    answer, status = again, f'associated after a zoom step x{scale:.2f}'
+        ids = np.where(answer.landmark >= 0, self.ids[rows[np.maximum(answer.landmark, 0)]],
+                       -1).astype(np.int64) if len(rows) else none
+        return Association(ids, METHOD_PREDICTION, status,
+                           int(np.count_nonzero(answer.ambiguous)),
+                           time.perf_counter() - started)
+
+    def by_index(self, pixels: np.ndarray, image_size: Optional[tuple], *, sigma_px: float,
+                 inlier_threshold_px: float, min_inliers: int, time_budget_s: float,
+                 rng: np.random.Generator) -> tuple:
+        """Return (Association, ColdStartResult or None) of a cold start from the index."""
+        started = time.perf_counter()
+        none = np.full(len(pixels), -1, dtype=np.int64)
+        if self.index is None:
+            return Association(none, METHOD_INDEX, 'no_index'), None
+        if image_size is None:
+            return Association(none, METHOD_INDEX, 'no_image_size'), None
+        result = localize_anonymous(self.index, pixels, image_size, sigma_px=sigma_px,
+                                    inlier_threshold_px=inlier_threshold_px,
+                                    min_inliers=max(min_inliers, MIN_INDEX_INLIERS),
+                                    time_budget_s=time_budget_s, rng=rng)
+        return Association(result.association.copy(), METHOD_INDEX, result.status, 0,
+                           time.perf_counter() - started), result
+
+
+def zoom_scale(predicted: np.ndarray, pixels: np.ndarray, centre: np.ndarray,
+               needed: int) -> Optional[float]:
+    """
+    Return the zoom factor about ``centre`` that brings most predictions onto detections.
+
+    Factors 0.5..2 in 2 % steps; a prediction agrees when a detection lies within
+    ZOOM_GATE_PX of it scaled. None unless the best factor has at least ``needed``
+    agreements and no factor more than 10 % away does nearly as well (an answer a
+    repetitive layout could give at two zooms is not trusted).
+    """
+    if len(pixels) == 0 or len(predicted) == 0:
+        return None
+    tree = cKDTree(pixels)
+    scales = np.geomspace(0.5, 2.0, 71)
+    offsets = predicted - centre
+    counts = np.empty(len(scales), dtype=np.int64)
+    for number, scale in enumerate(scales):
+        distance, _ = tree.query(centre + scale * offsets, distance_upper_bound=ZOOM_GATE_PX)
+        counts[number] = np.count_nonzero(np.isfinite(distance))
+    best = int(np.argmax(counts))
+    far = np.abs(np.log(scales / scales[best])) > 0.1
+    if counts[best] < needed or (far.any() and counts[far].max() >= 0.8 * counts[best]):
+        return None
+    return float(scales[best])
+
+
+def frame_mode_variance(prediction_gate_px: float) -> float:
+    """Return the prediction variance px^2 whose 99.9 % gate is ``prediction_gate_px``."""
+    return prediction_gate_px ** 2 / chi2.isf(1.0 - DEFAULT_GATE_PROBABILITY, 2)
