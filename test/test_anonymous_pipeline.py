@@ -269,3 +269,23 @@ def test_replay_of_an_anonymous_bag_writes_the_association(tmp_path: Path):
         total += len(ids)
         associated += int(values['associated'])
     assert total == report.anonymous_detections and associated == report.associated
+
+
+def test_frame_mode_associates_from_the_last_pose():
+    scenario = build('smooth_zoom', 3.0)
+    base = scenario.landmark_map
+    rng = np.random.default_rng(3)
+    the_map = LandmarkMap(base.ids, base.positions,
+                          anonymous_ids=base.ids[rng.random(len(base.ids)) < 0.5])
+    pipeline = LocalizerPipeline(the_map, PipelineConfig(image_size=scenario.image_size,
+                                                         mode='frame', distortion='none'))
+    right = wrong = true_total = 0
+    for frame in scenario.frames(3):
+        sim = anonymize(frame, rng, the_map.anonymous_ids, scenario.image_size,
+                        sigma_px=scenario.sigma_px)
+        ids = pipeline.process_detections(sim.detections).association.landmark_ids
+        matched = ids >= 0
+        right += int(np.count_nonzero(ids[matched] == sim.truth_ids[matched]))
+        wrong += int(np.count_nonzero(ids[matched] != sim.truth_ids[matched]))
+        true_total += int(np.count_nonzero(sim.truth_ids >= 0))
+    assert wrong <= 0.01 * (right + wrong) and right >= 0.7 * true_total

@@ -32,6 +32,7 @@ MIN_INDEX_INLIERS = 9
 # Zoom-step search: agreement radius, and the variance (px^2) the 2 % factor grid and the
 # principal point's drift add to a scaled prediction.
 ZOOM_GATE_PX = 8.0
+FRAME_MODE_SPREAD = 0.1  # frame mode: independent share of the motion variance
 ZOOM_VARIANCE = 16.0
 
 
@@ -127,7 +128,8 @@ class AnonymousAssociator:
         Match ``pixels`` to the landmarks predicted in front of the camera (and in view).
 
         ``covariance`` is over (c, phi, free internals of ``model``); ``extra_variance``
-        px^2 is added to every prediction (frame mode: motion since the last pose). When
+        px^2 is added to the predictions as a shift common to all of them plus
+        FRAME_MODE_SPREAD of it apart (frame mode: motion since the last pose). When
         fewer than ``needed`` detections are associated and ``principal_point`` is given,
         a zoom step is looked for (``zoom_scale``): the predictions scaled about the
         principal point by the factor most detections agree with, then associated again.
@@ -152,7 +154,10 @@ class AnonymousAssociator:
         index[0::2], index[1::2] = 2 * rows, 2 * rows + 1
         joint = joint[np.ix_(index, index)]
         if extra_variance > 0.0:
-            joint = joint + extra_variance * np.eye(len(joint))
+            # Motion since the pose moves the whole image mostly together: a shift common
+            # to every landmark (correlated, which the joint test sees) plus a tenth apart.
+            common = np.kron(np.ones((len(rows), len(rows))), np.eye(2))
+            joint = joint + extra_variance * (common + FRAME_MODE_SPREAD * np.eye(len(joint)))
         answer = associate(predicted[rows], joint, pixels, variances)
         status = 'associated'
         if answer.count < needed and principal_point is not None and len(rows) >= needed:

@@ -177,6 +177,7 @@ class LocalizerPipeline:
         self._lens = _known_lens(config)
         self._frozen: Optional[LensCorrection] = None
         self._next_lens_check_ns = 0
+        self._next_index_ns = 0
         self._anonymous = (AnonymousAssociator(landmark_map, anonymous_index(landmark_map, index))
                            if landmark_map.has_anonymous else None)
 
@@ -313,9 +314,12 @@ class LocalizerPipeline:
         association = self._associate_predicted(stamp, seen, sigmas,
                                                 max(cfg.min_inliers - identified, 0))
         if association is not None and identified + association.associated < \
-                cfg.min_inliers and k >= MIN_INDEX_INLIERS and self.config.image_size:
+                cfg.min_inliers and k >= MIN_INDEX_INLIERS and self.config.image_size and \
+                stamp >= self._next_index_ns:
             # The prediction explains too little (a zoom step, a jump): ask the index,
             # which holds for any internals; keep the prediction's answer if it fails.
+            # At most once a second while a track lasts: the search may take its budget.
+            self._next_index_ns = stamp + LENS_CHECK_NS
             spent = association.seconds
             fresh, _ = self._cold_association(seen, sigmas)
             fresh.seconds += spent
