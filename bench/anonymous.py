@@ -1,7 +1,19 @@
 """
-Cold start from anonymous detections (issue 19): the invariants index and its search.
+Anonymous detections (issue 19): tracking by prediction, the index cold start, the index.
 
-Rooms of M landmarks at random on 4 walls and the ceiling (6 x 4 x 2.5 m), a camera
+Tracking: the zoom_steps scenario (sudden focal jumps every 5 s; its map with a third more
+landmarks, so that 30 are in view on the median) with every landmark anonymous, 20 % of
+the detections missed and 20 % clutter (``simulation.anonymous``), through
+LocalizerPipeline.process_mixed (the track starts from the index); the id-based pipeline
+gets the same kept detections with their true ids. Correct associations: of the
+associations made, the share naming the right landmark (and, of the true detections, the
+share associated); pose RMS: both over the frames both published; time: the pipeline's
+time a frame minus the id-based pipeline's on the same frame, and the association's own
+time, over the frames with n = 27..33 landmarks in view (frames the index handled are
+left out: they are the cold start's figure).
+
+Rooms of M landmarks at random on 4 walls and the ceiling (6 x 4 x 2.5 m for M = 100; the
+floor scaled by sqrt(M / 100) for larger M, the same density: 19 x 12.6 m for 1,000), a camera
 inside seeing 12..14 of them (12 kept: up to 2 missed; >= 3 off the main plane), 30 %
 clutter (uniform false detections), sigma 1 px, free internals (fx 460, fy 450,
 (330, 245), 640 x 480), seeded.
@@ -9,33 +21,116 @@ A pose is correct when its camera centre error is < 3 x the free-model CRB of th
 detections (core/bounds.py); a published pose that is not correct is wrong. Time per frame
 is also given as a ratio to solve_pose on the same frame with the true ids (the id-based
 peer, measured in the same run). Index: build time and memory at M = 100 and 1,000.
-Run: `python -m bench.anonymous [--frames N] [--seed S]`.
+Run: `python -m bench.anonymous [--frames N] [--seed S] [--duration S]`.
 """
 
 import argparse
+from dataclasses import replace
 import json
 from pathlib import Path
 import time
+import tracemalloc
 
 import numpy as np
 
 from uncal_localizer import solve_pose
 from uncal_localizer.core.association import build_index, localize_anonymous
-from uncal_localizer.core.association.scenes import anonymous_frame, room_map
+from uncal_localizer.core.association.scenes import anonymous_frame, ROOM, room_map
 from uncal_localizer.core.bounds import cramer_rao_bound
 from uncal_localizer.core.errors import LocalizationError
+from uncal_localizer.detections.frame import DetectionFrame
+from uncal_localizer.landmark_map import LandmarkMap
+from uncal_localizer.pipeline import LocalizerPipeline, PipelineConfig
+from uncal_localizer.simulation.anonymous import anonymize
+from uncal_localizer.simulation.scenarios import build
+
+N30 = (27, 33)  # frames with this many landmarks in view give the "n = 30" cost
+DENSE_ID_OFFSET = 1000
+
+
+def tracking(seed: int, duration_s: float, clutter: float = 0.2, missed: float = 0.2) -> dict:
+    """Return the tracking figures of one seeded zoom_steps run (see the module docstring)."""
+    scenario = build('zoom_steps', duration_s)
+    base = scenario.landmark_map
+    # A third more landmarks (copies 0.4 m above a third of them): 30 in view (median).
+    base = LandmarkMap(np.concatenate((base.ids, DENSE_ID_OFFSET + base.ids[::3])),
+                       np.vstack((base.positions, base.positions[::3] + [0.0, 0.0, 0.4])))
+    scenario = replace(scenario, landmark_map=base)
+    anonymous_map = LandmarkMap(base.ids, base.positions, anonymous_ids=base.ids)
+    config = PipelineConfig(image_size=scenario.image_size)
+    anonymous, identified = LocalizerPipeline(anonymous_map, config), LocalizerPipeline(
+        base, config)
+    rng = np.random.default_rng([seed, 1])
+    right = wrong = true_total = index_frames = 0
+    errors, id_errors, extra_ms, association_ms, n30 = [], [], [], [], []
+    published = id_published = 0
+    for frame in scenario.frames(seed):
+        sim = anonymize(frame, rng, anonymous_map.anonymous_ids, scenario.image_size,
+                        clutter=clutter, missed=missed, sigma_px=scenario.sigma_px)
+        start = time.perf_counter()
+        result = anonymous.process_mixed(sim.detections)
+        middle = time.perf_counter()
+        reference = identified.process(DetectionFrame(
+            frame.stamp_ns, 'camera', frame.ids[sim.kept], frame.pixels[sim.kept],
+            np.full(int(sim.kept.sum()), scenario.sigma_px)))
+        end = time.perf_counter()
+        ids, truth = result.association.landmark_ids, sim.truth_ids
+        matched = ids >= 0
+        right += int(np.count_nonzero(ids[matched] == truth[matched]))
+        wrong += int(np.count_nonzero(ids[matched] != truth[matched]))
+        true_total += int(np.count_nonzero(truth >= 0))
+        n = len(frame.ids)  # landmarks in view, before the misses
+        published += result.accepted
+        id_published += reference.accepted
+        if result.association.method == 'index':
+            index_frames += 1
+        elif N30[0] <= n <= N30[1]:
+            n30.append(n)
+            extra_ms.append(1e3 * ((middle - start) - (end - middle)))
+            association_ms.append(1e3 * result.association.seconds)
+        if result.accepted and reference.accepted:
+            errors.append(np.linalg.norm(result.estimate.camera_position
+                                         - frame.truth.camera_position))
+            id_errors.append(np.linalg.norm(reference.estimate.camera_position
+                                            - frame.truth.camera_position))
+    errors, id_errors = np.asarray(errors), np.asarray(id_errors)
+    settled = slice(int(scenario.rate_hz), None)  # both tracks older than 1 s
+    return {'seed': seed, 'frames': int(round(duration_s * scenario.rate_hz)),
+            'clutter': clutter, 'missed': missed,
+            'correct_of_made': right / max(right + wrong, 1), 'wrong': wrong,
+            'associated_of_true': right / max(true_total, 1),
+            'published': published, 'id_published': id_published,
+            'both_published': len(errors), 'index_frames': index_frames,
+            'rms_m': float(np.sqrt(np.mean(errors ** 2))),
+            'id_rms_m': float(np.sqrt(np.mean(id_errors ** 2))),
+            'rms_ratio': float(np.sqrt(np.mean(errors ** 2) / np.mean(id_errors ** 2))),
+            'settled_rms_ratio': float(np.sqrt(np.mean(errors[settled] ** 2)
+                                               / np.mean(id_errors[settled] ** 2))),
+            'n30_frames': len(extra_ms),
+            'n30_median_n': float(np.median(n30)) if n30 else float('nan'),
+            'extra_ms_median': float(np.median(extra_ms)) if extra_ms else float('nan'),
+            'extra_ms_mean': float(np.mean(extra_ms)) if extra_ms else float('nan'),
+            'association_ms_median': float(np.median(association_ms)) if association_ms
+            else float('nan')}
+
+
+def scaled_room(m: int) -> tuple:
+    """Return the room holding m landmarks at the density of 100 in ROOM (floor scaled)."""
+    scale = float(np.sqrt(m / 100.0))
+    return (ROOM[0] * scale, ROOM[1] * scale, ROOM[2])
 
 
 def run(frames: int, seed: int, m: int = 100) -> dict:
     """Return the cold-start figures over ``frames`` seeded frames of one room of m."""
     rng = np.random.default_rng(seed)
-    positions = room_map(rng, m)
+    room = scaled_room(m)
+    positions = room_map(rng, m, room)
     ids = np.arange(m)
     index = build_index(ids, positions)
     counts = {'correct': 0, 'wrong': 0, 'ambiguous': 0, 'not_found': 0}
     seconds, peer_seconds, tried = [], [], []
     for number in range(frames):
-        frame = anonymous_frame(rng, positions)
+        frame = anonymous_frame(rng, positions, room=room)
         result = localize_anonymous(index, frame.pixels, frame.image_size,
                                     rng=np.random.default_rng(number))
         seconds.append(result.stats.seconds)
@@ -63,44 +158,88 @@ def run(frames: int, seed: int, m: int = 100) -> dict:
 
 
 def index_cost(m: int, seed: int) -> dict:
-    """Return build time and memory of the index of a room of m landmarks."""
-    positions = room_map(np.random.default_rng(seed), m)
+    """Return build time, memory held and peak memory while building, for m landmarks."""
+    positions = room_map(np.random.default_rng(seed), m, scaled_room(m))
     index = build_index(np.arange(m), positions)
+    tracemalloc.start()  # a second build, traced (tracing slows it down several times)
+    build_index(np.arange(m), positions)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
     return {'m': m, 'build_s': index.build_seconds, 'bytes': index.nbytes,
-            'groups': int(len(index.groups)), 'planes': len(index.planes)}
+            'peak_bytes': int(peak), 'groups': int(len(index.groups)),
+            'planes': len(index.planes)}
+
+
+def _verdict(met: bool) -> str:
+    return 'met' if met else 'NOT met'
 
 
 def main(argv=None) -> int:
     """Run the benchmark, print the figures and write bench_out/anonymous.json."""
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument('--frames', type=int, default=40)
+    parser.add_argument('--frames', type=int, default=40, help='cold-start frames per M')
     parser.add_argument('--seed', type=int, default=19)
+    parser.add_argument('--duration', type=float, default=20.0,
+                        help='seconds of the tracking run (30 frames a second)')
+    parser.add_argument('--sizes', type=int, nargs='*', default=[100, 1000],
+                        help='map sizes M of the cold start')
     parser.add_argument('--out', default='bench_out/anonymous.json')
     args = parser.parse_args(argv)
-    figures = run(args.frames, args.seed)
+    track = tracking(args.seed, args.duration)
+    cold = [run(args.frames, args.seed, m) for m in args.sizes]
     costs = [index_cost(m, args.seed) for m in (100, 1000)]
-    n = figures['frames']
-    print('\n## Anonymous landmarks: cold start without a pose (issue 19)\n')
-    print(f"M = {figures['m']}, N = 12 + 30 % clutter, free internals, {n} frames, "
-          f"seed {figures['seed']} (machine shared and loaded: times are noisy)\n")
-    print('| correct (< 3 x CRB) | wrong published | ambiguous | not found | median s/frame '
-          '| p95 s | median / id-based solve_pose | median hypotheses verified |')
-    print('|---|---|---|---|---|---|---|---|')
-    print(f"| {figures['correct'] / n:.1%} | {figures['wrong'] / n:.1%} | "
-          f"{figures['ambiguous'] / n:.1%} | {figures['not_found'] / n:.1%} | "
-          f"{figures['median_s']:.2f} | {figures['p95_s']:.2f} | "
-          f"{figures['median_ratio_to_id_solve']:.0f} x | "
-          f"{figures['median_hypotheses_tried']:.0f} |")
-    print('\n| index M | planes | groups | build s | memory MB |')
-    print('|---|---|---|---|---|')
+    print('\n## Anonymous landmarks (issue 19)\n')
+    print('Machine: 2 cores shared with other sessions, loaded: times are noisy.\n')
+    print(f"### Tracking: zoom_steps, every landmark anonymous, {track['missed']:.0%} missed, "
+          f"{track['clutter']:.0%} clutter, {track['frames']} frames, seed {track['seed']}\n")
+    print('| correct of associations made | wrong | associated of true detections | '
+          'published (id-based) | index frames | RMS m (id-based) | RMS ratio | ratio after 1 s '
+          '| extra ms at n = 27..33: median / mean (frames, median n) | association ms median |')
+    print('|---|---|---|---|---|---|---|---|---|---|')
+    print(f"| {track['correct_of_made']:.3%} | {track['wrong']} | "
+          f"{track['associated_of_true']:.1%} | {track['published']} "
+          f"({track['id_published']}) | {track['index_frames']} | {track['rms_m']:.4f} "
+          f"({track['id_rms_m']:.4f}) | {track['rms_ratio']:.3f} | "
+          f"{track['settled_rms_ratio']:.3f} | {track['extra_ms_median']:.2f} / "
+          f"{track['extra_ms_mean']:.2f} ({track['n30_frames']}, {track['n30_median_n']:.0f}) | "
+          f"{track['association_ms_median']:.2f} |")
+    print('\nTargets: >= 99.5 % correct associations '
+          f"({_verdict(track['correct_of_made'] >= 0.995)} for the associations made); "
+          f"RMS <= 1.1 x id-based ({_verdict(track['rms_ratio'] <= 1.1)}; after 1 s: "
+          f"{_verdict(track['settled_rms_ratio'] <= 1.1)}); <= +1 ms a frame at n = 30 "
+          f"({_verdict(track['extra_ms_median'] <= 1.0)} on the median).\n")
+    print('### Cold start without a pose: N = 12 + 30 % clutter, free internals, 6-DOF\n')
+    print('| M | frames | correct (< 3 x CRB) | wrong published | ambiguous | not found | '
+          'median s | p95 s | median / id-based solve_pose | median hypotheses verified |')
+    print('|---|---|---|---|---|---|---|---|---|---|')
+    for figures in cold:
+        n = figures['frames']
+        print(f"| {figures['m']} | {n} | {figures['correct'] / n:.1%} | "
+              f"{figures['wrong'] / n:.1%} | {figures['ambiguous'] / n:.1%} | "
+              f"{figures['not_found'] / n:.1%} | {figures['median_s']:.2f} | "
+              f"{figures['p95_s']:.2f} | {figures['median_ratio_to_id_solve']:.0f} x | "
+              f"{figures['median_hypotheses_tried']:.0f} |")
+    for figures in cold:
+        n = figures['frames']
+        print(f"\nM = {figures['m']}: >= 95 % correct "
+              f"{_verdict(figures['correct'] >= 0.95 * n)}, <= 2 s "
+              f"{_verdict(figures['p95_s'] <= 2.0)} (p95), wrong <= 0.1 % "
+              f"{_verdict(figures['wrong'] <= 0.001 * n)} ({figures['wrong']} of {n}; "
+              f'{n} frames resolve 0.1 % only as 0 wrong).')
+    print('\nPlanar motion (<= 1 s with four unknowns): no planar enumeration yet: NOT met.\n')
+    print('### Index\n')
+    print('| M | planes | groups | build s | memory held MB | peak while building MB |')
+    print('|---|---|---|---|---|---|')
     for cost in costs:
         print(f"| {cost['m']} | {cost['planes']} | {cost['groups']} | {cost['build_s']:.2f} | "
-              f"{cost['bytes'] / 1e6:.1f} |")
-    print('\nTargets (issue 19): >= 95 % correct in <= 2 s (6-DOF), <= 0.1 % wrong; index '
-          'for M = 1,000 in <= 60 s and <= 200 MB.')
+              f"{cost['bytes'] / 1e6:.1f} | {cost['peak_bytes'] / 1e6:.1f} |")
+    big = costs[-1]
+    print(f"\nM = 1,000 in <= 60 s {_verdict(big['build_s'] <= 60.0)}, <= 200 MB "
+          f"{_verdict(big['peak_bytes'] <= 200e6)} (peak).")
     path = Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({'cold_start': figures, 'index': costs}, indent=2))
+    path.write_text(json.dumps({'tracking': track, 'cold_start': cold, 'index': costs},
+                               indent=2))
     return 0
 
 

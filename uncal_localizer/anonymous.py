@@ -139,20 +139,20 @@ class AnonymousAssociator:
         if not len(self.ids) or not len(pixels):
             return Association(none, METHOD_PREDICTION, 'associated', 0,
                                time.perf_counter() - started)
+
+        def visible(pixels: np.ndarray, depth: np.ndarray) -> np.ndarray:
+            keep = (depth > 0.0) & np.isfinite(pixels).all(axis=1)
+            if image_size is not None:
+                width, height = image_size
+                slack = 0.1 * max(width, height)
+                keep &= ((pixels[:, 0] > -slack) & (pixels[:, 0] < width + slack)
+                         & (pixels[:, 1] > -slack) & (pixels[:, 1] < height + slack))
+            return keep
+
         with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
-            predicted, joint, depth = predict_pixels(self.positions, rotation,
-                                                     camera_position, model, params,
-                                                     covariance)
-        visible = (depth > 0.0) & np.isfinite(predicted).all(axis=1)
-        if image_size is not None:
-            width, height = image_size
-            slack = 0.1 * max(width, height)
-            visible &= ((predicted[:, 0] > -slack) & (predicted[:, 0] < width + slack)
-                        & (predicted[:, 1] > -slack) & (predicted[:, 1] < height + slack))
-        rows = np.flatnonzero(visible)
-        index = np.empty(2 * len(rows), dtype=np.int64)
-        index[0::2], index[1::2] = 2 * rows, 2 * rows + 1
-        joint = joint[np.ix_(index, index)]
+            predicted, joint, _, rows = predict_pixels(self.positions, rotation,
+                                                       camera_position, model, params,
+                                                       covariance, visible)
         if extra_variance > 0.0:
             # Motion since the pose moves the whole image mostly together: a shift common
             # to every landmark (correlated, which the joint test sees) plus a tenth apart.

@@ -25,8 +25,10 @@ joint test for a assigned pairs.
 """
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
+from scipy.linalg import solve_triangular
 from scipy.optimize import linear_sum_assignment
 from scipy.stats import chi2
 
@@ -61,25 +63,31 @@ class PredictedAssociation:
 
 
 def predict_pixels(points: np.ndarray, rotation: np.ndarray, camera_position: np.ndarray,
-                   model, params: np.ndarray, covariance: np.ndarray) -> tuple:
+                   model, params: np.ndarray, covariance: np.ndarray,
+                   visible=None) -> tuple:
     """
-    Return (pixels (m, 2), joint covariance (2m, 2m) interleaved u0 v0 u1 v1 ..., depths).
+    Return (pixels (m, 2), joint covariance (2k, 2k), depths (m,), rows (k,)).
 
-    ``covariance`` is over the Jacobian's columns (c, phi, free internals) as
+    The joint covariance is interleaved u0 v0 u1 v1 ... over ``rows``: the landmarks
+    ``visible(pixels, depths)`` keeps (a boolean mask; all when None). ``covariance`` is
+    over the Jacobian's columns (c, phi, free internals) as
     ``TrackPrediction.measured_covariance``; a smaller square covariance (e.g. 6x6 pose
     only) leaves the remaining columns certain.
     """
     points = np.asarray(points, dtype=float)
     m = len(points)
     if m == 0:
-        return np.zeros((0, 2)), np.zeros((0, 0)), np.zeros(0)
+        return np.zeros((0, 2)), np.zeros((0, 0)), np.zeros(0), np.zeros(0, np.int64)
     stacked, depth, jac = project_with_jacobian(points, rotation, camera_position, model,
                                                 params)
+    pixels = stacked.reshape(2, m).T
+    rows = np.arange(m) if visible is None else np.flatnonzero(visible(pixels, depth))
     cols = min(jac.shape[1], covariance.shape[0])
-    interleaved = np.empty((2 * m, cols))
-    interleaved[0::2], interleaved[1::2] = jac[:m, :cols], jac[m:, :cols]
-    joint = interleaved @ covariance[:cols, :cols] @ interleaved.T
-    return stacked.reshape(2, m).T, 0.5 * (joint + joint.T), depth
+    interleaved = np.empty((2 * len(rows), cols))
+    interleaved[0::2], interleaved[1::2] = jac[rows, :cols], jac[m + rows, :cols]
+    spread = interleaved @ covariance[:cols, :cols]
+    joint = spread @ interleaved.T
+    return pixels, 0.5 * (joint + joint.T), depth, rows
 
 
 def associate(predicted: np.ndarray, joint_covariance: np.ndarray, pixels: np.ndarray,
@@ -109,7 +117,7 @@ def associate(predicted: np.ndarray, joint_covariance: np.ndarray, pixels: np.nd
     if m == 0 or k == 0:
         return PredictedAssociation(none, np.zeros(k, bool))
     d2 = _distances(predicted, joint_covariance, pixels, variances)
-    gate = chi2.isf(1.0 - gate_probability, 2)
+    gate = _quantile(gate_probability, 2)
     feasible = d2 < gate
     cost = np.where(feasible, d2, _INFEASIBLE)
     rows, cols = linear_sum_assignment(cost)
@@ -132,10 +140,12 @@ def associate(predicted: np.ndarray, joint_covariance: np.ndarray, pixels: np.nd
         rows, cols = rows[clear], cols[clear]
     nis, dropped = 0.0, 0
     while len(rows):
-        nis, shares = _joint_nis(predicted, joint_covariance, pixels, variances, rows, cols)
-        if nis <= chi2.isf(1.0 - joint_probability, 2 * len(rows)):
+        nis = _joint_nis(predicted, joint_covariance, pixels, variances, rows, cols)
+        if nis <= _quantile(joint_probability, 2 * len(rows)):
             break
-        worst = int(np.argmax(shares))
+        _, drops = _joint_nis(predicted, joint_covariance, pixels, variances, rows, cols,
+                              shares=True)
+        worst = int(np.argmax(drops))
         rows, cols = np.delete(rows, worst), np.delete(cols, worst)
         dropped += 1
         nis = 0.0
@@ -143,6 +153,12 @@ def associate(predicted: np.ndarray, joint_covariance: np.ndarray, pixels: np.nd
     landmark[rows] = cols
     ambiguous &= landmark < 0
     return PredictedAssociation(landmark, ambiguous, float(nis), dropped)
+
+
+@lru_cache(maxsize=1024)
+def _quantile(probability: float, dof: int) -> float:
+    """Return the chi^2(dof) quantile of ``probability`` (cached: scipy's costs ~0.1 ms)."""
+    return float(chi2.isf(1.0 - probability, dof))
 
 
 def _distances(predicted: np.ndarray, joint: np.ndarray, pixels: np.ndarray,
@@ -161,24 +177,29 @@ def _distances(predicted: np.ndarray, joint: np.ndarray, pixels: np.ndarray,
     return d2.reshape(len(pixels), m)
 
 
-def _joint_nis(predicted, joint, pixels, variances, rows, cols) -> tuple:
+def _joint_nis(predicted, joint, pixels, variances, rows, cols, shares: bool = False):
     """
-    Return (r^T S^-1 r, per pair the drop of that statistic were the pair left out).
+    Return r^T S^-1 r of the pairs (rows, cols), with ``shares`` also each pair's drop.
 
-    Leaving block i out lowers the statistic by y_i^T [(S^-1)_ii]^-1 y_i, y = S^-1 r.
+    The drop is what the statistic loses were the pair left out: leaving block i out
+    lowers it by y_i^T [(S^-1)_ii]^-1 y_i, y = S^-1 r.
     """
     r = (pixels[rows] - predicted[cols]).reshape(-1)
     index = np.empty(2 * len(cols), dtype=np.int64)
     index[0::2], index[1::2] = 2 * cols, 2 * cols + 1
     s = joint[np.ix_(index, index)] + np.diag(np.repeat(variances[rows], 2))
     try:
-        inverse = np.linalg.inv(np.linalg.cholesky(s))
+        factor = np.linalg.cholesky(s)
     except np.linalg.LinAlgError:
-        return float('inf'), np.asarray(variances[rows], dtype=float) * 0.0
+        return (float('inf'), np.zeros(len(rows))) if shares else float('inf')
+    if not shares:
+        z = solve_triangular(factor, r, lower=True, check_finite=False)
+        return float(z @ z)
+    inverse = solve_triangular(factor, np.eye(len(r)), lower=True, check_finite=False)
     information = inverse.T @ inverse
     y = information @ r
     a, b = information[0::2, 0::2].diagonal(), information[1::2, 1::2].diagonal()
     c = information[0::2, 1::2].diagonal()
     yu, yv = y[0::2], y[1::2]
-    shares = (b * yu * yu - 2.0 * c * yu * yv + a * yv * yv) / (a * b - c * c)
-    return float(r @ y), shares
+    drops = (b * yu * yu - 2.0 * c * yu * yv + a * yv * yv) / (a * b - c * c)
+    return float(r @ y), drops
