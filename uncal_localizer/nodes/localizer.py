@@ -23,6 +23,7 @@ from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
 from .. import localizer_config
+from ..anonymous import association_values
 from ..core.candidate import Candidate, Intrinsics
 from ..core.pose_radial import RADIAL_FLAG
 from ..core.rotations import transform_from_xyz_quaternion
@@ -69,7 +70,7 @@ class LocalizerNode(ManagedNode):
         self.tree = TransformTree()
         self.map_odom = None
         self._handles = []  # what activate creates and deactivate destroys
-        self._publishers = []
+        self._lifecycle_pubs = []
         self._tf_listener = None
         self._tf_broadcaster = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -80,8 +81,9 @@ class LocalizerNode(ManagedNode):
         self.params = read_parameters(self, NODE_PARAMETERS)
         self.landmark_map = localizer_config.landmark_map(self.params)
         self.camera_in_base = localizer_config.camera_in_base(self.params)
-        self.pipeline = LocalizerPipeline(self.landmark_map,
-                                          localizer_config.pipeline_config(self.params))
+        self.pipeline = LocalizerPipeline(
+            self.landmark_map, localizer_config.pipeline_config(self.params),
+            index=localizer_config.load_anonymous_index(self.params, self.landmark_map))
         self._decode = localizer_config.detection_decoder(self.params)
         self._detection_type = _message_class(*INPUT_MESSAGES[self.params['input_type']])
         self.stats = _Stats()
@@ -106,8 +108,12 @@ class LocalizerNode(ManagedNode):
         self.base_cov_pub = publish(PoseWithCovarianceStamped, 'base_pose_with_covariance',
                                     LATCHED_QOS)
         self.diag_pub = publish(DiagnosticArray, '/diagnostics', 10)
-        self._publishers = [self.pose_pub, self.cov_pub, self.info_pub, self.base_pub,
-                            self.base_cov_pub, self.diag_pub]
+        self._lifecycle_pubs = [self.pose_pub, self.cov_pub, self.info_pub, self.base_pub,
+                                self.base_cov_pub, self.diag_pub]
+        self.association_pub = None
+        if self.landmark_map.has_anonymous:
+            self.association_pub = publish(DiagnosticArray, 'association', 10)
+            self._lifecycle_pubs.append(self.association_pub)
         self._reset_service = self.create_service(Trigger, '~/reset', self._on_reset)
         self.get_logger().info(
             f'localizing against {len(self.landmark_map.ids)} landmarks, model '
@@ -136,9 +142,9 @@ class LocalizerNode(ManagedNode):
     def cleanup(self) -> None:
         """Release the publishers, the service, the TF listener and the pipeline."""
         self.deactivate()
-        for publisher in self._publishers:
+        for publisher in self._lifecycle_pubs:
             self.destroy_lifecycle_publisher(publisher)
-        self._publishers = []
+        self._lifecycle_pubs = []
         if getattr(self, '_reset_service', None) is not None:
             self.destroy_service(self._reset_service)
             self._reset_service = None
@@ -179,9 +185,11 @@ class LocalizerNode(ManagedNode):
             self.get_logger().warning(self.stats.last_error, throttle_duration_sec=5.0)
             return
         try:
-            result = self.pipeline.process(frame)
+            result = self.pipeline.process_detections(frame)
             if result.accepted:  # publish first: the bookkeeping must not add latency
-                self._publish(result, msg.header.stamp, frame.frame_id)
+                self._publish(result, msg.header.stamp, msg.header.frame_id)
+            if self.association_pub is not None and result.association is not None:
+                self._publish_association(result, msg.header.stamp)
         except Exception as error:  # a bug must cost one frame, never the node
             if not self.context.ok():
                 return  # shutting down (SIGINT/SIGTERM) while publishing: nothing to report
@@ -248,6 +256,15 @@ class LocalizerNode(ManagedNode):
             self.get_logger().warning(f'{self.map_odom.dropped} poses without odometry so far; '
                                       f'last: {self.map_odom.last_error}',
                                       throttle_duration_sec=5.0)
+
+    def _publish_association(self, result: FrameResult, stamp) -> None:
+        status = DiagnosticStatus(name='uncal_localizer: association', hardware_id='camera',
+                                  message=result.association.status)
+        status.values = [KeyValue(key=k, value=v)
+                         for k, v in association_values(result.association, result.stamp_ns)]
+        array = DiagnosticArray(status=[status])
+        array.header = Header(stamp=stamp, frame_id=self.params['map_frame'])
+        self.association_pub.publish(array)
 
     def _on_initial_pose(self, msg: PoseWithCovarianceStamped) -> None:
         self._seed(msg, 'initialpose', reset=False)
@@ -397,6 +414,9 @@ class _Stats:
                        ('cold_start', str(last.cold_start).lower()),
                        ('flags', ','.join(last.flags)),
                        ('distortion_d', ' '.join(f'{d:.6g}' for d in last.distortion))]
+            if last.association is not None:
+                values += [(f'association_{k}', v) for k, v in
+                           association_values(last.association, last.stamp_ns)[1:]]
         return values
 
 
@@ -416,6 +436,7 @@ DESCRIPTION = (
     'initialpose, set_pose (geometry_msgs/PoseWithCovarianceStamped), /tf, /tf_static.\n'
     'Publishes: pose, pose_with_covariance, camera_info, base_pose and '
     'base_pose_with_covariance (when the camera mount is known), /tf (map -> odom), '
+    'association (diagnostic_msgs/DiagnosticArray, with anonymous landmarks), '
     '/diagnostics.\nServices: ~/reset (std_srvs/Trigger), the lifecycle services.')
 
 

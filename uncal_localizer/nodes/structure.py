@@ -189,7 +189,7 @@ class StructureNode(ManagedNode):
         self._save_lock = threading.Lock()
         self._worker = None
         self._handles = []
-        self._publishers = []
+        self._lifecycle_pubs = []
         self._service = None
         self._pending: Deque[DetectionFrame] = deque()
 
@@ -214,7 +214,7 @@ class StructureNode(ManagedNode):
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.marker_pub = self.create_lifecycle_publisher(MarkerArray, 'landmarks', latched)
         self.diag_pub = self.create_lifecycle_publisher(DiagnosticArray, '/diagnostics', 10)
-        self._publishers = [self.marker_pub, self.diag_pub]
+        self._lifecycle_pubs = [self.marker_pub, self.diag_pub]
         self._service = self.create_service(Trigger, '~/save_map', self._on_save_map)
         self._stop = threading.Event()
         self._wake = threading.Event()
@@ -254,9 +254,9 @@ class StructureNode(ManagedNode):
         if self.builder is not None:
             _, message = self.close()
             self.get_logger().info(f'cleanup: {message}')
-        for publisher in self._publishers:
+        for publisher in self._lifecycle_pubs:
             self.destroy_lifecycle_publisher(publisher)
-        self._publishers = []
+        self._lifecycle_pubs = []
         if self._service is not None:
             self.destroy_service(self._service)
             self._service = None
