@@ -185,13 +185,15 @@ class LocalizerPipeline:
         return STATE_TRACKING
 
     def reset(self) -> None:
-        """Forget the track: the next frame starts cold."""
+        """Forget the track and the residual correlations measured: the next frame starts cold."""
         self._last = None
         self._last_stamp_ns = None
         self._latest_input_ns = None
         self._seed_prior = None
         self._rng = np.random.default_rng(self.config.seed)
         self._reset_trackers()
+        if self._tracker is not None:
+            self._tracker.consistency.reset()
 
     def _reset_trackers(self) -> None:
         """Forget every track (pinhole and distorted); the pinhole tracker is the active one."""
@@ -207,6 +209,9 @@ class LocalizerPipeline:
         if tracker is None:
             tracker = self._radial[distortion] = RadialTracker(
                 self.config.model, self._tracker.config, distortion)
+            # One residual-correlation monitor for the lens the trackers share: a switch
+            # between them keeps what it measured (core.consistency).
+            tracker.consistency = self._tracker.consistency
         return tracker
 
     def reconfigure(self, config: PipelineConfig) -> None:

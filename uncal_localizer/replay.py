@@ -84,6 +84,36 @@ class ErrorStats:
                    float(np.sqrt(np.mean(values ** 2))), int(values.size))
 
 
+# chi2 with 3 dof at 99.9 %: a camera-centre NEES above it is a 1-in-1000 event for an
+# honest covariance.
+NEES_LIMIT_3DOF = 16.27
+
+
+@dataclass(frozen=True)
+class NeesStats:
+    """
+    Camera-centre NEES against ground truth: (c - c_true)^T P_c^-1 (c - c_true), 3 dof.
+
+    An honest covariance gives mean 3 and about 0.1 % of the estimates above
+    NEES_LIMIT_3DOF; a mean far above 3 means the published covariance understates the
+    error (the pose is claimed more precise than it is).
+    """
+
+    mean: float
+    median: float
+    share_above_limit: float
+    count: int
+
+    @classmethod
+    def of(cls, values: np.ndarray) -> 'NeesStats':
+        """Summarise ``values`` (NaN when empty)."""
+        values = np.asarray(values, float)
+        if values.size == 0:
+            return cls(float('nan'), float('nan'), float('nan'), 0)
+        return cls(float(values.mean()), float(np.median(values)),
+                   float(np.mean(values > NEES_LIMIT_3DOF)), int(values.size))
+
+
 @dataclass
 class ReplayReport:
     """What a replay did; errors are filled when ground truth was given."""
@@ -98,6 +128,7 @@ class ReplayReport:
     truth_frames: int = 0
     position_error_m: Optional[ErrorStats] = None
     rotation_error_deg: Optional[ErrorStats] = None
+    position_nees: Optional['NeesStats'] = None
     errors: Dict[int, tuple] = field(default_factory=dict)
     truth_positions: List[np.ndarray] = field(default_factory=list)
     rejections: Dict[str, int] = field(default_factory=dict)
@@ -344,7 +375,7 @@ def _read_truth(reader: BagReader, topic: str) -> Dict[int, tuple]:
 def _evaluate(report: ReplayReport, truth: Dict[int, tuple]) -> None:
     report.truth_frames = sum(1 for stamp in report.frame_stamps if stamp in truth)
     report.truth_positions = [truth[stamp][0] for stamp in sorted(truth)]
-    position_errors, rotation_errors = [], []
+    position_errors, rotation_errors, nees = [], [], []
     for pose in report.poses:
         if pose.stamp_ns not in truth:
             continue
@@ -353,10 +384,26 @@ def _evaluate(report: ReplayReport, truth: Dict[int, tuple]) -> None:
         rotation_error = float(np.degrees(
             (Rotation.from_quat(pose.quaternion) * true_rotation.inv()).magnitude()))
         report.errors[pose.stamp_ns] = (position_error, rotation_error)
+        value = _position_nees(pose, true_position)
+        if value is not None:
+            nees.append(value)
         position_errors.append(position_error)
         rotation_errors.append(rotation_error)
     report.position_error_m = ErrorStats.of(np.array(position_errors))
     report.rotation_error_deg = ErrorStats.of(np.array(rotation_errors))
+    report.position_nees = NeesStats.of(np.array(nees))
+
+
+def _position_nees(pose: PublishedPose, true_position: np.ndarray) -> Optional[float]:
+    """Return the camera-centre NEES of ``pose``, None when its covariance is not SPD."""
+    difference = pose.position - true_position
+    covariance = np.asarray(pose.covariance, float).reshape(6, 6)[:3, :3]
+    try:
+        factor = np.linalg.cholesky(covariance)
+    except np.linalg.LinAlgError:
+        return None
+    whitened = np.linalg.solve(factor, difference)
+    return float(whitened @ whitened)
 
 
 def format_report(report: ReplayReport) -> str:
@@ -381,6 +428,11 @@ def format_report(report: ReplayReport) -> str:
                   f'RMS {p.rms:.4f}',
                   f'rotation error [deg]: median {r.median:.4f}  p95 {r.p95:.4f}  '
                   f'RMS {r.rms:.4f}']
+        nees = report.position_nees
+        if nees is not None and nees.count:
+            lines.append(f'camera-centre NEES (3 dof, honest: mean 3): mean {nees.mean:.2f}  '
+                         f'median {nees.median:.2f}  above {NEES_LIMIT_3DOF} (chi2_3 '
+                         f'99.9 %): {100.0 * nees.share_above_limit:.1f} %')
     return '\n'.join(lines)
 
 

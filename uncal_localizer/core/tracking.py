@@ -91,6 +91,7 @@ from scipy.stats import chi2
 
 from .cameras import CameraModel, make_camera_model, project_with_jacobian, Projector
 from .candidate import Intrinsics
+from .consistency import ConsistencyConfig, ResidualCorrelation
 from .errors import LocalizationError
 from .internals_prior import DEFAULT_ASPECT_STD, InternalsPrior
 from .pose import PoseEstimate, solve_pose
@@ -241,6 +242,8 @@ class TrackerConfig:
     aspect: float = 1.0
     aspect_std: float = DEFAULT_ASPECT_STD
     seed: int = 0
+    # Reported covariances inflated for residuals correlated over frames (core.consistency).
+    consistency: ConsistencyConfig = ConsistencyConfig()
 
     def __post_init__(self) -> None:
         """Refuse settings the filter cannot work with."""
@@ -491,6 +494,9 @@ class Tracker:
         self._healthy_limits = {}
         self._dt_cache = {}
         self._projectors = {}
+        # Measures the lens and the map, not the track: kept across reset() (and shared by
+        # the pipeline's trackers); consistency.reset() forgets it.
+        self.consistency = ResidualCorrelation(config.consistency)
         self._prepare_process_model()
         self.reset()
 
@@ -677,6 +683,7 @@ class Tracker:
             self._match_principal_noise(predicted, fit, dt)
         self._state = _State(stamp_ns, fit.rotation, fit.vector, fit.covariance)
         self._since_init += 1
+        self._observe_residuals(points, pixels, variances, fit)
         # The periodic check is skipped while the frame is clean (every landmark an inlier
         # and the NIS unremarkable): a cold start can then neither explain more landmarks
         # nor fit markedly better. It is due on the first frame after that which is not.
@@ -694,6 +701,13 @@ class Tracker:
         return self._result(self._state, 'tracking', fit.inliers, fit.rms_px, fit.cost / dof,
                             fit.iterations, released, False,
                             'internals released (change detected)' if released else '')
+
+    def _observe_residuals(self, points, pixels, variances, fit: _Fit) -> None:
+        """Pool the fit's whitened inlier residuals into the correlation monitor."""
+        predicted, _, _ = self._projector(points).pixels(fit.rotation, fit.vector)
+        n = len(points)
+        residual = np.stack((predicted[:n] - pixels[:, 0], predicted[n:] - pixels[:, 1]), 1)
+        self.consistency.observe(points, residual / np.sqrt(variances)[:, None], fit.inliers)
 
     def _match_principal_noise(self, predicted: _State, fit: _Fit, dt: float) -> None:
         """Adapt the principal point's rate noise to its corrections (covariance matching)."""
@@ -1383,9 +1397,13 @@ class Tracker:
         zero = np.zeros(3)
         velocity = vector[self._velocity].copy() if self._velocity is not None else zero
         omega = vector[self._omega].copy() if self._velocity is not None else zero
+        # The filter fuses frames as independent; errors repeating over frames are not
+        # averaged down: the reported covariance is inflated (core.consistency).
+        inflation = self.consistency.inflation()
         return TrackResult(state.stamp_ns, status, rotation, -rotation @ vector[0:3],
                            self.model.unpack(vector[self._internals]),
-                           state.covariance[:6, :6].copy(), state.covariance[6:m, 6:m].copy(),
+                           inflation * state.covariance[:6, :6],
+                           inflation * state.covariance[6:m, 6:m],
                            np.asarray(inliers, dtype=bool).copy(), float(rms_px), velocity,
                            omega, self.sigma_px, float(nis), int(iterations), bool(released),
                            bool(cold), reason, self.model_name, self.model.internal_names)

@@ -1,0 +1,192 @@
+"""
+Honest covariances for a filter whose measurement errors repeat from frame to frame.
+
+The tracker (``tracking.Tracker``) fuses every frame as if its pixel errors were independent
+of the previous frames'. They are not when the model misfits the same way frame after
+frame: a lens the camera model cannot follow (plumb_bob k1, k2 on a fisheye 73 deg off
+axis), a landmark mapped a few cm off, a detector's systematic corner offset. The fused
+covariance then shrinks as 1 / frames while the error it causes stays: on the real fisheye
+sequence darien_stairs the published camera centres had NEES mean 69 (3 is honest).
+
+What this module measures: the correlation rho_k of each landmark's whitened posterior
+residual (residual / pixel sigma, u and v) with its own residual k accepted frames earlier,
+k = 1 .. ``max_lag``, pooled over landmarks and over time with a forgetting factor.
+Independent errors give rho_k ~ 0; a persistent misfit gives rho_k near 1 over many lags.
+Landmarks are matched by their world coordinates (the same map point), so no ids are needed.
+
+What it changes: the covariance the tracker *reports* (pose and internals) is multiplied by
+the integrated autocorrelation time
+
+    tau = 1 + 2 sum_k rho_k      (over the initial positive lags, Geyer's truncation),
+
+the factor by which a long average of such errors is more uncertain than one of independent
+errors (frames fused / independent frames). Why the long-average factor for every estimate,
+cold starts included, and not one scaled by the filter's memory (``inflation(memory)``
+computes that one): measured on darien_stairs, a single frame's covariance under the lens
+misfit is as overconfident as the fused one (its 29 cold starts: NEES median 78, mean
+252), because a misfit that repeats over frames repeats across the neighbouring
+landmarks of one frame too, which no statistic of one frame can see; the persistence over
+time is its measurable symptom. The factor is then conservative where the misfit is mild
+(darien_wall NEES 0.16 instead of 1.0; a simulated 1.5 cm map error 0.12 instead of 6.2),
+never optimistic; white residuals (the simulator's pixel noise) leave it near 1.
+
+The filter's own state covariance is left alone: it sets the gates and the Huber weights,
+and inflating it there would widen the outlier gates by sqrt(tau) and let misdetections in,
+while the estimate (the state's mean) is the same weighted average either way. Why this and
+not a test of the innovations: the pixel sigma is estimated online from the same residuals,
+so a frame's NIS stays near its dof however biased the fused pose is; the bias only shows
+in the residuals' correlation over time.
+
+The pipeline shares one monitor between its pinhole and distorted trackers (it measures the
+lens and the map, not the track) and forgets it on ``LocalizerPipeline.reset``.
+"""
+
+from dataclasses import dataclass
+import math
+from typing import Dict, Optional
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ConsistencyConfig:
+    """
+    Settings of the residual-correlation monitor (see the module docstring).
+
+    * ``enabled``: inflate the reported covariance (True); False reports the filter's own.
+    * ``forgetting``: per-frame forgetting factor of the pooled correlation sums (0.98:
+      about 50 frames of memory, so a changed scene or lens is followed within seconds).
+    * ``max_inflation``: cap of the covariance factor (100).
+    * ``max_lag``: the longest lag (accepted frames) whose correlation is measured (30: one
+      second at 30 Hz, 3 s at the real sequences' 10 Hz).
+    * ``min_pairs``: landmark pairs (same landmark in consecutive frames) pooled before the
+      correlation is used; until then the inflation is 1 (20: rho's spread for white
+      residuals is then about 1 / sqrt(2 * 20) = 0.16).
+    """
+
+    enabled: bool = True
+    forgetting: float = 0.98
+    max_inflation: float = 100.0
+    max_lag: int = 30
+    min_pairs: float = 20.0
+
+    def __post_init__(self) -> None:
+        """Refuse settings outside their ranges."""
+        if not (0.0 < self.forgetting <= 1.0):
+            raise ValueError(f'forgetting must be in (0, 1], got {self.forgetting}')
+        if not (math.isfinite(self.max_inflation) and self.max_inflation >= 1.0):
+            raise ValueError(f'max_inflation must be >= 1, got {self.max_inflation}')
+        if not (math.isfinite(self.min_pairs) and self.min_pairs >= 0.0):
+            raise ValueError(f'min_pairs must be >= 0, got {self.min_pairs}')
+        if self.max_lag < 1:
+            raise ValueError(f'max_lag must be >= 1, got {self.max_lag}')
+
+
+class ResidualCorrelation:
+    """
+    Pooled autocorrelation of per-landmark whitened residuals over frames, and the inflation.
+
+    ``observe(points, whitened, inliers)`` after every accepted frame; ``inflation()`` the
+    factor for the reported covariance; ``reset()``. Landmarks are keyed by their world
+    coordinates; lags count accepted frames.
+    """
+
+    def __init__(self, config: ConsistencyConfig = ConsistencyConfig()) -> None:
+        """Start empty (inflation 1)."""
+        self.config = config
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the pooled sums and the residual history."""
+        lags = self.config.max_lag
+        self._cross = np.zeros(lags)
+        self._earlier_square = np.zeros(lags)
+        self._later_square = np.zeros(lags)
+        self._pairs = np.zeros(lags)
+        self._index: Dict[bytes, int] = {}
+        self._history = np.zeros((0, lags, 2))
+        self._frame_of = np.zeros((0, lags), dtype=np.int64)
+        self._frame = 0
+
+    @property
+    def correlations(self) -> np.ndarray:
+        """Return the pooled correlation at lags 1..max_lag (0 where too few pairs)."""
+        denominator = np.sqrt(self._earlier_square * self._later_square)
+        usable = (self._pairs >= self.config.min_pairs) & (denominator > 0.0)
+        rho = np.zeros_like(self._cross)
+        rho[usable] = self._cross[usable] / denominator[usable]
+        return np.clip(rho, -1.0, 1.0)
+
+    @property
+    def correlation(self) -> float:
+        """Return the pooled lag-one correlation, 0 before ``min_pairs``."""
+        return float(self.correlations[0])
+
+    def inflation(self, memory: float = 1.0) -> float:
+        """
+        Return the covariance factor of an estimate that weights past frames by memory^k.
+
+        A filter whose frame k back carries weight memory^k in the estimate has, over errors
+        with correlation rho_k at lag k, the variance
+
+            sum_ij memory^(i+j) rho_|i-j| = (1 + 2 sum_k memory^k rho_k) sum_i memory^2i,
+
+        the independent frames' variance times 1 + 2 sum_k memory^k rho_k: that factor is
+        returned (at least 1, at most ``max_inflation``). memory 0 (a single frame) gives 1;
+        memory near 1 gives the integrated autocorrelation time. The sum runs over the
+        initial positive lags only (it stops at the first rho_k <= 0, as Geyer's
+        initial-sequence estimator does), so white residuals' noisy correlations add
+        nothing.
+        """
+        if not self.config.enabled or memory <= 0.0:
+            return 1.0
+        rho = self.correlations
+        stop = np.flatnonzero(rho <= 0.0)
+        count = stop[0] if len(stop) else len(rho)
+        weights = min(memory, 1.0) ** np.arange(1, count + 1)
+        factor = 1.0 + 2.0 * float(weights @ rho[:count])
+        return float(min(max(factor, 1.0), self.config.max_inflation))
+
+    def observe(self, points: np.ndarray, whitened: np.ndarray,
+                inliers: Optional[np.ndarray] = None) -> None:
+        """Pool one frame: (n, 3) world points, (n, 2) residuals / sigma, inlier mask."""
+        if inliers is not None:
+            points = points[inliers]
+            whitened = whitened[inliers]
+        if not len(points):
+            return
+        ids = np.array([self._landmark(point.tobytes()) for point in points])
+        lags = self.config.max_lag
+        self._frame += 1
+        frame = self._frame
+        earlier_frames = frame - np.arange(1, lags + 1)
+        slots = earlier_frames % lags
+        earlier = self._history[ids][:, slots]                      # (n, lags, 2)
+        valid = self._frame_of[ids][:, slots] == earlier_frames     # (n, lags)
+        earlier = np.where(valid[:, :, None], earlier, 0.0)
+        later = np.where(valid[:, :, None], whitened[:, None, :], 0.0)
+        lam = self.config.forgetting
+        self._cross = lam * self._cross + np.einsum('nlc,nlc->l', earlier, later)
+        self._earlier_square = lam * self._earlier_square + np.einsum('nlc,nlc->l', earlier,
+                                                                      earlier)
+        self._later_square = lam * self._later_square + np.einsum('nlc,nlc->l', later, later)
+        self._pairs = lam * self._pairs + valid.sum(axis=0)
+        slot = frame % lags
+        self._history[ids, slot] = whitened
+        self._frame_of[ids, slot] = frame
+
+    def _landmark(self, key: bytes) -> int:
+        """Return the landmark's row in the history, adding one for a new landmark."""
+        index = self._index.get(key)
+        if index is None:
+            index = self._index[key] = len(self._index)
+            if index >= len(self._history):
+                grow = max(16, len(self._history))
+                lags = self.config.max_lag
+                self._history = np.concatenate((self._history, np.zeros((grow, lags, 2))))
+                self._frame_of = np.concatenate(
+                    (self._frame_of, np.zeros((grow, lags), dtype=np.int64)))
+        return index
+
+
+__all__ = ['ConsistencyConfig', 'ResidualCorrelation']
