@@ -46,7 +46,10 @@ def _run(tmp_path, case: str, **values) -> replay.ReplayReport:
     # Estimated plumb_bob: the wall with the principal point at the image centre, which
     # survives its nearly coplanar landmarks; the fisheye with k1, k2.
     ('darien_wall', {'mode': 'frame', 'model': 'focal', 'distortion': 'radial2'}, 0.95, 0.12),
-    ('darien_wall', {'mode': 'tracking', 'model': 'focal', 'distortion': 'radial1'}, 0.95,
+    # Tracking: 99.3 % (NEES 5.1, understated) before the reported covariance carried the
+    # residuals' autocorrelation (core.consistency); 86.7 % (NEES 0.41) since, the poses
+    # whose inflated position std passes max_position_std_m (1 m) held back.
+    ('darien_wall', {'mode': 'tracking', 'model': 'focal', 'distortion': 'radial1'}, 0.85,
      0.12),
     ('darien_stairs', {'mode': 'frame', 'distortion': 'radial2'}, 0.75, 0.04),
 ])
@@ -68,3 +71,6 @@ def test_real_lens_tracked_by_the_filter(tmp_path, case, availability, median, p
     assert report.availability >= availability
     assert report.position_error_m.median < median
     assert report.position_error_m.p95 < p95
+    # The published covariance stands behind the pose: camera-centre NEES (3 dof) measured
+    # 0.16 on the wall and 4.21 on the fisheye (1.0 and 69 before core.consistency).
+    assert report.position_nees.mean <= 5.0

@@ -12,7 +12,9 @@ to OUT, a rosbag2 MCAP directory, on /pose (PoseStamped), /pose_with_covariance 
 /camera_info, stamped with the detection stamps and framed in map_frame, exactly as the
 node publishes them. With ``--ground-truth`` (PoseStamped of the camera optical frame in
 the map) estimates are matched to truth by stamp and the position / rotation errors
-(median, p95, RMS) and the availability (frames with a published pose / frames) printed.
+(median, p95, RMS), the camera-centre NEES of the published covariance (mean, median,
+share above chi2_3's 99.9 % point) and the availability (frames with a published pose /
+frames) printed.
 
 A bag file cut short (no summary or footer) is replayed up to its last complete message,
 and the report says so (``RECOVERED ...: recovered N messages; file ends inside a chunk
