@@ -161,15 +161,17 @@ class ResidualCorrelation:
         frame = self._frame
         earlier_frames = frame - np.arange(1, lags + 1)
         slots = earlier_frames % lags
-        earlier = self._history[ids][:, slots]                      # (n, lags, 2)
-        valid = self._frame_of[ids][:, slots] == earlier_frames     # (n, lags)
-        earlier = np.where(valid[:, :, None], earlier, 0.0)
-        later = np.where(valid[:, :, None], whitened[:, None, :], 0.0)
+        rows, columns = ids[:, None], slots[None, :]
+        valid = self._frame_of[rows, columns] == earlier_frames     # (n, lags)
+        earlier = self._history[rows, columns]                      # (n, lags, 2)
+        earlier *= valid[:, :, None]
         lam = self.config.forgetting
-        self._cross = lam * self._cross + np.einsum('nlc,nlc->l', earlier, later)
+        self._cross = lam * self._cross + np.einsum('nlc,nc->l', earlier, whitened)
         self._earlier_square = lam * self._earlier_square + np.einsum('nlc,nlc->l', earlier,
                                                                       earlier)
-        self._later_square = lam * self._later_square + np.einsum('nlc,nlc->l', later, later)
+        self._later_square = (lam * self._later_square
+                              + valid.T.astype(float) @ np.einsum('nc,nc->n', whitened,
+                                                                  whitened))
         self._pairs = lam * self._pairs + valid.sum(axis=0)
         slot = frame % lags
         self._history[ids, slot] = whitened
