@@ -15,7 +15,6 @@ Run: `python -m bench.planar [--scenes N] [--optimum-scenes N]`.
 """
 
 import argparse
-import json
 import math
 from pathlib import Path
 import subprocess
@@ -23,6 +22,7 @@ import time
 import types
 from typing import Optional
 
+from bench.figures import write_figures
 import numpy as np
 from scipy.optimize import least_squares
 
@@ -247,11 +247,7 @@ def main(argv=None) -> int:
               f"{1e3 * v['rms_planar_crb_m']:.0f} mm, paired {v['paired_scenes']}, "
               f"refusals {v['refusals']})")
     _print_optimum(figures['optimum'], figures['baseline_ref'])
-    path = Path(args.out)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(figures, indent=2))
-    print(f'wrote {path}')
-    return 0
+    return write_figures(args.out, figures)
 
 
 if __name__ == '__main__':

@@ -5,12 +5,11 @@ Every figure is a ratio measured in the same run. Writes bench_out/pose_core.jso
 """
 
 import argparse
-import json
 import os
-from pathlib import Path
 import sys
 import time
 
+from bench.figures import write_figures
 import cv2
 import numpy as np
 
@@ -238,11 +237,7 @@ def main(argv=None) -> int:
           f"{s['cv2_solvePnP_true_K_ms']:.3f} ms; warm/calibrateCamera "
           f"{s['warm_over_calibrateCamera']:.2f}, warm/solvePnP {s['warm_over_solvePnP']:.2f}, "
           f"cold/calibrateCamera {s['cold_over_calibrateCamera']:.2f}")
-    path = Path(args.out)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(figures, indent=2))
-    print(f'wrote {path}')
-    return 0
+    return write_figures(args.out, figures)
 
 
 if __name__ == '__main__':

@@ -36,11 +36,10 @@ Writes bench_out/tracking.json.
 
 import argparse
 from dataclasses import dataclass, replace
-import json
-from pathlib import Path
 import time
 from typing import Dict, Iterator, List
 
+from bench.figures import write_figures
 import numpy as np
 from scipy.stats import chi2
 
@@ -359,11 +358,7 @@ def main(argv=None) -> int:
     if distorted:
         figures['distortion'] = distortion_section(distorted, args.runs, args.duration,
                                                    config)
-    path = Path(args.out)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(figures, indent=2))
-    print(f'wrote {path}')
-    return 0
+    return write_figures(args.out, figures)
 
 
 if __name__ == '__main__':

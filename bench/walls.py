@@ -23,10 +23,9 @@ Writes bench_out/walls.json.
 
 import argparse
 from dataclasses import replace
-import json
-from pathlib import Path
 from typing import Dict, List
 
+from bench.figures import write_figures
 import numpy as np
 from scipy.stats import chi2
 
@@ -122,11 +121,7 @@ def main(argv=None) -> int:
                   f"{100 * s['p95_error_m']:.2f} cm | {s['nees_mean']:.2f} | "
                   f"{100 * s['nees_above_limit']:.2f} % |")
         figures['scenarios'][scenario_name] = results
-    path = Path(args.out)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(figures, indent=2))
-    print(f'wrote {path}')
-    return 0
+    return write_figures(args.out, figures)
 
 
 if __name__ == '__main__':
