@@ -9,7 +9,6 @@ solve fitted one of them and started 4.7 m away with a 0.24 m sigma (NEES 1.4e5)
 """
 
 import numpy as np
-import pytest
 from scipy.stats import chi2
 
 from uncal_localizer.core.tracking import Tracker, TrackerConfig
@@ -32,10 +31,6 @@ def test_thinness_does_not_count_on_one_or_two_landmarks_off_a_plane():
     assert thinness_without(box) > 0.1
 
 
-@pytest.mark.xfail(np.lib.NumpyVersion(np.__version__) < '2.0.0', strict=True,
-                   reason="issue #16: with the robot's libraries (.venv-robot: numpy 1.26, scipy "
-                          '1.11) this scene still starts a confidently wrong track (NEES 97 on '
-                          'one frame); the fix holds with the development pins only')
 def test_a_wrong_id_off_a_wall_does_not_start_a_confidently_wrong_track():
     scenario = build('outliers', 0.5)
     tracker = Tracker('free', TrackerConfig(image_size=scenario.image_size, seed=1))

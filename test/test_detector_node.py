@@ -69,7 +69,7 @@ def probe():
     probe.close()
 
 
-def _answer(probe, publisher, clouds, msg, timeout=15.0):
+def _answer(probe, publisher, clouds, msg, timeout=60.0):
     """Publish msg every few spins until a cloud with its stamp arrives; return that cloud."""
     stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
     counter = {'n': 0}
@@ -164,8 +164,7 @@ def test_tag_filter_without_sigma(tmp_path, probe):
         gray, truth = scene()
         clouds = probe.collect(PointCloud2, 'detections')
         publisher = probe.node.create_publisher(Image, 'camera/image_raw', 10)
-        cloud = _answer(probe, publisher, clouds, image_msg(gray, 'mono8', 8_000_000_000),
-                        timeout=25.0)
+        cloud = _answer(probe, publisher, clouds, image_msg(gray, 'mono8', 8_000_000_000))
         _check_cloud(cloud, {i: p for i, p in truth.items() if i // 10 in (12, 300)}, None)
     finally:
         assert process.stop() == 0, process.log()

@@ -764,8 +764,9 @@ class Tracker:
         The track loses when the two positions differ beyond chi2_3 at 1 - nis_alpha
         (both covariances; the cold start's is its MAP start's, with the internals prior)
         and the cold start explains more landmarks within ``inlier_threshold_px`` (or as
-        many with a 20 % lower RMS). Returns the re-initialised result, or None when the
-        track stands.
+        many with a 20 % lower RMS, when its inliers are spread in depth: a thin layout fits
+        a wrong pose as well). Returns the re-initialised result, or None when the track
+        stands.
         """
         cfg = self.config
         state = self._state
@@ -785,8 +786,12 @@ class Tracker:
                                                  state.vector[self._internals], points, pixels)
         cold_count, cold_rms = self._explained(cold.rotation, cold.vector[0:3],
                                                cold.vector[self._internals], points, pixels)
-        if cold_count > track_count or (cold_count == track_count
-                                        and cold_rms < 0.8 * track_rms):
+        # A lower RMS on as many landmarks counts only when the cold start's inliers fix
+        # the pose: on a thin layout (see thinness_without) a wrong pose fits them as well.
+        if cold_count > track_count or (
+                cold_count == track_count and cold_rms < 0.8 * track_rms
+                and thinness_without(points[cold.inliers])
+                >= DETERMINED_THICKNESS ** 2):
             return self._cold(stamp_ns, points, pixels, sigmas, 'reinitialised',
                               f'a cold start explains {cold_count} landmarks, the track '
                               f'{track_count}: re-initialised', start.estimate)
