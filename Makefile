@@ -35,13 +35,19 @@ endef
 $(eval $(call venv_rule,$(VENV),requirements-dev.txt,$(PYTHON),(3, 10) <= v <= (3, 12),Python 3.10-3.12 (ROS 2 Jazzy wheels),requirements.txt))
 $(eval $(call venv_rule,$(ROBOT_VENV),requirements-robot.txt,$(ROBOT_PYTHON),v == (3, 12),Python 3.12 (as Ubuntu 24.04 has),))
 
-test: test-dev test-robot
+# Both suites run at once (their environments are built at once too): each waits on DDS
+# discovery and child processes much of the time, so two share the 2-core CI machine
+# better than one after the other. ROS tests claim their own ROS_DOMAIN_ID
+# (test/conftest.py). Each suite's output is printed whole when it ends.
+test:
+	@echo "make test: the suite in $(VENV) and, with the robot's libraries, in $(ROBOT_VENV), both at once; each one's output appears when it ends"
+	@$(MAKE) --no-print-directory -j2 --output-sync=target test-dev test-robot
 
 test-dev: $(STAMP)
 	$(PY) -m pytest
 
 test-robot: $(ROBOT_STAMP)
-	@echo "make test: the suite again with the robot's libraries ($(ROBOT_VENV): requirements-robot.txt)"
+	@echo "make test-robot: the suite with the robot's libraries ($(ROBOT_VENV): requirements-robot.txt)"
 	$(ROBOT_VENV)/bin/python -m pytest
 
 demo: $(STAMP)
