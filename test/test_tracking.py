@@ -273,6 +273,38 @@ def test_config_refuses_bad_settings(field, value):
         TrackerConfig(**{field: value})
 
 
+def _zoom_moves_principal_point(kappa: float):
+    """Return the smooth_zoom scenario, 8 s, its zoom +-50 % in 4 s, u0 = 322 + kappa dfx."""
+    def intrinsics_at(t: float) -> Intrinsics:
+        fx = 520.0 * (1.0 + 0.5 * np.sin(2.0 * np.pi * t / 4.0))
+        return Intrinsics(fx, 0.985 * fx, 322.0 + kappa * (fx - 520.0), 238.0)
+    return replace(build('smooth_zoom', 8.0), intrinsics_at=intrinsics_at)
+
+
+@pytest.mark.parametrize('kappa', [0.01, 0.0])
+def test_principal_point_that_moves_with_the_zoom_is_followed(kappa):
+    scenario = _zoom_moves_principal_point(kappa)
+    runs = {}
+    for bound in (0.05, 0.0):  # learned coupling, and none
+        tracker = Tracker('free', TrackerConfig(image_size=scenario.image_size,
+                                                max_principal_point_zoom_coupling=bound))
+        u0_errors = []
+        for frame, points, pixels, _ in _observations(scenario):
+            result = tracker.update(frame.stamp_ns, points, pixels)
+            if result is not None and result.accepted and frame.stamp_ns > 4e9 + 1e9:
+                u0_errors.append(result.intrinsics.u0 - frame.truth.intrinsics.u0)
+        runs[bound] = (np.sqrt(np.mean(np.square(u0_errors))),
+                       tracker._zoom_coupling() if bound else None)
+    (learned_rms, learned), (fixed_rms, _) = runs[0.05], runs[0.0]
+    if kappa:
+        # u0 follows fx by kappa (+-2.6 px here); v0 stays put.
+        assert 0.5 * kappa < learned[0] < 1.5 * kappa and abs(learned[1]) < 0.3 * kappa
+        assert learned_rms < 0.95 * fixed_rms, (learned_rms, fixed_rms)
+    else:
+        assert np.all(np.abs(learned) < 0.004)
+        assert learned_rms < 1.05 * fixed_rms, (learned_rms, fixed_rms)
+
+
 class _CountingTracker(Tracker):
     """A Tracker that counts its cold-start solves (initialisation and verification)."""
 

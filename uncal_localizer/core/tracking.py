@@ -159,6 +159,14 @@ class TrackerConfig:
       as corrections larger than predicted where the frames fix it (landmarks off a
       plane) and raises the noise; on a wall, whose single views barely fix it, the
       corrections stay small and the noise low, so the track learns it over many views.
+    * ``principal_point_zoom_forgetting`` (0.99, ~100 frames) and
+      ``max_principal_point_zoom_coupling`` (0.05): many zoom lenses move the principal
+      point with the zoom, u0 - u0_ref ~ kappa (fx - fx_ref) with |kappa| of 0.01 or so. With
+      internals rates the tracker learns kappa for each axis by recursive least squares on
+      its own rate estimates (kappa = sum(u0' fx') / sum(fx'^2), forgetting this factor,
+      bounded by this maximum) and gives the principal point's rate kappa times the zoom's
+      process noise, correlated with it, so the principal point follows the zoom as it
+      moves. A principal point that stays put keeps kappa near 0 and changes nothing.
     * ``initial_speed_std`` (m/s), ``initial_angular_speed_std`` (rad/s),
       ``initial_focal_rate_std`` (relative, 1/s), ``initial_principal_point_rate_std_px``
       (px/s): the prior on the velocities and rates at a (re-)initialisation.
@@ -212,6 +220,8 @@ class TrackerConfig:
     principal_point_noise_px: float = 0.5
     max_principal_point_noise_px: float = 4.0
     principal_point_noise_forgetting: float = 0.95
+    principal_point_zoom_forgetting: float = 0.99
+    max_principal_point_zoom_coupling: float = 0.05
     initial_speed_std: float = 1.0
     initial_angular_speed_std: float = 1.0
     initial_focal_rate_std: float = 0.5
@@ -263,7 +273,8 @@ class TrackerConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f'{name} must be a positive number, got {value}')
-        for name in ('focal_noise', 'aspect_noise', 'principal_point_noise_px'):
+        for name in ('focal_noise', 'aspect_noise', 'principal_point_noise_px',
+                     'max_principal_point_zoom_coupling'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f'{name} must be a non-negative number, got {value}')
@@ -274,7 +285,7 @@ class TrackerConfig:
             raise ValueError('max_principal_point_noise_px must be at least '
                              'principal_point_noise_px')
         for name in ('sigma_forgetting', 'gate_probability', 'nis_alpha', 'min_inlier_share',
-                     'principal_point_noise_forgetting'):
+                     'principal_point_noise_forgetting', 'principal_point_zoom_forgetting'):
             value = getattr(self, name)
             if not 0.0 < value < 1.0:
                 raise ValueError(f'{name} must be inside (0, 1), got {value}')
@@ -528,6 +539,19 @@ class Tracker:
         centre = np.flatnonzero(~self._focal)
         if self._rates is not None and len(centre):
             self._pp_rows = (6 + centre, self._rates.start + centre)
+        # Each principal point coordinate's focal length (u0: fx or f; v0: fy or f), for the
+        # zoom coupling (principal_point_zoom_forgetting in TrackerConfig).
+        self._zoom_pairs = None
+        names = self.model.internal_names
+        if self._rates is not None and cfg.max_principal_point_zoom_coupling > 0.0:
+            pp, focal = [], []
+            for axis, own in (('u0', 'fx'), ('v0', 'fy')):
+                partner = own if own in names else 'f'
+                if axis in names and partner in names:
+                    pp.append(names.index(axis))
+                    focal.append(names.index(partner))
+            if pp:
+                self._zoom_pairs = (np.array(pp), np.array(focal))
         # Where the focal lengths' noise goes: their levels (and rates) in the state. The
         # selector copies each focal length onto its level and rate entries (see
         # _focal_noise_pattern).
@@ -576,6 +600,7 @@ class Tracker:
         self._sigma_rss = 0.0
         self._sigma_dof = 0.0
         self._pp_density = self.config.principal_point_noise_px ** 2
+        self._zoom_sums = np.zeros((2, len(self._zoom_pairs[0]))) if self._zoom_pairs else None
         self._ever_initialised = False
         self._drop_reason = ''
         self._verified_ns = 0
@@ -682,6 +707,7 @@ class Tracker:
                              2.0 * fit.n_inliers - fit.hat_trace)
         if not released:
             self._match_principal_noise(predicted, fit, dt)
+            self._learn_zoom_coupling(fit)
         self._state = _State(stamp_ns, fit.rotation, fit.vector, fit.covariance)
         self._since_init += 1
         self._observe_residuals(points, pixels, variances, fit)
@@ -1096,9 +1122,58 @@ class Tracker:
         if focal_pattern is not None:
             focal = self._focal_selector @ vector
             covariance += focal_pattern * np.multiply.outer(focal, focal)
+            if self._zoom_pairs is not None:
+                self._add_zoom_coupling(covariance, vector, dt)
         covariance += covariance.T
         covariance *= 0.5
         return rotation, vector, covariance
+
+    def _learn_zoom_coupling(self, fit: _Fit) -> None:
+        """Update kappa's least-squares sums with the fit's principal point and focal rates."""
+        if self._zoom_pairs is None:
+            return
+        pp, focal = self._zoom_pairs
+        rates = fit.vector[self._rates]
+        lam = self.config.principal_point_zoom_forgetting
+        self._zoom_sums *= lam
+        self._zoom_sums[0] += rates[pp] * rates[focal]
+        self._zoom_sums[1] += rates[focal] ** 2
+
+    def _zoom_coupling(self) -> np.ndarray:
+        """Return kappa for each coupled principal point coordinate (0 before any data)."""
+        cross, power = self._zoom_sums
+        kappa = np.divide(cross, power, out=np.zeros_like(cross), where=power > 0.0)
+        bound = self.config.max_principal_point_zoom_coupling
+        return np.clip(kappa, -bound, bound)
+
+    def _add_zoom_coupling(self, covariance: np.ndarray, vector: np.ndarray,
+                           dt: float) -> None:
+        """
+        Add the principal point's share of the shared zoom noise over dt.
+
+        The zoom noise (focal_noise, relative) moves each focal length's rate by f w; a
+        principal point coordinate coupled by kappa moves by kappa f w. With h the internals'
+        responses (f on the focal lengths, kappa f on the coupled coordinates) the zoom's
+        noise is focal_noise^2 kron(C, h h^T) on the internals' (level, rate) rows, C as in
+        _focal_noise_pattern; the focal block is already in the covariance, so only the
+        blocks that involve a coupled coordinate are added.
+        """
+        kappa = self._zoom_coupling()
+        if not np.any(kappa):
+            return
+        pp, focal = self._zoom_pairs
+        p = self._p
+        h = np.zeros(p)
+        focal_mask = self._focal
+        h[focal_mask] = vector[6:6 + p][focal_mask]
+        h[pp] = kappa * vector[6 + focal]
+        outer = np.multiply.outer(h, h)
+        outer[np.ix_(focal_mask, focal_mask)] = 0.0
+        q = self.config.focal_noise ** 2
+        rows = (np.arange(6, 6 + p), np.arange(self._rates.start, self._rates.start + p))
+        for (a, b), c in (((0, 0), dt ** 3 / 3.0), ((0, 1), dt ** 2 / 2.0),
+                          ((1, 0), dt ** 2 / 2.0), ((1, 1), dt)):
+            covariance[np.ix_(rows[a], rows[b])] += q * c * outer
 
     def _dt_terms(self, dt: float) -> tuple:
         """
