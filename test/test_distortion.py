@@ -1,5 +1,7 @@
 """Radial distortion models: projection, Jacobians, solve_pose(distortion=...), refusals, flag."""
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pytest
@@ -147,7 +149,9 @@ def test_auto_keeps_undistorted_data_pinhole_and_frees_distorted_data():
         auto = solve_pose(scene2.points_world, noisy, image_size=SIZE, distortion='auto',
                           rng=1)
         freed += auto.distortion is not None
-    assert kept >= 14
+    # k1 is freed at K1_SELECTION_ALPHA = 0.1 (pose error, not the false-alarm rate, is
+    # what auto trades): about 1 in 10 undistorted views gets a needless k1.
+    assert kept >= 11
     assert freed >= 14
 
 
@@ -194,3 +198,140 @@ def test_refusals():
     with pytest.raises(LocalizationError, match="method='reprojection'"):
         solve_pose(scene.points_world, pixels, image_size=SIZE, distortion='radial1',
                    method='ratio')
+
+
+def _division_pixels(scene, k, half_diagonal=400.0):
+    """Return the scene's pixels through the one-parameter division model (bench.distortion's)."""
+    truth = scene.truth
+    cam = scene.points_world @ truth.rotation.T + truth.translation
+    q = cam[:, :2] / cam[:, 2:3] * np.array([truth.intrinsics.fx, truth.intrinsics.fy])
+    ru = np.linalg.norm(q, axis=1) / half_diagonal
+    rd = (1.0 - np.sqrt(1.0 - 4.0 * k * ru * ru)) / (2.0 * k * ru)
+    return q * (rd / ru)[:, None] + np.array([truth.intrinsics.u0, truth.intrinsics.v0])
+
+
+def test_auto_with_few_landmarks_frees_the_distortion_that_pays():
+    """
+    At n = 8 auto frees k1 on most views of a k1 = -0.2 lens and seldom on a pinhole lens.
+
+    With 5 spare equations the 1 % F test (F > 16.3) kept the pinhole fit on 33 of these
+    40 distorted views, 8 of them more than twice radial1's error; K1_SELECTION_ALPHA
+    (0.1) frees k1 on 22, only 2 that far off, at the price of k1 on 5 pinhole views.
+    """
+    rng = np.random.default_rng(21)
+    freed = far_off = needless = 0
+    plain_auto, plain = [], []
+    for index in range(40):
+        scene, pixels, _ = distorted_scene(rng, 8, -0.2)
+        noisy = pixels + rng.standard_normal(pixels.shape)
+        centre = scene.truth.camera_position
+        auto = solve_pose(scene.points_world, noisy, image_size=SIZE, rng=index,
+                          distortion='auto')
+        radial = solve_pose(scene.points_world, noisy, image_size=SIZE, rng=index,
+                            distortion='radial1')
+        freed += auto.distortion is not None
+        far_off += bool(np.linalg.norm(auto.camera_position - centre)
+                        > 2.0 * np.linalg.norm(radial.camera_position - centre))
+        clean = scene.pixels + rng.standard_normal(scene.pixels.shape)
+        auto = solve_pose(scene.points_world, clean, image_size=SIZE, rng=index,
+                          distortion='auto')
+        pinhole = solve_pose(scene.points_world, clean, image_size=SIZE, rng=index)
+        needless += auto.distortion is not None
+        plain_auto.append(np.linalg.norm(auto.camera_position - centre))
+        plain.append(np.linalg.norm(pinhole.camera_position - centre))
+    assert freed >= 18 and far_off <= 4
+    assert needless <= 8
+    assert np.median(plain_auto) < 1.15 * np.median(plain)
+
+
+def test_auto_radial_fit_in_a_worse_minimum_is_refitted_from_the_pinhole_fit(monkeypatch):
+    """A radial1 fit that fits worse than the pinhole fit reached from it is refitted from there."""
+    from uncal_localizer.core import pose_radial
+    rng = np.random.default_rng(22)
+    scene, pixels, _ = distorted_scene(rng, 12, -0.3)
+    noisy = pixels + rng.standard_normal(pixels.shape)
+    starts, tests = [], []
+    fit_distorted, nested_test = pose_radial.fit_distorted, pose_radial._nested_test
+
+    def recording_fit(points, pixels, model, sigmas, prior, *args, **kwargs):
+        starts.append((model.terms, prior))
+        return fit_distorted(points, pixels, model, sigmas, prior, *args, **kwargs)
+
+    def first_worse(*args):
+        stat, critical = nested_test(*args)
+        tests.append(stat)
+        return (-1.0, critical) if len(tests) == 1 else (stat, critical)
+
+    monkeypatch.setattr(pose_radial, 'fit_distorted', recording_fit)
+    monkeypatch.setattr(pose_radial, '_nested_test', first_worse)
+    est = solve_pose(scene.points_world, noisy, image_size=SIZE, distortion='auto', rng=1)
+    assert starts[0] == (1, None)
+    terms, start = starts[1]
+    assert terms == 1 and start is not None
+    assert distortion_k1(start) == 0.0  # the pinhole fit, k1 = 0
+    assert len(tests) >= 2 and tests[1] > 0.0
+    assert est.distortion is not None and abs(est.distortion.coefficients[0] + 0.3) < 0.1
+
+
+def distortion_k1(candidate) -> float:
+    """Return a candidate's k1 (0 for a pinhole)."""
+    return float(getattr(candidate.intrinsics, 'k1', 0.0))
+
+
+def test_auto_frees_k2_for_a_division_lens_with_many_landmarks():
+    """Division-model data at n = 30, sigma 0.5: auto keeps k2 where radial1 cannot fit."""
+    rng = np.random.default_rng(23)
+    chosen, errors, radial = [], [], []
+    for index in range(15):
+        scene = random_scene(rng, 30, CONFIG)
+        noisy = _division_pixels(scene, -0.2) + 0.5 * rng.standard_normal((30, 2))
+        centre = scene.truth.camera_position
+        est = solve_pose(scene.points_world, noisy, image_size=SIZE, distortion='auto',
+                         rng=index)
+        one = solve_pose(scene.points_world, noisy, image_size=SIZE, distortion='radial1',
+                         rng=index)
+        chosen.append(est.distortion.model)
+        errors.append(np.linalg.norm(est.camera_position - centre))
+        radial.append(np.linalg.norm(one.camera_position - centre))
+    assert chosen.count('radial2') >= 10
+    assert np.mean(errors) < np.mean(radial)
+
+
+def test_published_undistortion_is_at_the_floor_and_a_pinhole_image():
+    """
+    Where the 0.7 px of the published undistortion comes from: the ML floor, not D.
+
+    The ML fit of the true model started from the truth mismatches the truly undistorted
+    points as much (each in its own pinhole image: its K differs from the truth's within
+    the principal point's uncertainty); up to the homography between the two pinhole
+    images the published K and D undistort to within 0.3 px RMS (lines come out straight).
+    """
+    from uncal_localizer.core.refine import refine
+    rng = np.random.default_rng(6)
+    model = make_radial_model(make_camera_model('free', image_size=SIZE), 'radial1')
+    ours, floor, aligned = [], [], []
+
+    def undistort(pixels, k):
+        return cv2.undistortPoints(pixels.reshape(-1, 1, 2), k.matrix, np.array(k.plumb_bob),
+                                   P=k.matrix).reshape(-1, 2)
+
+    def rms(a, b):
+        return float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1))))
+
+    for _ in range(20):
+        scene, pixels, truth = distorted_scene(rng, 30, -0.3)
+        noisy = pixels + 0.5 * rng.standard_normal(pixels.shape)
+        est = solve_pose(scene.points_world, noisy, image_size=SIZE, distortion='radial1',
+                         rng=2)
+        ml = refine(scene.points_world, noisy, Candidate(scene.truth.rotation,
+                                                         scene.truth.translation, truth),
+                    model, robust_loss='linear')
+        true = undistort(noisy, truth)
+        published = undistort(noisy, est.intrinsics)
+        ours.append(rms(published, true))
+        floor.append(rms(undistort(noisy, ml.candidate.intrinsics), true))
+        homography, _ = cv2.findHomography(published, true, 0)
+        mapped = cv2.perspectiveTransform(published.reshape(-1, 1, 2), homography)
+        aligned.append(rms(mapped.reshape(-1, 2), true))
+    assert np.median(ours) < 1.1 * np.median(floor)
+    assert np.median(aligned) < 0.3

@@ -470,8 +470,8 @@ def _solve_distortion(points, pixels, sigmas, distortion: str, *, prior, model: 
             Intrinsics(prior_candidate.intrinsics.fx, prior_candidate.intrinsics.fy,
                        prior_candidate.intrinsics.u0, prior_candidate.intrinsics.v0))
 
-        def pinhole_solve() -> PoseEstimate:
-            return _solve_pinhole(points, pixels, sigmas, pinhole_prior, settings)
+        def pinhole_solve(start: Optional[Candidate] = pinhole_prior) -> PoseEstimate:
+            return _solve_pinhole(points, pixels, sigmas, start, settings)
 
         return pose_radial.solve_auto(points, pixels, pinhole_solve, cam_model, sigmas,
                                       prior_candidate,

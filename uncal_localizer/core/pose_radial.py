@@ -6,11 +6,14 @@ Pose with radial lens distortion: ``solve_pose(..., distortion=...)`` beyond 'no
   (``solvers.radial1d``, distortion-invariant, in a small RANSAC) with the linear upgrade,
   and the pinhole solve with k = 0, each refined in plumb_bob with the outlier tests of
   ``pose``; the lower cost wins.
-* ``'auto'``: the pinhole fit first; a score (Lagrange multiplier) test of k1 at that fit
-  decides whether distortion could pay; only then the distorted fits, kept when a nested
-  F test on the same landmarks (likelihood ratio; chi2 with known sigmas) says the extra
-  coefficient explains more than noise would (SELECTION_ALPHA), so undistorted data keep
-  the pinhole fit.
+* ``'auto'``, cold: the radial1 fit first (its 1-D radial start is distortion-invariant,
+  where the pinhole RANSAC finds no consensus on distorted pixels), then the pinhole fit
+  reached from it with k1 dropped; k1 is kept when a nested F test on the same landmarks
+  (likelihood ratio; chi2 with known sigmas) says it explains more than noise would
+  (K1_SELECTION_ALPHA), k2 likewise after it (SELECTION_ALPHA); when k1 does not pay, the
+  pinhole cold start of ``distortion='none'`` is returned, so undistorted data keep its
+  fit. Warm, from a pinhole prior: the pinhole fit, and a score (Lagrange multiplier)
+  test of k1 at it decides whether the distorted fits are tried at all.
 * Every pinhole fit is checked by the same score test: a radial pattern in its residuals
   the pinhole cannot absorb sets the flag RADIAL_FLAG in ``PoseEstimate.flags``.
 """
@@ -23,9 +26,11 @@ import numpy as np
 from scipy.special import chdtri, fdtri
 
 from .cameras import CameraModel
-from .candidate import Candidate
-from .errors import ConvergenceError, DegenerateConfigurationError, TooFewLandmarksError
-from .radial import (distortion_coefficients, DistortionEstimate, make_radial_model,
+from .candidate import Candidate, Intrinsics
+from .errors import (ConvergenceError, DegenerateConfigurationError, LocalizationError,
+                     TooFewLandmarksError)
+from .radial import (distortion_coefficients, DISTORTIONS, DistortionEstimate,
+                     make_radial_model,
                      MIN_RADIAL_LANDMARKS, RadialCameraModel, RadialIntrinsics)
 from .refine import refine
 from .solvers import radial1d
@@ -33,8 +38,16 @@ from .validation import intrinsics_plausible, layout_rank
 
 DISTORTION_CHOICES = ('none', 'radial1', 'radial2', 'auto')
 RADIAL_FLAG = 'unmodelled_radial_distortion'
-# Tail probability of the score and F tests on undistorted data.
+# Tail probability of the score test (the flag) and of the F test that frees k2.
 SELECTION_ALPHA = 1e-2
+# Tail probability of the F test that frees k1 in 'auto'. Not the flag's 1 %: auto trades
+# pose error, and a distortion left out costs far more than a needless k1 (bench.distortion
+# at n = 8: 2-4 x the ML floor's error against 1.1-1.4 x in the scenes it hits), while with
+# few landmarks the 1 % test has little power (n = 8: 5 spare equations, F > 16.3). Chosen
+# on seeds apart from the benchmark's: 0.1 keeps undistorted data within 1.05 x of the
+# pinhole fit's median error at n = 8 and 12 and brings distorted data to 0.96-1.10 x the
+# floor at n = 8 (1 %: 1.17-1.49 x).
+K1_SELECTION_ALPHA = 0.1
 # The score test flags only a pattern worth this share of the residual sum (a real but
 # negligible distortion on many landmarks is significant without mattering).
 MIN_EXPLAINED_SHARE = 0.1
@@ -45,6 +58,16 @@ MAX_RADIAL_SAMPLES = 100
 # A distorted cold start from the 1-D radial camera that keeps this share of the
 # landmarks (within half the inlier threshold RMS) skips the pinhole start.
 GOOD_START_SHARE = 0.9
+# Tail probability of the score test of k2 at a cold radial1 fit that decides whether the
+# radial2 fit and its nested test are run at all (a screen: laxer than SELECTION_ALPHA).
+K2_SCREEN_ALPHA = 0.2
+# Tail probability of the nested test that frees k2 in 'auto' once the radial2 fit has
+# K2_LAX_DOF spare equations (n >= 20 with free internals), SELECTION_ALPHA below: with many
+# landmarks a k1-only lens model that does not fit (a division-model lens) costs more than a
+# needless k2 (bench.distortion, division k = -0.2, n = 30, sigma 0.5: 1.31 -> 1.14 x the
+# floor), with few the radial2 fit itself is poor (n = 8: 1.3 x the floor).
+K2_SELECTION_ALPHA = 0.1
+K2_LAX_DOF = 28
 # Iterations of the quick radial fit behind the flag of a cold pinhole fit.
 QUICK_ITERATIONS = 10
 
@@ -80,7 +103,8 @@ def _monotonic(intrinsics: RadialIntrinsics, points, candidate: Candidate) -> bo
     return 1.0 + 3.0 * k1 * r2 + 5.0 * k2 * r2 * r2 > 0.0 and 1.0 + r2 * (k1 + k2 * r2) > 0.0
 
 
-def radial_score(points, pixels, estimate, pinhole: CameraModel, sigmas) -> tuple:
+def radial_score(points, pixels, estimate, pinhole: CameraModel, sigmas,
+                 terms: int = 1) -> tuple:
     """
     Return (statistic, dof) of the score test of k1 = 0 at a pinhole fit (Rao 1948).
 
@@ -92,12 +116,13 @@ def radial_score(points, pixels, estimate, pinhole: CameraModel, sigmas) -> tupl
     variance H_kk - H_kt H_tt^-1 H_tk): equal to the score test at the optimum, and still
     chi2(1) at a fit that is not the frame's own optimum (a tracker's posterior, pulled by
     its prior), where the plain score would count the prior's pull as distortion.
+    ``terms=2``: the same test of k2 = 0 at a radial1 fit (its k1 held in the others).
     """
     inliers = np.asarray(estimate.inliers, dtype=bool)
-    model = RadialCameraModel(pinhole.name, pinhole.fixed, 1)
+    model = RadialCameraModel(pinhole.name, pinhole.fixed, terms)
     pts, pix = points[inliers], pixels[inliers]
     n = len(pts)
-    dof = 2 * n - pinhole.n_parameters
+    dof = 2 * n - pinhole.n_parameters - (terms - 1)
     if dof <= 1:
         return 0.0, dof
     projector = model.projector(np.ascontiguousarray(pts.T))
@@ -137,21 +162,22 @@ def radial_pattern(statistic: float, dof: int) -> bool:
 
 
 def flag_pinhole(points, pixels, estimate, pinhole: CameraModel, sigmas, image_size=None,
-                 threshold: float = 6.0, rng=None):
+                 threshold: float = 6.0, rng=None, radial_start: bool = True):
     """
     Return the estimate with RADIAL_FLAG added when its residuals show distortion.
 
     The score test at the fit (cheap) decides; when it does not fire and the fit is a cold
     start, the 1-D radial start refined for a few iterations is tested against the fit by
     the nested F test (a pinhole optimum that absorbed the distortion into a displaced
-    principal point shows no local slope in k1, only a better optimum elsewhere).
+    principal point shows no local slope in k1, only a better optimum elsewhere);
+    ``radial_start=False`` skips that when a full radial1 fit was already found not to pay.
     """
     inliers = np.asarray(estimate.inliers, dtype=bool)
     if pinhole.name == 'calibrated' or np.count_nonzero(inliers) < MIN_RADIAL_LANDMARKS:
         return estimate
     statistic, dof = radial_score(points, pixels, estimate, pinhole, sigmas)
     found = radial_pattern(statistic, dof)
-    if not found and estimate.cold_start and not (
+    if not found and radial_start and estimate.cold_start and not (
             pinhole.name in ('free', 'square') and layout_rank(points) < 3):
         found = _radial_start_pays(points[inliers], pixels[inliers], estimate, pinhole,
                                    None if sigmas is None else sigmas[inliers], image_size,
@@ -305,16 +331,17 @@ def _rss_on(points, pixels, fit, model: CameraModel, mask, sigmas,
     return result.cost, 2 * int(np.count_nonzero(mask)) - model.n_parameters
 
 
-def _f_statistic(rss0: float, rss1: float, q: int, dof1: int, known_scale: bool) -> tuple:
+def _f_statistic(rss0: float, rss1: float, q: int, dof1: int, known_scale: bool,
+                 alpha: float = SELECTION_ALPHA) -> tuple:
     """
-    Return (statistic, critical value) of a nested least-squares test at SELECTION_ALPHA.
+    Return (statistic, critical value) of a nested least-squares test at ``alpha``.
 
     Unknown noise: F = ((RSS_0 - RSS_1) / q) / (RSS_1 / dof_1) against F(q, dof_1); known
     sigmas: RSS_0 - RSS_1 against chi2(q).
     """
     if known_scale:
-        return rss0 - rss1, float(chdtri(q, SELECTION_ALPHA))
-    critical = float(fdtri(q, dof1, 1.0 - SELECTION_ALPHA))
+        return rss0 - rss1, float(chdtri(q, alpha))
+    critical = float(fdtri(q, dof1, 1.0 - alpha))
     if not rss1 > 0.0:
         return math.inf, critical
     return (rss0 - rss1) / q / (rss1 / dof1), critical
@@ -343,9 +370,10 @@ def _wald_test(fit, model: RadialCameraModel, known_scale: bool) -> tuple:
     return statistic, float(fdtri(q, dof, 1.0 - SELECTION_ALPHA))
 
 
-def _nested_test(points, pixels, simple, simple_model, rich, rich_model, sigmas) -> tuple:
+def _nested_test(points, pixels, simple, simple_model, rich, rich_model, sigmas,
+                 alpha: float = SELECTION_ALPHA) -> tuple:
     """
-    Return (statistic, critical value) of the rich fit against the simple one.
+    Return (statistic, critical value) of the rich fit against the simple one at ``alpha``.
 
     Both are refitted by plain least squares on the rich fit's inliers (see _f_statistic).
     """
@@ -355,7 +383,7 @@ def _nested_test(points, pixels, simple, simple_model, rich, rich_model, sigmas)
     one = _rss_on(points, pixels, rich, rich_model, mask, sigmas)
     if zero is None or one is None or one[1] <= 0:
         return float('nan'), float('nan')
-    return _f_statistic(zero[0], one[0], q, one[1], sigmas is not None)
+    return _f_statistic(zero[0], one[0], q, one[1], sigmas is not None, alpha)
 
 
 def _terms(prior) -> int:
@@ -371,10 +399,11 @@ def solve_auto(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, prio
     """
     Return the pinhole fit, or a distorted one where the nested tests say it pays.
 
-    ``pinhole_solve()`` returns the pinhole estimate of the same landmarks (without the
-    flag test). Cold: the pinhole fit, then radial1 and radial2 in turn while each pays
-    against the one before; from a pinhole prior the same once the score test at the warm
-    pinhole fit says distortion could pay (else that fit). From a prior with distortion, its
+    ``pinhole_solve(start)`` returns the pinhole estimate of the same landmarks (without the
+    flag test) from ``start`` (default: the prior's pinhole internals; None: cold). Cold: see
+    ``_auto_cold``. From a pinhole prior: the pinhole fit, then radial1 and radial2 in turn
+    while each pays against the one before, once the score test at the warm pinhole fit
+    says distortion could pay (else that fit). From a prior with distortion, its
     model is fitted warm and kept while its coefficients pass the Wald test (the cold start
     chose the order; a warm solve does not revisit it), else the full selection runs.
     """
@@ -395,8 +424,11 @@ def solve_auto(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, prio
             if stat > critical:
                 return replace(fit, distortion=replace(fit.distortion, statistic=stat,
                                                        threshold=critical))
+    if prior is None:
+        return _auto_cold(points, pixels, pinhole_solve, pinhole, sigmas, image_size,
+                          threshold, robust_loss, loss_scale_px, rng)
     pinhole_fit = pinhole_solve()
-    if prior is not None and not terms and not pinhole_fit.cold_start:
+    if not terms and not pinhole_fit.cold_start:
         # A warm pinhole fit from a pinhole prior: the cold start found no distortion
         # worth its coefficient; the local score test says whether that changed.
         statistic, dof = radial_score(points, pixels, pinhole_fit, pinhole, sigmas)
@@ -404,7 +436,7 @@ def solve_auto(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, prio
             return pinhole_fit
     best, best_model = pinhole_fit, pinhole
     start = None if terms else prior
-    for distortion in ('radial1', 'radial2'):
+    for distortion in DISTORTIONS[1:]:
         model = make_radial_model(pinhole, distortion)
         if best is not pinhole_fit:
             start = best.as_candidate()  # radial2 from the radial1 fit (k2 = 0)
@@ -423,3 +455,79 @@ def solve_auto(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, prio
         return flag_pinhole(points, pixels, pinhole_fit, pinhole, sigmas, image_size,
                             threshold, rng)
     return best
+
+
+def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, image_size,
+               threshold, robust_loss, loss_scale_px, rng):
+    """
+    Return auto's cold fit: radial1 (radial2) where it pays, else the pinhole cold start.
+
+    The radial1 fit comes first (its 1-D radial start needs no pinhole consensus), then the
+    pinhole fit reached from it with k1 dropped (a warm refinement, not a second RANSAC);
+    the nested F test at K1_SELECTION_ALPHA compares them on the radial fit's inliers. A
+    radial fit with a larger residual sum than that pinhole fit sits in a worse local
+    minimum: it is refitted from the pinhole fit (k1 = 0) and tested again. When k1 pays,
+    the score test of k2 at the radial1 fit screens (K2_SCREEN_ALPHA) whether radial2 is
+    fitted from it, kept if its own nested test (SELECTION_ALPHA) says so; when k1
+    does not, the pinhole cold start of ``distortion='none'`` is returned, flagged by the
+    score test only (the radial fit just failed to pay, at a laxer level than the flag's).
+    """
+    model = make_radial_model(pinhole, 'radial1')
+    cold = []
+
+    def pinhole_cold():
+        if not cold:
+            try:
+                cold.append(pinhole_solve(None))
+            except LocalizationError:
+                cold.append(None)
+        return cold[0]
+
+    def fit_from(start):
+        try:
+            return fit_distorted(points, pixels, model, sigmas, start, image_size, threshold,
+                                 robust_loss, loss_scale_px, rng, pinhole_fit=pinhole_cold)
+        except (ConvergenceError, np.linalg.LinAlgError, ArithmeticError):
+            return None
+
+    fit = fit_from(None)
+    reached = None
+    if fit is not None:
+        k = fit.intrinsics
+        try:
+            reached = pinhole_solve(Candidate(fit.rotation, fit.translation, pinhole.coerce(
+                Intrinsics(k.fx, k.fy, k.u0, k.v0))))
+        except LocalizationError:
+            reached = None
+    if fit is not None and reached is not None:
+        stat, critical = _nested_test(points, pixels, reached, pinhole, fit, model, sigmas,
+                                      K1_SELECTION_ALPHA)
+        if stat < 0.0:
+            again = fit_from(reached.as_candidate())
+            if again is not None:
+                retried = _nested_test(points, pixels, reached, pinhole, again, model, sigmas,
+                                       K1_SELECTION_ALPHA)
+                if retried[0] > stat:
+                    fit, (stat, critical) = again, retried
+        if stat > critical:
+            best = replace(fit, distortion=replace(fit.distortion, statistic=stat,
+                                                   threshold=critical))
+            screen, _ = radial_score(points, pixels, best, pinhole, sigmas, terms=2)
+            if not screen > chdtri(1, K2_SCREEN_ALPHA):
+                return best
+            rich = make_radial_model(pinhole, 'radial2')
+            try:
+                second = fit_distorted(points, pixels, rich, sigmas, best.as_candidate(),
+                                       image_size, threshold, robust_loss, loss_scale_px, rng)
+            except (ConvergenceError, np.linalg.LinAlgError, ArithmeticError):
+                return best
+            lax = 2 * second.num_inliers - rich.n_parameters >= K2_LAX_DOF
+            stat, critical = _nested_test(points, pixels, best, model, second, rich, sigmas,
+                                          K2_SELECTION_ALPHA if lax else SELECTION_ALPHA)
+            if stat > critical:
+                return replace(second, distortion=replace(second.distortion, statistic=stat,
+                                                          threshold=critical))
+            return best
+    plain = pinhole_cold() or pinhole_solve(None)  # the second call raises its refusal
+    return flag_pinhole(points, pixels, plain, pinhole, sigmas, image_size, threshold, rng,
+                        radial_start=fit is None or reached is None)
