@@ -26,9 +26,17 @@ then Gaussian noise sigma. Rows (median camera-centre error in m, failure share 
 * ``poselib_1d``: PoseLib 2.0.5's 1-D radial pose (its RANSAC + refinement, centre at the
   image centre) + the linear upgrade of ``core.solvers.radial1d`` (no further refinement).
 
-Ratios printed: each uncal row's median over ml_truth's; speed of radial1 / auto against
-the pinhole solve and calibrate_k1 in the same run (cold and warm, n = 30; the machine is
-shared, so only ratios mean anything). Writes bench_out/distortion.json.
+Ratios printed: auto's and radial1's median over ml_truth's (targets: <= 1.25 at n = 8,
+<= 1.10 from n = 12, failure share <= ml_truth's + 1 point; undistorted data: auto <= 1.05 x
+uncal_none); auto's over the best peer's (target < 1 from n = 12) and over the best
+fixed-principal-point peer's (colmap_*, poselib_1d; target <= 0.8 from n = 20); speed of
+radial1 / auto against the pinhole solve and calibrate_k1, every solver timed in turn on
+each scene so that the load of a shared machine hits them alike (cold and warm, n = 30;
+targets: cold <= 6 / 5 and warm <= 0.7 / 0.5 of the pinhole solve's); the published
+CameraInfo (n = 30, sigma 0.5 px, Brown k1 = -0.3, radial1): cv2.undistortPoints with the
+estimated K and D against the truly undistorted points, beside the same figure for the ML
+fit started from the truth and after the homography between the two pinhole images.
+Writes bench_out/distortion.json.
 """
 
 import argparse
@@ -63,6 +71,9 @@ SIGMAS = (0.5, 1.0, 2.0)
 ROWS = ('uncal_none', 'uncal_auto', 'uncal_radial1', 'uncal_radial2', 'ml_truth',
         'calibrate_k1', 'calibrate_k1k2', 'colmap_simple_radial', 'colmap_radial',
         'poselib_1d')
+PEERS = ('calibrate_k1', 'calibrate_k1k2', 'colmap_simple_radial', 'colmap_radial',
+         'poselib_1d')
+FIXED_PP_PEERS = ('colmap_simple_radial', 'colmap_radial', 'poselib_1d')
 
 
 class Refused(Exception):
@@ -230,35 +241,111 @@ def run_cell(name: str, n: int, sigma: float, scenes: int, seed: int, rows) -> d
 
 
 def speed(seed: int, repeats: int) -> dict:
-    """Return median cold and warm times (ms, n = 30, brown k1 = -0.15, sigma 1) per solver."""
+    """
+    Return median cold and warm times (ms, n = 30, brown k1 = -0.15, sigma 1) per solver.
+
+    Every solver runs in turn on each scene (cold, then warm from its own cold fit), so a
+    shared machine's load changes the ratios less than timing one solver after another.
+    """
     rng = np.random.default_rng(seed)
-    scenes = []
-    for _ in range(repeats):
+    solvers = {row: _uncal(row) for row in ('none', 'radial1', 'auto')}
+    calibrate = _calibrate(1)
+    cold = {row: [] for row in (*solvers, 'calibrate_k1')}
+    warm = {row: [] for row in solvers}
+    for index in range(repeats):
         scene = random_scene(rng, 30, CONFIG)
         clean = distorted_pixels('brown', -0.15, scene)
-        scenes.append((scene, clean + rng.standard_normal(clean.shape),
-                       clean + rng.standard_normal(clean.shape)))
-    out = {}
-    for row, distortion in (('none', 'none'), ('radial1', 'radial1'), ('auto', 'auto')):
-        solve = _uncal(distortion)
-        cold, warm = [], []
-        for index, (scene, first, second) in enumerate(scenes):
+        first = clean + rng.standard_normal(clean.shape)
+        second = clean + rng.standard_normal(clean.shape)
+        for row, solve in solvers.items():
             started = time.perf_counter()
             _, est = solve(scene.points_world, first, index)
-            cold.append(time.perf_counter() - started)
+            cold[row].append(time.perf_counter() - started)
             started = time.perf_counter()
             solve(scene.points_world, second, index, prior=est)
-            warm.append(time.perf_counter() - started)
-        out[row] = {'cold_ms': 1000 * float(np.median(cold)),
-                    'warm_ms': 1000 * float(np.median(warm))}
-    calibrate = _calibrate(1)
-    times = []
-    for index, (scene, first, _) in enumerate(scenes):
+            warm[row].append(time.perf_counter() - started)
         started = time.perf_counter()
         calibrate(scene.points_world, first, index)
-        times.append(time.perf_counter() - started)
-    out['calibrate_k1'] = {'cold_ms': 1000 * float(np.median(times))}
+        cold['calibrate_k1'].append(time.perf_counter() - started)
+    out = {row: {'cold_ms': 1000 * float(np.median(cold[row])),
+                 'warm_ms': 1000 * float(np.median(warm[row]))} for row in solvers}
+    out['calibrate_k1'] = {'cold_ms': 1000 * float(np.median(cold['calibrate_k1']))}
     return out
+
+
+def _undistorted(pixels: np.ndarray, intrinsics) -> np.ndarray:
+    """Return cv2.undistortPoints of pixels with K and plumb_bob D, into P = K."""
+    return cv2.undistortPoints(pixels.reshape(-1, 1, 2).astype(np.float64), intrinsics.matrix,
+                               np.array(intrinsics.plumb_bob), P=intrinsics.matrix).reshape(-1, 2)
+
+
+def camera_info(seed: int, scenes: int) -> dict:
+    """
+    Return median RMS [px] of the published undistortion against the truly undistorted points.
+
+    Brown k1 = -0.3, n = 30, sigma 0.5 px, radial1: ``published`` (the estimate's K and D,
+    each point set into its own pinhole image, P = K), ``ml_truth`` (the same for the ML
+    fit started from the truth: the floor) and ``homography`` (the published points after
+    the best homography onto the true ones: what is left once the two pinhole images'
+    different K is taken out, i.e. how far from a pinhole image the rectification is).
+    """
+    from uncal_localizer.core.cameras import make_camera_model
+    from uncal_localizer.core.radial import make_radial_model, RadialIntrinsics
+    from uncal_localizer.core.refine import refine
+    rng = np.random.default_rng([seed, 30, 500])
+    model = make_radial_model(make_camera_model('free', image_size=SIZE), 'radial1')
+    truth_k = RadialIntrinsics(*TRUE_K.as_array(), -0.3, 0.0)
+    figures = {'published': [], 'ml_truth': [], 'homography': []}
+
+    def rms(a, b):
+        return float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1))))
+
+    for index in range(scenes):
+        scene = random_scene(rng, 30, CONFIG)
+        clean = distorted_pixels('brown', -0.3, scene)
+        pixels = clean + 0.5 * rng.standard_normal(clean.shape)
+        _, est = _uncal('radial1')(scene.points_world, pixels, index)
+        start = Candidate(scene.truth.rotation, scene.truth.translation, truth_k)
+        ml = refine(scene.points_world, pixels, start, model, robust_loss='linear')
+        true = _undistorted(pixels, truth_k)
+        published = _undistorted(pixels, est.intrinsics)
+        figures['published'].append(rms(published, true))
+        figures['ml_truth'].append(rms(_undistorted(pixels, ml.candidate.intrinsics), true))
+        homography, _ = cv2.findHomography(published, true, 0)
+        mapped = cv2.perspectiveTransform(published.reshape(-1, 1, 2), homography)
+        figures['homography'].append(rms(mapped.reshape(-1, 2), true))
+    return {key: float(np.median(values)) for key, values in figures.items()}
+
+
+def peer_ratios(cell: dict, rows) -> tuple:
+    """Return auto's median over the best peer's and over the best fixed-pp peer's (NaN: none)."""
+    def best(names):
+        values = [cell[name]['median_m'] for name in names if name in rows]
+        return min(values) if values else math.nan
+    auto = cell['uncal_auto']['median_m']
+    return auto / best(PEERS), auto / best(FIXED_PP_PEERS)
+
+
+def verdicts(name: str, n: int, cell: dict, rows) -> list:
+    """Return the issue-17 targets this cell misses (short texts)."""
+    missed = []
+    ml = cell['ml_truth']
+    auto = cell['uncal_auto']
+    if name == 'none':
+        if auto['median_m'] > 1.05 * cell['uncal_none']['median_m']:
+            missed.append('auto > 1.05 x none')
+        return missed
+    bound = 1.25 if n < 12 else 1.10
+    if auto['median_m'] > bound * ml['median_m']:
+        missed.append(f'auto > {bound:g} x ml')
+    if auto['fail'] > ml['fail'] + 0.01 + 1e-9:
+        missed.append('auto fails > ml + 1 pt')
+    peer, fixed = peer_ratios(cell, rows)
+    if n >= 12 and not peer < 1.0:
+        missed.append('auto >= best peer')
+    if n >= 20 and not fixed <= 0.8:
+        missed.append('auto > 0.8 x fixed-pp peer')
+    return missed
 
 
 def cells(quick: bool, full: bool) -> list:
@@ -291,7 +378,8 @@ def main(argv=None) -> int:
         if why:
             print(f'- {row}: skipped, {why}')
     results = []
-    header = '| distortion | n | sigma | ' + ' | '.join(rows) + ' | auto / ml | radial1 / ml |'
+    header = ('| distortion | n | sigma | ' + ' | '.join(rows)
+              + ' | auto / ml | radial1 / ml | auto / best peer | auto / best fixed-pp | missed |')
     print('\n' + header)
     print('|' + '---|' * (header.count('|') - 1))
     for name, n, sigma in cells(args.quick, args.full):
@@ -300,14 +388,20 @@ def main(argv=None) -> int:
         ml = cell['ml_truth']['median_m']
         text = ' | '.join(f"{cell[row]['median_m']:.4f} ({cell[row]['fail']:.2f})"
                           for row in rows)
+        peer, fixed = peer_ratios(cell, rows)
+        missed = verdicts(name, n, cell, rows)
+        results[-1]['missed'] = missed
         print(f'| {name} | {n} | {sigma:g} | {text} | '
               f"{cell['uncal_auto']['median_m'] / ml:.2f} | "
-              f"{cell['uncal_radial1']['median_m'] / ml:.2f} |", flush=True)
+              f"{cell['uncal_radial1']['median_m'] / ml:.2f} | {peer:.2f} | {fixed:.2f} | "
+              f"{', '.join(missed) or '-'} |", flush=True)
+    print(f"\nCells missing a target: {sum(bool(r['missed']) for r in results)} of "
+          f'{len(results)}')
     timing = speed(args.seed, 15 if args.quick else 60)
     print('\nSpeed at n = 30 (brown k1 = -0.15, sigma 1 px; median ms, one core; ratios are '
           'what counts on a shared machine):\n')
-    print('| solve | cold ms | warm ms | cold / pinhole cold | warm / pinhole warm | '
-          'cold / calibrate_k1 |')
+    print('| solve | cold ms | warm ms | cold / pinhole cold (target 1.2) | warm / pinhole warm '
+          '(target 1.4) | cold / calibrate_k1 |')
     print('|---|---|---|---|---|---|')
     base = timing['none']
     for row in ('none', 'radial1', 'auto'):
@@ -317,8 +411,16 @@ def main(argv=None) -> int:
               f"{t['cold_ms'] / timing['calibrate_k1']['cold_ms']:.2f} |")
     out = Path('bench_out')
     out.mkdir(exist_ok=True)
+    info = camera_info(args.seed, 10 if args.quick else 20)
+    print('\nCameraInfo (n = 30, sigma 0.5 px, Brown k1 = -0.3, radial1; median RMS px of '
+          'cv2.undistortPoints with the K and D against the truly undistorted points; '
+          'target <= 0.3):\n')
+    print(f"- published K, D: {info['published']:.2f} px; the ML fit started from the truth: "
+          f"{info['ml_truth']:.2f} px (the floor); published after the homography between "
+          f"the two pinhole images: {info['homography']:.2f} px")
     (out / 'distortion.json').write_text(json.dumps(
-        {'scenes': scenes, 'cells': results, 'speed': timing}, indent=1))
+        {'scenes': scenes, 'cells': results, 'speed': timing, 'camera_info': info},
+        indent=1))
     return 0
 
 

@@ -322,8 +322,12 @@ def _with_distortion(estimate, model: RadialCameraModel, statistic=float('nan'),
 
 def _rss_on(points, pixels, fit, model: CameraModel, mask, sigmas,
             max_iterations: int = 50) -> Optional[tuple]:
-    """Return (weighted RSS, dof) of ``model`` refitted from ``fit`` on ``mask`` (linear loss)."""
-    result = refine(points, pixels, fit.as_candidate(), model, sigmas=sigmas,
+    """Return (weighted RSS, dof) of ``model`` refitted from ``fit`` on ``mask`` (linear loss).
+
+    ``fit`` is a PoseEstimate or a Candidate.
+    """
+    start = fit if isinstance(fit, Candidate) else fit.as_candidate()
+    result = refine(points, pixels, start, model, sigmas=sigmas,
                     robust_loss='linear', mask=None if mask.all() else mask,
                     max_iterations=max_iterations)
     if result.status not in ('converged', 'max_iterations'):
@@ -463,8 +467,9 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
     Return auto's cold fit: radial1 (radial2) where it pays, else the pinhole cold start.
 
     The radial1 fit comes first (its 1-D radial start needs no pinhole consensus), then the
-    pinhole fit reached from it with k1 dropped (a warm refinement, not a second RANSAC);
-    the nested F test at K1_SELECTION_ALPHA compares them on the radial fit's inliers. A
+    pinhole model refined from it with k1 dropped, by least squares on its inliers (not a
+    second RANSAC, which finds no consensus on distorted pixels and costs several pinhole
+    solves); the nested F test at K1_SELECTION_ALPHA compares the two there. A
     radial fit with a larger residual sum than that pinhole fit sits in a worse local
     minimum: it is refitted from the pinhole fit (k1 = 0) and tested again. When k1 pays,
     the score test of k2 at the radial1 fit screens (K2_SCREEN_ALPHA) whether radial2 is
@@ -494,16 +499,18 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
     reached = None
     if fit is not None:
         k = fit.intrinsics
-        try:
-            reached = pinhole_solve(Candidate(fit.rotation, fit.translation, pinhole.coerce(
-                Intrinsics(k.fx, k.fy, k.u0, k.v0))))
-        except LocalizationError:
-            reached = None
+        start = Candidate(fit.rotation, fit.translation,
+                          pinhole.coerce(Intrinsics(k.fx, k.fy, k.u0, k.v0)))
+        inliers = np.asarray(fit.inliers, dtype=bool)
+        result = refine(points, pixels, start, pinhole, sigmas=sigmas, robust_loss='linear',
+                        mask=None if inliers.all() else inliers)
+        if result.status in ('converged', 'max_iterations'):
+            reached = result.candidate
     if fit is not None and reached is not None:
         stat, critical = _nested_test(points, pixels, reached, pinhole, fit, model, sigmas,
                                       K1_SELECTION_ALPHA)
         if stat < 0.0:
-            again = fit_from(reached.as_candidate())
+            again = fit_from(reached)
             if again is not None:
                 retried = _nested_test(points, pixels, reached, pinhole, again, model, sigmas,
                                        K1_SELECTION_ALPHA)
