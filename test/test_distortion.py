@@ -1,7 +1,5 @@
 """Radial distortion models: projection, Jacobians, solve_pose(distortion=...), refusals, flag."""
 
-from dataclasses import replace
-
 import cv2
 import numpy as np
 import pytest
@@ -245,7 +243,7 @@ def test_auto_with_few_landmarks_frees_the_distortion_that_pays():
 
 
 def test_auto_radial_fit_in_a_worse_minimum_is_refitted_from_the_pinhole_fit(monkeypatch):
-    """A radial1 fit that fits worse than the pinhole fit reached from it is refitted from there."""
+    """A radial1 fit worse than the pinhole fit reached from it is refitted from there."""
     from uncal_localizer.core import pose_radial
     rng = np.random.default_rng(22)
     scene, pixels, _ = distorted_scene(rng, 12, -0.3)

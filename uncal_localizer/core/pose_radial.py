@@ -29,7 +29,7 @@ from .cameras import CameraModel
 from .candidate import Candidate, Intrinsics
 from .errors import (ConvergenceError, DegenerateConfigurationError, LocalizationError,
                      TooFewLandmarksError)
-from .radial import (distortion_coefficients, DISTORTIONS, DistortionEstimate,
+from .radial import (distortion_coefficients, DistortionEstimate, DISTORTIONS,
                      make_radial_model,
                      MIN_RADIAL_LANDMARKS, RadialCameraModel, RadialIntrinsics)
 from .refine import refine
@@ -322,7 +322,8 @@ def _with_distortion(estimate, model: RadialCameraModel, statistic=float('nan'),
 
 def _rss_on(points, pixels, fit, model: CameraModel, mask, sigmas,
             max_iterations: int = 50) -> Optional[tuple]:
-    """Return (weighted RSS, dof) of ``model`` refitted from ``fit`` on ``mask`` (linear loss).
+    """
+    Return (weighted RSS, dof) of ``model`` refitted from ``fit`` on ``mask`` (linear loss).
 
     ``fit`` is a PoseEstimate or a Candidate.
     """
