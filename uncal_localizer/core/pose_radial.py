@@ -10,7 +10,8 @@ Pose with radial lens distortion: ``solve_pose(..., distortion=...)`` beyond 'no
   where the pinhole RANSAC finds no consensus on distorted pixels), then the pinhole fit
   reached from it with k1 dropped; k1 is kept when a nested F test on the same landmarks
   (likelihood ratio; chi2 with known sigmas) says it explains more than noise would
-  (K1_SELECTION_ALPHA), k2 likewise after it (SELECTION_ALPHA); when k1 does not pay, the
+  (K1_SELECTION_ALPHA with few landmarks, else SELECTION_ALPHA), k2 likewise after it
+  (K2_SELECTION_ALPHA with many); when k1 does not pay, the
   pinhole cold start of ``distortion='none'`` is returned, so undistorted data keep its
   fit. Warm, from a pinhole prior: the pinhole fit, and a score (Lagrange multiplier)
   test of k1 at it decides whether the distorted fits are tried at all.
@@ -40,14 +41,18 @@ DISTORTION_CHOICES = ('none', 'radial1', 'radial2', 'auto')
 RADIAL_FLAG = 'unmodelled_radial_distortion'
 # Tail probability of the score test (the flag) and of the F test that frees k2.
 SELECTION_ALPHA = 1e-2
-# Tail probability of the F test that frees k1 in 'auto'. Not the flag's 1 %: auto trades
-# pose error, and a distortion left out costs far more than a needless k1 (bench.distortion
-# at n = 8: 2-4 x the ML floor's error against 1.1-1.4 x in the scenes it hits), while with
-# few landmarks the 1 % test has little power (n = 8: 5 spare equations, F > 16.3). Chosen
-# on seeds apart from the benchmark's: 0.1 keeps undistorted data within 1.05 x of the
-# pinhole fit's median error at n = 8 and 12 and brings distorted data to 0.96-1.10 x the
-# floor at n = 8 (1 %: 1.17-1.49 x).
-K1_SELECTION_ALPHA = 0.1
+# Tail probability of the F test that frees k1 in 'auto' while the radial1 fit has at most
+# K1_LAX_DOF spare equations (n <= 12 with free internals; SELECTION_ALPHA beyond). Not the
+# flag's 1 %: auto trades pose error, and a distortion left out costs far more than a
+# needless k1 (n = 8: 2-4 x the ML floor's error against 1.1-1.4 x in the views it hits),
+# while with few landmarks the 1 % test has little power (n = 8: 5 spare equations,
+# F > 16.3). Chosen on seeds apart from the benchmark's (140 views a cell): at n = 8
+# undistorted data 1.04 x the pinhole fit's median error, distorted 1.14-1.19 x the floor
+# (1 %: 1.17-1.49 x); n = 12: 1.02 x and 1.00-1.12 x. Its rate on undistorted views is
+# about twice the nominal at n = 8 (the F distribution's tail is heavier with 5 spare
+# equations). From n = 20 the 1 % test has the power (within 1.05 x the floor).
+K1_SELECTION_ALPHA = 0.05
+K1_LAX_DOF = 13
 # The score test flags only a pattern worth this share of the residual sum (a real but
 # negligible distortion on many landmarks is significant without mattering).
 MIN_EXPLAINED_SHARE = 0.1
@@ -470,7 +475,8 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
     The radial1 fit comes first (its 1-D radial start needs no pinhole consensus), then the
     pinhole model refined from it with k1 dropped, by least squares on its inliers (not a
     second RANSAC, which finds no consensus on distorted pixels and costs several pinhole
-    solves); the nested F test at K1_SELECTION_ALPHA compares the two there. A
+    solves); the nested F test (K1_SELECTION_ALPHA up to K1_LAX_DOF spare equations, else
+    SELECTION_ALPHA) compares the two there. A
     radial fit with a larger residual sum than that pinhole fit sits in a worse local
     minimum: it is refitted from the pinhole fit (k1 = 0) and tested again. When k1 pays,
     the score test of k2 at the radial1 fit screens (K2_SCREEN_ALPHA) whether radial2 is
@@ -508,13 +514,15 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
         if result.status in ('converged', 'max_iterations'):
             reached = result.candidate
     if fit is not None and reached is not None:
+        lax = 2 * fit.num_inliers - model.n_parameters <= K1_LAX_DOF
+        alpha = K1_SELECTION_ALPHA if lax else SELECTION_ALPHA
         stat, critical = _nested_test(points, pixels, reached, pinhole, fit, model, sigmas,
-                                      K1_SELECTION_ALPHA)
+                                      alpha)
         if stat < 0.0:
             again = fit_from(reached)
             if again is not None:
                 retried = _nested_test(points, pixels, reached, pinhole, again, model, sigmas,
-                                       K1_SELECTION_ALPHA)
+                                       alpha)
                 if retried[0] > stat:
                     fit, (stat, critical) = again, retried
         if stat > critical:
