@@ -212,7 +212,7 @@ def test_auto_with_few_landmarks_frees_the_distortion_that_pays():
 
     With 5 spare equations the 1 % F test (F > 16.3) kept the pinhole fit on 33 of these
     40 distorted views, 8 of them more than twice radial1's error; K1_SELECTION_ALPHA
-    (5 %) frees k1 on 14, 4 that far off, at the price of k1 on 4 pinhole views (1 before).
+    (10 %) frees k1 on 22, 2 that far off, at the price of k1 on 5 pinhole views (1 before).
     """
     rng = np.random.default_rng(21)
     freed = far_off = needless = 0
@@ -235,8 +235,8 @@ def test_auto_with_few_landmarks_frees_the_distortion_that_pays():
         needless += auto.distortion is not None
         plain_auto.append(np.linalg.norm(auto.camera_position - centre))
         plain.append(np.linalg.norm(pinhole.camera_position - centre))
-    assert freed >= 12 and far_off <= 5
-    assert needless <= 6
+    assert freed >= 18 and far_off <= 4
+    assert needless <= 7
     assert np.median(plain_auto) < 1.15 * np.median(plain)
 
 

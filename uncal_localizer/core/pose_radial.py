@@ -47,11 +47,12 @@ SELECTION_ALPHA = 1e-2
 # needless k1 (n = 8: 2-4 x the ML floor's error against 1.1-1.4 x in the views it hits),
 # while with few landmarks the 1 % test has little power (n = 8: 5 spare equations,
 # F > 16.3). Chosen on seeds apart from the benchmark's (140 views a cell): at n = 8
-# undistorted data 1.04 x the pinhole fit's median error, distorted 1.14-1.19 x the floor
-# (1 %: 1.17-1.49 x); n = 12: 1.02 x and 1.00-1.12 x. Its rate on undistorted views is
-# about twice the nominal at n = 8 (the F distribution's tail is heavier with 5 spare
-# equations). From n = 20 the 1 % test has the power (within 1.05 x the floor).
-K1_SELECTION_ALPHA = 0.05
+# undistorted data 1.05 x the pinhole fit's median error, distorted 0.96-1.10 x the floor
+# (1 %: 1.17-1.49 x); n = 12: 1.02 x and 0.98-1.14 x (5 %: 1.00-1.12 x, 1.12 on Brown
+# k1 = -0.15 where 10 % gives 1.05). On undistorted views its rate is about twice the
+# nominal at n = 8 (the F tail is heavier with 5 spare equations). From n = 20 the 1 % test
+# has the power (10 % there cost 1.06 x on undistorted data for nothing).
+K1_SELECTION_ALPHA = 0.1
 K1_LAX_DOF = 13
 # The score test flags only a pattern worth this share of the residual sum (a real but
 # negligible distortion on many landmarks is significant without mattering).
