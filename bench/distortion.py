@@ -365,6 +365,8 @@ def main(argv=None) -> int:
     parser.add_argument('--scenes', type=int, default=None)
     parser.add_argument('--seed', type=int, default=17)
     parser.add_argument('--full', action='store_true', help='every n of NS, 100 scenes')
+    parser.add_argument('--speed-only', action='store_true',
+                        help='only the speed check (and CameraInfo), no accuracy cells')
     args = parser.parse_args(argv)
     scenes = args.scenes or (30 if args.quick else (100 if args.full else 50))
     if hasattr(os, 'sched_setaffinity'):
@@ -382,7 +384,7 @@ def main(argv=None) -> int:
               + ' | auto / ml | radial1 / ml | auto / best peer | auto / best fixed-pp | missed |')
     print('\n' + header)
     print('|' + '---|' * (header.count('|') - 1))
-    for name, n, sigma in cells(args.quick, args.full):
+    for name, n, sigma in ([] if args.speed_only else cells(args.quick, args.full)):
         cell = run_cell(name, n, sigma, scenes, args.seed, rows)
         results.append({'distortion': name, 'n': n, 'sigma': sigma, 'rows': cell})
         ml = cell['ml_truth']['median_m']
@@ -397,7 +399,7 @@ def main(argv=None) -> int:
               f"{', '.join(missed) or '-'} |", flush=True)
     print(f"\nCells missing a target: {sum(bool(r['missed']) for r in results)} of "
           f'{len(results)}')
-    timing = speed(args.seed, 15 if args.quick else 60)
+    timing = speed(args.seed, 15 if args.quick else (200 if args.speed_only else 60))
     print('\nSpeed at n = 30 (brown k1 = -0.15, sigma 1 px; median ms, one core; ratios are '
           'what counts on a shared machine):\n')
     print('| solve | cold ms | warm ms | cold / pinhole cold (target 1.2) | warm / pinhole warm '

@@ -331,3 +331,30 @@ def test_published_undistortion_is_at_the_floor_and_a_pinhole_image():
         aligned.append(rms(mapped.reshape(-1, 2), true))
     assert np.median(ours) < 1.1 * np.median(floor)
     assert np.median(aligned) < 0.3
+
+
+def test_auto_cold_start_skips_the_pinhole_refit_for_a_clear_distortion(monkeypatch):
+    """
+    n = 30, k1 = -0.3: the Wald test at the radial fit frees k1 without refitting the pinhole.
+
+    The pinhole refit from a distorted optimum takes tens of iterations; WALD_SHORTCUT keeps
+    the cold start near radial1's cost where the answer is not in doubt.
+    """
+    from uncal_localizer.core import pose_radial
+    from uncal_localizer.core.radial import RadialCameraModel
+    rng = np.random.default_rng(24)
+    scene, pixels, _ = distorted_scene(rng, 30, -0.3)
+    noisy = pixels + rng.standard_normal(pixels.shape)
+    pinhole_refits = []
+    original = pose_radial.refine
+
+    def counting(points, pixels, start, model, **kwargs):
+        if not isinstance(model, RadialCameraModel):
+            pinhole_refits.append(model.name)
+        return original(points, pixels, start, model, **kwargs)
+
+    monkeypatch.setattr(pose_radial, 'refine', counting)
+    est = solve_pose(scene.points_world, noisy, image_size=SIZE, distortion='auto', rng=1)
+    assert est.distortion is not None
+    assert est.distortion.statistic > pose_radial.WALD_SHORTCUT * est.distortion.threshold
+    assert pinhole_refits == []

@@ -54,6 +54,9 @@ SELECTION_ALPHA = 1e-2
 # has the power (10 % there cost 1.06 x on undistorted data for nothing).
 K1_SELECTION_ALPHA = 0.1
 K1_LAX_DOF = 13
+# Beyond K1_LAX_DOF spare equations a Wald statistic of k1 this many times its critical
+# value frees k1 without the nested test's pinhole refit (the speed of the cold start).
+WALD_SHORTCUT = 4.0
 # The score test flags only a pattern worth this share of the residual sum (a real but
 # negligible distortion on many landmarks is significant without mattering).
 MIN_EXPLAINED_SHARE = 0.1
@@ -479,7 +482,9 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
     solves); the nested F test (K1_SELECTION_ALPHA up to K1_LAX_DOF spare equations, else
     SELECTION_ALPHA) compares the two there. A
     radial fit with a larger residual sum than that pinhole fit sits in a worse local
-    minimum: it is refitted from the pinhole fit (k1 = 0) and tested again. When k1 pays,
+    minimum: it is refitted from the pinhole fit (k1 = 0) and tested again. With many
+    landmarks a k1 whose Wald statistic is WALD_SHORTCUT times its critical value is kept
+    without the pinhole refit. When k1 pays,
     the score test of k2 at the radial1 fit screens (K2_SCREEN_ALPHA) whether radial2 is
     fitted from it, kept if its own nested test (SELECTION_ALPHA) says so; when k1
     does not, the pinhole cold start of ``distortion='none'`` is returned, flagged by the
@@ -504,8 +509,15 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
             return None
 
     fit = fit_from(None)
+    verdict = None
+    if fit is not None and 2 * fit.num_inliers - model.n_parameters > K1_LAX_DOF:
+        # Many landmarks and a k1 far beyond noise: the Wald test at the radial fit says
+        # so without the pinhole refit (tens of iterations from a distorted optimum).
+        wald, wald_critical = _wald_test(fit, model, sigmas is not None)
+        if wald > WALD_SHORTCUT * wald_critical:
+            verdict = (wald, wald_critical)
     reached = None
-    if fit is not None:
+    if fit is not None and verdict is None:
         k = fit.intrinsics
         start = Candidate(fit.rotation, fit.translation,
                           pinhole.coerce(Intrinsics(k.fx, k.fy, k.u0, k.v0)))
@@ -514,11 +526,11 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
                         mask=None if inliers.all() else inliers)
         if result.status in ('converged', 'max_iterations'):
             reached = result.candidate
-    if fit is not None and reached is not None:
+    if verdict is not None or (fit is not None and reached is not None):
         lax = 2 * fit.num_inliers - model.n_parameters <= K1_LAX_DOF
         alpha = K1_SELECTION_ALPHA if lax else SELECTION_ALPHA
-        stat, critical = _nested_test(points, pixels, reached, pinhole, fit, model, sigmas,
-                                      alpha)
+        stat, critical = verdict or _nested_test(points, pixels, reached, pinhole, fit, model,
+                                                 sigmas, alpha)
         if stat < 0.0:
             again = fit_from(reached)
             if again is not None:
