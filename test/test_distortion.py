@@ -335,7 +335,7 @@ def test_published_undistortion_is_at_the_floor_and_a_pinhole_image():
 
 def test_auto_cold_start_skips_the_pinhole_refit_for_a_clear_distortion(monkeypatch):
     """
-    n = 30, k1 = -0.3: the Wald test at the radial fit frees k1 without refitting the pinhole.
+    With n = 30, k1 = -0.3 the Wald test at the radial fit frees k1 without a pinhole refit.
 
     The pinhole refit from a distorted optimum takes tens of iterations; WALD_SHORTCUT keeps
     the cold start near radial1's cost where the answer is not in doubt.
