@@ -15,12 +15,11 @@ from typing import Optional
 
 import numpy as np
 from scipy.spatial import cKDTree
-from scipy.stats import chi2
+from scipy.special import chdtri
 
 from .core.association.cold_start import localize_anonymous
 from .core.association.index import build_index, InvariantIndex, map_digest
-from .core.association.predicted import (associate, DEFAULT_GATE_PROBABILITY,
-                                         predict_pixels)
+from .core.association.predicted import associate, DEFAULT_GATE_PROBABILITY, Predictor
 from .landmark_map import LandmarkMap
 
 METHOD_NONE = 'none'
@@ -118,6 +117,7 @@ class AnonymousAssociator:
         self.ids = landmark_map.ids[rows]
         self.positions = landmark_map.positions[rows]
         self.index = index
+        self._predictor = Predictor(self.positions)
 
     def by_prediction(self, rotation: np.ndarray, camera_position: np.ndarray, model,
                       params: np.ndarray, covariance: np.ndarray, pixels: np.ndarray,
@@ -150,14 +150,12 @@ class AnonymousAssociator:
             return keep
 
         with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
-            predicted, joint, _, rows = predict_pixels(self.positions, rotation,
-                                                       camera_position, model, params,
-                                                       covariance, visible)
+            predicted, joint, _, rows = self._predictor(rotation, camera_position, model,
+                                                        params, covariance, visible)
         if extra_variance > 0.0:
             # Motion since the pose moves the whole image mostly together: a shift common
             # to every landmark (correlated, which the joint test sees) plus a tenth apart.
-            common = np.kron(np.ones((len(rows), len(rows))), np.eye(2))
-            joint = joint + extra_variance * (common + FRAME_MODE_SPREAD * np.eye(len(joint)))
+            joint = joint.with_common_shift(extra_variance, FRAME_MODE_SPREAD)
         answer = associate(predicted[rows], joint, pixels, variances)
         status = 'associated'
         if answer.count < needed and principal_point is not None and len(rows) >= needed:
@@ -165,8 +163,8 @@ class AnonymousAssociator:
             scale = zoom_scale(predicted[rows], pixels, centre, needed)
             if scale is not None:
                 zoomed = centre + scale * (predicted[rows] - centre)
-                spread = scale * scale * joint + ZOOM_VARIANCE * np.eye(len(joint))
-                again = associate(zoomed, spread, pixels, variances)
+                again = associate(zoomed, joint.scaled(scale, ZOOM_VARIANCE), pixels,
+                                  variances)
                 if again.count > answer.count:
                     answer, status = again, f'associated after a zoom step x{scale:.2f}'
         ids = np.where(answer.landmark >= 0, self.ids[rows[np.maximum(answer.landmark, 0)]],
@@ -221,4 +219,4 @@ def zoom_scale(predicted: np.ndarray, pixels: np.ndarray, centre: np.ndarray,
 
 def frame_mode_variance(prediction_gate_px: float) -> float:
     """Return the prediction variance px^2 whose 99.9 % gate is ``prediction_gate_px``."""
-    return prediction_gate_px ** 2 / chi2.isf(1.0 - DEFAULT_GATE_PROBABILITY, 2)
+    return prediction_gate_px ** 2 / float(chdtri(2, 1.0 - DEFAULT_GATE_PROBABILITY))

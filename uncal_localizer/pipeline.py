@@ -684,22 +684,35 @@ _COLD_REASONS = {
 
 def _combined(frame: DetectionFrame, pixels: np.ndarray, sigmas: Optional[np.ndarray],
               landmark_ids: np.ndarray) -> DetectionFrame:
-    """Return ``frame`` with the associated anonymous detections added under their ids."""
-    take = (landmark_ids >= 0) & ~np.isin(landmark_ids, frame.ids)
+    """
+    Return ``frame`` with the associated anonymous detections added under their ids.
+
+    The merged arrays hold the invariants of a DetectionFrame when the added ids are
+    unique and the added pixels and sigmas clean (checked here: a few array tests), so the
+    frame is built without its full validation (what it costs matters once a frame).
+    """
+    take = landmark_ids >= 0
+    if len(frame.ids):
+        take &= ~np.isin(landmark_ids, frame.ids)
     if not take.any():
         return frame
     if frame.sigmas is None and sigmas is None:
         merged = None
     else:
         own = frame.sigmas if frame.sigmas is not None else np.full(
-            len(frame.ids), float(np.median(sigmas)))
+            len(frame.ids), float(np.median(sigmas)) if len(frame.ids) else 1.0)
         other = sigmas[take] if sigmas is not None else np.full(
             int(np.count_nonzero(take)), float(np.median(frame.sigmas)) if len(frame.sigmas)
             else 1.0)
-        merged = np.concatenate((own, other))
-    return DetectionFrame(frame.stamp_ns, frame.frame_id,
-                          np.concatenate((frame.ids, landmark_ids[take])),
-                          np.vstack((frame.pixels, pixels[take])), merged)
+        merged = np.concatenate((own, other)).astype(np.float64)
+    added = landmark_ids[take].astype(np.int64)
+    ids = np.concatenate((frame.ids, added))
+    stacked = np.vstack((frame.pixels, pixels[take])).astype(np.float64)
+    if (len(np.unique(added)) == len(added) and np.isfinite(stacked).all()
+            and (merged is None or (np.isfinite(merged).all() and merged.min() > 0.0))):
+        return DetectionFrame._from_clean(frame.stamp_ns, frame.frame_id, ids, stacked,
+                                          merged, 0)
+    return DetectionFrame(frame.stamp_ns, frame.frame_id, ids, stacked, merged)
 
 
 def _reason(error: Exception) -> str:

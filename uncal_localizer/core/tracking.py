@@ -576,6 +576,7 @@ class Tracker:
         self._sigma_rss = 0.0
         self._sigma_dof = 0.0
         self._pp_density = self.config.principal_point_noise_px ** 2
+        self._propagation = None
         self._ever_initialised = False
         self._drop_reason = ''
         self._verified_ns = 0
@@ -596,8 +597,11 @@ class Tracker:
         if dt < 0.0 or dt > self.config.max_gap_s:
             return None
         rotation, vector, covariance = self._propagate(state, dt)
+        # Kept for an update at this stamp (association by prediction, then the update):
+        # it propagates the same state by the same dt. What is returned here are copies.
+        self._propagation = (state, dt, self._pp_density, (rotation, vector, covariance))
         m = self._m
-        return TrackPrediction(int(stamp_ns), rotation, -rotation @ vector[0:3],
+        return TrackPrediction(int(stamp_ns), rotation.copy(), -rotation @ vector[0:3],
                                self.model.unpack(vector[self._internals]),
                                covariance[:6, :6].copy(),
                                covariance[6:m, 6:m].copy(), covariance[:m, :m].copy(),
@@ -656,7 +660,12 @@ class Tracker:
         cfg = self.config
         n = len(points)
         dt = (stamp_ns - state.stamp_ns) * 1e-9
-        rotation, vector, covariance = self._propagate(state, dt)
+        kept, self._propagation = self._propagation, None
+        if kept is not None and kept[0] is state and kept[1] == dt and \
+                kept[2] == self._pp_density:
+            rotation, vector, covariance = kept[3]
+        else:
+            rotation, vector, covariance = self._propagate(state, dt)
         predicted = _State(stamp_ns, rotation, vector, covariance)
         if n < cfg.min_update_landmarks:
             return self._rejected(predicted, n, f'{n} landmarks < min_update_landmarks '

@@ -20,19 +20,25 @@ the detector's noise. The steps:
    each individual gate lets through but the shared pose cannot explain together with
    the others; that correlation is what this test sees and the individual gates ignore).
 
-ROS-free; O(k m) for k detections and m candidate landmarks plus one (2a)^3 solve per
-joint test for a assigned pairs.
+The prediction's covariance is kept factored, S = F F^T + diag(d) with F = J L (J the
+interleaved pixel Jacobian of the visible landmarks, L L^T the state covariance: r = 6 + p
+columns, plus two for a common shift): the individual gates need only its 2x2 blocks, and
+the joint test inverts S by the Woodbury identity through an r x r system, O(a r^2) for a
+assigned pairs rather than a (2a)^3 factorisation of a dense S (``PixelCovariance``; a
+dense matrix is accepted too and tested as before).
+
+ROS-free; O(k m) for k detections and m candidate landmarks plus O(a r^2) per joint test.
 """
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Union
 
 import numpy as np
 from scipy.linalg import solve_triangular
+from scipy.linalg.lapack import dpotrf as _dpotrf, dpotrs as _dpotrs
 from scipy.optimize import linear_sum_assignment
-from scipy.stats import chi2
-
-from ..cameras import project_with_jacobian
+from scipy.special import chdtri
 
 DEFAULT_GATE_PROBABILITY = 0.999
 DEFAULT_JOINT_PROBABILITY = 0.999
@@ -62,53 +68,136 @@ class PredictedAssociation:
         return int(np.count_nonzero(self.landmark >= 0))
 
 
+@dataclass(frozen=True)
+class PixelCovariance:
+    """
+    The joint covariance of m predicted pixels, ``factor @ factor.T + diag(diagonal)``.
+
+    Interleaved u0 v0 u1 v1 ...: ``factor`` (2m, r), ``diagonal`` (2m,) >= 0. The
+    prediction's spread has rank r = 6 + p (pose and free internals) whatever m, so it
+    is kept as its factor J L; ``diagonal`` holds what is independent per landmark.
+    """
+
+    factor: np.ndarray
+    diagonal: np.ndarray
+
+    def __len__(self) -> int:
+        """Return 2m, the side of the dense matrix."""
+        return len(self.diagonal)
+
+    def dense(self) -> np.ndarray:
+        """Return the (2m, 2m) matrix."""
+        return self.factor @ self.factor.T + np.diag(self.diagonal)
+
+    def blocks(self) -> tuple:
+        """Return (var_u, var_v, cov_uv), each (m,): the 2x2 diagonal blocks."""
+        u, v = self.factor[0::2], self.factor[1::2]
+        return (np.einsum('ij,ij->i', u, u) + self.diagonal[0::2],
+                np.einsum('ij,ij->i', v, v) + self.diagonal[1::2],
+                np.einsum('ij,ij->i', u, v))
+
+    def with_common_shift(self, variance: float, apart: float) -> 'PixelCovariance':
+        """Add ``variance`` px^2 of a shift common to all pixels and ``apart`` of it each."""
+        shift = np.zeros((len(self.diagonal), 2))
+        shift[0::2, 0] = shift[1::2, 1] = np.sqrt(variance)
+        return PixelCovariance(np.hstack((self.factor, shift)),
+                               self.diagonal + apart * variance)
+
+    def scaled(self, scale: float, variance: float) -> 'PixelCovariance':
+        """Return scale^2 times this covariance plus ``variance`` px^2 per coordinate."""
+        return PixelCovariance(scale * self.factor, scale * scale * self.diagonal + variance)
+
+
+class Predictor:
+    """
+    Predicted pixels of fixed landmarks with their factored joint covariance.
+
+    Keeps the projector of the landmarks (its buffers) between frames while the camera
+    model stays the same object.
+    """
+
+    def __init__(self, points: np.ndarray) -> None:
+        """Keep the (m, 3) world points."""
+        self.points = np.asarray(points, dtype=float).reshape(-1, 3)
+        self._points_t = np.ascontiguousarray(self.points.T)
+        self._model = None
+        self._projector = None
+
+    def __call__(self, rotation: np.ndarray, camera_position: np.ndarray, model,
+                 params: np.ndarray, covariance: np.ndarray, visible=None) -> tuple:
+        """
+        Return (pixels (m, 2), PixelCovariance over ``rows``, depths (m,), rows (k,)).
+
+        ``rows``: the landmarks ``visible(pixels, depths)`` keeps (a boolean mask; all
+        when None). ``covariance`` is over the Jacobian's columns (c, phi, free internals)
+        as ``TrackPrediction.measured_covariance``; a smaller square covariance (e.g. 6x6
+        pose only) leaves the remaining columns certain.
+        """
+        m = len(self.points)
+        if m == 0:
+            return (np.zeros((0, 2)), PixelCovariance(np.zeros((0, 0)), np.zeros(0)),
+                    np.zeros(0), np.zeros(0, np.int64))
+        if self._model is not model:
+            self._model, self._projector = model, model.projector(self._points_t)
+        rotation = np.asarray(rotation, dtype=float)
+        translation = -rotation @ np.asarray(camera_position, dtype=float)
+        stacked, depth, jac_t = self._projector(rotation, translation, params)
+        pixels = stacked.reshape(2, m).T
+        rows = np.arange(m) if visible is None else np.flatnonzero(visible(pixels, depth))
+        covariance = np.asarray(covariance, dtype=float)
+        cols = min(jac_t.shape[0], covariance.shape[0])
+        # Interleaved rows u0 v0 u1 v1 ... of the visible landmarks, then the camera-frame
+        # (tau, omega) columns turned into (c, phi) as cameras.camera_to_world_jacobian.
+        interleaved = np.empty((2 * len(rows), cols))
+        interleaved[0::2], interleaved[1::2] = jac_t[:cols, rows].T, jac_t[:cols, m + rows].T
+        interleaved[:, 0:3] = -interleaved[:, 0:3] @ rotation
+        interleaved[:, 3:6] = -interleaved[:, 3:6] @ rotation
+        factor = interleaved @ _square_root(covariance[:cols, :cols])
+        return pixels, PixelCovariance(factor, np.zeros(2 * len(rows))), depth, rows
+
+
 def predict_pixels(points: np.ndarray, rotation: np.ndarray, camera_position: np.ndarray,
                    model, params: np.ndarray, covariance: np.ndarray,
                    visible=None) -> tuple:
-    """
-    Return (pixels (m, 2), joint covariance (2k, 2k), depths (m,), rows (k,)).
-
-    The joint covariance is interleaved u0 v0 u1 v1 ... over ``rows``: the landmarks
-    ``visible(pixels, depths)`` keeps (a boolean mask; all when None). ``covariance`` is
-    over the Jacobian's columns (c, phi, free internals) as
-    ``TrackPrediction.measured_covariance``; a smaller square covariance (e.g. 6x6 pose
-    only) leaves the remaining columns certain.
-    """
-    points = np.asarray(points, dtype=float)
-    m = len(points)
-    if m == 0:
-        return np.zeros((0, 2)), np.zeros((0, 0)), np.zeros(0), np.zeros(0, np.int64)
-    stacked, depth, jac = project_with_jacobian(points, rotation, camera_position, model,
-                                                params)
-    pixels = stacked.reshape(2, m).T
-    rows = np.arange(m) if visible is None else np.flatnonzero(visible(pixels, depth))
-    cols = min(jac.shape[1], covariance.shape[0])
-    interleaved = np.empty((2 * len(rows), cols))
-    interleaved[0::2], interleaved[1::2] = jac[rows, :cols], jac[m + rows, :cols]
-    spread = interleaved @ covariance[:cols, :cols]
-    joint = spread @ interleaved.T
-    return pixels, 0.5 * (joint + joint.T), depth, rows
+    """Return ``Predictor(points)(...)``: pixels, PixelCovariance, depths, rows."""
+    return Predictor(points)(rotation, camera_position, model, params, covariance, visible)
 
 
-def associate(predicted: np.ndarray, joint_covariance: np.ndarray, pixels: np.ndarray,
+def _square_root(covariance: np.ndarray) -> np.ndarray:
+    """Return L with L L^T = covariance (Cholesky; eigenvalues clipped at 0 if singular)."""
+    factor, info = _dpotrf(covariance, lower=1, clean=1, overwrite_a=0)
+    if info == 0:
+        return factor
+    values, vectors = np.linalg.eigh(0.5 * (covariance + covariance.T))
+    return vectors * np.sqrt(np.clip(values, 0.0, None))
+
+
+def associate(predicted: np.ndarray, joint_covariance: Union[np.ndarray, PixelCovariance],
+              pixels: np.ndarray,
               variances: np.ndarray, *, gate_probability: float = DEFAULT_GATE_PROBABILITY,
               joint_probability: float = DEFAULT_JOINT_PROBABILITY,
               margin: float = AMBIGUITY_MARGIN) -> PredictedAssociation:
     """
     Associate detections ``pixels`` (k, 2) with ``predicted`` landmark pixels (m, 2).
 
-    ``joint_covariance`` (2m, 2m) is the prediction's spread (interleaved u, v per
-    landmark, see ``predict_pixels``); ``variances`` (k,) the detector noise sigma^2 per
-    detection. Raise ValueError on inconsistent shapes or probabilities outside (0, 1).
+    ``joint_covariance`` is the prediction's spread (interleaved u, v per landmark, see
+    ``Predictor``): a PixelCovariance, or a dense (2m, 2m) matrix; ``variances`` (k,) the
+    detector noise sigma^2 per detection. Raise ValueError on inconsistent shapes or
+    probabilities outside (0, 1).
     """
     predicted = np.asarray(predicted, dtype=float).reshape(-1, 2)
     pixels = np.asarray(pixels, dtype=float).reshape(-1, 2)
     m, k = len(predicted), len(pixels)
     variances = np.broadcast_to(np.asarray(variances, dtype=float), (k,))
-    joint_covariance = np.asarray(joint_covariance, dtype=float)
-    if joint_covariance.shape != (2 * m, 2 * m):
-        raise ValueError(f'joint_covariance must be ({2 * m}, {2 * m}); got '
-                         f'{joint_covariance.shape}')
+    if isinstance(joint_covariance, PixelCovariance):
+        shape = (len(joint_covariance),) * 2
+        if joint_covariance.factor.ndim != 2 or len(joint_covariance.factor) != shape[0]:
+            shape = joint_covariance.factor.shape
+    else:
+        joint_covariance = np.asarray(joint_covariance, dtype=float)
+        shape = joint_covariance.shape
+    if shape != (2 * m, 2 * m):
+        raise ValueError(f'joint_covariance must be ({2 * m}, {2 * m}); got {shape}')
     for name, p in (('gate_probability', gate_probability),
                     ('joint_probability', joint_probability)):
         if not 0.0 < p < 1.0:
@@ -116,35 +205,36 @@ def associate(predicted: np.ndarray, joint_covariance: np.ndarray, pixels: np.nd
     none = np.full(k, -1, dtype=np.int64)
     if m == 0 or k == 0:
         return PredictedAssociation(none, np.zeros(k, bool))
-    d2 = _distances(predicted, joint_covariance, pixels, variances)
+    d2 = _distances(predicted, _blocks(joint_covariance), pixels, variances)
     gate = _quantile(gate_probability, 2)
-    feasible = d2 < gate
-    cost = np.where(feasible, d2, _INFEASIBLE)
+    cost = np.where(d2 < gate, d2, _INFEASIBLE)
     rows, cols = linear_sum_assignment(cost)
-    good = feasible[rows, cols]
+    good = cost[rows, cols] < _INFEASIBLE
     rows, cols = rows[good], cols[good]
     ambiguous = np.zeros(k, bool)
     if len(rows):
-        best = d2[rows, cols]
-        others_col = np.where(feasible[rows], d2[rows], np.inf)
-        others_col[np.arange(len(rows)), cols] = np.inf
-        others_row = np.where(feasible[:, cols], d2[:, cols], np.inf)
-        others_row[rows, np.arange(len(rows))] = np.inf
-        clear = (others_col.min(axis=1) - best > margin) & \
-            (others_row.min(axis=0) - best > margin)
-        ambiguous[rows[~clear]] = True
-        # The runner-up detection of a landmark is ambiguous too (it may be the true one).
-        runner = np.where(~clear, others_row.argmin(axis=0), -1)
-        runner_ok = (runner >= 0) & np.isfinite(others_row.min(axis=0))
-        ambiguous[runner[runner_ok]] = True
-        rows, cols = rows[clear], cols[clear]
+        # Infeasible pairs cost _INFEASIBLE: never a runner-up within the margin.
+        best = cost[rows, cols]
+        others_col = cost[rows]
+        others_col[np.arange(len(rows)), cols] = _INFEASIBLE
+        others_row = cost[:, cols]
+        others_row[rows, np.arange(len(rows))] = _INFEASIBLE
+        row_best = others_row.min(axis=0)
+        clear = (others_col.min(axis=1) - best > margin) & (row_best - best > margin)
+        if not clear.all():
+            ambiguous[rows[~clear]] = True
+            # The runner-up detection of a landmark is ambiguous too (it may be the true
+            # one).
+            runner = others_row.argmin(axis=0)
+            ambiguous[runner[~clear & (row_best < _INFEASIBLE)]] = True
+            rows, cols = rows[clear], cols[clear]
     nis, dropped = 0.0, 0
+    joint = _joint_nis if isinstance(joint_covariance, np.ndarray) else _joint_nis_factored
     while len(rows):
-        nis = _joint_nis(predicted, joint_covariance, pixels, variances, rows, cols)
-        if nis <= _quantile(joint_probability, 2 * len(rows)):
+        nis, drops = joint(predicted, joint_covariance, pixels, variances, rows, cols,
+                           _quantile(joint_probability, 2 * len(rows)))
+        if drops is None:
             break
-        _, drops = _joint_nis(predicted, joint_covariance, pixels, variances, rows, cols,
-                              shares=True)
         worst = int(np.argmax(drops))
         rows, cols = np.delete(rows, worst), np.delete(cols, worst)
         dropped += 1
@@ -157,32 +247,39 @@ def associate(predicted: np.ndarray, joint_covariance: np.ndarray, pixels: np.nd
 
 @lru_cache(maxsize=1024)
 def _quantile(probability: float, dof: int) -> float:
-    """Return the chi^2(dof) quantile of ``probability`` (cached: scipy's costs ~0.1 ms)."""
-    return float(chi2.isf(1.0 - probability, dof))
+    """Return the chi^2(dof) quantile of ``probability`` (chdtri: chi2.isf costs ~0.1 ms)."""
+    return float(chdtri(dof, 1.0 - probability))
 
 
-def _distances(predicted: np.ndarray, joint: np.ndarray, pixels: np.ndarray,
+def _blocks(covariance: Union[np.ndarray, PixelCovariance]) -> tuple:
+    """Return (var_u, var_v, cov_uv) (m,) of a dense or factored joint covariance."""
+    if isinstance(covariance, PixelCovariance):
+        return covariance.blocks()
+    return (covariance[0::2, 0::2].diagonal(), covariance[1::2, 1::2].diagonal(),
+            covariance[0::2, 1::2].diagonal())
+
+
+def _distances(predicted: np.ndarray, blocks: tuple, pixels: np.ndarray,
                variances: np.ndarray) -> np.ndarray:
     """Return d2 (k, m): each detection's Mahalanobis distance to each prediction."""
-    m = len(predicted)
-    a = joint[0::2, 0::2].diagonal()[None, :] + variances[:, None]
-    b = joint[1::2, 1::2].diagonal()[None, :] + variances[:, None]
-    c = np.broadcast_to(joint[0::2, 1::2].diagonal()[None, :], a.shape)
+    var_u, var_v, cov_uv = blocks
+    a = var_u[None, :] + variances[:, None]
+    b = var_v[None, :] + variances[:, None]
     du = pixels[:, 0:1] - predicted[None, :, 0]
     dv = pixels[:, 1:2] - predicted[None, :, 1]
-    det = a * b - c * c
+    det = a * b - cov_uv * cov_uv
     with np.errstate(divide='ignore', invalid='ignore'):
-        d2 = (b * du * du - 2.0 * c * du * dv + a * dv * dv) / det
+        d2 = (b * du * du - 2.0 * cov_uv * du * dv + a * dv * dv) / det
     d2[~np.isfinite(d2) | (det <= 0.0)] = np.inf
-    return d2.reshape(len(pixels), m)
+    return d2
 
 
-def _joint_nis(predicted, joint, pixels, variances, rows, cols, shares: bool = False):
+def _joint_nis(predicted, joint, pixels, variances, rows, cols, limit: float) -> tuple:
     """
-    Return r^T S^-1 r of the pairs (rows, cols), with ``shares`` also each pair's drop.
+    Return (r^T S^-1 r of the pairs (rows, cols), each pair's drop or None), dense S.
 
-    The drop is what the statistic loses were the pair left out: leaving block i out
-    lowers it by y_i^T [(S^-1)_ii]^-1 y_i, y = S^-1 r.
+    The drops are given only when the statistic exceeds ``limit``: what it loses were the
+    pair left out, y_i^T [(S^-1)_ii]^-1 y_i with y = S^-1 r.
     """
     r = (pixels[rows] - predicted[cols]).reshape(-1)
     index = np.empty(2 * len(cols), dtype=np.int64)
@@ -191,15 +288,54 @@ def _joint_nis(predicted, joint, pixels, variances, rows, cols, shares: bool = F
     try:
         factor = np.linalg.cholesky(s)
     except np.linalg.LinAlgError:
-        return (float('inf'), np.zeros(len(rows))) if shares else float('inf')
-    if not shares:
-        z = solve_triangular(factor, r, lower=True, check_finite=False)
-        return float(z @ z)
+        return float('inf'), np.zeros(len(rows))
+    z = solve_triangular(factor, r, lower=True, check_finite=False)
+    nis = float(z @ z)
+    if nis <= limit:
+        return nis, None
     inverse = solve_triangular(factor, np.eye(len(r)), lower=True, check_finite=False)
     information = inverse.T @ inverse
     y = information @ r
-    a, b = information[0::2, 0::2].diagonal(), information[1::2, 1::2].diagonal()
-    c = information[0::2, 1::2].diagonal()
+    return nis, _drops(y, information[0::2, 0::2].diagonal(),
+                       information[1::2, 1::2].diagonal(), information[0::2, 1::2].diagonal())
+
+
+def _joint_nis_factored(predicted, joint: PixelCovariance, pixels, variances, rows, cols,
+                        limit: float) -> tuple:
+    """
+    Return what ``_joint_nis`` does, for S = G G^T + D by the Woodbury identity.
+
+    S^-1 = D^-1 - H M^-1 H^T with H = D^-1 G and M = I + G^T H (r x r): the statistic
+    r^T D^-1 r - w^T M^-1 w (w = H^T r) and the 2x2 diagonal blocks of S^-1 cost O(a r^2).
+    A diagonal D that is not > 0 (detector variances of 0) falls back to the dense test.
+    """
+    index = np.empty(2 * len(cols), dtype=np.int64)
+    index[0::2], index[1::2] = 2 * cols, 2 * cols + 1
+    g = joint.factor[index]
+    d = joint.diagonal[index] + np.repeat(variances[rows], 2)
+    if not d.min() > 0.0:
+        return _joint_nis(predicted, joint.dense(), pixels, variances, rows, cols, limit)
+    r = (pixels[rows] - predicted[cols]).reshape(-1)
+    h = g / d[:, None]
+    inner = h.T @ g
+    inner.flat[::len(inner) + 1] += 1.0
+    factor, info = _dpotrf(inner, lower=1, clean=1, overwrite_a=1)
+    if info != 0:
+        return float('inf'), np.zeros(len(rows))
+    w = h.T @ r
+    solved, _ = _dpotrs(factor, w, lower=1)
+    nis = float(r @ (r / d) - w @ solved)
+    if nis <= limit:
+        return nis, None
+    y = r / d - h @ solved
+    q = _dpotrs(factor, h.T, lower=1)[0].T  # H M^-1, (2a, r)
+    hu, hv, qu, qv = h[0::2], h[1::2], q[0::2], q[1::2]
+    return nis, _drops(y, 1.0 / d[0::2] - np.einsum('ij,ij->i', qu, hu),
+                       1.0 / d[1::2] - np.einsum('ij,ij->i', qv, hv),
+                       -np.einsum('ij,ij->i', qu, hv))
+
+
+def _drops(y: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Return y_i^T [(S^-1)_ii]^-1 y_i per pair, (S^-1)_ii = [[a, c], [c, b]]."""
     yu, yv = y[0::2], y[1::2]
-    drops = (b * yu * yu - 2.0 * c * yu * yv + a * yv * yv) / (a * b - c * c)
-    return float(r @ y), drops
+    return (b * yu * yu - 2.0 * c * yu * yv + a * yv * yv) / (a * b - c * c)
