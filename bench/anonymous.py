@@ -10,7 +10,9 @@ associations made, the share naming the right landmark (and, of the true detecti
 share associated); pose RMS: both over the frames both published; time: the pipeline's
 time a frame minus the id-based pipeline's on the same frame, and the association's own
 time, over the frames with n = 27..33 landmarks in view (frames the index handled are
-left out: they are the cold start's figure).
+left out: they are the cold start's figure); wall clock, and CPU time of the process
+(``time.process_time``: what the frame cost, less disturbed by other processes on a
+shared machine), with the id-based frame's own time as the peer of the same run.
 
 Rooms of M landmarks at random on 4 walls and the ceiling (6 x 4 x 2.5 m for M = 100; the
 floor scaled by sqrt(M / 100) for larger M, the same density: 19 x 12.6 m for 1,000), a camera
@@ -21,7 +23,8 @@ A pose is correct when its camera centre error is < 3 x the free-model CRB of th
 detections (core/bounds.py); a published pose that is not correct is wrong. Time per frame
 is also given as a ratio to solve_pose on the same frame with the true ids (the id-based
 peer, measured in the same run). Index: build time and memory at M = 100 and 1,000.
-Run: `python -m bench.anonymous [--frames N] [--seed S] [--duration S]`.
+Run: `python -m bench.anonymous [--frames N] [--seed S] [--duration S]
+[--parts tracking cold_start index]`.
 """
 
 import argparse
@@ -46,6 +49,7 @@ from uncal_localizer.simulation.scenarios import build
 
 N30 = (27, 33)  # frames with this many landmarks in view give the "n = 30" cost
 DENSE_ID_OFFSET = 1000
+PARTS = ('tracking', 'cold_start', 'index')
 
 
 def tracking(seed: int, duration_s: float, clutter: float = 0.2, missed: float = 0.2) -> dict:
@@ -63,17 +67,19 @@ def tracking(seed: int, duration_s: float, clutter: float = 0.2, missed: float =
     rng = np.random.default_rng([seed, 1])
     right = wrong = true_total = index_frames = 0
     errors, id_errors, extra_ms, association_ms, n30 = [], [], [], [], []
+    extra_cpu_ms, id_ms, id_cpu_ms = [], [], []
     published = id_published = 0
     for frame in scenario.frames(seed):
         sim = anonymize(frame, rng, anonymous_map.anonymous_ids, scenario.image_size,
                         clutter=clutter, missed=missed, sigma_px=scenario.sigma_px)
-        start = time.perf_counter()
+        kept = DetectionFrame(frame.stamp_ns, 'camera', frame.ids[sim.kept],
+                              frame.pixels[sim.kept], np.full(int(sim.kept.sum()),
+                                                              scenario.sigma_px))
+        start, cpu_start = time.perf_counter(), time.process_time()
         result = anonymous.process_mixed(sim.detections)
-        middle = time.perf_counter()
-        reference = identified.process(DetectionFrame(
-            frame.stamp_ns, 'camera', frame.ids[sim.kept], frame.pixels[sim.kept],
-            np.full(int(sim.kept.sum()), scenario.sigma_px)))
-        end = time.perf_counter()
+        middle, cpu_middle = time.perf_counter(), time.process_time()
+        reference = identified.process(kept)
+        end, cpu_end = time.perf_counter(), time.process_time()
         ids, truth = result.association.landmark_ids, sim.truth_ids
         matched = ids >= 0
         right += int(np.count_nonzero(ids[matched] == truth[matched]))
@@ -87,6 +93,9 @@ def tracking(seed: int, duration_s: float, clutter: float = 0.2, missed: float =
         elif N30[0] <= n <= N30[1]:
             n30.append(n)
             extra_ms.append(1e3 * ((middle - start) - (end - middle)))
+            extra_cpu_ms.append(1e3 * ((cpu_middle - cpu_start) - (cpu_end - cpu_middle)))
+            id_ms.append(1e3 * (end - middle))
+            id_cpu_ms.append(1e3 * (cpu_end - cpu_middle))
             association_ms.append(1e3 * result.association.seconds)
         if result.accepted and reference.accepted:
             errors.append(np.linalg.norm(result.estimate.camera_position
@@ -110,8 +119,18 @@ def tracking(seed: int, duration_s: float, clutter: float = 0.2, missed: float =
             'n30_median_n': float(np.median(n30)) if n30 else float('nan'),
             'extra_ms_median': float(np.median(extra_ms)) if extra_ms else float('nan'),
             'extra_ms_mean': float(np.mean(extra_ms)) if extra_ms else float('nan'),
+            'extra_cpu_ms_median': _median(extra_cpu_ms),
+            'id_ms_median': _median(id_ms), 'id_cpu_ms_median': _median(id_cpu_ms),
+            'extra_ratio_to_id_frame': _median(extra_ms) / _median(id_ms) if id_ms
+            else float('nan'),
+            'extra_cpu_ratio_to_id_frame': _median(extra_cpu_ms) / _median(id_cpu_ms)
+            if id_cpu_ms else float('nan'),
             'association_ms_median': float(np.median(association_ms)) if association_ms
             else float('nan')}
+
+
+def _median(values: list) -> float:
+    return float(np.median(values)) if values else float('nan')
 
 
 def scaled_room(m: int) -> tuple:
@@ -174,6 +193,36 @@ def _verdict(met: bool) -> str:
     return 'met' if met else 'NOT met'
 
 
+def _print_tracking(track: dict) -> None:
+    """Print the tracking section."""
+    print(f"### Tracking: zoom_steps, every landmark anonymous, {track['missed']:.0%} missed, "
+          f"{track['clutter']:.0%} clutter, {track['frames']} frames, seed {track['seed']}\n")
+    print('| correct of associations made | wrong | associated of true detections | '
+          'published (id-based) | index frames | RMS m (id-based) | RMS ratio | ratio after 1 s '
+          '| association ms median |')
+    print('|---|---|---|---|---|---|---|---|---|')
+    print(f"| {track['correct_of_made']:.3%} | {track['wrong']} | "
+          f"{track['associated_of_true']:.1%} | {track['published']} "
+          f"({track['id_published']}) | {track['index_frames']} | {track['rms_m']:.4f} "
+          f"({track['id_rms_m']:.4f}) | {track['rms_ratio']:.3f} | "
+          f"{track['settled_rms_ratio']:.3f} | {track['association_ms_median']:.2f} |")
+    print(f"\nCost a frame at n = 27..33 ({track['n30_frames']} frames, median n "
+          f"{track['n30_median_n']:.0f}), anonymous minus id-based on the same frame:\n")
+    print('| clock | extra ms median | extra ms mean | id-based frame ms median | '
+          'extra / id-based frame |')
+    print('|---|---|---|---|---|')
+    print(f"| wall | {track['extra_ms_median']:.2f} | {track['extra_ms_mean']:.2f} | "
+          f"{track['id_ms_median']:.2f} | {track['extra_ratio_to_id_frame']:.2f} |")
+    print(f"| CPU (process) | {track['extra_cpu_ms_median']:.2f} | | "
+          f"{track['id_cpu_ms_median']:.2f} | {track['extra_cpu_ratio_to_id_frame']:.2f} |")
+    print('\nTargets: >= 99.5 % correct associations '
+          f"({_verdict(track['correct_of_made'] >= 0.995)} for the associations made); "
+          f"RMS <= 1.1 x id-based ({_verdict(track['rms_ratio'] <= 1.1)}; after 1 s: "
+          f"{_verdict(track['settled_rms_ratio'] <= 1.1)}); <= +1 ms a frame at n = 30 "
+          f"({_verdict(track['extra_ms_median'] <= 1.0)} on the wall-clock median, "
+          f"{_verdict(track['extra_cpu_ms_median'] <= 1.0)} on the CPU median).\n")
+
+
 def main(argv=None) -> int:
     """Run the benchmark, print the figures and write bench_out/anonymous.json."""
     parser = argparse.ArgumentParser(description=__doc__)
@@ -184,58 +233,47 @@ def main(argv=None) -> int:
     parser.add_argument('--sizes', type=int, nargs='*', default=[100, 1000],
                         help='map sizes M of the cold start')
     parser.add_argument('--out', default='bench_out/anonymous.json')
+    parser.add_argument('--parts', nargs='*', choices=PARTS, default=list(PARTS),
+                        help='which parts to run (all by default)')
     args = parser.parse_args(argv)
-    track = tracking(args.seed, args.duration)
-    cold = [run(args.frames, args.seed, m) for m in args.sizes]
-    costs = [index_cost(m, args.seed) for m in (100, 1000)]
+    track = tracking(args.seed, args.duration) if 'tracking' in args.parts else None
+    cold = ([run(args.frames, args.seed, m) for m in args.sizes]
+            if 'cold_start' in args.parts else [])
+    costs = [index_cost(m, args.seed) for m in (100, 1000)] if 'index' in args.parts else []
     print('\n## Anonymous landmarks (issue 19)\n')
     print('Machine: 2 cores shared with other sessions, loaded: times are noisy.\n')
-    print(f"### Tracking: zoom_steps, every landmark anonymous, {track['missed']:.0%} missed, "
-          f"{track['clutter']:.0%} clutter, {track['frames']} frames, seed {track['seed']}\n")
-    print('| correct of associations made | wrong | associated of true detections | '
-          'published (id-based) | index frames | RMS m (id-based) | RMS ratio | ratio after 1 s '
-          '| extra ms at n = 27..33: median / mean (frames, median n) | association ms median |')
-    print('|---|---|---|---|---|---|---|---|---|---|')
-    print(f"| {track['correct_of_made']:.3%} | {track['wrong']} | "
-          f"{track['associated_of_true']:.1%} | {track['published']} "
-          f"({track['id_published']}) | {track['index_frames']} | {track['rms_m']:.4f} "
-          f"({track['id_rms_m']:.4f}) | {track['rms_ratio']:.3f} | "
-          f"{track['settled_rms_ratio']:.3f} | {track['extra_ms_median']:.2f} / "
-          f"{track['extra_ms_mean']:.2f} ({track['n30_frames']}, {track['n30_median_n']:.0f}) | "
-          f"{track['association_ms_median']:.2f} |")
-    print('\nTargets: >= 99.5 % correct associations '
-          f"({_verdict(track['correct_of_made'] >= 0.995)} for the associations made); "
-          f"RMS <= 1.1 x id-based ({_verdict(track['rms_ratio'] <= 1.1)}; after 1 s: "
-          f"{_verdict(track['settled_rms_ratio'] <= 1.1)}); <= +1 ms a frame at n = 30 "
-          f"({_verdict(track['extra_ms_median'] <= 1.0)} on the median).\n")
-    print('### Cold start without a pose: N = 12 + 30 % clutter, free internals, 6-DOF\n')
-    print('| M | frames | correct (< 3 x CRB) | wrong published | ambiguous | not found | '
-          'median s | p95 s | median / id-based solve_pose | median hypotheses verified |')
-    print('|---|---|---|---|---|---|---|---|---|---|')
-    for figures in cold:
-        n = figures['frames']
-        print(f"| {figures['m']} | {n} | {figures['correct'] / n:.1%} | "
-              f"{figures['wrong'] / n:.1%} | {figures['ambiguous'] / n:.1%} | "
-              f"{figures['not_found'] / n:.1%} | {figures['median_s']:.2f} | "
-              f"{figures['p95_s']:.2f} | {figures['median_ratio_to_id_solve']:.0f} x | "
-              f"{figures['median_hypotheses_tried']:.0f} |")
-    for figures in cold:
-        n = figures['frames']
-        print(f"\nM = {figures['m']}: >= 95 % correct "
-              f"{_verdict(figures['correct'] >= 0.95 * n)}, <= 2 s "
-              f"{_verdict(figures['p95_s'] <= 2.0)} (p95), wrong <= 0.1 % "
-              f"{_verdict(figures['wrong'] <= 0.001 * n)} ({figures['wrong']} of {n}; "
-              f'{n} frames resolve 0.1 % only as 0 wrong).')
-    print('\nPlanar motion (<= 1 s with four unknowns): no planar enumeration yet: NOT met.\n')
-    print('### Index\n')
-    print('| M | planes | groups | build s | memory held MB | peak while building MB |')
-    print('|---|---|---|---|---|---|')
-    for cost in costs:
-        print(f"| {cost['m']} | {cost['planes']} | {cost['groups']} | {cost['build_s']:.2f} | "
-              f"{cost['bytes'] / 1e6:.1f} | {cost['peak_bytes'] / 1e6:.1f} |")
-    big = costs[-1]
-    print(f"\nM = 1,000 in <= 60 s {_verdict(big['build_s'] <= 60.0)}, <= 200 MB "
-          f"{_verdict(big['peak_bytes'] <= 200e6)} (peak).")
+    if track is not None:
+        _print_tracking(track)
+    if cold:
+        print('### Cold start without a pose: N = 12 + 30 % clutter, free internals, 6-DOF\n')
+        print('| M | frames | correct (< 3 x CRB) | wrong published | ambiguous | not found | '
+              'median s | p95 s | median / id-based solve_pose | median hypotheses verified |')
+        print('|---|---|---|---|---|---|---|---|---|---|')
+        for figures in cold:
+            n = figures['frames']
+            print(f"| {figures['m']} | {n} | {figures['correct'] / n:.1%} | "
+                  f"{figures['wrong'] / n:.1%} | {figures['ambiguous'] / n:.1%} | "
+                  f"{figures['not_found'] / n:.1%} | {figures['median_s']:.2f} | "
+                  f"{figures['p95_s']:.2f} | {figures['median_ratio_to_id_solve']:.0f} x | "
+                  f"{figures['median_hypotheses_tried']:.0f} |")
+        for figures in cold:
+            n = figures['frames']
+            print(f"\nM = {figures['m']}: >= 95 % correct "
+                  f"{_verdict(figures['correct'] >= 0.95 * n)}, <= 2 s "
+                  f"{_verdict(figures['p95_s'] <= 2.0)} (p95), wrong <= 0.1 % "
+                  f"{_verdict(figures['wrong'] <= 0.001 * n)} ({figures['wrong']} of {n}; "
+                  f'{n} frames resolve 0.1 % only as 0 wrong).')
+        print('\nPlanar motion (<= 1 s with four unknowns): no planar enumeration yet: NOT met.\n')
+    if costs:
+        print('### Index\n')
+        print('| M | planes | groups | build s | memory held MB | peak while building MB |')
+        print('|---|---|---|---|---|---|')
+        for cost in costs:
+            print(f"| {cost['m']} | {cost['planes']} | {cost['groups']} | {cost['build_s']:.2f} | "
+                  f"{cost['bytes'] / 1e6:.1f} | {cost['peak_bytes'] / 1e6:.1f} |")
+        big = costs[-1]
+        print(f"\nM = 1,000 in <= 60 s {_verdict(big['build_s'] <= 60.0)}, <= 200 MB "
+              f"{_verdict(big['peak_bytes'] <= 200e6)} (peak).")
     path = Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps({'tracking': track, 'cold_start': cold, 'index': costs},

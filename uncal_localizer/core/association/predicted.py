@@ -206,13 +206,15 @@ def associate(predicted: np.ndarray, joint_covariance: Union[np.ndarray, PixelCo
     if m == 0 or k == 0:
         return PredictedAssociation(none, np.zeros(k, bool))
     d2 = _distances(predicted, _blocks(joint_covariance), pixels, variances)
-    gate = _quantile(gate_probability, 2)
-    cost = np.where(d2 < gate, d2, _INFEASIBLE)
+    feasible = d2 < _quantile(gate_probability, 2)
+    cost = np.where(feasible, d2, _INFEASIBLE)
     rows, cols = linear_sum_assignment(cost)
     good = cost[rows, cols] < _INFEASIBLE
     rows, cols = rows[good], cols[good]
     ambiguous = np.zeros(k, bool)
-    if len(rows):
+    # Each assigned detection with one landmark in its gate and each landmark with one
+    # detection: no runner-up at all (the usual case), nothing to weigh.
+    if len(rows) and (feasible.sum(axis=1).max() > 1 or feasible.sum(axis=0).max() > 1):
         # Infeasible pairs cost _INFEASIBLE: never a runner-up within the margin.
         best = cost[rows, cols]
         others_col = cost[rows]
@@ -263,14 +265,17 @@ def _distances(predicted: np.ndarray, blocks: tuple, pixels: np.ndarray,
                variances: np.ndarray) -> np.ndarray:
     """Return d2 (k, m): each detection's Mahalanobis distance to each prediction."""
     var_u, var_v, cov_uv = blocks
-    a = var_u[None, :] + variances[:, None]
-    b = var_v[None, :] + variances[:, None]
     du = pixels[:, 0:1] - predicted[None, :, 0]
     dv = pixels[:, 1:2] - predicted[None, :, 1]
+    if len(variances) and variances.min() == variances.max():
+        # One detector noise for all (the usual case): the inverses are per landmark.
+        a, b = var_u + variances[0], var_v + variances[0]
+    else:
+        a, b = var_u[None, :] + variances[:, None], var_v[None, :] + variances[:, None]
     det = a * b - cov_uv * cov_uv
     with np.errstate(divide='ignore', invalid='ignore'):
-        d2 = (b * du * du - 2.0 * cov_uv * du * dv + a * dv * dv) / det
-    d2[~np.isfinite(d2) | (det <= 0.0)] = np.inf
+        d2 = (b / det) * du * du - (2.0 * cov_uv / det) * du * dv + (a / det) * dv * dv
+    d2[~np.isfinite(d2) | np.broadcast_to(det <= 0.0, d2.shape)] = np.inf
     return d2
 
 
@@ -309,10 +314,9 @@ def _joint_nis_factored(predicted, joint: PixelCovariance, pixels, variances, ro
     r^T D^-1 r - w^T M^-1 w (w = H^T r) and the 2x2 diagonal blocks of S^-1 cost O(a r^2).
     A diagonal D that is not > 0 (detector variances of 0) falls back to the dense test.
     """
-    index = np.empty(2 * len(cols), dtype=np.int64)
-    index[0::2], index[1::2] = 2 * cols, 2 * cols + 1
-    g = joint.factor[index]
-    d = joint.diagonal[index] + np.repeat(variances[rows], 2)
+    a, width = len(cols), joint.factor.shape[1]
+    g = joint.factor.reshape(-1, 2, width)[cols].reshape(2 * a, width)
+    d = (joint.diagonal.reshape(-1, 2)[cols] + variances[rows, None]).reshape(-1)
     if not d.min() > 0.0:
         return _joint_nis(predicted, joint.dense(), pixels, variances, rows, cols, limit)
     r = (pixels[rows] - predicted[cols]).reshape(-1)
