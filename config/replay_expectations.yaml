@@ -35,3 +35,11 @@ bags:
     max_position_p95_m: 0.25
     max_rotation_median_deg: 0.5
     max_rotation_p95_deg: 1.3
+  anonymous_zoom:             # half the landmarks without ids (20 % missed, 20 % clutter)
+    min_availability: 0.93
+    max_position_median_m: 0.025
+    max_position_p95_m: 0.09
+    max_rotation_median_deg: 0.22
+    max_rotation_p95_deg: 0.55
+    min_association_correct: 0.995
+    min_association_recall: 0.8

@@ -3,7 +3,8 @@ Many bags at once: parallel replay equal to one-bag runs, the summary, --expect,
 
 The committed simulator bags (test/data, each with its map.yaml) are replayed as a folder
 with ``--jobs 2`` in worker processes and compared with one-bag runs byte for byte (the
-output bags) and figure for figure; expectations files are checked for the exit code and
+output bags; the association topic of an anonymous bag message for message, without the
+time it took) and figure for figure; expectations files are checked for the exit code and
 for saying which bag regressed and by how much.
 """
 
@@ -15,14 +16,32 @@ import sys
 
 import numpy as np
 import pytest
+from rosbags.highlevel import AnyReader
 from uncal_localizer import batch, replay
 from uncal_localizer.expectations import (check, ExpectationError, gross_errors,
                                           load_expectations)
 
 DATA = Path(__file__).resolve().parent / 'data'
 TRUTH = '/ground_truth/pose'
-NAMES = ('ceiling', 'distorted_zoom', 'dropouts', 'ground_robot', 'smooth_zoom')
+NAMES = ('anonymous_zoom', 'ceiling', 'distorted_zoom', 'dropouts', 'ground_robot',
+         'smooth_zoom')
 EXAMPLE = str(DATA.parents[1] / 'config' / 'replay_expectations.yaml')  # the README's
+
+
+def _messages(bag: Path) -> list:
+    """Return (topic, log time, raw bytes) of a bag, the association without its timing."""
+    found = []
+    with AnyReader([bag]) as reader:
+        for connection, stamp, raw in reader.messages():
+            if connection.topic == '/association':
+                msg = reader.deserialize(raw, connection.msgtype)
+                values = [(kv.key, kv.value) for status in msg.status for kv in status.values
+                          if kv.key != 'association_ms']
+                assert len(values) == sum(len(s.values) for s in msg.status) - 1
+                found.append((connection.topic, stamp, values))
+            else:
+                found.append((connection.topic, stamp, bytes(raw)))
+    return found
 
 
 def _single(name: str, out: Path) -> replay.ReplayReport:
@@ -39,18 +58,21 @@ def test_a_folder_with_two_jobs_gives_each_bag_what_a_one_bag_run_gives(tmp_path
                         '--summary-md', str(tmp_path / 'summary.md'), '--expect', EXAMPLE])
     printed = capsys.readouterr().out
     assert code == 0, printed
-    assert 'replaying 5 bags with 2 jobs' in printed
-    assert 'expectations' in printed and '5 of 5 bags pass' in printed
+    assert 'replaying 6 bags with 2 jobs' in printed
+    assert 'expectations' in printed and '6 of 6 bags pass' in printed
     figures = json.loads(summary.read_text())
     rows = {row['name']: row for row in figures['bags']}
     assert list(rows) == list(NAMES) and figures['exit_code'] == 0
-    assert figures['totals']['bags'] == 5 and figures['totals']['failed'] == 0
+    assert figures['totals']['bags'] == 6 and figures['totals']['failed'] == 0
     table = (tmp_path / 'summary.md').read_text()
     for name in NAMES:
         single = _single(name, tmp_path / 'single' / name)
-        for file in ('metadata.yaml', f'{name}.mcap'):
-            assert (out / name / file).read_bytes() == (
-                tmp_path / 'single' / name / file).read_bytes(), (name, file)
+        if single.anonymous_detections:  # the association carries its wall time
+            assert _messages(out / name) == _messages(tmp_path / 'single' / name), name
+        else:
+            for file in ('metadata.yaml', f'{name}.mcap'):
+                assert (out / name / file).read_bytes() == (
+                    tmp_path / 'single' / name / file).read_bytes(), (name, file)
         row = rows[name]
         assert row['status'] == 'ok' and row['recovered'] is False
         assert (row['frames'], row['published'], row['matched']) == (
@@ -167,9 +189,48 @@ def test_error_thresholds_without_ground_truth_fail_rather_than_pass(tmp_path, c
     assert 'no ground truth: position error p95 cannot be checked' in capsys.readouterr().out
 
 
+def test_association_thresholds_check_the_simulated_truth(tmp_path, capsys):
+    single = _single('anonymous_zoom', tmp_path / 'single')
+    check = single.association_truth
+    assert check.frames == single.frames and check.right == single.associated > 0
+    assert check.wrong == 0 and 0.8 < check.recall < 1.0
+    assert check.true_detections < single.anonymous_detections  # clutter in the bag
+    higher = min(1.0, check.recall + 0.05)
+    failing = _expect(tmp_path, 'bags:\n  anonymous_zoom:\n    min_association_correct: '
+                      f'0.995\n    min_association_recall: {higher}\n')
+    assert _run(tmp_path, failing, 'anonymous_zoom') == batch.EXIT_REGRESSION
+    out = capsys.readouterr().out
+    assert ('REGRESSION anonymous_zoom: true anonymous detections associated '
+            f'{100 * check.recall:.2f} % < {100 * higher:.2f} %') in out
+    assert 'associations correct' not in out  # 100 % >= 99.5 %
+    rows = json.loads((tmp_path / 's.json').read_text())['bags']
+    assert rows[0]['association_correct'] == 1.0
+    assert rows[0]['association_recall'] == check.recall
+    # Without ground truth, or on a bag without anonymous landmarks: cannot be checked.
+    expect = _expect(tmp_path, 'defaults:\n  min_association_correct: 0.5\n')
+    code = replay.main([str(DATA / 'anonymous_zoom'), str(DATA / 'ceiling'), '--map',
+                        '{bag}/map.yaml', '--expect', expect])
+    assert code == batch.EXIT_REGRESSION
+    out = capsys.readouterr().out
+    for name in ('anonymous_zoom', 'ceiling'):
+        assert (f'REGRESSION {name}: no association truth: associations correct cannot be '
+                'checked') in out
+
+
+def test_associations_are_scored_against_the_truth_frame_by_frame():
+    made = {1: np.array([4, -1, 7, 9]), 2: np.array([3]), 3: np.array([5, 6])}
+    truth = {1: np.array([4, 8, 2, -1]), 2: np.array([3]), 3: np.array([5])}
+    check = replay._check_associations(made, truth)  # frame 3: detections differ, skipped
+    assert (check.frames, check.right, check.wrong, check.true_detections) == (2, 2, 2, 4)
+    assert check.correct == 0.5 and check.recall == 0.5
+    empty = replay._check_associations({}, truth)
+    assert empty.correct == 1.0 and empty.recall == 1.0 and empty.frames == 0
+
+
 @pytest.mark.parametrize('text, message', [
     ('bags:\n  ceiling:\n    max_median: 1\n', 'unknown threshold(s) max_median'),
     ('bags:\n  ceiling:\n    min_availability: 95\n', 'share from 0 to 1'),
+    ('bags:\n  ceiling:\n    min_association_recall: 2\n', 'share from 0 to 1'),
     ('bags:\n  ceiling:\n    max_gross_errors: 1.5\n', 'whole number'),
     ('bags:\n  ceiling:\n    max_position_p95_m: fast\n', 'a number >= 0'),
     ('bags:\n  ceiling:\n    allow_recovered: 1\n', 'true or false'),

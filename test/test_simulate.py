@@ -8,6 +8,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 from uncal_localizer import simulate
 from uncal_localizer.bags import BagReader
+from uncal_localizer.detections.anonymous import decode_mixed_pointcloud
 from uncal_localizer.detections.pointcloud import decode_pointcloud
 from uncal_localizer.landmark_map import LandmarkMap, load_params_file
 from uncal_localizer.simulation.scenarios import build, SCENARIOS
@@ -74,3 +75,32 @@ def test_existing_output_is_refused(tmp_path, capsys):
     assert 'exists' in capsys.readouterr().err
     assert simulate.main([str(out), '--duration', '0.2', '--overwrite']) == 0
     assert simulate.main([str(tmp_path / 'x'), '--duration', '0.2', '--rate', '0']) == 2
+
+
+def test_a_share_of_anonymous_landmarks_and_the_association_truth(tmp_path, capsys):
+    out = tmp_path / 'mixed'
+    code = simulate.main([str(out), '--scenario', 'zoom_steps', '--duration', '1',
+                          '--rate', '10', '--seed', '2', '--anonymous-share', '0.5'])
+    assert code == 0
+    landmark_map = LandmarkMap.from_params_file(str(out / 'map.yaml'))
+    anonymous = landmark_map.anonymous_ids
+    assert 0 < len(anonymous) and abs(len(anonymous) - 0.5 * len(landmark_map.ids)) <= 1
+    with BagReader(str(out)) as reader:
+        assert reader.topics[simulate.ASSOCIATION_TRUTH_TOPIC].message_count == 10
+        clouds, truths = {}, {}
+        for message in reader.messages():
+            if message.topic == simulate.DETECTIONS_TOPIC:
+                clouds[message.log_time_ns] = decode_mixed_pointcloud(message.msg)
+            elif message.topic == simulate.ASSOCIATION_TRUTH_TOPIC:
+                values = {kv.key: kv.value for kv in message.msg.status[0].values}
+                truths[message.log_time_ns] = [int(v) for v in values['landmark_ids'].split()]
+    assert sorted(clouds) == sorted(truths)
+    for stamp, mixed in clouds.items():
+        true_ids = np.array(truths[stamp])
+        assert len(true_ids) == len(mixed.anonymous_pixels)
+        assert np.isin(true_ids[true_ids >= 0], anonymous).all()
+        assert not np.isin(mixed.identified.ids, anonymous).any()
+        assert len(mixed.identified.ids) > 0
+    assert any((np.array(t) < 0).any() for t in truths.values()), 'clutter is in the bag'
+    assert simulate.main([str(tmp_path / 'bad'), '--anonymous-share', '1.5']) == 2
+    assert 'anonymous_share must be in (0, 1]' in capsys.readouterr().err

@@ -68,6 +68,8 @@ class Association:
 
 
 ASSOCIATION_TOPIC = '/association'
+# The simulator's truth of it (simulate.py), which replay checks the association against.
+ASSOCIATION_TRUTH_TOPIC = '/ground_truth/association'
 
 
 def association_values(association: Association, stamp_ns: int) -> list:

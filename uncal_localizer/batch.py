@@ -82,6 +82,10 @@ class BagSummary:
     worker_cpu_s: float = 0.0
     """CPU time of the worker process so far (user + system), when the bag finished."""
     regressions: List[Regression] = field(default_factory=list)
+    association_correct: Optional[float] = None
+    """Anonymous detections: share of the associations right (None: no association truth)."""
+    association_recall: Optional[float] = None
+    """Share of the true anonymous detections associated correctly (None: no truth)."""
 
     @property
     def gross_errors(self) -> int:
@@ -99,6 +103,7 @@ class BagSummary:
 def summarize(options: ReplayOptions, report: ReplayReport) -> BagSummary:
     """Return the summary of a finished replay."""
     stamps = sorted(report.errors)
+    check = report.association_truth
     return BagSummary(
         bag=options.bag, name=bag_name(options.bag), ok=True, frames=report.frames,
         published=report.published, malformed=report.malformed,
@@ -109,7 +114,9 @@ def summarize(options: ReplayOptions, report: ReplayReport) -> BagSummary:
         position_errors=np.array([report.errors[s][0] for s in stamps]),
         rotation_errors=np.array([report.errors[s][1] for s in stamps]),
         recovered=tuple(item.describe() for item in report.recovered), out=options.out,
-        text=format_report(report))
+        text=format_report(report),
+        association_correct=None if check is None else check.correct,
+        association_recall=None if check is None else check.recall)
 
 
 def _worker_figures(summary: BagSummary) -> BagSummary:
@@ -299,6 +306,8 @@ def summary_json(summaries: Sequence[BagSummary], wall_time_s: float, jobs: int,
             'wall_time_s': item.wall_time_s, 'frames_per_second': item.frames_per_second,
             'recovered': bool(item.recovered), 'recovery': list(item.recovered),
             'out': item.out, 'regressions': [asdict(r) for r in item.regressions],
+            'association_correct': item.association_correct,
+            'association_recall': item.association_recall,
             'worker': {'pid': item.worker_pid, 'max_rss_kib': item.worker_max_rss_kib,
                        'cpu_s': item.worker_cpu_s}})
     frames = sum(item.frames for item in summaries)

@@ -26,9 +26,13 @@ order), so a bag meets the strictest of them. Thresholds (all optional):
 ``max_gross_errors``        estimates off by more than ``gross_position_m`` (default 0.5 m)
                             or ``gross_rotation_deg`` (default 5°)
 ``allow_recovered``         false: a bag cut short (recovered) fails
+``min_association_correct`` anonymous detections: share of the associations made that name
+                            the true landmark, 0..1 (against ``/ground_truth/association``)
+``min_association_recall``  share of the true anonymous detections associated correctly, 0..1
 ==========================  ==================================================================
 
-A threshold on errors fails a bag replayed without ground truth (it cannot be checked;
+A threshold on errors (or on associations) fails a bag replayed without ground truth (or
+without the association truth of the simulator: it cannot be checked;
 nothing passes unseen). A pattern that matches none of the bags, an unknown key or a value
 of the wrong type is bad input (:class:`ExpectationError`), found before any bag is
 replayed. :func:`check` returns one :class:`Regression` per threshold missed, saying by
@@ -69,10 +73,13 @@ class Thresholds:
     gross_position_m: float = GROSS_POSITION_M
     gross_rotation_deg: float = GROSS_ROTATION_DEG
     allow_recovered: bool = True
+    min_association_correct: Optional[float] = None
+    min_association_recall: Optional[float] = None
 
 
 _INTEGER = ('min_frames', 'max_gross_errors')
 _BOOLEAN = ('allow_recovered',)
+_SHARES = ('min_availability', 'min_association_correct', 'min_association_recall')
 
 
 @dataclass(frozen=True)
@@ -143,8 +150,8 @@ def _thresholds(where: str, value: Any) -> Thresholds:
             raise ExpectationError(f'{where}: {key} must be a number >= 0, got {item!r}')
         if key in _INTEGER and item != int(item):
             raise ExpectationError(f'{where}: {key} must be a whole number, got {item!r}')
-        if key == 'min_availability' and item > 1:
-            raise ExpectationError(f'{where}: min_availability is a share from 0 to 1 '
+        if key in _SHARES and item > 1:
+            raise ExpectationError(f'{where}: {key} is a share from 0 to 1 '
                                    f'(0.95 for 95 %), got {item!r}')
         checked[key] = int(item) if key in _INTEGER else float(item)
     return Thresholds(**checked)
@@ -255,4 +262,18 @@ def check(summary: Any, expectations: Expectations) -> List[Regression]:
                        f'{count} gross errors (> {limits.gross_position_m:g} m or > '
                        f'{limits.gross_rotation_deg:g} deg) > {limits.max_gross_errors} '
                        f'(over by {count - limits.max_gross_errors})')
+        for threshold, value, what in (
+                ('min_association_correct', getattr(summary, 'association_correct', None),
+                 'associations correct'),
+                ('min_association_recall', getattr(summary, 'association_recall', None),
+                 'true anonymous detections associated')):
+            limit = getattr(limits, threshold)
+            if limit is None:
+                continue
+            if value is None:
+                missed(threshold, None, limit, f'no association truth: {what} cannot be '
+                       'checked (a simulated bag with anonymous landmarks, --ground-truth)')
+            elif value < limit:
+                missed(threshold, value, limit, f'{what} {100 * value:.2f} % < '
+                       f'{100 * limit:.2f} % (short by {100 * (limit - value):.2f} points)')
     return found

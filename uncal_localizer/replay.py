@@ -36,7 +36,7 @@ from typing import Any, Callable, Dict, List, Optional
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .anonymous import ASSOCIATION_TOPIC, association_values
+from .anonymous import ASSOCIATION_TOPIC, ASSOCIATION_TRUTH_TOPIC, association_values
 from .bags.cdr import (CAMERA_INFO, CloudFrameReader, decode_pointcloud2,
                        has_jazzy_pointcloud2, OutputEncoder, POINT_CLOUD2, POSE_STAMPED,
                        POSE_WITH_COVARIANCE_STAMPED)
@@ -122,6 +122,32 @@ class NeesStats:
                    float(np.mean(values > NEES_LIMIT_3DOF)), int(values.size))
 
 
+@dataclass(frozen=True)
+class AssociationCheck:
+    """
+    The associations made against the true ones, over the frames with both.
+
+    ``right`` / ``wrong``: associations naming the true landmark / another one (clutter
+    associated included); ``true_detections``: anonymous detections of a real landmark.
+    """
+
+    frames: int
+    right: int
+    wrong: int
+    true_detections: int
+
+    @property
+    def correct(self) -> float:
+        """Return the share of the associations made that name the true landmark."""
+        made = self.right + self.wrong
+        return self.right / made if made else 1.0
+
+    @property
+    def recall(self) -> float:
+        """Return the share of the true anonymous detections associated correctly."""
+        return self.right / self.true_detections if self.true_detections else 1.0
+
+
 @dataclass
 class ReplayReport:
     """What a replay did; errors are filled when ground truth was given."""
@@ -145,6 +171,10 @@ class ReplayReport:
     distortion_flagged: int = 0
     anonymous_detections: int = 0
     associated: int = 0
+    associations: Dict[int, np.ndarray] = field(default_factory=dict)
+    """Per frame stamp the map id each anonymous detection was associated with, or -1."""
+    association_truth: Optional['AssociationCheck'] = None
+    """Associations against the bag's ASSOCIATION_TRUTH_TOPIC (with --ground-truth)."""
 
     @property
     def is_recovered(self) -> bool:
@@ -344,6 +374,9 @@ def replay(options: ReplayOptions) -> ReplayReport:
         report.wall_time_s = time.perf_counter() - started
         if options.ground_truth_topic is not None:
             _evaluate(report, _read_truth(reader, options.ground_truth_topic))
+            if ASSOCIATION_TRUTH_TOPIC in reader.topics and the_map.has_anonymous:
+                report.association_truth = _check_associations(
+                    report.associations, _read_association_truth(reader))
     if options.plot:
         plot_report(report, options.plot)
     return report
@@ -381,6 +414,7 @@ def _run(reader: BagReader, topic: str, decode: Callable, pipeline: LocalizerPip
         if result.association is not None:
             report.anonymous_detections += len(result.association.landmark_ids)
             report.associated += result.association.associated
+            report.associations[result.stamp_ns] = result.association.landmark_ids
             if association_sink is not None:
                 association_sink(raw.log_time_ns, result)
         if result.flags and RADIAL_FLAG in result.flags:
@@ -412,6 +446,35 @@ def _read_truth(reader: BagReader, topic: str) -> Dict[int, tuple]:
         truth[stamp] = (np.array([pose.position.x, pose.position.y, pose.position.z]),
                         Rotation.from_quat([q.x, q.y, q.z, q.w]))
     return truth
+
+
+def _read_association_truth(reader: BagReader) -> Dict[int, np.ndarray]:
+    """Return per stamp the true ids of the anonymous detections (the simulator's topic)."""
+    truth = {}
+    for message in reader.messages([ASSOCIATION_TRUTH_TOPIC]):
+        msg = message.msg
+        stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        for status in msg.status:
+            values = {kv.key: kv.value for kv in status.values}
+            truth[stamp] = np.array([int(v) for v in values.get('landmark_ids', '').split()],
+                                    dtype=np.int64)
+    return truth
+
+
+def _check_associations(made: Dict[int, np.ndarray],
+                        truth: Dict[int, np.ndarray]) -> AssociationCheck:
+    """Compare the associations with the truth, frame by frame (same detection order)."""
+    frames = right = wrong = true_detections = 0
+    for stamp, ids in made.items():
+        true_ids = truth.get(stamp)
+        if true_ids is None or len(true_ids) != len(ids):
+            continue
+        frames += 1
+        matched = ids >= 0
+        right += int(np.count_nonzero(ids[matched] == true_ids[matched]))
+        wrong += int(np.count_nonzero(ids[matched] != true_ids[matched]))
+        true_detections += int(np.count_nonzero(true_ids >= 0))
+    return AssociationCheck(frames, right, wrong, true_detections)
 
 
 def _evaluate(report: ReplayReport, truth: Dict[int, tuple]) -> None:
@@ -465,6 +528,12 @@ def format_report(report: ReplayReport) -> str:
     if report.anonymous_detections:
         lines.append(f'anonymous detections: {report.anonymous_detections}, associated '
                      f'{report.associated} ({ASSOCIATION_TOPIC} in the output bag)')
+    check = report.association_truth
+    if check is not None:
+        lines.append(f'association against {ASSOCIATION_TRUTH_TOPIC} ({check.frames} frames): '
+                     f'{100 * check.correct:.2f} % of {check.right + check.wrong} correct, '
+                     f'{100 * check.recall:.1f} % of {check.true_detections} true detections '
+                     'associated')
     if report.position_error_m is not None:
         p, r = report.position_error_m, report.rotation_error_deg
         lines += [f'ground truth: {len(report.errors)} estimates matched by stamp '

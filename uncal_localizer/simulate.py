@@ -13,7 +13,15 @@ and OUT/map.yaml, a params file the localizer and replay read (the map plus
 image_width/image_height). Log time = header stamp. ``--anonymous`` makes every landmark
 anonymous (issue 19): the points carry id -1, ``--missed`` of them are lost and
 ``--clutter`` false ones added (``simulation.anonymous``); the map says
-``all_anonymous: true``.
+``all_anonymous: true``. ``--anonymous-share S`` makes that share of the landmarks
+anonymous (a seeded choice; the map lists them in ``anonymous_ids``) and the rest keep their
+ids: the identified ones start the track, the anonymous ones are associated by prediction.
+With anonymous landmarks the bag also holds
+
+* ``/ground_truth/association``: diagnostic_msgs/msg/DiagnosticArray, per frame the true
+  landmark id of each anonymous detection in the message's order, -1 for clutter (key
+  ``landmark_ids``, as the localizer's ``association`` output), which replay compares
+  with what the localizer associated (``--ground-truth``).
 """
 
 import argparse
@@ -25,6 +33,7 @@ from typing import Any, Optional
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from .anonymous import ASSOCIATION_TRUTH_TOPIC
 from .bags.writer import BagWriter
 from .detections.anonymous import encode_mixed_pointcloud
 from .detections.frame import DetectionFrame
@@ -35,6 +44,7 @@ from .simulation.scenarios import build, Scenario, SCENARIOS, SimFrame
 
 DETECTIONS_TOPIC = '/detections'
 GROUND_TRUTH_TOPIC = '/ground_truth/pose'
+DIAGNOSTIC_ARRAY = 'diagnostic_msgs/msg/DiagnosticArray'
 MAP_FILE = 'map.yaml'
 CAMERA_FRAME = 'camera_optical'
 
@@ -65,6 +75,21 @@ class _Messages:
         self.pose = types['geometry_msgs/msg/Pose']
         self.point = types['geometry_msgs/msg/Point']
         self.quaternion = types['geometry_msgs/msg/Quaternion']
+        self.diagnostics = types[DIAGNOSTIC_ARRAY]
+        self.status = types['diagnostic_msgs/msg/DiagnosticStatus']
+        self.key_value = types['diagnostic_msgs/msg/KeyValue']
+
+    def association_truth(self, stamp_ns: int, truth_ids: np.ndarray, map_frame: str) -> Any:
+        """Return the true ids of a frame's anonymous detections (-1: clutter)."""
+        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+        header = self.header(stamp=self.time(sec=int(sec), nanosec=int(nanosec)),
+                             frame_id=map_frame)
+        values = [self.key_value(key='stamp_ns', value=str(int(stamp_ns))),
+                  self.key_value(key='landmark_ids',
+                                 value=' '.join(str(int(i)) for i in truth_ids))]
+        return self.diagnostics(header=header, status=[self.status(
+            level=0, name='simulate: association truth', message='', hardware_id='camera',
+            values=values)])
 
     def detections(self, frame: SimFrame) -> Any:
         detection = DetectionFrame(stamp_ns=frame.stamp_ns, frame_id=CAMERA_FRAME,
@@ -88,31 +113,48 @@ class _Messages:
 
 def simulate(out: str, scenario: Scenario, seed: int = 0, *, compress: bool = True,
              overwrite: bool = False, anonymous: bool = False, clutter: float = 0.2,
-             missed: float = 0.2) -> SimulationSummary:
+             missed: float = 0.2, anonymous_share: Optional[float] = None
+             ) -> SimulationSummary:
     """
     Write ``scenario`` (frames from ``seed``) to the bag directory ``out`` plus its map.
 
-    ``anonymous``: all landmarks anonymous, with ``clutter`` and ``missed`` (see above).
+    ``anonymous``: all landmarks anonymous, with ``clutter`` and ``missed`` (see above);
+    ``anonymous_share`` (0, 1]: that share of them (implies ``anonymous``). Raise
+    ValueError for a share outside (0, 1].
     """
     the_map = scenario.landmark_map
+    if anonymous_share is not None:
+        if not 0.0 < anonymous_share <= 1.0:
+            raise ValueError(f'anonymous_share must be in (0, 1]; got {anonymous_share}')
+        anonymous = True
     if anonymous:
+        chosen = the_map.ids
+        if anonymous_share is not None and anonymous_share < 1.0:
+            count = max(1, int(round(anonymous_share * len(chosen))))
+            chosen = np.sort(np.random.default_rng([seed, 19, 1]).choice(
+                chosen, count, replace=False))
         the_map = LandmarkMap(the_map.ids, the_map.positions, the_map.frame_id,
-                              the_map.tags, anonymous_ids=the_map.ids)
+                              the_map.tags, anonymous_ids=chosen)
     rng = np.random.default_rng([seed, 19])
     with BagWriter(out, compress=compress, overwrite=overwrite) as writer:
         messages = _Messages(writer.typestore)
         writer.add_topic(DETECTIONS_TOPIC, 'sensor_msgs/msg/PointCloud2')
         writer.add_topic(GROUND_TRUTH_TOPIC, 'geometry_msgs/msg/PoseStamped')
+        if anonymous:
+            writer.add_topic(ASSOCIATION_TRUTH_TOPIC, DIAGNOSTIC_ARRAY)
         counts = []
         for frame in scenario.frames(seed):
             counts.append(len(frame.ids))
             if anonymous:
-                mixed = anonymize(frame, rng, the_map.anonymous_ids, scenario.image_size,
-                                  clutter=clutter, missed=missed, sigma_px=scenario.sigma_px,
-                                  frame_id=CAMERA_FRAME).detections
-                cloud = encode_mixed_pointcloud(mixed, messages.cloud, messages.field,
-                                                header_class=messages.header,
+                sim = anonymize(frame, rng, the_map.anonymous_ids, scenario.image_size,
+                                clutter=clutter, missed=missed, sigma_px=scenario.sigma_px,
+                                frame_id=CAMERA_FRAME)
+                cloud = encode_mixed_pointcloud(sim.detections, messages.cloud,
+                                                messages.field, header_class=messages.header,
                                                 time_class=messages.time)
+                writer.write(ASSOCIATION_TRUTH_TOPIC, frame.stamp_ns,
+                             messages.association_truth(frame.stamp_ns, sim.truth_ids,
+                                                        scenario.landmark_map.frame_id))
             else:
                 cloud = messages.detections(frame)
             writer.write(DETECTIONS_TOPIC, frame.stamp_ns, cloud)
@@ -154,6 +196,9 @@ def _parser() -> argparse.ArgumentParser:
                         help='false detections per true one with --anonymous (default 0.2)')
     parser.add_argument('--missed', type=float, default=0.2,
                         help='share of landmarks missed with --anonymous (default 0.2)')
+    parser.add_argument('--anonymous-share', type=float, default=None, metavar='S',
+                        help='make this share of the landmarks anonymous, the rest keep '
+                             'their ids (implies --anonymous)')
     return parser
 
 
@@ -172,7 +217,8 @@ def main(argv: Optional[list] = None) -> int:
     try:
         summary = simulate(args.out, scenario, args.seed, compress=not args.no_compress,
                            overwrite=args.overwrite, anonymous=args.anonymous,
-                           clutter=args.clutter, missed=args.missed)
+                           clutter=args.clutter, missed=args.missed,
+                           anonymous_share=args.anonymous_share)
     except ValueError as error:
         print(f'simulate: {error}', file=sys.stderr)
         return 2
