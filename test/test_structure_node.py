@@ -18,9 +18,12 @@ from ros_harness import executable, NodeProcess, Probe
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import PointCloud2, PointField
 from std_srvs.srv import Trigger
+from uncal_localizer.anonymous import StaleIndexError
+from uncal_localizer.core.association.storage import default_index_path
 from uncal_localizer.detections.frame import DetectionFrame
 from uncal_localizer.detections.pointcloud import encode_pointcloud
 from uncal_localizer.landmark_map import LandmarkMap
+from uncal_localizer.localizer_config import load_anonymous_index
 from uncal_localizer.mapping import MapBuilder
 from uncal_localizer.ros.conversions import pose_message, stamp_from_ns
 from uncal_localizer.simulation.scenarios import build
@@ -283,3 +286,44 @@ def test_round_trip_bag_to_map_to_localization(tmp_path, probe, structure):
     assert _median_position_error(replayed.stdout) < 0.08, replayed.stdout
     published = re.search(r'availability ([0-9.]+) %', replayed.stdout)
     assert published and float(published.group(1)) > 80.0, replayed.stdout
+
+
+def test_writes_the_invariants_index_beside_the_map(tmp_path, probe, structure):
+    # Mapped with ids, written for a localizer whose detections carry none (issue 19).
+    scenario = replace(build('smooth_zoom', 8.0), rate_hz=10.0)
+    map_file = tmp_path / 'anonymous.yaml'
+    params = dict(FAST, map_file=map_file, autosave_period_s=0.0, write_anonymous_index=True)
+    process = structure(params, tmp_path / 'log.txt')
+    diags = probe.collect(DiagnosticArray, '/diagnostics')
+    feeder = Feeder(probe, scenario)
+    _feed_until_settled(probe, feeder, diags, process)
+    response = _call(probe, probe.node.create_client(Trigger, '/structure/save_map'))
+    assert response.success, response.message
+    index_file = default_index_path(str(map_file))
+    assert f'index {index_file}' in response.message
+    saved = LandmarkMap.from_params_file(str(map_file))
+    assert len(saved) >= 20 and np.array_equal(saved.anonymous_ids, np.sort(saved.ids))
+    # The localizer's loader takes the index beside the map, checked against it.
+    index = load_anonymous_index({'anonymous_index': ''}, saved, str(map_file))
+    assert index is not None and sorted(index.ids.tolist()) == sorted(saved.ids.tolist())
+    assert process.stop(signal.SIGTERM) == 0, process.log()
+    final = LandmarkMap.from_params_file(str(map_file))
+    assert load_anonymous_index({'anonymous_index': ''}, final, str(map_file)) is not None
+    # Another map beside that index is refused as stale, with a clear message.
+    moved = LandmarkMap(final.ids, final.positions + 0.1, anonymous_ids=final.ids)
+    with pytest.raises(StaleIndexError, match='rebuild it'):
+        load_anonymous_index({'anonymous_index': ''}, moved, str(map_file))
+
+
+def test_without_the_parameter_no_index_is_written(tmp_path, probe, structure):
+    scenario = replace(build('smooth_zoom', 4.0), rate_hz=10.0)
+    map_file = tmp_path / 'plain.yaml'
+    process = structure(dict(FAST, map_file=map_file, autosave_period_s=0.0),
+                        tmp_path / 'log.txt')
+    diags = probe.collect(DiagnosticArray, '/diagnostics')
+    _feed_until_settled(probe, Feeder(probe, scenario), diags, process)
+    response = _call(probe, probe.node.create_client(Trigger, '/structure/save_map'))
+    assert response.success and 'index' not in response.message, response.message
+    assert not LandmarkMap.from_params_file(str(map_file)).has_anonymous
+    assert not default_index_path(str(map_file)).exists()
+    assert process.stop(signal.SIGTERM) == 0, process.log()

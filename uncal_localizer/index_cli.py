@@ -5,6 +5,7 @@ Build the invariants index of a map's anonymous landmarks (issue 19) and write i
 landmarks ``landmarks.anonymous_ids`` or ``landmarks.all_anonymous`` name), builds the
 index (``core.association.index``) and writes ``map.index.npz`` next to it (``--out``
 elsewhere). The localizer and replay load it at start and refuse it once the map changes.
+:func:`write_index` is what the structure node calls (``write_anonymous_index``).
 """
 
 import argparse
@@ -12,8 +13,25 @@ import sys
 from typing import Optional
 
 from .anonymous import anonymous_index
+from .core.association.index import InvariantIndex
 from .core.association.storage import default_index_path, save_index
 from .landmark_map import LandmarkMap, MapError
+
+
+def write_index(the_map: LandmarkMap, map_file: str, out: Optional[str] = None) -> tuple:
+    """
+    Build the index of the anonymous landmarks of ``the_map`` (read from ``map_file``).
+
+    Write it to ``out`` (default: <map>.index.npz beside ``map_file``), atomically; return
+    (path, InvariantIndex). Raise MapError when the map has no anonymous landmarks.
+    """
+    if not the_map.has_anonymous:
+        raise MapError(f'{map_file} has no anonymous landmarks: set landmarks.anonymous_ids '
+                       'or landmarks.all_anonymous')
+    index: InvariantIndex = anonymous_index(the_map)
+    path = out or str(default_index_path(map_file))
+    save_index(index, path)
+    return path, index
 
 
 def main(argv: Optional[list] = None) -> int:
@@ -30,13 +48,11 @@ def main(argv: Optional[list] = None) -> int:
     except MapError as error:
         print(f'anonymous_index: {error}', file=sys.stderr)
         return 2
-    if not the_map.has_anonymous:
-        print(f'anonymous_index: {args.map} has no anonymous landmarks: set '
-              'landmarks.anonymous_ids or landmarks.all_anonymous', file=sys.stderr)
+    try:
+        out, index = write_index(the_map, args.map, args.out)
+    except MapError as error:
+        print(f'anonymous_index: {error}', file=sys.stderr)
         return 2
-    index = anonymous_index(the_map)
-    out = args.out or str(default_index_path(args.map))
-    save_index(index, out)
     print(f'{out}: {len(the_map.anonymous_ids)} anonymous landmarks, {len(index.planes)} '
           f'planes, {len(index.groups)} five-point groups, {index.nbytes / 1e6:.1f} MB, '
           f'built in {index.build_seconds:.2f} s')

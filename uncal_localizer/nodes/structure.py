@@ -8,10 +8,14 @@ landmarks are triangulated periodically on a worker thread, never in a callback.
 is written in the params format the localizer loads. Topics, services and parameters are
 listed by ``structure --help``. A managed (lifecycle) node: configure loads the saved
 state and the known map (a bad one fails the transition with its message), activate
-subscribes, deactivate pauses, cleanup saves and releases; autostart by default.
+subscribes, deactivate pauses, cleanup saves and releases; autostart by default. With
+``write_anonymous_index`` the map is written with its landmarks anonymous and the
+invariants index beside it (``index_cli.write_index``, rebuilt only when the landmarks
+changed): mapped with ids (tags), localized later from detections without them (issue 19).
 """
 
 from collections import deque
+from dataclasses import replace
 import os
 import sys
 import threading
@@ -30,6 +34,7 @@ from ..core.rotations import rotation_to_quaternion
 from ..detections.errors import MalformedMessageError
 from ..detections.frame import DetectionFrame
 from ..detections.pointcloud import decode_pointcloud
+from ..index_cli import write_index
 from ..landmark_map import LandmarkMap, MapError, write_params_file
 from ..mapping import (camera_pose_from_position_quaternion, MapBuilder, MapBuilderConfig,
                        MappingError, PoseBuffer, solve_job, write_state)
@@ -52,6 +57,10 @@ STRUCTURE_PARAMETERS = (
     ParameterSpec('known_map_file', '', 'Params file of landmarks known in advance: kept '
                   'fixed (never moved) and written into the map. Empty: none.',
                   read_only=True),
+    ParameterSpec('write_anonymous_index', False, 'Write the map with every landmark anonymous '
+                  '(landmarks.all_anonymous) and the invariants index of it beside map_file '
+                  '(<map>.index.npz, as the anonymous_index tool; rebuilt when the landmarks '
+                  'change), for a localizer whose detections carry no ids.', read_only=True),
     ParameterSpec('model', 'free', 'Camera internals: free (unknown, different in every '
                   'view: the paper), shared (unknown, the same in every view), calibrated '
                   '(given by intrinsics).', choices=('free', 'shared', 'calibrated'),
@@ -192,6 +201,7 @@ class StructureNode(ManagedNode):
         self._lifecycle_pubs = []
         self._service = None
         self._pending: Deque[DetectionFrame] = deque()
+        self._indexed = None  # (ids, positions) of the last index written
 
     # ----------------------------------------------------------- lifecycle
     def configure(self) -> None:
@@ -393,14 +403,28 @@ class StructureNode(ManagedNode):
                                                       ', '.join(messages or ['nothing saved']))
                 if len(landmark_map) == 0:
                     return False, 'no landmark determined yet; map not written'
+                if self.params['write_anonymous_index']:
+                    landmark_map = replace(landmark_map, anonymous_ids=landmark_map.ids)
                 write_params_file(self.params['map_file'], landmark_map)
-            except (OSError, MapError) as error:
+                if self.params['write_anonymous_index']:
+                    messages.append(self._write_index(landmark_map))
+            except (OSError, MapError, ValueError) as error:
                 self.stats.save_failures += 1
                 self.stats.last_error = f'save failed: {error}'
                 return False, self.stats.last_error
             self.stats.saves += 1
             messages.insert(0, f"{len(landmark_map)} landmarks to {self.params['map_file']}")
             return True, 'wrote ' + ', '.join(messages)
+
+    def _write_index(self, landmark_map: LandmarkMap) -> str:
+        """Write the index of ``landmark_map`` beside map_file unless it is unchanged."""
+        indexed = self._indexed
+        if (indexed is not None and np.array_equal(indexed[0], landmark_map.ids)
+                and np.array_equal(indexed[1], landmark_map.positions)):
+            return 'index unchanged'
+        path, index = write_index(landmark_map, self.params['map_file'])
+        self._indexed = (landmark_map.ids.copy(), landmark_map.positions.copy())
+        return f'index {path} ({len(index.groups)} groups, {index.build_seconds:.2f} s)'
 
     def _publish_markers(self) -> None:
         with self._lock:
