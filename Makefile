@@ -15,7 +15,7 @@ STAMP := $(VENV)/.installed
 ROBOT_STAMP := $(ROBOT_VENV)/.installed
 PIP := -m pip install --quiet --disable-pip-version-check
 
-.PHONY: test test-dev test-robot demo bench lint clean
+.PHONY: test test-dev test-robot demo demo-anonymous bench lint clean
 
 # $(call venv_rule,VENV,REQUIREMENTS,PYTHON,VERSION_TEST,WANTED,OTHER_PREREQUISITES):
 # build VENV with PYTHON (whose version v must pass VERSION_TEST, described by WANTED),
@@ -46,6 +46,12 @@ test-robot: $(ROBOT_STAMP)
 
 demo: $(STAMP)
 	$(PY) -m uncal_localizer.demo
+
+# One BLAS thread: on a loaded 2-core machine OpenBLAS's threads cost the node most of a
+# frame's time (latency median 216 ms and 43 % availability measured with them, 7 ms without).
+demo-anonymous: $(STAMP)
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(PY) -m uncal_localizer.demo --scenario zoom_steps \
+		--anonymous-share 0.5 --out demo_out/anonymous
 
 bench: $(STAMP)
 	$(PY) $(PIP) -r bench/requirements.txt

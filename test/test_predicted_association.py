@@ -11,6 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from uncal_localizer.core.association.predicted import (_joint_nis, _joint_nis_factored,
                                                         associate, PixelCovariance,
@@ -87,7 +88,9 @@ def test_predictor_gives_the_dense_prediction_and_follows_the_model(singular):
     rng = np.random.default_rng(2)
     points = rng.uniform([-3.0, -2.0, 4.0], [3.0, 2.0, 8.0], (25, 3))
     points[:3, 2] = -5.0  # behind the camera: not visible
-    rotation, position = np.eye(3), np.zeros(3)
+    rotation = Rotation.from_euler('xyz', [0.2, -0.3, 0.4]).as_matrix()
+    position = np.array([0.3, -0.2, 0.1])
+    points = position + (rotation.T @ (points - position).T).T  # the same view, turned
     root = rng.normal(0.0, 0.01, (10, 10 if not singular else 4))
     covariance = root @ root.T
     predictor = Predictor(points)

@@ -2,7 +2,10 @@
 `make demo`: a zooming camera moves through the example room; the live localizer follows.
 
 Simulates detections, publishes them over DDS to the real localizer executable at 30 Hz,
-prints a status line each second and a summary, and writes a plot.
+prints a status line each second and a summary, and writes a plot. ``--anonymous-share S``
+(``make demo-anonymous``): that share of the landmarks carries no id (id -1, 20 % of them
+missed, 20 % clutter added, ``simulation.anonymous``); the localizer associates them by
+prediction and the summary scores its ``association`` topic against the simulator's truth.
 """
 
 import argparse
@@ -11,12 +14,13 @@ from pathlib import Path
 import subprocess
 import sys
 import time
-from typing import Dict, List
+from typing import Dict, List, Optional
 
 import numpy as np
 
 from .detections.frame import DetectionFrame
-from .landmark_map import write_params_file
+from .landmark_map import LandmarkMap, write_params_file
+from .simulation.anonymous import anonymize
 from .simulation.scenarios import build, SimFrame
 
 
@@ -35,12 +39,15 @@ def _rotation_error_deg(estimate: np.ndarray, truth: np.ndarray) -> float:
 class _DemoRun:
     """Publish the scenario at its rate and collect what the localizer answers."""
 
-    def __init__(self, frames: List[SimFrame], rate_hz: float):
+    def __init__(self, frames: List[SimFrame], rate_hz: float, anonymous: Optional[dict] = None):
+        """``anonymous``: per stamp the AnonymousSimFrame to publish instead (or None)."""
         import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseStamped
         from rclpy.node import Node
         from rclpy.qos import qos_profile_sensor_data
         from sensor_msgs.msg import CameraInfo, PointCloud2, PointField
+        from .detections.anonymous import encode_mixed_pointcloud
         from .detections.pointcloud import encode_pointcloud
 
         self.rclpy = rclpy
@@ -48,6 +55,12 @@ class _DemoRun:
         self.node = Node('uncal_localizer_demo')
         self.frames = frames
         self.encode = lambda frame: encode_pointcloud(frame, PointCloud2, PointField)
+        self.encode_mixed = lambda mixed: encode_mixed_pointcloud(mixed, PointCloud2, PointField)
+        self.anonymous = anonymous
+        self.associations: Dict[int, np.ndarray] = {}
+        if anonymous is not None:
+            self.node.create_subscription(DiagnosticArray, 'association',
+                                          self._on_association, 50)
         self.publisher = self.node.create_publisher(PointCloud2, 'detections',
                                                     qos_profile_sensor_data)
         self.node.create_subscription(PoseStamped, 'pose', self._on_pose, 50)
@@ -67,6 +80,12 @@ class _DemoRun:
                              Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix(),
                              time.monotonic())
 
+    def _on_association(self, msg) -> None:
+        for status in msg.status:
+            values = {kv.key: kv.value for kv in status.values}
+            self.associations[int(values['stamp_ns'])] = np.array(
+                [int(v) for v in values['landmark_ids'].split()], dtype=np.int64)
+
     def _on_info(self, msg) -> None:
         self.focal[msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec] = msg.k[0]
 
@@ -74,9 +93,11 @@ class _DemoRun:
         if self.next_index >= len(self.frames):
             return
         sim = self.frames[self.next_index]
-        frame = DetectionFrame(stamp_ns=sim.stamp_ns, frame_id='camera_optical', ids=sim.ids,
-                               pixels=sim.pixels)
-        msg = self.encode(frame)
+        if self.anonymous is not None:
+            msg = self.encode_mixed(self.anonymous[sim.stamp_ns].detections)
+        else:
+            msg = self.encode(DetectionFrame(stamp_ns=sim.stamp_ns, frame_id='camera_optical',
+                                             ids=sim.ids, pixels=sim.pixels))
         self.sent_at[sim.stamp_ns] = time.monotonic()
         self.publisher.publish(msg)
         self.next_index += 1
@@ -123,7 +144,18 @@ def _summary(frames: List[SimFrame], run: _DemoRun) -> dict:
         rotation_errors.append(_rotation_error_deg(got[1].T, sim.truth.rotation))
         latencies.append(got[2] - run.sent_at[sim.stamp_ns])
     errors = np.asarray(errors)
+    right = wrong = true_total = 0
+    for stamp, sim in (run.anonymous or {}).items():
+        ids = run.associations.get(stamp)
+        if ids is None or len(ids) != len(sim.truth_ids):
+            continue
+        matched = ids >= 0
+        right += int(np.count_nonzero(ids[matched] == sim.truth_ids[matched]))
+        wrong += int(np.count_nonzero(ids[matched] != sim.truth_ids[matched]))
+        true_total += int(np.count_nonzero(sim.truth_ids >= 0))
     return {'frames': len(frames), 'poses': len(errors),
+            'association_right': right, 'association_wrong': wrong,
+            'association_true': true_total,
             'availability': len(errors) / max(len(frames), 1),
             'rms_position_m': float(np.sqrt(np.mean(errors ** 2))) if len(errors) else np.nan,
             'median_rotation_deg': float(np.median(rotation_errors)) if rotation_errors
@@ -173,7 +205,11 @@ def main(argv=None) -> int:
     parser.add_argument('--duration', type=float, default=20.0, help='seconds to simulate')
     parser.add_argument('--out', type=Path, default=Path('demo_out'))
     parser.add_argument('--seed', type=int, default=1)
+    parser.add_argument('--anonymous-share', type=float, default=None, metavar='S',
+                        help='share of the landmarks without ids (0..1; default: none)')
     args = parser.parse_args(argv)
+    if args.anonymous_share is not None and not 0.0 < args.anonymous_share <= 1.0:
+        parser.error(f'--anonymous-share must be in (0, 1]; got {args.anonymous_share}')
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_DOMAIN_ID', str(100 + os.getpid() % 100))
     args.out.mkdir(parents=True, exist_ok=True)
@@ -181,7 +217,17 @@ def main(argv=None) -> int:
     scenario = build(args.scenario, duration_s=args.duration)
     frames = list(scenario.frames(args.seed))
     params_file = args.out / 'map.yaml'
-    write_params_file(str(params_file), scenario.landmark_map,
+    the_map, anonymous = scenario.landmark_map, None
+    if args.anonymous_share is not None:
+        rng = np.random.default_rng([args.seed, 19])
+        chosen = np.sort(rng.choice(the_map.ids, max(1, int(round(
+            args.anonymous_share * len(the_map.ids)))), replace=False))
+        the_map = LandmarkMap(the_map.ids, the_map.positions, the_map.frame_id, the_map.tags,
+                              anonymous_ids=chosen)
+        anonymous = {f.stamp_ns: anonymize(f, rng, chosen, scenario.image_size,
+                                           sigma_px=scenario.sigma_px,
+                                           frame_id='camera_optical') for f in frames}
+    write_params_file(str(params_file), the_map,
                       extra={'image_width': scenario.image_size[0],
                              'image_height': scenario.image_size[1]})
     print(f'demo: {scenario.description}; {len(frames)} frames at {scenario.rate_hz:g} Hz, '
@@ -190,7 +236,7 @@ def main(argv=None) -> int:
     with open(log_path, 'w') as log:
         process = subprocess.Popen(_localizer_command(params_file), stdout=log,
                                    stderr=subprocess.STDOUT)
-        run = _DemoRun(frames, scenario.rate_hz)
+        run = _DemoRun(frames, scenario.rate_hz, anonymous)
         try:
             if not run.wait_for_localizer(process, 30.0):
                 print(f'demo: the localizer did not come up; see {log_path}', file=sys.stderr)
@@ -219,6 +265,13 @@ def main(argv=None) -> int:
           f"{100 * summary['rms_position_m']:.2f} cm, median rotation error "
           f"{summary['median_rotation_deg']:.3f} deg, latency median "
           f"{summary['median_latency_ms']:.2f} ms / p99 {summary['p99_latency_ms']:.2f} ms")
+    if anonymous is not None:
+        right, wrong = summary['association_right'], summary['association_wrong']
+        true = max(summary['association_true'], 1)
+        print(f'demo: {len(the_map.anonymous_ids)} of {len(the_map)} landmarks anonymous; '
+              f'associations {right} right, {wrong} wrong '
+              f'({100 * right / max(right + wrong, 1):.2f} % correct), '
+              f'{100 * right / true:.1f} % of the true anonymous detections associated')
     print(f"demo: plot {args.out / 'demo.png'}, localizer log {log_path}")
     return 0 if summary['availability'] > 0.5 else 1
 

@@ -146,14 +146,16 @@ class Predictor:
         rows = np.arange(m) if visible is None else np.flatnonzero(visible(pixels, depth))
         covariance = np.asarray(covariance, dtype=float)
         cols = min(jac_t.shape[0], covariance.shape[0])
-        # Interleaved rows u0 v0 u1 v1 ... of the visible landmarks, then the camera-frame
-        # (tau, omega) columns turned into (c, phi) as cameras.camera_to_world_jacobian.
+        # Interleaved rows u0 v0 u1 v1 ... of the visible landmarks in the camera-frame
+        # (tau, omega) columns; J_world = J_cam G with G = diag(-R, -R, I) (as
+        # cameras.camera_to_world_jacobian), so the factor is J_cam (G L).
         interleaved = np.empty((2 * len(rows), cols))
         interleaved[0::2], interleaved[1::2] = jac_t[:cols, rows].T, jac_t[:cols, m + rows].T
-        interleaved[:, 0:3] = -interleaved[:, 0:3] @ rotation
-        interleaved[:, 3:6] = -interleaved[:, 3:6] @ rotation
-        factor = interleaved @ _square_root(covariance[:cols, :cols])
-        return pixels, PixelCovariance(factor, np.zeros(2 * len(rows))), depth, rows
+        root = _square_root(covariance[:cols, :cols])
+        root[0:3] = -rotation @ root[0:3]
+        root[3:6] = -rotation @ root[3:6]
+        return (pixels, PixelCovariance(interleaved @ root, np.zeros(2 * len(rows))), depth,
+                rows)
 
 
 def predict_pixels(points: np.ndarray, rotation: np.ndarray, camera_position: np.ndarray,
@@ -167,7 +169,7 @@ def _square_root(covariance: np.ndarray) -> np.ndarray:
     """Return L with L L^T = covariance (Cholesky; eigenvalues clipped at 0 if singular)."""
     factor, info = _dpotrf(covariance, lower=1, clean=1, overwrite_a=0)
     if info == 0:
-        return factor
+        return factor if factor is not covariance else factor.copy()
     values, vectors = np.linalg.eigh(0.5 * (covariance + covariance.T))
     return vectors * np.sqrt(np.clip(values, 0.0, None))
 
