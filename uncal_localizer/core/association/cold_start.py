@@ -32,7 +32,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.stats import chi2
 
-from .five_point import features, invariants, ordered_groups
+from .five_point import features, invariants, log_jacobian, ordered_groups, vertex_keys
 from .index import InvariantIndex
 from ..candidate import Candidate, Intrinsics
 from ..errors import LocalizationError
@@ -40,7 +40,14 @@ from ..pose import PoseEstimate, solve_pose
 
 MAX_ASPECT_ERROR = 0.2  # |fy / fx - 1| (issue 19's gate)
 COARSE_GATE_SHARE = 0.04  # of the image diagonal: the homography pose is rough
-DEFAULT_RADIUS = 0.05  # feature distance (log-invariants) accepted as a match
+# Map error on the log-invariants (added to the propagated pixel noise), the chi^2 (2 dof)
+# of a key match, and the widest tolerance worth a lookup.
+DEFAULT_RADIUS = 0.01
+LOOKUP_TAIL = 3e-4  # a true key falls outside its chi^2 gate this rarely (first order)
+MAX_LOOKUP_RADIUS = 1.6
+# Image keys are searched in batches of growing tolerance (the ball radius, log units).
+BATCH_REACH = (0.1, 0.2, 0.4, 0.8, 1.6)
+IMAGE_NEIGHBOURS = 7  # an image group: a detection and 4 of its nearest neighbours
 AMBIGUITY_SLACK = 1
 # Free internals need depth: with fewer matched landmarks off the plane holding most of
 # them, a wrong association still fits (bench rooms: fx 1040 for a true 460 px, 3.4 m off).
@@ -155,51 +162,65 @@ def _pose_from_homography(h: np.ndarray, plane, centre: tuple, diagonal: float,
     return Candidate(rotation, translation, Intrinsics(f, f, centre[0], centre[1]))
 
 
-def _rough_support(index: InvariantIndex, pixels: np.ndarray, rows: np.ndarray,
-                   groups: np.ndarray, centre: tuple, diagonal: float, gate: float,
-                   chunk_cells: int = 2_000_000) -> np.ndarray:
-    """
-    Return, per hypothesis, how many detections its rough pose explains within ``gate``.
+def _inverse3(a: np.ndarray) -> tuple:
+    """Return (adjugate (g, 3, 3), determinant (g,)) of 3x3 matrices: inverse = adj / det."""
+    c = np.empty_like(a)
+    c[:, 0, 0] = a[:, 1, 1] * a[:, 2, 2] - a[:, 1, 2] * a[:, 2, 1]
+    c[:, 0, 1] = a[:, 0, 2] * a[:, 2, 1] - a[:, 0, 1] * a[:, 2, 2]
+    c[:, 0, 2] = a[:, 0, 1] * a[:, 1, 2] - a[:, 0, 2] * a[:, 1, 1]
+    c[:, 1, 0] = a[:, 1, 2] * a[:, 2, 0] - a[:, 1, 0] * a[:, 2, 2]
+    c[:, 1, 1] = a[:, 0, 0] * a[:, 2, 2] - a[:, 0, 2] * a[:, 2, 0]
+    c[:, 1, 2] = a[:, 0, 2] * a[:, 1, 0] - a[:, 0, 0] * a[:, 1, 2]
+    c[:, 2, 0] = a[:, 1, 0] * a[:, 2, 1] - a[:, 1, 1] * a[:, 2, 0]
+    c[:, 2, 1] = a[:, 0, 1] * a[:, 2, 0] - a[:, 0, 0] * a[:, 2, 1]
+    c[:, 2, 2] = a[:, 0, 0] * a[:, 1, 1] - a[:, 0, 1] * a[:, 1, 0]
+    det = a[:, 0, 0] * c[:, 0, 0] + a[:, 0, 1] * c[:, 1, 0] + a[:, 0, 2] * c[:, 2, 0]
+    return c, det
 
-    Steps 1-3 of the module docstring for all hypotheses at once: the homography of the
-    first four pairs (the fifth agrees: that is what the invariants matched), the rough
-    pose of ``_pose_from_homography`` (Gram-Schmidt instead of the SVD), all landmarks
-    projected, detections near a projected landmark counted (``_detection_table``).
+
+def _projective_bases(points: np.ndarray) -> np.ndarray:
+    """
+    Return (g, 3, 3) B with B e_i ~ p_i (i = 1..3) and B (1, 1, 1) ~ p_4, of (g, 4, 2).
+
+    The homography taking four points p to four points q is B_q B_p^-1: one 3x3 product
+    per hypothesis once each side's bases are known (per image group, per map group).
+    """
+    p = np.concatenate((points, np.ones(points.shape[:2] + (1,))), axis=2)
+    a = p[:, :3].transpose(0, 2, 1)  # columns p1, p2, p3
+    adj, det = _inverse3(a)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        lam = np.einsum('gij,gj->gi', adj, p[:, 3]) / det[:, None]
+    return a * lam[:, None, :]
+
+
+def _rough_poses(index: InvariantIndex, pixels: np.ndarray, key_rows: np.ndarray,
+                 source: np.ndarray, groups: np.ndarray, centre: tuple,
+                 diagonal: float) -> tuple:
+    """
+    Return (rotation (h, 3, 3), translation (h, 3), f (h,), valid (h,)) per hypothesis.
+
+    Hypothesis i: detections ``key_rows[source[i]]`` image map group ``groups[i]``.
+
+    Steps 1-2 of the module docstring for all hypotheses at once: the homography of the
+    first four pairs (the fifth agrees: that is what the invariants matched), then the
+    rough pose of ``_pose_from_homography`` (Gram-Schmidt instead of the SVD).
     """
     count = len(groups)
-    support = np.zeros(count, dtype=np.int64)
     if not count:
-        return support
+        return np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0, bool)
+    # Image side in centred pixels / diagonal, map side in plane coordinates: both O(1).
     src = index.group_coords[groups]  # (h, 5, 2)
-    dst = pixels[rows] - np.asarray(centre)
-    # Normalise each side (centroid, mean distance) for a well-conditioned solve.
-    s_mean = src.mean(axis=1, keepdims=True)
-    s_scale = np.linalg.norm(src - s_mean, axis=2).mean(axis=1)[:, None, None] + 1e-12
-    d_mean = dst.mean(axis=1, keepdims=True)
-    d_scale = np.linalg.norm(dst - d_mean, axis=2).mean(axis=1)[:, None, None] + 1e-12
-    a, b = (src - s_mean) / s_scale, (dst - d_mean) / d_scale
-    system = np.zeros((count, 8, 8))
-    rhs = np.zeros((count, 8))
-    x, y, u, v = a[:, :4, 0], a[:, :4, 1], b[:, :4, 0], b[:, :4, 1]
-    system[:, 0::2, 0], system[:, 0::2, 1], system[:, 0::2, 2] = x, y, 1.0
-    system[:, 0::2, 6], system[:, 0::2, 7] = -u * x, -u * y
-    system[:, 1::2, 3], system[:, 1::2, 4], system[:, 1::2, 5] = x, y, 1.0
-    system[:, 1::2, 6], system[:, 1::2, 7] = -v * x, -v * y
-    rhs[:, 0::2], rhs[:, 1::2] = u, v
-    solvable = np.abs(np.linalg.det(system)) > 1e-12
-    h = np.zeros((count, 9))
-    h[solvable, :8] = np.linalg.solve(system[solvable], rhs[solvable][..., None])[..., 0]
-    h[:, 8] = 1.0
-    h = h.reshape(count, 3, 3)
-    ts = np.zeros((count, 3, 3))
-    ts[:, 0, 0] = ts[:, 1, 1] = 1.0 / s_scale[:, 0, 0]
-    ts[:, :2, 2] = -s_mean[:, 0] / s_scale[:, 0]
-    ts[:, 2, 2] = 1.0
-    td_inv = np.zeros((count, 3, 3))
-    td_inv[:, 0, 0] = td_inv[:, 1, 1] = d_scale[:, 0, 0]
-    td_inv[:, :2, 2] = d_mean[:, 0]
-    td_inv[:, 2, 2] = 1.0
-    hc = td_inv @ h @ ts  # plane coords -> centred pixels
+    unique_rows, row_of = np.unique(source, return_inverse=True)
+    image = (pixels[key_rows[unique_rows, :4]] - np.asarray(centre)) / diagonal
+    image_bases = _projective_bases(image)
+    unique_groups, group_of = np.unique(groups, return_inverse=True)
+    map_adj, _ = _inverse3(_projective_bases(index.group_coords[unique_groups, :4]))
+    with np.errstate(invalid='ignore', over='ignore'):
+        hc = np.matmul(image_bases[row_of.reshape(-1)], map_adj[group_of.reshape(-1)])
+    hc[:, :2, :] *= diagonal  # plane coords -> centred pixels
+    hc /= np.maximum(np.abs(hc).max(axis=(1, 2)), 1e-300)[:, None, None]
+    solvable = np.isfinite(hc).all(axis=(1, 2))
+    hc[~solvable] = np.eye(3)
     h1, h2 = hc[:, :, 0], hc[:, :, 1]
     a1 = h1[:, 0] * h2[:, 0] + h1[:, 1] * h2[:, 1]
     a2 = h1[:, 0] ** 2 + h1[:, 1] ** 2 - h2[:, 0] ** 2 - h2[:, 1] ** 2
@@ -222,18 +243,40 @@ def _rough_support(index: InvariantIndex, pixels: np.ndarray, rows: np.ndarray,
     rp = np.stack((r1, r2, np.cross(r1, r2)), axis=2)
     origins = np.stack([p.origin for p in index.planes])[index.group_plane[groups]]
     bases = np.stack([p.basis for p in index.planes])[index.group_plane[groups]]
-    rotation = rp @ bases
-    translation = t - np.matmul(rotation, origins[:, :, None])[:, :, 0]
+    rotation = np.matmul(rp, bases)
+    translation = t - np.einsum('hij,hj->hi', rotation, origins)
+    return rotation, translation, f, valid
+
+
+def _rough_support(index: InvariantIndex, pixels: np.ndarray, groups: np.ndarray,
+                   rough: tuple, centre: tuple, gate: float,
+                   chunk_cells: int = 2_000_000) -> np.ndarray:
+    """
+    Return, per hypothesis, how many detections its rough pose explains within ``gate``.
+
+    Step 3 of the module docstring, without least squares: the group's NEARBY_LANDMARKS
+    (``index.group_nearby``) projected with the rough pose, detections near a projected
+    landmark counted (``_detection_table``).
+    """
+    rotation, translation, f, valid = rough
+    count = len(groups)
+    support = np.zeros(count, dtype=np.int64)
+    if not count:
+        return support
     table = _detection_table(pixels, gate, centre)
     cell = 0.5 * gate
     rows_n, cols_n, words = table.shape
+    nearby = index.group_nearby
+    if nearby.shape[0] != len(index.groups):
+        nearby = np.broadcast_to(np.arange(len(index.positions)), (len(index.groups),
+                                                                   len(index.positions)))
     positions32 = index.positions.astype(np.float32)
-    per = max(1, chunk_cells // max(1, len(positions32)))
+    per = max(1, chunk_cells // max(1, nearby.shape[1]))
     for lo in range(0, count, per):
         sl = slice(lo, min(count, lo + per))
         # Pixels in cell units: rows of R scaled by f / cell, centre folded into the shift.
         rot = rotation[sl].astype(np.float32)
-        cam = np.matmul(positions32, rot.transpose(0, 2, 1)) + translation[
+        cam = np.matmul(positions32[nearby[groups[sl]]], rot.transpose(0, 2, 1)) + translation[
             sl, None, :].astype(np.float32)
         z = cam[:, :, 2]
         front = z > 1e-6
@@ -342,45 +385,205 @@ def _distinct(a: np.ndarray, b: np.ndarray) -> bool:
     return differ >= 3 or (differ + only >= 3 and differ > 0)
 
 
-def _query_hypotheses(index: InvariantIndex, pixels: np.ndarray, image_neighbours: int,
-                      radius: float) -> tuple:
-    """Return the image groups' count and hypotheses (rows (h, 5), groups (h,)), best first."""
-    n = len(pixels)
-    k = min(image_neighbours, n - 1)
+def _image_groups(pixels: np.ndarray, image_neighbours: int) -> list:
+    """Return the image 5-groups: each detection with 4 of its nearest detections."""
+    k = min(image_neighbours, len(pixels) - 1)
     _, near = cKDTree(pixels).query(pixels, k=k + 1)
     groups = set()
     for row in near:
         for rest in combinations(sorted(row[1:].tolist()), 4):
             groups.add(tuple(sorted((int(row[0]),) + rest)))
-    groups = sorted(groups)
-    sizes, rows, _ = ordered_groups(pixels, groups, all_orders=True)
-    if not len(rows):
-        return 0, np.zeros((0, 5), np.int64), np.zeros(0, np.int64)
+    return sorted(groups)
+
+
+@dataclass(frozen=True)
+class _ImageKeys:
+    """
+    The image groups: ordering-free keys (best-conditioned first) and their orders.
+
+    Group u has hull size ``hulls[u]``, key ``keys[u]`` with covariance ``covariance[u]``
+    and lookup radius ``reach[u]``; ``orders[u]`` lists its rows of ``rows`` (the
+    hull-consistent orders, -1 padded) whose five-point features ``features`` (covariance
+    ``feature_covariance``) align a matched map group with the detections.
+    """
+
+    groups: int
+    hulls: np.ndarray  # (u,)
+    keys: np.ndarray  # (u, 5)
+    covariance: np.ndarray  # (u, 5, 5)
+    reach: np.ndarray  # (u,)
+    orders: np.ndarray  # (u, 12)
+    rows: np.ndarray  # (r, 5) detection indices in one order
+    features: np.ndarray  # (r, 4)
+    feature_covariance: np.ndarray  # (r, 2, 2)
+
+
+def _largest_eigenvalue(cov: np.ndarray) -> np.ndarray:
+    """Return the largest eigenvalue of each symmetric matrix in (g, k, k)."""
+    if not len(cov):
+        return np.zeros(0)
+    return np.linalg.eigvalsh(cov)[:, -1]
+
+
+def _image_keys(pixels: np.ndarray, image_neighbours: int, radius: float,
+                sigma_px: float) -> _ImageKeys:
+    """
+    Return the image groups' keys with their tolerances (well-conditioned first).
+
+    Tolerance: the pixel noise ``sigma_px`` propagated to each key (``vertex_keys``) and
+    each ordered feature (``log_jacobian``), plus ``radius``^2 I for the map's own error.
+    Groups whose lookup radius exceeds MAX_LOOKUP_RADIUS (nearly collinear triples: the
+    key says little) are dropped.
+    """
+    groups = np.asarray(_image_groups(pixels, image_neighbours), dtype=np.int64)
+    empty = _ImageKeys(len(groups), np.zeros(0, np.int64), np.zeros((0, 5)),
+                       np.zeros((0, 5, 5)), np.zeros(0), np.zeros((0, 12), np.int64),
+                       np.zeros((0, 5), np.int64), np.zeros((0, 4)), np.zeros((0, 2, 2)))
+    if not len(groups):
+        return empty
+    hulls, keys, cov = vertex_keys(pixels[groups], sigma_px)
+    reach = np.full(len(groups), np.inf)
+    for hull in np.unique(hulls):
+        pick = np.flatnonzero(hulls == hull)
+        block = cov[pick][:, :hull, :hull] + radius ** 2 * np.eye(hull)
+        cov[np.ix_(pick, np.arange(hull), np.arange(hull))] = block
+        with np.errstate(invalid='ignore'):
+            reach[pick] = np.sqrt(_lookup_chi2(int(hull)) * _largest_eigenvalue(block))
+    finite = np.array([np.isfinite(k[:h]).all() for k, h in zip(keys, hulls)], dtype=bool)
+    good = finite & np.isfinite(reach) & (reach <= MAX_LOOKUP_RADIUS)
+    keep = np.flatnonzero(good)[np.argsort(reach[good], kind='stable')]
+    if not len(keep):
+        return empty
+    _, rows, owner = ordered_groups(pixels, groups[keep].tolist(), all_orders=True)
     feats = features(invariants(pixels[rows]))
-    good = np.isfinite(feats).all(axis=1)
-    found_rows, found_groups = [], []
-    for hull in np.unique(sizes[good]):
-        pick = np.flatnonzero(good & (sizes == hull))
-        for r, hits in zip(pick, index.query(int(hull), feats[pick], radius)):
+    jac = log_jacobian(pixels[rows])
+    fcov = sigma_px ** 2 * np.matmul(jac, jac.transpose(0, 2, 1)) + radius ** 2 * np.eye(2)
+    orders = np.full((len(keep), 12), -1, dtype=np.int64)
+    slot = np.zeros(len(keep), dtype=np.int64)
+    for r, u in enumerate(owner):
+        orders[u, slot[u]] = r
+        slot[u] += 1
+    return _ImageKeys(len(groups), hulls[keep], keys[keep], cov[keep], reach[keep], orders,
+                      rows, feats, fcov)
+
+
+def _lookup_chi2(dof: int) -> float:
+    """Return the chi^2 gate of a key match with ``dof`` components (LOOKUP_TAIL)."""
+    return float(chi2.isf(LOOKUP_TAIL, dof))
+
+
+def _query_hypotheses(index: InvariantIndex, keys: _ImageKeys, pick: np.ndarray) -> tuple:
+    """
+    Return the hypotheses of the image groups ``pick``: (ordered row (h,), map group (h,)).
+
+    A stored group matches when its vertex key is within the group's chi^2 gate
+    (Mahalanobis); its stored order is then aligned with the image order whose five-point
+    features are nearest (the same gate, 2 dof, and the same signs). Smallest distance
+    first.
+    """
+    found_u, found_groups = [], []
+    for hull in np.unique(keys.hulls[pick]):
+        chosen = pick[keys.hulls[pick] == hull]
+        for u, hits in zip(chosen, index.query(int(hull), keys.keys[chosen],
+                                               keys.reach[chosen])):
             if len(hits):
-                found_rows.append(np.full(len(hits), r))
+                found_u.append(np.full(len(hits), u))
                 found_groups.append(hits)
-    if not found_rows:
-        return len(groups), np.zeros((0, 5), np.int64), np.zeros(0, np.int64)
-    hyp_rows = rows[np.concatenate(found_rows)]
+    if not found_u:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    owner = np.concatenate(found_u)
     hyp_groups = np.concatenate(found_groups)
-    distance = np.linalg.norm(index.group_features[hyp_groups] - feats[np.concatenate(
-        found_rows)], axis=1)
-    # Smallest feature distance first. (A geometric-hashing vote over the pairs ranked
-    # the true hypotheses lower on the bench rooms: it is not used.)
-    order = np.argsort(distance, kind='stable')
-    return len(groups), hyp_rows[order], hyp_groups[order]
+    hull = keys.hulls[owner]
+    delta = np.nan_to_num(index.group_keys[hyp_groups] - keys.keys[owner])
+    mask = np.arange(5)[None, :] < hull[:, None]
+    delta = np.where(mask, delta, 0.0)
+    cov = np.where(mask[:, :, None] & mask[:, None, :], keys.covariance[owner],
+                   np.eye(5)[None])
+    key_distance = np.einsum('hi,hi->h', delta, np.linalg.solve(cov, delta[..., None])[..., 0])
+    gates = np.array([0.0] + [_lookup_chi2(k) for k in range(1, 6)])
+    match = key_distance < gates[hull]
+    owner, hyp_groups = owner[match], hyp_groups[match]
+    # Align: the image order whose (I1, I2) is nearest the stored group's, same signs.
+    rows = keys.orders[owner]  # (h, 12)
+    valid = rows >= 0
+    safe = np.maximum(rows, 0)
+    diff = index.group_features[hyp_groups][:, None, :2] - keys.features[safe][:, :, :2]
+    inverse = np.linalg.inv(keys.feature_covariance)
+    distance = np.einsum('hoi,hoij,hoj->ho', diff, inverse[safe], diff)
+    same_signs = np.all(index.group_features[hyp_groups][:, None, 2:] ==
+                        keys.features[safe][:, :, 2:], axis=2)
+    distance = np.where(valid & same_signs & np.isfinite(distance), distance, np.inf)
+    best = np.argmin(distance, axis=1)
+    best_distance = distance[np.arange(len(best)), best]
+    keep = best_distance < _lookup_chi2(2)
+    # (A geometric-hashing vote over the pairs ranked the true hypotheses lower on the
+    # bench rooms: it is not used.)
+    order = np.flatnonzero(keep)[np.argsort(key_distance[match][keep], kind='stable')]
+    return rows[order, best[order]], hyp_groups[order]
+
+
+class _Checker:
+    """Verify one hypothesis (steps 1-4 of the module docstring) against the detections."""
+
+    def __init__(self, index, pixels, tree, image_size, centre, diagonal, coarse,
+                 inlier_threshold_px, min_inliers, sigma_px, rng):
+        self.index, self.pixels, self.tree = index, pixels, tree
+        self.image_size, self.centre, self.diagonal = image_size, centre, diagonal
+        self.coarse, self.threshold = coarse, inlier_threshold_px
+        self.min_inliers, self.sigma_px, self.rng = min_inliers, sigma_px, rng
+        self.check_gate = max(3.0, 0.5 * inlier_threshold_px) * 2.0
+        self.full_fits = 0
+
+    def verify(self, det_rows: np.ndarray, group: int) -> Optional[_Accepted]:
+        """Return the accepted pose of 'det_rows image map group ``group``', or None."""
+        index, pixels, positions = self.index, self.pixels, self.index.positions
+        members = index.groups[group]
+        plane = index.planes[index.group_plane[group]]
+        coords = plane.coordinates(positions[members])
+        h = _homography(coords, pixels[det_rows])
+        if h is None:
+            return None
+        back, w = _apply(h, coords)
+        if not (np.all(w > 0) or np.all(w < 0)) or np.abs(back - pixels[det_rows]).max() > \
+                self.check_gate:
+            return None
+        rough = _pose_from_homography(h, plane, self.centre, self.diagonal, coords)
+        if rough is None:
+            return None
+        association = _guided(rough, positions, pixels, self.coarse, self.tree)
+        if np.count_nonzero(association >= 0) < self.min_inliers:
+            return None
+        self.full_fits += 1
+        pose, association = _fit(positions, pixels, association, rough, self.image_size,
+                                 self.threshold, self.rng)
+        if pose is None:
+            return None
+        for _ in range(REMATCH_ROUNDS):
+            association = _guided(pose.as_candidate(), positions, pixels, self.threshold,
+                                  self.tree)
+            if np.count_nonzero(association >= 0) < self.min_inliers:
+                return None
+            pose, association = _fit(positions, pixels, association, pose, self.image_size,
+                                     self.threshold, self.rng)
+            if pose is None:
+                return None
+        explained = int(np.count_nonzero(association >= 0))
+        if explained < self.min_inliers:
+            return None
+        dof = 2 * explained - 10
+        if explained * pose.rms_px ** 2 / self.sigma_px ** 2 > chi2.isf(CHI2_TAIL, dof):
+            return None  # residuals too large for the noise: a wrong match is being absorbed
+        matched_planes = index.landmark_plane[association[association >= 0]]
+        on_main = np.bincount(matched_planes[matched_planes >= 0]).max(initial=0)
+        if len(matched_planes) - on_main < MIN_OFF_PLANE:
+            return None
+        return _Accepted(pose, association)
 
 
 def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tuple, *,
                        sigma_px: float = 1.0, inlier_threshold_px: float = 5.0,
                        radius: float = DEFAULT_RADIUS,
-                       image_neighbours: int = 7, min_inliers: int = 9,
+                       image_neighbours: Optional[int] = None, min_inliers: int = 9,
                        max_hypotheses: int = 4000, time_budget_s: float = 2.0,
                        rng: Optional[np.random.Generator] = None) -> ColdStartResult:
     """
@@ -408,77 +611,56 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     if n < max(5, min_inliers) or not len(index.groups):
         stats = ColdStartStats(0, 0, 0, 0, 0, 0, 0, time.perf_counter() - start)
         return ColdStartResult('not_found', None, none, stats)
-    positions = index.positions
     diagonal = math.hypot(width, height)
     centre = (0.5 * width, 0.5 * height)
     coarse = COARSE_GATE_SHARE * diagonal
     tree = cKDTree(pixels)
-    n_groups, hyp_rows, hyp_groups = _query_hypotheses(index, pixels, image_neighbours, radius)
-    n_hypotheses = len(hyp_groups)
-    support = _rough_support(index, pixels, hyp_rows, hyp_groups, centre, diagonal, coarse)
-    promising = np.flatnonzero(support >= min_inliers)
-    promising = promising[np.argsort(-support[promising], kind='stable')]
-    hyp_rows, hyp_groups = hyp_rows[promising], hyp_groups[promising]
+    keys = _image_keys(pixels, IMAGE_NEIGHBOURS if image_neighbours is None else
+                       image_neighbours, radius, sigma_px)
+    check = _Checker(index, pixels, tree, (width, height), centre, diagonal, coarse,
+                     inlier_threshold_px, min_inliers, sigma_px, rng)
     accepted: List[_Accepted] = []
-    tried = skipped = full = 0
-    check_gate = max(3.0, 0.5 * inlier_threshold_px) * 2.0
-    for det_rows, group in zip(hyp_rows, hyp_groups):
-        if tried >= max_hypotheses or time.perf_counter() - start > time_budget_s:
+    n_hypotheses = n_promising = tried = skipped = 0
+    done = 0
+    for limit in BATCH_REACH:
+        # Best-conditioned image keys first; stop after the batch that localized (a
+        # symmetric twin's keys are the same image keys: they are in the same batch).
+        upto = int(np.searchsorted(keys.reach, limit, side='right'))
+        if upto <= done:
+            continue
+        source, hyp_groups = _query_hypotheses(index, keys, np.arange(done, upto))
+        done = upto
+        n_hypotheses += len(hyp_groups)
+        rough = _rough_poses(index, pixels, keys.rows, source, hyp_groups, centre, diagonal)
+        support = _rough_support(index, pixels, hyp_groups, rough, centre, coarse)
+        promising = np.flatnonzero(support >= min_inliers)
+        promising = promising[np.argsort(-support[promising], kind='stable')]
+        n_promising += len(promising)
+        for det_rows, group in zip(keys.rows[source[promising]], hyp_groups[promising]):
+            if tried >= max_hypotheses or time.perf_counter() - start > time_budget_s:
+                break
+            members = index.groups[group]
+            if any(np.array_equal(a.association[det_rows], members) for a in accepted):
+                skipped += 1
+                continue
+            tried += 1
+            entry = check.verify(det_rows, group)
+            if entry is None:
+                continue
+            same = [i for i, a in enumerate(accepted)
+                    if not _distinct(a.association, entry.association)]
+            if same:
+                if entry.support > accepted[same[0]].support:
+                    accepted[same[0]] = entry
+            else:
+                accepted.append(entry)
+        if accepted or tried >= max_hypotheses or \
+                time.perf_counter() - start > time_budget_s:
             break
-        members = index.groups[group]
-        if any(np.array_equal(a.association[det_rows], members) for a in accepted):
-            skipped += 1
-            continue
-        tried += 1
-        plane = index.planes[index.group_plane[group]]
-        coords = plane.coordinates(positions[members])
-        h = _homography(coords, pixels[det_rows])
-        if h is None:
-            continue
-        back, w = _apply(h, coords)
-        if not (np.all(w > 0) or np.all(w < 0)) or np.abs(back - pixels[det_rows]).max() > \
-                check_gate:
-            continue
-        rough = _pose_from_homography(h, plane, centre, diagonal, coords)
-        if rough is None:
-            continue
-        association = _guided(rough, positions, pixels, coarse, tree)
-        if np.count_nonzero(association >= 0) < min_inliers:
-            continue
-        full += 1
-        pose, association = _fit(positions, pixels, association, rough, (width, height),
-                                 inlier_threshold_px, rng)
-        if pose is None:
-            continue
-        for _ in range(REMATCH_ROUNDS):
-            association = _guided(pose.as_candidate(), positions, pixels,
-                                  inlier_threshold_px, tree)
-            if np.count_nonzero(association >= 0) < min_inliers:
-                pose = None
-                break
-            pose, association = _fit(positions, pixels, association, pose, (width, height),
-                                     inlier_threshold_px, rng)
-            if pose is None:
-                break
-        if pose is None or np.count_nonzero(association >= 0) < min_inliers:
-            continue
-        explained = int(np.count_nonzero(association >= 0))
-        dof = 2 * explained - 10
-        if explained * pose.rms_px ** 2 / sigma_px ** 2 > chi2.isf(CHI2_TAIL, dof):
-            continue  # residuals too large for the noise: a wrong match is being absorbed
-        matched_planes = index.landmark_plane[association[association >= 0]]
-        on_main = np.bincount(matched_planes[matched_planes >= 0]).max(initial=0)
-        if len(matched_planes) - on_main < MIN_OFF_PLANE:
-            continue
-        entry = _Accepted(pose, association)
-        same = [i for i, a in enumerate(accepted) if not _distinct(a.association, association)]
-        if same:
-            if entry.support > accepted[same[0]].support:
-                accepted[same[0]] = entry
-        else:
-            accepted.append(entry)
+    full = check.full_fits
+    n_groups = keys.groups
     elapsed = time.perf_counter() - start
-    stats = ColdStartStats(n_groups, n_hypotheses, len(hyp_groups), tried, skipped, full,
+    stats = ColdStartStats(n_groups, n_hypotheses, n_promising, tried, skipped, full,
                            len(accepted),
                            elapsed)
     if not accepted:

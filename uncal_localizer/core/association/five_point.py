@@ -98,6 +98,37 @@ def invariants(points: np.ndarray) -> np.ndarray:
     return out
 
 
+# The triples of (I1, I2) with their exponents: log|I| = sum of sign x log|M_ijk|.
+_TERMS = (((4, 3, 1), 1), ((5, 2, 1), 1), ((4, 2, 1), -1), ((5, 3, 1), -1)), \
+    (((4, 2, 1), 1), ((5, 3, 2), 1), ((4, 3, 2), -1), ((5, 2, 1), -1))
+
+
+def log_jacobian(points: np.ndarray) -> np.ndarray:
+    """
+    Return d(log|I1|, log|I2|) / d(pixels) of ordered groups: (g, 5, 2) -> (g, 2, 10).
+
+    With M = (p_j - p_i) x (p_k - p_i), d log|M| = dM / M, and dM is linear in the three
+    points; the columns are (x1, y1, ..., x5, y5). Used to turn the pixel noise into the
+    lookup tolerance of each image group (first-order propagation).
+    """
+    pts = np.asarray(points, dtype=float)
+    out = np.zeros((len(pts), 2, 10))
+    for row, terms in enumerate(_TERMS):
+        for (i, j, k), sign in terms:
+            a, b, c = pts[:, i - 1], pts[:, j - 1], pts[:, k - 1]
+            m = ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
+                 - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+            with np.errstate(divide='ignore', invalid='ignore'):
+                w = sign / m
+            grads = ((i, b[:, 1] - c[:, 1], c[:, 0] - b[:, 0]),
+                     (j, c[:, 1] - a[:, 1], a[:, 0] - c[:, 0]),
+                     (k, a[:, 1] - b[:, 1], b[:, 0] - a[:, 0]))
+            for point, gx, gy in grads:
+                out[:, row, 2 * (point - 1)] += w * gx
+                out[:, row, 2 * (point - 1) + 1] += w * gy
+    return out
+
+
 def features(values: np.ndarray) -> np.ndarray:
     """Return the (g, 4) lookup features: log|I1|, log|I2| and the signs x SIGN_SEPARATION."""
     values = np.asarray(values, dtype=float)
@@ -125,3 +156,81 @@ def ordered_groups(points2d: np.ndarray, groups: Sequence[Sequence[int]],
     if not rows:
         return np.zeros(0, int), np.zeros((0, 5), int), np.zeros(0, int)
     return np.asarray(sizes), np.asarray(rows, dtype=np.int64), np.asarray(owner)
+
+
+def _vertex_layout(points: np.ndarray) -> tuple:
+    """
+    Return (hull size (g,), vertex (g, 5), others (g, 5, 4)) of five-point groups.
+
+    Per hull vertex (the first ``size`` columns; the rest -1), the other four points in
+    angular order as seen from it (all lie in a half-plane: it is a hull vertex).
+    """
+    count = len(points)
+    sizes = np.zeros(count, np.int64)
+    vertex = np.full((count, 5), -1, np.int64)
+    others = np.zeros((count, 5, 4), np.int64)
+    for g in range(count):
+        hull = convex_hull_order(points[g])
+        sizes[g] = len(hull)
+        for slot, i in enumerate(hull):
+            rest = [j for j in range(5) if j != i]
+            rel = points[g, rest] - points[g, i]
+            axis = rel.mean(axis=0)
+            angle = np.arctan2(rel[:, 1] * axis[0] - rel[:, 0] * axis[1],
+                               rel[:, 0] * axis[0] + rel[:, 1] * axis[1])
+            vertex[g, slot] = i
+            others[g, slot] = np.asarray(rest)[np.argsort(angle)]
+    return sizes, vertex, others
+
+
+def _vertex_values(points: np.ndarray, vertex: np.ndarray, others: np.ndarray) -> np.ndarray:
+    """Return (g, 5) log cross-ratios of the lines from each hull vertex (NaN past the hull)."""
+    g = np.arange(len(points))[:, None]
+    safe = np.maximum(vertex, 0)
+    origin = points[g, safe]  # (g, 5, 2)
+    rel = points[g[:, :, None], others] - origin[:, :, None, :]  # (g, 5, 4, 2)
+
+    def cross(a: int, b: int) -> np.ndarray:
+        return rel[..., a, 0] * rel[..., b, 1] - rel[..., a, 1] * rel[..., b, 0]
+
+    with np.errstate(divide='ignore', invalid='ignore'):
+        ratio = cross(0, 1) * cross(2, 3) / (cross(0, 2) * cross(1, 3))
+        out = np.log(np.abs(ratio))
+    out[vertex < 0] = np.nan
+    return out
+
+
+def vertex_keys(points: np.ndarray, sigma_px: float = 0.0) -> tuple:
+    """
+    Return (hull size (g,), key (g, 5), covariance (g, 5, 5)) of unordered 5-point groups.
+
+    The key needs no point order: at each hull vertex the four lines to the other points,
+    taken in angular order, have a cross-ratio (a projective invariant, the same read in
+    either direction); the hull vertices' log cross-ratios, sorted, are unchanged by any
+    homography that keeps the points in front (it keeps the hull and reverses at most the
+    angular orders) and by any relabelling. One lookup per image group then replaces one
+    per hull-consistent order (10 for a pentagon). Columns past the hull size are NaN.
+    ``covariance`` propagates isotropic pixel noise ``sigma_px`` to the sorted key (first
+    order, numerical); zero when sigma_px is 0.
+    """
+    pts = np.asarray(points, dtype=float)
+    sizes, vertex, others = _vertex_layout(pts)
+    values = _vertex_values(pts, vertex, others)
+    order = np.argsort(np.where(np.isnan(values), np.inf, values), axis=1)
+    rows = np.arange(len(pts))[:, None]
+    key = values[rows, order]
+    cov = np.zeros((len(pts), 5, 5))
+    if sigma_px > 0.0 and len(pts):
+        scale = np.sqrt(np.mean(np.sum((pts - pts.mean(axis=1, keepdims=True)) ** 2, axis=2),
+                                axis=1))
+        step = 1e-4 * np.maximum(scale, 1e-12)
+        jac = np.zeros((len(pts), 5, 10))
+        for c in range(10):
+            shift = np.zeros_like(pts)
+            shift[:, c // 2, c % 2] = step
+            plus = _vertex_values(pts + shift, vertex, others)[rows, order]
+            minus = _vertex_values(pts - shift, vertex, others)[rows, order]
+            jac[:, :, c] = (plus - minus) / (2.0 * step[:, None])
+        jac = np.nan_to_num(jac, nan=0.0, posinf=0.0, neginf=0.0)
+        cov = sigma_px ** 2 * np.matmul(jac, jac.transpose(0, 2, 1))
+    return sizes, key, cov

@@ -28,10 +28,13 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .five_point import features, invariants, ordered_groups
+from .five_point import features, invariants, ordered_groups, vertex_keys
 
 DEFAULT_NEIGHBOURS = 8
 MIN_PLANE_POINTS = 5
+# Landmarks ranked by a hypothesis' rough pose: the group's nearest in 3-D (co-visible
+# with it), so ranking a hypothesis costs the same at M = 100 and M = 1,000.
+NEARBY_LANDMARKS = 48
 
 
 @dataclass(frozen=True, eq=False)
@@ -63,25 +66,50 @@ class InvariantIndex:
     landmark_plane: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     group_coords: np.ndarray = field(default_factory=lambda: np.zeros((0, 5, 2)))
     trees: Dict[int, Tuple[cKDTree, np.ndarray]] = field(default_factory=dict)
+    group_nearby: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.int32))
+    group_keys: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
 
     @property
     def nbytes(self) -> int:
         """Return the memory held by the arrays and trees (trees counted as their data)."""
         total = sum(a.nbytes for a in (self.ids, self.positions, self.groups,
                                        self.group_plane, self.group_hull, self.group_features,
-                                       self.group_coords, self.landmark_plane))
+                                       self.group_coords, self.landmark_plane,
+                                       self.group_nearby, self.group_keys))
         total += sum(p.members.nbytes + p.origin.nbytes + p.basis.nbytes for p in self.planes)
         for tree, rows in self.trees.values():
             total += 2 * tree.data.nbytes + tree.indices.nbytes + rows.nbytes
         return int(total)
 
-    def query(self, hull: int, feats: np.ndarray, radius: float) -> List[np.ndarray]:
-        """Return, per feature row, the group numbers of hull size ``hull`` within radius."""
+    def query(self, hull: int, keys: np.ndarray, radius) -> List[np.ndarray]:
+        """
+        Return, per key row, the group numbers of hull size ``hull`` within ``radius``.
+
+        ``keys`` are ordering-free vertex keys (``five_point.vertex_keys``, first ``hull``
+        columns used); ``radius`` a scalar or one per row.
+        """
         if hull not in self.trees:
-            return [np.zeros(0, np.int64) for _ in range(len(feats))]
+            return [np.zeros(0, np.int64) for _ in range(len(keys))]
         tree, rows = self.trees[hull]
-        hits = tree.query_ball_point(feats, r=radius)
+        hits = tree.query_ball_point(np.asarray(keys)[:, :hull], r=radius)
         return [rows[np.asarray(h, dtype=np.int64)] for h in hits]
+
+    def build_trees(self) -> None:
+        """(Re)build the KD-tree of the vertex keys of each hull size."""
+        self.trees = {}
+        for hull in np.unique(self.group_hull):
+            members = np.flatnonzero(self.group_hull == hull)
+            self.trees[int(hull)] = (cKDTree(self.group_keys[members, :int(hull)]), members)
+
+
+def nearby_landmarks(positions: np.ndarray, groups: np.ndarray,
+                     count: int = NEARBY_LANDMARKS) -> np.ndarray:
+    """Return (g, k) int32: per group the k map landmarks nearest its centroid (3-D)."""
+    k = min(count, len(positions))
+    if not len(groups) or not k:
+        return np.zeros((len(groups), k), np.int32)
+    _, near = cKDTree(positions).query(positions[groups].mean(axis=1), k=k)
+    return np.asarray(near, dtype=np.int32).reshape(len(groups), k)
 
 
 def map_digest(ids: np.ndarray, positions: np.ndarray) -> str:
@@ -180,15 +208,19 @@ def build_index(ids, positions, *, neighbours: int = DEFAULT_NEIGHBOURS,
     if len(rows):
         coords = np.stack([planes[p].coordinates(positions[r]) for p, r in zip(plane_of, rows)])
         feats = features(invariants(coords))
+    keys = vertex_keys(coords)[1] if len(rows) else np.zeros((0, 5))
     good = np.isfinite(feats).all(axis=1) if len(rows) else np.zeros(0, bool)
+    if len(rows):
+        hull_cols = np.arange(5)[None, :] < sizes[:, None]
+        good &= np.where(hull_cols, np.isfinite(keys), True).all(axis=1)
     index = InvariantIndex(ids, positions, tuple(planes), rows[good], plane_of[good],
                            sizes[good], feats[good], map_digest(ids, positions), 0.0)
     index.group_coords = coords[good] if len(rows) else coords
+    index.group_keys = keys[good] if len(rows) else keys
+    index.group_nearby = nearby_landmarks(positions, index.groups)
     index.landmark_plane = np.full(len(ids), -1, dtype=np.int64)
     for number, plane in enumerate(planes):
         index.landmark_plane[plane.members] = number
-    for hull in np.unique(index.group_hull):
-        members = np.flatnonzero(index.group_hull == hull)
-        index.trees[int(hull)] = (cKDTree(index.group_features[members]), members)
+    index.build_trees()
     index.build_seconds = time.perf_counter() - start
     return index

@@ -14,11 +14,10 @@ import tempfile
 import zipfile
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .index import InvariantIndex, Plane
 
-FORMAT = 'uncal_localizer invariants index 1'
+FORMAT = 'uncal_localizer invariants index 2'  # 2: ordering-free vertex keys
 
 
 def default_index_path(map_file: str) -> Path:
@@ -35,7 +34,8 @@ def save_index(index: InvariantIndex, path: str) -> None:
               'ids': index.ids, 'positions': index.positions, 'groups': index.groups,
               'group_plane': index.group_plane, 'group_hull': index.group_hull,
               'group_features': index.group_features, 'group_coords': index.group_coords,
-              'landmark_plane': index.landmark_plane,
+              'landmark_plane': index.landmark_plane, 'group_nearby': index.group_nearby,
+              'group_keys': index.group_keys,
               'plane_count': np.array(len(index.planes))}
     for number, plane in enumerate(index.planes):
         arrays[f'plane{number}_members'] = plane.members
@@ -72,7 +72,9 @@ def load_index(path: str) -> InvariantIndex:
                                    data['group_features'], str(data['map_digest']),
                                    float(data['build_seconds']),
                                    landmark_plane=data['landmark_plane'],
-                                   group_coords=data['group_coords'])
+                                   group_coords=data['group_coords'],
+                                   group_nearby=data['group_nearby'],
+                                   group_keys=data['group_keys'])
     except OSError as error:
         raise ValueError(f'cannot read the invariants index {path}: {error}') from None
     except (KeyError, EOFError, zipfile.BadZipFile, ValueError) as error:
@@ -80,7 +82,5 @@ def load_index(path: str) -> InvariantIndex:
             raise
         raise ValueError(f'{path} is a damaged invariants index ({error}); rebuild it '
                          'with anonymous_index') from None
-    for hull in np.unique(index.group_hull):
-        members = np.flatnonzero(index.group_hull == hull)
-        index.trees[int(hull)] = (cKDTree(index.group_features[members]), members)
+    index.build_trees()
     return index
