@@ -34,9 +34,11 @@ from scipy.stats import chi2
 
 from .five_point import features, invariants, log_jacobian, ordered_groups, vertex_keys
 from .index import InvariantIndex
+from ..cameras import make_camera_model
 from ..candidate import Candidate, Intrinsics
 from ..errors import LocalizationError
 from ..pose import PoseEstimate, solve_pose
+from ..refine import refine
 
 MAX_ASPECT_ERROR = 0.2  # |fy / fx - 1| (issue 19's gate)
 COARSE_GATE_SHARE = 0.04  # of the image diagonal: the homography pose is rough
@@ -46,13 +48,21 @@ DEFAULT_RADIUS = 0.01
 LOOKUP_TAIL = 3e-4  # a true key falls outside its chi^2 gate this rarely (first order)
 MAX_LOOKUP_RADIUS = 1.6
 # Image keys are searched in batches of growing tolerance (the ball radius, log units).
-BATCH_REACH = (0.1, 0.2, 0.4, 0.8, 1.6)
+BATCH_REACH = tuple(0.05 * 2.0 ** (k / 2.0) for k in range(11))  # 0.05 .. 1.6
 IMAGE_NEIGHBOURS = 7  # an image group: a detection and 4 of its nearest neighbours
 AMBIGUITY_SLACK = 1
 # Free internals need depth: with fewer matched landmarks off the plane holding most of
 # them, a wrong association still fits (bench rooms: fx 1040 for a true 460 px, 3.4 m off).
 MIN_OFF_PLANE = 3
-REMATCH_ROUNDS = 2
+REMATCH_GATES = (3.0, 1.0, 1.0)  # x inlier_threshold_px: the rematch rounds
+# Focal lengths (x image diagonal) tried for the rough pose when Zhang's explains too few.
+FOCAL_SHARES = (0.4, 0.6, 0.9, 1.4)
+# The first fit may start from this many matches fewer than min_inliers: the wide
+# rematch of REMATCH_GATES finds the rest (the final pose still needs min_inliers).
+FIRST_FIT_SLACK = 2
+MIN_FIT_MATCHES = 6  # the free camera's 10 unknowns need 5 landmarks; one spare
+QUICK_ITERATIONS = 15
+FOCAL_SLACK = 3  # hypotheses this many detections short with Zhang's focal try FOCAL_SHARES
 # The final fit's chi^2 (sum of squared pixel errors / sigma^2, 2k - 10 dof) must not lie
 # in this upper tail: one wrong match absorbed by the free internals shows up there
 # (bench rooms: 2.2 px RMS at sigma 0.5 px, 0.9 m off).
@@ -132,8 +142,13 @@ def _apply(h: np.ndarray, pts: np.ndarray) -> tuple:
 
 
 def _pose_from_homography(h: np.ndarray, plane, centre: tuple, diagonal: float,
-                          group_coords: np.ndarray) -> Optional[Candidate]:
-    """Return a rough camera (square pixels, principal point ``centre``) from H."""
+                          group_coords: np.ndarray,
+                          focal: Optional[float] = None) -> Optional[Candidate]:
+    """
+    Return a rough camera (square pixels, principal point ``centre``) from H.
+
+    The focal length is Zhang's estimate from H unless ``focal`` is given.
+    """
     shift = np.array([[1.0, 0.0, -centre[0]], [0.0, 1.0, -centre[1]], [0.0, 0.0, 1.0]])
     hc = shift @ h
     h1, h2 = hc[:, 0], hc[:, 1]
@@ -144,6 +159,8 @@ def _pose_from_homography(h: np.ndarray, plane, centre: tuple, diagonal: float,
     f = 1.0 / math.sqrt(w) if w > 0.0 else diagonal
     if not (0.05 * diagonal < f < 20.0 * diagonal):
         f = diagonal
+    if focal is not None:
+        f = float(focal)
     m = np.diag([1.0 / f, 1.0 / f, 1.0]) @ hc
     scale = 2.0 / (np.linalg.norm(m[:, 0]) + np.linalg.norm(m[:, 1]))
     depth = (group_coords @ m[2, :2] + m[2, 2]) * scale
@@ -195,11 +212,12 @@ def _projective_bases(points: np.ndarray) -> np.ndarray:
 
 def _rough_poses(index: InvariantIndex, pixels: np.ndarray, key_rows: np.ndarray,
                  source: np.ndarray, groups: np.ndarray, centre: tuple,
-                 diagonal: float) -> tuple:
+                 diagonal: float, focal: Optional[np.ndarray] = None) -> tuple:
     """
     Return (rotation (h, 3, 3), translation (h, 3), f (h,), valid (h,)) per hypothesis.
 
     Hypothesis i: detections ``key_rows[source[i]]`` image map group ``groups[i]``.
+    ``focal`` (h,) replaces Zhang's focal estimate when given.
 
     Steps 1-2 of the module docstring for all hypotheses at once: the homography of the
     first four pairs (the fifth agrees: that is what the invariants matched), then the
@@ -229,6 +247,8 @@ def _rough_poses(index: InvariantIndex, pixels: np.ndarray, key_rows: np.ndarray
         w = -(a1 * b1 + a2 * b2) / (a1 * a1 + a2 * a2)
         f = np.where(w > 0.0, 1.0 / np.sqrt(np.abs(w)), diagonal)
     f = np.where((f > 0.05 * diagonal) & (f < 20.0 * diagonal), f, diagonal)
+    if focal is not None:
+        f = np.where(np.isnan(focal), f, focal)  # nan: keep Zhang's
     m = hc.copy()
     m[:, :2, :] /= f[:, None, None]
     scale = 2.0 / (np.linalg.norm(m[:, :, 0], axis=1) + np.linalg.norm(m[:, :, 1], axis=1))
@@ -351,7 +371,8 @@ def _guided(candidate: Candidate, positions: np.ndarray, pixels: np.ndarray, gat
     return association
 
 
-def _plausible(pose: PoseEstimate, image_size: tuple, positions: np.ndarray) -> bool:
+def _plausible(pose, image_size: tuple, positions: np.ndarray) -> bool:
+    """Say whether a camera (PoseEstimate or Candidate) passes issue 19's gates."""
     k = pose.intrinsics
     if not (k.fx > 0.0 and k.fy > 0.0) or abs(k.fy / k.fx - 1.0) >= MAX_ASPECT_ERROR:
         return False
@@ -375,6 +396,37 @@ def _fit(positions, pixels, association, start, image_size, threshold, rng):
     kept = association.copy()
     kept[used[~pose.inliers]] = -1
     return pose, kept
+
+
+def _quick_fit(positions, pixels, association, start: Candidate, model, image_size,
+               threshold):
+    """
+    Return (camera, kept association) of a robust refinement from ``start``, or (None, None).
+
+    The verification's fit: one Levenberg-Marquardt run with a redescending (Cauchy) loss
+    over pose + free internals, the plausibility gates, the detections within
+    ``threshold`` kept. (solve_pose's RANSAC fallback and distortion test would cost
+    tens of ms a hypothesis; the accepted pose is refitted by solve_pose at the end.)
+    """
+    used = np.flatnonzero(association >= 0)
+    if len(used) < MIN_FIT_MATCHES:
+        return None, None
+    points = positions[association[used]]
+    if np.count_nonzero(points @ start.rotation[2] + start.translation[2] > 0.0) < len(used):
+        return None, None
+    try:
+        result = refine(points, pixels[used], start, model, robust_loss='cauchy',
+                        loss_scale_px=0.5 * threshold, max_iterations=QUICK_ITERATIONS)
+    except (LocalizationError, np.linalg.LinAlgError, ValueError):
+        return None, None
+    camera = result.candidate
+    if not np.isfinite(result.params).all() or not _plausible(camera, image_size, points):
+        return None, None
+    residual = result.residuals
+    within = residual[:, 0] ** 2 + residual[:, 1] ** 2 < threshold ** 2
+    kept = association.copy()
+    kept[used[~within]] = -1
+    return camera, kept
 
 
 def _distinct(a: np.ndarray, b: np.ndarray) -> bool:
@@ -531,42 +583,38 @@ class _Checker:
         self.image_size, self.centre, self.diagonal = image_size, centre, diagonal
         self.coarse, self.threshold = coarse, inlier_threshold_px
         self.min_inliers, self.sigma_px, self.rng = min_inliers, sigma_px, rng
-        self.check_gate = max(3.0, 0.5 * inlier_threshold_px) * 2.0
+        self.model = make_camera_model('free', image_size=image_size)
         self.full_fits = 0
 
-    def verify(self, det_rows: np.ndarray, group: int) -> Optional[_Accepted]:
-        """Return the accepted pose of 'det_rows image map group ``group``', or None."""
+    def verify(self, rough: Candidate) -> Optional[_Accepted]:
+        """
+        Return the accepted pose a hypothesis' rough camera ``rough`` leads to, or None.
+
+        (The rough camera comes from the hypothesis' homography: ``_rough_poses``.)
+        """
         index, pixels, positions = self.index, self.pixels, self.index.positions
-        members = index.groups[group]
-        plane = index.planes[index.group_plane[group]]
-        coords = plane.coordinates(positions[members])
-        h = _homography(coords, pixels[det_rows])
-        if h is None:
-            return None
-        back, w = _apply(h, coords)
-        if not (np.all(w > 0) or np.all(w < 0)) or np.abs(back - pixels[det_rows]).max() > \
-                self.check_gate:
-            return None
-        rough = _pose_from_homography(h, plane, self.centre, self.diagonal, coords)
-        if rough is None:
-            return None
         association = _guided(rough, positions, pixels, self.coarse, self.tree)
-        if np.count_nonzero(association >= 0) < self.min_inliers:
+        if np.count_nonzero(association >= 0) < self.min_inliers - FIRST_FIT_SLACK:
             return None
         self.full_fits += 1
-        pose, association = _fit(positions, pixels, association, rough, self.image_size,
+        camera, association = _quick_fit(positions, pixels, association, rough, self.model,
+                                         self.image_size, self.threshold)
+        if camera is None:
+            return None
+        for gate in REMATCH_GATES:
+            # A fit of the first matches can predict the others a few thresholds off:
+            # match wide first, then at the inlier threshold.
+            association = _guided(camera, positions, pixels, gate * self.threshold, self.tree)
+            if np.count_nonzero(association >= 0) < self.min_inliers:
+                return None
+            camera, association = _quick_fit(positions, pixels, association, camera,
+                                             self.model, self.image_size, self.threshold)
+            if camera is None:
+                return None
+        pose, association = _fit(positions, pixels, association, camera, self.image_size,
                                  self.threshold, self.rng)
         if pose is None:
             return None
-        for _ in range(REMATCH_ROUNDS):
-            association = _guided(pose.as_candidate(), positions, pixels, self.threshold,
-                                  self.tree)
-            if np.count_nonzero(association >= 0) < self.min_inliers:
-                return None
-            pose, association = _fit(positions, pixels, association, pose, self.image_size,
-                                     self.threshold, self.rng)
-            if pose is None:
-                return None
         explained = int(np.count_nonzero(association >= 0))
         if explained < self.min_inliers:
             return None
@@ -628,15 +676,36 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
         upto = int(np.searchsorted(keys.reach, limit, side='right'))
         if upto <= done:
             continue
+        if time.perf_counter() - start > time_budget_s:
+            break
         source, hyp_groups = _query_hypotheses(index, keys, np.arange(done, upto))
         done = upto
         n_hypotheses += len(hyp_groups)
         rough = _rough_poses(index, pixels, keys.rows, source, hyp_groups, centre, diagonal)
         support = _rough_support(index, pixels, hyp_groups, rough, centre, coarse)
-        promising = np.flatnonzero(support >= min_inliers)
+        focal = np.full(len(hyp_groups), np.nan)  # nan: Zhang's
+        # Near a fronto-parallel view Zhang's focal is ill-determined: the hypotheses
+        # short of a few detections are re-ranked with fixed focal lengths too.
+        needed = min_inliers - FIRST_FIT_SLACK
+        near = np.flatnonzero((support < needed) & (support >= needed - FOCAL_SLACK))
+        for share in FOCAL_SHARES:
+            if not len(near):
+                break
+            fixed = np.full(len(near), share * diagonal)
+            again = _rough_support(index, pixels, hyp_groups[near], _rough_poses(
+                index, pixels, keys.rows, source[near], hyp_groups[near], centre, diagonal,
+                fixed), centre, coarse)
+            better = again > support[near]
+            support[near[better]] = again[better]
+            focal[near[better]] = fixed[better]
+        promising = np.flatnonzero(support >= needed)
         promising = promising[np.argsort(-support[promising], kind='stable')]
         n_promising += len(promising)
-        for det_rows, group in zip(keys.rows[source[promising]], hyp_groups[promising]):
+        rotation, translation, zhang, _ = _rough_poses(
+            index, pixels, keys.rows, source[promising], hyp_groups[promising], centre,
+            diagonal, np.where(np.isnan(focal[promising]), np.nan, focal[promising]))
+        for number, (det_rows, group) in enumerate(zip(keys.rows[source[promising]],
+                                                       hyp_groups[promising])):
             if tried >= max_hypotheses or time.perf_counter() - start > time_budget_s:
                 break
             members = index.groups[group]
@@ -644,7 +713,9 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
                 skipped += 1
                 continue
             tried += 1
-            entry = check.verify(det_rows, group)
+            f = float(zhang[number])
+            entry = check.verify(Candidate(rotation[number], translation[number],
+                                           Intrinsics(f, f, centre[0], centre[1])))
             if entry is None:
                 continue
             same = [i for i, a in enumerate(accepted)

@@ -163,23 +163,35 @@ def _vertex_layout(points: np.ndarray) -> tuple:
     Return (hull size (g,), vertex (g, 5), others (g, 5, 4)) of five-point groups.
 
     Per hull vertex (the first ``size`` columns; the rest -1), the other four points in
-    angular order as seen from it (all lie in a half-plane: it is a hull vertex).
+    angular order as seen from it (all lie in a half-plane: it is a hull vertex). Point i
+    is a hull vertex when some line through it and another point has the remaining
+    three strictly on one side.
     """
-    count = len(points)
-    sizes = np.zeros(count, np.int64)
-    vertex = np.full((count, 5), -1, np.int64)
+    pts = np.asarray(points, dtype=float)
+    count = len(pts)
+    pairs = [(i, j) for i in range(5) for j in range(5) if i != j]
+    on_hull = np.zeros((count, 5), dtype=bool)
+    for i, j in pairs:
+        rest = [k for k in range(5) if k not in (i, j)]
+        edge = pts[:, j] - pts[:, i]
+        rel = pts[:, rest] - pts[:, i, None]
+        side = edge[:, None, 0] * rel[:, :, 1] - edge[:, None, 1] * rel[:, :, 0]
+        on_hull[:, i] |= np.all(side > 0.0, axis=1) | np.all(side < 0.0, axis=1)
+    sizes = on_hull.sum(axis=1)
+    first = np.argsort(~on_hull, axis=1, kind='stable')  # hull vertices first
+    vertex = np.where(np.arange(5)[None, :] < sizes[:, None], first, -1)
     others = np.zeros((count, 5, 4), np.int64)
-    for g in range(count):
-        hull = convex_hull_order(points[g])
-        sizes[g] = len(hull)
-        for slot, i in enumerate(hull):
-            rest = [j for j in range(5) if j != i]
-            rel = points[g, rest] - points[g, i]
-            axis = rel.mean(axis=0)
-            angle = np.arctan2(rel[:, 1] * axis[0] - rel[:, 0] * axis[1],
-                               rel[:, 0] * axis[0] + rel[:, 1] * axis[1])
-            vertex[g, slot] = i
-            others[g, slot] = np.asarray(rest)[np.argsort(angle)]
+    rows = np.arange(count)
+    for i in range(5):
+        rest = np.array([k for k in range(5) if k != i])
+        rel = pts[:, rest] - pts[:, i, None]
+        axis = rel.mean(axis=1, keepdims=True)
+        angle = np.arctan2(rel[..., 1] * axis[..., 0] - rel[..., 0] * axis[..., 1],
+                           rel[..., 0] * axis[..., 0] + rel[..., 1] * axis[..., 1])
+        ordered = rest[np.argsort(angle, axis=1)]  # (g, 4)
+        for slot in range(5):
+            take = vertex[:, slot] == i
+            others[rows[take], slot] = ordered[take]
     return sizes, vertex, others
 
 
