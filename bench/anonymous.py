@@ -35,7 +35,8 @@ import numpy as np
 
 from uncal_localizer import solve_pose
 from uncal_localizer.core.association import build_index, localize_anonymous
-from uncal_localizer.core.association.scenes import anonymous_frame, ROOM, room_map
+from uncal_localizer.core.association.scenes import (anonymous_frame, PLANAR_MOUNT, ROOM,
+                                                     room_map)
 from uncal_localizer.core.bounds import cramer_rao_bound
 from uncal_localizer.core.errors import LocalizationError
 from uncal_localizer.detections.frame import DetectionFrame
@@ -44,6 +45,7 @@ from uncal_localizer.pipeline import LocalizerPipeline, PipelineConfig
 from uncal_localizer.simulation.anonymous import anonymize
 from uncal_localizer.simulation.scenarios import build
 
+BUDGET_S, PLANAR_BUDGET_S = 2.0, 1.0  # the cold start's targets: 6-DOF, planar motion
 N30 = (27, 33)  # frames with this many landmarks in view give the "n = 30" cost
 DENSE_ID_OFFSET = 1000
 
@@ -120,26 +122,39 @@ def scaled_room(m: int) -> tuple:
     return (ROOM[0] * scale, ROOM[1] * scale, ROOM[2])
 
 
-def run(frames: int, seed: int, m: int = 100) -> dict:
-    """Return the cold-start figures over ``frames`` seeded frames of one room of m."""
+def run(frames: int, seed: int, m: int = 100, motion: str = 'free') -> dict:
+    """
+    Return the cold-start figures over ``frames`` seeded frames of one room of m.
+
+    ``motion='planar'``: a ground robot with the camera on PLANAR_MOUNT (1.2 m up, pitched
+    0.25 rad up), the cold start told the mount, a 1 s budget (the target); the same
+    map as the 6-DOF run of this seed and M.
+    """
     rng = np.random.default_rng(seed)
     room = scaled_room(m)
     positions = room_map(rng, m, room)
     ids = np.arange(m)
     index = build_index(ids, positions)
+    planar = motion == 'planar'
+    if planar:
+        rng = np.random.default_rng([seed, 2])  # the same map, planar frames
+    mount = PLANAR_MOUNT if planar else None
     counts = {'correct': 0, 'wrong': 0, 'ambiguous': 0, 'not_found': 0}
     seconds, peer_seconds, tried = [], [], []
     for number in range(frames):
-        frame = anonymous_frame(rng, positions, room=room)
+        frame = anonymous_frame(rng, positions, room=room, camera_in_base=mount)
         result = localize_anonymous(index, frame.pixels, frame.image_size,
-                                    rng=np.random.default_rng(number))
+                                    rng=np.random.default_rng(number), motion=motion,
+                                    camera_in_base=mount,
+                                    time_budget_s=PLANAR_BUDGET_S if planar else BUDGET_S)
         seconds.append(result.stats.seconds)
         tried.append(result.stats.tried)
         true = frame.truth_index >= 0
         start = time.perf_counter()
         try:
             solve_pose(positions[frame.truth_index[true]], frame.pixels[true],
-                       image_size=frame.image_size, rng=np.random.default_rng(number))
+                       image_size=frame.image_size, rng=np.random.default_rng(number),
+                       motion=motion, camera_in_base=mount)
         except LocalizationError:
             pass
         peer_seconds.append(time.perf_counter() - start)
@@ -149,7 +164,7 @@ def run(frames: int, seed: int, m: int = 100) -> dict:
         bound = cramer_rao_bound(frame.camera, positions[frame.truth_index[true]], 1.0)
         error = np.linalg.norm(result.pose.camera_position - frame.camera.camera_position)
         counts['correct' if error < 3.0 * bound.position_rms else 'wrong'] += 1
-    return {'m': m, 'frames': frames, 'seed': seed, **counts,
+    return {'m': m, 'motion': motion, 'frames': frames, 'seed': seed, **counts,
             'median_s': float(np.median(seconds)), 'p95_s': float(np.percentile(seconds, 95)),
             'median_ratio_to_id_solve': float(np.median(seconds) / np.median(peer_seconds)),
             'median_hypotheses_tried': float(np.median(tried)),

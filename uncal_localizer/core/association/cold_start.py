@@ -62,6 +62,10 @@ FOCAL_SHARES = (0.4, 0.6, 0.9, 1.4)
 FIRST_FIT_SLACK = 2
 MIN_FIT_MATCHES = 6  # the free camera's 10 unknowns need 5 landmarks; one spare
 QUICK_ITERATIONS = 15
+# Planar motion: how far a rough pose's axes (world z components) and height (share of
+# its distance to the group) may stray from the mount's.
+PLANAR_AXIS_TOLERANCE = 0.3
+PLANAR_HEIGHT_TOLERANCE = 0.45
 FOCAL_SLACK = 3  # hypotheses this many detections short with Zhang's focal try FOCAL_SHARES
 # The final fit's chi^2 (sum of squared pixel errors / sigma^2, 2k - 10 dof) must not lie
 # in this upper tail: one wrong match absorbed by the free internals shows up there
@@ -382,12 +386,19 @@ def _plausible(pose, image_size: tuple, positions: np.ndarray) -> bool:
     return bool(np.all(depth > 0.0))
 
 
-def _fit(positions, pixels, association, start, image_size, threshold, rng):
+def _fit(positions, pixels, association, start, image_size, threshold, rng, mount=None):
+    """Return (solve_pose's estimate, kept association) from ``start``, or (None, None)."""
     used = np.flatnonzero(association >= 0)
     try:
-        pose = solve_pose(positions[association[used]], pixels[used], prior=start,
-                          model='free', image_size=image_size, inlier_threshold_px=threshold,
-                          rng=rng)
+        if mount is None:
+            pose = solve_pose(positions[association[used]], pixels[used], prior=start,
+                              model='free', image_size=image_size,
+                              inlier_threshold_px=threshold, rng=rng)
+        else:
+            pose = solve_pose(positions[association[used]], pixels[used], prior=start,
+                              model='free', image_size=image_size,
+                              inlier_threshold_px=threshold, rng=rng, motion='planar',
+                              camera_in_base=mount)
     except LocalizationError:
         return None, None
     if pose.status != 'converged' or not _plausible(pose, image_size,
@@ -396,6 +407,25 @@ def _fit(positions, pixels, association, start, image_size, threshold, rng):
     kept = association.copy()
     kept[used[~pose.inliers]] = -1
     return pose, kept
+
+
+def _fits_mount(rough: tuple, mount: np.ndarray, group_points: np.ndarray) -> np.ndarray:
+    """
+    Return the hypotheses whose rough pose the mount allows: (h,) bool.
+
+    The world z components of the camera's x and z axes are the mount's whatever the yaw
+    (R_bc[2, 0], R_bc[2, 2]); the camera's height is the mount's. The rough pose is rough
+    (square pixels, principal point at the centre): the tolerances are wide, and the
+    height's grows with the distance to the group (a focal error scales the depth).
+    """
+    rotation, translation, _, valid = rough
+    axes = mount[:3, :3]
+    centre = -np.einsum('hji,hj->hi', rotation, translation)
+    distance = np.linalg.norm(group_points.mean(axis=1) - centre, axis=1)
+    height = np.abs(centre[:, 2] - mount[2, 3])
+    return (valid & (np.abs(rotation[:, 0, 2] - axes[2, 0]) < PLANAR_AXIS_TOLERANCE)
+            & (np.abs(rotation[:, 2, 2] - axes[2, 2]) < PLANAR_AXIS_TOLERANCE)
+            & (height < PLANAR_HEIGHT_TOLERANCE * distance))
 
 
 def _quick_fit(positions, pixels, association, start: Candidate, model, image_size,
@@ -578,12 +608,13 @@ class _Checker:
     """Verify one hypothesis (steps 1-4 of the module docstring) against the detections."""
 
     def __init__(self, index, pixels, tree, image_size, centre, diagonal, coarse,
-                 inlier_threshold_px, min_inliers, sigma_px, rng):
+                 inlier_threshold_px, min_inliers, sigma_px, rng, mount=None):
         self.index, self.pixels, self.tree = index, pixels, tree
         self.image_size, self.centre, self.diagonal = image_size, centre, diagonal
         self.coarse, self.threshold = coarse, inlier_threshold_px
         self.min_inliers, self.sigma_px, self.rng = min_inliers, sigma_px, rng
         self.model = make_camera_model('free', image_size=image_size)
+        self.mount = mount
         self.full_fits = 0
 
     def verify(self, rough: Candidate) -> Optional[_Accepted]:
@@ -612,7 +643,7 @@ class _Checker:
             if camera is None:
                 return None
         pose, association = _fit(positions, pixels, association, camera, self.image_size,
-                                 self.threshold, self.rng)
+                                 self.threshold, self.rng, self.mount)
         if pose is None:
             return None
         explained = int(np.count_nonzero(association >= 0))
@@ -633,7 +664,8 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
                        radius: float = DEFAULT_RADIUS,
                        image_neighbours: Optional[int] = None, min_inliers: int = 9,
                        max_hypotheses: int = 4000, time_budget_s: float = 2.0,
-                       rng: Optional[np.random.Generator] = None) -> ColdStartResult:
+                       rng: Optional[np.random.Generator] = None, motion: str = 'free',
+                       camera_in_base=None) -> ColdStartResult:
     """
     Localize a camera with free internals from anonymous ``pixels`` (n, 2) and ``index``.
 
@@ -643,6 +675,13 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     coordinate; do not understate it) is not in the CHI2_TAIL upper tail; the search
     stops after ``max_hypotheses`` verifications or
     ``time_budget_s`` seconds. Raise ValueError on bad input.
+
+    ``motion='planar'``: a ground robot (base on the map plane z = 0, world z up) with the
+    camera on the known mount ``camera_in_base`` (4x4 T_base_camera, as solve_pose). The
+    mount fixes the camera's height, pitch and roll, leaving x, y, yaw and the focal
+    length of the rough pose (four unknowns): hypotheses whose rough pose disagrees with
+    the mount (PLANAR_AXIS_TOLERANCE, PLANAR_HEIGHT_TOLERANCE) are dropped before they
+    are ranked, and the accepted pose is solve_pose's planar fit.
     """
     start = time.perf_counter()
     pixels = np.asarray(pixels, dtype=float)
@@ -653,6 +692,14 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
         raise ValueError(f'sigma_px must be > 0 pixels; got {sigma_px}')
     if not (width > 0.0 and height > 0.0):
         raise ValueError(f'image_size must be a positive (width, height); got {image_size}')
+    if motion not in ('free', 'planar'):
+        raise ValueError(f"motion must be 'free' or 'planar'; got {motion!r}")
+    mount = None
+    if motion == 'planar':
+        mount = None if camera_in_base is None else np.asarray(camera_in_base, dtype=float)
+        if mount is None or mount.shape != (4, 4) or not np.isfinite(mount).all():
+            raise ValueError("motion='planar' needs camera_in_base, a finite 4x4 "
+                             'T_base_camera')
     rng = np.random.default_rng(0) if rng is None else rng
     n = len(pixels)
     none = np.full(n, -1, dtype=np.int64)
@@ -666,7 +713,7 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     keys = _image_keys(pixels, IMAGE_NEIGHBOURS if image_neighbours is None else
                        image_neighbours, radius, sigma_px)
     check = _Checker(index, pixels, tree, (width, height), centre, diagonal, coarse,
-                     inlier_threshold_px, min_inliers, sigma_px, rng)
+                     inlier_threshold_px, min_inliers, sigma_px, rng, mount)
     accepted: List[_Accepted] = []
     n_hypotheses = n_promising = tried = skipped = 0
     done = 0
@@ -682,6 +729,10 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
         done = upto
         n_hypotheses += len(hyp_groups)
         rough = _rough_poses(index, pixels, keys.rows, source, hyp_groups, centre, diagonal)
+        if mount is not None:
+            fits = _fits_mount(rough, mount, index.positions[index.groups[hyp_groups]])
+            source, hyp_groups = source[fits], hyp_groups[fits]
+            rough = tuple(part[fits] for part in rough)
         support = _rough_support(index, pixels, hyp_groups, rough, centre, coarse)
         focal = np.full(len(hyp_groups), np.nan)  # nan: Zhang's
         # Near a fronto-parallel view Zhang's focal is ill-determined: the hypotheses

@@ -5,7 +5,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..candidate import Candidate, Intrinsics
+from ..planar import mount_transform, planar_candidate
 from ..synthetic import look_at
+
+# The bench's ground robot: camera 1.2 m up, pitched 0.25 rad up (towards walls and
+# ceiling, where the landmarks are).
+PLANAR_MOUNT = mount_transform(1.2, tilt=-0.25)
 
 ROOM = (6.0, 4.0, 2.5)  # x, y, z extent in metres, floor at z = 0
 WIDE_INTRINSICS = Intrinsics(fx=460.0, fy=450.0, u0=330.0, v0=245.0)
@@ -57,7 +62,7 @@ def anonymous_frame(rng: np.random.Generator, positions: np.ndarray, n: int = 12
                     clutter: float = 0.3, sigma_px: float = 1.0,
                     intrinsics: Intrinsics = WIDE_INTRINSICS, image_size=IMAGE_SIZE,
                     room=ROOM, max_missed: int = 2, min_off_plane: int = 3,
-                    max_tries: int = 100_000) -> AnonymousFrame:
+                    max_tries: int = 100_000, camera_in_base=None) -> AnonymousFrame:
     """
     Draw a camera seeing n..n + max_missed landmarks and keep ``n`` of them.
 
@@ -66,17 +71,26 @@ def anonymous_frame(rng: np.random.Generator, positions: np.ndarray, n: int = 12
 
     Adds round(clutter x n) false detections uniform in the image, pixel noise
     ``sigma_px``, and shuffles, so the order says nothing.
+
+    ``camera_in_base`` (4x4 T_base_camera, ``core.planar.mount_transform``): a ground
+    robot instead, base at (x, y, 0) with a random yaw, the camera on that mount.
     """
     width, height = image_size
     lx, ly, lz = room
     for _ in range(max_tries):
-        position = np.array([rng.uniform(0.5, lx - 0.5), rng.uniform(0.5, ly - 0.5),
-                             rng.uniform(1.0, 1.8)])
-        target = np.array([rng.uniform(0, lx), rng.uniform(0, ly), rng.uniform(0.8, 2.5)])
-        if np.linalg.norm(target - position) < 1.5:
-            continue
-        rotation = look_at(position, target, roll=rng.uniform(-0.3, 0.3))
-        camera = Candidate(rotation, -rotation @ position, intrinsics)
+        if camera_in_base is not None:
+            camera = planar_candidate(rng.uniform(0.5, lx - 0.5), rng.uniform(0.5, ly - 0.5),
+                                      rng.uniform(-np.pi, np.pi), intrinsics, camera_in_base)
+            rotation = camera.rotation
+        else:
+            position = np.array([rng.uniform(0.5, lx - 0.5), rng.uniform(0.5, ly - 0.5),
+                                 rng.uniform(1.0, 1.8)])
+            target = np.array([rng.uniform(0, lx), rng.uniform(0, ly),
+                               rng.uniform(0.8, 2.5)])
+            if np.linalg.norm(target - position) < 1.5:
+                continue
+            rotation = look_at(position, target, roll=rng.uniform(-0.3, 0.3))
+            camera = Candidate(rotation, -rotation @ position, intrinsics)
         depth = positions @ rotation[2] + camera.translation[2]
         with np.errstate(divide='ignore', invalid='ignore'):
             proj = camera.project(positions)
