@@ -5,9 +5,12 @@ import pytest
 
 from uncal_localizer.core.association import anonymous_mask, build_index, localize_anonymous
 from uncal_localizer.core.association.five_point import (features, hull_orders,
-                                                         invariants)
+                                                         invariants, log_jacobian,
+                                                         vertex_keys)
 from uncal_localizer.core.association.index import map_digest
-from uncal_localizer.core.association.scenes import anonymous_frame, ROOM, room_map
+from uncal_localizer.core.association.scenes import (anonymous_frame, PLANAR_MOUNT, ROOM,
+                                                     room_map)
+from uncal_localizer.core.association.storage import load_index, save_index
 from uncal_localizer.landmark_map import LandmarkMap, MapError
 
 
@@ -55,6 +58,47 @@ def test_five_point_invariants_survive_any_homography_and_order():
         assert np.min(np.linalg.norm(keys - key, axis=1)) < 1e-8
 
 
+def test_vertex_keys_need_no_order_and_survive_homographies_and_mirrors():
+    rng = np.random.default_rng(4)
+    checked = 0
+    for _ in range(100):
+        plane = rng.uniform(-1.0, 1.0, (5, 2))
+        size, key, _ = vertex_keys(plane[None])
+        h = np.eye(3) + 0.3 * rng.standard_normal((3, 3))
+        h[2] = (0.1 * rng.standard_normal(2)).tolist() + [1.0]
+        q = np.column_stack((plane, np.ones(5))) @ h.T
+        if not np.all(q[:, 2] > 0.0):
+            continue
+        image = (q[:, :2] / q[:, 2:] * 300.0 + 200.0)[rng.permutation(5)]
+        image[:, 0] *= -1.0 if checked % 2 else 1.0  # seen from behind: a mirror image
+        size2, key2, cov = vertex_keys(image[None], sigma_px=1.0)
+        assert size2[0] == size[0] and 3 <= size[0] <= 5
+        hull = int(size[0])
+        assert np.allclose(key2[0, :hull], key[0, :hull], atol=1e-9)
+        assert np.all(np.isnan(key2[0, hull:]))
+        assert np.all(np.linalg.eigvalsh(cov[0, :hull, :hull]) > -1e-12)
+        checked += 1
+    assert checked > 50
+    # A different configuration has a different key.
+    other = vertex_keys(np.array([[[0, 0], [1, 0], [1, 1], [0, 1], [0.3, 0.6]]], float))[1]
+    square = vertex_keys(np.array([[[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5]]], float))[1]
+    assert np.nanmax(np.abs(other - square)) > 0.1
+
+
+def test_log_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(3)
+    points = rng.uniform(0.0, 100.0, (4, 5, 2))
+    step = 1e-6
+    numeric = np.zeros((4, 2, 10))
+    for c in range(10):
+        shift = np.zeros((5, 2))
+        shift.flat[c] = step
+        plus = np.log(np.abs(invariants(points + shift)))
+        minus = np.log(np.abs(invariants(points - shift)))
+        numeric[:, :, c] = (plus - minus) / (2.0 * step)
+    assert np.allclose(log_jacobian(points), numeric, atol=1e-6)
+
+
 def test_index_finds_the_room_planes_and_detects_a_changed_map():
     rng = np.random.default_rng(1)
     positions = room_map(rng, 100)
@@ -86,6 +130,68 @@ def test_cold_start_finds_the_pose_and_the_association():
     assert np.count_nonzero(matched) >= 9
     assert np.array_equal(result.association[matched], truth[matched])
     assert result.stats.tried >= 1 and result.stats.seconds > 0.0
+
+
+def test_planar_cold_start_uses_the_mount_and_returns_a_planar_pose():
+    rng = np.random.default_rng(1)
+    positions = room_map(rng, 100)
+    index = build_index(np.arange(100), positions)
+    frame = anonymous_frame(np.random.default_rng(9), positions, camera_in_base=PLANAR_MOUNT)
+    result = localize_anonymous(index, frame.pixels, frame.image_size, time_budget_s=30.0,
+                                motion='planar', camera_in_base=PLANAR_MOUNT)
+    assert result.status == 'localized' and result.pose.method == 'planar'
+    error = np.linalg.norm(result.pose.camera_position - frame.camera.camera_position)
+    assert error < 0.05
+    assert abs(result.pose.camera_position[2] - PLANAR_MOUNT[2, 3]) < 1e-6  # the mount's
+    matched = result.association >= 0
+    assert np.array_equal(result.association[matched], frame.truth_index[matched])
+    # A mount that does not match the frames (camera 0.6 m lower, pitched down): every
+    # hypothesis' rough pose disagrees with it, so nothing is published.
+    wrong_mount = PLANAR_MOUNT.copy()
+    wrong_mount[2, 3] = 0.6
+    wrong_mount[:3, :3] = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    tilt = 0.6
+    pitch = np.array([[np.cos(tilt), 0.0, np.sin(tilt)], [0.0, 1.0, 0.0],
+                      [-np.sin(tilt), 0.0, np.cos(tilt)]])
+    wrong_mount[:3, :3] = pitch @ wrong_mount[:3, :3]
+    refused = localize_anonymous(index, frame.pixels, frame.image_size, time_budget_s=30.0,
+                                 motion='planar', camera_in_base=wrong_mount)
+    assert refused.status != 'localized' and refused.pose is None
+    assert refused.stats.promising < result.stats.promising or refused.stats.tried == 0
+    with pytest.raises(ValueError, match='camera_in_base'):
+        localize_anonymous(index, frame.pixels, frame.image_size, motion='planar')
+    with pytest.raises(ValueError, match='motion'):
+        localize_anonymous(index, frame.pixels, frame.image_size, motion='flying')
+
+
+def test_cold_start_at_a_thousand_landmarks():
+    rng = np.random.default_rng(19)
+    scale = np.sqrt(10.0)
+    room = (ROOM[0] * scale, ROOM[1] * scale, ROOM[2])
+    positions = room_map(rng, 1000, room)
+    index = build_index(np.arange(1000), positions)
+    assert len(index.groups) > 10 * 3000 and index.group_nearby.shape == (len(index.groups),
+                                                                           48)
+    frame = anonymous_frame(np.random.default_rng(2), positions, room=room, sigma_px=0.5)
+    result = localize_anonymous(index, frame.pixels, frame.image_size, time_budget_s=30.0,
+                                sigma_px=0.5)
+    assert result.status == 'localized'
+    error = np.linalg.norm(result.pose.camera_position - frame.camera.camera_position)
+    assert error < 0.05
+
+
+def test_index_round_trips_through_its_file(tmp_path):
+    rng = np.random.default_rng(1)
+    index = build_index(np.arange(60), room_map(rng, 60))
+    path = tmp_path / 'room.index.npz'
+    save_index(index, str(path))
+    loaded = load_index(str(path))
+    assert np.array_equal(loaded.group_keys, index.group_keys, equal_nan=True)
+    assert np.array_equal(loaded.group_nearby, index.group_nearby)
+    assert set(loaded.trees) == set(index.trees)
+    key = index.group_keys[:1]
+    hull = int(index.group_hull[0])
+    assert 0 in loaded.query(hull, key, 1e-9)[0]
 
 
 def test_symmetric_map_is_ambiguous_not_guessed():
