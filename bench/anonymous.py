@@ -20,7 +20,9 @@ clutter (uniform false detections), sigma 1 px, free internals (fx 460, fy 450,
 A pose is correct when its camera centre error is < 3 x the free-model CRB of the 12 true
 detections (core/bounds.py); a published pose that is not correct is wrong. Time per frame
 is also given as a ratio to solve_pose on the same frame with the true ids (the id-based
-peer, measured in the same run). Index: build time and memory at M = 100 and 1,000.
+peer, measured in the same run). Planar motion: the same maps, a ground robot (camera
+1.2 m up on a known mount pitched 0.25 rad up, random x, y, yaw), the cold start and the
+peer told the mount, a 1 s budget (2 s for 6-DOF). Index: build time and memory at M = 100 and 1,000.
 Run: `python -m bench.anonymous [--frames N] [--seed S] [--duration S]`.
 """
 
@@ -201,7 +203,8 @@ def main(argv=None) -> int:
     parser.add_argument('--out', default='bench_out/anonymous.json')
     args = parser.parse_args(argv)
     track = tracking(args.seed, args.duration)
-    cold = [run(args.frames, args.seed, m) for m in args.sizes]
+    cold = [run(args.frames, args.seed, m, motion) for motion in ('free', 'planar')
+            for m in args.sizes]
     costs = [index_cost(m, args.seed) for m in (100, 1000)]
     print('\n## Anonymous landmarks (issue 19)\n')
     print('Machine: 2 cores shared with other sessions, loaded: times are noisy.\n')
@@ -223,25 +226,28 @@ def main(argv=None) -> int:
           f"RMS <= 1.1 x id-based ({_verdict(track['rms_ratio'] <= 1.1)}; after 1 s: "
           f"{_verdict(track['settled_rms_ratio'] <= 1.1)}); <= +1 ms a frame at n = 30 "
           f"({_verdict(track['extra_ms_median'] <= 1.0)} on the median).\n")
-    print('### Cold start without a pose: N = 12 + 30 % clutter, free internals, 6-DOF\n')
-    print('| M | frames | correct (< 3 x CRB) | wrong published | ambiguous | not found | '
+    print('### Cold start without a pose: N = 12 + 30 % clutter, free internals\n')
+    print(f'Budgets: {BUDGET_S:g} s (6-DOF), {PLANAR_BUDGET_S:g} s (planar motion: a ground robot, '
+          'the camera on a known mount).\n')
+    print('| motion | M | frames | correct (< 3 x CRB) | wrong published | ambiguous | not found | '
           'median s | p95 s | median / id-based solve_pose | median hypotheses verified |')
-    print('|---|---|---|---|---|---|---|---|---|---|')
+    print('|---|---|---|---|---|---|---|---|---|---|---|')
     for figures in cold:
         n = figures['frames']
-        print(f"| {figures['m']} | {n} | {figures['correct'] / n:.1%} | "
+        print(f"| {figures['motion']} | {figures['m']} | {n} | {figures['correct'] / n:.1%} | "
               f"{figures['wrong'] / n:.1%} | {figures['ambiguous'] / n:.1%} | "
               f"{figures['not_found'] / n:.1%} | {figures['median_s']:.2f} | "
               f"{figures['p95_s']:.2f} | {figures['median_ratio_to_id_solve']:.0f} x | "
               f"{figures['median_hypotheses_tried']:.0f} |")
     for figures in cold:
         n = figures['frames']
-        print(f"\nM = {figures['m']}: >= 95 % correct "
-              f"{_verdict(figures['correct'] >= 0.95 * n)}, <= 2 s "
-              f"{_verdict(figures['p95_s'] <= 2.0)} (p95), wrong <= 0.1 % "
+        budget = PLANAR_BUDGET_S if figures['motion'] == 'planar' else BUDGET_S
+        print(f"\n{figures['motion']}, M = {figures['m']}: >= 95 % correct "
+              f"{_verdict(figures['correct'] >= 0.95 * n)}, <= {budget:g} s "
+              f"{_verdict(figures['p95_s'] <= budget)} (p95), wrong <= 0.1 % "
               f"{_verdict(figures['wrong'] <= 0.001 * n)} ({figures['wrong']} of {n}; "
               f'{n} frames resolve 0.1 % only as 0 wrong).')
-    print('\nPlanar motion (<= 1 s with four unknowns): no planar enumeration yet: NOT met.\n')
+    print()
     print('### Index\n')
     print('| M | planes | groups | build s | memory held MB | peak while building MB |')
     print('|---|---|---|---|---|---|')

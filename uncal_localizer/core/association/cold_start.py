@@ -66,6 +66,9 @@ QUICK_ITERATIONS = 15
 # its distance to the group) may stray from the mount's.
 PLANAR_AXIS_TOLERANCE = 0.3
 PLANAR_HEIGHT_TOLERANCE = 0.45
+# Verifications a batch gets, best rough support first (the true hypothesis ranks near
+# the top of its batch; the tail would starve the later batches of the budget).
+VERIFY_PER_BATCH = 60
 FOCAL_SLACK = 3  # hypotheses this many detections short with Zhang's focal try FOCAL_SHARES
 # The final fit's chi^2 (sum of squared pixel errors / sigma^2, 2k - 10 dof) must not lie
 # in this upper tail: one wrong match absorbed by the free internals shows up there
@@ -750,7 +753,7 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
             support[near[better]] = again[better]
             focal[near[better]] = fixed[better]
         promising = np.flatnonzero(support >= needed)
-        promising = promising[np.argsort(-support[promising], kind='stable')]
+        promising = promising[np.argsort(-support[promising], kind='stable')][:VERIFY_PER_BATCH]
         n_promising += len(promising)
         rotation, translation, zhang, _ = _rough_poses(
             index, pixels, keys.rows, source[promising], hyp_groups[promising], centre,
