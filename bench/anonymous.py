@@ -22,7 +22,8 @@ detections (core/bounds.py); a published pose that is not correct is wrong. Time
 is also given as a ratio to solve_pose on the same frame with the true ids (the id-based
 peer, measured in the same run). Planar motion: the same maps, a ground robot (camera
 1.2 m up on a known mount pitched 0.25 rad up, random x, y, yaw), the cold start and the
-peer told the mount, a 1 s budget (2 s for 6-DOF). Index: build time and memory at M = 100 and 1,000.
+peer told the mount, a 1 s budget (2 s for 6-DOF). Index: build time and memory at
+M = 100 and 1,000.
 Run: `python -m bench.anonymous [--frames N] [--seed S] [--duration S]`.
 """
 
@@ -227,10 +228,11 @@ def main(argv=None) -> int:
           f"{_verdict(track['settled_rms_ratio'] <= 1.1)}); <= +1 ms a frame at n = 30 "
           f"({_verdict(track['extra_ms_median'] <= 1.0)} on the median).\n")
     print('### Cold start without a pose: N = 12 + 30 % clutter, free internals\n')
-    print(f'Budgets: {BUDGET_S:g} s (6-DOF), {PLANAR_BUDGET_S:g} s (planar motion: a ground robot, '
-          'the camera on a known mount).\n')
-    print('| motion | M | frames | correct (< 3 x CRB) | wrong published | ambiguous | not found | '
-          'median s | p95 s | median / id-based solve_pose | median hypotheses verified |')
+    print(f'Budgets: {BUDGET_S:g} s (6-DOF), {PLANAR_BUDGET_S:g} s (planar motion: a ground '
+          'robot, the camera on a known mount).\n')
+    print('| motion | M | frames | correct (< 3 x CRB) | wrong published | ambiguous | '
+          'not found | median s | p95 s | median / id-based solve_pose | '
+          'median hypotheses verified |')
     print('|---|---|---|---|---|---|---|---|---|---|---|')
     for figures in cold:
         n = figures['frames']

@@ -170,8 +170,8 @@ def test_cold_start_at_a_thousand_landmarks():
     room = (ROOM[0] * scale, ROOM[1] * scale, ROOM[2])
     positions = room_map(rng, 1000, room)
     index = build_index(np.arange(1000), positions)
-    assert len(index.groups) > 10 * 3000 and index.group_nearby.shape == (len(index.groups),
-                                                                           48)
+    assert len(index.groups) > 10 * 3000
+    assert index.group_nearby.shape == (len(index.groups), 48)
     frame = anonymous_frame(np.random.default_rng(2), positions, room=room, sigma_px=0.5)
     result = localize_anonymous(index, frame.pixels, frame.image_size, time_budget_s=30.0,
                                 sigma_px=0.5)
