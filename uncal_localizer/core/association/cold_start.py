@@ -49,6 +49,7 @@ LOOKUP_TAIL = 3e-4  # a true key falls outside its chi^2 gate this rarely (first
 MAX_LOOKUP_RADIUS = 1.6
 # Image keys are searched in batches of growing tolerance (the ball radius, log units).
 BATCH_REACH = tuple(0.05 * 2.0 ** (k / 2.0) for k in range(11))  # 0.05 .. 1.6
+BATCH_KEYS = 24
 IMAGE_NEIGHBOURS = 7  # an image group: a detection and 4 of its nearest neighbours
 AMBIGUITY_SLACK = 1
 # Free internals need depth: with fewer matched landmarks off the plane holding most of
@@ -720,14 +721,17 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     accepted: List[_Accepted] = []
     n_hypotheses = n_promising = tried = skipped = 0
     done = 0
-    for limit in BATCH_REACH:
-        # Best-conditioned image keys first; stop after the batch that localized (a
-        # symmetric twin's keys are the same image keys: they are in the same batch).
-        upto = int(np.searchsorted(keys.reach, limit, side='right'))
-        if upto <= done:
-            continue
+    limits = np.asarray(BATCH_REACH)
+    while done < len(keys.reach):
+        # Best-conditioned image keys first, in batches of growing tolerance of at most
+        # BATCH_KEYS image groups (a batch's cost bounds the overrun of the budget); stop
+        # after the batch that localized (a symmetric twin's hypotheses come from the same
+        # image group: they are in the same batch).
         if time.perf_counter() - start > time_budget_s:
             break
+        limit = limits[np.searchsorted(limits, keys.reach[done])] if keys.reach[done] <= \
+            limits[-1] else np.inf
+        upto = min(int(np.searchsorted(keys.reach, limit, side='right')), done + BATCH_KEYS)
         source, hyp_groups = _query_hypotheses(index, keys, np.arange(done, upto))
         done = upto
         n_hypotheses += len(hyp_groups)
@@ -743,7 +747,7 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
         needed = min_inliers - FIRST_FIT_SLACK
         near = np.flatnonzero((support < needed) & (support >= needed - FOCAL_SLACK))
         for share in FOCAL_SHARES:
-            if not len(near):
+            if not len(near) or time.perf_counter() - start > time_budget_s:
                 break
             fixed = np.full(len(near), share * diagonal)
             again = _rough_support(index, pixels, hyp_groups[near], _rough_poses(
