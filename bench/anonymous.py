@@ -22,7 +22,10 @@ clutter (uniform false detections), sigma 1 px, free internals (fx 460, fy 450,
 A pose is correct when its camera centre error is < 3 x the free-model CRB of the 12 true
 detections (core/bounds.py); a published pose that is not correct is wrong. Time per frame
 is also given as a ratio to solve_pose on the same frame with the true ids (the id-based
-peer, measured in the same run). Index: build time and memory at M = 100 and 1,000.
+peer, measured in the same run). Planar motion: the same maps, a ground robot (camera
+1.2 m up on a known mount pitched 0.25 rad up, random x, y, yaw), the cold start and the
+peer told the mount, a 1 s budget (2 s for 6-DOF). Index: build time and memory at
+M = 100 and 1,000.
 Run: `python -m bench.anonymous [--frames N] [--seed S] [--duration S]
 [--parts tracking cold_start index]`.
 """
@@ -38,7 +41,8 @@ import numpy as np
 
 from uncal_localizer import solve_pose
 from uncal_localizer.core.association import build_index, localize_anonymous
-from uncal_localizer.core.association.scenes import anonymous_frame, ROOM, room_map
+from uncal_localizer.core.association.scenes import (anonymous_frame, PLANAR_MOUNT, ROOM,
+                                                     room_map)
 from uncal_localizer.core.bounds import cramer_rao_bound
 from uncal_localizer.core.errors import LocalizationError
 from uncal_localizer.detections.frame import DetectionFrame
@@ -47,6 +51,7 @@ from uncal_localizer.pipeline import LocalizerPipeline, PipelineConfig
 from uncal_localizer.simulation.anonymous import anonymize
 from uncal_localizer.simulation.scenarios import build
 
+BUDGET_S, PLANAR_BUDGET_S = 2.0, 1.0  # the cold start's targets: 6-DOF, planar motion
 N30 = (27, 33)  # frames with this many landmarks in view give the "n = 30" cost
 DENSE_ID_OFFSET = 1000
 PARTS = ('tracking', 'cold_start', 'index')
@@ -139,26 +144,39 @@ def scaled_room(m: int) -> tuple:
     return (ROOM[0] * scale, ROOM[1] * scale, ROOM[2])
 
 
-def run(frames: int, seed: int, m: int = 100) -> dict:
-    """Return the cold-start figures over ``frames`` seeded frames of one room of m."""
+def run(frames: int, seed: int, m: int = 100, motion: str = 'free') -> dict:
+    """
+    Return the cold-start figures over ``frames`` seeded frames of one room of m.
+
+    ``motion='planar'``: a ground robot with the camera on PLANAR_MOUNT (1.2 m up, pitched
+    0.25 rad up), the cold start told the mount, a 1 s budget (the target); the same
+    map as the 6-DOF run of this seed and M.
+    """
     rng = np.random.default_rng(seed)
     room = scaled_room(m)
     positions = room_map(rng, m, room)
     ids = np.arange(m)
     index = build_index(ids, positions)
+    planar = motion == 'planar'
+    if planar:
+        rng = np.random.default_rng([seed, 2])  # the same map, planar frames
+    mount = PLANAR_MOUNT if planar else None
     counts = {'correct': 0, 'wrong': 0, 'ambiguous': 0, 'not_found': 0}
     seconds, peer_seconds, tried = [], [], []
     for number in range(frames):
-        frame = anonymous_frame(rng, positions, room=room)
+        frame = anonymous_frame(rng, positions, room=room, camera_in_base=mount)
         result = localize_anonymous(index, frame.pixels, frame.image_size,
-                                    rng=np.random.default_rng(number))
+                                    rng=np.random.default_rng(number), motion=motion,
+                                    camera_in_base=mount,
+                                    time_budget_s=PLANAR_BUDGET_S if planar else BUDGET_S)
         seconds.append(result.stats.seconds)
         tried.append(result.stats.tried)
         true = frame.truth_index >= 0
         start = time.perf_counter()
         try:
             solve_pose(positions[frame.truth_index[true]], frame.pixels[true],
-                       image_size=frame.image_size, rng=np.random.default_rng(number))
+                       image_size=frame.image_size, rng=np.random.default_rng(number),
+                       motion=motion, camera_in_base=mount)
         except LocalizationError:
             pass
         peer_seconds.append(time.perf_counter() - start)
@@ -168,7 +186,7 @@ def run(frames: int, seed: int, m: int = 100) -> dict:
         bound = cramer_rao_bound(frame.camera, positions[frame.truth_index[true]], 1.0)
         error = np.linalg.norm(result.pose.camera_position - frame.camera.camera_position)
         counts['correct' if error < 3.0 * bound.position_rms else 'wrong'] += 1
-    return {'m': m, 'frames': frames, 'seed': seed, **counts,
+    return {'m': m, 'motion': motion, 'frames': frames, 'seed': seed, **counts,
             'median_s': float(np.median(seconds)), 'p95_s': float(np.percentile(seconds, 95)),
             'median_ratio_to_id_solve': float(np.median(seconds) / np.median(peer_seconds)),
             'median_hypotheses_tried': float(np.median(tried)),
@@ -237,33 +255,37 @@ def main(argv=None) -> int:
                         help='which parts to run (all by default)')
     args = parser.parse_args(argv)
     track = tracking(args.seed, args.duration) if 'tracking' in args.parts else None
-    cold = ([run(args.frames, args.seed, m) for m in args.sizes]
-            if 'cold_start' in args.parts else [])
+    cold = ([run(args.frames, args.seed, m, motion) for motion in ('free', 'planar')
+             for m in args.sizes] if 'cold_start' in args.parts else [])
     costs = [index_cost(m, args.seed) for m in (100, 1000)] if 'index' in args.parts else []
     print('\n## Anonymous landmarks (issue 19)\n')
     print('Machine: 2 cores shared with other sessions, loaded: times are noisy.\n')
     if track is not None:
         _print_tracking(track)
     if cold:
-        print('### Cold start without a pose: N = 12 + 30 % clutter, free internals, 6-DOF\n')
-        print('| M | frames | correct (< 3 x CRB) | wrong published | ambiguous | not found | '
-              'median s | p95 s | median / id-based solve_pose | median hypotheses verified |')
-        print('|---|---|---|---|---|---|---|---|---|---|')
+        print('### Cold start without a pose: N = 12 + 30 % clutter, free internals\n')
+        print(f'Budgets: {BUDGET_S:g} s (6-DOF), {PLANAR_BUDGET_S:g} s (planar motion: a ground '
+              'robot, the camera on a known mount).\n')
+        print('| motion | M | frames | correct (< 3 x CRB) | wrong published | ambiguous | '
+              'not found | median s | p95 s | median / id-based solve_pose | '
+              'median hypotheses verified |')
+        print('|---|---|---|---|---|---|---|---|---|---|---|')
         for figures in cold:
             n = figures['frames']
-            print(f"| {figures['m']} | {n} | {figures['correct'] / n:.1%} | "
+            print(f"| {figures['motion']} | {figures['m']} | {n} | {figures['correct'] / n:.1%} | "
                   f"{figures['wrong'] / n:.1%} | {figures['ambiguous'] / n:.1%} | "
                   f"{figures['not_found'] / n:.1%} | {figures['median_s']:.2f} | "
                   f"{figures['p95_s']:.2f} | {figures['median_ratio_to_id_solve']:.0f} x | "
                   f"{figures['median_hypotheses_tried']:.0f} |")
         for figures in cold:
             n = figures['frames']
-            print(f"\nM = {figures['m']}: >= 95 % correct "
-                  f"{_verdict(figures['correct'] >= 0.95 * n)}, <= 2 s "
-                  f"{_verdict(figures['p95_s'] <= 2.0)} (p95), wrong <= 0.1 % "
+            budget = PLANAR_BUDGET_S if figures['motion'] == 'planar' else BUDGET_S
+            print(f"\n{figures['motion']}, M = {figures['m']}: >= 95 % correct "
+                  f"{_verdict(figures['correct'] >= 0.95 * n)}, <= {budget:g} s "
+                  f"{_verdict(figures['p95_s'] <= budget)} (p95), wrong <= 0.1 % "
                   f"{_verdict(figures['wrong'] <= 0.001 * n)} ({figures['wrong']} of {n}; "
                   f'{n} frames resolve 0.1 % only as 0 wrong).')
-        print('\nPlanar motion (<= 1 s with four unknowns): no planar enumeration yet: NOT met.\n')
+        print()
     if costs:
         print('### Index\n')
         print('| M | planes | groups | build s | memory held MB | peak while building MB |')
