@@ -9,7 +9,8 @@ from rosbags.highlevel import AnyReader
 from uncal_localizer.anonymous import Association, association_values, StaleIndexError
 from uncal_localizer.core.association import build_index
 from uncal_localizer.core.association.predicted import associate
-from uncal_localizer.core.association.scenes import anonymous_frame, ROOM, room_map
+from uncal_localizer.core.association.scenes import (anonymous_frame, PLANAR_MOUNT, ROOM,
+                                                     room_map)
 from uncal_localizer.core.association.storage import (default_index_path, load_index,
                                                       save_index)
 from uncal_localizer.detections.anonymous import MixedDetections
@@ -146,6 +147,28 @@ def test_pipeline_cold_start_from_the_index_publishes_and_reports_the_associatio
     values = dict(association_values(association, result.stamp_ns))
     assert values['landmark_ids'].split() == [str(i) for i in association.landmark_ids]
     assert values['method'] == 'index' and int(values['associated']) == association.associated
+
+
+def test_pipeline_with_planar_motion_starts_from_the_index_with_the_mount():
+    the_map, positions = _room()
+    frame = anonymous_frame(np.random.default_rng(9), positions, camera_in_base=PLANAR_MOUNT)
+    config = PipelineConfig(image_size=frame.image_size, anonymous_time_budget_s=30.0,
+                            motion='planar', camera_in_base=PLANAR_MOUNT)
+    result = LocalizerPipeline(the_map, config).process_detections(_mixed(frame.pixels))
+    assert result.accepted, result.rejected_reason
+    assert result.association.method == 'index' and result.estimate.method == 'planar'
+    # On the mount's height: the planar search, not a 6-DOF one, found it.
+    assert abs(result.estimate.camera_position[2] - PLANAR_MOUNT[2, 3]) < 1e-6
+    assert np.linalg.norm(result.estimate.camera_position
+                          - frame.camera.camera_position) < 0.05
+    # A mount 0.6 m lower than the camera's: the planar search finds no hypothesis that
+    # agrees with it (a 6-DOF search would have localized and left the mount to the fit).
+    wrong_mount = PLANAR_MOUNT.copy()
+    wrong_mount[2, 3] -= 0.6
+    wrong = LocalizerPipeline(the_map, PipelineConfig(
+        image_size=frame.image_size, anonymous_time_budget_s=30.0, motion='planar',
+        camera_in_base=wrong_mount)).process_detections(_mixed(frame.pixels))
+    assert not wrong.accepted and wrong.association.status != 'localized'
 
 
 def test_pipeline_refuses_a_symmetric_map_without_a_pose():

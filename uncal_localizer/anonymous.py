@@ -177,8 +177,14 @@ class AnonymousAssociator:
 
     def by_index(self, pixels: np.ndarray, image_size: Optional[tuple], *, sigma_px: float,
                  inlier_threshold_px: float, min_inliers: int, time_budget_s: float,
-                 rng: np.random.Generator) -> tuple:
-        """Return (Association, ColdStartResult or None) of a cold start from the index."""
+                 rng: np.random.Generator, motion: str = 'free',
+                 camera_in_base: Optional[np.ndarray] = None) -> tuple:
+        """
+        Return (Association, ColdStartResult or None) of a cold start from the index.
+
+        ``motion='planar'`` with the mount ``camera_in_base`` searches with the four
+        unknowns of a ground robot (core.association.cold_start.localize_anonymous).
+        """
         started = time.perf_counter()
         none = np.full(len(pixels), -1, dtype=np.int64)
         if self.index is None:
@@ -188,7 +194,8 @@ class AnonymousAssociator:
         result = localize_anonymous(self.index, pixels, image_size, sigma_px=sigma_px,
                                     inlier_threshold_px=inlier_threshold_px,
                                     min_inliers=max(min_inliers, MIN_INDEX_INLIERS),
-                                    time_budget_s=time_budget_s, rng=rng)
+                                    time_budget_s=time_budget_s, rng=rng, motion=motion,
+                                    camera_in_base=camera_in_base)
         return Association(result.association.copy(), METHOD_INDEX, result.status, 0,
                            time.perf_counter() - started), result
 

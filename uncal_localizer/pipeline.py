@@ -380,7 +380,8 @@ class LocalizerPipeline:
                                         inlier_threshold_px=cfg.inlier_threshold_px,
                                         min_inliers=cfg.min_inliers,
                                         time_budget_s=cfg.anonymous_time_budget_s,
-                                        rng=self._rng)
+                                        rng=self._rng, motion=cfg.motion,
+                                        camera_in_base=cfg.camera_in_base)
 
     def _associate_predicted(self, stamp_ns: int, pixels: np.ndarray,
                              sigmas: Optional[np.ndarray],
