@@ -112,7 +112,9 @@ class MapOdom:
             if self._newest_stamp_ns is None or base.stamp_ns >= self._newest_stamp_ns:
                 self._newest_stamp_ns = base.stamp_ns
                 self.map_from_child = transform
-                self._estimated_at_ns = received_ns
+                # Fresh from the detection's time, or its arrival if that is earlier (a
+                # camera clock ahead of the node's): a frame processed late is that old.
+                self._estimated_at_ns = min(received_ns, base.stamp_ns)
         self._waiting = still
         return resolved
 
@@ -128,7 +130,11 @@ class MapOdom:
         return compose(base.map_from_base, invert(odom_from_base))
 
     def republish(self, now_ns: int) -> Optional[Tuple[int, np.ndarray]]:
-        """Return (now + tolerance, T) while the last estimate is fresh, else None."""
+        """
+        Return (now + tolerance, T) while the last estimate is fresh, else None.
+
+        Fresh: at most lost_after_s since its detection's stamp (or its arrival, if earlier).
+        """
         if self.map_from_child is None or self._estimated_at_ns is None:
             return None
         if (now_ns - self._estimated_at_ns) * 1e-9 > self.config.lost_after_s:
