@@ -38,10 +38,13 @@ $(eval $(call venv_rule,$(ROBOT_VENV),requirements-robot.txt,$(ROBOT_PYTHON),v =
 # Both suites run at once (their environments are built at once too): each waits on DDS
 # discovery and child processes much of the time, so two share the 2-core CI machine
 # better than one after the other. ROS tests claim their own ROS_DOMAIN_ID
-# (test/conftest.py). Each suite's output is printed whole when it ends.
+# (test/conftest.py). Each suite's output is printed whole when it ends. One BLAS thread
+# each: the matrices are small, and two suites with two BLAS threads apiece on two cores
+# spend their time waiting on each other's threads.
 test:
 	@echo "make test: the suite in $(VENV) and, with the robot's libraries, in $(ROBOT_VENV), both at once; each one's output appears when it ends"
-	@$(MAKE) --no-print-directory -j2 --output-sync=target test-dev test-robot
+	@OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 \
+		$(MAKE) --no-print-directory -j2 --output-sync=target test-dev test-robot
 
 test-dev: $(STAMP)
 	$(PY) -m pytest
