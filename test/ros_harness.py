@@ -28,7 +28,7 @@ class NodeProcess:
         self._log = open(log_path, 'w')
         self.process = subprocess.Popen([executable(name), '--ros-args', *ros_args],
                                         stdout=self._log, stderr=subprocess.STDOUT,
-                                        env=dict(os.environ))
+                                        env=dict(os.environ, PYTHONFAULTHANDLER='1'))
 
     def alive(self) -> bool:
         """Return True while the process runs."""
@@ -48,8 +48,14 @@ class NodeProcess:
             try:
                 self.process.wait(timeout)
             except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(timeout)
+                # SIGABRT: faulthandler (PYTHONFAULTHANDLER, set below) writes every
+                # thread's stack to the log, which the failing test prints.
+                self.process.send_signal(signal.SIGABRT)
+                try:
+                    self.process.wait(10.0)
+                except subprocess.TimeoutExpired:
+                    self.process.kill()
+                    self.process.wait(timeout)
                 hung = True
         if not self._log.closed:
             self._log.close()

@@ -233,13 +233,13 @@ def main(args: Optional[List[str]] = None) -> int:
 
     import rclpy
 
-    from ..ros.node_main import stopping_cleanly
+    from ..ros.node_main import await_signal_shutdown, shutdown_once, stopping_cleanly
 
     rclpy.init(args=argv)
     node = rclpy.create_node('player')
     player = None
     try:
-        with stopping_cleanly():
+        with stopping_cleanly() as stop:
             player = Player(node, options)
             stats = player.play()
             node.get_logger().info(f'published {stats.published} messages in '
@@ -248,10 +248,12 @@ def main(args: Optional[List[str]] = None) -> int:
         print(f'player: {error}', file=sys.stderr)
         return 2
     finally:
+        if stop.requested:
+            await_signal_shutdown(node.context)
         if player is not None:
             player.close()
         node.destroy_node()
-        rclpy.try_shutdown()
+        shutdown_once()
     return 0
 
 

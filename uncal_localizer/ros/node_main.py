@@ -2,11 +2,16 @@
 
 import argparse
 import contextlib
+from dataclasses import dataclass
 import signal
 import sys
+import threading
+import time
 from typing import Callable, Iterator, Optional, Sequence
 
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
+from rclpy.context import Context
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -16,6 +21,15 @@ from ..parameters import ParameterSpec
 
 # Start-up errors: a bad parameter or map stops the node with exit code 2 and a message.
 STARTUP_ERRORS = (ValueError, InvalidParameterTypeException, InvalidParameterValueException)
+# How long a stop by signal waits for rclpy's signal thread to finish shutting down.
+SIGNAL_SHUTDOWN_WAIT_S = 5.0
+
+
+@dataclass
+class StopRequest:
+    """Whether spinning ended because a stop was requested (a signal, an external shutdown)."""
+
+    requested: bool = False
 
 
 def parameters_usage(specs: Sequence[ParameterSpec]) -> str:
@@ -28,19 +42,49 @@ def parameters_usage(specs: Sequence[ParameterSpec]) -> str:
 
 
 @contextlib.contextmanager
-def stopping_cleanly() -> Iterator[None]:
+def stopping_cleanly() -> Iterator[StopRequest]:
     """
     Treat the ways a requested stop surfaces while spinning as a clean stop.
 
     SIGINT/SIGTERM shut the context down from rclpy's handler; a callback that is
     publishing at that moment gets an RCLError from rcl. Any exception after the context
-    is down is that stop; one while it is still up is a real error and propagates.
+    is down is that stop; one while it is still up is a real error and propagates. The
+    StopRequest yielded says whether the stop was requested.
     """
+    stop = StopRequest()
     try:
-        yield
+        yield stop
     except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        stop.requested = True
     except Exception:
+        if rclpy.ok():
+            raise
+        stop.requested = True
+
+
+def await_signal_shutdown(context: Context, timeout_s: float = SIGNAL_SHUTDOWN_WAIT_S) -> bool:
+    """
+    Wait until the context is down; return whether it went down within timeout_s.
+
+    rclpy's signal handler shuts the contexts down on a thread of its own while the main
+    thread already sees the KeyboardInterrupt (ros2/rclpy#1352). Destroying the node or
+    shutting down again while that thread is still in rmw_shutdown races with it: a
+    "rcl_shutdown already called" error, or a teardown that never ends.
+    """
+    deadline = time.monotonic() + timeout_s
+    pause = threading.Event()
+    while context.ok():
+        if time.monotonic() >= deadline:
+            return False
+        pause.wait(0.01)
+    return True
+
+
+def shutdown_once() -> None:
+    """rclpy.try_shutdown, when the signal thread's shutdown won the race a clean no-op."""
+    try:
+        rclpy.try_shutdown()
+    except RCLError:
         if rclpy.ok():
             raise
 
@@ -65,8 +109,9 @@ def run_node(prog: str, description: str, specs: Sequence[ParameterSpec],
     parser.parse_args(remove_ros_args(argv)[1:])
     rclpy.init(args=argv)  # installs rclpy's SIGINT and SIGTERM handlers (shutdown)
     node = None
+    stop = StopRequest()
     try:
-        with stopping_cleanly():
+        with stopping_cleanly() as stop:
             try:
                 node = make_node()
             except STARTUP_ERRORS as error:
@@ -80,9 +125,11 @@ def run_node(prog: str, description: str, specs: Sequence[ParameterSpec],
         # Ctrl-C in a terminal under `ros2 launch` sends SIGINT twice (to the process group,
         # then forwarded by launch): a second one must not cut the final save or the teardown.
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+        if stop.requested:
+            await_signal_shutdown(rclpy.get_default_context())
         if node is not None:
             if on_shutdown is not None:
                 on_shutdown(node)
             node.destroy_node()
-        rclpy.try_shutdown()
+        shutdown_once()
     return 0
