@@ -1179,10 +1179,10 @@ class Tracker:
         outer = np.multiply.outer(h, h)
         outer[np.ix_(focal_mask, focal_mask)] = 0.0
         q = self.config.focal_noise ** 2
-        rows = (np.arange(6, 6 + p), np.arange(self._rates.start, self._rates.start + p))
-        for (a, b), c in (((0, 0), dt ** 3 / 3.0), ((0, 1), dt ** 2 / 2.0),
-                          ((1, 0), dt ** 2 / 2.0), ((1, 1), dt)):
-            covariance[np.ix_(rows[a], rows[b])] += q * c * outer
+        level, rate = slice(6, 6 + p), self._rates
+        for rows, cols, c in ((level, level, dt ** 3 / 3.0), (level, rate, dt ** 2 / 2.0),
+                              (rate, level, dt ** 2 / 2.0), (rate, rate, dt)):
+            covariance[rows, cols] += q * c * outer
 
     def _dt_terms(self, dt: float) -> tuple:
         """

@@ -23,7 +23,6 @@ associate the detections differently and explain about as many of them, the answ
 """
 
 from dataclasses import dataclass
-from itertools import combinations
 import math
 import time
 from typing import List, Optional
@@ -32,7 +31,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.stats import chi2
 
-from .five_point import features, invariants, log_jacobian, ordered_groups, vertex_keys
+from .five_point import (features, invariants, log_jacobian, neighbour_groups, ordered_groups,
+                         vertex_keys)
 from .index import InvariantIndex
 from ..cameras import make_camera_model
 from ..candidate import Candidate, Intrinsics
@@ -471,17 +471,6 @@ def _distinct(a: np.ndarray, b: np.ndarray) -> bool:
     return differ >= 3 or (differ + only >= 3 and differ > 0)
 
 
-def _image_groups(pixels: np.ndarray, image_neighbours: int) -> list:
-    """Return the image 5-groups: each detection with 4 of its nearest detections."""
-    k = min(image_neighbours, len(pixels) - 1)
-    _, near = cKDTree(pixels).query(pixels, k=k + 1)
-    groups = set()
-    for row in near:
-        for rest in combinations(sorted(row[1:].tolist()), 4):
-            groups.add(tuple(sorted((int(row[0]),) + rest)))
-    return sorted(groups)
-
-
 @dataclass(frozen=True)
 class _ImageKeys:
     """
@@ -521,7 +510,7 @@ def _image_keys(pixels: np.ndarray, image_neighbours: int, radius: float,
     Groups whose lookup radius exceeds MAX_LOOKUP_RADIUS (nearly collinear triples: the
     key says little) are dropped.
     """
-    groups = np.asarray(_image_groups(pixels, image_neighbours), dtype=np.int64)
+    groups = np.asarray(neighbour_groups(pixels, image_neighbours), dtype=np.int64)
     empty = _ImageKeys(len(groups), np.zeros(0, np.int64), np.zeros((0, 5)),
                        np.zeros((0, 5, 5)), np.zeros(0), np.zeros((0, 12), np.int64),
                        np.zeros((0, 5), np.int64), np.zeros((0, 4)), np.zeros((0, 2, 2)))

@@ -20,10 +20,11 @@ a pentagon, 8 for a quadrilateral with one point inside, 12 for a triangle with 
 Features are (log|I1|, log|I2|) plus the two signs (projective invariants as well).
 """
 
-from itertools import permutations
+from itertools import combinations, permutations
 from typing import List, Sequence
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 # A triple is "collinear" when its triangle area is below this share of the group's
 # squared extent: the invariants then divide by ~0 and noise decides them.
@@ -135,6 +136,17 @@ def features(values: np.ndarray) -> np.ndarray:
     with np.errstate(divide='ignore', invalid='ignore'):
         logs = np.log(np.abs(values))
     return np.column_stack((logs, SIGN_SEPARATION * np.sign(values)))
+
+
+def neighbour_groups(points2d: np.ndarray, neighbours: int) -> list:
+    """Return the sorted 5-groups of each point with 4 of its ``neighbours`` nearest points."""
+    k = min(neighbours, len(points2d) - 1)
+    _, near = cKDTree(points2d).query(points2d, k=k + 1)
+    groups = set()
+    for row in near:
+        for rest in combinations(sorted(row[1:].tolist()), 4):
+            groups.add(tuple(sorted((int(row[0]),) + rest)))
+    return sorted(groups)
 
 
 def ordered_groups(points2d: np.ndarray, groups: Sequence[Sequence[int]],

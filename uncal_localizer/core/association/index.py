@@ -21,14 +21,13 @@ Landmarks on no plane of at least five are not indexed (they still verify a pose
 
 from dataclasses import dataclass, field
 from hashlib import sha256
-from itertools import combinations
 import time
 from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .five_point import features, invariants, ordered_groups, vertex_keys
+from .five_point import features, invariants, neighbour_groups, ordered_groups, vertex_keys
 
 DEFAULT_NEIGHBOURS = 8
 MIN_PLANE_POINTS = 5
@@ -187,13 +186,7 @@ def build_index(ids, positions, *, neighbours: int = DEFAULT_NEIGHBOURS,
     all_sizes, all_rows, all_planes = [], [], []
     for number, plane in enumerate(planes):
         coords = plane.coordinates(positions[plane.members])
-        k = min(neighbours, len(coords) - 1)
-        _, near = cKDTree(coords).query(coords, k=k + 1)
-        groups = set()
-        for row in near:
-            for rest in combinations(sorted(row[1:].tolist()), 4):
-                groups.add(tuple(sorted((int(row[0]),) + rest)))
-        groups = sorted(groups)
+        groups = neighbour_groups(coords, neighbours)
         sizes, rows, _ = ordered_groups(coords, groups, all_orders=False)
         all_sizes.append(sizes)
         all_rows.append(plane.members[rows])
