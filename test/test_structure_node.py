@@ -133,9 +133,10 @@ def _call(probe: Probe, client) -> Trigger.Response:
     return future.result()
 
 
-def _feed_until_settled(probe, feeder, diags, process, timeout=45.0) -> None:
+def _feed_until_settled(probe, feeder, diags, process, timeout=45.0, lost=3) -> None:
+    """Publish every frame; wait until the node has all but ``lost`` and has solved."""
     assert probe.wait_for(feeder.connected, 20.0), process.log()
-    ok = probe.wait_for(lambda: feeder.done() and _settled(diags, len(feeder.frames) - 3),
+    ok = probe.wait_for(lambda: feeder.done() and _settled(diags, len(feeder.frames) - lost),
                         timeout, while_waiting=feeder.publish_next)
     assert ok, f'not settled: {diags and _values(diags[-1])}\n{process.log()}'
 
@@ -321,7 +322,10 @@ def test_without_the_parameter_no_index_is_written(tmp_path, probe, structure):
     process = structure(dict(FAST, map_file=map_file, autosave_period_s=0.0),
                         tmp_path / 'log.txt')
     diags = probe.collect(DiagnosticArray, '/diagnostics')
-    _feed_until_settled(probe, Feeder(probe, scenario), diags, process)
+    # Only a saved map matters here: a quarter of the detections may be lost under load
+    # (sensor-data QoS; a loaded run got 33 of 40).
+    feeder = Feeder(probe, scenario)
+    _feed_until_settled(probe, feeder, diags, process, lost=len(feeder.frames) // 4)
     response = _call(probe, probe.node.create_client(Trigger, '/structure/save_map'))
     assert response.success and 'index' not in response.message, response.message
     assert not LandmarkMap.from_params_file(str(map_file)).has_anonymous
