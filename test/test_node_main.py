@@ -1,8 +1,11 @@
-"""run_node: a shutdown that lands inside a callback is a clean stop, not a crash."""
+"""run_node: every way a stop arrives (a signal, a shutdown inside a callback) is a clean exit."""
 
+import signal
 import subprocess
 import sys
 import textwrap
+
+import pytest
 
 # A node whose timer callback sees the context shut down (as SIGINT/SIGTERM does from the
 # signal handler) and then publishes, which rcl refuses with an RCLError.
@@ -76,3 +79,42 @@ def test_a_second_sigint_does_not_cut_the_shutdown():
     assert done.returncode == 0, done.stderr
     assert 'saved after the second SIGINT' in done.stdout, (done.stdout, done.stderr)
     assert 'Traceback' not in done.stderr, done.stderr
+
+
+# A node started the way a shell starts a background job: SIGINT ignored by the parent.
+# rclpy's own handlers then only wake the executor, and the stop raced with the context's
+# shutdown (a node that sometimes spun on after the signal); run_node's handlers end it.
+SPINNER = textwrap.dedent("""
+    import sys
+    from rclpy.node import Node
+    from uncal_localizer.ros.node_main import run_node
+
+    class Spinner(Node):
+        def __init__(self):
+            super().__init__('spinner')
+            self.timer = self.create_timer(0.01, self.ready)
+
+        def ready(self):
+            self.timer.cancel()
+            print('spinning', flush=True)
+
+    sys.exit(run_node('probe', 'test node', [], Spinner, ['probe']))
+""")
+
+
+@pytest.mark.parametrize('stop_signal', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_a_signal_stops_the_node_even_when_the_parent_ignored_sigint(stop_signal):
+    process = subprocess.Popen([sys.executable, '-c', SPINNER], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        assert process.stdout.readline() == 'spinning\n'
+        process.send_signal(stop_signal)
+        process.wait(30)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    stderr = process.stderr.read()
+    assert process.returncode == 0, stderr
+    assert f'stopping on {signal.Signals(stop_signal).name}' in stderr, stderr
+    assert 'Traceback' not in stderr, stderr

@@ -233,8 +233,10 @@ def main(args: Optional[List[str]] = None) -> int:
 
     import rclpy
 
-    from ..ros.node_main import await_signal_shutdown, shutdown_once, stopping_cleanly
+    from ..ros.node_main import (await_signal_shutdown, ignore_stop_signals,
+                                 install_stop_signals, shutdown_once, stopping_cleanly)
 
+    install_stop_signals()
     rclpy.init(args=argv)
     node = rclpy.create_node('player')
     player = None
@@ -248,6 +250,7 @@ def main(args: Optional[List[str]] = None) -> int:
         print(f'player: {error}', file=sys.stderr)
         return 2
     finally:
+        ignore_stop_signals()
         if stop.requested:
             await_signal_shutdown(node.context)
         if player is not None:

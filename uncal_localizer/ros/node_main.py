@@ -25,11 +25,54 @@ STARTUP_ERRORS = (ValueError, InvalidParameterTypeException, InvalidParameterVal
 SIGNAL_SHUTDOWN_WAIT_S = 5.0
 
 
+# The signals that stop a node cleanly.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class StopSignal(KeyboardInterrupt):
+    """SIGINT or SIGTERM, raised in the main thread by the handler install_stop_signals sets."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
 @dataclass
 class StopRequest:
-    """Whether spinning ended because a stop was requested (a signal, an external shutdown)."""
+    """Whether spinning ended because a stop was requested, and by which signal if any."""
 
     requested: bool = False
+    signal_name: str = ''
+
+
+def _raise_stop_signal(signum: int, frame) -> None:
+    raise StopSignal(signum)
+
+
+def install_stop_signals() -> None:
+    """
+    Make SIGINT and SIGTERM raise StopSignal in the main thread; call before rclpy.init.
+
+    rclpy's C handlers chain to the Python handler found at rclpy.init and wake executors
+    through a guard condition. Without a raising Python handler (SIGTERM always; SIGINT when
+    the parent ignored it, as a shell's background jobs do) the stop rests on the context
+    being shut down before the woken executor waits again, a race that leaves a node
+    spinning after the signal. With it the executor's wake-up always ends the spin.
+    """
+    for signum in STOP_SIGNALS:
+        signal.signal(signum, _raise_stop_signal)
+
+
+def ignore_stop_signals() -> None:
+    """
+    Ignore further SIGINT/SIGTERM while shutting down.
+
+    Ctrl-C in a terminal under `ros2 launch` sends SIGINT twice (to the process group,
+    then forwarded by launch), and launch escalates to SIGTERM: neither may cut the final
+    save or the teardown.
+    """
+    for signum in STOP_SIGNALS:
+        signal.signal(signum, signal.SIG_IGN)
 
 
 def parameters_usage(specs: Sequence[ParameterSpec]) -> str:
@@ -54,6 +97,8 @@ def stopping_cleanly() -> Iterator[StopRequest]:
     stop = StopRequest()
     try:
         yield stop
+    except StopSignal as stopped:
+        stop.requested, stop.signal_name = True, str(stopped)
     except (KeyboardInterrupt, ExternalShutdownException):
         stop.requested = True
     except Exception:
@@ -107,7 +152,8 @@ def run_node(prog: str, description: str, specs: Sequence[ParameterSpec],
                                      formatter_class=argparse.RawDescriptionHelpFormatter,
                                      epilog=parameters_usage(specs))
     parser.parse_args(remove_ros_args(argv)[1:])
-    rclpy.init(args=argv)  # installs rclpy's SIGINT and SIGTERM handlers (shutdown)
+    install_stop_signals()
+    rclpy.init(args=argv)  # installs rclpy's SIGINT and SIGTERM handlers, chained to ours
     node = None
     stop = StopRequest()
     try:
@@ -122,12 +168,12 @@ def run_node(prog: str, description: str, specs: Sequence[ParameterSpec],
                 autostart()
             rclpy.spin(node)
     finally:
-        # Ctrl-C in a terminal under `ros2 launch` sends SIGINT twice (to the process group,
-        # then forwarded by launch): a second one must not cut the final save or the teardown.
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        ignore_stop_signals()
         if stop.requested:
             await_signal_shutdown(rclpy.get_default_context())
         if node is not None:
+            if stop.signal_name:
+                node.get_logger().info(f'stopping on {stop.signal_name}')
             if on_shutdown is not None:
                 on_shutdown(node)
             node.destroy_node()
