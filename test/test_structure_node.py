@@ -105,12 +105,20 @@ def _values(array: DiagnosticArray) -> Dict[str, str]:
 
 
 def _settled(diags: list, detections: int) -> bool:
-    """Return whether the node has processed the detections and solved what is ready."""
-    if not diags:
+    """
+    Return whether the node is idle, has the detections and solved what is ready.
+
+    Idle: the last two diagnostics (1 Hz) count the same detections and keyframes, so
+    nothing is still arriving or being triangulated when the test reads the result.
+    """
+    if len(diags) < 2:
         return False
-    values = _values(diags[-1])
-    return (int(values['detections']) >= detections and values['landmarks_waiting'] == '0'
-            and values.get('pending', '0') == '0' and int(values['landmarks_determined']) > 0)
+    values, before = _values(diags[-1]), _values(diags[-2])
+    counters = ('detections', 'keyframes', 'landmarks_determined')
+    idle = all(values[key] == before[key] for key in counters)
+    return (idle and int(values['detections']) >= detections
+            and values['landmarks_waiting'] == '0' and values.get('pending', '0') == '0'
+            and int(values['landmarks_determined']) > 0)
 
 
 def _spheres(array: MarkerArray) -> Dict[int, Marker]:
@@ -133,10 +141,17 @@ def _call(probe: Probe, client) -> Trigger.Response:
     return future.result()
 
 
-def _feed_until_settled(probe, feeder, diags, process, timeout=45.0, lost=3) -> None:
-    """Publish every frame; wait until the node has all but ``lost`` and has solved."""
+def _feed_until_settled(probe, feeder, diags, process, timeout=45.0) -> None:
+    """
+    Publish every frame; wait until the node is idle with three quarters and has solved.
+
+    The node's detections are best effort (sensor-data QoS): while it triangulates, a
+    loaded machine drops some (72 of 80 and 33 of 40 in make test with both suites at once).
+    The map-quality assertions that follow judge what it made of the rest.
+    """
     assert probe.wait_for(feeder.connected, 20.0), process.log()
-    ok = probe.wait_for(lambda: feeder.done() and _settled(diags, len(feeder.frames) - lost),
+    wanted = len(feeder.frames) - len(feeder.frames) // 4
+    ok = probe.wait_for(lambda: feeder.done() and _settled(diags, wanted),
                         timeout, while_waiting=feeder.publish_next)
     assert ok, f'not settled: {diags and _values(diags[-1])}\n{process.log()}'
 
@@ -322,10 +337,7 @@ def test_without_the_parameter_no_index_is_written(tmp_path, probe, structure):
     process = structure(dict(FAST, map_file=map_file, autosave_period_s=0.0),
                         tmp_path / 'log.txt')
     diags = probe.collect(DiagnosticArray, '/diagnostics')
-    # Only a saved map matters here: a quarter of the detections may be lost under load
-    # (sensor-data QoS; a loaded run got 33 of 40).
-    feeder = Feeder(probe, scenario)
-    _feed_until_settled(probe, feeder, diags, process, lost=len(feeder.frames) // 4)
+    _feed_until_settled(probe, Feeder(probe, scenario), diags, process)
     response = _call(probe, probe.node.create_client(Trigger, '/structure/save_map'))
     assert response.success and 'index' not in response.message, response.message
     assert not LandmarkMap.from_params_file(str(map_file)).has_anonymous
