@@ -54,12 +54,12 @@ test-robot: $(ROBOT_STAMP)
 	$(ROBOT_VENV)/bin/python -m pytest
 
 demo: $(STAMP)
-	$(PY) -m uncal_localizer.demo
+	$(PY) -m uncal_localizer.tools.demo
 
 # One BLAS thread: on a loaded 2-core machine OpenBLAS's threads cost the node most of a
 # frame's time (latency median 216 ms and 43 % availability measured with them, 7 ms without).
 demo-anonymous: $(STAMP)
-	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(PY) -m uncal_localizer.demo --scenario zoom_steps \
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(PY) -m uncal_localizer.tools.demo --scenario zoom_steps \
 		--anonymous-share 0.5 --out demo_out/anonymous
 
 bench: $(STAMP)

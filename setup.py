@@ -8,14 +8,14 @@ PACKAGE_NAME = 'uncal_localizer'
 
 # Each executable lands in PREFIX/lib/uncal_localizer/ (setup.cfg), where `ros2 run` looks.
 EXECUTABLES = {
-    'anonymous_index': 'uncal_localizer.index_cli:main',
+    'anonymous_index': 'uncal_localizer.maps.anonymous_index:main',
     'detector': 'uncal_localizer.nodes.detector:main',
     'localizer': 'uncal_localizer.nodes.localizer:main',
     'player': 'uncal_localizer.nodes.player:main',
-    'replay': 'uncal_localizer.replay:main',
-    'simulate': 'uncal_localizer.simulate:main',
+    'replay': 'uncal_localizer.tools.replay:main',
+    'simulate': 'uncal_localizer.tools.simulate:main',
     'structure': 'uncal_localizer.nodes.structure:main',
-    'wpilib_layout': 'uncal_localizer.wpilib_layout:main',
+    'wpilib_layout': 'uncal_localizer.maps.wpilib_layout:main',
 }
 
 setup(

@@ -46,7 +46,7 @@ from uncal_localizer.core.association.scenes import (anonymous_frame, PLANAR_MOU
 from uncal_localizer.core.bounds import cramer_rao_bound
 from uncal_localizer.core.errors import LocalizationError
 from uncal_localizer.detections.frame import DetectionFrame
-from uncal_localizer.landmark_map import LandmarkMap
+from uncal_localizer.maps.landmark_map import LandmarkMap
 from uncal_localizer.pipeline import LocalizerPipeline, PipelineConfig
 from uncal_localizer.simulation.anonymous import anonymize
 from uncal_localizer.simulation.scenarios import build

@@ -26,11 +26,11 @@ import time
 from typing import List, Sequence
 
 from bench.replay import IMAGE, make_frames, write_bag
-from uncal_localizer import batch, replay
 from uncal_localizer.bags import reader as bag_reader
 from uncal_localizer.bags.reader import BagReader
 from uncal_localizer.bags.recovery import needs_recovery
-from uncal_localizer.landmark_map import write_params_file
+from uncal_localizer.maps.landmark_map import write_params_file
+from uncal_localizer.tools import batch, replay
 
 DISTINCT = 4
 BLAS_THREADS = ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS')
@@ -72,7 +72,7 @@ def run(bags: Sequence[str], jobs: int, out: Path) -> dict:
     shutil.rmtree(out, ignore_errors=True)
     summary = out.parent / f'{out.name}.json'
     env = {**os.environ, **dict.fromkeys(BLAS_THREADS, '1')}
-    command = [sys.executable, '-m', 'uncal_localizer.replay', *bags, '--map',
+    command = [sys.executable, '-m', 'uncal_localizer.tools.replay', *bags, '--map',
                '{bag}/map.yaml', '--out', str(out), '--jobs', str(jobs), '--summary-json',
                str(summary)]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)

@@ -70,7 +70,7 @@ def measure(rate_hz: float, seconds: float, landmarks: int = 30, seed: int = 0,
     from uncal_localizer.core.synthetic import random_scene
     from uncal_localizer.detections.frame import DetectionFrame
     from uncal_localizer.detections.pointcloud import encode_pointcloud
-    from uncal_localizer.landmark_map import LandmarkMap, write_params_file
+    from uncal_localizer.maps.landmark_map import LandmarkMap, write_params_file
 
     rng = np.random.default_rng(seed)
     scene = random_scene(rng, landmarks)

@@ -65,7 +65,7 @@ from uncal_localizer.core.candidate import Candidate, Intrinsics
 from uncal_localizer.core.rotations import exp_so3
 from uncal_localizer.core.synthetic import random_scene, Scene, SceneConfig, visible
 from uncal_localizer.detections.frame import DetectionFrame
-from uncal_localizer.landmark_map import LandmarkMap
+from uncal_localizer.maps.landmark_map import LandmarkMap
 from uncal_localizer.pipeline import LocalizerPipeline, PipelineConfig
 
 SIZE = (640, 480)

@@ -21,16 +21,16 @@ from typing import List
 
 import numpy as np
 
-from uncal_localizer import replay
 from uncal_localizer.bags import BagReader, BagWriter
 from uncal_localizer.core.candidate import Candidate, Intrinsics
 from uncal_localizer.core.synthetic import look_at
 from uncal_localizer.detections.frame import DetectionFrame
 from uncal_localizer.detections.pointcloud import encode_pointcloud
-from uncal_localizer.landmark_map import LandmarkMap, write_params_file
 from uncal_localizer.localizer_config import image_size, landmark_map, pipeline_config
-from uncal_localizer.outputs import published_pose
+from uncal_localizer.maps.landmark_map import LandmarkMap, write_params_file
+from uncal_localizer.nav.outputs import published_pose
 from uncal_localizer.pipeline import LocalizerPipeline
+from uncal_localizer.tools import replay
 
 LANDMARKS = 30
 RATE_HZ = 30.0
@@ -85,7 +85,7 @@ def time_stages(bag: str, map_file: str, out: str) -> dict:
     """
     Return seconds spent in each stage of a replay of ``bag`` (writing to ``out``).
 
-    The loop is a copy of replay's (uncal_localizer.replay._run) with a clock read between
+    The loop is a copy of replay's (uncal_localizer.tools.replay._run) with a clock read between
     its steps, and each step is the code replay runs, configured as replay configures it
     from ``map_file`` (so the pipeline runs in the bag's mode): reading the bag, the
     detection decode from CDR bytes to frame (replay.frame_reader over replay.make_decoder),

@@ -24,7 +24,7 @@ import numpy as np
 from uncal_localizer import solve_pose
 from uncal_localizer.core.synthetic import random_scene
 from uncal_localizer.detections.frame import DetectionFrame
-from uncal_localizer.landmark_map import LandmarkMap, write_params_file
+from uncal_localizer.maps.landmark_map import LandmarkMap, write_params_file
 from uncal_localizer.pipeline import LocalizerPipeline, PipelineConfig
 
 SIZE = (640, 480)

@@ -1,4 +1,4 @@
-# Thresholds for `replay --expect` (uncal_localizer/expectations.py): the regression bags of
+# Thresholds for `replay --expect` (uncal_localizer/tools/expectations.py): the regression bags of
 # test/data with the margins `make test` holds them to (about twice the measured errors).
 # Every entry that matches a bag is checked; a bag that misses one makes replay exit 1.
 defaults:

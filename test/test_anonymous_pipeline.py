@@ -15,16 +15,16 @@ from uncal_localizer.core.association.storage import (default_index_path, load_i
                                                       save_index)
 from uncal_localizer.detections.anonymous import MixedDetections
 from uncal_localizer.detections.frame import DetectionFrame
-from uncal_localizer.index_cli import main as index_main
-from uncal_localizer.landmark_map import LandmarkMap, load_params_file, write_params_file
 from uncal_localizer.localizer_config import (detection_decoder, load_anonymous_index,
                                               localizer_parameters)
+from uncal_localizer.maps.anonymous_index import main as index_main
+from uncal_localizer.maps.landmark_map import LandmarkMap, load_params_file, write_params_file
 from uncal_localizer.parameters import ParameterError
 from uncal_localizer.pipeline import LocalizerPipeline, PipelineConfig
-from uncal_localizer.replay import replay, ReplayOptions
-from uncal_localizer.simulate import simulate
 from uncal_localizer.simulation.anonymous import anonymize
 from uncal_localizer.simulation.scenarios import build
+from uncal_localizer.tools.replay import replay, ReplayOptions
+from uncal_localizer.tools.simulate import simulate
 
 STAMP = 1_700_000_000_000_000_000
 

@@ -11,7 +11,7 @@ from uncal_localizer.core.association.index import map_digest
 from uncal_localizer.core.association.scenes import (anonymous_frame, PLANAR_MOUNT, ROOM,
                                                      room_map)
 from uncal_localizer.core.association.storage import load_index, save_index
-from uncal_localizer.landmark_map import LandmarkMap, MapError
+from uncal_localizer.maps.landmark_map import LandmarkMap, MapError
 
 
 def test_anonymous_ids_in_either_id_type():

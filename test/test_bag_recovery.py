@@ -24,9 +24,9 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 from rosbags.typesys import get_typestore, Stores
-from uncal_localizer import replay
 from uncal_localizer.bags import BagError, BagReader, BagWriter
 from uncal_localizer.bags.recovery import needs_recovery
+from uncal_localizer.tools import replay
 import yaml
 import zstandard
 

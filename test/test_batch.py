@@ -17,9 +17,9 @@ import sys
 import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
-from uncal_localizer import batch, replay
-from uncal_localizer.expectations import (check, ExpectationError, gross_errors,
-                                          load_expectations)
+from uncal_localizer.tools import batch, replay
+from uncal_localizer.tools.expectations import (check, ExpectationError, gross_errors,
+                                                load_expectations)
 
 DATA = Path(__file__).resolve().parent / 'data'
 TRUTH = '/ground_truth/pose'
@@ -274,7 +274,7 @@ def test_the_ci_step_as_a_command(tmp_path):
     """The README's CI recipe: the real CLI in a fresh process, exit code and output."""
     expect = _expect(tmp_path, "bags:\n  '*':\n    min_availability: 0.9\n")
     result = subprocess.run(
-        [sys.executable, '-m', 'uncal_localizer.replay', str(DATA / 'ceiling'),
+        [sys.executable, '-m', 'uncal_localizer.tools.replay', str(DATA / 'ceiling'),
          str(DATA / 'dropouts'), '--map', '{bag}/map.yaml', '--ground-truth', TRUTH,
          '--jobs', '2', '--expect', expect, '--summary-md', str(tmp_path / 'summary.md')],
         capture_output=True, text=True, timeout=300)

@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 from rosbags.typesys import get_typestore, Stores
 from test_decode_fast_paths import assert_same_frame
-from uncal_localizer import replay
 from uncal_localizer.bags import BagError, BagReader, BagWriter, RawMessage
 from uncal_localizer.bags.cdr import (CAMERA_INFO, CloudFrameReader, decode_pointcloud2,
                                       has_jazzy_pointcloud2, OutputEncoder, POINT_CLOUD2,
@@ -25,7 +24,8 @@ from uncal_localizer.detections.errors import MalformedMessageError
 from uncal_localizer.detections.pointcloud import (decode_pointcloud, FLOAT32, FLOAT64,
                                                    pointcloud_layout)
 from uncal_localizer.localizer_config import image_size
-from uncal_localizer.outputs import PublishedPose
+from uncal_localizer.nav.outputs import PublishedPose
+from uncal_localizer.tools import replay
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 T = TYPESTORE.types

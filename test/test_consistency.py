@@ -74,7 +74,7 @@ def test_repeated_residuals_inflate_up_to_the_frames_fused():
 @pytest.mark.skipif(not os.path.isdir(STAIRS), reason='real sequences absent')
 @pytest.mark.parametrize('bag', ['bag', 'bag_undistorted'])
 def test_real_fisheye_sequence_publishes_honest_covariances(bag):
-    from uncal_localizer import replay
+    from uncal_localizer.tools import replay
     report = replay.replay(replay.ReplayOptions(
         bag=os.path.join(STAIRS, bag), map_file=os.path.join(STAIRS, 'map.yaml'),
         params_file=os.path.join(STAIRS, 'params.yaml'),

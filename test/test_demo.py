@@ -5,9 +5,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from uncal_localizer import demo
 from uncal_localizer.simulation.anonymous import anonymize
 from uncal_localizer.simulation.scenarios import build
+from uncal_localizer.tools import demo
 
 
 def test_the_summary_scores_the_association_against_the_simulator_truth():

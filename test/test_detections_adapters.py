@@ -13,7 +13,7 @@ from uncal_localizer.detections.apriltag import decode_apriltag
 from uncal_localizer.detections.errors import MalformedMessageError
 from uncal_localizer.detections.frame import DetectionFrame, frame_from_candidates
 from uncal_localizer.detections.vision import decode_detection2d, parse_landmark_id
-from uncal_localizer.landmark_map import LandmarkMap
+from uncal_localizer.maps.landmark_map import LandmarkMap
 
 TYPESTORE = make_typestore()
 T = TYPESTORE.types
@@ -259,7 +259,7 @@ def test_modules_import_no_ros():
     probe = (
         'import sys\n'
         'import uncal_localizer.detections.apriltag, uncal_localizer.detections.vision\n'
-        'import uncal_localizer.detections.pointcloud, uncal_localizer.landmark_map\n'
+        'import uncal_localizer.detections.pointcloud, uncal_localizer.maps.landmark_map\n'
         'import uncal_localizer.detections.msg_definitions\n'
         'ros = {"rclpy", "sensor_msgs", "std_msgs", "builtin_interfaces", "rosbags",\n'
         '       "geometry_msgs", "apriltag_msgs", "vision_msgs", "rosidl_runtime_py"}\n'

@@ -5,7 +5,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
-from uncal_localizer import replay
 from uncal_localizer.bags.cdr import OutputEncoder
 from uncal_localizer.core.pose_radial import RADIAL_FLAG
 from uncal_localizer.core.radial import RadialIntrinsics
@@ -14,6 +13,7 @@ from uncal_localizer.lens import LensCorrection
 from uncal_localizer.localizer_config import localizer_parameters, pipeline_config
 from uncal_localizer.pipeline import LocalizerPipeline, PipelineConfig
 from uncal_localizer.simulation.scenarios import build
+from uncal_localizer.tools import replay
 
 DATA = Path(__file__).resolve().parent / 'data'
 TRUTH = '/ground_truth/pose'

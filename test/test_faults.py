@@ -20,7 +20,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, PointCloud2, PointField
 from uncal_localizer.detections.frame import DetectionFrame
 from uncal_localizer.detections.pointcloud import encode_pointcloud
-from uncal_localizer.landmark_map import write_params_file
+from uncal_localizer.maps.landmark_map import write_params_file
 from uncal_localizer.simulation.scenarios import build
 
 ACCURATE_M = 0.15   # one frame's cold start is within ~10 cm, a tracked pose ~1-3 cm

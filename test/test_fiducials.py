@@ -10,7 +10,7 @@ from official_tags import FAMILIES, needs_official_tags, official_bits, official
 import pytest
 from scipy.spatial.transform import Rotation
 from uncal_localizer.detections.errors import MalformedMessageError
-from uncal_localizer.landmark_map import TagDefinition
+from uncal_localizer.maps.landmark_map import TagDefinition
 from uncal_localizer.vision import apriltag_orientation
 from uncal_localizer.vision.apriltag_orientation import (OFFICIAL_CODES, official_image,
                                                          official_quarter_turns,
@@ -443,7 +443,7 @@ def _render(tags: list, rotation: np.ndarray, centre: np.ndarray) -> np.ndarray:
 
 @needs_official_tags
 def test_detected_corner_k_is_the_map_corner_k():
-    """Proves the corner order of detection matches uncal_localizer.landmark_map."""
+    """Proves the corner order of detection matches uncal_localizer.maps.landmark_map."""
     tags = [_wall_tag(3, (-0.55, 2.5, 1.45), 0.0, 0.0),
             _wall_tag(11, (0.05, 2.5, 1.5), 90.0, 25.0),
             _wall_tag(25, (0.65, 2.5, 1.4), 180.0, -30.0),

@@ -16,7 +16,7 @@ from uncal_localizer.core.candidate import Intrinsics
 from uncal_localizer.core.errors import LocalizationError
 from uncal_localizer.core.synthetic import random_scene, SceneConfig
 from uncal_localizer.detections.frame import DetectionFrame
-from uncal_localizer.landmark_map import LandmarkMap
+from uncal_localizer.maps.landmark_map import LandmarkMap
 from uncal_localizer.pipeline import LocalizerPipeline, PipelineConfig
 
 SIZE = (640, 480)

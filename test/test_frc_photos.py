@@ -12,8 +12,8 @@ eyeballed "~20 degrees" pitch (the well-determined calibrated photos give 15-18 
 
 import numpy as np
 import pytest
-from uncal_localizer import wpilib_layout
 from uncal_localizer.datasets import frc
+from uncal_localizer.maps import wpilib_layout
 from uncal_localizer.vision.fiducials import FiducialDetector
 
 ROOT = frc.default_root()

@@ -33,9 +33,9 @@ from uncal_localizer.detections.errors import MalformedMessageError
 from uncal_localizer.detections.frame import DetectionFrame
 from uncal_localizer.detections.pointcloud import decode_pointcloud, encode_pointcloud
 from uncal_localizer.detections.vision import decode_detection2d
-from uncal_localizer.landmark_map import LandmarkMap, load_params_file, MapError
 from uncal_localizer.localizer_config import (landmark_map, localizer_parameters,
                                               pipeline_config)
+from uncal_localizer.maps.landmark_map import LandmarkMap, load_params_file, MapError
 from uncal_localizer.parameters import ParameterError
 from uncal_localizer.pipeline import LocalizerPipeline, PipelineConfig, STATE_TRACKING
 import yaml

@@ -6,9 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter, parameter_dict_from_yaml_file
-from uncal_localizer import atomic_file
-from uncal_localizer.landmark_map import (LandmarkMap, load_params_file, MapError,
-                                          TagDefinition, write_params_file)
+from uncal_localizer.files import atomic_file
+from uncal_localizer.maps.landmark_map import (LandmarkMap, load_params_file, MapError,
+                                               TagDefinition, write_params_file)
 import yaml
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config'

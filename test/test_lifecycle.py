@@ -13,7 +13,7 @@ from sensor_msgs.msg import PointCloud2, PointField
 from uncal_localizer.core.synthetic import random_scene
 from uncal_localizer.detections.frame import DetectionFrame
 from uncal_localizer.detections.pointcloud import encode_pointcloud
-from uncal_localizer.landmark_map import LandmarkMap, write_params_file
+from uncal_localizer.maps.landmark_map import LandmarkMap, write_params_file
 
 BAD_MAP = ('localizer:\n  ros__parameters:\n    landmarks:\n      ids: [1, 2, 2]\n'
            '      positions: [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]\n')

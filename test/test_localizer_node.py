@@ -12,7 +12,7 @@ from std_srvs.srv import Trigger
 from uncal_localizer.core.synthetic import random_scene
 from uncal_localizer.detections.frame import DetectionFrame
 from uncal_localizer.detections.pointcloud import encode_pointcloud
-from uncal_localizer.landmark_map import LandmarkMap, write_params_file
+from uncal_localizer.maps.landmark_map import LandmarkMap, write_params_file
 
 SIGMA_PX = 0.5
 

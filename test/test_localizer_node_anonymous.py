@@ -9,8 +9,8 @@ from sensor_msgs.msg import PointCloud2, PointField
 from uncal_localizer.core.synthetic import random_scene
 from uncal_localizer.detections.anonymous import encode_mixed_pointcloud, MixedDetections
 from uncal_localizer.detections.frame import DetectionFrame
-from uncal_localizer.index_cli import main as index_main
-from uncal_localizer.landmark_map import LandmarkMap, write_params_file
+from uncal_localizer.maps.anonymous_index import main as index_main
+from uncal_localizer.maps.landmark_map import LandmarkMap, write_params_file
 
 SIGMA_PX = 0.5
 

@@ -12,7 +12,7 @@ from sensor_msgs.msg import PointCloud2, PointField
 from uncal_localizer.core.synthetic import random_scene
 from uncal_localizer.detections.frame import DetectionFrame
 from uncal_localizer.detections.pointcloud import encode_pointcloud
-from uncal_localizer.landmark_map import LandmarkMap, write_params_file
+from uncal_localizer.maps.landmark_map import LandmarkMap, write_params_file
 
 # Camera optical frame in base_link: 0.2 m forward, 0.5 m up, looking forward (x_base).
 CAMERA_IN_BASE = [0.2, 0.0, 0.5, -0.5, 0.5, -0.5, 0.5]

@@ -18,7 +18,7 @@ from uncal_localizer.core.synthetic import random_scene
 from uncal_localizer.core.transforms import compose, invert, make_transform
 from uncal_localizer.detections.frame import DetectionFrame
 from uncal_localizer.detections.pointcloud import encode_pointcloud
-from uncal_localizer.landmark_map import LandmarkMap, write_params_file
+from uncal_localizer.maps.landmark_map import LandmarkMap, write_params_file
 from uncal_localizer.ros.conversions import stamp_to_ns
 from uncal_localizer.ros.tf import DYNAMIC_QOS, STATIC_PUBLISHER_QOS, to_message
 

@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from uncal_localizer.map_odom import BasePose, MapOdom, MapOdomConfig
-from uncal_localizer.tf_tree import TransformTree
+from uncal_localizer.nav.map_odom import BasePose, MapOdom, MapOdomConfig
+from uncal_localizer.nav.tf_tree import TransformTree
 
 S = 1_000_000_000
 

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 from uncal_localizer.core.rotations import angle_between
-from uncal_localizer.landmark_map import LandmarkMap
 from uncal_localizer.mapping import (baseline_angle_deg, camera_pose_from_position_quaternion,
                                      CameraPose, MapBuilder, MapBuilderConfig, MappingError,
                                      PoseBuffer, slerp)
+from uncal_localizer.maps.landmark_map import LandmarkMap
 from uncal_localizer.simulation.scenarios import build
 
 SECOND = 1_000_000_000

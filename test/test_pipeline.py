@@ -7,7 +7,7 @@ import pytest
 
 from uncal_localizer.core.synthetic import random_scene
 from uncal_localizer.detections.frame import DetectionFrame
-from uncal_localizer.landmark_map import LandmarkMap
+from uncal_localizer.maps.landmark_map import LandmarkMap
 from uncal_localizer.pipeline import LocalizerPipeline, PipelineConfig
 
 SIZE = (640, 480)

@@ -248,7 +248,7 @@ def test_wrong_ids_are_still_refused_after_readmission() -> None:
 def _drive_planar_pipeline(seed: int, frames: int = 90):
     """Return (published frames, problems) of the pipeline on a spinning ground robot."""
     from uncal_localizer.detections.frame import DetectionFrame
-    from uncal_localizer.landmark_map import LandmarkMap
+    from uncal_localizer.maps.landmark_map import LandmarkMap
     from uncal_localizer.pipeline import LocalizerPipeline, PipelineConfig
     rng = np.random.default_rng(seed)
     pts = np.column_stack((rng.uniform(-5, 5, 60), rng.uniform(-4, 4, 60),

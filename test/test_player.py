@@ -14,10 +14,10 @@ from ros_harness import NodeProcess, Probe
 from rosgraph_msgs.msg import Clock
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import PointCloud2
-from uncal_localizer import replay
 from uncal_localizer.bags import BagReader
 from uncal_localizer.detections.pointcloud import decode_pointcloud
 from uncal_localizer.nodes.player import Player, PlayerOptions
+from uncal_localizer.tools import replay
 
 DATA = Path(__file__).resolve().parent / 'data'
 LIVE_BAG = DATA / 'smooth_zoom'

@@ -10,7 +10,7 @@ figures measured on them (README) with margin.
 from pathlib import Path
 
 import pytest
-from uncal_localizer import replay
+from uncal_localizer.tools import replay
 
 SEQUENCES = Path(__file__).resolve().parents[2] / 'shared' / 'data' / 'sequences'
 WALL_CALIBRATION = {

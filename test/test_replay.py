@@ -2,7 +2,7 @@
 Offline replay of committed simulator bags: accuracy, availability, output bag, CLI.
 
 The bags in test/data were written by the simulator (10 Hz, seed 1), e.g.
-``python -m uncal_localizer.simulate test/data/smooth_zoom --scenario smooth_zoom
+``python -m uncal_localizer.tools.simulate test/data/smooth_zoom --scenario smooth_zoom
 --duration 8 --rate 10 --seed 1`` (dropouts: --duration 10). The thresholds below are
 the errors measured on them with roughly a factor of two of margin.
 """
@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
-from uncal_localizer import replay
 from uncal_localizer.bags import BagReader, BagWriter
 from uncal_localizer.detections.msg_definitions import register_detection_types
 from uncal_localizer.detections.pointcloud import decode_pointcloud
+from uncal_localizer.tools import replay
 
 DATA = Path(__file__).resolve().parent / 'data'
 TRUTH = '/ground_truth/pose'
@@ -203,7 +203,7 @@ def test_replay_and_simulate_never_import_rclpy(tmp_path):
     bag = DATA / 'smooth_zoom'
     script = (
         'import sys\n'
-        'from uncal_localizer import replay, simulate\n'
+        'from uncal_localizer.tools import replay, simulate\n'
         f'assert simulate.main([{str(tmp_path / "sim")!r}, "--duration", "0.3"]) == 0\n'
         f'assert replay.main([{str(bag)!r}, "--map", {str(bag / "map.yaml")!r}, "--out", '
         f'{str(tmp_path / "out")!r}, "--ground-truth", "/ground_truth/pose", "--plot", '

@@ -6,12 +6,12 @@ from mcap.reader import make_reader
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-from uncal_localizer import simulate
 from uncal_localizer.bags import BagReader
 from uncal_localizer.detections.anonymous import decode_mixed_pointcloud
 from uncal_localizer.detections.pointcloud import decode_pointcloud
-from uncal_localizer.landmark_map import LandmarkMap, load_params_file
+from uncal_localizer.maps.landmark_map import LandmarkMap, load_params_file
 from uncal_localizer.simulation.scenarios import build, SCENARIOS
+from uncal_localizer.tools import simulate
 
 
 def test_cli_writes_bag_and_map(tmp_path, capsys):

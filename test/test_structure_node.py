@@ -22,9 +22,9 @@ from uncal_localizer.anonymous import StaleIndexError
 from uncal_localizer.core.association.storage import default_index_path
 from uncal_localizer.detections.frame import DetectionFrame
 from uncal_localizer.detections.pointcloud import encode_pointcloud
-from uncal_localizer.landmark_map import LandmarkMap
 from uncal_localizer.localizer_config import load_anonymous_index
 from uncal_localizer.mapping import MapBuilder
+from uncal_localizer.maps.landmark_map import LandmarkMap
 from uncal_localizer.ros.conversions import pose_message, stamp_from_ns
 from uncal_localizer.simulation.scenarios import build
 from visualization_msgs.msg import Marker, MarkerArray
@@ -264,7 +264,7 @@ def test_round_trip_bag_to_map_to_localization(tmp_path, probe, structure):
     for name, seed in (('a', 0), ('b', 5)):
         bags[name] = tmp_path / f'bag_{name}'
         result = subprocess.run(
-            [sys.executable, '-m', 'uncal_localizer.simulate', str(bags[name]),
+            [sys.executable, '-m', 'uncal_localizer.tools.simulate', str(bags[name]),
              '--scenario', 'smooth_zoom', '--duration', '8', '--rate', '10', '--seed',
              str(seed)], capture_output=True, text=True, timeout=60)
         assert result.returncode == 0, result.stderr
@@ -293,7 +293,7 @@ def test_round_trip_bag_to_map_to_localization(tmp_path, probe, structure):
         player.stdout.close()
         assert process.stop() == 0, process.log()
     replayed = subprocess.run(
-        [sys.executable, '-m', 'uncal_localizer.replay', str(bags['b']), '--map',
+        [sys.executable, '-m', 'uncal_localizer.tools.replay', str(bags['b']), '--map',
          str(map_file), '--ground-truth', '/ground_truth/pose'],
         capture_output=True, text=True, timeout=60)
     assert replayed.returncode == 0, replayed.stderr

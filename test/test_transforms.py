@@ -6,7 +6,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from uncal_localizer.core.transforms import (carry_covariance, compose, interpolate, invert,
                                              make_transform, pose_error,
                                              translation_quaternion)
-from uncal_localizer.tf_tree import TransformLookupError, TransformTree
+from uncal_localizer.nav.tf_tree import TransformLookupError, TransformTree
 
 
 def _random_transform(rng) -> np.ndarray:

@@ -182,7 +182,7 @@ def test_focal_holds_its_principal_point_as_a_prior_and_learns_it():
 
 def _replay(case: str):
     from uncal_localizer.bags.reader import BagReader
-    from uncal_localizer.replay import _read_truth, replay, ReplayOptions
+    from uncal_localizer.tools.replay import _read_truth, replay, ReplayOptions
     folder = SEQUENCES / case
     report = replay(ReplayOptions(str(folder / 'bag_undistorted'), str(folder / 'map.yaml'),
                                   params_file=str(folder / 'params.yaml'),

@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 from uncal_localizer.datasets import frc
-from uncal_localizer.landmark_map import LandmarkMap, MapError
-from uncal_localizer.wpilib_layout import (FRC_TAG_SIZE_M, load_layout, main, parse_layout,
-                                           to_tag_definition, WPILIB_TO_TAG_FRAME, WpilibTag)
+from uncal_localizer.maps.landmark_map import LandmarkMap, MapError
+from uncal_localizer.maps.wpilib_layout import (FRC_TAG_SIZE_M, load_layout, main, parse_layout,
+                                                to_tag_definition, WPILIB_TO_TAG_FRAME, WpilibTag)
 
 LAYOUT = frc.default_root() / 'layout' / '2024-crescendo.json'
 

@@ -20,7 +20,7 @@ from scipy.special import chdtri
 from .core.association.cold_start import localize_anonymous
 from .core.association.index import build_index, InvariantIndex, map_digest
 from .core.association.predicted import associate, DEFAULT_GATE_PROBABILITY, Predictor
-from .landmark_map import LandmarkMap
+from .maps.landmark_map import LandmarkMap
 
 METHOD_NONE = 'none'
 METHOD_PREDICTION = 'prediction'

@@ -18,7 +18,7 @@ from .detections.anonymous import decode_mixed_pointcloud
 from .detections.apriltag import decode_apriltag
 from .detections.pointcloud import decode_pointcloud
 from .detections.vision import decode_detection2d
-from .landmark_map import LandmarkMap
+from .maps.landmark_map import LandmarkMap
 from .parameters import ParameterError, ParameterSpec, resolve
 from .pipeline import PipelineConfig
 

@@ -33,14 +33,14 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .atomic_file import atomic_write
 from .core.candidate import Intrinsics
 from .core.errors import LocalizationError
 from .core.radial import RADIAL_TERMS
 from .core.rotations import quaternion_to_rotation, rotation_to_quaternion
 from .core.structure import STRUCTURE_MODELS, StructureResult, triangulate, View
-from .landmark_map import LandmarkMap
+from .files.atomic_file import atomic_write
 from .lens import lens_from_parameters, LensCorrection
+from .maps.landmark_map import LandmarkMap
 
 STATE_VERSION = 1
 NANOSECONDS_PER_SECOND = 1_000_000_000

@@ -26,8 +26,8 @@ from .core.tracking import Tracker, TrackerConfig
 from .core.tracking_lens import RadialTracker
 from .detections.anonymous import MixedDetections
 from .detections.frame import DetectionFrame
-from .landmark_map import LandmarkMap
 from .lens import lens_from_parameters, LensCorrection
+from .maps.landmark_map import LandmarkMap
 
 DISTORTION_CHOICES = ('none', 'radial1', 'radial2', 'auto')
 # While a pinhole track runs with distortion to estimate (auto on a lens the cold start

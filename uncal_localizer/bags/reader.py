@@ -45,7 +45,7 @@ import zstandard
 from .mcap_chunks import channel_table, chunk_messages, ordered_chunks
 from .recovery import needs_recovery, read_messages, RecoveredFile, Recovery, RecoveryError, scan
 from ..detections.msg_definitions import DETECTION_MSGS, register_detection_types
-from ..yaml_text import safe_load
+from ..files.yaml_text import safe_load
 
 METADATA_FILE = 'metadata.yaml'
 MAX_METADATA_VERSION = 9

@@ -24,7 +24,7 @@ from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, Q
                                 QosTime)
 
 from .mcap_writer import CHUNK_SIZE, McapWriter
-from ..yaml_text import safe_dump
+from ..files.yaml_text import safe_dump
 
 # rosbag2 records "infinite" durations as these (RMW_DURATION_INFINITE).
 _INFINITE = QosTime(9223372036, 854775807)

@@ -24,9 +24,9 @@ import numpy as np
 
 from .calibration import Calibration, load_calibration
 from ..core.pose import PoseEstimate, solve_pose
-from ..landmark_map import LandmarkMap
+from ..maps.landmark_map import LandmarkMap
+from ..maps.wpilib_layout import load_layout, WpilibLayout
 from ..vision.fiducials import FiducialDetector, to_detection_frame
-from ..wpilib_layout import load_layout, WpilibLayout
 
 ENV_VAR = 'UNCAL_FRC_DIR'
 IMAGE_SIZE = (1280, 720)

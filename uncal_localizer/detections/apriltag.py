@@ -7,7 +7,7 @@ goodness``, ``float32 decision_margin``, ``Point centre``, ``Point[4] corners`` 
 apriltag_msgs/Point: float64 x, y, pixels) and ``float64[9] homography``. The older
 layout with ``float64[2] centre`` and ``float64[8] corners`` is read as well.
 
-Tag T yields landmarks 10*T + k (see uncal_localizer.landmark_map): k = 0 the centre and
+Tag T yields landmarks 10*T + k (see uncal_localizer.maps.landmark_map): k = 0 the centre and
 k = 1..4 the top-left, top-right, bottom-right and bottom-left corners. The AprilTag
 library lists corners counter-clockwise in the image from the bottom-left (p[0] bottom-left,
 p[1] bottom-right, p[2] top-right, p[3] top-left, for an upright tag), so message corner
@@ -21,7 +21,7 @@ import numpy as np
 from .errors import MalformedMessageError
 from .frame import (DetectionFrame, frame_from_candidates, header_stamp_and_frame,
                     require_attr, require_float, require_int)
-from ..landmark_map import tag_landmark_ids, TAG_POINTS
+from ..maps.landmark_map import tag_landmark_ids, TAG_POINTS
 
 # Message corner i (AprilTag order) -> row of the (5, 2) per-tag block, k = 4 - i.
 _CORNER_ROWS = (4, 3, 2, 1)

@@ -19,7 +19,7 @@ from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, PointCloud2, PointField
 
 from ..detections.pointcloud import encode_pointcloud
-from ..landmark_map import TAG_ID_STRIDE
+from ..maps.landmark_map import TAG_ID_STRIDE
 from ..parameters import ParameterSpec
 from ..ros import conversions
 from ..ros.node_main import run_node

@@ -30,16 +30,16 @@ from ..core.rotations import transform_from_xyz_quaternion
 from ..core.transforms import compose
 from ..detections.errors import MalformedMessageError
 from ..localizer_config import LOCALIZER_PARAMETERS
-from ..map_odom import base_pose, MapOdom
-from ..nav_parameters import LIFECYCLE_PARAMETERS, map_odom_config, NAV_PARAMETERS
-from ..outputs import published_pose
+from ..nav.map_odom import base_pose, MapOdom
+from ..nav.outputs import published_pose
+from ..nav.parameters import LIFECYCLE_PARAMETERS, map_odom_config, NAV_PARAMETERS
+from ..nav.tf_tree import TransformLookupError, TransformTree
 from ..pipeline import FrameResult, LocalizerPipeline, STATE_TRACKING
 from ..ros import conversions
 from ..ros.lifecycle import ManagedNode
 from ..ros.node_main import run_node
 from ..ros.parameters import declare_all, read_parameters
 from ..ros.tf import TfBroadcaster, TfListener, to_message
-from ..tf_tree import TransformLookupError, TransformTree
 
 NODE_PARAMETERS = LOCALIZER_PARAMETERS + NAV_PARAMETERS
 SPECS_BY_NAME = {spec.name: spec for spec in NODE_PARAMETERS}

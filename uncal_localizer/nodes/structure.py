@@ -10,7 +10,7 @@ listed by ``structure --help``. A managed (lifecycle) node: configure loads the 
 state and the known map (a bad one fails the transition with its message), activate
 subscribes, deactivate pauses, cleanup saves and releases; autostart by default. With
 ``write_anonymous_index`` the map is written with its landmarks anonymous and the
-invariants index beside it (``index_cli.write_index``, rebuilt only when the landmarks
+invariants index beside it (``anonymous_index.write_index``, rebuilt only when the landmarks
 changed): mapped with ids (tags), localized later from detections without them (issue 19).
 """
 
@@ -34,11 +34,11 @@ from ..core.rotations import rotation_to_quaternion
 from ..detections.errors import MalformedMessageError
 from ..detections.frame import DetectionFrame
 from ..detections.pointcloud import decode_pointcloud
-from ..index_cli import write_index
-from ..landmark_map import LandmarkMap, MapError, write_params_file
 from ..mapping import (camera_pose_from_position_quaternion, MapBuilder, MapBuilderConfig,
                        MappingError, PoseBuffer, solve_job, write_state)
-from ..nav_parameters import LIFECYCLE_PARAMETERS
+from ..maps.anonymous_index import write_index
+from ..maps.landmark_map import LandmarkMap, MapError, write_params_file
+from ..nav.parameters import LIFECYCLE_PARAMETERS
 from ..parameters import ParameterSpec
 from ..ros import conversions
 from ..ros.lifecycle import ManagedNode

@@ -9,8 +9,8 @@ from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Header
 
 from ..core.transforms import translation_quaternion
-from ..map_odom import BasePose
-from ..outputs import PublishedPose
+from ..nav.map_odom import BasePose
+from ..nav.outputs import PublishedPose
 
 
 def stamp_from_ns(stamp_ns: int) -> Time:

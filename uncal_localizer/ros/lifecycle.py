@@ -15,7 +15,7 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 from rclpy.timer import Timer
 
 from .parameters import declare
-from ..nav_parameters import LIFECYCLE_PARAMETERS
+from ..nav.parameters import LIFECYCLE_PARAMETERS
 
 SUCCESS = TransitionCallbackReturn.SUCCESS
 FAILURE = TransitionCallbackReturn.FAILURE

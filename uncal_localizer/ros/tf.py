@@ -2,7 +2,7 @@
 A TF listener and broadcaster of our own over /tf and /tf_static (tf2_msgs/TFMessage).
 
 tf2_ros is a C++ library with Python bindings that is not on PyPI, so the package keeps
-this small shell over ``uncal_localizer.tf_tree`` (ROS-free, unit tested): the same code
+this small shell over ``uncal_localizer.nav.tf_tree`` (ROS-free, unit tested): the same code
 runs on a robot with apt's ROS and in the tests. It subscribes with tf2_ros's QoS (/tf
 reliable, depth 100; /tf_static transient local, so late joiners get the static tree)
 and publishes the same way, so tf2_ros listeners and broadcasters interoperate with it.
@@ -26,7 +26,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from .conversions import stamp_from_ns, stamp_to_ns
 from ..core.transforms import make_transform, translation_quaternion
-from ..tf_tree import TransformTree
+from ..nav.tf_tree import TransformTree
 
 DYNAMIC_QOS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
                          reliability=ReliabilityPolicy.RELIABLE,

@@ -14,7 +14,7 @@ import numpy as np
 from ..core.candidate import Candidate, Intrinsics
 from ..core.radial import RadialIntrinsics
 from ..core.synthetic import look_at
-from ..landmark_map import LandmarkMap
+from ..maps.landmark_map import LandmarkMap
 
 ROOM_CENTRE = np.array([3.0, 3.0, 1.2])
 

@@ -18,7 +18,7 @@ import numpy as np
 from .scenarios import Scenario
 from ..core.candidate import Intrinsics
 from ..core.synthetic import look_at
-from ..landmark_map import LandmarkMap
+from ..maps.landmark_map import LandmarkMap
 
 IMAGE_SIZE = (640, 480)
 

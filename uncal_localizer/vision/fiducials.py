@@ -17,7 +17,7 @@ OpenCV's order, which is theirs. The centre is the intersection of the diagonals
 (corner 1 - corner 3 and corner 2 - corner 4), which is where the tag's centre projects
 under any perspective view; the corner mean is not.
 
-Tag T gives landmarks ``10*T + k`` (see :mod:`uncal_localizer.landmark_map`): k = 0 the
+Tag T gives landmarks ``10*T + k`` (see :mod:`uncal_localizer.maps.landmark_map`): k = 0 the
 centre, k = 1..4 the corners in the order above.
 """
 
@@ -35,7 +35,7 @@ from .aruco_api import detector_parameters, MarkerDetector, predefined_dictionar
 from ..detections.errors import MalformedMessageError
 from ..detections.frame import (DetectionFrame, frame_from_candidates, require_attr,
                                 require_int)
-from ..landmark_map import tag_landmark_ids, TAG_POINTS
+from ..maps.landmark_map import tag_landmark_ids, TAG_POINTS
 
 DEFAULT_DICTIONARY = 'DICT_APRILTAG_36h11'
 # OpenCV's default: a marker's perimeter must be at least 3 % of the image's larger side.

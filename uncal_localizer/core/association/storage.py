@@ -1,11 +1,11 @@
 """
 The invariants index on disk: one ``.npz`` of plain arrays (no pickle), next to the map.
 
-Written by the ``anonymous_index`` executable (``uncal_localizer.index_cli``), read by the
-localizer and replay at start. The file keeps the map digest (``index.map_digest``) of the
-landmarks it was built from, so a map edited since is refused (``anonymous.py``) rather
-than searched with wrong keys. The KD-trees are rebuilt on load (a fraction of a second
-for M = 1,000); everything else is stored as built.
+Written by the ``anonymous_index`` executable (``uncal_localizer.maps.anonymous_index``),
+read by the localizer and replay at start. The file keeps the map digest
+(``index.map_digest``) of the landmarks it was built from, so a map edited since is
+refused (``anonymous.py``) rather than searched with wrong keys. The KD-trees are rebuilt
+on load (a fraction of a second for M = 1,000); everything else is stored as built.
 """
 
 import os

@@ -4,7 +4,7 @@ Replay many bags in parallel processes, summarise them, and check them against t
 ``replay BAG [BAG ...] --map MAP [--jobs N] [--expect FILE] [--summary-md FILE]
 [--summary-json FILE] [--out DIR] [--plot DIR]`` (the replay CLI; :func:`run_cli`).
 
-Each bag is replayed by :func:`uncal_localizer.replay.replay`, exactly as a one-bag run
+Each bag is replayed by :func:`uncal_localizer.tools.replay.replay`, exactly as a one-bag run
 replays it (same options, same output bag, same figures), in a pool of ``--jobs`` worker
 processes (started by a fork server that has imported the heavy modules once; ``--jobs 1``
 replays in this process). A worker replays its bags one after another and hands back only
@@ -43,11 +43,11 @@ from typing import Callable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .bags.reader import BagError, is_bag, METADATA_FILE
 from .expectations import (check, ExpectationError, Expectations, gross_errors,
                            load_expectations, Regression)
 from .replay import (ErrorStats, format_report, replay, ReplayInputError, ReplayOptions,
                      ReplayReport)
+from ..bags.reader import BagError, is_bag, METADATA_FILE
 
 EXIT_OK, EXIT_REGRESSION, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -194,7 +194,7 @@ def bag_options(template: ReplayOptions, bags: Sequence[str], many: bool) -> Lis
 
 
 # Imported once by the fork server, so that each worker starts warm. Not replay itself:
-# `python -m uncal_localizer.replay` is re-run in each worker as its main module, and runpy
+# `python -m uncal_localizer.tools.replay` is re-run in each worker as its main module, and runpy
 # warns when that module was imported before.
 _PRELOAD = ['numpy', 'scipy.spatial.transform', 'rosbags.typesys', 'uncal_localizer.pipeline',
             'uncal_localizer.bags.reader', 'uncal_localizer.bags.writer']

@@ -40,8 +40,8 @@ from typing import Any, Iterable, Mapping, Optional, Sequence
 import numpy as np
 import yaml
 
-from .atomic_file import atomic_write
-from .yaml_text import safe_dump, safe_load
+from ..files.atomic_file import atomic_write
+from ..files.yaml_text import safe_dump, safe_load
 
 TAG_ID_STRIDE = 10
 TAG_POINTS = 5

@@ -1,7 +1,7 @@
 """
 Run the localizer pipeline offline over a recorded bag, deterministically (ROS-free).
 
-``python -m uncal_localizer.replay BAG [BAG ...] --map MAP.yaml --out OUT
+``python -m uncal_localizer.tools.replay BAG [BAG ...] --map MAP.yaml --out OUT
 [--params PARAMS.yaml] [--detections-topic /detections] [--ground-truth TOPIC]
 [--plot FILE.png] [--node-name localizer] [--overwrite] [--jobs N] [--expect FILE.yaml]
 [--summary-md FILE.md] [--summary-json FILE.json]``
@@ -19,7 +19,7 @@ frames) printed.
 A bag file cut short (no summary or footer) is replayed up to its last complete message,
 and the report says so (``RECOVERED ...: recovered N messages; file ends inside a chunk
 at byte ...``). Several bags, a folder of bags, ``--jobs``, ``--expect`` (thresholds for
-CI) and the summary table are :mod:`uncal_localizer.batch`'s.
+CI) and the summary table are :mod:`uncal_localizer.tools.batch`'s.
 
 Exit codes: 0 done, 1 a bag missed an ``--expect`` threshold, 2 bad input (missing bag,
 bad map or params, absent topic, bad expectations; in a batch, any bag that failed).
@@ -36,22 +36,22 @@ from typing import Any, Callable, Dict, List, Optional
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .anonymous import ASSOCIATION_TOPIC, ASSOCIATION_TRUTH_TOPIC, association_values
-from .bags.cdr import (CAMERA_INFO, CloudFrameReader, decode_pointcloud2,
-                       has_jazzy_pointcloud2, OutputEncoder, POINT_CLOUD2, POSE_STAMPED,
-                       POSE_WITH_COVARIANCE_STAMPED)
-from .bags.reader import BagError, BagReader, RawMessage
-from .bags.recovery import Recovery
-from .bags.writer import BagWriter
-from .core.pose_radial import RADIAL_FLAG
-from .detections.errors import MalformedMessageError
-from .detections.frame import NANOSECONDS_PER_SECOND
-from .detections.pointcloud import decode_pointcloud
-from .landmark_map import load_params_file, MapError
-from .localizer_config import (detection_decoder, image_size, landmark_map,
-                               load_anonymous_index, localizer_parameters, pipeline_config)
-from .outputs import published_pose, PublishedPose
-from .pipeline import FrameResult, LocalizerPipeline
+from ..anonymous import ASSOCIATION_TOPIC, ASSOCIATION_TRUTH_TOPIC, association_values
+from ..bags.cdr import (CAMERA_INFO, CloudFrameReader, decode_pointcloud2,
+                        has_jazzy_pointcloud2, OutputEncoder, POINT_CLOUD2, POSE_STAMPED,
+                        POSE_WITH_COVARIANCE_STAMPED)
+from ..bags.reader import BagError, BagReader, RawMessage
+from ..bags.recovery import Recovery
+from ..bags.writer import BagWriter
+from ..core.pose_radial import RADIAL_FLAG
+from ..detections.errors import MalformedMessageError
+from ..detections.frame import NANOSECONDS_PER_SECOND
+from ..detections.pointcloud import decode_pointcloud
+from ..localizer_config import (detection_decoder, image_size, landmark_map,
+                                load_anonymous_index, localizer_parameters, pipeline_config)
+from ..maps.landmark_map import load_params_file, MapError
+from ..nav.outputs import published_pose, PublishedPose
+from ..pipeline import FrameResult, LocalizerPipeline
 
 # Recorded message type -> the node's input_type parameter value.
 INPUT_TYPES = {

@@ -1,7 +1,7 @@
 """
 Write a simulated scenario as a rosbag2 MCAP bag, with its landmark map (ROS-free).
 
-``python -m uncal_localizer.simulate OUT --scenario NAME [--seed N] [--duration S]
+``python -m uncal_localizer.tools.simulate OUT --scenario NAME [--seed N] [--duration S]
 [--rate HZ]`` writes the bag directory OUT with
 
 * ``/detections``: sensor_msgs/msg/PointCloud2 (id, u, v) in the node's input contract,
@@ -33,14 +33,14 @@ from typing import Any, Optional
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .anonymous import ASSOCIATION_TRUTH_TOPIC
-from .bags.writer import BagWriter
-from .detections.anonymous import encode_mixed_pointcloud
-from .detections.frame import DetectionFrame
-from .detections.pointcloud import encode_pointcloud
-from .landmark_map import LandmarkMap, write_params_file
-from .simulation.anonymous import anonymize
-from .simulation.scenarios import build, Scenario, SCENARIOS, SimFrame
+from ..anonymous import ASSOCIATION_TRUTH_TOPIC
+from ..bags.writer import BagWriter
+from ..detections.anonymous import encode_mixed_pointcloud
+from ..detections.frame import DetectionFrame
+from ..detections.pointcloud import encode_pointcloud
+from ..maps.landmark_map import LandmarkMap, write_params_file
+from ..simulation.anonymous import anonymize
+from ..simulation.scenarios import build, Scenario, SCENARIOS, SimFrame
 
 DETECTIONS_TOPIC = '/detections'
 GROUND_TRUTH_TOPIC = '/ground_truth/pose'

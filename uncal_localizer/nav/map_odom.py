@@ -15,9 +15,9 @@ from typing import Deque, List, Optional, Tuple
 
 import numpy as np
 
-from .core.transforms import carry_covariance, compose, invert
 from .outputs import PublishedPose
 from .tf_tree import TransformLookupError, TransformTree
+from ..core.transforms import carry_covariance, compose, invert
 
 
 @dataclass

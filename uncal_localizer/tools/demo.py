@@ -18,10 +18,10 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
-from .detections.frame import DetectionFrame
-from .landmark_map import LandmarkMap, write_params_file
-from .simulation.anonymous import anonymize
-from .simulation.scenarios import build, SimFrame
+from ..detections.frame import DetectionFrame
+from ..maps.landmark_map import LandmarkMap, write_params_file
+from ..simulation.anonymous import anonymize
+from ..simulation.scenarios import build, SimFrame
 
 
 def _localizer_command(params_file: Path) -> List[str]:
@@ -47,8 +47,8 @@ class _DemoRun:
         from rclpy.node import Node
         from rclpy.qos import qos_profile_sensor_data
         from sensor_msgs.msg import CameraInfo, PointCloud2, PointField
-        from .detections.anonymous import encode_mixed_pointcloud
-        from .detections.pointcloud import encode_pointcloud
+        from ..detections.anonymous import encode_mixed_pointcloud
+        from ..detections.pointcloud import encode_pointcloud
 
         self.rclpy = rclpy
         rclpy.init()

@@ -8,7 +8,7 @@ declares LIFECYCLE_PARAMETERS. See README.md, "With nav2".
 from typing import Mapping
 
 from .map_odom import MapOdomConfig
-from .parameters import ParameterSpec
+from ..parameters import ParameterSpec
 
 LIFECYCLE_PARAMETERS = (
     ParameterSpec('autostart', True, 'Configure and activate at start (ros2 run). false: '

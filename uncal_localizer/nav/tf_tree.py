@@ -16,7 +16,7 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
-from .core.transforms import compose, interpolate, invert
+from ..core.transforms import compose, interpolate, invert
 
 
 class TransformLookupError(LookupError):

@@ -7,7 +7,7 @@ alliance wall corner, z up) and the ``field`` length and width. It does not give
 size: FRC tags since 2024 are 6.5 in (0.1651 m) black squares, the default here.
 
 WPILib's tag frame has X out of the tag's face (towards a viewer reading it) and Z up, so
-Y points to the viewer's right. The package's tag frame (:mod:`uncal_localizer.landmark_map`)
+Y points to the viewer's right. The package's tag frame (:mod:`uncal_localizer.maps.landmark_map`)
 has x to the viewer's right, y up and z out of the face. Hence, column by column,
 x_pkg = Y_wpi, y_pkg = Z_wpi, z_pkg = X_wpi: R_field_pkg = R_field_wpi @ WPILIB_TO_TAG_FRAME.
 
@@ -27,8 +27,8 @@ from typing import Any, Iterable, List, Optional
 
 import numpy as np
 
-from .core.rotations import quaternion_to_rotation, rotation_to_quaternion
 from .landmark_map import LandmarkMap, MapError, TagDefinition, write_params_file
+from ..core.rotations import quaternion_to_rotation, rotation_to_quaternion
 
 FRC_TAG_SIZE_M = 0.1651  # 6.5 in, the black square of FRC tags (2024 on)
 # Columns: the package's tag axes x, y, z in WPILib tag coordinates (Y_wpi, Z_wpi, X_wpi).

@@ -48,7 +48,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 import yaml
 
-from .yaml_text import safe_load
+from ..files.yaml_text import safe_load
 
 DEFAULTS_KEY = 'defaults'
 GROSS_POSITION_M = 0.5
@@ -207,7 +207,7 @@ def check(summary: Any, expectations: Expectations) -> List[Regression]:
     """
     Return the thresholds the bag ``summary`` misses (empty: it passes).
 
-    ``summary`` has the fields of :class:`uncal_localizer.batch.BagSummary`: name, bag,
+    ``summary`` has the fields of :class:`uncal_localizer.tools.batch.BagSummary`: name, bag,
     frames, availability, ground_truth, position_error_m and rotation_error_deg
     (:class:`ErrorStats` or None), position_errors, rotation_errors and recovered.
     """

@@ -12,10 +12,10 @@ import argparse
 import sys
 from typing import Optional
 
-from .anonymous import anonymous_index
-from .core.association.index import InvariantIndex
-from .core.association.storage import default_index_path, save_index
 from .landmark_map import LandmarkMap, MapError
+from ..anonymous import anonymous_index
+from ..core.association.index import InvariantIndex
+from ..core.association.storage import default_index_path, save_index
 
 
 def write_index(the_map: LandmarkMap, map_file: str, out: Optional[str] = None) -> tuple:

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .core.candidate import Intrinsics
-from .core.rotations import rotation_to_quaternion
-from .pipeline import FrameResult
+from ..core.candidate import Intrinsics
+from ..core.rotations import rotation_to_quaternion
+from ..pipeline import FrameResult
 
 
 @dataclass

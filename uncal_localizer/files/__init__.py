@@ -1,0 +1,1 @@
+"""Files that stay whole: atomic replacement, and YAML through libyaml where PyYAML has it."""

@@ -1,0 +1,1 @@
+"""Command-line tools: replay and batches, expectations, the simulator (ROS-free); the demo."""
