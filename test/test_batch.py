@@ -227,10 +227,33 @@ def test_associations_are_scored_against_the_truth_frame_by_frame():
     assert empty.correct == 1.0 and empty.recall == 1.0 and empty.frames == 0
 
 
+def test_nees_thresholds_catch_a_covariance_that_understates_the_error(tmp_path, capsys):
+    nees = _single('ground_robot', tmp_path / 'single').position_nees
+    assert nees.count > 0 and 1.0 < nees.mean < 6.0  # honest: 3
+    honest = _expect(tmp_path, f'bags:\n  ground_robot:\n    max_position_nees_mean: '
+                     f'{2 * nees.mean}\n    max_position_nees_above: 0.02\n')
+    assert _run(tmp_path, honest, 'ground_robot') == batch.EXIT_OK
+    capsys.readouterr()
+    strict = _expect(tmp_path, f'bags:\n  ground_robot:\n    max_position_nees_mean: '
+                     f'{nees.mean / 2}\n')
+    assert _run(tmp_path, strict, 'ground_robot') == batch.EXIT_REGRESSION
+    assert (f'REGRESSION ground_robot: camera-centre NEES mean {nees.mean:.3g} > '
+            f'{nees.mean / 2:.3g}') in capsys.readouterr().out
+    row = json.loads((tmp_path / 's.json').read_text())['bags'][0]
+    assert row['position_nees']['mean'] == pytest.approx(nees.mean)
+    assert [r['threshold'] for r in row['regressions']] == ['max_position_nees_mean']
+    # Without ground truth the NEES cannot be checked: a regression, not a pass.
+    unseen = _expect(tmp_path, 'defaults:\n  max_position_nees_mean: 6\n')
+    code = replay.main([str(DATA / 'ceiling'), '--map', '{bag}/map.yaml', '--expect', unseen])
+    assert code == batch.EXIT_REGRESSION
+    assert 'the NEES cannot be checked' in capsys.readouterr().out
+
+
 @pytest.mark.parametrize('text, message', [
     ('bags:\n  ceiling:\n    max_median: 1\n', 'unknown threshold(s) max_median'),
     ('bags:\n  ceiling:\n    min_availability: 95\n', 'share from 0 to 1'),
     ('bags:\n  ceiling:\n    min_association_recall: 2\n', 'share from 0 to 1'),
+    ('bags:\n  ceiling:\n    max_position_nees_above: 5\n', 'share from 0 to 1'),
     ('bags:\n  ceiling:\n    max_gross_errors: 1.5\n', 'whole number'),
     ('bags:\n  ceiling:\n    max_position_p95_m: fast\n', 'a number >= 0'),
     ('bags:\n  ceiling:\n    allow_recovered: 1\n', 'true or false'),

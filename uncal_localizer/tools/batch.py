@@ -39,14 +39,14 @@ from pathlib import Path
 import resource
 import sys
 import time
-from typing import Callable, List, Optional, Sequence, Tuple
+from typing import Callable, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
 from .expectations import (check, ExpectationError, Expectations, gross_errors,
                            load_expectations, Regression)
-from .replay import (ErrorStats, format_report, replay, ReplayInputError, ReplayOptions,
-                     ReplayReport)
+from .replay import (ErrorStats, format_report, NeesStats, replay, ReplayInputError,
+                     ReplayOptions, ReplayReport)
 from ..bags.reader import BagError, is_bag, METADATA_FILE
 
 EXIT_OK, EXIT_REGRESSION, EXIT_BAD_INPUT = 0, 1, 2
@@ -86,6 +86,8 @@ class BagSummary:
     """Anonymous detections: share of the associations right (None: no association truth)."""
     association_recall: Optional[float] = None
     """Share of the true anonymous detections associated correctly (None: no truth)."""
+    position_nees: Optional[NeesStats] = None
+    """Camera-centre NEES against ground truth (None: no ground truth)."""
 
     @property
     def gross_errors(self) -> int:
@@ -116,7 +118,8 @@ def summarize(options: ReplayOptions, report: ReplayReport) -> BagSummary:
         recovered=tuple(item.describe() for item in report.recovered), out=options.out,
         text=format_report(report),
         association_correct=None if check is None else check.correct,
-        association_recall=None if check is None else check.recall)
+        association_recall=None if check is None else check.recall,
+        position_nees=report.position_nees)
 
 
 def _worker_figures(summary: BagSummary) -> BagSummary:
@@ -284,7 +287,7 @@ def summary_markdown(summaries: Sequence[BagSummary]) -> str:
     return '\n'.join(lines)
 
 
-def _stats_json(stats: Optional[ErrorStats]) -> Optional[dict]:
+def _stats_json(stats: Optional[Union[ErrorStats, NeesStats]]) -> Optional[dict]:
     if stats is None:
         return None
     return {key: (value if not isinstance(value, float) or math.isfinite(value) else None)
@@ -308,6 +311,7 @@ def summary_json(summaries: Sequence[BagSummary], wall_time_s: float, jobs: int,
             'out': item.out, 'regressions': [asdict(r) for r in item.regressions],
             'association_correct': item.association_correct,
             'association_recall': item.association_recall,
+            'position_nees': _stats_json(item.position_nees),
             'worker': {'pid': item.worker_pid, 'max_rss_kib': item.worker_max_rss_kib,
                        'cpu_s': item.worker_cpu_s}})
     frames = sum(item.frames for item in summaries)

@@ -29,10 +29,13 @@ order), so a bag meets the strictest of them. Thresholds (all optional):
 ``min_association_correct`` anonymous detections: share of the associations made that name
                             the true landmark, 0..1 (against ``/ground_truth/association``)
 ``min_association_recall``  share of the true anonymous detections associated correctly, 0..1
+``max_position_nees_mean``  mean camera-centre NEES (3 dof; an honest covariance gives 3)
+``max_position_nees_above`` share of the estimates whose NEES is above the chi2_3 99.9 %
+                            point (16.27; honest: 0.1 %), 0..1
 ==========================  ==================================================================
 
-A threshold on errors (or on associations) fails a bag replayed without ground truth (or
-without the association truth of the simulator: it cannot be checked;
+A threshold on errors, on NEES (or on associations) fails a bag replayed without ground
+truth (or without the association truth of the simulator): it cannot be checked;
 nothing passes unseen). A pattern that matches none of the bags, an unknown key or a value
 of the wrong type is bad input (:class:`ExpectationError`), found before any bag is
 replayed. :func:`check` returns one :class:`Regression` per threshold missed, saying by
@@ -43,7 +46,7 @@ from dataclasses import dataclass, fields
 from fnmatch import fnmatchcase
 import math
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import yaml
@@ -75,11 +78,14 @@ class Thresholds:
     allow_recovered: bool = True
     min_association_correct: Optional[float] = None
     min_association_recall: Optional[float] = None
+    max_position_nees_mean: Optional[float] = None
+    max_position_nees_above: Optional[float] = None
 
 
 _INTEGER = ('min_frames', 'max_gross_errors')
 _BOOLEAN = ('allow_recovered',)
-_SHARES = ('min_availability', 'min_association_correct', 'min_association_recall')
+_SHARES = ('min_availability', 'min_association_correct', 'min_association_recall',
+           'max_position_nees_above')
 
 
 @dataclass(frozen=True)
@@ -203,13 +209,33 @@ def _over(value: float, limit: float, unit: str, label: str) -> str:
             f'{value - limit:.4g} {unit}{relative})')
 
 
+def _check_nees(summary: Any, limits: Thresholds, missed: Callable) -> None:
+    """Check the camera-centre NEES: a covariance that understates the error regresses."""
+    nees = getattr(summary, 'position_nees', None)
+    for threshold, figure, text in (
+            ('max_position_nees_mean', 'mean', 'camera-centre NEES mean {value:.3g} > {limit:.3g}'
+             ' (honest: 3; the covariance understates the error)'),
+            ('max_position_nees_above', 'share_above_limit', 'NEES above the chi2_3 99.9 % '
+             'point on {value:.2%} of the estimates > {limit:.2%} (honest: 0.1 %)')):
+        limit = getattr(limits, threshold)
+        if limit is None:
+            continue
+        if not summary.ground_truth or nees is None or not nees.count:
+            missed(threshold, None, limit, 'no ground truth (or no covariance to compare): '
+                   'the NEES cannot be checked (give --ground-truth)')
+        elif getattr(nees, figure) > limit:
+            value = getattr(nees, figure)
+            missed(threshold, value, limit, text.format(value=value, limit=limit))
+
+
 def check(summary: Any, expectations: Expectations) -> List[Regression]:
     """
     Return the thresholds the bag ``summary`` misses (empty: it passes).
 
     ``summary`` has the fields of :class:`uncal_localizer.tools.batch.BagSummary`: name, bag,
     frames, availability, ground_truth, position_error_m and rotation_error_deg
-    (:class:`ErrorStats` or None), position_errors, rotation_errors and recovered.
+    (:class:`ErrorStats` or None), position_errors, rotation_errors, recovered and
+    position_nees (replay's NeesStats or None).
     """
     found: List[Regression] = []
     for entry in expectations.for_bag(summary.name, summary.bag):
@@ -262,6 +288,7 @@ def check(summary: Any, expectations: Expectations) -> List[Regression]:
                        f'{count} gross errors (> {limits.gross_position_m:g} m or > '
                        f'{limits.gross_rotation_deg:g} deg) > {limits.max_gross_errors} '
                        f'(over by {count - limits.max_gross_errors})')
+        _check_nees(summary, limits, missed)
         for threshold, value, what in (
                 ('min_association_correct', getattr(summary, 'association_correct', None),
                  'associations correct'),
