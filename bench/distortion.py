@@ -8,7 +8,8 @@ and distorts the pixels with
 * ``none``; ``div-0.1`` / ``div-0.2``: the one-parameter division model on offsets from the
   principal point normalised by the half-diagonal (400 px), q_u = q_d / (1 + k |q_d|^2 / s0^2),
   k = -0.2 moves the corners by about 80 px;
-* ``brown-0.15`` / ``brown-0.3``: plumb_bob k1 (normalised coordinates),
+* ``brown-0.15`` / ``brown-0.3``: plumb_bob k1 (normalised coordinates); ``brown+0.15``:
+  a pincushion lens (what auto's barrel-sided test at small n costs there),
 
 then Gaussian noise sigma. Rows (median camera-centre error in m, failure share = refused or
 > 0.5 m off, median ms):
@@ -35,7 +36,10 @@ each scene so that the load of a shared machine hits them alike (cold and warm, 
 targets: cold <= 6 / 5 and warm <= 0.7 / 0.5 of the pinhole solve's); the published
 CameraInfo (n = 30, sigma 0.5 px, Brown k1 = -0.3, radial1): cv2.undistortPoints with the
 estimated K and D against the truly undistorted points, beside the same figure for the ML
-fit started from the truth and after the homography between the two pinhole images.
+fit started from the truth and after the homography between the two pinhole images; and
+the tracker's CameraInfo (``tracker_camera_info``: the pipeline in tracking mode with
+distortion 'auto' on the fixed-zoom ``distorted_fixed`` scenario, every published K and D
+after the first second against the true undistortion; ratio to the 0.3 px bound).
 Writes bench_out/distortion.json.
 """
 
@@ -63,9 +67,12 @@ TRUE_K = Intrinsics(800.0, 800.0, 330.0, 250.0)
 CONFIG = SceneConfig(intrinsics=TRUE_K)
 THRESHOLD_PX = 6.0
 GROSS_M = 0.5
+CAMERA_INFO_BOUND_PX = 0.3
+# The tracker's CameraInfo is judged once its cold start has settled (1 s at 30 Hz).
+TRACK_SETTLE_S = 1.0
 DISTORTIONS = {'none': ('none', 0.0), 'div-0.1': ('division', -0.1),
                'div-0.2': ('division', -0.2), 'brown-0.15': ('brown', -0.15),
-               'brown-0.3': ('brown', -0.3)}
+               'brown-0.3': ('brown', -0.3), 'brown+0.15': ('brown', 0.15)}
 NS = (8, 12, 20, 30, 50)
 SIGMAS = (0.5, 1.0, 2.0)
 ROWS = ('uncal_none', 'uncal_auto', 'uncal_radial1', 'uncal_radial2', 'ml_truth',
@@ -296,9 +303,7 @@ def camera_info(seed: int, scenes: int) -> dict:
     model = make_radial_model(make_camera_model('free', image_size=SIZE), 'radial1')
     truth_k = RadialIntrinsics(*TRUE_K.as_array(), -0.3, 0.0)
     figures = {'published': [], 'ml_truth': [], 'homography': []}
-
-    def rms(a, b):
-        return float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1))))
+    rms = _rms
 
     for index in range(scenes):
         scene = random_scene(rng, 30, CONFIG)
@@ -315,6 +320,58 @@ def camera_info(seed: int, scenes: int) -> dict:
         mapped = cv2.perspectiveTransform(published.reshape(-1, 1, 2), homography)
         figures['homography'].append(rms(mapped.reshape(-1, 2), true))
     return {key: float(np.median(values)) for key, values in figures.items()}
+
+
+def tracker_camera_info(seed: int, duration_s: float, settle_s: float = TRACK_SETTLE_S,
+                        scenario: str = 'distorted_fixed') -> dict:
+    """
+    Return the tracker's CameraInfo figures: undistortion RMS [px] and what is left in K, D.
+
+    The pipeline in tracking mode with distortion 'auto' (its cold start selects the
+    distortion, the RadialTracker carries k1, k2 in its state) runs ``scenario`` (fixed
+    zoom, Brown k1 = -0.25, k2 = 0.05, sigma 0.5 px, the room's 20-26 landmarks a frame);
+    on every frame it publishes after ``settle_s`` s, the detections are undistorted with
+    the published K and D (camera_info's, P = K) and with the true ones, as in
+    ``camera_info``. Figures are medians over those frames (``rms_p90``: their 90th
+    percentile; ``homography``: the RMS left after the best homography between the two;
+    ``d_*``: median absolute error of fx, fy, u0, v0 [px] and k1, k2).
+    """
+    from uncal_localizer.detections.frame import DetectionFrame
+    from uncal_localizer.pipeline import LocalizerPipeline, PipelineConfig
+    from uncal_localizer.simulation.scenarios import build
+    sc = build(scenario, duration_s)
+    pipeline = LocalizerPipeline(sc.landmark_map, PipelineConfig(
+        image_size=sc.image_size, distortion='auto', seed=seed, mode='tracking'))
+    rows = []
+    for index, frame in enumerate(sc.frames(seed)):
+        result = pipeline.process(DetectionFrame(frame.stamp_ns, 'camera', frame.ids,
+                                                 frame.pixels))
+        if not result.accepted or index / sc.rate_hz < settle_s:
+            continue
+        k, truth = result.estimate.intrinsics, frame.truth.intrinsics
+        published = cv2.undistortPoints(
+            frame.pixels.reshape(-1, 1, 2).astype(np.float64), k.matrix,
+            np.array(result.distortion or (0.0,) * 5, dtype=float), P=k.matrix).reshape(-1, 2)
+        true = _undistorted(frame.pixels, truth)
+        homography, _ = cv2.findHomography(published, true, 0)
+        mapped = cv2.perspectiveTransform(published.reshape(-1, 1, 2), homography)
+        d = tuple(result.distortion[:2]) if result.distortion else (0.0, 0.0)
+        rows.append((_rms(published, true), _rms(mapped.reshape(-1, 2), true), len(frame.ids),
+                     *np.abs(np.subtract(k.as_array(), truth.as_array())),
+                     abs(d[0] - truth.k1), abs(d[1] - truth.k2)))
+    if not rows:
+        return {'frames': 0}
+    table = np.array(rows)
+    out = {'frames': len(rows), 'rms': float(np.median(table[:, 0])),
+           'rms_p90': float(np.percentile(table[:, 0], 90)),
+           'homography': float(np.median(table[:, 1])), 'n': float(np.median(table[:, 2]))}
+    for column, name in enumerate(('fx', 'fy', 'u0', 'v0', 'k1', 'k2'), start=3):
+        out[f'd_{name}'] = float(np.median(table[:, column]))
+    return out
+
+
+def _rms(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1))))
 
 
 def peer_ratios(cell: dict, rows) -> tuple:
@@ -348,9 +405,11 @@ def verdicts(name: str, n: int, cell: dict, rows) -> list:
     return missed
 
 
-def cells(quick: bool, full: bool) -> list:
+def cells(quick: bool, full: bool, only_ns=None) -> list:
     """Return the (distortion, n, sigma) cells to run (``full``: every n of NS)."""
     ns = NS if full else (8, 12, 30, 50)
+    if only_ns:
+        return [(name, n, 1.0) for name in DISTORTIONS for n in only_ns]
     out = [(name, n, 1.0) for name in DISTORTIONS for n in ns]
     out += [(name, 30, sigma) for name in ('div-0.2',) for sigma in SIGMAS if sigma != 1.0]
     if quick:
@@ -365,6 +424,8 @@ def main(argv=None) -> int:
     parser.add_argument('--scenes', type=int, default=None)
     parser.add_argument('--seed', type=int, default=17)
     parser.add_argument('--full', action='store_true', help='every n of NS, 100 scenes')
+    parser.add_argument('--ns', type=lambda text: [int(v) for v in text.split(',')],
+                        default=None, help='only these n (comma-separated), sigma 1 px')
     parser.add_argument('--speed-only', action='store_true',
                         help='only the speed check (and CameraInfo), no accuracy cells')
     args = parser.parse_args(argv)
@@ -384,7 +445,7 @@ def main(argv=None) -> int:
               + ' | auto / ml | radial1 / ml | auto / best peer | auto / best fixed-pp | missed |')
     print('\n' + header)
     print('|' + '---|' * (header.count('|') - 1))
-    for name, n, sigma in ([] if args.speed_only else cells(args.quick, args.full)):
+    for name, n, sigma in ([] if args.speed_only else cells(args.quick, args.full, args.ns)):
         cell = run_cell(name, n, sigma, scenes, args.seed, rows)
         results.append({'distortion': name, 'n': n, 'sigma': sigma, 'rows': cell})
         ml = cell['ml_truth']['median_m']
@@ -417,12 +478,26 @@ def main(argv=None) -> int:
     print('\nCameraInfo (n = 30, sigma 0.5 px, Brown k1 = -0.3, radial1; median RMS px of '
           'cv2.undistortPoints with the K and D against the truly undistorted points; '
           'target <= 0.3):\n')
-    print(f"- published K, D: {info['published']:.2f} px; the ML fit started from the truth: "
-          f"{info['ml_truth']:.2f} px (the floor); published after the homography between "
-          f"the two pinhole images: {info['homography']:.2f} px")
+    print(f"- one view, published K, D: {info['published']:.2f} px "
+          f"({info['published'] / CAMERA_INFO_BOUND_PX:.2f} x the bound); the ML fit "
+          f"started from the truth: {info['ml_truth']:.2f} px (the floor); published after "
+          f"the homography between the two pinhole images: {info['homography']:.2f} px")
+    tracked = tracker_camera_info(args.seed, 5.0 if args.quick else 20.0)
+    if tracked['frames']:
+        print(f'- tracker (pipeline, tracking mode, distortion auto; distorted_fixed: Brown '
+              f"k1 = -0.25, k2 = 0.05, sigma 0.5 px, median n = {tracked['n']:.0f}; "
+              f"{tracked['frames']} frames after {TRACK_SETTLE_S:g} s): published K, D "
+              f"{tracked['rms']:.2f} px ({tracked['rms'] / CAMERA_INFO_BOUND_PX:.2f} x the "
+              f"{CAMERA_INFO_BOUND_PX:g} px bound; p90 {tracked['rms_p90']:.2f} px), after "
+              f"the homography {tracked['homography']:.2f} px; median |error| fx "
+              f"{tracked['d_fx']:.2f}, fy {tracked['d_fy']:.2f}, u0 {tracked['d_u0']:.2f}, "
+              f"v0 {tracked['d_v0']:.2f} px, k1 {tracked['d_k1']:.4f}, k2 "
+              f"{tracked['d_k2']:.4f}")
+    else:
+        print('- tracker: no frame published')
     (out / 'distortion.json').write_text(json.dumps(
-        {'scenes': scenes, 'cells': results, 'speed': timing, 'camera_info': info},
-        indent=1))
+        {'scenes': scenes, 'cells': results, 'speed': timing, 'camera_info': info,
+         'tracker_camera_info': tracked}, indent=1))
     return 0
 
 

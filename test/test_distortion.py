@@ -240,6 +240,29 @@ def test_auto_with_few_landmarks_frees_the_distortion_that_pays():
     assert np.median(plain_auto) < 1.15 * np.median(plain)
 
 
+def test_auto_few_landmarks_test_is_barrel_sided():
+    """
+    With the fewest spare equations a barrel k1 is tested one-sided, a pincushion one at 1 %.
+
+    n = 8 (5 spare equations): barrel at the one-sided 10 % (F > 2.18), pincushion at 1 %
+    (F > 16.3); n = 12 (13): two-sided 10 % either way; n = 20 (29): 1 % either way.
+    """
+    from scipy.special import fdtri
+    from uncal_localizer.core import pose_radial
+
+    def fit(k1):
+        return Candidate(np.eye(3), np.zeros(3), RadialIntrinsics(800.0, 800.0, 320.0, 240.0,
+                                                                  k1))
+    barrel, pincushion = fit(-0.2), fit(0.2)
+    assert fdtri(1, 5, 1.0 - pose_radial._k1_alpha(barrel, 5)) == pytest.approx(2.18, abs=0.01)
+    assert fdtri(1, 5, 1.0 - pose_radial._k1_alpha(pincushion, 5)) == pytest.approx(
+        16.26, abs=0.01)
+    assert pose_radial._k1_alpha(barrel, 13) == pose_radial._k1_alpha(pincushion, 13) == \
+        pytest.approx(0.1)
+    assert pose_radial._k1_alpha(barrel, 29) == pose_radial._k1_alpha(pincushion, 29) == \
+        pose_radial.SELECTION_ALPHA
+
+
 def test_auto_radial_fit_in_a_worse_minimum_is_refitted_from_the_pinhole_fit(monkeypatch):
     """A radial1 fit worse than the pinhole fit reached from it is refitted from there."""
     from uncal_localizer.core import pose_radial

@@ -169,3 +169,32 @@ def test_released_lens_after_a_zoom_step():
     assert result.status == 'tracking' and result.internals_released
     assert abs(result.intrinsics.k1 + 0.03) < 0.02
     assert np.linalg.norm(result.camera_position - frame.truth.camera_position) < 0.05
+
+
+def test_tracked_camera_info_undistorts_below_the_bound():
+    """
+    The tracker's CameraInfo (K, D from many frames) undistorts to <= 0.3 px on a fixed lens.
+
+    One view's K and D stop at 0.5-0.7 px (its principal point +-10 px, the ML floor of
+    test_distortion); the RadialTracker pools the frames of distorted_fixed (Brown
+    k1 = -0.25, k2 = 0.05, sigma 0.5 px, 20-26 landmarks a frame), so after its first second
+    cv2.undistortPoints with the published K and D agrees with the true undistortion of the
+    same detections to a median 0.19 px RMS (bench.distortion, tracker row, 20 s).
+    """
+    cv2 = pytest.importorskip('cv2')
+
+    def undistorted(pixels, matrix, d):
+        return cv2.undistortPoints(pixels.reshape(-1, 1, 2).astype(np.float64), matrix,
+                                   np.array(d, dtype=float), P=matrix).reshape(-1, 2)
+
+    errors = []
+    for index, (frame, result) in enumerate(_pipeline_run('distorted_fixed', 3.0, 'auto')):
+        if index < 30 or not result.accepted:
+            continue
+        truth = frame.truth.intrinsics
+        published = undistorted(frame.pixels, result.estimate.intrinsics.matrix,
+                                result.distortion)
+        true = undistorted(frame.pixels, truth.matrix, (truth.k1, truth.k2, 0.0, 0.0, 0.0))
+        errors.append(np.sqrt(np.mean(np.sum((published - true) ** 2, axis=1))))
+    assert len(errors) >= 50
+    assert np.median(errors) < 0.3

@@ -10,7 +10,8 @@ Pose with radial lens distortion: ``solve_pose(..., distortion=...)`` beyond 'no
   where the pinhole RANSAC finds no consensus on distorted pixels), then the pinhole fit
   reached from it with k1 dropped; k1 is kept when a nested F test on the same landmarks
   (likelihood ratio; chi2 with known sigmas) says it explains more than noise would
-  (K1_SELECTION_ALPHA with few landmarks, else SELECTION_ALPHA), k2 likewise after it
+  (with few landmarks K1_SELECTION_ALPHA, with the fewest one-sided for a barrel k1;
+  else SELECTION_ALPHA), k2 likewise after it
   (K2_SELECTION_ALPHA with many); when k1 does not pay, the
   pinhole cold start of ``distortion='none'`` is returned, so undistorted data keep its
   fit. Warm, from a pinhole prior: the pinhole fit, and a score (Lagrange multiplier)
@@ -54,6 +55,20 @@ SELECTION_ALPHA = 1e-2
 # has the power (10 % there cost 1.06 x on undistorted data for nothing).
 K1_SELECTION_ALPHA = 0.1
 K1_LAX_DOF = 13
+# Up to K1_SIDED_DOF spare equations (n = 8 with free internals) the F statistic's tail on
+# undistorted views is heavier than F(1, 5) (k1 freed on 20 % at the nominal 10 %) and no
+# level serves both sides, so the test is barrel-sided there: a barrel k1 (k1 < 0, the lens
+# of a wide or cheap robot camera) one-sided at K1_SELECTION_ALPHA (F > 2.18 at n = 8), a
+# pincushion one at SELECTION_ALPHA (F > 16.3): the prior belief that a lens which
+# distorts is barrel, where one view cannot tell a distortion from noise. Measured at n = 8
+# on 100 (bench.distortion's seed) / 200 (seed 29) scenes a cell, two-sided 10 % -> this:
+# undistorted 1.22 / 1.12 -> 1.10 / 1.15 x the pinhole fit's median error; barrel cells
+# (division -0.1, -0.2, Brown -0.15, -0.3) 1.34, 1.10, 1.15, 1.20 / 1.23, 1.11, 1.19,
+# 1.38 -> 1.17, 0.98, 1.15, 1.18 / 1.15, 1.09, 1.12, 1.10 x the ML floor; pincushion Brown
+# k1 = +0.15 1.08 / 1.09 -> 1.13 / 1.08. At n = 12 the same rule gained on Brown lenses
+# (1.14 -> 1.09, 1.06 -> 1.00) but cost undistorted data 1.04 -> 1.08 (seed 29) and
+# pincushion 1.09 / 1.05 -> 1.24 / 1.20 (its 1 % test there): not taken.
+K1_SIDED_DOF = 5
 # Beyond K1_LAX_DOF spare equations a Wald statistic of k1 this many times its critical
 # value frees k1 without the nested test's pinhole refit (the speed of the cold start).
 WALD_SHORTCUT = 4.0
@@ -471,6 +486,23 @@ def solve_auto(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, prio
     return best
 
 
+def _k1_alpha(fit, dof: int) -> float:
+    """
+    Return the level of the nested F test that frees k1 in auto's cold start.
+
+    ``dof``: the radial1 fit's spare equations. Up to K1_SIDED_DOF a barrel k1 (k1 < 0) is
+    tested one-sided at K1_SELECTION_ALPHA (the two-sided F critical value at twice it), a
+    pincushion one at SELECTION_ALPHA; up to K1_LAX_DOF either at K1_SELECTION_ALPHA; beyond,
+    at SELECTION_ALPHA.
+    """
+    if dof > K1_LAX_DOF:
+        return SELECTION_ALPHA
+    if dof > K1_SIDED_DOF:
+        return K1_SELECTION_ALPHA
+    k1, _ = distortion_coefficients(fit.intrinsics)
+    return 2.0 * K1_SELECTION_ALPHA if k1 < 0.0 else SELECTION_ALPHA
+
+
 def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, image_size,
                threshold, robust_loss, loss_scale_px, rng):
     """
@@ -527,15 +559,14 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
         if result.status in ('converged', 'max_iterations'):
             reached = result.candidate
     if verdict is not None or (fit is not None and reached is not None):
-        lax = 2 * fit.num_inliers - model.n_parameters <= K1_LAX_DOF
-        alpha = K1_SELECTION_ALPHA if lax else SELECTION_ALPHA
+        dof = 2 * fit.num_inliers - model.n_parameters
         stat, critical = verdict or _nested_test(points, pixels, reached, pinhole, fit, model,
-                                                 sigmas, alpha)
+                                                 sigmas, _k1_alpha(fit, dof))
         if stat < 0.0:
             again = fit_from(reached)
             if again is not None:
                 retried = _nested_test(points, pixels, reached, pinhole, again, model, sigmas,
-                                       alpha)
+                                       _k1_alpha(again, dof))
                 if retried[0] > stat:
                     fit, (stat, critical) = again, retried
         if stat > critical:
