@@ -211,8 +211,11 @@ def test_auto_with_few_landmarks_frees_the_distortion_that_pays():
     At n = 8 auto frees k1 on most views of a k1 = -0.2 lens and seldom on a pinhole lens.
 
     With 5 spare equations the 1 % F test (F > 16.3) kept the pinhole fit on 33 of these
-    40 distorted views, 8 of them more than twice radial1's error; K1_SELECTION_ALPHA
-    (10 %) frees k1 on 22, 2 that far off, at the price of k1 on 5 pinhole views (1 before).
+    40 distorted views, 8 of them more than twice radial1's error; the two-sided
+    K1_SELECTION_ALPHA (10 %) freed k1 on 22, 2 that far off, at the price of k1 on 5
+    pinhole views (1 before), whose median error was 1.09 x the pinhole fit's; the
+    barrel-sided test (one-sided 10 % for k1 < 0, 1 % for k1 > 0) frees it on 27, none that
+    far off, and on 3 pinhole views (median 1.00 x).
     """
     rng = np.random.default_rng(21)
     freed = far_off = needless = 0
@@ -235,9 +238,9 @@ def test_auto_with_few_landmarks_frees_the_distortion_that_pays():
         needless += auto.distortion is not None
         plain_auto.append(np.linalg.norm(auto.camera_position - centre))
         plain.append(np.linalg.norm(pinhole.camera_position - centre))
-    assert freed >= 18 and far_off <= 4
-    assert needless <= 7
-    assert np.median(plain_auto) < 1.15 * np.median(plain)
+    assert freed >= 24 and far_off <= 2
+    assert needless <= 5
+    assert np.median(plain_auto) < 1.1 * np.median(plain)
 
 
 def test_auto_few_landmarks_test_is_barrel_sided():
