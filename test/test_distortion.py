@@ -211,8 +211,11 @@ def test_auto_with_few_landmarks_frees_the_distortion_that_pays():
     At n = 8 auto frees k1 on most views of a k1 = -0.2 lens and seldom on a pinhole lens.
 
     With 5 spare equations the 1 % F test (F > 16.3) kept the pinhole fit on 33 of these
-    40 distorted views, 8 of them more than twice radial1's error; K1_SELECTION_ALPHA
-    (10 %) frees k1 on 22, 2 that far off, at the price of k1 on 5 pinhole views (1 before).
+    40 distorted views, 8 of them more than twice radial1's error; the two-sided
+    K1_SELECTION_ALPHA (10 %) freed k1 on 22, 2 that far off, at the price of k1 on 5
+    pinhole views (1 before), whose median error was 1.09 x the pinhole fit's; the
+    barrel-sided test (one-sided 10 % for k1 < 0, 1 % for k1 > 0) frees it on 27, none that
+    far off, and on 3 pinhole views (median 1.00 x).
     """
     rng = np.random.default_rng(21)
     freed = far_off = needless = 0
@@ -235,9 +238,32 @@ def test_auto_with_few_landmarks_frees_the_distortion_that_pays():
         needless += auto.distortion is not None
         plain_auto.append(np.linalg.norm(auto.camera_position - centre))
         plain.append(np.linalg.norm(pinhole.camera_position - centre))
-    assert freed >= 18 and far_off <= 4
-    assert needless <= 7
-    assert np.median(plain_auto) < 1.15 * np.median(plain)
+    assert freed >= 24 and far_off <= 2
+    assert needless <= 5
+    assert np.median(plain_auto) < 1.1 * np.median(plain)
+
+
+def test_auto_few_landmarks_test_is_barrel_sided():
+    """
+    With the fewest spare equations a barrel k1 is tested one-sided, a pincushion one at 1 %.
+
+    n = 8 (5 spare equations): barrel at the one-sided 10 % (F > 2.18), pincushion at 1 %
+    (F > 16.3); n = 12 (13): two-sided 10 % either way; n = 20 (29): 1 % either way.
+    """
+    from scipy.special import fdtri
+    from uncal_localizer.core import pose_radial
+
+    def fit(k1):
+        return Candidate(np.eye(3), np.zeros(3), RadialIntrinsics(800.0, 800.0, 320.0, 240.0,
+                                                                  k1))
+    barrel, pincushion = fit(-0.2), fit(0.2)
+    assert fdtri(1, 5, 1.0 - pose_radial._k1_alpha(barrel, 5)) == pytest.approx(2.18, abs=0.01)
+    assert fdtri(1, 5, 1.0 - pose_radial._k1_alpha(pincushion, 5)) == pytest.approx(
+        16.26, abs=0.01)
+    assert pose_radial._k1_alpha(barrel, 13) == pose_radial._k1_alpha(pincushion, 13) == \
+        pytest.approx(0.1)
+    assert pose_radial._k1_alpha(barrel, 29) == pose_radial._k1_alpha(pincushion, 29) == \
+        pose_radial.SELECTION_ALPHA
 
 
 def test_auto_radial_fit_in_a_worse_minimum_is_refitted_from_the_pinhole_fit(monkeypatch):
