@@ -63,7 +63,7 @@ def test_real_lens(tmp_path, case, values, availability, median):
 
 @pytest.mark.parametrize('case,availability,median,p95', [
     # The defaults (tracking, distortion auto): the lens in the filter state. Measured
-    # 100 %, 0.062 / 0.22 m on the wall and 89.3 %, 0.029 / 0.135 m on the stairs; with the
+    # 100 %, 0.062 / 0.22 m on the wall and 89.3 %, 0.031 / 0.158 m on the stairs; with the
     # lens frozen at the cold start (before) 88.6 %, 0.20 / 0.51 m and 84.5 %, 0.050 / 0.49 m.
     ('darien_wall', 0.97, 0.09, 0.35),
     ('darien_stairs', 0.85, 0.045, 0.3),
@@ -74,5 +74,5 @@ def test_real_lens_tracked_by_the_filter(tmp_path, case, availability, median, p
     assert report.position_error_m.median < median
     assert report.position_error_m.p95 < p95
     # The published covariance stands behind the pose: camera-centre NEES (3 dof) measured
-    # 0.16 on the wall and 3.18 on the fisheye (1.0 and 69 before core.consistency).
+    # 0.16 on the wall and 3.41 on the fisheye (1.0 and 69 before core.consistency).
     assert report.position_nees.mean <= 5.0
