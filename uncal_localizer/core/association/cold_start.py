@@ -47,9 +47,10 @@ COARSE_GATE_SHARE = 0.04  # of the image diagonal: the homography pose is rough
 DEFAULT_RADIUS = 0.01
 LOOKUP_TAIL = 3e-4  # a true key falls outside its chi^2 gate this rarely (first order)
 MAX_LOOKUP_RADIUS = 1.6
-# Image keys are searched in batches of growing tolerance (the ball radius, log units).
-BATCH_REACH = tuple(0.05 * 2.0 ** (k / 2.0) for k in range(11))  # 0.05 .. 1.6
-BATCH_KEYS = 24
+# Image keys are turned into hypotheses in chunks (best-conditioned first) until all are
+# done or GENERATION_SHARE of the time budget is spent; the rest is for verification.
+CHUNK_KEYS = 32
+GENERATION_SHARE = 0.6
 IMAGE_NEIGHBOURS = 7  # an image group: a detection and 4 of its nearest neighbours
 AMBIGUITY_SLACK = 1
 # Free internals need depth: with fewer matched landmarks off the plane holding most of
@@ -67,9 +68,9 @@ QUICK_ITERATIONS = 15
 # its distance to the group) may stray from the mount's.
 PLANAR_AXIS_TOLERANCE = 0.3
 PLANAR_HEIGHT_TOLERANCE = 0.45
-# Verifications a batch gets, best rough support first (the true hypothesis ranks near
-# the top of its batch; the tail would starve the later batches of the budget).
-VERIFY_PER_BATCH = 60
+# After a pose is accepted, hypotheses of rough support at least its own minus this are
+# still verified (a symmetric twin's rough support is as high).
+RIVAL_SUPPORT_SLACK = 2
 FOCAL_SLACK = 3  # hypotheses this many detections short with Zhang's focal try FOCAL_SHARES
 # The final fit's chi^2 (sum of squared pixel errors / sigma^2, 2k - 10 dof) must not lie
 # in this upper tail: one wrong match absorbed by the free internals shows up there
@@ -553,48 +554,122 @@ def _query_hypotheses(index: InvariantIndex, keys: _ImageKeys, pick: np.ndarray)
 
     A stored group matches when its vertex key is within the group's chi^2 gate
     (Mahalanobis); its stored order is then aligned with the image order whose five-point
-    features are nearest (the same gate, 2 dof, and the same signs). Smallest distance
-    first.
+    features are nearest (the same gate, 2 dof, and the same signs). Per image group,
+    smallest key distance first; the groups in the order of ``pick``.
+
+    One image group at a time: its covariance is whitened once (Cholesky) for all its
+    hits, instead of one 5x5 solve per hit (at M = 1,000 a group has hundreds of hits).
     """
-    found_u, found_groups = [], []
+    found_rows, found_groups = [], []
+    gates = np.array([0.0] + [_lookup_chi2(k) for k in range(1, 6)])
+    align_gate = _lookup_chi2(2)
+    inverse = np.linalg.inv(keys.feature_covariance)
+    hits_of = {}
     for hull in np.unique(keys.hulls[pick]):
         chosen = pick[keys.hulls[pick] == hull]
         for u, hits in zip(chosen, index.query(int(hull), keys.keys[chosen],
                                                keys.reach[chosen])):
-            if len(hits):
-                found_u.append(np.full(len(hits), u))
-                found_groups.append(hits)
-    if not found_u:
+            hits_of[int(u)] = hits
+    for u in pick.tolist():
+        hits = hits_of.get(u)
+        if hits is None or not len(hits):
+            continue
+        hull = int(keys.hulls[u])
+        try:
+            lower = np.linalg.cholesky(keys.covariance[u, :hull, :hull])
+        except np.linalg.LinAlgError:
+            continue
+        delta = index.group_keys[hits, :hull] - keys.keys[u, :hull]
+        white = np.linalg.solve(lower, delta.T)  # (hull, hits)
+        key_distance = np.einsum('ij,ij->j', white, white)
+        match = np.flatnonzero(key_distance < gates[hull])
+        if not len(match):
+            continue
+        hits = hits[match]
+        # Align: the image order whose (I1, I2) is nearest the stored group's, same signs.
+        rows = keys.orders[u][keys.orders[u] >= 0]  # (o,)
+        stored = index.group_features[hits]  # (h, 4)
+        diff = stored[:, None, :2] - keys.features[rows][None, :, :2]  # (h, o, 2)
+        distance = np.einsum('hoi,oij,hoj->ho', diff, inverse[rows], diff)
+        same_signs = np.all(stored[:, None, 2:] == keys.features[rows][None, :, 2:], axis=2)
+        distance = np.where(same_signs & np.isfinite(distance), distance, np.inf)
+        best = np.argmin(distance, axis=1)
+        keep = distance[np.arange(len(best)), best] < align_gate
+        # (A geometric-hashing vote over the pairs ranked the true hypotheses lower on the
+        # bench rooms: it is not used.)
+        order = np.flatnonzero(keep)[np.argsort(key_distance[match][keep], kind='stable')]
+        found_rows.append(rows[best[order]])
+        found_groups.append(hits[order])
+    if not found_rows:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    owner = np.concatenate(found_u)
-    hyp_groups = np.concatenate(found_groups)
-    hull = keys.hulls[owner]
-    delta = np.nan_to_num(index.group_keys[hyp_groups] - keys.keys[owner])
-    mask = np.arange(5)[None, :] < hull[:, None]
-    delta = np.where(mask, delta, 0.0)
-    cov = np.where(mask[:, :, None] & mask[:, None, :], keys.covariance[owner],
-                   np.eye(5)[None])
-    key_distance = np.einsum('hi,hi->h', delta, np.linalg.solve(cov, delta[..., None])[..., 0])
-    gates = np.array([0.0] + [_lookup_chi2(k) for k in range(1, 6)])
-    match = key_distance < gates[hull]
-    owner, hyp_groups = owner[match], hyp_groups[match]
-    # Align: the image order whose (I1, I2) is nearest the stored group's, same signs.
-    rows = keys.orders[owner]  # (h, 12)
-    valid = rows >= 0
-    safe = np.maximum(rows, 0)
-    diff = index.group_features[hyp_groups][:, None, :2] - keys.features[safe][:, :, :2]
-    inverse = np.linalg.inv(keys.feature_covariance)
-    distance = np.einsum('hoi,hoij,hoj->ho', diff, inverse[safe], diff)
-    same_signs = np.all(index.group_features[hyp_groups][:, None, 2:] ==
-                        keys.features[safe][:, :, 2:], axis=2)
-    distance = np.where(valid & same_signs & np.isfinite(distance), distance, np.inf)
-    best = np.argmin(distance, axis=1)
-    best_distance = distance[np.arange(len(best)), best]
-    keep = best_distance < _lookup_chi2(2)
-    # (A geometric-hashing vote over the pairs ranked the true hypotheses lower on the
-    # bench rooms: it is not used.)
-    order = np.flatnonzero(keep)[np.argsort(key_distance[match][keep], kind='stable')]
-    return rows[order, best[order]], hyp_groups[order]
+    return np.concatenate(found_rows), np.concatenate(found_groups)
+
+
+@dataclass(frozen=True)
+class _Pool:
+    """The promising hypotheses of all image groups generated, best rough support first."""
+
+    hypotheses: int  # generated (before the rough-support cut)
+    source: np.ndarray  # (h,) ordered image row
+    groups: np.ndarray  # (h,) map group
+    support: np.ndarray  # (h,) detections the rough pose explains
+    focal: np.ndarray  # (h,) the rough pose's focal length
+    rotation: np.ndarray  # (h, 3, 3)
+    translation: np.ndarray  # (h, 3)
+
+
+def _generate(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys, mount,
+              min_inliers: int, centre: tuple, diagonal: float, coarse: float,
+              start: float, seconds: float) -> _Pool:
+    """
+    Return the promising hypotheses of the image groups, ranked by rough support.
+
+    Chunks of CHUNK_KEYS image groups, best-conditioned first, until all are done or
+    ``seconds`` after ``start``: lookup, rough pose, the mount's test (planar motion),
+    rough support, and near a fronto-parallel view (where Zhang's focal is
+    ill-determined) the hypotheses a few detections short re-ranked with fixed focal
+    lengths. Promising: rough support >= min_inliers - FIRST_FIT_SLACK. Ties keep the
+    generation order (better-conditioned group, then smaller key distance).
+    """
+    needed = min_inliers - FIRST_FIT_SLACK
+    total = 0
+    parts = []
+    for lo in range(0, len(keys.reach), CHUNK_KEYS):
+        if time.perf_counter() - start > seconds:
+            break
+        source, hyp_groups = _query_hypotheses(
+            index, keys, np.arange(lo, min(lo + CHUNK_KEYS, len(keys.reach))))
+        total += len(hyp_groups)
+        rough = _rough_poses(index, pixels, keys.rows, source, hyp_groups, centre, diagonal)
+        if mount is not None:
+            fits = _fits_mount(rough, mount, index.positions[index.groups[hyp_groups]])
+            source, hyp_groups = source[fits], hyp_groups[fits]
+            rough = tuple(part[fits] for part in rough)
+        support = _rough_support(index, pixels, hyp_groups, rough, centre, coarse)
+        focal = np.full(len(hyp_groups), np.nan)  # nan: Zhang's
+        near = np.flatnonzero((support < needed) & (support >= needed - FOCAL_SLACK))
+        for share in FOCAL_SHARES:
+            if not len(near):
+                break
+            fixed = np.full(len(near), share * diagonal)
+            again = _rough_support(index, pixels, hyp_groups[near], _rough_poses(
+                index, pixels, keys.rows, source[near], hyp_groups[near], centre, diagonal,
+                fixed), centre, coarse)
+            better = again > support[near]
+            support[near[better]] = again[better]
+            focal[near[better]] = fixed[better]
+        promising = np.flatnonzero(support >= needed)
+        rotation, translation, f, _ = _rough_poses(
+            index, pixels, keys.rows, source[promising], hyp_groups[promising], centre,
+            diagonal, focal[promising])
+        parts.append((source[promising], hyp_groups[promising], support[promising], f,
+                      rotation, translation))
+    if not parts:
+        return _Pool(total, np.zeros(0, np.int64), np.zeros(0, np.int64),
+                     np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3, 3)), np.zeros((0, 3)))
+    joined = [np.concatenate(column) for column in zip(*parts)]
+    order = np.argsort(-joined[2], kind='stable')
+    return _Pool(total, *(column[order] for column in joined))
 
 
 class _Checker:
@@ -708,73 +783,41 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     check = _Checker(index, pixels, tree, (width, height), centre, diagonal, coarse,
                      inlier_threshold_px, min_inliers, sigma_px, rng, mount)
     accepted: List[_Accepted] = []
-    n_hypotheses = n_promising = tried = skipped = 0
-    done = 0
-    limits = np.asarray(BATCH_REACH)
-    while done < len(keys.reach):
-        # Best-conditioned image keys first, in batches of growing tolerance of at most
-        # BATCH_KEYS image groups (a batch's cost bounds the overrun of the budget); stop
-        # after the batch that localized (a symmetric twin's hypotheses come from the same
-        # image group: they are in the same batch).
-        if time.perf_counter() - start > time_budget_s:
+    pool = _generate(index, pixels, keys, mount, min_inliers, centre, diagonal, coarse,
+                     start, GENERATION_SHARE * time_budget_s)
+    # Verify best rough support first over ALL the image groups generated (a batch's
+    # best was often a false hypothesis while the true one, from a worse-conditioned
+    # image group, ranked first overall). After a pose is accepted, hypotheses whose
+    # rough support comes within RIVAL_SUPPORT_SLACK of its own are still verified: a
+    # symmetric twin ranks as high.
+    tried = skipped = 0
+    bar = None
+    for number in range(len(pool.groups)):
+        if tried >= max_hypotheses or time.perf_counter() - start > time_budget_s:
             break
-        limit = limits[np.searchsorted(limits, keys.reach[done])] if keys.reach[done] <= \
-            limits[-1] else np.inf
-        upto = min(int(np.searchsorted(keys.reach, limit, side='right')), done + BATCH_KEYS)
-        source, hyp_groups = _query_hypotheses(index, keys, np.arange(done, upto))
-        done = upto
-        n_hypotheses += len(hyp_groups)
-        rough = _rough_poses(index, pixels, keys.rows, source, hyp_groups, centre, diagonal)
-        if mount is not None:
-            fits = _fits_mount(rough, mount, index.positions[index.groups[hyp_groups]])
-            source, hyp_groups = source[fits], hyp_groups[fits]
-            rough = tuple(part[fits] for part in rough)
-        support = _rough_support(index, pixels, hyp_groups, rough, centre, coarse)
-        focal = np.full(len(hyp_groups), np.nan)  # nan: Zhang's
-        # Near a fronto-parallel view Zhang's focal is ill-determined: the hypotheses
-        # short of a few detections are re-ranked with fixed focal lengths too.
-        needed = min_inliers - FIRST_FIT_SLACK
-        near = np.flatnonzero((support < needed) & (support >= needed - FOCAL_SLACK))
-        for share in FOCAL_SHARES:
-            if not len(near) or time.perf_counter() - start > time_budget_s:
-                break
-            fixed = np.full(len(near), share * diagonal)
-            again = _rough_support(index, pixels, hyp_groups[near], _rough_poses(
-                index, pixels, keys.rows, source[near], hyp_groups[near], centre, diagonal,
-                fixed), centre, coarse)
-            better = again > support[near]
-            support[near[better]] = again[better]
-            focal[near[better]] = fixed[better]
-        promising = np.flatnonzero(support >= needed)
-        promising = promising[np.argsort(-support[promising], kind='stable')][:VERIFY_PER_BATCH]
-        n_promising += len(promising)
-        rotation, translation, zhang, _ = _rough_poses(
-            index, pixels, keys.rows, source[promising], hyp_groups[promising], centre,
-            diagonal, np.where(np.isnan(focal[promising]), np.nan, focal[promising]))
-        for number, (det_rows, group) in enumerate(zip(keys.rows[source[promising]],
-                                                       hyp_groups[promising])):
-            if tried >= max_hypotheses or time.perf_counter() - start > time_budget_s:
-                break
-            members = index.groups[group]
-            if any(np.array_equal(a.association[det_rows], members) for a in accepted):
-                skipped += 1
-                continue
-            tried += 1
-            f = float(zhang[number])
-            entry = check.verify(Candidate(rotation[number], translation[number],
-                                           Intrinsics(f, f, centre[0], centre[1])))
-            if entry is None:
-                continue
-            same = [i for i, a in enumerate(accepted)
-                    if not _distinct(a.association, entry.association)]
-            if same:
-                if entry.support > accepted[same[0]].support:
-                    accepted[same[0]] = entry
-            else:
-                accepted.append(entry)
-        if accepted or tried >= max_hypotheses or \
-                time.perf_counter() - start > time_budget_s:
+        if bar is not None and pool.support[number] < bar:
             break
+        det_rows, group = keys.rows[pool.source[number]], pool.groups[number]
+        members = index.groups[group]
+        if any(np.array_equal(a.association[det_rows], members) for a in accepted):
+            skipped += 1
+            continue
+        tried += 1
+        f = float(pool.focal[number])
+        entry = check.verify(Candidate(pool.rotation[number], pool.translation[number],
+                                       Intrinsics(f, f, centre[0], centre[1])))
+        if entry is None:
+            continue
+        if bar is None:
+            bar = pool.support[number] - RIVAL_SUPPORT_SLACK
+        same = [i for i, a in enumerate(accepted)
+                if not _distinct(a.association, entry.association)]
+        if same:
+            if entry.support > accepted[same[0]].support:
+                accepted[same[0]] = entry
+        else:
+            accepted.append(entry)
+    n_hypotheses, n_promising = pool.hypotheses, len(pool.groups)
     full = check.full_fits
     n_groups = keys.groups
     elapsed = time.perf_counter() - start
