@@ -220,3 +220,19 @@ def test_bad_input_is_refused_and_too_little_is_not_found():
     clutter = localize_anonymous(index, rng.uniform(0, 480, (16, 2)), (640, 480),
                                  time_budget_s=5.0)
     assert clutter.status == 'not_found' and np.all(clutter.association == -1)
+
+
+def test_coarse_guided_matching_keeps_mutual_nearest_pairs():
+    # A rough pose projects two landmarks 12 px apart, each 3 px from its own detection:
+    # within a 32 px gate neither pair is unique, but each pair is mutually nearest.
+    from scipy.spatial import cKDTree
+
+    from uncal_localizer.core.association.cold_start import _guided
+    from uncal_localizer.core.candidate import Candidate, Intrinsics
+    camera = Candidate(np.eye(3), np.zeros(3), Intrinsics(500.0, 500.0, 320.0, 240.0))
+    positions = np.array([[0.0, 0.0, 5.0], [12.0 / 100.0, 0.0, 5.0], [0.0, 3.0, 5.0]])
+    pixels = np.array([[323.0, 240.0], [329.0, 240.0], [50.0, 50.0]])
+    tree = cKDTree(pixels)
+    assert np.all(_guided(camera, positions, pixels, 32.0, tree) == -1)
+    mutual = _guided(camera, positions, pixels, 32.0, tree, mutual=True)
+    assert mutual.tolist() == [0, 1, -1]

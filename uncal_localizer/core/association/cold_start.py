@@ -4,13 +4,17 @@ Cold start from anonymous pixels: query the invariants index, verify, refuse amb
 On-line stage of the paper's Sec. 5. For each detection and 4 of its ``image_neighbours``
 nearest detections, the five-point invariants in every hull-consistent order are looked
 up in the index (``index``); each hit is a hypothesis "these 5 detections image these 5
-coplanar landmarks". Hypotheses are verified best-first (smallest feature distance):
+coplanar landmarks". The hypotheses of all image groups (as many as GENERATION_SHARE of
+the budget allows) are ranked by the rough support of step 3 and verified best-first:
 
 1. the homography of the 5 pairs must reproduce them (2 spare equations);
 2. with square pixels and the principal point at the image centre, the homography gives
    a rough pose (Zhang's orthogonality constraint for f; [r1 r2 t] from H);
-3. guided matching: all map landmarks projected, mutual nearest detections within a
-   coarse gate; too few matches reject the hypothesis (cheap: no least squares yet);
+3. rough support: the detections the rough pose explains among the group's nearby
+   landmarks (screened with the nearest SCREEN_LANDMARKS first; the focal length of
+   FOCAL_GRID that explains most kept); then guided matching: all map landmarks
+   projected, mutual nearest detections within a coarse gate; too few matches reject
+   the hypothesis (cheap: no least squares yet);
 4. ``solve_pose`` with free internals from that start, the plausibility gates of issue 19
    (|fy/fx - 1| < 0.2, principal point inside the image, landmarks in front), a second
    guided matching at the inlier threshold and a final fit (twice), which must explain at
@@ -59,6 +63,9 @@ MIN_OFF_PLANE = 3
 REMATCH_GATES = (3.0, 1.0, 1.0)  # x inlier_threshold_px: the rematch rounds
 # Focal lengths (x image diagonal) tried for the rough pose when Zhang's explains too few.
 FOCAL_SHARES = (0.4, 0.6, 0.9, 1.4)
+# Focal lengths (x image diagonal) tried on every hypothesis that passes the screen: a
+# geometric grid, 2^(1/3) apart (within 12 % of any focal length in 0.3..2 diagonals).
+FOCAL_GRID = tuple(0.35 * 2.0 ** (k / 3.0) for k in range(8))
 # The first fit may start from this many matches fewer than min_inliers: the wide
 # rematch of REMATCH_GATES finds the rest (the final pose still needs min_inliers).
 FIRST_FIT_SLACK = 2
@@ -71,6 +78,11 @@ PLANAR_HEIGHT_TOLERANCE = 0.45
 # After a pose is accepted, hypotheses of rough support at least its own minus this are
 # still verified (a symmetric twin's rough support is as high).
 RIVAL_SUPPORT_SLACK = 2
+# The rough support is screened with the group's SCREEN_LANDMARKS nearest landmarks, at
+# SCREEN_SLACK detections below the full count's bar (bench rooms: a true hypothesis keeps
+# 9-13 of its 11-15 there; 5 % of all hypotheses pass).
+SCREEN_LANDMARKS = 20
+SCREEN_SLACK = 1
 FOCAL_SLACK = 3  # hypotheses this many detections short with Zhang's focal try FOCAL_SHARES
 # The final fit's chi^2 (sum of squared pixel errors / sigma^2, 2k - 10 dof) must not lie
 # in this upper tail: one wrong match absorbed by the free internals shows up there
@@ -279,13 +291,14 @@ def _rough_poses(index: InvariantIndex, pixels: np.ndarray, key_rows: np.ndarray
 
 def _rough_support(index: InvariantIndex, pixels: np.ndarray, groups: np.ndarray,
                    rough: tuple, centre: tuple, gate: float,
+                   landmarks: Optional[int] = None,
                    chunk_cells: int = 2_000_000) -> np.ndarray:
     """
     Return, per hypothesis, how many detections its rough pose explains within ``gate``.
 
     Step 3 of the module docstring, without least squares: the group's NEARBY_LANDMARKS
-    (``index.group_nearby``) projected with the rough pose, detections near a projected
-    landmark counted (``_detection_table``).
+    (``index.group_nearby``; only the ``landmarks`` nearest when given) projected with
+    the rough pose, detections near a projected landmark counted (``_detection_table``).
     """
     rotation, translation, f, valid = rough
     count = len(groups)
@@ -299,6 +312,8 @@ def _rough_support(index: InvariantIndex, pixels: np.ndarray, groups: np.ndarray
     if nearby.shape[0] != len(index.groups):
         nearby = np.broadcast_to(np.arange(len(index.positions)), (len(index.groups),
                                                                    len(index.positions)))
+    if landmarks is not None:
+        nearby = nearby[:, :landmarks]
     positions32 = index.positions.astype(np.float32)
     per = max(1, chunk_cells // max(1, nearby.shape[1]))
     for lo in range(0, count, per):
@@ -349,8 +364,14 @@ def _detection_table(pixels: np.ndarray, gate: float, centre: tuple) -> np.ndarr
 
 
 def _guided(candidate: Candidate, positions: np.ndarray, pixels: np.ndarray, gate: float,
-            tree: cKDTree) -> np.ndarray:
-    """Return (n,) map index per detection: mutual nearest within ``gate``, unique, or -1."""
+            tree: cKDTree, mutual: bool = False) -> np.ndarray:
+    """
+    Return (n,) map index per detection, or -1: the one landmark within ``gate``, unique.
+
+    ``mutual``: instead, a detection and a landmark that are each other's nearest within
+    ``gate`` (for the rough pose's coarse gate: at M = 1,000 a rough pose projects many
+    landmarks close together, and uniqueness within 32 px left 4-7 of 12 true matches).
+    """
     cam = positions @ candidate.rotation.T + candidate.translation
     front = cam[:, 2] > 1e-9
     association = np.full(len(pixels), -1, dtype=np.int64)
@@ -364,6 +385,13 @@ def _guided(candidate: Candidate, positions: np.ndarray, pixels: np.ndarray, gat
     finite = np.isfinite(proj).all(axis=1)
     proj, landmark = proj[finite], landmark[finite]
     if not len(proj):
+        return association
+    if mutual:
+        _, det = tree.query(proj, distance_upper_bound=gate)
+        _, back = cKDTree(proj).query(pixels, distance_upper_bound=gate)
+        for i in np.flatnonzero(det < len(pixels)):
+            if back[det[i]] == i:
+                association[det[i]] = landmark[i]
         return association
     dist, det = tree.query(proj, k=min(2, len(pixels)), distance_upper_bound=gate)
     dist = dist.reshape(len(proj), -1)
@@ -632,6 +660,7 @@ def _generate(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys, mount
     generation order (better-conditioned group, then smaller key distance).
     """
     needed = min_inliers - FIRST_FIT_SLACK
+    screen = needed - SCREEN_SLACK
     total = 0
     parts = []
     for lo in range(0, len(keys.reach), CHUNK_KEYS):
@@ -645,25 +674,51 @@ def _generate(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys, mount
             fits = _fits_mount(rough, mount, index.positions[index.groups[hyp_groups]])
             source, hyp_groups = source[fits], hyp_groups[fits]
             rough = tuple(part[fits] for part in rough)
-        support = _rough_support(index, pixels, hyp_groups, rough, centre, coarse)
+        # Screen with the group's SCREEN_LANDMARKS nearest landmarks (a true hypothesis'
+        # rough pose explains most of its detections among them), then count the
+        # survivors' support over all NEARBY_LANDMARKS.
+        support = _rough_support(index, pixels, hyp_groups, rough, centre, coarse,
+                                 SCREEN_LANDMARKS)
         focal = np.full(len(hyp_groups), np.nan)  # nan: Zhang's
-        near = np.flatnonzero((support < needed) & (support >= needed - FOCAL_SLACK))
+        near = np.flatnonzero((support < screen) & (support >= screen - FOCAL_SLACK))
         for share in FOCAL_SHARES:
             if not len(near):
                 break
             fixed = np.full(len(near), share * diagonal)
             again = _rough_support(index, pixels, hyp_groups[near], _rough_poses(
                 index, pixels, keys.rows, source[near], hyp_groups[near], centre, diagonal,
-                fixed), centre, coarse)
+                fixed), centre, coarse, SCREEN_LANDMARKS)
             better = again > support[near]
             support[near[better]] = again[better]
             focal[near[better]] = fixed[better]
-        promising = np.flatnonzero(support >= needed)
-        rotation, translation, f, _ = _rough_poses(
-            index, pixels, keys.rows, source[promising], hyp_groups[promising], centre,
-            diagonal, focal[promising])
-        parts.append((source[promising], hyp_groups[promising], support[promising], f,
-                      rotation, translation))
+        passed = np.flatnonzero(support >= screen)
+        rotation, translation, f, valid = _rough_poses(
+            index, pixels, keys.rows, source[passed], hyp_groups[passed], centre, diagonal,
+            focal[passed])
+        support = _rough_support(index, pixels, hyp_groups[passed],
+                                 (rotation, translation, f, valid), centre, coarse)
+        # The homography fixes the view of the group's plane whatever the focal length;
+        # the landmarks off that plane move with it. Zhang's estimate from five points
+        # is often far off (bench rooms: 0.83 x the diagonal for a true 0.58, the fit
+        # then settles 4 m away on the plane's one-parameter family), so the focal
+        # length on FOCAL_GRID that explains the most detections is kept.
+        for share in FOCAL_GRID:
+            if not len(passed):
+                break
+            fixed = np.full(len(passed), share * diagonal)
+            other = _rough_poses(index, pixels, keys.rows, source[passed], hyp_groups[passed],
+                                 centre, diagonal, fixed)
+            again = _rough_support(index, pixels, hyp_groups[passed], other, centre, coarse)
+            better = again > support
+            support[better] = again[better]
+            rotation[better], translation[better] = other[0][better], other[1][better]
+            f[better] = fixed[better]
+        keep = support >= needed
+        promising = passed[keep]
+        support, f, rotation, translation = support[keep], f[keep], rotation[keep], \
+            translation[keep]
+        parts.append((source[promising], hyp_groups[promising], support, f, rotation,
+                      translation))
     if not parts:
         return _Pool(total, np.zeros(0, np.int64), np.zeros(0, np.int64),
                      np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3, 3)), np.zeros((0, 3)))
@@ -692,7 +747,7 @@ class _Checker:
         (The rough camera comes from the hypothesis' homography: ``_rough_poses``.)
         """
         index, pixels, positions = self.index, self.pixels, self.index.positions
-        association = _guided(rough, positions, pixels, self.coarse, self.tree)
+        association = _guided(rough, positions, pixels, self.coarse, self.tree, mutual=True)
         if np.count_nonzero(association >= 0) < self.min_inliers - FIRST_FIT_SLACK:
             return None
         self.full_fits += 1
