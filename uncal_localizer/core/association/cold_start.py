@@ -61,11 +61,18 @@ AMBIGUITY_SLACK = 1
 # them, a wrong association still fits (bench rooms: fx 1040 for a true 460 px, 3.4 m off).
 MIN_OFF_PLANE = 3
 REMATCH_GATES = (3.0, 1.0, 1.0)  # x inlier_threshold_px: the rematch rounds
+# The camera models of the first fit and of the fit after each rematch. The first matches
+# lie mostly on the group's plane, where free internals leave a one-parameter family of
+# poses (the fit slid 1-4 m along it and never met the landmarks off the plane): square
+# pixels and the principal point at the centre, as the rough pose, fix it until the wide
+# rematch has found those landmarks.
+REMATCH_MODELS = ('focal', 'focal', 'free', 'free')
 # Focal lengths (x image diagonal) tried for the rough pose when Zhang's explains too few.
 FOCAL_SHARES = (0.4, 0.6, 0.9, 1.4)
 # Focal lengths (x image diagonal) tried on every hypothesis that passes the screen: a
-# geometric grid, 2^(1/3) apart (within 12 % of any focal length in 0.3..2 diagonals).
-FOCAL_GRID = tuple(0.35 * 2.0 ** (k / 3.0) for k in range(8))
+# geometric grid, sqrt(2) apart (within 19 % of any focal length in 0.3..2.3 diagonals;
+# the first fit, with square pixels and a centred principal point, corrects the rest).
+FOCAL_GRID = tuple(0.35 * 2.0 ** (k / 2.0) for k in range(6))
 # The first fit may start from this many matches fewer than min_inliers: the wide
 # rematch of REMATCH_GATES finds the rest (the final pose still needs min_inliers).
 FIRST_FIT_SLACK = 2
@@ -238,17 +245,31 @@ def _rough_poses(index: InvariantIndex, pixels: np.ndarray, key_rows: np.ndarray
     Return (rotation (h, 3, 3), translation (h, 3), f (h,), valid (h,)) per hypothesis.
 
     Hypothesis i: detections ``key_rows[source[i]]`` image map group ``groups[i]``.
-    ``focal`` (h,) replaces Zhang's focal estimate when given.
+    ``focal`` (h,) replaces Zhang's focal estimate when given (nan: keep Zhang's).
 
     Steps 1-2 of the module docstring for all hypotheses at once: the homography of the
     first four pairs (the fifth agrees: that is what the invariants matched), then the
     rough pose of ``_pose_from_homography`` (Gram-Schmidt instead of the SVD).
     """
+    hc, solvable, zhang = _homographies(index, pixels, key_rows, source, groups, centre,
+                                        diagonal)
+    f = zhang if focal is None else np.where(np.isnan(focal), zhang, focal)
+    return _poses(index, groups, hc, solvable, f)
+
+
+def _homographies(index: InvariantIndex, pixels: np.ndarray, key_rows: np.ndarray,
+                  source: np.ndarray, groups: np.ndarray, centre: tuple,
+                  diagonal: float) -> tuple:
+    """
+    Return (H (h, 3, 3), solvable (h,), Zhang's focal (h,)) per hypothesis.
+
+    H maps plane coordinates to centred pixels (scaled to max |entry| 1); it does not
+    depend on the focal length, so the rough poses of several focal lengths share it.
+    """
     count = len(groups)
     if not count:
-        return np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0, bool)
+        return np.zeros((0, 3, 3)), np.zeros(0, bool), np.zeros(0)
     # Image side in centred pixels / diagonal, map side in plane coordinates: both O(1).
-    src = index.group_coords[groups]  # (h, 5, 2)
     unique_rows, row_of = np.unique(source, return_inverse=True)
     image = (pixels[key_rows[unique_rows, :4]] - np.asarray(centre)) / diagonal
     image_bases = _projective_bases(image)
@@ -268,8 +289,15 @@ def _rough_poses(index: InvariantIndex, pixels: np.ndarray, key_rows: np.ndarray
         w = -(a1 * b1 + a2 * b2) / (a1 * a1 + a2 * a2)
         f = np.where(w > 0.0, 1.0 / np.sqrt(np.abs(w)), diagonal)
     f = np.where((f > 0.05 * diagonal) & (f < 20.0 * diagonal), f, diagonal)
-    if focal is not None:
-        f = np.where(np.isnan(focal), f, focal)  # nan: keep Zhang's
+    return hc, solvable, f
+
+
+def _poses(index: InvariantIndex, groups: np.ndarray, hc: np.ndarray, solvable: np.ndarray,
+           f: np.ndarray) -> tuple:
+    """Return ``_rough_poses``' tuple from the homographies ``hc`` and focal lengths ``f``."""
+    if not len(groups):
+        return np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0, bool)
+    src = index.group_coords[groups]  # (h, 5, 2)
     m = hc.copy()
     m[:, :2, :] /= f[:, None, None]
     scale = 2.0 / (np.linalg.norm(m[:, :, 0], axis=1) + np.linalg.norm(m[:, :, 1], axis=1))
@@ -669,10 +697,13 @@ def _generate(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys, mount
         source, hyp_groups = _query_hypotheses(
             index, keys, np.arange(lo, min(lo + CHUNK_KEYS, len(keys.reach))))
         total += len(hyp_groups)
-        rough = _rough_poses(index, pixels, keys.rows, source, hyp_groups, centre, diagonal)
+        hc, solvable, zhang = _homographies(index, pixels, keys.rows, source, hyp_groups,
+                                            centre, diagonal)
+        rough = _poses(index, hyp_groups, hc, solvable, zhang)
         if mount is not None:
             fits = _fits_mount(rough, mount, index.positions[index.groups[hyp_groups]])
             source, hyp_groups = source[fits], hyp_groups[fits]
+            hc, solvable, zhang = hc[fits], solvable[fits], zhang[fits]
             rough = tuple(part[fits] for part in rough)
         # Screen with the group's SCREEN_LANDMARKS nearest landmarks (a true hypothesis'
         # rough pose explains most of its detections among them), then count the
@@ -685,40 +716,38 @@ def _generate(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys, mount
             if not len(near):
                 break
             fixed = np.full(len(near), share * diagonal)
-            again = _rough_support(index, pixels, hyp_groups[near], _rough_poses(
-                index, pixels, keys.rows, source[near], hyp_groups[near], centre, diagonal,
-                fixed), centre, coarse, SCREEN_LANDMARKS)
+            again = _rough_support(index, pixels, hyp_groups[near], _poses(
+                index, hyp_groups[near], hc[near], solvable[near], fixed), centre, coarse,
+                SCREEN_LANDMARKS)
             better = again > support[near]
             support[near[better]] = again[better]
             focal[near[better]] = fixed[better]
         passed = np.flatnonzero(support >= screen)
-        rotation, translation, f, valid = _rough_poses(
-            index, pixels, keys.rows, source[passed], hyp_groups[passed], centre, diagonal,
-            focal[passed])
+        hc, solvable = hc[passed], solvable[passed]
+        rotation, translation, f, valid = _poses(
+            index, hyp_groups[passed], hc, solvable,
+            np.where(np.isnan(focal[passed]), zhang[passed], focal[passed]))
         support = _rough_support(index, pixels, hyp_groups[passed],
                                  (rotation, translation, f, valid), centre, coarse)
         # The homography fixes the view of the group's plane whatever the focal length;
         # the landmarks off that plane move with it. Zhang's estimate from five points
         # is often far off (bench rooms: 0.83 x the diagonal for a true 0.58, the fit
-        # then settles 4 m away on the plane's one-parameter family), so the focal
-        # length on FOCAL_GRID that explains the most detections is kept.
+        # then settles 4 m away on the plane's one-parameter family), and the rough
+        # support does not single out the right focal length either (chance matches
+        # within the coarse gate): each focal length of FOCAL_GRID is a hypothesis of its
+        # own, ranked with the others by its rough support.
+        candidates = [(support, f, rotation, translation)]
         for share in FOCAL_GRID:
             if not len(passed):
                 break
             fixed = np.full(len(passed), share * diagonal)
-            other = _rough_poses(index, pixels, keys.rows, source[passed], hyp_groups[passed],
-                                 centre, diagonal, fixed)
+            other = _poses(index, hyp_groups[passed], hc, solvable, fixed)
             again = _rough_support(index, pixels, hyp_groups[passed], other, centre, coarse)
-            better = again > support
-            support[better] = again[better]
-            rotation[better], translation[better] = other[0][better], other[1][better]
-            f[better] = fixed[better]
-        keep = support >= needed
-        promising = passed[keep]
-        support, f, rotation, translation = support[keep], f[keep], rotation[keep], \
-            translation[keep]
-        parts.append((source[promising], hyp_groups[promising], support, f, rotation,
-                      translation))
+            candidates.append((again, fixed, other[0], other[1]))
+        for support, f, rotation, translation in candidates:
+            keep = support >= needed
+            parts.append((source[passed[keep]], hyp_groups[passed[keep]], support[keep],
+                          f[keep], rotation[keep], translation[keep]))
     if not parts:
         return _Pool(total, np.zeros(0, np.int64), np.zeros(0, np.int64),
                      np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3, 3)), np.zeros((0, 3)))
@@ -736,7 +765,8 @@ class _Checker:
         self.image_size, self.centre, self.diagonal = image_size, centre, diagonal
         self.coarse, self.threshold = coarse, inlier_threshold_px
         self.min_inliers, self.sigma_px, self.rng = min_inliers, sigma_px, rng
-        self.model = make_camera_model('free', image_size=image_size)
+        self.models = {name: make_camera_model(name, image_size=image_size)
+                       for name in set(REMATCH_MODELS)}
         self.mount = mount
         self.full_fits = 0
 
@@ -751,18 +781,20 @@ class _Checker:
         if np.count_nonzero(association >= 0) < self.min_inliers - FIRST_FIT_SLACK:
             return None
         self.full_fits += 1
-        camera, association = _quick_fit(positions, pixels, association, rough, self.model,
-                                         self.image_size, self.threshold)
+        camera, association = _quick_fit(positions, pixels, association, rough,
+                                         self.models[REMATCH_MODELS[0]], self.image_size,
+                                         self.threshold)
         if camera is None:
             return None
-        for gate in REMATCH_GATES:
+        for gate, name in zip(REMATCH_GATES, REMATCH_MODELS[1:]):
             # A fit of the first matches can predict the others a few thresholds off:
             # match wide first, then at the inlier threshold.
             association = _guided(camera, positions, pixels, gate * self.threshold, self.tree)
             if np.count_nonzero(association >= 0) < self.min_inliers:
                 return None
             camera, association = _quick_fit(positions, pixels, association, camera,
-                                             self.model, self.image_size, self.threshold)
+                                             self.models[name], self.image_size,
+                                             self.threshold)
             if camera is None:
                 return None
         pose, association = _fit(positions, pixels, association, camera, self.image_size,
