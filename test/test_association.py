@@ -236,3 +236,32 @@ def test_coarse_guided_matching_keeps_mutual_nearest_pairs():
     assert np.all(_guided(camera, positions, pixels, 32.0, tree) == -1)
     mutual = _guided(camera, positions, pixels, 32.0, tree, mutual=True)
     assert mutual.tolist() == [0, 1, -1]
+
+
+def test_hypotheses_of_all_image_groups_are_ranked_together():
+    # The pool spans every image group (not one batch) and is ordered by rough support;
+    # a true hypothesis (five true detections, their landmarks in the stored order)
+    # ranks near its top, whichever image group it came from.
+    import math
+    import time
+
+    from uncal_localizer.core.association import cold_start
+    rng = np.random.default_rng(1)
+    positions = room_map(rng, 100)
+    index = build_index(np.arange(100), positions)
+    frame = anonymous_frame(np.random.default_rng(11), positions)
+    width, height = frame.image_size
+    diagonal = math.hypot(width, height)
+    keys = cold_start._image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
+                                  cold_start.DEFAULT_RADIUS, 1.0)
+    assert len(keys.reach) > 2 * cold_start.CHUNK_KEYS
+    pool = cold_start._generate(index, frame.pixels, keys, None, 9,
+                                (width / 2, height / 2), diagonal,
+                                cold_start.COARSE_GATE_SHARE * diagonal,
+                                time.perf_counter(), 60.0)
+    assert len(pool.groups) and np.all(np.diff(pool.support) <= 0)
+    true = np.all(frame.truth_index[keys.rows[pool.source]] == index.groups[pool.groups],
+                  axis=1)
+    assert np.flatnonzero(true)[0] < 20
+    owners = {int(np.flatnonzero((keys.orders == row).any(axis=1))[0]) for row in pool.source}
+    assert max(owners) >= cold_start.CHUNK_KEYS  # later chunks are in the same ranking

@@ -103,7 +103,7 @@ class ColdStartStats:
 
     groups: int
     hypotheses: int
-    promising: int  # hypotheses whose rough pose explains >= min_inliers detections
+    promising: int  # (hypothesis, focal length) pairs ranked: rough support high enough
     tried: int
     skipped_explained: int
     full_fits: int
@@ -743,6 +743,9 @@ def _generate(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys, mount
             fixed = np.full(len(passed), share * diagonal)
             other = _poses(index, hyp_groups[passed], hc, solvable, fixed)
             again = _rough_support(index, pixels, hyp_groups[passed], other, centre, coarse)
+            if mount is not None:  # a focal length of the grid must fit the mount too
+                again[~_fits_mount(other, mount,
+                                   index.positions[index.groups[hyp_groups[passed]]])] = 0
             candidates.append((again, fixed, other[0], other[1]))
         for support, f, rotation, translation in candidates:
             keep = support >= needed
@@ -824,6 +827,8 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     """
     Localize a camera with free internals from anonymous ``pixels`` (n, 2) and ``index``.
 
+    Hypotheses of all image groups (best-conditioned first, as many as GENERATION_SHARE
+    of ``time_budget_s`` allows) are ranked by rough support and verified best-first.
     ``image_size`` (width, height) is required: the plausibility gates need it. A pose is
     accepted when at least ``min_inliers`` detections are explained within
     ``inlier_threshold_px`` and the fit's chi^2 at the pixel noise ``sigma_px`` (per
