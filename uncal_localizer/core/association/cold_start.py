@@ -4,13 +4,17 @@ Cold start from anonymous pixels: query the invariants index, verify, refuse amb
 On-line stage of the paper's Sec. 5. For each detection and 4 of its ``image_neighbours``
 nearest detections, the five-point invariants in every hull-consistent order are looked
 up in the index (``index``); each hit is a hypothesis "these 5 detections image these 5
-coplanar landmarks". Hypotheses are verified best-first (smallest feature distance):
+coplanar landmarks". The hypotheses of all image groups (as many as GENERATION_SHARE of
+the budget allows) are ranked by the rough support of step 3 and verified best-first:
 
 1. the homography of the 5 pairs must reproduce them (2 spare equations);
 2. with square pixels and the principal point at the image centre, the homography gives
    a rough pose (Zhang's orthogonality constraint for f; [r1 r2 t] from H);
-3. guided matching: all map landmarks projected, mutual nearest detections within a
-   coarse gate; too few matches reject the hypothesis (cheap: no least squares yet);
+3. rough support: the detections the rough pose explains among the group's nearby
+   landmarks (screened with the nearest SCREEN_LANDMARKS first; the focal length of
+   FOCAL_GRID that explains most kept); then guided matching: all map landmarks
+   projected, mutual nearest detections within a coarse gate; too few matches reject
+   the hypothesis (cheap: no least squares yet);
 4. ``solve_pose`` with free internals from that start, the plausibility gates of issue 19
    (|fy/fx - 1| < 0.2, principal point inside the image, landmarks in front), a second
    guided matching at the inlier threshold and a final fit (twice), which must explain at
@@ -47,17 +51,28 @@ COARSE_GATE_SHARE = 0.04  # of the image diagonal: the homography pose is rough
 DEFAULT_RADIUS = 0.01
 LOOKUP_TAIL = 3e-4  # a true key falls outside its chi^2 gate this rarely (first order)
 MAX_LOOKUP_RADIUS = 1.6
-# Image keys are searched in batches of growing tolerance (the ball radius, log units).
-BATCH_REACH = tuple(0.05 * 2.0 ** (k / 2.0) for k in range(11))  # 0.05 .. 1.6
-BATCH_KEYS = 24
+# Image keys are turned into hypotheses in chunks (best-conditioned first) until all are
+# done or GENERATION_SHARE of the time budget is spent; the rest is for verification.
+CHUNK_KEYS = 32
+GENERATION_SHARE = 0.6
 IMAGE_NEIGHBOURS = 7  # an image group: a detection and 4 of its nearest neighbours
 AMBIGUITY_SLACK = 1
 # Free internals need depth: with fewer matched landmarks off the plane holding most of
 # them, a wrong association still fits (bench rooms: fx 1040 for a true 460 px, 3.4 m off).
 MIN_OFF_PLANE = 3
 REMATCH_GATES = (3.0, 1.0, 1.0)  # x inlier_threshold_px: the rematch rounds
+# The camera models of the first fit and of the fit after each rematch. The first matches
+# lie mostly on the group's plane, where free internals leave a one-parameter family of
+# poses (the fit slid 1-4 m along it and never met the landmarks off the plane): square
+# pixels and the principal point at the centre, as the rough pose, fix it until the wide
+# rematch has found those landmarks.
+REMATCH_MODELS = ('focal', 'focal', 'free', 'free')
 # Focal lengths (x image diagonal) tried for the rough pose when Zhang's explains too few.
 FOCAL_SHARES = (0.4, 0.6, 0.9, 1.4)
+# Focal lengths (x image diagonal) tried on every hypothesis that passes the screen: a
+# geometric grid, sqrt(2) apart (within 19 % of any focal length in 0.3..2.3 diagonals;
+# the first fit, with square pixels and a centred principal point, corrects the rest).
+FOCAL_GRID = tuple(0.35 * 2.0 ** (k / 2.0) for k in range(6))
 # The first fit may start from this many matches fewer than min_inliers: the wide
 # rematch of REMATCH_GATES finds the rest (the final pose still needs min_inliers).
 FIRST_FIT_SLACK = 2
@@ -67,9 +82,14 @@ QUICK_ITERATIONS = 15
 # its distance to the group) may stray from the mount's.
 PLANAR_AXIS_TOLERANCE = 0.3
 PLANAR_HEIGHT_TOLERANCE = 0.45
-# Verifications a batch gets, best rough support first (the true hypothesis ranks near
-# the top of its batch; the tail would starve the later batches of the budget).
-VERIFY_PER_BATCH = 60
+# After a pose is accepted, hypotheses of rough support at least its own minus this are
+# still verified (a symmetric twin's rough support is as high).
+RIVAL_SUPPORT_SLACK = 2
+# The rough support is screened with the group's SCREEN_LANDMARKS nearest landmarks, at
+# SCREEN_SLACK detections below the full count's bar (bench rooms: a true hypothesis keeps
+# 9-13 of its 11-15 there; 5 % of all hypotheses pass).
+SCREEN_LANDMARKS = 20
+SCREEN_SLACK = 1
 FOCAL_SLACK = 3  # hypotheses this many detections short with Zhang's focal try FOCAL_SHARES
 # The final fit's chi^2 (sum of squared pixel errors / sigma^2, 2k - 10 dof) must not lie
 # in this upper tail: one wrong match absorbed by the free internals shows up there
@@ -83,7 +103,7 @@ class ColdStartStats:
 
     groups: int
     hypotheses: int
-    promising: int  # hypotheses whose rough pose explains >= min_inliers detections
+    promising: int  # (hypothesis, focal length) pairs ranked: rough support high enough
     tried: int
     skipped_explained: int
     full_fits: int
@@ -225,17 +245,31 @@ def _rough_poses(index: InvariantIndex, pixels: np.ndarray, key_rows: np.ndarray
     Return (rotation (h, 3, 3), translation (h, 3), f (h,), valid (h,)) per hypothesis.
 
     Hypothesis i: detections ``key_rows[source[i]]`` image map group ``groups[i]``.
-    ``focal`` (h,) replaces Zhang's focal estimate when given.
+    ``focal`` (h,) replaces Zhang's focal estimate when given (nan: keep Zhang's).
 
     Steps 1-2 of the module docstring for all hypotheses at once: the homography of the
     first four pairs (the fifth agrees: that is what the invariants matched), then the
     rough pose of ``_pose_from_homography`` (Gram-Schmidt instead of the SVD).
     """
+    hc, solvable, zhang = _homographies(index, pixels, key_rows, source, groups, centre,
+                                        diagonal)
+    f = zhang if focal is None else np.where(np.isnan(focal), zhang, focal)
+    return _poses(index, groups, hc, solvable, f)
+
+
+def _homographies(index: InvariantIndex, pixels: np.ndarray, key_rows: np.ndarray,
+                  source: np.ndarray, groups: np.ndarray, centre: tuple,
+                  diagonal: float) -> tuple:
+    """
+    Return (H (h, 3, 3), solvable (h,), Zhang's focal (h,)) per hypothesis.
+
+    H maps plane coordinates to centred pixels (scaled to max |entry| 1); it does not
+    depend on the focal length, so the rough poses of several focal lengths share it.
+    """
     count = len(groups)
     if not count:
-        return np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0, bool)
+        return np.zeros((0, 3, 3)), np.zeros(0, bool), np.zeros(0)
     # Image side in centred pixels / diagonal, map side in plane coordinates: both O(1).
-    src = index.group_coords[groups]  # (h, 5, 2)
     unique_rows, row_of = np.unique(source, return_inverse=True)
     image = (pixels[key_rows[unique_rows, :4]] - np.asarray(centre)) / diagonal
     image_bases = _projective_bases(image)
@@ -255,8 +289,15 @@ def _rough_poses(index: InvariantIndex, pixels: np.ndarray, key_rows: np.ndarray
         w = -(a1 * b1 + a2 * b2) / (a1 * a1 + a2 * a2)
         f = np.where(w > 0.0, 1.0 / np.sqrt(np.abs(w)), diagonal)
     f = np.where((f > 0.05 * diagonal) & (f < 20.0 * diagonal), f, diagonal)
-    if focal is not None:
-        f = np.where(np.isnan(focal), f, focal)  # nan: keep Zhang's
+    return hc, solvable, f
+
+
+def _poses(index: InvariantIndex, groups: np.ndarray, hc: np.ndarray, solvable: np.ndarray,
+           f: np.ndarray) -> tuple:
+    """Return ``_rough_poses``' tuple from the homographies ``hc`` and focal lengths ``f``."""
+    if not len(groups):
+        return np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0, bool)
+    src = index.group_coords[groups]  # (h, 5, 2)
     m = hc.copy()
     m[:, :2, :] /= f[:, None, None]
     scale = 2.0 / (np.linalg.norm(m[:, :, 0], axis=1) + np.linalg.norm(m[:, :, 1], axis=1))
@@ -278,13 +319,14 @@ def _rough_poses(index: InvariantIndex, pixels: np.ndarray, key_rows: np.ndarray
 
 def _rough_support(index: InvariantIndex, pixels: np.ndarray, groups: np.ndarray,
                    rough: tuple, centre: tuple, gate: float,
+                   landmarks: Optional[int] = None,
                    chunk_cells: int = 2_000_000) -> np.ndarray:
     """
     Return, per hypothesis, how many detections its rough pose explains within ``gate``.
 
     Step 3 of the module docstring, without least squares: the group's NEARBY_LANDMARKS
-    (``index.group_nearby``) projected with the rough pose, detections near a projected
-    landmark counted (``_detection_table``).
+    (``index.group_nearby``; only the ``landmarks`` nearest when given) projected with
+    the rough pose, detections near a projected landmark counted (``_detection_table``).
     """
     rotation, translation, f, valid = rough
     count = len(groups)
@@ -298,6 +340,8 @@ def _rough_support(index: InvariantIndex, pixels: np.ndarray, groups: np.ndarray
     if nearby.shape[0] != len(index.groups):
         nearby = np.broadcast_to(np.arange(len(index.positions)), (len(index.groups),
                                                                    len(index.positions)))
+    if landmarks is not None:
+        nearby = nearby[:, :landmarks]
     positions32 = index.positions.astype(np.float32)
     per = max(1, chunk_cells // max(1, nearby.shape[1]))
     for lo in range(0, count, per):
@@ -348,8 +392,14 @@ def _detection_table(pixels: np.ndarray, gate: float, centre: tuple) -> np.ndarr
 
 
 def _guided(candidate: Candidate, positions: np.ndarray, pixels: np.ndarray, gate: float,
-            tree: cKDTree) -> np.ndarray:
-    """Return (n,) map index per detection: mutual nearest within ``gate``, unique, or -1."""
+            tree: cKDTree, mutual: bool = False) -> np.ndarray:
+    """
+    Return (n,) map index per detection, or -1: the one landmark within ``gate``, unique.
+
+    ``mutual``: instead, a detection and a landmark that are each other's nearest within
+    ``gate`` (for the rough pose's coarse gate: at M = 1,000 a rough pose projects many
+    landmarks close together, and uniqueness within 32 px left 4-7 of 12 true matches).
+    """
     cam = positions @ candidate.rotation.T + candidate.translation
     front = cam[:, 2] > 1e-9
     association = np.full(len(pixels), -1, dtype=np.int64)
@@ -363,6 +413,13 @@ def _guided(candidate: Candidate, positions: np.ndarray, pixels: np.ndarray, gat
     finite = np.isfinite(proj).all(axis=1)
     proj, landmark = proj[finite], landmark[finite]
     if not len(proj):
+        return association
+    if mutual:
+        _, det = tree.query(proj, distance_upper_bound=gate)
+        _, back = cKDTree(proj).query(pixels, distance_upper_bound=gate)
+        for i in np.flatnonzero(det < len(pixels)):
+            if back[det[i]] == i:
+                association[det[i]] = landmark[i]
         return association
     dist, det = tree.query(proj, k=min(2, len(pixels)), distance_upper_bound=gate)
     dist = dist.reshape(len(proj), -1)
@@ -553,48 +610,153 @@ def _query_hypotheses(index: InvariantIndex, keys: _ImageKeys, pick: np.ndarray)
 
     A stored group matches when its vertex key is within the group's chi^2 gate
     (Mahalanobis); its stored order is then aligned with the image order whose five-point
-    features are nearest (the same gate, 2 dof, and the same signs). Smallest distance
-    first.
+    features are nearest (the same gate, 2 dof, and the same signs). Per image group,
+    smallest key distance first; the groups in the order of ``pick``.
+
+    One image group at a time: its covariance is whitened once (Cholesky) for all its
+    hits, instead of one 5x5 solve per hit (at M = 1,000 a group has hundreds of hits).
     """
-    found_u, found_groups = [], []
+    found_rows, found_groups = [], []
+    gates = np.array([0.0] + [_lookup_chi2(k) for k in range(1, 6)])
+    align_gate = _lookup_chi2(2)
+    inverse = np.linalg.inv(keys.feature_covariance)
+    hits_of = {}
     for hull in np.unique(keys.hulls[pick]):
         chosen = pick[keys.hulls[pick] == hull]
         for u, hits in zip(chosen, index.query(int(hull), keys.keys[chosen],
                                                keys.reach[chosen])):
-            if len(hits):
-                found_u.append(np.full(len(hits), u))
-                found_groups.append(hits)
-    if not found_u:
+            hits_of[int(u)] = hits
+    for u in pick.tolist():
+        hits = hits_of.get(u)
+        if hits is None or not len(hits):
+            continue
+        hull = int(keys.hulls[u])
+        try:
+            lower = np.linalg.cholesky(keys.covariance[u, :hull, :hull])
+        except np.linalg.LinAlgError:
+            continue
+        delta = index.group_keys[hits, :hull] - keys.keys[u, :hull]
+        white = np.linalg.solve(lower, delta.T)  # (hull, hits)
+        key_distance = np.einsum('ij,ij->j', white, white)
+        match = np.flatnonzero(key_distance < gates[hull])
+        if not len(match):
+            continue
+        hits = hits[match]
+        # Align: the image order whose (I1, I2) is nearest the stored group's, same signs.
+        rows = keys.orders[u][keys.orders[u] >= 0]  # (o,)
+        stored = index.group_features[hits]  # (h, 4)
+        diff = stored[:, None, :2] - keys.features[rows][None, :, :2]  # (h, o, 2)
+        distance = np.einsum('hoi,oij,hoj->ho', diff, inverse[rows], diff)
+        same_signs = np.all(stored[:, None, 2:] == keys.features[rows][None, :, 2:], axis=2)
+        distance = np.where(same_signs & np.isfinite(distance), distance, np.inf)
+        best = np.argmin(distance, axis=1)
+        keep = distance[np.arange(len(best)), best] < align_gate
+        # (A geometric-hashing vote over the pairs ranked the true hypotheses lower on the
+        # bench rooms: it is not used.)
+        order = np.flatnonzero(keep)[np.argsort(key_distance[match][keep], kind='stable')]
+        found_rows.append(rows[best[order]])
+        found_groups.append(hits[order])
+    if not found_rows:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    owner = np.concatenate(found_u)
-    hyp_groups = np.concatenate(found_groups)
-    hull = keys.hulls[owner]
-    delta = np.nan_to_num(index.group_keys[hyp_groups] - keys.keys[owner])
-    mask = np.arange(5)[None, :] < hull[:, None]
-    delta = np.where(mask, delta, 0.0)
-    cov = np.where(mask[:, :, None] & mask[:, None, :], keys.covariance[owner],
-                   np.eye(5)[None])
-    key_distance = np.einsum('hi,hi->h', delta, np.linalg.solve(cov, delta[..., None])[..., 0])
-    gates = np.array([0.0] + [_lookup_chi2(k) for k in range(1, 6)])
-    match = key_distance < gates[hull]
-    owner, hyp_groups = owner[match], hyp_groups[match]
-    # Align: the image order whose (I1, I2) is nearest the stored group's, same signs.
-    rows = keys.orders[owner]  # (h, 12)
-    valid = rows >= 0
-    safe = np.maximum(rows, 0)
-    diff = index.group_features[hyp_groups][:, None, :2] - keys.features[safe][:, :, :2]
-    inverse = np.linalg.inv(keys.feature_covariance)
-    distance = np.einsum('hoi,hoij,hoj->ho', diff, inverse[safe], diff)
-    same_signs = np.all(index.group_features[hyp_groups][:, None, 2:] ==
-                        keys.features[safe][:, :, 2:], axis=2)
-    distance = np.where(valid & same_signs & np.isfinite(distance), distance, np.inf)
-    best = np.argmin(distance, axis=1)
-    best_distance = distance[np.arange(len(best)), best]
-    keep = best_distance < _lookup_chi2(2)
-    # (A geometric-hashing vote over the pairs ranked the true hypotheses lower on the
-    # bench rooms: it is not used.)
-    order = np.flatnonzero(keep)[np.argsort(key_distance[match][keep], kind='stable')]
-    return rows[order, best[order]], hyp_groups[order]
+    return np.concatenate(found_rows), np.concatenate(found_groups)
+
+
+@dataclass(frozen=True)
+class _Pool:
+    """The promising hypotheses of all image groups generated, best rough support first."""
+
+    hypotheses: int  # generated (before the rough-support cut)
+    source: np.ndarray  # (h,) ordered image row
+    groups: np.ndarray  # (h,) map group
+    support: np.ndarray  # (h,) detections the rough pose explains
+    focal: np.ndarray  # (h,) the rough pose's focal length
+    rotation: np.ndarray  # (h, 3, 3)
+    translation: np.ndarray  # (h, 3)
+
+
+def _generate(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys, mount,
+              min_inliers: int, centre: tuple, diagonal: float, coarse: float,
+              start: float, seconds: float) -> _Pool:
+    """
+    Return the promising hypotheses of the image groups, ranked by rough support.
+
+    Chunks of CHUNK_KEYS image groups, best-conditioned first, until all are done or
+    ``seconds`` after ``start``: lookup, rough pose, the mount's test (planar motion),
+    rough support, and near a fronto-parallel view (where Zhang's focal is
+    ill-determined) the hypotheses a few detections short re-ranked with fixed focal
+    lengths. Promising: rough support >= min_inliers - FIRST_FIT_SLACK. Ties keep the
+    generation order (better-conditioned group, then smaller key distance).
+    """
+    needed = min_inliers - FIRST_FIT_SLACK
+    screen = needed - SCREEN_SLACK
+    total = 0
+    parts = []
+    for lo in range(0, len(keys.reach), CHUNK_KEYS):
+        if time.perf_counter() - start > seconds:
+            break
+        source, hyp_groups = _query_hypotheses(
+            index, keys, np.arange(lo, min(lo + CHUNK_KEYS, len(keys.reach))))
+        total += len(hyp_groups)
+        hc, solvable, zhang = _homographies(index, pixels, keys.rows, source, hyp_groups,
+                                            centre, diagonal)
+        rough = _poses(index, hyp_groups, hc, solvable, zhang)
+        if mount is not None:
+            fits = _fits_mount(rough, mount, index.positions[index.groups[hyp_groups]])
+            source, hyp_groups = source[fits], hyp_groups[fits]
+            hc, solvable, zhang = hc[fits], solvable[fits], zhang[fits]
+            rough = tuple(part[fits] for part in rough)
+        # Screen with the group's SCREEN_LANDMARKS nearest landmarks (a true hypothesis'
+        # rough pose explains most of its detections among them), then count the
+        # survivors' support over all NEARBY_LANDMARKS.
+        support = _rough_support(index, pixels, hyp_groups, rough, centre, coarse,
+                                 SCREEN_LANDMARKS)
+        focal = np.full(len(hyp_groups), np.nan)  # nan: Zhang's
+        near = np.flatnonzero((support < screen) & (support >= screen - FOCAL_SLACK))
+        for share in FOCAL_SHARES:
+            if not len(near):
+                break
+            fixed = np.full(len(near), share * diagonal)
+            again = _rough_support(index, pixels, hyp_groups[near], _poses(
+                index, hyp_groups[near], hc[near], solvable[near], fixed), centre, coarse,
+                SCREEN_LANDMARKS)
+            better = again > support[near]
+            support[near[better]] = again[better]
+            focal[near[better]] = fixed[better]
+        passed = np.flatnonzero(support >= screen)
+        hc, solvable = hc[passed], solvable[passed]
+        rotation, translation, f, valid = _poses(
+            index, hyp_groups[passed], hc, solvable,
+            np.where(np.isnan(focal[passed]), zhang[passed], focal[passed]))
+        support = _rough_support(index, pixels, hyp_groups[passed],
+                                 (rotation, translation, f, valid), centre, coarse)
+        # The homography fixes the view of the group's plane whatever the focal length;
+        # the landmarks off that plane move with it. Zhang's estimate from five points
+        # is often far off (bench rooms: 0.83 x the diagonal for a true 0.58, the fit
+        # then settles 4 m away on the plane's one-parameter family), and the rough
+        # support does not single out the right focal length either (chance matches
+        # within the coarse gate): each focal length of FOCAL_GRID is a hypothesis of its
+        # own, ranked with the others by its rough support.
+        candidates = [(support, f, rotation, translation)]
+        for share in FOCAL_GRID:
+            if not len(passed):
+                break
+            fixed = np.full(len(passed), share * diagonal)
+            other = _poses(index, hyp_groups[passed], hc, solvable, fixed)
+            again = _rough_support(index, pixels, hyp_groups[passed], other, centre, coarse)
+            if mount is not None:  # a focal length of the grid must fit the mount too
+                again[~_fits_mount(other, mount,
+                                   index.positions[index.groups[hyp_groups[passed]]])] = 0
+            candidates.append((again, fixed, other[0], other[1]))
+        for support, f, rotation, translation in candidates:
+            keep = support >= needed
+            parts.append((source[passed[keep]], hyp_groups[passed[keep]], support[keep],
+                          f[keep], rotation[keep], translation[keep]))
+    if not parts:
+        return _Pool(total, np.zeros(0, np.int64), np.zeros(0, np.int64),
+                     np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3, 3)), np.zeros((0, 3)))
+    joined = [np.concatenate(column) for column in zip(*parts)]
+    order = np.argsort(-joined[2], kind='stable')
+    return _Pool(total, *(column[order] for column in joined))
 
 
 class _Checker:
@@ -606,7 +768,8 @@ class _Checker:
         self.image_size, self.centre, self.diagonal = image_size, centre, diagonal
         self.coarse, self.threshold = coarse, inlier_threshold_px
         self.min_inliers, self.sigma_px, self.rng = min_inliers, sigma_px, rng
-        self.model = make_camera_model('free', image_size=image_size)
+        self.models = {name: make_camera_model(name, image_size=image_size)
+                       for name in set(REMATCH_MODELS)}
         self.mount = mount
         self.full_fits = 0
 
@@ -617,22 +780,24 @@ class _Checker:
         (The rough camera comes from the hypothesis' homography: ``_rough_poses``.)
         """
         index, pixels, positions = self.index, self.pixels, self.index.positions
-        association = _guided(rough, positions, pixels, self.coarse, self.tree)
+        association = _guided(rough, positions, pixels, self.coarse, self.tree, mutual=True)
         if np.count_nonzero(association >= 0) < self.min_inliers - FIRST_FIT_SLACK:
             return None
         self.full_fits += 1
-        camera, association = _quick_fit(positions, pixels, association, rough, self.model,
-                                         self.image_size, self.threshold)
+        camera, association = _quick_fit(positions, pixels, association, rough,
+                                         self.models[REMATCH_MODELS[0]], self.image_size,
+                                         self.threshold)
         if camera is None:
             return None
-        for gate in REMATCH_GATES:
+        for gate, name in zip(REMATCH_GATES, REMATCH_MODELS[1:]):
             # A fit of the first matches can predict the others a few thresholds off:
             # match wide first, then at the inlier threshold.
             association = _guided(camera, positions, pixels, gate * self.threshold, self.tree)
             if np.count_nonzero(association >= 0) < self.min_inliers:
                 return None
             camera, association = _quick_fit(positions, pixels, association, camera,
-                                             self.model, self.image_size, self.threshold)
+                                             self.models[name], self.image_size,
+                                             self.threshold)
             if camera is None:
                 return None
         pose, association = _fit(positions, pixels, association, camera, self.image_size,
@@ -662,6 +827,8 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     """
     Localize a camera with free internals from anonymous ``pixels`` (n, 2) and ``index``.
 
+    Hypotheses of all image groups (best-conditioned first, as many as GENERATION_SHARE
+    of ``time_budget_s`` allows) are ranked by rough support and verified best-first.
     ``image_size`` (width, height) is required: the plausibility gates need it. A pose is
     accepted when at least ``min_inliers`` detections are explained within
     ``inlier_threshold_px`` and the fit's chi^2 at the pixel noise ``sigma_px`` (per
@@ -708,73 +875,41 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     check = _Checker(index, pixels, tree, (width, height), centre, diagonal, coarse,
                      inlier_threshold_px, min_inliers, sigma_px, rng, mount)
     accepted: List[_Accepted] = []
-    n_hypotheses = n_promising = tried = skipped = 0
-    done = 0
-    limits = np.asarray(BATCH_REACH)
-    while done < len(keys.reach):
-        # Best-conditioned image keys first, in batches of growing tolerance of at most
-        # BATCH_KEYS image groups (a batch's cost bounds the overrun of the budget); stop
-        # after the batch that localized (a symmetric twin's hypotheses come from the same
-        # image group: they are in the same batch).
-        if time.perf_counter() - start > time_budget_s:
+    pool = _generate(index, pixels, keys, mount, min_inliers, centre, diagonal, coarse,
+                     start, GENERATION_SHARE * time_budget_s)
+    # Verify best rough support first over ALL the image groups generated (a batch's
+    # best was often a false hypothesis while the true one, from a worse-conditioned
+    # image group, ranked first overall). After a pose is accepted, hypotheses whose
+    # rough support comes within RIVAL_SUPPORT_SLACK of its own are still verified: a
+    # symmetric twin ranks as high.
+    tried = skipped = 0
+    bar = None
+    for number in range(len(pool.groups)):
+        if tried >= max_hypotheses or time.perf_counter() - start > time_budget_s:
             break
-        limit = limits[np.searchsorted(limits, keys.reach[done])] if keys.reach[done] <= \
-            limits[-1] else np.inf
-        upto = min(int(np.searchsorted(keys.reach, limit, side='right')), done + BATCH_KEYS)
-        source, hyp_groups = _query_hypotheses(index, keys, np.arange(done, upto))
-        done = upto
-        n_hypotheses += len(hyp_groups)
-        rough = _rough_poses(index, pixels, keys.rows, source, hyp_groups, centre, diagonal)
-        if mount is not None:
-            fits = _fits_mount(rough, mount, index.positions[index.groups[hyp_groups]])
-            source, hyp_groups = source[fits], hyp_groups[fits]
-            rough = tuple(part[fits] for part in rough)
-        support = _rough_support(index, pixels, hyp_groups, rough, centre, coarse)
-        focal = np.full(len(hyp_groups), np.nan)  # nan: Zhang's
-        # Near a fronto-parallel view Zhang's focal is ill-determined: the hypotheses
-        # short of a few detections are re-ranked with fixed focal lengths too.
-        needed = min_inliers - FIRST_FIT_SLACK
-        near = np.flatnonzero((support < needed) & (support >= needed - FOCAL_SLACK))
-        for share in FOCAL_SHARES:
-            if not len(near) or time.perf_counter() - start > time_budget_s:
-                break
-            fixed = np.full(len(near), share * diagonal)
-            again = _rough_support(index, pixels, hyp_groups[near], _rough_poses(
-                index, pixels, keys.rows, source[near], hyp_groups[near], centre, diagonal,
-                fixed), centre, coarse)
-            better = again > support[near]
-            support[near[better]] = again[better]
-            focal[near[better]] = fixed[better]
-        promising = np.flatnonzero(support >= needed)
-        promising = promising[np.argsort(-support[promising], kind='stable')][:VERIFY_PER_BATCH]
-        n_promising += len(promising)
-        rotation, translation, zhang, _ = _rough_poses(
-            index, pixels, keys.rows, source[promising], hyp_groups[promising], centre,
-            diagonal, np.where(np.isnan(focal[promising]), np.nan, focal[promising]))
-        for number, (det_rows, group) in enumerate(zip(keys.rows[source[promising]],
-                                                       hyp_groups[promising])):
-            if tried >= max_hypotheses or time.perf_counter() - start > time_budget_s:
-                break
-            members = index.groups[group]
-            if any(np.array_equal(a.association[det_rows], members) for a in accepted):
-                skipped += 1
-                continue
-            tried += 1
-            f = float(zhang[number])
-            entry = check.verify(Candidate(rotation[number], translation[number],
-                                           Intrinsics(f, f, centre[0], centre[1])))
-            if entry is None:
-                continue
-            same = [i for i, a in enumerate(accepted)
-                    if not _distinct(a.association, entry.association)]
-            if same:
-                if entry.support > accepted[same[0]].support:
-                    accepted[same[0]] = entry
-            else:
-                accepted.append(entry)
-        if accepted or tried >= max_hypotheses or \
-                time.perf_counter() - start > time_budget_s:
+        if bar is not None and pool.support[number] < bar:
             break
+        det_rows, group = keys.rows[pool.source[number]], pool.groups[number]
+        members = index.groups[group]
+        if any(np.array_equal(a.association[det_rows], members) for a in accepted):
+            skipped += 1
+            continue
+        tried += 1
+        f = float(pool.focal[number])
+        entry = check.verify(Candidate(pool.rotation[number], pool.translation[number],
+                                       Intrinsics(f, f, centre[0], centre[1])))
+        if entry is None:
+            continue
+        if bar is None:
+            bar = pool.support[number] - RIVAL_SUPPORT_SLACK
+        same = [i for i, a in enumerate(accepted)
+                if not _distinct(a.association, entry.association)]
+        if same:
+            if entry.support > accepted[same[0]].support:
+                accepted[same[0]] = entry
+        else:
+            accepted.append(entry)
+    n_hypotheses, n_promising = pool.hypotheses, len(pool.groups)
     full = check.full_fits
     n_groups = keys.groups
     elapsed = time.perf_counter() - start
