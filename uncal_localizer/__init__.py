@@ -1,20 +1,45 @@
-"""uncal_localizer: camera pose from known landmarks without camera calibration."""
+"""
+uncal_localizer: camera pose from known landmarks without camera calibration.
 
-from .core.candidate import Candidate, Intrinsics
-from .core.errors import (ConvergenceError, DegenerateConfigurationError, DuplicateIdError,
-                          ImplausibleIntrinsicsError, LocalizationError, NonFiniteInputError,
-                          PointsBehindCameraError, ShapeMismatchError, TooFewLandmarksError)
-from .core.pose import PoseEstimate, solve_pose
-from .core.structure import (InsufficientConstraintsError, interpolate_pose,
-                             InterpolationResult, Observations, StructureError,
-                             StructureResult, TooFewViewsError, triangulate,
-                             TwoViewAmbiguityError, View)
+The public API (``from uncal_localizer import solve_pose, triangulate, ...``) is loaded on
+first use (PEP 562), so that importing a subpackage, such as the node executables that set
+up BLAS threads before numpy loads (nodes/executables.py), does not import numpy and scipy
+first.
+"""
 
-__all__ = [
-    'Candidate', 'ConvergenceError', 'DegenerateConfigurationError', 'DuplicateIdError',
-    'ImplausibleIntrinsicsError', 'InsufficientConstraintsError', 'InterpolationResult',
-    'Intrinsics', 'LocalizationError', 'NonFiniteInputError', 'Observations',
-    'PointsBehindCameraError', 'PoseEstimate', 'ShapeMismatchError', 'StructureError',
-    'StructureResult', 'TooFewLandmarksError', 'TooFewViewsError', 'TwoViewAmbiguityError',
-    'View', 'interpolate_pose', 'solve_pose', 'triangulate',
-]
+from importlib import import_module
+from typing import Any, List
+
+# Each public name and the module that defines it.
+_API = {
+    'Candidate': '.core.candidate', 'Intrinsics': '.core.candidate',
+    'ConvergenceError': '.core.errors', 'DegenerateConfigurationError': '.core.errors',
+    'DuplicateIdError': '.core.errors', 'ImplausibleIntrinsicsError': '.core.errors',
+    'LocalizationError': '.core.errors', 'NonFiniteInputError': '.core.errors',
+    'PointsBehindCameraError': '.core.errors', 'ShapeMismatchError': '.core.errors',
+    'TooFewLandmarksError': '.core.errors',
+    'PoseEstimate': '.core.pose', 'solve_pose': '.core.pose',
+    'InsufficientConstraintsError': '.core.structure', 'interpolate_pose': '.core.structure',
+    'InterpolationResult': '.core.structure', 'Observations': '.core.structure',
+    'StructureError': '.core.structure', 'StructureResult': '.core.structure',
+    'TooFewViewsError': '.core.structure', 'triangulate': '.core.structure',
+    'TwoViewAmbiguityError': '.core.structure', 'View': '.core.structure',
+}
+
+__all__ = sorted(_API, key=str.lower)
+
+
+def __getattr__(name: str) -> Any:
+    """Import a public name's module on first use and cache the name here."""
+    try:
+        module = _API[name]
+    except KeyError:
+        raise AttributeError(f'module {__name__!r} has no attribute {name!r}') from None
+    value = getattr(import_module(module, __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> List[str]:
+    """List the public API with the module's own names."""
+    return sorted(set(globals()) | set(_API))
