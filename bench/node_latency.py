@@ -4,7 +4,9 @@ End-to-end latency of the live localizer: detections published -> pose received.
 Starts the real executable, publishes 30-landmark detections at 30 Hz and 200 Hz over DDS
 (localhost), and prints p50/p99 latency and the share of frames answered. The peer is an
 rclpy node that answers each PointCloud2 with an empty PoseStamped of the same stamp: the
-floor of the rclpy/DDS round trip on this machine, measured in the same run.
+floor of the rclpy/DDS round trip on this machine, measured in the same run. Each row says
+the OPENBLAS_NUM_THREADS the answering process ran with ('default': unset, a thread per
+core); the localizer executable sets 1 unless the environment names a count.
 """
 
 import argparse
@@ -52,6 +54,21 @@ def _localizer(params: Path) -> subprocess.Popen:
 def _echo(params: Path) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, '-c', ECHO_NODE], stdout=subprocess.DEVNULL,
                             stderr=subprocess.STDOUT)
+
+
+def _blas_threads(pid: int) -> str:
+    """
+    Return the BLAS thread count the process runs with: its OPENBLAS_NUM_THREADS, or 'default'.
+
+    Read from /proc/PID/environ, the environment the process was (re-)executed with, so
+    it shows what the localizer executable chose (nodes/executables.py), not what was given.
+    """
+    try:
+        raw = Path(f'/proc/{pid}/environ').read_bytes().split(b'\0')
+    except OSError:
+        return '?'
+    found = dict(item.decode(errors='replace').split('=', 1) for item in raw if b'=' in item)
+    return found.get('OPENBLAS_NUM_THREADS', 'default')
 
 
 def measure(rate_hz: float, seconds: float, landmarks: int = 30, seed: int = 0,
@@ -109,6 +126,7 @@ def measure(rate_hz: float, seconds: float, landmarks: int = 30, seed: int = 0,
         drain = time.perf_counter() + 1.0
         while time.perf_counter() < drain:
             rclpy.spin_once(node, timeout_sec=0.05)
+        blas = _blas_threads(process.pid)
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
@@ -117,31 +135,36 @@ def measure(rate_hz: float, seconds: float, landmarks: int = 30, seed: int = 0,
     measured = sorted(sent)[20:]
     latency = np.array([received[s] - sent[s] for s in measured if s in received]) * 1e3
     return {'mode': 'echo' if echo else mode, 'rate_hz': rate_hz, 'frames': len(measured),
-            'answered': len(latency),
+            'answered': len(latency), 'blas_threads': blas,
             'p50_ms': float(np.percentile(latency, 50)) if len(latency) else None,
             'p99_ms': float(np.percentile(latency, 99)) if len(latency) else None}
 
 
 def main(argv=None) -> int:
-    """Print latency at 30 Hz and 200 Hz; write bench_out/node_latency.json."""
+    """Print latency (default: both modes at 30 Hz and 200 Hz); write OUT/node_latency.json."""
     parser = argparse.ArgumentParser(description=__doc__.strip().split('\n')[0])
     parser.add_argument('--seconds', type=float, default=10.0)
     parser.add_argument('--out', type=Path, default=Path('bench_out'))
+    parser.add_argument('--modes', nargs='+', choices=('tracking', 'frame'),
+                        default=['tracking', 'frame'])
+    parser.add_argument('--rates', nargs='+', type=float, default=[30.0, 200.0],
+                        help='publishing rates in Hz (default 30 200)')
     args = parser.parse_args(argv)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_DOMAIN_ID', str(150 + os.getpid() % 80))
-    results = [measure(rate, args.seconds, mode=mode) for mode in ('tracking', 'frame')
-               for rate in (30.0, 200.0)]
-    floor = {rate: measure(rate, args.seconds, echo=True) for rate in (30.0, 200.0)}
+    results = [measure(rate, args.seconds, mode=mode) for mode in args.modes
+               for rate in args.rates]
+    floor = {rate: measure(rate, args.seconds, echo=True) for rate in args.rates}
     print('\n## Localizer node: end-to-end latency (30 landmarks, localhost DDS)\n')
-    print('| mode | rate | frames | answered | p50 ms | p99 ms | p50 / echo p50 | target |')
-    print('|---|---|---|---|---|---|---|---|')
+    print('| mode | rate | OPENBLAS_NUM_THREADS | frames | answered | p50 ms | p99 ms | '
+          'p50 / echo p50 | target |')
+    print('|---|---|---|---|---|---|---|---|---|')
     for r in results + list(floor.values()):
         base = floor[r['rate_hz']]['p50_ms']
         ratio = f"{r['p50_ms'] / base:.1f}" if r['p50_ms'] and base else '-'
         target = 'floor' if r['mode'] == 'echo' else 'p50 <= 3, p99 <= 10'
-        print(f"| {r['mode']} | {r['rate_hz']:g} Hz | {r['frames']} | {r['answered']} | "
-              f"{r['p50_ms']:.2f} | {r['p99_ms']:.2f} | {ratio} | {target} |")
+        print(f"| {r['mode']} | {r['rate_hz']:g} Hz | {r['blas_threads']} | {r['frames']} | "
+              f"{r['answered']} | {r['p50_ms']:.2f} | {r['p99_ms']:.2f} | {ratio} | {target} |")
     args.out.mkdir(exist_ok=True)
     (args.out / 'node_latency.json').write_text(
         json.dumps(results + list(floor.values()), indent=2))

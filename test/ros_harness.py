@@ -21,14 +21,20 @@ def executable(name: str) -> str:
 
 
 class NodeProcess:
-    """A node executable started with --ros-args; stopped with SIGINT on close."""
+    """
+    A node executable started with --ros-args; stopped with SIGINT on close.
 
-    def __init__(self, name: str, ros_args: list, log_path: Path):
+    ``environ``: the environment to start it in (default this process's).
+    """
+
+    def __init__(self, name: str, ros_args: list, log_path: Path,
+                 environ: Optional[dict] = None):
         self.log_path = log_path
         self._log = open(log_path, 'w')
+        base = os.environ if environ is None else environ
         self.process = subprocess.Popen([executable(name), '--ros-args', *ros_args],
                                         stdout=self._log, stderr=subprocess.STDOUT,
-                                        env=dict(os.environ, PYTHONFAULTHANDLER='1'))
+                                        env=dict(base, PYTHONFAULTHANDLER='1'))
 
     def alive(self) -> bool:
         """Return True while the process runs."""

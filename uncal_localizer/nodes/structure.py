@@ -540,4 +540,6 @@ def main(args=None) -> int:
 
 
 if __name__ == '__main__':
+    from .executables import limit_blas_threads
+    limit_blas_threads()
     sys.exit(main())

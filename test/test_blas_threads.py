@@ -1,0 +1,123 @@
+"""The node executables run with one BLAS thread unless the user chose a thread count."""
+
+import os
+from pathlib import Path
+import subprocess
+import sys
+
+from geometry_msgs.msg import PoseStamped
+import numpy as np
+import pytest
+from rclpy.qos import qos_profile_sensor_data
+from ros_harness import NodeProcess, Probe
+from sensor_msgs.msg import PointCloud2, PointField
+from uncal_localizer.core.synthetic import random_scene
+from uncal_localizer.detections.frame import DetectionFrame
+from uncal_localizer.detections.pointcloud import encode_pointcloud
+from uncal_localizer.landmark_map import LandmarkMap, write_params_file
+from uncal_localizer.nodes.executables import one_thread_environment, USER_THREAD_VARIABLES
+
+
+def _without_thread_variables() -> dict:
+    """This environment without any BLAS thread count (make test sets one)."""
+    return {k: v for k, v in os.environ.items()
+            if k not in USER_THREAD_VARIABLES + ('MKL_NUM_THREADS',)}
+
+
+def _process_environ(pid: int) -> dict:
+    """The environment the process `pid` was exec'd with, read from /proc."""
+    raw = Path(f'/proc/{pid}/environ').read_bytes().split(b'\0')
+    return dict(item.decode().split('=', 1) for item in raw if b'=' in item)
+
+
+def _thread_count(pid: int) -> int:
+    return len(os.listdir(f'/proc/{pid}/task'))
+
+
+def test_one_thread_only_when_the_user_set_no_count():
+    assert one_thread_environment({'HOME': '/h'}) == {
+        'HOME': '/h', 'OPENBLAS_NUM_THREADS': '1', 'OMP_NUM_THREADS': '1'}
+    # Any variable OpenBLAS reads, whatever its value, is the user's choice: nothing changes.
+    for name in USER_THREAD_VARIABLES:
+        for value in ('4', '0', ''):
+            assert one_thread_environment({'HOME': '/h', name: value}) is None
+
+
+def test_library_users_keep_their_environment():
+    """Importing the nodes or calling a node's main() never sets or re-executes anything."""
+    code = (
+        'import os, sys\n'
+        'import uncal_localizer.nodes.executables\n'
+        'from uncal_localizer.nodes import localizer\n'
+        'print("<<process started>>", flush=True)\n'
+        'try:\n'
+        '    localizer.main(["localizer", "--help"])\n'
+        'except SystemExit:\n'
+        '    pass\n'
+        'print("variables", [n for n in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")'
+        ' if n in os.environ])\n')
+    done = subprocess.run([sys.executable, '-c', code], env=_without_thread_variables(),
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.count('<<process started>>') == 1, done.stdout  # no exec of the caller
+    assert 'variables []' in done.stdout, done.stdout
+
+
+@pytest.fixture(scope='module')
+def params(tmp_path_factory):
+    scene = random_scene(np.random.default_rng(11), 30)
+    ids = np.arange(1, 31)
+    path = tmp_path_factory.mktemp('blas') / 'map.yaml'
+    write_params_file(str(path), LandmarkMap.from_parameters(
+        ids.tolist(), scene.points_world.reshape(-1).tolist()),
+        extra={'image_width': 640, 'image_height': 480})
+    return path, scene, ids
+
+
+def test_the_localizer_executable_runs_one_blas_thread_unless_told(params, tmp_path):
+    """
+    Without a user's count the running node has OPENBLAS_NUM_THREADS=1 and no BLAS threads.
+
+    Two real localizers at once, in namespaces: one started with no thread variable, one
+    with the user's OPENBLAS_NUM_THREADS=2. After each answered a frame, /proc/<pid> of the
+    process started (the pid survives the re-exec) shows the environment it runs with and
+    its threads: the user's two BLAS threads are extra threads beside the same rclpy/DDS ones.
+    """
+    path, scene, ids = params
+    clean = _without_thread_variables()
+    nodes = {
+        'default': NodeProcess('localizer', ['-r', '__ns:=/blas_default', '--params-file',
+                                             str(path)], tmp_path / 'default.txt', clean),
+        'user': NodeProcess('localizer', ['-r', '__ns:=/blas_user', '--params-file',
+                                          str(path)], tmp_path / 'user.txt',
+                            dict(clean, OPENBLAS_NUM_THREADS='2')),
+    }
+    probe = Probe()
+    try:
+        rng = np.random.default_rng(5)
+        poses = {name: probe.collect(PoseStamped, f'/blas_{name}/pose') for name in nodes}
+        publishers = {name: probe.node.create_publisher(
+            PointCloud2, f'/blas_{name}/detections', qos_profile_sensor_data) for name in nodes}
+        stamp = [10**9]
+
+        def publish():
+            stamp[0] += 10**8
+            for publisher in publishers.values():
+                publisher.publish(encode_pointcloud(DetectionFrame(
+                    stamp_ns=stamp[0], frame_id='camera', ids=ids,
+                    pixels=scene.noisy_pixels(rng, 0.5)), PointCloud2, PointField))
+        answered = probe.wait_for(lambda: all(poses.values()), 120.0, while_waiting=publish)
+        logs = {name: node.log() for name, node in nodes.items()}
+        assert answered, f'no pose from every node: {logs}'
+        environ = {name: _process_environ(node.process.pid) for name, node in nodes.items()}
+        threads = {name: _thread_count(node.process.pid) for name, node in nodes.items()}
+    finally:
+        probe.close()
+        codes = {name: node.stop() for name, node in nodes.items()}
+    assert codes == {'default': 0, 'user': 0}, logs
+    assert environ['default'].get('OPENBLAS_NUM_THREADS') == '1'
+    assert environ['default'].get('OMP_NUM_THREADS') == '1'
+    assert environ['user'].get('OPENBLAS_NUM_THREADS') == '2'  # the user's value wins
+    assert 'OMP_NUM_THREADS' not in environ['user']
+    if len(os.sched_getaffinity(0)) >= 2:  # OpenBLAS caps its threads at the cores
+        assert threads['user'] > threads['default'], threads
