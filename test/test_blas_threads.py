@@ -19,13 +19,13 @@ from uncal_localizer.nodes.executables import one_thread_environment, USER_THREA
 
 
 def _without_thread_variables() -> dict:
-    """This environment without any BLAS thread count (make test sets one)."""
+    """Return this environment without any BLAS thread count (make test sets one)."""
     return {k: v for k, v in os.environ.items()
             if k not in USER_THREAD_VARIABLES + ('MKL_NUM_THREADS',)}
 
 
 def _process_environ(pid: int) -> dict:
-    """The environment the process `pid` was exec'd with, read from /proc."""
+    """Return the environment the process `pid` was exec'd with, read from /proc."""
     raw = Path(f'/proc/{pid}/environ').read_bytes().split(b'\0')
     return dict(item.decode().split('=', 1) for item in raw if b'=' in item)
 
