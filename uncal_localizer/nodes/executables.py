@@ -3,8 +3,8 @@ Console-script entry points of the localizer and structure nodes: one BLAS threa
 
 The nodes solve small matrices (a few dozen rows) per frame. OpenBLAS starts one thread per
 core when it loads, and on a machine whose cores are busy with other processes those
-threads spin and wait on each other: the localizer's frame took 32 ms with them under load
-against 1.15 ms with one thread (README, "Reference: the localizer node"). So the
+threads spin and wait on each other (bench.node_latency, tracking mode at 30 Hz on a loaded
+2-core machine: p50 201 ms with them, 4.7 ms with one thread; README, "BLAS threads"). So the
 executables run with ``OPENBLAS_NUM_THREADS=1`` and ``OMP_NUM_THREADS=1`` unless the user
 set a thread count of their own: any of the variables OpenBLAS reads
 (``OPENBLAS_NUM_THREADS``, ``GOTO_NUM_THREADS``, ``OMP_NUM_THREADS``) present in the
@@ -13,10 +13,11 @@ environment, even empty, leaves the whole environment as it is
 
 OpenBLAS reads the variables once, when numpy loads it, and importing this package imports
 numpy (uncal_localizer/__init__.py). So when numpy is already loaded the process replaces
-itself (exec, same pid, arguments and standard streams) with the same command and the
-variables set; this module imports nothing heavy, so what runs twice is the interpreter's
-start and the package's import, not rclpy's. Library users (``import uncal_localizer``,
-``nodes.localizer.main(args)``) never reach this code and keep their environment.
+itself (exec, same pid, arguments and standard streams) with the same command, in the
+environment it started with plus the variables; this module imports nothing heavy, so what
+runs twice is the interpreter's start and the package's import, not rclpy's. Library users
+(``import uncal_localizer``, ``nodes.localizer.main()`` called from Python) never reach this
+code and keep their environment.
 """
 
 import os
@@ -58,7 +59,7 @@ def limit_blas_threads() -> None:
 
     Before numpy is imported setting the variables is enough; after, the process execs
     itself with them (sys.orig_argv: the same interpreter options and arguments, so a
-    console script, ``python -m`` and ``ros2 run --prefix`` wrappers start the same way).
+    console script and ``python -m`` restart the same way).
     If the exec fails the node runs on with OpenBLAS's default and says so.
     """
     if one_thread_environment(os.environ) is None:
