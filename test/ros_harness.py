@@ -24,15 +24,17 @@ class NodeProcess:
     """
     A node executable started with --ros-args; stopped with SIGINT on close.
 
-    ``environ``: the environment to start it in (default this process's).
+    ``environ``: the environment to start it in (default this process's); ``command``: what
+    to start instead of the executable ``name`` (e.g. ``python -m MODULE``).
     """
 
     def __init__(self, name: str, ros_args: list, log_path: Path,
-                 environ: Optional[dict] = None):
+                 environ: Optional[dict] = None, command: Optional[list] = None):
         self.log_path = log_path
         self._log = open(log_path, 'w')
         base = os.environ if environ is None else environ
-        self.process = subprocess.Popen([executable(name), '--ros-args', *ros_args],
+        start = [executable(name)] if command is None else command
+        self.process = subprocess.Popen([*start, '--ros-args', *ros_args],
                                         stdout=self._log, stderr=subprocess.STDOUT,
                                         env=dict(base, PYTHONFAULTHANDLER='1'))
 

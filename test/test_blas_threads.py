@@ -127,3 +127,27 @@ def test_the_localizer_executable_runs_one_blas_thread_unless_told(params, tmp_p
     assert threads['default'] == threads['one'], threads
     if len(os.sched_getaffinity(0)) >= 2:  # OpenBLAS caps its threads at the cores
         assert threads['user'] > threads['default'], threads
+
+
+def test_python_m_reexecutes_once_with_one_blas_thread(params, tmp_path):
+    """
+    ``python -m uncal_localizer.nodes.localizer`` has loaded numpy before its __main__ block.
+
+    So it re-executes itself (same pid) with the variables: /proc/<pid>/environ, the
+    environment of the running image, shows them, and the rest of the start environment is
+    the one it was started with.
+    """
+    path, _, _ = params
+    node = NodeProcess('localizer', ['-r', '__ns:=/blas_module', '--params-file', str(path)],
+                       tmp_path / 'module.txt', dict(_without_thread_variables(), MARK='kept'),
+                       command=[sys.executable, '-m', 'uncal_localizer.nodes.localizer'])
+    probe = Probe()
+    try:
+        assert probe.wait_for(lambda: 'active' in node.log(), 60.0), node.log()
+        environ = _process_environ(node.process.pid)
+    finally:
+        probe.close()
+        code = node.stop()
+    assert code == 0, node.log()
+    assert environ.get('OPENBLAS_NUM_THREADS') == '1' and environ.get('OMP_NUM_THREADS') == '1'
+    assert environ.get('MARK') == 'kept'

@@ -234,12 +234,14 @@ def main(args: Optional[List[str]] = None) -> int:
     import rclpy
 
     from ..ros.node_main import (await_signal_shutdown, ignore_stop_signals,
-                                 install_stop_signals, shutdown_once, stopping_cleanly)
+                                 install_stop_signals, shutdown_once, StopRequest,
+                                 stopping_cleanly)
 
     install_stop_signals()
     rclpy.init(args=argv)
     node = rclpy.create_node('player')
     player = None
+    stop = StopRequest()  # bound even when a signal lands before the with statement binds it
     try:
         with stopping_cleanly() as stop:
             player = Player(node, options)

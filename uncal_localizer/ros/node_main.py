@@ -23,8 +23,6 @@ from ..parameters import ParameterSpec
 STARTUP_ERRORS = (ValueError, InvalidParameterTypeException, InvalidParameterValueException)
 # How long a stop by signal waits for rclpy's signal thread to finish shutting down.
 SIGNAL_SHUTDOWN_WAIT_S = 5.0
-
-
 # The signals that stop a node cleanly.
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -89,10 +87,12 @@ def stopping_cleanly() -> Iterator[StopRequest]:
     """
     Treat the ways a requested stop surfaces while spinning as a clean stop.
 
-    SIGINT/SIGTERM shut the context down from rclpy's handler; a callback that is
-    publishing at that moment gets an RCLError from rcl. Any exception after the context
-    is down is that stop; one while it is still up is a real error and propagates. The
-    StopRequest yielded says whether the stop was requested.
+    SIGINT/SIGTERM raise StopSignal in the main thread (install_stop_signals) while rclpy's
+    signal thread shuts the context down; an external shutdown ends the spin with
+    ExternalShutdownException, and a callback publishing after it gets an RCLError from
+    rcl. Any exception after the context is down is that stop; one while it is still up is
+    a real error and propagates. The StopRequest yielded says whether the stop was
+    requested, and by which signal.
     """
     stop = StopRequest()
     try:
@@ -155,7 +155,7 @@ def run_node(prog: str, description: str, specs: Sequence[ParameterSpec],
     install_stop_signals()
     rclpy.init(args=argv)  # installs rclpy's SIGINT and SIGTERM handlers, chained to ours
     node = None
-    stop = StopRequest()
+    stop = StopRequest()  # bound even when a signal lands before the with statement binds it
     try:
         with stopping_cleanly() as stop:
             try:
