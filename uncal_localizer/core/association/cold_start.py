@@ -143,70 +143,6 @@ class _Accepted:
         return int(np.count_nonzero(self.association >= 0))
 
 
-def _homography(src: np.ndarray, dst: np.ndarray) -> Optional[np.ndarray]:
-    """Return the DLT homography dst ~ H src of >= 4 normalised point pairs."""
-    def normaliser(p):
-        c = p.mean(axis=0)
-        s = math.sqrt(2.0) / max(np.sqrt(((p - c) ** 2).sum(axis=1)).mean(), 1e-12)
-        return np.array([[s, 0.0, -s * c[0]], [0.0, s, -s * c[1]], [0.0, 0.0, 1.0]])
-    ts, td = normaliser(src), normaliser(dst)
-    a = src @ ts[:2, :2].T + ts[:2, 2]
-    b = dst @ td[:2, :2].T + td[:2, 2]
-    n = len(a)
-    rows = np.zeros((2 * n, 9))
-    rows[0::2, 0:2], rows[0::2, 2] = a, 1.0
-    rows[0::2, 6:8], rows[0::2, 8] = -b[:, :1] * a, -b[:, 0]
-    rows[1::2, 3:5], rows[1::2, 5] = a, 1.0
-    rows[1::2, 6:8], rows[1::2, 8] = -b[:, 1:] * a, -b[:, 1]
-    _, _, vt = np.linalg.svd(rows)
-    h = vt[-1].reshape(3, 3)
-    h = np.linalg.solve(td, h @ ts)
-    return h if np.isfinite(h).all() else None
-
-
-def _apply(h: np.ndarray, pts: np.ndarray) -> tuple:
-    q = pts @ h[:, :2].T + h[:, 2]
-    return q[:, :2] / q[:, 2:3], q[:, 2]
-
-
-def _pose_from_homography(h: np.ndarray, plane, centre: tuple, diagonal: float,
-                          group_coords: np.ndarray,
-                          focal: Optional[float] = None) -> Optional[Candidate]:
-    """
-    Return a rough camera (square pixels, principal point ``centre``) from H.
-
-    The focal length is Zhang's estimate from H unless ``focal`` is given.
-    """
-    shift = np.array([[1.0, 0.0, -centre[0]], [0.0, 1.0, -centre[1]], [0.0, 0.0, 1.0]])
-    hc = shift @ h
-    h1, h2 = hc[:, 0], hc[:, 1]
-    a = np.array([h1[0] * h2[0] + h1[1] * h2[1],
-                  h1[0] ** 2 + h1[1] ** 2 - h2[0] ** 2 - h2[1] ** 2])
-    b = np.array([h1[2] * h2[2], h1[2] ** 2 - h2[2] ** 2])
-    w = -float(a @ b) / max(float(a @ a), 1e-300)  # w = 1 / f^2 (Zhang's constraints)
-    f = 1.0 / math.sqrt(w) if w > 0.0 else diagonal
-    if not (0.05 * diagonal < f < 20.0 * diagonal):
-        f = diagonal
-    if focal is not None:
-        f = float(focal)
-    m = np.diag([1.0 / f, 1.0 / f, 1.0]) @ hc
-    scale = 2.0 / (np.linalg.norm(m[:, 0]) + np.linalg.norm(m[:, 1]))
-    depth = (group_coords @ m[2, :2] + m[2, 2]) * scale
-    if np.all(depth < 0.0):
-        scale = -scale
-    elif not np.all(depth > 0.0):
-        return None
-    r1, r2, t = m[:, 0] * scale, m[:, 1] * scale, m[:, 2] * scale
-    u, _, vt = np.linalg.svd(np.column_stack((r1, r2, np.cross(r1, r2))))
-    rp = u @ vt
-    if np.linalg.det(rp) < 0.0:
-        return None
-    basis = plane.basis  # rows e1, e2, n: plane coords = basis (X - origin)
-    rotation = rp @ basis
-    translation = t - rotation @ plane.origin
-    return Candidate(rotation, translation, Intrinsics(f, f, centre[0], centre[1]))
-
-
 def _inverse3(a: np.ndarray) -> tuple:
     """Return (adjugate (g, 3, 3), determinant (g,)) of 3x3 matrices: inverse = adj / det."""
     c = np.empty_like(a)
@@ -248,8 +184,9 @@ def _rough_poses(index: InvariantIndex, pixels: np.ndarray, key_rows: np.ndarray
     ``focal`` (h,) replaces Zhang's focal estimate when given (nan: keep Zhang's).
 
     Steps 1-2 of the module docstring for all hypotheses at once: the homography of the
-    first four pairs (the fifth agrees: that is what the invariants matched), then the
-    rough pose of ``_pose_from_homography`` (Gram-Schmidt instead of the SVD).
+    first four pairs (the fifth agrees: that is what the invariants matched), Zhang's
+    focal length from it (square pixels, principal point ``centre``), then the rotation
+    by Gram-Schmidt and the translation.
     """
     hc, solvable, zhang = _homographies(index, pixels, key_rows, source, groups, centre,
                                         diagonal)
