@@ -40,8 +40,10 @@ def _run(tmp_path, case: str, **values) -> replay.ReplayReport:
 
 
 @pytest.mark.parametrize('case,values,availability,median', [
-    # Known calibration: detections undistorted before the solver (frame mode).
-    ('darien_wall', dict(WALL_CALIBRATION, mode='frame', distortion='none'), 0.8, 0.4),
+    # Known calibration: detections undistorted before the solver (frame mode). The wall's
+    # frames whose honest position std passes max_position_std_m (1 m) are held back:
+    # measured 76.9 %, 0.27 m (85.4 %, 0.29 m with NEES 2.5 before core.frame_covariance).
+    ('darien_wall', dict(WALL_CALIBRATION, mode='frame', distortion='none'), 0.72, 0.4),
     ('darien_stairs', dict(STAIRS_CALIBRATION, mode='frame', distortion='none'), 0.8, 0.01),
     # Estimated plumb_bob: the wall with model focal, which survives its nearly coplanar
     # landmarks; the fisheye with k1, k2. In frame mode focal's principal point and aspect
@@ -59,6 +61,25 @@ def test_real_lens(tmp_path, case, values, availability, median):
     report = _run(tmp_path, case, **values)
     assert report.availability >= availability
     assert report.position_error_m.median < median
+
+
+@pytest.mark.parametrize('case,values,nees_mean,above', [
+    # Frame mode's covariance (core.frame_covariance, detections.tag_centres), measured
+    # NEES mean / share above chi2_3's 99.9 % point: before -> now.
+    # stairs: 78 / 33 % -> 4.3 / 4.3 %; radial2 23 / 27 % -> 2.1 / 1.8 %; known lens 2.7 /
+    # 3.1 % -> 1.0 / 0 %. Wall: 5.6 / 6.7 % -> 3.3 / 3.8 %; known lens 2.5 / 0.8 % -> 1.6 / 0.3 %.
+    ('darien_stairs', {'mode': 'frame'}, 6.0, 0.07),
+    ('darien_stairs', {'mode': 'frame', 'distortion': 'radial2'}, 4.0, 0.04),
+    ('darien_stairs', dict(STAIRS_CALIBRATION, mode='frame', distortion='none'), 2.5, 0.01),
+    ('darien_wall', {'mode': 'frame'}, 5.0, 0.06),
+    ('darien_wall', dict(WALL_CALIBRATION, mode='frame', distortion='none'), 3.0, 0.01),
+])
+def test_frame_mode_covariance_holds_the_error(tmp_path, case, values, nees_mean, above):
+    """A frame-by-frame pose's covariance is not far below its error on real lenses."""
+    nees = _run(tmp_path, case, **values).position_nees
+    assert nees.count > 100
+    assert nees.mean < nees_mean
+    assert nees.share_above_limit < above
 
 
 @pytest.mark.parametrize('case,availability,median,p95', [

@@ -17,6 +17,7 @@ from .core.association.index import InvariantIndex
 from .core.cameras import make_camera_model
 from .core.candidate import Intrinsics
 from .core.errors import LocalizationError
+from .core.frame_covariance import FrameCovariance
 from .core.internals_prior import InternalsPrior
 from .core.pose import PoseEstimate, solve_pose
 from .core.pose_radial import flag_pinhole, RADIAL_FLAG
@@ -26,6 +27,7 @@ from .core.tracking import Tracker, TrackerConfig
 from .core.tracking_lens import RadialTracker
 from .detections.anonymous import MixedDetections
 from .detections.frame import DetectionFrame
+from .detections.tag_centres import derived_centres, map_tags
 from .lens import lens_from_parameters, LensCorrection
 from .maps.landmark_map import LandmarkMap
 
@@ -36,6 +38,9 @@ LENS_CHECK_NS = 1_000_000_000
 STATE_INITIALISING = 'initialising'
 STATE_TRACKING = 'tracking'
 STATE_LOST = 'lost'
+EXACT_FIT_REASON = ('the fit passes exactly through its detections (too few independent '
+                    'ones: a tag centre computed from its corners is not one), so they '
+                    'cannot measure its uncertainty')
 # What a solve may raise on bad content: a refusal, or arithmetic trouble on degenerate
 # input, which is a refusal too, never a crash.
 REFUSALS = (LocalizationError, ArithmeticError, np.linalg.LinAlgError)
@@ -184,6 +189,10 @@ class LocalizerPipeline:
         self._next_index_ns = 0
         self._anonymous = (AnonymousAssociator(landmark_map, anonymous_index(landmark_map, index))
                            if landmark_map.has_anonymous else None)
+        # Frame mode: tag centres computed from their corners are left out, and the
+        # covariance accounts for what one frame's residuals cannot measure.
+        self._tags = map_tags(landmark_map)
+        self._frame_covariance = FrameCovariance()
 
     @property
     def tracking_mode(self) -> bool:
@@ -207,6 +216,7 @@ class LocalizerPipeline:
         self._reset_trackers()
         if self._tracker is not None:
             self._tracker.consistency.reset()
+        self._frame_covariance.reset()
 
     def _reset_trackers(self) -> None:
         """Forget every track (pinhole and distorted); the pinhole tracker is the active one."""
@@ -270,6 +280,13 @@ class LocalizerPipeline:
         else:
             pixels = frame.pixels[found]
             sigmas = None if frame.sigmas is None else frame.sigmas[found]
+        ids = frame.ids[found]
+        if self._tracker is None:
+            # Before undistortion: a centre is computed from the corners as detected.
+            own = derived_centres(ids, pixels, self._tags)
+            if own is not None:
+                points, pixels, ids = points[own], pixels[own], ids[own]
+                sigmas = None if sigmas is None else sigmas[own]
         lens = self._lens
         if lens is not None:
             pixels = lens.undistort(pixels)
@@ -279,22 +296,23 @@ class LocalizerPipeline:
             return self._with_lens(self._track(frame, found, unknown, points, pixels, sigmas))
         keep = self._predicted_agreement(points, pixels, stamp)
         if keep is not None:
-            points, pixels = points[keep], pixels[keep]
+            points, pixels, ids = points[keep], pixels[keep], ids[keep]
             sigmas = None if sigmas is None else sigmas[keep]
         base = FrameResult(stamp_ns=stamp, state=self.state, detections=len(frame.ids),
                            unknown_ids=unknown,
                            gated=0 if keep is None else int(np.count_nonzero(~keep)),
-                           landmark_ids=frame.ids[found] if keep is None
-                           else frame.ids[found][keep])
+                           landmark_ids=ids)
         started = time.perf_counter()
         try:
             estimate = self._solve(points, pixels, sigmas, stamp)
         except REFUSALS as error:
             return replace(base, state=self._after_failure(), rejected_reason=_reason(error),
                            solve_time_s=time.perf_counter() - started)
+        estimate, factor = self._frame_covariance.report(estimate, points, pixels,
+                                                         variance_estimated=sigmas is None)
         elapsed = time.perf_counter() - started
         inliers = int(np.count_nonzero(estimate.inliers))
-        reason = self._gate(estimate)
+        reason = self._gate(estimate) if math.isfinite(factor.total) else EXACT_FIT_REASON
         if reason:
             state, accepted = self._after_failure(), None
         else:

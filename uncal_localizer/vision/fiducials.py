@@ -35,6 +35,7 @@ from .aruco_api import detector_parameters, MarkerDetector, predefined_dictionar
 from ..detections.errors import MalformedMessageError
 from ..detections.frame import (DetectionFrame, frame_from_candidates, require_attr,
                                 require_int)
+from ..detections.tag_centres import diagonal_centres
 from ..maps.landmark_map import tag_landmark_ids, TAG_POINTS
 
 DEFAULT_DICTIONARY = 'DICT_APRILTAG_36h11'
@@ -174,25 +175,6 @@ def detect_fiducials(image: np.ndarray, dictionary: str = DEFAULT_DICTIONARY, *,
     return FiducialDetector(dictionary, refine_corners=refine_corners,
                             min_marker_perimeter_rate=min_marker_perimeter_rate,
                             tag_ids=tag_ids).detect(image)
-
-
-def diagonal_centres(corners: np.ndarray) -> np.ndarray:
-    """
-    Return the (n, 2) intersections of the diagonals of (n, 4, 2) quadrilaterals.
-
-    The image of a planar square's centre under any homography. Where the diagonals are
-    (numerically) parallel, which a convex detected quad never has, the corner mean is
-    returned instead.
-    """
-    corners = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
-    points = np.concatenate((corners, np.ones(corners.shape[:2] + (1,))), axis=2)
-    first = np.cross(points[:, 0], points[:, 2])
-    second = np.cross(points[:, 1], points[:, 3])
-    meet = np.cross(first, second)
-    good = np.abs(meet[:, 2]) > 1e-9 * np.linalg.norm(meet, axis=1)
-    centres = corners.mean(axis=1)
-    centres[good] = meet[good, :2] / meet[good, 2:3]
-    return centres
 
 
 def to_detection_frame(detections: FiducialDetections, stamp_ns: int, frame_id: str,
