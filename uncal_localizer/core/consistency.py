@@ -99,22 +99,26 @@ class ResidualCorrelation:
     def reset(self) -> None:
         """Forget the pooled sums and the residual history."""
         lags = self.config.max_lag
-        self._cross = np.zeros(lags)
-        self._earlier_square = np.zeros(lags)
-        self._later_square = np.zeros(lags)
-        self._pairs = np.zeros(lags)
+        # Pooled sums per lag 1..max_lag: cross products, earlier squares, later squares and
+        # landmark pairs (rows in that order).
+        self._sums = np.zeros((4, lags))
         self._index: Dict[bytes, int] = {}
         self._history = np.zeros((0, lags, 2))
         self._frame_of = np.zeros((0, lags), dtype=np.int64)
         self._frame = 0
+        # The history rows of the last frame's points, keyed by the points' bytes: a camera
+        # sees the same landmarks frame after frame.
+        self._rows: Optional[tuple] = None
+        self._inflation: Optional[tuple] = None
 
     @property
     def correlations(self) -> np.ndarray:
         """Return the pooled correlation at lags 1..max_lag (0 where too few pairs)."""
-        denominator = np.sqrt(self._earlier_square * self._later_square)
-        usable = (self._pairs >= self.config.min_pairs) & (denominator > 0.0)
-        rho = np.zeros_like(self._cross)
-        rho[usable] = self._cross[usable] / denominator[usable]
+        cross, earlier_square, later_square, pairs = self._sums
+        denominator = np.sqrt(earlier_square * later_square)
+        usable = (pairs >= self.config.min_pairs) & (denominator > 0.0)
+        rho = np.zeros_like(cross)
+        rho[usable] = cross[usable] / denominator[usable]
         return np.clip(rho, -1.0, 1.0)
 
     @property
@@ -140,42 +144,69 @@ class ResidualCorrelation:
         """
         if not self.config.enabled or memory <= 0.0:
             return 1.0
+        # Asked every frame and changed only by observe(): kept until then.
+        cached = self._inflation
+        if cached is not None and cached[0] == memory and cached[1] is self.config:
+            return cached[2]
         rho = self.correlations
         stop = np.flatnonzero(rho <= 0.0)
         count = stop[0] if len(stop) else len(rho)
         weights = min(memory, 1.0) ** np.arange(1, count + 1)
         factor = 1.0 + 2.0 * float(weights @ rho[:count])
-        return float(min(max(factor, 1.0), self.config.max_inflation))
+        factor = float(min(max(factor, 1.0), self.config.max_inflation))
+        self._inflation = (memory, self.config, factor)
+        return factor
 
     def observe(self, points: np.ndarray, whitened: np.ndarray,
                 inliers: Optional[np.ndarray] = None) -> None:
         """Pool one frame: (n, 3) world points, (n, 2) residuals / sigma, inlier mask."""
-        if inliers is not None:
-            points = points[inliers]
+        ids = self._rows_of(points)
+        if inliers is not None and not np.all(inliers):
+            ids = ids[inliers]
             whitened = whitened[inliers]
-        if not len(points):
+        if not len(ids):
             return
-        ids = np.array([self._landmark(point.tobytes()) for point in points])
+        self._inflation = None
         lags = self.config.max_lag
         self._frame += 1
         frame = self._frame
         earlier_frames = frame - np.arange(1, lags + 1)
         slots = earlier_frames % lags
-        rows, columns = ids[:, None], slots[None, :]
-        valid = self._frame_of[rows, columns] == earlier_frames     # (n, lags)
-        earlier = self._history[rows, columns]                      # (n, lags, 2)
+        # The landmarks' history rows in slot order (a ring over frames); the pooled sums are
+        # formed per slot and put in lag order after (slots: the slot of each lag).
+        expected = np.empty(lags, dtype=np.int64)
+        expected[slots] = earlier_frames
+        valid = np.take(self._frame_of, ids, axis=0) == expected     # (n, slots)
+        earlier = np.take(self._history, ids, axis=0)                 # (n, slots, 2)
         earlier *= valid[:, :, None]
-        lam = self.config.forgetting
-        self._cross = lam * self._cross + np.einsum('nlc,nc->l', earlier, whitened)
-        self._earlier_square = lam * self._earlier_square + np.einsum('nlc,nlc->l', earlier,
-                                                                      earlier)
-        self._later_square = (lam * self._later_square
-                              + valid.T.astype(float) @ np.einsum('nc,nc->n', whitened,
-                                                                  whitened))
-        self._pairs = lam * self._pairs + valid.sum(axis=0)
+        fresh = np.empty((4, lags))
+        np.einsum('nlc,nc->l', earlier, whitened, out=fresh[0])
+        np.einsum('nlc,nlc->l', earlier, earlier, out=fresh[1])
+        np.matmul(valid.T.astype(float), np.einsum('nc,nc->n', whitened, whitened),
+                  out=fresh[2])
+        np.sum(valid, axis=0, out=fresh[3])
+        sums = self._sums
+        sums *= self.config.forgetting
+        sums += fresh[:, slots]
         slot = frame % lags
         self._history[ids, slot] = whitened
         self._frame_of[ids, slot] = frame
+
+    def _rows_of(self, points: np.ndarray) -> np.ndarray:
+        """
+        Return the history rows of the (n, 3) points, registering new landmarks in order.
+
+        Every point of the frame gets a row (inlier or not): rows are only bookkeeping, and
+        the frame's rows are then reused while the points are the same.
+        """
+        key = (points.shape, points.dtype.str, points.tobytes())
+        cached = self._rows
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        rows = np.array([self._landmark(point.tobytes()) for point in points], dtype=np.intp)
+        rows.flags.writeable = False
+        self._rows = (key, rows)
+        return rows
 
     def _landmark(self, key: bytes) -> int:
         """Return the landmark's row in the history, adding one for a new landmark."""

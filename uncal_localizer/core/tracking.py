@@ -552,6 +552,12 @@ class Tracker:
                     focal.append(names.index(partner))
             if pp:
                 self._zoom_pairs = (np.array(pp), np.array(focal))
+                # The coupled coordinates' level and rate rows, and their focal lengths'
+                # level entries (_noise_gains puts kappa f there).
+                self._coupled_rows = np.concatenate((6 + self._zoom_pairs[0],
+                                                     self._rates.start + self._zoom_pairs[0]))
+                self._coupled_sources = np.concatenate((6 + self._zoom_pairs[1],
+                                                        6 + self._zoom_pairs[1]))
         # Where the focal lengths' noise goes: their levels (and rates) in the state. The
         # selector copies each focal length onto its level and rate entries (see
         # _focal_noise_pattern).
@@ -1129,10 +1135,8 @@ class Tracker:
                 covariance[rate, level] += extra * dt ** 2 / 2.0
                 covariance[rate, rate] += extra * dt
         if focal_pattern is not None:
-            focal = self._focal_selector @ vector
-            covariance += focal_pattern * np.multiply.outer(focal, focal)
-            if self._zoom_pairs is not None:
-                self._add_zoom_coupling(covariance, vector, dt)
+            gains = self._noise_gains(vector)
+            covariance += focal_pattern * np.multiply.outer(gains, gains)
         covariance += covariance.T
         covariance *= 0.5
         return rotation, vector, covariance
@@ -1150,39 +1154,32 @@ class Tracker:
 
     def _zoom_coupling(self) -> np.ndarray:
         """Return kappa for each coupled principal point coordinate (0 before any data)."""
-        cross, power = self._zoom_sums
-        kappa = np.divide(cross, power, out=np.zeros_like(cross), where=power > 0.0)
+        return np.array(self._zoom_kappa())
+
+    def _zoom_kappa(self) -> list:
+        """Return kappa (floats) for each coupled coordinate: cross / power, bounded."""
         bound = self.config.max_principal_point_zoom_coupling
-        return np.clip(kappa, -bound, bound)
+        cross, power = self._zoom_sums.tolist()
+        return [min(max(c / p if p > 0.0 else 0.0, -bound), bound)
+                for c, p in zip(cross, power)]
 
-    def _add_zoom_coupling(self, covariance: np.ndarray, vector: np.ndarray,
-                           dt: float) -> None:
+    def _noise_gains(self, vector: np.ndarray) -> np.ndarray:
         """
-        Add the principal point's share of the shared zoom noise over dt.
+        Return g with the zoom part of the process noise = pattern * g g^T (_dt_terms).
 
-        The zoom noise (focal_noise, relative) moves each focal length's rate by f w; a
-        principal point coordinate coupled by kappa moves by kappa f w. With h the internals'
-        responses (f on the focal lengths, kappa f on the coupled coordinates) the zoom's
-        noise is focal_noise^2 kron(C, h h^T) on the internals' (level, rate) rows, C as in
-        _focal_noise_pattern; the focal block is already in the covariance, so only the
-        blocks that involve a coupled coordinate are added.
+        g holds each focal length f on its level and rate entries and, for a principal point
+        coordinate the zoom moves (principal_point_zoom_forgetting in TrackerConfig), kappa
+        times its focal length on its own: the zoom noise (focal_noise, relative) moves a
+        focal length's rate by f w, and a coordinate coupled by kappa by kappa f w. Zero
+        elsewhere (and for kappa 0: a principal point that stays put).
         """
-        kappa = self._zoom_coupling()
-        if not np.any(kappa):
-            return
-        pp, focal = self._zoom_pairs
-        p = self._p
-        h = np.zeros(p)
-        focal_mask = self._focal
-        h[focal_mask] = vector[6:6 + p][focal_mask]
-        h[pp] = kappa * vector[6 + focal]
-        outer = np.multiply.outer(h, h)
-        outer[np.ix_(focal_mask, focal_mask)] = 0.0
-        q = self.config.focal_noise ** 2
-        level, rate = slice(6, 6 + p), self._rates
-        for rows, cols, c in ((level, level, dt ** 3 / 3.0), (level, rate, dt ** 2 / 2.0),
-                              (rate, level, dt ** 2 / 2.0), (rate, rate, dt)):
-            covariance[rows, cols] += q * c * outer
+        gains = self._focal_selector @ vector
+        if self._zoom_pairs is not None:
+            kappa = self._zoom_kappa()
+            if any(kappa):
+                gains[self._coupled_rows] = (np.array(kappa + kappa)
+                                             * vector[self._coupled_sources])
+        return gains
 
     def _dt_terms(self, dt: float) -> tuple:
         """
@@ -1214,8 +1211,11 @@ class Tracker:
         The zoom noise scales with f: its spectral density over the focal lengths is
         focal_noise^2 f f^T (one shared relative zoom) + aspect_noise^2 diag(f^2); with
         rates it enters the (level, rate) blocks as kron([[dt^3/3, dt^2/2], [dt^2/2, dt]],
-        D), else as D dt (_add_noise). With g = _focal_selector @ x (each focal length on
-        its level and rate entries) that is M * g g^T, M holding kron(C, zoom + aspect I).
+        D), else as D dt (_add_noise). With g = _noise_gains(x) (each focal length on its
+        level and rate entries) that is M * g g^T, M holding kron(C, zoom + aspect I).
+        The principal point's share of the zoom (kappa f on its entries of g, see
+        _noise_gains) is focal_noise^2 kron(C, h h^T) over the internals, h the internals'
+        entries of g: M holds focal_noise^2 C on every internals pair but the focal pairs.
         None when the model estimates no focal length.
         """
         if self._focal_rows is None:
@@ -1227,6 +1227,13 @@ class Tracker:
         block = np.kron(coefficients, cfg.focal_noise ** 2 * np.ones((k, k))
                         + cfg.aspect_noise ** 2 * np.eye(k))
         pattern = np.zeros((self._n, self._n))
+        if self._zoom_pairs is not None:
+            q = cfg.focal_noise ** 2
+            p = self._p
+            level, rate = slice(6, 6 + p), self._rates
+            for rows, cols, c in ((level, level, dt ** 3 / 3.0), (level, rate, dt ** 2 / 2.0),
+                                  (rate, level, dt ** 2 / 2.0), (rate, rate, dt)):
+                pattern[rows, cols] = q * c
         pattern[np.ix_(self._focal_rows, self._focal_rows)] = block
         return pattern
 
