@@ -110,6 +110,8 @@ class ResidualCorrelation:
         # sees the same landmarks frame after frame.
         self._rows: Optional[tuple] = None
         self._inflation: Optional[tuple] = None
+        # For each frame % max_lag: the slot of each lag 1..max_lag and the lag of each slot.
+        self._ring = [_ring_order(r, lags) for r in range(lags)]
 
     @property
     def correlations(self) -> np.ndarray:
@@ -170,13 +172,10 @@ class ResidualCorrelation:
         lags = self.config.max_lag
         self._frame += 1
         frame = self._frame
-        earlier_frames = frame - np.arange(1, lags + 1)
-        slots = earlier_frames % lags
         # The landmarks' history rows in slot order (a ring over frames); the pooled sums are
         # formed per slot and put in lag order after (slots: the slot of each lag).
-        expected = np.empty(lags, dtype=np.int64)
-        expected[slots] = earlier_frames
-        valid = np.take(self._frame_of, ids, axis=0) == expected     # (n, slots)
+        slots, lag_of_slot = self._ring[frame % lags]
+        valid = np.take(self._frame_of, ids, axis=0) == frame - lag_of_slot   # (n, slots)
         earlier = np.take(self._history, ids, axis=0)                 # (n, slots, 2)
         earlier *= valid[:, :, None]
         fresh = np.empty((4, lags))
@@ -220,6 +219,15 @@ class ResidualCorrelation:
                 self._frame_of = np.concatenate(
                     (self._frame_of, np.zeros((grow, lags), dtype=np.int64)))
         return index
+
+
+def _ring_order(residue: int, lags: int) -> tuple:
+    """Return (slot of each lag 1..lags, lag of each slot) at a frame = residue mod lags."""
+    lag = np.arange(1, lags + 1)
+    slots = (residue - lag) % lags
+    lag_of_slot = np.empty(lags, dtype=np.int64)
+    lag_of_slot[slots] = lag
+    return slots, lag_of_slot
 
 
 __all__ = ['ConsistencyConfig', 'ResidualCorrelation']

@@ -558,6 +558,9 @@ class Tracker:
                                                      self._rates.start + self._zoom_pairs[0]))
                 self._coupled_sources = np.concatenate((6 + self._zoom_pairs[1],
                                                         6 + self._zoom_pairs[1]))
+                # Each pair's (principal point rate, focal rate) entries in the state.
+                self._zoom_rate_pairs = [(self._rates.start + i, self._rates.start + j)
+                                         for i, j in zip(pp, focal)]
         # Where the focal lengths' noise goes: their levels (and rates) in the state. The
         # selector copies each focal length onto its level and rate entries (see
         # _focal_noise_pattern).
@@ -747,8 +750,7 @@ class Tracker:
     def _observe_residuals(self, points, pixels, variances, fit: _Fit) -> None:
         """Pool the fit's whitened inlier residuals into the correlation monitor."""
         predicted, _, _ = self._projector(points).pixels(fit.rotation, fit.vector)
-        n = len(points)
-        residual = np.stack((predicted[:n] - pixels[:, 0], predicted[n:] - pixels[:, 1]), 1)
+        residual = predicted.reshape(2, len(points)).T - pixels
         self.consistency.observe(points, residual / np.sqrt(variances)[:, None], fit.inliers)
 
     def _match_principal_noise(self, predicted: _State, fit: _Fit, dt: float) -> None:
@@ -756,10 +758,16 @@ class Tracker:
         if self._pp_rows is None or dt <= 0.0:
             return
         cfg = self.config
-        _, rate = self._pp_rows
-        correction = fit.vector[rate] - predicted.vector[rate]
-        shrink = np.diag(predicted.covariance)[rate] - np.diag(fit.covariance)[rate]
-        sample = float(np.mean(correction ** 2 - shrink)) / dt + self._pp_density
+        # The mean over the coordinates of correction^2 - (P_pred - P_post), in floats.
+        after, before = fit.vector, predicted.vector
+        shrunk, spread = fit.covariance, predicted.covariance
+        total = 0.0
+        rates = self._pp_rows[1].tolist()
+        for index in rates:
+            correction = after.item(index) - before.item(index)
+            total += correction * correction - (spread.item(index, index)
+                                                - shrunk.item(index, index))
+        sample = total / len(rates) / dt + self._pp_density
         lam = cfg.principal_point_noise_forgetting
         density = lam * self._pp_density + (1.0 - lam) * sample
         self._pp_density = min(max(density, cfg.principal_point_noise_px ** 2),
@@ -1145,12 +1153,13 @@ class Tracker:
         """Update kappa's least-squares sums with the fit's principal point and focal rates."""
         if self._zoom_pairs is None:
             return
-        pp, focal = self._zoom_pairs
-        rates = fit.vector[self._rates]
         lam = self.config.principal_point_zoom_forgetting
-        self._zoom_sums *= lam
-        self._zoom_sums[0] += rates[pp] * rates[focal]
-        self._zoom_sums[1] += rates[focal] ** 2
+        vector = fit.vector
+        (cross, power), sums = self._zoom_sums.tolist(), self._zoom_sums
+        for k, (pp, focal) in enumerate(self._zoom_rate_pairs):
+            pp_rate, focal_rate = vector.item(pp), vector.item(focal)
+            sums[0, k] = lam * cross[k] + pp_rate * focal_rate
+            sums[1, k] = lam * power[k] + focal_rate * focal_rate
 
     def _zoom_coupling(self) -> np.ndarray:
         """Return kappa for each coupled principal point coordinate (0 before any data)."""
