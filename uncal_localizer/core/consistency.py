@@ -103,8 +103,8 @@ class ResidualCorrelation:
         # landmark pairs (rows in that order).
         self._sums = np.zeros((4, lags))
         self._index: Dict[bytes, int] = {}
-        self._history = np.zeros((0, lags, 2))
-        self._frame_of = np.zeros((0, lags), dtype=np.int64)
+        self._history = np.zeros((lags, 2, 0))
+        self._frame_of = np.zeros((lags, 0), dtype=np.int64)
         self._frame = 0
         # The history rows of the last frame's points, keyed by the points' bytes: a camera
         # sees the same landmarks frame after frame.
@@ -163,33 +163,36 @@ class ResidualCorrelation:
                 inliers: Optional[np.ndarray] = None) -> None:
         """Pool one frame: (n, 3) world points, (n, 2) residuals / sigma, inlier mask."""
         ids = self._rows_of(points)
+        current = whitened.T                                          # (2, n)
         if inliers is not None and not np.all(inliers):
             ids = ids[inliers]
-            whitened = whitened[inliers]
+            current = current[:, inliers]
         if not len(ids):
             return
         self._inflation = None
         lags = self.config.max_lag
         self._frame += 1
         frame = self._frame
-        # The landmarks' history rows in slot order (a ring over frames); the pooled sums are
-        # formed per slot and put in lag order after (slots: the slot of each lag).
+        # The history is a ring over frames: slot = frame % max_lag, (slots, 2, landmarks).
+        # The pooled sums are formed per slot and put in lag order after (slots: the slot of
+        # each lag); an entry counts when its slot was last written at frame - lag.
         slots, lag_of_slot = self._ring[frame % lags]
-        valid = np.take(self._frame_of, ids, axis=0) == frame - lag_of_slot   # (n, slots)
-        earlier = np.take(self._history, ids, axis=0)                 # (n, slots, 2)
-        earlier *= valid[:, :, None]
+        valid = (np.take(self._frame_of, ids, axis=1) == frame - lag_of_slot).astype(float)
+        earlier = np.take(self._history, ids, axis=2)                 # (slots, 2, n)
+        earlier *= valid[:, None, :]
+        earlier = earlier.reshape(lags, -1)                           # (slots, 2 n)
+        flat = current.ravel()
         fresh = np.empty((4, lags))
-        np.einsum('nlc,nc->l', earlier, whitened, out=fresh[0])
-        np.einsum('nlc,nlc->l', earlier, earlier, out=fresh[1])
-        np.matmul(valid.T.astype(float), np.einsum('nc,nc->n', whitened, whitened),
-                  out=fresh[2])
-        np.sum(valid, axis=0, out=fresh[3])
+        np.matmul(earlier, flat, out=fresh[0])
+        np.einsum('ij,ij->i', earlier, earlier, out=fresh[1])
+        np.matmul(valid, np.einsum('cn,cn->n', current, current), out=fresh[2])
+        np.sum(valid, axis=1, out=fresh[3])
         sums = self._sums
         sums *= self.config.forgetting
         sums += fresh[:, slots]
         slot = frame % lags
-        self._history[ids, slot] = whitened
-        self._frame_of[ids, slot] = frame
+        self._history[slot][:, ids] = current
+        self._frame_of[slot, ids] = frame
 
     def _rows_of(self, points: np.ndarray) -> np.ndarray:
         """
@@ -212,21 +215,23 @@ class ResidualCorrelation:
         index = self._index.get(key)
         if index is None:
             index = self._index[key] = len(self._index)
-            if index >= len(self._history):
-                grow = max(16, len(self._history))
+            rows = self._history.shape[2]
+            if index >= rows:
+                grow = max(16, rows)
                 lags = self.config.max_lag
-                self._history = np.concatenate((self._history, np.zeros((grow, lags, 2))))
+                self._history = np.concatenate((self._history, np.zeros((lags, 2, grow))),
+                                               axis=2)
                 self._frame_of = np.concatenate(
-                    (self._frame_of, np.zeros((grow, lags), dtype=np.int64)))
+                    (self._frame_of, np.zeros((lags, grow), dtype=np.int64)), axis=1)
         return index
 
 
 def _ring_order(residue: int, lags: int) -> tuple:
-    """Return (slot of each lag 1..lags, lag of each slot) at a frame = residue mod lags."""
+    """Return (slot of each lag 1..lags, lag of each slot (a column)) at residue mod lags."""
     lag = np.arange(1, lags + 1)
     slots = (residue - lag) % lags
-    lag_of_slot = np.empty(lags, dtype=np.int64)
-    lag_of_slot[slots] = lag
+    lag_of_slot = np.empty((lags, 1), dtype=np.int64)
+    lag_of_slot[slots, 0] = lag
     return slots, lag_of_slot
 
 

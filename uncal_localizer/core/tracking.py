@@ -751,7 +751,8 @@ class Tracker:
         """Pool the fit's whitened inlier residuals into the correlation monitor."""
         predicted, _, _ = self._projector(points).pixels(fit.rotation, fit.vector)
         residual = predicted.reshape(2, len(points)).T - pixels
-        self.consistency.observe(points, residual / np.sqrt(variances)[:, None], fit.inliers)
+        self.consistency.observe(points, residual / np.sqrt(variances)[:, None],
+                                 fit.inliers if fit.n_inliers < len(points) else None)
 
     def _match_principal_noise(self, predicted: _State, fit: _Fit, dt: float) -> None:
         """Adapt the principal point's rate noise to its corrections (covariance matching)."""
