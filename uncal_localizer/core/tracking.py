@@ -439,6 +439,9 @@ class _Fit:
     hat_trace: float
     rms_px: float
     iterations: int
+    # The residuals (u;v stacked, px) of the projector's pixels() at the optimum, when the
+    # solve computed them there (None: project again).
+    residuals: Optional[np.ndarray] = None
 
 
 @dataclass
@@ -749,8 +752,11 @@ class Tracker:
 
     def _observe_residuals(self, points, pixels, variances, fit: _Fit) -> None:
         """Pool the fit's whitened inlier residuals into the correlation monitor."""
-        predicted, _, _ = self._projector(points).pixels(fit.rotation, fit.vector)
-        residual = predicted.reshape(2, len(points)).T - pixels
+        if fit.residuals is not None:
+            residual = fit.residuals.reshape(2, len(points)).T
+        else:
+            predicted, _, _ = self._projector(points).pixels(fit.rotation, fit.vector)
+            residual = predicted.reshape(2, len(points)).T - pixels
         self.consistency.observe(points, residual / np.sqrt(variances)[:, None],
                                  fit.inliers if fit.n_inliers < len(points) else None)
 
@@ -923,7 +929,7 @@ class Tracker:
             projected = None
             if solved is None:
                 return None
-            rotation, vector, covariance, res, jac_t, depth, cost, rss, its = solved
+            rotation, vector, covariance, res, jac_t, depth, cost, rss, its, measured = solved
             iterations += its
             blocks = _blocks(jac_t, covariance[:m, :m])
             traces = blocks[0] + blocks[1]
@@ -949,7 +955,8 @@ class Tracker:
                 both = np.concatenate((inliers, inliers))
                 squares = float(res[both] @ res[both])
             fit = _Fit(rotation, vector, covariance, inliers.copy(), n_in, cost, rss,
-                       hat_trace, math.sqrt(squares / n_in), iterations)
+                       hat_trace, math.sqrt(squares / n_in), iterations,
+                       res if measured else None)
             if (np.count_nonzero(new_inliers) == n if every
                     else np.array_equal(new_inliers, inliers)):
                 break
@@ -1017,13 +1024,16 @@ class Tracker:
         def evaluate(rot, vec, projection=None):
             pred, depth, jac_t = project(rot, vec) if projection is None else projection
             res = pred - observed
+            intact = True  # res holds the projection's residuals (none pushed away)
             if not depth.min() > 0.0:
                 front = depth > 0.0
                 if not (front.all() if every else front[inliers].all()):
                     return None
                 behind = ~front
                 res[np.concatenate((behind, behind))] = 1e6
-            s2 = (res[:n] ** 2 + res[n:] ** 2) / variances
+                intact = False
+            squares = res * res
+            s2 = (squares[:n] + squares[n:]) / variances
             plain = s2.max() <= scale_k2
             if plain:  # every residual inside the Huber corner: least squares
                 rho, w2 = s2, base_in
@@ -1035,16 +1045,21 @@ class Tracker:
                       else np.concatenate((weight[index], weight[index])))
             data_cost = float(rho.sum()) if every else float(rho[inliers].sum())
             if rot is prior_rotation and vec is prior_vector:  # at the prediction itself
-                return res, jac_t, depth, w2, zero, zero, data_cost, plain
+                return res, jac_t, depth, w2, zero, zero, data_cost, plain, intact
             err = vec - prior_vector
             err[3:6] = _rotation_error(rot.T @ prior_rotation)
             pulled = information @ err
-            return res, jac_t, depth, w2, err, pulled, data_cost + float(err @ pulled), plain
+            return (res, jac_t, depth, w2, err, pulled, data_cost + float(err @ pulled), plain,
+                    intact)
 
         current = evaluate(rotation, vector, projected)
         if current is None:
             return None
-        res, jac_t, depth, w2, err, pulled, cost, plain = current
+        res, jac_t, depth, w2, err, pulled, cost, plain, _ = current
+        # Whether res is the residual of project.pixels at (rotation, vector) (the
+        # correlation monitor's, see _observe_residuals) rather than of the Jacobian's
+        # projection or of the linearised model.
+        measured = False
         final_hessian = None
         iterations = 0
         previous = 0.0
@@ -1068,6 +1083,7 @@ class Tracker:
                 vector[3:6] = 0.0
                 rotation = rotation @ exp_so3(-step[3:6])
                 res = res + step[:m] @ jac_t
+                measured = False
                 err = err + step
                 pulled = None  # information @ err is computed below
                 if plain:  # unit weights at this Jacobian: the posterior information
@@ -1098,9 +1114,9 @@ class Tracker:
                 if float(np.square(miss) @ trial[3]) < cfg.tolerance:
                     if plain:
                         final_hessian = hessian
-                    res, _, depth, w2, err, pulled, cost, plain = trial
+                    res, _, depth, w2, err, pulled, cost, plain, measured = trial
                     break
-            res, _, depth, w2, err, pulled, cost, plain = trial
+            res, _, depth, w2, err, pulled, cost, plain, measured = trial
             jac_t = project(rotation, vector)[2]
             previous = decrease
         # Posterior information with the plain (non-robust) weights of the inliers.
@@ -1119,7 +1135,7 @@ class Tracker:
         rss = float(np.square(res_in) @ base_in)
         prior_cost = float(err @ (information @ err if pulled is None else pulled))
         return (rotation, vector, covariance, res, jac_t, depth, rss + prior_cost, rss,
-                iterations)
+                iterations, measured)
 
     def _propagate(self, state: _State, dt: float):
         """Return (rotation, vector, covariance) predicted dt seconds ahead."""
@@ -1415,7 +1431,7 @@ class Tracker:
             pooled_rss, pooled_dof = rss, 2.0 * n_in - hat
             variances = np.full(n, sigma2)
             known = True
-        rotation, vector, covariance, res, _, depth, cost, rss, its = solved
+        rotation, vector, covariance, res, _, depth, cost, rss, its, _ = solved
         if not (np.all(np.isfinite(covariance)) and depth[inliers].min() > 0.0):
             return None
         both = np.concatenate((inliers, inliers))
@@ -1427,7 +1443,7 @@ class Tracker:
 
     def _residual_dof(self, solved, inliers, base) -> Tuple[float, float]:
         """Return a MAP solve's inlier residual sum (px^2) and the trace of its hat matrix."""
-        _, _, covariance, res, jac_t, _, _, _, _ = solved
+        _, _, covariance, res, jac_t, _, _, _, _, _ = solved
         m = self._m
         blocks = _blocks(jac_t, covariance[:m, :m])
         both = np.concatenate((inliers, inliers))
@@ -1586,10 +1602,14 @@ class _WorldProjector:
         self._projector = Projector(np.ascontiguousarray(points.T), model)
         self._internals = internals
         self._n2 = 2 * len(points)
+        self._source = points
 
     def bind(self, points: np.ndarray) -> None:
         """Project another frame's (n, 3) points, as many as before, with the same buffers."""
+        if points is self._source and not points.flags.writeable:
+            return  # the same read-only points (the pipeline's matched map positions)
         self._projector.points_t = np.ascontiguousarray(points.T)
+        self._source = points
 
     def pixels(self, rotation: np.ndarray, vector: np.ndarray):
         """Return (predicted, depth, None): the projection alone, without its Jacobian."""

@@ -164,6 +164,7 @@ class _RadialWorldProjector(_WorldProjector):
         self._projector = RadialProjector(np.ascontiguousarray(points.T), model)
         self._internals = internals
         self._n2 = 2 * len(points)
+        self._source = points
         self._pinhole = model.n_pinhole
         self._terms = model.terms
 
