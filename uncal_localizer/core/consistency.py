@@ -110,6 +110,7 @@ class ResidualCorrelation:
         # sees the same landmarks frame after frame.
         self._rows: Optional[tuple] = None
         self._inflation: Optional[tuple] = None
+        self._weights: Optional[tuple] = None  # (memory, memory^k for k = 1..max_lag)
         # For each frame % max_lag: the slot of each lag 1..max_lag and the lag of each slot.
         self._ring = [_ring_order(r, lags) for r in range(lags)]
 
@@ -119,8 +120,7 @@ class ResidualCorrelation:
         cross, earlier_square, later_square, pairs = self._sums
         denominator = np.sqrt(earlier_square * later_square)
         usable = (pairs >= self.config.min_pairs) & (denominator > 0.0)
-        rho = np.zeros_like(cross)
-        rho[usable] = cross[usable] / denominator[usable]
+        rho = np.divide(cross, denominator, out=np.zeros_like(cross), where=usable)
         return np.clip(rho, -1.0, 1.0)
 
     @property
@@ -151,10 +151,13 @@ class ResidualCorrelation:
         if cached is not None and cached[0] == memory and cached[1] is self.config:
             return cached[2]
         rho = self.correlations
-        stop = np.flatnonzero(rho <= 0.0)
-        count = stop[0] if len(stop) else len(rho)
-        weights = min(memory, 1.0) ** np.arange(1, count + 1)
-        factor = 1.0 + 2.0 * float(weights @ rho[:count])
+        stop = rho <= 0.0
+        count = int(np.argmax(stop)) if stop.any() else len(rho)
+        weights = self._weights
+        if weights is None or weights[0] != memory or len(weights[1]) != len(rho):
+            weights = self._weights = (memory, min(memory, 1.0) ** np.arange(1, len(rho) + 1))
+        weights = weights[1]
+        factor = 1.0 + 2.0 * float(weights[:count] @ rho[:count])
         factor = float(min(max(factor, 1.0), self.config.max_inflation))
         self._inflation = (memory, self.config, factor)
         return factor

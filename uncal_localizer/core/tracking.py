@@ -120,6 +120,9 @@ DETERMINED_THICKNESS = 0.1
 # A fitted landmark's hat block is kept below this share of its pixel variance, so that its
 # residual covariance sigma^2 I - J_i P J_i^T stays positive (see _mahalanobis).
 HAT_LIMIT = 0.99
+# A bound on a Mahalanobis distance settles a landmark's gate when it is inside the gate by
+# this factor (a relative margin far above rounding; see _below).
+BOUND_MARGIN = 1.0 - 1e-9
 # A cold start's MAP solve puts no prior on the pose or the zoom: these spreads (a
 # kilometre, a thousand radians, 1000 x the focal length, 1e4 px for a principal point
 # without InternalsPrior) only keep the information matrix positive definite.
@@ -902,16 +905,26 @@ class Tracker:
         project = self._projector(points)
         predicted, depth, jac_t = project(prior.rotation, prior.vector)
         observed = np.ascontiguousarray(pixels.T).ravel()
-        blocks = _blocks(jac_t, prior.covariance[:m, :m])
+        spread, diagonal = _spread(jac_t, prior.covariance[:m, :m])
+        blocks = None
         # Gate on the innovation; a landmark whose predicted pixel is very uncertain (nearly
         # in the camera plane) is beyond the linearisation and is left out as well.
         # A block's trace bounds its largest eigenvalue: while every trace is below a limit,
-        # no landmark's eigenvalue needs computing.
+        # no landmark's eigenvalue needs computing. And r^T (sigma^2 I + B)^-1 r is at most
+        # |r|^2 / sigma^2: while that is inside the gate for every landmark, so is each
+        # Mahalanobis distance, and none needs computing either.
         max_spread2 = self.config.max_prediction_spread_px ** 2
         unclamped = HAT_LIMIT * float(variances.min())  # the hat limit, at its lowest
-        inliers = ((depth > 0.0)
-                   & (_mahalanobis(predicted - observed, blocks, variances, +1) < self._gate))
-        if not (blocks[0] + blocks[1]).max() < max_spread2:
+        innovation = predicted - observed
+        if _below(innovation, variances, self._gate):
+            inliers = depth > 0.0
+        else:
+            blocks = _blocks_of(spread, jac_t, diagonal)
+            inliers = ((depth > 0.0)
+                       & (_mahalanobis(innovation, blocks, variances, +1) < self._gate))
+        if not (diagonal[:n] + diagonal[n:]).max() < max_spread2:
+            if blocks is None:
+                blocks = _blocks_of(spread, jac_t, diagonal)
             inliers &= _largest(blocks) < max_spread2
         rotation, vector = prior.rotation, prior.vector
         fit = None
@@ -931,17 +944,32 @@ class Tracker:
                 return None
             rotation, vector, covariance, res, jac_t, depth, cost, rss, its, measured = solved
             iterations += its
-            blocks = _blocks(jac_t, covariance[:m, :m])
-            traces = blocks[0] + blocks[1]
+            spread, diagonal = _spread(jac_t, covariance[:m, :m])
+            traces = diagonal[:n] + diagonal[n:]
             largest_trace = traces.max()
             largest = None
+            settled = False
             if not (largest_trace < max_spread2 and largest_trace < unclamped):
+                blocks = _blocks_of(spread, jac_t, diagonal)
                 largest = _largest(blocks)
-            statistic = _mahalanobis(res, blocks, variances, -1, largest,
-                                     clamp=largest is not None)
-            if every:  # every landmark was fitted, so each is in front (the solve checks)
+            elif every:
+                # A fitted landmark's r^T (sigma^2 I - B)^-1 r is at most |r|^2 / (sigma^2 -
+                # tr B) (B's eigenvalues are below its trace, below sigma^2 here): while that
+                # is inside the gate for every landmark, every one stays an inlier.
+                settled = _below(res, variances - traces, self._gate)
+            if settled:
+                new_inliers = inliers
+            elif every:  # every landmark was fitted, so each is in front (the solve checks)
+                if largest is None:
+                    blocks = _blocks_of(spread, jac_t, diagonal)
+                statistic = _mahalanobis(res, blocks, variances, -1, largest,
+                                         clamp=largest is not None)
                 new_inliers = statistic < self._gate
             else:
+                if largest is None:
+                    blocks = _blocks_of(spread, jac_t, diagonal)
+                statistic = _mahalanobis(res, blocks, variances, -1, largest,
+                                         clamp=largest is not None)
                 statistic = np.where(inliers, statistic,
                                      _mahalanobis(res, blocks, variances, +1))
                 new_inliers = (statistic < self._gate) & (depth > 0.0)
@@ -1647,10 +1675,32 @@ def _rotation_error(relative: np.ndarray):
 
 def _blocks(jac_t: np.ndarray, covariance: np.ndarray):
     """Return the entries (uu, vv, uv) of every landmark's 2x2 block J_i P J_i^T, px^2."""
-    n = jac_t.shape[1] // 2
+    spread, diagonal = _spread(jac_t, covariance)
+    return _blocks_of(spread, jac_t, diagonal)
+
+
+def _spread(jac_t: np.ndarray, covariance: np.ndarray):
+    """Return (P J^T, the diagonal of J P J^T: every landmark's uu then vv entries)."""
     spread = covariance @ jac_t
-    diagonal = (spread * jac_t).sum(axis=0)  # uu then vv
+    return spread, (spread * jac_t).sum(axis=0)
+
+
+def _blocks_of(spread: np.ndarray, jac_t: np.ndarray, diagonal: np.ndarray):
+    """Return _blocks' (uu, vv, uv) from _spread's (P J^T, diagonal)."""
+    n = jac_t.shape[1] // 2
     return diagonal[:n], diagonal[n:], (spread[:, :n] * jac_t[:, n:]).sum(axis=0)
+
+
+def _below(residuals: np.ndarray, variances: np.ndarray, gate: float) -> bool:
+    """
+    Return whether |r_i|^2 / variance_i is inside the gate for every landmark, with margin.
+
+    The margin (BOUND_MARGIN, relative) keeps a bound that is within rounding of the gate
+    from deciding for a distance that might be on its other side.
+    """
+    n = len(variances)
+    squares = residuals * residuals
+    return bool(((squares[:n] + squares[n:]) / variances).max() < gate * BOUND_MARGIN)
 
 
 def _largest(blocks) -> np.ndarray:
