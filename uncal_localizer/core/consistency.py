@@ -110,7 +110,6 @@ class ResidualCorrelation:
         # sees the same landmarks frame after frame.
         self._rows: Optional[tuple] = None
         self._inflation: Optional[tuple] = None
-        self._weights: Optional[tuple] = None  # (memory, memory^k for k = 1..max_lag)
         # For each frame % max_lag: the slot of each lag 1..max_lag and the lag of each slot.
         self._ring = [_ring_order(r, lags) for r in range(lags)]
 
@@ -150,14 +149,19 @@ class ResidualCorrelation:
         cached = self._inflation
         if cached is not None and cached[0] == memory and cached[1] is self.config:
             return cached[2]
-        rho = self.correlations
-        stop = rho <= 0.0
-        count = int(np.argmax(stop)) if stop.any() else len(rho)
-        weights = self._weights
-        if weights is None or weights[0] != memory or len(weights[1]) != len(rho):
-            weights = self._weights = (memory, min(memory, 1.0) ** np.arange(1, len(rho) + 1))
-        weights = weights[1]
-        factor = 1.0 + 2.0 * float(weights[:count] @ rho[:count])
+        # correlations' rho_k and the weighted sum, in floats (30 lags: fewer calls so)
+        cross, earlier_square, later_square, pairs = self._sums.tolist()
+        min_pairs = self.config.min_pairs
+        weight, scale, total = 1.0, min(memory, 1.0), 0.0
+        for k, pooled in enumerate(cross):
+            denominator = math.sqrt(earlier_square[k] * later_square[k])
+            rho = (min(max(pooled / denominator, -1.0), 1.0)
+                   if pairs[k] >= min_pairs and denominator > 0.0 else 0.0)
+            if rho <= 0.0:
+                break
+            weight *= scale
+            total += weight * rho
+        factor = 1.0 + 2.0 * total
         factor = float(min(max(factor, 1.0), self.config.max_inflation))
         self._inflation = (memory, self.config, factor)
         return factor

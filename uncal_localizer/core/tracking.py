@@ -561,9 +561,10 @@ class Tracker:
                 # The coupled coordinates' level and rate rows, and their focal lengths'
                 # level entries (_noise_gains puts kappa f there).
                 self._coupled_rows = np.concatenate((6 + self._zoom_pairs[0],
-                                                     self._rates.start + self._zoom_pairs[0]))
+                                                     self._rates.start
+                                                     + self._zoom_pairs[0])).tolist()
                 self._coupled_sources = np.concatenate((6 + self._zoom_pairs[1],
-                                                        6 + self._zoom_pairs[1]))
+                                                        6 + self._zoom_pairs[1])).tolist()
                 # Each pair's (principal point rate, focal rate) entries in the state.
                 self._zoom_rate_pairs = [(self._rates.start + i, self._rates.start + j)
                                          for i, j in zip(pp, focal)]
@@ -1231,8 +1232,9 @@ class Tracker:
         if self._zoom_pairs is not None:
             kappa = self._zoom_kappa()
             if any(kappa):
-                gains[self._coupled_rows] = (np.array(kappa + kappa)
-                                             * vector[self._coupled_sources])
+                for row, source, coupling in zip(self._coupled_rows, self._coupled_sources,
+                                                 kappa + kappa):
+                    gains[row] = coupling * vector.item(source)
         return gains
 
     def _dt_terms(self, dt: float) -> tuple:
