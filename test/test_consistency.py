@@ -84,3 +84,65 @@ def test_real_fisheye_sequence_publishes_honest_covariances(bag):
     # Measured 4.21 (raw fisheye bag) and 1.03 (undistorted); 69 and 11 before.
     assert nees.mean <= 5.0
     assert nees.share_above_limit < 0.06
+
+
+def _reference_sums(frames, lags, forgetting):
+    """Pool the lagged products naively, frame by frame (lags count the frames pooled)."""
+    sums = np.zeros((4, lags))
+    # Before the first frame the monitor's history reads as a frame of zero residuals for
+    # every landmark (frame 0), which counts as pairs at the lags that reach back to it.
+    history = [None]
+    for frame in frames:
+        sums *= forgetting
+        for lag in range(1, lags + 1):
+            index = len(history) - lag
+            if index < 0:
+                continue
+            earlier = history[index]
+            for key, now in frame.items():
+                if earlier is None:
+                    then = np.zeros(2)
+                elif key in earlier:
+                    then = earlier[key]
+                else:
+                    continue
+                sums[:, lag - 1] += (then @ now, then @ then, now @ now, 1.0)
+        history.append(frame)
+    return sums
+
+
+def test_pooled_sums_follow_landmarks_that_come_and_go():
+    # Landmarks leave, come back after more than max_lag frames and join late; frames with
+    # outliers and a frame without inliers (not pooled) in between.
+    lags, forgetting = 5, 0.9
+    monitor = ResidualCorrelation(ConsistencyConfig(max_lag=lags, forgetting=forgetting,
+                                                    min_pairs=0.0))
+    rng = np.random.default_rng(11)
+    landmarks = rng.normal(size=(40, 3))
+    pooled = []
+    for count in range(60):
+        seen = np.flatnonzero(rng.random(40) < (0.9 if count % 17 < 9 else 0.4))
+        if count > 30:
+            seen = seen[seen < 35] if count % 2 else seen
+        if count == 20:
+            seen = seen[seen >= 38]  # only late landmarks, first seen here
+        whitened = rng.normal(size=(len(seen), 2)) + 0.5
+        inliers = rng.random(len(seen)) < 0.85
+        if count == 25:
+            inliers[:] = False
+        monitor.observe(landmarks[seen], whitened, inliers)
+        frame = {int(i): w for i, w, keep in zip(seen, whitened, inliers) if keep}
+        if frame:
+            pooled.append(frame)
+    reference = _reference_sums(pooled, lags, forgetting)
+    np.testing.assert_allclose(monitor._sums, reference, rtol=1e-12, atol=1e-12)
+    cross, earlier, later, _ = reference
+    rho = np.clip(cross / np.sqrt(earlier * later), -1.0, 1.0)
+    np.testing.assert_allclose(monitor.correlations, rho, rtol=1e-12)
+    stop = np.flatnonzero(rho <= 0.0)
+    count = stop[0] if len(stop) else lags
+    expected = min(max(1.0 + 2.0 * rho[:count].sum(), 1.0), 100.0)
+    assert monitor.inflation() == pytest.approx(expected, rel=1e-12)
+    assert monitor.inflation(0.5) == pytest.approx(
+        min(max(1.0 + 2.0 * (0.5 ** np.arange(1, count + 1)) @ rho[:count], 1.0), 100.0),
+        rel=1e-12)
