@@ -1636,7 +1636,7 @@ class _WorldProjector:
 
     def bind(self, points: np.ndarray) -> None:
         """Project another frame's (n, 3) points, as many as before, with the same buffers."""
-        if points is self._source and not points.flags.writeable:
+        if points is self._source and not points.flags.writeable and points.flags.owndata:
             return  # the same read-only points (the pipeline's matched map positions)
         self._projector.points_t = np.ascontiguousarray(points.T)
         self._source = points
