@@ -99,22 +99,27 @@ class ResidualCorrelation:
     def reset(self) -> None:
         """Forget the pooled sums and the residual history."""
         lags = self.config.max_lag
-        self._cross = np.zeros(lags)
-        self._earlier_square = np.zeros(lags)
-        self._later_square = np.zeros(lags)
-        self._pairs = np.zeros(lags)
+        # Pooled sums per lag 1..max_lag: cross products, earlier squares, later squares and
+        # landmark pairs (rows in that order).
+        self._sums = np.zeros((4, lags))
         self._index: Dict[bytes, int] = {}
-        self._history = np.zeros((0, lags, 2))
-        self._frame_of = np.zeros((0, lags), dtype=np.int64)
+        self._history = np.zeros((lags, 2, 0))
+        self._frame_of = np.zeros((lags, 0), dtype=np.int64)
         self._frame = 0
+        # The history rows of the last frame's points, keyed by the points' bytes: a camera
+        # sees the same landmarks frame after frame.
+        self._rows: Optional[tuple] = None
+        self._inflation: Optional[tuple] = None
+        # For each frame % max_lag: the slot of each lag 1..max_lag and the lag of each slot.
+        self._ring = [_ring_order(r, lags) for r in range(lags)]
 
     @property
     def correlations(self) -> np.ndarray:
         """Return the pooled correlation at lags 1..max_lag (0 where too few pairs)."""
-        denominator = np.sqrt(self._earlier_square * self._later_square)
-        usable = (self._pairs >= self.config.min_pairs) & (denominator > 0.0)
-        rho = np.zeros_like(self._cross)
-        rho[usable] = self._cross[usable] / denominator[usable]
+        cross, earlier_square, later_square, pairs = self._sums
+        denominator = np.sqrt(earlier_square * later_square)
+        usable = (pairs >= self.config.min_pairs) & (denominator > 0.0)
+        rho = np.divide(cross, denominator, out=np.zeros_like(cross), where=usable)
         return np.clip(rho, -1.0, 1.0)
 
     @property
@@ -140,55 +145,101 @@ class ResidualCorrelation:
         """
         if not self.config.enabled or memory <= 0.0:
             return 1.0
-        rho = self.correlations
-        stop = np.flatnonzero(rho <= 0.0)
-        count = stop[0] if len(stop) else len(rho)
-        weights = min(memory, 1.0) ** np.arange(1, count + 1)
-        factor = 1.0 + 2.0 * float(weights @ rho[:count])
-        return float(min(max(factor, 1.0), self.config.max_inflation))
+        # Asked every frame and changed only by observe(): kept until then.
+        cached = self._inflation
+        if cached is not None and cached[0] == memory and cached[1] is self.config:
+            return cached[2]
+        # correlations' rho_k and the weighted sum, in floats (30 lags: fewer calls so)
+        cross, earlier_square, later_square, pairs = self._sums.tolist()
+        min_pairs = self.config.min_pairs
+        weight, scale, total = 1.0, min(memory, 1.0), 0.0
+        for k, pooled in enumerate(cross):
+            denominator = math.sqrt(earlier_square[k] * later_square[k])
+            rho = (min(max(pooled / denominator, -1.0), 1.0)
+                   if pairs[k] >= min_pairs and denominator > 0.0 else 0.0)
+            if rho <= 0.0:
+                break
+            weight *= scale
+            total += weight * rho
+        factor = 1.0 + 2.0 * total
+        factor = float(min(max(factor, 1.0), self.config.max_inflation))
+        self._inflation = (memory, self.config, factor)
+        return factor
 
     def observe(self, points: np.ndarray, whitened: np.ndarray,
                 inliers: Optional[np.ndarray] = None) -> None:
         """Pool one frame: (n, 3) world points, (n, 2) residuals / sigma, inlier mask."""
-        if inliers is not None:
-            points = points[inliers]
-            whitened = whitened[inliers]
-        if not len(points):
+        ids = self._rows_of(points)
+        current = whitened.T                                          # (2, n)
+        if inliers is not None and not np.all(inliers):
+            ids = ids[inliers]
+            current = current[:, inliers]
+        if not len(ids):
             return
-        ids = np.array([self._landmark(point.tobytes()) for point in points])
+        self._inflation = None
         lags = self.config.max_lag
         self._frame += 1
         frame = self._frame
-        earlier_frames = frame - np.arange(1, lags + 1)
-        slots = earlier_frames % lags
-        rows, columns = ids[:, None], slots[None, :]
-        valid = self._frame_of[rows, columns] == earlier_frames     # (n, lags)
-        earlier = self._history[rows, columns]                      # (n, lags, 2)
-        earlier *= valid[:, :, None]
-        lam = self.config.forgetting
-        self._cross = lam * self._cross + np.einsum('nlc,nc->l', earlier, whitened)
-        self._earlier_square = lam * self._earlier_square + np.einsum('nlc,nlc->l', earlier,
-                                                                      earlier)
-        self._later_square = (lam * self._later_square
-                              + valid.T.astype(float) @ np.einsum('nc,nc->n', whitened,
-                                                                  whitened))
-        self._pairs = lam * self._pairs + valid.sum(axis=0)
+        # The history is a ring over frames: slot = frame % max_lag, (slots, 2, landmarks).
+        # The pooled sums are formed per slot and put in lag order after (slots: the slot of
+        # each lag); an entry counts when its slot was last written at frame - lag.
+        slots, lag_of_slot = self._ring[frame % lags]
+        valid = (np.take(self._frame_of, ids, axis=1) == frame - lag_of_slot).astype(float)
+        earlier = np.take(self._history, ids, axis=2)                 # (slots, 2, n)
+        earlier *= valid[:, None, :]
+        earlier = earlier.reshape(lags, -1)                           # (slots, 2 n)
+        flat = current.ravel()
+        fresh = np.empty((4, lags))
+        np.matmul(earlier, flat, out=fresh[0])
+        np.einsum('ij,ij->i', earlier, earlier, out=fresh[1])
+        np.matmul(valid, np.einsum('cn,cn->n', current, current), out=fresh[2])
+        np.sum(valid, axis=1, out=fresh[3])
+        sums = self._sums
+        sums *= self.config.forgetting
+        sums += fresh[:, slots]
         slot = frame % lags
-        self._history[ids, slot] = whitened
-        self._frame_of[ids, slot] = frame
+        self._history[slot][:, ids] = current
+        self._frame_of[slot, ids] = frame
+
+    def _rows_of(self, points: np.ndarray) -> np.ndarray:
+        """
+        Return the history rows of the (n, 3) points, registering new landmarks in order.
+
+        Every point of the frame gets a row (inlier or not): rows are only bookkeeping, and
+        the frame's rows are then reused while the points are the same.
+        """
+        key = (points.shape, points.dtype.str, points.tobytes())
+        cached = self._rows
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        rows = np.array([self._landmark(point.tobytes()) for point in points], dtype=np.intp)
+        rows.flags.writeable = False
+        self._rows = (key, rows)
+        return rows
 
     def _landmark(self, key: bytes) -> int:
         """Return the landmark's row in the history, adding one for a new landmark."""
         index = self._index.get(key)
         if index is None:
             index = self._index[key] = len(self._index)
-            if index >= len(self._history):
-                grow = max(16, len(self._history))
+            rows = self._history.shape[2]
+            if index >= rows:
+                grow = max(16, rows)
                 lags = self.config.max_lag
-                self._history = np.concatenate((self._history, np.zeros((grow, lags, 2))))
+                self._history = np.concatenate((self._history, np.zeros((lags, 2, grow))),
+                                               axis=2)
                 self._frame_of = np.concatenate(
-                    (self._frame_of, np.zeros((grow, lags), dtype=np.int64)))
+                    (self._frame_of, np.zeros((lags, grow), dtype=np.int64)), axis=1)
         return index
+
+
+def _ring_order(residue: int, lags: int) -> tuple:
+    """Return (slot of each lag 1..lags, lag of each slot (a column)) at residue mod lags."""
+    lag = np.arange(1, lags + 1)
+    slots = (residue - lag) % lags
+    lag_of_slot = np.empty((lags, 1), dtype=np.int64)
+    lag_of_slot[slots, 0] = lag
+    return slots, lag_of_slot
 
 
 __all__ = ['ConsistencyConfig', 'ResidualCorrelation']

@@ -120,6 +120,9 @@ DETERMINED_THICKNESS = 0.1
 # A fitted landmark's hat block is kept below this share of its pixel variance, so that its
 # residual covariance sigma^2 I - J_i P J_i^T stays positive (see _mahalanobis).
 HAT_LIMIT = 0.99
+# A bound on a Mahalanobis distance settles a landmark's gate when it is inside the gate by
+# this factor (a relative margin far above rounding; see _below).
+BOUND_MARGIN = 1.0 - 1e-9
 # A cold start's MAP solve puts no prior on the pose or the zoom: these spreads (a
 # kilometre, a thousand radians, 1000 x the focal length, 1e4 px for a principal point
 # without InternalsPrior) only keep the information matrix positive definite.
@@ -439,6 +442,9 @@ class _Fit:
     hat_trace: float
     rms_px: float
     iterations: int
+    # The residuals (u;v stacked, px) of the projector's pixels() at the optimum, when the
+    # solve computed them there (None: project again).
+    residuals: Optional[np.ndarray] = None
 
 
 @dataclass
@@ -552,6 +558,16 @@ class Tracker:
                     focal.append(names.index(partner))
             if pp:
                 self._zoom_pairs = (np.array(pp), np.array(focal))
+                # The coupled coordinates' level and rate rows, and their focal lengths'
+                # level entries (_noise_gains puts kappa f there).
+                self._coupled_rows = np.concatenate((6 + self._zoom_pairs[0],
+                                                     self._rates.start
+                                                     + self._zoom_pairs[0])).tolist()
+                self._coupled_sources = np.concatenate((6 + self._zoom_pairs[1],
+                                                        6 + self._zoom_pairs[1])).tolist()
+                # Each pair's (principal point rate, focal rate) entries in the state.
+                self._zoom_rate_pairs = [(self._rates.start + i, self._rates.start + j)
+                                         for i, j in zip(pp, focal)]
         # Where the focal lengths' noise goes: their levels (and rates) in the state. The
         # selector copies each focal length onto its level and rate entries (see
         # _focal_noise_pattern).
@@ -740,20 +756,29 @@ class Tracker:
 
     def _observe_residuals(self, points, pixels, variances, fit: _Fit) -> None:
         """Pool the fit's whitened inlier residuals into the correlation monitor."""
-        predicted, _, _ = self._projector(points).pixels(fit.rotation, fit.vector)
-        n = len(points)
-        residual = np.stack((predicted[:n] - pixels[:, 0], predicted[n:] - pixels[:, 1]), 1)
-        self.consistency.observe(points, residual / np.sqrt(variances)[:, None], fit.inliers)
+        if fit.residuals is not None:
+            residual = fit.residuals.reshape(2, len(points)).T
+        else:
+            predicted, _, _ = self._projector(points).pixels(fit.rotation, fit.vector)
+            residual = predicted.reshape(2, len(points)).T - pixels
+        self.consistency.observe(points, residual / np.sqrt(variances)[:, None],
+                                 fit.inliers if fit.n_inliers < len(points) else None)
 
     def _match_principal_noise(self, predicted: _State, fit: _Fit, dt: float) -> None:
         """Adapt the principal point's rate noise to its corrections (covariance matching)."""
         if self._pp_rows is None or dt <= 0.0:
             return
         cfg = self.config
-        _, rate = self._pp_rows
-        correction = fit.vector[rate] - predicted.vector[rate]
-        shrink = np.diag(predicted.covariance)[rate] - np.diag(fit.covariance)[rate]
-        sample = float(np.mean(correction ** 2 - shrink)) / dt + self._pp_density
+        # The mean over the coordinates of correction^2 - (P_pred - P_post), in floats.
+        after, before = fit.vector, predicted.vector
+        shrunk, spread = fit.covariance, predicted.covariance
+        total = 0.0
+        rates = self._pp_rows[1].tolist()
+        for index in rates:
+            correction = after.item(index) - before.item(index)
+            total += correction * correction - (spread.item(index, index)
+                                                - shrunk.item(index, index))
+        sample = total / len(rates) / dt + self._pp_density
         lam = cfg.principal_point_noise_forgetting
         density = lam * self._pp_density + (1.0 - lam) * sample
         self._pp_density = min(max(density, cfg.principal_point_noise_px ** 2),
@@ -881,16 +906,26 @@ class Tracker:
         project = self._projector(points)
         predicted, depth, jac_t = project(prior.rotation, prior.vector)
         observed = np.ascontiguousarray(pixels.T).ravel()
-        blocks = _blocks(jac_t, prior.covariance[:m, :m])
+        spread, diagonal = _spread(jac_t, prior.covariance[:m, :m])
+        blocks = None
         # Gate on the innovation; a landmark whose predicted pixel is very uncertain (nearly
         # in the camera plane) is beyond the linearisation and is left out as well.
         # A block's trace bounds its largest eigenvalue: while every trace is below a limit,
-        # no landmark's eigenvalue needs computing.
+        # no landmark's eigenvalue needs computing. And r^T (sigma^2 I + B)^-1 r is at most
+        # |r|^2 / sigma^2: while that is inside the gate for every landmark, so is each
+        # Mahalanobis distance, and none needs computing either.
         max_spread2 = self.config.max_prediction_spread_px ** 2
         unclamped = HAT_LIMIT * float(variances.min())  # the hat limit, at its lowest
-        inliers = ((depth > 0.0)
-                   & (_mahalanobis(predicted - observed, blocks, variances, +1) < self._gate))
-        if not (blocks[0] + blocks[1]).max() < max_spread2:
+        innovation = predicted - observed
+        if _below(innovation, variances, self._gate):
+            inliers = depth > 0.0
+        else:
+            blocks = _blocks_of(spread, jac_t, diagonal)
+            inliers = ((depth > 0.0)
+                       & (_mahalanobis(innovation, blocks, variances, +1) < self._gate))
+        if not (diagonal[:n] + diagonal[n:]).max() < max_spread2:
+            if blocks is None:
+                blocks = _blocks_of(spread, jac_t, diagonal)
             inliers &= _largest(blocks) < max_spread2
         rotation, vector = prior.rotation, prior.vector
         fit = None
@@ -908,19 +943,34 @@ class Tracker:
             projected = None
             if solved is None:
                 return None
-            rotation, vector, covariance, res, jac_t, depth, cost, rss, its = solved
+            rotation, vector, covariance, res, jac_t, depth, cost, rss, its, measured = solved
             iterations += its
-            blocks = _blocks(jac_t, covariance[:m, :m])
-            traces = blocks[0] + blocks[1]
+            spread, diagonal = _spread(jac_t, covariance[:m, :m])
+            traces = diagonal[:n] + diagonal[n:]
             largest_trace = traces.max()
             largest = None
+            settled = False
             if not (largest_trace < max_spread2 and largest_trace < unclamped):
+                blocks = _blocks_of(spread, jac_t, diagonal)
                 largest = _largest(blocks)
-            statistic = _mahalanobis(res, blocks, variances, -1, largest,
-                                     clamp=largest is not None)
-            if every:  # every landmark was fitted, so each is in front (the solve checks)
+            elif every:
+                # A fitted landmark's r^T (sigma^2 I - B)^-1 r is at most |r|^2 / (sigma^2 -
+                # tr B) (B's eigenvalues are below its trace, below sigma^2 here): while that
+                # is inside the gate for every landmark, every one stays an inlier.
+                settled = _below(res, variances - traces, self._gate)
+            if settled:
+                new_inliers = inliers
+            elif every:  # every landmark was fitted, so each is in front (the solve checks)
+                if largest is None:
+                    blocks = _blocks_of(spread, jac_t, diagonal)
+                statistic = _mahalanobis(res, blocks, variances, -1, largest,
+                                         clamp=largest is not None)
                 new_inliers = statistic < self._gate
             else:
+                if largest is None:
+                    blocks = _blocks_of(spread, jac_t, diagonal)
+                statistic = _mahalanobis(res, blocks, variances, -1, largest,
+                                         clamp=largest is not None)
                 statistic = np.where(inliers, statistic,
                                      _mahalanobis(res, blocks, variances, +1))
                 new_inliers = (statistic < self._gate) & (depth > 0.0)
@@ -934,7 +984,8 @@ class Tracker:
                 both = np.concatenate((inliers, inliers))
                 squares = float(res[both] @ res[both])
             fit = _Fit(rotation, vector, covariance, inliers.copy(), n_in, cost, rss,
-                       hat_trace, math.sqrt(squares / n_in), iterations)
+                       hat_trace, math.sqrt(squares / n_in), iterations,
+                       res if measured else None)
             if (np.count_nonzero(new_inliers) == n if every
                     else np.array_equal(new_inliers, inliers)):
                 break
@@ -1002,13 +1053,16 @@ class Tracker:
         def evaluate(rot, vec, projection=None):
             pred, depth, jac_t = project(rot, vec) if projection is None else projection
             res = pred - observed
+            intact = True  # res holds the projection's residuals (none pushed away)
             if not depth.min() > 0.0:
                 front = depth > 0.0
                 if not (front.all() if every else front[inliers].all()):
                     return None
                 behind = ~front
                 res[np.concatenate((behind, behind))] = 1e6
-            s2 = (res[:n] ** 2 + res[n:] ** 2) / variances
+                intact = False
+            squares = res * res
+            s2 = (squares[:n] + squares[n:]) / variances
             plain = s2.max() <= scale_k2
             if plain:  # every residual inside the Huber corner: least squares
                 rho, w2 = s2, base_in
@@ -1020,16 +1074,21 @@ class Tracker:
                       else np.concatenate((weight[index], weight[index])))
             data_cost = float(rho.sum()) if every else float(rho[inliers].sum())
             if rot is prior_rotation and vec is prior_vector:  # at the prediction itself
-                return res, jac_t, depth, w2, zero, zero, data_cost, plain
+                return res, jac_t, depth, w2, zero, zero, data_cost, plain, intact
             err = vec - prior_vector
             err[3:6] = _rotation_error(rot.T @ prior_rotation)
             pulled = information @ err
-            return res, jac_t, depth, w2, err, pulled, data_cost + float(err @ pulled), plain
+            return (res, jac_t, depth, w2, err, pulled, data_cost + float(err @ pulled), plain,
+                    intact)
 
         current = evaluate(rotation, vector, projected)
         if current is None:
             return None
-        res, jac_t, depth, w2, err, pulled, cost, plain = current
+        res, jac_t, depth, w2, err, pulled, cost, plain, _ = current
+        # Whether res is the residual of project.pixels at (rotation, vector) (the
+        # correlation monitor's, see _observe_residuals) rather than of the Jacobian's
+        # projection or of the linearised model.
+        measured = False
         final_hessian = None
         iterations = 0
         previous = 0.0
@@ -1053,6 +1112,7 @@ class Tracker:
                 vector[3:6] = 0.0
                 rotation = rotation @ exp_so3(-step[3:6])
                 res = res + step[:m] @ jac_t
+                measured = False
                 err = err + step
                 pulled = None  # information @ err is computed below
                 if plain:  # unit weights at this Jacobian: the posterior information
@@ -1083,9 +1143,9 @@ class Tracker:
                 if float(np.square(miss) @ trial[3]) < cfg.tolerance:
                     if plain:
                         final_hessian = hessian
-                    res, _, depth, w2, err, pulled, cost, plain = trial
+                    res, _, depth, w2, err, pulled, cost, plain, measured = trial
                     break
-            res, _, depth, w2, err, pulled, cost, plain = trial
+            res, _, depth, w2, err, pulled, cost, plain, measured = trial
             jac_t = project(rotation, vector)[2]
             previous = decrease
         # Posterior information with the plain (non-robust) weights of the inliers.
@@ -1104,7 +1164,7 @@ class Tracker:
         rss = float(np.square(res_in) @ base_in)
         prior_cost = float(err @ (information @ err if pulled is None else pulled))
         return (rotation, vector, covariance, res, jac_t, depth, rss + prior_cost, rss,
-                iterations)
+                iterations, measured)
 
     def _propagate(self, state: _State, dt: float):
         """Return (rotation, vector, covariance) predicted dt seconds ahead."""
@@ -1129,10 +1189,8 @@ class Tracker:
                 covariance[rate, level] += extra * dt ** 2 / 2.0
                 covariance[rate, rate] += extra * dt
         if focal_pattern is not None:
-            focal = self._focal_selector @ vector
-            covariance += focal_pattern * np.multiply.outer(focal, focal)
-            if self._zoom_pairs is not None:
-                self._add_zoom_coupling(covariance, vector, dt)
+            gains = self._noise_gains(vector)
+            covariance += focal_pattern * np.multiply.outer(gains, gains)
         covariance += covariance.T
         covariance *= 0.5
         return rotation, vector, covariance
@@ -1141,48 +1199,43 @@ class Tracker:
         """Update kappa's least-squares sums with the fit's principal point and focal rates."""
         if self._zoom_pairs is None:
             return
-        pp, focal = self._zoom_pairs
-        rates = fit.vector[self._rates]
         lam = self.config.principal_point_zoom_forgetting
-        self._zoom_sums *= lam
-        self._zoom_sums[0] += rates[pp] * rates[focal]
-        self._zoom_sums[1] += rates[focal] ** 2
+        vector = fit.vector
+        (cross, power), sums = self._zoom_sums.tolist(), self._zoom_sums
+        for k, (pp, focal) in enumerate(self._zoom_rate_pairs):
+            pp_rate, focal_rate = vector.item(pp), vector.item(focal)
+            sums[0, k] = lam * cross[k] + pp_rate * focal_rate
+            sums[1, k] = lam * power[k] + focal_rate * focal_rate
 
     def _zoom_coupling(self) -> np.ndarray:
         """Return kappa for each coupled principal point coordinate (0 before any data)."""
-        cross, power = self._zoom_sums
-        kappa = np.divide(cross, power, out=np.zeros_like(cross), where=power > 0.0)
+        return np.array(self._zoom_kappa())
+
+    def _zoom_kappa(self) -> list:
+        """Return kappa (floats) for each coupled coordinate: cross / power, bounded."""
         bound = self.config.max_principal_point_zoom_coupling
-        return np.clip(kappa, -bound, bound)
+        cross, power = self._zoom_sums.tolist()
+        return [min(max(c / p if p > 0.0 else 0.0, -bound), bound)
+                for c, p in zip(cross, power)]
 
-    def _add_zoom_coupling(self, covariance: np.ndarray, vector: np.ndarray,
-                           dt: float) -> None:
+    def _noise_gains(self, vector: np.ndarray) -> np.ndarray:
         """
-        Add the principal point's share of the shared zoom noise over dt.
+        Return g with the zoom part of the process noise = pattern * g g^T (_dt_terms).
 
-        The zoom noise (focal_noise, relative) moves each focal length's rate by f w; a
-        principal point coordinate coupled by kappa moves by kappa f w. With h the internals'
-        responses (f on the focal lengths, kappa f on the coupled coordinates) the zoom's
-        noise is focal_noise^2 kron(C, h h^T) on the internals' (level, rate) rows, C as in
-        _focal_noise_pattern; the focal block is already in the covariance, so only the
-        blocks that involve a coupled coordinate are added.
+        g holds each focal length f on its level and rate entries and, for a principal point
+        coordinate the zoom moves (principal_point_zoom_forgetting in TrackerConfig), kappa
+        times its focal length on its own: the zoom noise (focal_noise, relative) moves a
+        focal length's rate by f w, and a coordinate coupled by kappa by kappa f w. Zero
+        elsewhere (and for kappa 0: a principal point that stays put).
         """
-        kappa = self._zoom_coupling()
-        if not np.any(kappa):
-            return
-        pp, focal = self._zoom_pairs
-        p = self._p
-        h = np.zeros(p)
-        focal_mask = self._focal
-        h[focal_mask] = vector[6:6 + p][focal_mask]
-        h[pp] = kappa * vector[6 + focal]
-        outer = np.multiply.outer(h, h)
-        outer[np.ix_(focal_mask, focal_mask)] = 0.0
-        q = self.config.focal_noise ** 2
-        level, rate = slice(6, 6 + p), self._rates
-        for rows, cols, c in ((level, level, dt ** 3 / 3.0), (level, rate, dt ** 2 / 2.0),
-                              (rate, level, dt ** 2 / 2.0), (rate, rate, dt)):
-            covariance[rows, cols] += q * c * outer
+        gains = self._focal_selector @ vector
+        if self._zoom_pairs is not None:
+            kappa = self._zoom_kappa()
+            if any(kappa):
+                for row, source, coupling in zip(self._coupled_rows, self._coupled_sources,
+                                                 kappa + kappa):
+                    gains[row] = coupling * vector.item(source)
+        return gains
 
     def _dt_terms(self, dt: float) -> tuple:
         """
@@ -1214,8 +1267,11 @@ class Tracker:
         The zoom noise scales with f: its spectral density over the focal lengths is
         focal_noise^2 f f^T (one shared relative zoom) + aspect_noise^2 diag(f^2); with
         rates it enters the (level, rate) blocks as kron([[dt^3/3, dt^2/2], [dt^2/2, dt]],
-        D), else as D dt (_add_noise). With g = _focal_selector @ x (each focal length on
-        its level and rate entries) that is M * g g^T, M holding kron(C, zoom + aspect I).
+        D), else as D dt (_add_noise). With g = _noise_gains(x) (each focal length on its
+        level and rate entries) that is M * g g^T, M holding kron(C, zoom + aspect I).
+        The principal point's share of the zoom (kappa f on its entries of g, see
+        _noise_gains) is focal_noise^2 kron(C, h h^T) over the internals, h the internals'
+        entries of g: M holds focal_noise^2 C on every internals pair but the focal pairs.
         None when the model estimates no focal length.
         """
         if self._focal_rows is None:
@@ -1227,6 +1283,13 @@ class Tracker:
         block = np.kron(coefficients, cfg.focal_noise ** 2 * np.ones((k, k))
                         + cfg.aspect_noise ** 2 * np.eye(k))
         pattern = np.zeros((self._n, self._n))
+        if self._zoom_pairs is not None:
+            q = cfg.focal_noise ** 2
+            p = self._p
+            level, rate = slice(6, 6 + p), self._rates
+            for rows, cols, c in ((level, level, dt ** 3 / 3.0), (level, rate, dt ** 2 / 2.0),
+                                  (rate, level, dt ** 2 / 2.0), (rate, rate, dt)):
+                pattern[rows, cols] = q * c
         pattern[np.ix_(self._focal_rows, self._focal_rows)] = block
         return pattern
 
@@ -1398,7 +1461,7 @@ class Tracker:
             pooled_rss, pooled_dof = rss, 2.0 * n_in - hat
             variances = np.full(n, sigma2)
             known = True
-        rotation, vector, covariance, res, _, depth, cost, rss, its = solved
+        rotation, vector, covariance, res, _, depth, cost, rss, its, _ = solved
         if not (np.all(np.isfinite(covariance)) and depth[inliers].min() > 0.0):
             return None
         both = np.concatenate((inliers, inliers))
@@ -1410,7 +1473,7 @@ class Tracker:
 
     def _residual_dof(self, solved, inliers, base) -> Tuple[float, float]:
         """Return a MAP solve's inlier residual sum (px^2) and the trace of its hat matrix."""
-        _, _, covariance, res, jac_t, _, _, _, _ = solved
+        _, _, covariance, res, jac_t, _, _, _, _, _ = solved
         m = self._m
         blocks = _blocks(jac_t, covariance[:m, :m])
         both = np.concatenate((inliers, inliers))
@@ -1569,10 +1632,14 @@ class _WorldProjector:
         self._projector = Projector(np.ascontiguousarray(points.T), model)
         self._internals = internals
         self._n2 = 2 * len(points)
+        self._source = points
 
     def bind(self, points: np.ndarray) -> None:
         """Project another frame's (n, 3) points, as many as before, with the same buffers."""
+        if points is self._source and not points.flags.writeable and points.flags.owndata:
+            return  # the same read-only points (the pipeline's matched map positions)
         self._projector.points_t = np.ascontiguousarray(points.T)
+        self._source = points
 
     def pixels(self, rotation: np.ndarray, vector: np.ndarray):
         """Return (predicted, depth, None): the projection alone, without its Jacobian."""
@@ -1610,10 +1677,32 @@ def _rotation_error(relative: np.ndarray):
 
 def _blocks(jac_t: np.ndarray, covariance: np.ndarray):
     """Return the entries (uu, vv, uv) of every landmark's 2x2 block J_i P J_i^T, px^2."""
-    n = jac_t.shape[1] // 2
+    spread, diagonal = _spread(jac_t, covariance)
+    return _blocks_of(spread, jac_t, diagonal)
+
+
+def _spread(jac_t: np.ndarray, covariance: np.ndarray):
+    """Return (P J^T, the diagonal of J P J^T: every landmark's uu then vv entries)."""
     spread = covariance @ jac_t
-    diagonal = (spread * jac_t).sum(axis=0)  # uu then vv
+    return spread, (spread * jac_t).sum(axis=0)
+
+
+def _blocks_of(spread: np.ndarray, jac_t: np.ndarray, diagonal: np.ndarray):
+    """Return _blocks' (uu, vv, uv) from _spread's (P J^T, diagonal)."""
+    n = jac_t.shape[1] // 2
     return diagonal[:n], diagonal[n:], (spread[:, :n] * jac_t[:, n:]).sum(axis=0)
+
+
+def _below(residuals: np.ndarray, variances: np.ndarray, gate: float) -> bool:
+    """
+    Return whether |r_i|^2 / variance_i is inside the gate for every landmark, with margin.
+
+    The margin (BOUND_MARGIN, relative) keeps a bound that is within rounding of the gate
+    from deciding for a distance that might be on its other side.
+    """
+    n = len(variances)
+    squares = residuals * residuals
+    return bool(((squares[:n] + squares[n:]) / variances).max() < gate * BOUND_MARGIN)
 
 
 def _largest(blocks) -> np.ndarray:
