@@ -308,8 +308,9 @@ class LocalizerPipeline:
         except REFUSALS as error:
             return replace(base, state=self._after_failure(), rejected_reason=_reason(error),
                            solve_time_s=time.perf_counter() - started)
-        estimate, factor = self._frame_covariance.report(estimate, points, pixels,
-                                                         variance_estimated=sigmas is None)
+        estimate, factor = self._frame_covariance.report(
+            estimate, points, pixels, variance_estimated=sigmas is None,
+            pose_parameters=3 if self.config.motion == 'planar' else 6)
         elapsed = time.perf_counter() - started
         inliers = int(np.count_nonzero(estimate.inliers))
         reason = self._gate(estimate) if math.isfinite(factor.total) else EXACT_FIT_REASON

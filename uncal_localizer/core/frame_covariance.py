@@ -103,14 +103,15 @@ class FrameCovariance:
         self.monitor.reset()
 
     def report(self, estimate: PoseEstimate, points: np.ndarray, pixels: np.ndarray,
-               variance_estimated: bool = True) -> tuple:
+               variance_estimated: bool = True, pose_parameters: int = 6) -> tuple:
         """
         Return (estimate with honest covariances, FrameCovarianceFactor); pool the frame.
 
         ``points`` (n, 3) and ``pixels`` (n, 2) are what the estimate was solved from (its
         ``inliers`` mask selects the used ones). ``variance_estimated``: the fit scaled its
         covariance by its own s^2 (no detector sigmas given); with given sigmas only the
-        correlation factor applies.
+        correlation factor applies. ``pose_parameters``: the pose's unknowns in the fit (6;
+        3 for planar motion's x, y, yaw).
         The factor is infinite when the frame's fit is exact (no spare equation, or
         residuals of zero): the caller must not publish that estimate.
         """
@@ -119,7 +120,7 @@ class FrameCovariance:
                            estimate.intrinsics) - pixels[inliers]
         if not np.all(np.isfinite(residual)):
             return estimate, FrameCovarianceFactor(1.0, 1.0)
-        free = 6 + len(estimate.intrinsics_names)
+        free = pose_parameters + len(estimate.intrinsics_names)
         if estimate.distortion is not None:
             free += len(estimate.distortion.covariance)
         dof = 2 * len(residual) - free
