@@ -111,7 +111,9 @@ class FrameCovariance:
         ``inliers`` mask selects the used ones). ``variance_estimated``: the fit scaled its
         covariance by its own s^2 (no detector sigmas given); with given sigmas only the
         correlation factor applies. ``pose_parameters``: the pose's unknowns in the fit (6;
-        3 for planar motion's x, y, yaw).
+        3 for planar motion's x, y, yaw). The residuals are the unweighted ones of the
+        inliers (the fit's robust weights are near 1 on them).
+
         The factor is infinite when the frame's fit is exact (no spare equation, or
         residuals of zero): the caller must not publish that estimate.
         """
