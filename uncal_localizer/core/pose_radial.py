@@ -31,9 +31,10 @@ from .cameras import CameraModel
 from .candidate import Candidate, Intrinsics
 from .errors import (ConvergenceError, DegenerateConfigurationError, LocalizationError,
                      TooFewLandmarksError)
-from .radial import (distortion_coefficients, DistortionEstimate, DISTORTIONS,
-                     make_radial_model,
-                     MIN_RADIAL_LANDMARKS, RadialCameraModel, RadialIntrinsics)
+from .radial import (conversion_radii, distortion_coefficients, DistortionEstimate,
+                     DISTORTIONS, division_to_plumb_bob, division_valid, DivisionCameraModel,
+                     DivisionIntrinsics, make_radial_model, MIN_RADIAL_LANDMARKS,
+                     RadialCameraModel, RadialIntrinsics)
 from .refine import refine
 from .solvers import radial1d
 from .validation import intrinsics_plausible, layout_rank
@@ -94,6 +95,19 @@ K2_SELECTION_ALPHA = 0.1
 K2_LAX_DOF = 28
 # Iterations of the quick radial fit behind the flag of a cold pinhole fit.
 QUICK_ITERATIONS = 10
+# auto's one-parameter lens is the division model (``radial.DivisionCameraModel``) unless
+# plumb_bob k1 fits the same inliers better by more than this many residual variances.
+# Both have one coefficient and differ in the r^4 term only (division: 2 lam^2), so with
+# few landmarks their residual sums differ by noise (bench.distortion, n = 12, sigma 1:
+# the difference's 10-90 % range within +-2 variances on every lens) while the division
+# fit's pose is the better one on division lenses and as good on Brown ones (ML fits from
+# auto's radial1 fit, 100 scenes, seed 17, x the floor, division / plumb_bob k1: n = 12
+# division k = -0.1, -0.2 1.02 / 1.06, 1.00 / 1.17; Brown k1 = -0.15, -0.3 1.02 / 1.00,
+# 1.03 / 1.01; n = 8 1.02 / 1.07, 1.08 / 0.95, 1.00 / 1.07, 0.96 / 1.00; choosing by the
+# residual sum alone: 1.06, 1.18, 1.00, 1.04 at n = 12). With many landmarks a Brown lens's
+# plumb_bob fit wins by far more than the margin. Published in plumb_bob all the same:
+# the nearest [k1, k2] over the image (``radial.division_to_plumb_bob``).
+PLUMB_BOB_MARGIN = 4.0
 
 
 class DistortionUnobservableError(DegenerateConfigurationError):
@@ -332,7 +346,10 @@ def fit_distorted(points, pixels, model: RadialCameraModel, sigmas, prior, image
 
 def _with_distortion(estimate, model: RadialCameraModel, statistic=float('nan'),
                      threshold=float('nan')):
-    k1, k2 = distortion_coefficients(estimate.intrinsics)
+    if isinstance(estimate.intrinsics, DivisionIntrinsics):
+        k1, k2 = estimate.intrinsics.lam, 0.0  # the solving model's; see ``publish``
+    else:
+        k1, k2 = distortion_coefficients(estimate.intrinsics)
     start = model.n_pinhole
     block = np.array(estimate.intrinsics_covariance[start:, start:], dtype=float)
     pinhole_names = estimate.intrinsics_names[:start]
@@ -569,25 +586,126 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
                                        _k1_alpha(again, dof))
                 if retried[0] > stat:
                     fit, (stat, critical) = again, retried
+        one, one_model = fit, model
+        division = _division_fit(points, pixels, fit, pinhole, sigmas, image_size,
+                                 threshold, robust_loss, loss_scale_px)
+        if division is not None and _prefer_division(points, pixels, fit, model, division,
+                                                     sigmas):
+            one, one_model = division, division_model(pinhole)
+            if verdict is None:
+                stat, critical = _nested_test(points, pixels, reached, pinhole, one,
+                                              one_model, sigmas, _k1_alpha(fit, dof))
         if stat > critical:
-            best = replace(fit, distortion=replace(fit.distortion, statistic=stat,
+            best = replace(one, distortion=replace(one.distortion, statistic=stat,
                                                    threshold=critical))
-            screen, _ = radial_score(points, pixels, best, pinhole, sigmas, terms=2)
-            if not screen > chdtri(1, K2_SCREEN_ALPHA):
-                return best
+            screen, _ = radial_score(points, pixels, fit, pinhole, sigmas, terms=2)
+            if not screen > chdtri(1, K2_SCREEN_ALPHA) or (
+                    one_model is not model and 2 * fit.num_inliers - model.n_parameters - 1
+                    < K2_LAX_DOF):
+                # With few landmarks a k2 beside the division lens fits noise (n = 12:
+                # the 3 of 100 division k = -0.2 views where it passed the 1 % test were
+                # 4-17 x the floor's error); it is weighed with many only.
+                return publish(best, image_size, pixels)
             rich = make_radial_model(pinhole, 'radial2')
             try:
-                second = fit_distorted(points, pixels, rich, sigmas, best.as_candidate(),
+                second = fit_distorted(points, pixels, rich, sigmas, fit.as_candidate(),
                                        image_size, threshold, robust_loss, loss_scale_px, rng)
             except (ConvergenceError, np.linalg.LinAlgError, ArithmeticError):
-                return best
+                return publish(best, image_size, pixels)
             lax = 2 * second.num_inliers - rich.n_parameters >= K2_LAX_DOF
-            stat, critical = _nested_test(points, pixels, best, model, second, rich, sigmas,
-                                          K2_SELECTION_ALPHA if lax else SELECTION_ALPHA)
+            stat, critical = _nested_test(points, pixels, best, one_model, second, rich,
+                                          sigmas, K2_SELECTION_ALPHA if lax else SELECTION_ALPHA)
             if stat > critical:
                 return replace(second, distortion=replace(second.distortion, statistic=stat,
                                                           threshold=critical))
-            return best
+            return publish(best, image_size, pixels)
     plain = pinhole_cold() or pinhole_solve(None)  # the second call raises its refusal
     return flag_pinhole(points, pixels, plain, pinhole, sigmas, image_size, threshold, rng,
                         radial_start=fit is None or reached is None)
+
+
+def division_model(pinhole: CameraModel) -> DivisionCameraModel:
+    """Return ``pinhole`` with the division coefficient free (auto's one-parameter lens)."""
+    return DivisionCameraModel(pinhole.name, pinhole.fixed, 1)
+
+
+def _division_fit(points, pixels, fit, pinhole: CameraModel, sigmas, image_size, threshold,
+                  robust_loss, loss_scale_px):
+    """
+    Return the division-model fit reached from a plumb_bob radial1 fit, or None.
+
+    Started at its pose and internals with lam = k1 (the two lenses agree to first order),
+    refined on its inliers with ``pose``'s outlier handling; None when it does not converge,
+    its internals are implausible or a landmark falls outside the division model's domain.
+    The estimate carries DivisionIntrinsics: ``publish`` turns it into plumb_bob.
+    """
+    from . import pose as _pose
+    model = division_model(pinhole)
+    k = fit.intrinsics
+    start = Candidate(fit.rotation, fit.translation, model.coerce(k))
+    inliers = np.asarray(fit.inliers, dtype=bool)
+    sigma2 = fit.rms_px ** 2 * fit.num_inliers / max(
+        fit.num_inliers - 0.5 * model.n_parameters, 1.0)
+    result, mask, iterations = _pose._final_fit(points, pixels, start, model, inliers, sigmas,
+                                                robust_loss, loss_scale_px, threshold, sigma2)
+    if result is None or result.status != 'converged':
+        return None
+    candidate = result.candidate
+    if not intrinsics_plausible(candidate.intrinsics, image_size, pixels) or \
+            not division_valid(candidate.intrinsics.lam, points[mask], candidate):
+        return None
+    estimate = _pose._estimate(result, mask, model, 'reprojection',
+                               fit.iterations + iterations, fit.cold_start,
+                               fit.fallback_reason)
+    return _with_distortion(estimate, model)
+
+
+def _prefer_division(points, pixels, fit, model: RadialCameraModel, division,
+                     sigmas) -> bool:
+    """
+    Return whether auto's one-parameter lens is the division fit rather than plumb_bob's.
+
+    Both refitted by least squares on the plumb_bob fit's inliers; the division model is
+    kept unless plumb_bob's residual sum is lower by PLUMB_BOB_MARGIN residual variances.
+    """
+    mask = np.asarray(fit.inliers, dtype=bool)
+    if np.count_nonzero(mask & ~np.asarray(division.inliers, dtype=bool)):
+        # The division fit dropped landmarks plumb_bob explains: compare on its own.
+        mask = np.asarray(division.inliers, dtype=bool)
+    plumb = _rss_on(points, pixels, fit, model, mask, sigmas)
+    divided = _rss_on(points, pixels, division, division_model(model.pinhole), mask, sigmas)
+    if divided is None or divided[1] <= 0:
+        return False
+    if plumb is None:
+        return True
+    variance = 1.0 if sigmas is not None else divided[0] / divided[1]
+    return not plumb[0] < divided[0] - PLUMB_BOB_MARGIN * variance
+
+
+def publish(estimate, image_size, pixels):
+    """
+    Return a distorted estimate in the published model: plumb_bob (k1, k2).
+
+    A plumb_bob estimate is returned as it is. A division-model one keeps its pose, pose
+    covariance and pinhole internals; its lam becomes the nearest plumb_bob [k1, k2] over
+    the image (``radial.division_to_plumb_bob`` out to the farthest image corner or
+    landmark), model 'radial2', covariance J var(lam) J^T (rank one: k2 follows k1 through
+    the division lens), ``solved_in`` 'division'.
+    """
+    intrinsics = estimate.intrinsics
+    if not isinstance(intrinsics, DivisionIntrinsics):
+        return estimate
+    lam = intrinsics.lam
+    radii = conversion_radii(intrinsics, image_size,
+                             np.asarray(pixels)[np.asarray(estimate.inliers, dtype=bool)])
+    coefficients, jacobian = division_to_plumb_bob(lam, radii)
+    k1, k2 = (float(c) for c in coefficients)
+    variance = float(estimate.distortion.covariance[0, 0])
+    old = estimate.distortion
+    distortion = DistortionEstimate('radial2', np.array([k1, k2]),
+                                    variance * np.outer(jacobian, jacobian), old.statistic,
+                                    old.threshold, solved_in='division',
+                                    solved_coefficients=np.array([lam]))
+    published = RadialIntrinsics(intrinsics.fx, intrinsics.fy, intrinsics.u0, intrinsics.v0,
+                                 k1, k2)
+    return replace(estimate, intrinsics=published, distortion=distortion)

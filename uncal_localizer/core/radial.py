@@ -19,7 +19,7 @@ d(u, v) / d(a, b) = diag(fx, fy) (L I + 2 L' (a, b)^T (a, b)), L' = k1 + 2 k2 r^
 """
 
 from dataclasses import dataclass
-from typing import Tuple
+from typing import Optional, Tuple
 
 import numpy as np
 
@@ -72,7 +72,11 @@ class DistortionEstimate:
     ``coefficients`` is (k1, k2) (k2 = 0 for 'radial1'); ``covariance`` is over the free
     ones ((1, 1) or (2, 2)), marginalised over pose and internals. ``statistic`` is the
     model-selection F statistic against the pinhole fit on the same landmarks and
-    ``threshold`` its critical value (NaN when no test was run).
+    ``threshold`` its critical value (NaN when no test was run). ``solved_in`` is the lens
+    model the solver fitted: 'plumb_bob' (the coefficients are the fit's), or 'division'
+    (auto's one-parameter lens, ``DivisionCameraModel``, with ``solved_coefficients``
+    (lam,); the published k1, k2 are its nearest plumb_bob lens over the image and their
+    covariance is lam's, propagated: rank one).
     """
 
     model: str
@@ -80,6 +84,8 @@ class DistortionEstimate:
     covariance: np.ndarray
     statistic: float = float('nan')
     threshold: float = float('nan')
+    solved_in: str = 'plumb_bob'
+    solved_coefficients: Optional[np.ndarray] = None
 
     @property
     def plumb_bob(self) -> Tuple[float, float, float, float, float]:
@@ -258,16 +264,13 @@ class RadialProjector:
         """Return (u;v stacked (2n,), depths (n,), J^T (6 + p, 2n)) for X_cam = R X + t."""
         model, m = self.model, self._m
         fx, fy, u0, v0 = model.expand(params)
-        k1 = float(params[m])
-        k2 = float(params[m + 1]) if model.terms > 1 else 0.0
         cam = rotation @ self.points_t
         cam += translation[:, None]
         x, y, z = cam
         iz = 1.0 / z
         ab = cam[:2] * iz
         r2 = ab[0] * ab[0] + ab[1] * ab[1]
-        lens = 1.0 + r2 * (k1 + k2 * r2)
-        slope = 2.0 * (k1 + 2.0 * k2 * r2)
+        lens, slope, lens_terms = self._lens(r2, params)
         focal = self._focal
         focal[0, 0], focal[1, 0] = fx, fy
         centre = self._centre
@@ -277,7 +280,8 @@ class RadialProjector:
         predicted += centre
         jv = self._view
         # d(u, v)/d X_cam = diag(fx, fy) (L I + L'' (a, b)^T (a, b)) (1 / z) [I | -(a, b)]
-        # with L'' = 2 (k1 + 2 k2 r^2): rows (m11, m12, -(m11 a + m12 b)) / z for u.
+        # with L'' = 2 dL / dr^2 (plumb_bob: 2 (k1 + 2 k2 r^2)): rows (m11, m12,
+        # -(m11 a + m12 b)) / z for u.
         fiz = focal * iz
         sab = slope * ab
         g0, g1, g2 = jv[0], jv[1], jv[2]
@@ -297,8 +301,173 @@ class RadialProjector:
         elif name == 'square' or name == 'focal':
             jv[6] = scaled
         radial = ab * focal
+        self._coefficient_columns(jv, m, radial, r2, lens_terms)
+        return predicted.ravel(), z, self._jac_t.copy()
+
+    def _lens(self, r2: np.ndarray, params: np.ndarray) -> tuple:
+        """Return (L, 2 dL / dr^2, extra) of plumb_bob at r^2 (``extra``: unused)."""
+        m = self._m
+        k1 = float(params[m])
+        k2 = float(params[m + 1]) if self.model.terms > 1 else 0.0
+        return 1.0 + r2 * (k1 + k2 * r2), 2.0 * (k1 + 2.0 * k2 * r2), None
+
+    def _coefficient_columns(self, jv, m: int, radial: np.ndarray, r2: np.ndarray,
+                             extra) -> None:
+        """Write d(u, v)/d(k1, k2) = (fx a, fy b) r^2 (r^4) given ``radial`` = (fx a, fy b)."""
         radial *= r2
         jv[6 + m] = radial
-        if model.terms > 1:
+        if self.model.terms > 1:
             np.multiply(radial, r2, out=jv[7 + m])
-        return predicted.ravel(), z, self._jac_t.copy()
+
+
+@dataclass(frozen=True)
+class DivisionIntrinsics(Intrinsics):
+    """
+    Pinhole internals plus the one-parameter division coefficient (a solving model only).
+
+    Undistorted normalised coordinates are the distorted ones over 1 + lam r_d^2
+    (Fitzgibbon 2001); ``DivisionCameraModel`` fits it, ``division_to_plumb_bob`` turns it
+    into the published plumb_bob k1, k2. Never leaves the solver: ``project`` and
+    ``undistort_pixels`` read plumb_bob coefficients only.
+    """
+
+    lam: float = 0.0
+
+
+# The division model's forward map needs 1 - 4 lam r^2 > 0 (always for a barrel lam < 0);
+# beyond, the projection is clamped there and the fit is refused (``division_valid``).
+DIVISION_MIN_DISCRIMINANT = 1e-6
+# Grid (columns, rows) over the image on which the division lens is converted to plumb_bob.
+CONVERSION_GRID = (17, 13)
+
+
+def division_lens(r2: np.ndarray, lam: float) -> tuple:
+    """
+    Return (L, dL / dr^2, dL / dlam) of the division model at undistorted radii^2 ``r2``.
+
+    With a_u = a_d / (1 + lam r_d^2) the distorted point is a_d = L a_u with
+    L = 2 / (1 + sqrt(1 - 4 lam r_u^2)) (the root that tends to 1 as lam -> 0).
+    """
+    disc = np.maximum(1.0 - 4.0 * lam * r2, DIVISION_MIN_DISCRIMINANT)
+    root = np.sqrt(disc)
+    lens = 2.0 / (1.0 + root)
+    common = 4.0 / ((1.0 + root) ** 2 * root)
+    return lens, lam * common, r2 * common
+
+
+def division_valid(lam: float, points, candidate) -> bool:
+    """Return whether every landmark lies where the division model's forward map exists."""
+    cam = points @ candidate.rotation.T + candidate.translation
+    ab = cam[:, :2] / cam[:, 2:3]
+    r2 = float(np.max(np.einsum('ij,ij->i', ab, ab)))
+    return 1.0 - 4.0 * lam * r2 > DIVISION_MIN_DISCRIMINANT
+
+
+@dataclass(frozen=True)
+class DivisionCameraModel(RadialCameraModel):
+    """A pinhole CameraModel (free, square, focal) with the division coefficient lam free."""
+
+    terms: int = 1
+
+    @property
+    def distortion(self) -> str:
+        """Return the solving model's name, 'division'."""
+        return 'division'
+
+    @property
+    def internal_names(self) -> Tuple[str, ...]:
+        """Return the names of the free internals, then 'lambda'."""
+        return _INTERNAL_NAMES[self.name] + ('lambda',)
+
+    def pack(self, intrinsics: Intrinsics) -> np.ndarray:
+        """
+        Return the free internals and lam as a vector.
+
+        From plumb_bob internals lam = k1, the division lens's first-order term.
+        """
+        base = self.pinhole.pack(intrinsics)
+        if isinstance(intrinsics, DivisionIntrinsics):
+            lam = intrinsics.lam
+        else:
+            lam = distortion_coefficients(intrinsics)[0]
+        return np.concatenate((base, (float(lam),)))
+
+    def unpack(self, params: np.ndarray) -> DivisionIntrinsics:
+        """Return the DivisionIntrinsics for a parameter vector."""
+        p = np.asarray(params, dtype=float)
+        fx, fy, u0, v0 = self.expand(p)
+        return DivisionIntrinsics(fx, fy, u0, v0, float(p[self.n_pinhole]))
+
+    def coerce(self, intrinsics: Intrinsics) -> DivisionIntrinsics:
+        """Return the nearest internals this model can represent (held values imposed)."""
+        return self.unpack(self.pack(intrinsics))
+
+    def projector(self, points_t: np.ndarray) -> 'DivisionProjector':
+        """Return the projection + Jacobian evaluator for (3, n) points."""
+        return DivisionProjector(points_t, self)
+
+
+class DivisionProjector(RadialProjector):
+    """RadialProjector with the division lens L(r^2; lam) (see ``division_lens``)."""
+
+    def _lens(self, r2: np.ndarray, params: np.ndarray) -> tuple:
+        """Return (L, 2 dL / dr^2, dL / dlam) of the division lens at r^2."""
+        lens, slope, derivative = division_lens(r2, float(params[self._m]))
+        return lens, 2.0 * slope, derivative
+
+    def _coefficient_columns(self, jv, m: int, radial: np.ndarray, r2: np.ndarray,
+                             extra) -> None:
+        """Write d(u, v)/d lam = (fx a, fy b) dL / dlam."""
+        radial *= extra
+        jv[6 + m] = radial
+
+
+def conversion_radii(intrinsics: Intrinsics, image_size=None, pixels=None) -> np.ndarray:
+    """
+    Return the distorted normalised radii over which the plumb_bob lens must match.
+
+    A CONVERSION_GRID grid over the image (``image_size``), else over the landmark pixels'
+    bounding box, with the pixels themselves; radii from the principal point, in
+    normalised coordinates of the distorted image.
+    """
+    k = intrinsics
+    if image_size is not None:
+        low, high = np.zeros(2), np.array([float(image_size[0]), float(image_size[1])])
+    elif pixels is not None and len(pixels):
+        low, high = np.min(pixels, axis=0), np.max(pixels, axis=0)
+    else:
+        raise LocalizationError('the plumb_bob conversion needs the image size or pixels')
+    u, v = np.meshgrid(np.linspace(low[0], high[0], CONVERSION_GRID[0]),
+                       np.linspace(low[1], high[1], CONVERSION_GRID[1]))
+    samples = [np.column_stack((u.ravel(), v.ravel()))]
+    if pixels is not None and len(pixels):
+        samples.append(np.asarray(pixels, dtype=float))
+    offsets = np.concatenate(samples) - (k.u0, k.v0)
+    return np.hypot(offsets[:, 0] / k.fx, offsets[:, 1] / k.fy)
+
+
+def _nearest_plumb_bob(lam: float, radii: np.ndarray) -> np.ndarray:
+    r_d = radii
+    r_u = r_d / (1.0 + lam * r_d * r_d)
+    # d r_u / d r_d: a distorted-radius error e moves the undistorted point by e this much.
+    gain = (1.0 - lam * r_d * r_d) / (1.0 + lam * r_d * r_d) ** 2
+    r2 = r_u * r_u
+    design = np.column_stack((r_u * r2, r_u * r2 * r2)) * gain[:, None]
+    return np.linalg.lstsq(design, (r_d - r_u) * gain, rcond=None)[0]
+
+
+def division_to_plumb_bob(lam: float, radii: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Return (k1, k2) of the plumb_bob lens nearest the division lens, and d(k1, k2) / dlam.
+
+    Nearest as ``cv2.undistortPoints`` sees it: least squares over the distorted radii
+    ``radii`` (``conversion_radii``: the image) of the error plumb_bob's inverse leaves in
+    the undistorted point, r_u (1 + k1 r_u^2 + k2 r_u^4) - r_d to first order, times
+    d r_u / d r_d, with r_u = r_d / (1 + lam r_d^2) the division lens's undistortion.
+    Linear in (k1, k2); the derivative (central differences) propagates lam's variance.
+    """
+    radii = np.asarray(radii, dtype=float)
+    h = 1e-6 * max(1.0, abs(lam))
+    derivative = (_nearest_plumb_bob(lam + h, radii) - _nearest_plumb_bob(lam - h, radii)) / (
+        2.0 * h)
+    return _nearest_plumb_bob(lam, radii), derivative
