@@ -138,3 +138,19 @@ def test_auto_keeps_plumb_bob_where_it_fits_better():
                          rng=index)
         assert est.distortion.solved_in == 'plumb_bob'
         assert abs(est.distortion.coefficients[0] + 0.3) < 0.1
+
+
+def test_warm_auto_from_a_division_fit_refits_the_division_lens():
+    """A warm auto solve from a division-lens estimate stays in the division model."""
+    rng = np.random.default_rng(47)
+    scene, pixels, truth = division_scene(rng, 20)
+    first = pixels + 0.3 * rng.standard_normal(pixels.shape)
+    cold = solve_pose(scene.points_world, first, image_size=SIZE, distortion='auto', rng=1)
+    assert cold.distortion.solved_in == 'division'
+    second = pixels + 0.3 * rng.standard_normal(pixels.shape)
+    warm = solve_pose(scene.points_world, second, image_size=SIZE, distortion='auto',
+                      prior=cold)
+    assert not warm.cold_start and warm.distortion.solved_in == 'division'
+    assert abs(warm.distortion.solved_coefficients[0] - LAM) < 0.1
+    assert isinstance(warm.intrinsics, RadialIntrinsics)
+    assert np.linalg.norm(warm.camera_position - scene.truth.camera_position) < 0.05

@@ -464,6 +464,8 @@ def _solve_distortion(points, pixels, sigmas, distortion: str, *, prior, model: 
                 'confidence': options['confidence'], 'max_samples': options['max_samples']}
     threshold = float(options['inlier_threshold_px'])
     prior_candidate = None if prior is None else _as_candidate(prior)
+    if distortion == 'auto' and prior_candidate is not None:
+        prior_candidate = pose_radial.solving_prior(prior, prior_candidate)
     if distortion == 'auto':
         pinhole_prior = None if prior_candidate is None else Candidate(
             prior_candidate.rotation, prior_candidate.translation,

@@ -34,7 +34,7 @@ from .errors import (ConvergenceError, DegenerateConfigurationError, Localizatio
 from .radial import (conversion_radii, distortion_coefficients, DistortionEstimate,
                      DISTORTIONS, division_to_plumb_bob, division_valid, DivisionCameraModel,
                      DivisionIntrinsics, make_radial_model, MIN_RADIAL_LANDMARKS,
-                     RadialCameraModel, RadialIntrinsics)
+                     project, RadialCameraModel, RadialIntrinsics)
 from .refine import refine
 from .solvers import radial1d
 from .validation import intrinsics_plausible, layout_rank
@@ -451,15 +451,18 @@ def solve_auto(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, prio
     while each pays against the one before, once the score test at the warm pinhole fit
     says distortion could pay (else that fit). From a prior with distortion, its
     model is fitted warm and kept while its coefficients pass the Wald test (the cold start
-    chose the order; a warm solve does not revisit it), else the full selection runs.
+    chose the order; a warm solve does not revisit it), else the full selection runs; a
+    prior solved in the division model (``solving_prior``) is refitted in it.
     """
     if pinhole.name == 'calibrated' or len(points) < MIN_RADIAL_LANDMARKS or (
             pinhole.name in ('free', 'square') and layout_rank(points) < 3):
         return flag_pinhole(points, pixels, pinhole_solve(), pinhole, sigmas, image_size,
                             threshold, rng)
     terms = _terms(prior)
-    if terms:
-        model = make_radial_model(pinhole, f'radial{terms}')
+    divided = prior is not None and isinstance(prior.intrinsics, DivisionIntrinsics)
+    if terms or divided:
+        model = division_model(pinhole) if divided else make_radial_model(
+            pinhole, f'radial{terms}')
         try:
             fit = fit_distorted(points, pixels, model, sigmas, prior, image_size, threshold,
                                 robust_loss, loss_scale_px, rng)
@@ -468,20 +471,20 @@ def solve_auto(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, prio
         if fit is not None and not fit.cold_start:
             stat, critical = _wald_test(fit, model, sigmas is not None)
             if stat > critical:
-                return replace(fit, distortion=replace(fit.distortion, statistic=stat,
-                                                       threshold=critical))
+                return publish(replace(fit, distortion=replace(
+                    fit.distortion, statistic=stat, threshold=critical)), image_size, pixels)
     if prior is None:
         return _auto_cold(points, pixels, pinhole_solve, pinhole, sigmas, image_size,
                           threshold, robust_loss, loss_scale_px, rng)
     pinhole_fit = pinhole_solve()
-    if not terms and not pinhole_fit.cold_start:
+    if not (terms or divided) and not pinhole_fit.cold_start:
         # A warm pinhole fit from a pinhole prior: the cold start found no distortion
         # worth its coefficient; the local score test says whether that changed.
         statistic, dof = radial_score(points, pixels, pinhole_fit, pinhole, sigmas)
         if not radial_pattern(statistic, dof):
             return pinhole_fit
     best, best_model = pinhole_fit, pinhole
-    start = None if terms else prior
+    start = None if terms or divided else prior
     for distortion in DISTORTIONS[1:]:
         model = make_radial_model(pinhole, distortion)
         if best is not pinhole_fit:
@@ -577,24 +580,28 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
             reached = result.candidate
     if verdict is not None or (fit is not None and reached is not None):
         dof = 2 * fit.num_inliers - model.n_parameters
-        stat, critical = verdict or _nested_test(points, pixels, reached, pinhole, fit, model,
-                                                 sigmas, _k1_alpha(fit, dof))
+        divided = division_model(pinhole)
+
+        def one_parameter(radial):
+            """Return (lens fit, its model, its test against the pinhole fit ``reached``)."""
+            division = _division_fit(points, pixels, radial, pinhole, sigmas, image_size,
+                                     robust_loss, loss_scale_px)
+            if division is not None and _prefer_division(points, pixels, radial, division,
+                                                          sigmas):
+                chosen, chosen_model = division[0], divided
+            else:
+                chosen, chosen_model = radial, model
+            return chosen, chosen_model, verdict or _nested_test(
+                points, pixels, reached, pinhole, chosen, chosen_model, sigmas,
+                _k1_alpha(radial, dof))
+
+        one, one_model, (stat, critical) = one_parameter(fit)
         if stat < 0.0:
             again = fit_from(reached)
             if again is not None:
-                retried = _nested_test(points, pixels, reached, pinhole, again, model, sigmas,
-                                       _k1_alpha(again, dof))
-                if retried[0] > stat:
-                    fit, (stat, critical) = again, retried
-        one, one_model = fit, model
-        division = _division_fit(points, pixels, fit, pinhole, sigmas, image_size,
-                                 threshold, robust_loss, loss_scale_px)
-        if division is not None and _prefer_division(points, pixels, fit, model, division,
-                                                     sigmas):
-            one, one_model = division, division_model(pinhole)
-            if verdict is None:
-                stat, critical = _nested_test(points, pixels, reached, pinhole, one,
-                                              one_model, sigmas, _k1_alpha(fit, dof))
+                retried = one_parameter(again)
+                if retried[2][0] > stat:
+                    fit, (one, one_model, (stat, critical)) = again, retried
         if stat > critical:
             best = replace(one, distortion=replace(one.distortion, statistic=stat,
                                                    threshold=critical))
@@ -629,57 +636,70 @@ def division_model(pinhole: CameraModel) -> DivisionCameraModel:
     return DivisionCameraModel(pinhole.name, pinhole.fixed, 1)
 
 
-def _division_fit(points, pixels, fit, pinhole: CameraModel, sigmas, image_size, threshold,
-                  robust_loss, loss_scale_px):
+def _division_fit(points, pixels, fit, pinhole: CameraModel, sigmas, image_size, robust_loss,
+                  loss_scale_px):
     """
-    Return the division-model fit reached from a plumb_bob radial1 fit, or None.
+    Return (the division-model fit reached from a plumb_bob radial1 fit, its RSS) or None.
 
     Started at its pose and internals with lam = k1 (the two lenses agree to first order),
-    refined on its inliers with ``pose``'s outlier handling; None when it does not converge,
+    refined on its inliers (the two lenses are near enough that the plumb_bob fit's outlier
+    classification stands) with the same loss; None when it does not converge,
     its internals are implausible or a landmark falls outside the division model's domain.
     The estimate carries DivisionIntrinsics: ``publish`` turns it into plumb_bob.
     """
     from . import pose as _pose
     model = division_model(pinhole)
-    k = fit.intrinsics
-    start = Candidate(fit.rotation, fit.translation, model.coerce(k))
-    inliers = np.asarray(fit.inliers, dtype=bool)
-    sigma2 = fit.rms_px ** 2 * fit.num_inliers / max(
+    start = Candidate(fit.rotation, fit.translation, model.coerce(fit.intrinsics))
+    mask = np.asarray(fit.inliers, dtype=bool)
+    variance = fit.rms_px ** 2 * fit.num_inliers / max(
         fit.num_inliers - 0.5 * model.n_parameters, 1.0)
-    result, mask, iterations = _pose._final_fit(points, pixels, start, model, inliers, sigmas,
-                                                robust_loss, loss_scale_px, threshold, sigma2)
-    if result is None or result.status != 'converged':
+    result = refine(points, pixels, start, model, sigmas=sigmas, robust_loss=robust_loss,
+                    loss_scale_px=_pose._loss_scale(loss_scale_px, variance),
+                    mask=None if mask.all() else mask)
+    if result.status != 'converged':
         return None
     candidate = result.candidate
     if not intrinsics_plausible(candidate.intrinsics, image_size, pixels) or \
             not division_valid(candidate.intrinsics.lam, points[mask], candidate):
         return None
     estimate = _pose._estimate(result, mask, model, 'reprojection',
-                               fit.iterations + iterations, fit.cold_start,
+                               fit.iterations + result.iterations, fit.cold_start,
                                fit.fallback_reason)
-    return _with_distortion(estimate, model)
+    return _with_distortion(estimate, model), _weighted_rss(result.residuals, mask, sigmas)
 
 
-def _prefer_division(points, pixels, fit, model: RadialCameraModel, division,
-                     sigmas) -> bool:
+def _weighted_rss(residuals: np.ndarray, mask: np.ndarray, sigmas) -> float:
+    """Return the (1 / sigma^2 weighted) residual sum of squares of (n, 2) residuals on mask."""
+    squared = np.sum(residuals[mask] ** 2, axis=1)
+    if sigmas is not None:
+        squared = squared / np.square(np.asarray(sigmas, dtype=float)[mask])
+    return float(np.sum(squared))
+
+
+def _prefer_division(points, pixels, fit, division, sigmas) -> bool:
     """
     Return whether auto's one-parameter lens is the division fit rather than plumb_bob's.
 
-    Both refitted by least squares on the plumb_bob fit's inliers; the division model is
-    kept unless plumb_bob's residual sum is lower by PLUMB_BOB_MARGIN residual variances.
+    ``division``: (estimate, RSS) of ``_division_fit``, on the plumb_bob fit's inliers. The
+    residual sums of squares as fitted (optima of the same loss on the same inliers): the
+    division model is kept unless plumb_bob's is lower by PLUMB_BOB_MARGIN residual
+    variances.
     """
+    estimate, divided = division
     mask = np.asarray(fit.inliers, dtype=bool)
-    if np.count_nonzero(mask & ~np.asarray(division.inliers, dtype=bool)):
-        # The division fit dropped landmarks plumb_bob explains: compare on its own.
-        mask = np.asarray(division.inliers, dtype=bool)
-    plumb = _rss_on(points, pixels, fit, model, mask, sigmas)
-    divided = _rss_on(points, pixels, division, division_model(model.pinhole), mask, sigmas)
-    if divided is None or divided[1] <= 0:
+    dof = 2 * int(np.count_nonzero(mask)) - estimate_parameters(fit)
+    if dof <= 0:
         return False
-    if plumb is None:
-        return True
-    variance = 1.0 if sigmas is not None else divided[0] / divided[1]
-    return not plumb[0] < divided[0] - PLUMB_BOB_MARGIN * variance
+    plumb = _weighted_rss(project(points, fit.rotation, fit.translation, fit.intrinsics)
+                          - pixels, mask, sigmas)
+    variance = 1.0 if sigmas is not None else divided / dof
+    return not plumb < divided - PLUMB_BOB_MARGIN * variance
+
+
+def estimate_parameters(estimate) -> int:
+    """Return the number of parameters a distorted estimate fitted (pose, internals, lens)."""
+    return 6 + len(estimate.intrinsics_names) + (
+        0 if estimate.distortion is None else len(estimate.distortion.covariance))
 
 
 def publish(estimate, image_size, pixels):
@@ -709,3 +729,20 @@ def publish(estimate, image_size, pixels):
     published = RadialIntrinsics(intrinsics.fx, intrinsics.fy, intrinsics.u0, intrinsics.v0,
                                  k1, k2)
     return replace(estimate, intrinsics=published, distortion=distortion)
+
+
+def solving_prior(prior, candidate: Candidate) -> Candidate:
+    """
+    Return the Candidate a warm ``auto`` solve starts from, in the lens model it was solved in.
+
+    ``prior`` is what solve_pose was given; a PoseEstimate whose distortion was solved in
+    the division model (``publish``) restarts there (DivisionIntrinsics with its lam), so
+    the track keeps the lens the cold start chose; anything else is ``candidate`` as it is.
+    """
+    distortion = getattr(prior, 'distortion', None)
+    if distortion is None or distortion.solved_in != 'division':
+        return candidate
+    k = candidate.intrinsics
+    lam = float(distortion.solved_coefficients[0])
+    return Candidate(candidate.rotation, candidate.translation,
+                     DivisionIntrinsics(k.fx, k.fy, k.u0, k.v0, lam))

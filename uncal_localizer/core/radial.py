@@ -448,12 +448,17 @@ def conversion_radii(intrinsics: Intrinsics, image_size=None, pixels=None) -> np
 
 def _nearest_plumb_bob(lam: float, radii: np.ndarray) -> np.ndarray:
     r_d = radii
-    r_u = r_d / (1.0 + lam * r_d * r_d)
+    s = lam * r_d * r_d
+    r_u = r_d / (1.0 + s)
     # d r_u / d r_d: a distorted-radius error e moves the undistorted point by e this much.
-    gain = (1.0 - lam * r_d * r_d) / (1.0 + lam * r_d * r_d) ** 2
-    r2 = r_u * r_u
-    design = np.column_stack((r_u * r2, r_u * r2 * r2)) * gain[:, None]
-    return np.linalg.lstsq(design, (r_d - r_u) * gain, rcond=None)[0]
+    gain = (1.0 - s) / (1.0 + s) ** 2
+    r3 = r_u * r_u * r_u * gain
+    r5 = r3 * r_u * r_u
+    target = (r_d - r_u) * gain
+    a, b, c = r3 @ r3, r3 @ r5, r5 @ r5
+    y0, y1 = r3 @ target, r5 @ target
+    det = a * c - b * b
+    return np.array([(c * y0 - b * y1) / det, (a * y1 - b * y0) / det])
 
 
 def division_to_plumb_bob(lam: float, radii: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
