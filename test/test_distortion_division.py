@@ -76,7 +76,7 @@ def test_division_to_plumb_bob_is_the_nearest_plumb_bob_lens_over_the_image():
     plus, _ = division_to_plumb_bob(LAM + h, radii)
     assert np.allclose((plus - (k1, k2)) / h, jacobian, rtol=1e-4)
     # cv2.undistortPoints with the published K and D undoes the division lens over the
-    # image to about half a pixel RMS (the image grid; up to 3.7 px at the far corner,
+    # image to about half a pixel RMS (the image grid; up to 2 px at the far corner,
     # where plumb_bob's two terms cannot follow this k = -0.2 lens).
     u, v = np.meshgrid(np.linspace(0, SIZE[0], 33), np.linspace(0, SIZE[1], 25))
     grid = np.column_stack((u.ravel(), v.ravel()))
@@ -84,7 +84,7 @@ def test_division_to_plumb_bob_is_the_nearest_plumb_bob_lens_over_the_image():
     ours = cv2.undistortPoints(grid.reshape(-1, 1, 2), published.matrix,
                                np.array(published.plumb_bob), P=published.matrix)
     error = np.linalg.norm(ours.reshape(-1, 2) - undistort_division(grid, k), axis=1)
-    assert np.sqrt(np.mean(error ** 2)) < 0.6 and error.max() < 4.0
+    assert np.sqrt(np.mean(error ** 2)) < 0.7 and error.max() < 2.5
     # k1 alone (the first-order term, lam) would leave tens of pixels.
     alone = cv2.undistortPoints(grid.reshape(-1, 1, 2), published.matrix,
                                 np.array((LAM, 0.0, 0.0, 0.0, 0.0)), P=published.matrix)

@@ -471,8 +471,7 @@ def solve_auto(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, prio
         if fit is not None and not fit.cold_start:
             stat, critical = _wald_test(fit, model, sigmas is not None)
             if stat > critical:
-                return publish(replace(fit, distortion=replace(
-                    fit.distortion, statistic=stat, threshold=critical)), image_size, pixels)
+                return publish(fit, image_size, pixels, stat, critical)
     if prior is None:
         return _auto_cold(points, pixels, pinhole_solve, pinhole, sigmas, image_size,
                           threshold, robust_loss, loss_scale_px, rng)
@@ -702,29 +701,34 @@ def estimate_parameters(estimate) -> int:
         0 if estimate.distortion is None else len(estimate.distortion.covariance))
 
 
-def publish(estimate, image_size, pixels):
+def publish(estimate, image_size, pixels, statistic=None, threshold=None):
     """
     Return a distorted estimate in the published model: plumb_bob (k1, k2).
 
     A plumb_bob estimate is returned as it is. A division-model one keeps its pose, pose
     covariance and pinhole internals; its lam becomes the nearest plumb_bob [k1, k2] over
-    the image (``radial.division_to_plumb_bob`` out to the farthest image corner or
-    landmark), model 'radial2', covariance J var(lam) J^T (rank one: k2 follows k1 through
-    the division lens), ``solved_in`` 'division'.
+    the image (``radial.division_to_plumb_bob`` on ``radial.conversion_radii``), model
+    'radial2', covariance J var(lam) J^T (rank one: k2 follows k1 through
+    the division lens), ``solved_in`` 'division'. ``statistic`` and ``threshold``, when
+    given, replace the selection test's in ``distortion``.
     """
     intrinsics = estimate.intrinsics
+    old = estimate.distortion
+    if statistic is None:
+        statistic, threshold = old.statistic, old.threshold
     if not isinstance(intrinsics, DivisionIntrinsics):
-        return estimate
+        if statistic is old.statistic:
+            return estimate
+        return replace(estimate, distortion=replace(old, statistic=statistic,
+                                                    threshold=threshold))
     lam = intrinsics.lam
     radii = conversion_radii(intrinsics, image_size,
                              np.asarray(pixels)[np.asarray(estimate.inliers, dtype=bool)])
     coefficients, jacobian = division_to_plumb_bob(lam, radii)
     k1, k2 = (float(c) for c in coefficients)
-    variance = float(estimate.distortion.covariance[0, 0])
-    old = estimate.distortion
     distortion = DistortionEstimate('radial2', np.array([k1, k2]),
-                                    variance * np.outer(jacobian, jacobian), old.statistic,
-                                    old.threshold, solved_in='division',
+                                    float(old.covariance[0, 0]) * np.outer(jacobian, jacobian),
+                                    statistic, threshold, solved_in='division',
                                     solved_coefficients=np.array([lam]))
     published = RadialIntrinsics(intrinsics.fx, intrinsics.fy, intrinsics.u0, intrinsics.v0,
                                  k1, k2)
