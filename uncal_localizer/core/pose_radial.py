@@ -108,6 +108,10 @@ QUICK_ITERATIONS = 10
 # plumb_bob fit wins by far more than the margin. Published in plumb_bob all the same:
 # the nearest [k1, k2] over the image (``radial.division_to_plumb_bob``).
 PLUMB_BOB_MARGIN = 4.0
+# A division fit is used only while its published plumb_bob lens reprojects the inliers
+# within this RMS (px) of the division fit's own projections, or within the fit's RMS: a
+# fisheye's division lens, which plumb_bob cannot follow, is not published as if it could.
+CONVERSION_TOLERANCE_PX = 1.0
 
 
 class DistortionUnobservableError(DegenerateConfigurationError):
@@ -471,7 +475,10 @@ def solve_auto(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, prio
         if fit is not None and not fit.cold_start:
             stat, critical = _wald_test(fit, model, sigmas is not None)
             if stat > critical:
-                return publish(fit, image_size, pixels, stat, critical)
+                try:
+                    return publish(fit, image_size, pixels, stat, critical)
+                except LocalizationError:
+                    pass  # no plumb_bob lens for this division lens: select anew
     if prior is None:
         return _auto_cold(points, pixels, pinhole_solve, pinhole, sigmas, image_size,
                           threshold, robust_loss, loss_scale_px, rng)
@@ -642,16 +649,19 @@ def _division_fit(points, pixels, fit, pinhole: CameraModel, sigmas, image_size,
 
     Started at its pose and internals with lam = k1 (the two lenses agree to first order),
     refined on its inliers (the two lenses are near enough that the plumb_bob fit's outlier
-    classification stands) with the same loss; None when it does not converge,
-    its internals are implausible or a landmark falls outside the division model's domain.
-    The estimate carries DivisionIntrinsics: ``publish`` turns it into plumb_bob.
+    classification stands) with the same loss; None when it does not converge, its
+    internals are implausible, a landmark falls outside the division model's domain, or
+    the published plumb_bob lens (``publish``) would move the landmarks' projections by
+    more than CONVERSION_TOLERANCE_PX (or the fit's RMS) RMS: then the plumb_bob fit is
+    the one that describes the lens it publishes. The estimate carries
+    DivisionIntrinsics: ``publish`` turns it into plumb_bob.
     """
     from . import pose as _pose
     model = division_model(pinhole)
     start = Candidate(fit.rotation, fit.translation, model.coerce(fit.intrinsics))
     mask = np.asarray(fit.inliers, dtype=bool)
     variance = fit.rms_px ** 2 * fit.num_inliers / max(
-        fit.num_inliers - 0.5 * model.n_parameters, 1.0)
+        2 * fit.num_inliers - model.n_parameters, 1)
     result = refine(points, pixels, start, model, sigmas=sigmas, robust_loss=robust_loss,
                     loss_scale_px=_pose._loss_scale(loss_scale_px, variance),
                     mask=None if mask.all() else mask)
@@ -661,10 +671,21 @@ def _division_fit(points, pixels, fit, pinhole: CameraModel, sigmas, image_size,
     if not intrinsics_plausible(candidate.intrinsics, image_size, pixels) or \
             not division_valid(candidate.intrinsics.lam, points[mask], candidate):
         return None
-    estimate = _pose._estimate(result, mask, model, 'reprojection',
-                               fit.iterations + result.iterations, fit.cold_start,
-                               fit.fallback_reason)
-    return _with_distortion(estimate, model), _weighted_rss(result.residuals, mask, sigmas)
+    estimate = _with_distortion(_pose._estimate(
+        result, mask, model, 'reprojection', fit.iterations + result.iterations,
+        fit.cold_start, fit.fallback_reason), model)
+    try:
+        published = publish(estimate, image_size, pixels)
+    except LocalizationError:
+        return None
+    # The published plumb_bob lens must reproject the landmarks as the division fit does.
+    fitted = pixels[mask] + result.residuals[mask]
+    moved = project(points[mask], candidate.rotation, candidate.translation,
+                    published.intrinsics) - fitted
+    if float(np.sqrt(np.mean(np.sum(moved * moved, axis=1)))) > max(
+            CONVERSION_TOLERANCE_PX, estimate.rms_px):
+        return None
+    return estimate, _weighted_rss(result.residuals, mask, sigmas)
 
 
 def _weighted_rss(residuals: np.ndarray, mask: np.ndarray, sigmas) -> float:

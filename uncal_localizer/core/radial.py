@@ -342,6 +342,8 @@ DIVISION_MIN_DISCRIMINANT = 1e-6
 # undistortion error over the image is 0.60 px RMS, 2.0 px at most, against 0.45 and 5.1
 # px from a 33 x 25 grid (lam = -0.4: 0.05 / 0.20 against 0.04 / 0.47 px).
 CONVERSION_GRID = (9, 7)
+# Radii kept for the conversion: 1 + lam r_d^2 at least this (r_u at most twice r_d).
+CONVERSION_HORIZON = 0.5
 _GRID_U, _GRID_V = (np.linspace(0.0, 1.0, count) for count in CONVERSION_GRID)
 
 
@@ -430,9 +432,9 @@ def conversion_radii(intrinsics: Intrinsics, image_size=None, pixels=None) -> np
     """
     Return the squared distorted normalised radii over which plumb_bob must match the lens.
 
-    A CONVERSION_GRID grid over the image (``image_size``; it holds the landmarks), else
-    the landmark pixels with a grid over their bounding box; radii from the principal
-    point, in normalised coordinates of the distorted image.
+    A CONVERSION_GRID grid over the image (``image_size``), else over the landmark pixels'
+    bounding box, and the landmark pixels themselves; radii from the principal point, in
+    normalised coordinates of the distorted image.
     """
     k = intrinsics
     if image_size is not None:
@@ -444,7 +446,7 @@ def conversion_radii(intrinsics: Intrinsics, image_size=None, pixels=None) -> np
     a = (low[0] + (high[0] - low[0]) * _GRID_U - k.u0) / k.fx
     b = (low[1] + (high[1] - low[1]) * _GRID_V - k.v0) / k.fy
     r2 = ((a * a)[None, :] + (b * b)[:, None]).ravel()
-    if image_size is None:
+    if pixels is not None and len(pixels):
         ab = (np.asarray(pixels, dtype=float) - (k.u0, k.v0)) / (k.fx, k.fy)
         return np.concatenate((r2, np.einsum('ij,ij->i', ab, ab)))
     return r2
@@ -485,8 +487,16 @@ def division_to_plumb_bob(lam: float, radii2: np.ndarray) -> Tuple[np.ndarray, n
     leaves in the undistorted point, r_u (1 + k1 r_u^2 + k2 r_u^4) - r_d to first order,
     times d r_u / d r_d, with r_u = r_d / (1 + lam r_d^2) the division lens's undistortion.
     Linear in (k1, k2); the derivative (central differences) propagates lam's variance.
+    Radii where 1 + lam r_d^2 < CONVERSION_HORIZON are left out (the landmarks, which the
+    division lens projected, are never there unless it does not model them).
     """
+    q = np.asarray(radii2, dtype=float)
+    # Beyond 1 + lam r_d^2 = CONVERSION_HORIZON a strong barrel division lens sends the
+    # image towards infinity (a fisheye's corners), where no plumb_bob lens follows it.
+    q = q[1.0 + lam * q >= CONVERSION_HORIZON]
+    if not np.count_nonzero(q > 0.0) >= 2:
+        raise LocalizationError(
+            f'the division lens lam = {lam:.3g} has no image left to convert to plumb_bob')
     h = 1e-6 * max(1.0, abs(lam))
-    low, mid, high = _nearest_plumb_bob(np.array([lam - h, lam, lam + h]),
-                                        np.asarray(radii2, dtype=float))
+    low, mid, high = _nearest_plumb_bob(np.array([lam - h, lam, lam + h]), q)
     return mid, (high - low) / (2.0 * h)
