@@ -589,28 +589,35 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
         divided = division_model(pinhole)
 
         def one_parameter(radial):
-            """Return (lens fit, its model, its test against the pinhole fit ``reached``)."""
+            """
+            Return (lens fit, its model, its test against ``reached``, it published).
+
+            The lens fit is the division fit or ``radial`` (plumb_bob k1); published is
+            the division fit in plumb_bob, or ``radial`` itself.
+            """
             division = _division_fit(points, pixels, radial, pinhole, sigmas, image_size,
                                      robust_loss, loss_scale_px)
             if division is not None and _prefer_division(points, pixels, radial, division,
                                                           sigmas):
-                chosen, chosen_model = division[0], divided
+                chosen, chosen_model, out = division[0], divided, division[2]
             else:
-                chosen, chosen_model = radial, model
+                chosen, chosen_model, out = radial, model, radial
             return chosen, chosen_model, verdict or _nested_test(
                 points, pixels, reached, pinhole, chosen, chosen_model, sigmas,
-                _k1_alpha(radial, dof))
+                _k1_alpha(radial, dof)), out
 
-        one, one_model, (stat, critical) = one_parameter(fit)
+        one, one_model, (stat, critical), out = one_parameter(fit)
         if stat < 0.0:
             again = fit_from(reached)
             if again is not None:
                 retried = one_parameter(again)
                 if retried[2][0] > stat:
-                    fit, (one, one_model, (stat, critical)) = again, retried
+                    fit, (one, one_model, (stat, critical), out) = again, retried
         if stat > critical:
             best = replace(one, distortion=replace(one.distortion, statistic=stat,
                                                    threshold=critical))
+            published = replace(out, distortion=replace(out.distortion, statistic=stat,
+                                                        threshold=critical))
             screen, _ = radial_score(points, pixels, fit, pinhole, sigmas, terms=2)
             if not screen > chdtri(1, K2_SCREEN_ALPHA) or (
                     one_model is not model and 2 * fit.num_inliers - model.n_parameters - 1
@@ -618,20 +625,26 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
                 # With few landmarks a k2 beside the division lens fits noise (n = 12:
                 # the 3 of 100 division k = -0.2 views where it passed the 1 % test were
                 # 4-17 x the floor's error); it is weighed with many only.
-                return publish(best, image_size, pixels)
+                return published
             rich = make_radial_model(pinhole, 'radial2')
             try:
                 second = fit_distorted(points, pixels, rich, sigmas, fit.as_candidate(),
                                        image_size, threshold, robust_loss, loss_scale_px, rng)
             except (ConvergenceError, np.linalg.LinAlgError, ArithmeticError):
-                return publish(best, image_size, pixels)
-            lax = 2 * second.num_inliers - rich.n_parameters >= K2_LAX_DOF
+                return published
+            # Beside a division lens k2 needs the 1 % test: it was kept for division
+            # lenses plumb_bob k1 cannot fit (bench.distortion, 100 scenes, seed 17, x the
+            # floor, 10 % -> 1 %: division k = -0.2 n = 20, 30, 50 1.05, 1.04, 1.00 ->
+            # 1.00, 1.00, 0.99; sigma 0.5 / 2 at n = 30 1.02 / 1.01 -> 1.00 / 0.99; Brown
+            # k1 = -0.3 at n = 30, 50 1.02, 0.97 -> 0.99, 0.93).
+            lax = 2 * second.num_inliers - rich.n_parameters >= K2_LAX_DOF and \
+                one_model is model
             stat, critical = _nested_test(points, pixels, best, one_model, second, rich,
                                           sigmas, K2_SELECTION_ALPHA if lax else SELECTION_ALPHA)
             if stat > critical:
                 return replace(second, distortion=replace(second.distortion, statistic=stat,
                                                           threshold=critical))
-            return publish(best, image_size, pixels)
+            return published
     plain = pinhole_cold() or pinhole_solve(None)  # the second call raises its refusal
     return flag_pinhole(points, pixels, plain, pinhole, sigmas, image_size, threshold, rng,
                         radial_start=fit is None or reached is None)
@@ -645,7 +658,9 @@ def division_model(pinhole: CameraModel) -> DivisionCameraModel:
 def _division_fit(points, pixels, fit, pinhole: CameraModel, sigmas, image_size, robust_loss,
                   loss_scale_px):
     """
-    Return (the division-model fit reached from a plumb_bob radial1 fit, its RSS) or None.
+    Return (the division-model fit from a plumb_bob radial1 fit, its RSS, it published).
+
+    None instead where it does not serve.
 
     Started at its pose and internals with lam = k1 (the two lenses agree to first order),
     refined on its inliers (the two lenses are near enough that the plumb_bob fit's outlier
@@ -685,7 +700,7 @@ def _division_fit(points, pixels, fit, pinhole: CameraModel, sigmas, image_size,
     if float(np.sqrt(np.mean(np.sum(moved * moved, axis=1)))) > max(
             CONVERSION_TOLERANCE_PX, estimate.rms_px):
         return None
-    return estimate, _weighted_rss(result.residuals, mask, sigmas)
+    return estimate, _weighted_rss(result.residuals, mask, sigmas), published
 
 
 def _weighted_rss(residuals: np.ndarray, mask: np.ndarray, sigmas) -> float:
@@ -700,12 +715,12 @@ def _prefer_division(points, pixels, fit, division, sigmas) -> bool:
     """
     Return whether auto's one-parameter lens is the division fit rather than plumb_bob's.
 
-    ``division``: (estimate, RSS) of ``_division_fit``, on the plumb_bob fit's inliers. The
+    ``division``: (estimate, RSS, ...) of ``_division_fit``, on the plumb_bob fit's inliers. The
     residual sums of squares as fitted (optima of the same loss on the same inliers): the
     division model is kept unless plumb_bob's is lower by PLUMB_BOB_MARGIN residual
     variances.
     """
-    estimate, divided = division
+    estimate, divided = division[:2]
     mask = np.asarray(fit.inliers, dtype=bool)
     dof = 2 * int(np.count_nonzero(mask)) - estimate_parameters(fit)
     if dof <= 0:
