@@ -327,8 +327,9 @@ def solve_pose(points_world: np.ndarray, pixels: np.ndarray, *,
     k1, or k1 and k2, estimated with the model's internals; at least 7 landmarks, not
     coplanar for 'free' / 'square') or 'auto' (distortion only where a nested test on the
     residuals says it pays); the coefficients and their covariance are in
-    ``estimate.distortion`` and in ``estimate.intrinsics`` (a RadialIntrinsics). See
-    ``pose_radial``.
+    ``estimate.distortion`` and in ``estimate.intrinsics`` (a RadialIntrinsics; 'auto'
+    may solve in the division model and publish its nearest plumb_bob k1, k2:
+    ``distortion.solved_in``). See ``pose_radial``.
 
     Model 'focal' (motion 'free') does not hold its principal point and square pixels as
     facts: they are the mean of an ``InternalsPrior`` (``principal_point`` or the image

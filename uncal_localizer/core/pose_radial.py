@@ -11,8 +11,10 @@ Pose with radial lens distortion: ``solve_pose(..., distortion=...)`` beyond 'no
   reached from it with k1 dropped; k1 is kept when a nested F test on the same landmarks
   (likelihood ratio; chi2 with known sigmas) says it explains more than noise would
   (with few landmarks K1_SELECTION_ALPHA, with the fewest one-sided for a barrel k1;
-  else SELECTION_ALPHA), k2 likewise after it
-  (K2_SELECTION_ALPHA with many); when k1 does not pay, the
+  else SELECTION_ALPHA); the one-parameter lens kept is the division model refined from
+  the radial1 fit unless plumb_bob k1 fits clearly better (PLUMB_BOB_MARGIN), published
+  as its nearest plumb_bob [k1, k2] (``publish``); k2 likewise after it
+  (K2_SELECTION_ALPHA with many, against plumb_bob k1); when k1 does not pay, the
   pinhole cold start of ``distortion='none'`` is returned, so undistorted data keep its
   fit. Warm, from a pinhole prior: the pinhole fit, and a score (Lagrange multiplier)
   test of k1 at it decides whether the distorted fits are tried at all.
@@ -542,8 +544,9 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
     radial fit with a larger residual sum than that pinhole fit sits in a worse local
     minimum: it is refitted from the pinhole fit (k1 = 0) and tested again. With many
     landmarks a k1 whose Wald statistic is WALD_SHORTCUT times its critical value is kept
-    without the pinhole refit. When k1 pays,
-    the score test of k2 at the radial1 fit screens (K2_SCREEN_ALPHA) whether radial2 is
+    without the pinhole refit. The lens tested is the division fit from the radial1 fit
+    where it serves (``_division_fit``, ``_prefer_division``), else plumb_bob k1. When k1
+    pays, the score test of k2 at the radial1 fit screens (K2_SCREEN_ALPHA) whether radial2 is
     fitted from it, kept if its own nested test (SELECTION_ALPHA) says so; when k1
     does not, the pinhole cold start of ``distortion='none'`` is returned, flagged by the
     score test only (the radial fit just failed to pay, at a laxer level than the flag's).
@@ -597,8 +600,8 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
             """
             division = _division_fit(points, pixels, radial, pinhole, sigmas, image_size,
                                      robust_loss, loss_scale_px)
-            if division is not None and _prefer_division(points, pixels, radial, division,
-                                                          sigmas):
+            if division is not None and _prefer_division(points, pixels, radial,
+                                                         division, sigmas):
                 chosen, chosen_model, out = division[0], divided, division[2]
             else:
                 chosen, chosen_model, out = radial, model, radial
