@@ -301,7 +301,12 @@ def distortion_k1(candidate) -> float:
 
 
 def test_auto_frees_k2_for_a_division_lens_with_many_landmarks():
-    """Division-model data at n = 30, sigma 0.5: auto keeps k2 where radial1 cannot fit."""
+    """
+    Division-model data at n = 30, sigma 0.5: auto fits beyond what radial1 can.
+
+    Published as plumb_bob k1, k2 ('radial2'): mostly its division fit converted
+    (``solved_in`` 'division'), or k2 freed beside plumb_bob k1.
+    """
     rng = np.random.default_rng(23)
     chosen, errors, radial = [], [], []
     for index in range(15):
