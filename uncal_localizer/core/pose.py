@@ -327,8 +327,9 @@ def solve_pose(points_world: np.ndarray, pixels: np.ndarray, *,
     k1, or k1 and k2, estimated with the model's internals; at least 7 landmarks, not
     coplanar for 'free' / 'square') or 'auto' (distortion only where a nested test on the
     residuals says it pays); the coefficients and their covariance are in
-    ``estimate.distortion`` and in ``estimate.intrinsics`` (a RadialIntrinsics). See
-    ``pose_radial``.
+    ``estimate.distortion`` and in ``estimate.intrinsics`` (a RadialIntrinsics; 'auto'
+    may solve in the division model and publish its nearest plumb_bob k1, k2:
+    ``distortion.solved_in``). See ``pose_radial``.
 
     Model 'focal' (motion 'free') does not hold its principal point and square pixels as
     facts: they are the mean of an ``InternalsPrior`` (``principal_point`` or the image
@@ -464,6 +465,8 @@ def _solve_distortion(points, pixels, sigmas, distortion: str, *, prior, model: 
                 'confidence': options['confidence'], 'max_samples': options['max_samples']}
     threshold = float(options['inlier_threshold_px'])
     prior_candidate = None if prior is None else _as_candidate(prior)
+    if distortion == 'auto' and prior_candidate is not None:
+        prior_candidate = pose_radial.solving_prior(prior, prior_candidate)
     if distortion == 'auto':
         pinhole_prior = None if prior_candidate is None else Candidate(
             prior_candidate.rotation, prior_candidate.translation,

@@ -11,8 +11,10 @@ Pose with radial lens distortion: ``solve_pose(..., distortion=...)`` beyond 'no
   reached from it with k1 dropped; k1 is kept when a nested F test on the same landmarks
   (likelihood ratio; chi2 with known sigmas) says it explains more than noise would
   (with few landmarks K1_SELECTION_ALPHA, with the fewest one-sided for a barrel k1;
-  else SELECTION_ALPHA), k2 likewise after it
-  (K2_SELECTION_ALPHA with many); when k1 does not pay, the
+  else SELECTION_ALPHA); the one-parameter lens kept is the division model refined from
+  the radial1 fit unless plumb_bob k1 fits clearly better (PLUMB_BOB_MARGIN), published
+  as its nearest plumb_bob [k1, k2] (``publish``); k2 likewise after it
+  (K2_SELECTION_ALPHA with many, against plumb_bob k1); when k1 does not pay, the
   pinhole cold start of ``distortion='none'`` is returned, so undistorted data keep its
   fit. Warm, from a pinhole prior: the pinhole fit, and a score (Lagrange multiplier)
   test of k1 at it decides whether the distorted fits are tried at all.
@@ -31,9 +33,10 @@ from .cameras import CameraModel
 from .candidate import Candidate, Intrinsics
 from .errors import (ConvergenceError, DegenerateConfigurationError, LocalizationError,
                      TooFewLandmarksError)
-from .radial import (distortion_coefficients, DistortionEstimate, DISTORTIONS,
-                     make_radial_model,
-                     MIN_RADIAL_LANDMARKS, RadialCameraModel, RadialIntrinsics)
+from .radial import (conversion_radii, distortion_coefficients, DistortionEstimate,
+                     DISTORTIONS, division_to_plumb_bob, division_valid, DivisionCameraModel,
+                     DivisionIntrinsics, make_radial_model, MIN_RADIAL_LANDMARKS,
+                     project, RadialCameraModel, RadialIntrinsics)
 from .refine import refine
 from .solvers import radial1d
 from .validation import intrinsics_plausible, layout_rank
@@ -94,6 +97,23 @@ K2_SELECTION_ALPHA = 0.1
 K2_LAX_DOF = 28
 # Iterations of the quick radial fit behind the flag of a cold pinhole fit.
 QUICK_ITERATIONS = 10
+# auto's one-parameter lens is the division model (``radial.DivisionCameraModel``) unless
+# plumb_bob k1 fits the same inliers better by more than this many residual variances.
+# Both have one coefficient and differ in the r^4 term only (division: 2 lam^2), so with
+# few landmarks their residual sums differ by noise (bench.distortion, n = 12, sigma 1:
+# the difference's 10-90 % range within +-2 variances on every lens) while the division
+# fit's pose is the better one on division lenses and as good on Brown ones (ML fits from
+# auto's radial1 fit, 100 scenes, seed 17, x the floor, division / plumb_bob k1: n = 12
+# division k = -0.1, -0.2 1.02 / 1.06, 1.00 / 1.17; Brown k1 = -0.15, -0.3 1.02 / 1.00,
+# 1.03 / 1.01; n = 8 1.02 / 1.07, 1.08 / 0.95, 1.00 / 1.07, 0.96 / 1.00; choosing by the
+# residual sum alone: 1.06, 1.18, 1.00, 1.04 at n = 12). With many landmarks a Brown lens's
+# plumb_bob fit wins by far more than the margin. Published in plumb_bob all the same:
+# the nearest [k1, k2] over the image (``radial.division_to_plumb_bob``).
+PLUMB_BOB_MARGIN = 4.0
+# A division fit is used only while its published plumb_bob lens reprojects the inliers
+# within this RMS (px) of the division fit's own projections, or within the fit's RMS: a
+# fisheye's division lens, which plumb_bob cannot follow, is not published as if it could.
+CONVERSION_TOLERANCE_PX = 1.0
 
 
 class DistortionUnobservableError(DegenerateConfigurationError):
@@ -332,7 +352,10 @@ def fit_distorted(points, pixels, model: RadialCameraModel, sigmas, prior, image
 
 def _with_distortion(estimate, model: RadialCameraModel, statistic=float('nan'),
                      threshold=float('nan')):
-    k1, k2 = distortion_coefficients(estimate.intrinsics)
+    if isinstance(estimate.intrinsics, DivisionIntrinsics):
+        k1, k2 = estimate.intrinsics.lam, 0.0  # the solving model's; see ``publish``
+    else:
+        k1, k2 = distortion_coefficients(estimate.intrinsics)
     start = model.n_pinhole
     block = np.array(estimate.intrinsics_covariance[start:, start:], dtype=float)
     pinhole_names = estimate.intrinsics_names[:start]
@@ -434,15 +457,18 @@ def solve_auto(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, prio
     while each pays against the one before, once the score test at the warm pinhole fit
     says distortion could pay (else that fit). From a prior with distortion, its
     model is fitted warm and kept while its coefficients pass the Wald test (the cold start
-    chose the order; a warm solve does not revisit it), else the full selection runs.
+    chose the order; a warm solve does not revisit it), else the full selection runs; a
+    prior solved in the division model (``solving_prior``) is refitted in it.
     """
     if pinhole.name == 'calibrated' or len(points) < MIN_RADIAL_LANDMARKS or (
             pinhole.name in ('free', 'square') and layout_rank(points) < 3):
         return flag_pinhole(points, pixels, pinhole_solve(), pinhole, sigmas, image_size,
                             threshold, rng)
     terms = _terms(prior)
-    if terms:
-        model = make_radial_model(pinhole, f'radial{terms}')
+    divided = prior is not None and isinstance(prior.intrinsics, DivisionIntrinsics)
+    if terms or divided:
+        model = division_model(pinhole) if divided else make_radial_model(
+            pinhole, f'radial{terms}')
         try:
             fit = fit_distorted(points, pixels, model, sigmas, prior, image_size, threshold,
                                 robust_loss, loss_scale_px, rng)
@@ -451,20 +477,22 @@ def solve_auto(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, prio
         if fit is not None and not fit.cold_start:
             stat, critical = _wald_test(fit, model, sigmas is not None)
             if stat > critical:
-                return replace(fit, distortion=replace(fit.distortion, statistic=stat,
-                                                       threshold=critical))
+                try:
+                    return publish(fit, image_size, pixels, stat, critical)
+                except LocalizationError:
+                    pass  # no plumb_bob lens for this division lens: select anew
     if prior is None:
         return _auto_cold(points, pixels, pinhole_solve, pinhole, sigmas, image_size,
                           threshold, robust_loss, loss_scale_px, rng)
     pinhole_fit = pinhole_solve()
-    if not terms and not pinhole_fit.cold_start:
+    if not (terms or divided) and not pinhole_fit.cold_start:
         # A warm pinhole fit from a pinhole prior: the cold start found no distortion
         # worth its coefficient; the local score test says whether that changed.
         statistic, dof = radial_score(points, pixels, pinhole_fit, pinhole, sigmas)
         if not radial_pattern(statistic, dof):
             return pinhole_fit
     best, best_model = pinhole_fit, pinhole
-    start = None if terms else prior
+    start = None if terms or divided else prior
     for distortion in DISTORTIONS[1:]:
         model = make_radial_model(pinhole, distortion)
         if best is not pinhole_fit:
@@ -516,8 +544,9 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
     radial fit with a larger residual sum than that pinhole fit sits in a worse local
     minimum: it is refitted from the pinhole fit (k1 = 0) and tested again. With many
     landmarks a k1 whose Wald statistic is WALD_SHORTCUT times its critical value is kept
-    without the pinhole refit. When k1 pays,
-    the score test of k2 at the radial1 fit screens (K2_SCREEN_ALPHA) whether radial2 is
+    without the pinhole refit. The lens tested is the division fit from the radial1 fit
+    where it serves (``_division_fit``, ``_prefer_division``), else plumb_bob k1. When k1
+    pays, the score test of k2 at the radial1 fit screens (K2_SCREEN_ALPHA) whether radial2 is
     fitted from it, kept if its own nested test (SELECTION_ALPHA) says so; when k1
     does not, the pinhole cold start of ``distortion='none'`` is returned, flagged by the
     score test only (the radial fit just failed to pay, at a laxer level than the flag's).
@@ -560,34 +589,203 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
             reached = result.candidate
     if verdict is not None or (fit is not None and reached is not None):
         dof = 2 * fit.num_inliers - model.n_parameters
-        stat, critical = verdict or _nested_test(points, pixels, reached, pinhole, fit, model,
-                                                 sigmas, _k1_alpha(fit, dof))
+        divided = division_model(pinhole)
+
+        def one_parameter(radial):
+            """
+            Return (lens fit, its model, its test against ``reached``, it published).
+
+            The lens fit is the division fit or ``radial`` (plumb_bob k1); published is
+            the division fit in plumb_bob, or ``radial`` itself.
+            """
+            division = _division_fit(points, pixels, radial, pinhole, sigmas, image_size,
+                                     robust_loss, loss_scale_px)
+            if division is not None and _prefer_division(points, pixels, radial,
+                                                         division, sigmas):
+                chosen, chosen_model, out = division[0], divided, division[2]
+            else:
+                chosen, chosen_model, out = radial, model, radial
+            return chosen, chosen_model, verdict or _nested_test(
+                points, pixels, reached, pinhole, chosen, chosen_model, sigmas,
+                _k1_alpha(radial, dof)), out
+
+        one, one_model, (stat, critical), out = one_parameter(fit)
         if stat < 0.0:
             again = fit_from(reached)
             if again is not None:
-                retried = _nested_test(points, pixels, reached, pinhole, again, model, sigmas,
-                                       _k1_alpha(again, dof))
-                if retried[0] > stat:
-                    fit, (stat, critical) = again, retried
+                retried = one_parameter(again)
+                if retried[2][0] > stat:
+                    fit, (one, one_model, (stat, critical), out) = again, retried
         if stat > critical:
-            best = replace(fit, distortion=replace(fit.distortion, statistic=stat,
+            best = replace(one, distortion=replace(one.distortion, statistic=stat,
                                                    threshold=critical))
-            screen, _ = radial_score(points, pixels, best, pinhole, sigmas, terms=2)
-            if not screen > chdtri(1, K2_SCREEN_ALPHA):
-                return best
+            published = replace(out, distortion=replace(out.distortion, statistic=stat,
+                                                        threshold=critical))
+            screen, _ = radial_score(points, pixels, fit, pinhole, sigmas, terms=2)
+            if not screen > chdtri(1, K2_SCREEN_ALPHA) or (
+                    one_model is not model and 2 * fit.num_inliers - model.n_parameters - 1
+                    < K2_LAX_DOF):
+                # With few landmarks a k2 beside the division lens fits noise (n = 12:
+                # the 3 of 100 division k = -0.2 views where it passed the 1 % test were
+                # 4-17 x the floor's error); it is weighed with many only.
+                return published
             rich = make_radial_model(pinhole, 'radial2')
             try:
-                second = fit_distorted(points, pixels, rich, sigmas, best.as_candidate(),
+                second = fit_distorted(points, pixels, rich, sigmas, fit.as_candidate(),
                                        image_size, threshold, robust_loss, loss_scale_px, rng)
             except (ConvergenceError, np.linalg.LinAlgError, ArithmeticError):
-                return best
-            lax = 2 * second.num_inliers - rich.n_parameters >= K2_LAX_DOF
-            stat, critical = _nested_test(points, pixels, best, model, second, rich, sigmas,
-                                          K2_SELECTION_ALPHA if lax else SELECTION_ALPHA)
+                return published
+            # Beside a division lens k2 needs the 1 % test: it was kept for division
+            # lenses plumb_bob k1 cannot fit (bench.distortion, 100 scenes, seed 17, x the
+            # floor, 10 % -> 1 %: division k = -0.2 n = 20, 30, 50 1.05, 1.04, 1.00 ->
+            # 1.00, 1.00, 0.99; sigma 0.5 / 2 at n = 30 1.02 / 1.01 -> 1.00 / 0.99; Brown
+            # k1 = -0.3 at n = 30, 50 1.02, 0.97 -> 0.99, 0.93).
+            lax = 2 * second.num_inliers - rich.n_parameters >= K2_LAX_DOF and \
+                one_model is model
+            stat, critical = _nested_test(points, pixels, best, one_model, second, rich,
+                                          sigmas, K2_SELECTION_ALPHA if lax else SELECTION_ALPHA)
             if stat > critical:
                 return replace(second, distortion=replace(second.distortion, statistic=stat,
                                                           threshold=critical))
-            return best
+            return published
     plain = pinhole_cold() or pinhole_solve(None)  # the second call raises its refusal
     return flag_pinhole(points, pixels, plain, pinhole, sigmas, image_size, threshold, rng,
                         radial_start=fit is None or reached is None)
+
+
+def division_model(pinhole: CameraModel) -> DivisionCameraModel:
+    """Return ``pinhole`` with the division coefficient free (auto's one-parameter lens)."""
+    return DivisionCameraModel(pinhole.name, pinhole.fixed, 1)
+
+
+def _division_fit(points, pixels, fit, pinhole: CameraModel, sigmas, image_size, robust_loss,
+                  loss_scale_px):
+    """
+    Return (the division-model fit from a plumb_bob radial1 fit, its RSS, it published).
+
+    None instead where it does not serve.
+
+    Started at its pose and internals with lam = k1 (the two lenses agree to first order),
+    refined on its inliers (the two lenses are near enough that the plumb_bob fit's outlier
+    classification stands) with the same loss; None when it does not converge, its
+    internals are implausible, a landmark falls outside the division model's domain, or
+    the published plumb_bob lens (``publish``) would move the landmarks' projections by
+    more than CONVERSION_TOLERANCE_PX (or the fit's RMS) RMS: then the plumb_bob fit is
+    the one that describes the lens it publishes. The estimate carries
+    DivisionIntrinsics: ``publish`` turns it into plumb_bob.
+    """
+    from . import pose as _pose
+    model = division_model(pinhole)
+    start = Candidate(fit.rotation, fit.translation, model.coerce(fit.intrinsics))
+    mask = np.asarray(fit.inliers, dtype=bool)
+    variance = fit.rms_px ** 2 * fit.num_inliers / max(
+        2 * fit.num_inliers - model.n_parameters, 1)
+    result = refine(points, pixels, start, model, sigmas=sigmas, robust_loss=robust_loss,
+                    loss_scale_px=_pose._loss_scale(loss_scale_px, variance),
+                    mask=None if mask.all() else mask)
+    if result.status != 'converged':
+        return None
+    candidate = result.candidate
+    if not intrinsics_plausible(candidate.intrinsics, image_size, pixels) or \
+            not division_valid(candidate.intrinsics.lam, points[mask], candidate):
+        return None
+    estimate = _with_distortion(_pose._estimate(
+        result, mask, model, 'reprojection', fit.iterations + result.iterations,
+        fit.cold_start, fit.fallback_reason), model)
+    try:
+        published = publish(estimate, image_size, pixels)
+    except LocalizationError:
+        return None
+    # The published plumb_bob lens must reproject the landmarks as the division fit does.
+    fitted = pixels[mask] + result.residuals[mask]
+    moved = project(points[mask], candidate.rotation, candidate.translation,
+                    published.intrinsics) - fitted
+    if float(np.sqrt(np.mean(np.sum(moved * moved, axis=1)))) > max(
+            CONVERSION_TOLERANCE_PX, estimate.rms_px):
+        return None
+    return estimate, _weighted_rss(result.residuals, mask, sigmas), published
+
+
+def _weighted_rss(residuals: np.ndarray, mask: np.ndarray, sigmas) -> float:
+    """Return the (1 / sigma^2 weighted) residual sum of squares of (n, 2) residuals on mask."""
+    squared = np.sum(residuals[mask] ** 2, axis=1)
+    if sigmas is not None:
+        squared = squared / np.square(np.asarray(sigmas, dtype=float)[mask])
+    return float(np.sum(squared))
+
+
+def _prefer_division(points, pixels, fit, division, sigmas) -> bool:
+    """
+    Return whether auto's one-parameter lens is the division fit rather than plumb_bob's.
+
+    ``division``: (estimate, RSS, ...) of ``_division_fit``, on the plumb_bob fit's inliers. The
+    residual sums of squares as fitted (optima of the same loss on the same inliers): the
+    division model is kept unless plumb_bob's is lower by PLUMB_BOB_MARGIN residual
+    variances.
+    """
+    estimate, divided = division[:2]
+    mask = np.asarray(fit.inliers, dtype=bool)
+    dof = 2 * int(np.count_nonzero(mask)) - estimate_parameters(fit)
+    if dof <= 0:
+        return False
+    plumb = _weighted_rss(project(points, fit.rotation, fit.translation, fit.intrinsics)
+                          - pixels, mask, sigmas)
+    variance = 1.0 if sigmas is not None else divided / dof
+    return not plumb < divided - PLUMB_BOB_MARGIN * variance
+
+
+def estimate_parameters(estimate) -> int:
+    """Return the number of parameters a distorted estimate fitted (pose, internals, lens)."""
+    return 6 + len(estimate.intrinsics_names) + (
+        0 if estimate.distortion is None else len(estimate.distortion.covariance))
+
+
+def publish(estimate, image_size, pixels, statistic=None, threshold=None):
+    """
+    Return a distorted estimate in the published model: plumb_bob (k1, k2).
+
+    A plumb_bob estimate is returned as it is. A division-model one keeps its pose, pose
+    covariance and pinhole internals; its lam becomes the nearest plumb_bob [k1, k2] over
+    the image (``radial.division_to_plumb_bob`` on ``radial.conversion_radii``), model
+    'radial2', covariance J var(lam) J^T (rank one: k2 follows k1 through
+    the division lens), ``solved_in`` 'division'. ``statistic`` and ``threshold``, when
+    given, replace the selection test's in ``distortion``.
+    """
+    intrinsics = estimate.intrinsics
+    old = estimate.distortion
+    if statistic is None:
+        statistic, threshold = old.statistic, old.threshold
+    if not isinstance(intrinsics, DivisionIntrinsics):
+        if statistic is old.statistic:
+            return estimate
+        return replace(estimate, distortion=replace(old, statistic=statistic,
+                                                    threshold=threshold))
+    lam = intrinsics.lam
+    radii = conversion_radii(intrinsics, image_size,
+                             np.asarray(pixels)[np.asarray(estimate.inliers, dtype=bool)])
+    coefficients, jacobian = division_to_plumb_bob(lam, radii)
+    k1, k2 = (float(c) for c in coefficients)
+    distortion = DistortionEstimate('radial2', np.array([k1, k2]),
+                                    float(old.covariance[0, 0]) * np.outer(jacobian, jacobian),
+                                    statistic, threshold, solved_in='division',
+                                    solved_coefficients=np.array([lam]))
+    published = RadialIntrinsics(intrinsics.fx, intrinsics.fy, intrinsics.u0, intrinsics.v0,
+                                 k1, k2)
+    return replace(estimate, intrinsics=published, distortion=distortion)
+
+
+def solving_prior(prior, candidate: Candidate) -> Candidate:
+    """
+    Return the Candidate a warm ``auto`` solve starts from, in the lens model it was solved in.
+
+    ``prior`` is what solve_pose was given; a PoseEstimate whose distortion was solved in
+    the division model (``publish``) restarts there (DivisionIntrinsics with its lam), so
+    the track keeps the lens the cold start chose; anything else is ``candidate`` as it is.
+    """
+    distortion = getattr(prior, 'distortion', None)
+    if distortion is None or distortion.solved_in != 'division':
+        return candidate
+    k = candidate.intrinsics
+    lam = float(distortion.solved_coefficients[0])
+    return Candidate(candidate.rotation, candidate.translation,
+                     DivisionIntrinsics(k.fx, k.fy, k.u0, k.v0, lam))

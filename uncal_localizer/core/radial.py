@@ -19,7 +19,7 @@ d(u, v) / d(a, b) = diag(fx, fy) (L I + 2 L' (a, b)^T (a, b)), L' = k1 + 2 k2 r^
 """
 
 from dataclasses import dataclass
-from typing import Tuple
+from typing import Optional, Tuple
 
 import numpy as np
 
@@ -72,7 +72,11 @@ class DistortionEstimate:
     ``coefficients`` is (k1, k2) (k2 = 0 for 'radial1'); ``covariance`` is over the free
     ones ((1, 1) or (2, 2)), marginalised over pose and internals. ``statistic`` is the
     model-selection F statistic against the pinhole fit on the same landmarks and
-    ``threshold`` its critical value (NaN when no test was run).
+    ``threshold`` its critical value (NaN when no test was run). ``solved_in`` is the lens
+    model the solver fitted: 'plumb_bob' (the coefficients are the fit's), or 'division'
+    (auto's one-parameter lens, ``DivisionCameraModel``, with ``solved_coefficients``
+    (lam,); the published k1, k2 are its nearest plumb_bob lens over the image and their
+    covariance is lam's, propagated: rank one).
     """
 
     model: str
@@ -80,6 +84,8 @@ class DistortionEstimate:
     covariance: np.ndarray
     statistic: float = float('nan')
     threshold: float = float('nan')
+    solved_in: str = 'plumb_bob'
+    solved_coefficients: Optional[np.ndarray] = None
 
     @property
     def plumb_bob(self) -> Tuple[float, float, float, float, float]:
@@ -258,16 +264,13 @@ class RadialProjector:
         """Return (u;v stacked (2n,), depths (n,), J^T (6 + p, 2n)) for X_cam = R X + t."""
         model, m = self.model, self._m
         fx, fy, u0, v0 = model.expand(params)
-        k1 = float(params[m])
-        k2 = float(params[m + 1]) if model.terms > 1 else 0.0
         cam = rotation @ self.points_t
         cam += translation[:, None]
         x, y, z = cam
         iz = 1.0 / z
         ab = cam[:2] * iz
         r2 = ab[0] * ab[0] + ab[1] * ab[1]
-        lens = 1.0 + r2 * (k1 + k2 * r2)
-        slope = 2.0 * (k1 + 2.0 * k2 * r2)
+        lens, slope, lens_terms = self._lens(r2, params)
         focal = self._focal
         focal[0, 0], focal[1, 0] = fx, fy
         centre = self._centre
@@ -277,7 +280,8 @@ class RadialProjector:
         predicted += centre
         jv = self._view
         # d(u, v)/d X_cam = diag(fx, fy) (L I + L'' (a, b)^T (a, b)) (1 / z) [I | -(a, b)]
-        # with L'' = 2 (k1 + 2 k2 r^2): rows (m11, m12, -(m11 a + m12 b)) / z for u.
+        # with L'' = 2 dL / dr^2 (plumb_bob: 2 (k1 + 2 k2 r^2)): rows (m11, m12,
+        # -(m11 a + m12 b)) / z for u.
         fiz = focal * iz
         sab = slope * ab
         g0, g1, g2 = jv[0], jv[1], jv[2]
@@ -297,8 +301,202 @@ class RadialProjector:
         elif name == 'square' or name == 'focal':
             jv[6] = scaled
         radial = ab * focal
+        self._coefficient_columns(jv, m, radial, r2, lens_terms)
+        return predicted.ravel(), z, self._jac_t.copy()
+
+    def _lens(self, r2: np.ndarray, params: np.ndarray) -> tuple:
+        """Return (L, 2 dL / dr^2, extra) of plumb_bob at r^2 (``extra``: unused)."""
+        m = self._m
+        k1 = float(params[m])
+        k2 = float(params[m + 1]) if self.model.terms > 1 else 0.0
+        return 1.0 + r2 * (k1 + k2 * r2), 2.0 * (k1 + 2.0 * k2 * r2), None
+
+    def _coefficient_columns(self, jv, m: int, radial: np.ndarray, r2: np.ndarray,
+                             extra) -> None:
+        """Write d(u, v)/d(k1, k2) = (fx a, fy b) r^2 (r^4) given ``radial`` = (fx a, fy b)."""
         radial *= r2
         jv[6 + m] = radial
-        if model.terms > 1:
+        if self.model.terms > 1:
             np.multiply(radial, r2, out=jv[7 + m])
-        return predicted.ravel(), z, self._jac_t.copy()
+
+
+@dataclass(frozen=True)
+class DivisionIntrinsics(Intrinsics):
+    """
+    Pinhole internals plus the one-parameter division coefficient (a solving model only).
+
+    Undistorted normalised coordinates are the distorted ones over 1 + lam r_d^2
+    (Fitzgibbon 2001); ``DivisionCameraModel`` fits it, ``division_to_plumb_bob`` turns it
+    into the published plumb_bob k1, k2. Never leaves the solver: ``project`` and
+    ``undistort_pixels`` read plumb_bob coefficients only.
+    """
+
+    lam: float = 0.0
+
+
+# The division model's forward map needs 1 - 4 lam r^2 > 0 (always for a barrel lam < 0);
+# beyond, the projection is clamped there and the fit is refused (``division_valid``).
+DIVISION_MIN_DISCRIMINANT = 1e-6
+# Grid (columns, rows) over the image on which the division lens is converted to plumb_bob.
+# Coarse, it weighs the corners more: on lam = -0.8 (bench.distortion's k = -0.2) the
+# undistortion error over the image is 0.60 px RMS, 2.0 px at most, against 0.45 and 5.1
+# px from a 33 x 25 grid (lam = -0.4: 0.05 / 0.20 against 0.04 / 0.47 px).
+CONVERSION_GRID = (9, 7)
+# Radii kept for the conversion: 1 + lam r_d^2 at least this (r_u at most twice r_d).
+CONVERSION_HORIZON = 0.5
+_GRID_U, _GRID_V = (np.linspace(0.0, 1.0, count) for count in CONVERSION_GRID)
+
+
+def division_lens(r2: np.ndarray, lam: float) -> tuple:
+    """
+    Return (L, dL / dr^2, dL / dlam) of the division model at undistorted radii^2 ``r2``.
+
+    With a_u = a_d / (1 + lam r_d^2) the distorted point is a_d = L a_u with
+    L = 2 / (1 + sqrt(1 - 4 lam r_u^2)) (the root that tends to 1 as lam -> 0).
+    """
+    disc = np.maximum(1.0 - 4.0 * lam * r2, DIVISION_MIN_DISCRIMINANT)
+    root = np.sqrt(disc)
+    lens = 2.0 / (1.0 + root)
+    common = 4.0 / ((1.0 + root) ** 2 * root)
+    return lens, lam * common, r2 * common
+
+
+def division_valid(lam: float, points, candidate) -> bool:
+    """Return whether every landmark lies where the division model's forward map exists."""
+    cam = points @ candidate.rotation.T + candidate.translation
+    ab = cam[:, :2] / cam[:, 2:3]
+    r2 = float(np.max(np.einsum('ij,ij->i', ab, ab)))
+    return 1.0 - 4.0 * lam * r2 > DIVISION_MIN_DISCRIMINANT
+
+
+@dataclass(frozen=True)
+class DivisionCameraModel(RadialCameraModel):
+    """A pinhole CameraModel (free, square, focal) with the division coefficient lam free."""
+
+    terms: int = 1
+
+    @property
+    def distortion(self) -> str:
+        """Return the solving model's name, 'division'."""
+        return 'division'
+
+    @property
+    def internal_names(self) -> Tuple[str, ...]:
+        """Return the names of the free internals, then 'lambda'."""
+        return _INTERNAL_NAMES[self.name] + ('lambda',)
+
+    def pack(self, intrinsics: Intrinsics) -> np.ndarray:
+        """
+        Return the free internals and lam as a vector.
+
+        From plumb_bob internals lam = k1, the division lens's first-order term.
+        """
+        base = self.pinhole.pack(intrinsics)
+        if isinstance(intrinsics, DivisionIntrinsics):
+            lam = intrinsics.lam
+        else:
+            lam = distortion_coefficients(intrinsics)[0]
+        return np.concatenate((base, (float(lam),)))
+
+    def unpack(self, params: np.ndarray) -> DivisionIntrinsics:
+        """Return the DivisionIntrinsics for a parameter vector."""
+        p = np.asarray(params, dtype=float)
+        fx, fy, u0, v0 = self.expand(p)
+        return DivisionIntrinsics(fx, fy, u0, v0, float(p[self.n_pinhole]))
+
+    def coerce(self, intrinsics: Intrinsics) -> DivisionIntrinsics:
+        """Return the nearest internals this model can represent (held values imposed)."""
+        return self.unpack(self.pack(intrinsics))
+
+    def projector(self, points_t: np.ndarray) -> 'DivisionProjector':
+        """Return the projection + Jacobian evaluator for (3, n) points."""
+        return DivisionProjector(points_t, self)
+
+
+class DivisionProjector(RadialProjector):
+    """RadialProjector with the division lens L(r^2; lam) (see ``division_lens``)."""
+
+    def _lens(self, r2: np.ndarray, params: np.ndarray) -> tuple:
+        """Return (L, 2 dL / dr^2, dL / dlam) of the division lens at r^2."""
+        lens, slope, derivative = division_lens(r2, float(params[self._m]))
+        return lens, 2.0 * slope, derivative
+
+    def _coefficient_columns(self, jv, m: int, radial: np.ndarray, r2: np.ndarray,
+                             extra) -> None:
+        """Write d(u, v)/d lam = (fx a, fy b) dL / dlam."""
+        radial *= extra
+        jv[6 + m] = radial
+
+
+def conversion_radii(intrinsics: Intrinsics, image_size=None, pixels=None) -> np.ndarray:
+    """
+    Return the squared distorted normalised radii over which plumb_bob must match the lens.
+
+    A CONVERSION_GRID grid over the image (``image_size``), else over the landmark pixels'
+    bounding box, and the landmark pixels themselves; radii from the principal point, in
+    normalised coordinates of the distorted image.
+    """
+    k = intrinsics
+    if image_size is not None:
+        low, high = (0.0, 0.0), (float(image_size[0]), float(image_size[1]))
+    elif pixels is not None and len(pixels):
+        low, high = np.min(pixels, axis=0), np.max(pixels, axis=0)
+    else:
+        raise LocalizationError('the plumb_bob conversion needs the image size or pixels')
+    a = (low[0] + (high[0] - low[0]) * _GRID_U - k.u0) / k.fx
+    b = (low[1] + (high[1] - low[1]) * _GRID_V - k.v0) / k.fy
+    r2 = ((a * a)[None, :] + (b * b)[:, None]).ravel()
+    if pixels is not None and len(pixels):
+        ab = (np.asarray(pixels, dtype=float) - (k.u0, k.v0)) / (k.fx, k.fy)
+        return np.concatenate((r2, np.einsum('ij,ij->i', ab, ab)))
+    return r2
+
+
+def _nearest_plumb_bob(lam: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """
+    Return (len(lam), 2): each lam's nearest plumb_bob (k1, k2) over squared radii ``q``.
+
+    With s = lam q, r_u = r_d / (1 + s) and the gain g = d r_u / d r_d = (1 - s) / (1 + s)^2,
+    the rows (r_u^3, r_u^5) g and the target (r_d - r_u) g = lam r_d^3 g / (1 + s) give
+    normal equations whose sums depend on q = r_d^2 only: with w = q^3 g^2 / (1 + s)^4 and
+    m = 1 / (1 + s)^2, [[sum w m, sum w q m^2], [., sum w q^2 m^3]] (k1, k2) =
+    lam (sum w, sum w q m).
+    """
+    s = lam[:, None] * q[None, :]
+    m = 1.0 / ((1.0 + s) * (1.0 + s))
+    g = (1.0 - s) * m
+    w = q * q * q * g * g * m * m
+    wm = w * m
+    qm = q * m
+    a = wm.sum(1)
+    wmq = wm * qm
+    b = wmq.sum(1)
+    c = (wmq * qm).sum(1)
+    y0 = lam * w.sum(1)
+    y1 = lam * (w * qm).sum(1)
+    det = a * c - b * b
+    return np.column_stack(((c * y0 - b * y1) / det, (a * y1 - b * y0) / det))
+
+
+def division_to_plumb_bob(lam: float, radii2: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Return (k1, k2) of the plumb_bob lens nearest the division lens, and d(k1, k2) / dlam.
+
+    Nearest as ``cv2.undistortPoints`` sees it: least squares over the squared distorted
+    radii ``radii2`` (``conversion_radii``: the image) of the error plumb_bob's inverse
+    leaves in the undistorted point, r_u (1 + k1 r_u^2 + k2 r_u^4) - r_d to first order,
+    times d r_u / d r_d, with r_u = r_d / (1 + lam r_d^2) the division lens's undistortion.
+    Linear in (k1, k2); the derivative (central differences) propagates lam's variance.
+    Radii where 1 + lam r_d^2 < CONVERSION_HORIZON are left out (the landmarks, which the
+    division lens projected, are never there unless it does not model them).
+    """
+    q = np.asarray(radii2, dtype=float)
+    # Beyond 1 + lam r_d^2 = CONVERSION_HORIZON a strong barrel division lens sends the
+    # image towards infinity (a fisheye's corners), where no plumb_bob lens follows it.
+    q = q[1.0 + lam * q >= CONVERSION_HORIZON]
+    if not np.count_nonzero(q > 0.0) >= 2:
+        raise LocalizationError(
+            f'the division lens lam = {lam:.3g} has no image left to convert to plumb_bob')
+    h = 1e-6 * max(1.0, abs(lam))
+    low, mid, high = _nearest_plumb_bob(np.array([lam - h, lam, lam + h]), q)
+    return mid, (high - low) / (2.0 * h)
