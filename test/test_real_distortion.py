@@ -67,7 +67,7 @@ def test_real_lens(tmp_path, case, values, availability, median):
     # Frame mode's covariance (core.frame_covariance, detections.tag_centres), measured
     # NEES mean / share above chi2_3's 99.9 % point: before -> now.
     # stairs: 78 / 33 % -> 4.3 / 4.3 %; radial2 23 / 27 % -> 2.1 / 1.8 %; known lens 2.7 /
-    # 3.1 % -> 1.0 / 0 %. Wall: 5.6 / 6.7 % -> 3.3 / 3.8 %; known lens 2.5 / 0.8 % -> 1.6 / 0.3 %.
+    # 3.1 % -> 1.0 / 0 %. Wall: 5.6 / 6.7 % -> 3.3 / 4.0 %; known lens 2.5 / 0.8 % -> 1.6 / 0.3 %.
     ('darien_stairs', {'mode': 'frame'}, 6.0, 0.07),
     ('darien_stairs', {'mode': 'frame', 'distortion': 'radial2'}, 4.0, 0.04),
     ('darien_stairs', dict(STAIRS_CALIBRATION, mode='frame', distortion='none'), 2.5, 0.01),

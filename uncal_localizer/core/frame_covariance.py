@@ -31,7 +31,7 @@ camera-centre NEES against the reference; 3 is honest): darien_stairs (fisheye) 
 Measured with ``replay`` on the six frame-mode cases of ``test_real_distortion`` (NEES
 mean and the share above 16.27, before -> after, both factors and ``tag_centres``):
 stairs raw, distortion auto 78 / 33 % -> 4.3 / 4.3 %; stairs radial2 23 / 27 % -> 2.1 /
-1.8 %; stairs known lens 2.7 / 3.1 % -> 1.0 / 0 %; wall auto 5.6 / 6.7 % -> 3.3 / 3.8 %;
+1.8 %; stairs known lens 2.7 / 3.1 % -> 1.0 / 0 %; wall auto 5.6 / 6.7 % -> 3.3 / 4.0 %;
 wall focal radial2 3.9 / 3.5 % -> 2.9 / 1.5 %; wall known lens 2.5 / 0.8 % -> 1.6 / 0.3 %.
 
 Both factors multiply the pose, internals and distortion covariances alike (they come from
@@ -123,8 +123,13 @@ class FrameCovariance:
         if not np.all(np.isfinite(residual)):
             return estimate, FrameCovarianceFactor(1.0, 1.0)
         free = pose_parameters + len(estimate.intrinsics_names)
-        if estimate.distortion is not None:
-            free += len(estimate.distortion.covariance)
+        distortion = estimate.distortion
+        if distortion is not None:
+            # A lens solved in the division model had one coefficient free (published as a
+            # rank-one plumb_bob pair).
+            free += (len(distortion.solved_coefficients)
+                     if distortion.solved_coefficients is not None
+                     else len(distortion.covariance))
         dof = 2 * len(residual) - free
         rss = float(np.einsum('ij,ij->', residual, residual))
         own = rss / dof if dof > 0 else 0.0
