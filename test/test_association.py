@@ -265,3 +265,59 @@ def test_hypotheses_of_all_image_groups_are_ranked_together():
     assert np.flatnonzero(true)[0] < 20
     owners = {int(np.flatnonzero((keys.orders == row).any(axis=1))[0]) for row in pool.source}
     assert max(owners) >= cold_start.CHUNK_KEYS  # later chunks are in the same ranking
+
+
+def test_an_obliquely_seen_group_is_still_looked_up():
+    # Bench room (seed 19, M = 100), frame 3: its one stored group in view is seen so
+    # obliquely that its key's gate is 4.7 long along one direction (the old 1.6 cut
+    # dropped it and the frame had no true hypothesis), yet it holds only ~60 stored keys.
+    from uncal_localizer.core.association import cold_start
+    rng = np.random.default_rng(19)
+    positions = room_map(rng, 100)
+    index = build_index(np.arange(100), positions)
+    for _ in range(4):
+        frame = anonymous_frame(rng, positions)
+    seen = set(frame.truth_index[frame.truth_index >= 0].tolist())
+    stored = [g for g, members in enumerate(index.groups) if set(members.tolist()) <= seen]
+    assert len(stored) == 1
+    keys = cold_start._image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
+                                  cold_start.DEFAULT_RADIUS, 1.0)
+    mapped = frame.truth_index[keys.rows]
+    mine = [u for u in range(len(keys.reach))
+            if set(mapped[keys.orders[u, 0]].tolist()) == set(index.groups[stored[0]].tolist())]
+    assert len(mine) == 1 and keys.reach[mine[0]] > 1.6
+    source, groups = cold_start._query_hypotheses(index, keys, np.array(mine))
+    assert len(groups) < 200  # the ellipsoid, not its longest axis, sets the cost
+    true = np.all(mapped[source] == index.groups[groups], axis=1)
+    assert np.array_equal(np.unique(groups[true]), stored)
+
+
+def test_a_strong_pose_ends_the_generation_and_a_twin_is_still_found():
+    # A pose explaining min_inliers + EARLY_EXIT_MARGIN detections stops looking up
+    # further image groups; the symmetric twin (same image group, same key) is already
+    # in the pool, so the symmetric map stays ambiguous.
+    from uncal_localizer.core.association import cold_start
+    rng = np.random.default_rng(1)
+    positions = room_map(rng, 100)
+    index = build_index(np.arange(100), positions)
+    frame = anonymous_frame(np.random.default_rng(11), positions, sigma_px=0.5)
+    keys = cold_start._image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
+                                  cold_start.DEFAULT_RADIUS, 0.5)
+    every = len(cold_start._query_hypotheses(index, keys, np.arange(len(keys.reach)))[1])
+    result = localize_anonymous(index, frame.pixels, frame.image_size, sigma_px=0.5,
+                                time_budget_s=30.0)
+    assert result.status == 'localized'
+    assert np.linalg.norm(result.pose.camera_position - frame.camera.camera_position) < 0.05
+    assert result.stats.hypotheses < every
+    rng = np.random.default_rng(2)
+    half = room_map(rng, 50)
+    lx, ly, _ = ROOM
+    positions = np.vstack((half, half * [-1.0, -1.0, 1.0] + [lx, ly, 0.0]))
+    index = build_index(np.arange(100), positions)
+    frame = anonymous_frame(np.random.default_rng(5), positions, clutter=0.0, sigma_px=0.3)
+    keys = cold_start._image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
+                                  cold_start.DEFAULT_RADIUS, 0.3)
+    every = len(cold_start._query_hypotheses(index, keys, np.arange(len(keys.reach)))[1])
+    result = localize_anonymous(index, frame.pixels, frame.image_size, sigma_px=0.3,
+                                time_budget_s=30.0)
+    assert result.status == 'ambiguous' and result.stats.hypotheses < every

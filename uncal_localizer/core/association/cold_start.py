@@ -50,7 +50,15 @@ COARSE_GATE_SHARE = 0.04  # of the image diagonal: the homography pose is rough
 # of a key match, and the widest tolerance worth a lookup.
 DEFAULT_RADIUS = 0.01
 LOOKUP_TAIL = 3e-4  # a true key falls outside its chi^2 gate this rarely (first order)
-MAX_LOOKUP_RADIUS = 1.6
+# The gate is an ellipsoid: an oblique view stretches a key's noise along one direction
+# only (bench rooms, M = 100: 5 frames in 40 whose only stored group seen had a radius
+# of 2.0-4.7 along it and 42-71 stored keys inside the ellipsoid, as many as a radius
+# of 0.3). What a lookup costs is the keys inside the ellipsoid, not its longest axis;
+# past MAX_LOOKUP_RADIUS first order no longer holds (a true key fell outside its gate).
+MAX_LOOKUP_RADIUS = 5.0
+# Keys with a longer axis than this are matched against every stored key of their hull
+# size (whitened, vectorized) instead of the KD-tree's ball, which would return most.
+BALL_LOOKUP_RADIUS = 1.0
 # Image keys are turned into hypotheses in chunks (best-conditioned first) until all are
 # done or GENERATION_SHARE of the time budget is spent; the rest is for verification.
 CHUNK_KEYS = 32
@@ -85,6 +93,12 @@ PLANAR_HEIGHT_TOLERANCE = 0.45
 # After a pose is accepted, hypotheses of rough support at least its own minus this are
 # still verified (a symmetric twin's rough support is as high).
 RIVAL_SUPPORT_SLACK = 2
+# While image groups are still being generated, this many of the best unverified
+# hypotheses are verified after each chunk; a pose explaining min_inliers +
+# EARLY_EXIT_MARGIN detections ends the generation (``_Search``). Wrong poses that pass
+# the verification explain few detections beyond min_inliers: they never end it.
+VERIFY_PER_CHUNK = 8
+EARLY_EXIT_MARGIN = 2
 # The rough support is screened with the group's SCREEN_LANDMARKS nearest landmarks, at
 # SCREEN_SLACK detections below the full count's bar (bench rooms: a true hypothesis keeps
 # 9-13 of its 11-15 there; 5 % of all hypotheses pass).
@@ -560,6 +574,10 @@ def _query_hypotheses(index: InvariantIndex, keys: _ImageKeys, pick: np.ndarray)
     hits_of = {}
     for hull in np.unique(keys.hulls[pick]):
         chosen = pick[keys.hulls[pick] == hull]
+        wide = keys.reach[chosen] > BALL_LOOKUP_RADIUS
+        for u in chosen[wide]:
+            hits_of[int(u)] = index.trees[int(hull)][1] if int(hull) in index.trees else None
+        chosen = chosen[~wide]
         for u, hits in zip(chosen, index.query(int(hull), keys.keys[chosen],
                                                keys.reach[chosen])):
             hits_of[int(u)] = hits
@@ -611,87 +629,108 @@ class _Pool:
     translation: np.ndarray  # (h, 3)
 
 
+def _generate_chunk(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
+                    pick: np.ndarray, mount, min_inliers: int, centre: tuple,
+                    diagonal: float, coarse: float) -> tuple:
+    """
+    Return (hypotheses looked up, promising parts) of the image groups ``pick``.
+
+    Lookup, rough pose, the mount's test (planar motion), rough support, and near a
+    fronto-parallel view (where Zhang's focal is ill-determined) the hypotheses a few
+    detections short re-ranked with fixed focal lengths. Promising: rough support >=
+    min_inliers - FIRST_FIT_SLACK. The parts are column tuples (source, group, support,
+    focal, rotation, translation) in generation order.
+    """
+    needed = min_inliers - FIRST_FIT_SLACK
+    screen = needed - SCREEN_SLACK
+    parts = []
+    source, hyp_groups = _query_hypotheses(index, keys, pick)
+    total = len(hyp_groups)
+    hc, solvable, zhang = _homographies(index, pixels, keys.rows, source, hyp_groups,
+                                        centre, diagonal)
+    rough = _poses(index, hyp_groups, hc, solvable, zhang)
+    if mount is not None:
+        fits = _fits_mount(rough, mount, index.positions[index.groups[hyp_groups]])
+        source, hyp_groups = source[fits], hyp_groups[fits]
+        hc, solvable, zhang = hc[fits], solvable[fits], zhang[fits]
+        rough = tuple(part[fits] for part in rough)
+    # Screen with the group's SCREEN_LANDMARKS nearest landmarks (a true hypothesis'
+    # rough pose explains most of its detections among them), then count the
+    # survivors' support over all NEARBY_LANDMARKS.
+    support = _rough_support(index, pixels, hyp_groups, rough, centre, coarse,
+                             SCREEN_LANDMARKS)
+    focal = np.full(len(hyp_groups), np.nan)  # nan: Zhang's
+    near = np.flatnonzero((support < screen) & (support >= screen - FOCAL_SLACK))
+    for share in FOCAL_SHARES:
+        if not len(near):
+            break
+        fixed = np.full(len(near), share * diagonal)
+        again = _rough_support(index, pixels, hyp_groups[near], _poses(
+            index, hyp_groups[near], hc[near], solvable[near], fixed), centre, coarse,
+            SCREEN_LANDMARKS)
+        better = again > support[near]
+        support[near[better]] = again[better]
+        focal[near[better]] = fixed[better]
+    passed = np.flatnonzero(support >= screen)
+    hc, solvable = hc[passed], solvable[passed]
+    rotation, translation, f, valid = _poses(
+        index, hyp_groups[passed], hc, solvable,
+        np.where(np.isnan(focal[passed]), zhang[passed], focal[passed]))
+    support = _rough_support(index, pixels, hyp_groups[passed],
+                             (rotation, translation, f, valid), centre, coarse)
+    # The homography fixes the view of the group's plane whatever the focal length;
+    # the landmarks off that plane move with it. Zhang's estimate from five points
+    # is often far off (bench rooms: 0.83 x the diagonal for a true 0.58, the fit
+    # then settles 4 m away on the plane's one-parameter family), and the rough
+    # support does not single out the right focal length either (chance matches
+    # within the coarse gate): each focal length of FOCAL_GRID is a hypothesis of its
+    # own, ranked with the others by its rough support.
+    candidates = [(support, f, rotation, translation)]
+    for share in FOCAL_GRID:
+        if not len(passed):
+            break
+        fixed = np.full(len(passed), share * diagonal)
+        other = _poses(index, hyp_groups[passed], hc, solvable, fixed)
+        again = _rough_support(index, pixels, hyp_groups[passed], other, centre, coarse)
+        if mount is not None:  # a focal length of the grid must fit the mount too
+            again[~_fits_mount(other, mount,
+                               index.positions[index.groups[hyp_groups[passed]]])] = 0
+        candidates.append((again, fixed, other[0], other[1]))
+    for support, f, rotation, translation in candidates:
+        keep = support >= needed
+        parts.append((source[passed[keep]], hyp_groups[passed[keep]], support[keep],
+                      f[keep], rotation[keep], translation[keep]))
+    return total, parts
+
+
+def _join(parts: list) -> tuple:
+    """Return the columns of ``parts`` concatenated (empty columns when there are none)."""
+    if not parts:
+        return (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64),
+                np.zeros(0), np.zeros((0, 3, 3)), np.zeros((0, 3)))
+    return tuple(np.concatenate(column) for column in zip(*parts))
+
+
 def _generate(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys, mount,
               min_inliers: int, centre: tuple, diagonal: float, coarse: float,
               start: float, seconds: float) -> _Pool:
     """
     Return the promising hypotheses of the image groups, ranked by rough support.
 
-    Chunks of CHUNK_KEYS image groups, best-conditioned first, until all are done or
-    ``seconds`` after ``start``: lookup, rough pose, the mount's test (planar motion),
-    rough support, and near a fronto-parallel view (where Zhang's focal is
-    ill-determined) the hypotheses a few detections short re-ranked with fixed focal
-    lengths. Promising: rough support >= min_inliers - FIRST_FIT_SLACK. Ties keep the
-    generation order (better-conditioned group, then smaller key distance).
+    Chunks of CHUNK_KEYS image groups (``_generate_chunk``), best-conditioned first,
+    until all are done or ``seconds`` after ``start``. Ties keep the generation order
+    (better-conditioned group, then smaller key distance).
     """
-    needed = min_inliers - FIRST_FIT_SLACK
-    screen = needed - SCREEN_SLACK
-    total = 0
-    parts = []
+    total, parts = 0, []
     for lo in range(0, len(keys.reach), CHUNK_KEYS):
         if time.perf_counter() - start > seconds:
             break
-        source, hyp_groups = _query_hypotheses(
-            index, keys, np.arange(lo, min(lo + CHUNK_KEYS, len(keys.reach))))
-        total += len(hyp_groups)
-        hc, solvable, zhang = _homographies(index, pixels, keys.rows, source, hyp_groups,
-                                            centre, diagonal)
-        rough = _poses(index, hyp_groups, hc, solvable, zhang)
-        if mount is not None:
-            fits = _fits_mount(rough, mount, index.positions[index.groups[hyp_groups]])
-            source, hyp_groups = source[fits], hyp_groups[fits]
-            hc, solvable, zhang = hc[fits], solvable[fits], zhang[fits]
-            rough = tuple(part[fits] for part in rough)
-        # Screen with the group's SCREEN_LANDMARKS nearest landmarks (a true hypothesis'
-        # rough pose explains most of its detections among them), then count the
-        # survivors' support over all NEARBY_LANDMARKS.
-        support = _rough_support(index, pixels, hyp_groups, rough, centre, coarse,
-                                 SCREEN_LANDMARKS)
-        focal = np.full(len(hyp_groups), np.nan)  # nan: Zhang's
-        near = np.flatnonzero((support < screen) & (support >= screen - FOCAL_SLACK))
-        for share in FOCAL_SHARES:
-            if not len(near):
-                break
-            fixed = np.full(len(near), share * diagonal)
-            again = _rough_support(index, pixels, hyp_groups[near], _poses(
-                index, hyp_groups[near], hc[near], solvable[near], fixed), centre, coarse,
-                SCREEN_LANDMARKS)
-            better = again > support[near]
-            support[near[better]] = again[better]
-            focal[near[better]] = fixed[better]
-        passed = np.flatnonzero(support >= screen)
-        hc, solvable = hc[passed], solvable[passed]
-        rotation, translation, f, valid = _poses(
-            index, hyp_groups[passed], hc, solvable,
-            np.where(np.isnan(focal[passed]), zhang[passed], focal[passed]))
-        support = _rough_support(index, pixels, hyp_groups[passed],
-                                 (rotation, translation, f, valid), centre, coarse)
-        # The homography fixes the view of the group's plane whatever the focal length;
-        # the landmarks off that plane move with it. Zhang's estimate from five points
-        # is often far off (bench rooms: 0.83 x the diagonal for a true 0.58, the fit
-        # then settles 4 m away on the plane's one-parameter family), and the rough
-        # support does not single out the right focal length either (chance matches
-        # within the coarse gate): each focal length of FOCAL_GRID is a hypothesis of its
-        # own, ranked with the others by its rough support.
-        candidates = [(support, f, rotation, translation)]
-        for share in FOCAL_GRID:
-            if not len(passed):
-                break
-            fixed = np.full(len(passed), share * diagonal)
-            other = _poses(index, hyp_groups[passed], hc, solvable, fixed)
-            again = _rough_support(index, pixels, hyp_groups[passed], other, centre, coarse)
-            if mount is not None:  # a focal length of the grid must fit the mount too
-                again[~_fits_mount(other, mount,
-                                   index.positions[index.groups[hyp_groups[passed]]])] = 0
-            candidates.append((again, fixed, other[0], other[1]))
-        for support, f, rotation, translation in candidates:
-            keep = support >= needed
-            parts.append((source[passed[keep]], hyp_groups[passed[keep]], support[keep],
-                          f[keep], rotation[keep], translation[keep]))
-    if not parts:
-        return _Pool(total, np.zeros(0, np.int64), np.zeros(0, np.int64),
-                     np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3, 3)), np.zeros((0, 3)))
-    joined = [np.concatenate(column) for column in zip(*parts)]
+        count, chunk = _generate_chunk(index, pixels, keys,
+                                       np.arange(lo, min(lo + CHUNK_KEYS, len(keys.reach))),
+                                       mount, min_inliers, centre, diagonal, coarse)
+        total += count
+        parts.extend(chunk)
+    joined = _join(parts)
     order = np.argsort(-joined[2], kind='stable')
     return _Pool(total, *(column[order] for column in joined))
 
@@ -754,6 +793,107 @@ class _Checker:
         return _Accepted(pose, association)
 
 
+class _Search:
+    """
+    The growing pool of promising hypotheses and its best-first verification.
+
+    ``add`` merges a chunk's hypotheses (ranked by rough support; ties keep the
+    generation order), ``verify`` verifies the best unverified ones. A hypothesis
+    already explained by an accepted pose is skipped. After the first accepted pose,
+    only hypotheses of rough support within RIVAL_SUPPORT_SLACK of its own are still
+    verified (the bar), and an accepted pose explaining at least ``strong`` detections
+    stops the generation of further image groups (``stop_generating``): a symmetric
+    twin of that pose, the one hypothesis that could make the frame ambiguous, comes
+    from the same image group - the map symmetry that maps the pose's landmarks onto the
+    twin's keeps every key, so the image group that matched the pose's landmarks matched
+    the twin's in the same lookup, with the same rough support - and is therefore already
+    in the pool above the bar. No operation starts that the time budget has no room for
+    (the longest verification so far).
+    """
+
+    def __init__(self, index, keys, check, accepted, start, budget, max_tried, strong):
+        self.index, self.keys, self.check, self.accepted = index, keys, check, accepted
+        self.start, self.budget, self.max_tried, self.strong = start, budget, max_tried, strong
+        self.hypotheses = 0
+        self.pool = _Pool(0, *_join([]))
+        self.done = np.zeros(0, bool)  # verified (or skipped) per pool row
+        self.tried = self.skipped = 0
+        self.bar = None
+        self.longest = 0.0  # seconds of the longest verification so far
+        self.verifying = 0.0  # seconds spent verifying
+        self.finished = False  # the bar or a limit ended the verification
+
+    def stop_generating(self, seconds: float) -> bool:
+        """
+        Say whether no further image groups are to be generated.
+
+        ``seconds``: the generation's share of the budget, counted without the time the
+        verifications between chunks took (they are the final phase's, done early).
+        """
+        if self.finished or time.perf_counter() - self.start - self.verifying > seconds:
+            return True
+        return any(a.support >= self.strong for a in self.accepted)
+
+    def add(self, count: int, parts: list) -> None:
+        """Merge a chunk's hypotheses into the ranked pool."""
+        self.hypotheses += count
+        new = _join(parts)
+        if not len(new[0]):
+            return
+        old = (self.pool.source, self.pool.groups, self.pool.support, self.pool.focal,
+               self.pool.rotation, self.pool.translation)
+        joined = [np.concatenate(pair) for pair in zip(old, new)]
+        done = np.concatenate((self.done, np.zeros(len(new[0]), bool)))
+        # Old rows first in the concatenation: a stable sort keeps the generation order.
+        order = np.argsort(-joined[2], kind='stable')
+        self.pool = _Pool(self.hypotheses, *(column[order] for column in joined))
+        self.done = done[order]
+
+    def verify(self, count: Optional[int]) -> None:
+        """Verify up to ``count`` (None: all) of the best unverified hypotheses."""
+        index, keys, pool = self.index, self.keys, self.pool
+        for number in np.flatnonzero(~self.done):
+            if self.finished or count is not None and count <= 0:
+                return
+            now = time.perf_counter() - self.start
+            if self.tried >= self.max_tried or now + self.longest > self.budget:
+                self.finished = True
+                return
+            if self.bar is not None and pool.support[number] < self.bar:
+                if count is None:
+                    self.finished = True
+                return  # (while generating, better hypotheses may still come)
+            self.done[number] = True
+            det_rows, group = keys.rows[pool.source[number]], pool.groups[number]
+            members = index.groups[group]
+            if any(np.array_equal(a.association[det_rows], members) for a in self.accepted):
+                self.skipped += 1
+                continue
+            self.tried += 1
+            if count is not None:
+                count -= 1
+            f = float(pool.focal[number])
+            centre = self.check.centre
+            began = time.perf_counter()
+            entry = self.check.verify(Candidate(pool.rotation[number],
+                                                pool.translation[number],
+                                                Intrinsics(f, f, centre[0], centre[1])))
+            took = time.perf_counter() - began
+            self.longest = max(self.longest, took)
+            self.verifying += took
+            if entry is None:
+                continue
+            if self.bar is None:
+                self.bar = pool.support[number] - RIVAL_SUPPORT_SLACK
+            same = [i for i, a in enumerate(self.accepted)
+                    if not _distinct(a.association, entry.association)]
+            if same:
+                if entry.support > self.accepted[same[0]].support:
+                    self.accepted[same[0]] = entry
+            else:
+                self.accepted.append(entry)
+
+
 def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tuple, *,
                        sigma_px: float = 1.0, inlier_threshold_px: float = 5.0,
                        radius: float = DEFAULT_RADIUS,
@@ -812,41 +952,25 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     check = _Checker(index, pixels, tree, (width, height), centre, diagonal, coarse,
                      inlier_threshold_px, min_inliers, sigma_px, rng, mount)
     accepted: List[_Accepted] = []
-    pool = _generate(index, pixels, keys, mount, min_inliers, centre, diagonal, coarse,
-                     start, GENERATION_SHARE * time_budget_s)
-    # Verify best rough support first over ALL the image groups generated (a batch's
-    # best was often a false hypothesis while the true one, from a worse-conditioned
-    # image group, ranked first overall). After a pose is accepted, hypotheses whose
-    # rough support comes within RIVAL_SUPPORT_SLACK of its own are still verified: a
-    # symmetric twin ranks as high.
-    tried = skipped = 0
-    bar = None
-    for number in range(len(pool.groups)):
-        if tried >= max_hypotheses or time.perf_counter() - start > time_budget_s:
+    search = _Search(index, keys, check, accepted, start, time_budget_s, max_hypotheses,
+                     min_inliers + EARLY_EXIT_MARGIN)
+    # Generation and verification interleave: after each chunk of image groups the best
+    # VERIFY_PER_CHUNK unverified hypotheses of everything generated so far are verified
+    # (a true one from an early chunk ends the search then, not after all chunks); once
+    # generation ends, best rough support first over ALL the image groups generated (a
+    # chunk's best was often a false hypothesis while the true one, from a
+    # worse-conditioned image group, ranked first overall).
+    for lo in range(0, len(keys.reach), CHUNK_KEYS):
+        if search.stop_generating(GENERATION_SHARE * time_budget_s):
             break
-        if bar is not None and pool.support[number] < bar:
-            break
-        det_rows, group = keys.rows[pool.source[number]], pool.groups[number]
-        members = index.groups[group]
-        if any(np.array_equal(a.association[det_rows], members) for a in accepted):
-            skipped += 1
-            continue
-        tried += 1
-        f = float(pool.focal[number])
-        entry = check.verify(Candidate(pool.rotation[number], pool.translation[number],
-                                       Intrinsics(f, f, centre[0], centre[1])))
-        if entry is None:
-            continue
-        if bar is None:
-            bar = pool.support[number] - RIVAL_SUPPORT_SLACK
-        same = [i for i, a in enumerate(accepted)
-                if not _distinct(a.association, entry.association)]
-        if same:
-            if entry.support > accepted[same[0]].support:
-                accepted[same[0]] = entry
-        else:
-            accepted.append(entry)
-    n_hypotheses, n_promising = pool.hypotheses, len(pool.groups)
+        count, parts = _generate_chunk(index, pixels, keys,
+                                       np.arange(lo, min(lo + CHUNK_KEYS, len(keys.reach))),
+                                       mount, min_inliers, centre, diagonal, coarse)
+        search.add(count, parts)
+        search.verify(VERIFY_PER_CHUNK)
+    search.verify(None)
+    pool, tried, skipped = search.pool, search.tried, search.skipped
+    n_hypotheses, n_promising = search.hypotheses, len(pool.groups)
     full = check.full_fits
     n_groups = keys.groups
     elapsed = time.perf_counter() - start
