@@ -157,35 +157,41 @@ class _Accepted:
         return int(np.count_nonzero(self.association >= 0))
 
 
-def _inverse3(a: np.ndarray) -> tuple:
-    """Return (adjugate (g, 3, 3), determinant (g,)) of 3x3 matrices: inverse = adj / det."""
-    c = np.empty_like(a)
-    c[:, 0, 0] = a[:, 1, 1] * a[:, 2, 2] - a[:, 1, 2] * a[:, 2, 1]
-    c[:, 0, 1] = a[:, 0, 2] * a[:, 2, 1] - a[:, 0, 1] * a[:, 2, 2]
-    c[:, 0, 2] = a[:, 0, 1] * a[:, 1, 2] - a[:, 0, 2] * a[:, 1, 1]
-    c[:, 1, 0] = a[:, 1, 2] * a[:, 2, 0] - a[:, 1, 0] * a[:, 2, 2]
-    c[:, 1, 1] = a[:, 0, 0] * a[:, 2, 2] - a[:, 0, 2] * a[:, 2, 0]
-    c[:, 1, 2] = a[:, 0, 2] * a[:, 1, 0] - a[:, 0, 0] * a[:, 1, 2]
-    c[:, 2, 0] = a[:, 1, 0] * a[:, 2, 1] - a[:, 1, 1] * a[:, 2, 0]
-    c[:, 2, 1] = a[:, 0, 1] * a[:, 2, 0] - a[:, 0, 0] * a[:, 2, 1]
-    c[:, 2, 2] = a[:, 0, 0] * a[:, 1, 1] - a[:, 0, 1] * a[:, 1, 0]
-    det = a[:, 0, 0] * c[:, 0, 0] + a[:, 0, 1] * c[:, 1, 0] + a[:, 0, 2] * c[:, 2, 0]
-    return c, det
-
-
-def _projective_bases(points: np.ndarray) -> np.ndarray:
+def _five_point_homographies(source: np.ndarray, target: np.ndarray,
+                             chunk: int = 16384) -> np.ndarray:
     """
-    Return (g, 3, 3) B with B e_i ~ p_i (i = 1..3) and B (1, 1, 1) ~ p_4, of (g, 4, 2).
+    Return (h, 3, 3) least-squares homographies taking ``source`` (h, 5, 2) to ``target``.
 
-    The homography taking four points p to four points q is B_q B_p^-1: one 3x3 product
-    per hypothesis once each side's bases are known (per image group, per map group).
+    All five pairs, not four: the exact homography of four noisy pairs leaves the fifth
+    unused and, for a small group, amplifies the noise past the coarse gate (bench rooms,
+    M = 100: 4 frames in 40 whose only true hypothesis' rough pose, even at the true
+    focal length, was 1-3.5 m off and explained 5-6 detections; with all five pairs
+    0.03-0.6 m and 11-12). Linear (DLT with H_33 = 1) in coordinates centred on each
+    group's source centroid, which lies in front of the camera (so H_33 != 0 there).
     """
-    p = np.concatenate((points, np.ones(points.shape[:2] + (1,))), axis=2)
-    a = p[:, :3].transpose(0, 2, 1)  # columns p1, p2, p3
-    adj, det = _inverse3(a)
-    with np.errstate(divide='ignore', invalid='ignore'):
-        lam = np.einsum('gij,gj->gi', adj, p[:, 3]) / det[:, None]
-    return a * lam[:, None, :]
+    count = len(source)
+    out = np.empty((count, 3, 3))
+    for lo in range(0, count, chunk):
+        src, dst = source[lo:lo + chunk], target[lo:lo + chunk]
+        mean = src.mean(axis=1)
+        x, y = (src - mean[:, None, :]).transpose(2, 0, 1)  # (c, 5) each
+        u, v = dst[:, :, 0], dst[:, :, 1]
+        zero, one = np.zeros_like(x), np.ones_like(x)
+        rows_u = np.stack((x, y, one, zero, zero, zero, -u * x, -u * y), axis=2)
+        rows_v = np.stack((zero, zero, zero, x, y, one, -v * x, -v * y), axis=2)
+        a = np.concatenate((rows_u, rows_v), axis=1)  # (c, 10, 8)
+        b = np.concatenate((u, v), axis=1)  # (c, 10)
+        at = a.transpose(0, 2, 1)
+        with np.errstate(invalid='ignore', over='ignore'):
+            try:
+                h = np.linalg.solve(np.matmul(at, a), np.matmul(at, b[:, :, None]))[:, :, 0]
+            except np.linalg.LinAlgError:  # a singular system in the chunk: one by one
+                h = np.stack([np.linalg.lstsq(m, r, rcond=None)[0] for m, r in zip(a, b)])
+        centred = np.concatenate((h, np.ones((len(h), 1))), axis=1).reshape(-1, 3, 3)
+        shift = np.broadcast_to(np.eye(3), (len(h), 3, 3)).copy()
+        shift[:, :2, 2] = -mean
+        out[lo:lo + chunk] = np.matmul(centred, shift)
+    return out
 
 
 def _rough_poses(index: InvariantIndex, pixels: np.ndarray, key_rows: np.ndarray,
@@ -197,8 +203,8 @@ def _rough_poses(index: InvariantIndex, pixels: np.ndarray, key_rows: np.ndarray
     Hypothesis i: detections ``key_rows[source[i]]`` image map group ``groups[i]``.
     ``focal`` (h,) replaces Zhang's focal estimate when given (nan: keep Zhang's).
 
-    Steps 1-2 of the module docstring for all hypotheses at once: the homography of the
-    first four pairs (the fifth agrees: that is what the invariants matched), Zhang's
+    Steps 1-2 of the module docstring for all hypotheses at once: the least-squares
+    homography of the five pairs (``_five_point_homographies``), Zhang's
     focal length from it (square pixels, principal point ``centre``), then the rotation
     by Gram-Schmidt and the translation.
     """
@@ -221,13 +227,8 @@ def _homographies(index: InvariantIndex, pixels: np.ndarray, key_rows: np.ndarra
     if not count:
         return np.zeros((0, 3, 3)), np.zeros(0, bool), np.zeros(0)
     # Image side in centred pixels / diagonal, map side in plane coordinates: both O(1).
-    unique_rows, row_of = np.unique(source, return_inverse=True)
-    image = (pixels[key_rows[unique_rows, :4]] - np.asarray(centre)) / diagonal
-    image_bases = _projective_bases(image)
-    unique_groups, group_of = np.unique(groups, return_inverse=True)
-    map_adj, _ = _inverse3(_projective_bases(index.group_coords[unique_groups, :4]))
-    with np.errstate(invalid='ignore', over='ignore'):
-        hc = np.matmul(image_bases[row_of.reshape(-1)], map_adj[group_of.reshape(-1)])
+    image = (pixels[key_rows[source]] - np.asarray(centre)) / diagonal
+    hc = _five_point_homographies(index.group_coords[groups], image)
     hc[:, :2, :] *= diagonal  # plane coords -> centred pixels
     hc /= np.maximum(np.abs(hc).max(axis=(1, 2)), 1e-300)[:, None, None]
     solvable = np.isfinite(hc).all(axis=(1, 2))
