@@ -321,3 +321,39 @@ def test_a_strong_pose_ends_the_generation_and_a_twin_is_still_found():
     result = localize_anonymous(index, frame.pixels, frame.image_size, sigma_px=0.3,
                                 time_budget_s=30.0)
     assert result.status == 'ambiguous' and result.stats.hypotheses < every
+
+
+def test_the_rough_pose_uses_all_five_pairs():
+    # Bench room (seed 19, M = 100), frame 16: one stored group in view, small in the
+    # image. The exact homography of four of its pairs put the rough pose 1.1 m off
+    # (5 detections explained: cut before ranking); all five pairs keep it in the pool.
+    import math
+    import time
+
+    from uncal_localizer.core.association import cold_start
+    rng = np.random.default_rng(19)
+    positions = room_map(rng, 100)
+    index = build_index(np.arange(100), positions)
+    for _ in range(17):
+        frame = anonymous_frame(rng, positions)
+    width, height = frame.image_size
+    diagonal = math.hypot(width, height)
+    keys = cold_start._image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
+                                  cold_start.DEFAULT_RADIUS, 1.0)
+    pool = cold_start._generate(index, frame.pixels, keys, None, 9,
+                                (width / 2, height / 2), diagonal,
+                                cold_start.COARSE_GATE_SHARE * diagonal,
+                                time.perf_counter(), 60.0)
+    true = np.all(frame.truth_index[keys.rows[pool.source]] == index.groups[pool.groups],
+                  axis=1)
+    assert true.any()
+    best = np.flatnonzero(true)[0]
+    centre = -pool.rotation[best].T @ pool.translation[best]
+    assert np.linalg.norm(centre - frame.camera.camera_position) < 0.6
+    # Noise-free pairs: the homography reproduces all five.
+    h = cold_start._five_point_homographies(index.group_coords[pool.groups[:3]],
+                                            index.group_coords[pool.groups[:3]] * 2.0 + 1.0)
+    src = np.concatenate((index.group_coords[pool.groups[:3]], np.ones((3, 5, 1))), axis=2)
+    image = np.einsum('hij,hkj->hki', h, src)
+    assert np.allclose(image[..., :2] / image[..., 2:], index.group_coords[pool.groups[:3]]
+                       * 2.0 + 1.0)
