@@ -357,3 +357,24 @@ def test_the_rough_pose_uses_all_five_pairs():
     image = np.einsum('hij,hkj->hki', h, src)
     assert np.allclose(image[..., :2] / image[..., 2:], index.group_coords[pool.groups[:3]]
                        * 2.0 + 1.0)
+
+
+def test_a_weak_pose_is_not_published_when_a_limit_cut_the_search():
+    # min_inliers 11: the true pose (12 of 16 detections) is weak (< 11 + 2). Found with
+    # the whole search done, it is published; when max_hypotheses stops the search with
+    # hypotheses unverified, it is not (a pose explaining more might be among them).
+    from uncal_localizer.core.association import cold_start
+    rng = np.random.default_rng(1)
+    positions = room_map(rng, 100)
+    index = build_index(np.arange(100), positions)
+    frame = anonymous_frame(np.random.default_rng(11), positions, sigma_px=0.5)
+    done = localize_anonymous(index, frame.pixels, frame.image_size, sigma_px=0.5,
+                              min_inliers=11, time_budget_s=60.0, max_hypotheses=10 ** 6)
+    assert done.status == 'localized'
+    assert np.count_nonzero(done.association >= 0) < 11 + cold_start.EARLY_EXIT_MARGIN
+    assert np.linalg.norm(done.pose.camera_position - frame.camera.camera_position) < 0.05
+    tried = done.stats.tried
+    cut = localize_anonymous(index, frame.pixels, frame.image_size, sigma_px=0.5,
+                             min_inliers=11, time_budget_s=60.0, max_hypotheses=tried - 1)
+    assert cut.stats.poses_accepted >= 1 and cut.status == 'not_found'
+    assert cut.pose is None and np.all(cut.association == -1)

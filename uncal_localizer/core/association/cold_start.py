@@ -96,7 +96,9 @@ RIVAL_SUPPORT_SLACK = 2
 # While image groups are still being generated, this many of the best unverified
 # hypotheses are verified after each chunk; a pose explaining min_inliers +
 # EARLY_EXIT_MARGIN detections ends the generation (``_Search``). Wrong poses that pass
-# the verification explain few detections beyond min_inliers: they never end it.
+# the verification explain few detections beyond min_inliers (bench pools: 9 or 10 of
+# 16, true ones 11-12): they never end it, and are not published when a limit cut the
+# search short.
 VERIFY_PER_CHUNK = 8
 EARLY_EXIT_MARGIN = 2
 # The rough support is screened with the group's SCREEN_LANDMARKS nearest landmarks, at
@@ -809,7 +811,7 @@ class _Search:
     twin's keeps every key, so the image group that matched the pose's landmarks matched
     the twin's in the same lookup, with the same rough support - and is therefore already
     in the pool above the bar. No operation starts that the time budget has no room for
-    (the longest verification so far).
+    (the longest verification, or chunk, so far).
     """
 
     def __init__(self, index, keys, check, accepted, start, budget, max_tried, strong):
@@ -822,7 +824,9 @@ class _Search:
         self.bar = None
         self.longest = 0.0  # seconds of the longest verification so far
         self.verifying = 0.0  # seconds spent verifying
+        self.chunk = 0.0  # seconds of the longest chunk generated so far
         self.finished = False  # the bar or a limit ended the verification
+        self.cut = False  # a limit (time, max_tried) left hypotheses unverified
 
     def stop_generating(self, seconds: float) -> bool:
         """
@@ -831,7 +835,8 @@ class _Search:
         ``seconds``: the generation's share of the budget, counted without the time the
         verifications between chunks took (they are the final phase's, done early).
         """
-        if self.finished or time.perf_counter() - self.start - self.verifying > seconds:
+        now = time.perf_counter() - self.start
+        if self.finished or now - self.verifying > seconds or now + self.chunk > self.budget:
             return True
         return any(a.support >= self.strong for a in self.accepted)
 
@@ -858,7 +863,7 @@ class _Search:
                 return
             now = time.perf_counter() - self.start
             if self.tried >= self.max_tried or now + self.longest > self.budget:
-                self.finished = True
+                self.finished = self.cut = True
                 return
             if self.bar is not None and pool.support[number] < self.bar:
                 if count is None:
@@ -912,7 +917,9 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     ``inlier_threshold_px`` and the fit's chi^2 at the pixel noise ``sigma_px`` (per
     coordinate; do not understate it) is not in the CHI2_TAIL upper tail; the search
     stops after ``max_hypotheses`` verifications or
-    ``time_budget_s`` seconds. Raise ValueError on bad input.
+    ``time_budget_s`` seconds; a pose explaining fewer than min_inliers +
+    EARLY_EXIT_MARGIN detections is published only when no such limit cut the search
+    short. Raise ValueError on bad input.
 
     ``motion='planar'``: a ground robot (base on the map plane z = 0, world z up) with the
     camera on the known mount ``camera_in_base`` (4x4 T_base_camera, as solve_pose). The
@@ -963,10 +970,14 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     # worse-conditioned image group, ranked first overall).
     for lo in range(0, len(keys.reach), CHUNK_KEYS):
         if search.stop_generating(GENERATION_SHARE * time_budget_s):
+            if not any(a.support >= search.strong for a in accepted):
+                search.cut = True  # image groups left unexamined for lack of time
             break
+        began = time.perf_counter()
         count, parts = _generate_chunk(index, pixels, keys,
                                        np.arange(lo, min(lo + CHUNK_KEYS, len(keys.reach))),
                                        mount, min_inliers, centre, diagonal, coarse)
+        search.chunk = max(search.chunk, time.perf_counter() - began)
         search.add(count, parts)
         search.verify(VERIFY_PER_CHUNK)
     search.verify(None)
@@ -982,6 +993,12 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
         return ColdStartResult('not_found', None, none, stats)
     accepted.sort(key=lambda a: (-a.support, a.pose.rms_px))
     best = accepted[0]
+    if search.cut and best.support < search.strong:
+        # A weak pose when limits left hypotheses unexamined: on the bench rooms those were
+        # the near misses (one wrong match absorbed by the free internals, 1.2 x the
+        # error bound) that the pose explaining more, not reached in time, would have
+        # replaced. Not published.
+        return ColdStartResult('not_found', None, none, stats)
     rivals = [a for a in accepted[1:] if a.support >= best.support - AMBIGUITY_SLACK]
     if rivals:
         return ColdStartResult('ambiguous', None, none, stats,
