@@ -4,10 +4,11 @@ Cold start from anonymous pixels: query the invariants index, verify, refuse amb
 On-line stage of the paper's Sec. 5. For each detection and 4 of its ``image_neighbours``
 nearest detections, the five-point invariants in every hull-consistent order are looked
 up in the index (``index``); each hit is a hypothesis "these 5 detections image these 5
-coplanar landmarks". The hypotheses of all image groups (as many as GENERATION_SHARE of
-the budget allows) are ranked by the rough support of step 3 and verified best-first:
+coplanar landmarks". The hypotheses of the image groups (as many as GENERATION_SHARE of
+the budget allows) are ranked together by the rough support of step 3 and verified
+best-first, interleaved with their generation (``_Search``):
 
-1. the homography of the 5 pairs must reproduce them (2 spare equations);
+1. the least-squares homography of the 5 pairs (2 spare equations);
 2. with square pixels and the principal point at the image centre, the homography gives
    a rough pose (Zhang's orthogonality constraint for f; [r1 r2 t] from H);
 3. rough support: the detections the rough pose explains among the group's nearby
