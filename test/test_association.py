@@ -378,3 +378,30 @@ def test_a_weak_pose_is_not_published_when_a_limit_cut_the_search():
                              min_inliers=11, time_budget_s=60.0, max_hypotheses=tried - 1)
     assert cut.stats.poses_accepted >= 1 and cut.status == 'not_found'
     assert cut.pose is None and np.all(cut.association == -1)
+
+
+def test_the_wider_image_ring_holds_a_group_the_nearest_neighbours_miss():
+    # Bench room (seed 19, M = 100), frame 1: its one stored group in view needs 8 image
+    # neighbours (projection and clutter reorder them); the ring of 8 adds it after the
+    # groups of IMAGE_NEIGHBOURS, which do not hold it.
+    from uncal_localizer.core.association import cold_start
+    rng = np.random.default_rng(19)
+    positions = room_map(rng, 100)
+    index = build_index(np.arange(100), positions)
+    for _ in range(2):
+        frame = anonymous_frame(rng, positions)
+    seen = set(frame.truth_index[frame.truth_index >= 0].tolist())
+    stored = [set(m.tolist()) for m in index.groups if set(m.tolist()) <= seen]
+    assert len(stored) == 1
+
+    def holds(keys):
+        sets = [set(frame.truth_index[keys.rows[keys.orders[u, 0]]].tolist())
+                for u in range(len(keys.reach))]
+        return [u for u, s in enumerate(sets) if s == stored[0]]
+
+    args = (frame.pixels, cold_start.IMAGE_NEIGHBOURS, cold_start.DEFAULT_RADIUS, 1.0)
+    assert not holds(cold_start._image_keys(*args))
+    wider = cold_start._image_keys(*args, ring_neighbours=cold_start.IMAGE_RING_NEIGHBOURS)
+    found = holds(wider)
+    assert len(found) == 1
+    assert found[0] >= len(cold_start._image_keys(*args).reach)  # after the nearest

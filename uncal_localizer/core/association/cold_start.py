@@ -65,6 +65,11 @@ BALL_LOOKUP_RADIUS = 1.0
 CHUNK_KEYS = 32
 GENERATION_SHARE = 0.6
 IMAGE_NEIGHBOURS = 7  # an image group: a detection and 4 of its nearest neighbours
+# The map's groups are neighbourhoods in the plane, the image's in pixels: projection and
+# clutter reorder neighbours (bench rooms, M = 100: 3 frames in 40 whose only stored group
+# seen needed 8 image neighbours). The groups this wider ring adds are looked up after
+# all those of IMAGE_NEIGHBOURS (in the time left), not mixed with them.
+IMAGE_RING_NEIGHBOURS = 8
 AMBIGUITY_SLACK = 1
 # Free internals need depth: with fewer matched landmarks off the plane holding most of
 # them, a wrong association still fits (bench rooms: fx 1040 for a true 460 px, 3.4 m off).
@@ -513,16 +518,23 @@ def _largest_eigenvalue(cov: np.ndarray) -> np.ndarray:
 
 
 def _image_keys(pixels: np.ndarray, image_neighbours: int, radius: float,
-                sigma_px: float) -> _ImageKeys:
+                sigma_px: float, ring_neighbours: int = 0) -> _ImageKeys:
     """
     Return the image groups' keys with their tolerances (well-conditioned first).
 
     Tolerance: the pixel noise ``sigma_px`` propagated to each key (``vertex_keys``) and
     each ordered feature (``log_jacobian``), plus ``radius``^2 I for the map's own error.
     Groups whose lookup radius exceeds MAX_LOOKUP_RADIUS (nearly collinear triples: the
-    key says little) are dropped.
+    key says little) are dropped. ``ring_neighbours`` > ``image_neighbours``: the groups
+    with that many neighbours that are not already in are appended after the others
+    (each part well-conditioned first).
     """
-    groups = np.asarray(neighbour_groups(pixels, image_neighbours), dtype=np.int64)
+    near = neighbour_groups(pixels, image_neighbours)
+    ring = []
+    if ring_neighbours > image_neighbours:
+        ring = sorted(set(neighbour_groups(pixels, ring_neighbours)) - set(near))
+    groups = np.asarray(near + ring, dtype=np.int64).reshape(-1, 5)
+    outer = np.arange(len(groups)) >= len(near)
     empty = _ImageKeys(len(groups), np.zeros(0, np.int64), np.zeros((0, 5)),
                        np.zeros((0, 5, 5)), np.zeros(0), np.zeros((0, 12), np.int64),
                        np.zeros((0, 5), np.int64), np.zeros((0, 4)), np.zeros((0, 2, 2)))
@@ -538,7 +550,7 @@ def _image_keys(pixels: np.ndarray, image_neighbours: int, radius: float,
             reach[pick] = np.sqrt(_lookup_chi2(int(hull)) * _largest_eigenvalue(block))
     finite = np.array([np.isfinite(k[:h]).all() for k, h in zip(keys, hulls)], dtype=bool)
     good = finite & np.isfinite(reach) & (reach <= MAX_LOOKUP_RADIUS)
-    keep = np.flatnonzero(good)[np.argsort(reach[good], kind='stable')]
+    keep = np.flatnonzero(good)[np.lexsort((reach[good], outer[good]))]
     if not len(keep):
         return empty
     _, rows, owner = ordered_groups(pixels, groups[keep].tolist(), all_orders=True)
@@ -920,7 +932,8 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     stops after ``max_hypotheses`` verifications or
     ``time_budget_s`` seconds; a pose explaining fewer than min_inliers +
     EARLY_EXIT_MARGIN detections is published only when no such limit cut the search
-    short. Raise ValueError on bad input.
+    short. ``image_neighbours`` None: IMAGE_NEIGHBOURS, then the groups the ring of
+    IMAGE_RING_NEIGHBOURS adds; a number: those groups only. Raise ValueError on bad input.
 
     ``motion='planar'``: a ground robot (base on the map plane z = 0, world z up) with the
     camera on the known mount ``camera_in_base`` (4x4 T_base_camera, as solve_pose). The
@@ -956,8 +969,9 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     centre = (0.5 * width, 0.5 * height)
     coarse = COARSE_GATE_SHARE * diagonal
     tree = cKDTree(pixels)
-    keys = _image_keys(pixels, IMAGE_NEIGHBOURS if image_neighbours is None else
-                       image_neighbours, radius, sigma_px)
+    near = IMAGE_NEIGHBOURS if image_neighbours is None else image_neighbours
+    keys = _image_keys(pixels, near, radius, sigma_px,
+                       IMAGE_RING_NEIGHBOURS if image_neighbours is None else 0)
     check = _Checker(index, pixels, tree, (width, height), centre, diagonal, coarse,
                      inlier_threshold_px, min_inliers, sigma_px, rng, mount)
     accepted: List[_Accepted] = []
