@@ -265,3 +265,143 @@ def test_hypotheses_of_all_image_groups_are_ranked_together():
     assert np.flatnonzero(true)[0] < 20
     owners = {int(np.flatnonzero((keys.orders == row).any(axis=1))[0]) for row in pool.source}
     assert max(owners) >= cold_start.CHUNK_KEYS  # later chunks are in the same ranking
+
+
+def test_an_obliquely_seen_group_is_still_looked_up():
+    # Bench room (seed 19, M = 100), frame 3: its one stored group in view is seen so
+    # obliquely that its key's gate is 4.7 long along one direction (the old 1.6 cut
+    # dropped it and the frame had no true hypothesis), yet it holds only ~60 stored keys.
+    from uncal_localizer.core.association import cold_start
+    rng = np.random.default_rng(19)
+    positions = room_map(rng, 100)
+    index = build_index(np.arange(100), positions)
+    for _ in range(4):
+        frame = anonymous_frame(rng, positions)
+    seen = set(frame.truth_index[frame.truth_index >= 0].tolist())
+    stored = [g for g, members in enumerate(index.groups) if set(members.tolist()) <= seen]
+    assert len(stored) == 1
+    keys = cold_start._image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
+                                  cold_start.DEFAULT_RADIUS, 1.0)
+    mapped = frame.truth_index[keys.rows]
+    mine = [u for u in range(len(keys.reach))
+            if set(mapped[keys.orders[u, 0]].tolist()) == set(index.groups[stored[0]].tolist())]
+    assert len(mine) == 1 and keys.reach[mine[0]] > 1.6
+    source, groups = cold_start._query_hypotheses(index, keys, np.array(mine))
+    assert len(groups) < 200  # the ellipsoid, not its longest axis, sets the cost
+    true = np.all(mapped[source] == index.groups[groups], axis=1)
+    assert np.array_equal(np.unique(groups[true]), stored)
+
+
+def test_a_strong_pose_ends_the_generation_and_a_twin_is_still_found():
+    # A pose explaining min_inliers + EARLY_EXIT_MARGIN detections stops looking up
+    # further image groups; the symmetric twin (same image group, same key) is already
+    # in the pool, so the symmetric map stays ambiguous.
+    from uncal_localizer.core.association import cold_start
+    rng = np.random.default_rng(1)
+    positions = room_map(rng, 100)
+    index = build_index(np.arange(100), positions)
+    frame = anonymous_frame(np.random.default_rng(11), positions, sigma_px=0.5)
+    keys = cold_start._image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
+                                  cold_start.DEFAULT_RADIUS, 0.5)
+    every = len(cold_start._query_hypotheses(index, keys, np.arange(len(keys.reach)))[1])
+    result = localize_anonymous(index, frame.pixels, frame.image_size, sigma_px=0.5,
+                                time_budget_s=30.0)
+    assert result.status == 'localized'
+    assert np.linalg.norm(result.pose.camera_position - frame.camera.camera_position) < 0.05
+    assert result.stats.hypotheses < every
+    rng = np.random.default_rng(2)
+    half = room_map(rng, 50)
+    lx, ly, _ = ROOM
+    positions = np.vstack((half, half * [-1.0, -1.0, 1.0] + [lx, ly, 0.0]))
+    index = build_index(np.arange(100), positions)
+    frame = anonymous_frame(np.random.default_rng(5), positions, clutter=0.0, sigma_px=0.3)
+    keys = cold_start._image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
+                                  cold_start.DEFAULT_RADIUS, 0.3)
+    every = len(cold_start._query_hypotheses(index, keys, np.arange(len(keys.reach)))[1])
+    result = localize_anonymous(index, frame.pixels, frame.image_size, sigma_px=0.3,
+                                time_budget_s=30.0)
+    assert result.status == 'ambiguous' and result.stats.hypotheses < every
+
+
+def test_the_rough_pose_uses_all_five_pairs():
+    # Bench room (seed 19, M = 100), frame 16: one stored group in view, small in the
+    # image. The exact homography of four of its pairs put the rough pose 1.1 m off
+    # (5 detections explained: cut before ranking); all five pairs keep it in the pool.
+    import math
+    import time
+
+    from uncal_localizer.core.association import cold_start
+    rng = np.random.default_rng(19)
+    positions = room_map(rng, 100)
+    index = build_index(np.arange(100), positions)
+    for _ in range(17):
+        frame = anonymous_frame(rng, positions)
+    width, height = frame.image_size
+    diagonal = math.hypot(width, height)
+    keys = cold_start._image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
+                                  cold_start.DEFAULT_RADIUS, 1.0)
+    pool = cold_start._generate(index, frame.pixels, keys, None, 9,
+                                (width / 2, height / 2), diagonal,
+                                cold_start.COARSE_GATE_SHARE * diagonal,
+                                time.perf_counter(), 60.0)
+    true = np.all(frame.truth_index[keys.rows[pool.source]] == index.groups[pool.groups],
+                  axis=1)
+    assert true.any()
+    best = np.flatnonzero(true)[0]
+    centre = -pool.rotation[best].T @ pool.translation[best]
+    assert np.linalg.norm(centre - frame.camera.camera_position) < 0.6
+    # Noise-free pairs: the homography reproduces all five.
+    h = cold_start._five_point_homographies(index.group_coords[pool.groups[:3]],
+                                            index.group_coords[pool.groups[:3]] * 2.0 + 1.0)
+    src = np.concatenate((index.group_coords[pool.groups[:3]], np.ones((3, 5, 1))), axis=2)
+    image = np.einsum('hij,hkj->hki', h, src)
+    assert np.allclose(image[..., :2] / image[..., 2:], index.group_coords[pool.groups[:3]]
+                       * 2.0 + 1.0)
+
+
+def test_a_weak_pose_is_not_published_when_a_limit_cut_the_search():
+    # min_inliers 11: the true pose (12 of 16 detections) is weak (< 11 + 2). Found with
+    # the whole search done, it is published; when max_hypotheses stops the search with
+    # hypotheses unverified, it is not (a pose explaining more might be among them).
+    from uncal_localizer.core.association import cold_start
+    rng = np.random.default_rng(1)
+    positions = room_map(rng, 100)
+    index = build_index(np.arange(100), positions)
+    frame = anonymous_frame(np.random.default_rng(11), positions, sigma_px=0.5)
+    done = localize_anonymous(index, frame.pixels, frame.image_size, sigma_px=0.5,
+                              min_inliers=11, time_budget_s=60.0, max_hypotheses=10 ** 6)
+    assert done.status == 'localized'
+    assert np.count_nonzero(done.association >= 0) < 11 + cold_start.EARLY_EXIT_MARGIN
+    assert np.linalg.norm(done.pose.camera_position - frame.camera.camera_position) < 0.05
+    tried = done.stats.tried
+    cut = localize_anonymous(index, frame.pixels, frame.image_size, sigma_px=0.5,
+                             min_inliers=11, time_budget_s=60.0, max_hypotheses=tried - 1)
+    assert cut.stats.poses_accepted >= 1 and cut.status == 'not_found'
+    assert cut.pose is None and np.all(cut.association == -1)
+
+
+def test_the_wider_image_ring_holds_a_group_the_nearest_neighbours_miss():
+    # Bench room (seed 19, M = 100), frame 1: its one stored group in view needs 8 image
+    # neighbours (projection and clutter reorder them); the ring of 8 adds it after the
+    # groups of IMAGE_NEIGHBOURS, which do not hold it.
+    from uncal_localizer.core.association import cold_start
+    rng = np.random.default_rng(19)
+    positions = room_map(rng, 100)
+    index = build_index(np.arange(100), positions)
+    for _ in range(2):
+        frame = anonymous_frame(rng, positions)
+    seen = set(frame.truth_index[frame.truth_index >= 0].tolist())
+    stored = [set(m.tolist()) for m in index.groups if set(m.tolist()) <= seen]
+    assert len(stored) == 1
+
+    def holds(keys):
+        sets = [set(frame.truth_index[keys.rows[keys.orders[u, 0]]].tolist())
+                for u in range(len(keys.reach))]
+        return [u for u, s in enumerate(sets) if s == stored[0]]
+
+    args = (frame.pixels, cold_start.IMAGE_NEIGHBOURS, cold_start.DEFAULT_RADIUS, 1.0)
+    assert not holds(cold_start._image_keys(*args))
+    wider = cold_start._image_keys(*args, ring_neighbours=cold_start.IMAGE_RING_NEIGHBOURS)
+    found = holds(wider)
+    assert len(found) == 1
+    assert found[0] >= len(cold_start._image_keys(*args).reach)  # after the nearest

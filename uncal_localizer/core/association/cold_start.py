@@ -4,10 +4,11 @@ Cold start from anonymous pixels: query the invariants index, verify, refuse amb
 On-line stage of the paper's Sec. 5. For each detection and 4 of its ``image_neighbours``
 nearest detections, the five-point invariants in every hull-consistent order are looked
 up in the index (``index``); each hit is a hypothesis "these 5 detections image these 5
-coplanar landmarks". The hypotheses of all image groups (as many as GENERATION_SHARE of
-the budget allows) are ranked by the rough support of step 3 and verified best-first:
+coplanar landmarks". The hypotheses of the image groups (as many as GENERATION_SHARE of
+the budget allows) are ranked together by the rough support of step 3 and verified
+best-first, interleaved with their generation (``_Search``):
 
-1. the homography of the 5 pairs must reproduce them (2 spare equations);
+1. the least-squares homography of the 5 pairs (2 spare equations);
 2. with square pixels and the principal point at the image centre, the homography gives
    a rough pose (Zhang's orthogonality constraint for f; [r1 r2 t] from H);
 3. rough support: the detections the rough pose explains among the group's nearby
@@ -50,12 +51,25 @@ COARSE_GATE_SHARE = 0.04  # of the image diagonal: the homography pose is rough
 # of a key match, and the widest tolerance worth a lookup.
 DEFAULT_RADIUS = 0.01
 LOOKUP_TAIL = 3e-4  # a true key falls outside its chi^2 gate this rarely (first order)
-MAX_LOOKUP_RADIUS = 1.6
+# The gate is an ellipsoid: an oblique view stretches a key's noise along one direction
+# only (bench rooms, M = 100: 5 frames in 40 whose only stored group seen had a radius
+# of 2.0-4.7 along it and 42-71 stored keys inside the ellipsoid, as many as a radius
+# of 0.3). What a lookup costs is the keys inside the ellipsoid, not its longest axis;
+# past MAX_LOOKUP_RADIUS first order no longer holds (a true key fell outside its gate).
+MAX_LOOKUP_RADIUS = 5.0
+# Keys with a longer axis than this are matched against every stored key of their hull
+# size (whitened, vectorized) instead of the KD-tree's ball, which would return most.
+BALL_LOOKUP_RADIUS = 1.0
 # Image keys are turned into hypotheses in chunks (best-conditioned first) until all are
 # done or GENERATION_SHARE of the time budget is spent; the rest is for verification.
 CHUNK_KEYS = 32
 GENERATION_SHARE = 0.6
 IMAGE_NEIGHBOURS = 7  # an image group: a detection and 4 of its nearest neighbours
+# The map's groups are neighbourhoods in the plane, the image's in pixels: projection and
+# clutter reorder neighbours (bench rooms, M = 100: 3 frames in 40 whose only stored group
+# seen needed 8 image neighbours). The groups this wider ring adds are looked up after
+# all those of IMAGE_NEIGHBOURS (in the time left), not mixed with them.
+IMAGE_RING_NEIGHBOURS = 8
 AMBIGUITY_SLACK = 1
 # Free internals need depth: with fewer matched landmarks off the plane holding most of
 # them, a wrong association still fits (bench rooms: fx 1040 for a true 460 px, 3.4 m off).
@@ -85,6 +99,14 @@ PLANAR_HEIGHT_TOLERANCE = 0.45
 # After a pose is accepted, hypotheses of rough support at least its own minus this are
 # still verified (a symmetric twin's rough support is as high).
 RIVAL_SUPPORT_SLACK = 2
+# While image groups are still being generated, this many of the best unverified
+# hypotheses are verified after each chunk; a pose explaining min_inliers +
+# EARLY_EXIT_MARGIN detections ends the generation (``_Search``). Wrong poses that pass
+# the verification explain few detections beyond min_inliers (bench pools: 9 or 10 of
+# 16, true ones 11-12): they never end it, and are not published when a limit cut the
+# search short.
+VERIFY_PER_CHUNK = 8
+EARLY_EXIT_MARGIN = 2
 # The rough support is screened with the group's SCREEN_LANDMARKS nearest landmarks, at
 # SCREEN_SLACK detections below the full count's bar (bench rooms: a true hypothesis keeps
 # 9-13 of its 11-15 there; 5 % of all hypotheses pass).
@@ -143,35 +165,41 @@ class _Accepted:
         return int(np.count_nonzero(self.association >= 0))
 
 
-def _inverse3(a: np.ndarray) -> tuple:
-    """Return (adjugate (g, 3, 3), determinant (g,)) of 3x3 matrices: inverse = adj / det."""
-    c = np.empty_like(a)
-    c[:, 0, 0] = a[:, 1, 1] * a[:, 2, 2] - a[:, 1, 2] * a[:, 2, 1]
-    c[:, 0, 1] = a[:, 0, 2] * a[:, 2, 1] - a[:, 0, 1] * a[:, 2, 2]
-    c[:, 0, 2] = a[:, 0, 1] * a[:, 1, 2] - a[:, 0, 2] * a[:, 1, 1]
-    c[:, 1, 0] = a[:, 1, 2] * a[:, 2, 0] - a[:, 1, 0] * a[:, 2, 2]
-    c[:, 1, 1] = a[:, 0, 0] * a[:, 2, 2] - a[:, 0, 2] * a[:, 2, 0]
-    c[:, 1, 2] = a[:, 0, 2] * a[:, 1, 0] - a[:, 0, 0] * a[:, 1, 2]
-    c[:, 2, 0] = a[:, 1, 0] * a[:, 2, 1] - a[:, 1, 1] * a[:, 2, 0]
-    c[:, 2, 1] = a[:, 0, 1] * a[:, 2, 0] - a[:, 0, 0] * a[:, 2, 1]
-    c[:, 2, 2] = a[:, 0, 0] * a[:, 1, 1] - a[:, 0, 1] * a[:, 1, 0]
-    det = a[:, 0, 0] * c[:, 0, 0] + a[:, 0, 1] * c[:, 1, 0] + a[:, 0, 2] * c[:, 2, 0]
-    return c, det
-
-
-def _projective_bases(points: np.ndarray) -> np.ndarray:
+def _five_point_homographies(source: np.ndarray, target: np.ndarray,
+                             chunk: int = 16384) -> np.ndarray:
     """
-    Return (g, 3, 3) B with B e_i ~ p_i (i = 1..3) and B (1, 1, 1) ~ p_4, of (g, 4, 2).
+    Return (h, 3, 3) least-squares homographies taking ``source`` (h, 5, 2) to ``target``.
 
-    The homography taking four points p to four points q is B_q B_p^-1: one 3x3 product
-    per hypothesis once each side's bases are known (per image group, per map group).
+    All five pairs, not four: the exact homography of four noisy pairs leaves the fifth
+    unused and, for a small group, amplifies the noise past the coarse gate (bench rooms,
+    M = 100: 4 frames in 40 whose only true hypothesis' rough pose, even at the true
+    focal length, was 1-3.5 m off and explained 5-6 detections; with all five pairs
+    0.03-0.6 m and 11-12). Linear (DLT with H_33 = 1) in coordinates centred on each
+    group's source centroid, which lies in front of the camera (so H_33 != 0 there).
     """
-    p = np.concatenate((points, np.ones(points.shape[:2] + (1,))), axis=2)
-    a = p[:, :3].transpose(0, 2, 1)  # columns p1, p2, p3
-    adj, det = _inverse3(a)
-    with np.errstate(divide='ignore', invalid='ignore'):
-        lam = np.einsum('gij,gj->gi', adj, p[:, 3]) / det[:, None]
-    return a * lam[:, None, :]
+    count = len(source)
+    out = np.empty((count, 3, 3))
+    for lo in range(0, count, chunk):
+        src, dst = source[lo:lo + chunk], target[lo:lo + chunk]
+        mean = src.mean(axis=1)
+        x, y = (src - mean[:, None, :]).transpose(2, 0, 1)  # (c, 5) each
+        u, v = dst[:, :, 0], dst[:, :, 1]
+        zero, one = np.zeros_like(x), np.ones_like(x)
+        rows_u = np.stack((x, y, one, zero, zero, zero, -u * x, -u * y), axis=2)
+        rows_v = np.stack((zero, zero, zero, x, y, one, -v * x, -v * y), axis=2)
+        a = np.concatenate((rows_u, rows_v), axis=1)  # (c, 10, 8)
+        b = np.concatenate((u, v), axis=1)  # (c, 10)
+        at = a.transpose(0, 2, 1)
+        with np.errstate(invalid='ignore', over='ignore'):
+            try:
+                h = np.linalg.solve(np.matmul(at, a), np.matmul(at, b[:, :, None]))[:, :, 0]
+            except np.linalg.LinAlgError:  # a singular system in the chunk: one by one
+                h = np.stack([np.linalg.lstsq(m, r, rcond=None)[0] for m, r in zip(a, b)])
+        centred = np.concatenate((h, np.ones((len(h), 1))), axis=1).reshape(-1, 3, 3)
+        shift = np.broadcast_to(np.eye(3), (len(h), 3, 3)).copy()
+        shift[:, :2, 2] = -mean
+        out[lo:lo + chunk] = np.matmul(centred, shift)
+    return out
 
 
 def _rough_poses(index: InvariantIndex, pixels: np.ndarray, key_rows: np.ndarray,
@@ -183,8 +211,8 @@ def _rough_poses(index: InvariantIndex, pixels: np.ndarray, key_rows: np.ndarray
     Hypothesis i: detections ``key_rows[source[i]]`` image map group ``groups[i]``.
     ``focal`` (h,) replaces Zhang's focal estimate when given (nan: keep Zhang's).
 
-    Steps 1-2 of the module docstring for all hypotheses at once: the homography of the
-    first four pairs (the fifth agrees: that is what the invariants matched), Zhang's
+    Steps 1-2 of the module docstring for all hypotheses at once: the least-squares
+    homography of the five pairs (``_five_point_homographies``), Zhang's
     focal length from it (square pixels, principal point ``centre``), then the rotation
     by Gram-Schmidt and the translation.
     """
@@ -207,13 +235,8 @@ def _homographies(index: InvariantIndex, pixels: np.ndarray, key_rows: np.ndarra
     if not count:
         return np.zeros((0, 3, 3)), np.zeros(0, bool), np.zeros(0)
     # Image side in centred pixels / diagonal, map side in plane coordinates: both O(1).
-    unique_rows, row_of = np.unique(source, return_inverse=True)
-    image = (pixels[key_rows[unique_rows, :4]] - np.asarray(centre)) / diagonal
-    image_bases = _projective_bases(image)
-    unique_groups, group_of = np.unique(groups, return_inverse=True)
-    map_adj, _ = _inverse3(_projective_bases(index.group_coords[unique_groups, :4]))
-    with np.errstate(invalid='ignore', over='ignore'):
-        hc = np.matmul(image_bases[row_of.reshape(-1)], map_adj[group_of.reshape(-1)])
+    image = (pixels[key_rows[source]] - np.asarray(centre)) / diagonal
+    hc = _five_point_homographies(index.group_coords[groups], image)
     hc[:, :2, :] *= diagonal  # plane coords -> centred pixels
     hc /= np.maximum(np.abs(hc).max(axis=(1, 2)), 1e-300)[:, None, None]
     solvable = np.isfinite(hc).all(axis=(1, 2))
@@ -495,16 +518,23 @@ def _largest_eigenvalue(cov: np.ndarray) -> np.ndarray:
 
 
 def _image_keys(pixels: np.ndarray, image_neighbours: int, radius: float,
-                sigma_px: float) -> _ImageKeys:
+                sigma_px: float, ring_neighbours: int = 0) -> _ImageKeys:
     """
     Return the image groups' keys with their tolerances (well-conditioned first).
 
     Tolerance: the pixel noise ``sigma_px`` propagated to each key (``vertex_keys``) and
     each ordered feature (``log_jacobian``), plus ``radius``^2 I for the map's own error.
     Groups whose lookup radius exceeds MAX_LOOKUP_RADIUS (nearly collinear triples: the
-    key says little) are dropped.
+    key says little) are dropped. ``ring_neighbours`` > ``image_neighbours``: the groups
+    with that many neighbours that are not already in are appended after the others
+    (each part well-conditioned first).
     """
-    groups = np.asarray(neighbour_groups(pixels, image_neighbours), dtype=np.int64)
+    near = neighbour_groups(pixels, image_neighbours)
+    ring = []
+    if ring_neighbours > image_neighbours:
+        ring = sorted(set(neighbour_groups(pixels, ring_neighbours)) - set(near))
+    groups = np.asarray(near + ring, dtype=np.int64).reshape(-1, 5)
+    outer = np.arange(len(groups)) >= len(near)
     empty = _ImageKeys(len(groups), np.zeros(0, np.int64), np.zeros((0, 5)),
                        np.zeros((0, 5, 5)), np.zeros(0), np.zeros((0, 12), np.int64),
                        np.zeros((0, 5), np.int64), np.zeros((0, 4)), np.zeros((0, 2, 2)))
@@ -520,7 +550,7 @@ def _image_keys(pixels: np.ndarray, image_neighbours: int, radius: float,
             reach[pick] = np.sqrt(_lookup_chi2(int(hull)) * _largest_eigenvalue(block))
     finite = np.array([np.isfinite(k[:h]).all() for k, h in zip(keys, hulls)], dtype=bool)
     good = finite & np.isfinite(reach) & (reach <= MAX_LOOKUP_RADIUS)
-    keep = np.flatnonzero(good)[np.argsort(reach[good], kind='stable')]
+    keep = np.flatnonzero(good)[np.lexsort((reach[good], outer[good]))]
     if not len(keep):
         return empty
     _, rows, owner = ordered_groups(pixels, groups[keep].tolist(), all_orders=True)
@@ -560,6 +590,10 @@ def _query_hypotheses(index: InvariantIndex, keys: _ImageKeys, pick: np.ndarray)
     hits_of = {}
     for hull in np.unique(keys.hulls[pick]):
         chosen = pick[keys.hulls[pick] == hull]
+        wide = keys.reach[chosen] > BALL_LOOKUP_RADIUS
+        for u in chosen[wide]:
+            hits_of[int(u)] = index.trees[int(hull)][1] if int(hull) in index.trees else None
+        chosen = chosen[~wide]
         for u, hits in zip(chosen, index.query(int(hull), keys.keys[chosen],
                                                keys.reach[chosen])):
             hits_of[int(u)] = hits
@@ -611,87 +645,108 @@ class _Pool:
     translation: np.ndarray  # (h, 3)
 
 
+def _generate_chunk(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
+                    pick: np.ndarray, mount, min_inliers: int, centre: tuple,
+                    diagonal: float, coarse: float) -> tuple:
+    """
+    Return (hypotheses looked up, promising parts) of the image groups ``pick``.
+
+    Lookup, rough pose, the mount's test (planar motion), rough support, and near a
+    fronto-parallel view (where Zhang's focal is ill-determined) the hypotheses a few
+    detections short re-ranked with fixed focal lengths. Promising: rough support >=
+    min_inliers - FIRST_FIT_SLACK. The parts are column tuples (source, group, support,
+    focal, rotation, translation) in generation order.
+    """
+    needed = min_inliers - FIRST_FIT_SLACK
+    screen = needed - SCREEN_SLACK
+    parts = []
+    source, hyp_groups = _query_hypotheses(index, keys, pick)
+    total = len(hyp_groups)
+    hc, solvable, zhang = _homographies(index, pixels, keys.rows, source, hyp_groups,
+                                        centre, diagonal)
+    rough = _poses(index, hyp_groups, hc, solvable, zhang)
+    if mount is not None:
+        fits = _fits_mount(rough, mount, index.positions[index.groups[hyp_groups]])
+        source, hyp_groups = source[fits], hyp_groups[fits]
+        hc, solvable, zhang = hc[fits], solvable[fits], zhang[fits]
+        rough = tuple(part[fits] for part in rough)
+    # Screen with the group's SCREEN_LANDMARKS nearest landmarks (a true hypothesis'
+    # rough pose explains most of its detections among them), then count the
+    # survivors' support over all NEARBY_LANDMARKS.
+    support = _rough_support(index, pixels, hyp_groups, rough, centre, coarse,
+                             SCREEN_LANDMARKS)
+    focal = np.full(len(hyp_groups), np.nan)  # nan: Zhang's
+    near = np.flatnonzero((support < screen) & (support >= screen - FOCAL_SLACK))
+    for share in FOCAL_SHARES:
+        if not len(near):
+            break
+        fixed = np.full(len(near), share * diagonal)
+        again = _rough_support(index, pixels, hyp_groups[near], _poses(
+            index, hyp_groups[near], hc[near], solvable[near], fixed), centre, coarse,
+            SCREEN_LANDMARKS)
+        better = again > support[near]
+        support[near[better]] = again[better]
+        focal[near[better]] = fixed[better]
+    passed = np.flatnonzero(support >= screen)
+    hc, solvable = hc[passed], solvable[passed]
+    rotation, translation, f, valid = _poses(
+        index, hyp_groups[passed], hc, solvable,
+        np.where(np.isnan(focal[passed]), zhang[passed], focal[passed]))
+    support = _rough_support(index, pixels, hyp_groups[passed],
+                             (rotation, translation, f, valid), centre, coarse)
+    # The homography fixes the view of the group's plane whatever the focal length;
+    # the landmarks off that plane move with it. Zhang's estimate from five points
+    # is often far off (bench rooms: 0.83 x the diagonal for a true 0.58, the fit
+    # then settles 4 m away on the plane's one-parameter family), and the rough
+    # support does not single out the right focal length either (chance matches
+    # within the coarse gate): each focal length of FOCAL_GRID is a hypothesis of its
+    # own, ranked with the others by its rough support.
+    candidates = [(support, f, rotation, translation)]
+    for share in FOCAL_GRID:
+        if not len(passed):
+            break
+        fixed = np.full(len(passed), share * diagonal)
+        other = _poses(index, hyp_groups[passed], hc, solvable, fixed)
+        again = _rough_support(index, pixels, hyp_groups[passed], other, centre, coarse)
+        if mount is not None:  # a focal length of the grid must fit the mount too
+            again[~_fits_mount(other, mount,
+                               index.positions[index.groups[hyp_groups[passed]]])] = 0
+        candidates.append((again, fixed, other[0], other[1]))
+    for support, f, rotation, translation in candidates:
+        keep = support >= needed
+        parts.append((source[passed[keep]], hyp_groups[passed[keep]], support[keep],
+                      f[keep], rotation[keep], translation[keep]))
+    return total, parts
+
+
+def _join(parts: list) -> tuple:
+    """Return the columns of ``parts`` concatenated (empty columns when there are none)."""
+    if not parts:
+        return (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64),
+                np.zeros(0), np.zeros((0, 3, 3)), np.zeros((0, 3)))
+    return tuple(np.concatenate(column) for column in zip(*parts))
+
+
 def _generate(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys, mount,
               min_inliers: int, centre: tuple, diagonal: float, coarse: float,
               start: float, seconds: float) -> _Pool:
     """
     Return the promising hypotheses of the image groups, ranked by rough support.
 
-    Chunks of CHUNK_KEYS image groups, best-conditioned first, until all are done or
-    ``seconds`` after ``start``: lookup, rough pose, the mount's test (planar motion),
-    rough support, and near a fronto-parallel view (where Zhang's focal is
-    ill-determined) the hypotheses a few detections short re-ranked with fixed focal
-    lengths. Promising: rough support >= min_inliers - FIRST_FIT_SLACK. Ties keep the
-    generation order (better-conditioned group, then smaller key distance).
+    Chunks of CHUNK_KEYS image groups (``_generate_chunk``), best-conditioned first,
+    until all are done or ``seconds`` after ``start``. Ties keep the generation order
+    (better-conditioned group, then smaller key distance).
     """
-    needed = min_inliers - FIRST_FIT_SLACK
-    screen = needed - SCREEN_SLACK
-    total = 0
-    parts = []
+    total, parts = 0, []
     for lo in range(0, len(keys.reach), CHUNK_KEYS):
         if time.perf_counter() - start > seconds:
             break
-        source, hyp_groups = _query_hypotheses(
-            index, keys, np.arange(lo, min(lo + CHUNK_KEYS, len(keys.reach))))
-        total += len(hyp_groups)
-        hc, solvable, zhang = _homographies(index, pixels, keys.rows, source, hyp_groups,
-                                            centre, diagonal)
-        rough = _poses(index, hyp_groups, hc, solvable, zhang)
-        if mount is not None:
-            fits = _fits_mount(rough, mount, index.positions[index.groups[hyp_groups]])
-            source, hyp_groups = source[fits], hyp_groups[fits]
-            hc, solvable, zhang = hc[fits], solvable[fits], zhang[fits]
-            rough = tuple(part[fits] for part in rough)
-        # Screen with the group's SCREEN_LANDMARKS nearest landmarks (a true hypothesis'
-        # rough pose explains most of its detections among them), then count the
-        # survivors' support over all NEARBY_LANDMARKS.
-        support = _rough_support(index, pixels, hyp_groups, rough, centre, coarse,
-                                 SCREEN_LANDMARKS)
-        focal = np.full(len(hyp_groups), np.nan)  # nan: Zhang's
-        near = np.flatnonzero((support < screen) & (support >= screen - FOCAL_SLACK))
-        for share in FOCAL_SHARES:
-            if not len(near):
-                break
-            fixed = np.full(len(near), share * diagonal)
-            again = _rough_support(index, pixels, hyp_groups[near], _poses(
-                index, hyp_groups[near], hc[near], solvable[near], fixed), centre, coarse,
-                SCREEN_LANDMARKS)
-            better = again > support[near]
-            support[near[better]] = again[better]
-            focal[near[better]] = fixed[better]
-        passed = np.flatnonzero(support >= screen)
-        hc, solvable = hc[passed], solvable[passed]
-        rotation, translation, f, valid = _poses(
-            index, hyp_groups[passed], hc, solvable,
-            np.where(np.isnan(focal[passed]), zhang[passed], focal[passed]))
-        support = _rough_support(index, pixels, hyp_groups[passed],
-                                 (rotation, translation, f, valid), centre, coarse)
-        # The homography fixes the view of the group's plane whatever the focal length;
-        # the landmarks off that plane move with it. Zhang's estimate from five points
-        # is often far off (bench rooms: 0.83 x the diagonal for a true 0.58, the fit
-        # then settles 4 m away on the plane's one-parameter family), and the rough
-        # support does not single out the right focal length either (chance matches
-        # within the coarse gate): each focal length of FOCAL_GRID is a hypothesis of its
-        # own, ranked with the others by its rough support.
-        candidates = [(support, f, rotation, translation)]
-        for share in FOCAL_GRID:
-            if not len(passed):
-                break
-            fixed = np.full(len(passed), share * diagonal)
-            other = _poses(index, hyp_groups[passed], hc, solvable, fixed)
-            again = _rough_support(index, pixels, hyp_groups[passed], other, centre, coarse)
-            if mount is not None:  # a focal length of the grid must fit the mount too
-                again[~_fits_mount(other, mount,
-                                   index.positions[index.groups[hyp_groups[passed]]])] = 0
-            candidates.append((again, fixed, other[0], other[1]))
-        for support, f, rotation, translation in candidates:
-            keep = support >= needed
-            parts.append((source[passed[keep]], hyp_groups[passed[keep]], support[keep],
-                          f[keep], rotation[keep], translation[keep]))
-    if not parts:
-        return _Pool(total, np.zeros(0, np.int64), np.zeros(0, np.int64),
-                     np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3, 3)), np.zeros((0, 3)))
-    joined = [np.concatenate(column) for column in zip(*parts)]
+        count, chunk = _generate_chunk(index, pixels, keys,
+                                       np.arange(lo, min(lo + CHUNK_KEYS, len(keys.reach))),
+                                       mount, min_inliers, centre, diagonal, coarse)
+        total += count
+        parts.extend(chunk)
+    joined = _join(parts)
     order = np.argsort(-joined[2], kind='stable')
     return _Pool(total, *(column[order] for column in joined))
 
@@ -754,6 +809,110 @@ class _Checker:
         return _Accepted(pose, association)
 
 
+class _Search:
+    """
+    The growing pool of promising hypotheses and its best-first verification.
+
+    ``add`` merges a chunk's hypotheses (ranked by rough support; ties keep the
+    generation order), ``verify`` verifies the best unverified ones. A hypothesis
+    already explained by an accepted pose is skipped. After the first accepted pose,
+    only hypotheses of rough support within RIVAL_SUPPORT_SLACK of its own are still
+    verified (the bar), and an accepted pose explaining at least ``strong`` detections
+    stops the generation of further image groups (``stop_generating``): a symmetric
+    twin of that pose, the one hypothesis that could make the frame ambiguous, comes
+    from the same image group - the map symmetry that maps the pose's landmarks onto the
+    twin's keeps every key, so the image group that matched the pose's landmarks matched
+    the twin's in the same lookup, with the same rough support - and is therefore already
+    in the pool above the bar. No operation starts that the time budget has no room for
+    (the longest verification, or chunk, so far).
+    """
+
+    def __init__(self, index, keys, check, accepted, start, budget, max_tried, strong):
+        self.index, self.keys, self.check, self.accepted = index, keys, check, accepted
+        self.start, self.budget, self.max_tried, self.strong = start, budget, max_tried, strong
+        self.hypotheses = 0
+        self.pool = _Pool(0, *_join([]))
+        self.done = np.zeros(0, bool)  # verified (or skipped) per pool row
+        self.tried = self.skipped = 0
+        self.bar = None
+        self.longest = 0.0  # seconds of the longest verification so far
+        self.verifying = 0.0  # seconds spent verifying
+        self.chunk = 0.0  # seconds of the longest chunk generated so far
+        self.finished = False  # the bar or a limit ended the verification
+        self.cut = False  # a limit (time, max_tried) left hypotheses unverified
+
+    def stop_generating(self, seconds: float) -> bool:
+        """
+        Say whether no further image groups are to be generated.
+
+        ``seconds``: the generation's share of the budget, counted without the time the
+        verifications between chunks took (they are the final phase's, done early).
+        """
+        now = time.perf_counter() - self.start
+        if self.finished or now - self.verifying > seconds or now + self.chunk > self.budget:
+            return True
+        return any(a.support >= self.strong for a in self.accepted)
+
+    def add(self, count: int, parts: list) -> None:
+        """Merge a chunk's hypotheses into the ranked pool."""
+        self.hypotheses += count
+        new = _join(parts)
+        if not len(new[0]):
+            return
+        old = (self.pool.source, self.pool.groups, self.pool.support, self.pool.focal,
+               self.pool.rotation, self.pool.translation)
+        joined = [np.concatenate(pair) for pair in zip(old, new)]
+        done = np.concatenate((self.done, np.zeros(len(new[0]), bool)))
+        # Old rows first in the concatenation: a stable sort keeps the generation order.
+        order = np.argsort(-joined[2], kind='stable')
+        self.pool = _Pool(self.hypotheses, *(column[order] for column in joined))
+        self.done = done[order]
+
+    def verify(self, count: Optional[int]) -> None:
+        """Verify up to ``count`` (None: all) of the best unverified hypotheses."""
+        index, keys, pool = self.index, self.keys, self.pool
+        for number in np.flatnonzero(~self.done):
+            if self.finished or count is not None and count <= 0:
+                return
+            now = time.perf_counter() - self.start
+            if self.tried >= self.max_tried or now + self.longest > self.budget:
+                self.finished = self.cut = True
+                return
+            if self.bar is not None and pool.support[number] < self.bar:
+                if count is None:
+                    self.finished = True
+                return  # (while generating, better hypotheses may still come)
+            self.done[number] = True
+            det_rows, group = keys.rows[pool.source[number]], pool.groups[number]
+            members = index.groups[group]
+            if any(np.array_equal(a.association[det_rows], members) for a in self.accepted):
+                self.skipped += 1
+                continue
+            self.tried += 1
+            if count is not None:
+                count -= 1
+            f = float(pool.focal[number])
+            centre = self.check.centre
+            began = time.perf_counter()
+            entry = self.check.verify(Candidate(pool.rotation[number],
+                                                pool.translation[number],
+                                                Intrinsics(f, f, centre[0], centre[1])))
+            took = time.perf_counter() - began
+            self.longest = max(self.longest, took)
+            self.verifying += took
+            if entry is None:
+                continue
+            if self.bar is None:
+                self.bar = pool.support[number] - RIVAL_SUPPORT_SLACK
+            same = [i for i, a in enumerate(self.accepted)
+                    if not _distinct(a.association, entry.association)]
+            if same:
+                if entry.support > self.accepted[same[0]].support:
+                    self.accepted[same[0]] = entry
+            else:
+                self.accepted.append(entry)
+
+
 def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tuple, *,
                        sigma_px: float = 1.0, inlier_threshold_px: float = 5.0,
                        radius: float = DEFAULT_RADIUS,
@@ -771,7 +930,10 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     ``inlier_threshold_px`` and the fit's chi^2 at the pixel noise ``sigma_px`` (per
     coordinate; do not understate it) is not in the CHI2_TAIL upper tail; the search
     stops after ``max_hypotheses`` verifications or
-    ``time_budget_s`` seconds. Raise ValueError on bad input.
+    ``time_budget_s`` seconds; a pose explaining fewer than min_inliers +
+    EARLY_EXIT_MARGIN detections is published only when no such limit cut the search
+    short. ``image_neighbours`` None: IMAGE_NEIGHBOURS, then the groups the ring of
+    IMAGE_RING_NEIGHBOURS adds; a number: those groups only. Raise ValueError on bad input.
 
     ``motion='planar'``: a ground robot (base on the map plane z = 0, world z up) with the
     camera on the known mount ``camera_in_base`` (4x4 T_base_camera, as solve_pose). The
@@ -807,46 +969,35 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     centre = (0.5 * width, 0.5 * height)
     coarse = COARSE_GATE_SHARE * diagonal
     tree = cKDTree(pixels)
-    keys = _image_keys(pixels, IMAGE_NEIGHBOURS if image_neighbours is None else
-                       image_neighbours, radius, sigma_px)
+    near = IMAGE_NEIGHBOURS if image_neighbours is None else image_neighbours
+    keys = _image_keys(pixels, near, radius, sigma_px,
+                       IMAGE_RING_NEIGHBOURS if image_neighbours is None else 0)
     check = _Checker(index, pixels, tree, (width, height), centre, diagonal, coarse,
                      inlier_threshold_px, min_inliers, sigma_px, rng, mount)
     accepted: List[_Accepted] = []
-    pool = _generate(index, pixels, keys, mount, min_inliers, centre, diagonal, coarse,
-                     start, GENERATION_SHARE * time_budget_s)
-    # Verify best rough support first over ALL the image groups generated (a batch's
-    # best was often a false hypothesis while the true one, from a worse-conditioned
-    # image group, ranked first overall). After a pose is accepted, hypotheses whose
-    # rough support comes within RIVAL_SUPPORT_SLACK of its own are still verified: a
-    # symmetric twin ranks as high.
-    tried = skipped = 0
-    bar = None
-    for number in range(len(pool.groups)):
-        if tried >= max_hypotheses or time.perf_counter() - start > time_budget_s:
+    search = _Search(index, keys, check, accepted, start, time_budget_s, max_hypotheses,
+                     min_inliers + EARLY_EXIT_MARGIN)
+    # Generation and verification interleave: after each chunk of image groups the best
+    # VERIFY_PER_CHUNK unverified hypotheses of everything generated so far are verified
+    # (a true one from an early chunk ends the search then, not after all chunks); once
+    # generation ends, best rough support first over ALL the image groups generated (a
+    # chunk's best was often a false hypothesis while the true one, from a
+    # worse-conditioned image group, ranked first overall).
+    for lo in range(0, len(keys.reach), CHUNK_KEYS):
+        if search.stop_generating(GENERATION_SHARE * time_budget_s):
+            if not any(a.support >= search.strong for a in accepted):
+                search.cut = True  # image groups left unexamined for lack of time
             break
-        if bar is not None and pool.support[number] < bar:
-            break
-        det_rows, group = keys.rows[pool.source[number]], pool.groups[number]
-        members = index.groups[group]
-        if any(np.array_equal(a.association[det_rows], members) for a in accepted):
-            skipped += 1
-            continue
-        tried += 1
-        f = float(pool.focal[number])
-        entry = check.verify(Candidate(pool.rotation[number], pool.translation[number],
-                                       Intrinsics(f, f, centre[0], centre[1])))
-        if entry is None:
-            continue
-        if bar is None:
-            bar = pool.support[number] - RIVAL_SUPPORT_SLACK
-        same = [i for i, a in enumerate(accepted)
-                if not _distinct(a.association, entry.association)]
-        if same:
-            if entry.support > accepted[same[0]].support:
-                accepted[same[0]] = entry
-        else:
-            accepted.append(entry)
-    n_hypotheses, n_promising = pool.hypotheses, len(pool.groups)
+        began = time.perf_counter()
+        count, parts = _generate_chunk(index, pixels, keys,
+                                       np.arange(lo, min(lo + CHUNK_KEYS, len(keys.reach))),
+                                       mount, min_inliers, centre, diagonal, coarse)
+        search.chunk = max(search.chunk, time.perf_counter() - began)
+        search.add(count, parts)
+        search.verify(VERIFY_PER_CHUNK)
+    search.verify(None)
+    pool, tried, skipped = search.pool, search.tried, search.skipped
+    n_hypotheses, n_promising = search.hypotheses, len(pool.groups)
     full = check.full_fits
     n_groups = keys.groups
     elapsed = time.perf_counter() - start
@@ -857,6 +1008,12 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
         return ColdStartResult('not_found', None, none, stats)
     accepted.sort(key=lambda a: (-a.support, a.pose.rms_px))
     best = accepted[0]
+    if search.cut and best.support < search.strong:
+        # A weak pose when limits left hypotheses unexamined: on the bench rooms those were
+        # the near misses (one wrong match absorbed by the free internals, 1.2 x the
+        # error bound) that the pose explaining more, not reached in time, would have
+        # replaced. Not published.
+        return ColdStartResult('not_found', None, none, stats)
     rivals = [a for a in accepted[1:] if a.support >= best.support - AMBIGUITY_SLACK]
     if rivals:
         return ColdStartResult('ambiguous', None, none, stats,
