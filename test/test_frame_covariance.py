@@ -99,6 +99,24 @@ def test_an_exact_fit_is_not_published():
                                  PipelineConfig(mode='frame', image_size=SIZE))
     result = pipeline.process(DetectionFrame(1, 'camera', ids, scene.pixels))
     assert not result.accepted and result.rejected_reason == EXACT_FIT_REASON
+    assert result.covariance_inflation == np.inf
+
+
+def test_the_result_says_how_much_the_covariance_grew():
+    scene = random_scene(np.random.default_rng(8), 20)
+    ids = np.arange(20)
+    plain = LocalizerPipeline(LandmarkMap(ids, scene.points_world),
+                              PipelineConfig(mode='frame', image_size=SIZE))
+    misfit = 1.2 * np.random.default_rng(4).standard_normal(scene.pixels.shape)
+    rng = np.random.default_rng(9)
+    for stamp in range(1, 41):
+        result = plain.process(DetectionFrame(stamp * 10**8, 'camera', ids,
+                                              scene.noisy_pixels(rng, 0.5) + misfit))
+    assert result.accepted and result.covariance_inflation > 3.0
+    solved = solve_pose(scene.points_world, scene.noisy_pixels(rng, 0.5) + misfit,
+                        image_size=SIZE)
+    ratio = result.estimate.covariance[0, 0] / solved.covariance[0, 0]
+    assert 0.3 * result.covariance_inflation < ratio < 3.0 * result.covariance_inflation
 
 
 def _estimates(scene, rng, frames, misfit=None):

@@ -107,6 +107,9 @@ def test_publishes_accurate_pose_covariance_and_camera_info(localizer, probe, sc
 
     assert probe.wait_for(lambda: any(_diagnostic(d, 'state') == 'tracking' for d in diags),
                           5.0)
+    inflations = [float(_diagnostic(d, 'covariance_inflation')) for d in diags
+                  if _diagnostic(d, 'covariance_inflation')]
+    assert inflations and all(value >= 1.0 for value in inflations)
 
 
 def test_survives_bad_input_and_still_answers(localizer, probe, scene):

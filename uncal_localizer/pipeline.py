@@ -150,6 +150,9 @@ class FrameResult:
     distortion_model: str = 'plumb_bob'
     distortion: tuple = ()
     association: Optional[Association] = None
+    # The factor in the published covariance for errors one frame's fit cannot see
+    # (tracking: core.consistency's autocorrelation time; frame: core.frame_covariance).
+    covariance_inflation: float = 1.0
 
     @property
     def accepted(self) -> bool:
@@ -324,7 +327,8 @@ class LocalizerPipeline:
             detections=base.detections, unknown_ids=base.unknown_ids, gated=base.gated,
             landmarks_used=inliers, outliers=len(pixels) - inliers + base.gated,
             cold_start=estimate.cold_start, solve_time_s=elapsed,
-            landmark_ids=base.landmark_ids, flags=tuple(estimate.flags)))
+            landmark_ids=base.landmark_ids, flags=tuple(estimate.flags),
+            covariance_inflation=factor.total))
 
     def process_detections(self, detections) -> FrameResult:
         """Process a DetectionFrame or MixedDetections (what the decoders return)."""
@@ -589,7 +593,8 @@ class LocalizerPipeline:
                            outliers=len(pixels) - used, cold_start=track.cold_start,
                            solve_time_s=elapsed, landmark_ids=landmark_ids,
                            internals_released=track.internals_released,
-                           flags=tuple(estimate.flags))
+                           flags=tuple(estimate.flags),
+                           covariance_inflation=tracker.consistency.inflation())
 
     def _flag_lens(self, points: np.ndarray, pixels: np.ndarray,
                    sigmas: Optional[np.ndarray], estimate: PoseEstimate) -> PoseEstimate:

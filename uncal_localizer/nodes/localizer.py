@@ -413,6 +413,7 @@ class _Stats:
                        ('solve_time_ms', f'{1e3 * last.solve_time_s:.3f}'),
                        ('cold_start', str(last.cold_start).lower()),
                        ('flags', ','.join(last.flags)),
+                       ('covariance_inflation', f'{last.covariance_inflation:.3g}'),
                        ('distortion_d', ' '.join(f'{d:.6g}' for d in last.distortion))]
             if last.association is not None:
                 values += [(f'association_{k}', v) for k, v in
