@@ -1,9 +1,13 @@
 """Anonymous landmarks (issue 19): contract, five-point invariants, index, cold start."""
 
+import math
+import time
+
 import numpy as np
 import pytest
 
 from uncal_localizer.core.association import anonymous_mask, build_index, localize_anonymous
+from uncal_localizer.core.association import cold_start
 from uncal_localizer.core.association.five_point import (features, hull_orders,
                                                          invariants, log_jacobian,
                                                          vertex_keys)
@@ -238,14 +242,20 @@ def test_coarse_guided_matching_keeps_mutual_nearest_pairs():
     assert mutual.tolist() == [0, 1, -1]
 
 
+def _bench_room_frame(number: int) -> tuple:
+    """Return (index, frame): the anonymous bench's room (seed 19, M = 100), frame ``number``."""
+    rng = np.random.default_rng(19)
+    positions = room_map(rng, 100)
+    index = build_index(np.arange(100), positions)
+    for _ in range(number + 1):
+        frame = anonymous_frame(rng, positions)
+    return index, frame
+
+
 def test_hypotheses_of_all_image_groups_are_ranked_together():
     # The pool spans every image group (not one batch) and is ordered by rough support;
     # a true hypothesis (five true detections, their landmarks in the stored order)
     # ranks near its top, whichever image group it came from.
-    import math
-    import time
-
-    from uncal_localizer.core.association import cold_start
     rng = np.random.default_rng(1)
     positions = room_map(rng, 100)
     index = build_index(np.arange(100), positions)
@@ -271,12 +281,7 @@ def test_an_obliquely_seen_group_is_still_looked_up():
     # Bench room (seed 19, M = 100), frame 3: its one stored group in view is seen so
     # obliquely that its key's gate is 4.7 long along one direction (the old 1.6 cut
     # dropped it and the frame had no true hypothesis), yet it holds only ~60 stored keys.
-    from uncal_localizer.core.association import cold_start
-    rng = np.random.default_rng(19)
-    positions = room_map(rng, 100)
-    index = build_index(np.arange(100), positions)
-    for _ in range(4):
-        frame = anonymous_frame(rng, positions)
+    index, frame = _bench_room_frame(3)
     seen = set(frame.truth_index[frame.truth_index >= 0].tolist())
     stored = [g for g, members in enumerate(index.groups) if set(members.tolist()) <= seen]
     assert len(stored) == 1
@@ -296,7 +301,6 @@ def test_a_strong_pose_ends_the_generation_and_a_twin_is_still_found():
     # A pose explaining min_inliers + EARLY_EXIT_MARGIN detections stops looking up
     # further image groups; the symmetric twin (same image group, same key) is already
     # in the pool, so the symmetric map stays ambiguous.
-    from uncal_localizer.core.association import cold_start
     rng = np.random.default_rng(1)
     positions = room_map(rng, 100)
     index = build_index(np.arange(100), positions)
@@ -327,15 +331,7 @@ def test_the_rough_pose_uses_all_five_pairs():
     # Bench room (seed 19, M = 100), frame 16: one stored group in view, small in the
     # image. The exact homography of four of its pairs put the rough pose 1.1 m off
     # (5 detections explained: cut before ranking); all five pairs keep it in the pool.
-    import math
-    import time
-
-    from uncal_localizer.core.association import cold_start
-    rng = np.random.default_rng(19)
-    positions = room_map(rng, 100)
-    index = build_index(np.arange(100), positions)
-    for _ in range(17):
-        frame = anonymous_frame(rng, positions)
+    index, frame = _bench_room_frame(16)
     width, height = frame.image_size
     diagonal = math.hypot(width, height)
     keys = cold_start._image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
@@ -363,7 +359,6 @@ def test_a_weak_pose_is_not_published_when_a_limit_cut_the_search():
     # min_inliers 11: the true pose (12 of 16 detections) is weak (< 11 + 2). Found with
     # the whole search done, it is published; when max_hypotheses stops the search with
     # hypotheses unverified, it is not (a pose explaining more might be among them).
-    from uncal_localizer.core.association import cold_start
     rng = np.random.default_rng(1)
     positions = room_map(rng, 100)
     index = build_index(np.arange(100), positions)
@@ -384,12 +379,7 @@ def test_the_wider_image_ring_holds_a_group_the_nearest_neighbours_miss():
     # Bench room (seed 19, M = 100), frame 1: its one stored group in view needs 8 image
     # neighbours (projection and clutter reorder them); the ring of 8 adds it after the
     # groups of IMAGE_NEIGHBOURS, which do not hold it.
-    from uncal_localizer.core.association import cold_start
-    rng = np.random.default_rng(19)
-    positions = room_map(rng, 100)
-    index = build_index(np.arange(100), positions)
-    for _ in range(2):
-        frame = anonymous_frame(rng, positions)
+    index, frame = _bench_room_frame(1)
     seen = set(frame.truth_index[frame.truth_index >= 0].tolist())
     stored = [set(m.tolist()) for m in index.groups if set(m.tolist()) <= seen]
     assert len(stored) == 1

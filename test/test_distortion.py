@@ -1,6 +1,7 @@
 """Radial distortion models: projection, Jacobians, solve_pose(distortion=...), refusals, flag."""
 
 import cv2
+from jacobians import numeric_jacobian
 import numpy as np
 import pytest
 
@@ -13,7 +14,6 @@ from uncal_localizer.core.pose_radial import (DistortionUnobservableError, RADIA
 from uncal_localizer.core.radial import (distort_normalised, make_radial_model, project,
                                          RadialIntrinsics, undistort_normalised,
                                          undistort_pixels)
-from uncal_localizer.core.rotations import exp_so3
 from uncal_localizer.core.synthetic import random_scene, SceneConfig
 
 SIZE = (640, 480)
@@ -38,16 +38,7 @@ def test_radial_jacobian_matches_finite_differences(name, distortion):
     params = model.pack(RadialIntrinsics(800.0, 790.0, 330.0, 250.0, -0.2, 0.05))
     projector = model.projector(np.ascontiguousarray(scene.points_world.T))
     rotation, translation = scene.truth.rotation, scene.truth.translation
-    predicted, _, jac_t = projector(rotation, translation, params)
-    numeric = np.empty_like(jac_t)
-    h = 1e-6
-    for j in range(jac_t.shape[0]):
-        step = np.zeros(jac_t.shape[0])
-        step[j] = h
-        turn = exp_so3(step[3:6])
-        plus, _, _ = projector(turn @ rotation, turn @ translation + step[:3],
-                               params + step[6:])
-        numeric[j] = (plus - predicted) / h
+    predicted, jac_t, numeric = numeric_jacobian(projector, rotation, translation, params)
     assert np.allclose(jac_t, numeric, rtol=1e-4, atol=1e-3)
     # The prediction is plumb_bob's projection.
     pixels = project(scene.points_world, rotation, translation, model.unpack(params))

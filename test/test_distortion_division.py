@@ -1,6 +1,7 @@
 """auto's one-parameter lens: the division model, fitted internally and published in plumb_bob."""
 
 import cv2
+from jacobians import numeric_jacobian
 import numpy as np
 import pytest
 
@@ -10,7 +11,6 @@ from uncal_localizer.core.candidate import Candidate, Intrinsics
 from uncal_localizer.core.pose_radial import division_model
 from uncal_localizer.core.radial import (conversion_radii, division_to_plumb_bob,
                                          DivisionIntrinsics, RadialIntrinsics)
-from uncal_localizer.core.rotations import exp_so3
 from uncal_localizer.core.synthetic import random_scene, SceneConfig
 
 SIZE = (640, 480)
@@ -47,16 +47,7 @@ def test_division_jacobian_matches_finite_differences(name):
     params = model.pack(DivisionIntrinsics(*TRUE_K.as_array(), LAM))
     projector = model.projector(np.ascontiguousarray(scene.points_world.T))
     rotation, translation = scene.truth.rotation, scene.truth.translation
-    predicted, _, jac_t = projector(rotation, translation, params)
-    numeric = np.empty_like(jac_t)
-    h = 1e-6
-    for j in range(jac_t.shape[0]):
-        step = np.zeros(jac_t.shape[0])
-        step[j] = h
-        turn = exp_so3(step[3:6])
-        plus, _, _ = projector(turn @ rotation, turn @ translation + step[:3],
-                               params + step[6:])
-        numeric[j] = (plus - predicted) / h
+    predicted, jac_t, numeric = numeric_jacobian(projector, rotation, translation, params)
     assert np.allclose(jac_t, numeric, rtol=1e-4, atol=1e-3)
     # The prediction is the division lens: undistorting it gives the pinhole projection.
     k = model.unpack(params)

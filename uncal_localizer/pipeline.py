@@ -283,7 +283,7 @@ class LocalizerPipeline:
         else:
             pixels = frame.pixels[found]
             sigmas = None if frame.sigmas is None else frame.sigmas[found]
-        ids = frame.ids[found]
+        ids = frame.ids[found] if unknown else frame.ids
         if self._tracker is None:
             # Before undistortion: a centre is computed from the corners as detected.
             own = derived_centres(ids, pixels, self._tags)
