@@ -82,18 +82,22 @@ def test_frame_mode_covariance_holds_the_error(tmp_path, case, values, nees_mean
     assert nees.share_above_limit < above
 
 
-@pytest.mark.parametrize('case,availability,median,p95', [
+@pytest.mark.parametrize('case,availability,median,p95,nees_mean', [
     # The defaults (tracking, distortion auto): the lens in the filter state. Measured
-    # 100 %, 0.062 / 0.22 m on the wall and 89.3 %, 0.031 / 0.158 m on the stairs; with the
-    # lens frozen at the cold start (before) 88.6 %, 0.20 / 0.51 m and 84.5 %, 0.050 / 0.49 m.
-    ('darien_wall', 0.97, 0.09, 0.35),
-    ('darien_stairs', 0.85, 0.045, 0.3),
+    # 100 %, 0.062 / 0.22 m, NEES 0.16 on the wall and 89.3 %, 0.024 / 0.119 m, NEES 2.55
+    # on the stairs (0.031 / 0.158 m, NEES 3.41 while the track check weighed the track
+    # against a cold start without the residuals' correlation; with the lens frozen at the
+    # cold start 88.6 %, 0.20 / 0.51 m and 84.5 %, 0.050 / 0.49 m).
+    ('darien_wall', 0.97, 0.09, 0.35, 1.0),
+    ('darien_stairs', 0.85, 0.035, 0.2, 3.0),
 ])
-def test_real_lens_tracked_by_the_filter(tmp_path, case, availability, median, p95):
+def test_real_lens_tracked_by_the_filter(tmp_path, case, availability, median, p95,
+                                         nees_mean):
     report = _run(tmp_path, case)
     assert report.availability >= availability
     assert report.position_error_m.median < median
     assert report.position_error_m.p95 < p95
-    # The published covariance stands behind the pose: camera-centre NEES (3 dof) measured
-    # 0.16 on the wall and 3.41 on the fisheye (1.0 and 69 before core.consistency).
-    assert report.position_nees.mean <= 5.0
+    # The published covariance stands behind the pose: camera-centre NEES (3 dof); 1.0 and
+    # 69 before core.consistency.
+    assert report.position_nees.mean <= nees_mean
+    assert report.position_nees.share_above_limit < 0.025

@@ -70,8 +70,10 @@ prediction, never the old pose, and must not be published).
 Verification: a wrong cold start on a weak frame (near-coplanar landmarks plus a
 mis-identified one) can stay self-consistent for a while, so on the ``confirm_frames``
 frames after every (re-)initialisation and then every ``verify_every_s`` a cold start on
-the frame checks the track: if the two disagree beyond their covariances and the cold start
-explains more landmarks, the track is re-initialised from it. Neither check needs a cold
+the frame checks the track: if the two disagree beyond their covariances (inflated, as the
+published ones are, by the residuals' correlation: a lens misfit that one frame's fit
+absorbs must not make a smoothed track look wrong) and the cold start explains more
+landmarks, the track is re-initialised from it. Neither check needs a cold
 start on a frame that determines the camera by itself: most landmarks inliers, spread in
 depth (Tracker._determined); a wrong track leaves most landmarks unexplained.
 
@@ -822,7 +824,8 @@ class Tracker:
 
         A wrong (re-)initialisation on a weak frame can stay self-consistent for a while.
         The track loses when the two positions differ beyond chi2_3 at 1 - nis_alpha
-        (both covariances; the cold start's is its MAP start's, with the internals prior)
+        (both covariances, times the residuals' correlation factor of core.consistency;
+        the cold start's is its MAP start's, with the internals prior)
         and the cold start explains more landmarks within ``inlier_threshold_px`` (or as
         many with a 20 % lower RMS, when its inliers are spread in depth: a thin layout fits
         a wrong pose as well). Returns the re-initialised result, or None when the track
@@ -835,7 +838,11 @@ class Tracker:
             return None
         cold = start.fit
         difference = cold.vector[0:3] - state.vector[0:3]
-        spread = state.covariance[:3, :3] + cold.covariance[:3, :3]
+        # Both covariances treat the frames' residuals as independent; where they repeat
+        # (the lens or map misfit a real camera leaves), both are too small by the same
+        # factor as the published covariance (core.consistency).
+        spread = self.consistency.inflation() * (state.covariance[:3, :3]
+                                                 + cold.covariance[:3, :3])
         try:
             distance = float(difference @ np.linalg.solve(spread, difference))
         except np.linalg.LinAlgError:
