@@ -102,13 +102,18 @@ def test_known_distortion_coefficients_undistort_before_the_solver(mode):
     assert np.median(errors['known']) < 0.25 * np.median(errors['plain'])
 
 
-def test_pinhole_frames_of_a_distorting_lens_are_flagged():
-    scenario, frames = _scenario_frames('distorted_fixed', 10)
+@pytest.mark.parametrize('mode', ['frame', 'tracking'])
+def test_pinhole_frames_of_a_distorting_lens_are_flagged(mode):
+    # Tracking checks the track at its cold start and once a second; the flag holds on
+    # every pose in between, so /diagnostics (its last pose) keeps the warning up.
+    scenario, frames = _scenario_frames('distorted_fixed', 40)
     pipeline = LocalizerPipeline(scenario.landmark_map, PipelineConfig(
-        mode='frame', image_size=(640, 480)))
-    flagged = sum(RADIAL_FLAG in pipeline.process(DetectionFrame(
-        f.stamp_ns, 'camera', f.ids, f.pixels)).flags for f in frames)
-    assert flagged >= 8
+        mode=mode, image_size=(640, 480), distortion='none'))
+    results = [pipeline.process(DetectionFrame(f.stamp_ns, 'camera', f.ids, f.pixels))
+               for f in frames]
+    accepted = [r for r in results if r.accepted]
+    assert len(accepted) >= 20
+    assert sum(RADIAL_FLAG in r.flags for r in accepted) >= 0.9 * len(accepted)
 
 
 def test_lens_correction_matches_the_distortion_it_undoes():

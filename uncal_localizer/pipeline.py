@@ -189,6 +189,7 @@ class LocalizerPipeline:
         self._radial: dict = {}
         self._active: Optional[Tracker] = self._tracker
         self._next_lens_check_ns = 0
+        self._radial_flagged = False
         self._next_index_ns = 0
         self._anonymous = (AnonymousAssociator(landmark_map, anonymous_index(landmark_map, index))
                            if landmark_map.has_anonymous else None)
@@ -217,6 +218,8 @@ class LocalizerPipeline:
         self._seed_prior = None
         self._rng = np.random.default_rng(self.config.seed)
         self._reset_trackers()
+        self._radial_flagged = False
+        self._next_lens_check_ns = 0
         if self._tracker is not None:
             self._tracker.consistency.reset()
         self._frame_covariance.reset()
@@ -566,19 +569,25 @@ class LocalizerPipeline:
                                unknown_ids=unknown, solve_time_s=elapsed,
                                landmark_ids=landmark_ids)
         estimate = track.as_pose_estimate()
-        if self._lens is None and not radial and (track.cold_start or (
-                self.config.distortion != 'none' and stamp >= self._next_lens_check_ns)):
-            # A pinhole track (distortion none, or auto and none found yet: checked once a
-            # second): when the residuals show a radial pattern (a zoom that brought
-            # distortion in), the distorted cold start runs on the frame, and the track
-            # moves to the RadialTracker only when its model selection says it pays.
-            estimate = self._flag_lens(points, pixels, sigmas, estimate)
-            self._next_lens_check_ns = stamp + LENS_CHECK_NS
-            if RADIAL_FLAG in estimate.flags and self.config.distortion != 'none':
-                switched, _ = self._distorted_start(frame, found, unknown, points, pixels,
-                                                    sigmas)
-                if switched is not None:
-                    return switched
+        if self._lens is None and not radial:
+            if track.cold_start or stamp >= self._next_lens_check_ns:
+                # A pinhole track (distortion none, or auto and none found yet), checked at
+                # its cold start and once a second: when the residuals show a radial
+                # pattern (a zoom that brought distortion in), with auto the distorted cold
+                # start runs on the frame, and the track moves to the RadialTracker only
+                # when its model selection says it pays.
+                estimate = self._flag_lens(points, pixels, sigmas, estimate)
+                self._next_lens_check_ns = stamp + LENS_CHECK_NS
+                self._radial_flagged = RADIAL_FLAG in estimate.flags
+                if self._radial_flagged and self.config.distortion != 'none':
+                    switched, _ = self._distorted_start(frame, found, unknown, points,
+                                                        pixels, sigmas)
+                    if switched is not None:
+                        return switched
+            elif self._radial_flagged:
+                # The flag holds until the next check clears it (distortion none: the user
+                # is told on every pose, and /diagnostics, until the lens is modelled).
+                estimate = replace(estimate, flags=tuple(estimate.flags) + (RADIAL_FLAG,))
         # The tracker may update from fewer landmarks than a cold start needs.
         reason = self._gate(estimate, check_inliers=track.cold_start)
         if reason:
