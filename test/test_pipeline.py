@@ -176,3 +176,19 @@ def test_tracking_mode_is_the_default_and_seed_starts_the_track(scene):
     assert np.linalg.norm(result.estimate.camera_position - scene.truth.camera_position) < 0.1
     pipeline.reset()
     assert pipeline.state == 'initialising'
+
+
+def test_tracking_mode_says_which_gate_refused_the_cold_start(scene):
+    rng = np.random.default_rng(12)
+    # A survey 1 cm off per landmark: about 3 px of misfit, above max_rms_px.
+    offsets = np.random.default_rng(5).normal(0.0, 0.01, scene.points_world.shape)
+    pipeline, ids = _pipeline(scene.points_world + offsets, mode='tracking')
+    reasons = [pipeline.process(_frame(k + 1, ids, scene.noisy_pixels(rng, 0.5)))
+               .rejected_reason for k in range(3)]
+    assert all(reason.startswith('no track and this frame cannot start one: ')
+               for reason in reasons), reasons
+    assert any('residual' in r and '> max_rms_px 2.5' in r for r in reasons), reasons
+    few = pipeline.process(_frame(10, ids[:4], scene.noisy_pixels(rng, 0.5)[:4]))
+    assert few.rejected_reason.endswith('4 landmarks < 6 a cold start needs')
+    pipeline, ids = _pipeline(scene.points_world + offsets, mode='tracking', max_rms_px=10.0)
+    assert pipeline.process(_frame(1, ids, scene.noisy_pixels(rng, 0.5))).accepted

@@ -562,8 +562,9 @@ class LocalizerPipeline:
             if not reason:
                 if not tracker.tracking:
                     self._last = None
-                reason = 'no track and this frame cannot start one (too few landmarks or ' \
-                    'no consistent solution)' if track is None else track.reason
+                reason = _node_names('no track and this frame cannot start one: '
+                                     + tracker.start_failure) if track is None \
+                    else _node_names(track.reason)
             return FrameResult(stamp_ns=stamp, state=self._after_failure(),
                                rejected_reason=reason, detections=len(frame.ids),
                                unknown_ids=unknown, solve_time_s=elapsed,
@@ -747,6 +748,18 @@ def _combined(frame: DetectionFrame, pixels: np.ndarray, sigmas: Optional[np.nda
         return DetectionFrame._from_clean(frame.stamp_ns, frame.frame_id, ids, stacked,
                                           merged, 0)
     return DetectionFrame(frame.stamp_ns, frame.frame_id, ids, stacked, merged)
+
+
+# The tracker's start gates are the node's gates under these names (_tracker_config).
+_TRACKER_NAMES = {'min_init_landmarks': 'min_inliers', 'max_init_rms_px': 'max_rms_px',
+                  'max_init_position_std_m': 'max_position_std_m'}
+
+
+def _node_names(reason: str) -> str:
+    """Return a tracker's reason with its settings named as the node's parameters."""
+    for name, parameter in _TRACKER_NAMES.items():
+        reason = reason.replace(name, parameter)
+    return reason
 
 
 def _reason(error: Exception) -> str:

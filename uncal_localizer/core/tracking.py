@@ -603,6 +603,11 @@ class Tracker:
         return self._state is not None
 
     @property
+    def start_failure(self) -> str:
+        """Return why the last cold start on a frame did not start a track ('' if it did)."""
+        return self._start_failure
+
+    @property
     def sigma_px(self) -> float:
         """Return the pixel noise in use (the online estimate unless configured)."""
         if self.config.pixel_sigma_px is not None:
@@ -622,6 +627,8 @@ class Tracker:
         self._propagation = None
         self._ever_initialised = False
         self._drop_reason = ''
+        self._start_failure = ''
+        self._cold_failure = ''
         self._verified_ns = 0
         self._since_init = 0
         self._rng = np.random.default_rng(self.config.seed)
@@ -728,7 +735,7 @@ class Tracker:
             if result is not None:
                 return result
             return self._rejected(predicted, n, f'tracking update failed ({why}) and the '
-                                  'cold start did not pass its gates')
+                                  f'cold start did not pass its gates ({self._start_failure})')
         if sigmas is None and not released:
             self._pool_sigma(fit.rss * self.sigma_px ** 2,
                              2.0 * fit.n_inliers - fit.hat_trace)
@@ -1355,10 +1362,16 @@ class Tracker:
         status = 'reinitialised' if self._ever_initialised else 'initialised'
         return self._cold(stamp_ns, points, pixels, sigmas, status, reason)
 
-    def _passes_init_gates(self, estimate: PoseEstimate) -> bool:
+    def _init_gate_failure(self, estimate: PoseEstimate) -> str:
+        """Return which start gate a cold solve fails ('' when it passes them all)."""
         cfg = self.config
-        return (estimate.num_inliers >= cfg.min_init_landmarks and not estimate.ambiguous
-                and estimate.rms_px <= cfg.max_init_rms_px)
+        if estimate.num_inliers < cfg.min_init_landmarks:
+            return f'{estimate.num_inliers} inliers < min_init_landmarks {cfg.min_init_landmarks}'
+        if estimate.ambiguous:
+            return 'several poses fit the landmarks equally well (ambiguous)'
+        if not estimate.rms_px <= cfg.max_init_rms_px:
+            return f'residual {estimate.rms_px:.2f} px > max_init_rms_px {cfg.max_init_rms_px:g}'
+        return ''
 
     def _cold(self, stamp_ns, points, pixels, sigmas, status, reason,
               estimate: Optional[PoseEstimate] = None) -> Optional[TrackResult]:
@@ -1389,22 +1402,34 @@ class Tracker:
         """
         cfg = self.config
         n = len(points)
-        if n < max(cfg.min_init_landmarks, self._start_model.min_landmarks):
+        needed = max(cfg.min_init_landmarks, self._start_model.min_landmarks)
+        if n < needed:
+            self._start_failure = f'{n} landmarks < {needed} a cold start needs'
             return None
+        self._cold_failure = ''
         estimates = [estimate] if estimate is not None else self._cold_solves(points, pixels,
                                                                               sigmas)
         best = None
+        failures = [] if estimates else [self._cold_failure or 'no cold solve on the frame']
         for candidate in estimates:
-            if not self._passes_init_gates(candidate):
+            failure = self._init_gate_failure(candidate)
+            if failure:
+                failures.append(failure)
                 continue
             start = self._map_start(points, pixels, sigmas, candidate)
             # A start the position gate refuses does not compete (a held-point solve that
             # drops the few landmarks off a plane can cost less and determine nothing).
-            if start is None or math.sqrt(max(np.max(np.diag(start.fit.covariance)[:3]),
-                                              0.0)) > cfg.max_init_position_std_m:
+            if start is None:
+                failures.append('the start from the cold solve did not converge')
+                continue
+            std = math.sqrt(max(np.max(np.diag(start.fit.covariance)[:3]), 0.0))
+            if std > cfg.max_init_position_std_m:
+                failures.append(f'position std {std:.2f} m > max_init_position_std_m '
+                                f'{cfg.max_init_position_std_m:g}')
                 continue
             if best is None or start.fit.cost < best.fit.cost:
                 best = start
+        self._start_failure = '' if best is not None else '; '.join(dict.fromkeys(failures))
         return best
 
     def _map_start(self, points, pixels, sigmas, estimate: PoseEstimate) -> Optional['_Start']:
@@ -1533,8 +1558,8 @@ class Tracker:
                    'hold_principal_point': True}  # the MAP start below holds nothing
         try:
             return solve_pose(points, pixels, sigmas=sigmas, rng=self._rng, **options)
-        except LocalizationError:
-            pass
+        except LocalizationError as error:
+            self._cold_failure = str(error)
         solver = make_camera_model(model, principal_point=principal_point,
                                    intrinsics=cfg.intrinsics, image_size=cfg.image_size)
         try:
