@@ -239,7 +239,8 @@ def test_auto_few_landmarks_test_is_barrel_sided():
     With the fewest spare equations a barrel k1 is tested one-sided, a pincushion one at 1 %.
 
     n = 8 (5 spare equations): barrel at the one-sided 10 % (F > 2.18), pincushion at 1 %
-    (F > 16.3); n = 12 (13): two-sided 10 % either way; n = 20 (29): 1 % either way.
+    (F > 16.3); n = 12 (13): two-sided 10 % either way; n = 20 (29): 2.5 % either way
+    (F > 5.59).
     """
     from scipy.special import fdtri
     from uncal_localizer.core import pose_radial
@@ -254,7 +255,47 @@ def test_auto_few_landmarks_test_is_barrel_sided():
     assert pose_radial._k1_alpha(barrel, 13) == pose_radial._k1_alpha(pincushion, 13) == \
         pytest.approx(0.1)
     assert pose_radial._k1_alpha(barrel, 29) == pose_radial._k1_alpha(pincushion, 29) == \
-        pose_radial.SELECTION_ALPHA
+        pose_radial.K1_MANY_ALPHA
+    assert fdtri(1, 29, 1.0 - pose_radial.K1_MANY_ALPHA) == pytest.approx(5.59, abs=0.01)
+
+
+def test_auto_with_many_landmarks_frees_a_lens_the_pinhole_absorbs():
+    """
+    At n = 20 auto frees a pincushion k1 = +0.15 that the 1 % test left to the pinhole fit.
+
+    On these 80 views the 1 % test (F > 7.6) kept the pinhole fit on 4 views that
+    K1_MANY_ALPHA (2.5 %, F > 5.59) frees; there auto's median error is below the pinhole
+    fit's (measured 0.019 m against 0.033 m), and on undistorted views of the same scenes it
+    frees k1 seldom (3 of 80) at no cost in median error (0.99 x the pinhole fit's).
+    """
+    from scipy.special import fdtri
+    rng = np.random.default_rng(23)
+    newly, needless = [], 0
+    plain_auto, plain = [], []
+    for index in range(80):
+        scene, pixels, _ = distorted_scene(rng, 20, 0.15)
+        noisy = pixels + rng.standard_normal(pixels.shape)
+        clean = scene.pixels + rng.standard_normal(scene.pixels.shape)
+        centre = scene.truth.camera_position
+        auto = solve_pose(scene.points_world, noisy, image_size=SIZE, rng=index,
+                          distortion='auto')
+        if auto.distortion is not None:
+            dof = 2 * auto.num_inliers - 11
+            if auto.distortion.statistic < fdtri(1, dof, 0.99):
+                pinhole = solve_pose(scene.points_world, noisy, image_size=SIZE, rng=index)
+                newly.append((np.linalg.norm(auto.camera_position - centre),
+                              np.linalg.norm(pinhole.camera_position - centre)))
+        auto = solve_pose(scene.points_world, clean, image_size=SIZE, rng=index,
+                          distortion='auto')
+        pinhole = solve_pose(scene.points_world, clean, image_size=SIZE, rng=index)
+        needless += auto.distortion is not None
+        plain_auto.append(np.linalg.norm(auto.camera_position - centre))
+        plain.append(np.linalg.norm(pinhole.camera_position - centre))
+    assert len(newly) >= 3
+    errors = np.array(newly)
+    assert np.median(errors[:, 0]) < np.median(errors[:, 1])
+    assert needless <= 4
+    assert np.median(plain_auto) <= 1.02 * np.median(plain)
 
 
 def test_auto_radial_fit_in_a_worse_minimum_is_refitted_from_the_pinhole_fit(monkeypatch):

@@ -11,7 +11,7 @@ Pose with radial lens distortion: ``solve_pose(..., distortion=...)`` beyond 'no
   reached from it with k1 dropped; k1 is kept when a nested F test on the same landmarks
   (likelihood ratio; chi2 with known sigmas) says it explains more than noise would
   (with few landmarks K1_SELECTION_ALPHA, with the fewest one-sided for a barrel k1;
-  else SELECTION_ALPHA); the one-parameter lens kept is the division model refined from
+  else K1_MANY_ALPHA); the one-parameter lens kept is the division model refined from
   the radial1 fit unless plumb_bob k1 fits clearly better (PLUMB_BOB_MARGIN), published
   as its nearest plumb_bob [k1, k2] (``publish``); k2 likewise after it
   (K2_SELECTION_ALPHA with many, against plumb_bob k1); when k1 does not pay, the
@@ -46,7 +46,7 @@ RADIAL_FLAG = 'unmodelled_radial_distortion'
 # Tail probability of the score test (the flag) and of the F test that frees k2.
 SELECTION_ALPHA = 1e-2
 # Tail probability of the F test that frees k1 in 'auto' while the radial1 fit has at most
-# K1_LAX_DOF spare equations (n <= 12 with free internals; SELECTION_ALPHA beyond). Not the
+# K1_LAX_DOF spare equations (n <= 12 with free internals; K1_MANY_ALPHA beyond). Not the
 # flag's 1 %: auto trades pose error, and a distortion left out costs far more than a
 # needless k1 (n = 8: 2-4 x the ML floor's error against 1.1-1.4 x in the views it hits),
 # while with few landmarks the 1 % test has little power (n = 8: 5 spare equations,
@@ -55,9 +55,24 @@ SELECTION_ALPHA = 1e-2
 # (1 %: 1.17-1.49 x); n = 12: 1.02 x and 0.98-1.14 x (5 %: 1.00-1.12 x, 1.12 on Brown
 # k1 = -0.15 where 10 % gives 1.05). On undistorted views its rate is about twice the
 # nominal at n = 8 (the F tail is heavier with 5 spare equations). From n = 20 the 1 % test
-# has the power (10 % there cost 1.06 x on undistorted data for nothing).
+# has the power (10 % there cost 1.06 x on undistorted data for nothing); it is run at
+# K1_MANY_ALPHA there.
 K1_SELECTION_ALPHA = 0.1
 K1_LAX_DOF = 13
+# Level of the nested test that frees k1 beyond K1_LAX_DOF spare equations. The flag's 1 %
+# (F > 7.6 at n = 20) left a pincushion lens Brown k1 = +0.15 to the pinhole fit on views
+# where the pinhole absorbs most of it into its internals and pose: 1.13 / 1.17 / 1.11 x
+# the ML floor's median error (n = 20, sigma 1; bench.distortion's seed 17, 100 scenes /
+# seeds 29 and 41, 200 scenes). At 2.5 % (F > 5.59): 1.08 / 1.06 / 1.08; Brown k1 = -0.15
+# 1.02 / 1.05 / 1.07 -> 1.02 / 1.02 / 1.01; undistorted data 1.00 / 1.00 / 1.00 -> 1.00 /
+# 1.02 / 1.00 x the pinhole fit's. Chosen by the pose error both sides cost, not by
+# significance; from the same views, offline: 5 % (F > 4.2) costs undistorted data
+# 1.06 / 1.05 (seeds 17 / 29), and the test focused on the camera centre (free k1 when the
+# squared shift of the centre between the two fits exceeds twice the extra variance k1
+# costs, both from the fits' covariances; for one coefficient and to first order the Wald
+# test at 2, about 17 %) 1.03 / 1.12. With more landmarks a clear k1 takes the Wald
+# shortcut and the level barely matters.
+K1_MANY_ALPHA = 0.025
 # Up to K1_SIDED_DOF spare equations (n = 8 with free internals) the F statistic's tail on
 # undistorted views is heavier than F(1, 5) (k1 freed on 20 % at the nominal 10 %) and no
 # level serves both sides, so the test is barrel-sided there: a barrel k1 (k1 < 0, the lens
@@ -521,10 +536,10 @@ def _k1_alpha(fit, dof: int) -> float:
     ``dof``: the radial1 fit's spare equations. Up to K1_SIDED_DOF a barrel k1 (k1 < 0) is
     tested one-sided at K1_SELECTION_ALPHA (the two-sided F critical value at twice it), a
     pincushion one at SELECTION_ALPHA; up to K1_LAX_DOF either at K1_SELECTION_ALPHA; beyond,
-    at SELECTION_ALPHA.
+    at K1_MANY_ALPHA.
     """
     if dof > K1_LAX_DOF:
-        return SELECTION_ALPHA
+        return K1_MANY_ALPHA
     if dof > K1_SIDED_DOF:
         return K1_SELECTION_ALPHA
     k1, _ = distortion_coefficients(fit.intrinsics)
@@ -540,7 +555,7 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
     pinhole model refined from it with k1 dropped, by least squares on its inliers (not a
     second RANSAC, which finds no consensus on distorted pixels and costs several pinhole
     solves); the nested F test (K1_SELECTION_ALPHA up to K1_LAX_DOF spare equations, else
-    SELECTION_ALPHA) compares the two there. A
+    K1_MANY_ALPHA) compares the two there. A
     radial fit with a larger residual sum than that pinhole fit sits in a worse local
     minimum: it is refitted from the pinhole fit (k1 = 0) and tested again. With many
     landmarks a k1 whose Wald statistic is WALD_SHORTCUT times its critical value is kept
