@@ -40,6 +40,9 @@ fit started from the truth and after the homography between the two pinhole imag
 the tracker's CameraInfo (``tracker_camera_info``: the pipeline in tracking mode with
 distortion 'auto' on the fixed-zoom ``distorted_fixed`` scenario, every published K and D
 after the first second against the true undistortion; ratio to the 0.3 px bound).
+``--paths``: per cell, the share of views on each lens auto chose (pinhole, division or
+plumb_bob, radial1 / radial2) and, on those views, the median error of auto, the floor, the
+pinhole fit and radial1 forced (a selection loss apart from a model one; also in the JSON).
 Writes bench_out/distortion.json.
 """
 
@@ -221,6 +224,7 @@ def run_cell(name: str, n: int, sigma: float, scenes: int, seed: int, rows) -> d
     rng = np.random.default_rng([seed, n, int(1000 * sigma), list(DISTORTIONS).index(name)])
     errors = {row: [] for row in rows}
     times = {row: [] for row in rows}
+    paths = []
     for index in range(scenes):
         scene = random_scene(rng, n, CONFIG)
         clean = distorted_pixels(kind, coefficient, scene)
@@ -233,10 +237,14 @@ def run_cell(name: str, n: int, sigma: float, scenes: int, seed: int, rows) -> d
                     position = ml_truth(kind, coefficient, scene.points_world, pixels,
                                         scene.truth)
                 else:
-                    position, _ = SOLVERS[row](scene.points_world, pixels, index)
+                    position, est = SOLVERS[row](scene.points_world, pixels, index)
+                    if row == 'uncal_auto':
+                        paths.append(auto_path(est))
                 error = float(np.linalg.norm(position - centre))
             except Exception:  # noqa: B902 - a refusal or a peer's failure counts as failed
                 error = math.inf
+                if row == 'uncal_auto':
+                    paths.append('refused')
             times[row].append(time.perf_counter() - started)
             errors[row].append(error if math.isfinite(error) else math.inf)
     out = {}
@@ -244,6 +252,35 @@ def run_cell(name: str, n: int, sigma: float, scenes: int, seed: int, rows) -> d
         e = np.array(errors[row])
         out[row] = {'median_m': float(np.median(e)), 'fail': float(np.mean(e > GROSS_M)),
                     'ms': 1000.0 * float(np.median(times[row]))}
+    if 'uncal_auto' in rows:
+        out['uncal_auto']['paths'] = path_figures(paths, errors)
+    return out
+
+
+def auto_path(estimate) -> str:
+    """Return the lens ``auto`` chose for a view: 'pinhole' or '<solved in> <model>'."""
+    if estimate.distortion is None:
+        return 'pinhole'
+    return f"{estimate.distortion.solved_in or 'plumb_bob'} {estimate.distortion.model}"
+
+
+def path_figures(paths, errors: dict) -> dict:
+    """
+    Return, per lens ``auto`` chose, its share of the views and the rows' median errors there.
+
+    On the views of each path: auto's, the ML floor's, the pinhole fit's (uncal_none) and
+    forced radial1's median camera-centre error, where those rows ran, so a selection loss
+    (the pinhole kept where radial1 is better) shows apart from a model one.
+    """
+    chosen = np.array(paths)
+    out = {}
+    for path in sorted(set(paths)):
+        views = chosen == path
+        figures = {'share': float(np.mean(views))}
+        for row in ('uncal_auto', 'ml_truth', 'uncal_none', 'uncal_radial1'):
+            if row in errors:
+                figures[f'{row}_median_m'] = float(np.median(np.array(errors[row])[views]))
+        out[path] = figures
     return out
 
 
@@ -417,6 +454,21 @@ def cells(quick: bool, full: bool, only_ns=None) -> list:
     return out
 
 
+def print_paths(results) -> None:
+    """Print, per cell, the share of views on each of auto's paths and the errors there."""
+    print('\nWhat auto chose (share of the views; median error [m] there of auto, the ML '
+          'floor, the pinhole fit, radial1 forced):\n')
+    print('| distortion | n | sigma | path | share | auto | ml | none | radial1 |')
+    print('|---|---|---|---|---|---|---|---|---|')
+    for result in results:
+        for path, f in result['rows']['uncal_auto']['paths'].items():
+            values = ' | '.join(f"{f[f'{row}_median_m']:.4f}" if f'{row}_median_m' in f else '-'
+                                for row in ('uncal_auto', 'ml_truth', 'uncal_none',
+                                            'uncal_radial1'))
+            print(f"| {result['distortion']} | {result['n']} | {result['sigma']:g} | {path} | "
+                  f"{f['share']:.2f} | {values} |")
+
+
 def main(argv=None) -> int:
     """Run the distortion cells and the speed check; print a markdown section."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[1])
@@ -426,6 +478,8 @@ def main(argv=None) -> int:
     parser.add_argument('--full', action='store_true', help='every n of NS, 100 scenes')
     parser.add_argument('--ns', type=lambda text: [int(v) for v in text.split(',')],
                         default=None, help='only these n (comma-separated), sigma 1 px')
+    parser.add_argument('--paths', action='store_true',
+                        help="per cell, the lens auto chose and the rows' errors on each")
     parser.add_argument('--speed-only', action='store_true',
                         help='only the speed check (and CameraInfo), no accuracy cells')
     args = parser.parse_args(argv)
@@ -460,6 +514,8 @@ def main(argv=None) -> int:
               f"{', '.join(missed) or '-'} |", flush=True)
     print(f"\nCells missing a target: {sum(bool(r['missed']) for r in results)} of "
           f'{len(results)}')
+    if args.paths and results:
+        print_paths(results)
     timing = speed(args.seed, 15 if args.quick else (200 if args.speed_only else 60))
     print('\nSpeed at n = 30 (brown k1 = -0.15, sigma 1 px; median ms, one core; ratios are '
           'what counts on a shared machine):\n')
