@@ -38,7 +38,7 @@ from scipy.stats import chi2
 
 from .five_point import (features, invariants, log_jacobian, neighbour_groups, ordered_groups,
                          vertex_keys)
-from .index import InvariantIndex
+from .index import InvariantIndex, quadratic_coefficients
 from ..cameras import make_camera_model
 from ..candidate import Candidate, Intrinsics
 from ..errors import LocalizationError
@@ -51,15 +51,21 @@ COARSE_GATE_SHARE = 0.04  # of the image diagonal: the homography pose is rough
 # of a key match, and the widest tolerance worth a lookup.
 DEFAULT_RADIUS = 0.01
 LOOKUP_TAIL = 3e-4  # a true key falls outside its chi^2 gate this rarely (first order)
+# The lookup runs in stages over all image groups, each the shell of key distances between
+# the previous stage's gate and its own (upper chi^2 tails; the last is LOOKUP_TAIL). A
+# stored key is uniform in the gate, the true one concentrated at its centre (bench
+# rooms, M = 1,000: half of the true keys within the chi^2 0.08-0.32 quantile, 90 %
+# within 0.64-0.89), so the inner shells hold most true hypotheses among a few per cent
+# of the hits (M = 1,000: 300-550 thousand hypotheses a frame, 3-10 s to rank them all).
+LOOKUP_STAGES = (0.5, 0.1, LOOKUP_TAIL)
+STAGE_CHUNK_SCALE = (4, 2, 1)  # x CHUNK_KEYS: the inner shells hold fewer hits per group
 # The gate is an ellipsoid: an oblique view stretches a key's noise along one direction
 # only (bench rooms, M = 100: 5 frames in 40 whose only stored group seen had a radius
 # of 2.0-4.7 along it and 42-71 stored keys inside the ellipsoid, as many as a radius
 # of 0.3). What a lookup costs is the keys inside the ellipsoid, not its longest axis;
 # past MAX_LOOKUP_RADIUS first order no longer holds (a true key fell outside its gate).
 MAX_LOOKUP_RADIUS = 5.0
-# Keys with a longer axis than this are matched against every stored key of their hull
-# size (whitened, vectorized) instead of the KD-tree's ball, which would return most.
-BALL_LOOKUP_RADIUS = 1.0
+PRODUCT_COLUMNS = 64  # image keys per product with all stored keys (memory: M x 64)
 # Image keys are turned into hypotheses in chunks (best-conditioned first) until all are
 # done or GENERATION_SHARE of the time budget is spent; the rest is for verification.
 CHUNK_KEYS = 32
@@ -280,20 +286,23 @@ def _poses(index: InvariantIndex, groups: np.ndarray, hc: np.ndarray, solvable: 
 def _rough_support(index: InvariantIndex, pixels: np.ndarray, groups: np.ndarray,
                    rough: tuple, centre: tuple, gate: float,
                    landmarks: Optional[int] = None,
-                   chunk_cells: int = 2_000_000) -> np.ndarray:
+                   chunk_cells: int = 2_000_000,
+                   table: Optional[np.ndarray] = None) -> np.ndarray:
     """
     Return, per hypothesis, how many detections its rough pose explains within ``gate``.
 
     Step 3 of the module docstring, without least squares: the group's NEARBY_LANDMARKS
     (``index.group_nearby``; only the ``landmarks`` nearest when given) projected with
-    the rough pose, detections near a projected landmark counted (``_detection_table``).
+    the rough pose, detections near a projected landmark counted (``_detection_table``;
+    ``table``: that table, when the caller already built it for these pixels and gate).
     """
     rotation, translation, f, valid = rough
     count = len(groups)
     support = np.zeros(count, dtype=np.int64)
     if not count:
         return support
-    table = _detection_table(pixels, gate, centre)
+    if table is None:
+        table = _detection_table(pixels, gate, centre)
     cell = 0.5 * gate
     rows_n, cols_n, words = table.shape
     nearby = index.group_nearby
@@ -566,53 +575,86 @@ def _image_keys(pixels: np.ndarray, image_neighbours: int, radius: float,
                       rows, feats, fcov)
 
 
+def _positive_definite(matrix: np.ndarray) -> bool:
+    """Say whether a symmetric matrix is positive definite (Cholesky succeeds)."""
+    try:
+        np.linalg.cholesky(matrix)
+    except np.linalg.LinAlgError:
+        return False
+    return bool(np.isfinite(matrix).all())
+
+
 def _lookup_chi2(dof: int) -> float:
     """Return the chi^2 gate of a key match with ``dof`` components (LOOKUP_TAIL)."""
     return float(chi2.isf(LOOKUP_TAIL, dof))
 
 
-def _query_hypotheses(index: InvariantIndex, keys: _ImageKeys, pick: np.ndarray) -> tuple:
+def _query_hypotheses(index: InvariantIndex, keys: _ImageKeys, pick: np.ndarray,
+                      tails: tuple = (None, LOOKUP_TAIL)) -> tuple:
     """
     Return the hypotheses of the image groups ``pick``: (ordered row (h,), map group (h,)).
 
     A stored group matches when its vertex key is within the group's chi^2 gate
-    (Mahalanobis); its stored order is then aligned with the image order whose five-point
-    features are nearest (the same gate, 2 dof, and the same signs). Per image group,
-    smallest key distance first; the groups in the order of ``pick``.
+    (Mahalanobis; ``tails`` (lower, upper): the upper chi^2 tails of the shell of key
+    distances kept, lower None from 0); its stored order is then aligned with the image
+    order whose five-point features are nearest (the LOOKUP_TAIL gate, 2 dof, and the
+    same signs). Per image group, smallest key distance first; the groups in the order
+    of ``pick``.
 
-    One image group at a time: its covariance is whitened once (Cholesky) for all its
-    hits, instead of one 5x5 solve per hit (at M = 1,000 a group has hundreds of hits).
+    The key distances of all image groups of a hull size to all its stored keys are one
+    matrix product (``index.key_terms``; at M = 1,000 a third of the image groups are
+    seen so obliquely that a ball around their gate holds most stored keys, and checking
+    those one group at a time was most of the lookup); the hits are then re-checked
+    exactly.
     """
     found_rows, found_groups = [], []
-    gates = np.array([0.0] + [_lookup_chi2(k) for k in range(1, 6)])
+    lower_tail, upper_tail = tails
+    gates = np.array([0.0] + [float(chi2.isf(upper_tail, k)) for k in range(1, 6)])
+    floors = np.zeros(6) if lower_tail is None else np.array(
+        [0.0] + [float(chi2.isf(lower_tail, k)) for k in range(1, 6)])
     align_gate = _lookup_chi2(2)
     inverse = np.linalg.inv(keys.feature_covariance)
     hits_of = {}
     for hull in np.unique(keys.hulls[pick]):
+        hull = int(hull)
+        if hull not in index.trees:
+            continue
         chosen = pick[keys.hulls[pick] == hull]
-        wide = keys.reach[chosen] > BALL_LOOKUP_RADIUS
-        for u in chosen[wide]:
-            hits_of[int(u)] = index.trees[int(hull)][1] if int(hull) in index.trees else None
-        chosen = chosen[~wide]
-        for u, hits in zip(chosen, index.query(int(hull), keys.keys[chosen],
-                                               keys.reach[chosen])):
-            hits_of[int(u)] = hits
+        covariance = keys.covariance[chosen, :hull, :hull]
+        usable = np.array([_positive_definite(c) for c in covariance], dtype=bool)
+        chosen, covariance = chosen[usable], covariance[usable]
+        if not len(chosen):
+            continue
+        weight = np.linalg.inv(covariance)
+        centres = keys.keys[chosen, :hull]
+        # All stored keys of this hull size against all chosen image keys: one product
+        # (an oblique view's gate is long along one direction: a ball around it, or a
+        # tree, would return most stored keys anyway).
+        coefficients = quadratic_coefficients(weight, centres)
+        found = []
+        for lo in range(0, len(chosen), PRODUCT_COLUMNS):
+            distance = index.key_terms[hull] @ coefficients[lo:lo + PRODUCT_COLUMNS].T
+            stored, column = np.nonzero((distance < gates[hull] + 1e-6)
+                                        & (distance >= floors[hull] - 1e-6))
+            found.append((stored, column + lo))
+        stored = np.concatenate([f[0] for f in found])
+        column = np.concatenate([f[1] for f in found])
+        members = index.trees[hull][1]
+        delta = index.group_keys[members[stored], :hull] - centres[column]
+        exact = np.einsum('hi,hij,hj->h', delta, weight[column], delta)
+        inside = (exact < gates[hull]) & (exact >= floors[hull])
+        stored, column, exact = stored[inside], column[inside], exact[inside]
+        by_column = np.argsort(column, kind='stable')
+        bounds = np.searchsorted(column[by_column], np.arange(len(chosen) + 1))
+        for c, u in enumerate(chosen.tolist()):
+            part = by_column[bounds[c]:bounds[c + 1]]
+            hits_of[u] = (members[stored[part]], exact[part])
     for u in pick.tolist():
-        hits = hits_of.get(u)
-        if hits is None or not len(hits):
+        if u not in hits_of:
             continue
-        hull = int(keys.hulls[u])
-        try:
-            lower = np.linalg.cholesky(keys.covariance[u, :hull, :hull])
-        except np.linalg.LinAlgError:
+        hits, key_distance = hits_of[u]
+        if not len(hits):
             continue
-        delta = index.group_keys[hits, :hull] - keys.keys[u, :hull]
-        white = np.linalg.solve(lower, delta.T)  # (hull, hits)
-        key_distance = np.einsum('ij,ij->j', white, white)
-        match = np.flatnonzero(key_distance < gates[hull])
-        if not len(match):
-            continue
-        hits = hits[match]
         # Align: the image order whose (I1, I2) is nearest the stored group's, same signs.
         rows = keys.orders[u][keys.orders[u] >= 0]  # (o,)
         stored = index.group_features[hits]  # (h, 4)
@@ -624,7 +666,7 @@ def _query_hypotheses(index: InvariantIndex, keys: _ImageKeys, pick: np.ndarray)
         keep = distance[np.arange(len(best)), best] < align_gate
         # (A geometric-hashing vote over the pairs ranked the true hypotheses lower on the
         # bench rooms: it is not used.)
-        order = np.flatnonzero(keep)[np.argsort(key_distance[match][keep], kind='stable')]
+        order = np.flatnonzero(keep)[np.argsort(key_distance[keep], kind='stable')]
         found_rows.append(rows[best[order]])
         found_groups.append(hits[order])
     if not found_rows:
@@ -647,9 +689,13 @@ class _Pool:
 
 def _generate_chunk(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
                     pick: np.ndarray, mount, min_inliers: int, centre: tuple,
-                    diagonal: float, coarse: float) -> tuple:
+                    diagonal: float, coarse: float, tails: tuple = (None, LOOKUP_TAIL),
+                    table: Optional[np.ndarray] = None) -> tuple:
     """
     Return (hypotheses looked up, promising parts) of the image groups ``pick``.
+
+    ``tails``: the shell of key distances looked up (``_query_hypotheses``); ``table``:
+    the pixels' ``_detection_table`` at the ``coarse`` gate (built when None).
 
     Lookup, rough pose, the mount's test (planar motion), rough support, and near a
     fronto-parallel view (where Zhang's focal is ill-determined) the hypotheses a few
@@ -660,8 +706,10 @@ def _generate_chunk(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
     needed = min_inliers - FIRST_FIT_SLACK
     screen = needed - SCREEN_SLACK
     parts = []
-    source, hyp_groups = _query_hypotheses(index, keys, pick)
+    source, hyp_groups = _query_hypotheses(index, keys, pick, tails)
     total = len(hyp_groups)
+    if table is None:
+        table = _detection_table(pixels, coarse, centre)
     hc, solvable, zhang = _homographies(index, pixels, keys.rows, source, hyp_groups,
                                         centre, diagonal)
     rough = _poses(index, hyp_groups, hc, solvable, zhang)
@@ -674,7 +722,7 @@ def _generate_chunk(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
     # rough pose explains most of its detections among them), then count the
     # survivors' support over all NEARBY_LANDMARKS.
     support = _rough_support(index, pixels, hyp_groups, rough, centre, coarse,
-                             SCREEN_LANDMARKS)
+                             SCREEN_LANDMARKS, table=table)
     focal = np.full(len(hyp_groups), np.nan)  # nan: Zhang's
     near = np.flatnonzero((support < screen) & (support >= screen - FOCAL_SLACK))
     for share in FOCAL_SHARES:
@@ -683,7 +731,7 @@ def _generate_chunk(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
         fixed = np.full(len(near), share * diagonal)
         again = _rough_support(index, pixels, hyp_groups[near], _poses(
             index, hyp_groups[near], hc[near], solvable[near], fixed), centre, coarse,
-            SCREEN_LANDMARKS)
+            SCREEN_LANDMARKS, table=table)
         better = again > support[near]
         support[near[better]] = again[better]
         focal[near[better]] = fixed[better]
@@ -693,7 +741,7 @@ def _generate_chunk(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
         index, hyp_groups[passed], hc, solvable,
         np.where(np.isnan(focal[passed]), zhang[passed], focal[passed]))
     support = _rough_support(index, pixels, hyp_groups[passed],
-                             (rotation, translation, f, valid), centre, coarse)
+                             (rotation, translation, f, valid), centre, coarse, table=table)
     # The homography fixes the view of the group's plane whatever the focal length;
     # the landmarks off that plane move with it. Zhang's estimate from five points
     # is often far off (bench rooms: 0.83 x the diagonal for a true 0.58, the fit
@@ -707,7 +755,8 @@ def _generate_chunk(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
             break
         fixed = np.full(len(passed), share * diagonal)
         other = _poses(index, hyp_groups[passed], hc, solvable, fixed)
-        again = _rough_support(index, pixels, hyp_groups[passed], other, centre, coarse)
+        again = _rough_support(index, pixels, hyp_groups[passed], other, centre, coarse,
+                               table=table)
         if mount is not None:  # a focal length of the grid must fit the mount too
             again[~_fits_mount(other, mount,
                                index.positions[index.groups[hyp_groups[passed]]])] = 0
@@ -983,15 +1032,20 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     # generation ends, best rough support first over ALL the image groups generated (a
     # chunk's best was often a false hypothesis while the true one, from a
     # worse-conditioned image group, ranked first overall).
-    for lo in range(0, len(keys.reach), CHUNK_KEYS):
+    # The lookup stages (LOOKUP_STAGES) each pass over all image groups, inner shell first.
+    table = _detection_table(pixels, coarse, centre)
+    chunks = [((lower, upper), np.arange(lo, min(lo + scale * CHUNK_KEYS, len(keys.reach))))
+              for lower, upper, scale in zip((None,) + LOOKUP_STAGES[:-1], LOOKUP_STAGES,
+                                             STAGE_CHUNK_SCALE)
+              for lo in range(0, len(keys.reach), scale * CHUNK_KEYS)]
+    for tails, pick in chunks:
         if search.stop_generating(GENERATION_SHARE * time_budget_s):
             if not any(a.support >= search.strong for a in accepted):
                 search.cut = True  # image groups left unexamined for lack of time
             break
         began = time.perf_counter()
-        count, parts = _generate_chunk(index, pixels, keys,
-                                       np.arange(lo, min(lo + CHUNK_KEYS, len(keys.reach))),
-                                       mount, min_inliers, centre, diagonal, coarse)
+        count, parts = _generate_chunk(index, pixels, keys, pick, mount, min_inliers, centre,
+                                       diagonal, coarse, tails, table)
         search.chunk = max(search.chunk, time.perf_counter() - began)
         search.add(count, parts)
         search.verify(VERIFY_PER_CHUNK)

@@ -67,6 +67,9 @@ class InvariantIndex:
     trees: Dict[int, Tuple[cKDTree, np.ndarray]] = field(default_factory=dict)
     group_nearby: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.int32))
     group_keys: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
+    # Per hull size: the quadratic terms of its stored keys (``quadratic_terms``), so that
+    # the Mahalanobis distances of many image keys to all stored keys are one product.
+    key_terms: Dict[int, np.ndarray] = field(default_factory=dict)
 
     @property
     def nbytes(self) -> int:
@@ -78,6 +81,7 @@ class InvariantIndex:
         total += sum(p.members.nbytes + p.origin.nbytes + p.basis.nbytes for p in self.planes)
         for tree, rows in self.trees.values():
             total += 2 * tree.data.nbytes + tree.indices.nbytes + rows.nbytes
+        total += sum(terms.nbytes for terms in self.key_terms.values())
         return int(total)
 
     def query(self, hull: int, keys: np.ndarray, radius) -> List[np.ndarray]:
@@ -94,11 +98,38 @@ class InvariantIndex:
         return [rows[np.asarray(h, dtype=np.int64)] for h in hits]
 
     def build_trees(self) -> None:
-        """(Re)build the KD-tree of the vertex keys of each hull size."""
-        self.trees = {}
+        """(Re)build the KD-tree and the quadratic terms of the vertex keys of each hull size."""
+        self.trees, self.key_terms = {}, {}
         for hull in np.unique(self.group_hull):
             members = np.flatnonzero(self.group_hull == hull)
             self.trees[int(hull)] = (cKDTree(self.group_keys[members, :int(hull)]), members)
+            self.key_terms[int(hull)] = quadratic_terms(self.group_keys[members, :int(hull)])
+
+
+def quadratic_terms(keys: np.ndarray) -> np.ndarray:
+    """
+    Return (n, k(k+1)/2 + k + 1) terms of keys (n, k): x_i x_j (i <= j), x_i, 1.
+
+    (x - y)^T A (x - y) is then ``quadratic_terms(x) @ quadratic_coefficients(A, y)``.
+    """
+    keys = np.asarray(keys, dtype=float)
+    upper = np.triu_indices(keys.shape[1])
+    return np.column_stack((keys[:, upper[0]] * keys[:, upper[1]], keys,
+                            np.ones(len(keys))))
+
+
+def quadratic_coefficients(inverse: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """
+    Return (c, terms) coefficients of (x - y_c)^T A_c (x - y_c) for ``quadratic_terms``.
+
+    ``inverse`` (c, k, k) symmetric A_c, ``centres`` (c, k) y_c.
+    """
+    k = centres.shape[1]
+    upper = np.triu_indices(k)
+    quad = inverse[:, upper[0], upper[1]] * np.where(upper[0] == upper[1], 1.0, 2.0)
+    linear = -2.0 * np.einsum('cij,cj->ci', inverse, centres)
+    constant = np.einsum('ci,cij,cj->c', centres, inverse, centres)
+    return np.column_stack((quad, linear, constant))
 
 
 def nearby_landmarks(positions: np.ndarray, groups: np.ndarray,
