@@ -11,10 +11,12 @@ from uncal_localizer.core.association import cold_start
 from uncal_localizer.core.association.five_point import (features, hull_orders,
                                                          invariants, log_jacobian,
                                                          vertex_keys)
-from uncal_localizer.core.association.index import map_digest
+from uncal_localizer.core.association.index import (map_digest, quadratic_coefficients,
+                                                    quadratic_terms)
 from uncal_localizer.core.association.scenes import (anonymous_frame, PLANAR_MOUNT, ROOM,
                                                      room_map)
 from uncal_localizer.core.association.storage import load_index, save_index
+from uncal_localizer.core.bounds import cramer_rao_bound
 from uncal_localizer.maps.landmark_map import LandmarkMap, MapError
 
 
@@ -395,3 +397,51 @@ def test_the_wider_image_ring_holds_a_group_the_nearest_neighbours_miss():
     found = holds(wider)
     assert len(found) == 1
     assert found[0] >= len(cold_start._image_keys(*args).reach)  # after the nearest
+
+
+def test_the_accepted_pose_takes_the_true_detection_its_fit_left_out():
+    # Bench room (seed 19, M = 100), frame 1: the fit of 11 true matches predicted the
+    # 12th 10.8 px off and the pose was 1.02 x the bench's error bound (3 x the CRB of
+    # the 12). The accepted pose's last rematch adds it, and no clutter.
+    index, frame = _bench_room_frame(1)
+    result = localize_anonymous(index, frame.pixels, frame.image_size,
+                                rng=np.random.default_rng(1), time_budget_s=30.0)
+    assert result.status == 'localized'
+    true = frame.truth_index >= 0
+    assert np.array_equal(result.association[true], frame.truth_index[true])
+    assert np.all(result.association[~true] == -1)
+    bound = cramer_rao_bound(frame.camera, index.positions[frame.truth_index[true]], 1.0)
+    error = np.linalg.norm(result.pose.camera_position - frame.camera.camera_position)
+    assert error < 3.0 * bound.position_rms
+
+
+def test_all_stored_keys_in_one_product_match_the_one_by_one_distances():
+    # The lookup's matrix product of quadratic terms gives each stored key's Mahalanobis
+    # distance to each image key, as the direct (x - y)^T A (x - y) does.
+    rng = np.random.default_rng(3)
+    stored = rng.normal(size=(50, 4))
+    centres = rng.normal(size=(3, 4))
+    root = rng.normal(size=(3, 4, 4))
+    weight = np.matmul(root, root.transpose(0, 2, 1)) + 0.1 * np.eye(4)
+    product = quadratic_terms(stored) @ quadratic_coefficients(weight, centres).T
+    delta = stored[:, None, :] - centres[None, :, :]
+    direct = np.einsum('sci,cij,scj->sc', delta, weight, delta)
+    assert np.allclose(product, direct)
+
+
+def test_the_inner_shell_of_key_distances_holds_the_true_hypotheses_among_few():
+    # The staged lookup: the shells of LOOKUP_STAGES split the full gate's hypotheses
+    # exactly, and the innermost holds a true hypothesis with a minority of all hits.
+    index, frame = _bench_room_frame(2)
+    keys = cold_start._image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
+                                  cold_start.DEFAULT_RADIUS, 1.0)
+    pick = np.arange(len(keys.reach))
+    every = cold_start._query_hypotheses(index, keys, pick)
+    bounds = (None,) + cold_start.LOOKUP_STAGES
+    shells = [cold_start._query_hypotheses(index, keys, pick, (lower, upper))
+              for lower, upper in zip(bounds[:-1], bounds[1:])]
+    assert sum(len(s[1]) for s in shells) == len(every[1])
+    inner_rows, inner_groups = shells[0]
+    true = np.all(frame.truth_index[keys.rows[inner_rows]] == index.groups[inner_groups],
+                  axis=1)
+    assert true.any() and len(inner_groups) < 0.5 * len(every[1])

@@ -81,6 +81,7 @@ AMBIGUITY_SLACK = 1
 # them, a wrong association still fits (bench rooms: fx 1040 for a true 460 px, 3.4 m off).
 MIN_OFF_PLANE = 3
 REMATCH_GATES = (3.0, 1.0, 1.0)  # x inlier_threshold_px: the rematch rounds
+EXTEND_GATE = 3.0  # x inlier_threshold_px: the accepted pose's last rematch (``_extended``)
 # The camera models of the first fit and of the fit after each rematch. The first matches
 # lie mostly on the group's plane, where free internals leave a one-parameter family of
 # poses (the fit slid 1-4 m along it and never met the landmarks off the plane): square
@@ -843,19 +844,50 @@ class _Checker:
                 return None
         pose, association = _fit(positions, pixels, association, camera, self.image_size,
                                  self.threshold, self.rng, self.mount)
-        if pose is None:
+        if pose is None or not self._passes(pose, association):
             return None
+        return self._extended(_Accepted(pose, association))
+
+    def _passes(self, pose: PoseEstimate, association: np.ndarray) -> bool:
+        """Say whether a final fit passes step 4's tests (min_inliers, chi^2, off-plane)."""
         explained = int(np.count_nonzero(association >= 0))
         if explained < self.min_inliers:
-            return None
+            return False
         dof = 2 * explained - 10
         if explained * pose.rms_px ** 2 / self.sigma_px ** 2 > chi2.isf(CHI2_TAIL, dof):
-            return None  # residuals too large for the noise: a wrong match is being absorbed
-        matched_planes = index.landmark_plane[association[association >= 0]]
+            return False  # residuals too large for the noise: a wrong match is being absorbed
+        matched_planes = self.index.landmark_plane[association[association >= 0]]
         on_main = np.bincount(matched_planes[matched_planes >= 0]).max(initial=0)
-        if len(matched_planes) - on_main < MIN_OFF_PLANE:
-            return None
-        return _Accepted(pose, association)
+        return len(matched_planes) - on_main >= MIN_OFF_PLANE
+
+    def _extended(self, accepted: _Accepted) -> _Accepted:
+        """
+        Return the accepted pose refitted with the detections it left out, when they fit.
+
+        The final fit of k matches can predict a landmark it did not use a few thresholds
+        off (bench rooms, M = 100: 11 of 12 true matches, the 12th 10.8 px from its
+        prediction, the pose 1.02 x the error bound). A detection that is the only one
+        within EXTEND_GATE thresholds of exactly one unused landmark's prediction is
+        added and the pose refitted from the accepted one; the refit is kept only when it
+        keeps every match it had, explains more and passes the same tests (a clutter
+        detection that does not fit is dropped by the refit's inlier threshold).
+        """
+        positions, pixels = self.index.positions, self.pixels
+        old = accepted.association
+        wide = _guided(accepted.pose, positions, pixels, EXTEND_GATE * self.threshold,
+                       self.tree)
+        add = (wide >= 0) & (old < 0) & ~np.isin(wide, old[old >= 0])
+        if not add.any():
+            return accepted
+        trial = old.copy()
+        trial[add] = wide[add]
+        pose, kept = _fit(positions, pixels, trial, accepted.pose.as_candidate(),
+                          self.image_size, self.threshold, self.rng, self.mount)
+        if (pose is None or np.any(kept[old >= 0] != old[old >= 0])
+                or np.count_nonzero(kept >= 0) <= np.count_nonzero(old >= 0)
+                or not self._passes(pose, kept)):
+            return accepted
+        return _Accepted(pose, kept)
 
 
 class _Search:
