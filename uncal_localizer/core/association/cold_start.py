@@ -65,6 +65,9 @@ STAGE_CHUNK_SCALE = (4, 2, 1)  # x CHUNK_KEYS: the inner shells hold fewer hits 
 # of 0.3). What a lookup costs is the keys inside the ellipsoid, not its longest axis;
 # past MAX_LOOKUP_RADIUS first order no longer holds (a true key fell outside its gate).
 MAX_LOOKUP_RADIUS = 5.0
+# Keys with a longer axis than this are matched against every stored key of their hull
+# size (one matrix product) instead of the KD-tree's ball, which would return most.
+BALL_LOOKUP_RADIUS = 1.0
 PRODUCT_COLUMNS = 64  # image keys per product with all stored keys (memory: M x 64)
 # Image keys are turned into hypotheses in chunks (best-conditioned first) until all are
 # done or GENERATION_SHARE of the time budget is spent; the rest is for verification.
@@ -380,8 +383,12 @@ def _guided(candidate: Candidate, positions: np.ndarray, pixels: np.ndarray, gat
         proj = np.column_stack((k.fx * cam[front, 0] / cam[front, 2] + k.u0,
                                 k.fy * cam[front, 1] / cam[front, 2] + k.v0))
     landmark = np.flatnonzero(front)
-    finite = np.isfinite(proj).all(axis=1)
-    proj, landmark = proj[finite], landmark[finite]
+    # Only landmarks projected within ``gate`` of the detections' bounding box can match
+    # (at M = 1,000 a few dozen of the landmarks in front: the trees stay small).
+    low, high = pixels.min(axis=0) - gate, pixels.max(axis=0) + gate
+    with np.errstate(invalid='ignore'):
+        near = np.isfinite(proj).all(axis=1) & np.all((proj >= low) & (proj <= high), axis=1)
+    proj, landmark = proj[near], landmark[near]
     if not len(proj):
         return association
     if mutual:
@@ -602,17 +609,19 @@ def _query_hypotheses(index: InvariantIndex, keys: _ImageKeys, pick: np.ndarray,
     same signs). Per image group, smallest key distance first; the groups in the order
     of ``pick``.
 
-    The key distances of all image groups of a hull size to all its stored keys are one
-    matrix product (``index.key_terms``; at M = 1,000 a third of the image groups are
-    seen so obliquely that a ball around their gate holds most stored keys, and checking
-    those one group at a time was most of the lookup); the hits are then re-checked
-    exactly.
+    A key with a short gate takes the stored keys in the ball around it (KD-tree); the
+    others' distances to all stored keys of their hull size are one matrix product
+    (``index.key_terms``; at M = 1,000 a third of the image groups are seen so obliquely
+    that the ball around their gate holds most stored keys, and checking those one group
+    at a time was most of the lookup). The hits are then checked exactly.
     """
     found_rows, found_groups = [], []
     lower_tail, upper_tail = tails
     gates = np.array([0.0] + [float(chi2.isf(upper_tail, k)) for k in range(1, 6)])
     floors = np.zeros(6) if lower_tail is None else np.array(
         [0.0] + [float(chi2.isf(lower_tail, k)) for k in range(1, 6)])
+    # keys.reach is the LOOKUP_TAIL gate's; a narrower gate has a shorter longest axis.
+    shrink = np.sqrt(gates / np.array([1.0] + [_lookup_chi2(k) for k in range(1, 6)]))
     align_gate = _lookup_chi2(2)
     inverse = np.linalg.inv(keys.feature_covariance)
     hits_of = {}
@@ -628,19 +637,26 @@ def _query_hypotheses(index: InvariantIndex, keys: _ImageKeys, pick: np.ndarray,
             continue
         weight = np.linalg.inv(covariance)
         centres = keys.keys[chosen, :hull]
-        # All stored keys of this hull size against all chosen image keys: one product
-        # (an oblique view's gate is long along one direction: a ball around it, or a
-        # tree, would return most stored keys anyway).
-        coefficients = quadratic_coefficients(weight, centres)
-        found = []
-        for lo in range(0, len(chosen), PRODUCT_COLUMNS):
+        tree, members = index.trees[hull]
+        # Keys whose gate is short: the stored keys in the ball around it (the KD-tree).
+        reach = keys.reach[chosen] * shrink[hull]
+        narrow = np.flatnonzero(reach <= BALL_LOOKUP_RADIUS)
+        balls = tree.query_ball_point(centres[narrow], r=reach[narrow]) if len(narrow) else []
+        found = [(np.asarray(ball, dtype=np.int64), np.full(len(ball), c, dtype=np.int64))
+                 for c, ball in zip(narrow.tolist(), balls)]
+        # The others against all stored keys of this hull size in one product (an oblique
+        # view's gate is long along one direction: the ball around it holds most).
+        wide = np.flatnonzero(reach > BALL_LOOKUP_RADIUS)
+        coefficients = quadratic_coefficients(weight[wide], centres[wide])
+        for lo in range(0, len(wide), PRODUCT_COLUMNS):
             distance = index.key_terms[hull] @ coefficients[lo:lo + PRODUCT_COLUMNS].T
             stored, column = np.nonzero((distance < gates[hull] + 1e-6)
                                         & (distance >= floors[hull] - 1e-6))
-            found.append((stored, column + lo))
+            found.append((stored, wide[lo + column]))
+        if not found:
+            continue
         stored = np.concatenate([f[0] for f in found])
         column = np.concatenate([f[1] for f in found])
-        members = index.trees[hull][1]
         delta = index.group_keys[members[stored], :hull] - centres[column]
         exact = np.einsum('hi,hij,hj->h', delta, weight[column], delta)
         inside = (exact < gates[hull]) & (exact >= floors[hull])
