@@ -396,7 +396,13 @@ def test_the_wider_image_ring_holds_a_group_the_nearest_neighbours_miss():
     wider = cold_start._image_keys(*args, ring_neighbours=cold_start.IMAGE_RING_NEIGHBOURS)
     found = holds(wider)
     assert len(found) == 1
-    assert found[0] >= len(cold_start._image_keys(*args).reach)  # after the nearest
+    # After the nearest groups of its hull size (hull sizes come first: triangles, the
+    # best yield of true hypotheses per stored key hit, before quadrilaterals, pentagons).
+    hull = wider.hulls[found[0]]
+    nearest = cold_start._image_keys(*args)
+    assert np.all(wider.hulls[:found[0]] <= hull)
+    assert np.count_nonzero(wider.hulls[:found[0]] == hull) >= np.count_nonzero(
+        nearest.hulls == hull)
 
 
 def test_the_accepted_pose_takes_the_true_detection_its_fit_left_out():

@@ -4,7 +4,8 @@ Cold start from anonymous pixels: query the invariants index, verify, refuse amb
 On-line stage of the paper's Sec. 5. For each detection and 4 of its ``image_neighbours``
 nearest detections, the five-point invariants in every hull-consistent order are looked
 up in the index (``index``); each hit is a hypothesis "these 5 detections image these 5
-coplanar landmarks". The hypotheses of the image groups (as many as GENERATION_SHARE of
+coplanar landmarks"; the lookup passes over all image groups once per shell of key
+distances (LOOKUP_STAGES, inner first). The hypotheses (as many as GENERATION_SHARE of
 the budget allows) are ranked together by the rough support of step 3 and verified
 best-first, interleaved with their generation (``_Search``):
 
@@ -69,7 +70,7 @@ MAX_LOOKUP_RADIUS = 5.0
 # size (one matrix product) instead of the KD-tree's ball, which would return most.
 BALL_LOOKUP_RADIUS = 1.0
 PRODUCT_COLUMNS = 64  # image keys per product with all stored keys (memory: M x 64)
-# Image keys are turned into hypotheses in chunks (best-conditioned first) until all are
+# Image keys are turned into hypotheses in chunks (in _image_keys' order) until all are
 # done or GENERATION_SHARE of the time budget is spent; the rest is for verification.
 CHUNK_KEYS = 32
 GENERATION_SHARE = 0.6
@@ -77,7 +78,11 @@ IMAGE_NEIGHBOURS = 7  # an image group: a detection and 4 of its nearest neighbo
 # The map's groups are neighbourhoods in the plane, the image's in pixels: projection and
 # clutter reorder neighbours (bench rooms, M = 100: 3 frames in 40 whose only stored group
 # seen needed 8 image neighbours). The groups this wider ring adds are looked up after
-# all those of IMAGE_NEIGHBOURS (in the time left), not mixed with them.
+# all those of IMAGE_NEIGHBOURS of their hull size (in the time left), not mixed with
+# them. Hull sizes come first, 3 before 4 before 5: per stored key hit, triangles yield
+# the most true hypotheses (bench rooms, M = 1,000, 20 frames: 0.5-1.2 per thousand hits
+# within the chi^2 median, quadrilaterals 0.2-0.4, pentagons 0.05-0.2; the hits to the
+# first true image group, median over frames, 8,000 in the old order, 1,800-2,800).
 IMAGE_RING_NEIGHBOURS = 8
 AMBIGUITY_SLACK = 1
 # Free internals need depth: with fewer matched landmarks off the plane holding most of
@@ -508,7 +513,7 @@ def _distinct(a: np.ndarray, b: np.ndarray) -> bool:
 @dataclass(frozen=True)
 class _ImageKeys:
     """
-    The image groups: ordering-free keys (best-conditioned first) and their orders.
+    The image groups: ordering-free keys (smaller hulls, then best-conditioned, first).
 
     Group u has hull size ``hulls[u]``, key ``keys[u]`` with covariance ``covariance[u]``
     and lookup radius ``reach[u]``; ``orders[u]`` lists its rows of ``rows`` (the
@@ -537,14 +542,14 @@ def _largest_eigenvalue(cov: np.ndarray) -> np.ndarray:
 def _image_keys(pixels: np.ndarray, image_neighbours: int, radius: float,
                 sigma_px: float, ring_neighbours: int = 0) -> _ImageKeys:
     """
-    Return the image groups' keys with their tolerances (well-conditioned first).
+    Return the image groups' keys with their tolerances (smaller hulls first).
 
     Tolerance: the pixel noise ``sigma_px`` propagated to each key (``vertex_keys``) and
     each ordered feature (``log_jacobian``), plus ``radius``^2 I for the map's own error.
     Groups whose lookup radius exceeds MAX_LOOKUP_RADIUS (nearly collinear triples: the
     key says little) are dropped. ``ring_neighbours`` > ``image_neighbours``: the groups
-    with that many neighbours that are not already in are appended after the others
-    (each part well-conditioned first).
+    with that many neighbours that are not already in come after the others of their
+    hull size (each part well-conditioned first).
     """
     near = neighbour_groups(pixels, image_neighbours)
     ring = []
@@ -567,7 +572,7 @@ def _image_keys(pixels: np.ndarray, image_neighbours: int, radius: float,
             reach[pick] = np.sqrt(_lookup_chi2(int(hull)) * _largest_eigenvalue(block))
     finite = np.array([np.isfinite(k[:h]).all() for k, h in zip(keys, hulls)], dtype=bool)
     good = finite & np.isfinite(reach) & (reach <= MAX_LOOKUP_RADIUS)
-    keep = np.flatnonzero(good)[np.lexsort((reach[good], outer[good]))]
+    keep = np.flatnonzero(good)[np.lexsort((reach[good], outer[good], hulls[good]))]
     if not len(keep):
         return empty
     _, rows, owner = ordered_groups(pixels, groups[keep].tolist(), all_orders=True)
@@ -1020,8 +1025,9 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     """
     Localize a camera with free internals from anonymous ``pixels`` (n, 2) and ``index``.
 
-    Hypotheses of all image groups (best-conditioned first, as many as GENERATION_SHARE
-    of ``time_budget_s`` allows) are ranked by rough support and verified best-first.
+    Hypotheses of all image groups (inner shells of key distance and smaller hulls first, as
+    many as GENERATION_SHARE of ``time_budget_s`` allows) are ranked by rough support and
+    verified best-first.
     ``image_size`` (width, height) is required: the plausibility gates need it. A pose is
     accepted when at least ``min_inliers`` detections are explained within
     ``inlier_threshold_px`` and the fit's chi^2 at the pixel noise ``sigma_px`` (per
