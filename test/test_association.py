@@ -8,8 +8,9 @@ import pytest
 
 from uncal_localizer.core.association import anonymous_mask, build_index, localize_anonymous
 from uncal_localizer.core.association import cold_start
-from uncal_localizer.core.association.five_point import (features, hull_orders,
+from uncal_localizer.core.association.five_point import (all_orders, features, hull_orders,
                                                          invariants, log_jacobian,
+                                                         neighbour_groups, ordered_groups,
                                                          vertex_keys)
 from uncal_localizer.core.association.index import (map_digest, quadratic_coefficients,
                                                     quadratic_terms)
@@ -451,3 +452,17 @@ def test_the_inner_shell_of_key_distances_holds_the_true_hypotheses_among_few():
     true = np.all(frame.truth_index[keys.rows[inner_rows]] == index.groups[inner_groups],
                   axis=1)
     assert true.any() and len(inner_groups) < 0.5 * len(every[1])
+
+
+def test_vectorized_orders_are_the_hull_consistent_orders_of_each_group():
+    # all_orders lists, per group, exactly ordered_groups' hull-consistent orders (hulls
+    # of 3, 4 and 5 points among them).
+    points = np.random.default_rng(4).uniform(0.0, 640.0, (40, 2))
+    groups = neighbour_groups(points, 7)
+    sizes, rows, owner = ordered_groups(points, groups, all_orders=True)
+    fast_sizes, fast_rows, fast_owner = all_orders(points, np.array(groups))
+    assert set(sizes.tolist()) == {3, 4, 5}
+    assert np.array_equal(owner, fast_owner) and np.array_equal(sizes, fast_sizes)
+    for number in range(len(groups)):
+        assert (set(map(tuple, rows[owner == number].tolist()))
+                == set(map(tuple, fast_rows[fast_owner == number].tolist())))

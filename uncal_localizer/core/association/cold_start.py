@@ -37,7 +37,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.stats import chi2
 
-from .five_point import (features, invariants, log_jacobian, neighbour_groups, ordered_groups,
+from .five_point import (all_orders, features, invariants, log_jacobian, neighbour_groups,
                          vertex_keys)
 from .index import InvariantIndex, quadratic_coefficients
 from ..cameras import make_camera_model
@@ -575,7 +575,7 @@ def _image_keys(pixels: np.ndarray, image_neighbours: int, radius: float,
     keep = np.flatnonzero(good)[np.lexsort((reach[good], outer[good], hulls[good]))]
     if not len(keep):
         return empty
-    _, rows, owner = ordered_groups(pixels, groups[keep].tolist(), all_orders=True)
+    _, rows, owner = all_orders(pixels, groups[keep])
     feats = features(invariants(pixels[rows]))
     jac = log_jacobian(pixels[rows])
     fcov = sigma_px ** 2 * np.matmul(jac, jac.transpose(0, 2, 1)) + radius ** 2 * np.eye(2)

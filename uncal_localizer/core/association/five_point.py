@@ -170,6 +170,47 @@ def ordered_groups(points2d: np.ndarray, groups: Sequence[Sequence[int]],
     return np.asarray(sizes), np.asarray(rows, dtype=np.int64), np.asarray(owner)
 
 
+def all_orders(points2d: np.ndarray, groups: np.ndarray) -> tuple:
+    """
+    Return ``ordered_groups(points2d, groups, all_orders=True)``, vectorized over groups.
+
+    (hull sizes (r,), ordered index rows (r, 5), group number (r,)); the rows of a group
+    are consecutive, its orders possibly listed in another sequence. The hull is
+    ``_vertex_layout``'s; its cyclic order the hull vertices' angles around the centroid
+    of the five points (inside a convex hull). At a cold start the image has thousands of
+    groups: one Python call per group cost 0.1 s a frame.
+    """
+    groups = np.asarray(groups, dtype=np.int64).reshape(-1, 5)
+    if not len(groups):
+        return np.zeros(0, int), np.zeros((0, 5), np.int64), np.zeros(0, int)
+    pts = np.asarray(points2d, dtype=float)[groups]  # (g, 5, 2)
+    sizes, vertex, _ = _vertex_layout(pts)
+    rel = pts - pts.mean(axis=1, keepdims=True)
+    angle = np.arctan2(rel[..., 1], rel[..., 0])
+    on_hull = np.zeros((len(pts), 5), dtype=bool)
+    group, slot = np.nonzero(vertex >= 0)
+    on_hull[group, vertex[group, slot]] = True
+    # Hull vertices counter-clockwise (by angle), then the interior points in index order.
+    order = np.lexsort((np.where(on_hull, angle, np.arange(5)[None, :]), ~on_hull), axis=1)
+    parts = []
+    for size in np.unique(sizes):
+        size = int(size)
+        pick = np.flatnonzero(sizes == size)
+        ring = order[pick]  # (p, 5): hull first
+        inside = list(permutations(range(size, 5)))
+        layouts = [[(start + step * k) % size for k in range(size)] + list(rest)
+                   for start in range(size) for step in (1, -1) for rest in inside]
+        local = ring[:, layouts]  # (p, o, 5) positions within the group
+        parts.append((np.full(local.shape[:2], size), groups[pick][
+            np.arange(len(pick))[:, None, None], local], np.broadcast_to(
+                pick[:, None], local.shape[:2])))
+    sizes_out = np.concatenate([p[0].ravel() for p in parts])
+    rows_out = np.concatenate([p[1].reshape(-1, 5) for p in parts])
+    owner = np.concatenate([p[2].ravel() for p in parts])
+    by_owner = np.argsort(owner, kind='stable')
+    return sizes_out[by_owner], rows_out[by_owner], owner[by_owner]
+
+
 def _vertex_layout(points: np.ndarray) -> tuple:
     """
     Return (hull size (g,), vertex (g, 5), others (g, 5, 4)) of five-point groups.
