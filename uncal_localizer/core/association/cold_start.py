@@ -121,6 +121,9 @@ RIVAL_SUPPORT_SLACK = 2
 # 16, true ones 11-12): they never end it, and are not published when a limit cut the
 # search short.
 VERIFY_PER_CHUNK = 8
+# No chunk or verification starts unless TIME_MARGIN x the longest one so far still fits
+# in the budget: on this shared machine one operation can take twice its usual time.
+TIME_MARGIN = 1.5
 EARLY_EXIT_MARGIN = 2
 # The rough support is screened with the group's SCREEN_LANDMARKS nearest landmarks, at
 # SCREEN_SLACK detections below the full count's bar (bench rooms: a true hypothesis keeps
@@ -842,7 +845,7 @@ class _Checker:
 
         (The rough camera comes from the hypothesis' homography: ``_rough_poses``.)
         """
-        index, pixels, positions = self.index, self.pixels, self.index.positions
+        pixels, positions = self.pixels, self.index.positions
         association = _guided(rough, positions, pixels, self.coarse, self.tree, mutual=True)
         if np.count_nonzero(association >= 0) < self.min_inliers - FIRST_FIT_SLACK:
             return None
@@ -926,7 +929,7 @@ class _Search:
     twin's keeps every key, so the image group that matched the pose's landmarks matched
     the twin's in the same lookup, with the same rough support - and is therefore already
     in the pool above the bar. No operation starts that the time budget has no room for
-    (the longest verification, or chunk, so far).
+    (TIME_MARGIN x the longest verification, or chunk, so far).
     """
 
     def __init__(self, index, keys, check, accepted, start, budget, max_tried, strong):
@@ -951,7 +954,8 @@ class _Search:
         verifications between chunks took (they are the final phase's, done early).
         """
         now = time.perf_counter() - self.start
-        if self.finished or now - self.verifying > seconds or now + self.chunk > self.budget:
+        if (self.finished or now - self.verifying > seconds
+                or now + TIME_MARGIN * self.chunk > self.budget):
             return True
         return any(a.support >= self.strong for a in self.accepted)
 
@@ -977,7 +981,7 @@ class _Search:
             if self.finished or count is not None and count <= 0:
                 return
             now = time.perf_counter() - self.start
-            if self.tried >= self.max_tried or now + self.longest > self.budget:
+            if self.tried >= self.max_tried or now + TIME_MARGIN * self.longest > self.budget:
                 self.finished = self.cut = True
                 return
             if self.bar is not None and pool.support[number] < self.bar:
