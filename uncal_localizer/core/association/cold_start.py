@@ -4,7 +4,8 @@ Cold start from anonymous pixels: query the invariants index, verify, refuse amb
 On-line stage of the paper's Sec. 5. For each detection and 4 of its ``image_neighbours``
 nearest detections, the five-point invariants in every hull-consistent order are looked
 up in the index (``index``); each hit is a hypothesis "these 5 detections image these 5
-coplanar landmarks". The hypotheses of the image groups (as many as GENERATION_SHARE of
+coplanar landmarks"; the lookup passes over all image groups once per shell of key
+distances (LOOKUP_STAGES, inner first). The hypotheses (as many as GENERATION_SHARE of
 the budget allows) are ranked together by the rough support of step 3 and verified
 best-first, interleaved with their generation (``_Search``):
 
@@ -36,9 +37,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.stats import chi2
 
-from .five_point import (features, invariants, log_jacobian, neighbour_groups, ordered_groups,
+from .five_point import (all_orders, features, invariants, log_jacobian, neighbour_groups,
                          vertex_keys)
-from .index import InvariantIndex
+from .index import InvariantIndex, quadratic_coefficients
 from ..cameras import make_camera_model
 from ..candidate import Candidate, Intrinsics
 from ..errors import LocalizationError
@@ -51,6 +52,14 @@ COARSE_GATE_SHARE = 0.04  # of the image diagonal: the homography pose is rough
 # of a key match, and the widest tolerance worth a lookup.
 DEFAULT_RADIUS = 0.01
 LOOKUP_TAIL = 3e-4  # a true key falls outside its chi^2 gate this rarely (first order)
+# The lookup runs in stages over all image groups, each the shell of key distances between
+# the previous stage's gate and its own (upper chi^2 tails; the last is LOOKUP_TAIL). A
+# stored key is uniform in the gate, the true one concentrated at its centre (bench
+# rooms, M = 1,000: half of the true keys within the chi^2 0.08-0.32 quantile, 90 %
+# within 0.64-0.89), so the inner shells hold most true hypotheses among a few per cent
+# of the hits (M = 1,000: 300-550 thousand hypotheses a frame, 3-10 s to rank them all).
+LOOKUP_STAGES = (0.5, 0.1, LOOKUP_TAIL)
+STAGE_CHUNK_SCALE = (4, 2, 1)  # x CHUNK_KEYS: the inner shells hold fewer hits per group
 # The gate is an ellipsoid: an oblique view stretches a key's noise along one direction
 # only (bench rooms, M = 100: 5 frames in 40 whose only stored group seen had a radius
 # of 2.0-4.7 along it and 42-71 stored keys inside the ellipsoid, as many as a radius
@@ -58,9 +67,10 @@ LOOKUP_TAIL = 3e-4  # a true key falls outside its chi^2 gate this rarely (first
 # past MAX_LOOKUP_RADIUS first order no longer holds (a true key fell outside its gate).
 MAX_LOOKUP_RADIUS = 5.0
 # Keys with a longer axis than this are matched against every stored key of their hull
-# size (whitened, vectorized) instead of the KD-tree's ball, which would return most.
+# size (one matrix product) instead of the KD-tree's ball, which would return most.
 BALL_LOOKUP_RADIUS = 1.0
-# Image keys are turned into hypotheses in chunks (best-conditioned first) until all are
+PRODUCT_COLUMNS = 64  # image keys per product with all stored keys (memory: M x 64)
+# Image keys are turned into hypotheses in chunks (in _image_keys' order) until all are
 # done or GENERATION_SHARE of the time budget is spent; the rest is for verification.
 CHUNK_KEYS = 32
 GENERATION_SHARE = 0.6
@@ -68,13 +78,18 @@ IMAGE_NEIGHBOURS = 7  # an image group: a detection and 4 of its nearest neighbo
 # The map's groups are neighbourhoods in the plane, the image's in pixels: projection and
 # clutter reorder neighbours (bench rooms, M = 100: 3 frames in 40 whose only stored group
 # seen needed 8 image neighbours). The groups this wider ring adds are looked up after
-# all those of IMAGE_NEIGHBOURS (in the time left), not mixed with them.
+# all those of IMAGE_NEIGHBOURS of their hull size (in the time left), not mixed with
+# them. Hull sizes come first, 3 before 4 before 5: per stored key hit, triangles yield
+# the most true hypotheses (bench rooms, M = 1,000, 20 frames: 0.5-1.2 per thousand hits
+# within the chi^2 median, quadrilaterals 0.2-0.4, pentagons 0.05-0.2; the hits to the
+# first true image group, median over frames, 8,000 in the old order, 1,800-2,800).
 IMAGE_RING_NEIGHBOURS = 8
 AMBIGUITY_SLACK = 1
 # Free internals need depth: with fewer matched landmarks off the plane holding most of
 # them, a wrong association still fits (bench rooms: fx 1040 for a true 460 px, 3.4 m off).
 MIN_OFF_PLANE = 3
 REMATCH_GATES = (3.0, 1.0, 1.0)  # x inlier_threshold_px: the rematch rounds
+EXTEND_GATE = 3.0  # x inlier_threshold_px: the accepted pose's last rematch (``_extended``)
 # The camera models of the first fit and of the fit after each rematch. The first matches
 # lie mostly on the group's plane, where free internals leave a one-parameter family of
 # poses (the fit slid 1-4 m along it and never met the landmarks off the plane): square
@@ -106,6 +121,9 @@ RIVAL_SUPPORT_SLACK = 2
 # 16, true ones 11-12): they never end it, and are not published when a limit cut the
 # search short.
 VERIFY_PER_CHUNK = 8
+# No chunk or verification starts unless TIME_MARGIN x the longest one so far still fits
+# in the budget: on this shared machine one operation can take twice its usual time.
+TIME_MARGIN = 1.5
 EARLY_EXIT_MARGIN = 2
 # The rough support is screened with the group's SCREEN_LANDMARKS nearest landmarks, at
 # SCREEN_SLACK detections below the full count's bar (bench rooms: a true hypothesis keeps
@@ -280,20 +298,23 @@ def _poses(index: InvariantIndex, groups: np.ndarray, hc: np.ndarray, solvable: 
 def _rough_support(index: InvariantIndex, pixels: np.ndarray, groups: np.ndarray,
                    rough: tuple, centre: tuple, gate: float,
                    landmarks: Optional[int] = None,
-                   chunk_cells: int = 2_000_000) -> np.ndarray:
+                   chunk_cells: int = 2_000_000,
+                   table: Optional[np.ndarray] = None) -> np.ndarray:
     """
     Return, per hypothesis, how many detections its rough pose explains within ``gate``.
 
     Step 3 of the module docstring, without least squares: the group's NEARBY_LANDMARKS
     (``index.group_nearby``; only the ``landmarks`` nearest when given) projected with
-    the rough pose, detections near a projected landmark counted (``_detection_table``).
+    the rough pose, detections near a projected landmark counted (``_detection_table``;
+    ``table``: that table, when the caller already built it for these pixels and gate).
     """
     rotation, translation, f, valid = rough
     count = len(groups)
     support = np.zeros(count, dtype=np.int64)
     if not count:
         return support
-    table = _detection_table(pixels, gate, centre)
+    if table is None:
+        table = _detection_table(pixels, gate, centre)
     cell = 0.5 * gate
     rows_n, cols_n, words = table.shape
     nearby = index.group_nearby
@@ -370,8 +391,12 @@ def _guided(candidate: Candidate, positions: np.ndarray, pixels: np.ndarray, gat
         proj = np.column_stack((k.fx * cam[front, 0] / cam[front, 2] + k.u0,
                                 k.fy * cam[front, 1] / cam[front, 2] + k.v0))
     landmark = np.flatnonzero(front)
-    finite = np.isfinite(proj).all(axis=1)
-    proj, landmark = proj[finite], landmark[finite]
+    # Only landmarks projected within ``gate`` of the detections' bounding box can match
+    # (at M = 1,000 a few dozen of the landmarks in front: the trees stay small).
+    low, high = pixels.min(axis=0) - gate, pixels.max(axis=0) + gate
+    with np.errstate(invalid='ignore'):
+        near = np.isfinite(proj).all(axis=1) & np.all((proj >= low) & (proj <= high), axis=1)
+    proj, landmark = proj[near], landmark[near]
     if not len(proj):
         return association
     if mutual:
@@ -491,7 +516,7 @@ def _distinct(a: np.ndarray, b: np.ndarray) -> bool:
 @dataclass(frozen=True)
 class _ImageKeys:
     """
-    The image groups: ordering-free keys (best-conditioned first) and their orders.
+    The image groups: ordering-free keys (smaller hulls, then best-conditioned, first).
 
     Group u has hull size ``hulls[u]``, key ``keys[u]`` with covariance ``covariance[u]``
     and lookup radius ``reach[u]``; ``orders[u]`` lists its rows of ``rows`` (the
@@ -520,14 +545,14 @@ def _largest_eigenvalue(cov: np.ndarray) -> np.ndarray:
 def _image_keys(pixels: np.ndarray, image_neighbours: int, radius: float,
                 sigma_px: float, ring_neighbours: int = 0) -> _ImageKeys:
     """
-    Return the image groups' keys with their tolerances (well-conditioned first).
+    Return the image groups' keys with their tolerances (smaller hulls first).
 
     Tolerance: the pixel noise ``sigma_px`` propagated to each key (``vertex_keys``) and
     each ordered feature (``log_jacobian``), plus ``radius``^2 I for the map's own error.
     Groups whose lookup radius exceeds MAX_LOOKUP_RADIUS (nearly collinear triples: the
     key says little) are dropped. ``ring_neighbours`` > ``image_neighbours``: the groups
-    with that many neighbours that are not already in are appended after the others
-    (each part well-conditioned first).
+    with that many neighbours that are not already in come after the others of their
+    hull size (each part well-conditioned first).
     """
     near = neighbour_groups(pixels, image_neighbours)
     ring = []
@@ -550,10 +575,10 @@ def _image_keys(pixels: np.ndarray, image_neighbours: int, radius: float,
             reach[pick] = np.sqrt(_lookup_chi2(int(hull)) * _largest_eigenvalue(block))
     finite = np.array([np.isfinite(k[:h]).all() for k, h in zip(keys, hulls)], dtype=bool)
     good = finite & np.isfinite(reach) & (reach <= MAX_LOOKUP_RADIUS)
-    keep = np.flatnonzero(good)[np.lexsort((reach[good], outer[good]))]
+    keep = np.flatnonzero(good)[np.lexsort((reach[good], outer[good], hulls[good]))]
     if not len(keep):
         return empty
-    _, rows, owner = ordered_groups(pixels, groups[keep].tolist(), all_orders=True)
+    _, rows, owner = all_orders(pixels, groups[keep])
     feats = features(invariants(pixels[rows]))
     jac = log_jacobian(pixels[rows])
     fcov = sigma_px ** 2 * np.matmul(jac, jac.transpose(0, 2, 1)) + radius ** 2 * np.eye(2)
@@ -566,53 +591,95 @@ def _image_keys(pixels: np.ndarray, image_neighbours: int, radius: float,
                       rows, feats, fcov)
 
 
+def _positive_definite(matrix: np.ndarray) -> bool:
+    """Say whether a symmetric matrix is positive definite (Cholesky succeeds)."""
+    try:
+        np.linalg.cholesky(matrix)
+    except np.linalg.LinAlgError:
+        return False
+    return bool(np.isfinite(matrix).all())
+
+
 def _lookup_chi2(dof: int) -> float:
     """Return the chi^2 gate of a key match with ``dof`` components (LOOKUP_TAIL)."""
     return float(chi2.isf(LOOKUP_TAIL, dof))
 
 
-def _query_hypotheses(index: InvariantIndex, keys: _ImageKeys, pick: np.ndarray) -> tuple:
+def _query_hypotheses(index: InvariantIndex, keys: _ImageKeys, pick: np.ndarray,
+                      tails: tuple = (None, LOOKUP_TAIL)) -> tuple:
     """
     Return the hypotheses of the image groups ``pick``: (ordered row (h,), map group (h,)).
 
     A stored group matches when its vertex key is within the group's chi^2 gate
-    (Mahalanobis); its stored order is then aligned with the image order whose five-point
-    features are nearest (the same gate, 2 dof, and the same signs). Per image group,
-    smallest key distance first; the groups in the order of ``pick``.
+    (Mahalanobis; ``tails`` (lower, upper): the upper chi^2 tails of the shell of key
+    distances kept, lower None from 0); its stored order is then aligned with the image
+    order whose five-point features are nearest (the LOOKUP_TAIL gate, 2 dof, and the
+    same signs). Per image group, smallest key distance first; the groups in the order
+    of ``pick``.
 
-    One image group at a time: its covariance is whitened once (Cholesky) for all its
-    hits, instead of one 5x5 solve per hit (at M = 1,000 a group has hundreds of hits).
+    A key with a short gate takes the stored keys in the ball around it (KD-tree); the
+    others' distances to all stored keys of their hull size are one matrix product
+    (``index.key_terms``; at M = 1,000 a third of the image groups are seen so obliquely
+    that the ball around their gate holds most stored keys, and checking those one group
+    at a time was most of the lookup). The hits are then checked exactly.
     """
     found_rows, found_groups = [], []
-    gates = np.array([0.0] + [_lookup_chi2(k) for k in range(1, 6)])
+    lower_tail, upper_tail = tails
+    gates = np.array([0.0] + [float(chi2.isf(upper_tail, k)) for k in range(1, 6)])
+    floors = np.zeros(6) if lower_tail is None else np.array(
+        [0.0] + [float(chi2.isf(lower_tail, k)) for k in range(1, 6)])
+    # keys.reach is the LOOKUP_TAIL gate's; a narrower gate has a shorter longest axis.
+    shrink = np.sqrt(gates / np.array([1.0] + [_lookup_chi2(k) for k in range(1, 6)]))
     align_gate = _lookup_chi2(2)
     inverse = np.linalg.inv(keys.feature_covariance)
     hits_of = {}
     for hull in np.unique(keys.hulls[pick]):
+        hull = int(hull)
+        if hull not in index.trees:
+            continue
         chosen = pick[keys.hulls[pick] == hull]
-        wide = keys.reach[chosen] > BALL_LOOKUP_RADIUS
-        for u in chosen[wide]:
-            hits_of[int(u)] = index.trees[int(hull)][1] if int(hull) in index.trees else None
-        chosen = chosen[~wide]
-        for u, hits in zip(chosen, index.query(int(hull), keys.keys[chosen],
-                                               keys.reach[chosen])):
-            hits_of[int(u)] = hits
+        covariance = keys.covariance[chosen, :hull, :hull]
+        usable = np.array([_positive_definite(c) for c in covariance], dtype=bool)
+        chosen, covariance = chosen[usable], covariance[usable]
+        if not len(chosen):
+            continue
+        weight = np.linalg.inv(covariance)
+        centres = keys.keys[chosen, :hull]
+        tree, members = index.trees[hull]
+        # Keys whose gate is short: the stored keys in the ball around it (the KD-tree).
+        reach = keys.reach[chosen] * shrink[hull]
+        narrow = np.flatnonzero(reach <= BALL_LOOKUP_RADIUS)
+        balls = tree.query_ball_point(centres[narrow], r=reach[narrow]) if len(narrow) else []
+        found = [(np.asarray(ball, dtype=np.int64), np.full(len(ball), c, dtype=np.int64))
+                 for c, ball in zip(narrow.tolist(), balls)]
+        # The others against all stored keys of this hull size in one product (an oblique
+        # view's gate is long along one direction: the ball around it holds most).
+        wide = np.flatnonzero(reach > BALL_LOOKUP_RADIUS)
+        coefficients = quadratic_coefficients(weight[wide], centres[wide])
+        for lo in range(0, len(wide), PRODUCT_COLUMNS):
+            distance = index.key_terms[hull] @ coefficients[lo:lo + PRODUCT_COLUMNS].T
+            stored, column = np.nonzero((distance < gates[hull] + 1e-6)
+                                        & (distance >= floors[hull] - 1e-6))
+            found.append((stored, wide[lo + column]))
+        if not found:
+            continue
+        stored = np.concatenate([f[0] for f in found])
+        column = np.concatenate([f[1] for f in found])
+        delta = index.group_keys[members[stored], :hull] - centres[column]
+        exact = np.einsum('hi,hij,hj->h', delta, weight[column], delta)
+        inside = (exact < gates[hull]) & (exact >= floors[hull])
+        stored, column, exact = stored[inside], column[inside], exact[inside]
+        by_column = np.argsort(column, kind='stable')
+        bounds = np.searchsorted(column[by_column], np.arange(len(chosen) + 1))
+        for c, u in enumerate(chosen.tolist()):
+            part = by_column[bounds[c]:bounds[c + 1]]
+            hits_of[u] = (members[stored[part]], exact[part])
     for u in pick.tolist():
-        hits = hits_of.get(u)
-        if hits is None or not len(hits):
+        if u not in hits_of:
             continue
-        hull = int(keys.hulls[u])
-        try:
-            lower = np.linalg.cholesky(keys.covariance[u, :hull, :hull])
-        except np.linalg.LinAlgError:
+        hits, key_distance = hits_of[u]
+        if not len(hits):
             continue
-        delta = index.group_keys[hits, :hull] - keys.keys[u, :hull]
-        white = np.linalg.solve(lower, delta.T)  # (hull, hits)
-        key_distance = np.einsum('ij,ij->j', white, white)
-        match = np.flatnonzero(key_distance < gates[hull])
-        if not len(match):
-            continue
-        hits = hits[match]
         # Align: the image order whose (I1, I2) is nearest the stored group's, same signs.
         rows = keys.orders[u][keys.orders[u] >= 0]  # (o,)
         stored = index.group_features[hits]  # (h, 4)
@@ -624,7 +691,7 @@ def _query_hypotheses(index: InvariantIndex, keys: _ImageKeys, pick: np.ndarray)
         keep = distance[np.arange(len(best)), best] < align_gate
         # (A geometric-hashing vote over the pairs ranked the true hypotheses lower on the
         # bench rooms: it is not used.)
-        order = np.flatnonzero(keep)[np.argsort(key_distance[match][keep], kind='stable')]
+        order = np.flatnonzero(keep)[np.argsort(key_distance[keep], kind='stable')]
         found_rows.append(rows[best[order]])
         found_groups.append(hits[order])
     if not found_rows:
@@ -647,9 +714,13 @@ class _Pool:
 
 def _generate_chunk(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
                     pick: np.ndarray, mount, min_inliers: int, centre: tuple,
-                    diagonal: float, coarse: float) -> tuple:
+                    diagonal: float, coarse: float, tails: tuple = (None, LOOKUP_TAIL),
+                    table: Optional[np.ndarray] = None) -> tuple:
     """
     Return (hypotheses looked up, promising parts) of the image groups ``pick``.
+
+    ``tails``: the shell of key distances looked up (``_query_hypotheses``); ``table``:
+    the pixels' ``_detection_table`` at the ``coarse`` gate (built when None).
 
     Lookup, rough pose, the mount's test (planar motion), rough support, and near a
     fronto-parallel view (where Zhang's focal is ill-determined) the hypotheses a few
@@ -660,8 +731,10 @@ def _generate_chunk(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
     needed = min_inliers - FIRST_FIT_SLACK
     screen = needed - SCREEN_SLACK
     parts = []
-    source, hyp_groups = _query_hypotheses(index, keys, pick)
+    source, hyp_groups = _query_hypotheses(index, keys, pick, tails)
     total = len(hyp_groups)
+    if table is None:
+        table = _detection_table(pixels, coarse, centre)
     hc, solvable, zhang = _homographies(index, pixels, keys.rows, source, hyp_groups,
                                         centre, diagonal)
     rough = _poses(index, hyp_groups, hc, solvable, zhang)
@@ -674,7 +747,7 @@ def _generate_chunk(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
     # rough pose explains most of its detections among them), then count the
     # survivors' support over all NEARBY_LANDMARKS.
     support = _rough_support(index, pixels, hyp_groups, rough, centre, coarse,
-                             SCREEN_LANDMARKS)
+                             SCREEN_LANDMARKS, table=table)
     focal = np.full(len(hyp_groups), np.nan)  # nan: Zhang's
     near = np.flatnonzero((support < screen) & (support >= screen - FOCAL_SLACK))
     for share in FOCAL_SHARES:
@@ -683,7 +756,7 @@ def _generate_chunk(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
         fixed = np.full(len(near), share * diagonal)
         again = _rough_support(index, pixels, hyp_groups[near], _poses(
             index, hyp_groups[near], hc[near], solvable[near], fixed), centre, coarse,
-            SCREEN_LANDMARKS)
+            SCREEN_LANDMARKS, table=table)
         better = again > support[near]
         support[near[better]] = again[better]
         focal[near[better]] = fixed[better]
@@ -693,7 +766,7 @@ def _generate_chunk(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
         index, hyp_groups[passed], hc, solvable,
         np.where(np.isnan(focal[passed]), zhang[passed], focal[passed]))
     support = _rough_support(index, pixels, hyp_groups[passed],
-                             (rotation, translation, f, valid), centre, coarse)
+                             (rotation, translation, f, valid), centre, coarse, table=table)
     # The homography fixes the view of the group's plane whatever the focal length;
     # the landmarks off that plane move with it. Zhang's estimate from five points
     # is often far off (bench rooms: 0.83 x the diagonal for a true 0.58, the fit
@@ -707,7 +780,8 @@ def _generate_chunk(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
             break
         fixed = np.full(len(passed), share * diagonal)
         other = _poses(index, hyp_groups[passed], hc, solvable, fixed)
-        again = _rough_support(index, pixels, hyp_groups[passed], other, centre, coarse)
+        again = _rough_support(index, pixels, hyp_groups[passed], other, centre, coarse,
+                               table=table)
         if mount is not None:  # a focal length of the grid must fit the mount too
             again[~_fits_mount(other, mount,
                                index.positions[index.groups[hyp_groups[passed]]])] = 0
@@ -771,7 +845,7 @@ class _Checker:
 
         (The rough camera comes from the hypothesis' homography: ``_rough_poses``.)
         """
-        index, pixels, positions = self.index, self.pixels, self.index.positions
+        pixels, positions = self.pixels, self.index.positions
         association = _guided(rough, positions, pixels, self.coarse, self.tree, mutual=True)
         if np.count_nonzero(association >= 0) < self.min_inliers - FIRST_FIT_SLACK:
             return None
@@ -794,19 +868,50 @@ class _Checker:
                 return None
         pose, association = _fit(positions, pixels, association, camera, self.image_size,
                                  self.threshold, self.rng, self.mount)
-        if pose is None:
+        if pose is None or not self._passes(pose, association):
             return None
+        return self._extended(_Accepted(pose, association))
+
+    def _passes(self, pose: PoseEstimate, association: np.ndarray) -> bool:
+        """Say whether a final fit passes step 4's tests (min_inliers, chi^2, off-plane)."""
         explained = int(np.count_nonzero(association >= 0))
         if explained < self.min_inliers:
-            return None
+            return False
         dof = 2 * explained - 10
         if explained * pose.rms_px ** 2 / self.sigma_px ** 2 > chi2.isf(CHI2_TAIL, dof):
-            return None  # residuals too large for the noise: a wrong match is being absorbed
-        matched_planes = index.landmark_plane[association[association >= 0]]
+            return False  # residuals too large for the noise: a wrong match is being absorbed
+        matched_planes = self.index.landmark_plane[association[association >= 0]]
         on_main = np.bincount(matched_planes[matched_planes >= 0]).max(initial=0)
-        if len(matched_planes) - on_main < MIN_OFF_PLANE:
-            return None
-        return _Accepted(pose, association)
+        return len(matched_planes) - on_main >= MIN_OFF_PLANE
+
+    def _extended(self, accepted: _Accepted) -> _Accepted:
+        """
+        Return the accepted pose refitted with the detections it left out, when they fit.
+
+        The final fit of k matches can predict a landmark it did not use a few thresholds
+        off (bench rooms, M = 100: 11 of 12 true matches, the 12th 10.8 px from its
+        prediction, the pose 1.02 x the error bound). A detection that is the only one
+        within EXTEND_GATE thresholds of exactly one unused landmark's prediction is
+        added and the pose refitted from the accepted one; the refit is kept only when it
+        keeps every match it had, explains more and passes the same tests (a clutter
+        detection that does not fit is dropped by the refit's inlier threshold).
+        """
+        positions, pixels = self.index.positions, self.pixels
+        old = accepted.association
+        wide = _guided(accepted.pose, positions, pixels, EXTEND_GATE * self.threshold,
+                       self.tree)
+        add = (wide >= 0) & (old < 0) & ~np.isin(wide, old[old >= 0])
+        if not add.any():
+            return accepted
+        trial = old.copy()
+        trial[add] = wide[add]
+        pose, kept = _fit(positions, pixels, trial, accepted.pose.as_candidate(),
+                          self.image_size, self.threshold, self.rng, self.mount)
+        if (pose is None or np.any(kept[old >= 0] != old[old >= 0])
+                or np.count_nonzero(kept >= 0) <= np.count_nonzero(old >= 0)
+                or not self._passes(pose, kept)):
+            return accepted
+        return _Accepted(pose, kept)
 
 
 class _Search:
@@ -824,7 +929,7 @@ class _Search:
     twin's keeps every key, so the image group that matched the pose's landmarks matched
     the twin's in the same lookup, with the same rough support - and is therefore already
     in the pool above the bar. No operation starts that the time budget has no room for
-    (the longest verification, or chunk, so far).
+    (TIME_MARGIN x the longest verification, or chunk, so far).
     """
 
     def __init__(self, index, keys, check, accepted, start, budget, max_tried, strong):
@@ -849,7 +954,8 @@ class _Search:
         verifications between chunks took (they are the final phase's, done early).
         """
         now = time.perf_counter() - self.start
-        if self.finished or now - self.verifying > seconds or now + self.chunk > self.budget:
+        if (self.finished or now - self.verifying > seconds
+                or now + TIME_MARGIN * self.chunk > self.budget):
             return True
         return any(a.support >= self.strong for a in self.accepted)
 
@@ -875,7 +981,7 @@ class _Search:
             if self.finished or count is not None and count <= 0:
                 return
             now = time.perf_counter() - self.start
-            if self.tried >= self.max_tried or now + self.longest > self.budget:
+            if self.tried >= self.max_tried or now + TIME_MARGIN * self.longest > self.budget:
                 self.finished = self.cut = True
                 return
             if self.bar is not None and pool.support[number] < self.bar:
@@ -923,8 +1029,9 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     """
     Localize a camera with free internals from anonymous ``pixels`` (n, 2) and ``index``.
 
-    Hypotheses of all image groups (best-conditioned first, as many as GENERATION_SHARE
-    of ``time_budget_s`` allows) are ranked by rough support and verified best-first.
+    Hypotheses of all image groups (inner shells of key distance and smaller hulls first, as
+    many as GENERATION_SHARE of ``time_budget_s`` allows) are ranked by rough support and
+    verified best-first.
     ``image_size`` (width, height) is required: the plausibility gates need it. A pose is
     accepted when at least ``min_inliers`` detections are explained within
     ``inlier_threshold_px`` and the fit's chi^2 at the pixel noise ``sigma_px`` (per
@@ -983,15 +1090,20 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     # generation ends, best rough support first over ALL the image groups generated (a
     # chunk's best was often a false hypothesis while the true one, from a
     # worse-conditioned image group, ranked first overall).
-    for lo in range(0, len(keys.reach), CHUNK_KEYS):
+    # The lookup stages (LOOKUP_STAGES) each pass over all image groups, inner shell first.
+    table = _detection_table(pixels, coarse, centre)
+    chunks = [((lower, upper), np.arange(lo, min(lo + scale * CHUNK_KEYS, len(keys.reach))))
+              for lower, upper, scale in zip((None,) + LOOKUP_STAGES[:-1], LOOKUP_STAGES,
+                                             STAGE_CHUNK_SCALE)
+              for lo in range(0, len(keys.reach), scale * CHUNK_KEYS)]
+    for tails, pick in chunks:
         if search.stop_generating(GENERATION_SHARE * time_budget_s):
             if not any(a.support >= search.strong for a in accepted):
                 search.cut = True  # image groups left unexamined for lack of time
             break
         began = time.perf_counter()
-        count, parts = _generate_chunk(index, pixels, keys,
-                                       np.arange(lo, min(lo + CHUNK_KEYS, len(keys.reach))),
-                                       mount, min_inliers, centre, diagonal, coarse)
+        count, parts = _generate_chunk(index, pixels, keys, pick, mount, min_inliers, centre,
+                                       diagonal, coarse, tails, table)
         search.chunk = max(search.chunk, time.perf_counter() - began)
         search.add(count, parts)
         search.verify(VERIFY_PER_CHUNK)
