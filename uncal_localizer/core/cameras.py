@@ -93,14 +93,9 @@ class CameraModel:
 
     def pack(self, intrinsics: Intrinsics) -> np.ndarray:
         """Return the free internals of ``intrinsics`` as a parameter vector."""
-        k = intrinsics
-        if self.name == 'free':
-            return np.array([k.fx, k.fy, k.u0, k.v0], dtype=float)
-        if self.name == 'square':
-            return np.array([0.5 * (k.fx + k.fy), k.u0, k.v0], dtype=float)
-        if self.name == 'focal':
-            return np.array([0.5 * (k.fx + k.fy)], dtype=float)
-        return np.zeros(0)
+        if self.name == 'calibrated':
+            return np.zeros(0)
+        return np.array(pinhole_values(self.name, intrinsics), dtype=float)
 
     def unpack(self, params: np.ndarray) -> Intrinsics:
         """Return the Intrinsics for a parameter vector (held values fill the rest)."""
@@ -154,6 +149,18 @@ class CameraModel:
             jac[:n, 0] = a
             jac[n:, 0] = b
         return jac
+
+
+def pinhole_values(name: str, intrinsics: Intrinsics) -> list:
+    """Return the free pinhole internals of model ``name`` in ``intrinsics``, as a list."""
+    k = intrinsics
+    if name == 'free':
+        return [k.fx, k.fy, k.u0, k.v0]
+    if name == 'square':
+        return [0.5 * (k.fx + k.fy), k.u0, k.v0]
+    if name == 'focal':
+        return [0.5 * (k.fx + k.fy)]
+    return []
 
 
 def make_camera_model(name: str, *, principal_point=None, intrinsics: Optional[Intrinsics] = None,
@@ -236,10 +243,8 @@ def camera_to_world_jacobian(jacobian: np.ndarray, rotation: np.ndarray) -> np.n
 def camera_to_world_covariance(covariance: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     """Convert a (6 + p)^2 covariance from camera-frame (tau, omega) to REP 103 (c, phi)."""
     size = covariance.shape[0]
-    g = np.zeros((size, size))
+    g = np.eye(size)
     g[0:3, 0:3] = g[3:6, 3:6] = -rotation.T
-    if size > 6:
-        g.reshape(-1)[6 * size + 6::size + 1] = 1.0
     return g @ covariance @ g.T
 
 

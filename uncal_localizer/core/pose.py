@@ -456,7 +456,7 @@ def _solve_distortion(points, pixels, sigmas, distortion: str, *, prior, model: 
     cam_model = make_camera_model(model, principal_point=principal_point,
                                   intrinsics=intrinsics, image_size=image_size)
     if rng is None or isinstance(rng, (int, np.integer)):
-        rng = np.random.default_rng(rng)
+        rng = _SeededRng(rng)
     settings = {'image_size': image_size, 'principal_point': principal_point,
                 'intrinsics': intrinsics, 'rng': rng, 'model': model,
                 'inlier_threshold_px': options['inlier_threshold_px'],
@@ -492,6 +492,38 @@ def _solve_distortion(points, pixels, sigmas, distortion: str, *, prior, model: 
     return pose_radial.fit_distorted(points, pixels, radial_model, sigmas, prior_candidate,
                                      image_size, threshold, options['robust_loss'],
                                      options['loss_scale_px'], rng, pinhole_fit=pinhole_fit)
+
+
+class _SeededRng:
+    """
+    The Generator ``np.random.default_rng(seed)``, made on first use, shared like one.
+
+    Seeding costs ~30 us, a tenth of a warm distorted solve, which draws nothing; every
+    draw goes to the one Generator, so the stream is default_rng(seed)'s whoever draws.
+    """
+
+    __slots__ = ('_seed', '_made')
+
+    def __init__(self, seed) -> None:
+        """Keep the seed (an int or None)."""
+        self._seed = seed
+        self._made = None
+
+    @property
+    def generator(self) -> np.random.Generator:
+        """Return the Generator, making it now if it is not made yet."""
+        if self._made is None:
+            self._made = np.random.default_rng(self._seed)
+        return self._made
+
+    def __getattr__(self, name: str):
+        """Forward every Generator method (choice, random, ...) to the Generator."""
+        return getattr(self.generator, name)
+
+
+def _generator(rng):
+    """Return ``rng`` as np.random.default_rng accepts it (a _SeededRng's Generator)."""
+    return rng.generator if isinstance(rng, _SeededRng) else rng
 
 
 def _solve_pinhole(points, pixels, sigmas, prior, settings) -> PoseEstimate:
@@ -571,7 +603,8 @@ def _cold_start(points, pixels, model: CameraModel, sigmas, robust_loss, loss_sc
     elif use_ransac and n > model.min_landmarks:
         try:
             found = run_ransac(points, pixels, model, threshold_px=threshold,
-                               confidence=confidence, max_samples=max_samples, rng=rng,
+                               confidence=confidence, max_samples=max_samples,
+                               rng=_generator(rng),
                                image_size=image_size, sigmas=sigmas)
         except ConvergenceError:
             # With few landmarks and noise near the threshold no sample's own fit predicts

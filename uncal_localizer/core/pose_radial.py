@@ -23,11 +23,12 @@ Pose with radial lens distortion: ``solve_pose(..., distortion=...)`` beyond 'no
 """
 
 from dataclasses import replace
+from functools import lru_cache
 import math
 from typing import Optional
 
 import numpy as np
-from scipy.special import chdtri, fdtri
+from scipy.special import chdtri as _chdtri, fdtri as _fdtri
 
 from .cameras import CameraModel
 from .candidate import Candidate, Intrinsics
@@ -114,6 +115,18 @@ PLUMB_BOB_MARGIN = 4.0
 # within this RMS (px) of the division fit's own projections, or within the fit's RMS: a
 # fisheye's division lens, which plumb_bob cannot follow, is not published as if it could.
 CONVERSION_TOLERANCE_PX = 1.0
+
+
+@lru_cache(maxsize=1024)
+def chdtri(dof, alpha):
+    """Return scipy's chdtri(dof, alpha), memoised: a critical value costs 4-40 us a call."""
+    return _chdtri(dof, alpha)
+
+
+@lru_cache(maxsize=1024)
+def fdtri(dfn, dfd, p):
+    """Return scipy's fdtri(dfn, dfd, p), memoised (the tests' levels and dofs repeat)."""
+    return _fdtri(dfn, dfd, p)
 
 
 class DistortionUnobservableError(DegenerateConfigurationError):
@@ -411,12 +424,23 @@ def _wald_test(fit, model: RadialCameraModel, known_scale: bool) -> tuple:
     k = np.asarray(fit.distortion.coefficients[:q], dtype=float)
     covariance = np.asarray(fit.distortion.covariance, dtype=float)
     dof = 2 * fit.num_inliers - model.n_parameters
-    if dof <= 0 or not np.all(np.isfinite(covariance)):
-        return float('nan'), float('nan')
-    try:
-        statistic = float(k @ np.linalg.solve(covariance, k)) / q
-    except np.linalg.LinAlgError:
-        return float('nan'), float('nan')
+    if q == 1 and covariance.shape == (1, 1):
+        # The 1 x 1 solve as LAPACK's gesv does it (k / c, then k times that), without its
+        # ~15 us of call overhead.
+        c = float(covariance[0, 0])
+        if dof <= 0 or not math.isfinite(c):
+            return float('nan'), float('nan')
+        if c == 0.0:
+            return float('nan'), float('nan')  # singular: np.linalg.solve raises
+        k1 = float(k[0])
+        statistic = k1 * (k1 / c) / q
+    else:
+        if dof <= 0 or not np.all(np.isfinite(covariance)):
+            return float('nan'), float('nan')
+        try:
+            statistic = float(k @ np.linalg.solve(covariance, k)) / q
+        except np.linalg.LinAlgError:
+            return float('nan'), float('nan')
     if known_scale:
         return statistic, float(chdtri(q, SELECTION_ALPHA)) / q
     return statistic, float(fdtri(q, dof, 1.0 - SELECTION_ALPHA))

@@ -23,7 +23,7 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-from .cameras import _INTERNAL_NAMES, CameraModel
+from .cameras import _INTERNAL_NAMES, CameraModel, pinhole_values
 from .candidate import Intrinsics
 from .errors import LocalizationError
 
@@ -136,9 +136,9 @@ class RadialCameraModel(CameraModel):
 
     def pack(self, intrinsics: Intrinsics) -> np.ndarray:
         """Return the free internals and coefficients of ``intrinsics`` as a vector."""
-        base = self.pinhole.pack(intrinsics)
-        k1, k2 = distortion_coefficients(intrinsics)
-        return np.concatenate((base, (k1, k2)[:self.terms]))
+        values = pinhole_values(self.name, intrinsics)
+        values.extend(distortion_coefficients(intrinsics)[:self.terms])
+        return np.array(values, dtype=float)
 
     def unpack(self, params: np.ndarray) -> RadialIntrinsics:
         """Return the RadialIntrinsics for a parameter vector (held values fill the rest)."""
@@ -266,10 +266,11 @@ class RadialProjector:
         fx, fy, u0, v0 = model.expand(params)
         cam = rotation @ self.points_t
         cam += translation[:, None]
-        x, y, z = cam
+        x, y, z = cam[0], cam[1], cam[2]
         iz = 1.0 / z
         ab = cam[:2] * iz
-        r2 = ab[0] * ab[0] + ab[1] * ab[1]
+        a, b = ab[0], ab[1]
+        r2 = a * a + b * b
         lens, slope, lens_terms = self._lens(r2, params)
         focal = self._focal
         focal[0, 0], focal[1, 0] = fx, fy
@@ -283,12 +284,15 @@ class RadialProjector:
         # with L'' = 2 dL / dr^2 (plumb_bob: 2 (k1 + 2 k2 r^2)): rows (m11, m12,
         # -(m11 a + m12 b)) / z for u.
         fiz = focal * iz
+        fiz_u, fiz_v = fiz[0], fiz[1]
         sab = slope * ab
+        sa = sab[0]
         g0, g1, g2 = jv[0], jv[1], jv[2]
-        np.multiply(fiz[0], lens + sab[0] * ab[0], out=g0[0])
-        np.multiply(fiz[1], sab[0] * ab[1], out=g0[1])
-        np.multiply(fiz[0], sab[0] * ab[1], out=g1[0])
-        np.multiply(fiz[1], lens + sab[1] * ab[1], out=g1[1])
+        sab_cross = sa * b
+        np.multiply(fiz_u, lens + sa * a, out=g0[0])
+        np.multiply(fiz_v, sab_cross, out=g0[1])
+        np.multiply(fiz_u, sab_cross, out=g1[0])
+        np.multiply(fiz_v, lens + sab[1] * b, out=g1[1])
         np.multiply(fiz * ab, -(lens + slope * r2), out=g2)
         # d X_cam / d omega = -[X_cam]x
         np.subtract(g2 * y, g1 * z, out=jv[3])
@@ -308,7 +312,9 @@ class RadialProjector:
         """Return (L, 2 dL / dr^2, extra) of plumb_bob at r^2 (``extra``: unused)."""
         m = self._m
         k1 = float(params[m])
-        k2 = float(params[m + 1]) if self.model.terms > 1 else 0.0
+        if self.model.terms == 1:  # k2 = 0: the same numbers, four array operations fewer
+            return 1.0 + r2 * k1, 2.0 * k1, None
+        k2 = float(params[m + 1])
         return 1.0 + r2 * (k1 + k2 * r2), 2.0 * (k1 + 2.0 * k2 * r2), None
 
     def _coefficient_columns(self, jv, m: int, radial: np.ndarray, r2: np.ndarray,
@@ -356,8 +362,11 @@ def division_lens(r2: np.ndarray, lam: float) -> tuple:
     """
     disc = np.maximum(1.0 - 4.0 * lam * r2, DIVISION_MIN_DISCRIMINANT)
     root = np.sqrt(disc)
-    lens = 2.0 / (1.0 + root)
-    common = 4.0 / ((1.0 + root) ** 2 * root)
+    one = 1.0 + root
+    lens = 2.0 / one
+    one *= one
+    one *= root
+    common = np.divide(4.0, one, out=one)
     return lens, lam * common, r2 * common
 
 
@@ -391,12 +400,12 @@ class DivisionCameraModel(RadialCameraModel):
 
         From plumb_bob internals lam = k1, the division lens's first-order term.
         """
-        base = self.pinhole.pack(intrinsics)
+        values = pinhole_values(self.name, intrinsics)
         if isinstance(intrinsics, DivisionIntrinsics):
-            lam = intrinsics.lam
+            values.append(float(intrinsics.lam))
         else:
-            lam = distortion_coefficients(intrinsics)[0]
-        return np.concatenate((base, (float(lam),)))
+            values.append(distortion_coefficients(intrinsics)[0])
+        return np.array(values, dtype=float)
 
     def unpack(self, params: np.ndarray) -> DivisionIntrinsics:
         """Return the DivisionIntrinsics for a parameter vector."""

@@ -206,6 +206,11 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
     cost_floor = 1e-24 * max(float(base.sum()), 1e-300)
     hessian = None
     previous_decrease = 0.0
+    stride = p_total + 1
+
+    def diagonal_of(matrix):
+        return matrix.reshape(-1)[::stride]
+
     while status == 'converged' and cost > cost_floor:
         jw = jac * weight2
         hessian = jw @ jac.T
@@ -217,8 +222,9 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
         damping = diagonal + 1e-12 * float(diagonal.sum())
         accepted = False
         while True:
-            damped = hessian + np.diag(lam * damping)
-            _, step, info = _dposv(damped, gradient)
+            damped = hessian.copy()
+            diagonal_of(damped)[...] += lam * damping
+            _, step, info = _dposv(damped, gradient, overwrite_a=1)
             if info == 0:
                 step = -step
                 decrease = -float(step @ gradient)
