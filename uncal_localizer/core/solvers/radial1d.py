@@ -135,8 +135,11 @@ def upgrade(points: np.ndarray, offsets: np.ndarray, p12: np.ndarray, centre: Tu
     u, _, vt = np.linalg.svd(rows / norms[:, None], full_matrices=False)
     r12 = u @ vt
     t12 = p12[:, 3] / norms
-    r3 = np.cross(r12[0], r12[1])
-    rotation = np.vstack((r12, r3))
+    (a0, a1, a2), (b0, b1, b2) = r12.tolist()
+    # r12[0] x r12[1], as np.cross computes it (without its ~15 us of array handling).
+    rotation = np.array([r12[0], r12[1], (a1 * b2 - a2 * b1, a2 * b0 - a0 * b2,
+                                          a0 * b1 - a1 * b0)])
+    r3 = rotation[2]
     xy = points @ r12.T + t12
     depth0 = points @ r3
     radius = np.linalg.norm(xy, axis=1)
