@@ -282,7 +282,7 @@ class Projector:
         # d(u, v)/d tau diagonal: rows (0, u) and (1, v), at flat offsets 0 and 3 n: one
         # (2, n) view.
         self._diagonal = jac_t.reshape(-1)[:4 * n].reshape(4, n)[::3]
-        self._focal, self._centre, self._signed = np.empty((3, 2, 1))
+        self._focal, self._centre, self._signed = (np.empty((2, 1)) for _ in range(3))
         # Rows 3, 4 of the (u, v) blocks: (ab, 1 + b^2) and (1 + a^2, ab), filled per call.
         self._omega = np.empty((2, 2, n))
         self._squares = self._omega.reshape(4, n)[2:0:-1]

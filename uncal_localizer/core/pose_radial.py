@@ -177,7 +177,7 @@ def radial_score(points, pixels, estimate, pinhole: CameraModel, sigmas,
     """
     inliers = np.asarray(estimate.inliers, dtype=bool)
     model = RadialCameraModel(pinhole.name, pinhole.fixed, terms)
-    pts, pix = points[inliers], pixels[inliers]
+    pts, pix = (points, pixels) if inliers.all() else (points[inliers], pixels[inliers])
     n = len(pts)
     dof = 2 * n - pinhole.n_parameters - (terms - 1)
     if dof <= 1:
@@ -189,14 +189,16 @@ def radial_score(points, pixels, estimate, pinhole: CameraModel, sigmas,
                                     np.asarray(estimate.translation, dtype=float), params)
     residual = predicted - np.ascontiguousarray(pix.T).ravel()
     if sigmas is None:
-        weight = np.ones(2 * n)
+        # Unit weights: J W is a copy of J (a copy, so that J W J^T stays a general product).
+        jw = jac_t.copy()
+        rss = float(residual @ residual)
     else:
         w = 1.0 / np.square(np.asarray(sigmas, dtype=float)[inliers])
         weight = np.concatenate((w, w))
-    jw = jac_t * weight
+        jw = jac_t * weight
+        rss = float(residual @ (weight * residual))
     hessian = jw @ jac_t.T
     gradient = jw @ residual
-    rss = float(residual @ (weight * residual))
     sigma2 = 1.0 if sigmas is not None else rss / dof
     if not sigma2 > 0.0:
         return 0.0, dof

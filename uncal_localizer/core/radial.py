@@ -472,7 +472,8 @@ def _nearest_plumb_bob(lam: np.ndarray, q: np.ndarray) -> np.ndarray:
     lam (sum w, sum w q m).
     """
     s = lam[:, None] * q[None, :]
-    m = 1.0 / ((1.0 + s) * (1.0 + s))
+    one = 1.0 + s
+    m = 1.0 / (one * one)
     g = (1.0 - s) * m
     w = q * q * q * g * g * m * m
     wm = w * m
@@ -483,8 +484,17 @@ def _nearest_plumb_bob(lam: np.ndarray, q: np.ndarray) -> np.ndarray:
     c = (wmq * qm).sum(1)
     y0 = lam * w.sum(1)
     y1 = lam * (w * qm).sum(1)
-    det = a * c - b * b
-    return np.column_stack(((c * y0 - b * y1) / det, (a * y1 - b * y0) / det))
+    # The 2 x 2 solves in scalars (the same IEEE operations as on the arrays, fewer calls);
+    # a singular one on the arrays, which give inf / NaN where Python would raise.
+    out = []
+    for ai, bi, ci, y0i, y1i in zip(a.tolist(), b.tolist(), c.tolist(), y0.tolist(),
+                                    y1.tolist()):
+        det = ai * ci - bi * bi
+        if det == 0.0:
+            det = a * c - b * b
+            return np.column_stack(((c * y0 - b * y1) / det, (a * y1 - b * y0) / det))
+        out.append(((ci * y0i - bi * y1i) / det, (ai * y1i - bi * y0i) / det))
+    return np.array(out)
 
 
 def division_to_plumb_bob(lam: float, radii2: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:

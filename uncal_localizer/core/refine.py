@@ -196,14 +196,15 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
         cost += prior_cost(params)
     if not in_front(depth):
         status = 'behind_camera'
-    elif not np.isfinite(cost):
+    elif not math.isfinite(cost):
         status = 'diverged'
     lam = 1e-6
     threshold = tolerance / max(dof, 1)
     final_threshold = FINAL_STEP_TOLERANCE / max(dof, 1)
     floor_threshold = FINAL_STEP_FLOOR / max(dof, 1)
     # Noise-free input: stop at a 1e-12 px RMS residual, whatever the weights.
-    cost_floor = 1e-24 * max(float(base.sum()), 1e-300)
+    weight_sum = float(n) if sigmas is None and mask is None else float(base.sum())
+    cost_floor = 1e-24 * max(weight_sum, 1e-300)
     hessian = None
     previous_decrease = 0.0
     stride = p_total + 1
