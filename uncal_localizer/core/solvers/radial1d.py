@@ -32,13 +32,33 @@ MIN_POINTS = 7
 
 def _normalise(points: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     """Return ((n, 4) centred, scaled homogeneous points, the 4x4 map applied to them)."""
-    mean = points.mean(axis=0)
-    scale = math.sqrt(float(np.mean(np.sum((points - mean) ** 2, axis=1)))) or 1.0
-    transform = np.eye(4)
-    transform[:3, :3] /= scale
+    # The numbers of points.mean(axis=0), np.mean(np.sum(.. ** 2, axis=1)), np.eye(4) / scale
+    # and np.column_stack, with a few calls instead of their wrappers' dozens.
+    n = len(points)
+    mean = np.add.reduce(points, axis=0) / n
+    centred = points - mean
+    scale = math.sqrt(float(np.add.reduce(np.add.reduce(centred * centred, axis=1))) / n) or 1.0
+    transform = np.zeros((4, 4))
+    transform[0, 0] = transform[1, 1] = transform[2, 2] = 1.0 / scale
+    transform[3, 3] = 1.0
     transform[:3, 3] = -mean / scale
-    homogeneous = np.column_stack(((points - mean) / scale, np.ones(len(points))))
+    homogeneous = np.empty((n, 4))
+    np.divide(centred, scale, out=homogeneous[:, :3])
+    homogeneous[:, 3] = 1.0
     return homogeneous, transform
+
+
+def _with_ones(points: np.ndarray) -> np.ndarray:
+    """Return the (n, 4) homogeneous points (X, 1): np.column_stack((points, ones))."""
+    out = np.empty((len(points), 4))
+    out[:, :3] = points
+    out[:, 3] = 1.0
+    return out
+
+
+def _row_norms(rows: np.ndarray) -> np.ndarray:
+    """Return np.linalg.norm(rows, axis=1) for real rows (its arithmetic, not its wrapper)."""
+    return np.sqrt(np.add.reduce(rows * rows, axis=1))
 
 
 def radial_camera(points: np.ndarray, offsets: np.ndarray) -> Optional[np.ndarray]:
@@ -52,13 +72,14 @@ def radial_camera(points: np.ndarray, offsets: np.ndarray) -> Optional[np.ndarra
     if len(points) < MIN_POINTS:
         return None
     hom, transform = _normalise(points)
-    design = np.hstack((-offsets[:, 1:2] * hom, offsets[:, 0:1] * hom))
+    design = np.empty((len(points), 8))
+    np.multiply(-offsets[:, 1:2], hom, out=design[:, :4])
+    np.multiply(offsets[:, 0:1], hom, out=design[:, 4:])
     _, singular, vt = np.linalg.svd(design, full_matrices=False)
     if singular[-2] < 1e-9 * singular[0]:
         return None  # a second null vector: coplanar or collinear landmarks
     p12 = vt[-1].reshape(2, 4) @ transform
-    agree = np.einsum('ij,ij->i', offsets, (p12 @ np.column_stack(
-        (points, np.ones(len(points)))).T).T)
+    agree = np.einsum('ij,ij->i', offsets, (p12 @ _with_ones(points).T).T)
     if np.count_nonzero(agree > 0.0) < 0.5 * len(points):
         p12 = -p12
     return p12
@@ -66,14 +87,16 @@ def radial_camera(points: np.ndarray, offsets: np.ndarray) -> Optional[np.ndarra
 
 def radial_residuals(points: np.ndarray, offsets: np.ndarray, p12: np.ndarray) -> np.ndarray:
     """Return each offset's distance (px) from the line its landmark's 1-D projection gives."""
-    direction = (p12 @ np.column_stack((points, np.ones(len(points)))).T).T
-    norm = np.linalg.norm(direction, axis=1)
+    direction = (p12 @ _with_ones(points).T).T
+    norm = _row_norms(direction)
     with np.errstate(divide='ignore', invalid='ignore'):
         cross = offsets[:, 0] * direction[:, 1] - offsets[:, 1] * direction[:, 0]
         distance = np.abs(cross) / norm
         forward = np.einsum('ij,ij->i', offsets, direction) > 0.0
-    return np.where(forward & np.isfinite(distance), distance,
-                    np.linalg.norm(offsets, axis=1) + 1e9)
+    good = forward & np.isfinite(distance)
+    if good.all():
+        return distance
+    return np.where(good, distance, _row_norms(offsets) + 1e9)
 
 
 def robust_radial_camera(points: np.ndarray, offsets: np.ndarray, threshold: float,
@@ -128,7 +151,7 @@ def upgrade(points: np.ndarray, offsets: np.ndarray, p12: np.ndarray, centre: Tu
     plumb_bob coefficients to fit.
     """
     rows = p12[:, :3]
-    norms = np.linalg.norm(rows, axis=1)
+    norms = _row_norms(rows)
     if not np.all(norms > 0.0):
         return []
     aspect = 1.0 if square else float(norms[1] / norms[0])
@@ -142,7 +165,7 @@ def upgrade(points: np.ndarray, offsets: np.ndarray, p12: np.ndarray, centre: Tu
     r3 = rotation[2]
     xy = points @ r12.T + t12
     depth0 = points @ r3
-    radius = np.linalg.norm(xy, axis=1)
+    radius = _row_norms(xy)
     q = offsets / np.array([1.0, aspect])
     w = np.einsum('ij,ij->i', q, q) / (scale * scale)
     with np.errstate(divide='ignore', invalid='ignore'):
@@ -150,10 +173,15 @@ def upgrade(points: np.ndarray, offsets: np.ndarray, p12: np.ndarray, centre: Tu
     good = np.isfinite(rho) & (radius > 0.0)
     if np.count_nonzero(good) < 4:
         return []
-    design = np.column_stack((rho, -radius, -radius * w))[good]
+    design = np.empty((len(rho), 3))
+    design[:, 0] = rho
+    np.negative(radius, out=design[:, 1])
+    np.multiply(design[:, 1], w, out=design[:, 2])
+    if not good.all():
+        design = design[good]
     target = (-rho * depth0)[good]
     solution, *_ = np.linalg.lstsq(design, target, rcond=None)
-    t3, focal, focal_kappa = (float(v) for v in solution)
+    t3, focal, focal_kappa = solution.tolist()
     if not focal > 0.0:
         return []
     kappa = focal_kappa / focal
