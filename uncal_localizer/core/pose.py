@@ -688,7 +688,8 @@ def _cold_start(points, pixels, model: CameraModel, sigmas, robust_loss, loss_sc
     estimates = [_estimate(r, m, model, 'reprojection', it, True, fallback_reason)
                  for r, m, it in fits]
     best = estimates[0]
-    scale = float(np.sqrt(np.mean(np.sum((points - points.mean(axis=0)) ** 2, axis=1))))
+    centred = points - np.add.reduce(points, axis=0) / n  # points.mean(axis=0)
+    scale = math.sqrt(float(np.add.reduce(np.add.reduce(centred * centred, axis=1))) / n)
     # Exact minimal roots can lie a millimetre apart; keep them all (only true duplicates
     # are merged). RANSAC runners-up closer than 0.1 % of the landmark spread are the same.
     gap = (1e-9 if minimal else 1e-3) * scale
@@ -752,8 +753,8 @@ def _centred_optimum(points, pixels, fit, model: CameraModel, sigmas, robust_los
                    robust_loss=robust_loss, loss_scale_px=scale, mask=mask,
                    max_iterations=RELEASED_MAX_ITERATIONS)
     if other.status not in ('converged', 'max_iterations') or not intrinsics_plausible(
-            other.candidate.intrinsics, image_size, pixels) or not np.all(
-            _in_front(other.candidate, points)[inliers]):
+            other.candidate.intrinsics, image_size, pixels) or not (
+            _in_front(other.candidate, points)[inliers]).all():
         return None
     if required and score(other) >= score(result):
         return None

@@ -726,8 +726,9 @@ def _division_fit(points, pixels, fit, pinhole: CameraModel, sigmas, image_size,
     fitted = pixels[mask] + result.residuals[mask]
     moved = project(points[mask], candidate.rotation, candidate.translation,
                     published.intrinsics) - fitted
-    if float(np.sqrt(np.mean(np.sum(moved * moved, axis=1)))) > max(
-            CONVERSION_TOLERANCE_PX, estimate.rms_px):
+    moved_rms = math.sqrt(float(np.add.reduce(np.add.reduce(moved * moved, axis=1)))
+                          / max(len(moved), 1))  # np.sqrt(np.mean(..)), without its wrapper
+    if moved_rms > max(CONVERSION_TOLERANCE_PX, estimate.rms_px):
         return None
     return estimate, _weighted_rss(result.residuals, mask, sigmas), published
 

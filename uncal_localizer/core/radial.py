@@ -215,7 +215,10 @@ def project(points_world: np.ndarray, rotation: np.ndarray, translation: np.ndar
     if k1 or k2:
         ab = distort_normalised(ab, k1, k2)
     k = intrinsics
-    return np.column_stack((k.fx * ab[:, 0] + k.u0, k.fy * ab[:, 1] + k.v0))
+    out = np.empty((len(ab), 2))
+    np.add(k.fx * ab[:, 0], k.u0, out=out[:, 0])
+    np.add(k.fy * ab[:, 1], k.v0, out=out[:, 1])
+    return out
 
 
 def undistort_pixels(pixels: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:

@@ -166,7 +166,7 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
     projector = model.projector(np.ascontiguousarray(pts.T))
 
     def in_front(depth):
-        return depth.min() > 0.0 if all_active else bool(np.all(depth[active] > 0.0))
+        return depth.min() > 0.0 if all_active else bool((depth[active] > 0.0).all())
 
     def evaluate(pred):
         res = pred - observed

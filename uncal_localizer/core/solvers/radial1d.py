@@ -152,7 +152,7 @@ def upgrade(points: np.ndarray, offsets: np.ndarray, p12: np.ndarray, centre: Tu
     """
     rows = p12[:, :3]
     norms = _row_norms(rows)
-    if not np.all(norms > 0.0):
+    if not (norms > 0.0).all():
         return []
     aspect = 1.0 if square else float(norms[1] / norms[0])
     u, _, vt = np.linalg.svd(rows / norms[:, None], full_matrices=False)
@@ -193,11 +193,13 @@ def upgrade(points: np.ndarray, offsets: np.ndarray, p12: np.ndarray, centre: Tu
     qn = np.sqrt(np.einsum('ij,ij->i', q, q))
     denominator = 1.0 + kappa * w
     coefficients = [0.0, 0.0]
-    if np.all(denominator > 0.1):
+    if (denominator > 0.1).all():
         ru = qn / denominator / focal
         keep = ru > 1e-6
         if np.count_nonzero(keep) >= terms:
-            basis = np.column_stack([ru[keep] ** (2 * (j + 1)) for j in range(terms)])
+            basis = np.empty((int(np.count_nonzero(keep)), terms))
+            for j in range(terms):
+                basis[:, j] = ru[keep] ** (2 * (j + 1))
             fit, *_ = np.linalg.lstsq(basis, denominator[keep] - 1.0, rcond=None)
             coefficients[:terms] = [float(c) for c in fit]
     fx = focal
