@@ -14,6 +14,7 @@ from uncal_localizer.core.pose_radial import (DistortionUnobservableError, RADIA
 from uncal_localizer.core.radial import (distort_normalised, make_radial_model, project,
                                          RadialIntrinsics, undistort_normalised,
                                          undistort_pixels)
+from uncal_localizer.core.solvers import radial1d
 from uncal_localizer.core.synthetic import random_scene, SceneConfig
 
 SIZE = (640, 480)
@@ -380,3 +381,35 @@ def test_auto_cold_start_skips_the_pinhole_refit_for_a_clear_distortion(monkeypa
     assert est.distortion is not None
     assert est.distortion.statistic > pose_radial.WALD_SHORTCUT * est.distortion.threshold
     assert pinhole_refits == []
+
+
+def test_the_seven_point_radial_camera_is_exact_and_its_ransac_stops_early(monkeypatch):
+    """
+    A 7-point sample fixes the 1-D radial camera: its 7 x 8 system's null vector.
+
+    The thin SVD of a 7 x 8 matrix has no null vector (7 right singular vectors), so a
+    sample must take the full one; with it, 4 mis-identified landmarks among 30 are found
+    in a few samples instead of the whole budget.
+    """
+    rng = np.random.default_rng(1)
+    scene = random_scene(rng, 30)
+    k = scene.truth.intrinsics
+    offsets = scene.pixels - np.array([k.u0, k.v0])
+    pick = rng.choice(30, 7, replace=False)
+    p12 = radial1d.radial_camera(scene.points_world[pick], offsets[pick])
+    assert radial1d.radial_residuals(scene.points_world, offsets, p12).max() < 1e-6
+    wrong = offsets.copy()
+    wrong[:4] = offsets[[1, 2, 3, 0]]
+    calls = []
+    original = radial1d.radial_camera
+
+    def counted(*args):
+        calls.append(1)
+        return original(*args)
+
+    monkeypatch.setattr(radial1d, 'radial_camera', counted)
+    found, inliers = radial1d.robust_radial_camera(scene.points_world, wrong, 3.0,
+                                                   np.random.default_rng(0), 100)
+    assert found is not None
+    assert not inliers[:4].any() and inliers[4:].all()
+    assert len(calls) < 50

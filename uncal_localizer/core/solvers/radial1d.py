@@ -75,8 +75,10 @@ def radial_camera(points: np.ndarray, offsets: np.ndarray) -> Optional[np.ndarra
     design = np.empty((len(points), 8))
     np.multiply(-offsets[:, 1:2], hom, out=design[:, :4])
     np.multiply(offsets[:, 0:1], hom, out=design[:, 4:])
-    _, singular, vt = np.linalg.svd(design, full_matrices=False)
-    if singular[-2] < 1e-9 * singular[0]:
+    # A 7-point sample's 7 x 8 system: its null vector is the 8th right singular vector,
+    # which only the full SVD has (the thin one stops at the 7th, which is no solution).
+    _, singular, vt = np.linalg.svd(design, full_matrices=len(points) < 8)
+    if singular[6] < 1e-9 * singular[0]:
         return None  # a second null vector: coplanar or collinear landmarks
     p12 = vt[-1].reshape(2, 4) @ transform
     agree = np.einsum('ij,ij->i', offsets, (p12 @ _with_ones(points).T).T)
