@@ -85,7 +85,7 @@ def test_the_wald_test_of_one_coefficient_is_the_lapack_solve():
 
 
 def _nearest_plain(lam, q):
-    """The conversion's normal equations on arrays (the form before the scalar solves)."""
+    """Return the conversion's solution on arrays (the form before the scalar solves)."""
     s = lam[:, None] * q[None, :]
     m = 1.0 / ((1.0 + s) * (1.0 + s))
     g = (1.0 - s) * m

@@ -119,13 +119,13 @@ CONVERSION_TOLERANCE_PX = 1.0
 
 @lru_cache(maxsize=1024)
 def chdtri(dof, alpha):
-    """Return scipy's chdtri(dof, alpha), memoised: a critical value costs 4-40 us a call."""
+    """Return scipy's chi2 quantile, memoised: one critical value costs 4-40 us a call."""
     return _chdtri(dof, alpha)
 
 
 @lru_cache(maxsize=1024)
 def fdtri(dfn, dfd, p):
-    """Return scipy's fdtri(dfn, dfd, p), memoised (the tests' levels and dofs repeat)."""
+    """Return scipy's F quantile, memoised (the tests' levels and dofs repeat)."""
     return _fdtri(dfn, dfd, p)
 
 
