@@ -456,7 +456,7 @@ def _solve_distortion(points, pixels, sigmas, distortion: str, *, prior, model: 
     cam_model = make_camera_model(model, principal_point=principal_point,
                                   intrinsics=intrinsics, image_size=image_size)
     if rng is None or isinstance(rng, (int, np.integer)):
-        rng = np.random.default_rng(rng)
+        rng = _SeededRng(rng)
     settings = {'image_size': image_size, 'principal_point': principal_point,
                 'intrinsics': intrinsics, 'rng': rng, 'model': model,
                 'inlier_threshold_px': options['inlier_threshold_px'],
@@ -492,6 +492,38 @@ def _solve_distortion(points, pixels, sigmas, distortion: str, *, prior, model: 
     return pose_radial.fit_distorted(points, pixels, radial_model, sigmas, prior_candidate,
                                      image_size, threshold, options['robust_loss'],
                                      options['loss_scale_px'], rng, pinhole_fit=pinhole_fit)
+
+
+class _SeededRng:
+    """
+    The Generator ``np.random.default_rng(seed)``, made on first use, shared like one.
+
+    Seeding costs ~30 us, a tenth of a warm distorted solve, which draws nothing; every
+    draw goes to the one Generator, so the stream is default_rng(seed)'s whoever draws.
+    """
+
+    __slots__ = ('_seed', '_made')
+
+    def __init__(self, seed) -> None:
+        """Keep the seed (an int or None)."""
+        self._seed = seed
+        self._made = None
+
+    @property
+    def generator(self) -> np.random.Generator:
+        """Return the Generator, making it now if it is not made yet."""
+        if self._made is None:
+            self._made = np.random.default_rng(self._seed)
+        return self._made
+
+    def __getattr__(self, name: str):
+        """Forward every Generator method (choice, random, ...) to the Generator."""
+        return getattr(self.generator, name)
+
+
+def _generator(rng):
+    """Return ``rng`` as np.random.default_rng accepts it (a _SeededRng's Generator)."""
+    return rng.generator if isinstance(rng, _SeededRng) else rng
 
 
 def _solve_pinhole(points, pixels, sigmas, prior, settings) -> PoseEstimate:
@@ -571,7 +603,8 @@ def _cold_start(points, pixels, model: CameraModel, sigmas, robust_loss, loss_sc
     elif use_ransac and n > model.min_landmarks:
         try:
             found = run_ransac(points, pixels, model, threshold_px=threshold,
-                               confidence=confidence, max_samples=max_samples, rng=rng,
+                               confidence=confidence, max_samples=max_samples,
+                               rng=_generator(rng),
                                image_size=image_size, sigmas=sigmas)
         except ConvergenceError:
             # With few landmarks and noise near the threshold no sample's own fit predicts
@@ -655,7 +688,8 @@ def _cold_start(points, pixels, model: CameraModel, sigmas, robust_loss, loss_sc
     estimates = [_estimate(r, m, model, 'reprojection', it, True, fallback_reason)
                  for r, m, it in fits]
     best = estimates[0]
-    scale = float(np.sqrt(np.mean(np.sum((points - points.mean(axis=0)) ** 2, axis=1))))
+    centred = points - np.add.reduce(points, axis=0) / n  # points.mean(axis=0)
+    scale = math.sqrt(float(np.add.reduce(np.add.reduce(centred * centred, axis=1))) / n)
     # Exact minimal roots can lie a millimetre apart; keep them all (only true duplicates
     # are merged). RANSAC runners-up closer than 0.1 % of the landmark spread are the same.
     gap = (1e-9 if minimal else 1e-3) * scale
@@ -719,8 +753,8 @@ def _centred_optimum(points, pixels, fit, model: CameraModel, sigmas, robust_los
                    robust_loss=robust_loss, loss_scale_px=scale, mask=mask,
                    max_iterations=RELEASED_MAX_ITERATIONS)
     if other.status not in ('converged', 'max_iterations') or not intrinsics_plausible(
-            other.candidate.intrinsics, image_size, pixels) or not np.all(
-            _in_front(other.candidate, points)[inliers]):
+            other.candidate.intrinsics, image_size, pixels) or not (
+            _in_front(other.candidate, points)[inliers]).all():
         return None
     if required and score(other) >= score(result):
         return None

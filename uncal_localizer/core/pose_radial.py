@@ -23,11 +23,12 @@ Pose with radial lens distortion: ``solve_pose(..., distortion=...)`` beyond 'no
 """
 
 from dataclasses import replace
+from functools import lru_cache
 import math
 from typing import Optional
 
 import numpy as np
-from scipy.special import chdtri, fdtri
+from scipy.special import chdtri as _chdtri, fdtri as _fdtri
 
 from .cameras import CameraModel
 from .candidate import Candidate, Intrinsics
@@ -131,6 +132,18 @@ PLUMB_BOB_MARGIN = 4.0
 CONVERSION_TOLERANCE_PX = 1.0
 
 
+@lru_cache(maxsize=1024)
+def chdtri(dof, alpha):
+    """Return scipy's chi2 quantile, memoised: one critical value costs 4-40 us a call."""
+    return _chdtri(dof, alpha)
+
+
+@lru_cache(maxsize=1024)
+def fdtri(dfn, dfd, p):
+    """Return scipy's F quantile, memoised (the tests' levels and dofs repeat)."""
+    return _fdtri(dfn, dfd, p)
+
+
 class DistortionUnobservableError(DegenerateConfigurationError):
     """The landmark layout cannot separate the distortion from the internals and pose."""
 
@@ -179,7 +192,7 @@ def radial_score(points, pixels, estimate, pinhole: CameraModel, sigmas,
     """
     inliers = np.asarray(estimate.inliers, dtype=bool)
     model = RadialCameraModel(pinhole.name, pinhole.fixed, terms)
-    pts, pix = points[inliers], pixels[inliers]
+    pts, pix = (points, pixels) if inliers.all() else (points[inliers], pixels[inliers])
     n = len(pts)
     dof = 2 * n - pinhole.n_parameters - (terms - 1)
     if dof <= 1:
@@ -191,14 +204,16 @@ def radial_score(points, pixels, estimate, pinhole: CameraModel, sigmas,
                                     np.asarray(estimate.translation, dtype=float), params)
     residual = predicted - np.ascontiguousarray(pix.T).ravel()
     if sigmas is None:
-        weight = np.ones(2 * n)
+        # Unit weights: J W is a copy of J (a copy, so that J W J^T stays a general product).
+        jw = jac_t.copy()
+        rss = float(residual @ residual)
     else:
         w = 1.0 / np.square(np.asarray(sigmas, dtype=float)[inliers])
         weight = np.concatenate((w, w))
-    jw = jac_t * weight
+        jw = jac_t * weight
+        rss = float(residual @ (weight * residual))
     hessian = jw @ jac_t.T
     gradient = jw @ residual
-    rss = float(residual @ (weight * residual))
     sigma2 = 1.0 if sigmas is not None else rss / dof
     if not sigma2 > 0.0:
         return 0.0, dof
@@ -426,12 +441,23 @@ def _wald_test(fit, model: RadialCameraModel, known_scale: bool) -> tuple:
     k = np.asarray(fit.distortion.coefficients[:q], dtype=float)
     covariance = np.asarray(fit.distortion.covariance, dtype=float)
     dof = 2 * fit.num_inliers - model.n_parameters
-    if dof <= 0 or not np.all(np.isfinite(covariance)):
-        return float('nan'), float('nan')
-    try:
-        statistic = float(k @ np.linalg.solve(covariance, k)) / q
-    except np.linalg.LinAlgError:
-        return float('nan'), float('nan')
+    if q == 1 and covariance.shape == (1, 1):
+        # The 1 x 1 solve as LAPACK's gesv does it (k / c, then k times that), without its
+        # ~15 us of call overhead.
+        c = float(covariance[0, 0])
+        if dof <= 0 or not math.isfinite(c):
+            return float('nan'), float('nan')
+        if c == 0.0:
+            return float('nan'), float('nan')  # singular: np.linalg.solve raises
+        k1 = float(k[0])
+        statistic = k1 * (k1 / c) / q
+    else:
+        if dof <= 0 or not np.all(np.isfinite(covariance)):
+            return float('nan'), float('nan')
+        try:
+            statistic = float(k @ np.linalg.solve(covariance, k)) / q
+        except np.linalg.LinAlgError:
+            return float('nan'), float('nan')
     if known_scale:
         return statistic, float(chdtri(q, SELECTION_ALPHA)) / q
     return statistic, float(fdtri(q, dof, 1.0 - SELECTION_ALPHA))
@@ -715,8 +741,9 @@ def _division_fit(points, pixels, fit, pinhole: CameraModel, sigmas, image_size,
     fitted = pixels[mask] + result.residuals[mask]
     moved = project(points[mask], candidate.rotation, candidate.translation,
                     published.intrinsics) - fitted
-    if float(np.sqrt(np.mean(np.sum(moved * moved, axis=1)))) > max(
-            CONVERSION_TOLERANCE_PX, estimate.rms_px):
+    moved_rms = math.sqrt(float(np.add.reduce(np.add.reduce(moved * moved, axis=1)))
+                          / max(len(moved), 1))  # np.sqrt(np.mean(..)), without its wrapper
+    if moved_rms > max(CONVERSION_TOLERANCE_PX, estimate.rms_px):
         return None
     return estimate, _weighted_rss(result.residuals, mask, sigmas), published
 

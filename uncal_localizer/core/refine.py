@@ -166,7 +166,7 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
     projector = model.projector(np.ascontiguousarray(pts.T))
 
     def in_front(depth):
-        return depth.min() > 0.0 if all_active else bool(np.all(depth[active] > 0.0))
+        return depth.min() > 0.0 if all_active else bool((depth[active] > 0.0).all())
 
     def evaluate(pred):
         res = pred - observed
@@ -196,16 +196,22 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
         cost += prior_cost(params)
     if not in_front(depth):
         status = 'behind_camera'
-    elif not np.isfinite(cost):
+    elif not math.isfinite(cost):
         status = 'diverged'
     lam = 1e-6
     threshold = tolerance / max(dof, 1)
     final_threshold = FINAL_STEP_TOLERANCE / max(dof, 1)
     floor_threshold = FINAL_STEP_FLOOR / max(dof, 1)
     # Noise-free input: stop at a 1e-12 px RMS residual, whatever the weights.
-    cost_floor = 1e-24 * max(float(base.sum()), 1e-300)
+    weight_sum = float(n) if sigmas is None and mask is None else float(base.sum())
+    cost_floor = 1e-24 * max(weight_sum, 1e-300)
     hessian = None
     previous_decrease = 0.0
+    stride = p_total + 1
+
+    def diagonal_of(matrix):
+        return matrix.reshape(-1)[::stride]
+
     while status == 'converged' and cost > cost_floor:
         jw = jac * weight2
         hessian = jw @ jac.T
@@ -217,8 +223,9 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
         damping = diagonal + 1e-12 * float(diagonal.sum())
         accepted = False
         while True:
-            damped = hessian + np.diag(lam * damping)
-            _, step, info = _dposv(damped, gradient)
+            damped = hessian.copy()
+            diagonal_of(damped)[...] += lam * damping
+            _, step, info = _dposv(damped, gradient, overwrite_a=1)
             if info == 0:
                 step = -step
                 decrease = -float(step @ gradient)
