@@ -177,7 +177,13 @@ def test_ros2_lifecycle_and_param_drive_the_installed_localizer(
                             tmp_path / 'node.txt')
 
     def ros2(*args: str) -> str:
-        result = _run_sourced(install_prefix, f'{ROS2} ' + ' '.join(args), timeout=120)
+        # Each ros2 call is a new DDS participant; 'Node not found' means its discovery had
+        # not yet seen the node (ros2lifecycle checks the graph before it sends anything),
+        # so the same call is made again, up to 10 times.
+        for _ in range(10):
+            result = _run_sourced(install_prefix, f'{ROS2} ' + ' '.join(args), timeout=120)
+            if result.returncode == 0 or 'Node not found' not in result.stderr:
+                break
         assert result.returncode == 0, result.stdout + result.stderr
         return result.stdout
     try:
