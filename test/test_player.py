@@ -106,10 +106,13 @@ def test_no_timing_loop_and_unknown_topic(probe):
         assert probe.wait_for(lambda: playing.player.wait_for_subscribers(0.0), 20.0)
         playing.thread.start()
         assert probe.wait_for(lambda: playing.player.stats.loops >= 2, 30.0)
+        # Without timing two loops take milliseconds, less than the probe's side of the
+        # discovery may need: the player keeps looping (and the publisher stays) until the
+        # probe has received as many.
+        assert probe.wait_for(lambda: len(clouds) >= 160, 30.0), len(clouds)
     finally:
         playing.close()
     assert playing.player.stats.published >= 160
-    assert probe.wait_for(lambda: len(clouds) >= 160, 10.0), len(clouds)
     with pytest.raises(ValueError, match='not in the bag'):
         _InProcessPlayer(PlayerOptions(bag=str(LIVE_BAG), topics=('/nope',)))
 
