@@ -198,6 +198,15 @@ def _division_pixels(scene, k, half_diagonal=400.0):
     return q * (rd / ru)[:, None] + np.array([truth.intrinsics.u0, truth.intrinsics.v0])
 
 
+def _undistorted_control(scene, clean, index) -> tuple:
+    """Return (whether auto freed a lens, (auto's, the pinhole fit's centre error)) on clean."""
+    centre = scene.truth.camera_position
+    auto = solve_pose(scene.points_world, clean, image_size=SIZE, rng=index, distortion='auto')
+    pinhole = solve_pose(scene.points_world, clean, image_size=SIZE, rng=index)
+    return auto.distortion is not None, (np.linalg.norm(auto.camera_position - centre),
+                                         np.linalg.norm(pinhole.camera_position - centre))
+
+
 def test_auto_with_few_landmarks_frees_the_distortion_that_pays():
     """
     At n = 8 auto frees k1 on most views of a k1 = -0.2 lens and seldom on a pinhole lens.
@@ -224,12 +233,11 @@ def test_auto_with_few_landmarks_frees_the_distortion_that_pays():
         far_off += bool(np.linalg.norm(auto.camera_position - centre)
                         > 2.0 * np.linalg.norm(radial.camera_position - centre))
         clean = scene.pixels + rng.standard_normal(scene.pixels.shape)
-        auto = solve_pose(scene.points_world, clean, image_size=SIZE, rng=index,
-                          distortion='auto')
-        pinhole = solve_pose(scene.points_world, clean, image_size=SIZE, rng=index)
-        needless += auto.distortion is not None
-        plain_auto.append(np.linalg.norm(auto.camera_position - centre))
-        plain.append(np.linalg.norm(pinhole.camera_position - centre))
+        freed_needlessly, (auto_error, pinhole_error) = _undistorted_control(
+            scene, clean, index)
+        needless += freed_needlessly
+        plain_auto.append(auto_error)
+        plain.append(pinhole_error)
     assert freed >= 24 and far_off <= 2
     assert needless <= 5
     assert np.median(plain_auto) < 1.1 * np.median(plain)
@@ -286,12 +294,11 @@ def test_auto_with_many_landmarks_frees_a_lens_the_pinhole_absorbs():
                 pinhole = solve_pose(scene.points_world, noisy, image_size=SIZE, rng=index)
                 newly.append((np.linalg.norm(auto.camera_position - centre),
                               np.linalg.norm(pinhole.camera_position - centre)))
-        auto = solve_pose(scene.points_world, clean, image_size=SIZE, rng=index,
-                          distortion='auto')
-        pinhole = solve_pose(scene.points_world, clean, image_size=SIZE, rng=index)
-        needless += auto.distortion is not None
-        plain_auto.append(np.linalg.norm(auto.camera_position - centre))
-        plain.append(np.linalg.norm(pinhole.camera_position - centre))
+        freed_needlessly, (auto_error, pinhole_error) = _undistorted_control(
+            scene, clean, index)
+        needless += freed_needlessly
+        plain_auto.append(auto_error)
+        plain.append(pinhole_error)
     assert len(newly) >= 3
     errors = np.array(newly)
     assert np.median(errors[:, 0]) < np.median(errors[:, 1])
