@@ -192,3 +192,22 @@ def test_tracking_mode_says_which_gate_refused_the_cold_start(scene):
     assert few.rejected_reason.endswith('4 landmarks < 6 a cold start needs')
     pipeline, ids = _pipeline(scene.points_world + offsets, mode='tracking', max_rms_px=10.0)
     assert pipeline.process(_frame(1, ids, scene.noisy_pixels(rng, 0.5))).accepted
+
+
+def test_an_ambiguity_from_a_misfit_names_the_misfit(scene):
+    # A survey 3 cm off per landmark: 8.5 px of misfit, twice the 4 px inlier threshold,
+    # so landmark subsets fit alike. The residual gate speaks first in both modes; with it
+    # raised, the refusal says the misfit is the cause, not only that poses tie.
+    offsets = np.random.default_rng(5).normal(0.0, 0.03, scene.points_world.shape)
+    for mode in ('frame', 'tracking'):
+        rng = np.random.default_rng(12)
+        pipeline, ids = _pipeline(scene.points_world + offsets, mode=mode)
+        first = pipeline.process(_frame(1, ids, scene.noisy_pixels(rng, 0.5))).rejected_reason
+        assert 'residual' in first and '> max_rms_px 2.5' in first, (mode, first)
+    rng = np.random.default_rng(12)
+    pipeline, ids = _pipeline(scene.points_world + offsets, mode='frame', max_rms_px=20.0)
+    reasons = [pipeline.process(_frame(k + 1, ids, scene.noisy_pixels(rng, 0.5)))
+               .rejected_reason for k in range(3)]
+    ambiguous = [r for r in reasons if '(ambiguous)' in r]
+    assert ambiguous, reasons
+    assert all('against inlier_threshold_px 4: a misfit this large' in r for r in ambiguous)

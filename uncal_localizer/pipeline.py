@@ -698,7 +698,7 @@ class LocalizerPipeline:
                         f'image from its centre > max_principal_point_offset '
                         f'{cfg.max_principal_point_offset}')
         if estimate.ambiguous:
-            return 'several poses fit the landmarks equally well (ambiguous)'
+            return estimate.ambiguity_reason(cfg.inlier_threshold_px)
         return ''
 
     def _after_failure(self) -> str:

@@ -51,6 +51,10 @@ WARM_MIN_INLIER_SHARE = 0.5
 # max(1.5 x, + 0.5 px) of the best one.
 AMBIGUITY_RATIO = 1.5
 AMBIGUITY_MARGIN_PX = 0.5
+# An ambiguous fit whose RMS exceeds this share of the inlier threshold is named a misfit
+# (``PoseEstimate.ambiguity_reason``): a map 3 cm off per landmark at 3-6 m (8.5 px RMS,
+# threshold 4 px) is refused as ambiguous, by landmark subsets that fit alike.
+AMBIGUITY_MISFIT_SHARE = 0.5
 # With free internals and few landmarks, a noise draw can make a local optimum with the
 # principal point hundreds of pixels off the image centre fit better than the one near
 # the truth. When the chosen fit's principal point is off the centre by more than
@@ -104,6 +108,22 @@ class PoseEstimate:
     def as_candidate(self) -> Candidate:
         """Return the pose and internals as a Candidate (for warm starts or the solvers)."""
         return Candidate(self.rotation, self.translation, self.intrinsics)
+
+    def ambiguity_reason(self, inlier_threshold_px: float) -> str:
+        """
+        Return why an ambiguous estimate is refused, with its likely cause.
+
+        A misfit above half the inlier threshold (a map or detections centimetres off)
+        lets RANSAC split the landmarks between poses of about equal residual: that cause
+        is named, not only the symptom, since a symmetric map is the other one.
+        """
+        reason = 'several poses fit the landmarks equally well (ambiguous)'
+        if math.isfinite(self.rms_px) and self.rms_px > AMBIGUITY_MISFIT_SHARE * \
+                inlier_threshold_px:
+            reason += (f'; their residual {self.rms_px:.2f} px against inlier_threshold_px '
+                       f'{inlier_threshold_px:g}: a misfit this large (map or detections '
+                       'off) splits the landmarks between poses')
+        return reason
 
 
 def _as_candidate(prior: Union[Candidate, PoseEstimate]) -> Candidate:

@@ -1367,10 +1367,10 @@ class Tracker:
         cfg = self.config
         if estimate.num_inliers < cfg.min_init_landmarks:
             return f'{estimate.num_inliers} inliers < min_init_landmarks {cfg.min_init_landmarks}'
-        if estimate.ambiguous:
-            return 'several poses fit the landmarks equally well (ambiguous)'
         if not estimate.rms_px <= cfg.max_init_rms_px:
             return f'residual {estimate.rms_px:.2f} px > max_init_rms_px {cfg.max_init_rms_px:g}'
+        if estimate.ambiguous:
+            return estimate.ambiguity_reason(cfg.inlier_threshold_px)
         return ''
 
     def _cold(self, stamp_ns, points, pixels, sigmas, status, reason,
