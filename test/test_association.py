@@ -466,3 +466,45 @@ def test_vectorized_orders_are_the_hull_consistent_orders_of_each_group():
     for number in range(len(groups)):
         assert (set(map(tuple, rows[owner == number].tolist()))
                 == set(map(tuple, fast_rows[fast_owner == number].tolist())))
+
+
+def test_real_tag_points_with_collinear_triples_do_not_end_the_search():
+    # A tag's centre lies on its diagonals: some orders of a tag's five points hold
+    # collinear triples, whose feature covariance has no inverse (a LinAlgError ended the
+    # search on the first real tags given to it).
+    corners = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0], [0.0, 0.0]])
+    points, pixels = [], []
+    for wall, x0 in ((0.0, -1.0), (1.0, 0.4)):
+        for k in range(4):
+            local = 0.08 * corners + [0.35 * k, 0.3 * (k % 2)]
+            world = np.column_stack((x0 + local[:, 0], np.full(5, wall), 1.0 + local[:, 1]))
+            points.append(world)
+    points = np.vstack(points)
+    index = build_index(np.arange(len(points)), points)
+    camera = np.array([0.0, -3.0, 1.2])
+    cam = (points - camera)[:, [0, 2, 1]] * [1.0, -1.0, 1.0]
+    pixels = 600.0 * cam[:, :2] / cam[:, 2:3] + [320.0, 240.0]
+    result = localize_anonymous(index, pixels, (640, 480), time_budget_s=1.0)
+    assert result.status in ('localized', 'ambiguous', 'not_found')
+
+
+def test_a_pose_explaining_too_few_detections_is_not_accepted():
+    rng = np.random.default_rng(1)
+    positions = room_map(rng, 100)
+    index = build_index(np.arange(100), positions)
+    frame = anonymous_frame(np.random.default_rng(11), positions, sigma_px=0.5)
+    true = int(np.count_nonzero(frame.truth_index >= 0))
+    # Clutter enough that the true detections are under 60 % of all.
+    count = int(math.ceil(true / 0.55)) - len(frame.pixels)
+    extra = np.random.default_rng(4).uniform([0.0, 0.0], frame.image_size, (count, 2))
+    pixels = np.vstack((frame.pixels, extra))
+    assert true < 0.6 * len(pixels)
+    refused = localize_anonymous(index, pixels, frame.image_size, time_budget_s=30.0)
+    assert refused.status == 'not_found' and refused.pose is None
+    allowed = localize_anonymous(index, pixels, frame.image_size, time_budget_s=30.0,
+                                 max_clutter_share=0.5)
+    assert allowed.status == 'localized'
+    error = np.linalg.norm(allowed.pose.camera_position - frame.camera.camera_position)
+    assert error < 0.05
+    with pytest.raises(ValueError, match='max_clutter_share'):
+        localize_anonymous(index, pixels, frame.image_size, max_clutter_share=1.0)

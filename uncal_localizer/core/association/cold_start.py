@@ -134,7 +134,12 @@ FOCAL_SLACK = 3  # hypotheses this many detections short with Zhang's focal try 
 # The final fit's chi^2 (sum of squared pixel errors / sigma^2, 2k - 10 dof) must not lie
 # in this upper tail: one wrong match absorbed by the free internals shows up there
 # (bench rooms: 2.2 px RMS at sigma 0.5 px, 0.9 m off).
-CHI2_TAIL = 1e-4  # another pose explaining within this many detections is a rival
+CHI2_TAIL = 1e-4
+# An accepted pose explains at least 1 - MAX_CLUTTER_SHARE of the detections. Real tags
+# with their ids hidden (the undistorted darien_stairs sequence: 15-35 detections, none
+# clutter) gave poses 0.3-3.7 m off that explained 9-11 of 20 and 9-10 of 35 within the
+# gates, while a true pose on the bench rooms explains 11-12 of 16 (30 % clutter).
+MAX_CLUTTER_SHARE = 0.4
 
 
 @dataclass(frozen=True)
@@ -565,7 +570,10 @@ def _image_keys(pixels: np.ndarray, image_neighbours: int, radius: float,
                        np.zeros((0, 5), np.int64), np.zeros((0, 4)), np.zeros((0, 2, 2)))
     if not len(groups):
         return empty
-    hulls, keys, cov = vertex_keys(pixels[groups], sigma_px)
+    with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
+        # Collinear triples (a tag's centre on its diagonals) give non-finite values;
+        # those groups and orders are dropped below, or align nothing.
+        hulls, keys, cov = vertex_keys(pixels[groups], sigma_px)
     reach = np.full(len(groups), np.inf)
     for hull in np.unique(hulls):
         pick = np.flatnonzero(hulls == hull)
@@ -579,9 +587,11 @@ def _image_keys(pixels: np.ndarray, image_neighbours: int, radius: float,
     if not len(keep):
         return empty
     _, rows, owner = all_orders(pixels, groups[keep])
-    feats = features(invariants(pixels[rows]))
-    jac = log_jacobian(pixels[rows])
-    fcov = sigma_px ** 2 * np.matmul(jac, jac.transpose(0, 2, 1)) + radius ** 2 * np.eye(2)
+    with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
+        feats = features(invariants(pixels[rows]))
+        jac = log_jacobian(pixels[rows])
+        fcov = sigma_px ** 2 * np.matmul(jac, jac.transpose(0, 2, 1)) + \
+            radius ** 2 * np.eye(2)
     orders = np.full((len(keep), 12), -1, dtype=np.int64)
     slot = np.zeros(len(keep), dtype=np.int64)
     for r, u in enumerate(owner):
@@ -598,6 +608,25 @@ def _positive_definite(matrix: np.ndarray) -> bool:
     except np.linalg.LinAlgError:
         return False
     return bool(np.isfinite(matrix).all())
+
+
+def _inverse_2x2(cov: np.ndarray) -> np.ndarray:
+    """
+    Return the inverses of (o, 2, 2) covariances; NaN where one is singular or not finite.
+
+    A real tag's centre lies on its diagonals: an order of its five points with a collinear
+    triple has an infinite log-invariant Jacobian, so its feature covariance has no inverse;
+    its NaN distances then align nothing (a LinAlgError here had ended the frame's search).
+    """
+    a, b, c, d = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 0], cov[:, 1, 1]
+    with np.errstate(invalid='ignore', over='ignore'):
+        det = a * d - b * c
+        good = np.isfinite(det) & (det > 0.0) & np.isfinite(cov).all(axis=(1, 2))
+        scale = np.where(good, 1.0 / np.where(good, det, 1.0), np.nan)
+    out = np.empty_like(cov)
+    out[:, 0, 0], out[:, 0, 1] = d * scale, -b * scale
+    out[:, 1, 0], out[:, 1, 1] = -c * scale, a * scale
+    return out
 
 
 def _lookup_chi2(dof: int) -> float:
@@ -631,7 +660,7 @@ def _query_hypotheses(index: InvariantIndex, keys: _ImageKeys, pick: np.ndarray,
     # keys.reach is the LOOKUP_TAIL gate's; a narrower gate has a shorter longest axis.
     shrink = np.sqrt(gates / np.array([1.0] + [_lookup_chi2(k) for k in range(1, 6)]))
     align_gate = _lookup_chi2(2)
-    inverse = np.linalg.inv(keys.feature_covariance)
+    inverse = _inverse_2x2(keys.feature_covariance)
     hits_of = {}
     for hull in np.unique(keys.hulls[pick]):
         hull = int(hull)
@@ -1025,7 +1054,8 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
                        image_neighbours: Optional[int] = None, min_inliers: int = 9,
                        max_hypotheses: int = 4000, time_budget_s: float = 2.0,
                        rng: Optional[np.random.Generator] = None, motion: str = 'free',
-                       camera_in_base=None) -> ColdStartResult:
+                       camera_in_base=None,
+                       max_clutter_share: float = MAX_CLUTTER_SHARE) -> ColdStartResult:
     """
     Localize a camera with free internals from anonymous ``pixels`` (n, 2) and ``index``.
 
@@ -1034,7 +1064,8 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     verified best-first.
     ``image_size`` (width, height) is required: the plausibility gates need it. A pose is
     accepted when at least ``min_inliers`` detections are explained within
-    ``inlier_threshold_px`` and the fit's chi^2 at the pixel noise ``sigma_px`` (per
+    ``inlier_threshold_px`` (and at least 1 - ``max_clutter_share`` of them: see
+    MAX_CLUTTER_SHARE) and the fit's chi^2 at the pixel noise ``sigma_px`` (per
     coordinate; do not understate it) is not in the CHI2_TAIL upper tail; the search
     stops after ``max_hypotheses`` verifications or
     ``time_budget_s`` seconds; a pose explaining fewer than min_inliers +
@@ -1069,6 +1100,8 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     rng = np.random.default_rng(0) if rng is None else rng
     n = len(pixels)
     none = np.full(n, -1, dtype=np.int64)
+    if not 0.0 <= max_clutter_share < 1.0:
+        raise ValueError(f'max_clutter_share must be in [0, 1); got {max_clutter_share}')
     if n < max(5, min_inliers) or not len(index.groups):
         stats = ColdStartStats(0, 0, 0, 0, 0, 0, 0, time.perf_counter() - start)
         return ColdStartResult('not_found', None, none, stats)
@@ -1079,8 +1112,9 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     near = IMAGE_NEIGHBOURS if image_neighbours is None else image_neighbours
     keys = _image_keys(pixels, near, radius, sigma_px,
                        IMAGE_RING_NEIGHBOURS if image_neighbours is None else 0)
+    needed = max(min_inliers, math.ceil((1.0 - max_clutter_share) * n - 1e-9))
     check = _Checker(index, pixels, tree, (width, height), centre, diagonal, coarse,
-                     inlier_threshold_px, min_inliers, sigma_px, rng, mount)
+                     inlier_threshold_px, needed, sigma_px, rng, mount)
     accepted: List[_Accepted] = []
     search = _Search(index, keys, check, accepted, start, time_budget_s, max_hypotheses,
                      min_inliers + EARLY_EXIT_MARGIN)
