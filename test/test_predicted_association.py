@@ -162,3 +162,50 @@ def test_merging_associated_detections_validates_what_is_not_clean():
         _combined(empty, pixels, None, np.array([4, 4, -1]))
     with pytest.raises(MalformedMessageError, match='finite'):
         _combined(empty, np.array([[np.nan, 1.0], [2.0, 3.0]]), None, np.array([1, 2]))
+
+
+def _shifted_corners():
+    """Five tag-like landmarks 25 px apart, predicted under a shared 20 px shift (std)."""
+    predicted = np.array([[300.0, 200.0], [325.0, 200.0], [325.0, 225.0], [300.0, 225.0],
+                          [312.5, 212.5], [500.0, 300.0], [530.0, 300.0]])
+    shift = np.zeros((14, 2))
+    shift[0::2, 0] = shift[1::2, 1] = 20.0
+    joint = PixelCovariance(shift, np.full(14, 0.25))
+    true_shift = np.array([14.0, -9.0])
+    pixels = predicted[:5] + true_shift + np.random.default_rng(3).normal(0.0, 0.3, (5, 2))
+    return predicted, joint, pixels, predicted[5:] + true_shift
+
+
+def test_identified_detections_of_the_frame_condition_the_prediction():
+    # A shared pose error wider than the landmarks' spacing puts every neighbour in every
+    # gate: alone, each detection is ambiguous. Two identified detections of the frame
+    # tell the shift, and the rest separate.
+    predicted, joint, pixels, identified = _shifted_corners()
+    alone = associate(predicted[:5], joint.subset(np.arange(5)), pixels, np.full(5, 0.09))
+    assert alone.count == 0 and alone.ambiguous.all()
+    given = associate(predicted, joint, pixels, np.full(5, 0.09),
+                      known=(np.array([5, 6]), identified, np.full(2, 0.09)))
+    assert given.landmark.tolist() == [0, 1, 2, 3, 4]
+    # An identified detection the prediction cannot explain (a wrong id) is left out of
+    # the conditioning, which then cannot tell the shift: nothing is guessed.
+    wrong = associate(predicted, joint, pixels, np.full(5, 0.09),
+                      known=(np.array([5]), identified[:1] + 400.0, np.full(1, 0.09)))
+    assert wrong.count == 0
+    with pytest.raises(ValueError, match='known must be'):
+        associate(predicted, joint, pixels, np.full(5, 0.09),
+                  known=(np.array([9]), identified[:1], np.full(1, 0.09)))
+
+
+def test_ambiguous_detections_are_weighed_again_given_the_clear_pairs():
+    # Three landmarks far apart are clear; the tag's corners are not, until the pairs of
+    # those three have fixed the shared shift (step 5).
+    predicted, joint, pixels, identified = _shifted_corners()
+    far = np.array([[100.0, 400.0], [600.0, 80.0], [80.0, 60.0]])
+    predicted = np.vstack((predicted[:5], far))
+    shift = np.zeros((16, 2))
+    shift[0::2, 0] = shift[1::2, 1] = 20.0
+    joint = PixelCovariance(shift, np.full(16, 0.25))
+    detections = np.vstack((pixels, far + (pixels[0] - predicted[0])))
+    answer = associate(predicted, joint, detections, np.full(8, 0.09))
+    assert answer.landmark.tolist() == list(range(8))
+    assert not answer.ambiguous.any()

@@ -17,9 +17,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.special import chdtri
 
-from .core.association.cold_start import localize_anonymous
+from .core.association.cold_start import localize_anonymous, MAX_CLUTTER_SHARE
 from .core.association.index import build_index, InvariantIndex, map_digest
-from .core.association.predicted import associate, DEFAULT_GATE_PROBABILITY, Predictor
+from .core.association.predicted import (associate, DEFAULT_GATE_PROBABILITY, PixelCovariance,
+                                         Predictor)
 from .maps.landmark_map import LandmarkMap
 
 METHOD_NONE = 'none'
@@ -125,7 +126,8 @@ class AnonymousAssociator:
                       params: np.ndarray, covariance: np.ndarray, pixels: np.ndarray,
                       variances: np.ndarray, image_size: Optional[tuple] = None,
                       extra_variance: float = 0.0, needed: int = 0,
-                      principal_point: Optional[tuple] = None) -> Association:
+                      principal_point: Optional[tuple] = None,
+                      known: Optional[tuple] = None) -> Association:
         """
         Match ``pixels`` to the landmarks predicted in front of the camera (and in view).
 
@@ -135,6 +137,8 @@ class AnonymousAssociator:
         fewer than ``needed`` detections are associated and ``principal_point`` is given,
         a zoom step is looked for (``zoom_scale``): the predictions scaled about the
         principal point by the factor most detections agree with, then associated again.
+        ``known`` ((q, 3) map points, (q, 2) pixels, (q,) variances): the frame's identified
+        detections, which condition the prediction (``predicted.associate``).
         """
         started = time.perf_counter()
         none = np.full(len(pixels), -1, dtype=np.int64)
@@ -154,11 +158,32 @@ class AnonymousAssociator:
         with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
             predicted, joint, _, rows = self._predictor(rotation, camera_position, model,
                                                         params, covariance, visible)
-        if extra_variance > 0.0:
-            # Motion since the pose moves the whole image mostly together: a shift common
-            # to every landmark (correlated, which the joint test sees) plus a tenth apart.
-            joint = joint.with_common_shift(extra_variance, FRAME_MODE_SPREAD)
-        answer = associate(predicted[rows], joint, pixels, variances)
+            given = None
+            if known is not None and len(known[0]) and len(rows):
+                # The identified landmarks' predictions share the state (the same root):
+                # their factor rows stack under the anonymous ones'.
+                seen, spread, _, front = Predictor(known[0])(rotation, camera_position,
+                                                             model, params, covariance,
+                                                             visible)
+                if len(front):
+                    both = PixelCovariance(np.vstack((joint.factor, spread.factor)),
+                                           np.concatenate((joint.diagonal, spread.diagonal)))
+                    given = (both, np.vstack((predicted[rows], seen[front])), front)
+        if given is not None:
+            both, stacked, front = given
+            if extra_variance > 0.0:
+                both = both.with_common_shift(extra_variance, FRAME_MODE_SPREAD)
+            answer = associate(stacked, both, pixels, variances,
+                               known=(len(rows) + np.arange(len(front)), known[1][front],
+                                      np.asarray(known[2], dtype=float)[front]))
+            joint = both.subset(np.arange(len(rows)))
+        else:
+            if extra_variance > 0.0:
+                # Motion since the pose moves the whole image mostly together: a shift
+                # common to every landmark (correlated, which the joint test sees) plus a
+                # tenth apart.
+                joint = joint.with_common_shift(extra_variance, FRAME_MODE_SPREAD)
+            answer = associate(predicted[rows], joint, pixels, variances)
         status = 'associated'
         if answer.count < needed and principal_point is not None and len(rows) >= needed:
             centre = np.asarray(principal_point, dtype=float)
@@ -178,7 +203,8 @@ class AnonymousAssociator:
     def by_index(self, pixels: np.ndarray, image_size: Optional[tuple], *, sigma_px: float,
                  inlier_threshold_px: float, min_inliers: int, time_budget_s: float,
                  rng: np.random.Generator, motion: str = 'free',
-                 camera_in_base: Optional[np.ndarray] = None) -> tuple:
+                 camera_in_base: Optional[np.ndarray] = None,
+                 max_clutter_share: float = MAX_CLUTTER_SHARE) -> tuple:
         """
         Return (Association, ColdStartResult or None) of a cold start from the index.
 
@@ -195,7 +221,8 @@ class AnonymousAssociator:
                                     inlier_threshold_px=inlier_threshold_px,
                                     min_inliers=max(min_inliers, MIN_INDEX_INLIERS),
                                     time_budget_s=time_budget_s, rng=rng, motion=motion,
-                                    camera_in_base=camera_in_base)
+                                    camera_in_base=camera_in_base,
+                                    max_clutter_share=max_clutter_share)
         return Association(result.association.copy(), METHOD_INDEX, result.status, 0,
                            time.perf_counter() - started), result
 

@@ -47,6 +47,10 @@ LOCALIZER_PARAMETERS = (
     ParameterSpec('anonymous_time_budget_s', 2.0, 'Longest cold-start search over the '
                   'invariants index for one frame (no pose yet, too few identified '
                   'landmarks).', low=0.01, high=60.0),
+    ParameterSpec('anonymous_max_clutter_share', 0.4, "Largest share of a frame's "
+                  'anonymous detections that the pose from the invariants index may leave '
+                  'unexplained (clutter, unmapped landmarks): a pose explaining fewer is not '
+                  'published.', low=0.0, high=0.95),
     ParameterSpec('tags.ids', (), 'Fiducial tag ids; tag T gives landmarks 10*T (centre) '
                   'and 10*T+1..4 (corners).', read_only=True, array='integer'),
     ParameterSpec('tags.sizes', (), 'Tag edge lengths in metres, one per tag.',
@@ -214,7 +218,8 @@ def pipeline_config(params: Mapping) -> PipelineConfig:
         seed=params['seed'], distortion=params['distortion'],
         distortion_model=params['distortion_model'],
         distortion_coefficients=tuple(params['distortion_coefficients']),
-        anonymous_time_budget_s=params['anonymous_time_budget_s'])
+        anonymous_time_budget_s=params['anonymous_time_budget_s'],
+        anonymous_max_clutter_share=params['anonymous_max_clutter_share'])
 
 
 def has_anonymous(params: Mapping) -> bool:

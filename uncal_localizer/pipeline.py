@@ -74,6 +74,7 @@ class PipelineConfig:
     distortion_model: str = 'plumb_bob'
     distortion_coefficients: tuple = ()
     anonymous_time_budget_s: float = 2.0
+    anonymous_max_clutter_share: float = 0.4
 
     def __post_init__(self) -> None:
         """Refuse settings no gate can work with."""
@@ -105,6 +106,9 @@ class PipelineConfig:
             raise ValueError('prediction_gate_px must be >= 0 (0 disables the gate)')
         if self.min_inliers < 4:
             raise ValueError(f'min_inliers must be at least 4, got {self.min_inliers}')
+        if not 0.0 <= self.anonymous_max_clutter_share < 1.0:
+            raise ValueError('anonymous_max_clutter_share must be in [0, 1), got '
+                             f'{self.anonymous_max_clutter_share}')
         if (self.principal_point_std_px is not None and self.principal_point is None
                 and self.image_size is None):
             raise ValueError('principal_point_std_px needs principal_point or image_size')
@@ -365,7 +369,8 @@ class LocalizerPipeline:
         seen = pixels if lens is None else lens.undistort(pixels)
         identified = int(np.count_nonzero(self.landmark_map.lookup(frame.ids)[1]))
         association = self._associate_predicted(stamp, seen, sigmas,
-                                                max(cfg.min_inliers - identified, 0))
+                                                max(cfg.min_inliers - identified, 0),
+                                                self._known(frame))
         if association is not None and identified + association.associated < \
                 cfg.min_inliers and k >= MIN_INDEX_INLIERS and self.config.image_size and \
                 stamp >= self._next_index_ns:
@@ -407,15 +412,38 @@ class LocalizerPipeline:
                                         min_inliers=cfg.min_inliers,
                                         time_budget_s=cfg.anonymous_time_budget_s,
                                         rng=self._rng, motion=cfg.motion,
-                                        camera_in_base=cfg.camera_in_base)
+                                        camera_in_base=cfg.camera_in_base,
+                                        max_clutter_share=cfg.anonymous_max_clutter_share)
+
+    def _known(self, frame: DetectionFrame) -> Optional[tuple]:
+        """
+        Return the frame's identified detections of map landmarks as the associator's known.
+
+        (points (q, 3), pixels (q, 2) as the solver sees them, variances (q,)); None when
+        there are none. The pixel variance is the tracker's (or 1 px^2) where the frame
+        gives no sigma.
+        """
+        index, found = self.landmark_map.lookup(frame.ids)
+        if not found.any():
+            return None
+        pixels = frame.pixels[found]
+        if self._lens is not None:
+            pixels = self._lens.undistort(pixels)
+        if frame.sigmas is not None:
+            variances = np.square(np.asarray(frame.sigmas, dtype=float)[found])
+        else:
+            sigma = self._active.sigma_px if self._active is not None else 1.0
+            variances = np.full(len(pixels), sigma ** 2)
+        return self.landmark_map.positions[index[found]], pixels, variances
 
     def _associate_predicted(self, stamp_ns: int, pixels: np.ndarray,
-                             sigmas: Optional[np.ndarray],
-                             needed: int) -> Optional[Association]:
+                             sigmas: Optional[np.ndarray], needed: int,
+                             known: Optional[tuple] = None) -> Optional[Association]:
         """
         Return the association by prediction, or None when no pose predicts this frame.
 
-        ``needed``: fewer associations than this make the associator look for a zoom step.
+        ``needed``: fewer associations than this make the associator look for a zoom step;
+        ``known``: the frame's identified detections (``_known``), which condition it.
         """
         cfg = self.config
         if self._active is not None:
@@ -429,7 +457,8 @@ class LocalizerPipeline:
                 prediction.rotation, prediction.camera_position, model,
                 model.pack(prediction.intrinsics), prediction.measured_covariance, pixels,
                 variances, cfg.image_size, needed=needed,
-                principal_point=(prediction.intrinsics.u0, prediction.intrinsics.v0))
+                principal_point=(prediction.intrinsics.u0, prediction.intrinsics.v0),
+                known=known)
         prior = self._prior(stamp_ns)
         if prior is None:
             return None
@@ -444,7 +473,7 @@ class LocalizerPipeline:
             prior.rotation, prior.camera_position, model, model.pack(prior.intrinsics),
             np.asarray(getattr(prior, 'covariance', np.zeros((6, 6)))), pixels, variances,
             cfg.image_size, extra_variance=frame_mode_variance(gate), needed=needed,
-            principal_point=(prior.intrinsics.u0, prior.intrinsics.v0))
+            principal_point=(prior.intrinsics.u0, prior.intrinsics.v0), known=known)
 
     def _with_lens(self, result: FrameResult) -> FrameResult:
         """Return the result with the distortion camera_info publishes (see ``lens``)."""

@@ -32,7 +32,7 @@ ROS-free; O(k m) for k detections and m candidate landmarks plus O(a r^2) per jo
 
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Union
+from typing import Optional, Union
 
 import numpy as np
 from scipy.linalg import solve_triangular
@@ -43,6 +43,9 @@ from scipy.special import chdtri
 DEFAULT_GATE_PROBABILITY = 0.999
 DEFAULT_JOINT_PROBABILITY = 0.999
 AMBIGUITY_MARGIN = 9.2  # d2 units: the runner-up is at most 100 times less likely
+# Ambiguous detections are weighed again, against the prediction given the kept pairs, once
+# at least this many are kept (step 5 of ``associate``).
+CONDITION_MIN_PAIRS = 3
 _INFEASIBLE = 1e9
 
 
@@ -102,6 +105,12 @@ class PixelCovariance:
         shift[0::2, 0] = shift[1::2, 1] = np.sqrt(variance)
         return PixelCovariance(np.hstack((self.factor, shift)),
                                self.diagonal + apart * variance)
+
+    def subset(self, landmarks: np.ndarray) -> 'PixelCovariance':
+        """Return the covariance of the landmarks (rows of the prediction) ``landmarks``."""
+        width = self.factor.shape[1]
+        return PixelCovariance(self.factor.reshape(-1, 2, width)[landmarks].reshape(-1, width),
+                               self.diagonal.reshape(-1, 2)[landmarks].reshape(-1))
 
     def scaled(self, scale: float, variance: float) -> 'PixelCovariance':
         """Return scale^2 times this covariance plus ``variance`` px^2 per coordinate."""
@@ -178,9 +187,17 @@ def associate(predicted: np.ndarray, joint_covariance: Union[np.ndarray, PixelCo
               pixels: np.ndarray,
               variances: np.ndarray, *, gate_probability: float = DEFAULT_GATE_PROBABILITY,
               joint_probability: float = DEFAULT_JOINT_PROBABILITY,
-              margin: float = AMBIGUITY_MARGIN) -> PredictedAssociation:
+              margin: float = AMBIGUITY_MARGIN, known: Optional[tuple] = None
+              ) -> PredictedAssociation:
     """
     Associate detections ``pixels`` (k, 2) with ``predicted`` landmark pixels (m, 2).
+
+    ``known`` (rows (q,) of ``predicted``, pixels (q, 2), variances (q,)): landmarks whose
+    detections are known (identified ones of the same frame). The pairs that pass the
+    individual gate and, together, the joint test condition the prediction
+    (``_conditioned``), and the detections are associated with the other landmarks
+    against that conditional prediction: the shared pose error that widens every gate
+    is then mostly known.
 
     ``joint_covariance`` is the prediction's spread (interleaved u, v per landmark, see
     ``Predictor``): a PixelCovariance, or a dense (2m, 2m) matrix; ``variances`` (k,) the
@@ -204,11 +221,77 @@ def associate(predicted: np.ndarray, joint_covariance: Union[np.ndarray, PixelCo
                     ('joint_probability', joint_probability)):
         if not 0.0 < p < 1.0:
             raise ValueError(f'{name} must be in (0, 1); got {p}')
-    none = np.full(k, -1, dtype=np.int64)
     if m == 0 or k == 0:
-        return PredictedAssociation(none, np.zeros(k, bool))
+        return PredictedAssociation(np.full(k, -1, dtype=np.int64), np.zeros(k, bool))
+    gate, joint_gate = _quantile(gate_probability, 2), joint_probability
+    if known is not None and len(known[0]):
+        rows = np.asarray(known[0], dtype=np.int64).reshape(-1)
+        seen = np.asarray(known[1], dtype=float).reshape(-1, 2)
+        noise = np.broadcast_to(np.asarray(known[2], dtype=float), (len(rows),))
+        if len(seen) != len(rows) or rows.min() < 0 or rows.max() >= m:
+            raise ValueError('known must be (rows of predicted, (q, 2) pixels, (q,) variances)')
+        d2 = _distances(predicted[rows], _blocks(_subset(joint_covariance, rows)), seen,
+                        noise)
+        own = np.flatnonzero(np.diagonal(d2) < gate)
+        own, cols, _, _ = _joint_test(predicted, joint_covariance, seen, noise, own,
+                                      rows[own], joint_gate)
+        others = np.setdiff1d(np.arange(m), rows)
+        if len(own):
+            predicted, joint_covariance = _conditioned(predicted, joint_covariance, seen,
+                                                       noise, own, cols)
+        answer = _associate_free(predicted[others], _subset(joint_covariance, others),
+                                 pixels, variances, gate, joint_gate, margin)
+        picked = answer.landmark >= 0
+        answer.landmark[picked] = others[answer.landmark[picked]]
+        return answer
+    return _associate_free(predicted, joint_covariance, pixels, variances, gate, joint_gate,
+                           margin)
+
+
+def _associate_free(predicted, joint_covariance, pixels, variances, gate: float,
+                    joint_gate: float, margin: float) -> PredictedAssociation:
+    """Return steps 1-5 of ``associate`` (inputs checked)."""
+    m, k = len(predicted), len(pixels)
+    if m == 0 or k == 0:
+        return PredictedAssociation(np.full(k, -1, dtype=np.int64), np.zeros(k, bool))
+    first = _associate_once(predicted, joint_covariance, pixels, variances, gate,
+                            joint_gate, margin)
+    if not first.ambiguous.any() or first.count < CONDITION_MIN_PAIRS:
+        return first
+    # Step 5: the ambiguous detections again, against the prediction conditioned on the
+    # pairs kept (a linear Gaussian update of the shared state): the shared pose error
+    # that widened every gate is mostly known once those pairs are, so neighbouring
+    # landmarks (a tag's corners 20-60 px apart) separate.
+    kept = np.flatnonzero(first.landmark >= 0)
+    cols = first.landmark[kept]
+    moved, spread = _conditioned(predicted, joint_covariance, pixels, variances, kept, cols)
+    free_det = np.flatnonzero(first.landmark < 0)
+    free_lm = np.setdiff1d(np.arange(m), cols)
+    second = _associate_once(moved[free_lm], _subset(spread, free_lm), pixels[free_det],
+                             variances[free_det], gate, joint_gate, margin)
+    landmark = first.landmark.copy()
+    added = second.landmark >= 0
+    landmark[free_det[added]] = free_lm[second.landmark[added]]
+    rows = np.flatnonzero(landmark >= 0)
+    cols = landmark[rows]
+    rows, cols, nis, dropped = _joint_test(predicted, joint_covariance, pixels, variances,
+                                           rows, cols, joint_gate)
+    landmark = np.full(k, -1, dtype=np.int64)
+    landmark[rows] = cols
+    ambiguous = np.zeros(k, bool)
+    ambiguous[free_det[second.ambiguous]] = True
+    ambiguous &= landmark < 0
+    return PredictedAssociation(landmark, ambiguous, nis,
+                                first.dropped_joint + second.dropped_joint + dropped)
+
+
+def _associate_once(predicted, joint_covariance, pixels, variances, gate: float,
+                    joint_probability: float, margin: float) -> PredictedAssociation:
+    """Return steps 1-4 of ``associate`` (inputs checked, m and k > 0)."""
+    k = len(pixels)
+    none = np.full(k, -1, dtype=np.int64)
     d2 = _distances(predicted, _blocks(joint_covariance), pixels, variances)
-    feasible = d2 < _quantile(gate_probability, 2)
+    feasible = d2 < gate
     cost = np.where(feasible, d2, _INFEASIBLE)
     rows, cols = linear_sum_assignment(cost)
     good = cost[rows, cols] < _INFEASIBLE
@@ -232,6 +315,25 @@ def associate(predicted: np.ndarray, joint_covariance: Union[np.ndarray, PixelCo
             runner = others_row.argmin(axis=0)
             ambiguous[runner[~clear & (row_best < _INFEASIBLE)]] = True
             rows, cols = rows[clear], cols[clear]
+    rows, cols, nis, dropped = _joint_test(predicted, joint_covariance, pixels, variances,
+                                           rows, cols, joint_probability)
+    landmark = none
+    landmark[rows] = cols
+    ambiguous &= landmark < 0
+    return PredictedAssociation(landmark, ambiguous, float(nis), dropped)
+
+
+def _subset(covariance: Union[np.ndarray, PixelCovariance], rows: np.ndarray):
+    """Return the joint covariance of the landmarks ``rows`` (dense or factored)."""
+    if isinstance(covariance, PixelCovariance):
+        return covariance.subset(rows)
+    index = np.stack((2 * rows, 2 * rows + 1), axis=1).reshape(-1)
+    return covariance[np.ix_(index, index)]
+
+
+def _joint_test(predicted, joint_covariance, pixels, variances, rows, cols,
+                joint_probability: float) -> tuple:
+    """Return (rows, cols, statistic, dropped) once the pairs pass step 4's joint test."""
     nis, dropped = 0.0, 0
     joint = _joint_nis if isinstance(joint_covariance, np.ndarray) else _joint_nis_factored
     while len(rows):
@@ -243,10 +345,41 @@ def associate(predicted: np.ndarray, joint_covariance: Union[np.ndarray, PixelCo
         rows, cols = np.delete(rows, worst), np.delete(cols, worst)
         dropped += 1
         nis = 0.0
-    landmark = none
-    landmark[rows] = cols
-    ambiguous &= landmark < 0
-    return PredictedAssociation(landmark, ambiguous, float(nis), dropped)
+    return rows, cols, float(nis), dropped
+
+
+def _conditioned(predicted: np.ndarray, joint, pixels: np.ndarray,
+                 variances: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> tuple:
+    """
+    Return the predictions and their spread given the pairs (rows, cols): (m, 2), and S's kind.
+
+    Dense S: the Gaussian conditional, h + S_.A (S_AA + N)^-1 (y - h_A) and
+    S - S_.A (S_AA + N)^-1 S_A. (N the detector variances). Factored:
+
+    With S = F F^T + D read as h + F w + e (w ~ N(0, I), e ~ N(0, D) per landmark), the
+    pairs observe y = h_A + F_A w + e_A + n: w's posterior has covariance
+    P = (I + F_A^T R^-1 F_A)^-1 and mean P F_A^T R^-1 (y - h_A), R = D_A + sigma^2; the
+    other landmarks' predictions move by F mean and spread F P F^T + D.
+    """
+    innovation = (pixels[rows] - predicted[cols]).reshape(-1)
+    if not isinstance(joint, PixelCovariance):
+        index = np.stack((2 * cols, 2 * cols + 1), axis=1).reshape(-1)
+        across = joint[:, index]
+        gain = np.linalg.solve(joint[np.ix_(index, index)] + np.diag(np.repeat(
+            variances[rows], 2)), across.T).T
+        return (predicted + (gain @ innovation).reshape(-1, 2),
+                joint - gain @ across.T)
+    width = joint.factor.shape[1]
+    f_a = joint.factor.reshape(-1, 2, width)[cols].reshape(-1, width)
+    noise = (joint.diagonal.reshape(-1, 2)[cols] + variances[rows, None]).reshape(-1)
+    weighted = f_a / np.maximum(noise, 1e-12)[:, None]
+    information = f_a.T @ weighted
+    information.flat[::width + 1] += 1.0
+    root = np.linalg.cholesky(information)  # P = root^-T root^-1
+    mean = np.linalg.solve(information, weighted.T @ innovation)
+    moved = predicted + (joint.factor @ mean).reshape(-1, 2)
+    factor = solve_triangular(root, joint.factor.T, lower=True, check_finite=False).T
+    return moved, PixelCovariance(factor, joint.diagonal)
 
 
 @lru_cache(maxsize=1024)

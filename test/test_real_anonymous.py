@@ -1,0 +1,96 @@
+"""
+Real tag detections with their ids hidden (../shared/data/sequences; skipped when absent).
+
+The undistorted darien sequences (real detections through real lenses, undistorted with
+the source calibration; TagSLAM's trajectory as the reference) are read from their MCAP
+bags as the localizer reads them; a seeded half of the map's landmarks, or all of them,
+are made anonymous, and their detections are given to the pipeline without ids. The
+thresholds are the figures measured on them (README, "Anonymous landmarks") with margin.
+"""
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uncal_localizer.bags.reader import BagReader
+from uncal_localizer.detections.anonymous import MixedDetections
+from uncal_localizer.detections.frame import DetectionFrame
+from uncal_localizer.localizer_config import landmark_map, pipeline_config
+from uncal_localizer.pipeline import LocalizerPipeline
+from uncal_localizer.tools import replay
+
+SEQUENCES = Path(__file__).resolve().parents[2] / 'shared' / 'data' / 'sequences'
+SIZES = {'darien_wall': (1280, 1024), 'darien_stairs': (848, 800)}
+
+pytestmark = pytest.mark.skipif(not SEQUENCES.is_dir(), reason=f'{SEQUENCES} is absent')
+
+
+def _run(case: str, share: float, every: int = 1, **values) -> dict:
+    """Replay the undistorted bag with ``share`` of the landmarks anonymous; the figures."""
+    folder = SEQUENCES / case
+    params, given = replay.load_parameters(str(folder / 'map.yaml'), None, 'localizer')
+    params = {**params, 'image_width': SIZES[case][0], 'image_height': SIZES[case][1],
+              **values}
+    full = landmark_map(params)
+    count = int(round(share * len(full.ids)))
+    hidden = np.sort(np.random.default_rng(7).choice(full.ids, count, replace=False))
+    pipeline = LocalizerPipeline(replace(full, anonymous_ids=hidden), pipeline_config(params))
+    made = right = anonymous = 0
+    errors, published = [], 0
+    with BagReader(str(folder / 'bag_undistorted')) as reader:
+        topic = reader.topics['/detections']
+        read = replay.frame_reader(reader, replay.make_decoder(topic.msgtype, params, given))
+        truth = replay._read_truth(reader, '/ground_truth/pose')
+        frames = list(reader.raw_messages([topic.name]))[::every]
+        for raw in frames:
+            frame = read(raw)
+            secret = np.isin(frame.ids, hidden)
+            shown = DetectionFrame(frame.stamp_ns, frame.frame_id, frame.ids[~secret],
+                                   frame.pixels[~secret])
+            result = pipeline.process_mixed(MixedDetections(shown, frame.pixels[secret], None))
+            ids = result.association.landmark_ids
+            anonymous += len(ids)
+            made += int(np.count_nonzero(ids >= 0))
+            right += int(np.count_nonzero((ids >= 0) & (ids == frame.ids[secret])))
+            if result.accepted:
+                published += 1
+                if frame.stamp_ns in truth:
+                    errors.append(float(np.linalg.norm(
+                        result.estimate.camera_position - truth[frame.stamp_ns][0])))
+    errors = np.array(errors) if errors else np.zeros(0)
+    return {'frames': len(frames), 'published': published, 'made': made, 'right': right,
+            'anonymous': anonymous, 'errors': errors}
+
+
+@pytest.mark.parametrize('case,availability,median,p95', [
+    # Measured (tracking, the defaults): stairs 82.8 % of the frames, 0.0044 / 0.0166 m
+    # (every landmark identified: 89.3 %, 0.0044 / 0.0177 m); wall 89.1 %, 0.095 / 0.29 m
+    # (identified: 98.5 %, 0.103 / 0.27 m). 2,950 of 3,486 and 3,256 of 3,664 anonymous
+    # detections associated, one wrong.
+    ('darien_stairs', 0.75, 0.01, 0.03),
+    ('darien_wall', 0.8, 0.15, 0.45),
+])
+def test_half_the_real_tags_anonymous_are_tracked(case, availability, median, p95):
+    figures = _run(case, 0.5)
+    print(case, {k: v for k, v in figures.items() if k != 'errors'},
+          np.percentile(figures['errors'], [50, 95]))
+    assert figures['published'] >= availability * figures['frames']
+    assert np.median(figures['errors']) < median
+    assert np.percentile(figures['errors'], 95) < p95
+    assert figures['right'] >= 0.995 * figures['made']
+    # Before the identified detections conditioned the prediction: 3 % and 10 % associated.
+    assert figures['made'] >= 0.75 * figures['anonymous']
+
+
+def test_all_the_real_tags_anonymous_publish_no_wrong_pose():
+    # The invariants index holds 37 coplanar groups of the stairs' 115 landmarks; a frame
+    # sees 3-5 tags, mostly on different planes, so the cold start rarely has a group to
+    # look up. Before MAX_CLUTTER_SHARE it published 7 poses 0.3-3.7 m off that explained
+    # 9-11 of 20 detections; now none is published, and none of what it publishes may be
+    # wrong.
+    figures = _run('darien_stairs', 1.0, every=8, anonymous_time_budget_s=1.0)
+    assert figures['frames'] >= 50
+    assert np.all(figures['errors'] < 0.1), figures['errors']
+    assert figures['right'] == figures['made']
