@@ -27,7 +27,7 @@ peer, measured in the same run). Planar motion: the same maps, a ground robot (c
 peer told the mount, a 1 s budget (2 s for 6-DOF). Index: build time and memory at
 M = 100 and 1,000.
 Run: `python -m bench.anonymous [--frames N] [--seed S] [--duration S]
-[--parts tracking cold_start index]`.
+[--parts tracking cold_start index] [--motions free planar]`.
 """
 
 import argparse
@@ -253,9 +253,11 @@ def main(argv=None) -> int:
     parser.add_argument('--out', default='bench_out/anonymous.json')
     parser.add_argument('--parts', nargs='*', choices=PARTS, default=list(PARTS),
                         help='which parts to run (all by default)')
+    parser.add_argument('--motions', nargs='*', choices=('free', 'planar'),
+                        default=['free', 'planar'], help='cold-start rows (both by default)')
     args = parser.parse_args(argv)
     track = tracking(args.seed, args.duration) if 'tracking' in args.parts else None
-    cold = ([run(args.frames, args.seed, m, motion) for motion in ('free', 'planar')
+    cold = ([run(args.frames, args.seed, m, motion) for motion in args.motions
              for m in args.sizes] if 'cold_start' in args.parts else [])
     costs = [index_cost(m, args.seed) for m in (100, 1000)] if 'index' in args.parts else []
     print('\n## Anonymous landmarks (issue 19)\n')

@@ -26,6 +26,13 @@ best-first, interleaved with their generation (``_Search``):
 A hypothesis already explained by an accepted pose is skipped. When two accepted poses
 associate the detections differently and explain about as many of them, the answer is
 ``ambiguous`` (no pose): a symmetric map is refused, never guessed.
+
+Planar motion (the mount known): the pair search of ``planar`` runs first (two detections
+imaging two nearby landmarks fix x, y, yaw and f; no complete stored group is needed),
+its hypotheses ranked by rough support at finer gates (PAIR_RANK_GATES) and verified by
+the same ``_Checker``; the five-point search above gets the time it leaves. The
+verification's wide rematch matches mutual nearest pairs (PLANAR_MUTUAL_GATE) and the
+final fit needs no landmarks off the main plane (PLANAR_MIN_OFF_PLANE).
 """
 
 from dataclasses import dataclass
@@ -39,7 +46,8 @@ from scipy.stats import chi2
 
 from .five_point import (all_orders, features, invariants, log_jacobian, neighbour_groups,
                          vertex_keys)
-from .index import InvariantIndex, quadratic_coefficients
+from .index import InvariantIndex, NEARBY_LANDMARKS, quadratic_coefficients
+from .planar import image_pairs, landmark_pairs, pair_hypotheses
 from ..cameras import make_camera_model
 from ..candidate import Candidate, Intrinsics
 from ..errors import LocalizationError
@@ -88,7 +96,20 @@ AMBIGUITY_SLACK = 1
 # Free internals need depth: with fewer matched landmarks off the plane holding most of
 # them, a wrong association still fits (bench rooms: fx 1040 for a true 460 px, 3.4 m off).
 MIN_OFF_PLANE = 3
+# Under planar motion the mount fixes that family: the planar model (x, y, yaw and the four
+# internals, 7 unknowns) is determined by one plane's homography (8), so no landmarks off
+# the plane are required (bench rooms, seeds 19-21, M = 100 and 1,000, 3 s budget: 0 of
+# 247 accepted poses wrong; seed 19, M = 1,000: 2 true poses with 2 off-plane landmarks
+# were refused by MIN_OFF_PLANE).
+PLANAR_MIN_OFF_PLANE = 0
 REMATCH_GATES = (3.0, 1.0, 1.0)  # x inlier_threshold_px: the rematch rounds
+# Planar motion: rematch rounds wider than this (x inlier_threshold_px) match mutual
+# nearest pairs instead of unique ones. In a dense view two true landmarks often project
+# within the wide round's 3 thresholds of each other and the unique rule drops both (bench
+# rooms, seed 21, M = 1,000: 6 of 12 true matches of a rough pose 2 px off dropped, the
+# frame refused; 11 of 40 frames not found, 0 with mutual matching in that round). The
+# rounds at the inlier threshold keep the unique rule.
+PLANAR_MUTUAL_GATE = 1.0
 EXTEND_GATE = 3.0  # x inlier_threshold_px: the accepted pose's last rematch (``_extended``)
 # The camera models of the first fit and of the fit after each rematch. The first matches
 # lie mostly on the group's plane, where free internals leave a one-parameter family of
@@ -111,6 +132,15 @@ QUICK_ITERATIONS = 15
 # its distance to the group) may stray from the mount's.
 PLANAR_AXIS_TOLERANCE = 0.3
 PLANAR_HEIGHT_TOLERANCE = 0.45
+# Planar motion: the pair search (``planar``) runs first, in chunks of PAIR_CHUNK image pairs
+# interleaved with the verification, for at most PAIR_GENERATION_SHARE of the budget.
+PAIR_CHUNK = 4
+PAIR_GENERATION_SHARE = 0.4
+# The pair hypotheses kept (rough support >= min_inliers - FIRST_FIT_SLACK at the coarse
+# gate) are ranked by their support within these shares of the coarse gate (bench rooms,
+# M = 1,000, 40 frames: the best true pair hypothesis ranked first in every frame, tied
+# with at most 6 others; at the coarse gate up to 175 false ones ranked above or level).
+PAIR_RANK_GATES = (0.5, 0.25)
 # After a pose is accepted, hypotheses of rough support at least its own minus this are
 # still verified (a symmetric twin's rough support is as high).
 RIVAL_SUPPORT_SLACK = 2
@@ -858,7 +888,8 @@ class _Checker:
         for gate, name in zip(REMATCH_GATES, REMATCH_MODELS[1:]):
             # A fit of the first matches can predict the others a few thresholds off:
             # match wide first, then at the inlier threshold.
-            association = _guided(camera, positions, pixels, gate * self.threshold, self.tree)
+            association = _guided(camera, positions, pixels, gate * self.threshold, self.tree,
+                                  mutual=self.mount is not None and gate > PLANAR_MUTUAL_GATE)
             if np.count_nonzero(association >= 0) < self.min_inliers:
                 return None
             camera, association = _quick_fit(positions, pixels, association, camera,
@@ -882,7 +913,8 @@ class _Checker:
             return False  # residuals too large for the noise: a wrong match is being absorbed
         matched_planes = self.index.landmark_plane[association[association >= 0]]
         on_main = np.bincount(matched_planes[matched_planes >= 0]).max(initial=0)
-        return len(matched_planes) - on_main >= MIN_OFF_PLANE
+        least = MIN_OFF_PLANE if self.mount is None else PLANAR_MIN_OFF_PLANE
+        return len(matched_planes) - on_main >= least
 
     def _extended(self, accepted: _Accepted) -> _Accepted:
         """
@@ -1019,6 +1051,83 @@ class _Search:
                 self.accepted.append(entry)
 
 
+@dataclass(frozen=True)
+class _PairMap:
+    """The pair search's stand-in for the index in ``_Search`` and ``_rough_support``."""
+
+    groups: np.ndarray  # (p, 2) landmark pairs (A, B)
+    positions: np.ndarray
+    group_nearby: np.ndarray  # (p, k) the landmarks nearest A, nearest first
+
+
+@dataclass(frozen=True)
+class _PairRows:
+    """The pair search's stand-in for the image keys in ``_Search``: detection pairs."""
+
+    rows: np.ndarray  # (q, 2)
+
+
+def _pair_search(index: InvariantIndex, pixels: np.ndarray, mount: np.ndarray,
+                 check: '_Checker', accepted: list, start: float, budget: float,
+                 max_tried: int, strong: int, table: np.ndarray) -> '_Search':
+    """
+    Return the planar pair search after its generation (``planar.pair_hypotheses``).
+
+    Each chunk's hypotheses are screened and ranked by rough support like the five-point
+    ones (SCREEN_LANDMARKS nearest the pair's first landmark, then NEARBY_LANDMARKS) and
+    merged into the search's pool; its best VERIFY_PER_CHUNK unverified are verified by
+    the same ``_Checker`` after each chunk. A strong pose ends the generation: a symmetric
+    twin (an isometry of the map keeping heights, the only kind the mount cannot tell
+    apart) maps the pair onto a pair of the same distance and heights, nearest neighbours
+    onto nearest neighbours, so it comes from the same image pair with the same support.
+    """
+    positions = index.positions
+    centre, diagonal, coarse = check.centre, check.diagonal, check.coarse
+    pairs = landmark_pairs(positions)
+    k = min(NEARBY_LANDMARKS, len(positions))
+    _, near = cKDTree(positions).query(positions, k=k)
+    near = np.asarray(near, dtype=np.int32).reshape(len(positions), k)
+    tables = _PairMap(pairs, positions, near[pairs[:, 0]])
+    detection_pairs = image_pairs(pixels, diagonal)
+    search = _Search(tables, _PairRows(detection_pairs), check, accepted, start, budget,
+                     max_tried, strong)
+    needed = check.min_inliers - FIRST_FIT_SLACK
+    screen = needed - SCREEN_SLACK
+    fine_tables = [_detection_table(pixels, share * coarse, centre) for share in PAIR_RANK_GATES]
+    for lo in range(0, len(detection_pairs), PAIR_CHUNK):
+        if search.stop_generating(PAIR_GENERATION_SHARE * budget):
+            if not any(a.support >= strong for a in accepted):
+                search.cut = True
+            break
+        began = time.perf_counter()
+        hyp = pair_hypotheses(pixels, positions, mount, centre, diagonal, pairs,
+                              detection_pairs, np.arange(lo, min(lo + PAIR_CHUNK,
+                                                                 len(detection_pairs))))
+        rough = (hyp.rotation, hyp.translation, hyp.focal,
+                 np.isfinite(hyp.translation).all(axis=1))
+        support = _rough_support(tables, pixels, hyp.landmarks, rough, centre, coarse,
+                                 SCREEN_LANDMARKS, table=table)
+        passed = np.flatnonzero(support >= screen)
+        support = _rough_support(tables, pixels, hyp.landmarks[passed],
+                                 tuple(part[passed] for part in rough), centre, coarse,
+                                 table=table)
+        chosen = passed[support >= needed]
+        # Ranked by the support within half the coarse gate, ties by a quarter of it: at
+        # the coarse gate chance matches tie dozens of false pairs with the true one.
+        rough = tuple(part[chosen] for part in rough)
+        fine, finer = (_rough_support(tables, pixels, hyp.landmarks[chosen], rough, centre,
+                                      share * coarse, table=t)
+                       for share, t in zip(PAIR_RANK_GATES, fine_tables))
+        order = np.lexsort((-finer, -fine))
+        chosen = chosen[order]
+        search.chunk = max(search.chunk, time.perf_counter() - began)
+        search.add(len(hyp), [(hyp.detections[chosen], hyp.landmarks[chosen], fine[order],
+                               hyp.focal[chosen], hyp.rotation[chosen],
+                               hyp.translation[chosen])])
+        search.verify(VERIFY_PER_CHUNK)
+    return search
+
+
 def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tuple, *,
                        sigma_px: float = 1.0, inlier_threshold_px: float = 5.0,
                        radius: float = DEFAULT_RADIUS,
@@ -1045,9 +1154,10 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     ``motion='planar'``: a ground robot (base on the map plane z = 0, world z up) with the
     camera on the known mount ``camera_in_base`` (4x4 T_base_camera, as solve_pose). The
     mount fixes the camera's height, pitch and roll, leaving x, y, yaw and the focal
-    length of the rough pose (four unknowns): hypotheses whose rough pose disagrees with
-    the mount (PLANAR_AXIS_TOLERANCE, PLANAR_HEIGHT_TOLERANCE) are dropped before they
-    are ranked, and the accepted pose is solve_pose's planar fit.
+    length of the rough pose (four unknowns): the pair search (``_pair_search``) runs
+    first; five-point hypotheses whose rough pose disagrees with the mount
+    (PLANAR_AXIS_TOLERANCE, PLANAR_HEIGHT_TOLERANCE) are dropped before they are ranked,
+    and the accepted pose is solve_pose's planar fit.
     """
     start = time.perf_counter()
     pixels = np.asarray(pixels, dtype=float)
@@ -1092,6 +1202,11 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     # worse-conditioned image group, ranked first overall).
     # The lookup stages (LOOKUP_STAGES) each pass over all image groups, inner shell first.
     table = _detection_table(pixels, coarse, centre)
+    pair_search = None
+    if mount is not None:
+        pair_search = _pair_search(index, pixels, mount, check, accepted, start,
+                                   time_budget_s, max_hypotheses, search.strong, table)
+        pair_search.verify(None)
     chunks = [((lower, upper), np.arange(lo, min(lo + scale * CHUNK_KEYS, len(keys.reach))))
               for lower, upper, scale in zip((None,) + LOOKUP_STAGES[:-1], LOOKUP_STAGES,
                                              STAGE_CHUNK_SCALE)
@@ -1112,6 +1227,12 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     n_hypotheses, n_promising = search.hypotheses, len(pool.groups)
     full = check.full_fits
     n_groups = keys.groups
+    if pair_search is not None:
+        n_hypotheses += pair_search.hypotheses
+        n_promising += len(pair_search.pool.groups)
+        tried += pair_search.tried
+        skipped += pair_search.skipped
+        search.cut = search.cut or pair_search.cut
     elapsed = time.perf_counter() - start
     stats = ColdStartStats(n_groups, n_hypotheses, n_promising, tried, skipped, full,
                            len(accepted),

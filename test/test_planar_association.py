@@ -1,0 +1,123 @@
+"""Planar-motion cold start without ids (issue 19): pair hypotheses, one plane, twins."""
+
+import math
+
+import numpy as np
+
+from uncal_localizer.core.association import build_index, localize_anonymous
+from uncal_localizer.core.association import cold_start
+from uncal_localizer.core.association.planar import (image_pairs, landmark_pairs,
+                                                     pair_hypotheses)
+from uncal_localizer.core.association.scenes import (anonymous_frame, PLANAR_MOUNT, ROOM,
+                                                     room_faces, room_map)
+from uncal_localizer.core.candidate import Intrinsics
+from uncal_localizer.core.planar import planar_candidate, planar_crb, planar_from_candidate
+
+
+def _error_and_bound(frame, positions, result) -> tuple:
+    """Return the camera's (x, y) error and the planar model's bound on it (free internals)."""
+    true = frame.truth_index >= 0
+    x, y, yaw = planar_from_candidate(frame.camera, PLANAR_MOUNT)
+    bound = planar_crb(x, y, yaw, frame.camera.intrinsics, positions[frame.truth_index[true]],
+                       PLANAR_MOUNT)
+    error = np.linalg.norm(result.pose.camera_position[:2] - frame.camera.camera_position[:2])
+    return error, bound.position_rms
+
+
+def _assert_localized_right(frame, positions, result) -> None:
+    assert result.status == 'localized' and result.pose.method == 'planar'
+    error, bound = _error_and_bound(frame, positions, result)
+    assert error < 3.0 * bound
+    matched = result.association >= 0
+    assert np.count_nonzero(matched) >= 9
+    assert np.array_equal(result.association[matched], frame.truth_index[matched])
+
+
+def test_two_detections_of_two_landmarks_give_the_camera():
+    # Exact pixels: one hypothesis of the true pairs is the camera (x, y, yaw and f) to
+    # within what two regula falsi steps leave of the root (a rough pose: millimetres).
+    positions = np.array([[4.0, 1.0, 2.1], [4.2, 2.5, 1.6], [5.0, 0.0, 0.7]])
+    intrinsics = Intrinsics(500.0, 500.0, 320.0, 240.0)
+    camera = planar_candidate(1.0, 1.5, 0.1, intrinsics, PLANAR_MOUNT)
+    pixels = camera.project(positions)
+    diagonal = math.hypot(640, 480)
+    pairs = np.array([[0, 1], [1, 0], [0, 2]])
+    hypotheses = pair_hypotheses(pixels, positions, PLANAR_MOUNT, (320.0, 240.0), diagonal,
+                                 pairs, np.array([[0, 1]]))
+    centres = -np.einsum('hji,hj->hi', hypotheses.rotation, hypotheses.translation)
+    error = np.linalg.norm(centres - camera.camera_position, axis=1)
+    best = int(np.argmin(error))
+    assert error[best] < 0.005
+    assert abs(hypotheses.focal[best] - 500.0) < 1.0
+    assert np.allclose(hypotheses.rotation[best], camera.rotation, atol=1e-3)
+    assert np.array_equal(pairs[hypotheses.landmarks[best]], [0, 1])
+    # The pairs: nearest landmarks in 3-D both ways round, nearest detections once.
+    assert {(0, 1), (1, 0)} <= set(map(tuple, landmark_pairs(positions, 1).tolist()))
+    detections = image_pairs(pixels, diagonal, neighbours=1)
+    assert np.all(detections[:, 0] < detections[:, 1])
+    assert len(np.unique(detections, axis=0)) == len(detections)
+
+
+def test_a_planar_frame_that_sees_no_complete_stored_group_is_localized():
+    # The index stores co-visible groups of five: this frame sees none of them complete,
+    # so no five-point hypothesis can be right; a pair of detections suffices here.
+    positions = room_map(np.random.default_rng(1), 100)
+    index = build_index(np.arange(100), positions)
+    frame = anonymous_frame(np.random.default_rng(27), positions, camera_in_base=PLANAR_MOUNT)
+    seen = set(frame.truth_index[frame.truth_index >= 0].tolist())
+    assert not any(set(group.tolist()) <= seen for group in index.groups)
+    result = localize_anonymous(index, frame.pixels, frame.image_size, time_budget_s=30.0,
+                                motion='planar', camera_in_base=PLANAR_MOUNT)
+    _assert_localized_right(frame, positions, result)
+
+
+def test_a_planar_pose_of_landmarks_on_one_wall_is_accepted():
+    # Free internals on one plane leave a family of 6-DOF poses, not of planar ones: the
+    # mount fixes it, so under planar motion no landmarks off the plane are required.
+    positions = room_map(np.random.default_rng(1), 100)
+    index = build_index(np.arange(100), positions)
+    frame = anonymous_frame(np.random.default_rng(60), positions, camera_in_base=PLANAR_MOUNT,
+                            min_off_plane=0)
+    assert len(np.unique(room_faces(positions[frame.truth_index[frame.truth_index >= 0]]))) == 1
+    result = localize_anonymous(index, frame.pixels, frame.image_size, time_budget_s=30.0,
+                                motion='planar', camera_in_base=PLANAR_MOUNT)
+    _assert_localized_right(frame, positions, result)
+    assert cold_start.PLANAR_MIN_OFF_PLANE < cold_start.MIN_OFF_PLANE  # 6-DOF still needs 3
+
+
+def test_a_dense_planar_view_keeps_its_close_image_pairs():
+    # Bench room (seed 21, M = 1,000), frame 9: three pairs of true landmarks project
+    # within 15 px of each other, so a rematch that drops every detection with a second
+    # candidate within 3 thresholds kept 6 of 12 and the true hypothesis was refused.
+    scale = math.sqrt(10.0)
+    room = (ROOM[0] * scale, ROOM[1] * scale, ROOM[2])
+    positions = room_map(np.random.default_rng(21), 1000, room)
+    index = build_index(np.arange(1000), positions)
+    rng = np.random.default_rng([21, 2])
+    for _ in range(10):
+        frame = anonymous_frame(rng, positions, room=room, camera_in_base=PLANAR_MOUNT)
+    true = frame.truth_index >= 0
+    projected = frame.camera.project(positions[frame.truth_index[true]])
+    gaps = np.linalg.norm(projected[:, None] - projected[None], axis=2)
+    assert np.count_nonzero(gaps[np.triu_indices(len(gaps), 1)] < 15.0) >= 2
+    result = localize_anonymous(index, frame.pixels, frame.image_size, time_budget_s=30.0,
+                                motion='planar', camera_in_base=PLANAR_MOUNT,
+                                rng=np.random.default_rng(9))
+    _assert_localized_right(frame, positions, result)
+
+
+def test_a_symmetric_map_stays_ambiguous_under_planar_motion():
+    # A half turn about the room's vertical axis keeps heights: the mount cannot tell the
+    # twin poses apart, and the pair search finds both.
+    half = room_map(np.random.default_rng(2), 50)
+    lx, ly, _ = ROOM
+    positions = np.vstack((half, half * [-1.0, -1.0, 1.0] + [lx, ly, 0.0]))
+    index = build_index(np.arange(100), positions)
+    frame = anonymous_frame(np.random.default_rng(5), positions, clutter=0.0, sigma_px=0.3,
+                            camera_in_base=PLANAR_MOUNT)
+    result = localize_anonymous(index, frame.pixels, frame.image_size, sigma_px=0.3,
+                                time_budget_s=30.0, motion='planar',
+                                camera_in_base=PLANAR_MOUNT)
+    assert result.status == 'ambiguous'
+    assert result.pose is None and np.all(result.association == -1)
+    assert len(result.rivals) >= 2
