@@ -103,12 +103,14 @@ MIN_OFF_PLANE = 3
 # were refused by MIN_OFF_PLANE).
 PLANAR_MIN_OFF_PLANE = 0
 REMATCH_GATES = (3.0, 1.0, 1.0)  # x inlier_threshold_px: the rematch rounds
-# Planar motion: rematch rounds wider than this (x inlier_threshold_px) match mutual
-# nearest pairs instead of unique ones. In a dense view two true landmarks often project
-# within the wide round's 3 thresholds of each other and the unique rule drops both (bench
-# rooms, seed 21, M = 1,000: 6 of 12 true matches of a rough pose 2 px off dropped, the
-# frame refused; 11 of 40 frames not found, 0 with mutual matching in that round). The
-# rounds at the inlier threshold keep the unique rule.
+# Planar motion: a rematch round wider than this (x inlier_threshold_px) whose unique
+# matches are fewer than min_inliers matches mutual nearest pairs instead. In a dense view
+# two true landmarks often project within the wide round's 3 thresholds of each other and
+# the unique rule drops both (bench rooms, seed 21, M = 1,000: 6 of 12 true matches of a
+# rough pose 2 px off dropped, the frame refused). Mutual matching in every wide round
+# also took a clutter detection next to a true one in a frame the unique rule localized
+# right (seed 19, M = 1,000): hence only as the fallback. The rounds at the inlier
+# threshold keep the unique rule.
 PLANAR_MUTUAL_GATE = 1.0
 EXTEND_GATE = 3.0  # x inlier_threshold_px: the accepted pose's last rematch (``_extended``)
 # The camera models of the first fit and of the fit after each rematch. The first matches
@@ -888,8 +890,11 @@ class _Checker:
         for gate, name in zip(REMATCH_GATES, REMATCH_MODELS[1:]):
             # A fit of the first matches can predict the others a few thresholds off:
             # match wide first, then at the inlier threshold.
-            association = _guided(camera, positions, pixels, gate * self.threshold, self.tree,
-                                  mutual=self.mount is not None and gate > PLANAR_MUTUAL_GATE)
+            association = _guided(camera, positions, pixels, gate * self.threshold, self.tree)
+            if (self.mount is not None and gate > PLANAR_MUTUAL_GATE
+                    and np.count_nonzero(association >= 0) < self.min_inliers):
+                association = _guided(camera, positions, pixels, gate * self.threshold,
+                                      self.tree, mutual=True)
             if np.count_nonzero(association >= 0) < self.min_inliers:
                 return None
             camera, association = _quick_fit(positions, pixels, association, camera,
