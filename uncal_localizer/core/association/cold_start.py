@@ -47,7 +47,7 @@ from scipy.stats import chi2
 from .five_point import (all_orders, features, invariants, log_jacobian, neighbour_groups,
                          vertex_keys)
 from .index import InvariantIndex, NEARBY_LANDMARKS, quadratic_coefficients
-from .planar import image_pairs, landmark_pairs, pair_hypotheses
+from .planar import image_pairs, landmark_pairs, pair_hypotheses, refine_roots
 from ..cameras import make_camera_model
 from ..candidate import Candidate, Intrinsics
 from ..errors import LocalizationError
@@ -134,10 +134,16 @@ QUICK_ITERATIONS = 15
 # its distance to the group) may stray from the mount's.
 PLANAR_AXIS_TOLERANCE = 0.3
 PLANAR_HEIGHT_TOLERANCE = 0.45
-# Planar motion: the pair search (``planar``) runs first, in chunks of PAIR_CHUNK image pairs
-# interleaved with the verification, for at most PAIR_GENERATION_SHARE of the budget.
+# Planar motion: the pair search (``planar``) runs first, in chunks of PAIR_CHUNK image
+# pairs, for at most PAIR_GENERATION_SHARE of the budget (bench rooms, M = 1,000: all image
+# pairs take 0.3-0.5 s at load 3-4; cut at 0.4 s, the true pair was often not generated).
+# While generating, only hypotheses whose rough support reaches min_inliers +
+# EARLY_EXIT_MARGIN are verified. The screen (SCREEN_LANDMARKS) uses roots refined by
+# PAIR_SCREEN_ITERATIONS regula falsi steps (0: frame 15 of seed 19 lost its true pair
+# there), the survivors ``planar.ROOT_ITERATIONS``.
 PAIR_CHUNK = 4
-PAIR_GENERATION_SHARE = 0.4
+PAIR_GENERATION_SHARE = 0.6
+PAIR_SCREEN_ITERATIONS = 1
 # The pair hypotheses kept (rough support >= min_inliers - FIRST_FIT_SLACK at the coarse
 # gate) are ranked by their support within these shares of the coarse gate (bench rooms,
 # M = 1,000, 40 frames: the best true pair hypothesis ranked first in every frame, tied
@@ -1056,6 +1062,11 @@ class _Search:
                 self.accepted.append(entry)
 
 
+def _rough_of(hyp) -> tuple:
+    """Return the (rotation, translation, f, valid) tuple of ``_rough_support``."""
+    return (hyp.rotation, hyp.translation, hyp.focal, np.isfinite(hyp.translation).all(axis=1))
+
+
 @dataclass(frozen=True)
 class _PairMap:
     """The pair search's stand-in for the index in ``_Search`` and ``_rough_support``."""
@@ -1105,31 +1116,36 @@ def _pair_search(index: InvariantIndex, pixels: np.ndarray, mount: np.ndarray,
                 search.cut = True
             break
         began = time.perf_counter()
+        # The screen on the grid's interpolated roots, the rest on refined ones (most
+        # hypotheses fail the screen: refining them all was half the generation's time).
         hyp = pair_hypotheses(pixels, positions, mount, centre, diagonal, pairs,
                               detection_pairs, np.arange(lo, min(lo + PAIR_CHUNK,
-                                                                 len(detection_pairs))))
-        rough = (hyp.rotation, hyp.translation, hyp.focal,
-                 np.isfinite(hyp.translation).all(axis=1))
-        support = _rough_support(tables, pixels, hyp.landmarks, rough, centre, coarse,
+                                                                 len(detection_pairs))),
+                              iterations=PAIR_SCREEN_ITERATIONS)
+        total = len(hyp)
+        support = _rough_support(tables, pixels, hyp.landmarks, _rough_of(hyp), centre, coarse,
                                  SCREEN_LANDMARKS, table=table)
-        passed = np.flatnonzero(support >= screen)
-        support = _rough_support(tables, pixels, hyp.landmarks[passed],
-                                 tuple(part[passed] for part in rough), centre, coarse,
+        hyp = refine_roots(hyp.subset(support >= screen), pixels, positions, mount, centre,
+                           pairs, detection_pairs)
+        support = _rough_support(tables, pixels, hyp.landmarks, _rough_of(hyp), centre, coarse,
                                  table=table)
-        chosen = passed[support >= needed]
+        hyp = hyp.subset(support >= needed)
         # Ranked by the support within half the coarse gate, ties by a quarter of it: at
         # the coarse gate chance matches tie dozens of false pairs with the true one.
-        rough = tuple(part[chosen] for part in rough)
-        fine, finer = (_rough_support(tables, pixels, hyp.landmarks[chosen], rough, centre,
+        fine, finer = (_rough_support(tables, pixels, hyp.landmarks, _rough_of(hyp), centre,
                                       share * coarse, table=t)
                        for share, t in zip(PAIR_RANK_GATES, fine_tables))
         order = np.lexsort((-finer, -fine))
-        chosen = chosen[order]
+        hyp = hyp.subset(order)
         search.chunk = max(search.chunk, time.perf_counter() - began)
-        search.add(len(hyp), [(hyp.detections[chosen], hyp.landmarks[chosen], fine[order],
-                               hyp.focal[chosen], hyp.rotation[chosen],
-                               hyp.translation[chosen])])
-        search.verify(VERIFY_PER_CHUNK)
+        search.add(total, [(hyp.detections, hyp.landmarks, fine[order], hyp.focal,
+                            hyp.rotation, hyp.translation)])
+        # While generating, only hypotheses that already look strong are verified: the
+        # best of the early chunks are mostly false, and the true one ranks first once
+        # all are in (verifying 8 a chunk cost ~0.3 s a frame at M = 1,000).
+        looks_strong = np.count_nonzero(~search.done & (search.pool.support >= strong))
+        if looks_strong:
+            search.verify(min(VERIFY_PER_CHUNK, int(looks_strong)))
     return search
 
 

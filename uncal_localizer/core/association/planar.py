@@ -53,6 +53,12 @@ class PairHypotheses:
     focal: np.ndarray  # (h,) px
     rotation: np.ndarray  # (h, 3, 3) world -> camera
     translation: np.ndarray  # (h, 3)
+    bracket: np.ndarray  # (h, 4) log f and g at the grid bracket's ends: lo, hi, g_lo, g_hi
+
+    def subset(self, rows) -> 'PairHypotheses':
+        """Return the hypotheses ``rows`` (indices or a mask)."""
+        return PairHypotheses(self.detections[rows], self.landmarks[rows], self.focal[rows],
+                              self.rotation[rows], self.translation[rows], self.bracket[rows])
 
     def __len__(self) -> int:
         """Return the number of hypotheses."""
@@ -99,13 +105,15 @@ def _rays(pixels: np.ndarray, mount: np.ndarray, centre: tuple, focal: np.ndarra
 
 def pair_hypotheses(pixels: np.ndarray, positions: np.ndarray, mount: np.ndarray,
                     centre: tuple, diagonal: float, pairs: np.ndarray,
-                    detection_pairs: np.ndarray, rows=None) -> PairHypotheses:
+                    detection_pairs: np.ndarray, rows=None,
+                    iterations: int = ROOT_ITERATIONS) -> PairHypotheses:
     """
     Return the rough cameras of every (detection pair, landmark pair) whose g has a root.
 
     ``pairs`` (p, 2) ordered landmark rows (``landmark_pairs``), ``detection_pairs``
     (q, 2) detection rows (``image_pairs``; ``rows``: only these of them, default all);
-    ``mount`` the 4x4 T_base_camera.
+    ``mount`` the 4x4 T_base_camera. ``iterations``: regula falsi steps per root (0: the
+    grid's linear interpolation; ``refine_roots`` can refine later, on fewer hypotheses).
     """
     rows = np.arange(len(detection_pairs)) if rows is None else np.asarray(rows, np.int64)
     focal = diagonal * np.asarray(FOCAL_GRID)
@@ -146,21 +154,40 @@ def pair_hypotheses(pixels: np.ndarray, positions: np.ndarray, mount: np.ndarray
         if not len(row):
             continue
         row_p = candidates[row]
-        g0, g1 = g[row, k].astype(float), g[row, k + 1].astype(float)
-        log_f = _bracketed_root(pixels, positions, mount, centre, (i, j), pairs[row_p],
-                                log_focal[k], log_focal[k + 1], g0, g1)
+        bracket = np.column_stack((log_focal[k], log_focal[k + 1], g[row, k], g[row, k + 1]))
         out_det.append(np.full(len(row), number, dtype=np.int64))
         out_lm.append(row_p)
-        out_f.append(np.exp(log_f))
+        out_f.append(bracket)
     if not out_f:
         empty = np.zeros(0, np.int64)
-        return PairHypotheses(empty, empty, np.zeros(0), np.zeros((0, 3, 3)), np.zeros((0, 3)))
+        return PairHypotheses(empty, empty, np.zeros(0), np.zeros((0, 3, 3)), np.zeros((0, 3)),
+                              np.zeros((0, 4)))
     det = np.concatenate(out_det)
     lm = np.concatenate(out_lm)
-    f = np.concatenate(out_f)
-    rotation, translation = _cameras(pixels, positions, mount, centre, detection_pairs[det],
-                                     pairs[lm], f)
-    return PairHypotheses(det, lm, f, rotation, translation)
+    bracket = np.concatenate(out_f).astype(float)
+    return _solved(pixels, positions, mount, centre, pairs, detection_pairs, det, lm, bracket,
+                   iterations)
+
+
+def refine_roots(hypotheses: PairHypotheses, pixels: np.ndarray, positions: np.ndarray,
+                 mount: np.ndarray, centre: tuple, pairs: np.ndarray,
+                 detection_pairs: np.ndarray, iterations: int = ROOT_ITERATIONS
+                 ) -> PairHypotheses:
+    """Return ``hypotheses`` with their roots refined by ``iterations`` regula falsi steps."""
+    return _solved(pixels, positions, mount, centre, pairs, detection_pairs,
+                   hypotheses.detections, hypotheses.landmarks, hypotheses.bracket, iterations)
+
+
+def _solved(pixels, positions, mount, centre, pairs, detection_pairs, det, lm, bracket,
+            iterations) -> PairHypotheses:
+    """Return the hypotheses of the brackets with their roots and cameras."""
+    det_rows, lm_rows = detection_pairs[det], pairs[lm]
+    low, high, g_low, g_high = bracket.T
+    log_f = _bracketed_root(pixels, positions, mount, centre, det_rows, lm_rows, low, high,
+                            g_low, g_high, iterations)
+    f = np.exp(log_f)
+    rotation, translation = _cameras(pixels, positions, mount, centre, det_rows, lm_rows, f)
+    return PairHypotheses(det, lm, f, rotation, translation, bracket)
 
 
 def _robot_points(pixels, positions, mount, centre, det, lm, f) -> np.ndarray:
@@ -174,15 +201,14 @@ def _robot_points(pixels, positions, mount, centre, det, lm, f) -> np.ndarray:
     return rho[:, :, None] * d_b[:, :, :2] / horizontal[:, :, None]
 
 
-def _bracketed_root(pixels, positions, mount, centre, pair, lm, low, high, g_low, g_high,
+def _bracketed_root(pixels, positions, mount, centre, det, lm, low, high, g_low, g_high,
                     iterations: int = ROOT_ITERATIONS) -> np.ndarray:
     """
     Return log f of the root of g in each bracket [low, high] (regula falsi, vectorized).
 
-    ``pair`` the detection rows (i, j), ``lm`` (h, 2) the landmark pairs, ``g_low`` and
+    ``det`` (h, 2) the detection pairs, ``lm`` (h, 2) the landmark pairs, ``g_low`` and
     ``g_high`` of opposite signs.
     """
-    det = np.broadcast_to(np.asarray(pair), lm.shape)
     distance = np.linalg.norm(positions[lm[:, 0], :2] - positions[lm[:, 1], :2], axis=1)
     for _ in range(iterations):
         mid = low + g_low / (g_low - g_high) * (high - low)
