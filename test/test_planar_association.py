@@ -1,15 +1,14 @@
-"""Planar-motion cold start without ids (issue 19): pair hypotheses, one plane, twins."""
+"""Planar-motion cold start without ids (issue 19): pair hypotheses, dense views, twins."""
 
 import math
 
 import numpy as np
 
 from uncal_localizer.core.association import build_index, localize_anonymous
-from uncal_localizer.core.association import cold_start
 from uncal_localizer.core.association.planar import (image_pairs, landmark_pairs,
                                                      pair_hypotheses)
 from uncal_localizer.core.association.scenes import (anonymous_frame, PLANAR_MOUNT, ROOM,
-                                                     room_faces, room_map)
+                                                     room_map)
 from uncal_localizer.core.candidate import Intrinsics
 from uncal_localizer.core.planar import planar_candidate, planar_crb, planar_from_candidate
 
@@ -69,20 +68,6 @@ def test_a_planar_frame_that_sees_no_complete_stored_group_is_localized():
     result = localize_anonymous(index, frame.pixels, frame.image_size, time_budget_s=30.0,
                                 motion='planar', camera_in_base=PLANAR_MOUNT)
     _assert_localized_right(frame, positions, result)
-
-
-def test_a_planar_pose_of_landmarks_on_one_wall_is_accepted():
-    # Free internals on one plane leave a family of 6-DOF poses, not of planar ones: the
-    # mount fixes it, so under planar motion no landmarks off the plane are required.
-    positions = room_map(np.random.default_rng(1), 100)
-    index = build_index(np.arange(100), positions)
-    frame = anonymous_frame(np.random.default_rng(60), positions, camera_in_base=PLANAR_MOUNT,
-                            min_off_plane=0)
-    assert len(np.unique(room_faces(positions[frame.truth_index[frame.truth_index >= 0]]))) == 1
-    result = localize_anonymous(index, frame.pixels, frame.image_size, time_budget_s=30.0,
-                                motion='planar', camera_in_base=PLANAR_MOUNT)
-    _assert_localized_right(frame, positions, result)
-    assert cold_start.PLANAR_MIN_OFF_PLANE < cold_start.MIN_OFF_PLANE  # 6-DOF still needs 3
 
 
 def test_a_dense_planar_view_keeps_its_close_image_pairs():

@@ -31,8 +31,10 @@ Planar motion (the mount known): the pair search of ``planar`` runs first (two d
 imaging two nearby landmarks fix x, y, yaw and f; no complete stored group is needed),
 its hypotheses ranked by rough support at finer gates (PAIR_RANK_GATES) and verified by
 the same ``_Checker``; the five-point search above gets the time it leaves. The
-verification's wide rematch matches mutual nearest pairs (PLANAR_MUTUAL_GATE) and the
-final fit needs no landmarks off the main plane (PLANAR_MIN_OFF_PLANE).
+verification's wide rematch falls back to mutual nearest pairs (PLANAR_MUTUAL_GATE).
+MIN_OFF_PLANE holds under planar motion too: with it relaxed to 0 (the mount fixes the
+one-parameter family of one plane) 2 of the 3 poses it newly accepted had a wrong match
+(bench rooms, seeds 19-21, M = 100 and 1,000, 3 s budget).
 """
 
 from dataclasses import dataclass
@@ -96,12 +98,6 @@ AMBIGUITY_SLACK = 1
 # Free internals need depth: with fewer matched landmarks off the plane holding most of
 # them, a wrong association still fits (bench rooms: fx 1040 for a true 460 px, 3.4 m off).
 MIN_OFF_PLANE = 3
-# Under planar motion the mount fixes that family: the planar model (x, y, yaw and the four
-# internals, 7 unknowns) is determined by one plane's homography (8), so no landmarks off
-# the plane are required (bench rooms, seeds 19-21, M = 100 and 1,000, 3 s budget: 0 of
-# 247 accepted poses wrong; seed 19, M = 1,000: 2 true poses with 2 off-plane landmarks
-# were refused by MIN_OFF_PLANE).
-PLANAR_MIN_OFF_PLANE = 0
 REMATCH_GATES = (3.0, 1.0, 1.0)  # x inlier_threshold_px: the rematch rounds
 # Planar motion: a rematch round wider than this (x inlier_threshold_px) whose unique
 # matches are fewer than min_inliers matches mutual nearest pairs instead. In a dense view
@@ -924,8 +920,7 @@ class _Checker:
             return False  # residuals too large for the noise: a wrong match is being absorbed
         matched_planes = self.index.landmark_plane[association[association >= 0]]
         on_main = np.bincount(matched_planes[matched_planes >= 0]).max(initial=0)
-        least = MIN_OFF_PLANE if self.mount is None else PLANAR_MIN_OFF_PLANE
-        return len(matched_planes) - on_main >= least
+        return len(matched_planes) - on_main >= MIN_OFF_PLANE
 
     def _extended(self, accepted: _Accepted) -> _Accepted:
         """
