@@ -26,6 +26,15 @@ best-first, interleaved with their generation (``_Search``):
 A hypothesis already explained by an accepted pose is skipped. When two accepted poses
 associate the detections differently and explain about as many of them, the answer is
 ``ambiguous`` (no pose): a symmetric map is refused, never guessed.
+
+Planar motion (the mount known): the pair search of ``planar`` runs first (two detections
+imaging two nearby landmarks fix x, y, yaw and f; no complete stored group is needed),
+its hypotheses ranked by rough support at finer gates (PAIR_RANK_GATES) and verified by
+the same ``_Checker``; the five-point search above gets the time it leaves. The
+verification's wide rematch falls back to mutual nearest pairs (PLANAR_MUTUAL_GATE).
+MIN_OFF_PLANE holds under planar motion too: with it relaxed to 0 (the mount fixes the
+one-parameter family of one plane) 2 of the 3 poses it newly accepted had a wrong match
+(bench rooms, seeds 19-21, M = 100 and 1,000, 3 s budget).
 """
 
 from dataclasses import dataclass
@@ -39,7 +48,8 @@ from scipy.stats import chi2
 
 from .five_point import (all_orders, features, invariants, log_jacobian, neighbour_groups,
                          vertex_keys)
-from .index import InvariantIndex, quadratic_coefficients
+from .index import InvariantIndex, NEARBY_LANDMARKS, quadratic_coefficients
+from .planar import image_pairs, landmark_pairs, pair_hypotheses, refine_roots
 from ..cameras import make_camera_model
 from ..candidate import Candidate, Intrinsics
 from ..errors import LocalizationError
@@ -89,6 +99,15 @@ AMBIGUITY_SLACK = 1
 # them, a wrong association still fits (bench rooms: fx 1040 for a true 460 px, 3.4 m off).
 MIN_OFF_PLANE = 3
 REMATCH_GATES = (3.0, 1.0, 1.0)  # x inlier_threshold_px: the rematch rounds
+# Planar motion: a rematch round wider than this (x inlier_threshold_px) whose unique
+# matches are fewer than min_inliers matches mutual nearest pairs instead. In a dense view
+# two true landmarks often project within the wide round's 3 thresholds of each other and
+# the unique rule drops both (bench rooms, seed 21, M = 1,000: 6 of 12 true matches of a
+# rough pose 2 px off dropped, the frame refused). Mutual matching in every wide round
+# also took a clutter detection next to a true one in a frame the unique rule localized
+# right (seed 19, M = 1,000): hence only as the fallback. The rounds at the inlier
+# threshold keep the unique rule.
+PLANAR_MUTUAL_GATE = 1.0
 EXTEND_GATE = 3.0  # x inlier_threshold_px: the accepted pose's last rematch (``_extended``)
 # The camera models of the first fit and of the fit after each rematch. The first matches
 # lie mostly on the group's plane, where free internals leave a one-parameter family of
@@ -111,6 +130,21 @@ QUICK_ITERATIONS = 15
 # its distance to the group) may stray from the mount's.
 PLANAR_AXIS_TOLERANCE = 0.3
 PLANAR_HEIGHT_TOLERANCE = 0.45
+# Planar motion: the pair search (``planar``) runs first, in chunks of PAIR_CHUNK image
+# pairs, for at most PAIR_GENERATION_SHARE of the budget (bench rooms, M = 1,000: all image
+# pairs take 0.3-0.5 s at load 3-4; cut at 0.4 s, the true pair was often not generated).
+# While generating, only hypotheses whose rough support reaches min_inliers +
+# EARLY_EXIT_MARGIN are verified. The screen (SCREEN_LANDMARKS) uses roots refined by
+# PAIR_SCREEN_ITERATIONS regula falsi steps (0: frame 15 of seed 19 lost its true pair
+# there), the survivors ``planar.ROOT_ITERATIONS``.
+PAIR_CHUNK = 4
+PAIR_GENERATION_SHARE = 0.6
+PAIR_SCREEN_ITERATIONS = 1
+# The pair hypotheses kept (rough support >= min_inliers - FIRST_FIT_SLACK at the coarse
+# gate) are ranked by their support within these shares of the coarse gate (bench rooms,
+# M = 1,000, 40 frames: the best true pair hypothesis ranked first in every frame, tied
+# with at most 6 others; at the coarse gate up to 175 false ones ranked above or level).
+PAIR_RANK_GATES = (0.5, 0.25)
 # After a pose is accepted, hypotheses of rough support at least its own minus this are
 # still verified (a symmetric twin's rough support is as high).
 RIVAL_SUPPORT_SLACK = 2
@@ -888,6 +922,10 @@ class _Checker:
             # A fit of the first matches can predict the others a few thresholds off:
             # match wide first, then at the inlier threshold.
             association = _guided(camera, positions, pixels, gate * self.threshold, self.tree)
+            if (self.mount is not None and gate > PLANAR_MUTUAL_GATE
+                    and np.count_nonzero(association >= 0) < self.min_inliers):
+                association = _guided(camera, positions, pixels, gate * self.threshold,
+                                      self.tree, mutual=True)
             if np.count_nonzero(association >= 0) < self.min_inliers:
                 return None
             camera, association = _quick_fit(positions, pixels, association, camera,
@@ -1048,6 +1086,93 @@ class _Search:
                 self.accepted.append(entry)
 
 
+def _rough_of(hyp) -> tuple:
+    """Return the (rotation, translation, f, valid) tuple of ``_rough_support``."""
+    return (hyp.rotation, hyp.translation, hyp.focal, np.isfinite(hyp.translation).all(axis=1))
+
+
+@dataclass(frozen=True)
+class _PairMap:
+    """The pair search's stand-in for the index in ``_Search`` and ``_rough_support``."""
+
+    groups: np.ndarray  # (p, 2) landmark pairs (A, B)
+    positions: np.ndarray
+    group_nearby: np.ndarray  # (p, k) the landmarks nearest A, nearest first
+
+
+@dataclass(frozen=True)
+class _PairRows:
+    """The pair search's stand-in for the image keys in ``_Search``: detection pairs."""
+
+    rows: np.ndarray  # (q, 2)
+
+
+def _pair_search(index: InvariantIndex, pixels: np.ndarray, mount: np.ndarray,
+                 check: '_Checker', accepted: list, start: float, budget: float,
+                 max_tried: int, strong: int, table: np.ndarray) -> '_Search':
+    """
+    Return the planar pair search after its generation (``planar.pair_hypotheses``).
+
+    Each chunk's hypotheses are screened and ranked by rough support like the five-point
+    ones (SCREEN_LANDMARKS nearest the pair's first landmark, then NEARBY_LANDMARKS) and
+    merged into the search's pool; its best VERIFY_PER_CHUNK unverified are verified by
+    the same ``_Checker`` after each chunk. A strong pose ends the generation: a symmetric
+    twin (an isometry of the map keeping heights, the only kind the mount cannot tell
+    apart) maps the pair onto a pair of the same distance and heights, nearest neighbours
+    onto nearest neighbours, so it comes from the same image pair with the same support.
+    """
+    positions = index.positions
+    centre, diagonal, coarse = check.centre, check.diagonal, check.coarse
+    pairs = landmark_pairs(positions)
+    k = min(NEARBY_LANDMARKS, len(positions))
+    _, near = cKDTree(positions).query(positions, k=k)
+    near = np.asarray(near, dtype=np.int32).reshape(len(positions), k)
+    tables = _PairMap(pairs, positions, near[pairs[:, 0]])
+    detection_pairs = image_pairs(pixels, diagonal)
+    search = _Search(tables, _PairRows(detection_pairs), check, accepted, start, budget,
+                     max_tried, strong)
+    needed = check.min_inliers - FIRST_FIT_SLACK
+    screen = needed - SCREEN_SLACK
+    fine_tables = [_detection_table(pixels, share * coarse, centre) for share in PAIR_RANK_GATES]
+    for lo in range(0, len(detection_pairs), PAIR_CHUNK):
+        if search.stop_generating(PAIR_GENERATION_SHARE * budget):
+            if not any(a.support >= strong for a in accepted):
+                search.cut = True
+            break
+        began = time.perf_counter()
+        # The screen on the grid's interpolated roots, the rest on refined ones (most
+        # hypotheses fail the screen: refining them all was half the generation's time).
+        hyp = pair_hypotheses(pixels, positions, mount, centre, diagonal, pairs,
+                              detection_pairs, np.arange(lo, min(lo + PAIR_CHUNK,
+                                                                 len(detection_pairs))),
+                              iterations=PAIR_SCREEN_ITERATIONS)
+        total = len(hyp)
+        support = _rough_support(tables, pixels, hyp.landmarks, _rough_of(hyp), centre, coarse,
+                                 SCREEN_LANDMARKS, table=table)
+        hyp = refine_roots(hyp.subset(support >= screen), pixels, positions, mount, centre,
+                           pairs, detection_pairs)
+        support = _rough_support(tables, pixels, hyp.landmarks, _rough_of(hyp), centre, coarse,
+                                 table=table)
+        hyp = hyp.subset(support >= needed)
+        # Ranked by the support within half the coarse gate, ties by a quarter of it: at
+        # the coarse gate chance matches tie dozens of false pairs with the true one.
+        fine, finer = (_rough_support(tables, pixels, hyp.landmarks, _rough_of(hyp), centre,
+                                      share * coarse, table=t)
+                       for share, t in zip(PAIR_RANK_GATES, fine_tables))
+        order = np.lexsort((-finer, -fine))
+        hyp = hyp.subset(order)
+        search.chunk = max(search.chunk, time.perf_counter() - began)
+        search.add(total, [(hyp.detections, hyp.landmarks, fine[order], hyp.focal,
+                            hyp.rotation, hyp.translation)])
+        # While generating, only hypotheses that already look strong are verified: the
+        # best of the early chunks are mostly false, and the true one ranks first once
+        # all are in (verifying 8 a chunk cost ~0.3 s a frame at M = 1,000).
+        looks_strong = np.count_nonzero(~search.done & (search.pool.support >= strong))
+        if looks_strong:
+            search.verify(min(VERIFY_PER_CHUNK, int(looks_strong)))
+    return search
+
+
 def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tuple, *,
                        sigma_px: float = 1.0, inlier_threshold_px: float = 5.0,
                        radius: float = DEFAULT_RADIUS,
@@ -1076,9 +1201,10 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     ``motion='planar'``: a ground robot (base on the map plane z = 0, world z up) with the
     camera on the known mount ``camera_in_base`` (4x4 T_base_camera, as solve_pose). The
     mount fixes the camera's height, pitch and roll, leaving x, y, yaw and the focal
-    length of the rough pose (four unknowns): hypotheses whose rough pose disagrees with
-    the mount (PLANAR_AXIS_TOLERANCE, PLANAR_HEIGHT_TOLERANCE) are dropped before they
-    are ranked, and the accepted pose is solve_pose's planar fit.
+    length of the rough pose (four unknowns): the pair search (``_pair_search``) runs
+    first; five-point hypotheses whose rough pose disagrees with the mount
+    (PLANAR_AXIS_TOLERANCE, PLANAR_HEIGHT_TOLERANCE) are dropped before they are ranked,
+    and the accepted pose is solve_pose's planar fit.
     """
     start = time.perf_counter()
     pixels = np.asarray(pixels, dtype=float)
@@ -1126,6 +1252,11 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     # worse-conditioned image group, ranked first overall).
     # The lookup stages (LOOKUP_STAGES) each pass over all image groups, inner shell first.
     table = _detection_table(pixels, coarse, centre)
+    pair_search = None
+    if mount is not None:
+        pair_search = _pair_search(index, pixels, mount, check, accepted, start,
+                                   time_budget_s, max_hypotheses, search.strong, table)
+        pair_search.verify(None)
     chunks = [((lower, upper), np.arange(lo, min(lo + scale * CHUNK_KEYS, len(keys.reach))))
               for lower, upper, scale in zip((None,) + LOOKUP_STAGES[:-1], LOOKUP_STAGES,
                                              STAGE_CHUNK_SCALE)
@@ -1146,6 +1277,12 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     n_hypotheses, n_promising = search.hypotheses, len(pool.groups)
     full = check.full_fits
     n_groups = keys.groups
+    if pair_search is not None:
+        n_hypotheses += pair_search.hypotheses
+        n_promising += len(pair_search.pool.groups)
+        tried += pair_search.tried
+        skipped += pair_search.skipped
+        search.cut = search.cut or pair_search.cut
     elapsed = time.perf_counter() - start
     stats = ColdStartStats(n_groups, n_hypotheses, n_promising, tried, skipped, full,
                            len(accepted),
