@@ -248,9 +248,69 @@ def camera_to_world_covariance(covariance: np.ndarray, rotation: np.ndarray) -> 
     return g @ covariance @ g.T
 
 
-# Signs of the (ab, 1 + b^2) and (1 + a^2, ab) rows in d(u, v)/d omega (read only).
-_OMEGA_SIGN = np.array([[[-1.0], [-1.0]], [[1.0], [1.0]]])
-_OMEGA_SIGN.flags.writeable = False
+# The pinhole Jacobian as a matrix product: every entry of (u; v) and of the transposed
+# Jacobian is a sum of fx, fy, u0, v0 or 1 times one of the per-point monomials below, so
+# [J^T; u; v] = T(fx, fy, u0, v0) B with B the (9, n) monomials and T a (2 p + 2, 9) table
+# (one matmul instead of a dozen small array operations).
+_MONOMIALS = ('1', 'a', 'b', 'iz', 'a iz', 'b iz', 'a2', 'b2', 'ab')
+_VALUES = ('fx', 'fy', 'u0', 'v0', '1')
+# Rows (J^T row, 0 = u / 1 = v) -> {monomial: (value, sign)}: d/d tau = d/d X_cam, d/d omega
+# = d/d X_cam (-[X_cam]x) (rows -(ab, -(1 + a^2), b) fx and -(1 + b^2, -ab, -a) fy).
+_POSE_ENTRIES = {
+    (0, 0): {'iz': ('fx', 1.0)},
+    (1, 1): {'iz': ('fy', 1.0)},
+    (2, 0): {'a iz': ('fx', -1.0)}, (2, 1): {'b iz': ('fy', -1.0)},
+    (3, 0): {'ab': ('fx', -1.0)}, (3, 1): {'1': ('fy', -1.0), 'b2': ('fy', -1.0)},
+    (4, 0): {'1': ('fx', 1.0), 'a2': ('fx', 1.0)}, (4, 1): {'ab': ('fy', 1.0)},
+    (5, 0): {'b': ('fx', -1.0)}, (5, 1): {'a': ('fy', 1.0)},
+}
+_INTERNAL_ENTRIES = {
+    'free': {(6, 0): {'a': ('1', 1.0)}, (7, 1): {'b': ('1', 1.0)},
+             (8, 0): {'1': ('1', 1.0)}, (9, 1): {'1': ('1', 1.0)}},
+    'square': {(6, 0): {'a': ('1', 1.0)}, (6, 1): {'b': ('1', 1.0)},
+               (7, 0): {'1': ('1', 1.0)}, (8, 1): {'1': ('1', 1.0)}},
+    'focal': {(6, 0): {'a': ('1', 1.0)}, (6, 1): {'b': ('1', 1.0)}},
+    'calibrated': {},
+}
+_PREDICTED_ENTRIES = {0: {'a': ('fx', 1.0), '1': ('u0', 1.0)},
+                      1: {'b': ('fy', 1.0), '1': ('v0', 1.0)}}
+
+
+def _value_map(model: CameraModel) -> Tuple[np.ndarray, np.ndarray]:
+    """Return (E, e) with (fx, fy, u0, v0, 1) = E params + e for the model's parameters."""
+    q = model.n_internals
+    e_matrix = np.zeros((5, q))
+    e_vector = np.zeros(5)
+    e_vector[4] = 1.0
+    fixed = model.fixed
+    if model.name == 'free':
+        e_matrix[:4, :4] = np.eye(4)
+    elif model.name == 'square':
+        e_matrix[0, 0] = e_matrix[1, 0] = e_matrix[2, 1] = e_matrix[3, 2] = 1.0
+    elif model.name == 'focal':
+        e_matrix[0, 0] = e_matrix[1, 0] = 1.0
+        e_vector[2:4] = fixed.u0, fixed.v0
+    else:
+        e_vector[:4] = fixed.fx, fixed.fy, fixed.u0, fixed.v0
+    return e_matrix, e_vector
+
+
+def _projection_table(model: CameraModel) -> Tuple[np.ndarray, np.ndarray]:
+    """Return (A, a0): the flattened table T = A params + a0, (2 p + 2) x 9 entries each."""
+    rows = 6 + model.n_internals
+    linear = np.zeros((2 * rows + 2, len(_MONOMIALS), len(_VALUES)))
+
+    def put(row: int, entries: dict) -> None:
+        for monomial, (value, sign) in entries.items():
+            linear[row, _MONOMIALS.index(monomial), _VALUES.index(value)] = sign
+
+    for (r, c), entries in {**_POSE_ENTRIES, **_INTERNAL_ENTRIES[model.name]}.items():
+        put(2 * r + c, entries)
+    for c, entries in _PREDICTED_ENTRIES.items():
+        put(2 * rows + c, entries)
+    e_matrix, e_vector = _value_map(model)
+    flat = linear.reshape(-1, len(_VALUES))
+    return np.ascontiguousarray(flat @ e_matrix), flat @ e_vector
 
 
 class Projector:
@@ -259,8 +319,10 @@ class Projector:
 
     Works in the inner-loop parameterisation (camera-frame tau, omega, see
     camera_to_world_jacobian) with X_cam = R X + t, so that no per-point rotation enters the
-    Jacobian: d X_cam / d tau = I, d X_cam / d omega = -[X_cam]x. The transposed layout keeps
-    rows contiguous and the constant rows are written once. Returned arrays are fresh.
+    Jacobian: d X_cam / d tau = I, d X_cam / d omega = -[X_cam]x. Every entry is a value of
+    the internals times a monomial of (a, b, 1 / z) (see _MONOMIALS), so the outputs are one
+    product of a small table with the monomials. ``points_t`` may be rebound between calls
+    (same n). Returned arrays are fresh.
     """
 
     def __init__(self, points_t: np.ndarray, model: CameraModel) -> None:
@@ -269,62 +331,31 @@ class Projector:
         self.model = model
         n = points_t.shape[1]
         self.n = n
-        rows = 6 + model.n_internals
-        jac_t = np.zeros((rows, 2 * n))
-        if model.name == 'free':
-            jac_t[8, :n] = 1.0
-            jac_t[9, n:] = 1.0
-        elif model.name == 'square':
-            jac_t[7, :n] = 1.0
-            jac_t[8, n:] = 1.0
-        self._jac_t = jac_t
-        self._view = jac_t.reshape(rows, 2, n)
-        # d(u, v)/d tau diagonal: rows (0, u) and (1, v), at flat offsets 0 and 3 n: one
-        # (2, n) view.
-        self._diagonal = jac_t.reshape(-1)[:4 * n].reshape(4, n)[::3]
-        self._focal, self._centre, self._signed = (np.empty((2, 1)) for _ in range(3))
-        # Rows 3, 4 of the (u, v) blocks: (ab, 1 + b^2) and (1 + a^2, ab), filled per call.
-        self._omega = np.empty((2, 2, n))
-        self._squares = self._omega.reshape(4, n)[2:0:-1]
-        self._omega_sign = _OMEGA_SIGN
-        self._name = model.name
+        self._rows = 6 + model.n_internals
+        self._table, self._table0 = _projection_table(model)
+        self._has_params = model.n_internals > 0
+        monomials = np.empty((len(_MONOMIALS), n))
+        monomials[0] = 1.0
+        self._monomials = monomials
 
     def __call__(self, rotation: np.ndarray, translation: np.ndarray,
                  params: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return (u;v stacked (2n,), depths (n,), J^T (6 + p, 2n)) for X_cam = R X + t."""
-        fx, fy, u0, v0 = self.model.expand(params)
         cam = rotation @ self.points_t
         cam += translation[:, None]
-        iz = 1.0 / cam[2]
-        ab2 = cam[:2] * iz
-        f2 = self._focal
-        f2[0, 0] = fx
-        f2[1, 0] = fy
-        centre = self._centre
-        centre[0, 0] = u0
-        centre[1, 0] = v0
-        predicted = ab2 * f2
-        predicted += centre
-        jv = self._view
-        fiz2 = np.multiply(f2, iz, out=self._diagonal)
-        np.multiply(fiz2, ab2, out=jv[2])
-        np.negative(jv[2], out=jv[2])
-        # d(u, v)/d omega = d(u, v)/d X_cam (-[X_cam]x): rows -(ab, -(1 + a^2), b) fx and
-        # -(1 + b^2, -ab, -a) fy.
-        omega = self._omega
-        np.multiply(ab2[0], ab2[1], out=omega[0, 0])
-        omega[1, 1] = omega[0, 0]
-        squares = np.multiply(ab2, ab2, out=self._squares)
-        squares += 1.0
-        np.multiply(omega, self._omega_sign * f2, out=jv[3:5])
-        signed = self._signed
-        signed[0, 0] = -fx
-        signed[1, 0] = fy
-        np.multiply(ab2[::-1], signed, out=jv[5])
-        name = self._name
-        if name == 'free':
-            jv[6, 0] = ab2[0]
-            jv[7, 1] = ab2[1]
-        elif name == 'square' or name == 'focal':
-            jv[6] = ab2
-        return predicted.ravel(), cam[2], self._jac_t.copy()
+        mono = self._monomials
+        iz = np.divide(1.0, cam[2], out=mono[3])
+        ab = np.multiply(cam[:2], iz, out=mono[1:3])
+        np.multiply(ab, iz, out=mono[4:6])
+        np.multiply(ab, ab, out=mono[6:8])
+        np.multiply(ab[0], ab[1], out=mono[8])
+        if self._has_params:
+            table = self._table @ params
+            table += self._table0
+        else:
+            table = self._table0
+        out = table.reshape(-1, len(_MONOMIALS)) @ mono
+        rows = self._rows
+        n = self.n
+        flat = out.reshape(-1)
+        return flat[2 * rows * n:], cam[2], flat[:2 * rows * n].reshape(rows, 2 * n)
