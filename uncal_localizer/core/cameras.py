@@ -22,6 +22,7 @@ Residual rows are stacked: all u first, then all v.
 """
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Optional, Tuple
 
 import numpy as np
@@ -295,8 +296,14 @@ def _value_map(model: CameraModel) -> Tuple[np.ndarray, np.ndarray]:
     return e_matrix, e_vector
 
 
+@lru_cache(maxsize=64)
 def _projection_table(model: CameraModel) -> Tuple[np.ndarray, np.ndarray]:
-    """Return (A, a0): the flattened table T = A params + a0, (2 p + 2) x 9 entries each."""
+    """
+    Return (A, a0): the flattened table T = A params + a0, (2 p + 2) x 9 entries each.
+
+    Memoised per model (a frozen value; read-only results): a refinement builds a projector
+    per call.
+    """
     rows = 6 + model.n_internals
     linear = np.zeros((2 * rows + 2, len(_MONOMIALS), len(_VALUES)))
 
@@ -310,7 +317,9 @@ def _projection_table(model: CameraModel) -> Tuple[np.ndarray, np.ndarray]:
         put(2 * rows + c, entries)
     e_matrix, e_vector = _value_map(model)
     flat = linear.reshape(-1, len(_VALUES))
-    return np.ascontiguousarray(flat @ e_matrix), flat @ e_vector
+    table, table0 = np.ascontiguousarray(flat @ e_matrix), flat @ e_vector
+    table.flags.writeable = table0.flags.writeable = False
+    return table, table0
 
 
 class Projector:

@@ -19,6 +19,7 @@ d(u, v) / d(a, b) = diag(fx, fy) (L I + 2 L' (a, b)^T (a, b)), L' = k1 + 2 k2 r^
 """
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Optional, Tuple
 
 import numpy as np
@@ -233,100 +234,132 @@ def undistort_pixels(pixels: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
     return np.column_stack((k.fx * ab[:, 0] + k.u0, k.fy * ab[:, 1] + k.v0))
 
 
+# The distorted Jacobian as a matrix product, as cameras.Projector: with the lens L(r^2),
+# its s = 2 dL / dr^2, P = L + s (a^2, b^2), Q = s a b, E = L + s r^2 and F = E + s, every
+# entry of (u; v) and of the transposed Jacobian is fx, fy, u0, v0 or 1 times one of these
+# per-point monomials (C1, C2: the coefficients' factors, r^2 and r^4 for plumb_bob, dL /
+# dlam for the division model). Derivation: d(u, v)/d X_cam = diag(fx, fy) (L I + s (a, b)^T
+# (a, b)) (1 / z) [I | -(a, b)], and d X_cam / d omega = -[X_cam]x.
+_RADIAL_MONOMIALS = ('1', 'a L', 'b L', 'iz P_a', 'iz P_b', 'iz Q', 'iz a E', 'iz b E', 'ab F',
+                     'P_a + a2 E', 'P_b + b2 E', 'a C1', 'b C1', 'a C2', 'b C2')
+_RADIAL_VALUES = ('fx', 'fy', 'u0', 'v0', '1')
+_RADIAL_POSE = {
+    (0, 0): ('iz P_a', 'fx', 1.0), (0, 1): ('iz Q', 'fy', 1.0),
+    (1, 0): ('iz Q', 'fx', 1.0), (1, 1): ('iz P_b', 'fy', 1.0),
+    (2, 0): ('iz a E', 'fx', -1.0), (2, 1): ('iz b E', 'fy', -1.0),
+    (3, 0): ('ab F', 'fx', -1.0), (3, 1): ('P_b + b2 E', 'fy', -1.0),
+    (4, 0): ('P_a + a2 E', 'fx', 1.0), (4, 1): ('ab F', 'fy', 1.0),
+    (5, 0): ('b L', 'fx', -1.0), (5, 1): ('a L', 'fy', 1.0),
+}
+_RADIAL_INTERNALS = {
+    'free': {(6, 0): ('a L', '1', 1.0), (7, 1): ('b L', '1', 1.0), (8, 0): ('1', '1', 1.0),
+             (9, 1): ('1', '1', 1.0)},
+    'square': {(6, 0): ('a L', '1', 1.0), (6, 1): ('b L', '1', 1.0), (7, 0): ('1', '1', 1.0),
+               (8, 1): ('1', '1', 1.0)},
+    'focal': {(6, 0): ('a L', '1', 1.0), (6, 1): ('b L', '1', 1.0)},
+}
+
+
+@lru_cache(maxsize=64)
+def _radial_table(model: 'RadialCameraModel') -> Tuple[np.ndarray, np.ndarray, int]:
+    """Return (A, a0, monomials used): T = A params + a0 over them (memoised, read-only)."""
+    rows = 6 + model.n_internals
+    m = model.n_pinhole
+    used = 11 + 2 * model.terms
+    entries = {**_RADIAL_POSE, **_RADIAL_INTERNALS[model.name]}
+    for j in range(model.terms):
+        entries[(6 + m + j, 0)] = (f'a C{j + 1}', 'fx', 1.0)
+        entries[(6 + m + j, 1)] = (f'b C{j + 1}', 'fy', 1.0)
+    linear = np.zeros((2 * rows + 2, used, len(_RADIAL_VALUES)))
+    for (r, c), (monomial, value, sign) in entries.items():
+        linear[2 * r + c, _RADIAL_MONOMIALS.index(monomial), _RADIAL_VALUES.index(value)] = sign
+    for c, terms in enumerate(((('a L', 'fx'), ('1', 'u0')), (('b L', 'fy'), ('1', 'v0')))):
+        for monomial, value in terms:
+            linear[2 * rows + c, _RADIAL_MONOMIALS.index(monomial),
+                   _RADIAL_VALUES.index(value)] = 1.0
+    # (fx, fy, u0, v0, 1) = E params + e; the coefficients enter through the monomials only.
+    e_matrix = np.zeros((5, m))
+    e_vector = np.zeros(5)
+    e_vector[4] = 1.0
+    if model.name == 'free':
+        e_matrix[:4, :4] = np.eye(4)
+    elif model.name == 'square':
+        e_matrix[0, 0] = e_matrix[1, 0] = e_matrix[2, 1] = e_matrix[3, 2] = 1.0
+    else:
+        e_matrix[0, 0] = e_matrix[1, 0] = 1.0
+        e_vector[2:4] = model.fixed.u0, model.fixed.v0
+    flat = linear.reshape(-1, len(_RADIAL_VALUES))
+    table, table0 = np.ascontiguousarray(flat @ e_matrix), flat @ e_vector
+    table.flags.writeable = table0.flags.writeable = False
+    return table, table0, used
+
+
 class RadialProjector:
     """
     Projection + transposed Jacobian of a RadialCameraModel, the interface of Projector.
 
     ``__call__(R, t, params)`` returns (u; v stacked (2n,), depths (n,), J^T (6 + p, 2n))
-    for X_cam = R X + t with rows (tau, omega, internals, coefficients).
+    for X_cam = R X + t with rows (tau, omega, internals, coefficients): one product of a
+    table of the internals with the per-point monomials (_RADIAL_MONOMIALS).
     """
 
     def __init__(self, points_t: np.ndarray, model: RadialCameraModel) -> None:
-        """Keep the (3, n) points and the model; write the constant Jacobian rows once."""
+        """Keep the (3, n) points and the model; build the table and the monomial buffer."""
         self.points_t = points_t
         self.model = model
         n = points_t.shape[1]
         self.n = n
         self._m = model.n_pinhole
-        rows = 6 + model.n_internals
-        jac_t = np.zeros((rows, 2 * n))
-        view = jac_t.reshape(rows, 2, n)
-        if model.name == 'free':
-            view[8, 0] = 1.0
-            view[9, 1] = 1.0
-        elif model.name == 'square':
-            view[7, 0] = 1.0
-            view[8, 1] = 1.0
-        self._jac_t = jac_t
-        self._view = view
-        self._focal = np.empty((2, 1))
-        self._centre = np.empty((2, 1))
+        self._rows = 6 + model.n_internals
+        self._table, self._table0, used = _radial_table(model)
+        self._used = used
+        monomials = np.empty((used, n))
+        monomials[0] = 1.0
+        self._monomials = monomials
 
     def __call__(self, rotation: np.ndarray, translation: np.ndarray,
                  params: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return (u;v stacked (2n,), depths (n,), J^T (6 + p, 2n)) for X_cam = R X + t."""
-        model, m = self.model, self._m
-        fx, fy, u0, v0 = model.expand(params)
         cam = rotation @ self.points_t
         cam += translation[:, None]
-        x, y, z = cam[0], cam[1], cam[2]
+        z = cam[2]
         iz = 1.0 / z
         ab = cam[:2] * iz
-        a, b = ab[0], ab[1]
-        r2 = a * a + b * b
-        lens, slope, lens_terms = self._lens(r2, params)
-        focal = self._focal
-        focal[0, 0], focal[1, 0] = fx, fy
-        centre = self._centre
-        centre[0, 0], centre[1, 0] = u0, v0
-        scaled = ab * lens
-        predicted = scaled * focal
-        predicted += centre
-        jv = self._view
-        # d(u, v)/d X_cam = diag(fx, fy) (L I + L'' (a, b)^T (a, b)) (1 / z) [I | -(a, b)]
-        # with L'' = 2 dL / dr^2 (plumb_bob: 2 (k1 + 2 k2 r^2)): rows (m11, m12,
-        # -(m11 a + m12 b)) / z for u.
-        fiz = focal * iz
-        fiz_u, fiz_v = fiz[0], fiz[1]
-        sab = slope * ab
-        sa = sab[0]
-        g0, g1, g2 = jv[0], jv[1], jv[2]
-        sab_cross = sa * b
-        np.multiply(fiz_u, lens + sa * a, out=g0[0])
-        np.multiply(fiz_v, sab_cross, out=g0[1])
-        np.multiply(fiz_u, sab_cross, out=g1[0])
-        np.multiply(fiz_v, lens + sab[1] * b, out=g1[1])
-        np.multiply(fiz * ab, -(lens + slope * r2), out=g2)
-        # d X_cam / d omega = -[X_cam]x
-        np.subtract(g2 * y, g1 * z, out=jv[3])
-        np.subtract(g0 * z, g2 * x, out=jv[4])
-        np.subtract(g1 * x, g0 * y, out=jv[5])
-        name = model.name
-        if name == 'free':
-            jv[6, 0] = scaled[0]
-            jv[7, 1] = scaled[1]
-        elif name == 'square' or name == 'focal':
-            jv[6] = scaled
-        radial = ab * focal
-        self._coefficient_columns(jv, m, radial, r2, lens_terms)
-        return predicted.ravel(), z, self._jac_t.copy()
+        ab2 = ab * ab
+        r2 = ab2[0] + ab2[1]
+        lens, slope, first = self._lens(r2, params)
+        mono = self._monomials
+        np.multiply(ab, lens, out=mono[1:3])
+        p_ab = ab2 * slope
+        p_ab += lens
+        np.multiply(p_ab, iz, out=mono[3:5])
+        cross = ab[0] * ab[1]
+        np.multiply(cross * slope, iz, out=mono[5])
+        e = slope * r2
+        e += lens
+        np.multiply(ab * iz, e, out=mono[6:8])
+        np.multiply(cross, e + slope, out=mono[8])
+        np.multiply(ab2, e, out=mono[9:11])
+        mono[9:11] += p_ab
+        coefficient = np.multiply(ab, first, out=mono[11:13])
+        if self._used > 13:
+            np.multiply(coefficient, r2, out=mono[13:15])
+        table = self._table @ params[:self._m]
+        table += self._table0
+        out = table.reshape(-1, self._used) @ mono
+        rows = self._rows
+        n = self.n
+        flat = out.reshape(-1)
+        return flat[2 * rows * n:], z, flat[:2 * rows * n].reshape(rows, 2 * n)
 
     def _lens(self, r2: np.ndarray, params: np.ndarray) -> tuple:
-        """Return (L, 2 dL / dr^2, extra) of plumb_bob at r^2 (``extra``: unused)."""
+        """Return (L, 2 dL / dr^2, the k1 column's factor r^2) of plumb_bob at r^2."""
         m = self._m
         k1 = float(params[m])
         if self.model.terms == 1:  # k2 = 0: the same numbers, four array operations fewer
-            return 1.0 + r2 * k1, 2.0 * k1, None
+            return 1.0 + r2 * k1, 2.0 * k1, r2
         k2 = float(params[m + 1])
-        return 1.0 + r2 * (k1 + k2 * r2), 2.0 * (k1 + 2.0 * k2 * r2), None
-
-    def _coefficient_columns(self, jv, m: int, radial: np.ndarray, r2: np.ndarray,
-                             extra) -> None:
-        """Write d(u, v)/d(k1, k2) = (fx a, fy b) r^2 (r^4) given ``radial`` = (fx a, fy b)."""
-        radial *= r2
-        jv[6 + m] = radial
-        if self.model.terms > 1:
-            np.multiply(radial, r2, out=jv[7 + m])
+        return 1.0 + r2 * (k1 + k2 * r2), 2.0 * (k1 + 2.0 * k2 * r2), r2
 
 
 @dataclass(frozen=True)
@@ -432,12 +465,6 @@ class DivisionProjector(RadialProjector):
         """Return (L, 2 dL / dr^2, dL / dlam) of the division lens at r^2."""
         lens, slope, derivative = division_lens(r2, float(params[self._m]))
         return lens, 2.0 * slope, derivative
-
-    def _coefficient_columns(self, jv, m: int, radial: np.ndarray, r2: np.ndarray,
-                             extra) -> None:
-        """Write d(u, v)/d lam = (fx a, fy b) dL / dlam."""
-        radial *= extra
-        jv[6 + m] = radial
 
 
 def conversion_radii(intrinsics: Intrinsics, image_size=None, pixels=None) -> np.ndarray:
