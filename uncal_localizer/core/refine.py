@@ -32,6 +32,7 @@ failures into ConvergenceError / PointsBehindCameraError.
 """
 
 from dataclasses import dataclass
+from functools import lru_cache
 import math
 from typing import Optional, Tuple
 
@@ -91,6 +92,14 @@ class RefineResult:
         return np.sqrt(np.einsum('ij,ij->i', self.residuals, self.residuals))
 
 
+@lru_cache(maxsize=32)
+def _identity(size: int) -> np.ndarray:
+    """Return the read-only identity of ``size`` (dposv copies its right-hand side)."""
+    identity = np.eye(size)
+    identity.flags.writeable = False
+    return identity
+
+
 def robust_weights(norms_sq: np.ndarray, loss: str, scale: float):
     """Return (rho(s), IRLS weight rho'(s) / (2 s)) for squared residual norms s^2."""
     if loss == 'linear':
@@ -137,7 +146,8 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
     obs = np.asarray(pixels, dtype=float)
     n = pts.shape[0]
     observed = np.ascontiguousarray(obs.T).ravel()
-    if sigmas is None and mask is None:
+    unit = sigmas is None and mask is None
+    if unit:
         base2 = np.ones(2 * n)
         base = base2[:n]
     elif sigmas is None:
@@ -171,13 +181,17 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
     def evaluate(pred):
         res = pred - observed
         if linear:
-            return res, float(res @ (base2 * res)), base2
-        norms_sq = res[:n] ** 2 + res[n:] ** 2
+            # Unit weights: base2 * res is res itself, so the same dot product.
+            return res, float(res @ res if unit else res @ (base2 * res)), base2
+        squares = res * res
+        norms_sq = squares[:n] + squares[n:]
         if norms_sq.max() <= loss_scale_sq:  # every point inside the loss's quadratic core
             return res, float(base @ norms_sq), base2
         rho, w_rob = robust_weights(norms_sq, robust_loss, loss_scale_px)
-        w = base * w_rob
-        return res, float(base @ rho), np.concatenate((w, w))
+        w = np.empty(2 * n)
+        np.multiply(base, w_rob, out=w[:n])
+        w[n:] = w[:n]
+        return res, float(base @ rho), w
 
     internals = slice(6, p_total)
     if prior is not None:
@@ -209,13 +223,14 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
     previous_decrease = 0.0
     stride = p_total + 1
 
-    def diagonal_of(matrix):
-        return matrix.reshape(-1)[::stride]
-
     while status == 'converged' and cost > cost_floor:
-        jw = jac * weight2
-        hessian = jw @ jac.T
-        gradient = jw @ residual
+        if unit and weight2 is base2:  # unit weights: J W is J
+            hessian = jac @ jac.T
+            gradient = jac @ residual
+        else:
+            jw = jac * weight2
+            hessian = jw @ jac.T
+            gradient = jw @ residual
         if prior is not None:
             hessian[internals, internals] += prior_information
             gradient[internals] += prior_information @ (params - prior_mean)
@@ -224,7 +239,7 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
         accepted = False
         while True:
             damped = hessian.copy()
-            diagonal_of(damped)[...] += lam * damping
+            damped.reshape(-1)[::stride] += lam * damping
             _, step, info = _dposv(damped, gradient, overwrite_a=1)
             if info == 0:
                 step = -step
@@ -284,7 +299,7 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
     if scale_covariance:
         rss = float(residual @ (weight2 * residual))
         sigma2 = rss / dof if dof > 0 else float('nan')
-    _, inverse, info = _dposv(hessian, np.eye(p_total))
+    _, inverse, info = _dposv(hessian, _identity(p_total))
     if info == 0:
         covariance = camera_to_world_covariance(sigma2 * inverse, rotation)
     else:
