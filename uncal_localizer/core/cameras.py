@@ -368,3 +368,24 @@ class Projector:
         n = self.n
         flat = out.reshape(-1)
         return flat[2 * rows * n:], cam[2], flat[:2 * rows * n].reshape(rows, 2 * n)
+
+    def with_k1_row(self, rotation: np.ndarray, translation: np.ndarray,
+                    params: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """
+        Return __call__'s outputs with J^T's row of a plumb_bob k1 at k1 = 0 appended.
+
+        That row is d(u, v)/dk1 = (fx a r^2, fy b r^2): the Jacobian of the model with one
+        radial coefficient at zero distortion (``radial.RadialProjector`` at k1 = 0), which
+        the score test of k1 at a pinhole fit needs, at the pinhole projection's cost.
+        """
+        predicted, depth, jac_t = self(rotation, translation, params)
+        mono = self._monomials
+        fx, fy, _, _ = self.model.expand(params)
+        rows = self._rows
+        out = np.empty((rows + 1, 2 * self.n))
+        out[:rows] = jac_t
+        row = out[rows].reshape(2, self.n)
+        np.multiply(mono[1:3], mono[6] + mono[7], out=row)
+        row[0] *= fx
+        row[1] *= fy
+        return predicted, depth, out

@@ -28,6 +28,7 @@ import math
 from typing import Optional
 
 import numpy as np
+from scipy.linalg.lapack import dgesv as _dgesv
 from scipy.special import chdtri as _chdtri, fdtri as _fdtri
 
 from .cameras import CameraModel
@@ -191,37 +192,47 @@ def radial_score(points, pixels, estimate, pinhole: CameraModel, sigmas,
     ``terms=2``: the same test of k2 = 0 at a radial1 fit (its k1 held in the others).
     """
     inliers = np.asarray(estimate.inliers, dtype=bool)
-    model = RadialCameraModel(pinhole.name, pinhole.fixed, terms)
     pts, pix = (points, pixels) if inliers.all() else (points[inliers], pixels[inliers])
     n = len(pts)
     dof = 2 * n - pinhole.n_parameters - (terms - 1)
     if dof <= 1:
         return 0.0, dof
-    projector = model.projector(np.ascontiguousarray(pts.T))
-    params = model.pack(estimate.intrinsics)
-    params[-1] = 0.0
-    predicted, _, jac_t = projector(np.asarray(estimate.rotation, dtype=float),
-                                    np.asarray(estimate.translation, dtype=float), params)
+    rotation = np.asarray(estimate.rotation, dtype=float)
+    translation = np.asarray(estimate.translation, dtype=float)
+    if terms == 1:
+        # k1 = 0: the pinhole projection with the k1 row (the radial model's Jacobian there).
+        projector = pinhole.projector(np.ascontiguousarray(pts.T))
+        predicted, _, jac_t = projector.with_k1_row(rotation, translation,
+                                                    pinhole.pack(estimate.intrinsics))
+    else:
+        model = RadialCameraModel(pinhole.name, pinhole.fixed, terms)
+        params = model.pack(estimate.intrinsics)
+        params[-1] = 0.0
+        predicted, _, jac_t = model.projector(np.ascontiguousarray(pts.T))(
+            rotation, translation, params)
     residual = predicted - np.ascontiguousarray(pix.T).ravel()
     if sigmas is None:
-        # Unit weights: J W is a copy of J (a copy, so that J W J^T stays a general product).
-        jw = jac_t.copy()
+        hessian = jac_t @ jac_t.T
+        gradient = jac_t @ residual
         rss = float(residual @ residual)
     else:
         w = 1.0 / np.square(np.asarray(sigmas, dtype=float)[inliers])
         weight = np.concatenate((w, w))
         jw = jac_t * weight
         rss = float(residual @ (weight * residual))
-    hessian = jw @ jac_t.T
-    gradient = jw @ residual
+        hessian = jw @ jac_t.T
+        gradient = jw @ residual
     sigma2 = 1.0 if sigmas is not None else rss / dof
     if not sigma2 > 0.0:
         return 0.0, dof
     others = hessian[:-1, :-1]
     cross = hessian[:-1, -1]
-    try:
-        solved = np.linalg.solve(others, np.column_stack((gradient[:-1], cross)))
-    except np.linalg.LinAlgError:
+    right = np.empty((len(cross), 2), order='F')
+    right[:, 0] = gradient[:-1]
+    right[:, 1] = cross
+    # LAPACK's gesv as np.linalg.solve calls it, without its ~10 us of wrapper.
+    _, _, solved, info = _dgesv(others, right, overwrite_a=0, overwrite_b=1)
+    if info != 0:
         return 0.0, dof
     effective = float(gradient[-1] - cross @ solved[:, 0])
     variance = float(hessian[-1, -1] - cross @ solved[:, 1])
