@@ -169,10 +169,12 @@ def check_distortion(points: np.ndarray, pinhole: CameraModel, distortion: str) 
 
 def _monotonic(intrinsics: RadialIntrinsics, points, candidate: Candidate) -> bool:
     """Return whether the distortion keeps radii increasing out to the farthest landmark."""
+    k1, k2 = distortion_coefficients(intrinsics)
+    if not (k1 or k2):
+        return True  # no distortion (or a division lens, whose k are not plumb_bob's)
     cam = points @ candidate.rotation.T + candidate.translation
     ab = cam[:, :2] / cam[:, 2:3]
     r2 = float(np.max(np.einsum('ij,ij->i', ab, ab)))
-    k1, k2 = distortion_coefficients(intrinsics)
     return 1.0 + 3.0 * k1 * r2 + 5.0 * k2 * r2 * r2 > 0.0 and 1.0 + r2 * (k1 + k2 * r2) > 0.0
 
 
@@ -819,7 +821,7 @@ def publish(estimate, image_size, pixels, statistic=None, threshold=None):
     coefficients, jacobian = division_to_plumb_bob(lam, radii)
     k1, k2 = (float(c) for c in coefficients)
     distortion = DistortionEstimate('radial2', np.array([k1, k2]),
-                                    float(old.covariance[0, 0]) * np.outer(jacobian, jacobian),
+                                    float(old.covariance[0, 0]) * (jacobian[:, None] * jacobian),
                                     statistic, threshold, solved_in='division',
                                     solved_coefficients=np.array([lam]))
     published = RadialIntrinsics(intrinsics.fx, intrinsics.fy, intrinsics.u0, intrinsics.v0,

@@ -387,6 +387,9 @@ CONVERSION_GRID = (9, 7)
 # Radii kept for the conversion: 1 + lam r_d^2 at least this (r_u at most twice r_d).
 CONVERSION_HORIZON = 0.5
 _GRID_U, _GRID_V = (np.linspace(0.0, 1.0, count) for count in CONVERSION_GRID)
+# The grid's (u, v) pairs on the unit image, v-major (the order of the radii).
+_GRID_PAIRS = np.column_stack((np.tile(_GRID_U, len(_GRID_V)), np.repeat(_GRID_V, len(_GRID_U))))
+_GRID_PAIRS.flags.writeable = False
 
 
 def division_lens(r2: np.ndarray, lam: float) -> tuple:
@@ -477,8 +480,14 @@ def conversion_radii(intrinsics: Intrinsics, image_size=None, pixels=None) -> np
     """
     k = intrinsics
     if image_size is not None:
-        low, high = (0.0, 0.0), (float(image_size[0]), float(image_size[1]))
-    elif pixels is not None and len(pixels):
+        # The grid (low = 0) and the landmarks in one pass: (offset - centre) / focal, r^2.
+        scale = np.array((float(image_size[0]), float(image_size[1])))
+        grid = _GRID_PAIRS * scale
+        if pixels is not None and len(pixels):
+            grid = np.concatenate((grid, np.asarray(pixels, dtype=float)))
+        ab = (grid - np.array((k.u0, k.v0))) / np.array((k.fx, k.fy))
+        return np.einsum('ij,ij->i', ab, ab)
+    if pixels is not None and len(pixels):
         low, high = np.min(pixels, axis=0), np.max(pixels, axis=0)
     else:
         raise LocalizationError('the plumb_bob conversion needs the image size or pixels')
@@ -501,19 +510,23 @@ def _nearest_plumb_bob(lam: np.ndarray, q: np.ndarray) -> np.ndarray:
     m = 1 / (1 + s)^2, [[sum w m, sum w q m^2], [., sum w q^2 m^3]] (k1, k2) =
     lam (sum w, sum w q m).
     """
-    s = lam[:, None] * q[None, :]
+    s = lam[:, None] * q
     one = 1.0 + s
     m = 1.0 / (one * one)
-    g = (1.0 - s) * m
-    w = q * q * q * g * g * m * m
+    gm = (1.0 - s) * m
+    gm *= m
+    w = gm * gm
+    w *= q * q * q
     wm = w * m
     qm = q * m
     a = wm.sum(1)
     wmq = wm * qm
     b = wmq.sum(1)
-    c = (wmq * qm).sum(1)
+    wmq *= qm
+    c = wmq.sum(1)
     y0 = lam * w.sum(1)
-    y1 = lam * (w * qm).sum(1)
+    w *= qm
+    y1 = lam * w.sum(1)
     # The 2 x 2 solves in scalars (the same IEEE operations as on the arrays, fewer calls);
     # a singular one on the arrays, which give inf / NaN where Python would raise.
     out = []
