@@ -519,14 +519,15 @@ def _nearest_plumb_bob(lam: np.ndarray, q: np.ndarray) -> np.ndarray:
     w *= q * q * q
     wm = w * m
     qm = q * m
-    a = wm.sum(1)
+    total = np.add.reduce  # ndarray.sum without its wrapper
+    a = total(wm, 1)
     wmq = wm * qm
-    b = wmq.sum(1)
+    b = total(wmq, 1)
     wmq *= qm
-    c = wmq.sum(1)
-    y0 = lam * w.sum(1)
+    c = total(wmq, 1)
+    y0 = lam * total(w, 1)
     w *= qm
-    y1 = lam * w.sum(1)
+    y1 = lam * total(w, 1)
     # The 2 x 2 solves in scalars (the same IEEE operations as on the arrays, fewer calls);
     # a singular one on the arrays, which give inf / NaN where Python would raise.
     out = []

@@ -45,6 +45,8 @@ from .errors import ConvergenceError, PointsBehindCameraError
 from .rotations import exp_so3
 
 ROBUST_LOSSES = ('linear', 'huber', 'cauchy')
+# The reductions that ndarray.sum / max / min call, without their Python-level wrappers.
+_sum, _maximum, _minimum = np.add.reduce, np.maximum.reduce, np.minimum.reduce
 # Predicted decrease (in units of the residual variance) below which the last step is
 # applied on the linearised model instead of being re-evaluated: a step of < 0.32 std...
 FINAL_STEP_TOLERANCE = 0.1
@@ -176,7 +178,7 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
     projector = model.projector(np.ascontiguousarray(pts.T))
 
     def in_front(depth):
-        return depth.min() > 0.0 if all_active else bool((depth[active] > 0.0).all())
+        return _minimum(depth) > 0.0 if all_active else bool((depth[active] > 0.0).all())
 
     def evaluate(pred):
         res = pred - observed
@@ -185,7 +187,7 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
             return res, float(res @ res if unit else res @ (base2 * res)), base2
         squares = res * res
         norms_sq = squares[:n] + squares[n:]
-        if norms_sq.max() <= loss_scale_sq:  # every point inside the loss's quadratic core
+        if _maximum(norms_sq) <= loss_scale_sq:  # every point inside the loss's quadratic core
             return res, float(base @ norms_sq), base2
         rho, w_rob = robust_weights(norms_sq, robust_loss, loss_scale_px)
         w = np.empty(2 * n)
@@ -235,7 +237,7 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
             hessian[internals, internals] += prior_information
             gradient[internals] += prior_information @ (params - prior_mean)
         diagonal = hessian.diagonal()
-        damping = diagonal + 1e-12 * float(diagonal.sum())
+        damping = diagonal + 1e-12 * float(_sum(diagonal))
         accepted = False
         while True:
             damped = hessian.copy()
@@ -314,7 +316,7 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
     residuals_2d = residual.reshape(2, n).T
     squared = residual * residual
     if all_active:
-        rms = math.sqrt(float(squared.sum()) / n) if n else float('nan')
+        rms = math.sqrt(float(_sum(squared)) / n) if n else float('nan')
     else:
         rms = float(np.sqrt((squared[:n] + squared[n:])[active].sum() / n_active)) \
             if n_active else float('nan')
