@@ -31,7 +31,7 @@ front of the starting pose), 'diverged' (non-finite cost). ``raise_on_failure`` 
 failures into ConvergenceError / PointsBehindCameraError.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 import math
 from typing import Optional, Tuple
@@ -78,10 +78,30 @@ class RefineResult:
     residuals: np.ndarray
     weights: np.ndarray
     sigma2: float
-    covariance: np.ndarray
-    pose_covariance: np.ndarray
-    intrinsics_covariance: np.ndarray
     leverage: Optional[np.ndarray] = None
+    # What the covariance is computed from, on first use (most refinements inside the
+    # robust layers never read it): (J, W, information or None, prior information or None,
+    # inverse or None, rotation).
+    _source: Optional[tuple] = field(default=None, repr=False, compare=False)
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Return sigma2 (J^T W J (+ L))^-1 in REP 103 order (module docstring), (p, p)."""
+        cached = self.__dict__.get('_covariance')
+        if cached is None:
+            cached = _covariance(self.sigma2, *self._source)
+            object.__setattr__(self, '_covariance', cached)
+        return cached
+
+    @property
+    def pose_covariance(self) -> np.ndarray:
+        """Return the 6x6 pose block of ``covariance`` (c, phi), marginalised over the rest."""
+        return self.covariance[:6, :6]
+
+    @property
+    def intrinsics_covariance(self) -> np.ndarray:
+        """Return the internals block of ``covariance``, in the model's parameter order."""
+        return self.covariance[6:, 6:]
 
     @property
     def converged(self) -> bool:
@@ -225,7 +245,8 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
     previous_decrease = 0.0
     stride = p_total + 1
 
-    while status == 'converged' and cost > cost_floor:
+    # max_iterations=0 only evaluates: no step would be taken, so none is solved for.
+    while max_iterations > 0 and status == 'converged' and cost > cost_floor:
         if unit and weight2 is base2:  # unit weights: J W is J
             hessian = jac @ jac.T
             gradient = jac @ residual
@@ -291,28 +312,25 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
         hessian = None
         lam = max(lam * 0.125, 1e-9)
 
-    if hessian is None:
-        hessian = (jac * weight2) @ jac.T
-        if prior is not None:
-            hessian[internals, internals] += prior_information
     if scale_covariance is None:
         scale_covariance = sigmas is None
     sigma2 = 1.0
     if scale_covariance:
         rss = float(residual @ (weight2 * residual))
         sigma2 = rss / dof if dof > 0 else float('nan')
-    _, inverse, info = _dposv(hessian, _identity(p_total))
-    if info == 0:
-        covariance = camera_to_world_covariance(sigma2 * inverse, rotation)
-    else:
-        covariance = np.full((p_total, p_total), np.inf)
     blocks = None
-    if leverage and info == 0:
-        spread = inverse @ jac
-        blocks = np.empty((n, 3))
-        np.einsum('ki,ki->i', jac[:, :n], spread[:, :n], out=blocks[:, 0])
-        np.einsum('ki,ki->i', jac[:, n:], spread[:, n:], out=blocks[:, 1])
-        np.einsum('ki,ki->i', jac[:, :n], spread[:, n:], out=blocks[:, 2])
+    inverse = None
+    if leverage:
+        inverse = _information_inverse(jac, weight2, hessian,
+                                       None if prior is None else prior_information)
+        if inverse is not None:
+            spread = inverse @ jac
+            blocks = np.empty((n, 3))
+            np.einsum('ki,ki->i', jac[:, :n], spread[:, :n], out=blocks[:, 0])
+            np.einsum('ki,ki->i', jac[:, n:], spread[:, n:], out=blocks[:, 1])
+            np.einsum('ki,ki->i', jac[:, :n], spread[:, n:], out=blocks[:, 2])
+        else:
+            inverse = False  # not positive definite: the covariance is infinite
     residuals_2d = residual.reshape(2, n).T
     squared = residual * residual
     if all_active:
@@ -322,8 +340,9 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
             if n_active else float('nan')
     candidate = Candidate(rotation, translation, model.unpack(params))
     result = RefineResult(candidate, params, status, iterations, cost, rms, residuals_2d,
-                          weight2[:n], sigma2, covariance, covariance[:6, :6],
-                          covariance[6:, 6:], blocks)
+                          weight2[:n], sigma2, blocks,
+                          (jac, weight2, hessian, None if prior is None else prior_information,
+                           inverse, rotation))
     if raise_on_failure and status != 'converged':
         if status == 'behind_camera':
             raise PointsBehindCameraError(
@@ -333,6 +352,33 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
             f'refinement ended with status {status!r} after {iterations} iterations; '
             'give a closer starting pose, more landmarks or a robust loss')
     return result
+
+
+def _information_inverse(jac, weight2, hessian, prior_information) -> Optional[np.ndarray]:
+    """
+    Return (J^T W J (+ L))^-1 at the end of a refinement, or None if not positive definite.
+
+    ``hessian`` is the information already formed for the last step (before a final
+    linearised step), else None: it is formed from the final Jacobian and weights.
+    """
+    if hessian is None:
+        hessian = (jac * weight2) @ jac.T
+        if prior_information is not None:
+            p = hessian.shape[0]
+            hessian[6:p, 6:p] += prior_information
+    _, inverse, info = _dposv(hessian, _identity(hessian.shape[0]))
+    return inverse if info == 0 else None
+
+
+def _covariance(sigma2: float, jac, weight2, hessian, prior_information, inverse,
+                rotation) -> np.ndarray:
+    """Return a refinement's covariance from what it kept (see RefineResult._source)."""
+    if inverse is None:
+        inverse = _information_inverse(jac, weight2, hessian, prior_information)
+    if inverse is None or inverse is False:
+        p = jac.shape[0]
+        return np.full((p, p), np.inf)
+    return camera_to_world_covariance(sigma2 * inverse, rotation)
 
 
 def camera_position_nees(result: RefineResult, true_position: np.ndarray) -> float:
