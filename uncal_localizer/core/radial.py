@@ -466,8 +466,18 @@ class DivisionProjector(RadialProjector):
 
     def _lens(self, r2: np.ndarray, params: np.ndarray) -> tuple:
         """Return (L, 2 dL / dr^2, dL / dlam) of the division lens at r^2."""
-        lens, slope, derivative = division_lens(r2, float(params[self._m]))
-        return lens, 2.0 * slope, derivative
+        # division_lens's operations, with 2 lam folded into one factor (2 (lam c) is
+        # (2 lam) c exactly).
+        lam = float(params[self._m])
+        disc = 1.0 - (4.0 * lam) * r2
+        np.maximum(disc, DIVISION_MIN_DISCRIMINANT, out=disc)
+        root = np.sqrt(disc, out=disc)
+        one = 1.0 + root
+        lens = 2.0 / one
+        one *= one
+        one *= root
+        common = np.divide(4.0, one, out=one)
+        return lens, (2.0 * lam) * common, r2 * common
 
 
 def conversion_radii(intrinsics: Intrinsics, image_size=None, pixels=None) -> np.ndarray:
