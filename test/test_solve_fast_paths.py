@@ -5,6 +5,9 @@ A solve's speed comes partly from doing the same arithmetic with fewer wrapper c
 seeded Generator made on first draw, memoised critical values, the 1 x 1 Wald solve, the
 plumb_bob conversion's scalar 2 x 2 solves, the 1-D radial camera's normalisation. Each is
 checked here bit for bit against the straightforward form (random and degenerate inputs).
+Others regroup the arithmetic and are checked to rounding: the projectors' table x
+monomials product against the Jacobian written out, the score test's k1 row from the
+pinhole projection, the covariance formed on first read, the conversion radii in one pass.
 """
 
 import math
@@ -15,9 +18,13 @@ from scipy.special import chdtri, fdtri
 
 from uncal_localizer import solve_pose
 from uncal_localizer.core import pose, pose_radial
-from uncal_localizer.core.cameras import make_camera_model
+from uncal_localizer.core.cameras import make_camera_model, project_with_jacobian
 from uncal_localizer.core.candidate import Intrinsics
-from uncal_localizer.core.radial import _nearest_plumb_bob, make_radial_model
+from uncal_localizer.core.radial import (_nearest_plumb_bob, conversion_radii,
+                                         division_lens, DivisionCameraModel,
+                                         make_radial_model)
+from uncal_localizer.core.refine import refine
+from uncal_localizer.core.rotations import exp_so3
 from uncal_localizer.core.solvers import radial1d
 from uncal_localizer.core.synthetic import random_scene, SceneConfig
 
@@ -129,3 +136,151 @@ def test_the_radial_cameras_normalisation_is_the_plain_one():
                                                             np.ones(len(points)))))
         rows = rng.standard_normal((len(points), 3))
         assert np.array_equal(radial1d._row_norms(rows), np.linalg.norm(rows, axis=1))
+
+
+def _pose_and_points(seed: int, n: int = 30):
+    rng = np.random.default_rng(seed)
+    points_t = np.ascontiguousarray((rng.standard_normal((n, 3)) + (0.0, 0.0, 5.0)).T)
+    rotation = exp_so3(0.2 * rng.standard_normal(3))
+    return points_t, rotation, 0.2 * rng.standard_normal(3)
+
+
+def _plain_pinhole(points_t, rotation, translation, fx, fy, u0, v0):
+    """Return (u; v, depths, J^T pose rows) written out point by point (cameras' docstring)."""
+    cam = rotation @ points_t + translation[:, None]
+    a, b, iz = cam[0] / cam[2], cam[1] / cam[2], 1.0 / cam[2]
+    zero = np.zeros_like(a)
+    rows_u = [fx * iz, zero, -fx * a * iz, -fx * a * b, fx * (1.0 + a * a), -fx * b]
+    rows_v = [zero, fy * iz, -fy * b * iz, -fy * (1.0 + b * b), fy * a * b, fy * a]
+    jac_t = np.array([np.concatenate((u, v)) for u, v in zip(rows_u, rows_v)])
+    return np.concatenate((fx * a + u0, fy * b + v0)), cam[2], jac_t, a, b
+
+
+@pytest.mark.parametrize('name', ['free', 'square', 'focal', 'calibrated'])
+def test_the_pinhole_projector_table_gives_the_written_out_jacobian(name):
+    """The table x monomials product is the point-by-point projection and Jacobian."""
+    k = Intrinsics(812.0, 797.0, 331.0, 247.0)
+    model = make_camera_model(name, principal_point=(331.0, 247.0), intrinsics=k)
+    for seed in range(5):
+        points_t, rotation, translation = _pose_and_points(seed)
+        params = model.pack(k)
+        predicted, depth, jac_t = model.projector(points_t)(rotation, translation, params)
+        fx, fy, u0, v0 = model.expand(params)
+        plain, plain_depth, pose_rows, a, b = _plain_pinhole(points_t, rotation, translation,
+                                                             fx, fy, u0, v0)
+        assert np.allclose(predicted, plain, rtol=1e-14, atol=1e-12)
+        assert np.array_equal(depth, plain_depth)
+        assert jac_t.shape == (model.n_parameters, 2 * points_t.shape[1])
+        assert np.allclose(jac_t[:6], pose_rows, rtol=1e-13, atol=1e-10)
+        ones, zeros = np.ones_like(a), np.zeros_like(a)
+        internals = {'free': [(a, zeros), (zeros, b), (ones, zeros), (zeros, ones)],
+                     'square': [(a, b), (ones, zeros), (zeros, ones)],
+                     'focal': [(a, b)], 'calibrated': []}[name]
+        for row, (u, v) in zip(jac_t[6:], internals):
+            assert np.allclose(row, np.concatenate((u, v)), rtol=1e-14, atol=1e-14)
+
+
+@pytest.mark.parametrize('name', ['free', 'square', 'focal'])
+def test_the_k1_row_is_the_radial_projectors_at_zero_distortion(name):
+    pinhole = make_camera_model(name, principal_point=(331.0, 247.0))
+    radial = make_radial_model(pinhole, 'radial1')
+    k = Intrinsics(812.0, 797.0, 331.0, 247.0)
+    points_t, rotation, translation = _pose_and_points(3)
+    params = radial.pack(k)
+    params[-1] = 0.0
+    expected = radial.projector(points_t)(rotation, translation, params)
+    got = pinhole.projector(points_t).with_k1_row(rotation, translation, pinhole.pack(k))
+    for a, b in zip(got, expected):
+        assert a.shape == b.shape
+        assert np.allclose(a, b, rtol=1e-13, atol=1e-10)
+
+
+def test_the_division_projectors_lens_is_division_lens():
+    model = DivisionCameraModel('free', None, 1)
+    projector = model.projector(_pose_and_points(0)[0])
+    r2 = np.linspace(0.0, 2.0, 41)
+    for lam in (-0.8, -0.2, 0.0, 0.1, 0.5):  # 0.5: clamped at the discriminant's floor
+        lens, slope, derivative = division_lens(r2, lam)
+        got = projector._lens(r2, np.array([1.0, 1.0, 0.0, 0.0, lam]))
+        assert np.array_equal(got[0], lens) and np.array_equal(got[2], derivative)
+        assert np.array_equal(got[1], 2.0 * slope)
+
+
+@pytest.mark.parametrize('mask, sigmas', [(False, False), (True, False), (True, True)])
+def test_the_covariance_read_later_is_the_information_inverse(mask, sigmas):
+    """The deferred covariance is sigma2 (J^T W J)^-1 at the fit, in REP 103 order."""
+    points, pixels = _distorted_scene(2, k1=0.0, wrong=0)
+    n = len(points)
+    start = solve_pose(points, pixels, image_size=SIZE, rng=0).as_candidate()
+    chosen = np.arange(n) % 5 != 0 if mask else None
+    sig = np.linspace(0.8, 1.3, n) if sigmas else None
+    model = make_camera_model('free')
+    fitted = refine(points, pixels, start, model, sigmas=sig, mask=chosen)
+    # An evaluation only (max_iterations=0) stays where it is: its covariance is exactly
+    # the information inverse there.
+    result = refine(points, pixels, fitted.candidate, model, sigmas=sig, mask=chosen,
+                    max_iterations=0)
+    assert result.iterations == 0 and np.array_equal(result.params, fitted.params)
+    c = result.candidate
+    _, _, jac = project_with_jacobian(points, c.rotation, c.camera_position, model,
+                                      result.params)
+    w = result.weights
+    information = jac.T @ (jac * np.concatenate((w, w))[:, None])
+    expected = result.sigma2 * np.linalg.inv(information)
+    assert np.allclose(result.covariance, expected, rtol=1e-9, atol=1e-15)
+    assert np.array_equal(result.pose_covariance, result.covariance[:6, :6])
+    assert np.array_equal(result.intrinsics_covariance, result.covariance[6:, 6:])
+    assert result.covariance is result.covariance  # formed once
+    # The fit's own (from the Jacobian before its last, linearised step) is within it.
+    scaled = np.sqrt(np.outer(np.diag(expected), np.diag(expected)))
+    assert np.max(np.abs(fitted.covariance - expected) / scaled) < 1e-3
+    # leverage=True forms the inverse at once; the covariance is the same.
+    eager = refine(points, pixels, start, model, sigmas=sig, mask=chosen, leverage=True)
+    assert np.array_equal(eager.covariance, fitted.covariance)
+
+
+def _radial_score_plain(points, pixels, estimate, pinhole, sigmas):
+    """Return the score test as it was written: the radial1 projector and np.linalg.solve."""
+    inliers = np.asarray(estimate.inliers, dtype=bool)
+    pts, pix = points[inliers], pixels[inliers]
+    model = make_radial_model(pinhole, 'radial1')
+    params = model.pack(estimate.intrinsics)
+    params[-1] = 0.0
+    predicted, _, jac_t = model.projector(np.ascontiguousarray(pts.T))(
+        estimate.rotation, estimate.translation, params)
+    residual = predicted - np.ascontiguousarray(pix.T).ravel()
+    weight = np.ones(2 * len(pts)) if sigmas is None else np.tile(
+        1.0 / np.square(sigmas[inliers]), 2)
+    jw = jac_t * weight
+    hessian, gradient = jw @ jac_t.T, jw @ residual
+    dof = 2 * len(pts) - pinhole.n_parameters
+    sigma2 = 1.0 if sigmas is not None else float(residual @ (weight * residual)) / dof
+    solved = np.linalg.solve(hessian[:-1, :-1],
+                             np.column_stack((gradient[:-1], hessian[:-1, -1])))
+    effective = gradient[-1] - hessian[:-1, -1] @ solved[:, 0]
+    variance = hessian[-1, -1] - hessian[:-1, -1] @ solved[:, 1]
+    return effective * effective / variance / sigma2
+
+
+@pytest.mark.parametrize('k1, sigmas', [(0.0, False), (-0.2, False), (-0.05, True)])
+def test_the_score_test_is_the_plain_one(k1, sigmas):
+    points, pixels = _distorted_scene(4, k1=k1, wrong=3)
+    sig = np.full(len(points), 1.0) if sigmas else None
+    estimate = solve_pose(points, pixels, image_size=SIZE, rng=0, sigmas=sig)
+    pinhole = make_camera_model('free')
+    statistic, dof = pose_radial.radial_score(points, pixels, estimate, pinhole, sig)
+    expected = _radial_score_plain(points, pixels, estimate, pinhole, sig)
+    assert dof == 2 * estimate.num_inliers - 10
+    assert statistic == pytest.approx(expected, rel=1e-9, abs=1e-12)
+
+
+def test_the_conversion_radii_are_the_plain_grid_and_landmarks():
+    k = Intrinsics(805.0, 795.0, 327.0, 251.0)
+    pixels = np.random.default_rng(0).uniform((0.0, 0.0), SIZE, (25, 2))
+    u = (SIZE[0] * np.linspace(0.0, 1.0, 9) - k.u0) / k.fx
+    v = (SIZE[1] * np.linspace(0.0, 1.0, 7) - k.v0) / k.fy
+    grid = ((u * u)[None, :] + (v * v)[:, None]).ravel()
+    ab = (pixels - (k.u0, k.v0)) / (k.fx, k.fy)
+    expected = np.concatenate((grid, np.sum(ab * ab, axis=1)))
+    assert np.allclose(conversion_radii(k, SIZE, pixels), expected, rtol=1e-15, atol=0.0)
+    assert np.allclose(conversion_radii(k, SIZE), grid, rtol=1e-15, atol=0.0)

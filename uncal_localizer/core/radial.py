@@ -520,13 +520,14 @@ def _nearest_plumb_bob(lam: np.ndarray, q: np.ndarray) -> np.ndarray:
     m = 1 / (1 + s)^2, [[sum w m, sum w q m^2], [., sum w q^2 m^3]] (k1, k2) =
     lam (sum w, sum w q m).
     """
-    s = lam[:, None] * q
+    s = lam[:, None] * q[None, :]
     one = 1.0 + s
     m = 1.0 / (one * one)
-    gm = (1.0 - s) * m
-    gm *= m
-    w = gm * gm
-    w *= q * q * q
+    g = (1.0 - s) * m
+    w = q * q * q * g  # q^3 g^2 m^2, multiplied in the same order, in place
+    w *= g
+    w *= m
+    w *= m
     wm = w * m
     qm = q * m
     total = np.add.reduce  # ndarray.sum without its wrapper
