@@ -23,6 +23,7 @@ import math
 from typing import List, Optional, Tuple
 
 import numpy as np
+from scipy.linalg.lapack import dgelsd, dgelsd_lwork, dgesdd
 
 from ..candidate import Candidate
 from ..radial import RadialIntrinsics
@@ -56,6 +57,25 @@ def _with_ones(points: np.ndarray) -> np.ndarray:
     return out
 
 
+def _svd(matrix: np.ndarray, full: bool):
+    """Return np.linalg.svd(matrix, full_matrices=full): LAPACK's gesdd, without its wrapper."""
+    u, singular, vt, info = dgesdd(matrix, compute_uv=1, full_matrices=int(full))
+    if info != 0:
+        raise np.linalg.LinAlgError('SVD did not converge')
+    return u, singular, vt
+
+
+def _lstsq(design: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Return np.linalg.lstsq(design, target, rcond=None)[0]: LAPACK's gelsd, directly."""
+    m, n = design.shape
+    cond = np.finfo(float).eps * max(m, n)
+    work, iwork, _ = dgelsd_lwork(m, n, 1, cond)
+    solution, _, _, info = dgelsd(design, target, int(work), int(iwork), cond)
+    if info != 0:
+        raise np.linalg.LinAlgError('SVD did not converge in Linear Least Squares')
+    return solution[:n]
+
+
 def _row_norms(rows: np.ndarray) -> np.ndarray:
     """Return np.linalg.norm(rows, axis=1) for real rows (its arithmetic, not its wrapper)."""
     return np.sqrt(np.add.reduce(rows * rows, axis=1))
@@ -77,7 +97,7 @@ def radial_camera(points: np.ndarray, offsets: np.ndarray) -> Optional[np.ndarra
     np.multiply(offsets[:, 0:1], hom, out=design[:, 4:])
     # A 7-point sample's 7 x 8 system: its null vector is the 8th right singular vector,
     # which only the full SVD has (the thin one stops at the 7th, which is no solution).
-    _, singular, vt = np.linalg.svd(design, full_matrices=len(points) < 8)
+    _, singular, vt = _svd(design, len(points) < 8)
     if singular[6] < 1e-9 * singular[0]:
         return None  # a second null vector: coplanar or collinear landmarks
     p12 = vt[-1].reshape(2, 4) @ transform
@@ -157,7 +177,7 @@ def upgrade(points: np.ndarray, offsets: np.ndarray, p12: np.ndarray, centre: Tu
     if not (norms > 0.0).all():
         return []
     aspect = 1.0 if square else float(norms[1] / norms[0])
-    u, _, vt = np.linalg.svd(rows / norms[:, None], full_matrices=False)
+    u, _, vt = _svd(rows / norms[:, None], False)
     r12 = u @ vt
     t12 = p12[:, 3] / norms
     (a0, a1, a2), (b0, b1, b2) = r12.tolist()
@@ -182,7 +202,7 @@ def upgrade(points: np.ndarray, offsets: np.ndarray, p12: np.ndarray, centre: Tu
     if not good.all():
         design = design[good]
     target = (-rho * depth0)[good]
-    solution, *_ = np.linalg.lstsq(design, target, rcond=None)
+    solution = _lstsq(design, target)
     t3, focal, focal_kappa = solution.tolist()
     if not focal > 0.0:
         return []
@@ -202,7 +222,7 @@ def upgrade(points: np.ndarray, offsets: np.ndarray, p12: np.ndarray, centre: Tu
             basis = np.empty((int(np.count_nonzero(keep)), terms))
             for j in range(terms):
                 basis[:, j] = ru[keep] ** (2 * (j + 1))
-            fit, *_ = np.linalg.lstsq(basis, denominator[keep] - 1.0, rcond=None)
+            fit = _lstsq(basis, denominator[keep] - 1.0)
             coefficients[:terms] = [float(c) for c in fit]
     fx = focal
     intrinsics = RadialIntrinsics(fx, fx * aspect, float(centre[0]), float(centre[1]),
