@@ -191,6 +191,8 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
     loss_scale_sq = loss_scale_px * loss_scale_px if robust_loss == 'huber' else -1.0
     if sigmas is not None or mask is not None:
         base2 = np.concatenate((base, base))
+    # 1 on the weighted points, 0 elsewhere (None: all): the Huber core test looks at those.
+    fitted = None if all_active or loss_scale_sq < 0.0 else active.astype(float)
 
     rotation = np.asarray(initial.rotation, dtype=float)
     translation = np.asarray(initial.translation, dtype=float)
@@ -207,7 +209,9 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
             return res, float(res @ res if unit else res @ (base2 * res)), base2
         squares = res * res
         norms_sq = squares[:n] + squares[n:]
-        if _maximum(norms_sq) <= loss_scale_sq:  # every point inside the loss's quadratic core
+        # Every weighted point inside the loss's quadratic core: there rho = s^2 and the
+        # weight is 1 exactly, and a point of zero weight adds 0 either way.
+        if _maximum(norms_sq if fitted is None else norms_sq * fitted) <= loss_scale_sq:
             return res, float(base @ norms_sq), base2
         rho, w_rob = robust_weights(norms_sq, robust_loss, loss_scale_px)
         w = np.empty(2 * n)
