@@ -10,6 +10,7 @@ monomials product against the Jacobian written out, the score test's k1 row from
 pinhole projection, the covariance formed on first read, the conversion radii in one pass.
 """
 
+import dataclasses
 import math
 
 import numpy as np
@@ -284,3 +285,39 @@ def test_the_conversion_radii_are_the_plain_grid_and_landmarks():
     expected = np.concatenate((grid, np.sum(ab * ab, axis=1)))
     assert np.allclose(conversion_radii(k, SIZE, pixels), expected, rtol=1e-15, atol=0.0)
     assert np.allclose(conversion_radii(k, SIZE), grid, rtol=1e-15, atol=0.0)
+
+
+def test_the_solves_replace_is_dataclasses_replace():
+    points, pixels = _distorted_scene(6, wrong=0)
+    estimate = solve_pose(points, pixels, image_size=SIZE, rng=0, distortion='auto')
+    assert estimate.distortion is not None
+    ours = pose_radial.replace(estimate, flags=('x',), rms_px=1.5)
+    theirs = dataclasses.replace(estimate, flags=('x',), rms_px=1.5)
+    assert type(ours) is type(theirs)
+    for f in dataclasses.fields(theirs):
+        assert getattr(ours, f.name) is getattr(theirs, f.name)
+    lens = pose_radial.replace(estimate.distortion, statistic=3.0)
+    assert lens.statistic == 3.0 and lens.coefficients is estimate.distortion.coefficients
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        lens.statistic = 4.0  # still frozen
+    with pytest.raises(TypeError):
+        pose_radial.replace(estimate, no_such_field=1)
+
+
+def test_a_masked_out_point_does_not_move_a_huber_fit():
+    """Far-off points left out by the mask change neither the fit nor its weights."""
+    points, pixels = _distorted_scene(8, k1=0.0, wrong=0)
+    start = solve_pose(points, pixels, image_size=SIZE, rng=0).as_candidate()
+    mask = np.arange(len(points)) >= 5
+    far = pixels.copy()
+    far[:5] += 300.0  # beyond the Huber scale, and outside the mask
+    model = make_camera_model('free')
+    masked = refine(points, far, start, model, robust_loss='huber', loss_scale_px=3.0,
+                    mask=mask)
+    subset = refine(points[mask], pixels[mask], start, model, robust_loss='huber',
+                    loss_scale_px=3.0)
+    assert masked.iterations == subset.iterations
+    assert np.allclose(masked.params, subset.params, rtol=1e-12)
+    assert masked.cost == pytest.approx(subset.cost, rel=1e-10)
+    assert np.array_equal(masked.weights[:5], np.zeros(5))
+    assert np.allclose(masked.weights[5:], subset.weights, rtol=1e-12)

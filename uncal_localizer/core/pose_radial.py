@@ -22,7 +22,6 @@ Pose with radial lens distortion: ``solve_pose(..., distortion=...)`` beyond 'no
   the pinhole cannot absorb sets the flag RADIAL_FLAG in ``PoseEstimate.flags``.
 """
 
-from dataclasses import replace
 from functools import lru_cache
 import math
 from typing import Optional
@@ -143,6 +142,25 @@ def chdtri(dof, alpha):
 def fdtri(dfn, dfd, p):
     """Return scipy's F quantile, memoised (the tests' levels and dofs repeat)."""
     return _fdtri(dfn, dfd, p)
+
+
+def replace(obj, **changes):
+    """
+    Return dataclasses.replace(obj, **changes) for the plain dataclasses of the solve.
+
+    PoseEstimate and DistortionEstimate have no __post_init__ or InitVar, so the copy of
+    the instance's fields with ``changes`` is what replace builds, without its field
+    introspection and __init__ (a quarter of the time; a warm solve makes several).
+    """
+    fields = obj.__dataclass_fields__
+    for name in changes:
+        if name not in fields:
+            raise TypeError(f'{type(obj).__name__} has no field {name!r}')
+    new = object.__new__(type(obj))
+    values = new.__dict__
+    values.update(obj.__dict__)
+    values.update(changes)
+    return new
 
 
 class DistortionUnobservableError(DegenerateConfigurationError):
