@@ -468,12 +468,13 @@ def _solve_distortion(points, pixels, sigmas, distortion: str, *, prior, model: 
     if distortion == 'auto' and prior_candidate is not None:
         prior_candidate = pose_radial.solving_prior(prior, prior_candidate)
     if distortion == 'auto':
-        pinhole_prior = None if prior_candidate is None else Candidate(
-            prior_candidate.rotation, prior_candidate.translation,
-            Intrinsics(prior_candidate.intrinsics.fx, prior_candidate.intrinsics.fy,
-                       prior_candidate.intrinsics.u0, prior_candidate.intrinsics.v0))
-
-        def pinhole_solve(start: Optional[Candidate] = pinhole_prior) -> PoseEstimate:
+        def pinhole_solve(start=_PRIOR) -> PoseEstimate:
+            """Return the pinhole solve from ``start``: default the prior's pinhole internals."""
+            if start is _PRIOR:
+                start = None if prior_candidate is None else Candidate(
+                    prior_candidate.rotation, prior_candidate.translation,
+                    Intrinsics(prior_candidate.intrinsics.fx, prior_candidate.intrinsics.fy,
+                               prior_candidate.intrinsics.u0, prior_candidate.intrinsics.v0))
             return _solve_pinhole(points, pixels, sigmas, start, settings)
 
         return pose_radial.solve_auto(points, pixels, pinhole_solve, cam_model, sigmas,
@@ -492,6 +493,10 @@ def _solve_distortion(points, pixels, sigmas, distortion: str, *, prior, model: 
     return pose_radial.fit_distorted(points, pixels, radial_model, sigmas, prior_candidate,
                                      image_size, threshold, options['robust_loss'],
                                      options['loss_scale_px'], rng, pinhole_fit=pinhole_fit)
+
+
+# pinhole_solve's default start: the prior's pinhole internals, built only when used.
+_PRIOR = object()
 
 
 class _SeededRng:
