@@ -146,7 +146,7 @@ def fdtri(dfn, dfd, p):
 
 def replace(obj, **changes):
     """
-    Return dataclasses.replace(obj, **changes) for the plain dataclasses of the solve.
+    Return a copy of a dataclass instance with ``changes``, as dataclasses' replace does.
 
     PoseEstimate and DistortionEstimate have no __post_init__ or InitVar, so the copy of
     the instance's fields with ``changes`` is what replace builds, without its field
