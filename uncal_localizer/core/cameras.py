@@ -251,8 +251,8 @@ def camera_to_world_covariance(covariance: np.ndarray, rotation: np.ndarray) -> 
 
 # The pinhole Jacobian as a matrix product: every entry of (u; v) and of the transposed
 # Jacobian is a sum of fx, fy, u0, v0 or 1 times one of the per-point monomials below, so
-# [J^T; u; v] = T(fx, fy, u0, v0) B with B the (9, n) monomials and T a (2 p + 2, 9) table
-# (one matmul instead of a dozen small array operations).
+# J^T = T(fx, fy, u0, v0) B with B the (9, n) monomials and T a (2 p, 9) table (one matmul
+# instead of a dozen small array operations; (u; v) themselves are computed as before).
 _MONOMIALS = ('1', 'a', 'b', 'iz', 'a iz', 'b iz', 'a2', 'b2', 'ab')
 _VALUES = ('fx', 'fy', 'u0', 'v0', '1')
 # Rows (J^T row, 0 = u / 1 = v) -> {monomial: (value, sign)}: d/d tau = d/d X_cam, d/d omega
@@ -273,8 +273,6 @@ _INTERNAL_ENTRIES = {
     'focal': {(6, 0): {'a': ('1', 1.0)}, (6, 1): {'b': ('1', 1.0)}},
     'calibrated': {},
 }
-_PREDICTED_ENTRIES = {0: {'a': ('fx', 1.0), '1': ('u0', 1.0)},
-                      1: {'b': ('fy', 1.0), '1': ('v0', 1.0)}}
 
 
 def _value_map(model: CameraModel) -> Tuple[np.ndarray, np.ndarray]:
@@ -299,13 +297,13 @@ def _value_map(model: CameraModel) -> Tuple[np.ndarray, np.ndarray]:
 @lru_cache(maxsize=64)
 def _projection_table(model: CameraModel) -> Tuple[np.ndarray, np.ndarray]:
     """
-    Return (A, a0): the flattened table T = A params + a0, (2 p + 2) x 9 entries each.
+    Return (A, a0): the flattened table T = A params + a0, 2 p x 9 entries each.
 
     Memoised per model (a frozen value; read-only results): a refinement builds a projector
     per call.
     """
     rows = 6 + model.n_internals
-    linear = np.zeros((2 * rows + 2, len(_MONOMIALS), len(_VALUES)))
+    linear = np.zeros((2 * rows, len(_MONOMIALS), len(_VALUES)))
 
     def put(row: int, entries: dict) -> None:
         for monomial, (value, sign) in entries.items():
@@ -313,8 +311,6 @@ def _projection_table(model: CameraModel) -> Tuple[np.ndarray, np.ndarray]:
 
     for (r, c), entries in {**_POSE_ENTRIES, **_INTERNAL_ENTRIES[model.name]}.items():
         put(2 * r + c, entries)
-    for c, entries in _PREDICTED_ENTRIES.items():
-        put(2 * rows + c, entries)
     e_matrix, e_vector = _value_map(model)
     flat = linear.reshape(-1, len(_VALUES))
     table, table0 = np.ascontiguousarray(flat @ e_matrix), flat @ e_vector
@@ -329,7 +325,7 @@ class Projector:
     Works in the inner-loop parameterisation (camera-frame tau, omega, see
     camera_to_world_jacobian) with X_cam = R X + t, so that no per-point rotation enters the
     Jacobian: d X_cam / d tau = I, d X_cam / d omega = -[X_cam]x. Every entry is a value of
-    the internals times a monomial of (a, b, 1 / z) (see _MONOMIALS), so the outputs are one
+    the internals times a monomial of (a, b, 1 / z) (see _MONOMIALS), so the Jacobian is one
     product of a small table with the monomials. ``points_t`` may be rebound between calls
     (same n). Returned arrays are fresh.
     """
@@ -346,6 +342,7 @@ class Projector:
         monomials = np.empty((len(_MONOMIALS), n))
         monomials[0] = 1.0
         self._monomials = monomials
+        self._focal, self._centre = np.empty((2, 1)), np.empty((2, 1))
 
     def __call__(self, rotation: np.ndarray, translation: np.ndarray,
                  params: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -365,9 +362,16 @@ class Projector:
             table = self._table0
         out = table.reshape(-1, len(_MONOMIALS)) @ mono
         rows = self._rows
-        n = self.n
-        flat = out.reshape(-1)
-        return flat[2 * rows * n:], cam[2], flat[:2 * rows * n].reshape(rows, 2 * n)
+        # The projection itself as (a, b) f + c, two roundings as ever: a noise-free fit
+        # that ends at a residual of 1e-13 px keeps its last bits (the table's product
+        # may fuse them), which an exactly determined problem downstream can amplify.
+        fx, fy, u0, v0 = self.model.expand(params)
+        focal, centre = self._focal, self._centre
+        focal[0, 0], focal[1, 0] = fx, fy
+        centre[0, 0], centre[1, 0] = u0, v0
+        predicted = ab * focal
+        predicted += centre
+        return predicted.ravel(), cam[2], out.reshape(rows, 2 * self.n)
 
     def with_k1_row(self, rotation: np.ndarray, translation: np.ndarray,
                     params: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -238,8 +238,9 @@ def undistort_pixels(pixels: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
 # its s = 2 dL / dr^2, P = L + s (a^2, b^2), Q = s a b, E = L + s r^2 and F = E + s, every
 # entry of (u; v) and of the transposed Jacobian is fx, fy, u0, v0 or 1 times one of these
 # per-point monomials (C1, C2: the coefficients' factors, r^2 and r^4 for plumb_bob, dL /
-# dlam for the division model). Derivation: d(u, v)/d X_cam = diag(fx, fy) (L I + s (a, b)^T
-# (a, b)) (1 / z) [I | -(a, b)], and d X_cam / d omega = -[X_cam]x.
+# dlam for the division model); (u; v) are computed as (a L, b L) f + c. Derivation:
+# d(u, v)/d X_cam = diag(fx, fy) (L I + s (a, b)^T (a, b)) (1 / z) [I | -(a, b)], and
+# d X_cam / d omega = -[X_cam]x.
 _RADIAL_MONOMIALS = ('1', 'a L', 'b L', 'iz P_a', 'iz P_b', 'iz Q', 'iz a E', 'iz b E', 'ab F',
                      'P_a + a2 E', 'P_b + b2 E', 'a C1', 'b C1', 'a C2', 'b C2')
 _RADIAL_VALUES = ('fx', 'fy', 'u0', 'v0', '1')
@@ -270,13 +271,9 @@ def _radial_table(model: 'RadialCameraModel') -> Tuple[np.ndarray, np.ndarray, i
     for j in range(model.terms):
         entries[(6 + m + j, 0)] = (f'a C{j + 1}', 'fx', 1.0)
         entries[(6 + m + j, 1)] = (f'b C{j + 1}', 'fy', 1.0)
-    linear = np.zeros((2 * rows + 2, used, len(_RADIAL_VALUES)))
+    linear = np.zeros((2 * rows, used, len(_RADIAL_VALUES)))
     for (r, c), (monomial, value, sign) in entries.items():
         linear[2 * r + c, _RADIAL_MONOMIALS.index(monomial), _RADIAL_VALUES.index(value)] = sign
-    for c, terms in enumerate(((('a L', 'fx'), ('1', 'u0')), (('b L', 'fy'), ('1', 'v0')))):
-        for monomial, value in terms:
-            linear[2 * rows + c, _RADIAL_MONOMIALS.index(monomial),
-                   _RADIAL_VALUES.index(value)] = 1.0
     # (fx, fy, u0, v0, 1) = E params + e; the coefficients enter through the monomials only.
     e_matrix = np.zeros((5, m))
     e_vector = np.zeros(5)
@@ -316,6 +313,7 @@ class RadialProjector:
         monomials = np.empty((used, n))
         monomials[0] = 1.0
         self._monomials = monomials
+        self._focal, self._centre = np.empty((2, 1)), np.empty((2, 1))
 
     def __call__(self, rotation: np.ndarray, translation: np.ndarray,
                  params: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -347,10 +345,14 @@ class RadialProjector:
         table = self._table @ params[:self._m]
         table += self._table0
         out = table.reshape(-1, self._used) @ mono
-        rows = self._rows
-        n = self.n
-        flat = out.reshape(-1)
-        return flat[2 * rows * n:], z, flat[:2 * rows * n].reshape(rows, 2 * n)
+        # (u; v) as (a L, b L) f + c, as cameras.Projector (the residuals' last bits kept).
+        fx, fy, u0, v0 = self.model.expand(params)
+        focal, centre = self._focal, self._centre
+        focal[0, 0], focal[1, 0] = fx, fy
+        centre[0, 0], centre[1, 0] = u0, v0
+        predicted = mono[1:3] * focal
+        predicted += centre
+        return predicted.ravel(), z, out.reshape(self._rows, 2 * self.n)
 
     def _lens(self, r2: np.ndarray, params: np.ndarray) -> tuple:
         """Return (L, 2 dL / dr^2, the k1 column's factor r^2) of plumb_bob at r^2."""
