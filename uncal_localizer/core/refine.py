@@ -31,7 +31,8 @@ front of the starting pose), 'diverged' (non-finite cost). ``raise_on_failure`` 
 failures into ConvergenceError / PointsBehindCameraError.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import lru_cache
 import math
 from typing import Optional, Tuple
 
@@ -44,6 +45,8 @@ from .errors import ConvergenceError, PointsBehindCameraError
 from .rotations import exp_so3
 
 ROBUST_LOSSES = ('linear', 'huber', 'cauchy')
+# The reductions that ndarray.sum / max / min call, without their Python-level wrappers.
+_sum, _maximum, _minimum = np.add.reduce, np.maximum.reduce, np.minimum.reduce
 # Predicted decrease (in units of the residual variance) below which the last step is
 # applied on the linearised model instead of being re-evaluated: a step of < 0.32 std...
 FINAL_STEP_TOLERANCE = 0.1
@@ -75,10 +78,30 @@ class RefineResult:
     residuals: np.ndarray
     weights: np.ndarray
     sigma2: float
-    covariance: np.ndarray
-    pose_covariance: np.ndarray
-    intrinsics_covariance: np.ndarray
     leverage: Optional[np.ndarray] = None
+    # What the covariance is computed from, on first use (most refinements inside the
+    # robust layers never read it): (J, W, information or None, prior information or None,
+    # inverse or None, rotation).
+    _source: Optional[tuple] = field(default=None, repr=False, compare=False)
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Return sigma2 (J^T W J (+ L))^-1 in REP 103 order (module docstring), (p, p)."""
+        cached = self.__dict__.get('_covariance')
+        if cached is None:
+            cached = _covariance(self.sigma2, *self._source)
+            object.__setattr__(self, '_covariance', cached)
+        return cached
+
+    @property
+    def pose_covariance(self) -> np.ndarray:
+        """Return the 6x6 pose block of ``covariance`` (c, phi), marginalised over the rest."""
+        return self.covariance[:6, :6]
+
+    @property
+    def intrinsics_covariance(self) -> np.ndarray:
+        """Return the internals block of ``covariance``, in the model's parameter order."""
+        return self.covariance[6:, 6:]
 
     @property
     def converged(self) -> bool:
@@ -89,6 +112,14 @@ class RefineResult:
     def residual_norms(self) -> np.ndarray:
         """Return the pixel reprojection error norm of every point, (n,)."""
         return np.sqrt(np.einsum('ij,ij->i', self.residuals, self.residuals))
+
+
+@lru_cache(maxsize=32)
+def _identity(size: int) -> np.ndarray:
+    """Return the read-only identity of ``size`` (dposv copies its right-hand side)."""
+    identity = np.eye(size)
+    identity.flags.writeable = False
+    return identity
 
 
 def robust_weights(norms_sq: np.ndarray, loss: str, scale: float):
@@ -137,7 +168,8 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
     obs = np.asarray(pixels, dtype=float)
     n = pts.shape[0]
     observed = np.ascontiguousarray(obs.T).ravel()
-    if sigmas is None and mask is None:
+    unit = sigmas is None and mask is None
+    if unit:
         base2 = np.ones(2 * n)
         base = base2[:n]
     elif sigmas is None:
@@ -159,6 +191,8 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
     loss_scale_sq = loss_scale_px * loss_scale_px if robust_loss == 'huber' else -1.0
     if sigmas is not None or mask is not None:
         base2 = np.concatenate((base, base))
+    # 1 on the weighted points, 0 elsewhere (None: all): the Huber core test looks at those.
+    fitted = None if all_active or loss_scale_sq < 0.0 else active.astype(float)
 
     rotation = np.asarray(initial.rotation, dtype=float)
     translation = np.asarray(initial.translation, dtype=float)
@@ -166,18 +200,24 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
     projector = model.projector(np.ascontiguousarray(pts.T))
 
     def in_front(depth):
-        return depth.min() > 0.0 if all_active else bool((depth[active] > 0.0).all())
+        return _minimum(depth) > 0.0 if all_active else bool((depth[active] > 0.0).all())
 
     def evaluate(pred):
         res = pred - observed
         if linear:
-            return res, float(res @ (base2 * res)), base2
-        norms_sq = res[:n] ** 2 + res[n:] ** 2
-        if norms_sq.max() <= loss_scale_sq:  # every point inside the loss's quadratic core
+            # Unit weights: base2 * res is res itself, so the same dot product.
+            return res, float(res @ res if unit else res @ (base2 * res)), base2
+        squares = res * res
+        norms_sq = squares[:n] + squares[n:]
+        # Every weighted point inside the loss's quadratic core: there rho = s^2 and the
+        # weight is 1 exactly, and a point of zero weight adds 0 either way.
+        if _maximum(norms_sq if fitted is None else norms_sq * fitted) <= loss_scale_sq:
             return res, float(base @ norms_sq), base2
         rho, w_rob = robust_weights(norms_sq, robust_loss, loss_scale_px)
-        w = base * w_rob
-        return res, float(base @ rho), np.concatenate((w, w))
+        w = np.empty(2 * n)
+        np.multiply(base, w_rob, out=w[:n])
+        w[n:] = w[:n]
+        return res, float(base @ rho), w
 
     internals = slice(6, p_total)
     if prior is not None:
@@ -209,22 +249,24 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
     previous_decrease = 0.0
     stride = p_total + 1
 
-    def diagonal_of(matrix):
-        return matrix.reshape(-1)[::stride]
-
-    while status == 'converged' and cost > cost_floor:
-        jw = jac * weight2
-        hessian = jw @ jac.T
-        gradient = jw @ residual
+    # max_iterations=0 only evaluates: no step would be taken, so none is solved for.
+    while max_iterations > 0 and status == 'converged' and cost > cost_floor:
+        if unit and weight2 is base2:  # unit weights: J W is J
+            hessian = jac @ jac.T
+            gradient = jac @ residual
+        else:
+            jw = jac * weight2
+            hessian = jw @ jac.T
+            gradient = jw @ residual
         if prior is not None:
             hessian[internals, internals] += prior_information
             gradient[internals] += prior_information @ (params - prior_mean)
         diagonal = hessian.diagonal()
-        damping = diagonal + 1e-12 * float(diagonal.sum())
+        damping = diagonal + 1e-12 * float(_sum(diagonal))
         accepted = False
         while True:
             damped = hessian.copy()
-            diagonal_of(damped)[...] += lam * damping
+            damped.reshape(-1)[::stride] += lam * damping
             _, step, info = _dposv(damped, gradient, overwrite_a=1)
             if info == 0:
                 step = -step
@@ -274,39 +316,37 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
         hessian = None
         lam = max(lam * 0.125, 1e-9)
 
-    if hessian is None:
-        hessian = (jac * weight2) @ jac.T
-        if prior is not None:
-            hessian[internals, internals] += prior_information
     if scale_covariance is None:
         scale_covariance = sigmas is None
     sigma2 = 1.0
     if scale_covariance:
         rss = float(residual @ (weight2 * residual))
         sigma2 = rss / dof if dof > 0 else float('nan')
-    _, inverse, info = _dposv(hessian, np.eye(p_total))
-    if info == 0:
-        covariance = camera_to_world_covariance(sigma2 * inverse, rotation)
-    else:
-        covariance = np.full((p_total, p_total), np.inf)
     blocks = None
-    if leverage and info == 0:
-        spread = inverse @ jac
-        blocks = np.empty((n, 3))
-        np.einsum('ki,ki->i', jac[:, :n], spread[:, :n], out=blocks[:, 0])
-        np.einsum('ki,ki->i', jac[:, n:], spread[:, n:], out=blocks[:, 1])
-        np.einsum('ki,ki->i', jac[:, :n], spread[:, n:], out=blocks[:, 2])
+    inverse = None
+    if leverage:
+        inverse = _information_inverse(jac, weight2, hessian,
+                                       None if prior is None else prior_information)
+        if inverse is not None:
+            spread = inverse @ jac
+            blocks = np.empty((n, 3))
+            np.einsum('ki,ki->i', jac[:, :n], spread[:, :n], out=blocks[:, 0])
+            np.einsum('ki,ki->i', jac[:, n:], spread[:, n:], out=blocks[:, 1])
+            np.einsum('ki,ki->i', jac[:, :n], spread[:, n:], out=blocks[:, 2])
+        else:
+            inverse = False  # not positive definite: the covariance is infinite
     residuals_2d = residual.reshape(2, n).T
     squared = residual * residual
     if all_active:
-        rms = math.sqrt(float(squared.sum()) / n) if n else float('nan')
+        rms = math.sqrt(float(_sum(squared)) / n) if n else float('nan')
     else:
         rms = float(np.sqrt((squared[:n] + squared[n:])[active].sum() / n_active)) \
             if n_active else float('nan')
     candidate = Candidate(rotation, translation, model.unpack(params))
     result = RefineResult(candidate, params, status, iterations, cost, rms, residuals_2d,
-                          weight2[:n], sigma2, covariance, covariance[:6, :6],
-                          covariance[6:, 6:], blocks)
+                          weight2[:n], sigma2, blocks,
+                          (jac, weight2, hessian, None if prior is None else prior_information,
+                           inverse, rotation))
     if raise_on_failure and status != 'converged':
         if status == 'behind_camera':
             raise PointsBehindCameraError(
@@ -316,6 +356,33 @@ def refine(points_world: np.ndarray, pixels: np.ndarray, initial: Candidate,
             f'refinement ended with status {status!r} after {iterations} iterations; '
             'give a closer starting pose, more landmarks or a robust loss')
     return result
+
+
+def _information_inverse(jac, weight2, hessian, prior_information) -> Optional[np.ndarray]:
+    """
+    Return (J^T W J (+ L))^-1 at the end of a refinement, or None if not positive definite.
+
+    ``hessian`` is the information already formed for the last step (before a final
+    linearised step), else None: it is formed from the final Jacobian and weights.
+    """
+    if hessian is None:
+        hessian = (jac * weight2) @ jac.T
+        if prior_information is not None:
+            p = hessian.shape[0]
+            hessian[6:p, 6:p] += prior_information
+    _, inverse, info = _dposv(hessian, _identity(hessian.shape[0]))
+    return inverse if info == 0 else None
+
+
+def _covariance(sigma2: float, jac, weight2, hessian, prior_information, inverse,
+                rotation) -> np.ndarray:
+    """Return a refinement's covariance from what it kept (see RefineResult._source)."""
+    if inverse is None:
+        inverse = _information_inverse(jac, weight2, hessian, prior_information)
+    if inverse is None or inverse is False:
+        p = jac.shape[0]
+        return np.full((p, p), np.inf)
+    return camera_to_world_covariance(sigma2 * inverse, rotation)
 
 
 def camera_position_nees(result: RefineResult, true_position: np.ndarray) -> float:
