@@ -18,6 +18,7 @@ from uncal_localizer.bags.reader import BagReader
 from uncal_localizer.detections.anonymous import MixedDetections
 from uncal_localizer.detections.frame import DetectionFrame
 from uncal_localizer.localizer_config import landmark_map, pipeline_config
+from uncal_localizer.nav.outputs import published_pose
 from uncal_localizer.pipeline import LocalizerPipeline
 from uncal_localizer.tools import replay
 
@@ -38,7 +39,7 @@ def _run(case: str, share: float, every: int = 1, **values) -> dict:
     hidden = np.sort(np.random.default_rng(7).choice(full.ids, count, replace=False))
     pipeline = LocalizerPipeline(replace(full, anonymous_ids=hidden), pipeline_config(params))
     made = right = anonymous = 0
-    errors, published = [], 0
+    errors, nees, published = [], [], 0
     with BagReader(str(folder / 'bag_undistorted')) as reader:
         topic = reader.topics['/detections']
         read = replay.frame_reader(reader, replay.make_decoder(topic.msgtype, params, given))
@@ -57,11 +58,14 @@ def _run(case: str, share: float, every: int = 1, **values) -> dict:
             if result.accepted:
                 published += 1
                 if frame.stamp_ns in truth:
+                    true_position = truth[frame.stamp_ns][0]
                     errors.append(float(np.linalg.norm(
-                        result.estimate.camera_position - truth[frame.stamp_ns][0])))
+                        result.estimate.camera_position - true_position)))
+                    nees.append(replay._position_nees(published_pose(result), true_position))
     errors = np.array(errors) if errors else np.zeros(0)
     return {'frames': len(frames), 'published': published, 'made': made, 'right': right,
-            'anonymous': anonymous, 'errors': errors}
+            'anonymous': anonymous, 'errors': errors,
+            'nees': np.array([np.inf if v is None else v for v in nees])}
 
 
 @pytest.mark.parametrize('case,availability,median,p95', [
@@ -74,7 +78,7 @@ def _run(case: str, share: float, every: int = 1, **values) -> dict:
 ])
 def test_half_the_real_tags_anonymous_are_tracked(case, availability, median, p95):
     figures = _run(case, 0.5)
-    print(case, {k: v for k, v in figures.items() if k != 'errors'},
+    print(case, {k: v for k, v in figures.items() if k not in ('errors', 'nees')},
           np.percentile(figures['errors'], [50, 95]))
     assert figures['published'] >= availability * figures['frames']
     assert np.median(figures['errors']) < median
@@ -84,13 +88,24 @@ def test_half_the_real_tags_anonymous_are_tracked(case, availability, median, p9
     assert figures['made'] >= 0.75 * figures['anonymous']
 
 
-def test_all_the_real_tags_anonymous_publish_no_wrong_pose():
+def test_all_the_real_tags_anonymous_are_localized_and_never_wrongly():
     # The invariants index holds 37 coplanar groups of the stairs' 115 landmarks; a frame
-    # sees 3-5 tags, mostly on different planes, so the cold start rarely has a group to
-    # look up. Before MAX_CLUTTER_SHARE it published 7 poses 0.3-3.7 m off that explained
-    # 9-11 of 20 detections; now none is published, and none of what it publishes may be
-    # wrong.
-    figures = _run('darien_stairs', 1.0, every=8, anonymous_time_budget_s=1.0)
-    assert figures['frames'] >= 50
-    assert np.all(figures['errors'] < 0.1), figures['errors']
+    # sees 3-5 tags, mostly on different planes, so it rarely has a group to look up, and
+    # a tag's own five points key nothing. The square markers' search (core.association.
+    # squares) pairs each image tag with each map tag. Measured on every frame: 107 of 431
+    # published (24.8 %), error median 4.4 mm, max 41 mm, 1,879 associations, 0 wrong; on
+    # every 4th (each a cold start): 60 of 108, 1,052 associations, 0 wrong. Before it
+    # none, and before MAX_CLUTTER_SHARE 7 poses 0.3-3.7 m off.
+    figures = _run('darien_stairs', 1.0, every=4, anonymous_time_budget_s=1.0)
+    print({k: v for k, v in figures.items() if k not in ('errors', 'nees')},
+          figures['errors'].max(), np.median(figures['nees']),
+          np.mean(figures['nees'] > 16.27))
+    assert figures['frames'] >= 100
+    assert figures['published'] >= 0.15 * figures['frames']
     assert figures['right'] == figures['made']
+    assert np.median(figures['errors']) < 0.01
+    # No wrong pose (those were metres off): measured max 0.125 m, a track's first frames
+    # after a cold start, whose covariance has not yet learned the lens misfit's
+    # correlation (NEES median 3.9, 15 % above 16.3; README Limits).
+    assert figures['errors'].max() < 0.2, np.sort(figures['errors'])[-5:]
+    assert np.median(figures['nees']) < 5.0

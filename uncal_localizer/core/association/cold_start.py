@@ -50,6 +50,7 @@ from .five_point import (all_orders, features, invariants, log_jacobian, neighbo
                          vertex_keys)
 from .index import InvariantIndex, NEARBY_LANDMARKS, quadratic_coefficients
 from .planar import image_pairs, landmark_pairs, pair_hypotheses, refine_roots
+from .squares import image_squares, map_squares, square_hypotheses, twin_motions
 from ..cameras import make_camera_model
 from ..candidate import Candidate, Intrinsics
 from ..errors import LocalizationError
@@ -169,6 +170,11 @@ FOCAL_SLACK = 3  # hypotheses this many detections short with Zhang's focal try 
 # in this upper tail: one wrong match absorbed by the free internals shows up there
 # (bench rooms: 2.2 px RMS at sigma 0.5 px, 0.9 m off).
 CHI2_TAIL = 1e-4
+# Square markers (``squares``): the rough support of their hypotheses counts the detections
+# near the projections of the marker's SQUARE_NEARBY nearest landmarks.
+SQUARE_NEARBY = 48
+SQUARE_SHARE = 0.5  # of the time budget: the square markers' search, before the index's
+SQUARE_TRIES = 8  # pairings verified per image square no accepted pose explains
 # An accepted pose explains at least 1 - MAX_CLUTTER_SHARE of the detections. Real tags
 # with their ids hidden (the undistorted darien_stairs sequence: 15-35 detections, none
 # clutter) gave poses 0.3-3.7 m off that explained 9-11 of 20 and 9-10 of 35 within the
@@ -216,6 +222,7 @@ class ColdStartResult:
 class _Accepted:
     pose: PoseEstimate
     association: np.ndarray  # (n,) map index or -1
+    twin: bool = False  # a twin pose explains as many (``twin_motions``, ``_square_search``)
 
     @property
     def support(self) -> int:
@@ -288,12 +295,18 @@ def _homographies(index: InvariantIndex, pixels: np.ndarray, key_rows: np.ndarra
     H maps plane coordinates to centred pixels (scaled to max |entry| 1); it does not
     depend on the focal length, so the rough poses of several focal lengths share it.
     """
-    count = len(groups)
-    if not count:
+    if not len(groups):
         return np.zeros((0, 3, 3)), np.zeros(0, bool), np.zeros(0)
+    return _plane_homographies(index.group_coords[groups], pixels[key_rows[source]], centre,
+                               diagonal)
+
+
+def _plane_homographies(coords: np.ndarray, image: np.ndarray, centre: tuple,
+                        diagonal: float) -> tuple:
+    """Return ``_homographies``' tuple for plane coords (h, 5, 2) imaged at (h, 5, 2)."""
     # Image side in centred pixels / diagonal, map side in plane coordinates: both O(1).
-    image = (pixels[key_rows[source]] - np.asarray(centre)) / diagonal
-    hc = _five_point_homographies(index.group_coords[groups], image)
+    image = (image - np.asarray(centre)) / diagonal
+    hc = _five_point_homographies(coords, image)
     hc[:, :2, :] *= diagonal  # plane coords -> centred pixels
     hc /= np.maximum(np.abs(hc).max(axis=(1, 2)), 1e-300)[:, None, None]
     solvable = np.isfinite(hc).all(axis=(1, 2))
@@ -314,7 +327,14 @@ def _poses(index: InvariantIndex, groups: np.ndarray, hc: np.ndarray, solvable: 
     """Return ``_rough_poses``' tuple from the homographies ``hc`` and focal lengths ``f``."""
     if not len(groups):
         return np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0, bool)
-    src = index.group_coords[groups]  # (h, 5, 2)
+    origins = np.stack([p.origin for p in index.planes])[index.group_plane[groups]]
+    bases = np.stack([p.basis for p in index.planes])[index.group_plane[groups]]
+    return _plane_poses(index.group_coords[groups], hc, solvable, f, origins, bases)
+
+
+def _plane_poses(src: np.ndarray, hc: np.ndarray, solvable: np.ndarray, f: np.ndarray,
+                 origins: np.ndarray, bases: np.ndarray) -> tuple:
+    """Return ``_poses``' tuple for plane coords ``src`` (h, 5, 2) of planes (origin, basis)."""
     m = hc.copy()
     m[:, :2, :] /= f[:, None, None]
     scale = 2.0 / (np.linalg.norm(m[:, :, 0], axis=1) + np.linalg.norm(m[:, :, 1], axis=1))
@@ -327,8 +347,6 @@ def _poses(index: InvariantIndex, groups: np.ndarray, hc: np.ndarray, solvable: 
     r2 = r2 - np.sum(r1 * r2, axis=1, keepdims=True) * r1
     r2 = r2 / np.linalg.norm(r2, axis=1, keepdims=True)
     rp = np.stack((r1, r2, np.cross(r1, r2)), axis=2)
-    origins = np.stack([p.origin for p in index.planes])[index.group_plane[groups]]
-    bases = np.stack([p.basis for p in index.planes])[index.group_plane[groups]]
     rotation = np.matmul(rp, bases)
     translation = t - np.einsum('hij,hj->hi', rotation, origins)
     return rotation, translation, f, valid
@@ -1173,6 +1191,97 @@ def _pair_search(index: InvariantIndex, pixels: np.ndarray, mount: np.ndarray,
     return search
 
 
+def _square_search(index: InvariantIndex, pixels: np.ndarray, check: '_Checker',
+                   accepted: list, start: float, budget: float, centre: tuple,
+                   diagonal: float, coarse: float) -> bool:
+    """
+    Verify the square markers' hypotheses (``squares``) best-first into ``accepted``.
+
+    Return whether the budget cut the verification short. Each image square against each
+    map square
+    (four rotations, both orientations), a rough pose per focal length (Zhang's and
+    FOCAL_SHARES), ranked by how many detections the nearest SQUARE_NEARBY landmarks
+    explain within the coarse gate; verified (``_Checker.verify``) while the budget lasts,
+    down to RIVAL_SUPPORT_SLACK below the first accepted one's rough support. An accepted
+    pose whose matches a rigid motion of the map takes onto other landmarks
+    (``twin_motions``) is verified from the camera moved by it too: a twin that explains
+    about as many detections makes it ambiguous.
+    """
+    squares = map_squares(index.positions)
+    rows, which, coords = square_hypotheses(squares, image_squares(pixels))
+    if not len(rows):
+        return False
+    hc, solvable, zhang = _plane_homographies(coords, pixels[rows], centre, diagonal)
+    focal = [zhang] + [np.full(len(rows), share * diagonal) for share in FOCAL_SHARES]
+    rough = [_plane_poses(coords, hc, solvable, f, squares.origins[which],
+                          squares.bases[which]) for f in focal]
+    rotation = np.concatenate([r[0] for r in rough])
+    translation = np.concatenate([r[1] for r in rough])
+    f = np.concatenate([r[2] for r in rough])
+    valid = np.concatenate([r[3] for r in rough])
+    nearby = cKDTree(index.positions).query(
+        squares.origins, k=min(SQUARE_NEARBY, len(index.positions)))[1].reshape(
+            len(squares.origins), -1)
+    points = index.positions[nearby[np.tile(which, len(focal))]]  # (h, k, 3)
+    cam = np.einsum('hij,hkj->hki', rotation, points) + translation[:, None, :]
+    with np.errstate(divide='ignore', invalid='ignore'):
+        image = f[:, None, None] * cam[:, :, :2] / cam[:, :, 2:3] + np.asarray(centre)
+    image[~(cam[:, :, 2] > 0.0)] = np.inf
+    tree = cKDTree(pixels)
+    flat = image.reshape(-1, 2)
+    finite = np.isfinite(flat).all(axis=1)
+    hit = np.full(len(flat), len(pixels))
+    hit[finite] = tree.query(flat[finite], distance_upper_bound=coarse)[1]
+    hit = hit.reshape(len(f), -1)
+    support = np.array([len(np.unique(h[h < len(pixels)])) for h in hit])
+    support[~valid] = 0
+    bar, longest = None, 0.0
+    image_square = np.tile(np.repeat(np.arange(len(rows) // max(len(squares.rows), 1) // 8),
+                                     8 * len(squares.rows)), len(focal))
+    tries = np.zeros(image_square.max(initial=0) + 1, dtype=np.int64)
+    for number in np.argsort(-support, kind='stable'):
+        if support[number] < max(check.min_inliers - FIRST_FIT_SLACK, 1):
+            return False
+        if bar is not None and support[number] < bar:
+            # Below the rivals' bar: only image squares no accepted pose explains still
+            # get their best pairings verified (a pose that left a marker out may be a
+            # shifted twin of the one explaining all of them).
+            square = image_square[number]
+            if tries[square] >= SQUARE_TRIES or any(
+                    np.all(a.association[rows[number % len(rows)]] >= 0) for a in accepted):
+                continue
+            tries[square] += 1
+        if time.perf_counter() - start + TIME_MARGIN * longest > budget:
+            return True
+        began = time.perf_counter()
+        entry = check.verify(Candidate(rotation[number], translation[number],
+                                       Intrinsics(f[number], f[number], centre[0],
+                                                  centre[1])))
+        longest = max(longest, time.perf_counter() - began)
+        if entry is None:
+            continue
+        pose = entry.pose
+        for motion, turn in twin_motions(index.positions, squares, entry.association):
+            # The camera composed with the map's motion T^-1: X_cam = R R_T^T (X - t_T) + t.
+            moved = pose.rotation @ motion.T
+            rival = check.verify(Candidate(moved, pose.translation - moved @ turn,
+                                           pose.intrinsics))
+            if rival is not None and rival.support >= entry.support - AMBIGUITY_SLACK and \
+                    _distinct(rival.association, entry.association):
+                entry = _Accepted(entry.pose, entry.association, twin=True)
+                break
+        if bar is None:
+            bar = support[number] - RIVAL_SUPPORT_SLACK
+        same = [i for i, a in enumerate(accepted)
+                if not _distinct(a.association, entry.association)]
+        if same:
+            if entry.support > accepted[same[0]].support:
+                accepted[same[0]] = entry
+        else:
+            accepted.append(entry)
+    return False
+
+
 def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tuple, *,
                        sigma_px: float = 1.0, inlier_threshold_px: float = 5.0,
                        radius: float = DEFAULT_RADIUS,
@@ -1251,16 +1360,22 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     # chunk's best was often a false hypothesis while the true one, from a
     # worse-conditioned image group, ranked first overall).
     # The lookup stages (LOOKUP_STAGES) each pass over all image groups, inner shell first.
+    # Square markers first (``_square_search``): where the map has them, their few
+    # hypotheses are the strong ones; the index's groups are searched when they give none.
+    if motion == 'free':
+        search.cut = _square_search(index, pixels, check, accepted, start,
+                                    SQUARE_SHARE * time_budget_s, centre, diagonal, coarse)
     table = _detection_table(pixels, coarse, centre)
     pair_search = None
     if mount is not None:
         pair_search = _pair_search(index, pixels, mount, check, accepted, start,
                                    time_budget_s, max_hypotheses, search.strong, table)
         pair_search.verify(None)
-    chunks = [((lower, upper), np.arange(lo, min(lo + scale * CHUNK_KEYS, len(keys.reach))))
-              for lower, upper, scale in zip((None,) + LOOKUP_STAGES[:-1], LOOKUP_STAGES,
-                                             STAGE_CHUNK_SCALE)
-              for lo in range(0, len(keys.reach), scale * CHUNK_KEYS)]
+    chunks = [] if motion == 'free' and accepted else [
+        ((lower, upper), np.arange(lo, min(lo + scale * CHUNK_KEYS, len(keys.reach))))
+        for lower, upper, scale in zip((None,) + LOOKUP_STAGES[:-1], LOOKUP_STAGES,
+                                       STAGE_CHUNK_SCALE)
+        for lo in range(0, len(keys.reach), scale * CHUNK_KEYS)]
     for tails, pick in chunks:
         if search.stop_generating(GENERATION_SHARE * time_budget_s):
             if not any(a.support >= search.strong for a in accepted):
@@ -1298,7 +1413,7 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
         # replaced. Not published.
         return ColdStartResult('not_found', None, none, stats)
     rivals = [a for a in accepted[1:] if a.support >= best.support - AMBIGUITY_SLACK]
-    if rivals:
+    if rivals or best.twin:
         return ColdStartResult('ambiguous', None, none, stats,
                                tuple(a.pose for a in [best] + rivals))
     ids = np.where(best.association >= 0, index.ids[np.maximum(best.association, 0)], -1)
