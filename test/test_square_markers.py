@@ -81,3 +81,35 @@ def test_a_regular_staircase_seen_in_part_is_ambiguous():
     assert result.status != 'localized' or np.linalg.norm(
         result.pose.camera_position - camera) < 0.05
     assert result.status == 'ambiguous', result.status
+
+
+def test_a_whole_square_anchors_the_prediction_wider_than_its_corners():
+    # Every tag anonymous and the predicted pixels 20 px uncertain (the shared pose),
+    # wider than a tag's corners are apart but not than the tags: corner by corner all is
+    # ambiguous; one image square against the predicted squares is not, and conditions
+    # the rest.
+    from uncal_localizer.anonymous import AnonymousAssociator
+    from uncal_localizer.core.cameras import make_camera_model
+    from uncal_localizer.core.candidate import Intrinsics
+    from uncal_localizer.maps.landmark_map import LandmarkMap
+
+    points = _stairs(4, jitter=1.0)
+    ids = np.arange(len(points)) + 100
+    associator = AnonymousAssociator(LandmarkMap(ids, points, anonymous_ids=ids), None)
+    camera = np.array([1.2, -1.0, 1.2])
+    rng = np.random.default_rng(1)
+    pixels, seen = _view(points, camera, np.array([0.0, 0.6, 0.4]), rng)
+    assert seen.all()
+    forward = (np.array([0.0, 0.6, 0.4]) - camera) / np.linalg.norm([-1.2, 1.6, -0.8])
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    rotation = np.stack((right, np.cross(forward, right), forward))
+    model = make_camera_model('free')
+    params = model.pack(Intrinsics(500.0, 500.0, 320.0, 240.0))
+    covariance = np.diag([1e-4] * 3 + [2.5e-3] * 3 + [1.0] * (len(params)))
+    shifted = pixels + [14.0, -9.0]  # the pose error the covariance allows
+    answer = associator.by_prediction(rotation, camera, model, params, covariance, shifted,
+                                      np.full(len(pixels), 0.09), (640, 480))
+    assert answer.associated >= 0.9 * len(pixels), answer
+    matched = answer.landmark_ids >= 0
+    assert np.array_equal(answer.landmark_ids[matched], ids[matched])

@@ -9,7 +9,7 @@ ambiguous answer gives no pose). :class:`Association` is what a user can inspect
 anonymous detection (in the message's order) the map id it was matched to, or -1.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import time
 from typing import Optional
 
@@ -19,8 +19,9 @@ from scipy.special import chdtri
 
 from .core.association.cold_start import localize_anonymous, MAX_CLUTTER_SHARE
 from .core.association.index import build_index, InvariantIndex, map_digest
-from .core.association.predicted import (associate, DEFAULT_GATE_PROBABILITY, PixelCovariance,
-                                         Predictor)
+from .core.association.predicted import (AMBIGUITY_MARGIN, associate,
+                                         DEFAULT_GATE_PROBABILITY, PixelCovariance, Predictor)
+from .core.association.squares import image_squares, map_squares
 from .maps.landmark_map import LandmarkMap
 
 METHOD_NONE = 'none'
@@ -121,6 +122,61 @@ class AnonymousAssociator:
         self.positions = landmark_map.positions[rows]
         self.index = index
         self._predictor = Predictor(self.positions)
+        self._squares = map_squares(self.positions)
+
+    def _anchored(self, predicted: np.ndarray, rows: np.ndarray, joint: PixelCovariance,
+                  pixels: np.ndarray, variances: np.ndarray, answer):
+        """
+        Return the association anchored on one square marker, or ``answer`` without one.
+
+        When the prediction spreads wider than a marker's corners (every corner ambiguous)
+        but less than the markers' spacing, a whole image square (``squares``) matches one
+        predicted map square: the five pairs' joint innovation against every visible map
+        square in its eight orders; the best, inside the chi^2(10) gate and clear of every
+        other by AMBIGUITY_MARGIN, conditions the prediction (``associate(known=...)``)
+        for the other detections.
+        """
+        image = image_squares(pixels)
+        at = np.full(len(self.ids), -1, dtype=np.int64)
+        at[rows] = np.arange(len(rows))
+        visible = self._squares.rows[np.all(at[self._squares.rows] >= 0, axis=1)]
+        if not len(image) or not len(visible):
+            return answer
+        orders = np.array([np.concatenate((np.roll(np.arange(4), -k)[::step], [4]))
+                           for k in range(4) for step in (1, -1)])
+        landmarks = at[visible][:, orders].reshape(-1, 5)  # (s * 8, 5)
+        pairs_l = np.repeat(landmarks, len(image), axis=0)
+        pairs_d = np.tile(image, (len(landmarks), 1))
+        width = joint.factor.shape[1]
+        factor = joint.factor.reshape(-1, 2, width)[pairs_l].reshape(len(pairs_l), 10, width)
+        noise = (joint.diagonal.reshape(-1, 2)[pairs_l]
+                 + variances[pairs_d][:, :, None]).reshape(len(pairs_l), 10)
+        s = np.matmul(factor, factor.transpose(0, 2, 1))
+        s[:, np.arange(10), np.arange(10)] += noise
+        r = (pixels[pairs_d] - predicted[pairs_l]).reshape(len(pairs_l), 10)
+        try:
+            d2 = np.einsum('ci,ci->c', r, np.linalg.solve(s, r[:, :, None])[:, :, 0])
+        except np.linalg.LinAlgError:
+            return answer
+        d2[~np.isfinite(d2)] = np.inf
+        best = int(np.argmin(d2))
+        share = np.isin(pairs_d, pairs_d[best]).any(axis=1) | \
+            np.isin(pairs_l, pairs_l[best]).any(axis=1)
+        share[best] = False
+        rival = d2[share].min(initial=np.inf)
+        if not d2[best] < chdtri(10, 1.0 - DEFAULT_GATE_PROBABILITY) or \
+                rival - d2[best] <= AMBIGUITY_MARGIN:
+            return answer
+        anchor_l, anchor_d = pairs_l[best], pairs_d[best]
+        rest = np.setdiff1d(np.arange(len(pixels)), anchor_d)
+        found = associate(predicted, joint, pixels[rest], variances[rest],
+                          known=(anchor_l, pixels[anchor_d], variances[anchor_d]))
+        landmark = np.full(len(pixels), -1, dtype=np.int64)
+        landmark[rest] = found.landmark
+        landmark[anchor_d] = anchor_l
+        ambiguous = np.zeros(len(pixels), bool)
+        ambiguous[rest] = found.ambiguous
+        return replace(found, landmark=landmark, ambiguous=ambiguous)
 
     def by_prediction(self, rotation: np.ndarray, camera_position: np.ndarray, model,
                       params: np.ndarray, covariance: np.ndarray, pixels: np.ndarray,
@@ -184,6 +240,9 @@ class AnonymousAssociator:
                 # tenth apart.
                 joint = joint.with_common_shift(extra_variance, FRAME_MODE_SPREAD)
             answer = associate(predicted[rows], joint, pixels, variances)
+            if answer.ambiguous.sum() > answer.count and len(self._squares.rows):
+                answer = self._anchored(predicted[rows], rows, joint, pixels, variances,
+                                        answer)
         status = 'associated'
         if answer.count < needed and principal_point is not None and len(rows) >= needed:
             centre = np.asarray(principal_point, dtype=float)
