@@ -21,7 +21,7 @@ from .core.association.cold_start import localize_anonymous, MAX_CLUTTER_SHARE
 from .core.association.index import build_index, InvariantIndex, map_digest
 from .core.association.predicted import (AMBIGUITY_MARGIN, associate,
                                          DEFAULT_GATE_PROBABILITY, PixelCovariance, Predictor)
-from .core.association.squares import image_squares, map_squares
+from .core.association.squares import image_squares, map_squares, ORDERS
 from .maps.landmark_map import LandmarkMap
 
 METHOD_NONE = 'none'
@@ -142,9 +142,7 @@ class AnonymousAssociator:
         visible = self._squares.rows[np.all(at[self._squares.rows] >= 0, axis=1)]
         if not len(image) or not len(visible):
             return answer
-        orders = np.array([np.concatenate((np.roll(np.arange(4), -k)[::step], [4]))
-                           for k in range(4) for step in (1, -1)])
-        landmarks = at[visible][:, orders].reshape(-1, 5)  # (s * 8, 5)
+        landmarks = at[visible][:, ORDERS].reshape(-1, 5)  # (s * 8, 5)
         pairs_l = np.repeat(landmarks, len(image), axis=0)
         pairs_d = np.tile(image, (len(landmarks), 1))
         width = joint.factor.shape[1]

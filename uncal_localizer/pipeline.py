@@ -367,10 +367,10 @@ class LocalizerPipeline:
         self.check_timeout(stamp)
         lens = self._lens
         seen = pixels if lens is None else lens.undistort(pixels)
-        identified = int(np.count_nonzero(self.landmark_map.lookup(frame.ids)[1]))
+        known = self._known(frame)
+        identified = 0 if known is None else len(known[0])
         association = self._associate_predicted(stamp, seen, sigmas,
-                                                max(cfg.min_inliers - identified, 0),
-                                                self._known(frame))
+                                                max(cfg.min_inliers - identified, 0), known)
         if association is not None and identified + association.associated < \
                 cfg.min_inliers and k >= MIN_INDEX_INLIERS and self.config.image_size and \
                 stamp >= self._next_index_ns:

@@ -50,7 +50,8 @@ from .five_point import (all_orders, features, invariants, log_jacobian, neighbo
                          vertex_keys)
 from .index import InvariantIndex, NEARBY_LANDMARKS, quadratic_coefficients
 from .planar import image_pairs, landmark_pairs, pair_hypotheses, refine_roots
-from .squares import image_squares, map_squares, square_hypotheses, twin_motions
+from .squares import (image_squares, map_squares, ORDERS, square_hypotheses,
+                      twin_motions)
 from ..cameras import make_camera_model
 from ..candidate import Candidate, Intrinsics
 from ..errors import LocalizationError
@@ -1236,8 +1237,8 @@ def _square_search(index: InvariantIndex, pixels: np.ndarray, check: '_Checker',
     support = np.array([len(np.unique(h[h < len(pixels)])) for h in hit])
     support[~valid] = 0
     bar, longest = None, 0.0
-    image_square = np.tile(np.repeat(np.arange(len(rows) // max(len(squares.rows), 1) // 8),
-                                     8 * len(squares.rows)), len(focal))
+    image_square = np.tile(np.arange(len(rows)) // (len(ORDERS) * len(squares.rows)),
+                           len(focal))
     tries = np.zeros(image_square.max(initial=0) + 1, dtype=np.int64)
     for number in np.argsort(-support, kind='stable'):
         if support[number] < max(check.min_inliers - FIRST_FIT_SLACK, 1):

@@ -28,6 +28,10 @@ PLANE_TOLERANCE = 0.05
 CENTRE_TOLERANCE = 0.08
 MIN_IMAGE_SIDE_PX = 6.0
 IMAGE_NEIGHBOURS = 8  # the nearest detections whose fours are tried around each centre
+# The eight orders of a square's corners (four rotations, both orientations), centre last:
+# a map square's points in the order that meets an image square's corners 0..3 and centre.
+ORDERS = np.array([np.concatenate((np.roll(np.arange(4), -k)[::step], [4]))
+                   for k in range(4) for step in (1, -1)])
 
 
 @dataclass(frozen=True)
@@ -129,22 +133,15 @@ def square_hypotheses(squares: MapSquares, image: np.ndarray) -> tuple:
     Return (image rows (h, 5), map square (h,), plane coords (h, 5, 2)) of every pairing.
 
     Each image square against each map square in its four cyclic rotations and both
-    orientations (the pose's depth test drops the one seen from behind).
+    orientations (ORDERS; the pose's depth test drops the one seen from behind). The
+    image square of pairing i is ``i // (8 s)`` for s map squares.
     """
     if not len(squares.rows) or not len(image):
         return np.zeros((0, 5), np.int64), np.zeros(0, np.int64), np.zeros((0, 5, 2))
-    turns = []
-    for shift in range(4):
-        for mirror in (False, True):
-            corners = np.roll(np.arange(4), -shift)
-            if mirror:
-                corners = corners[::-1]
-            turns.append(np.concatenate((corners, [4])))
-    turns = np.array(turns)  # (8, 5): map order for image corners 0..3 and the centre
-    q, s, t = len(image), len(squares.rows), len(turns)
+    q, s, t = len(image), len(squares.rows), len(ORDERS)
     rows = np.repeat(image, s * t, axis=0)
     which = np.tile(np.repeat(np.arange(s), t), q)
-    order = np.tile(turns, (q * s, 1))
+    order = np.tile(ORDERS, (q * s, 1))
     coords = squares.coords[which[:, None], order]
     return rows, which, coords
 
