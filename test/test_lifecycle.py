@@ -36,14 +36,20 @@ class Lifecycle:
         assert probe.wait_for(lambda: self.change.service_is_ready()
                               and self.get.service_is_ready(), 20.0), f'{node}: no services'
 
-    def _call(self, client, request):
-        future = client.call_async(request)
-        assert self.probe.wait_for(future.done, 30.0), 'lifecycle service did not answer'
-        return future.result()
+    def _call(self, client, request, attempts: int = 1, timeout_s: float = 30.0):
+        # A service reported ready can still lose the first reply while DDS matches the
+        # reply path (seen once in a loaded make test): an idempotent query is asked again.
+        for _ in range(attempts):
+            future = client.call_async(request)
+            if self.probe.wait_for(future.done, timeout_s):
+                return future.result()
+            client.remove_pending_request(future)
+        raise AssertionError('lifecycle service did not answer')
 
     def state(self) -> str:
-        """Return the current state's label."""
-        return self._call(self.get, GetState.Request()).current_state.label
+        """Return the current state's label (a query: asked up to three times)."""
+        return self._call(self.get, GetState.Request(), attempts=3,
+                          timeout_s=10.0).current_state.label
 
     def transition(self, transition_id: int) -> bool:
         """Request a transition; return whether it succeeded."""
