@@ -1,5 +1,6 @@
 """Anonymous detections through the pipeline (issue 19): association, index file, outputs."""
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,7 @@ from uncal_localizer.core.association.scenes import (anonymous_frame, PLANAR_MOU
                                                      room_map)
 from uncal_localizer.core.association.storage import (default_index_path, load_index,
                                                       save_index)
+from uncal_localizer.core.candidate import Candidate
 from uncal_localizer.detections.anonymous import MixedDetections
 from uncal_localizer.detections.frame import DetectionFrame
 from uncal_localizer.localizer_config import (detection_decoder, load_anonymous_index,
@@ -312,3 +314,43 @@ def test_frame_mode_associates_from_the_last_pose():
         wrong += int(np.count_nonzero(ids[matched] != sim.truth_ids[matched]))
         true_total += int(np.count_nonzero(sim.truth_ids >= 0))
     assert wrong <= 0.01 * (right + wrong) and right >= 0.7 * true_total
+
+
+def test_frame_mode_frames_stand_alone_and_a_given_pose_is_verified():
+    the_map, positions = _room()
+    frame = anonymous_frame(np.random.default_rng(11), positions, sigma_px=0.5)
+    config = PipelineConfig(image_size=frame.image_size, mode='frame',
+                            anonymous_time_budget_s=30.0)
+    pipeline = LocalizerPipeline(the_map, config)
+    truth = np.where(frame.truth_index >= 0, the_map.ids[np.maximum(frame.truth_index, 0)],
+                     -1)
+    first = pipeline.process_detections(_mixed(frame.pixels))
+    assert first.accepted and first.association.method == 'index'
+    # The next frame does not take its association from the last pose: it asks the index.
+    second = pipeline.process_detections(_mixed(frame.pixels, STAMP + 10**8))
+    assert second.accepted and second.association.method == 'index'
+    # A pose given from outside (initialpose), 6 cm off, proposes the association and the
+    # cold start's tests verify it (no search of the index).
+    camera = frame.camera
+    seeded = LocalizerPipeline(the_map, config)
+    seeded.seed(Candidate(camera.rotation,
+                          -camera.rotation @ (camera.camera_position + [0.05, -0.03, 0.0]),
+                          camera.intrinsics), STAMP)
+    result = seeded.process_detections(_mixed(frame.pixels))
+    assert result.accepted, result.rejected_reason
+    association = result.association
+    assert association.method == 'prediction' and association.status == 'associated'
+    matched = association.landmark_ids >= 0
+    assert np.count_nonzero(matched) >= 9
+    assert np.array_equal(association.landmark_ids[matched], truth[matched])
+    # A given pose on the far side of the room explains nothing: nothing is guessed from it
+    # (the index, given almost no time here, answers or nothing does).
+    wrong = LocalizerPipeline(the_map, replace(config, anonymous_time_budget_s=0.01))
+    wrong.seed(Candidate(camera.rotation,
+                         -camera.rotation @ (camera.camera_position + [2.5, 0.0, 0.0]),
+                         camera.intrinsics), STAMP)
+    result = wrong.process_detections(_mixed(frame.pixels))
+    ids = result.association.landmark_ids
+    assert np.array_equal(ids[ids >= 0], truth[ids >= 0])
+    assert not result.accepted or np.linalg.norm(result.estimate.camera_position
+                                                 - camera.camera_position) < 0.05

@@ -18,6 +18,8 @@ from uncal_localizer.core.association.scenes import (anonymous_frame, PLANAR_MOU
                                                      room_map)
 from uncal_localizer.core.association.storage import load_index, save_index
 from uncal_localizer.core.bounds import cramer_rao_bound
+from uncal_localizer.core.candidate import Candidate
+from uncal_localizer.core.rotations import exp_so3
 from uncal_localizer.maps.landmark_map import LandmarkMap, MapError
 
 
@@ -508,3 +510,30 @@ def test_a_pose_explaining_too_few_detections_is_not_accepted():
     assert error < 0.05
     with pytest.raises(ValueError, match='max_clutter_share'):
         localize_anonymous(index, pixels, frame.image_size, max_clutter_share=1.0)
+
+
+def test_a_known_pose_proposes_and_the_cold_start_tests_verify():
+    rng = np.random.default_rng(1)
+    positions = room_map(rng, 100)
+    ids = np.arange(100) * 3 + 7
+    index = build_index(ids, positions)
+    frame = anonymous_frame(np.random.default_rng(11), positions, sigma_px=0.5)
+    camera = frame.camera
+    truth = np.where(frame.truth_index >= 0, ids[np.maximum(frame.truth_index, 0)], -1)
+    # A pose 0.2 m and 3 degrees off (an initialpose, a lost track's last pose).
+    turn = exp_so3(np.radians([2.0, -2.0, 1.0]))
+    near = Candidate(turn @ camera.rotation,
+                     -(turn @ camera.rotation) @ (camera.camera_position + [0.15, -0.1, 0.08]),
+                     camera.intrinsics)
+    result = cold_start.verify_from_pose(index, frame.pixels, frame.image_size, near)
+    assert result.status == 'localized'
+    assert np.linalg.norm(result.pose.camera_position - camera.camera_position) < 0.05
+    matched = result.association >= 0
+    assert np.count_nonzero(matched) >= 9
+    assert np.array_equal(result.association[matched], truth[matched])
+    # From the far side of the room the proposal explains nothing: no pose, not a guess.
+    far = Candidate(camera.rotation, -camera.rotation @ (camera.camera_position + [2.5, 0, 0]),
+                    camera.intrinsics)
+    result = cold_start.verify_from_pose(index, frame.pixels, frame.image_size, far)
+    assert result.status == 'not_found' and result.pose is None
+    assert np.all(result.association == -1)

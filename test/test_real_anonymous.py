@@ -28,7 +28,8 @@ SIZES = {'darien_wall': (1280, 1024), 'darien_stairs': (848, 800)}
 pytestmark = pytest.mark.skipif(not SEQUENCES.is_dir(), reason=f'{SEQUENCES} is absent')
 
 
-def _run(case: str, share: float, every: int = 1, **values) -> dict:
+def _run(case: str, share: float, every: int = 1, window: slice = slice(None),
+         **values) -> dict:
     """Replay the undistorted bag with ``share`` of the landmarks anonymous; the figures."""
     folder = SEQUENCES / case
     params, given = replay.load_parameters(str(folder / 'map.yaml'), None, 'localizer')
@@ -44,7 +45,7 @@ def _run(case: str, share: float, every: int = 1, **values) -> dict:
         topic = reader.topics['/detections']
         read = replay.frame_reader(reader, replay.make_decoder(topic.msgtype, params, given))
         truth = replay._read_truth(reader, '/ground_truth/pose')
-        frames = list(reader.raw_messages([topic.name]))[::every]
+        frames = list(reader.raw_messages([topic.name]))[window][::every]
         for raw in frames:
             frame = read(raw)
             secret = np.isin(frame.ids, hidden)
@@ -108,3 +109,20 @@ def test_all_the_real_tags_anonymous_are_tracked():
     assert np.median(figures['errors']) < 0.01
     assert np.percentile(figures['errors'], 95) < 0.03
     assert np.median(figures['nees']) < 2.0
+
+
+def test_in_frame_mode_each_frame_stands_alone():
+    # Frame mode with every id hidden once associated each frame by the last pose: 122 of
+    # 4,800 associations wrong over the sequence (a tag's corners swapped, absorbed by the
+    # free internals), poses up to 0.35 m off with NEES up to 49 that proposed the same
+    # association to the next frame. Each frame now asks the index (measured over the
+    # 431 frames: 306 published, 5,330 associations, 0 wrong, NEES mean 1.5, median 0.76).
+    # Frames 355-374 held 7 such poses in a row (0.04-0.27 m off, 14 wrong associations).
+    figures = _run('darien_stairs', 1.0, window=slice(355, 375), mode='frame')
+    print({k: v for k, v in figures.items() if k not in ('errors', 'nees')},
+          figures['errors'].round(3), figures['nees'].round(1))
+    assert figures['published'] >= 10
+    assert figures['right'] == figures['made']
+    assert figures['errors'].max() < 0.05
+    assert np.median(figures['nees']) < 6.0  # measured 4.2, 0 above 16.27
+    assert np.mean(figures['nees'] > 16.27) <= 0.1

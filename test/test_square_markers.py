@@ -3,7 +3,9 @@
 import numpy as np
 
 from uncal_localizer.core.association import build_index, localize_anonymous
+from uncal_localizer.core.association.cold_start import verify_from_pose
 from uncal_localizer.core.association.squares import image_squares, map_squares
+from uncal_localizer.core.candidate import Candidate, Intrinsics
 from uncal_localizer.core.rotations import exp_so3
 
 CORNERS = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0], [0.0, 0.0]]) * 0.08
@@ -23,12 +25,17 @@ def _stairs(steps: int, jitter: float = 0.0, seed: int = 0) -> np.ndarray:
     return np.vstack(tags)
 
 
-def _view(points: np.ndarray, camera: np.ndarray, target: np.ndarray, rng, f: float = 500.0):
+def _rotation(camera: np.ndarray, target: np.ndarray, rng) -> np.ndarray:
+    """Return a camera rotation looking from ``camera`` at ``target`` (slightly turned)."""
     forward = (target - camera) / np.linalg.norm(target - camera)
     right = np.cross(forward, [0.0, 0.0, 1.0])
     right /= np.linalg.norm(right)
     down = np.cross(forward, right)
-    rotation = np.stack((right, down, forward)) @ exp_so3(rng.normal(0.0, 0.02, 3))
+    return np.stack((right, down, forward)) @ exp_so3(rng.normal(0.0, 0.02, 3))
+
+
+def _view(points: np.ndarray, camera: np.ndarray, target: np.ndarray, rng, f: float = 500.0):
+    rotation = _rotation(camera, target, rng)
     cam = (points - camera) @ rotation.T
     pixels = f * cam[:, :2] / cam[:, 2:3] + [320.0, 240.0]
     seen = (cam[:, 2] > 0) & np.all((pixels > 0) & (pixels < [640, 480]), axis=1)
@@ -113,3 +120,28 @@ def test_a_whole_square_anchors_the_prediction_wider_than_its_corners():
     assert answer.associated >= 0.9 * len(pixels), answer
     matched = answer.landmark_ids >= 0
     assert np.array_equal(answer.landmark_ids[matched], ids[matched])
+
+
+def test_a_known_pose_on_a_regular_staircase_is_verified_ambiguous():
+    # The true pose proposes the true association, and the steps one further up fit as
+    # well: the verification of a proposed pose refuses the twin as the cold start does.
+    points = _stairs(6)
+    index = build_index(np.arange(len(points)), points)
+    rng = np.random.default_rng(3)
+    camera, target = np.array([0.9, 0.2, 1.3]), np.array([0.0, 0.75, 0.45])
+    pixels, seen = _view(points, camera, target, np.random.default_rng(3), f=400.0)
+    visible = np.flatnonzero(seen)
+    rotation = _rotation(camera, target, rng)
+    start = Candidate(rotation, -rotation @ camera, Intrinsics(400.0, 400.0, 320.0, 240.0))
+    result = verify_from_pose(index, pixels[visible], (640, 480), start, sigma_px=0.5)
+    assert result.status == 'ambiguous' and result.pose is None
+    # Jittered steps have no twin: the same check localizes.
+    points = _stairs(6, jitter=1.0)
+    index = build_index(np.arange(len(points)), points)
+    pixels, seen = _view(points, camera, target, np.random.default_rng(3), f=400.0)
+    visible = np.flatnonzero(seen)
+    result = verify_from_pose(index, pixels[visible], (640, 480), start, sigma_px=0.5)
+    assert result.status == 'localized'
+    assert np.linalg.norm(result.pose.camera_position - camera) < 0.05
+    matched = result.association >= 0
+    assert np.array_equal(result.association[matched], visible[matched])

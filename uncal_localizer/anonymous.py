@@ -17,11 +17,13 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.special import chdtri
 
-from .core.association.cold_start import localize_anonymous, MAX_CLUTTER_SHARE
+from .core.association.cold_start import (localize_anonymous, MAX_CLUTTER_SHARE,
+                                          verify_from_pose)
 from .core.association.index import build_index, InvariantIndex, map_digest
 from .core.association.predicted import (AMBIGUITY_MARGIN, associate,
                                          DEFAULT_GATE_PROBABILITY, PixelCovariance, Predictor)
 from .core.association.squares import image_squares, map_squares, ORDERS
+from .core.candidate import Candidate, Intrinsics
 from .maps.landmark_map import LandmarkMap
 
 METHOD_NONE = 'none'
@@ -282,6 +284,34 @@ class AnonymousAssociator:
                                     max_clutter_share=max_clutter_share)
         return Association(result.association.copy(), METHOD_INDEX, result.status, 0,
                            time.perf_counter() - started), result
+
+    def by_pose(self, start: Candidate, pixels: np.ndarray, image_size: Optional[tuple], *,
+                sigma_px: float, inlier_threshold_px: float, min_inliers: int,
+                rng: np.random.Generator, motion: str = 'free',
+                camera_in_base: Optional[np.ndarray] = None,
+                max_clutter_share: float = MAX_CLUTTER_SHARE) -> Optional[Association]:
+        """
+        Return the association a known camera ``start`` proposes, verified as a cold start's.
+
+        Frame mode (no tracker): the last pose proposes, ``verify_from_pose`` checks (the
+        cold start's tests and its twin refusal, at least ``min_inliers`` and
+        MIN_INDEX_INLIERS explained). Its internals are taken as a pinhole's (the
+        verification fits the pixels as given). None without an index or image size.
+        """
+        if self.index is None or image_size is None:
+            return None
+        started = time.perf_counter()
+        k = start.intrinsics
+        pinhole = Candidate(start.rotation, start.translation,
+                            Intrinsics(k.fx, k.fy, k.u0, k.v0))
+        result = verify_from_pose(self.index, pixels, image_size, pinhole, sigma_px=sigma_px,
+                                  inlier_threshold_px=inlier_threshold_px,
+                                  min_inliers=max(min_inliers, MIN_INDEX_INLIERS), rng=rng,
+                                  motion=motion, camera_in_base=camera_in_base,
+                                  max_clutter_share=max_clutter_share)
+        status = 'associated' if result.status == 'localized' else result.status
+        return Association(result.association.copy(), METHOD_PREDICTION, status, 0,
+                           time.perf_counter() - started)
 
 
 def zoom_scale(predicted: np.ndarray, pixels: np.ndarray, centre: np.ndarray,

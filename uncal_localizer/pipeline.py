@@ -15,7 +15,7 @@ from .anonymous import (anonymous_index, AnonymousAssociator, Association,
                         frame_mode_variance, METHOD_NONE, MIN_INDEX_INLIERS)
 from .core.association.index import InvariantIndex
 from .core.cameras import make_camera_model
-from .core.candidate import Intrinsics
+from .core.candidate import Candidate, Intrinsics
 from .core.errors import LocalizationError
 from .core.frame_covariance import FrameCovariance
 from .core.internals_prior import InternalsPrior
@@ -462,6 +462,22 @@ class LocalizerPipeline:
         prior = self._prior(stamp_ns)
         if prior is None:
             return None
+        if known is None and (cfg.mode == 'frame' or self._seed_prior is not None):
+            # Frame mode: frames stand alone, so the last pose does not propose an
+            # association (a wrong pose would propose its own to the next frame): each asks
+            # the index. A pose given from outside (initialpose) proposes one, which the
+            # cold start's tests verify.
+            if self._seed_prior is None:
+                return None
+            verified = self._anonymous.by_pose(
+                Candidate(prior.rotation, prior.translation, prior.intrinsics), pixels,
+                cfg.image_size,
+                sigma_px=1.0 if sigmas is None else float(np.median(sigmas)),
+                inlier_threshold_px=cfg.inlier_threshold_px, min_inliers=cfg.min_inliers,
+                rng=self._rng, motion=cfg.motion, camera_in_base=cfg.camera_in_base,
+                max_clutter_share=cfg.anonymous_max_clutter_share)
+            if verified is not None:
+                return verified
         try:
             model = make_camera_model(cfg.model, principal_point=cfg.principal_point,
                                       intrinsics=cfg.intrinsics, image_size=cfg.image_size)

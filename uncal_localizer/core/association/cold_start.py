@@ -1192,6 +1192,27 @@ def _pair_search(index: InvariantIndex, pixels: np.ndarray, mount: np.ndarray,
     return search
 
 
+def _with_twins(check: '_Checker', squares, entry: _Accepted) -> _Accepted:
+    """
+    Return ``entry``, marked a twin when a rigid motion of the map explains as much.
+
+    An accepted pose whose matches a rigid motion of the map takes onto other landmarks
+    (``twin_motions``: a square marker turned, a row of markers shifted) is verified from
+    the camera moved by it too; a twin explaining about as many detections (within
+    AMBIGUITY_SLACK) makes it ambiguous.
+    """
+    pose = entry.pose
+    for motion, turn in twin_motions(check.index.positions, squares, entry.association):
+        # The camera composed with the map's motion T^-1: X_cam = R R_T^T (X - t_T) + t.
+        moved = pose.rotation @ motion.T
+        rival = check.verify(Candidate(moved, pose.translation - moved @ turn,
+                                       pose.intrinsics))
+        if rival is not None and rival.support >= entry.support - AMBIGUITY_SLACK and \
+                _distinct(rival.association, entry.association):
+            return _Accepted(entry.pose, entry.association, twin=True)
+    return entry
+
+
 def _square_search(index: InvariantIndex, pixels: np.ndarray, check: '_Checker',
                    accepted: list, start: float, budget: float, centre: tuple,
                    diagonal: float, coarse: float) -> bool:
@@ -1261,16 +1282,7 @@ def _square_search(index: InvariantIndex, pixels: np.ndarray, check: '_Checker',
         longest = max(longest, time.perf_counter() - began)
         if entry is None:
             continue
-        pose = entry.pose
-        for motion, turn in twin_motions(index.positions, squares, entry.association):
-            # The camera composed with the map's motion T^-1: X_cam = R R_T^T (X - t_T) + t.
-            moved = pose.rotation @ motion.T
-            rival = check.verify(Candidate(moved, pose.translation - moved @ turn,
-                                           pose.intrinsics))
-            if rival is not None and rival.support >= entry.support - AMBIGUITY_SLACK and \
-                    _distinct(rival.association, entry.association):
-                entry = _Accepted(entry.pose, entry.association, twin=True)
-                break
+        entry = _with_twins(check, squares, entry)
         if bar is None:
             bar = support[number] - RIVAL_SUPPORT_SLACK
         same = [i for i, a in enumerate(accepted)
@@ -1281,6 +1293,42 @@ def _square_search(index: InvariantIndex, pixels: np.ndarray, check: '_Checker',
         else:
             accepted.append(entry)
     return False
+
+
+def _checked_input(pixels, image_size: tuple, sigma_px: float, motion: str, camera_in_base,
+                   max_clutter_share: float) -> tuple:
+    """Return (pixels (n, 2) float, (width, height), mount or None); raise ValueError."""
+    pixels = np.asarray(pixels, dtype=float)
+    if pixels.ndim != 2 or pixels.shape[1] != 2 or not np.isfinite(pixels).all():
+        raise ValueError(f'pixels must be a finite (n, 2) array; got shape {pixels.shape}')
+    width, height = (float(x) for x in image_size)
+    if not sigma_px > 0.0:
+        raise ValueError(f'sigma_px must be > 0 pixels; got {sigma_px}')
+    if not (width > 0.0 and height > 0.0):
+        raise ValueError(f'image_size must be a positive (width, height); got {image_size}')
+    if motion not in ('free', 'planar'):
+        raise ValueError(f"motion must be 'free' or 'planar'; got {motion!r}")
+    mount = None
+    if motion == 'planar':
+        mount = None if camera_in_base is None else np.asarray(camera_in_base, dtype=float)
+        if mount is None or mount.shape != (4, 4) or not np.isfinite(mount).all():
+            raise ValueError("motion='planar' needs camera_in_base, a finite 4x4 "
+                             'T_base_camera')
+    if not 0.0 <= max_clutter_share < 1.0:
+        raise ValueError(f'max_clutter_share must be in [0, 1); got {max_clutter_share}')
+    return pixels, (width, height), mount
+
+
+def _checker(index: InvariantIndex, pixels: np.ndarray, size: tuple, threshold: float,
+             min_inliers: int, max_clutter_share: float, sigma_px: float,
+             rng: np.random.Generator, mount) -> _Checker:
+    """Return the verification of hypotheses against ``pixels`` (steps 1-4, the clutter rule)."""
+    width, height = size
+    diagonal = math.hypot(width, height)
+    needed = max(min_inliers, math.ceil((1.0 - max_clutter_share) * len(pixels) - 1e-9))
+    return _Checker(index, pixels, cKDTree(pixels), size, (0.5 * width, 0.5 * height),
+                    diagonal, COARSE_GATE_SHARE * diagonal, threshold, needed, sigma_px, rng,
+                    mount)
 
 
 def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tuple, *,
@@ -1317,40 +1365,20 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     and the accepted pose is solve_pose's planar fit.
     """
     start = time.perf_counter()
-    pixels = np.asarray(pixels, dtype=float)
-    if pixels.ndim != 2 or pixels.shape[1] != 2 or not np.isfinite(pixels).all():
-        raise ValueError(f'pixels must be a finite (n, 2) array; got shape {pixels.shape}')
-    width, height = (float(x) for x in image_size)
-    if not sigma_px > 0.0:
-        raise ValueError(f'sigma_px must be > 0 pixels; got {sigma_px}')
-    if not (width > 0.0 and height > 0.0):
-        raise ValueError(f'image_size must be a positive (width, height); got {image_size}')
-    if motion not in ('free', 'planar'):
-        raise ValueError(f"motion must be 'free' or 'planar'; got {motion!r}")
-    mount = None
-    if motion == 'planar':
-        mount = None if camera_in_base is None else np.asarray(camera_in_base, dtype=float)
-        if mount is None or mount.shape != (4, 4) or not np.isfinite(mount).all():
-            raise ValueError("motion='planar' needs camera_in_base, a finite 4x4 "
-                             'T_base_camera')
+    pixels, (width, height), mount = _checked_input(pixels, image_size, sigma_px, motion,
+                                                    camera_in_base, max_clutter_share)
     rng = np.random.default_rng(0) if rng is None else rng
     n = len(pixels)
     none = np.full(n, -1, dtype=np.int64)
-    if not 0.0 <= max_clutter_share < 1.0:
-        raise ValueError(f'max_clutter_share must be in [0, 1); got {max_clutter_share}')
     if n < max(5, min_inliers) or not len(index.groups):
         stats = ColdStartStats(0, 0, 0, 0, 0, 0, 0, time.perf_counter() - start)
         return ColdStartResult('not_found', None, none, stats)
-    diagonal = math.hypot(width, height)
-    centre = (0.5 * width, 0.5 * height)
-    coarse = COARSE_GATE_SHARE * diagonal
-    tree = cKDTree(pixels)
+    check = _checker(index, pixels, (width, height), inlier_threshold_px, min_inliers,
+                     max_clutter_share, sigma_px, rng, mount)
+    centre, diagonal, coarse = check.centre, check.diagonal, check.coarse
     near = IMAGE_NEIGHBOURS if image_neighbours is None else image_neighbours
     keys = _image_keys(pixels, near, radius, sigma_px,
                        IMAGE_RING_NEIGHBOURS if image_neighbours is None else 0)
-    needed = max(min_inliers, math.ceil((1.0 - max_clutter_share) * n - 1e-9))
-    check = _Checker(index, pixels, tree, (width, height), centre, diagonal, coarse,
-                     inlier_threshold_px, needed, sigma_px, rng, mount)
     accepted: List[_Accepted] = []
     search = _Search(index, keys, check, accepted, start, time_budget_s, max_hypotheses,
                      min_inliers + EARLY_EXIT_MARGIN)
@@ -1419,3 +1447,48 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
                                tuple(a.pose for a in [best] + rivals))
     ids = np.where(best.association >= 0, index.ids[np.maximum(best.association, 0)], -1)
     return ColdStartResult('localized', best.pose, ids.astype(np.int64), stats)
+
+
+def verify_from_pose(index: InvariantIndex, pixels: np.ndarray, image_size: tuple,
+                     start: Candidate, *, sigma_px: float = 1.0,
+                     inlier_threshold_px: float = 5.0, min_inliers: int = 9,
+                     rng: Optional[np.random.Generator] = None, motion: str = 'free',
+                     camera_in_base=None,
+                     max_clutter_share: float = MAX_CLUTTER_SHARE) -> ColdStartResult:
+    """
+    Verify the association a known camera ``start`` proposes as a cold start's hypothesis.
+
+    Frame mode has no tracker whose prediction is tight enough to associate by itself:
+    the last pose only proposes. From ``start`` the detections are matched and refitted
+    as one hypothesis of ``localize_anonymous`` is (``_Checker.verify``: guided mutual
+    matches, rematches, the chi^2 of the fit at ``sigma_px``, MIN_OFF_PLANE, the clutter
+    rule), and a rigid motion of the map explaining as much (a square marker turned:
+    ``_with_twins``) makes the answer ambiguous. On the real darien_stairs tags with every
+    id hidden, associating by the last pose alone gave 122 wrong associations in 431
+    frames, published poses up to 0.35 m off with NEES up to 49 (corners of one tag
+    swapped, absorbed by the free internals at 6-7 matches). Status 'localized' (with
+    the pose and the ids), 'ambiguous' or 'not_found'; no other pose is searched for.
+    """
+    began = time.perf_counter()
+    pixels, size, mount = _checked_input(pixels, image_size, sigma_px, motion, camera_in_base,
+                                         max_clutter_share)
+    rng = np.random.default_rng(0) if rng is None else rng
+    none = np.full(len(pixels), -1, dtype=np.int64)
+
+    def answer(status: str, pose=None, ids=none, tried: int = 0) -> ColdStartResult:
+        stats = ColdStartStats(0, 1, 1, 1, 0, tried, int(pose is not None),
+                               time.perf_counter() - began)
+        return ColdStartResult(status, pose, ids, stats)
+
+    if len(pixels) < max(5, min_inliers):
+        return answer('not_found')
+    check = _checker(index, pixels, size, inlier_threshold_px, min_inliers,
+                     max_clutter_share, sigma_px, rng, mount)
+    entry = check.verify(start)
+    if entry is None:
+        return answer('not_found', tried=check.full_fits)
+    entry = _with_twins(check, map_squares(index.positions), entry)
+    if entry.twin:
+        return answer('ambiguous', tried=check.full_fits)
+    ids = np.where(entry.association >= 0, index.ids[np.maximum(entry.association, 0)], -1)
+    return answer('localized', entry.pose, ids.astype(np.int64), check.full_fits)
