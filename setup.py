@@ -7,14 +7,14 @@ from setuptools import find_packages, setup
 PACKAGE_NAME = 'uncal_localizer'
 
 # Each executable lands in PREFIX/lib/uncal_localizer/ (setup.cfg), where `ros2 run` looks.
-# The localizer and structure start through nodes/executables.py: one BLAS thread unless the
-# user set a count (README, "BLAS threads").
+# The localizer, structure and replay start through nodes/executables.py: one BLAS thread
+# unless the user set a count (README, "BLAS threads").
 EXECUTABLES = {
     'anonymous_index': 'uncal_localizer.maps.anonymous_index:main',
     'detector': 'uncal_localizer.nodes.detector:main',
     'localizer': 'uncal_localizer.nodes.executables:localizer',
     'player': 'uncal_localizer.nodes.player:main',
-    'replay': 'uncal_localizer.tools.replay:main',
+    'replay': 'uncal_localizer.nodes.executables:replay',
     'simulate': 'uncal_localizer.tools.simulate:main',
     'structure': 'uncal_localizer.nodes.executables:structure',
     'wpilib_layout': 'uncal_localizer.maps.wpilib_layout:main',

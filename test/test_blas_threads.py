@@ -151,3 +151,53 @@ def test_python_m_reexecutes_once_with_one_blas_thread(params, tmp_path):
     assert code == 0, node.log()
     assert environ.get('OPENBLAS_NUM_THREADS') == '1' and environ.get('OMP_NUM_THREADS') == '1'
     assert environ.get('MARK') == 'kept'
+
+
+def test_replay_runs_one_blas_thread_unless_told(tmp_path):
+    """
+    The replay executable and ``python -m`` replay set the variables as the nodes do.
+
+    Replay solves the same small matrices frame after frame; with OpenBLAS's default threads
+    the real darien_stairs bag replayed at 48 frames/s against 437 with one (load ~4).
+    Each run prints the variables and its thread count once numpy has loaded OpenBLAS:
+    the default matches the user's explicit 1, and the user's 2 wins.
+    """
+    probe = (
+        'import os, sys\n'
+        'sys.argv = ["replay", "--help"]\n'
+        '{start}\n'
+        'import numpy\n'
+        'print("threads", len(os.listdir("/proc/self/task")),'
+        ' os.environ.get("OPENBLAS_NUM_THREADS"), os.environ.get("OMP_NUM_THREADS"))\n')
+    script = probe.format(start='from uncal_localizer.nodes.executables import replay\n'
+                                'try:\n    replay()\nexcept SystemExit:\n    pass')
+    clean = _without_thread_variables()
+
+    def run(code: str, **extra) -> list:
+        done = subprocess.run([sys.executable, '-c', code], env=dict(clean, **extra),
+                              capture_output=True, text=True, timeout=120)
+        assert done.returncode == 0, done.stderr
+        return [line.split()[1:] for line in done.stdout.splitlines()
+                if line.startswith('threads')]
+
+    default, = run(script)
+    one, = run(script, OPENBLAS_NUM_THREADS='1')
+    user, = run(script, OPENBLAS_NUM_THREADS='2')
+    assert default[1:] == ['1', '1'] and user[1:] == ['2', 'None']
+    assert default[0] == one[0]
+    if len(os.sched_getaffinity(0)) >= 2:
+        assert int(user[0]) > int(default[0])
+    # python -m: numpy is loaded before the __main__ block, so the process re-executes
+    # itself with the variables; a sitecustomize prints, at the exit of the process that
+    # finally ran (the exec'd image), what it had.
+    (tmp_path / 'sitecustomize.py').write_text(
+        'import atexit, os\n'
+        'atexit.register(lambda: print("exit-env", os.environ.get("OPENBLAS_NUM_THREADS"),'
+        ' flush=True))\n')
+    path = os.pathsep.join(filter(None, [str(tmp_path), clean.get('PYTHONPATH')]))
+    done = subprocess.run([sys.executable, '-m', 'uncal_localizer.tools.replay', '--help'],
+                          env=dict(clean, PYTHONPATH=path), capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert 'usage: replay' in done.stdout
+    assert done.stdout.count('exit-env') == 1 and 'exit-env 1' in done.stdout, done.stdout

@@ -632,4 +632,6 @@ def main(argv: Optional[list] = None) -> int:
 
 
 if __name__ == '__main__':
+    from ..nodes.executables import limit_blas_threads
+    limit_blas_threads()
     sys.exit(main())
