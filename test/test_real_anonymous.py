@@ -94,9 +94,9 @@ def test_all_the_real_tags_anonymous_are_tracked():
     # sees 3-5 tags, mostly on different planes, and a tag's own five points key nothing:
     # the square markers' search (core.association.squares) starts the track, and while
     # the prediction spreads wider than a tag's corners a whole image square matched to a
-    # predicted one anchors it (AnonymousAssociator._anchored). Measured: 380 of 431
-    # frames published (88.2 %; with ids 89.3 %), error median 4.4 mm, p95 18.9 mm (17.7
-    # with ids), 5,991 of 6,370 detections associated, 1 wrong. Before the anchor 106
+    # predicted one anchors it (AnonymousAssociator._anchored). Measured: 358 of 431
+    # frames published (83.1 %; with ids 89.3 %), error median 3.8 mm, p95 13 mm (17.7
+    # with ids), 5,775 of 6,370 detections associated, 0 wrong. Before the anchor 106
     # frames; before the square search none, and before MAX_CLUTTER_SHARE 7 poses
     # 0.3-3.7 m off.
     figures = _run('darien_stairs', 1.0)
@@ -126,3 +126,15 @@ def test_in_frame_mode_each_frame_stands_alone():
     assert figures['errors'].max() < 0.05
     assert np.median(figures['nees']) < 6.0  # measured 4.2, 0 above 16.27
     assert np.mean(figures['nees'] > 16.27) <= 0.1
+
+
+def test_a_square_marker_anchors_only_a_prediction_narrower_than_the_markers_spacing():
+    # Every 4th frame (7.5 Hz): a new track's predicted pixels spread 600-900 px, the true
+    # tag fell out of the predicted view and a tag one step away anchored a pose 0.25 m
+    # off (7 associations, all wrong; 14 of 1,133 wrong over the sequence before the
+    # spacing test of AnonymousAssociator._spaced, 0 after).
+    figures = _run('darien_stairs', 1.0, every=4, window=slice(40, 120))
+    print({k: v for k, v in figures.items() if k not in ('errors', 'nees')},
+          figures['errors'].round(3))
+    assert figures['made'] >= 100
+    assert figures['right'] == figures['made']

@@ -37,6 +37,9 @@ MIN_INDEX_INLIERS = 9
 ZOOM_GATE_PX = 8.0
 FRAME_MODE_SPREAD = 0.1  # frame mode: independent share of the motion variance
 ZOOM_VARIANCE = 16.0
+# An anchoring square marker is trusted while this many standard deviations of its widest
+# predicted pixel stay short of the nearest other marker in view (``_spaced``).
+ANCHOR_SPACING = 2.0
 
 
 class StaleIndexError(ValueError):
@@ -168,6 +171,8 @@ class AnonymousAssociator:
                 rival - d2[best] <= AMBIGUITY_MARGIN:
             return answer
         anchor_l, anchor_d = pairs_l[best], pairs_d[best]
+        if not self._spaced(predicted, joint, at, visible, anchor_l):
+            return answer
         rest = np.setdiff1d(np.arange(len(pixels)), anchor_d)
         found = associate(predicted, joint, pixels[rest], variances[rest],
                           known=(anchor_l, pixels[anchor_d], variances[anchor_d]))
@@ -177,6 +182,28 @@ class AnonymousAssociator:
         ambiguous = np.zeros(len(pixels), bool)
         ambiguous[rest] = found.ambiguous
         return replace(found, landmark=landmark, ambiguous=ambiguous)
+
+    def _spaced(self, predicted: np.ndarray, joint: PixelCovariance, at: np.ndarray,
+                visible: np.ndarray, anchor: np.ndarray) -> bool:
+        """
+        Say whether the prediction spreads less than the markers' spacing about ``anchor``.
+
+        The joint test ranks only the squares predicted in view, so a prediction spread as
+        wide as the spacing of the markers can hold the true square out of view and rank a
+        neighbour best (the real darien_stairs tags, every 4th frame: a new track's
+        predicted pixels spread 600-900 px, and a tag one step away anchored a pose
+        0.25 m off). The anchor counts only when ANCHOR_SPACING standard deviations of its
+        widest predicted pixel fall short of the nearest other visible square's centre.
+        """
+        var_u, var_v, cov_uv = joint.blocks()
+        half = 0.5 * (var_u[anchor] + var_v[anchor])
+        spread = float(np.sqrt(np.max(half + np.sqrt(
+            (0.5 * (var_u[anchor] - var_v[anchor])) ** 2 + cov_uv[anchor] ** 2))))
+        centres = predicted[at[visible[:, 4]]]
+        own = predicted[anchor[4]]
+        others = np.linalg.norm(centres - own, axis=1)
+        others = others[others > 0.0]
+        return bool(len(others)) and ANCHOR_SPACING * spread < float(others.min())
 
     def by_prediction(self, rotation: np.ndarray, camera_position: np.ndarray, model,
                       params: np.ndarray, covariance: np.ndarray, pixels: np.ndarray,
