@@ -911,11 +911,16 @@ class _Checker:
     """Verify one hypothesis (steps 1-4 of the module docstring) against the detections."""
 
     def __init__(self, index, pixels, tree, image_size, centre, diagonal, coarse,
-                 inlier_threshold_px, min_inliers, sigma_px, rng, mount=None):
+                 inlier_threshold_px, min_inliers, sigma_px, rng, mount=None, floor=None):
         self.index, self.pixels, self.tree = index, pixels, tree
         self.image_size, self.centre, self.diagonal = image_size, centre, diagonal
         self.coarse, self.threshold = coarse, inlier_threshold_px
         self.min_inliers, self.sigma_px, self.rng = min_inliers, sigma_px, rng
+        # ``min_inliers`` is the accepted pose's bar (MAX_CLUTTER_SHARE included); ``floor``
+        # the caller's min_inliers without the clutter rule. Planar motion holds the
+        # matches before the final fit (and the pair search's screen) to the floor only:
+        # see ``verify``.
+        self.floor = min_inliers if floor is None else min(floor, min_inliers)
         self.models = {name: make_camera_model(name, image_size=image_size)
                        for name in set(REMATCH_MODELS)}
         self.mount = mount
@@ -928,8 +933,14 @@ class _Checker:
         (The rough camera comes from the hypothesis' homography: ``_rough_poses``.)
         """
         pixels, positions = self.pixels, self.index.positions
+        # Planar motion: the rounds before the final fit need only the floor. Their
+        # square-pixel fits drop true matches the free internals of the final fit
+        # explain (bench rooms, seed 19, M = 1,000, frame 19: 9 of 12 true matches left
+        # from the true camera, the principal point 10 px off centre), and the extension
+        # after the final fit finds them again; the accepted pose is held to the full bar.
+        bar = self.min_inliers if self.mount is None else self.floor
         association = _guided(rough, positions, pixels, self.coarse, self.tree, mutual=True)
-        if np.count_nonzero(association >= 0) < self.min_inliers - FIRST_FIT_SLACK:
+        if np.count_nonzero(association >= 0) < bar - FIRST_FIT_SLACK:
             return None
         self.full_fits += 1
         camera, association = _quick_fit(positions, pixels, association, rough,
@@ -942,10 +953,10 @@ class _Checker:
             # match wide first, then at the inlier threshold.
             association = _guided(camera, positions, pixels, gate * self.threshold, self.tree)
             if (self.mount is not None and gate > PLANAR_MUTUAL_GATE
-                    and np.count_nonzero(association >= 0) < self.min_inliers):
+                    and np.count_nonzero(association >= 0) < bar):
                 association = _guided(camera, positions, pixels, gate * self.threshold,
                                       self.tree, mutual=True)
-            if np.count_nonzero(association >= 0) < self.min_inliers:
+            if np.count_nonzero(association >= 0) < bar:
                 return None
             camera, association = _quick_fit(positions, pixels, association, camera,
                                              self.models[name], self.image_size,
@@ -954,7 +965,15 @@ class _Checker:
                 return None
         pose, association = _fit(positions, pixels, association, camera, self.image_size,
                                  self.threshold, self.rng, self.mount)
-        if pose is None or not self._passes(pose, association):
+        if pose is None:
+            return None
+        if self.mount is not None:
+            # Planar motion: extended first, then tested (``_extended``'s refit passes the
+            # same tests); frame 14 of the same run: 11 of 12 true matches, 2 off the main
+            # plane (MIN_OFF_PLANE 3), the 12th 5-15 px from its prediction.
+            accepted = self._extended(_Accepted(pose, association))
+            return accepted if self._passes(accepted.pose, accepted.association) else None
+        if not self._passes(pose, association):
             return None
         return self._extended(_Accepted(pose, association))
 
@@ -1150,7 +1169,10 @@ def _pair_search(index: InvariantIndex, pixels: np.ndarray, mount: np.ndarray,
     detection_pairs = image_pairs(pixels, diagonal)
     search = _Search(tables, _PairRows(detection_pairs), check, accepted, start, budget,
                      max_tried, strong)
-    needed = check.min_inliers - FIRST_FIT_SLACK
+    # The screen's bar is the caller's min_inliers (``check.floor``), as the five-point
+    # search's: the clutter rule is the accepted pose's (bench rooms, seed 19, M = 1,000,
+    # frame 15: the true pair's rough support one short of the bar it raised).
+    needed = check.floor - FIRST_FIT_SLACK
     screen = needed - SCREEN_SLACK
     fine_tables = [_detection_table(pixels, share * coarse, centre) for share in PAIR_RANK_GATES]
     for lo in range(0, len(detection_pairs), PAIR_CHUNK):
@@ -1350,7 +1372,7 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
                        IMAGE_RING_NEIGHBOURS if image_neighbours is None else 0)
     needed = max(min_inliers, math.ceil((1.0 - max_clutter_share) * n - 1e-9))
     check = _Checker(index, pixels, tree, (width, height), centre, diagonal, coarse,
-                     inlier_threshold_px, needed, sigma_px, rng, mount)
+                     inlier_threshold_px, needed, sigma_px, rng, mount, min_inliers)
     accepted: List[_Accepted] = []
     search = _Search(index, keys, check, accepted, start, time_budget_s, max_hypotheses,
                      min_inliers + EARLY_EXIT_MARGIN)
