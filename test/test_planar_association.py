@@ -122,33 +122,20 @@ def bench_room_19():
     return positions, room, index, frames
 
 
-@pytest.mark.parametrize('number', [14, 19])
+@pytest.mark.parametrize('number', [14, 15, 19])
 def test_a_true_planar_pose_is_extended_before_it_is_tested(bench_room_19, number):
     # Bench room (seed 19, M = 1,000; the camera's principal point 10 px off centre, fx
-    # 2 % above fy). The verification's first rounds fit square pixels and a centred
-    # principal point, and drop true matches near the image's edges: from the true camera,
-    # frame 14 kept 11 of 12 (2 off the main plane, MIN_OFF_PLANE 3) and frame 19 kept 9
-    # (below the clutter rule's 10 of 16), and both frames were refused even with 5 s.
-    # The final fit's free internals predict the dropped ones within EXTEND_GATE: the
-    # pose is extended, then tested, and the rounds before it need min_inliers only.
+    # 2 % above fy), frames the old checker refused even with 5 s. Its rounds before the
+    # final fit fit square pixels and a centred principal point and drop true matches;
+    # they were held to the clutter rule's 10 of 16 detections: frame 15's true pair
+    # hypothesis matched 9 in the wide rematch (12 one round later), frame 19 kept 9 from
+    # the true camera itself. And the final pose was tested before its extension: frame
+    # 14 kept 11 of 12 from the true camera, 2 off the main plane (MIN_OFF_PLANE 3). Now
+    # those rounds need min_inliers only and the pose is extended, then tested.
     positions, _, index, frames = bench_room_19
     frame = frames[number]
     result = localize_anonymous(index, frame.pixels, frame.image_size, time_budget_s=30.0,
                                 motion='planar', camera_in_base=PLANAR_MOUNT,
                                 rng=np.random.default_rng(number))
-    _assert_localized_right(frame, positions, result)
-    assert np.count_nonzero(result.association >= 0) >= 11
-
-
-def test_the_pair_screen_is_not_raised_by_the_clutter_rule(bench_room_19):
-    # Frame 15 of the same room: the true pair hypothesis' rough support was one short of
-    # the screen's bar when the bar followed the clutter rule (10 of 16 detections: the
-    # accepted pose's test, not the rough pose's); with the caller's min_inliers (9) as
-    # the five-point search has, the true pose is found, and it explains all 12.
-    positions, _, index, frames = bench_room_19
-    frame = frames[15]
-    result = localize_anonymous(index, frame.pixels, frame.image_size, time_budget_s=30.0,
-                                motion='planar', camera_in_base=PLANAR_MOUNT,
-                                rng=np.random.default_rng(15))
     _assert_localized_right(frame, positions, result)
     assert np.count_nonzero(result.association >= 0) == 12

@@ -31,7 +31,9 @@ Planar motion (the mount known): the pair search of ``planar`` runs first (two d
 imaging two nearby landmarks fix x, y, yaw and f; no complete stored group is needed),
 its hypotheses ranked by rough support at finer gates (PAIR_RANK_GATES) and verified by
 the same ``_Checker``; the five-point search above gets the time it leaves. The
-verification's wide rematch falls back to mutual nearest pairs (PLANAR_MUTUAL_GATE).
+verification's wide rematch falls back to mutual nearest pairs (PLANAR_MUTUAL_GATE), its
+rounds before the final fit need min_inliers only (not MAX_CLUTTER_SHARE's bar), and the
+final pose is extended (``_Checker._extended``) before it is tested.
 MIN_OFF_PLANE holds under planar motion too: with it relaxed to 0 (the mount fixes the
 one-parameter family of one plane) 2 of the 3 poses it newly accepted had a wrong match
 (bench rooms, seeds 19-21, M = 100 and 1,000, 3 s budget).
@@ -918,8 +920,7 @@ class _Checker:
         self.min_inliers, self.sigma_px, self.rng = min_inliers, sigma_px, rng
         # ``min_inliers`` is the accepted pose's bar (MAX_CLUTTER_SHARE included); ``floor``
         # the caller's min_inliers without the clutter rule. Planar motion holds the
-        # matches before the final fit (and the pair search's screen) to the floor only:
-        # see ``verify``.
+        # matches before the final fit to the floor only: see ``verify``.
         self.floor = min_inliers if floor is None else min(floor, min_inliers)
         self.models = {name: make_camera_model(name, image_size=image_size)
                        for name in set(REMATCH_MODELS)}
@@ -935,8 +936,9 @@ class _Checker:
         pixels, positions = self.pixels, self.index.positions
         # Planar motion: the rounds before the final fit need only the floor. Their
         # square-pixel fits drop true matches the free internals of the final fit
-        # explain (bench rooms, seed 19, M = 1,000, frame 19: 9 of 12 true matches left
-        # from the true camera, the principal point 10 px off centre), and the extension
+        # explain (bench rooms, seed 19, M = 1,000, the principal point 10 px off centre:
+        # frame 19 kept 9 of 12 true matches from the true camera, frame 15's true pair
+        # hypothesis 9 in the wide rematch and all 12 a round later), and the extension
         # after the final fit finds them again; the accepted pose is held to the full bar.
         bar = self.min_inliers if self.mount is None else self.floor
         association = _guided(rough, positions, pixels, self.coarse, self.tree, mutual=True)
@@ -969,8 +971,8 @@ class _Checker:
             return None
         if self.mount is not None:
             # Planar motion: extended first, then tested (``_extended``'s refit passes the
-            # same tests); frame 14 of the same run: 11 of 12 true matches, 2 off the main
-            # plane (MIN_OFF_PLANE 3), the 12th 5-15 px from its prediction.
+            # same tests); frame 14 of the same run: 11 of 12 true matches from the true
+            # camera, 2 off the main plane (MIN_OFF_PLANE 3); extended, all 12.
             accepted = self._extended(_Accepted(pose, association))
             return accepted if self._passes(accepted.pose, accepted.association) else None
         if not self._passes(pose, association):
@@ -1169,10 +1171,7 @@ def _pair_search(index: InvariantIndex, pixels: np.ndarray, mount: np.ndarray,
     detection_pairs = image_pairs(pixels, diagonal)
     search = _Search(tables, _PairRows(detection_pairs), check, accepted, start, budget,
                      max_tried, strong)
-    # The screen's bar is the caller's min_inliers (``check.floor``), as the five-point
-    # search's: the clutter rule is the accepted pose's (bench rooms, seed 19, M = 1,000,
-    # frame 15: the true pair's rough support one short of the bar it raised).
-    needed = check.floor - FIRST_FIT_SLACK
+    needed = check.min_inliers - FIRST_FIT_SLACK
     screen = needed - SCREEN_SLACK
     fine_tables = [_detection_table(pixels, share * coarse, centre) for share in PAIR_RANK_GATES]
     for lo in range(0, len(detection_pairs), PAIR_CHUNK):
