@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import pytest
 
 from uncal_localizer.core.association import build_index, localize_anonymous
 from uncal_localizer.core.association.planar import (image_pairs, landmark_pairs,
@@ -106,3 +107,35 @@ def test_a_symmetric_map_stays_ambiguous_under_planar_motion():
     assert result.status == 'ambiguous'
     assert result.pose is None and np.all(result.association == -1)
     assert len(result.rivals) >= 2
+
+
+@pytest.fixture(scope='module')
+def bench_room_19():
+    """Return (positions, room, index, first 20 planar frames) of the bench room, seed 19."""
+    scale = math.sqrt(10.0)
+    room = (ROOM[0] * scale, ROOM[1] * scale, ROOM[2])
+    positions = room_map(np.random.default_rng(19), 1000, room)
+    index = build_index(np.arange(1000), positions)
+    rng = np.random.default_rng([19, 2])
+    frames = [anonymous_frame(rng, positions, room=room, camera_in_base=PLANAR_MOUNT)
+              for _ in range(20)]
+    return positions, room, index, frames
+
+
+@pytest.mark.parametrize('number', [14, 15, 19])
+def test_a_true_planar_pose_is_extended_before_it_is_tested(bench_room_19, number):
+    # Bench room (seed 19, M = 1,000; the camera's principal point 10 px off centre, fx
+    # 2 % above fy), frames the old checker refused even with 5 s. Its rounds before the
+    # final fit fit square pixels and a centred principal point and drop true matches;
+    # they were held to the clutter rule's 10 of 16 detections: frame 15's true pair
+    # hypothesis matched 9 in the wide rematch (12 one round later), frame 19 kept 9 from
+    # the true camera itself. And the final pose was tested before its extension: frame
+    # 14 kept 11 of 12 from the true camera, 2 off the main plane (MIN_OFF_PLANE 3). Now
+    # those rounds need min_inliers only and the pose is extended, then tested.
+    positions, _, index, frames = bench_room_19
+    frame = frames[number]
+    result = localize_anonymous(index, frame.pixels, frame.image_size, time_budget_s=30.0,
+                                motion='planar', camera_in_base=PLANAR_MOUNT,
+                                rng=np.random.default_rng(number))
+    _assert_localized_right(frame, positions, result)
+    assert np.count_nonzero(result.association >= 0) == 12

@@ -31,7 +31,9 @@ Planar motion (the mount known): the pair search of ``planar`` runs first (two d
 imaging two nearby landmarks fix x, y, yaw and f; no complete stored group is needed),
 its hypotheses ranked by rough support at finer gates (PAIR_RANK_GATES) and verified by
 the same ``_Checker``; the five-point search above gets the time it leaves. The
-verification's wide rematch falls back to mutual nearest pairs (PLANAR_MUTUAL_GATE).
+verification's wide rematch falls back to mutual nearest pairs (PLANAR_MUTUAL_GATE), its
+rounds before the final fit need min_inliers only (not MAX_CLUTTER_SHARE's bar), and the
+final pose is extended (``_Checker._extended``) before it is tested.
 MIN_OFF_PLANE holds under planar motion too: with it relaxed to 0 (the mount fixes the
 one-parameter family of one plane) 2 of the 3 poses it newly accepted had a wrong match
 (bench rooms, seeds 19-21, M = 100 and 1,000, 3 s budget).
@@ -911,11 +913,15 @@ class _Checker:
     """Verify one hypothesis (steps 1-4 of the module docstring) against the detections."""
 
     def __init__(self, index, pixels, tree, image_size, centre, diagonal, coarse,
-                 inlier_threshold_px, min_inliers, sigma_px, rng, mount=None):
+                 inlier_threshold_px, min_inliers, sigma_px, rng, mount=None, floor=None):
         self.index, self.pixels, self.tree = index, pixels, tree
         self.image_size, self.centre, self.diagonal = image_size, centre, diagonal
         self.coarse, self.threshold = coarse, inlier_threshold_px
         self.min_inliers, self.sigma_px, self.rng = min_inliers, sigma_px, rng
+        # ``min_inliers`` is the accepted pose's bar (MAX_CLUTTER_SHARE included); ``floor``
+        # the caller's min_inliers without the clutter rule. Planar motion holds the
+        # matches before the final fit to the floor only: see ``verify``.
+        self.floor = min_inliers if floor is None else min(floor, min_inliers)
         self.models = {name: make_camera_model(name, image_size=image_size)
                        for name in set(REMATCH_MODELS)}
         self.mount = mount
@@ -928,8 +934,15 @@ class _Checker:
         (The rough camera comes from the hypothesis' homography: ``_rough_poses``.)
         """
         pixels, positions = self.pixels, self.index.positions
+        # Planar motion: the rounds before the final fit need only the floor. Their
+        # square-pixel fits drop true matches the free internals of the final fit
+        # explain (bench rooms, seed 19, M = 1,000, the principal point 10 px off centre:
+        # frame 19 kept 9 of 12 true matches from the true camera, frame 15's true pair
+        # hypothesis 9 in the wide rematch and all 12 a round later), and the extension
+        # after the final fit finds them again; the accepted pose is held to the full bar.
+        bar = self.min_inliers if self.mount is None else self.floor
         association = _guided(rough, positions, pixels, self.coarse, self.tree, mutual=True)
-        if np.count_nonzero(association >= 0) < self.min_inliers - FIRST_FIT_SLACK:
+        if np.count_nonzero(association >= 0) < bar - FIRST_FIT_SLACK:
             return None
         self.full_fits += 1
         camera, association = _quick_fit(positions, pixels, association, rough,
@@ -942,10 +955,10 @@ class _Checker:
             # match wide first, then at the inlier threshold.
             association = _guided(camera, positions, pixels, gate * self.threshold, self.tree)
             if (self.mount is not None and gate > PLANAR_MUTUAL_GATE
-                    and np.count_nonzero(association >= 0) < self.min_inliers):
+                    and np.count_nonzero(association >= 0) < bar):
                 association = _guided(camera, positions, pixels, gate * self.threshold,
                                       self.tree, mutual=True)
-            if np.count_nonzero(association >= 0) < self.min_inliers:
+            if np.count_nonzero(association >= 0) < bar:
                 return None
             camera, association = _quick_fit(positions, pixels, association, camera,
                                              self.models[name], self.image_size,
@@ -954,7 +967,15 @@ class _Checker:
                 return None
         pose, association = _fit(positions, pixels, association, camera, self.image_size,
                                  self.threshold, self.rng, self.mount)
-        if pose is None or not self._passes(pose, association):
+        if pose is None:
+            return None
+        if self.mount is not None:
+            # Planar motion: extended first, then tested (``_extended``'s refit passes the
+            # same tests); frame 14 of the same run: 11 of 12 true matches from the true
+            # camera, 2 off the main plane (MIN_OFF_PLANE 3); extended, all 12.
+            accepted = self._extended(_Accepted(pose, association))
+            return accepted if self._passes(accepted.pose, accepted.association) else None
+        if not self._passes(pose, association):
             return None
         return self._extended(_Accepted(pose, association))
 
@@ -1328,7 +1349,7 @@ def _checker(index: InvariantIndex, pixels: np.ndarray, size: tuple, threshold: 
     needed = max(min_inliers, math.ceil((1.0 - max_clutter_share) * len(pixels) - 1e-9))
     return _Checker(index, pixels, cKDTree(pixels), size, (0.5 * width, 0.5 * height),
                     diagonal, COARSE_GATE_SHARE * diagonal, threshold, needed, sigma_px, rng,
-                    mount)
+                    mount, min_inliers)
 
 
 def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tuple, *,
