@@ -128,13 +128,16 @@ def test_in_frame_mode_each_frame_stands_alone():
     assert np.mean(figures['nees'] > 16.27) <= 0.1
 
 
-def test_a_square_marker_anchors_only_a_prediction_narrower_than_the_markers_spacing():
+def test_at_a_low_frame_rate_new_tracks_anchor_nothing_wrong_nor_understate():
     # Every 4th frame (7.5 Hz): a new track's predicted pixels spread 600-900 px, the true
     # tag fell out of the predicted view and a tag one step away anchored a pose 0.25 m
     # off (7 associations, all wrong; 14 of 1,133 wrong over the sequence before the
     # spacing test of AnonymousAssociator._spaced, 0 after).
     figures = _run('darien_stairs', 1.0, every=4, window=slice(40, 120))
     print({k: v for k, v in figures.items() if k not in ('errors', 'nees')},
-          figures['errors'].round(3))
+          figures['errors'].round(3), figures['nees'].round(1))
     assert figures['made'] >= 100
     assert figures['right'] == figures['made']
+    # Each published pose here starts a track: frame mode's pooled variance and
+    # correlation factors keep them from understating (NEES mean 4.1; without 7.0).
+    assert np.mean(figures['nees']) < 5.5

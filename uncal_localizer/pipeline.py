@@ -634,6 +634,19 @@ class LocalizerPipeline:
                 # The flag holds until the next check clears it (distortion none: the user
                 # is told on every pose, and /diagnostics, until the lens is modelled).
                 estimate = replace(estimate, flags=tuple(estimate.flags) + (RADIAL_FLAG,))
+        inflation = tracker.consistency.inflation()
+        if track.cold_start:
+            # A track's first pose is one frame's fit: its s^2 comes from a few spare
+            # equations, as in frame mode, so it gets frame mode's pooled variance and
+            # correlation factors (real stairs, every id hidden, every 4th frame: its cold
+            # starts had a camera-centre NEES mean of 11, 15 % above 16.3).
+            # An exact fit (noise-free pixels) measures nothing: the tracker's own
+            # covariance stays.
+            scaled_start, factor = self._frame_covariance.report(
+                estimate, points, pixels, variance_estimated=sigmas is None,
+                pose_parameters=3 if self.config.motion == 'planar' else 6)
+            if math.isfinite(factor.total):
+                estimate, inflation = scaled_start, inflation * factor.total
         # The tracker may update from fewer landmarks than a cold start needs.
         reason = self._gate(estimate, check_inliers=track.cold_start)
         if reason:
@@ -649,7 +662,7 @@ class LocalizerPipeline:
                            solve_time_s=elapsed, landmark_ids=landmark_ids,
                            internals_released=track.internals_released,
                            flags=tuple(estimate.flags),
-                           covariance_inflation=tracker.consistency.inflation())
+                           covariance_inflation=inflation)
 
     def _flag_lens(self, points: np.ndarray, pixels: np.ndarray,
                    sigmas: Optional[np.ndarray], estimate: PoseEstimate) -> PoseEstimate:
