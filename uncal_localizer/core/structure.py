@@ -45,13 +45,13 @@ from typing import Dict, Hashable, List, Optional, Sequence, Tuple, Union
 import cv2
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve, LinAlgError
-from scipy.optimize import least_squares
 import scipy.sparse as sp
 
 from .cameras import camera_to_world_covariance
 from .candidate import Candidate, Intrinsics
-from .errors import (DegenerateConfigurationError, DuplicateIdError, LocalizationError,
-                     NonFiniteInputError, ShapeMismatchError)
+from . import lm_rules as rules
+from .errors import (ConvergenceError, DegenerateConfigurationError, DuplicateIdError,
+                     LocalizationError, NonFiniteInputError, ShapeMismatchError)
 from .pose import solve_pose
 from .radial import distortion_coefficients, RADIAL_TERMS, RadialIntrinsics, undistort_normalised
 from .refine import robust_weights
@@ -89,6 +89,18 @@ class TwoViewAmbiguityError(TooFewViewsError):
 
 class InsufficientConstraintsError(StructureError):
     """The pixels are fewer than the unknowns (the counts of Sec. 2.2 / 2.3)."""
+
+
+class NotConvergedError(StructureError, ConvergenceError):
+    """The solver stopped without meeting its convergence test at a finite cost."""
+
+
+def _not_converged(what: str, fit) -> NotConvergedError:
+    """Return the refusal of a fit whose status is not 'converged', with its reason."""
+    reason = rules.REASONS.get(fit.status, fit.status)
+    cost = f'{fit.cost:.3g}' if np.isfinite(fit.cost) else str(fit.cost)
+    return NotConvergedError(f'{what}: the fit did not converge (status {fit.status!r} after '
+                             f'{fit.iterations} iterations, cost {cost}): {reason}')
 
 
 @dataclass(frozen=True)
@@ -481,47 +493,67 @@ def _lm(data: _Data, layout: _Layout, points, internals, rotation, translation,
     cam, res, cost, irls = evaluate(points, internals, rotation, translation)
     if not np.isfinite(cost):
         return _Fit(points, internals, rotation, translation, res, cam[:, 2], cost, 0,
-                    'behind_camera')
-    damping = 1e-4
-    status = 'max_iterations'
+                    rules.BEHIND_CAMERA)
+    damping = rules.INITIAL_DAMPING
+    status = rules.MAX_ITERATIONS
+    power = rules.rounding_power(data.uv, base_weight / np.square(data.sigma))
     it = 0
     for it in range(1, max_iterations + 1):
         weight = base_weight * irls / np.square(data.sigma)
         res_safe = np.where(active[:, None], res, 0.0)
         u, v, w_mat, g_c, g_p = _linearise(data, layout, points, internals, rotation,
                                            translation, weight, cam, res_safe)
-        accepted = False
-        for _ in range(12):
-            vinv = _block_diag_inverse(v, damping)
+        if not (np.isfinite(g_c).all() and np.isfinite(g_p).all()):
+            status = rules.NON_FINITE
+            break
+
+        def step(level):
+            """Return the LM step (dc, dp) at damping ``level``, or None if singular."""
+            vinv = _block_diag_inverse(v, level)
             try:
-                factor, y = _schur(u, w_mat, vinv, damping)
+                factor, y = _schur(u, w_mat, vinv, level)
             except LinAlgError:
-                damping *= 10.0
-                continue
+                return None
             if factor is None:
                 dc = np.zeros(0)
             else:
                 dc = cho_solve(factor, -g_c + y @ g_p.ravel(), check_finite=False)
             rhs_p = -g_p - (w_mat.T @ dc).reshape(-1, 3) if dc.size else -g_p
-            dp = np.einsum('nij,nj->ni', vinv, rhs_p)
-            cand = _apply_step(layout, points, internals, rotation, translation, dc, dp)
+            return dc, np.einsum('nij,nj->ni', vinv, rhs_p)
+
+        def decrement():
+            """Return the decrease of r^T W r the undamped model promises (-g . step)."""
+            found = step(rules.MIN_DAMPING)
+            return np.nan if found is None else -(g_c @ found[0] + np.sum(g_p * found[1]))
+
+        if damping > rules.TRUSTED_DAMPING and rules.negligible(decrement(), cost, power):
+            status = rules.CONVERGED
+            break
+        accepted, verdict = False, None
+        for _ in range(rules.MAX_REJECTIONS):
+            found = step(damping)
+            if found is None:
+                damping = rules.raise_damping(damping)
+                continue
+            cand = _apply_step(layout, points, internals, rotation, translation, *found)
             cam_n, res_n, cost_n, irls_n = evaluate(*cand)
-            if cost_n <= cost:
-                decrease = cost - cost_n
+            if rules.accept(cost_n, cost):
                 points, internals, rotation, translation = cand
                 cam, res, irls = cam_n, res_n, irls_n
                 old, cost = cost, cost_n
-                damping = max(damping / 3.0, 1e-10)
+                verdict = rules.after_accept(old, cost, damping, tolerance, power)
+                damping = rules.lower_damping(damping)
                 accepted = True
                 break
-            damping *= 10.0
+            damping = rules.raise_damping(damping)
         if not accepted:
-            status = 'converged'
+            status = rules.after_rejections(cost, decrement(), power)
             break
-        if decrease <= tolerance * max(old, 1e-300) or cost < 1e-24:
-            status = 'converged'
+        if verdict is not None:
+            status = verdict
             break
-    return _Fit(points, internals, rotation, translation, res, cam[:, 2], cost, it, status)
+    return _Fit(points, internals, rotation, translation, res, cam[:, 2], cost, it,
+                rules.final_status(status, cost))
 
 
 def _covariances(data: _Data, layout: _Layout, fit: _Fit, base_weight, sigma2: float,
@@ -814,12 +846,12 @@ def _solve_structure(data: _Data, model: str, internals0, search: bool, min_view
         sig = max(float(np.median(norms[first])) / RAYLEIGH_MEDIAN, 1e-6)
         trial = _lm(data, layout, points, internals, rot, tra, first / 1.0,
                     'huber' if robust else 'linear', HUBER_SIGMAS * sig, max_iterations)
-        if trial.status == 'behind_camera':
+        if not np.isfinite(trial.cost):
             continue
         if not robust:
             trial = _lm(data, layout, trial.points, trial.internals, rot, tra, mask / 1.0,
                         'linear', 1.0, max_iterations)
-            if trial.status == 'behind_camera':
+            if not np.isfinite(trial.cost):
                 continue
         good = sigma_of(trial, first)[0] * RAYLEIGH_MEDIAN <= inlier_threshold_px
         if fit is None or trial.cost < fit.cost:
@@ -835,8 +867,10 @@ def _solve_structure(data: _Data, model: str, internals0, search: bool, min_view
     # Redescending (Cauchy) pass at 3 sigma: an outlier's weight goes to ~0, so the
     # observations it contaminated through a shared point recover before the cut.
     sig, _ = sigma_of(fit, mask)
-    fit = _lm(data, layout, fit.points, fit.internals, rot, tra, mask / 1.0, 'cauchy',
-              HUBER_SIGMAS * max(sig, 1e-6), max_iterations)
+    redescended = _lm(data, layout, fit.points, fit.internals, rot, tra, mask / 1.0, 'cauchy',
+                      HUBER_SIGMAS * max(sig, 1e-6), max_iterations)
+    if np.isfinite(redescended.cost):  # else an observation that sat out is behind a camera
+        fit = redescended
     base_mask, base_und, base_unused = mask, dict(undetermined), dict(unused)
     for _ in range(4):
         sig, norms = sigma_of(fit, mask)
@@ -967,6 +1001,8 @@ def triangulate(views: Sequence[View], *, model: str = 'free',
     fit, mask, layout, undetermined, unused = _solve_structure(
         data, model, internals0, search, min_views, robust, inlier_threshold_px,
         max_iterations)
+    if fit.status != rules.CONVERGED:
+        raise _not_converged('triangulate', fit)
     result, _ = _assemble(data, model, fit, mask, layout, undetermined, unused)
     return result
 
@@ -1096,7 +1132,7 @@ def interpolate_pose(views_known: Sequence[View], view_unknown: Observations, *,
         mask[rows] &= base.inliers[k]
     points0 = np.array([base.positions.get(i, np.zeros(3)) for i in data.point_ids])
     layout = _Layout(model, n_views, unknown)
-    results = []
+    results, failures = [], []
     for rot0, tra0, k0 in starts:
         internals = np.array([(k.as_array() if k is not None else k0)
                               for k in base.intrinsics] + [k0], dtype=float)
@@ -1109,7 +1145,8 @@ def interpolate_pose(views_known: Sequence[View], view_unknown: Observations, *,
         else:
             fit = _lm(data, layout, points0, internals, rotation, translation, mask / 1.0,
                       'linear', 1.0, max_iterations)
-        if fit.status == 'behind_camera' or not np.isfinite(fit.cost):
+        if fit.status != rules.CONVERGED:
+            failures.append(fit)
             continue
         if robust:
             norms = np.linalg.norm(fit.residuals, axis=1)
@@ -1119,12 +1156,18 @@ def interpolate_pose(views_known: Sequence[View], view_unknown: Observations, *,
             if not np.array_equal(new, mask) and not eliminate_structure:
                 fit = _lm(data, layout, fit.points, fit.internals, fit.rotation,
                           fit.translation, new / 1.0, 'linear', 1.0, max_iterations)
+                if fit.status != rules.CONVERGED:
+                    failures.append(fit)
+                    continue
             fit_mask = new
         else:
             fit_mask = mask
         results.append((fit, fit_mask))
     if not results:
-        raise DegenerateConfigurationError('no start converged with the points in front')
+        if all(f.status == rules.BEHIND_CAMERA for f in failures):
+            raise DegenerateConfigurationError('no start converged with the points in front')
+        raise _not_converged(f'interpolate_pose (none of {len(starts)} starts converged; '
+                             'the best one)', min(failures, key=lambda f: f.cost))
     estimates = []
     for fit, fit_mask in results:
         structure, cam_cov = _assemble(data, model, fit, fit_mask, layout,
@@ -1162,15 +1205,19 @@ def _variable_projection(data: _Data, model: str, layout: _Layout, points, inter
     """
     Minimise over the unknown pose only; structure and internals solved for each pose.
 
-    For a pose hypothesis (tau, omega) about the start, the inner problem is Sec. 2.2
+    For a pose hypothesis x = (tau, omega) about the start, the inner problem is Sec. 2.2
     (``_lm`` with every pose known); its residuals are the outer residuals (variable
-    projection), differentiated numerically. The inner solve starts from the last one.
+    projection), differentiated by central differences. The outer loop is LM with the rules
+    of ``lm_rules``. Every inner solve starts from the inner solution at the current
+    iterate, so the outer residuals are a function of x alone (a solve started from the
+    last evaluation, wherever that was, makes them depend on the evaluation order), and a
+    pose counts only when its inner solve converged at a finite cost.
     """
     unknown = layout.unknown
-    inner = _Layout(model, data.n_views, None)
+    inner = _Layout(model, data.n_views, None, internals.shape[1] - 4)
     rot0, tra0 = rotation[unknown].copy(), translation[unknown].copy()
-    state = {'points': points, 'internals': internals}
-    weight = mask / np.square(data.sigma)
+    sqrt_weight = np.sqrt(mask / np.square(data.sigma))[:, None]
+    power = rules.rounding_power(data.uv, mask / np.square(data.sigma))
 
     def pose(x):
         rot, tra = rotation.copy(), translation.copy()
@@ -1179,22 +1226,81 @@ def _variable_projection(data: _Data, model: str, layout: _Layout, points, inter
         tra[unknown] = step @ tra0 + x[:3]
         return rot, tra
 
-    def solve(x):
+    def solve(x, pts, ints):
+        """Return (inner fit, whitened residuals or None when the inner solve failed)."""
         rot, tra = pose(x)
-        fit = _lm(data, inner, state['points'], state['internals'], rot, tra, mask / 1.0,
-                  'linear', 1.0, max_iterations, tolerance=1e-15)
-        return fit
+        fit = _lm(data, inner, pts, ints, rot, tra, mask / 1.0, 'linear', 1.0,
+                  max_iterations, tolerance=1e-15)
+        if fit.status != rules.CONVERGED:
+            return fit, None
+        return fit, (fit.residuals * sqrt_weight).ravel()
 
-    def residuals(x):
-        fit = solve(x)
-        if fit.status == 'behind_camera':
-            return np.full(2 * len(data.view), 1e6)
-        state['points'], state['internals'] = fit.points, fit.internals
-        return (fit.residuals * np.sqrt(weight)[:, None]).ravel()
+    x = np.zeros(6)
+    current, r = solve(x, points, internals)
+    solves = 1
+    status = current.status if r is None else rules.MAX_ITERATIONS
+    if r is not None:
+        cost = float(r @ r)
+        damping = rules.INITIAL_DAMPING
+        # Central-difference steps: metres for tau, radians for omega.
+        steps = np.full(6, 1e-6)
+        for _ in range(max_iterations):
+            jac = np.empty((len(r), 6))
+            for i in range(6):
+                dx = np.zeros(6)
+                dx[i] = steps[i]
+                plus = solve(x + dx, current.points, current.internals)[1]
+                minus = solve(x - dx, current.points, current.internals)[1]
+                solves += 2
+                if plus is None or minus is None:
+                    jac = None
+                    break
+                jac[:, i] = (plus - minus) / (2.0 * steps[i])
+            if jac is None or not np.isfinite(jac).all():
+                status = rules.NON_FINITE
+                break
+            hess, grad = jac.T @ jac, jac.T @ r
+            diag = np.diag(hess)
 
-    outer = least_squares(residuals, np.zeros(6), method='lm', xtol=1e-14, ftol=1e-14,
-                          gtol=1e-14, max_nfev=50 * max_iterations)
-    rot, tra = pose(outer.x)
-    fit = solve(outer.x)
-    return _Fit(fit.points, fit.internals, rot, tra, fit.residuals, fit.depth, fit.cost,
-                int(outer.nfev), 'converged' if outer.success else 'max_iterations')
+            def step(level):
+                """Return the LM step at damping ``level``, or None if singular."""
+                try:
+                    return np.linalg.solve(
+                        hess + np.diag(level * diag + 1e-12 * (1.0 + diag)), -grad)
+                except LinAlgError:
+                    return None
+
+            def decrement():
+                """Return the decrease of r^T r the undamped model promises."""
+                found = step(rules.MIN_DAMPING)
+                return np.nan if found is None else float(-(grad @ found))
+
+            if damping > rules.TRUSTED_DAMPING and rules.negligible(decrement(), cost, power):
+                status = rules.CONVERGED
+                break
+            accepted, verdict = False, None
+            for _ in range(rules.MAX_REJECTIONS):
+                dx = step(damping)
+                if dx is None:
+                    damping = rules.raise_damping(damping)
+                    continue
+                cand, r_new = solve(x + dx, current.points, current.internals)
+                solves += 1
+                cost_new = float(r_new @ r_new) if r_new is not None else np.inf
+                if rules.accept(cost_new, cost):
+                    x, current, r = x + dx, cand, r_new
+                    old, cost = cost, cost_new
+                    verdict = rules.after_accept(old, cost, damping, 1e-14, power)
+                    damping = rules.lower_damping(damping)
+                    accepted = True
+                    break
+                damping = rules.raise_damping(damping)
+            if not accepted:
+                status = rules.after_rejections(cost, decrement(), power)
+                break
+            if verdict is not None:
+                status = verdict
+                break
+    rot, tra = pose(x)
+    return _Fit(current.points, current.internals, rot, tra, current.residuals,
+                current.depth, current.cost, solves, rules.final_status(status, current.cost))
