@@ -119,5 +119,7 @@ def after_rejections(cost: float, predicted: float, power: float = 0.0) -> str:
 
 
 def final_status(status: str, cost: float) -> str:
-    """Return ``status``, demoted to NON_FINITE when the final cost is not finite."""
-    return status if math.isfinite(cost) else NON_FINITE
+    """Return ``status``; CONVERGED or MAX_ITERATIONS become NON_FINITE at a non-finite cost."""
+    if math.isfinite(cost) or status not in (CONVERGED, MAX_ITERATIONS):
+        return status
+    return NON_FINITE

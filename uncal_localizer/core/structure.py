@@ -572,7 +572,12 @@ def _covariances(data: _Data, layout: _Layout, fit: _Fit, base_weight, sigma2: f
     v[unseen] += np.eye(3)
     eig = np.linalg.eigvalsh(v)
     condition = eig[:, -1] / np.maximum(eig[:, 0], 1e-300)
-    vinv = np.linalg.inv(v + 1e-300 * np.eye(3))
+    try:
+        vinv = np.linalg.inv(v + 1e-300 * np.eye(3))
+    except LinAlgError:
+        # A point whose information is singular (its condition is inf: reported
+        # undetermined below) must not abort the covariances of the others.
+        vinv = np.linalg.pinv(v, hermitian=True)
     cov = vinv.copy()
     cam_cov = np.zeros((0, 0))
     if layout.size:
@@ -791,6 +796,32 @@ def _prune(data: _Data, model: str, mask: np.ndarray, min_views: int,
             return mask
 
 
+def _drop_no_baseline(data: _Data, mask: np.ndarray,
+                      undetermined: Dict[int, str]) -> np.ndarray:
+    """
+    Drop the points whose views all share one camera centre (they differ by rotation only).
+
+    Their rays meet only at that centre: the depth is undetermined whatever the internals,
+    and the 3x3 information of such a point is singular. Coincident means within 1e-9 of
+    the scale of the centres.
+    """
+    centres = -np.einsum('kji,kj->ki', data.rotation, data.translation)
+    tol = 1e-9 * max(1.0, float(np.abs(centres).max()) if len(centres) else 1.0)
+    rows = np.flatnonzero(mask)
+    point = data.point[rows]
+    count = np.bincount(point, minlength=data.n_points)
+    seen_from = centres[data.view[rows]]
+    mean = _sum_rows(point, seen_from, data.n_points) / np.maximum(count, 1)[:, None]
+    spread = np.zeros(data.n_points)
+    np.maximum.at(spread, point, np.linalg.norm(seen_from - mean[point], axis=1))
+    mask = mask.copy()
+    for j in np.flatnonzero((count > 0) & (spread <= tol)):
+        undetermined[j] = ('seen from a single camera centre (its views differ by rotation '
+                           'only): no baseline, its depth is undetermined; move the camera')
+        mask &= data.point != j
+    return mask
+
+
 def _check_counts(data: _Data, model: str, mask: np.ndarray, extra: int = 0,
                   what: str = 'triangulate', per_view: int = 4) -> None:
     views = np.unique(data.view[mask])
@@ -819,6 +850,12 @@ def _solve_structure(data: _Data, model: str, internals0, search: bool, min_view
     undetermined: Dict[int, str] = {}
     unused: Dict[int, str] = {}
     mask = np.ones(len(data.view), dtype=bool) if mask0 is None else mask0.copy()
+    mask = _drop_no_baseline(data, mask, undetermined)
+    if not mask.any():
+        raise DegenerateConfigurationError(
+            'every landmark is seen from a single camera centre (the views differ by '
+            'rotation only): without a baseline no depth is determined; add views taken '
+            'from other positions')
     mask = _prune(data, model, mask, min_views, undetermined, unused, 'seen in')
     if not mask.any():
         raise TooFewViewsError(
