@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-
+from test_structure import _scene as free_scene
 from uncal_localizer.core import lm_rules as rules
 from uncal_localizer.core import structure
 from uncal_localizer.core.candidate import Intrinsics
@@ -14,8 +14,6 @@ from uncal_localizer.core.structure import (interpolate_pose, NotConvergedError,
                                             triangulate, View)
 from uncal_localizer.core.synthetic import look_at
 from uncal_localizer.mapping import solve_job, TriangulationJob
-
-from test_structure import _scene as free_scene
 
 K = Intrinsics(800.0, 780.0, 320.0, 240.0)
 
@@ -117,8 +115,8 @@ def _perturbed(how, rng):
 @pytest.mark.parametrize('how', ['ulp', 1e-12, 1e-6, 1e-3])
 @pytest.mark.parametrize('model,eliminate', [('shared', False), ('shared', True),
                                              ('free', False), ('free', True)])
-def test_interpolation_from_a_perturbed_start_gives_the_same_answer(monkeypatch, how, model,
-                                                                     eliminate):
+def test_interpolation_from_a_perturbed_start_gives_the_same_answer(
+        monkeypatch, how, model, eliminate):
     """
     0.5 px noise: the pose from a start moved by 1 ulp ... 1e-3 matches the plain one.
 
@@ -148,7 +146,7 @@ def test_interpolation_from_a_perturbed_start_gives_the_same_answer(monkeypatch,
 
 
 def _one_centre_views(seed: int = 0, n_views: int = 5):
-    """Views that differ by rotation only: one camera centre."""
+    """Return views that differ by rotation only: one camera centre."""
     rng = np.random.default_rng(seed)
     points = rng.uniform(-1.0, 1.0, (12, 3))
     centre = np.array([0.0, 0.0, -5.0])
@@ -190,7 +188,7 @@ def test_structure_node_job_reports_the_refusal():
     """The structure node's solve (mapping.solve_job) gets no result and the reason."""
     views = _one_centre_views()
     job = TriangulationJob(views=tuple(views), keyframe_indices=tuple(range(len(views))),
-                           landmark_ids=tuple(range(12)), seen_counts={i: 5 for i in range(12)},
+                           landmark_ids=tuple(range(12)), seen_counts=dict.fromkeys(range(12), 5),
                            model='free', intrinsics=None, min_views=3,
                            inlier_threshold_px=3.0)
     result, error, _ = solve_job(job)

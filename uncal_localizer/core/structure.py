@@ -47,9 +47,9 @@ import numpy as np
 from scipy.linalg import cho_factor, cho_solve, LinAlgError
 import scipy.sparse as sp
 
+from . import lm_rules as rules
 from .cameras import camera_to_world_covariance
 from .candidate import Candidate, Intrinsics
-from . import lm_rules as rules
 from .errors import (ConvergenceError, DegenerateConfigurationError, DuplicateIdError,
                      LocalizationError, NonFiniteInputError, ShapeMismatchError)
 from .pose import solve_pose
@@ -508,7 +508,7 @@ def _lm(data: _Data, layout: _Layout, points, internals, rotation, translation,
             break
 
         def step(level):
-            """Return the LM step (dc, dp) at damping ``level``, or None if singular."""
+            """Return the increments (dc, dp) for damping ``level``, or None if singular."""
             vinv = _block_diag_inverse(v, level)
             try:
                 factor, y = _schur(u, w_mat, vinv, level)
@@ -799,7 +799,7 @@ def _prune(data: _Data, model: str, mask: np.ndarray, min_views: int,
 def _drop_no_baseline(data: _Data, mask: np.ndarray,
                       undetermined: Dict[int, str]) -> np.ndarray:
     """
-    Drop the points whose views all share one camera centre (they differ by rotation only).
+    Drop the points whose (2 or more) views share one camera centre: rotations only.
 
     Their rays meet only at that centre: the depth is undetermined whatever the internals,
     and the 3x3 information of such a point is singular. Coincident means within 1e-9 of
@@ -815,7 +815,7 @@ def _drop_no_baseline(data: _Data, mask: np.ndarray,
     spread = np.zeros(data.n_points)
     np.maximum.at(spread, point, np.linalg.norm(seen_from - mean[point], axis=1))
     mask = mask.copy()
-    for j in np.flatnonzero((count > 0) & (spread <= tol)):
+    for j in np.flatnonzero((count > 1) & (spread <= tol)):  # one view: _prune says so
         undetermined[j] = ('seen from a single camera centre (its views differ by rotation '
                            'only): no baseline, its depth is undetermined; move the camera')
         mask &= data.point != j
@@ -1300,7 +1300,7 @@ def _variable_projection(data: _Data, model: str, layout: _Layout, points, inter
             diag = np.diag(hess)
 
             def step(level):
-                """Return the LM step at damping ``level``, or None if singular."""
+                """Return the pose increment for damping ``level``, or None if singular."""
                 try:
                     return np.linalg.solve(
                         hess + np.diag(level * diag + 1e-12 * (1.0 + diag)), -grad)
