@@ -16,11 +16,11 @@ finite cost. The rules, and why:
   sits at the minimum to rounding (every step changes the cost by rounding only); not met,
   the fit has 'stalled' (a cliff such as a landmark crossing behind a camera, or a broken
   linearisation) and is not converged.
-* Decreases below the rounding of the cost (``rounding_floor``) prove nothing either way:
+* A predicted decrease below the rounding of the cost (``rounding_floor``) is negligible:
   residuals r computed from pixels of magnitude |uv| carry rounding of about
   ``ROUNDING_ULPS`` ulps of |uv|, so |r|^2 is known only to 2 |r| |dr| + |dr|^2. A fit
-  whose residuals are that small (data consistent to 1e-10 px) would otherwise never meet
-  a relative test: such decreases count as negligible.
+  whose residuals are that small (data consistent to 1e-10 px) never meets a relative
+  test otherwise.
 """
 
 import math
@@ -92,15 +92,19 @@ def negligible(predicted: float, cost: float, power: float = 0.0) -> bool:
         and predicted <= STALL_TOLERANCE * cost + rounding_floor(cost, power))
 
 
-def after_accept(old: float, cost: float, damping_used: float, tolerance: float,
-                 power: float = 0.0):
-    """Return CONVERGED if an accepted step (at ``damping_used``) proves it, else None."""
+def after_accept(old: float, cost: float, damping_used: float, tolerance: float):
+    """
+    Return CONVERGED if an accepted step (at ``damping_used``) proves it, else None.
+
+    No rounding floor here: on a large problem the worst-case floor exceeds the relative
+    tolerance and would end the fit an iteration early; a fit whose decreases are all
+    rounding meets ``negligible`` once a rejection has raised the damping.
+    """
     if not math.isfinite(cost):
         return NON_FINITE
     if cost < ZERO_COST:
         return CONVERGED
-    small = tolerance * max(old, 1e-300) + rounding_floor(old, power)
-    if old - cost <= small and damping_used <= TRUSTED_DAMPING:
+    if old - cost <= tolerance * max(old, 1e-300) and damping_used <= TRUSTED_DAMPING:
         return CONVERGED
     return None
 

@@ -541,7 +541,7 @@ def _lm(data: _Data, layout: _Layout, points, internals, rotation, translation,
                 points, internals, rotation, translation = cand
                 cam, res, irls = cam_n, res_n, irls_n
                 old, cost = cost, cost_n
-                verdict = rules.after_accept(old, cost, damping, tolerance, power)
+                verdict = rules.after_accept(old, cost, damping, tolerance)
                 damping = rules.lower_damping(damping)
                 accepted = True
                 break
@@ -1327,7 +1327,7 @@ def _variable_projection(data: _Data, model: str, layout: _Layout, points, inter
                 if rules.accept(cost_new, cost):
                     x, current, r = x + dx, cand, r_new
                     old, cost = cost, cost_new
-                    verdict = rules.after_accept(old, cost, damping, 1e-14, power)
+                    verdict = rules.after_accept(old, cost, damping, 1e-14)
                     damping = rules.lower_damping(damping)
                     accepted = True
                     break
