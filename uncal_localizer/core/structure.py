@@ -29,7 +29,9 @@ internals. The normal matrix [[U, W], [W^T, V]] has 3x3 point blocks V_j (points
 through the views that see them), so the points are eliminated: the reduced camera system
 S = U - W V^-1 W^T is (4 N)^2 (4 for 'shared', empty for 'calibrated'). Robust: Huber IRLS,
 then observations off by more than max(inlier_threshold_px, 4 sigma) are flagged and the
-fit is repeated without them (plain least squares on the inliers). Point covariance, from
+fit is repeated without them (plain least squares on the inliers). Step acceptance,
+damping and the convergence tests are ``lm_rules``': a fit is 'converged' only when a test
+was met at a finite cost, and an unconverged one is refused, never returned. Point covariance, from
 the Schur-complemented normal matrix: sigma^2 (V_j^-1 + V_j^-1 W_j^T S^-1 W_j V_j^-1).
 
 ``interpolate_pose`` (Sec. 2.3) adds the unknown pose (6) of one station: 2 N (n - 2) >=
@@ -1005,7 +1007,10 @@ def triangulate(views: Sequence[View], *, model: str = 'free',
     known from a calibration is undistorted before (``radial.undistort_pixels`` or the
     structure node's distortion_coefficients). Raises TwoViewAmbiguityError for 'free' on 2
     views (appendix), InsufficientConstraintsError when the pixels are fewer than the
-    unknowns, and the input refusals of ``errors``.
+    unknowns, DegenerateConfigurationError when every landmark is seen from one camera
+    centre, NotConvergedError when the final fit did not meet its convergence test at a
+    finite cost (``lm_rules``: the status and why in the message), and the input refusals
+    of ``errors``.
     """
     if model not in STRUCTURE_MODELS:
         raise LocalizationError(f'unknown model {model!r}; use one of {STRUCTURE_MODELS}')
@@ -1117,7 +1122,8 @@ def interpolate_pose(views_known: Sequence[View], view_unknown: Observations, *,
     triangulation for every pose hypothesis (``eliminate_structure=True``). Several
     equally good poses (minimal cases) are returned as ``alternatives``; with ``prior``
     the one nearest to it is chosen. Raises TwoViewAmbiguityError /
-    InsufficientConstraintsError when the counts fail (see the module docstring).
+    InsufficientConstraintsError when the counts fail (see the module docstring), and
+    NotConvergedError when no start's fit met its convergence test at a finite cost.
     """
     if model not in STRUCTURE_MODELS:
         raise LocalizationError(f'unknown model {model!r}; use one of {STRUCTURE_MODELS}')
