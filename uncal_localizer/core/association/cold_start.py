@@ -44,11 +44,13 @@ from typing import List, Optional
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.special import chdtri
 from scipy.stats import chi2
 
 from .five_point import (all_orders, features, invariants, log_jacobian, neighbour_groups,
                          vertex_keys)
 from .index import InvariantIndex, NEARBY_LANDMARKS, quadratic_coefficients
+from .rough_pose import resolved_translations
 from .planar import image_pairs, landmark_pairs, pair_hypotheses, refine_roots
 from .squares import (image_squares, map_squares, ORDERS, square_hypotheses,
                       twin_motions)
@@ -166,6 +168,8 @@ EARLY_EXIT_MARGIN = 2
 # 9-13 of its 11-15 there; 5 % of all hypotheses pass).
 SCREEN_LANDMARKS = 20
 SCREEN_SLACK = 1
+RESOLVED_MARGIN = 0
+RESOLVED_OWN_GATE = 0.25
 FOCAL_SLACK = 3  # hypotheses this many detections short with Zhang's focal try FOCAL_SHARES
 # The final fit's chi^2 (sum of squared pixel errors / sigma^2, 2k - 10 dof) must not lie
 # in this upper tail: one wrong match absorbed by the free internals shows up there
@@ -684,7 +688,17 @@ def _inverse_2x2(cov: np.ndarray) -> np.ndarray:
 
 def _lookup_chi2(dof: int) -> float:
     """Return the chi^2 gate of a key match with ``dof`` components (LOOKUP_TAIL)."""
-    return float(chi2.isf(LOOKUP_TAIL, dof))
+    return _chi2_gate(LOOKUP_TAIL, dof)
+
+
+def _chi2_gate(tail: float, dof: int) -> float:
+    """
+    Return the chi^2(``dof``) quantile with upper tail ``tail``: ``chi2.isf``'s value.
+
+    ``chdtri`` is the function ``chi2.isf`` evaluates, without its argument checks
+    (~0.3 ms a call: the lookup asked for 15 gates per chunk, 5-8 % of its time).
+    """
+    return float(chdtri(dof, tail))
 
 
 def _query_hypotheses(index: InvariantIndex, keys: _ImageKeys, pick: np.ndarray,
@@ -707,9 +721,9 @@ def _query_hypotheses(index: InvariantIndex, keys: _ImageKeys, pick: np.ndarray,
     """
     found_rows, found_groups = [], []
     lower_tail, upper_tail = tails
-    gates = np.array([0.0] + [float(chi2.isf(upper_tail, k)) for k in range(1, 6)])
+    gates = np.array([0.0] + [_chi2_gate(upper_tail, k) for k in range(1, 6)])
     floors = np.zeros(6) if lower_tail is None else np.array(
-        [0.0] + [float(chi2.isf(lower_tail, k)) for k in range(1, 6)])
+        [0.0] + [_chi2_gate(lower_tail, k) for k in range(1, 6)])
     # keys.reach is the LOOKUP_TAIL gate's; a narrower gate has a shorter longest axis.
     shrink = np.sqrt(gates / np.array([1.0] + [_lookup_chi2(k) for k in range(1, 6)]))
     align_gate = _lookup_chi2(2)
@@ -842,11 +856,31 @@ def _generate_chunk(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
         better = again > support[near]
         support[near[better]] = again[better]
         focal[near[better]] = fixed[better]
+    # The hypotheses the screen still rejects: their translation re-solved from their own
+    # five pairs (``rough_pose``), kept when they then pass RESOLVED_MARGIN above the bar.
+    resolved = np.zeros(len(hyp_groups), bool)
+    rescue = np.flatnonzero(support < screen)
+    if RESOLVED_MARGIN is not None and len(rescue):
+        rotation, _, _, valid = rough
+        solved, own = resolved_translations(
+            rotation[rescue], zhang[rescue], index.positions[index.groups[hyp_groups[rescue]]],
+            pixels[keys.rows[source[rescue]]] - np.asarray(centre))
+        close = valid[rescue] & (own <= RESOLVED_OWN_GATE * coarse)
+        rescue, solved = rescue[close], solved[close]
+        again = _rough_support(index, pixels, hyp_groups[rescue],
+                               (rotation[rescue], solved, zhang[rescue],
+                                np.ones(len(rescue), bool)), centre, coarse,
+                               SCREEN_LANDMARKS, table=table)
+        better = again >= screen + RESOLVED_MARGIN
+        support[rescue[better]] = again[better]
+        focal[rescue[better]] = np.nan
+        resolved[rescue[better]] = True
     passed = np.flatnonzero(support >= screen)
-    hc, solvable = hc[passed], solvable[passed]
-    rotation, translation, f, valid = _poses(
-        index, hyp_groups[passed], hc, solvable,
-        np.where(np.isnan(focal[passed]), zhang[passed], focal[passed]))
+    hc, solvable, resolved = hc[passed], solvable[passed], resolved[passed]
+    rotation, translation, f, valid = _with_resolved(
+        index, pixels, keys, source[passed], hyp_groups[passed], _poses(
+            index, hyp_groups[passed], hc, solvable,
+            np.where(np.isnan(focal[passed]), zhang[passed], focal[passed])), resolved, centre)
     support = _rough_support(index, pixels, hyp_groups[passed],
                              (rotation, translation, f, valid), centre, coarse, table=table)
     # The homography fixes the view of the group's plane whatever the focal length;
@@ -861,7 +895,9 @@ def _generate_chunk(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
         if not len(passed):
             break
         fixed = np.full(len(passed), share * diagonal)
-        other = _poses(index, hyp_groups[passed], hc, solvable, fixed)
+        other = _with_resolved(index, pixels, keys, source[passed], hyp_groups[passed],
+                               _poses(index, hyp_groups[passed], hc, solvable, fixed),
+                               resolved, centre)
         again = _rough_support(index, pixels, hyp_groups[passed], other, centre, coarse,
                                table=table)
         if mount is not None:  # a focal length of the grid must fit the mount too
@@ -873,6 +909,29 @@ def _generate_chunk(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
         parts.append((source[passed[keep]], hyp_groups[passed[keep]], support[keep],
                       f[keep], rotation[keep], translation[keep]))
     return total, parts
+
+
+def _with_resolved(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
+                   source: np.ndarray, groups: np.ndarray, rough: tuple, which: np.ndarray,
+                   centre: tuple) -> tuple:
+    """
+    Return ``rough`` with the translations of the rows ``which`` re-solved from their pairs.
+
+    ``rough``: the (rotation, translation, f, valid) tuple of hypotheses (``source``,
+    ``groups``); a re-solved row whose five landmarks do not all lie in front is invalid.
+    """
+    rows = np.flatnonzero(which)
+    if not len(rows):
+        return rough
+    rotation, translation, f, valid = rough
+    points = index.positions[index.groups[groups[rows]]]
+    solved, own = resolved_translations(rotation[rows], f[rows], points,
+                                        pixels[keys.rows[source[rows]]] - np.asarray(centre))
+    good = np.isfinite(own)
+    translation, valid = translation.copy(), valid.copy()
+    translation[rows[good]] = solved[good]
+    valid[rows[~good]] = False
+    return rotation, translation, f, valid
 
 
 def _join(parts: list) -> tuple:

@@ -1,0 +1,57 @@
+"""
+The rough pose of a five-point hypothesis re-solved from its own five pairs.
+
+The cold start's rough pose (``cold_start._plane_poses``) decomposes the least-squares
+homography of the five pairs with a fixed focal length: the rotation by Gram-Schmidt,
+the translation from the homography's third column. When the five points are nearly
+collinear in the image or the group is distant, the homography is ill-determined along
+one direction and that decomposition misses the group's OWN detections by tens to
+thousands of pixels (bench rooms, M = 1,000, seed 19: the true hypotheses of frames 3
+and 9 missed theirs by 40-2,000 px and explained 0-6 detections: never ranked high
+enough to be verified). The rotation is usually good enough; the translation that puts
+the five landmarks on their five detections given that rotation and focal length is a
+linear least-squares problem of 10 equations in 3 unknowns (``resolved_translations``),
+and with it the same true hypotheses explain 8-9 detections.
+"""
+
+import numpy as np
+
+
+def resolved_translations(rotation: np.ndarray, focal: np.ndarray, points: np.ndarray,
+                          image: np.ndarray) -> tuple:
+    """
+    Return (translations (h, 3), own errors (h,)) putting ``points`` on ``image``.
+
+    ``rotation`` (h, 3, 3) world to camera and ``focal`` (h,) pixels (square pixels) are
+    kept; ``points`` (h, k, 3) world, ``image`` (h, k, 2) pixels relative to the
+    principal point. Minimises the algebraic errors u (z + t_z) - f (x + t_x) and
+    v (z + t_z) - f (y + t_y) over t, with (x, y, z) = R X: linear, and its normal
+    equations [[a, 0, -c], [0, a, -d], [-c, -d, e]] t = b are eliminated in closed form
+    (np.linalg.solve on 300,000 3 x 3 systems took most of a second). The own error is
+    the largest pixel distance of a point's projection from its detection (inf when a
+    point is not in front, NaN rows when the system is singular).
+    """
+    p = np.matmul(points, rotation.transpose(0, 2, 1))  # (h, k, 3) = R X
+    u, v = image[..., 0], image[..., 1]
+    f = focal[:, None]
+    k = points.shape[1]
+    ru = u * p[..., 2] - f * p[..., 0]  # right-hand sides of the u equations
+    rv = v * p[..., 2] - f * p[..., 1]
+    with np.errstate(invalid='ignore', over='ignore', divide='ignore'):
+        a = k * focal * focal
+        c, d = focal * u.sum(axis=1), focal * v.sum(axis=1)
+        e = (u * u + v * v).sum(axis=1)
+        b1, b2 = focal * ru.sum(axis=1), focal * rv.sum(axis=1)
+        b3 = -(u * ru + v * rv).sum(axis=1)
+        # Rows 1-2 give t_x, t_y in t_z; row 3 then t_z. The pivot is k f^2 times the
+        # image points' scatter about their mean: zero only when they coincide.
+        pivot = e - (c * c + d * d) / a
+        tz = (b3 + (c * b1 + d * b2) / a) / pivot
+        tz = np.where(pivot > 1e-12 * np.maximum(e, 1e-300), tz, np.nan)
+        t = np.stack(((b1 + c * tz) / a, (b2 + d * tz) / a, tz), axis=1)
+        cam = p + t[:, None, :]
+        z = cam[..., 2]
+        error = np.sqrt(((f[:, :, None] * cam[..., :2] / z[..., None] - image) ** 2).sum(
+            axis=2)).max(axis=1)
+        error = np.where(np.all(z > 0.0, axis=1), error, np.inf)
+    return t, error
