@@ -14,7 +14,9 @@ best-first, interleaved with their generation (``_Search``):
    a rough pose (Zhang's orthogonality constraint for f; [r1 r2 t] from H);
 3. rough support: the detections the rough pose explains among the group's nearby
    landmarks (screened with the nearest SCREEN_LANDMARKS first; the focal length of
-   FOCAL_GRID that explains most kept); then guided matching: all map landmarks
+   FOCAL_GRID that explains most kept; a hypothesis the screen rejects is screened again
+   with its translation re-solved from its five pairs, RESOLVED_OWN_GATE); then guided
+   matching: all map landmarks
    projected, mutual nearest detections within a coarse gate; too few matches reject
    the hypothesis (cheap: no least squares yet);
 4. ``solve_pose`` with free internals from that start, the plausibility gates of issue 19
@@ -168,8 +170,16 @@ EARLY_EXIT_MARGIN = 2
 # 9-13 of its 11-15 there; 5 % of all hypotheses pass).
 SCREEN_LANDMARKS = 20
 SCREEN_SLACK = 1
-RESOLVED_MARGIN = 0
+# Hypotheses the screen rejects get their translation re-solved from their own five pairs
+# (``rough_pose``; a thin or distant group's homography pose misses its own detections by
+# 40-2,000 px): those whose five landmarks then project within RESOLVED_OWN_GATE x the
+# coarse gate of their detections (bench rooms, M = 1,000, seed 19: 0.4-1 % of all
+# hypotheses; the true ones of frame 9 at 2.7-4.6 px) are screened again and kept at
+# RESOLVED_MARGIN above the bar. Without the own-point gate the re-solved hypotheses
+# flooded the pool (4-6 x more promising, twice the verifications) and slowed generation;
+# a margin of 1 lost frame 9's true hypothesis (rough support 9) in the time.
 RESOLVED_OWN_GATE = 0.25
+RESOLVED_MARGIN = 0
 FOCAL_SLACK = 3  # hypotheses this many detections short with Zhang's focal try FOCAL_SHARES
 # The final fit's chi^2 (sum of squared pixel errors / sigma^2, 2k - 10 dof) must not lie
 # in this upper tail: one wrong match absorbed by the free internals shows up there
@@ -860,7 +870,7 @@ def _generate_chunk(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
     # five pairs (``rough_pose``), kept when they then pass RESOLVED_MARGIN above the bar.
     resolved = np.zeros(len(hyp_groups), bool)
     rescue = np.flatnonzero(support < screen)
-    if RESOLVED_MARGIN is not None and len(rescue):
+    if len(rescue):
         rotation, _, _, valid = rough
         solved, own = resolved_translations(
             rotation[rescue], zhang[rescue], index.positions[index.groups[hyp_groups[rescue]]],

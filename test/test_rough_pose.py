@@ -1,0 +1,67 @@
+"""The rough pose re-solved from a hypothesis' own five pairs (``rough_pose``)."""
+
+import math
+
+import numpy as np
+
+from uncal_localizer.core.association import build_index, cold_start
+from uncal_localizer.core.association.rough_pose import resolved_translations
+from uncal_localizer.core.association.scenes import anonymous_frame, ROOM, room_map
+
+
+def test_the_translation_is_recovered_exactly_from_noise_free_pairs():
+    rng = np.random.default_rng(5)
+    count = 200
+    rotation = np.linalg.qr(rng.normal(size=(count, 3, 3)))[0]
+    points = rng.normal(size=(count, 5, 3))
+    translation = rng.normal(size=(count, 3)) + [0.0, 0.0, 12.0]
+    focal = rng.uniform(200.0, 900.0, count)
+    cam = np.matmul(points, rotation.transpose(0, 2, 1)) + translation[:, None, :]
+    image = focal[:, None, None] * cam[..., :2] / cam[..., 2:3]
+    solved, own = resolved_translations(rotation, focal, points, image)
+    assert np.allclose(solved, translation, atol=1e-9)
+    assert np.all(own < 1e-6)
+    # Five detections on one pixel fix no depth: NaN; a point behind the camera: inf.
+    one_pixel = np.zeros((1, 5, 2))
+    solved, own = resolved_translations(rotation[:1], focal[:1], points[:1], one_pixel)
+    assert np.isnan(solved).all() and not np.isfinite(own[0])
+    behind = points[:1].copy()
+    behind[0, 0] = -rotation[0].T @ (translation[0] + [0.0, 0.0, 40.0])
+    image_behind = image[:1].copy()
+    _, own = resolved_translations(rotation[:1], focal[:1], behind, image_behind)
+    assert own[0] == np.inf
+
+
+def test_a_thin_group_whose_homography_pose_misses_its_own_points_is_kept():
+    # Bench rooms (seed 19, M = 1,000), frame 9: the two true hypotheses' homography poses
+    # miss their own detections by 50-130 px and explain 0-4 detections at every focal
+    # length of the grid (cut before ranking: the frame was not found). With the
+    # translation re-solved from the five pairs, one explains 9 and enters the pool.
+    rng = np.random.default_rng(19)
+    scale = math.sqrt(10.0)
+    room = (ROOM[0] * scale, ROOM[1] * scale, ROOM[2])
+    positions = room_map(rng, 1000, room)
+    index = build_index(np.arange(1000), positions)
+    for _ in range(10):
+        frame = anonymous_frame(rng, positions, room=room)
+    width, height = frame.image_size
+    diagonal = math.hypot(width, height)
+    keys = cold_start._image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
+                                  cold_start.DEFAULT_RADIUS, 1.0,
+                                  cold_start.IMAGE_RING_NEIGHBOURS)
+    rows, groups = cold_start._query_hypotheses(index, keys, np.arange(len(keys.reach)))
+    true_rows = rows[np.all(frame.truth_index[keys.rows[rows]] == index.groups[groups],
+                            axis=1)]
+    assert len(true_rows)
+    owners = np.flatnonzero(np.isin(keys.orders, true_rows).any(axis=1))
+    _, parts = cold_start._generate_chunk(index, frame.pixels, keys, owners, None, 9,
+                                          (width / 2, height / 2), diagonal,
+                                          cold_start.COARSE_GATE_SHARE * diagonal)
+    source, pooled, support = (np.concatenate([p[k] for p in parts]) for k in range(3))
+    true = np.all(frame.truth_index[keys.rows[source]] == index.groups[pooled], axis=1)
+    assert true.any() and support[true].max() >= 9
+    # The pooled true pose is within a metre of the camera (its rough pose: a start).
+    rotation, translation = (np.concatenate([p[k] for p in parts]) for k in (4, 5))
+    best = np.flatnonzero(true)[np.argmax(support[true])]
+    centre = -rotation[best].T @ translation[best]
+    assert np.linalg.norm(centre - frame.camera.camera_position) < 1.0
