@@ -32,18 +32,20 @@ def test_the_translation_is_recovered_exactly_from_noise_free_pairs():
     assert own[0] == np.inf
 
 
-def test_a_thin_group_whose_homography_pose_misses_its_own_points_is_kept():
-    # Bench rooms (seed 19, M = 1,000), frame 9: the two true hypotheses' homography poses
-    # miss their own detections by 50-130 px and explain 0-4 detections at every focal
-    # length of the grid (cut before ranking: the frame was not found). With the
-    # translation re-solved from the five pairs, one explains 9 and enters the pool.
+def _bench_frame(number: int) -> tuple:
+    """Return (index, frame): the anonymous bench's room (seed 19, M = 1,000), frame ``number``."""
     rng = np.random.default_rng(19)
     scale = math.sqrt(10.0)
     room = (ROOM[0] * scale, ROOM[1] * scale, ROOM[2])
     positions = room_map(rng, 1000, room)
     index = build_index(np.arange(1000), positions)
-    for _ in range(10):
+    for _ in range(number + 1):
         frame = anonymous_frame(rng, positions, room=room)
+    return index, frame
+
+
+def _pooled_true(index, frame) -> tuple:
+    """Return (support, camera centre error) of the pooled true hypotheses of its groups."""
     width, height = frame.image_size
     diagonal = math.hypot(width, height)
     keys = cold_start._image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
@@ -57,11 +59,21 @@ def test_a_thin_group_whose_homography_pose_misses_its_own_points_is_kept():
     _, parts = cold_start._generate_chunk(index, frame.pixels, keys, owners, None, 9,
                                           (width / 2, height / 2), diagonal,
                                           cold_start.COARSE_GATE_SHARE * diagonal)
-    source, pooled, support = (np.concatenate([p[k] for p in parts]) for k in range(3))
+    source, pooled, support, _, rotation, translation = (
+        np.concatenate([p[k] for p in parts]) for k in range(6))
     true = np.all(frame.truth_index[keys.rows[source]] == index.groups[pooled], axis=1)
-    assert true.any() and support[true].max() >= 9
-    # The pooled true pose is within a metre of the camera (its rough pose: a start).
-    rotation, translation = (np.concatenate([p[k] for p in parts]) for k in (4, 5))
-    best = np.flatnonzero(true)[np.argmax(support[true])]
-    centre = -rotation[best].T @ translation[best]
-    assert np.linalg.norm(centre - frame.camera.camera_position) < 1.0
+    centres = -np.einsum('hji,hj->hi', rotation[true], translation[true])
+    return support[true], np.linalg.norm(centres - frame.camera.camera_position, axis=1)
+
+
+def test_a_thin_group_whose_homography_pose_misses_its_own_points_is_kept():
+    # Bench rooms (seed 19, M = 1,000), frame 9: the two true hypotheses' homography poses
+    # miss their own detections by 50-130 px and explain 0-4 detections at every focal
+    # length of the grid (cut before ranking: the frame was not found). With the
+    # translation re-solved from the five pairs, one explains 9 and enters the pool, its
+    # rough pose within a metre of the camera. Frame 3: the homography pose passed the
+    # screen (6 of the nearest 20) but explained 6 of all (cut); re-solved, 8.
+    for number, least in ((9, 9), (3, 8)):
+        support, error = _pooled_true(*_bench_frame(number))
+        assert len(support) and support.max() >= least
+        assert error[support >= least].min() < 1.0

@@ -52,8 +52,8 @@ from scipy.stats import chi2
 from .five_point import (all_orders, features, invariants, log_jacobian, neighbour_groups,
                          vertex_keys)
 from .index import InvariantIndex, NEARBY_LANDMARKS, quadratic_coefficients
-from .rough_pose import resolved_translations
 from .planar import image_pairs, landmark_pairs, pair_hypotheses, refine_roots
+from .rough_pose import own_errors, resolved_translations
 from .squares import (image_squares, map_squares, ORDERS, square_hypotheses,
                       twin_motions)
 from ..cameras import make_camera_model
@@ -179,7 +179,7 @@ SCREEN_SLACK = 1
 # flooded the pool (4-6 x more promising, twice the verifications) and slowed generation;
 # a margin of 1 lost frame 9's true hypothesis (rough support 9) in the time.
 RESOLVED_OWN_GATE = 0.25
-RESOLVED_MARGIN = 0
+RESOLVED_MARGIN = 1
 FOCAL_SLACK = 3  # hypotheses this many detections short with Zhang's focal try FOCAL_SHARES
 # The final fit's chi^2 (sum of squared pixel errors / sigma^2, 2k - 10 dof) must not lie
 # in this upper tail: one wrong match absorbed by the free internals shows up there
@@ -866,31 +866,13 @@ def _generate_chunk(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
         better = again > support[near]
         support[near[better]] = again[better]
         focal[near[better]] = fixed[better]
-    # The hypotheses the screen still rejects: their translation re-solved from their own
-    # five pairs (``rough_pose``), kept when they then pass RESOLVED_MARGIN above the bar.
-    resolved = np.zeros(len(hyp_groups), bool)
-    rescue = np.flatnonzero(support < screen)
-    if len(rescue):
-        rotation, _, _, valid = rough
-        solved, own = resolved_translations(
-            rotation[rescue], zhang[rescue], index.positions[index.groups[hyp_groups[rescue]]],
-            pixels[keys.rows[source[rescue]]] - np.asarray(centre))
-        close = valid[rescue] & (own <= RESOLVED_OWN_GATE * coarse)
-        rescue, solved = rescue[close], solved[close]
-        again = _rough_support(index, pixels, hyp_groups[rescue],
-                               (rotation[rescue], solved, zhang[rescue],
-                                np.ones(len(rescue), bool)), centre, coarse,
-                               SCREEN_LANDMARKS, table=table)
-        better = again >= screen + RESOLVED_MARGIN
-        support[rescue[better]] = again[better]
-        focal[rescue[better]] = np.nan
-        resolved[rescue[better]] = True
     passed = np.flatnonzero(support >= screen)
-    hc, solvable, resolved = hc[passed], solvable[passed], resolved[passed]
-    rotation, translation, f, valid = _with_resolved(
-        index, pixels, keys, source[passed], hyp_groups[passed], _poses(
-            index, hyp_groups[passed], hc, solvable,
-            np.where(np.isnan(focal[passed]), zhang[passed], focal[passed])), resolved, centre)
+    resolved = _resolved_parts(index, pixels, keys, source, hyp_groups, hc, solvable, zhang,
+                               rough, mount, min_inliers, centre, diagonal, coarse, table)
+    hc, solvable = hc[passed], solvable[passed]
+    rotation, translation, f, valid = _poses(
+        index, hyp_groups[passed], hc, solvable,
+        np.where(np.isnan(focal[passed]), zhang[passed], focal[passed]))
     support = _rough_support(index, pixels, hyp_groups[passed],
                              (rotation, translation, f, valid), centre, coarse, table=table)
     # The homography fixes the view of the group's plane whatever the focal length;
@@ -905,9 +887,7 @@ def _generate_chunk(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
         if not len(passed):
             break
         fixed = np.full(len(passed), share * diagonal)
-        other = _with_resolved(index, pixels, keys, source[passed], hyp_groups[passed],
-                               _poses(index, hyp_groups[passed], hc, solvable, fixed),
-                               resolved, centre)
+        other = _poses(index, hyp_groups[passed], hc, solvable, fixed)
         again = _rough_support(index, pixels, hyp_groups[passed], other, centre, coarse,
                                table=table)
         if mount is not None:  # a focal length of the grid must fit the mount too
@@ -918,30 +898,91 @@ def _generate_chunk(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
         keep = support >= needed
         parts.append((source[passed[keep]], hyp_groups[passed[keep]], support[keep],
                       f[keep], rotation[keep], translation[keep]))
-    return total, parts
+    return total, parts + resolved
 
 
-def _with_resolved(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
-                   source: np.ndarray, groups: np.ndarray, rough: tuple, which: np.ndarray,
-                   centre: tuple) -> tuple:
+def _resolved_parts(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
+                    source: np.ndarray, groups: np.ndarray, hc: np.ndarray,
+                    solvable: np.ndarray, zhang: np.ndarray, rough: tuple, mount,
+                    min_inliers: int, centre: tuple, diagonal: float, coarse: float,
+                    table: np.ndarray) -> list:
     """
-    Return ``rough`` with the translations of the rows ``which`` re-solved from their pairs.
+    Return ``_generate_chunk``'s parts of the hypotheses whose rough pose misses its own pairs.
+
+    Hypotheses (``source``, ``groups``; homographies ``hc``; ``rough``: their poses at
+    Zhang's focal length ``zhang``) whose five landmarks that pose puts more than
+    RESOLVED_OWN_GATE x the coarse gate from their detections get their translation
+    re-solved from the five pairs (``rough_pose``), the rotation kept; those whose
+    re-solved pose puts all five within that gate are screened again (Zhang's focal
+    length, then FOCAL_SHARES a few detections short), and the survivors ranked at every
+    focal length of FOCAL_GRID like the others, with re-solved translations. In addition
+    to the homography poses, which stay in the pool as they were.
+    """
+    needed = min_inliers - FIRST_FIT_SLACK
+    screen = needed - SCREEN_SLACK
+    gate = RESOLVED_OWN_GATE * coarse
+    image = pixels[keys.rows[source]] - np.asarray(centre)  # (h, 5, 2)
+    points = index.positions[index.groups[groups]]  # (h, 5, 3)
+    rotation, translation, _, valid = rough
+    rows = np.flatnonzero(valid & ~(own_errors(rotation, translation, zhang, points, image)
+                                    <= gate))
+    focal = zhang[rows]
+    solved, own = resolved_translations(rotation[rows], focal, points[rows], image[rows])
+    close = own <= gate
+    support = np.zeros(len(rows), np.int64)
+    support[close] = _rough_support(index, pixels, groups[rows[close]], (
+        rotation[rows[close]], solved[close], focal[close], np.ones(int(close.sum()), bool)),
+        centre, coarse, SCREEN_LANDMARKS, table=table)
+    near = np.flatnonzero(close & (support < screen) & (support >= screen - FOCAL_SLACK))
+    focal = focal.copy()
+    for share in FOCAL_SHARES:
+        if not len(near):
+            break
+        fixed = np.full(len(near), share * diagonal)
+        other = _resolved(index, pixels, keys, source[rows[near]], groups[rows[near]],
+                          _poses(index, groups[rows[near]], hc[rows[near]],
+                                 solvable[rows[near]], fixed), centre, gate)
+        again = _rough_support(index, pixels, groups[rows[near]], other, centre, coarse,
+                               SCREEN_LANDMARKS, table=table)
+        better = again >= screen
+        support[near[better]] = again[better]
+        focal[near[better]] = fixed[better]
+        near = near[~better]
+    kept = rows[support >= screen]
+    focal = focal[support >= screen]
+    parts = []
+    for f in [focal] + [np.full(len(kept), share * diagonal) for share in FOCAL_GRID]:
+        if not len(kept):
+            break
+        other = _resolved(index, pixels, keys, source[kept], groups[kept],
+                          _poses(index, groups[kept], hc[kept], solvable[kept], f), centre,
+                          gate)
+        again = _rough_support(index, pixels, groups[kept], other, centre, coarse,
+                               table=table)
+        if mount is not None:
+            again[~_fits_mount(other, mount, index.positions[index.groups[groups[kept]]])] = 0
+        keep = again >= needed + RESOLVED_MARGIN
+        parts.append((source[kept[keep]], groups[kept[keep]], again[keep], f[keep],
+                      other[0][keep], other[1][keep]))
+    return parts
+
+
+def _resolved(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
+              source: np.ndarray, groups: np.ndarray, rough: tuple, centre: tuple,
+              gate: float) -> tuple:
+    """
+    Return ``rough`` with every translation re-solved from the hypothesis' five pairs.
 
     ``rough``: the (rotation, translation, f, valid) tuple of hypotheses (``source``,
-    ``groups``); a re-solved row whose five landmarks do not all lie in front is invalid.
+    ``groups``); a row whose re-solved pose puts one of its five landmarks more than
+    ``gate`` pixels from its detection (or behind the camera) is invalid.
     """
-    rows = np.flatnonzero(which)
-    if not len(rows):
-        return rough
-    rotation, translation, f, valid = rough
-    points = index.positions[index.groups[groups[rows]]]
-    solved, own = resolved_translations(rotation[rows], f[rows], points,
-                                        pixels[keys.rows[source[rows]]] - np.asarray(centre))
-    good = np.isfinite(own)
-    translation, valid = translation.copy(), valid.copy()
-    translation[rows[good]] = solved[good]
-    valid[rows[~good]] = False
-    return rotation, translation, f, valid
+    rotation, _, f, valid = rough
+    solved, own = resolved_translations(
+        rotation, f, index.positions[index.groups[groups]],
+        pixels[keys.rows[source]] - np.asarray(centre))
+    good = valid & (own <= gate)
+    return rotation, np.where(good[:, None], solved, 0.0), f, good
 
 
 def _join(parts: list) -> tuple:

@@ -49,9 +49,25 @@ def resolved_translations(rotation: np.ndarray, focal: np.ndarray, points: np.nd
         tz = (b3 + (c * b1 + d * b2) / a) / pivot
         tz = np.where(pivot > 1e-12 * np.maximum(e, 1e-300), tz, np.nan)
         t = np.stack(((b1 + c * tz) / a, (b2 + d * tz) / a, tz), axis=1)
-        cam = p + t[:, None, :]
+    return t, _own_errors(p + t[:, None, :], focal, image)
+
+
+def own_errors(rotation: np.ndarray, translation: np.ndarray, focal: np.ndarray,
+               points: np.ndarray, image: np.ndarray) -> np.ndarray:
+    """
+    Return (h,) the largest pixel distance of ``points``' projections from ``image``.
+
+    The camera of row i: ``rotation[i]``, ``translation[i]``, ``focal[i]`` (square
+    pixels, ``image`` relative to the principal point); inf when a point is not in front.
+    """
+    cam = np.matmul(points, rotation.transpose(0, 2, 1)) + translation[:, None, :]
+    return _own_errors(cam, focal, image)
+
+
+def _own_errors(cam: np.ndarray, focal: np.ndarray, image: np.ndarray) -> np.ndarray:
+    """Return ``own_errors`` of the points in camera coordinates ``cam`` (h, k, 3)."""
+    with np.errstate(invalid='ignore', over='ignore', divide='ignore'):
         z = cam[..., 2]
-        error = np.sqrt(((f[:, :, None] * cam[..., :2] / z[..., None] - image) ** 2).sum(
-            axis=2)).max(axis=1)
-        error = np.where(np.all(z > 0.0, axis=1), error, np.inf)
-    return t, error
+        error = np.sqrt(((focal[:, None, None] * cam[..., :2] / z[..., None] - image) ** 2)
+                        .sum(axis=2)).max(axis=1)
+    return np.where(np.all(z > 0.0, axis=1) & ~np.isnan(error), error, np.inf)
