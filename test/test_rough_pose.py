@@ -3,10 +3,12 @@
 import math
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from uncal_localizer.core.association import build_index, cold_start
 from uncal_localizer.core.association.rough_pose import resolved_translations
 from uncal_localizer.core.association.scenes import anonymous_frame, ROOM, room_map
+from uncal_localizer.core.candidate import Candidate, Intrinsics
 
 
 def test_the_translation_is_recovered_exactly_from_noise_free_pairs():
@@ -45,7 +47,7 @@ def _bench_frame(number: int) -> tuple:
 
 
 def _pooled_true(index, frame) -> tuple:
-    """Return (support, camera centre error) of the pooled true hypotheses of its groups."""
+    """Return (support, error of the pose verified from it) of the pooled true hypotheses."""
     width, height = frame.image_size
     diagonal = math.hypot(width, height)
     keys = cold_start._image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
@@ -59,21 +61,34 @@ def _pooled_true(index, frame) -> tuple:
     _, parts = cold_start._generate_chunk(index, frame.pixels, keys, owners, None, 9,
                                           (width / 2, height / 2), diagonal,
                                           cold_start.COARSE_GATE_SHARE * diagonal)
-    source, pooled, support, _, rotation, translation = (
+    source, pooled, support, focal, rotation, translation = (
         np.concatenate([p[k] for p in parts]) for k in range(6))
-    true = np.all(frame.truth_index[keys.rows[source]] == index.groups[pooled], axis=1)
-    centres = -np.einsum('hji,hj->hi', rotation[true], translation[true])
-    return support[true], np.linalg.norm(centres - frame.camera.camera_position, axis=1)
+    true = np.flatnonzero(np.all(frame.truth_index[keys.rows[source]]
+                                 == index.groups[pooled], axis=1))
+    # The verification of the bench (min_inliers 9, 30 % clutter: 10 of 16 needed).
+    check = cold_start._Checker(index, frame.pixels, cKDTree(frame.pixels), (width, height),
+                                (width / 2, height / 2), diagonal,
+                                cold_start.COARSE_GATE_SHARE * diagonal, 5.0,
+                                max(9, math.ceil(0.6 * len(frame.pixels) - 1e-9)), 1.0,
+                                np.random.default_rng(0))
+    errors = []
+    for row in true:
+        accepted = check.verify(Candidate(rotation[row], translation[row], Intrinsics(
+            focal[row], focal[row], width / 2, height / 2)))
+        errors.append(np.inf if accepted is None else np.linalg.norm(
+            accepted.pose.camera_position - frame.camera.camera_position))
+    return support[true], np.asarray(errors)
 
 
 def test_a_thin_group_whose_homography_pose_misses_its_own_points_is_kept():
     # Bench rooms (seed 19, M = 1,000), frame 9: the two true hypotheses' homography poses
     # miss their own detections by 50-130 px and explain 0-4 detections at every focal
     # length of the grid (cut before ranking: the frame was not found). With the
-    # translation re-solved from the five pairs, one explains 9 and enters the pool, its
-    # rough pose within a metre of the camera. Frame 3: the homography pose passed the
-    # screen (6 of the nearest 20) but explained 6 of all (cut); re-solved, 8.
+    # translation re-solved from the five pairs, one explains 9 and enters the pool; the
+    # verification finds the camera from it. Frame 3: the homography pose passed the
+    # screen (6 of the nearest 20) but explained 6 of all (cut); re-solved, 8 at 0.7 and
+    # 0.99 diagonals (verified from the latter, whose five are 10 px off).
     for number, least in ((9, 9), (3, 8)):
         support, error = _pooled_true(*_bench_frame(number))
         assert len(support) and support.max() >= least
-        assert error[support >= least].min() < 1.0
+        assert error[support >= least].min() < 0.1

@@ -915,8 +915,9 @@ def _resolved_parts(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
     re-solved from the five pairs (``rough_pose``), the rotation kept; those whose
     re-solved pose puts all five within that gate are screened again (Zhang's focal
     length, then FOCAL_SHARES a few detections short), and the survivors ranked at every
-    focal length of FOCAL_GRID like the others, with re-solved translations. In addition
-    to the homography poses, which stay in the pool as they were.
+    focal length of FOCAL_GRID like the others, with re-solved translations, kept at
+    RESOLVED_MARGIN above the bar. In addition to the homography poses, which stay in the
+    pool as they were.
     """
     needed = min_inliers - FIRST_FIT_SLACK
     screen = needed - SCREEN_SLACK
@@ -954,9 +955,12 @@ def _resolved_parts(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
     for f in [focal] + [np.full(len(kept), share * diagonal) for share in FOCAL_GRID]:
         if not len(kept):
             break
+        # (No own-point gate here: at another focal length the homography's rotation
+        # leaves the five a few pixels further off; frame 3's true hypothesis, 10 px off
+        # at 0.99 diagonals, was verified only from there.)
         other = _resolved(index, pixels, keys, source[kept], groups[kept],
                           _poses(index, groups[kept], hc[kept], solvable[kept], f), centre,
-                          gate)
+                          np.inf)
         again = _rough_support(index, pixels, groups[kept], other, centre, coarse,
                                table=table)
         if mount is not None:
