@@ -14,9 +14,9 @@ best-first, interleaved with their generation (``_Search``):
    a rough pose (Zhang's orthogonality constraint for f; [r1 r2 t] from H);
 3. rough support: the detections the rough pose explains among the group's nearby
    landmarks (screened with the nearest SCREEN_LANDMARKS first; the focal length of
-   FOCAL_GRID that explains most kept; a hypothesis the screen rejects is screened again
-   with its translation re-solved from its five pairs, RESOLVED_OWN_GATE); then guided
-   matching: all map landmarks
+   FOCAL_GRID that explains most kept; a hypothesis whose pose misses its own five
+   detections also enters with its translation re-solved from them, RESOLVED_OWN_GATE);
+   then guided matching: all map landmarks
    projected, mutual nearest detections within a coarse gate; too few matches reject
    the hypothesis (cheap: no least squares yet);
 4. ``solve_pose`` with free internals from that start, the plausibility gates of issue 19
@@ -170,14 +170,15 @@ EARLY_EXIT_MARGIN = 2
 # 9-13 of its 11-15 there; 5 % of all hypotheses pass).
 SCREEN_LANDMARKS = 20
 SCREEN_SLACK = 1
-# Hypotheses the screen rejects get their translation re-solved from their own five pairs
-# (``rough_pose``; a thin or distant group's homography pose misses its own detections by
-# 40-2,000 px): those whose five landmarks then project within RESOLVED_OWN_GATE x the
-# coarse gate of their detections (bench rooms, M = 1,000, seed 19: 0.4-1 % of all
-# hypotheses; the true ones of frame 9 at 2.7-4.6 px) are screened again and kept at
-# RESOLVED_MARGIN above the bar. Without the own-point gate the re-solved hypotheses
-# flooded the pool (4-6 x more promising, twice the verifications) and slowed generation;
-# a margin of 1 lost frame 9's true hypothesis (rough support 9) in the time.
+# A hypothesis whose homography pose (Zhang's focal length) puts one of its own five
+# landmarks more than RESOLVED_OWN_GATE x the coarse gate from its detection (a thin or
+# distant group: 19-2,000 px on the bench rooms) also enters the pool with its translation
+# re-solved from the five pairs (``rough_pose``, ``_resolved_parts``), when all five then
+# lie within that gate (bench rooms, M = 1,000, seed 19: 0.4-1 % of all hypotheses; the
+# true ones of frame 9 at 2.7-4.6 px) and its rough support reaches RESOLVED_MARGIN above
+# the bar. Without the own-point gate the re-solved hypotheses flooded the pool (4-6 x
+# more promising, twice the verifications) and slowed generation; replacing the
+# homography poses instead of adding to them lost a frame found before (frame 1).
 RESOLVED_OWN_GATE = 0.25
 RESOLVED_MARGIN = 1
 FOCAL_SLACK = 3  # hypotheses this many detections short with Zhang's focal try FOCAL_SHARES
