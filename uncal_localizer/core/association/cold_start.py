@@ -14,7 +14,9 @@ best-first, interleaved with their generation (``_Search``):
    a rough pose (Zhang's orthogonality constraint for f; [r1 r2 t] from H);
 3. rough support: the detections the rough pose explains among the group's nearby
    landmarks (screened with the nearest SCREEN_LANDMARKS first; the focal length of
-   FOCAL_GRID that explains most kept); then guided matching: all map landmarks
+   FOCAL_GRID that explains most kept; a hypothesis whose pose misses its own five
+   detections also enters with its translation re-solved from them, RESOLVED_OWN_GATE);
+   then guided matching: all map landmarks
    projected, mutual nearest detections within a coarse gate; too few matches reject
    the hypothesis (cheap: no least squares yet);
 4. ``solve_pose`` with free internals from that start, the plausibility gates of issue 19
@@ -46,12 +48,14 @@ from typing import List, Optional
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.special import chdtri
 from scipy.stats import chi2
 
 from .five_point import (all_orders, features, invariants, log_jacobian, neighbour_groups,
                          vertex_keys)
 from .index import InvariantIndex, NEARBY_LANDMARKS, quadratic_coefficients
 from .planar import image_pairs, landmark_pairs, pair_hypotheses, refine_roots
+from .rough_pose import own_errors, resolved_translations
 from .squares import (image_squares, map_squares, ORDERS, square_hypotheses,
                       twin_motions)
 from ..cameras import make_camera_model
@@ -168,6 +172,17 @@ EARLY_EXIT_MARGIN = 2
 # 9-13 of its 11-15 there; 5 % of all hypotheses pass).
 SCREEN_LANDMARKS = 20
 SCREEN_SLACK = 1
+# A hypothesis whose homography pose (Zhang's focal length) puts one of its own five
+# landmarks more than RESOLVED_OWN_GATE x the coarse gate from its detection (a thin or
+# distant group: 19-2,000 px on the bench rooms) also enters the pool with its translation
+# re-solved from the five pairs (``rough_pose``, ``_resolved_parts``), when all five then
+# lie within that gate (bench rooms, M = 1,000, seed 19: 0.4-1 % of all hypotheses; the
+# true ones of frame 9 at 2.7-4.6 px) and its rough support reaches RESOLVED_MARGIN above
+# the bar. Without the own-point gate the re-solved hypotheses flooded the pool (4-6 x
+# more promising, twice the verifications) and slowed generation; replacing the
+# homography poses instead of adding to them lost a frame found before (frame 1).
+RESOLVED_OWN_GATE = 0.25
+RESOLVED_MARGIN = 1
 FOCAL_SLACK = 3  # hypotheses this many detections short with Zhang's focal try FOCAL_SHARES
 # The final fit's chi^2 (sum of squared pixel errors / sigma^2, 2k - 10 dof) must not lie
 # in this upper tail: one wrong match absorbed by the free internals shows up there
@@ -686,7 +701,17 @@ def _inverse_2x2(cov: np.ndarray) -> np.ndarray:
 
 def _lookup_chi2(dof: int) -> float:
     """Return the chi^2 gate of a key match with ``dof`` components (LOOKUP_TAIL)."""
-    return float(chi2.isf(LOOKUP_TAIL, dof))
+    return _chi2_gate(LOOKUP_TAIL, dof)
+
+
+def _chi2_gate(tail: float, dof: int) -> float:
+    """
+    Return the chi^2(``dof``) quantile with upper tail ``tail``: ``chi2.isf``'s value.
+
+    ``chdtri`` is the function ``chi2.isf`` evaluates, without its argument checks
+    (~0.3 ms a call: the lookup asked for 15 gates per chunk, 5-8 % of its time).
+    """
+    return float(chdtri(dof, tail))
 
 
 def _query_hypotheses(index: InvariantIndex, keys: _ImageKeys, pick: np.ndarray,
@@ -709,9 +734,9 @@ def _query_hypotheses(index: InvariantIndex, keys: _ImageKeys, pick: np.ndarray,
     """
     found_rows, found_groups = [], []
     lower_tail, upper_tail = tails
-    gates = np.array([0.0] + [float(chi2.isf(upper_tail, k)) for k in range(1, 6)])
+    gates = np.array([0.0] + [_chi2_gate(upper_tail, k) for k in range(1, 6)])
     floors = np.zeros(6) if lower_tail is None else np.array(
-        [0.0] + [float(chi2.isf(lower_tail, k)) for k in range(1, 6)])
+        [0.0] + [_chi2_gate(lower_tail, k) for k in range(1, 6)])
     # keys.reach is the LOOKUP_TAIL gate's; a narrower gate has a shorter longest axis.
     shrink = np.sqrt(gates / np.array([1.0] + [_lookup_chi2(k) for k in range(1, 6)]))
     align_gate = _lookup_chi2(2)
@@ -845,6 +870,8 @@ def _generate_chunk(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
         support[near[better]] = again[better]
         focal[near[better]] = fixed[better]
     passed = np.flatnonzero(support >= screen)
+    resolved = _resolved_parts(index, pixels, keys, source, hyp_groups, hc, solvable, zhang,
+                               rough, mount, min_inliers, centre, diagonal, coarse, table)
     hc, solvable = hc[passed], solvable[passed]
     rotation, translation, f, valid = _poses(
         index, hyp_groups[passed], hc, solvable,
@@ -874,7 +901,95 @@ def _generate_chunk(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
         keep = support >= needed
         parts.append((source[passed[keep]], hyp_groups[passed[keep]], support[keep],
                       f[keep], rotation[keep], translation[keep]))
-    return total, parts
+    return total, parts + resolved
+
+
+def _resolved_parts(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
+                    source: np.ndarray, groups: np.ndarray, hc: np.ndarray,
+                    solvable: np.ndarray, zhang: np.ndarray, rough: tuple, mount,
+                    min_inliers: int, centre: tuple, diagonal: float, coarse: float,
+                    table: np.ndarray) -> list:
+    """
+    Return ``_generate_chunk``'s parts of the hypotheses whose rough pose misses its own pairs.
+
+    Hypotheses (``source``, ``groups``; homographies ``hc``; ``rough``: their poses at
+    Zhang's focal length ``zhang``) whose five landmarks that pose puts more than
+    RESOLVED_OWN_GATE x the coarse gate from their detections get their translation
+    re-solved from the five pairs (``rough_pose``), the rotation kept; those whose
+    re-solved pose puts all five within that gate are screened again (Zhang's focal
+    length, then FOCAL_SHARES a few detections short), and the survivors ranked at every
+    focal length of FOCAL_GRID like the others, with re-solved translations, kept at
+    RESOLVED_MARGIN above the bar. In addition to the homography poses, which stay in the
+    pool as they were.
+    """
+    needed = min_inliers - FIRST_FIT_SLACK
+    screen = needed - SCREEN_SLACK
+    gate = RESOLVED_OWN_GATE * coarse
+    image = pixels[keys.rows[source]] - np.asarray(centre)  # (h, 5, 2)
+    points = index.positions[index.groups[groups]]  # (h, 5, 3)
+    rotation, translation, _, valid = rough
+    rows = np.flatnonzero(valid & ~(own_errors(rotation, translation, zhang, points, image)
+                                    <= gate))
+    focal = zhang[rows]
+    solved, own = resolved_translations(rotation[rows], focal, points[rows], image[rows])
+    close = own <= gate
+    support = np.zeros(len(rows), np.int64)
+    support[close] = _rough_support(index, pixels, groups[rows[close]], (
+        rotation[rows[close]], solved[close], focal[close], np.ones(int(close.sum()), bool)),
+        centre, coarse, SCREEN_LANDMARKS, table=table)
+    near = np.flatnonzero(close & (support < screen) & (support >= screen - FOCAL_SLACK))
+    focal = focal.copy()
+    for share in FOCAL_SHARES:
+        if not len(near):
+            break
+        fixed = np.full(len(near), share * diagonal)
+        other = _resolved(index, pixels, keys, source[rows[near]], groups[rows[near]],
+                          _poses(index, groups[rows[near]], hc[rows[near]],
+                                 solvable[rows[near]], fixed), centre, gate)
+        again = _rough_support(index, pixels, groups[rows[near]], other, centre, coarse,
+                               SCREEN_LANDMARKS, table=table)
+        better = again >= screen
+        support[near[better]] = again[better]
+        focal[near[better]] = fixed[better]
+        near = near[~better]
+    kept = rows[support >= screen]
+    focal = focal[support >= screen]
+    parts = []
+    for f in [focal] + [np.full(len(kept), share * diagonal) for share in FOCAL_GRID]:
+        if not len(kept):
+            break
+        # (No own-point gate here: at another focal length the homography's rotation
+        # leaves the five a few pixels further off; frame 3's true hypothesis, 10 px off
+        # at 0.99 diagonals, was verified only from there.)
+        other = _resolved(index, pixels, keys, source[kept], groups[kept],
+                          _poses(index, groups[kept], hc[kept], solvable[kept], f), centre,
+                          np.inf)
+        again = _rough_support(index, pixels, groups[kept], other, centre, coarse,
+                               table=table)
+        if mount is not None:
+            again[~_fits_mount(other, mount, index.positions[index.groups[groups[kept]]])] = 0
+        keep = again >= needed + RESOLVED_MARGIN
+        parts.append((source[kept[keep]], groups[kept[keep]], again[keep], f[keep],
+                      other[0][keep], other[1][keep]))
+    return parts
+
+
+def _resolved(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
+              source: np.ndarray, groups: np.ndarray, rough: tuple, centre: tuple,
+              gate: float) -> tuple:
+    """
+    Return ``rough`` with every translation re-solved from the hypothesis' five pairs.
+
+    ``rough``: the (rotation, translation, f, valid) tuple of hypotheses (``source``,
+    ``groups``); a row whose re-solved pose puts one of its five landmarks more than
+    ``gate`` pixels from its detection (or behind the camera) is invalid.
+    """
+    rotation, _, f, valid = rough
+    solved, own = resolved_translations(
+        rotation, f, index.positions[index.groups[groups]],
+        pixels[keys.rows[source]] - np.asarray(centre))
+    good = valid & (own <= gate)
+    return rotation, np.where(good[:, None], solved, 0.0), f, good
 
 
 def _join(parts: list) -> tuple:
