@@ -139,3 +139,24 @@ def test_a_true_planar_pose_is_extended_before_it_is_tested(bench_room_19, numbe
                                 rng=np.random.default_rng(number))
     _assert_localized_right(frame, positions, result)
     assert np.count_nonzero(result.association >= 0) == 12
+
+
+def test_a_pose_explaining_one_detection_too_few_does_not_end_the_planar_search():
+    # Bench room of seed 20, M = 100, frame 25: ten true matches on one side of the image
+    # and a clutter detection matched to a landmark on the other, whose real detection
+    # lay 75 px away; the free internals absorbed it (1.06 px RMS, 0.21 m off, 3.6 x its
+    # bound, a 0.02 m std). Explaining 11, it ended the search before the true pose
+    # explaining 12 was verified (EARLY_EXIT_MARGIN 2 above min_inliers 9); under
+    # planar motion the search now goes on to 12 (PLANAR_EARLY_EXIT_MARGIN).
+    positions = room_map(np.random.default_rng(20), 100, ROOM)
+    index = build_index(np.arange(100), positions)
+    rng = np.random.default_rng([20, 2])
+    frames = [anonymous_frame(rng, positions, room=ROOM, camera_in_base=PLANAR_MOUNT)
+              for _ in range(26)]
+    frame = frames[25]
+    result = localize_anonymous(index, frame.pixels, frame.image_size, time_budget_s=30.0,
+                                motion='planar', camera_in_base=PLANAR_MOUNT,
+                                rng=np.random.default_rng(25))
+    assert result.status in ('localized', 'ambiguous'), result.status
+    if result.status == 'localized':
+        _assert_localized_right(frame, positions, result)

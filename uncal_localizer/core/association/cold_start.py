@@ -167,6 +167,11 @@ VERIFY_PER_CHUNK = 8
 # in the budget: on this shared machine one operation can take twice its usual time.
 TIME_MARGIN = 1.5
 EARLY_EXIT_MARGIN = 2
+# Planar motion ends it one detection later: a wrong pose explaining 11 (seed 20, M = 100,
+# frame 25: a clutter detection matched to a landmark whose detection lay 75 px away,
+# absorbed by the free internals, 0.21 m off with a 0.02 m std) ended the search before
+# the true pose explaining 12 made it ambiguous.
+PLANAR_EARLY_EXIT_MARGIN = 3
 # The rough support is screened with the group's SCREEN_LANDMARKS nearest landmarks, at
 # SCREEN_SLACK detections below the full count's bar (bench rooms: a true hypothesis keeps
 # 9-13 of its 11-15 there; 5 % of all hypotheses pass).
@@ -1517,7 +1522,8 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
                        IMAGE_RING_NEIGHBOURS if image_neighbours is None else 0)
     accepted: List[_Accepted] = []
     search = _Search(index, keys, check, accepted, start, time_budget_s, max_hypotheses,
-                     min_inliers + EARLY_EXIT_MARGIN)
+                     min_inliers + (EARLY_EXIT_MARGIN if mount is None
+                                    else PLANAR_EARLY_EXIT_MARGIN))
     # Generation and verification interleave: after each chunk of image groups the best
     # VERIFY_PER_CHUNK unverified hypotheses of everything generated so far are verified
     # (a true one from an early chunk ends the search then, not after all chunks); once
