@@ -42,6 +42,16 @@ def _view(points: np.ndarray, camera: np.ndarray, target: np.ndarray, rng, f: fl
     return pixels + rng.normal(0.0, 0.3, pixels.shape), seen
 
 
+def _staircase_in_part(jitter: float = 0.0) -> tuple:
+    """Return (index, camera, target, pixels, visible rows): three of six steps in view."""
+    points = _stairs(6, jitter=jitter)
+    index = build_index(np.arange(len(points)), points)
+    camera, target = np.array([0.9, 0.2, 1.3]), np.array([0.0, 0.75, 0.45])
+    pixels, seen = _view(points, camera, target, np.random.default_rng(3), f=400.0)
+    visible = np.flatnonzero(seen)
+    return index, camera, target, pixels[visible], visible
+
+
 def test_map_and_image_squares_are_found():
     points = _stairs(4, jitter=1.0)
     squares = map_squares(points)
@@ -76,14 +86,9 @@ def test_anonymous_tags_on_many_planes_are_localized():
 def test_a_regular_staircase_seen_in_part_is_ambiguous():
     # Identical tags on identical steps: a view of three steps of six fits the steps one
     # further up as well (a rigid motion of the map takes one set onto the other).
-    points = _stairs(6)
-    index = build_index(np.arange(len(points)), points)
-    rng = np.random.default_rng(3)
-    camera = np.array([0.9, 0.2, 1.3])
-    pixels, seen = _view(points, camera, np.array([0.0, 0.75, 0.45]), rng, f=400.0)
-    visible = np.flatnonzero(seen)
-    assert 10 <= len(visible) < len(points)
-    result = localize_anonymous(index, pixels[visible], (640, 480), sigma_px=0.5,
+    index, camera, _, pixels, visible = _staircase_in_part()
+    assert 10 <= len(visible) < len(index.positions)
+    result = localize_anonymous(index, pixels, (640, 480), sigma_px=0.5,
                                 time_budget_s=5.0)
     assert result.status != 'localized' or np.linalg.norm(
         result.pose.camera_position - camera) < 0.05
@@ -125,22 +130,14 @@ def test_a_whole_square_anchors_the_prediction_wider_than_its_corners():
 def test_a_known_pose_on_a_regular_staircase_is_verified_ambiguous():
     # The true pose proposes the true association, and the steps one further up fit as
     # well: the verification of a proposed pose refuses the twin as the cold start does.
-    points = _stairs(6)
-    index = build_index(np.arange(len(points)), points)
-    rng = np.random.default_rng(3)
-    camera, target = np.array([0.9, 0.2, 1.3]), np.array([0.0, 0.75, 0.45])
-    pixels, seen = _view(points, camera, target, np.random.default_rng(3), f=400.0)
-    visible = np.flatnonzero(seen)
-    rotation = _rotation(camera, target, rng)
+    index, camera, target, pixels, visible = _staircase_in_part()
+    rotation = _rotation(camera, target, np.random.default_rng(3))  # _view's rotation
     start = Candidate(rotation, -rotation @ camera, Intrinsics(400.0, 400.0, 320.0, 240.0))
-    result = verify_from_pose(index, pixels[visible], (640, 480), start, sigma_px=0.5)
+    result = verify_from_pose(index, pixels, (640, 480), start, sigma_px=0.5)
     assert result.status == 'ambiguous' and result.pose is None
     # Jittered steps have no twin: the same check localizes.
-    points = _stairs(6, jitter=1.0)
-    index = build_index(np.arange(len(points)), points)
-    pixels, seen = _view(points, camera, target, np.random.default_rng(3), f=400.0)
-    visible = np.flatnonzero(seen)
-    result = verify_from_pose(index, pixels[visible], (640, 480), start, sigma_px=0.5)
+    index, camera, target, pixels, visible = _staircase_in_part(jitter=1.0)
+    result = verify_from_pose(index, pixels, (640, 480), start, sigma_px=0.5)
     assert result.status == 'localized'
     assert np.linalg.norm(result.pose.camera_position - camera) < 0.05
     matched = result.association >= 0

@@ -109,6 +109,28 @@ def after_accept(old: float, cost: float, damping_used: float, tolerance: float)
     return None
 
 
+def damped_step(step, trial, cost: float, damping: float, tolerance: float) -> tuple:
+    """
+    Try steps at rising damping until one lowers the cost; return what it gave.
+
+    ``step(damping)``: the increment, or None when its system is singular; ``trial(inc)``:
+    (the candidate it leads to, its cost). Up to MAX_REJECTIONS tries, each failure
+    raising the damping. Returns (candidate or None when none was accepted, its cost,
+    the damping for the next iteration, ``after_accept``'s verdict or None).
+    """
+    for _ in range(MAX_REJECTIONS):
+        found = step(damping)
+        if found is None:
+            damping = raise_damping(damping)
+            continue
+        candidate, cost_new = trial(found)
+        if accept(cost_new, cost):
+            verdict = after_accept(cost, cost_new, damping, tolerance)
+            return candidate, cost_new, lower_damping(damping), verdict
+        damping = raise_damping(damping)
+    return None, cost, damping, None
+
+
 def after_rejections(cost: float, predicted: float, power: float = 0.0) -> str:
     """
     Return the status when no step was accepted in an iteration.

@@ -531,26 +531,19 @@ def _lm(data: _Data, layout: _Layout, points, internals, rotation, translation,
         if damping > rules.TRUSTED_DAMPING and rules.negligible(decrement(), cost, power):
             status = rules.CONVERGED
             break
-        accepted, verdict = False, None
-        for _ in range(rules.MAX_REJECTIONS):
-            found = step(damping)
-            if found is None:
-                damping = rules.raise_damping(damping)
-                continue
+
+        def trial(found):
             cand = _apply_step(layout, points, internals, rotation, translation, *found)
-            cam_n, res_n, cost_n, irls_n = evaluate(*cand)
-            if rules.accept(cost_n, cost):
-                points, internals, rotation, translation = cand
-                cam, res, irls = cam_n, res_n, irls_n
-                old, cost = cost, cost_n
-                verdict = rules.after_accept(old, cost, damping, tolerance)
-                damping = rules.lower_damping(damping)
-                accepted = True
-                break
-            damping = rules.raise_damping(damping)
-        if not accepted:
+            evaluated = evaluate(*cand)
+            return (cand, evaluated), evaluated[2]
+
+        taken, cost_n, damping, verdict = rules.damped_step(step, trial, cost, damping,
+                                                            tolerance)
+        if taken is None:
             status = rules.after_rejections(cost, decrement(), power)
             break
+        (points, internals, rotation, translation), (cam, res, _, irls) = taken
+        cost = cost_n
         if verdict is not None:
             status = verdict
             break
@@ -1321,26 +1314,20 @@ def _variable_projection(data: _Data, model: str, layout: _Layout, points, inter
             if damping > rules.TRUSTED_DAMPING and rules.negligible(decrement(), cost, power):
                 status = rules.CONVERGED
                 break
-            accepted, verdict = False, None
-            for _ in range(rules.MAX_REJECTIONS):
-                dx = step(damping)
-                if dx is None:
-                    damping = rules.raise_damping(damping)
-                    continue
+
+            def trial(dx):
+                nonlocal solves
                 cand, r_new = solve(x + dx, current.points, current.internals)
                 solves += 1
-                cost_new = float(r_new @ r_new) if r_new is not None else np.inf
-                if rules.accept(cost_new, cost):
-                    x, current, r = x + dx, cand, r_new
-                    old, cost = cost, cost_new
-                    verdict = rules.after_accept(old, cost, damping, 1e-14)
-                    damping = rules.lower_damping(damping)
-                    accepted = True
-                    break
-                damping = rules.raise_damping(damping)
-            if not accepted:
+                return (x + dx, cand, r_new), (float(r_new @ r_new) if r_new is not None
+                                               else np.inf)
+
+            taken, cost, damping, verdict = rules.damped_step(step, trial, cost, damping,
+                                                              1e-14)
+            if taken is None:
                 status = rules.after_rejections(cost, decrement(), power)
                 break
+            x, current, r = taken
             if verdict is not None:
                 status = verdict
                 break
