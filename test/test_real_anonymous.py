@@ -139,5 +139,8 @@ def test_at_a_low_frame_rate_new_tracks_anchor_nothing_wrong_nor_understate():
     assert figures['made'] >= 100
     assert figures['right'] == figures['made']
     # Each published pose here starts a track: frame mode's pooled variance and
-    # correlation factors keep them from understating (NEES mean 4.1; without 7.0).
-    assert np.mean(figures['nees']) < 5.5
+    # correlation factors keep them from understating (NEES mean 4.1; without 7.0), and a
+    # start whose frame misfits more than the noise pooled over earlier tracks weighs its
+    # own (mean 3.1, max 8.7; with the pooled noise a pose 13 mm off had NEES 18.9).
+    assert np.mean(figures['nees']) < 4.5
+    assert np.max(figures['nees']) < 16.27

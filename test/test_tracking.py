@@ -381,3 +381,30 @@ def test_gate_bounds_never_pass_a_landmark_its_distance_would_gate():
             assert np.all(fitted < gate)
     # Both bounds decided often enough for the check to mean something.
     assert min(checked.values()) > 50
+
+
+def test_a_restart_that_misfits_its_frame_is_not_sure_of_itself_by_the_pooled_noise():
+    # The pixel noise pooled over a track (a few tenths of a pixel on real detections)
+    # once weighed every later start, so a start whose own frame fits 4-6 x worse (the
+    # real stairs with every id hidden at 7.5 Hz: 0.66-0.90 px against a pooled
+    # 0.15-0.18 px) published a covariance 14-36 x too small (NEES 19-108 there).
+    scenario = build('fixed_internals', duration_s=3.0)
+    frames = list(_observations(scenario))
+    config = replace(TrackerConfig(max_gap_s=0.5), image_size=scenario.image_size)
+    restart = next(f for f in frames if f[0].stamp_ns - scenario.start_ns > 2.0e9)
+    noisy = restart[2] + np.random.default_rng(3).normal(0.0, 1.2, restart[2].shape)
+    stds = []
+    for pixels in (restart[2], noisy):
+        tracker = Tracker('free', config)
+        for frame, points, seen, _ in frames:
+            if frame.stamp_ns - scenario.start_ns > 1.0e9:
+                break
+            tracker.update(frame.stamp_ns, points, seen)
+        pooled = tracker.sigma_px
+        result = tracker.update(restart[0].stamp_ns, restart[1], pixels)
+        assert result is not None and result.accepted and result.cold_start, tracker.start_failure
+        assert result.status == 'reinitialised'
+        stds.append(np.sqrt(np.trace(result.covariance[:3, :3])))
+    # The noisy frame's residuals say about 1.3 px against a pooled 0.49 px: its start's
+    # position std is 2.6 x larger (measured 2.99 x; with the pooled noise 1.01 x).
+    assert stds[1] > 2.0 * stds[0], (stds, pooled)

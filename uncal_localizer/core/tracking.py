@@ -1467,7 +1467,8 @@ class Tracker:
         prior = _State(0, rotation, prior_vector, np.zeros((self._n, self._n)))
         start_vector = prior_vector.copy()
         start_vector[self._internals] = params
-        known = sigmas is not None or self._sigma_dof > 0.0 or cfg.pixel_sigma_px is not None
+        given = sigmas is not None or cfg.pixel_sigma_px is not None
+        known = given or self._sigma_dof > 0.0
         if not known and 2 * n_in - self._start_model.n_parameters < 1:
             return None  # an exact fit: nothing tells the pixel noise, nor any misfit
         variances = self._variances(sigmas, n) if known else np.ones(n)
@@ -1482,17 +1483,28 @@ class Tracker:
                                         observed, variances, inliers, every, base)
             if solved is None:
                 return None
-            if known:
+            if given:
                 break
             # Unknown pixel noise: estimate it from this fit (RSS over the residual degrees
             # of freedom, 2 n - tr(hat)) and solve again with it, so the prior weighs right.
+            # With a noise pooled from earlier frames the frame's own estimate still wins
+            # when larger: a start that misfits its frame (real stairs, every id hidden,
+            # 7.5 Hz: 0.66-0.90 px against a pooled 0.15-0.18 px) is that much less sure.
             rss, hat = self._residual_dof(solved, inliers, base)
             if hat >= 2.0 * n_in:
+                if known:
+                    break
                 return None
-            sigma2 = max(rss / (2.0 * n_in - hat), cfg.min_sigma_px ** 2)
-            pooled_rss, pooled_dof = rss, 2.0 * n_in - hat
+            own = rss / (2.0 * n_in - hat)
+            if known:
+                if own <= variances[0]:
+                    break
+                sigma2 = own
+            else:
+                sigma2 = max(own, cfg.min_sigma_px ** 2)
+                pooled_rss, pooled_dof = rss, 2.0 * n_in - hat
             variances = np.full(n, sigma2)
-            known = True
+            given = True
         rotation, vector, covariance, res, _, depth, cost, rss, its, _ = solved
         if not (np.all(np.isfinite(covariance)) and depth[inliers].min() > 0.0):
             return None
