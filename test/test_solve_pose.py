@@ -191,3 +191,42 @@ def test_cold_start_replaces_an_implausible_optimum_by_the_centred_one():
                      rng=0)
     assert np.linalg.norm(est.camera_position - scene.truth.camera_position) < 0.1
     assert abs(est.intrinsics.fx - 800.0) < 40.0
+
+
+def _wrong_id_frame(seed: int, index: int):
+    """Return (points, pixels, wrong mask, truth, image size) of a frame with 25 % wrong ids."""
+    from uncal_localizer.simulation.scenarios import build
+    scenario = build('outliers', duration_s=10.0)
+    frame = next(f for i, f in enumerate(scenario.frames(seed)) if i == index)
+    rows, found = scenario.landmark_map.lookup(frame.ids)
+    return (scenario.landmark_map.positions[rows[found]], frame.pixels[found],
+            frame.wrong_id[found], frame.truth, scenario.image_size)
+
+
+@pytest.mark.parametrize('seed,index', [(0, 34), (2, 215)])
+def test_a_landmark_the_fit_cannot_predict_is_not_readmitted(seed, index):
+    # A mis-identified landmark near the camera's principal plane, 3,000-11,000 px from
+    # its detection, has a linearised prediction std of 900-3,600 px: the leave-one-out
+    # test once found it consistent and re-admitted it, and the fit bent to it (the pose
+    # 2.7 and 8.1 m off, the principal point 450 / 280 px off, with a 5 cm std).
+    points, pixels, wrong, truth, size = _wrong_id_frame(seed, index)
+    estimate = solve_pose(points, pixels, image_size=size, inlier_threshold_px=4.0,
+                          rng=np.random.default_rng(0))
+    assert not (estimate.inliers & wrong).any()
+    assert np.linalg.norm(estimate.camera_position - truth.camera_position) < 0.1
+
+
+def test_a_warm_start_is_not_dragged_off_by_wrong_ids():
+    # 5 wrong ids of 30 took the warm start's Huber fit from a prior 2 cm off to a pose
+    # 1.1 m off that explained 23 landmarks, one of them wrong; the redescending fit from
+    # the same prior explains the 25 right ones.
+    points, pixels, wrong, truth, size = _wrong_id_frame(0, 207)
+    prior = solve_pose(points[~wrong], pixels[~wrong], image_size=size,
+                       rng=np.random.default_rng(1))
+    assert np.linalg.norm(prior.camera_position - truth.camera_position) < 0.05
+    estimate = solve_pose(points, pixels, prior=prior, image_size=size,
+                          inlier_threshold_px=4.0, rng=np.random.default_rng(0))
+    assert estimate.fallback_reason is None  # the warm start itself
+    assert not (estimate.inliers & wrong).any()
+    assert np.count_nonzero(estimate.inliers) == np.count_nonzero(~wrong)
+    assert np.linalg.norm(estimate.camera_position - truth.camera_position) < 0.1

@@ -41,6 +41,9 @@ ADAPTIVE_CUT_SIGMAS = 4.0
 # 4-sigma cut on a 2-D Gaussian error of known scale (wider with few spare equations).
 OUTLIER_TAIL = math.exp(-8.0)
 MAX_LEVERAGE = 0.99
+# Largest std of a left-out landmark's predicted pixel, as a share of the focal length (an
+# angle in radians), up to which the leave-one-out test may re-admit it (``_classify``).
+PREDICTION_LIMIT = 0.1
 # The F tail of a scale estimated on very few degrees of freedom is so heavy that a 40 px
 # error passes at n = 8; the quantile uses at least this many (measured on bench scenes).
 MIN_SCALE_DOF = 8.0
@@ -207,7 +210,18 @@ def _classify(result: RefineResult, base: np.ndarray, threshold: float, sigma2: 
         excess = stat / (q * own)
     else:
         excess = stat / (threshold * threshold * base)
-    inliers = ~((stat * scale > threshold * threshold) & (excess > 1.0))
+    # Linearised about the fit, a left-out point's prediction variance is sigma^2 L; where
+    # that std exceeds PREDICTION_LIMIT of the focal length (a landmark near the camera's
+    # principal plane: 450-3,600 px on the bench's mis-identified landmarks 3,000-11,000 px
+    # off) the linearisation says nothing, and a point off by more than the threshold is
+    # not re-admitted.
+    k = result.candidate.intrinsics
+    limit = (PREDICTION_LIMIT * min(abs(k.fx), abs(k.fy))) ** 2
+    variance = sigma2 if math.isfinite(sigma2) and sigma2 > 0.0 else threshold * threshold
+    untestable = (share <= 0.5) & (variance * largest > limit) & (
+        ru * ru + rv * rv > threshold * threshold)
+    excess = np.where(untestable, np.inf, excess)
+    inliers = ~(((stat * scale > threshold * threshold) | untestable) & (excess > 1.0))
     if np.count_nonzero(inliers) < keep:
         inliers = np.zeros(len(stat), dtype=bool)
         inliers[np.argsort(excess)[:keep]] = True
@@ -251,6 +265,38 @@ def _final_fit(points, pixels, start: Candidate, model: CameraModel, inliers, si
             break
         inliers = new_inliers
     return result, fitted, iterations
+
+
+def _left_consensus(result: Optional[RefineResult], fitted: np.ndarray,
+                    consensus: np.ndarray) -> bool:
+    """Return whether a final fit lost landmarks of the RANSAC consensus it started from."""
+    if result is None or result.status in ('behind_camera', 'diverged'):
+        return True
+    return bool(np.count_nonzero(fitted & consensus) < np.count_nonzero(consensus))
+
+
+def _kept_consensus(points, pixels, start: Candidate, model: CameraModel, consensus, sigmas,
+                    robust_loss, loss_scale_px, threshold, sigma2, fit: tuple) -> tuple:
+    """
+    Return the better of ``fit`` and the final fit from the RANSAC consensus itself.
+
+    The re-classification under a Cauchy fit to every landmark can slide, with free
+    internals, into the optimum where a mis-identified landmark is explained and true ones
+    are not (25 % wrong ids, 17 landmarks: RANSAC's 14 true inliers became 11 with a wrong
+    one, the principal point 450 px off, the pose 2.7 m off with a 5 cm std). The fit that
+    explains more landmarks wins; on a tie, the lower RMS.
+    """
+    plain = _final_fit(points, pixels, start, model, consensus.copy(), sigmas, robust_loss,
+                       loss_scale_px, threshold, sigma2)
+    result, mask, _ = plain
+    if result is None or result.status in ('behind_camera', 'diverged'):
+        return fit
+    if fit[0] is None or fit[0].status in ('behind_camera', 'diverged'):
+        return plain
+    count, other = int(np.count_nonzero(mask)), int(np.count_nonzero(fit[1]))
+    if count > other or (count == other and result.rms_px < fit[0].rms_px):
+        return plain[0], plain[1], plain[2] + fit[2]
+    return fit
 
 
 def _estimate(result: RefineResult, inliers, model: CameraModel, method: str, iterations: int,
@@ -573,13 +619,18 @@ def _warm_start(points, pixels, prior: Candidate, model: CameraModel, sigmas, ro
     first = refine(points, pixels, prior, model, sigmas=sigmas, robust_loss=robust_loss,
                    loss_scale_px=scale, mask=mask)
     inliers = _within(first, threshold) & _in_front(first.candidate, points)
-    redescending = first.status != 'converged' or np.count_nonzero(inliers) < needed
+    redescending = first.status != 'converged' or not inliers.all()
     if redescending:
-        # A convex loss lets many gross outliers drag the fit away; a redescending one
-        # (Cauchy) drops their pull, so try it before giving up on the prior.
-        first = refine(points, pixels, prior, model, sigmas=sigmas, robust_loss='cauchy',
+        # A convex loss lets gross outliers drag the fit away (with free internals into
+        # another optimum: 5 wrong ids of 30 took a prior 2 cm off to a pose 1.1 m off that
+        # explains 23 with one wrong); a redescending one (Cauchy) drops their pull. The
+        # fit explaining more landmarks wins, on a tie the Cauchy one.
+        other = refine(points, pixels, prior, model, sigmas=sigmas, robust_loss='cauchy',
                        loss_scale_px=scale, mask=mask)
-        inliers = _within(first, threshold) & _in_front(first.candidate, points)
+        found = _within(other, threshold) & _in_front(other.candidate, points)
+        if other.status == 'converged' and (first.status != 'converged' or np.count_nonzero(
+                found) >= np.count_nonzero(inliers)):
+            first, inliers = other, found
     if first.status != 'converged':
         return None, f'warm start did not converge (status {first.status!r})'
     result, iterations = first, first.iterations
@@ -658,6 +709,7 @@ def _cold_start(points, pixels, model: CameraModel, sigmas, robust_loss, loss_sc
     for start in starts + alternatives:
         primary = start is starts[0]
         mask = inliers.copy()
+        consensus = start
         if not minimal and not mask.all():
             # Re-classify under a fit to all points (Cauchy, redescending): a landmark left
             # out of a fit with few spare equations has an inflated residual, so judging it
@@ -675,6 +727,10 @@ def _cold_start(points, pixels, model: CameraModel, sigmas, robust_loss, loss_sc
         result, mask, iterations = _final_fit(points, pixels, start, model, mask, sigmas,
                                               'linear' if minimal else robust_loss,
                                               loss_scale_px, threshold, sigma2)
+        if start is not consensus and _left_consensus(result, mask, inliers):
+            result, mask, iterations = _kept_consensus(
+                points, pixels, consensus, model, inliers, sigmas, robust_loss,
+                loss_scale_px, threshold, sigma2, (result, mask, iterations))
         if result is None or result.status in ('behind_camera', 'diverged'):
             continue
         try:
