@@ -33,8 +33,12 @@ def _run(case: str, share: float, every: int = 1, window: slice = slice(None),
     """Replay the undistorted bag with ``share`` of the landmarks anonymous; the figures."""
     folder = SEQUENCES / case
     params, given = replay.load_parameters(str(folder / 'map.yaml'), None, 'localizer')
+    # The cold start's search budget (2 s by default) is a time, and a loaded machine
+    # (the test suites of both environments at once) cut searches a quiet one completes:
+    # 330-344 frames published instead of 365. The figures checked here are the search's,
+    # not the machine's: it gets a budget no search reaches (the same 365 at 30 s).
     params = {**params, 'image_width': SIZES[case][0], 'image_height': SIZES[case][1],
-              **values}
+              'anonymous_time_budget_s': 30.0, **values}
     full = landmark_map(params)
     count = int(round(share * len(full.ids)))
     hidden = np.sort(np.random.default_rng(7).choice(full.ids, count, replace=False))
@@ -94,9 +98,9 @@ def test_all_the_real_tags_anonymous_are_tracked():
     # sees 3-5 tags, mostly on different planes, and a tag's own five points key nothing:
     # the square markers' search (core.association.squares) starts the track, and while
     # the prediction spreads wider than a tag's corners a whole image square matched to a
-    # predicted one anchors it (AnonymousAssociator._anchored). Measured: 358 of 431
-    # frames published (83.1 %; with ids 89.3 %), error median 3.8 mm, p95 13 mm (17.7
-    # with ids), 5,775 of 6,370 detections associated, 0 wrong. Before the anchor 106
+    # predicted one anchors it (AnonymousAssociator._anchored). Measured: 365 of 431
+    # frames published (84.7 %; with ids 89.3 %), error median 3.8 mm, p95 13 mm (17.7
+    # with ids), 5,830 of 6,370 detections associated, 0 wrong. Before the anchor 106
     # frames; before the square search none, and before MAX_CLUTTER_SHARE 7 poses
     # 0.3-3.7 m off.
     figures = _run('darien_stairs', 1.0)
