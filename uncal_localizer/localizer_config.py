@@ -124,8 +124,11 @@ LOCALIZER_PARAMETERS = (
                   'solve; tracking mode: in the filter state, from the cold start on): none '
                   '(pinhole; fits with a radial pattern are flagged), radial1 (plumb_bob '
                   'k1), radial2 (k1, k2) or auto (only where a test on the residuals says it '
-                  'pays; tracking then carries k1 and k2; motion free only).',
-                  choices=('none', 'radial1', 'radial2', 'auto'), read_only=True),
+                  'pays; tracking then carries k1 and k2; motion free only), or fisheye1 / '
+                  'fisheye2 (equidistant k1 / k1, k2, published as CameraInfo equidistant; '
+                  'frame mode only).',
+                  choices=('none', 'radial1', 'radial2', 'auto', 'fisheye1', 'fisheye2'),
+                  read_only=True),
     ParameterSpec('distortion_model', 'plumb_bob', 'Model of distortion_coefficients: '
                   'plumb_bob (k1, k2, p1, p2, k3), rational_polynomial (8) or equidistant '
                   '(fisheye k1..k4), as CameraInfo.', read_only=True,

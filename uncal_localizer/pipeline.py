@@ -31,7 +31,7 @@ from .detections.tag_centres import derived_centres, map_tags
 from .lens import lens_from_parameters, LensCorrection
 from .maps.landmark_map import LandmarkMap
 
-DISTORTION_CHOICES = ('none', 'radial1', 'radial2', 'auto')
+DISTORTION_CHOICES = ('none', 'radial1', 'radial2', 'auto', 'fisheye1', 'fisheye2')
 # While a pinhole track runs with distortion to estimate (auto on a lens the cold start
 # found undistorted), the radial-pattern test runs on the track's estimate this often.
 LENS_CHECK_NS = 1_000_000_000
@@ -117,10 +117,13 @@ class PipelineConfig:
         if self.distortion not in DISTORTION_CHOICES:
             raise ValueError(f"distortion '{self.distortion}' is not one of "
                              f"{', '.join(DISTORTION_CHOICES)}")
-        if self.distortion_coefficients and self.distortion in ('radial1', 'radial2'):
+        if self.distortion.startswith('fisheye') and self.mode != 'frame':
+            raise ValueError(f'distortion {self.distortion} (equidistant lens) is estimated in '
+                             'frame mode only: set mode frame, or distortion auto')
+        if self.distortion_coefficients and self.distortion not in ('none', 'auto'):
             raise ValueError('distortion_coefficients give a known lens: set distortion to '
                              'none or auto (or leave the coefficients empty to estimate them)')
-        if self.distortion in ('radial1', 'radial2') and self.motion != 'free':
+        if self.distortion not in ('none', 'auto') and self.motion != 'free':
             raise ValueError(f'distortion {self.distortion} is estimated with motion free '
                              'only; give distortion_coefficients for motion planar')
         lens_from_parameters(self.distortion_coefficients, self.distortion_model,
@@ -499,6 +502,8 @@ class LocalizerPipeline:
         elif result.estimate is not None and isinstance(result.estimate.intrinsics,
                                                         RadialIntrinsics):
             result.distortion = result.estimate.intrinsics.plumb_bob
+        elif result.estimate is not None and hasattr(result.estimate.intrinsics, 'camera_info'):
+            result.distortion_model, result.distortion = result.estimate.intrinsics.camera_info
         return result
 
     def _start_distorted(self, frame: DetectionFrame, found: np.ndarray, unknown: int,

@@ -30,10 +30,12 @@ import numpy as np
 from scipy.linalg.lapack import dgesv as _dgesv
 from scipy.special import chdtri as _chdtri, fdtri as _fdtri
 
+from . import fisheye
 from .cameras import CameraModel
 from .candidate import Candidate, Intrinsics
 from .errors import (ConvergenceError, DegenerateConfigurationError, LocalizationError,
                      TooFewLandmarksError)
+from .fisheye import FISHEYE_DISTORTIONS, FisheyeCameraModel, FisheyeIntrinsics
 from .radial import (conversion_radii, distortion_coefficients, DistortionEstimate,
                      DISTORTIONS, division_to_plumb_bob, division_valid, DivisionCameraModel,
                      DivisionIntrinsics, make_radial_model, MIN_RADIAL_LANDMARKS,
@@ -42,7 +44,9 @@ from .refine import refine
 from .solvers import radial1d
 from .validation import intrinsics_plausible, layout_rank
 
-DISTORTION_CHOICES = ('none', 'radial1', 'radial2', 'auto')
+# 'fisheye1' / 'fisheye2': the equidistant lens of ``fisheye`` (published as CameraInfo's
+# equidistant), for lenses far off axis that plumb_bob cannot follow.
+DISTORTION_CHOICES = ('none', 'radial1', 'radial2', 'auto') + FISHEYE_DISTORTIONS
 RADIAL_FLAG = 'unmodelled_radial_distortion'
 # Tail probability of the score test (the flag) and of the F test that frees k2.
 SELECTION_ALPHA = 1e-2
@@ -187,6 +191,8 @@ def check_distortion(points: np.ndarray, pinhole: CameraModel, distortion: str) 
 
 def _monotonic(intrinsics: RadialIntrinsics, points, candidate: Candidate) -> bool:
     """Return whether the distortion keeps radii increasing out to the farthest landmark."""
+    if isinstance(intrinsics, FisheyeIntrinsics):
+        return fisheye.monotonic(intrinsics, points, candidate)
     k1, k2 = distortion_coefficients(intrinsics)
     if not (k1 or k2):
         return True  # no distortion (or a division lens, whose k are not plumb_bob's)
@@ -338,6 +344,9 @@ def radial_starts(points, pixels, model: RadialCameraModel, image_size, threshol
                                                  MAX_RADIAL_SAMPLES)
     if p12 is None:
         return []
+    if isinstance(model, FisheyeCameraModel):
+        return fisheye.upgrade(points[inliers], offsets[inliers], p12, centre,
+                               model.name != 'free', scale)
     return radial1d.upgrade(points[inliers], offsets[inliers], p12, centre,
                             model.name != 'free', model.terms, scale)
 
@@ -415,6 +424,8 @@ def _with_distortion(estimate, model: RadialCameraModel, statistic=float('nan'),
                      threshold=float('nan')):
     if isinstance(estimate.intrinsics, DivisionIntrinsics):
         k1, k2 = estimate.intrinsics.lam, 0.0  # the solving model's; see ``publish``
+    elif isinstance(estimate.intrinsics, FisheyeIntrinsics):
+        k1, k2 = fisheye.fisheye_coefficients(estimate.intrinsics)
     else:
         k1, k2 = distortion_coefficients(estimate.intrinsics)
     start = model.n_pinhole

@@ -90,8 +90,23 @@ class DistortionEstimate:
 
     @property
     def plumb_bob(self) -> Tuple[float, float, float, float, float]:
-        """Return CameraInfo's D: (k1, k2, 0, 0, 0)."""
+        """Return CameraInfo's D: (k1, k2, 0, 0, 0); a fisheye model has none (raises)."""
+        if self.model.startswith('fisheye'):
+            raise LocalizationError(f'distortion {self.model!r} is published as equidistant, '
+                                    'not plumb_bob: use camera_info')
         return (float(self.coefficients[0]), float(self.coefficients[1]), 0.0, 0.0, 0.0)
+
+    @property
+    def camera_info(self) -> Tuple[str, Tuple[float, ...]]:
+        """
+        Return (distortion_model, D) as CameraInfo publishes the lens.
+
+        plumb_bob (k1, k2, 0, 0, 0), or for 'fisheye1' / 'fisheye2' equidistant (k1, k2, 0, 0).
+        """
+        k1, k2 = (float(c) for c in self.coefficients[:2])
+        if self.model.startswith('fisheye'):
+            return 'equidistant', (k1, k2, 0.0, 0.0)
+        return 'plumb_bob', (k1, k2, 0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -164,17 +179,29 @@ class RadialCameraModel(CameraModel):
 
 
 def make_radial_model(pinhole: CameraModel, distortion: str) -> CameraModel:
-    """Return ``pinhole`` with the radial terms of ``distortion`` ('none' returns it as is)."""
-    if distortion not in DISTORTIONS:
+    """
+    Return ``pinhole`` with the radial terms of ``distortion`` ('none' returns it as is).
+
+    'fisheye1' / 'fisheye2' give the equidistant lens of ``fisheye``.
+    """
+    fisheye = distortion.startswith('fisheye')
+    if distortion not in DISTORTIONS and not fisheye:
         raise LocalizationError(
-            f'unknown distortion {distortion!r}; use one of {DISTORTIONS + ("auto",)}')
-    terms = RADIAL_TERMS[distortion]
+            f'unknown distortion {distortion!r}; use one of '
+            f'{DISTORTIONS + ("fisheye1", "fisheye2", "auto")}')
+    terms = 1 if fisheye else RADIAL_TERMS[distortion]
     if terms == 0:
         return pinhole
     if pinhole.name == 'calibrated':
         raise LocalizationError(
             "model 'calibrated' holds every internal fixed: with distortion to estimate use "
             "model 'focal' (or 'free'), or undistort the pixels with the known calibration")
+    if fisheye:
+        from .fisheye import FISHEYE_DISTORTIONS, make_fisheye_model
+        if distortion not in FISHEYE_DISTORTIONS:
+            raise LocalizationError(f'unknown distortion {distortion!r}; use one of '
+                                    f'{DISTORTIONS + FISHEYE_DISTORTIONS + ("auto",)}')
+        return make_fisheye_model(pinhole, distortion)
     return RadialCameraModel(pinhole.name, pinhole.fixed, terms)
 
 
@@ -215,6 +242,8 @@ def project(points_world: np.ndarray, rotation: np.ndarray, translation: np.ndar
     k1, k2 = distortion_coefficients(intrinsics)
     if k1 or k2:
         ab = distort_normalised(ab, k1, k2)
+    elif hasattr(intrinsics, 'distort'):  # another lens model (core.fisheye)
+        ab = intrinsics.distort(ab)
     k = intrinsics
     out = np.empty((len(ab), 2))
     np.add(k.fx * ab[:, 0], k.u0, out=out[:, 0])
@@ -226,11 +255,12 @@ def undistort_pixels(pixels: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
     """Return the pinhole pixels (same K) of (n, 2) plumb_bob-distorted radial pixels."""
     k1, k2 = distortion_coefficients(intrinsics)
     pix = np.asarray(pixels, dtype=float)
-    if not (k1 or k2):
+    other = hasattr(intrinsics, 'undistort')  # another lens model (core.fisheye)
+    if not (k1 or k2 or other):
         return pix.copy()
     k = intrinsics
     ab = np.column_stack(((pix[:, 0] - k.u0) / k.fx, (pix[:, 1] - k.v0) / k.fy))
-    ab = undistort_normalised(ab, k1, k2)
+    ab = intrinsics.undistort(ab) if other else undistort_normalised(ab, k1, k2)
     return np.column_stack((k.fx * ab[:, 0] + k.u0, k.fy * ab[:, 1] + k.v0))
 
 
@@ -341,7 +371,7 @@ class RadialProjector:
         mono[9:11] += p_ab
         coefficient = np.multiply(ab, first, out=mono[11:13])
         if self._used > 13:
-            np.multiply(coefficient, r2, out=mono[13:15])
+            np.multiply(coefficient, self._second(r2), out=mono[13:15])
         table = self._table @ params[:self._m]
         table += self._table0
         out = table.reshape(-1, self._used) @ mono
@@ -353,6 +383,10 @@ class RadialProjector:
         predicted = mono[1:3] * focal
         predicted += centre
         return predicted.ravel(), z, out.reshape(self._rows, 2 * self.n)
+
+    def _second(self, r2: np.ndarray) -> np.ndarray:
+        """Return the k2 column's factor over the k1 column's: r^2 for plumb_bob."""
+        return r2
 
     def _lens(self, r2: np.ndarray, params: np.ndarray) -> tuple:
         """Return (L, 2 dL / dr^2, the k1 column's factor r^2) of plumb_bob at r^2."""

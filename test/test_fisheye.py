@@ -1,0 +1,182 @@
+"""Equidistant (fisheye) lens with unknown internals: model, solve_pose, CameraInfo, refusals."""
+
+import cv2
+from jacobians import numeric_jacobian
+import numpy as np
+import pytest
+
+from uncal_localizer import solve_pose
+from uncal_localizer.core.cameras import make_camera_model
+from uncal_localizer.core.errors import LocalizationError
+from uncal_localizer.core.fisheye import (distort_normalised, FisheyeIntrinsics, project,
+                                          undistort_normalised, undistort_pixels)
+from uncal_localizer.core.pose_radial import (DistortionUnobservableError,
+                                              TooFewForDistortionError)
+from uncal_localizer.core.radial import make_radial_model, project as radial_project
+from uncal_localizer.pipeline import PipelineConfig
+
+SIZE = (848, 800)
+# The darien_stairs T265 fisheye (PROVENANCE.md), its k3, k4 dropped.
+TRUE = FisheyeIntrinsics(286.7, 286.8, 420.9, 396.9, -0.0067, 0.0393)
+
+
+def fisheye_scene(rng, n: int, max_angle_deg: float = 70.0, sigma: float = 0.5) -> tuple:
+    """
+    Return (world points, noisy pixels, R, t, true undistorted normalised points).
+
+    Landmarks 1-4 m away up to ``max_angle_deg`` off axis, projected by cv2.fisheye with
+    TRUE's K and D (not by the code under test).
+    """
+    theta = np.radians(rng.uniform(0.0, max_angle_deg, n))
+    phi = rng.uniform(0.0, 2.0 * np.pi, n)
+    cam = np.column_stack((np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi),
+                           np.cos(theta))) * rng.uniform(1.0, 4.0, n)[:, None]
+    rvec = rng.normal(size=3) * 0.3
+    rotation, _ = cv2.Rodrigues(rvec)
+    translation = rng.normal(size=3)
+    world = (cam - translation) @ rotation
+    k = TRUE
+    matrix = np.array([[k.fx, 0.0, k.u0], [0.0, k.fy, k.v0], [0.0, 0.0, 1.0]])
+    pixels, _ = cv2.fisheye.projectPoints(world.reshape(-1, 1, 3), rvec, translation, matrix,
+                                          np.array([k.k1, k.k2, 0.0, 0.0]))
+    pixels = pixels.reshape(-1, 2) + rng.normal(scale=sigma, size=(n, 2))
+    return world, pixels, rotation, translation, cam[:, :2] / cam[:, 2:3]
+
+
+@pytest.mark.parametrize('name,distortion', [('free', 'fisheye1'), ('free', 'fisheye2'),
+                                             ('square', 'fisheye1'), ('focal', 'fisheye2')])
+def test_fisheye_jacobian_matches_finite_differences(name, distortion):
+    rng = np.random.default_rng(3)
+    world, _, rotation, translation, _ = fisheye_scene(rng, 12, sigma=0.0)
+    model = make_radial_model(make_camera_model(name, image_size=SIZE), distortion)
+    params = model.pack(TRUE)
+    projector = model.projector(np.ascontiguousarray(world.T))
+    predicted, jac_t, numeric = numeric_jacobian(projector, rotation, translation, params)
+    assert np.allclose(jac_t, numeric, rtol=1e-4, atol=1e-3)
+    assert np.allclose(predicted, project(world, rotation, translation,
+                                          model.unpack(params)).T.ravel())
+
+
+def test_projection_agrees_with_opencv_and_inverts():
+    rng = np.random.default_rng(4)
+    world, pixels, rotation, translation, ab = fisheye_scene(rng, 50, 85.0, sigma=0.0)
+    ours = project(world, rotation, translation, TRUE)
+    assert np.max(np.abs(ours - pixels)) < 1e-6
+    # radial.project reads the lens of any internals (frame covariance, the pipeline).
+    assert np.allclose(radial_project(world, rotation, translation, TRUE), ours)
+    # Near the axis too (the series branch) and back.
+    near = np.vstack((ab, [[1e-5, 0.0], [0.0, 0.0], [3e-4, -2e-4]]))
+    distorted = distort_normalised(near, TRUE.k1, TRUE.k2)
+    assert np.allclose(undistort_normalised(distorted, TRUE.k1, TRUE.k2), near,
+                       rtol=1e-9, atol=1e-12)
+    flat = undistort_pixels(ours, TRUE)
+    expected = ab * [TRUE.fx, TRUE.fy] + [TRUE.u0, TRUE.v0]
+    assert np.max(np.abs(flat - expected)) < 1e-6
+
+
+@pytest.mark.parametrize('distortion,centre_m,k1_tol,focal_tol', [
+    # fisheye1 absorbs the true lens's k2 into f and k1 (a misfit of about 1 px RMS).
+    ('fisheye1', 0.02, 0.1, 0.06), ('fisheye2', 0.01, 0.02, 0.03)])
+def test_solve_pose_recovers_a_cv2_fisheye_camera(distortion, centre_m, k1_tol, focal_tol):
+    """Cold and warm, from raw fisheye pixels: pose, K and D; published as equidistant."""
+    rng = np.random.default_rng(11)
+    errors = []
+    for _ in range(10):
+        world, pixels, rotation, translation, _ = fisheye_scene(rng, 30)
+        estimate = solve_pose(world, pixels, distortion=distortion, image_size=SIZE, rng=1)
+        assert estimate.cold_start
+        truth_centre = -rotation.T @ translation
+        errors.append(np.linalg.norm(estimate.camera_position - truth_centre))
+        k = estimate.intrinsics
+        assert isinstance(k, FisheyeIntrinsics)
+        assert abs(k.fx - TRUE.fx) < focal_tol * TRUE.fx and abs(k.u0 - TRUE.u0) < 10.0
+        assert abs(k.k1 - TRUE.k1) < k1_tol
+        distortion_estimate = estimate.distortion
+        assert distortion_estimate.model == distortion
+        terms = 1 if distortion == 'fisheye1' else 2
+        assert distortion_estimate.covariance.shape == (terms, terms)
+        assert np.all(np.linalg.eigvalsh(distortion_estimate.covariance) > 0.0)
+        model_name, d = distortion_estimate.camera_info
+        assert model_name == 'equidistant' and len(d) == 4 and d[2:] == (0.0, 0.0)
+        assert k.camera_info == (model_name, d)
+        with pytest.raises(LocalizationError):
+            distortion_estimate.plumb_bob  # noqa: B018 (a fisheye lens has no plumb_bob D)
+        assert estimate.rms_px < 1.5
+        warm = solve_pose(world, pixels, distortion=distortion, image_size=SIZE,
+                          prior=estimate, rng=1)
+        assert not warm.cold_start
+        assert np.linalg.norm(warm.camera_position - estimate.camera_position) < 1e-3
+    assert np.median(errors) < centre_m
+    # Against the true K: pinhole's view of the same pixels is far off (control).
+    assert np.median(errors) < 0.5 * np.median([_pinhole_error(rng) for _ in range(5)])
+
+
+def _pinhole_error(rng) -> float:
+    """Return the camera-centre error of the pinhole fit of a fisheye scene (the control)."""
+    world, pixels, rotation, translation, _ = fisheye_scene(rng, 30)
+    try:
+        estimate = solve_pose(world, pixels, distortion='none', image_size=SIZE, rng=1)
+    except LocalizationError:
+        return np.inf
+    return float(np.linalg.norm(estimate.camera_position + rotation.T @ translation))
+
+
+def test_published_k_and_d_undistort_the_detections_with_cv2_fisheye():
+    """cv2.fisheye.undistortPoints with the published K, D gives the fit's pinhole image."""
+    rng = np.random.default_rng(5)
+    rms_fit, rms_truth = [], []
+    for _ in range(8):
+        world, pixels, rotation, translation, ab = fisheye_scene(rng, 30)
+        estimate = solve_pose(world, pixels, distortion='fisheye2', image_size=SIZE, rng=2)
+        k = estimate.intrinsics
+        model_name, d = estimate.distortion.camera_info
+        assert model_name == 'equidistant'
+        matrix = np.array([[k.fx, 0.0, k.u0], [0.0, k.fy, k.v0], [0.0, 0.0, 1.0]])
+        # P = K: pinhole pixels of the published camera.
+        undistorted = cv2.fisheye.undistortPoints(pixels.reshape(-1, 1, 2), matrix,
+                                                  np.array(d), P=matrix).reshape(-1, 2)
+        cam = world @ estimate.rotation.T + estimate.translation
+        fitted = cam[:, :2] / cam[:, 2:3] * [k.fx, k.fy] + [k.u0, k.v0]
+        # Pinhole pixels blow up with the angle (73 deg: 3.3 f): compare in angle, as
+        # pixels at the focal length (a ray's error times f).
+        rms_fit.append(_angular_rms_px(undistorted, fitted, k))
+        truth = ab * [k.fx, k.fy] + [k.u0, k.v0]
+        rms_truth.append(_angular_rms_px(undistorted, truth, k))
+    # The published lens reproduces the fit's own geometry (noise only: sigma 0.5 px) and
+    # the true undistortion within the floor of one view's K.
+    assert np.median(rms_fit) < 0.71  # sqrt(2) sigma: the noise alone
+    assert np.median(rms_truth) < 1.5
+
+
+def _angular_rms_px(a: np.ndarray, b: np.ndarray, k) -> float:
+    """Return the RMS angle between the rays of two pinhole pixel sets, times the focal."""
+    def rays(p):
+        v = np.column_stack(((p[:, 0] - k.u0) / k.fx, (p[:, 1] - k.v0) / k.fy,
+                             np.ones(len(p))))
+        return v / np.linalg.norm(v, axis=1)[:, None]
+    cosine = np.clip(np.einsum('ij,ij->i', rays(a), rays(b)), -1.0, 1.0)
+    return float(np.sqrt(np.mean(np.arccos(cosine) ** 2)) * k.fx)
+
+
+def test_fisheye_refusals():
+    rng = np.random.default_rng(6)
+    world, pixels, _, _, _ = fisheye_scene(rng, 30)
+    with pytest.raises(TooFewForDistortionError):
+        solve_pose(world[:6], pixels[:6], distortion='fisheye1', image_size=SIZE)
+    flat = world.copy()
+    flat[:, 2] = 0.0
+    with pytest.raises(DistortionUnobservableError):
+        solve_pose(flat, pixels, distortion='fisheye1', image_size=SIZE)
+    with pytest.raises(LocalizationError, match='fisheye1'):
+        solve_pose(world, pixels, distortion='fisheye3', image_size=SIZE)
+    with pytest.raises(LocalizationError, match='calibrated'):
+        make_radial_model(make_camera_model('calibrated', intrinsics=TRUE), 'fisheye1')
+    # The pipeline estimates the fisheye lens frame by frame only, with motion free and no
+    # known lens.
+    with pytest.raises(ValueError, match='frame mode'):
+        PipelineConfig(distortion='fisheye1', mode='tracking', image_size=SIZE)
+    with pytest.raises(ValueError, match='known lens'):
+        PipelineConfig(distortion='fisheye2', mode='frame', image_size=SIZE,
+                       distortion_coefficients=(0.0, 0.0, 0.0, 0.0),
+                       distortion_model='equidistant', intrinsics=(286.7, 286.8, 420.9, 396.9))
+    PipelineConfig(distortion='fisheye2', mode='frame', image_size=SIZE)
