@@ -699,7 +699,7 @@ class LocalizerPipeline:
         cam = points @ candidate.rotation.T + candidate.translation
         depth = cam[:, 2]
         with np.errstate(divide='ignore', invalid='ignore'):
-            if isinstance(k, RadialIntrinsics):
+            if isinstance(k, RadialIntrinsics) or hasattr(k, 'distort'):  # core.fisheye too
                 du, dv = (project_distorted(points, candidate.rotation,
                                             candidate.translation, k) - pixels).T
             else:

@@ -35,7 +35,8 @@ from .cameras import CameraModel
 from .candidate import Candidate, Intrinsics
 from .errors import (ConvergenceError, DegenerateConfigurationError, LocalizationError,
                      TooFewLandmarksError)
-from .fisheye import FISHEYE_DISTORTIONS, FisheyeCameraModel, FisheyeIntrinsics
+from .fisheye import (FISHEYE_DISTORTIONS, FisheyeCameraModel, FisheyeIntrinsics,
+                      make_fisheye_model)
 from .radial import (conversion_radii, distortion_coefficients, DistortionEstimate,
                      DISTORTIONS, division_to_plumb_bob, division_valid, DivisionCameraModel,
                      DivisionIntrinsics, make_radial_model, MIN_RADIAL_LANDMARKS,
@@ -547,6 +548,19 @@ def solve_auto(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, prio
             pinhole.name in ('free', 'square') and layout_rank(points) < 3):
         return flag_pinhole(points, pixels, pinhole_solve(), pinhole, sigmas, image_size,
                             threshold, rng)
+    if prior is not None and isinstance(prior.intrinsics, FisheyeIntrinsics):
+        # The cold start chose the fisheye lens: refitted warm in it (k = 0 is no pinhole
+        # camera, so no Wald test of k); the full selection where the warm fit fails.
+        model = make_fisheye_model(pinhole, 'fisheye2' if prior.intrinsics.k2 else 'fisheye1')
+        try:
+            fit = fit_distorted(points, pixels, model, sigmas, prior, image_size, threshold,
+                                robust_loss, loss_scale_px, rng)
+        except (ConvergenceError, np.linalg.LinAlgError, ArithmeticError):
+            fit = None
+        if fit is not None and not fit.cold_start:
+            return fit
+        return _auto_cold(points, pixels, pinhole_solve, pinhole, sigmas, image_size,
+                          threshold, robust_loss, loss_scale_px, rng)
     terms = _terms(prior)
     divided = prior is not None and isinstance(prior.intrinsics, DivisionIntrinsics)
     if terms or divided:
@@ -683,9 +697,14 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
             """
             division = _division_fit(points, pixels, radial, pinhole, sigmas, image_size,
                                      robust_loss, loss_scale_px)
+            lens = None if division is not None else _fisheye_fit(
+                points, pixels, radial, pinhole, sigmas, image_size, threshold, robust_loss,
+                loss_scale_px, rng)
             if division is not None and _prefer_division(points, pixels, radial,
                                                          division, sigmas):
                 chosen, chosen_model, out = division[0], divided, division[2]
+            elif lens is not None:
+                chosen, chosen_model, out = lens, make_fisheye_model(pinhole, 'fisheye1'), lens
             else:
                 chosen, chosen_model, out = radial, model, radial
             return chosen, chosen_model, verdict or _nested_test(
@@ -693,17 +712,21 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
                 _k1_alpha(radial, dof)), out
 
         one, one_model, (stat, critical), out = one_parameter(fit)
+        chosen_model = one_model
         if stat < 0.0:
             again = fit_from(reached)
             if again is not None:
                 retried = one_parameter(again)
                 if retried[2][0] > stat:
                     fit, (one, one_model, (stat, critical), out) = again, retried
+                    chosen_model = one_model
         if stat > critical:
             best = replace(one, distortion=replace(one.distortion, statistic=stat,
                                                    threshold=critical))
             published = replace(out, distortion=replace(out.distortion, statistic=stat,
                                                         threshold=critical))
+            if isinstance(chosen_model, FisheyeCameraModel):
+                return published  # k1 only: fisheye2's k2 cost the stairs' p95 (README)
             screen, _ = radial_score(points, pixels, fit, pinhole, sigmas, terms=2)
             if not screen > chdtri(1, K2_SCREEN_ALPHA) or (
                     one_model is not model and 2 * fit.num_inliers - model.n_parameters - 1
@@ -788,6 +811,36 @@ def _division_fit(points, pixels, fit, pinhole: CameraModel, sigmas, image_size,
     if moved_rms > max(CONVERSION_TOLERANCE_PX, estimate.rms_px):
         return None
     return estimate, _weighted_rss(result.residuals, mask, sigmas), published
+
+
+def _fisheye_fit(points, pixels, fit, pinhole: CameraModel, sigmas, image_size, threshold,
+                 robust_loss, loss_scale_px, rng):
+    """
+    Return auto's fisheye1 fit where it describes the lens better than plumb_bob k1, or None.
+
+    Tried only where the division fit was refused (``_division_fit``: no plumb_bob lens
+    reprojects what the division lens fitted, a lens far off axis), so the lenses
+    plumb_bob serves are never asked. The fisheye1 fit is cold (``fit_distorted``: the 1-D
+    radial start upgraded in the equidistant lens); it is kept when it explains at least as
+    many landmarks as the plumb_bob k1 fit ``fit`` and, refitted on that fit's inliers, its
+    residual sum is lower by PLUMB_BOB_MARGIN residual variances (both have one
+    coefficient).
+    """
+    model = make_fisheye_model(pinhole, 'fisheye1')
+    try:
+        lens = fit_distorted(points, pixels, model, sigmas, None, image_size, threshold,
+                             robust_loss, loss_scale_px, rng)
+    except (ConvergenceError, np.linalg.LinAlgError, ArithmeticError):
+        return None
+    if lens.num_inliers < fit.num_inliers:
+        return None
+    mask = np.asarray(fit.inliers, dtype=bool)
+    plumb = _rss_on(points, pixels, fit, make_radial_model(pinhole, 'radial1'), mask, sigmas)
+    mine = _rss_on(points, pixels, lens, model, mask, sigmas)
+    if plumb is None or mine is None or mine[1] <= 0:
+        return None
+    variance = 1.0 if sigmas is not None else mine[0] / mine[1]
+    return lens if mine[0] < plumb[0] - PLUMB_BOB_MARGIN * variance else None
 
 
 def _weighted_rss(residuals: np.ndarray, mask: np.ndarray, sigmas) -> float:

@@ -295,7 +295,8 @@ class OutputWriter:
     rosbags' serialiser, some fifteen times faster), with the stamp of the detections and
     the map frame: PoseStamped and PoseWithCovarianceStamped of the camera optical frame,
     CameraInfo with the estimated K, P = [K | 0], the lens's distortion model and D
-    (plumb_bob: estimated or zero; a known lens's own), identity R.
+    (plumb_bob: estimated or zero; equidistant for distortion fisheye1 / fisheye2; a known
+    lens's own), identity R.
     """
 
     def __init__(self, writer: BagWriter, map_frame: str, size: Optional[tuple],
@@ -364,9 +365,12 @@ def replay(options: ReplayOptions) -> ReplayReport:
                 raise ReplayInputError(f'{error} (use --overwrite)') from None
             with writer:
                 known = params['distortion_coefficients']
+                # An estimated fisheye lens is published as equidistant (D = [k1, k2, 0, 0]).
+                fisheye = not known and params['distortion'].startswith('fisheye')
                 outputs = OutputWriter(writer, params['map_frame'], image_size(params),
-                                       params['distortion_model'] if known else 'plumb_bob',
-                                       len(known) if known else 5)
+                                       params['distortion_model'] if known else
+                                       'equidistant' if fisheye else 'plumb_bob',
+                                       len(known) if known else 4 if fisheye else 5)
                 _run(reader, topic.name, decode, pipeline, report, outputs.write,
                      outputs.write_association if the_map.has_anonymous else None)
         else:
