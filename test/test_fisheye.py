@@ -171,12 +171,13 @@ def test_fisheye_refusals():
         solve_pose(world, pixels, distortion='fisheye3', image_size=SIZE)
     with pytest.raises(LocalizationError, match='calibrated'):
         make_radial_model(make_camera_model('calibrated', intrinsics=TRUE), 'fisheye1')
-    # The pipeline estimates the fisheye lens frame by frame only, with motion free and no
-    # known lens.
-    with pytest.raises(ValueError, match='frame mode'):
-        PipelineConfig(distortion='fisheye1', mode='tracking', image_size=SIZE)
+    # The pipeline estimates the fisheye lens with motion free and no known lens.
+    with pytest.raises(ValueError, match='motion free'):
+        PipelineConfig(distortion='fisheye1', motion='planar', image_size=SIZE,
+                       camera_in_base=np.eye(4))
     with pytest.raises(ValueError, match='known lens'):
         PipelineConfig(distortion='fisheye2', mode='frame', image_size=SIZE,
                        distortion_coefficients=(0.0, 0.0, 0.0, 0.0),
                        distortion_model='equidistant', intrinsics=(286.7, 286.8, 420.9, 396.9))
     PipelineConfig(distortion='fisheye2', mode='frame', image_size=SIZE)
+    PipelineConfig(distortion='fisheye1', mode='tracking', image_size=SIZE)

@@ -56,6 +56,12 @@ def _run(tmp_path, case: str, **values) -> replay.ReplayReport:
     ('darien_wall', {'mode': 'tracking', 'model': 'focal', 'distortion': 'radial1'}, 0.85,
      0.12),
     ('darien_stairs', {'mode': 'frame', 'distortion': 'radial2'}, 0.75, 0.04),
+    # The equidistant lens (core.fisheye) on the fisheye: measured 82.4 %, 0.0100 m
+    # (fisheye1), 83.3 %, 0.0086 m (fisheye2); plumb_bob radial2 77.5 %, 0.018 m.
+    ('darien_stairs', {'mode': 'frame', 'distortion': 'fisheye1'}, 0.8, 0.013),
+    ('darien_stairs', {'mode': 'frame', 'distortion': 'fisheye2'}, 0.8, 0.012),
+    # On the wall's moderate radtan lens it holds too (96.7 %, 0.169 m; radial2 0.185 m).
+    ('darien_wall', {'mode': 'frame', 'distortion': 'fisheye1'}, 0.93, 0.2),
 ])
 def test_real_lens(tmp_path, case, values, availability, median):
     report = _run(tmp_path, case, **values)
@@ -63,12 +69,33 @@ def test_real_lens(tmp_path, case, values, availability, median):
     assert report.position_error_m.median < median
 
 
+def test_auto_chooses_the_fisheye_lens_on_the_fisheye(tmp_path):
+    """
+    Frame mode, distortion auto: the equidistant lens where plumb_bob cannot follow it.
+
+    Measured 81.4 %, 0.0103 / 0.093 m, NEES 2.06, 335 of 351 poses published as
+    equidistant; before (ea8a686, plumb_bob and the division lens only) 76.3 %,
+    0.021 / 0.118 m, NEES 4.3.
+    """
+    report = _run(tmp_path, 'darien_stairs', mode='frame')
+    assert report.availability >= 0.79
+    assert report.position_error_m.median < 0.014
+    assert report.position_error_m.p95 < 0.105
+    models = [pose.distortion_model for pose in report.poses]
+    assert models.count('equidistant') > 0.6 * len(models)
+    # Published as CameraInfo's equidistant: D = [k1, k2, 0, 0].
+    assert all(len(pose.distortion) == 4 for pose in report.poses
+               if pose.distortion_model == 'equidistant')
+
+
 @pytest.mark.parametrize('case,values,nees_mean,above', [
     # Frame mode's covariance (core.frame_covariance, detections.tag_centres), measured
     # NEES mean / share above chi2_3's 99.9 % point: before -> now.
     # stairs: 78 / 33 % -> 4.3 / 4.3 %; radial2 23 / 27 % -> 2.1 / 1.8 %; known lens 2.7 /
     # 3.1 % -> 1.0 / 0 %. Wall: 5.6 / 6.7 % -> 3.3 / 4.0 %; known lens 2.5 / 0.8 % -> 1.6 / 0.3 %.
-    ('darien_stairs', {'mode': 'frame'}, 6.0, 0.07),
+    # Stairs auto with the fisheye lens: 2.06 / 1.4 %; fisheye1 1.75 / 0.3 %.
+    ('darien_stairs', {'mode': 'frame'}, 3.0, 0.03),
+    ('darien_stairs', {'mode': 'frame', 'distortion': 'fisheye1'}, 2.5, 0.01),
     ('darien_stairs', {'mode': 'frame', 'distortion': 'radial2'}, 4.0, 0.04),
     ('darien_stairs', dict(STAIRS_CALIBRATION, mode='frame', distortion='none'), 2.5, 0.01),
     ('darien_wall', {'mode': 'frame'}, 5.0, 0.06),
@@ -87,9 +114,11 @@ def test_frame_mode_covariance_holds_the_error(tmp_path, case, values, nees_mean
     # 100 %, 0.062 / 0.22 m, NEES 0.16 on the wall and 89.3 %, 0.024 / 0.119 m, NEES 2.55
     # on the stairs (0.031 / 0.158 m, NEES 3.41 while the track check weighed the track
     # against a cold start without the residuals' correlation; with the lens frozen at the
-    # cold start 88.6 %, 0.20 / 0.51 m and 84.5 %, 0.050 / 0.49 m).
+    # cold start 88.6 %, 0.20 / 0.51 m and 84.5 %, 0.050 / 0.49 m). The stairs since auto
+    # chooses the equidistant lens (core.fisheye, tracked as fisheye2): 89.3 %,
+    # 0.0074 / 0.042 m, NEES 0.47.
     ('darien_wall', 0.97, 0.09, 0.35, 1.0),
-    ('darien_stairs', 0.85, 0.035, 0.2, 3.0),
+    ('darien_stairs', 0.85, 0.011, 0.06, 1.0),
 ])
 def test_real_lens_tracked_by_the_filter(tmp_path, case, availability, median, p95,
                                          nees_mean):

@@ -117,9 +117,6 @@ class PipelineConfig:
         if self.distortion not in DISTORTION_CHOICES:
             raise ValueError(f"distortion '{self.distortion}' is not one of "
                              f"{', '.join(DISTORTION_CHOICES)}")
-        if self.distortion.startswith('fisheye') and self.mode != 'frame':
-            raise ValueError(f'distortion {self.distortion} (equidistant lens) is estimated in '
-                             'frame mode only: set mode frame, or distortion auto')
         if self.distortion_coefficients and self.distortion not in ('none', 'auto'):
             raise ValueError('distortion_coefficients give a known lens: set distortion to '
                              'none or auto (or leave the coefficients empty to estimate them)')
@@ -839,9 +836,13 @@ def _tracked_distortion(setting: str, selected: str) -> str:
     ``auto``: k1 and k2 ('radial2') whenever the cold start found distortion at all: one
     frame's F test often keeps k2 out where the frames pooled by the filter fix it
     (bench.tracking, distorted_fixed: k2 = 0.05 tracked 0.55 x the bound, 0.63 without;
-    on k2 = 0 it costs 0.52 against 0.50). ``radial1`` / ``radial2``: as set.
+    on k2 = 0 it costs 0.52 against 0.50); likewise 'fisheye2' when it selected the fisheye
+    lens (darien_stairs, tracking: 0.0074 / 0.042 m against fisheye1's 0.0100 / 0.041 m).
+    ``radial1`` / ``radial2`` / ``fisheye1`` / ``fisheye2``: as set.
     """
-    return 'radial2' if setting == 'auto' else selected
+    if setting != 'auto':
+        return selected
+    return 'fisheye2' if selected.startswith('fisheye') else 'radial2'
 
 
 def _internals_prior(config: PipelineConfig) -> dict:

@@ -40,12 +40,14 @@ from typing import Optional
 import numpy as np
 
 from .cameras import CameraModel
+from .fisheye import FISHEYE_DISTORTIONS, fisheye_coefficients, FisheyeCameraModel, lens_factor
 from .pose import PoseEstimate
 from .radial import (distortion_coefficients, DistortionEstimate, make_radial_model,
-                     RadialCameraModel, RadialProjector)
+                     RadialCameraModel)
 from .tracking import _State, _WorldProjector, Tracker, TrackerConfig, TrackResult
 
-LENS_DISTORTIONS = ('radial1', 'radial2')
+# The equidistant lens of ``fisheye`` rides the same way (its k1, k2 after the internals).
+LENS_DISTORTIONS = ('radial1', 'radial2') + FISHEYE_DISTORTIONS
 
 
 @dataclass(frozen=True)
@@ -147,9 +149,10 @@ class RadialTracker(Tracker):
         result = super()._result(state, *args)
         m = self.model.n_pinhole
         full = result.intrinsics_covariance
+        coefficients = fisheye_coefficients if isinstance(self.model, FisheyeCameraModel) \
+            else distortion_coefficients
         distortion = DistortionEstimate(
-            self.distortion, np.array(distortion_coefficients(result.intrinsics)),
-            full[m:, m:].copy())
+            self.distortion, np.array(coefficients(result.intrinsics)), full[m:, m:].copy())
         values = {f.name: getattr(result, f.name) for f in fields(TrackResult)}
         values.update(intrinsics_covariance=full[:m, :m].copy(),
                       intrinsics_names=tuple(result.intrinsics_names[:m]))
@@ -157,11 +160,12 @@ class RadialTracker(Tracker):
 
 
 class _RadialWorldProjector(_WorldProjector):
-    """The tracker's frame projector through a RadialCameraModel (plumb_bob k1, k2)."""
+    """The tracker's frame projector through a RadialCameraModel (plumb_bob or fisheye)."""
 
     def __init__(self, points: np.ndarray, model: RadialCameraModel, internals: slice) -> None:
         """Build the radial projector for the frame's (n, 3) world points."""
-        self._projector = RadialProjector(np.ascontiguousarray(points.T), model)
+        self._projector = model.projector(np.ascontiguousarray(points.T))
+        self._fisheye = isinstance(model, FisheyeCameraModel)
         self._internals = internals
         self._n2 = 2 * len(points)
         self._source = points
@@ -177,7 +181,10 @@ class _RadialWorldProjector(_WorldProjector):
         k2 = float(params[self._pinhole + 1]) if self._terms > 1 else 0.0
         predicted = cam[:2] / cam[2]
         r2 = predicted[0] * predicted[0] + predicted[1] * predicted[1]
-        predicted *= 1.0 + r2 * (k1 + k2 * r2)
+        if self._fisheye:
+            predicted *= lens_factor(r2, k1, k2)
+        else:
+            predicted *= 1.0 + r2 * (k1 + k2 * r2)
         predicted[0] *= fx
         predicted[0] += u0
         predicted[1] *= fy
