@@ -7,12 +7,17 @@ import pytest
 
 from uncal_localizer import solve_pose
 from uncal_localizer.core.cameras import make_camera_model
+from uncal_localizer.core.candidate import Candidate, Intrinsics
 from uncal_localizer.core.errors import LocalizationError
 from uncal_localizer.core.fisheye import (distort_normalised, FisheyeIntrinsics, project,
                                           undistort_normalised, undistort_pixels)
 from uncal_localizer.core.pose_radial import (DistortionUnobservableError,
                                               TooFewForDistortionError)
-from uncal_localizer.core.radial import make_radial_model, project as radial_project
+from uncal_localizer.core.radial import (make_radial_model, project as radial_project,
+                                         RadialIntrinsics)
+from uncal_localizer.core.synthetic import random_scene, SceneConfig
+from uncal_localizer.core.tracking import TrackerConfig
+from uncal_localizer.core.tracking_lens import RadialTracker
 from uncal_localizer.pipeline import PipelineConfig
 
 SIZE = (848, 800)
@@ -181,3 +186,57 @@ def test_fisheye_refusals():
                        distortion_model='equidistant', intrinsics=(286.7, 286.8, 420.9, 396.9))
     PipelineConfig(distortion='fisheye2', mode='frame', image_size=SIZE)
     PipelineConfig(distortion='fisheye1', mode='tracking', image_size=SIZE)
+
+
+def test_auto_chooses_the_fisheye_lens_only_where_plumb_bob_cannot_follow():
+    """auto: the equidistant lens on a fisheye 70 degrees off axis, plumb_bob on a moderate lens."""
+    rng = np.random.default_rng(8)
+    chosen, errors = [], []
+    for _ in range(6):
+        world, pixels, rotation, translation, _ = fisheye_scene(rng, 30)
+        estimate = solve_pose(world, pixels, distortion='auto', image_size=SIZE, rng=1)
+        chosen.append(estimate.distortion is not None and estimate.distortion.model)
+        errors.append(np.linalg.norm(estimate.camera_position + rotation.T @ translation))
+        if chosen[-1] == 'fisheye1':
+            warm = solve_pose(world, pixels, distortion='auto', image_size=SIZE,
+                              prior=estimate, rng=1)
+            assert not warm.cold_start and isinstance(warm.intrinsics, FisheyeIntrinsics)
+    assert chosen.count('fisheye1') >= 5
+    assert np.median(errors) < 0.02
+    # A moderate barrel lens (plumb_bob k1 = -0.3, 640 x 480, f = 800): plumb_bob as before.
+    scene = random_scene(np.random.default_rng(9), 30, SceneConfig(
+        intrinsics=Intrinsics(800.0, 790.0, 330.0, 250.0)))
+    truth = RadialIntrinsics(800.0, 790.0, 330.0, 250.0, -0.3, 0.0)
+    pixels = Candidate(scene.truth.rotation, scene.truth.translation,
+                       truth).project(scene.points_world)
+    pixels = pixels + np.random.default_rng(10).normal(scale=0.5, size=pixels.shape)
+    estimate = solve_pose(scene.points_world, pixels, distortion='auto', image_size=(640, 480),
+                          rng=1)
+    assert estimate.distortion.model in ('radial1', 'radial2')
+    assert estimate.distortion.camera_info[0] == 'plumb_bob'
+
+
+def test_the_tracker_carries_the_fisheye_lens():
+    """RadialTracker('fisheye2') started from a fisheye solve follows the camera's frames."""
+    rng = np.random.default_rng(12)
+    world, pixels, rotation, translation, _ = fisheye_scene(rng, 30, sigma=0.3)
+    start = solve_pose(world, pixels, distortion='fisheye2', image_size=SIZE, rng=1)
+    tracker = RadialTracker('free', TrackerConfig(), 'fisheye2')
+    k = TRUE
+    matrix = np.array([[k.fx, 0.0, k.u0], [0.0, k.fy, k.v0], [0.0, 0.0, 1.0]])
+    result = tracker.start_from(0, world, pixels, start)
+    assert result is not None
+    for index in range(1, 15):  # the camera slides 1 cm a frame along x at 30 Hz
+        moved = translation - rotation @ np.array([0.01 * index, 0.0, 0.0])
+        rvec, _ = cv2.Rodrigues(rotation)
+        frame, _ = cv2.fisheye.projectPoints(world.reshape(-1, 1, 3), rvec, moved, matrix,
+                                             np.array([k.k1, k.k2, 0.0, 0.0]))
+        frame = frame.reshape(-1, 2) + rng.normal(scale=0.3, size=(len(world), 2))
+        result = tracker.update(index * 33_333_333, world, frame)
+        assert result is not None
+    assert isinstance(result.intrinsics, FisheyeIntrinsics)
+    assert result.distortion.model == 'fisheye2'
+    assert result.distortion.camera_info[0] == 'equidistant'
+    centre = -rotation.T @ moved
+    assert np.linalg.norm(result.camera_position - centre) < 0.01
+    assert abs(result.intrinsics.k1 - k.k1) < 0.02 and abs(result.intrinsics.k2 - k.k2) < 0.02

@@ -667,6 +667,12 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
             return None
 
     fit = fit_from(None)
+    if fit is None:
+        # No plumb_bob k1 fits (a fisheye far off axis): the equidistant lens may.
+        lens = _fisheye_alone(points, pixels, pinhole_cold, pinhole, sigmas, image_size,
+                              threshold, robust_loss, loss_scale_px, rng)
+        if lens is not None:
+            return lens
     verdict = None
     if fit is not None and 2 * fit.num_inliers - model.n_parameters > K1_LAX_DOF:
         # Many landmarks and a k1 far beyond noise: the Wald test at the radial fit says
@@ -841,6 +847,32 @@ def _fisheye_fit(points, pixels, fit, pinhole: CameraModel, sigmas, image_size, 
         return None
     variance = 1.0 if sigmas is not None else mine[0] / mine[1]
     return lens if mine[0] < plumb[0] - PLUMB_BOB_MARGIN * variance else None
+
+
+def _fisheye_alone(points, pixels, pinhole_cold, pinhole: CameraModel, sigmas, image_size,
+                   threshold, robust_loss, loss_scale_px, rng):
+    """
+    Return auto's fisheye1 fit where no plumb_bob k1 fit was found at all, or None.
+
+    Kept when the pinhole cold start (``pinhole_cold()``) is refused, or when the nested F
+    test at SELECTION_ALPHA against it on the fisheye fit's inliers says the lens pays (the
+    equidistant lens with k1 = 0 is no pinhole camera, so the pair is not nested: the test
+    weighs one more parameter against the residuals it removes).
+    """
+    model = make_fisheye_model(pinhole, 'fisheye1')
+    try:
+        lens = fit_distorted(points, pixels, model, sigmas, None, image_size, threshold,
+                             robust_loss, loss_scale_px, rng)
+    except (ConvergenceError, np.linalg.LinAlgError, ArithmeticError):
+        return None
+    plain = pinhole_cold()
+    if plain is None:
+        return lens
+    stat, critical = _nested_test(points, pixels, plain, pinhole, lens, model, sigmas)
+    if not stat > critical:
+        return None
+    return replace(lens, distortion=replace(lens.distortion, statistic=stat,
+                                            threshold=critical))
 
 
 def _weighted_rss(residuals: np.ndarray, mask: np.ndarray, sigmas) -> float:
