@@ -732,7 +732,8 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
             published = replace(out, distortion=replace(out.distortion, statistic=stat,
                                                         threshold=critical))
             if isinstance(chosen_model, FisheyeCameraModel):
-                return published  # k1 only: fisheye2's k2 cost the stairs' p95 (README)
+                return _fisheye_k2(points, pixels, published, pinhole, sigmas, image_size,
+                                   threshold, robust_loss, loss_scale_px, rng)
             screen, _ = radial_score(points, pixels, fit, pinhole, sigmas, terms=2)
             if not screen > chdtri(1, K2_SCREEN_ALPHA) or (
                     one_model is not model and 2 * fit.num_inliers - model.n_parameters - 1
@@ -866,13 +867,31 @@ def _fisheye_alone(points, pixels, pinhole_cold, pinhole: CameraModel, sigmas, i
     except (ConvergenceError, np.linalg.LinAlgError, ArithmeticError):
         return None
     plain = pinhole_cold()
-    if plain is None:
+    if plain is not None:
+        stat, critical = _nested_test(points, pixels, plain, pinhole, lens, model, sigmas)
+        if not stat > critical:
+            return None
+        lens = replace(lens, distortion=replace(lens.distortion, statistic=stat,
+                                                threshold=critical))
+    return _fisheye_k2(points, pixels, lens, pinhole, sigmas, image_size, threshold,
+                       robust_loss, loss_scale_px, rng)
+
+
+def _fisheye_k2(points, pixels, lens, pinhole: CameraModel, sigmas, image_size, threshold,
+                robust_loss, loss_scale_px, rng):
+    """Return the fisheye2 fit from auto's fisheye1 fit ``lens`` where k2 pays, else lens."""
+    one, rich = make_fisheye_model(pinhole, 'fisheye1'), make_fisheye_model(pinhole, 'fisheye2')
+    try:
+        second = fit_distorted(points, pixels, rich, sigmas, lens.as_candidate(), image_size,
+                               threshold, robust_loss, loss_scale_px, rng)
+    except (ConvergenceError, np.linalg.LinAlgError, ArithmeticError):
         return lens
-    stat, critical = _nested_test(points, pixels, plain, pinhole, lens, model, sigmas)
+    stat, critical = _nested_test(points, pixels, lens, one, second, rich, sigmas,
+                                  K2_SELECTION_ALPHA)
     if not stat > critical:
-        return None
-    return replace(lens, distortion=replace(lens.distortion, statistic=stat,
-                                            threshold=critical))
+        return lens
+    return replace(second, distortion=replace(second.distortion, statistic=stat,
+                                              threshold=critical))
 
 
 def _weighted_rss(residuals: np.ndarray, mask: np.ndarray, sigmas) -> float:
