@@ -197,11 +197,13 @@ def test_auto_chooses_the_fisheye_lens_only_where_plumb_bob_cannot_follow():
         estimate = solve_pose(world, pixels, distortion='auto', image_size=SIZE, rng=1)
         chosen.append(estimate.distortion is not None and estimate.distortion.model)
         errors.append(np.linalg.norm(estimate.camera_position + rotation.T @ translation))
-        if chosen[-1] == 'fisheye1':
+        if chosen[-1] in ('fisheye1', 'fisheye2'):
             warm = solve_pose(world, pixels, distortion='auto', image_size=SIZE,
                               prior=estimate, rng=1)
             assert not warm.cold_start and isinstance(warm.intrinsics, FisheyeIntrinsics)
-    assert chosen.count('fisheye1') >= 5
+    # The lens has k2 = 0.039: fisheye2 once its nested test says k2 pays.
+    assert chosen.count('fisheye1') + chosen.count('fisheye2') >= 5
+    assert chosen.count('fisheye2') >= 3
     assert np.median(errors) < 0.02
     # A moderate barrel lens (plumb_bob k1 = -0.3, 640 x 480, f = 800): plumb_bob as before.
     scene = random_scene(np.random.default_rng(9), 30, SceneConfig(
