@@ -135,6 +135,10 @@ PLUMB_BOB_MARGIN = 4.0
 # within this RMS (px) of the division fit's own projections, or within the fit's RMS: a
 # fisheye's division lens, which plumb_bob cannot follow, is not published as if it could.
 CONVERSION_TOLERANCE_PX = 1.0
+# auto weighs the fisheye lens (``fisheye``) only on a view whose farthest landmark is this
+# many focal lengths from the principal point in the distorted image (0.6: 31 degrees off
+# axis for a pinhole, 34 for an equidistant lens; the cold starts on darien_stairs: 0.65-0.96).
+FISHEYE_MIN_RADIUS = 0.6
 
 
 @lru_cache(maxsize=1024)
@@ -831,9 +835,11 @@ def _fisheye_fit(points, pixels, fit, pinhole: CameraModel, sigmas, image_size, 
     radial start upgraded in the equidistant lens); it is kept when it explains at least as
     many landmarks as the plumb_bob k1 fit ``fit`` and, refitted on that fit's inliers, its
     residual sum is lower by PLUMB_BOB_MARGIN residual variances (both have one
-    coefficient).
+    coefficient). Tried on a wide view only (``_wide_view``).
     """
     model = make_fisheye_model(pinhole, 'fisheye1')
+    if not _wide_view(pixels[np.asarray(fit.inliers, dtype=bool)], fit.intrinsics):
+        return None
     try:
         lens = fit_distorted(points, pixels, model, sigmas, None, image_size, threshold,
                              robust_loss, loss_scale_px, rng)
@@ -850,6 +856,23 @@ def _fisheye_fit(points, pixels, fit, pinhole: CameraModel, sigmas, image_size, 
     return lens if mine[0] < plumb[0] - PLUMB_BOB_MARGIN * variance else None
 
 
+def _wide_view(pixels, intrinsics) -> bool:
+    """
+    Return whether a landmark lies FISHEYE_MIN_RADIUS focal lengths or more from the centre.
+
+    Where auto weighs the fisheye lens: a moderate lens's view is narrower (the benchmark's
+    640 x 480 at f = 800: 0.5), and there one view with few landmarks cannot tell a fisheye
+    from it (bench.distortion, Brown k1 = -0.15, n = 8: one view of 50 whose division fit
+    was refused went to a fisheye fit 0.55 m off, its pinhole fit 0.30 m).
+    """
+    k = intrinsics
+    if not len(pixels):
+        return False
+    a = (pixels[:, 0] - k.u0) / k.fx
+    b = (pixels[:, 1] - k.v0) / k.fy
+    return float(np.max(a * a + b * b)) >= FISHEYE_MIN_RADIUS ** 2
+
+
 def _fisheye_alone(points, pixels, pinhole_cold, pinhole: CameraModel, sigmas, image_size,
                    threshold, robust_loss, loss_scale_px, rng):
     """
@@ -858,13 +881,16 @@ def _fisheye_alone(points, pixels, pinhole_cold, pinhole: CameraModel, sigmas, i
     Kept when the pinhole cold start (``pinhole_cold()``) is refused, or when the nested F
     test at SELECTION_ALPHA against it on the fisheye fit's inliers says the lens pays (the
     equidistant lens with k1 = 0 is no pinhole camera, so the pair is not nested: the test
-    weighs one more parameter against the residuals it removes).
+    weighs one more parameter against the residuals it removes). Only with more than
+    On a wide view only (``_wide_view``).
     """
     model = make_fisheye_model(pinhole, 'fisheye1')
     try:
         lens = fit_distorted(points, pixels, model, sigmas, None, image_size, threshold,
                              robust_loss, loss_scale_px, rng)
     except (ConvergenceError, np.linalg.LinAlgError, ArithmeticError):
+        return None
+    if not _wide_view(pixels[np.asarray(lens.inliers, dtype=bool)], lens.intrinsics):
         return None
     plain = pinhole_cold()
     if plain is not None:
