@@ -189,7 +189,7 @@ def test_fisheye_refusals():
 
 
 def test_auto_chooses_the_fisheye_lens_only_where_plumb_bob_cannot_follow():
-    """auto: the equidistant lens on a fisheye 70 degrees off axis, plumb_bob on a moderate lens."""
+    """auto: the equidistant lens on a fisheye 70 degrees off axis, plumb_bob on a Brown lens."""
     rng = np.random.default_rng(8)
     chosen, errors = [], []
     for _ in range(6):
