@@ -40,7 +40,7 @@ from typing import Optional
 import numpy as np
 
 from .cameras import CameraModel
-from .fisheye import FISHEYE_DISTORTIONS, fisheye_coefficients, FisheyeCameraModel, lens_factor
+from .fisheye import fisheye_coefficients, FISHEYE_DISTORTIONS, FisheyeCameraModel, lens_factor
 from .pose import PoseEstimate
 from .radial import (distortion_coefficients, DistortionEstimate, make_radial_model,
                      RadialCameraModel)
