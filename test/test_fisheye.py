@@ -10,9 +10,10 @@ from uncal_localizer.core.cameras import make_camera_model
 from uncal_localizer.core.candidate import Candidate, Intrinsics
 from uncal_localizer.core.errors import LocalizationError
 from uncal_localizer.core.fisheye import (distort_normalised, FisheyeIntrinsics, project,
-                                          undistort_normalised, undistort_pixels)
+                                          undistort_normalised, undistort_pixels, upgrade)
 from uncal_localizer.core.pose_radial import (DistortionUnobservableError,
                                               TooFewForDistortionError)
+from uncal_localizer.core.solvers import radial1d
 from uncal_localizer.core.radial import (make_radial_model, project as radial_project,
                                          RadialIntrinsics)
 from uncal_localizer.core.synthetic import random_scene, SceneConfig
@@ -77,6 +78,23 @@ def test_projection_agrees_with_opencv_and_inverts():
     flat = undistort_pixels(ours, TRUE)
     expected = ab * [TRUE.fx, TRUE.fy] + [TRUE.u0, TRUE.v0]
     assert np.max(np.abs(flat - expected)) < 1e-6
+
+
+def test_upgrade_of_the_radial_camera_gives_the_fisheye_camera():
+    """Noise-free, the fisheye upgrade of the 1-D radial camera is near the truth (k2 = 0)."""
+    rng = np.random.default_rng(7)
+    world, _, rotation, translation, _ = fisheye_scene(rng, 20, sigma=0.0)
+    truth = FisheyeIntrinsics(TRUE.fx, TRUE.fx, TRUE.u0, TRUE.v0, -0.05, 0.0)
+    pixels = project(world, rotation, translation, truth)
+    offsets = pixels - (truth.u0, truth.v0)
+    p12 = radial1d.radial_camera(world, offsets)
+    # -P12 is the same radial camera: the upgrade settles the sign itself.
+    for sign in (1.0, -1.0):
+        (start,) = upgrade(world, offsets, sign * p12, (truth.u0, truth.v0), True, 580.0)
+        assert np.allclose(start.rotation, rotation, atol=1e-6)
+        assert np.allclose(start.translation, translation, atol=1e-5)
+        assert abs(start.intrinsics.fx - truth.fx) < 1e-3 * truth.fx
+        assert abs(start.intrinsics.k1 - truth.k1) < 1e-4
 
 
 @pytest.mark.parametrize('distortion,centre_m,k1_tol,focal_tol', [

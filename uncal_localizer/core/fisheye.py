@@ -261,22 +261,32 @@ def upgrade(points: np.ndarray, offsets: np.ndarray, p12: np.ndarray,
     if np.count_nonzero(good) < 4:
         return []
     if np.median(rho[good]) < 0.0:
-        # P12 is known up to sign: -P12 has the rows -r1, -r2 (r3 = r1 x r2 unchanged).
+        # P12 is known up to sign: -P12 has the rows -r1, -r2 and -t1, -t2 (r3 = r1 x r2
+        # unchanged).
         rotation[:2] *= -1.0
-        xy, rho = -xy, -rho
+        t12, xy, rho = -t12, -xy, -rho
     rho, radius, depth0 = rho[good], radius[good], depth0[good]
     extent = float(np.ptp(points, axis=0).max()) or 1.0
     low = -float(np.min(depth0))
 
-    def fit(t3: float) -> tuple:
-        theta = np.arctan2(radius, depth0 + t3)
-        design = np.column_stack((theta, theta ** 3))
-        solution, *_ = np.linalg.lstsq(design, rho, rcond=None)
-        residual = design @ solution - rho
-        return float(residual @ residual), solution
+    def fit(t3: np.ndarray) -> tuple:
+        # Least squares of rho = f theta + (f k1) theta^3 for each depth offset in t3 (the
+        # 2 x 2 normal equations in closed form, every offset at once): (cost, f, f k1).
+        theta = np.arctan2(radius, depth0 + np.asarray(t3, dtype=float)[..., None])
+        cube = theta * theta * theta
+        a, b, c = (np.einsum('...i,...i->...', x, y)
+                   for x, y in ((theta, theta), (theta, cube), (cube, cube)))
+        y0, y1 = theta @ rho, cube @ rho
+        det = a * c - b * b
+        with np.errstate(divide='ignore', invalid='ignore'):
+            focal = (c * y0 - b * y1) / det
+            focal_k1 = (a * y1 - b * y0) / det
+        # |rho - A x|^2 = rho.rho - x . (A^T rho) at the solution.
+        cost = np.where(det > 0.0, rho @ rho - focal * y0 - focal_k1 * y1, np.inf)
+        return cost, focal, focal_k1
 
     offsets_t3 = low + extent * np.logspace(-3.0, 3.0, UPGRADE_STEPS)
-    costs = [fit(t3)[0] for t3 in offsets_t3]
+    costs = fit(offsets_t3)[0]
     best = int(np.argmin(costs))
     a = offsets_t3[max(best - 1, 0)]
     b = offsets_t3[min(best + 1, len(offsets_t3) - 1)]
@@ -293,7 +303,7 @@ def upgrade(points: np.ndarray, offsets: np.ndarray, p12: np.ndarray,
             d = a + golden * (b - a)
             fd = fit(d)[0]
     t3 = 0.5 * (a + b)
-    _, (focal, focal_k1) = fit(t3)
+    _, focal, focal_k1 = (float(v) for v in fit(t3))
     if not 0.0 < focal < 100.0 * scale:
         return []
     k1 = float(focal_k1 / focal)
