@@ -13,9 +13,9 @@ from uncal_localizer.core.fisheye import (distort_normalised, FisheyeIntrinsics,
                                           undistort_normalised, undistort_pixels, upgrade)
 from uncal_localizer.core.pose_radial import (DistortionUnobservableError,
                                               TooFewForDistortionError)
-from uncal_localizer.core.solvers import radial1d
 from uncal_localizer.core.radial import (make_radial_model, project as radial_project,
                                          RadialIntrinsics)
+from uncal_localizer.core.solvers import radial1d
 from uncal_localizer.core.synthetic import random_scene, SceneConfig
 from uncal_localizer.core.tracking import TrackerConfig
 from uncal_localizer.core.tracking_lens import RadialTracker
