@@ -31,7 +31,7 @@ from .detections.tag_centres import derived_centres, map_tags
 from .lens import lens_from_parameters, LensCorrection
 from .maps.landmark_map import LandmarkMap
 
-DISTORTION_CHOICES = ('none', 'radial1', 'radial2', 'auto')
+DISTORTION_CHOICES = ('none', 'radial1', 'radial2', 'auto', 'fisheye1', 'fisheye2')
 # While a pinhole track runs with distortion to estimate (auto on a lens the cold start
 # found undistorted), the radial-pattern test runs on the track's estimate this often.
 LENS_CHECK_NS = 1_000_000_000
@@ -117,10 +117,10 @@ class PipelineConfig:
         if self.distortion not in DISTORTION_CHOICES:
             raise ValueError(f"distortion '{self.distortion}' is not one of "
                              f"{', '.join(DISTORTION_CHOICES)}")
-        if self.distortion_coefficients and self.distortion in ('radial1', 'radial2'):
+        if self.distortion_coefficients and self.distortion not in ('none', 'auto'):
             raise ValueError('distortion_coefficients give a known lens: set distortion to '
                              'none or auto (or leave the coefficients empty to estimate them)')
-        if self.distortion in ('radial1', 'radial2') and self.motion != 'free':
+        if self.distortion not in ('none', 'auto') and self.motion != 'free':
             raise ValueError(f'distortion {self.distortion} is estimated with motion free '
                              'only; give distortion_coefficients for motion planar')
         lens_from_parameters(self.distortion_coefficients, self.distortion_model,
@@ -499,6 +499,8 @@ class LocalizerPipeline:
         elif result.estimate is not None and isinstance(result.estimate.intrinsics,
                                                         RadialIntrinsics):
             result.distortion = result.estimate.intrinsics.plumb_bob
+        elif result.estimate is not None and hasattr(result.estimate.intrinsics, 'camera_info'):
+            result.distortion_model, result.distortion = result.estimate.intrinsics.camera_info
         return result
 
     def _start_distorted(self, frame: DetectionFrame, found: np.ndarray, unknown: int,
@@ -694,7 +696,7 @@ class LocalizerPipeline:
         cam = points @ candidate.rotation.T + candidate.translation
         depth = cam[:, 2]
         with np.errstate(divide='ignore', invalid='ignore'):
-            if isinstance(k, RadialIntrinsics):
+            if isinstance(k, RadialIntrinsics) or hasattr(k, 'distort'):  # core.fisheye too
                 du, dv = (project_distorted(points, candidate.rotation,
                                             candidate.translation, k) - pixels).T
             else:
@@ -834,9 +836,13 @@ def _tracked_distortion(setting: str, selected: str) -> str:
     ``auto``: k1 and k2 ('radial2') whenever the cold start found distortion at all: one
     frame's F test often keeps k2 out where the frames pooled by the filter fix it
     (bench.tracking, distorted_fixed: k2 = 0.05 tracked 0.55 x the bound, 0.63 without;
-    on k2 = 0 it costs 0.52 against 0.50). ``radial1`` / ``radial2``: as set.
+    on k2 = 0 it costs 0.52 against 0.50); likewise 'fisheye2' when it selected the fisheye
+    lens (darien_stairs, tracking: 0.0074 / 0.042 m against fisheye1's 0.0100 / 0.041 m).
+    ``radial1`` / ``radial2`` / ``fisheye1`` / ``fisheye2``: as set.
     """
-    return 'radial2' if setting == 'auto' else selected
+    if setting != 'auto':
+        return selected
+    return 'fisheye2' if selected.startswith('fisheye') else 'radial2'
 
 
 def _internals_prior(config: PipelineConfig) -> dict:

@@ -30,10 +30,13 @@ import numpy as np
 from scipy.linalg.lapack import dgesv as _dgesv
 from scipy.special import chdtri as _chdtri, fdtri as _fdtri
 
+from . import fisheye
 from .cameras import CameraModel
 from .candidate import Candidate, Intrinsics
 from .errors import (ConvergenceError, DegenerateConfigurationError, LocalizationError,
                      TooFewLandmarksError)
+from .fisheye import (FISHEYE_DISTORTIONS, FisheyeCameraModel, FisheyeIntrinsics,
+                      make_fisheye_model)
 from .radial import (conversion_radii, distortion_coefficients, DistortionEstimate,
                      DISTORTIONS, division_to_plumb_bob, division_valid, DivisionCameraModel,
                      DivisionIntrinsics, make_radial_model, MIN_RADIAL_LANDMARKS,
@@ -42,7 +45,9 @@ from .refine import refine
 from .solvers import radial1d
 from .validation import intrinsics_plausible, layout_rank
 
-DISTORTION_CHOICES = ('none', 'radial1', 'radial2', 'auto')
+# 'fisheye1' / 'fisheye2': the equidistant lens of ``fisheye`` (published as CameraInfo's
+# equidistant), for lenses far off axis that plumb_bob cannot follow.
+DISTORTION_CHOICES = ('none', 'radial1', 'radial2', 'auto') + FISHEYE_DISTORTIONS
 RADIAL_FLAG = 'unmodelled_radial_distortion'
 # Tail probability of the score test (the flag) and of the F test that frees k2.
 SELECTION_ALPHA = 1e-2
@@ -130,6 +135,10 @@ PLUMB_BOB_MARGIN = 4.0
 # within this RMS (px) of the division fit's own projections, or within the fit's RMS: a
 # fisheye's division lens, which plumb_bob cannot follow, is not published as if it could.
 CONVERSION_TOLERANCE_PX = 1.0
+# auto weighs the fisheye lens (``fisheye``) only on a view whose farthest landmark is this
+# many focal lengths from the principal point in the distorted image (0.6: 31 degrees off
+# axis for a pinhole, 34 for an equidistant lens; the cold starts on darien_stairs: 0.65-0.96).
+FISHEYE_MIN_RADIUS = 0.6
 
 
 @lru_cache(maxsize=1024)
@@ -187,6 +196,8 @@ def check_distortion(points: np.ndarray, pinhole: CameraModel, distortion: str) 
 
 def _monotonic(intrinsics: RadialIntrinsics, points, candidate: Candidate) -> bool:
     """Return whether the distortion keeps radii increasing out to the farthest landmark."""
+    if isinstance(intrinsics, FisheyeIntrinsics):
+        return fisheye.monotonic(intrinsics, points, candidate)
     k1, k2 = distortion_coefficients(intrinsics)
     if not (k1 or k2):
         return True  # no distortion (or a division lens, whose k are not plumb_bob's)
@@ -338,6 +349,9 @@ def radial_starts(points, pixels, model: RadialCameraModel, image_size, threshol
                                                  MAX_RADIAL_SAMPLES)
     if p12 is None:
         return []
+    if isinstance(model, FisheyeCameraModel):
+        return fisheye.upgrade(points[inliers], offsets[inliers], p12, centre,
+                               model.name != 'free', scale)
     return radial1d.upgrade(points[inliers], offsets[inliers], p12, centre,
                             model.name != 'free', model.terms, scale)
 
@@ -415,6 +429,8 @@ def _with_distortion(estimate, model: RadialCameraModel, statistic=float('nan'),
                      threshold=float('nan')):
     if isinstance(estimate.intrinsics, DivisionIntrinsics):
         k1, k2 = estimate.intrinsics.lam, 0.0  # the solving model's; see ``publish``
+    elif isinstance(estimate.intrinsics, FisheyeIntrinsics):
+        k1, k2 = fisheye.fisheye_coefficients(estimate.intrinsics)
     else:
         k1, k2 = distortion_coefficients(estimate.intrinsics)
     start = model.n_pinhole
@@ -536,6 +552,19 @@ def solve_auto(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, prio
             pinhole.name in ('free', 'square') and layout_rank(points) < 3):
         return flag_pinhole(points, pixels, pinhole_solve(), pinhole, sigmas, image_size,
                             threshold, rng)
+    if prior is not None and isinstance(prior.intrinsics, FisheyeIntrinsics):
+        # The cold start chose the fisheye lens: refitted warm in it (k = 0 is no pinhole
+        # camera, so no Wald test of k); the full selection where the warm fit fails.
+        model = make_fisheye_model(pinhole, 'fisheye2' if prior.intrinsics.k2 else 'fisheye1')
+        try:
+            fit = fit_distorted(points, pixels, model, sigmas, prior, image_size, threshold,
+                                robust_loss, loss_scale_px, rng)
+        except (ConvergenceError, np.linalg.LinAlgError, ArithmeticError):
+            fit = None
+        if fit is not None and not fit.cold_start:
+            return fit
+        return _auto_cold(points, pixels, pinhole_solve, pinhole, sigmas, image_size,
+                          threshold, robust_loss, loss_scale_px, rng)
     terms = _terms(prior)
     divided = prior is not None and isinstance(prior.intrinsics, DivisionIntrinsics)
     if terms or divided:
@@ -642,6 +671,12 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
             return None
 
     fit = fit_from(None)
+    if fit is None:
+        # No plumb_bob k1 fits (a fisheye far off axis): the equidistant lens may.
+        lens = _fisheye_alone(points, pixels, pinhole_cold, pinhole, sigmas, image_size,
+                              threshold, robust_loss, loss_scale_px, rng)
+        if lens is not None:
+            return lens
     verdict = None
     if fit is not None and 2 * fit.num_inliers - model.n_parameters > K1_LAX_DOF:
         # Many landmarks and a k1 far beyond noise: the Wald test at the radial fit says
@@ -672,9 +707,14 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
             """
             division = _division_fit(points, pixels, radial, pinhole, sigmas, image_size,
                                      robust_loss, loss_scale_px)
+            lens = None if division is not None else _fisheye_fit(
+                points, pixels, radial, pinhole, sigmas, image_size, threshold, robust_loss,
+                loss_scale_px, rng)
             if division is not None and _prefer_division(points, pixels, radial,
                                                          division, sigmas):
                 chosen, chosen_model, out = division[0], divided, division[2]
+            elif lens is not None:
+                chosen, chosen_model, out = lens, make_fisheye_model(pinhole, 'fisheye1'), lens
             else:
                 chosen, chosen_model, out = radial, model, radial
             return chosen, chosen_model, verdict or _nested_test(
@@ -682,17 +722,22 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
                 _k1_alpha(radial, dof)), out
 
         one, one_model, (stat, critical), out = one_parameter(fit)
+        chosen_model = one_model
         if stat < 0.0:
             again = fit_from(reached)
             if again is not None:
                 retried = one_parameter(again)
                 if retried[2][0] > stat:
                     fit, (one, one_model, (stat, critical), out) = again, retried
+                    chosen_model = one_model
         if stat > critical:
             best = replace(one, distortion=replace(one.distortion, statistic=stat,
                                                    threshold=critical))
             published = replace(out, distortion=replace(out.distortion, statistic=stat,
                                                         threshold=critical))
+            if isinstance(chosen_model, FisheyeCameraModel):
+                return _fisheye_k2(points, pixels, published, pinhole, sigmas, image_size,
+                                   threshold, robust_loss, loss_scale_px, rng)
             screen, _ = radial_score(points, pixels, fit, pinhole, sigmas, terms=2)
             if not screen > chdtri(1, K2_SCREEN_ALPHA) or (
                     one_model is not model and 2 * fit.num_inliers - model.n_parameters - 1
@@ -777,6 +822,102 @@ def _division_fit(points, pixels, fit, pinhole: CameraModel, sigmas, image_size,
     if moved_rms > max(CONVERSION_TOLERANCE_PX, estimate.rms_px):
         return None
     return estimate, _weighted_rss(result.residuals, mask, sigmas), published
+
+
+def _fisheye_fit(points, pixels, fit, pinhole: CameraModel, sigmas, image_size, threshold,
+                 robust_loss, loss_scale_px, rng):
+    """
+    Return auto's fisheye1 fit where it describes the lens better than plumb_bob k1, or None.
+
+    Tried only where the division fit was refused (``_division_fit``: no plumb_bob lens
+    reprojects what the division lens fitted, a lens far off axis), so the lenses
+    plumb_bob serves are never asked. The fisheye1 fit is cold (``fit_distorted``: the 1-D
+    radial start upgraded in the equidistant lens); it is kept when it explains at least as
+    many landmarks as the plumb_bob k1 fit ``fit`` and, refitted on that fit's inliers, its
+    residual sum is lower by PLUMB_BOB_MARGIN residual variances (both have one
+    coefficient). Tried on a wide view only (``_wide_view``).
+    """
+    model = make_fisheye_model(pinhole, 'fisheye1')
+    if not _wide_view(pixels[np.asarray(fit.inliers, dtype=bool)], fit.intrinsics):
+        return None
+    try:
+        lens = fit_distorted(points, pixels, model, sigmas, None, image_size, threshold,
+                             robust_loss, loss_scale_px, rng)
+    except (ConvergenceError, np.linalg.LinAlgError, ArithmeticError):
+        return None
+    if lens.num_inliers < fit.num_inliers:
+        return None
+    mask = np.asarray(fit.inliers, dtype=bool)
+    plumb = _rss_on(points, pixels, fit, make_radial_model(pinhole, 'radial1'), mask, sigmas)
+    mine = _rss_on(points, pixels, lens, model, mask, sigmas)
+    if plumb is None or mine is None or mine[1] <= 0:
+        return None
+    variance = 1.0 if sigmas is not None else mine[0] / mine[1]
+    return lens if mine[0] < plumb[0] - PLUMB_BOB_MARGIN * variance else None
+
+
+def _wide_view(pixels, intrinsics) -> bool:
+    """
+    Return whether a landmark lies FISHEYE_MIN_RADIUS focal lengths or more from the centre.
+
+    Where auto weighs the fisheye lens: a moderate lens's view is narrower (the benchmark's
+    640 x 480 at f = 800: 0.5), and there one view with few landmarks cannot tell a fisheye
+    from it (bench.distortion, Brown k1 = -0.15, n = 8: one view of 50 whose division fit
+    was refused went to a fisheye fit 0.55 m off, its pinhole fit 0.30 m).
+    """
+    k = intrinsics
+    if not len(pixels):
+        return False
+    a = (pixels[:, 0] - k.u0) / k.fx
+    b = (pixels[:, 1] - k.v0) / k.fy
+    return float(np.max(a * a + b * b)) >= FISHEYE_MIN_RADIUS ** 2
+
+
+def _fisheye_alone(points, pixels, pinhole_cold, pinhole: CameraModel, sigmas, image_size,
+                   threshold, robust_loss, loss_scale_px, rng):
+    """
+    Return auto's fisheye1 fit where no plumb_bob k1 fit was found at all, or None.
+
+    Kept when the pinhole cold start (``pinhole_cold()``) is refused, or when the nested F
+    test at SELECTION_ALPHA against it on the fisheye fit's inliers says the lens pays (the
+    equidistant lens with k1 = 0 is no pinhole camera, so the pair is not nested: the test
+    weighs one more parameter against the residuals it removes). Only with more than
+    On a wide view only (``_wide_view``).
+    """
+    model = make_fisheye_model(pinhole, 'fisheye1')
+    try:
+        lens = fit_distorted(points, pixels, model, sigmas, None, image_size, threshold,
+                             robust_loss, loss_scale_px, rng)
+    except (ConvergenceError, np.linalg.LinAlgError, ArithmeticError):
+        return None
+    if not _wide_view(pixels[np.asarray(lens.inliers, dtype=bool)], lens.intrinsics):
+        return None
+    plain = pinhole_cold()
+    if plain is not None:
+        stat, critical = _nested_test(points, pixels, plain, pinhole, lens, model, sigmas)
+        if not stat > critical:
+            return None
+        lens = replace(lens, distortion=replace(lens.distortion, statistic=stat,
+                                                threshold=critical))
+    return _fisheye_k2(points, pixels, lens, pinhole, sigmas, image_size, threshold,
+                       robust_loss, loss_scale_px, rng)
+
+
+def _fisheye_k2(points, pixels, lens, pinhole: CameraModel, sigmas, image_size, threshold,
+                robust_loss, loss_scale_px, rng):
+    """Return the fisheye2 fit from auto's fisheye1 fit ``lens`` where k2 pays, else lens."""
+    one, rich = make_fisheye_model(pinhole, 'fisheye1'), make_fisheye_model(pinhole, 'fisheye2')
+    try:
+        second = fit_distorted(points, pixels, rich, sigmas, lens.as_candidate(), image_size,
+                               threshold, robust_loss, loss_scale_px, rng)
+    except (ConvergenceError, np.linalg.LinAlgError, ArithmeticError):
+        return lens
+    stat, critical = _nested_test(points, pixels, lens, one, second, rich, sigmas,
+                                  K2_SELECTION_ALPHA)
+    if not stat > critical:
+        return lens
+    return replace(second, distortion=replace(second.distortion, statistic=stat,
+                                              threshold=critical))
 
 
 def _weighted_rss(residuals: np.ndarray, mask: np.ndarray, sigmas) -> float:
