@@ -126,7 +126,7 @@ LOCALIZER_PARAMETERS = (
                   'k1), radial2 (k1, k2) or auto (only where a test on the residuals says it '
                   'pays; tracking then carries k1 and k2; motion free only), or fisheye1 / '
                   'fisheye2 (equidistant k1 / k1, k2, published as CameraInfo equidistant; '
-                  'frame mode only).',
+                  'auto may choose it on a wide view plumb_bob cannot follow).',
                   choices=('none', 'radial1', 'radial2', 'auto', 'fisheye1', 'fisheye2'),
                   read_only=True),
     ParameterSpec('distortion_model', 'plumb_bob', 'Model of distortion_coefficients: '

@@ -17,6 +17,7 @@ from .core.association.index import InvariantIndex
 from .core.cameras import make_camera_model
 from .core.candidate import Candidate, Intrinsics
 from .core.errors import LocalizationError
+from .core.fisheye import FisheyeIntrinsics
 from .core.frame_covariance import FrameCovariance
 from .core.internals_prior import InternalsPrior
 from .core.pose import PoseEstimate, solve_pose
@@ -499,7 +500,8 @@ class LocalizerPipeline:
         elif result.estimate is not None and isinstance(result.estimate.intrinsics,
                                                         RadialIntrinsics):
             result.distortion = result.estimate.intrinsics.plumb_bob
-        elif result.estimate is not None and hasattr(result.estimate.intrinsics, 'camera_info'):
+        elif result.estimate is not None and isinstance(result.estimate.intrinsics,
+                                                        FisheyeIntrinsics):
             result.distortion_model, result.distortion = result.estimate.intrinsics.camera_info
         return result
 
@@ -696,7 +698,7 @@ class LocalizerPipeline:
         cam = points @ candidate.rotation.T + candidate.translation
         depth = cam[:, 2]
         with np.errstate(divide='ignore', invalid='ignore'):
-            if isinstance(k, RadialIntrinsics) or hasattr(k, 'distort'):  # core.fisheye too
+            if isinstance(k, (RadialIntrinsics, FisheyeIntrinsics)):
                 du, dv = (project_distorted(points, candidate.rotation,
                                             candidate.translation, k) - pixels).T
             else:
