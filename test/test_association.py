@@ -537,3 +537,52 @@ def test_a_known_pose_proposes_and_the_cold_start_tests_verify():
     result = cold_start.verify_from_pose(index, frame.pixels, frame.image_size, far)
     assert result.status == 'not_found' and result.pose is None
     assert np.all(result.association == -1)
+
+
+def test_the_wide_rematch_keeps_true_landmarks_that_project_close_together():
+    # Bench room (seed 19, M = 1,000), frames 5 and 12: two true landmarks project within
+    # the wide rematch's 3 thresholds of each other, the unique rule dropped both and the
+    # verification refused even from the true camera (8-9 matches kept, 10 needed). The
+    # mutual nearest pairs it falls back to keep them; the final fit's tests still apply.
+    rng = np.random.default_rng(19)
+    scale = np.sqrt(10.0)
+    room = (ROOM[0] * scale, ROOM[1] * scale, ROOM[2])
+    positions = room_map(rng, 1000, room)
+    index = build_index(np.arange(1000), positions)
+    frames = [anonymous_frame(rng, positions, room=room) for _ in range(13)]
+    for number in (5, 12):
+        frame = frames[number]
+        result = cold_start.verify_from_pose(index, frame.pixels, frame.image_size,
+                                             frame.camera, rng=np.random.default_rng(number))
+        assert result.status == 'localized', number
+        matched = result.association >= 0
+        assert np.count_nonzero(matched) >= 10
+        assert np.array_equal(result.association[matched], frame.truth_index[matched])
+        bound = cramer_rao_bound(frame.camera, positions[frame.truth_index[
+            frame.truth_index >= 0]], 1.0)
+        error = np.linalg.norm(result.pose.camera_position - frame.camera.camera_position)
+        assert error < 3.0 * bound.position_rms
+
+
+def test_the_eliminated_homography_is_the_least_squares_one_of_all_eight_unknowns():
+    # The closed-form elimination against the 8 x 8 normal equations of the DLT
+    # (H_33 = 1, source coordinates centred) on noisy pairs, at any offset of the source.
+    rng = np.random.default_rng(3)
+    source = rng.uniform(-2.0, 2.0, (200, 5, 2)) + rng.uniform(-5.0, 5.0, (200, 1, 2))
+    truth = np.eye(3) + 0.3 * rng.standard_normal((200, 3, 3))
+    truth[:, 2, :2] *= 0.1
+    ones = np.concatenate((source, np.ones((200, 5, 1))), axis=2)
+    image = np.einsum('hij,hkj->hki', truth, ones)
+    target = image[..., :2] / image[..., 2:] + 0.01 * rng.standard_normal((200, 5, 2))
+    got = cold_start._five_point_homographies(source, target)
+    for h, src, dst in zip(got, source, target):
+        mean = src.mean(axis=0)
+        x, y = (src - mean).T
+        u, v = dst.T
+        zero, one = np.zeros(5), np.ones(5)
+        a = np.vstack((np.column_stack((x, y, one, zero, zero, zero, -u * x, -u * y)),
+                       np.column_stack((zero, zero, zero, x, y, one, -v * x, -v * y))))
+        solution = np.linalg.lstsq(a, np.concatenate((u, v)), rcond=None)[0]
+        shift = np.array([[1.0, 0.0, -mean[0]], [0.0, 1.0, -mean[1]], [0.0, 0.0, 1.0]])
+        want = np.append(solution, 1.0).reshape(3, 3) @ shift
+        assert np.allclose(h, want, rtol=1e-9, atol=1e-9)

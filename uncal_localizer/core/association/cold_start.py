@@ -33,9 +33,10 @@ Planar motion (the mount known): the pair search of ``planar`` runs first (two d
 imaging two nearby landmarks fix x, y, yaw and f; no complete stored group is needed),
 its hypotheses ranked by rough support at finer gates (PAIR_RANK_GATES) and verified by
 the same ``_Checker``; the five-point search above gets the time it leaves. The
-verification's wide rematch falls back to mutual nearest pairs (PLANAR_MUTUAL_GATE), its
-rounds before the final fit need min_inliers only (not MAX_CLUTTER_SHARE's bar), and the
-final pose is extended (``_Checker._extended``) before it is tested.
+verification's rounds before the final fit need min_inliers only (not
+MAX_CLUTTER_SHARE's bar), and the final pose is extended (``_Checker._extended``) before
+it is tested. Under both motions the wide rematch falls back to mutual nearest pairs
+(MUTUAL_GATE).
 MIN_OFF_PLANE holds under planar motion too: with it relaxed to 0 (the mount fixes the
 one-parameter family of one plane) 2 of the 3 poses it newly accepted had a wrong match
 (bench rooms, seeds 19-21, M = 100 and 1,000, 3 s budget).
@@ -107,15 +108,17 @@ AMBIGUITY_SLACK = 1
 # them, a wrong association still fits (bench rooms: fx 1040 for a true 460 px, 3.4 m off).
 MIN_OFF_PLANE = 3
 REMATCH_GATES = (3.0, 1.0, 1.0)  # x inlier_threshold_px: the rematch rounds
-# Planar motion: a rematch round wider than this (x inlier_threshold_px) whose unique
-# matches are fewer than min_inliers matches mutual nearest pairs instead. In a dense view
-# two true landmarks often project within the wide round's 3 thresholds of each other and
-# the unique rule drops both (bench rooms, seed 21, M = 1,000: 6 of 12 true matches of a
-# rough pose 2 px off dropped, the frame refused). Mutual matching in every wide round
-# also took a clutter detection next to a true one in a frame the unique rule localized
-# right (seed 19, M = 1,000): hence only as the fallback. The rounds at the inlier
-# threshold keep the unique rule.
-PLANAR_MUTUAL_GATE = 1.0
+# A rematch round wider than this (x inlier_threshold_px) whose unique matches are fewer
+# than the round's bar matches mutual nearest pairs instead. In a dense view two true
+# landmarks often project within the wide round's 3 thresholds of each other and the
+# unique rule drops both (bench rooms, M = 1,000, planar motion, seed 21: 6 of 12 true
+# matches of a rough pose 2 px off dropped, the frame refused; 6-DOF, seed 19, frames 5
+# and 12: 8 and 9 of 11-12 true matches kept from the TRUE camera, refused, while the
+# rounds at the inlier threshold then found 10 unique ones). Mutual matching in every
+# wide round also took a clutter detection next to a true one in a frame the unique rule
+# localized right (planar, seed 19, M = 1,000): hence only as the fallback. The rounds at
+# the inlier threshold keep the unique rule, and the final fit its tests.
+MUTUAL_GATE = 1.0
 EXTEND_GATE = 3.0  # x inlier_threshold_px: the accepted pose's last rematch (``_extended``)
 # The camera models of the first fit and of the fit after each rematch. The first matches
 # lie mostly on the group's plane, where free internals leave a one-parameter family of
@@ -252,8 +255,7 @@ class _Accepted:
         return int(np.count_nonzero(self.association >= 0))
 
 
-def _five_point_homographies(source: np.ndarray, target: np.ndarray,
-                             chunk: int = 16384) -> np.ndarray:
+def _five_point_homographies(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     """
     Return (h, 3, 3) least-squares homographies taking ``source`` (h, 5, 2) to ``target``.
 
@@ -263,30 +265,50 @@ def _five_point_homographies(source: np.ndarray, target: np.ndarray,
     focal length, was 1-3.5 m off and explained 5-6 detections; with all five pairs
     0.03-0.6 m and 11-12). Linear (DLT with H_33 = 1) in coordinates centred on each
     group's source centroid, which lies in front of the camera (so H_33 != 0 there).
+
+    The 10 equations in 8 unknowns are solved by elimination, not as an 8 x 8 system: the
+    equations of u are P h1 = u + D_u Q g and those of v P h2 = v + D_v Q g, with
+    P = [x y 1] the centred source points, Q = [x y], D_u = diag(u) and g = (h31, h32).
+    For a given g, h1 and h2 are P's least-squares solutions, leaving the residuals
+    -M (u + D_u Q g) and -M (v + D_v Q g) (M: the projector off P's columns); g is then
+    a 2 x 2 least-squares problem. The same minimiser as the normal equations of all 8
+    unknowns (to rounding), in closed form on (5, h) arrays: np.linalg.solve on the
+    8 x 8 systems was a sixth of a cold start's generation at M = 1,000.
     """
-    count = len(source)
-    out = np.empty((count, 3, 3))
-    for lo in range(0, count, chunk):
-        src, dst = source[lo:lo + chunk], target[lo:lo + chunk]
-        mean = src.mean(axis=1)
-        x, y = (src - mean[:, None, :]).transpose(2, 0, 1)  # (c, 5) each
-        u, v = dst[:, :, 0], dst[:, :, 1]
-        zero, one = np.zeros_like(x), np.ones_like(x)
-        rows_u = np.stack((x, y, one, zero, zero, zero, -u * x, -u * y), axis=2)
-        rows_v = np.stack((zero, zero, zero, x, y, one, -v * x, -v * y), axis=2)
-        a = np.concatenate((rows_u, rows_v), axis=1)  # (c, 10, 8)
-        b = np.concatenate((u, v), axis=1)  # (c, 10)
-        at = a.transpose(0, 2, 1)
-        with np.errstate(invalid='ignore', over='ignore'):
-            try:
-                h = np.linalg.solve(np.matmul(at, a), np.matmul(at, b[:, :, None]))[:, :, 0]
-            except np.linalg.LinAlgError:  # a singular system in the chunk: one by one
-                h = np.stack([np.linalg.lstsq(m, r, rcond=None)[0] for m, r in zip(a, b)])
-        centred = np.concatenate((h, np.ones((len(h), 1))), axis=1).reshape(-1, 3, 3)
-        shift = np.broadcast_to(np.eye(3), (len(h), 3, 3)).copy()
-        shift[:, :2, 2] = -mean
-        out[lo:lo + chunk] = np.matmul(centred, shift)
-    return out
+    src, dst = np.asarray(source, dtype=float), np.asarray(target, dtype=float)
+    mean = src.mean(axis=1)
+    # (5, h) layout: the sums over the five points are then four vector additions.
+    x, y = np.ascontiguousarray((src - mean[:, None, :]).transpose(2, 1, 0))
+    u, v = np.ascontiguousarray(dst.transpose(2, 1, 0))
+    sxx, sxy, syy = (x * x).sum(axis=0), (x * y).sum(axis=0), (y * y).sum(axis=0)
+    with np.errstate(invalid='ignore', over='ignore', divide='ignore'):
+        det = sxx * syy - sxy * sxy
+
+        def solve(w: np.ndarray) -> tuple:
+            # P's least-squares coefficients of w (x, y centred: the mean is apart).
+            a, b = (x * w).sum(axis=0), (y * w).sum(axis=0)
+            return (syy * a - sxy * b) / det, (sxx * b - sxy * a) / det, w.mean(axis=0)
+
+        def off(w: np.ndarray) -> np.ndarray:
+            cx, cy, c1 = solve(w)
+            return w - c1 - cx * x - cy * y  # M w
+
+        ux, uy, ru, vx, vy, rv = (off(w) for w in (u * x, u * y, u, v * x, v * y, v))
+        n11 = (ux * ux + vx * vx).sum(axis=0)
+        n12 = (ux * uy + vx * vy).sum(axis=0)
+        n22 = (uy * uy + vy * vy).sum(axis=0)
+        r1 = -(ux * ru + vx * rv).sum(axis=0)
+        r2 = -(uy * ru + vy * rv).sum(axis=0)
+        nd = n11 * n22 - n12 * n12
+        g1, g2 = (n22 * r1 - n12 * r2) / nd, (n11 * r2 - n12 * r1) / nd
+        h11, h12, h13 = solve(u * (1.0 + g1 * x + g2 * y))
+        h21, h22, h23 = solve(v * (1.0 + g1 * x + g2 * y))
+        # Undo the centring: H [[1, 0, -mx], [0, 1, -my], [0, 0, 1]].
+        mx, my = mean[:, 0], mean[:, 1]
+        out = np.stack((h11, h12, h13 - h11 * mx - h12 * my,
+                        h21, h22, h23 - h21 * mx - h22 * my,
+                        g1, g2, 1.0 - g1 * mx - g2 * my), axis=1)
+    return out.reshape(-1, 3, 3)
 
 
 def _rough_poses(index: InvariantIndex, pixels: np.ndarray, key_rows: np.ndarray,
@@ -403,24 +425,31 @@ def _rough_support(index: InvariantIndex, pixels: np.ndarray, groups: np.ndarray
                                                                    len(index.positions)))
     if landmarks is not None:
         nearby = nearby[:, :landmarks]
-    positions32 = index.positions.astype(np.float32)
+    # (m, h) layout: one row per nearby landmark, so that the products and the OR over
+    # the landmarks are operations on whole rows (a batched 3 x 3 matmul and a reduction
+    # over a short inner axis had been two thirds of the time).
+    coords32 = [np.ascontiguousarray(index.positions[:, k], dtype=np.float32)
+                for k in range(3)]
+    masks = np.vstack((table.reshape(-1, words), np.zeros((1, words), np.uint64)))
+    outside = rows_n * cols_n
     per = max(1, chunk_cells // max(1, nearby.shape[1]))
     for lo in range(0, count, per):
         sl = slice(lo, min(count, lo + per))
-        # Pixels in cell units: rows of R scaled by f / cell, centre folded into the shift.
+        near = np.ascontiguousarray(nearby[groups[sl]].T)  # (m, h)
+        points = [c[near] for c in coords32]
         rot = rotation[sl].astype(np.float32)
-        cam = np.matmul(positions32[nearby[groups[sl]]], rot.transpose(0, 2, 1)) + translation[
-            sl, None, :].astype(np.float32)
-        z = cam[:, :, 2]
+        shift = translation[sl].astype(np.float32)
+        cam = [points[0] * rot[:, k, 0] + points[1] * rot[:, k, 1] + points[2] * rot[:, k, 2]
+               + shift[:, k] for k in range(3)]
+        z = cam[2]
         front = z > 1e-6
-        fz = (f[sl, None] / cell).astype(np.float32) / np.where(front, z, np.float32(1.0))
-        cu = np.floor(cam[:, :, 0] * fz + np.float32(centre[0] / cell))
-        cv = np.floor(cam[:, :, 1] * fz + np.float32(centre[1] / cell))
+        # Pixels in cell units: f / cell over the depth, the centre folded into the shift.
+        fz = (f[sl] / cell).astype(np.float32) / np.where(front, z, np.float32(1.0))
+        cu = np.floor(cam[0] * fz + np.float32(centre[0] / cell))
+        cv = np.floor(cam[1] * fz + np.float32(centre[1] / cell))
         inside = front & (cu >= 0) & (cu < cols_n) & (cv >= 0) & (cv < rows_n)
-        flat = np.where(inside, cv * cols_n + cu, rows_n * cols_n).astype(np.int64)
-        masks = table.reshape(-1, words)
-        masks = np.vstack((masks, np.zeros((1, words), np.uint64)))[flat]  # (h, m, words)
-        hit = np.bitwise_or.reduce(masks, axis=1)  # (h, words)
+        flat = np.where(inside, cv * cols_n + cu, outside).astype(np.int64)
+        hit = np.bitwise_or.reduce(masks[flat], axis=0)  # (h, words)
         support[sl] = np.unpackbits(hit.view(np.uint8), axis=1).sum(axis=1)
     support[~valid] = 0
     return support
@@ -737,7 +766,6 @@ def _query_hypotheses(index: InvariantIndex, keys: _ImageKeys, pick: np.ndarray,
     that the ball around their gate holds most stored keys, and checking those one group
     at a time was most of the lookup). The hits are then checked exactly.
     """
-    found_rows, found_groups = [], []
     lower_tail, upper_tail = tails
     gates = np.array([0.0] + [_chi2_gate(upper_tail, k) for k in range(1, 6)])
     floors = np.zeros(6) if lower_tail is None else np.array(
@@ -746,7 +774,7 @@ def _query_hypotheses(index: InvariantIndex, keys: _ImageKeys, pick: np.ndarray,
     shrink = np.sqrt(gates / np.array([1.0] + [_lookup_chi2(k) for k in range(1, 6)]))
     align_gate = _lookup_chi2(2)
     inverse = _inverse_2x2(keys.feature_covariance)
-    hits_of = {}
+    found_hits, found_keys, found_distance = [], [], []
     for hull in np.unique(keys.hulls[pick]):
         hull = int(hull)
         if hull not in index.trees:
@@ -783,34 +811,38 @@ def _query_hypotheses(index: InvariantIndex, keys: _ImageKeys, pick: np.ndarray,
         exact = np.einsum('hi,hij,hj->h', delta, weight[column], delta)
         inside = (exact < gates[hull]) & (exact >= floors[hull])
         stored, column, exact = stored[inside], column[inside], exact[inside]
-        by_column = np.argsort(column, kind='stable')
-        bounds = np.searchsorted(column[by_column], np.arange(len(chosen) + 1))
-        for c, u in enumerate(chosen.tolist()):
-            part = by_column[bounds[c]:bounds[c + 1]]
-            hits_of[u] = (members[stored[part]], exact[part])
-    for u in pick.tolist():
-        if u not in hits_of:
-            continue
-        hits, key_distance = hits_of[u]
-        if not len(hits):
-            continue
-        # Align: the image order whose (I1, I2) is nearest the stored group's, same signs.
-        rows = keys.orders[u][keys.orders[u] >= 0]  # (o,)
-        stored = index.group_features[hits]  # (h, 4)
-        diff = stored[:, None, :2] - keys.features[rows][None, :, :2]  # (h, o, 2)
-        distance = np.einsum('hoi,oij,hoj->ho', diff, inverse[rows], diff)
-        same_signs = np.all(stored[:, None, 2:] == keys.features[rows][None, :, 2:], axis=2)
-        distance = np.where(same_signs & np.isfinite(distance), distance, np.inf)
-        best = np.argmin(distance, axis=1)
-        keep = distance[np.arange(len(best)), best] < align_gate
-        # (A geometric-hashing vote over the pairs ranked the true hypotheses lower on the
-        # bench rooms: it is not used.)
-        order = np.flatnonzero(keep)[np.argsort(key_distance[keep], kind='stable')]
-        found_rows.append(rows[best[order]])
-        found_groups.append(hits[order])
-    if not found_rows:
+        found_hits.append(members[stored])
+        found_keys.append(chosen[column])
+        found_distance.append(exact)
+    if not found_hits:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    return np.concatenate(found_rows), np.concatenate(found_groups)
+    hits = np.concatenate(found_hits)
+    owner = np.concatenate(found_keys)
+    key_distance = np.concatenate(found_distance)
+    # Align: per hit, the image order of its group whose (I1, I2) is nearest the stored
+    # group's, with the same signs (all hits at once; the orders -1 padded, never chosen).
+    rows = keys.orders[owner]  # (h, 12)
+    padded = rows < 0
+    rows = np.where(padded, 0, rows)
+    stored = index.group_features[hits]  # (h, 4)
+    image = keys.features[rows]  # (h, 12, 4)
+    inv = inverse[rows]  # (h, 12, 2, 2)
+    d0 = stored[:, None, 0] - image[..., 0]
+    d1 = stored[:, None, 1] - image[..., 1]
+    with np.errstate(invalid='ignore', over='ignore'):
+        distance = (d0 * (inv[..., 0, 0] * d0 + inv[..., 0, 1] * d1)
+                    + d1 * (inv[..., 1, 0] * d0 + inv[..., 1, 1] * d1))
+    same_signs = (stored[:, None, 2] == image[..., 2]) & (stored[:, None, 3] == image[..., 3])
+    distance = np.where(same_signs & ~padded & np.isfinite(distance), distance, np.inf)
+    best = np.argmin(distance, axis=1)
+    keep = np.flatnonzero(distance[np.arange(len(best)), best] < align_gate)
+    # (A geometric-hashing vote over the pairs ranked the true hypotheses lower on the
+    # bench rooms: it is not used.)
+    # Image groups in the order of ``pick``, each one's hits by key distance (stable).
+    position = np.empty(int(pick.max(initial=-1)) + 1, dtype=np.int64)
+    position[pick] = np.arange(len(pick))
+    keep = keep[np.lexsort((key_distance[keep], position[owner[keep]]))]
+    return rows[keep, best[keep]], hits[keep]
 
 
 @dataclass(frozen=True)
@@ -1074,8 +1106,7 @@ class _Checker:
             # A fit of the first matches can predict the others a few thresholds off:
             # match wide first, then at the inlier threshold.
             association = _guided(camera, positions, pixels, gate * self.threshold, self.tree)
-            if (self.mount is not None and gate > PLANAR_MUTUAL_GATE
-                    and np.count_nonzero(association >= 0) < bar):
+            if gate > MUTUAL_GATE and np.count_nonzero(association >= 0) < bar:
                 association = _guided(camera, positions, pixels, gate * self.threshold,
                                       self.tree, mutual=True)
             if np.count_nonzero(association >= 0) < bar:

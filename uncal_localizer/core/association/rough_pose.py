@@ -68,6 +68,9 @@ def _own_errors(cam: np.ndarray, focal: np.ndarray, image: np.ndarray) -> np.nda
     """Return ``own_errors`` of the points in camera coordinates ``cam`` (h, k, 3)."""
     with np.errstate(invalid='ignore', over='ignore', divide='ignore'):
         z = cam[..., 2]
-        error = np.sqrt(((focal[:, None, None] * cam[..., :2] / z[..., None] - image) ** 2)
-                        .sum(axis=2)).max(axis=1)
+        f = focal[:, None]
+        du = f * cam[..., 0] / z - image[..., 0]
+        dv = f * cam[..., 1] / z - image[..., 1]
+        # The largest squared distance, then its root (the root is monotone).
+        error = np.sqrt((du * du + dv * dv).max(axis=1))
     return np.where(np.all(z > 0.0, axis=1) & ~np.isnan(error), error, np.inf)
