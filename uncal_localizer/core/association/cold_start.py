@@ -380,20 +380,35 @@ def _poses(index: InvariantIndex, groups: np.ndarray, hc: np.ndarray, solvable: 
 def _plane_poses(src: np.ndarray, hc: np.ndarray, solvable: np.ndarray, f: np.ndarray,
                  origins: np.ndarray, bases: np.ndarray) -> tuple:
     """Return ``_poses``' tuple for plane coords ``src`` (h, 5, 2) of planes (origin, basis)."""
-    m = hc.copy()
-    m[:, :2, :] /= f[:, None, None]
-    scale = 2.0 / (np.linalg.norm(m[:, :, 0], axis=1) + np.linalg.norm(m[:, :, 1], axis=1))
-    depth = (np.einsum('hkj,hj->hk', src, m[:, 2, :2]) + m[:, 2, 2:3]) * scale[:, None]
+    # Component arrays (h,) rather than batched 3 x 3 products: a third of the time.
+    (m00, m01, m02), (m10, m11, m12) = (hc[:, i, :].T / f for i in range(2))
+    m20, m21, m22 = hc[:, 2, :].T
+    scale = 2.0 / (np.sqrt(m00 * m00 + m10 * m10 + m20 * m20)
+                   + np.sqrt(m01 * m01 + m11 * m11 + m21 * m21))
+    depth = (src[:, :, 0] * m20[:, None] + src[:, :, 1] * m21[:, None] + m22[:, None]) * \
+        scale[:, None]
     flip = np.all(depth < 0.0, axis=1)
     valid = solvable & (flip | np.all(depth > 0.0, axis=1))
     scale = np.where(flip, -scale, scale)
-    r1, r2, t = (m[:, :, k] * scale[:, None] for k in range(3))
-    r1 = r1 / np.linalg.norm(r1, axis=1, keepdims=True)
-    r2 = r2 - np.sum(r1 * r2, axis=1, keepdims=True) * r1
-    r2 = r2 / np.linalg.norm(r2, axis=1, keepdims=True)
-    rp = np.stack((r1, r2, np.cross(r1, r2)), axis=2)
-    rotation = np.matmul(rp, bases)
-    translation = t - np.einsum('hij,hj->hi', rotation, origins)
+    r1 = [m00 * scale, m10 * scale, m20 * scale]
+    r2 = [m01 * scale, m11 * scale, m21 * scale]
+    t = np.column_stack((m02 * scale, m12 * scale, m22 * scale))
+    norm = np.sqrt(r1[0] * r1[0] + r1[1] * r1[1] + r1[2] * r1[2])
+    r1 = [c / norm for c in r1]
+    dot = r1[0] * r2[0] + r1[1] * r2[1] + r1[2] * r2[2]
+    r2 = [c - dot * d for c, d in zip(r2, r1)]
+    norm = np.sqrt(r2[0] * r2[0] + r2[1] * r2[1] + r2[2] * r2[2])
+    r2 = [c / norm for c in r2]
+    r3 = [r1[1] * r2[2] - r1[2] * r2[1], r1[2] * r2[0] - r1[0] * r2[2],
+          r1[0] * r2[1] - r1[1] * r2[0]]
+    # R = [r1 r2 r3] @ basis, t_world = t - R @ origin.
+    b = [[bases[:, k, j] for j in range(3)] for k in range(3)]
+    rows = [[r1[i] * b[0][j] + r2[i] * b[1][j] + r3[i] * b[2][j] for j in range(3)]
+            for i in range(3)]
+    rotation = np.stack([np.stack(row, axis=1) for row in rows], axis=1)
+    translation = t - np.column_stack([
+        row[0] * origins[:, 0] + row[1] * origins[:, 1] + row[2] * origins[:, 2]
+        for row in rows])
     return rotation, translation, f, valid
 
 

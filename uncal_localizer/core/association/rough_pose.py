@@ -32,17 +32,19 @@ def resolved_translations(rotation: np.ndarray, focal: np.ndarray, points: np.nd
     point is not in front, NaN rows when the system is singular).
     """
     p = np.matmul(points, rotation.transpose(0, 2, 1))  # (h, k, 3) = R X
-    u, v = image[..., 0], image[..., 1]
-    f = focal[:, None]
+    # (k, h) layout for the sums over the k points (a short inner axis is slow to reduce).
+    u, v = np.ascontiguousarray(image.transpose(2, 1, 0))
+    px, py, pz = np.ascontiguousarray(p.transpose(2, 1, 0))
+    f = focal
     k = points.shape[1]
-    ru = u * p[..., 2] - f * p[..., 0]  # right-hand sides of the u equations
-    rv = v * p[..., 2] - f * p[..., 1]
+    ru = u * pz - f * px  # right-hand sides of the u equations
+    rv = v * pz - f * py
     with np.errstate(invalid='ignore', over='ignore', divide='ignore'):
         a = k * focal * focal
-        c, d = focal * u.sum(axis=1), focal * v.sum(axis=1)
-        e = (u * u + v * v).sum(axis=1)
-        b1, b2 = focal * ru.sum(axis=1), focal * rv.sum(axis=1)
-        b3 = -(u * ru + v * rv).sum(axis=1)
+        c, d = focal * u.sum(axis=0), focal * v.sum(axis=0)
+        e = (u * u + v * v).sum(axis=0)
+        b1, b2 = focal * ru.sum(axis=0), focal * rv.sum(axis=0)
+        b3 = -(u * ru + v * rv).sum(axis=0)
         # Rows 1-2 give t_x, t_y in t_z; row 3 then t_z. The pivot is k f^2 times the
         # image points' scatter about their mean: zero only when they coincide.
         pivot = e - (c * c + d * d) / a
