@@ -380,7 +380,8 @@ def _poses(index: InvariantIndex, groups: np.ndarray, hc: np.ndarray, solvable: 
 def _plane_poses(src: np.ndarray, hc: np.ndarray, solvable: np.ndarray, f: np.ndarray,
                  origins: np.ndarray, bases: np.ndarray) -> tuple:
     """Return ``_poses``' tuple for plane coords ``src`` (h, 5, 2) of planes (origin, basis)."""
-    # Component arrays (h,) rather than batched 3 x 3 products: a third of the time.
+    # Component arrays (h,) rather than batched 3 x 3 products: half the time (equal to
+    # rounding).
     (m00, m01, m02), (m10, m11, m12) = (hc[:, i, :].T / f for i in range(2))
     m20, m21, m22 = hc[:, 2, :].T
     scale = 2.0 / (np.sqrt(m00 * m00 + m10 * m10 + m20 * m20)
@@ -441,8 +442,8 @@ def _rough_support(index: InvariantIndex, pixels: np.ndarray, groups: np.ndarray
     if landmarks is not None:
         nearby = nearby[:, :landmarks]
     # (m, h) layout: one row per nearby landmark, so that the products and the OR over
-    # the landmarks are operations on whole rows (a batched 3 x 3 matmul and a reduction
-    # over a short inner axis had been two thirds of the time).
+    # the landmarks are operations on whole rows (the same counts, 15 % faster than the
+    # batched 3 x 3 products on (h, m, 3) at M = 1,000).
     coords32 = [np.ascontiguousarray(index.positions[:, k], dtype=np.float32)
                 for k in range(3)]
     masks = np.vstack((table.reshape(-1, words), np.zeros((1, words), np.uint64)))
