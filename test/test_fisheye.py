@@ -1,5 +1,7 @@
 """Equidistant (fisheye) lens with unknown internals: model, solve_pose, CameraInfo, refusals."""
 
+import math
+
 import cv2
 from jacobians import numeric_jacobian
 import numpy as np
@@ -9,8 +11,9 @@ from uncal_localizer import solve_pose
 from uncal_localizer.core.cameras import make_camera_model
 from uncal_localizer.core.candidate import Candidate, Intrinsics
 from uncal_localizer.core.errors import LocalizationError
-from uncal_localizer.core.fisheye import (distort_normalised, FisheyeIntrinsics, project,
-                                          undistort_normalised, undistort_pixels, upgrade)
+from uncal_localizer.core.fisheye import (distort_normalised, FisheyeIntrinsics, monotonic,
+                                          project, undistort_normalised, undistort_pixels,
+                                          upgrade)
 from uncal_localizer.core.pose_radial import (DistortionUnobservableError,
                                               TooFewForDistortionError)
 from uncal_localizer.core.radial import (make_radial_model, project as radial_project,
@@ -260,3 +263,16 @@ def test_the_tracker_carries_the_fisheye_lens():
     centre = -rotation.T @ moved
     assert np.linalg.norm(result.camera_position - centre) < 0.01
     assert abs(result.intrinsics.k1 - k.k1) < 0.02 and abs(result.intrinsics.k2 - k.k2) < 0.02
+
+
+def test_a_lens_that_folds_back_inside_the_view_is_not_monotonic():
+    # d theta_d / d theta = 1 + 3 k1 theta^2 + 5 k2 theta^4 is positive at both ends of
+    # 0..1.4 rad for k1 = -0.6, k2 = 0.15, but dips below zero between them (theta_d goes
+    # 0.551 -> 0.536 -> 0.56): undistortion has two roots there. Once only the farthest
+    # landmark was checked.
+    points = np.array([[math.tan(1.4), 0.0, 1.0], [0.1, 0.0, 1.0]])
+    camera = Candidate(np.eye(3), np.zeros(3), FisheyeIntrinsics(300.0, 300.0, 320.0, 240.0))
+    folded = FisheyeIntrinsics(300.0, 300.0, 320.0, 240.0, k1=-0.6, k2=0.15)
+    assert not monotonic(folded, points, camera)
+    mild = FisheyeIntrinsics(300.0, 300.0, 320.0, 240.0, k1=-0.05, k2=0.01)
+    assert monotonic(mild, points, camera)

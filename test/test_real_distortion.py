@@ -9,7 +9,9 @@ figures measured on them (README) with margin.
 
 from pathlib import Path
 
+import numpy as np
 import pytest
+from rosbags.highlevel import AnyReader
 from uncal_localizer.tools import replay
 
 SEQUENCES = Path(__file__).resolve().parents[2] / 'shared' / 'data' / 'sequences'
@@ -25,7 +27,7 @@ SIZES = {'darien_wall': (1280, 1024), 'darien_stairs': (848, 800)}
 pytestmark = pytest.mark.skipif(not SEQUENCES.is_dir(), reason=f'{SEQUENCES} is absent')
 
 
-def _run(tmp_path, case: str, **values) -> replay.ReplayReport:
+def _run(tmp_path, case: str, out=None, **values) -> replay.ReplayReport:
     width, height = SIZES[case]
     values = {'image_width': width, 'image_height': height, **values}
     lines = ['/**:', '  ros__parameters:'] + [f'    {k}: {v}' for k, v in values.items()]
@@ -34,7 +36,7 @@ def _run(tmp_path, case: str, **values) -> replay.ReplayReport:
     folder = SEQUENCES / case
     report = replay.replay(replay.ReplayOptions(
         bag=str(folder / 'bag'), map_file=str(folder / 'map.yaml'), params_file=str(params),
-        ground_truth_topic='/ground_truth/pose'))
+        ground_truth_topic='/ground_truth/pose', out=out))
     print(case, values, replay.format_report(report))
     return report
 
@@ -77,7 +79,8 @@ def test_auto_chooses_the_fisheye_lens_on_the_fisheye(tmp_path):
     equidistant; before (ea8a686, plumb_bob and the division lens only) 76.3 %,
     0.021 / 0.118 m, NEES 4.3.
     """
-    report = _run(tmp_path, 'darien_stairs', mode='frame')
+    out = tmp_path / 'poses'
+    report = _run(tmp_path, 'darien_stairs', out=str(out), mode='frame')
     assert report.availability >= 0.79
     assert report.position_error_m.median < 0.014
     assert report.position_error_m.p95 < 0.105
@@ -86,6 +89,18 @@ def test_auto_chooses_the_fisheye_lens_on_the_fisheye(tmp_path):
     # Published as CameraInfo's equidistant: D = [k1, k2, 0, 0].
     assert all(len(pose.distortion) == 4 for pose in report.poses
                if pose.distortion_model == 'equidistant')
+    # The output bag's CameraInfo follows each pose's lens: the replay once sized its one
+    # encoder from the distortion setting (auto: plumb_bob, 5) and raised on the first
+    # equidistant pose.
+    with AnyReader([out]) as reader:
+        infos = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(
+            [c for c in reader.connections if c.topic == '/camera_info'])]
+    assert len(infos) == len(report.poses)
+    for pose, info in zip(report.poses, infos):
+        assert info.distortion_model == pose.distortion_model
+        assert np.allclose(info.d, pose.distortion_values())
+        assert len(info.d) == (4 if pose.distortion_model == 'equidistant' else 5)
+    assert {info.distortion_model for info in infos} == {'equidistant', 'plumb_bob'}
 
 
 @pytest.mark.parametrize('case,values,nees_mean,above', [

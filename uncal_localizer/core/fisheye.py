@@ -167,7 +167,17 @@ def monotonic(intrinsics: Intrinsics, points: np.ndarray, candidate: Candidate) 
     ab = cam[:, :2] / cam[:, 2:3]
     theta = math.atan(math.sqrt(float(np.max(np.einsum('ij,ij->i', ab, ab)))))
     t2 = theta * theta
-    return 1.0 + t2 * (3.0 * k1 + 5.0 * k2 * t2) > 0.0
+
+    def slope(s: float) -> float:
+        # d theta_d / d theta = 1 + 3 k1 theta^2 + 5 k2 theta^4, a quadratic in theta^2.
+        return 1.0 + s * (3.0 * k1 + 5.0 * k2 * s)
+
+    if slope(t2) <= 0.0:
+        return False
+    # Its minimum inside the range (k2 > 0, k1 < 0) may dip below zero even when both
+    # ends are positive: there theta_d folds back and undistortion has two roots.
+    inner = -3.0 * k1 / (10.0 * k2) if k2 > 0.0 else -1.0
+    return not (0.0 < inner < t2 and slope(inner) <= 0.0)
 
 
 @dataclass(frozen=True)

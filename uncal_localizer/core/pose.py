@@ -217,7 +217,10 @@ def _classify(result: RefineResult, base: np.ndarray, threshold: float, sigma2: 
     # not re-admitted.
     k = result.candidate.intrinsics
     limit = (PREDICTION_LIMIT * min(abs(k.fx), abs(k.fy))) ** 2
-    variance = sigma2 if math.isfinite(sigma2) and sigma2 > 0.0 else threshold * threshold
+    if math.isfinite(sigma2) and sigma2 > 0.0:
+        variance = sigma2
+    else:  # no scale estimated: the given sigmas' (L in px^2 then), else the threshold's
+        variance = 1.0 if known_scale else threshold * threshold
     untestable = (share <= 0.5) & (variance * largest > limit) & (
         ru * ru + rv * rv > threshold * threshold)
     excess = np.where(untestable, np.inf, excess)

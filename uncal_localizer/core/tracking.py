@@ -119,6 +119,10 @@ FINAL_STEP_RATE = 0.05
 # landmarks are inliers whose layout is this thick (smallest / largest singular value).
 DETERMINED_INLIER_SHARE = 0.8
 DETERMINED_THICKNESS = 0.1
+# Most equations the pixel noise pooled over earlier frames counts for when a track's
+# start weighs its own frame's residuals (``Tracker._map_start``): about two frames of
+# four tags, as the frame-mode covariance's prior (``core.frame_covariance``).
+START_PRIOR_DOF = 30.0
 # A fitted landmark's hat block is kept below this share of its pixel variance, so that its
 # residual covariance sigma^2 I - J_i P J_i^T stays positive (see _mahalanobis).
 HAT_LIMIT = 0.99
@@ -1429,11 +1433,29 @@ class Tracker:
                 continue
             if best is None or start.fit.cost < best.fit.cost:
                 best = start
+        if best is not None and sigmas is None and cfg.pixel_sigma_px is None and \
+                self._sigma_dof > 0.0:
+            weighed = self._map_start(points, pixels, sigmas, best.estimate, weigh_own=True)
+            if weighed is not None:
+                std = math.sqrt(max(np.max(np.diag(weighed.fit.covariance)[:3]), 0.0))
+                if std > cfg.max_init_position_std_m:
+                    failures.append(f'position std {std:.2f} m > max_init_position_std_m '
+                                    f"{cfg.max_init_position_std_m:g} at the frame's own "
+                                    'pixel noise')
+                    best = None
+                else:
+                    best = weighed
         self._start_failure = '' if best is not None else '; '.join(dict.fromkeys(failures))
         return best
 
-    def _map_start(self, points, pixels, sigmas, estimate: PoseEstimate) -> Optional['_Start']:
-        """Return the MAP start from one cold solve, or None when the solve fails."""
+    def _map_start(self, points, pixels, sigmas, estimate: PoseEstimate,
+                   weigh_own: bool = False) -> Optional['_Start']:
+        """
+        Return the MAP start from one cold solve, or None when the solve fails.
+
+        ``weigh_own``: with the pixel noise pooled from earlier frames, re-solve at the
+        posterior noise of the pool and this frame's residuals when that is larger.
+        """
         cfg = self.config
         n = len(points)
         inliers = np.asarray(estimate.inliers, dtype=bool)
@@ -1487,9 +1509,14 @@ class Tracker:
                 break
             # Unknown pixel noise: estimate it from this fit (RSS over the residual degrees
             # of freedom, 2 n - tr(hat)) and solve again with it, so the prior weighs right.
-            # With a noise pooled from earlier frames the frame's own estimate still wins
-            # when larger: a start that misfits its frame (real stairs, every id hidden,
-            # 7.5 Hz: 0.66-0.90 px against a pooled 0.15-0.18 px) is that much less sure.
+            # With a noise pooled from earlier frames (``weigh_own``, the chosen start
+            # only, so that the starts' costs compared at one noise) the frame still
+            # counts when it fits worse: the posterior of a prior of at most
+            # START_PRIOR_DOF equations at the pooled noise and this frame's residuals (a
+            # start fitting its frame to 0.66-0.90 px against a pooled 0.15-0.18 px, real
+            # stairs, every id hidden, 7.5 Hz, is that much less sure).
+            if known and not weigh_own:
+                break
             rss, hat = self._residual_dof(solved, inliers, base)
             if hat >= 2.0 * n_in:
                 if known:
@@ -1497,9 +1524,10 @@ class Tracker:
                 return None
             own = rss / (2.0 * n_in - hat)
             if known:
-                if own <= variances[0]:
+                prior_dof = min(self._sigma_dof, START_PRIOR_DOF)
+                sigma2 = (prior_dof * variances[0] + rss) / (prior_dof + 2.0 * n_in - hat)
+                if sigma2 <= variances[0]:
                     break
-                sigma2 = own
             else:
                 sigma2 = max(own, cfg.min_sigma_px ** 2)
                 pooled_rss, pooled_dof = rss, 2.0 * n_in - hat

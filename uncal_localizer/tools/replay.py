@@ -294,16 +294,25 @@ class OutputWriter:
     The messages are encoded straight to CDR by :class:`OutputEncoder` (byte-identical to
     rosbags' serialiser, some fifteen times faster), with the stamp of the detections and
     the map frame: PoseStamped and PoseWithCovarianceStamped of the camera optical frame,
-    CameraInfo with the estimated K, P = [K | 0], the lens's distortion model and D
-    (plumb_bob: estimated or zero; equidistant for distortion fisheye1 / fisheye2; a known
-    lens's own), identity R.
+    CameraInfo with the estimated K, P = [K | 0], each pose's distortion model and D
+    (plumb_bob: estimated or zero; equidistant where the fisheye lens was estimated, by
+    fisheye1 / fisheye2 or by auto; a known lens's own), identity R. One encoder per
+    (model, coefficient count) met, as ``auto`` may publish either model in one bag.
     """
 
-    def __init__(self, writer: BagWriter, map_frame: str, size: Optional[tuple],
-                 distortion_model: str = 'plumb_bob', distortion_count: int = 5):
+    def __init__(self, writer: BagWriter, map_frame: str, size: Optional[tuple]):
         self.writer = writer
         self.map_frame = map_frame
-        self.encoder = OutputEncoder(map_frame, size, distortion_model, distortion_count)
+        self.size = size
+        self.encoder = OutputEncoder(map_frame, size)
+        self._encoders = {('plumb_bob', 5): self.encoder}
+
+    def _encoder(self, model: str, count: int) -> OutputEncoder:
+        """Return the encoder of CameraInfo with ``model`` and ``count`` coefficients."""
+        key = (model, count)
+        if key not in self._encoders:
+            self._encoders[key] = OutputEncoder(self.map_frame, self.size, model, count)
+        return self._encoders[key]
 
     def write_association(self, log_time_ns: int, result: FrameResult) -> None:
         """Append the frame's association as a diagnostic_msgs/DiagnosticArray."""
@@ -330,9 +339,11 @@ class OutputWriter:
               POSE_STAMPED)
         write(COVARIANCE_TOPIC, log_time_ns, encoder.pose_with_covariance_stamped(
             sec, nanosec, values, pose.covariance.tolist()), POSE_WITH_COVARIANCE_STAMPED)
-        write(CAMERA_INFO_TOPIC, log_time_ns, encoder.camera_info(
-            sec, nanosec, pose.camera_matrix_values(), pose.projection_matrix_values(),
-            pose.distortion_values()), CAMERA_INFO)
+        d = pose.distortion_values()
+        info = self._encoder(pose.distortion_model if pose.distortion else 'plumb_bob', len(d))
+        write(CAMERA_INFO_TOPIC, log_time_ns, info.camera_info(
+            sec, nanosec, pose.camera_matrix_values(), pose.projection_matrix_values(), d),
+            CAMERA_INFO)
 
 
 def replay(options: ReplayOptions) -> ReplayReport:
@@ -364,13 +375,7 @@ def replay(options: ReplayOptions) -> ReplayReport:
             except FileExistsError as error:
                 raise ReplayInputError(f'{error} (use --overwrite)') from None
             with writer:
-                known = params['distortion_coefficients']
-                # An estimated fisheye lens is published as equidistant (D = [k1, k2, 0, 0]).
-                fisheye = not known and params['distortion'].startswith('fisheye')
-                outputs = OutputWriter(writer, params['map_frame'], image_size(params),
-                                       params['distortion_model'] if known else
-                                       'equidistant' if fisheye else 'plumb_bob',
-                                       len(known) if known else 4 if fisheye else 5)
+                outputs = OutputWriter(writer, params['map_frame'], image_size(params))
                 _run(reader, topic.name, decode, pipeline, report, outputs.write,
                      outputs.write_association if the_map.has_anonymous else None)
         else:
