@@ -276,3 +276,28 @@ def test_a_lens_that_folds_back_inside_the_view_is_not_monotonic():
     assert not monotonic(folded, points, camera)
     mild = FisheyeIntrinsics(300.0, 300.0, 320.0, 240.0, k1=-0.05, k2=0.01)
     assert monotonic(mild, points, camera)
+
+
+def test_auto_keeps_plumb_bob_for_a_wide_brown_lens():
+    # A wide Brown lens (f = 250 px, landmarks up to 60 degrees off axis, k1 = -0.2,
+    # k2 = 0.03) that plumb_bob k1 alone often cannot fit: auto once weighed the fisheye lens
+    # against k1 and the pinhole only and took it in 6 of 6 views, at about twice the
+    # error of k1, k2 (its RMS 0.65-1.09 px against 0.49-0.78 px).
+    rng = np.random.default_rng(0)
+    chosen = []
+    for _ in range(6):
+        theta = np.radians(rng.uniform(0.0, 60.0, 30))
+        phi = rng.uniform(0.0, 2.0 * np.pi, 30)
+        cam = np.column_stack((np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi),
+                               np.cos(theta))) * rng.uniform(1.0, 4.0, 30)[:, None]
+        rvec = rng.normal(size=3) * 0.3
+        rotation, _ = cv2.Rodrigues(rvec)
+        translation = rng.normal(size=3)
+        world = (cam - translation) @ rotation
+        matrix = np.array([[250.0, 0.0, 424.0], [0.0, 250.0, 400.0], [0.0, 0.0, 1.0]])
+        pixels, _ = cv2.projectPoints(world.reshape(-1, 1, 3), rvec, translation, matrix,
+                                      np.array([-0.2, 0.03, 0.0, 0.0, 0.0]))
+        pixels = pixels.reshape(-1, 2) + rng.normal(scale=0.5, size=(30, 2))
+        estimate = solve_pose(world, pixels, distortion='auto', image_size=SIZE, rng=1)
+        chosen.append(estimate.distortion.model)
+    assert chosen.count('radial2') >= 5, chosen

@@ -676,7 +676,8 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
         lens = _fisheye_alone(points, pixels, pinhole_cold, pinhole, sigmas, image_size,
                               threshold, robust_loss, loss_scale_px, rng)
         if lens is not None:
-            return lens
+            return _plumb_bob_rival(points, pixels, lens, pinhole, sigmas, image_size,
+                                    threshold, robust_loss, loss_scale_px, rng)
     verdict = None
     if fit is not None and 2 * fit.num_inliers - model.n_parameters > K1_LAX_DOF:
         # Many landmarks and a k1 far beyond noise: the Wald test at the radial fit says
@@ -736,8 +737,10 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
             published = replace(out, distortion=replace(out.distortion, statistic=stat,
                                                         threshold=critical))
             if isinstance(chosen_model, FisheyeCameraModel):
-                return _fisheye_k2(points, pixels, published, pinhole, sigmas, image_size,
+                lens = _fisheye_k2(points, pixels, published, pinhole, sigmas, image_size,
                                    threshold, robust_loss, loss_scale_px, rng)
+                return _plumb_bob_rival(points, pixels, lens, pinhole, sigmas, image_size,
+                                        threshold, robust_loss, loss_scale_px, rng)
             screen, _ = radial_score(points, pixels, fit, pinhole, sigmas, terms=2)
             if not screen > chdtri(1, K2_SCREEN_ALPHA) or (
                     one_model is not model and 2 * fit.num_inliers - model.n_parameters - 1
@@ -901,6 +904,44 @@ def _fisheye_alone(points, pixels, pinhole_cold, pinhole: CameraModel, sigmas, i
                                                 threshold=critical))
     return _fisheye_k2(points, pixels, lens, pinhole, sigmas, image_size, threshold,
                        robust_loss, loss_scale_px, rng)
+
+
+def _plumb_bob_rival(points, pixels, lens, pinhole: CameraModel, sigmas, image_size,
+                     threshold, robust_loss, loss_scale_px, rng):
+    """
+    Return plumb_bob k1, k2 instead of auto's fisheye fit ``lens`` where it fits better.
+
+    The fisheye lens is weighed against plumb_bob k1 (and the pinhole) only; a wide lens of
+    Brown's model that k1 alone cannot fit then went to the equidistant lens at about
+    twice the error of k1, k2 (f = 250 px, 60 degrees off axis, k1 -0.2, k2 0.03: 7 against
+    3.5 mm, the fisheye's RMS 0.65-1.09 px against 0.49-0.78 px). Both refitted on the
+    fisheye fit's inliers: k1, k2 wins on a lower residual sum than fisheye2 (as many
+    coefficients), or than fisheye1 by SELECTION_ALPHA's chi2(1) point in residual variances.
+    """
+    rich = make_radial_model(pinhole, 'radial2')
+    k = lens.intrinsics
+    start = Candidate(lens.rotation, lens.translation,
+                      pinhole.coerce(Intrinsics(k.fx, k.fy, k.u0, k.v0)))
+    try:
+        rival = fit_distorted(points, pixels, rich, sigmas, start, image_size, threshold,
+                              robust_loss, loss_scale_px, rng)
+    except (ConvergenceError, np.linalg.LinAlgError, ArithmeticError):
+        return lens
+    if rival.num_inliers < lens.num_inliers:
+        return lens
+    mask = np.asarray(lens.inliers, dtype=bool)
+    mine = _rss_on(points, pixels, lens, make_fisheye_model(pinhole, lens.distortion.model),
+                   mask, sigmas)
+    theirs = _rss_on(points, pixels, rival, rich, mask, sigmas)
+    if mine is None or theirs is None or mine[1] <= 0:
+        return lens
+    margin = 0.0 if lens.distortion.model == 'fisheye2' else \
+        chdtri(1, SELECTION_ALPHA) * mine[0] / mine[1]
+    if not theirs[0] < mine[0] - margin:
+        return lens
+    return replace(rival, distortion=replace(rival.distortion,
+                                             statistic=lens.distortion.statistic,
+                                             threshold=lens.distortion.threshold))
 
 
 def _fisheye_k2(points, pixels, lens, pinhole: CameraModel, sigmas, image_size, threshold,
