@@ -160,3 +160,20 @@ def test_a_pose_explaining_one_detection_too_few_does_not_end_the_planar_search(
     assert result.status in ('localized', 'ambiguous'), result.status
     if result.status == 'localized':
         _assert_localized_right(frame, positions, result)
+
+
+def test_a_planar_search_cut_short_still_publishes_a_pose_of_two_beyond_the_bar():
+    # PLANAR_EARLY_EXIT_MARGIN (3) keeps the search going past a pose explaining
+    # min_inliers + 2, but a search cut short refused such a pose as well: at M = 1,000
+    # (seeds 20-22, 1 s) 10 of 120 true poses, all found in 1.7-2.6 s with time to spare.
+    # Cut deterministically here by the verification count (seed 22, M = 100, frame 8).
+    positions = room_map(np.random.default_rng(22), 100, ROOM)
+    index = build_index(np.arange(100), positions)
+    rng = np.random.default_rng([22, 2])
+    frames = [anonymous_frame(rng, positions, room=ROOM, camera_in_base=PLANAR_MOUNT)
+              for _ in range(9)]
+    frame = frames[8]
+    result = localize_anonymous(index, frame.pixels, frame.image_size, time_budget_s=30.0,
+                                motion='planar', camera_in_base=PLANAR_MOUNT,
+                                rng=np.random.default_rng(8), max_hypotheses=3)
+    _assert_localized_right(frame, positions, result)

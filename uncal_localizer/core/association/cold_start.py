@@ -173,7 +173,9 @@ EARLY_EXIT_MARGIN = 2
 # Planar motion ends it one detection later: a wrong pose explaining 11 (seed 20, M = 100,
 # frame 25: a clutter detection matched to a landmark whose detection lay 75 px away,
 # absorbed by the free internals, 0.21 m off with a 0.02 m std) ended the search before
-# the true pose explaining 12 made it ambiguous.
+# the true pose explaining 12 made it ambiguous. A search the budget cuts still publishes
+# from EARLY_EXIT_MARGIN (``localize_anonymous``): at M = 1,000 refusing those cost 10 of
+# 120 true poses (seeds 20-22).
 PLANAR_EARLY_EXIT_MARGIN = 3
 # The rough support is screened with the group's SCREEN_LANDMARKS nearest landmarks, at
 # SCREEN_SLACK detections below the full count's bar (bench rooms: a true hypothesis keeps
@@ -1624,7 +1626,11 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
         return ColdStartResult('not_found', None, none, stats)
     accepted.sort(key=lambda a: (-a.support, a.pose.rms_px))
     best = accepted[0]
-    if search.cut and best.support < search.strong:
+    # Planar motion searches one detection further (PLANAR_EARLY_EXIT_MARGIN) but, cut
+    # short, publishes from EARLY_EXIT_MARGIN as 6-DOF does: a pose explaining
+    # min_inliers + 2 when the budget ends is the true one there (M = 1,000, seeds 20-22).
+    publishable = min_inliers + EARLY_EXIT_MARGIN if mount is not None else search.strong
+    if search.cut and best.support < publishable:
         # A weak pose when limits left hypotheses unexamined: on the bench rooms those were
         # the near misses (one wrong match absorbed by the free internals, 1.2 x the
         # error bound) that the pose explaining more, not reached in time, would have
