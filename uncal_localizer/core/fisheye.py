@@ -27,13 +27,12 @@ from typing import List, Tuple
 
 import numpy as np
 
-from .cameras import _INTERNAL_NAMES, CameraModel, pinhole_values
+from .cameras import CameraModel, pinhole_values
 from .candidate import Candidate, Intrinsics
 from .radial import RadialCameraModel, RadialProjector
 
 FISHEYE_DISTORTIONS = ('fisheye1', 'fisheye2')
 FISHEYE_TERMS = {'fisheye1': 1, 'fisheye2': 2}
-_COEFFICIENT_NAMES = ('k1', 'k2')
 # Below this normalised radius the lens and its slope come from their series in r^2 (the
 # closed forms divide by r^3); the series' error there is O(r^4) < 1e-12.
 SERIES_RADIUS = 1e-3
@@ -182,19 +181,17 @@ def monotonic(intrinsics: Intrinsics, points: np.ndarray, candidate: Candidate) 
 
 @dataclass(frozen=True)
 class FisheyeCameraModel(RadialCameraModel):
-    """A pinhole CameraModel (free, square, focal) with ``terms`` equidistant coefficients."""
+    """
+    A pinhole CameraModel (free, square, focal) with ``terms`` equidistant coefficients.
 
-    terms: int = 1
+    Names, counts and ``coerce`` are RadialCameraModel's (k1, k2 after the internals);
+    the coefficients are read and written as the equidistant lens's.
+    """
 
     @property
     def distortion(self) -> str:
         """Return the distortion name: 'fisheye1' or 'fisheye2'."""
         return f'fisheye{self.terms}'
-
-    @property
-    def internal_names(self) -> Tuple[str, ...]:
-        """Return the names of the free internals, then of the free coefficients."""
-        return _INTERNAL_NAMES[self.name] + _COEFFICIENT_NAMES[:self.terms]
 
     def pack(self, intrinsics: Intrinsics) -> np.ndarray:
         """Return the free internals and equidistant coefficients as a vector."""
@@ -209,10 +206,6 @@ class FisheyeCameraModel(RadialCameraModel):
         m = self.n_pinhole
         k2 = float(p[m + 1]) if self.terms > 1 else 0.0
         return FisheyeIntrinsics(fx, fy, u0, v0, float(p[m]), k2)
-
-    def coerce(self, intrinsics: Intrinsics) -> FisheyeIntrinsics:
-        """Return the nearest internals this model can represent (held values imposed)."""
-        return self.unpack(self.pack(intrinsics))
 
     def projector(self, points_t: np.ndarray) -> 'FisheyeProjector':
         """Return the projection + Jacobian evaluator for (3, n) points."""
