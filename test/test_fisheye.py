@@ -27,14 +27,17 @@ from uncal_localizer.pipeline import PipelineConfig
 SIZE = (848, 800)
 # The darien_stairs T265 fisheye (PROVENANCE.md), its k3, k4 dropped.
 TRUE = FisheyeIntrinsics(286.7, 286.8, 420.9, 396.9, -0.0067, 0.0393)
+# The same lens with its k3 (k4 = 0.0055 dropped): 0.15 of theta_d at 73 degrees.
+WIDE = FisheyeIntrinsics(286.7, 286.8, 420.9, 396.9, -0.0067, 0.0393, -0.0356)
 
 
-def fisheye_scene(rng, n: int, max_angle_deg: float = 70.0, sigma: float = 0.5) -> tuple:
+def fisheye_scene(rng, n: int, max_angle_deg: float = 70.0, sigma: float = 0.5,
+                  lens: FisheyeIntrinsics = TRUE) -> tuple:
     """
     Return (world points, noisy pixels, R, t, true undistorted normalised points).
 
     Landmarks 1-4 m away up to ``max_angle_deg`` off axis, projected by cv2.fisheye with
-    TRUE's K and D (not by the code under test).
+    ``lens``'s K and D (not by the code under test).
     """
     theta = np.radians(rng.uniform(0.0, max_angle_deg, n))
     phi = rng.uniform(0.0, 2.0 * np.pi, n)
@@ -44,21 +47,22 @@ def fisheye_scene(rng, n: int, max_angle_deg: float = 70.0, sigma: float = 0.5) 
     rotation, _ = cv2.Rodrigues(rvec)
     translation = rng.normal(size=3)
     world = (cam - translation) @ rotation
-    k = TRUE
+    k = lens
     matrix = np.array([[k.fx, 0.0, k.u0], [0.0, k.fy, k.v0], [0.0, 0.0, 1.0]])
     pixels, _ = cv2.fisheye.projectPoints(world.reshape(-1, 1, 3), rvec, translation, matrix,
-                                          np.array([k.k1, k.k2, 0.0, 0.0]))
+                                          np.array(k.equidistant))
     pixels = pixels.reshape(-1, 2) + rng.normal(scale=sigma, size=(n, 2))
     return world, pixels, rotation, translation, cam[:, :2] / cam[:, 2:3]
 
 
 @pytest.mark.parametrize('name,distortion', [('free', 'fisheye1'), ('free', 'fisheye2'),
-                                             ('square', 'fisheye1'), ('focal', 'fisheye2')])
+                                             ('square', 'fisheye1'), ('focal', 'fisheye2'),
+                                             ('free', 'fisheye3'), ('focal', 'fisheye3')])
 def test_fisheye_jacobian_matches_finite_differences(name, distortion):
     rng = np.random.default_rng(3)
     world, _, rotation, translation, _ = fisheye_scene(rng, 12, sigma=0.0)
     model = make_radial_model(make_camera_model(name, image_size=SIZE), distortion)
-    params = model.pack(TRUE)
+    params = model.pack(WIDE)
     projector = model.projector(np.ascontiguousarray(world.T))
     predicted, jac_t, numeric = numeric_jacobian(projector, rotation, translation, params)
     assert np.allclose(jac_t, numeric, rtol=1e-4, atol=1e-3)
@@ -81,6 +85,50 @@ def test_projection_agrees_with_opencv_and_inverts():
     flat = undistort_pixels(ours, TRUE)
     expected = ab * [TRUE.fx, TRUE.fy] + [TRUE.u0, TRUE.v0]
     assert np.max(np.abs(flat - expected)) < 1e-6
+
+
+def test_k3_projects_and_inverts_as_opencv():
+    rng = np.random.default_rng(5)
+    # 75 degrees: without its k4 this lens folds back beyond about 78.
+    world, pixels, rotation, translation, ab = fisheye_scene(rng, 50, 75.0, sigma=0.0,
+                                                             lens=WIDE)
+    assert np.max(np.abs(project(world, rotation, translation, WIDE) - pixels)) < 1e-6
+    distorted = distort_normalised(ab, WIDE.k1, WIDE.k2, WIDE.k3)
+    assert np.allclose(undistort_normalised(distorted, WIDE.k1, WIDE.k2, WIDE.k3), ab,
+                       rtol=1e-9, atol=1e-12)
+    matrix = np.array([[WIDE.fx, 0.0, WIDE.u0], [0.0, WIDE.fy, WIDE.v0], [0.0, 0.0, 1.0]])
+    flat = cv2.fisheye.undistortPoints(pixels.reshape(-1, 1, 2), matrix,
+                                       np.array(WIDE.equidistant)).reshape(-1, 2)
+    assert np.max(np.abs(flat - ab)) < 1e-6
+    assert WIDE.camera_info == ('equidistant', (WIDE.k1, WIDE.k2, WIDE.k3, 0.0))
+
+
+def test_fisheye3_follows_a_lens_that_fisheye2_cannot():
+    """
+    The stairs lens with its k3, 75 degrees off axis, sigma 0.3 px: k1, k2 misfit it.
+
+    fisheye3 recovers k3 and fits to the noise; fisheye2 leaves a residual pattern above
+    it and a larger camera-centre error.
+    """
+    rng = np.random.default_rng(13)
+    rms, errors = {'fisheye2': [], 'fisheye3': []}, {'fisheye2': [], 'fisheye3': []}
+    for _ in range(8):
+        world, pixels, rotation, translation, _ = fisheye_scene(rng, 40, 75.0, 0.3, WIDE)
+        centre = -rotation.T @ translation
+        for distortion in rms:
+            estimate = solve_pose(world, pixels, distortion=distortion, image_size=SIZE,
+                                  rng=1)
+            rms[distortion].append(estimate.rms_px)
+            errors[distortion].append(np.linalg.norm(estimate.camera_position - centre))
+            if distortion == 'fisheye3':
+                k = estimate.intrinsics
+                assert abs(k.k3 - WIDE.k3) < 0.02
+                assert estimate.distortion.covariance.shape == (3, 3)
+                name, d = estimate.distortion.camera_info
+                assert name == 'equidistant' and d[2] == pytest.approx(k.k3) and d[3] == 0.0
+    assert np.median(rms['fisheye3']) < 1.1 * 0.3 * math.sqrt(2.0)  # the noise's RMS
+    assert np.median(rms['fisheye2']) > 1.3 * np.median(rms['fisheye3'])
+    assert np.median(errors['fisheye3']) < 0.95 * np.median(errors['fisheye2'])  # 0.87
 
 
 def test_upgrade_of_the_radial_camera_gives_the_fisheye_camera():
@@ -193,8 +241,8 @@ def test_fisheye_refusals():
     flat[:, 2] = 0.0
     with pytest.raises(DistortionUnobservableError):
         solve_pose(flat, pixels, distortion='fisheye1', image_size=SIZE)
-    with pytest.raises(LocalizationError, match='fisheye1'):
-        solve_pose(world, pixels, distortion='fisheye3', image_size=SIZE)
+    with pytest.raises(LocalizationError, match='fisheye3'):
+        solve_pose(world, pixels, distortion='fisheye4', image_size=SIZE)
     with pytest.raises(LocalizationError, match='calibrated'):
         make_radial_model(make_camera_model('calibrated', intrinsics=TRUE), 'fisheye1')
     # The pipeline estimates the fisheye lens with motion free and no known lens.
@@ -276,6 +324,12 @@ def test_a_lens_that_folds_back_inside_the_view_is_not_monotonic():
     assert not monotonic(folded, points, camera)
     mild = FisheyeIntrinsics(300.0, 300.0, 320.0, 240.0, k1=-0.05, k2=0.01)
     assert monotonic(mild, points, camera)
+    # With k3 the slope is a cubic in theta^2: 1 - 3.5 s^2 + 2.1 s^3 is 1.1 at 1.3 rad
+    # (s = 1.69) but -0.44 at s = 1.11.
+    points = np.array([[math.tan(1.3), 0.0, 1.0], [0.1, 0.0, 1.0]])
+    assert not monotonic(FisheyeIntrinsics(300.0, 300.0, 320.0, 240.0, 0.0, -0.7, 0.3),
+                         points, camera)
+    assert monotonic(WIDE, points, camera)
 
 
 def test_auto_keeps_plumb_bob_for_a_wide_brown_lens():

@@ -124,20 +124,25 @@ def test_frame_mode_covariance_holds_the_error(tmp_path, case, values, nees_mean
     assert nees.share_above_limit < above
 
 
-@pytest.mark.parametrize('case,availability,median,p95,nees_mean', [
+@pytest.mark.parametrize('case,values,availability,median,p95,nees_mean', [
     # The defaults (tracking, distortion auto): the lens in the filter state. Measured
     # 100 %, 0.062 / 0.22 m, NEES 0.16 on the wall and 89.3 %, 0.024 / 0.119 m, NEES 2.55
     # on the stairs (0.031 / 0.158 m, NEES 3.41 while the track check weighed the track
     # against a cold start without the residuals' correlation; with the lens frozen at the
     # cold start 88.6 %, 0.20 / 0.51 m and 84.5 %, 0.050 / 0.49 m). The stairs since auto
     # chooses the equidistant lens (core.fisheye, tracked as fisheye2): 89.3 %,
-    # 0.0074 / 0.042 m, NEES 0.47.
-    ('darien_wall', 0.97, 0.09, 0.35, 1.0),
-    ('darien_stairs', 0.85, 0.011, 0.06, 1.0),
+    # 0.0074 / 0.042 m, NEES 0.47; tracked as fisheye3: 0.0074 / 0.037 m, NEES 0.31.
+    ('darien_wall', {}, 0.97, 0.09, 0.35, 1.0),
+    ('darien_stairs', {}, 0.85, 0.011, 0.06, 1.0),
+    # fixed_lens (both lenses are fixed-focus): the internals and lens learned over the
+    # track. Measured 100 %, 0.051 / 0.135 m, NEES 0.24 on the wall (the p95 asserted fails
+    # without it: 0.22 m) and 89.3 %, 0.0062 / 0.034 m, NEES 0.38 on the stairs.
+    ('darien_wall', {'fixed_lens': 'true'}, 0.97, 0.06, 0.17, 1.0),
+    ('darien_stairs', {'fixed_lens': 'true'}, 0.85, 0.0069, 0.04, 1.0),
 ])
-def test_real_lens_tracked_by_the_filter(tmp_path, case, availability, median, p95,
+def test_real_lens_tracked_by_the_filter(tmp_path, case, values, availability, median, p95,
                                          nees_mean):
-    report = _run(tmp_path, case)
+    report = _run(tmp_path, case, **values)
     assert report.availability >= availability
     assert report.position_error_m.median < median
     assert report.position_error_m.p95 < p95

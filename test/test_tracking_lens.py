@@ -30,14 +30,14 @@ def _run(tracker, scenario, seed=0):
     return out
 
 
-@pytest.mark.parametrize('terms', ['radial1', 'radial2', 'fisheye1', 'fisheye2'])
+@pytest.mark.parametrize('terms', ['radial1', 'radial2', 'fisheye1', 'fisheye2', 'fisheye3'])
 def test_projector_jacobian_matches_finite_differences(terms):
     """The state's projection (pixels, J^T over c, phi, internals, k) is differentiated right."""
     rng = np.random.default_rng(3)
     model = make_radial_model(CameraModel('free'), terms)
     points = rng.uniform((-1.5, -1.0, 3.0), (1.5, 1.0, 6.0), (12, 3))
     rotation = look_at(np.array([0.2, -0.1, 0.0]), np.array([0.0, 0.0, 4.5]))
-    params = [520.0, 512.0, 322.0, 238.0, -0.2] + ([0.05] if terms.endswith('2') else [])
+    params = [520.0, 512.0, 322.0, 238.0, -0.2] + [0.05, -0.03][:model.terms - 1]
     vector = np.concatenate(([0.2, -0.1, 0.0, 0.0, 0.0, 0.0], params))
     internals = slice(6, 6 + model.n_internals)
     projector = _RadialWorldProjector(points, model, internals)

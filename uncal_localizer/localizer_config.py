@@ -125,10 +125,17 @@ LOCALIZER_PARAMETERS = (
                   '(pinhole; fits with a radial pattern are flagged), radial1 (plumb_bob '
                   'k1), radial2 (k1, k2) or auto (only where a test on the residuals says it '
                   'pays; tracking then carries k1 and k2; motion free only), or fisheye1 / '
-                  'fisheye2 (equidistant k1 / k1, k2, published as CameraInfo equidistant; '
-                  'auto may choose it on a wide view plumb_bob cannot follow).',
-                  choices=('none', 'radial1', 'radial2', 'auto', 'fisheye1', 'fisheye2'),
+                  'fisheye2 / fisheye3 (equidistant k1 / k1, k2 / k1, k2, k3, published as '
+                  'CameraInfo equidistant; auto may choose it on a wide view plumb_bob cannot '
+                  'follow).',
+                  choices=('none', 'radial1', 'radial2', 'auto', 'fisheye1', 'fisheye2',
+                           'fisheye3'),
                   read_only=True),
+    ParameterSpec('fixed_lens', False, 'The lens neither zooms nor refocuses (a fixed-focus '
+                  'camera): tracking gives the internals and distortion coefficients a '
+                  'thousandth of the zoom-lens process noise, so the track learns them over '
+                  'all its frames; a detected change (a swapped camera) still releases them. '
+                  'False: they may change at any time.', read_only=True),
     ParameterSpec('distortion_model', 'plumb_bob', 'Model of distortion_coefficients: '
                   'plumb_bob (k1, k2, p1, p2, k3), rational_polynomial (8) or equidistant '
                   '(fisheye k1..k4), as CameraInfo.', read_only=True,
@@ -222,7 +229,8 @@ def pipeline_config(params: Mapping) -> PipelineConfig:
         distortion_model=params['distortion_model'],
         distortion_coefficients=tuple(params['distortion_coefficients']),
         anonymous_time_budget_s=params['anonymous_time_budget_s'],
-        anonymous_max_clutter_share=params['anonymous_max_clutter_share'])
+        anonymous_max_clutter_share=params['anonymous_max_clutter_share'],
+        fixed_lens=params['fixed_lens'])
 
 
 def has_anonymous(params: Mapping) -> bool:

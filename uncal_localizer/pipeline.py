@@ -25,14 +25,18 @@ from .core.pose_radial import flag_pinhole, RADIAL_FLAG
 from .core.radial import project as project_distorted
 from .core.radial import RadialIntrinsics
 from .core.tracking import Tracker, TrackerConfig
-from .core.tracking_lens import RadialTracker
+from .core.tracking_lens import LensNoise, RadialTracker
 from .detections.anonymous import MixedDetections
 from .detections.frame import DetectionFrame
 from .detections.tag_centres import derived_centres, map_tags
 from .lens import lens_from_parameters, LensCorrection
 from .maps.landmark_map import LandmarkMap
 
-DISTORTION_CHOICES = ('none', 'radial1', 'radial2', 'auto', 'fisheye1', 'fisheye2')
+DISTORTION_CHOICES = ('none', 'radial1', 'radial2', 'auto', 'fisheye1', 'fisheye2', 'fisheye3')
+# ``fixed_lens``: the tracker's process noise of the internals and lens coefficients, as a
+# share of the zoom-lens defaults (TrackerConfig, LensNoise). A lens that neither zooms nor
+# refocuses is then learned over the whole track instead of over a few seconds.
+FIXED_LENS_NOISE = 0.1
 # While a pinhole track runs with distortion to estimate (auto on a lens the cold start
 # found undistorted), the radial-pattern test runs on the track's estimate this often.
 LENS_CHECK_NS = 1_000_000_000
@@ -76,6 +80,7 @@ class PipelineConfig:
     distortion_coefficients: tuple = ()
     anonymous_time_budget_s: float = 2.0
     anonymous_max_clutter_share: float = 0.4
+    fixed_lens: bool = False
 
     def __post_init__(self) -> None:
         """Refuse settings no gate can work with."""
@@ -242,7 +247,7 @@ class LocalizerPipeline:
         tracker = self._radial.get(distortion)
         if tracker is None:
             tracker = self._radial[distortion] = RadialTracker(
-                self.config.model, self._tracker.config, distortion)
+                self.config.model, self._tracker.config, distortion, _lens_noise(self.config))
             # One residual-correlation monitor for the lens the trackers share: a switch
             # between them keeps what it measured (core.consistency).
             tracker.consistency = self._tracker.consistency
@@ -838,13 +843,15 @@ def _tracked_distortion(setting: str, selected: str) -> str:
     ``auto``: k1 and k2 ('radial2') whenever the cold start found distortion at all: one
     frame's F test often keeps k2 out where the frames pooled by the filter fix it
     (bench.tracking, distorted_fixed: k2 = 0.05 tracked 0.55 x the bound, 0.63 without;
-    on k2 = 0 it costs 0.52 against 0.50); likewise 'fisheye2' when it selected the fisheye
-    lens (darien_stairs, tracking: 0.0074 / 0.042 m against fisheye1's 0.0100 / 0.041 m).
-    ``radial1`` / ``radial2`` / ``fisheye1`` / ``fisheye2``: as set.
+    on k2 = 0 it costs 0.52 against 0.50); likewise 'fisheye3' when it selected the fisheye
+    lens: the frames pooled fix k3, which one frame cannot (darien_stairs, tracking: 0.0074
+    / 0.037 m against fisheye2's 0.0074 / 0.042 m and fisheye1's 0.0100 / 0.041 m; with
+    ``fixed_lens`` 0.0062 / 0.034 m against 0.0070 / 0.038 m).
+    ``radial1`` / ``radial2`` / ``fisheye1`` / ``fisheye2`` / ``fisheye3``: as set.
     """
     if setting != 'auto':
         return selected
-    return 'fisheye2' if selected.startswith('fisheye') else 'radial2'
+    return 'fisheye3' if selected.startswith('fisheye') else 'radial2'
 
 
 def _internals_prior(config: PipelineConfig) -> dict:
@@ -877,14 +884,29 @@ def _tracker_config(config: PipelineConfig) -> Optional[TrackerConfig]:
     """Return the tracker settings implied by the pipeline config (None in frame mode)."""
     if config.mode != 'tracking' or config.motion != 'free':
         return None
+    defaults = TrackerConfig()
+    scale = FIXED_LENS_NOISE if config.fixed_lens else 1.0
     return TrackerConfig(image_size=config.image_size, principal_point=config.principal_point,
                          intrinsics=config.intrinsics,
+                         focal_noise=scale * defaults.focal_noise,
+                         aspect_noise=scale * defaults.aspect_noise,
+                         principal_point_noise_px=scale * defaults.principal_point_noise_px,
+                         max_principal_point_noise_px=scale
+                         * defaults.max_principal_point_noise_px,
                          principal_point_std_px=config.principal_point_std_px,
                          aspect=config.aspect, aspect_std=config.aspect_std,
                          inlier_threshold_px=config.inlier_threshold_px,
                          max_gap_s=config.lost_after_s, min_init_landmarks=config.min_inliers,
                          max_init_rms_px=config.max_rms_px,
                          max_init_position_std_m=config.max_position_std_m, seed=config.seed)
+
+
+def _lens_noise(config: PipelineConfig) -> LensNoise:
+    """Return the lens coefficients' process settings (FIXED_LENS_NOISE for a fixed lens)."""
+    defaults = LensNoise()
+    if not config.fixed_lens:
+        return defaults
+    return LensNoise(coefficient_noise=FIXED_LENS_NOISE * defaults.coefficient_noise)
 
 
 def _make_tracker(config: PipelineConfig,

@@ -1,23 +1,26 @@
 """
-Fisheye camera models with unknown internals: equidistant (Kannala-Brandt) k1 (and k2) free.
+Fisheye camera models with unknown internals: equidistant (Kannala-Brandt) k1 (k2, k3) free.
 
 A landmark at normalised camera coordinates (a, b) = (X / Z, Y / Z), r = |(a, b)|, lies
 theta = atan(r) off the optical axis and is seen at the pixel
 
     u = fx a L + u0,   v = fy b L + v0,   L = theta_d / r,
-    theta_d = theta (1 + k1 theta^2 + k2 theta^4),
+    theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6),
 
 which is OpenCV's ``cv2.fisheye`` and ROS CameraInfo's ``equidistant`` with
-D = [k1, k2, 0, 0] (no skew). Where plumb_bob's polynomial in r cannot follow a lens far off
+D = [k1, k2, k3, 0] (no skew). Where plumb_bob's polynomial in r cannot follow a lens far off
 axis (a point 73 degrees off axis has r = 3.3: r^4 = 120), the equidistant lens's
 polynomial is in the angle, which stays below pi / 2, and k = 0 already is an ideal
-fisheye. ``'fisheye1'`` frees k1 (k2 = 0), ``'fisheye2'`` both, with the pinhole internals
+fisheye. ``'fisheye1'`` frees k1 (k2 = k3 = 0), ``'fisheye2'`` k1 and k2, ``'fisheye3'``
+all three (a lens seen far off axis: on darien_stairs, 73 degrees, the best k1, k2 lens
+misses the calibration's by up to 0.8 px at the edge, k1, k2, k3 by 0.14), with the
+pinhole internals
 of ``cameras`` (free, square, focal) before them in the parameter vector; the names follow
 ``radial1`` / ``radial2`` (one or two coefficients of the lens polynomial).
 
 The projection and its Jacobian are ``radial.RadialProjector``'s with this lens
 (``FisheyeProjector._lens``): L(r^2), 2 dL / dr^2 and the coefficients' factors
-theta^3 / r and theta^5 / r. The cold start is the 1-D radial camera of ``radial1``
+theta^3 / r, theta^5 / r and theta^7 / r. The cold start is the 1-D radial camera of ``radial1``
 (distortion-invariant), upgraded in the fisheye model (``upgrade``).
 """
 
@@ -31,8 +34,8 @@ from .cameras import CameraModel, pinhole_values
 from .candidate import Candidate, Intrinsics
 from .radial import RadialCameraModel, RadialProjector
 
-FISHEYE_DISTORTIONS = ('fisheye1', 'fisheye2')
-FISHEYE_TERMS = {'fisheye1': 1, 'fisheye2': 2}
+FISHEYE_DISTORTIONS = ('fisheye1', 'fisheye2', 'fisheye3')
+FISHEYE_TERMS = {'fisheye1': 1, 'fisheye2': 2, 'fisheye3': 3}
 # Below this normalised radius the lens and its slope come from their series in r^2 (the
 # closed forms divide by r^3); the series' error there is O(r^4) < 1e-12.
 SERIES_RADIUS = 1e-3
@@ -45,15 +48,16 @@ UNDISTORT_ITERATIONS = 20
 
 @dataclass(frozen=True)
 class FisheyeIntrinsics(Intrinsics):
-    """Pinhole internals plus equidistant coefficients k1, k2 (CameraInfo 'equidistant')."""
+    """Pinhole internals plus equidistant coefficients k1, k2, k3 (CameraInfo 'equidistant')."""
 
     k1: float = 0.0
     k2: float = 0.0
+    k3: float = 0.0
 
     @property
     def equidistant(self) -> Tuple[float, float, float, float]:
         """Return CameraInfo's D for distortion_model equidistant: (k1, k2, k3, k4)."""
-        return (float(self.k1), float(self.k2), 0.0, 0.0)
+        return (float(self.k1), float(self.k2), float(self.k3), 0.0)
 
     @property
     def camera_info(self) -> Tuple[str, Tuple[float, ...]]:
@@ -62,39 +66,40 @@ class FisheyeIntrinsics(Intrinsics):
 
     def distort(self, ab: np.ndarray) -> np.ndarray:
         """Return the distorted normalised coordinates of (n, 2) undistorted ones."""
-        return distort_normalised(ab, self.k1, self.k2)
+        return distort_normalised(ab, self.k1, self.k2, self.k3)
 
     def undistort(self, ab: np.ndarray) -> np.ndarray:
         """Return the undistorted normalised coordinates of (n, 2) distorted ones."""
-        return undistort_normalised(ab, self.k1, self.k2)
+        return undistort_normalised(ab, self.k1, self.k2, self.k3)
 
 
-def fisheye_coefficients(intrinsics: Intrinsics) -> Tuple[float, float]:
-    """Return (k1, k2) of fisheye internals: zeros for any other (an ideal fisheye)."""
+def fisheye_coefficients(intrinsics: Intrinsics) -> Tuple[float, float, float]:
+    """Return (k1, k2, k3) of fisheye internals: zeros for any other (an ideal fisheye)."""
     if isinstance(intrinsics, FisheyeIntrinsics):
-        return float(intrinsics.k1), float(intrinsics.k2)
-    return 0.0, 0.0
+        return float(intrinsics.k1), float(intrinsics.k2), float(intrinsics.k3)
+    return 0.0, 0.0, 0.0
 
 
-def lens_factor(r2: np.ndarray, k1: float, k2: float) -> np.ndarray:
+def lens_factor(r2: np.ndarray, k1: float, k2: float, k3: float = 0.0) -> np.ndarray:
     """Return L = theta_d / r at squared normalised radii ``r2``."""
-    return _lens(np.asarray(r2, dtype=float), k1, k2)[0]
+    return _lens(np.asarray(r2, dtype=float), k1, k2, k3)[0]
 
 
-def _lens(r2: np.ndarray, k1: float, k2: float) -> tuple:
+def _lens(r2: np.ndarray, k1: float, k2: float, k3: float = 0.0) -> tuple:
     """Return (L, 2 dL / dr^2, theta^3 / r, theta^2) at squared radii r2 (see module doc)."""
     r = np.sqrt(r2)
     small = r < SERIES_RADIUS
     safe = np.where(small, 1.0, r)
     theta = np.arctan(safe)
     t2 = theta * theta
-    poly = 1.0 + t2 * (k1 + k2 * t2)
+    poly = 1.0 + t2 * (k1 + t2 * (k2 + k3 * t2))
     over = theta / safe
     lens = over * poly
-    derivative = 1.0 + t2 * (3.0 * k1 + 5.0 * k2 * t2)  # d theta_d / d theta
+    derivative = 1.0 + t2 * (3.0 * k1 + t2 * (5.0 * k2 + 7.0 * k3 * t2))  # d theta_d / d theta
     slope = (derivative * safe / (1.0 + safe * safe) - theta * poly) / (safe * safe * safe)
     first = t2 * over
     if small.any():
+        # k3 enters at r^6: below the series' error here.
         s2 = r2[small]
         c1, c2 = k1 - 1.0 / 3.0, k2 - k1 + 0.2
         lens = np.where(small, 0.0, lens)
@@ -108,17 +113,19 @@ def _lens(r2: np.ndarray, k1: float, k2: float) -> tuple:
     return lens, slope, first, t2
 
 
-def distort_normalised(ab: np.ndarray, k1: float, k2: float) -> np.ndarray:
+def distort_normalised(ab: np.ndarray, k1: float, k2: float, k3: float = 0.0) -> np.ndarray:
     """Return equidistant-distorted normalised coordinates of (n, 2) undistorted ones."""
     ab = np.asarray(ab, dtype=float)
-    return ab * lens_factor(np.einsum('ij,ij->i', ab, ab), k1, k2)[:, None]
+    return ab * lens_factor(np.einsum('ij,ij->i', ab, ab), k1, k2, k3)[:, None]
 
 
-def undistort_normalised(ab: np.ndarray, k1: float, k2: float) -> np.ndarray:
+def undistort_normalised(ab: np.ndarray, k1: float, k2: float,
+                         k3: float = 0.0) -> np.ndarray:
     """
     Invert ``distort_normalised`` on (n, 2) distorted normalised coordinates.
 
-    Newton on theta: theta (1 + k1 theta^2 + k2 theta^4) = theta_d, from theta = theta_d;
+    Newton on theta: theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6) = theta_d, from
+    theta = theta_d;
     then r = tan(theta). A theta_d the lens never reaches (a non-monotonic lens) or beyond
     pi / 2 gives NaN.
     """
@@ -127,8 +134,8 @@ def undistort_normalised(ab: np.ndarray, k1: float, k2: float) -> np.ndarray:
     theta = theta_d.copy()
     for _ in range(UNDISTORT_ITERATIONS):
         t2 = theta * theta
-        g = theta * (1.0 + t2 * (k1 + k2 * t2)) - theta_d
-        dg = 1.0 + t2 * (3.0 * k1 + 5.0 * k2 * t2)
+        g = theta * (1.0 + t2 * (k1 + t2 * (k2 + k3 * t2))) - theta_d
+        dg = 1.0 + t2 * (3.0 * k1 + t2 * (5.0 * k2 + 7.0 * k3 * t2))
         step = g / np.where(np.abs(dg) > 1e-12, dg, 1e-12)
         theta = theta - step
         if np.max(np.abs(step), initial=0.0) < 1e-14:
@@ -161,22 +168,24 @@ def undistort_pixels(pixels: np.ndarray, intrinsics: FisheyeIntrinsics) -> np.nd
 
 def monotonic(intrinsics: Intrinsics, points: np.ndarray, candidate: Candidate) -> bool:
     """Return whether theta_d grows with theta out to the farthest landmark."""
-    k1, k2 = fisheye_coefficients(intrinsics)
+    k1, k2, k3 = fisheye_coefficients(intrinsics)
     cam = points @ candidate.rotation.T + candidate.translation
     ab = cam[:, :2] / cam[:, 2:3]
     theta = math.atan(math.sqrt(float(np.max(np.einsum('ij,ij->i', ab, ab)))))
     t2 = theta * theta
 
     def slope(s: float) -> float:
-        # d theta_d / d theta = 1 + 3 k1 theta^2 + 5 k2 theta^4, a quadratic in theta^2.
-        return 1.0 + s * (3.0 * k1 + 5.0 * k2 * s)
+        # d theta_d / d theta = 1 + 3 k1 s + 5 k2 s^2 + 7 k3 s^3 in s = theta^2.
+        return 1.0 + s * (3.0 * k1 + s * (5.0 * k2 + 7.0 * k3 * s))
 
     if slope(t2) <= 0.0:
         return False
-    # Its minimum inside the range (k2 > 0, k1 < 0) may dip below zero even when both
-    # ends are positive: there theta_d folds back and undistortion has two roots.
-    inner = -3.0 * k1 / (10.0 * k2) if k2 > 0.0 else -1.0
-    return not (0.0 < inner < t2 and slope(inner) <= 0.0)
+    # Its minima inside the range may dip below zero even when both ends are positive:
+    # there theta_d folds back and undistortion has two roots. They are among the roots
+    # of d slope / ds = 3 k1 + 10 k2 s + 21 k3 s^2.
+    inner = np.roots([21.0 * k3, 10.0 * k2, 3.0 * k1]) if (k2 or k3) else np.zeros(0)
+    inner = inner.real[np.abs(inner.imag) < 1e-12]
+    return not any(0.0 < s < t2 and slope(float(s)) <= 0.0 for s in inner)
 
 
 @dataclass(frozen=True)
@@ -184,13 +193,13 @@ class FisheyeCameraModel(RadialCameraModel):
     """
     A pinhole CameraModel (free, square, focal) with ``terms`` equidistant coefficients.
 
-    Names, counts and ``coerce`` are RadialCameraModel's (k1, k2 after the internals);
+    Names, counts and ``coerce`` are RadialCameraModel's (k1, k2, k3 after the internals);
     the coefficients are read and written as the equidistant lens's.
     """
 
     @property
     def distortion(self) -> str:
-        """Return the distortion name: 'fisheye1' or 'fisheye2'."""
+        """Return the distortion name: 'fisheye1', 'fisheye2' or 'fisheye3'."""
         return f'fisheye{self.terms}'
 
     def pack(self, intrinsics: Intrinsics) -> np.ndarray:
@@ -204,8 +213,8 @@ class FisheyeCameraModel(RadialCameraModel):
         p = np.asarray(params, dtype=float)
         fx, fy, u0, v0 = self.expand(p)
         m = self.n_pinhole
-        k2 = float(p[m + 1]) if self.terms > 1 else 0.0
-        return FisheyeIntrinsics(fx, fy, u0, v0, float(p[m]), k2)
+        k = [float(c) for c in p[m:m + self.terms]] + [0.0] * (3 - self.terms)
+        return FisheyeIntrinsics(fx, fy, u0, v0, *k)
 
     def projector(self, points_t: np.ndarray) -> 'FisheyeProjector':
         """Return the projection + Jacobian evaluator for (3, n) points."""
@@ -213,7 +222,7 @@ class FisheyeCameraModel(RadialCameraModel):
 
 
 def make_fisheye_model(pinhole: CameraModel, distortion: str) -> FisheyeCameraModel:
-    """Return ``pinhole`` with the equidistant terms of ``distortion`` ('fisheye1' / '2')."""
+    """Return ``pinhole`` with the equidistant terms of ``distortion`` ('fisheye1', 2, 3)."""
     return FisheyeCameraModel(pinhole.name, pinhole.fixed, FISHEYE_TERMS[distortion])
 
 
@@ -223,14 +232,20 @@ class FisheyeProjector(RadialProjector):
     def _lens(self, r2: np.ndarray, params: np.ndarray) -> tuple:
         """Return (L, 2 dL / dr^2, dL / dk1) and keep dL / dk2 over dL / dk1 (theta^2)."""
         m = self._m
-        k2 = float(params[m + 1]) if self.model.terms > 1 else 0.0
-        lens, slope, first, t2 = _lens(r2, float(params[m]), k2)
+        terms = self.model.terms
+        k2 = float(params[m + 1]) if terms > 1 else 0.0
+        k3 = float(params[m + 2]) if terms > 2 else 0.0
+        lens, slope, first, t2 = _lens(r2, float(params[m]), k2, k3)
         self._ratio = t2
         return lens, slope, first
 
     def _second(self, r2: np.ndarray) -> np.ndarray:
         """Return dL / dk2 over dL / dk1: theta^2."""
         return self._ratio
+
+    def _third(self, r2: np.ndarray) -> np.ndarray:
+        """Return dL / dk3 over dL / dk1: theta^4."""
+        return self._ratio * self._ratio
 
 
 def upgrade(points: np.ndarray, offsets: np.ndarray, p12: np.ndarray,

@@ -430,13 +430,14 @@ def _with_distortion(estimate, model: RadialCameraModel, statistic=float('nan'),
     if isinstance(estimate.intrinsics, DivisionIntrinsics):
         k1, k2 = estimate.intrinsics.lam, 0.0  # the solving model's; see ``publish``
     elif isinstance(estimate.intrinsics, FisheyeIntrinsics):
-        k1, k2 = fisheye.fisheye_coefficients(estimate.intrinsics)
+        k1, k2, k3 = fisheye.fisheye_coefficients(estimate.intrinsics)
     else:
         k1, k2 = distortion_coefficients(estimate.intrinsics)
     start = model.n_pinhole
     block = np.array(estimate.intrinsics_covariance[start:, start:], dtype=float)
     pinhole_names = estimate.intrinsics_names[:start]
-    distortion = DistortionEstimate(model.distortion, np.array([k1, k2]), block, statistic,
+    coefficients = [k1, k2] + ([k3] if model.terms > 2 else [])
+    distortion = DistortionEstimate(model.distortion, np.array(coefficients), block, statistic,
                                     threshold)
     return replace(estimate, distortion=distortion,
                    intrinsics_covariance=np.array(

@@ -30,7 +30,7 @@ from .errors import LocalizationError
 
 DISTORTIONS = ('none', 'radial1', 'radial2')
 RADIAL_TERMS = {'none': 0, 'radial1': 1, 'radial2': 2}
-_COEFFICIENT_NAMES = ('k1', 'k2')
+_COEFFICIENT_NAMES = ('k1', 'k2', 'k3')
 # Fewest landmarks for a distorted model: the 1-D radial camera that starts it is linear in
 # 8 unknowns up to scale (7 points), and with 'free' + k1, k2 (12 parameters) 7 points
 # leave 2 spare equations.
@@ -70,8 +70,9 @@ class DistortionEstimate:
     """
     Estimated radial distortion: the model, its plumb_bob coefficients and their covariance.
 
-    ``coefficients`` is (k1, k2) (k2 = 0 for 'radial1'); ``covariance`` is over the free
-    ones ((1, 1) or (2, 2)), marginalised over pose and internals. ``statistic`` is the
+    ``coefficients`` is (k1, k2) (k2 = 0 for 'radial1'; the equidistant lens of 'fisheye3'
+    has (k1, k2, k3)); ``covariance`` is over the free ones ((1, 1) to (3, 3)), marginalised
+    over pose and internals. ``statistic`` is the
     model-selection F statistic against the pinhole fit on the same landmarks and
     ``threshold`` its critical value (NaN when no test was run). ``solved_in`` is the lens
     model the solver fitted: 'plumb_bob' (the coefficients are the fit's), or 'division'
@@ -101,11 +102,12 @@ class DistortionEstimate:
         """
         Return (distortion_model, D) as CameraInfo publishes the lens.
 
-        plumb_bob (k1, k2, 0, 0, 0), or for 'fisheye1' / 'fisheye2' equidistant (k1, k2, 0, 0).
+        plumb_bob (k1, k2, 0, 0, 0), or for 'fisheye1' / '2' / '3' equidistant (k1, k2, k3, 0).
         """
         k1, k2 = (float(c) for c in self.coefficients[:2])
         if self.model.startswith('fisheye'):
-            return 'equidistant', (k1, k2, 0.0, 0.0)
+            k3 = float(self.coefficients[2]) if len(self.coefficients) > 2 else 0.0
+            return 'equidistant', (k1, k2, k3, 0.0)
         return 'plumb_bob', (k1, k2, 0.0, 0.0, 0.0)
 
 
@@ -182,13 +184,13 @@ def make_radial_model(pinhole: CameraModel, distortion: str) -> CameraModel:
     """
     Return ``pinhole`` with the radial terms of ``distortion`` ('none' returns it as is).
 
-    'fisheye1' / 'fisheye2' give the equidistant lens of ``fisheye``.
+    'fisheye1' / 'fisheye2' / 'fisheye3' give the equidistant lens of ``fisheye``.
     """
     fisheye = distortion.startswith('fisheye')
     if distortion not in DISTORTIONS and not fisheye:
         raise LocalizationError(
             f'unknown distortion {distortion!r}; use one of '
-            f'{DISTORTIONS + ("fisheye1", "fisheye2", "auto")}')
+            f'{DISTORTIONS + ("fisheye1", "fisheye2", "fisheye3", "auto")}')
     terms = 1 if fisheye else RADIAL_TERMS[distortion]
     if terms == 0:
         return pinhole
@@ -267,12 +269,13 @@ def undistort_pixels(pixels: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
 # The distorted Jacobian as a matrix product, as cameras.Projector: with the lens L(r^2),
 # its s = 2 dL / dr^2, P = L + s (a^2, b^2), Q = s a b, E = L + s r^2 and F = E + s, every
 # entry of (u; v) and of the transposed Jacobian is fx, fy, u0, v0 or 1 times one of these
-# per-point monomials (C1, C2: the coefficients' factors, r^2 and r^4 for plumb_bob, dL /
+# per-point monomials (C1, C2, C3: the coefficients' factors, r^2 and r^4 for plumb_bob, dL /
 # dlam for the division model); (u; v) are computed as (a L, b L) f + c. Derivation:
 # d(u, v)/d X_cam = diag(fx, fy) (L I + s (a, b)^T (a, b)) (1 / z) [I | -(a, b)], and
 # d X_cam / d omega = -[X_cam]x.
 _RADIAL_MONOMIALS = ('1', 'a L', 'b L', 'iz P_a', 'iz P_b', 'iz Q', 'iz a E', 'iz b E', 'ab F',
-                     'P_a + a2 E', 'P_b + b2 E', 'a C1', 'b C1', 'a C2', 'b C2')
+                     'P_a + a2 E', 'P_b + b2 E', 'a C1', 'b C1', 'a C2', 'b C2', 'a C3',
+                     'b C3')
 _RADIAL_VALUES = ('fx', 'fy', 'u0', 'v0', '1')
 _RADIAL_POSE = {
     (0, 0): ('iz P_a', 'fx', 1.0), (0, 1): ('iz Q', 'fy', 1.0),
@@ -372,6 +375,8 @@ class RadialProjector:
         coefficient = np.multiply(ab, first, out=mono[11:13])
         if self._used > 13:
             np.multiply(coefficient, self._second(r2), out=mono[13:15])
+        if self._used > 15:
+            np.multiply(coefficient, self._third(r2), out=mono[15:17])
         table = self._table @ params[:self._m]
         table += self._table0
         out = table.reshape(-1, self._used) @ mono
@@ -387,6 +392,10 @@ class RadialProjector:
     def _second(self, r2: np.ndarray) -> np.ndarray:
         """Return the k2 column's factor over the k1 column's: r^2 for plumb_bob."""
         return r2
+
+    def _third(self, r2: np.ndarray) -> np.ndarray:
+        """Return a third coefficient's factor over k1's (the fisheye lens only has one)."""
+        raise NotImplementedError('plumb_bob is fitted with k1, k2 only')
 
     def _lens(self, r2: np.ndarray, params: np.ndarray) -> tuple:
         """Return (L, 2 dL / dr^2, the k1 column's factor r^2) of plumb_bob at r^2."""

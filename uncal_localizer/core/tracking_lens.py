@@ -46,7 +46,7 @@ from .radial import (distortion_coefficients, DistortionEstimate, make_radial_mo
                      RadialCameraModel)
 from .tracking import _State, _WorldProjector, Tracker, TrackerConfig, TrackResult
 
-# The equidistant lens of ``fisheye`` rides the same way (its k1, k2 after the internals).
+# The equidistant lens of ``fisheye`` rides the same way (its k1, k2, k3 after the internals).
 LENS_DISTORTIONS = ('radial1', 'radial2') + FISHEYE_DISTORTIONS
 
 
@@ -149,10 +149,11 @@ class RadialTracker(Tracker):
         result = super()._result(state, *args)
         m = self.model.n_pinhole
         full = result.intrinsics_covariance
-        coefficients = fisheye_coefficients if isinstance(self.model, FisheyeCameraModel) \
-            else distortion_coefficients
-        distortion = DistortionEstimate(
-            self.distortion, np.array(coefficients(result.intrinsics)), full[m:, m:].copy())
+        if isinstance(self.model, FisheyeCameraModel):
+            values = fisheye_coefficients(result.intrinsics)[:max(2, self.model.terms)]
+        else:
+            values = distortion_coefficients(result.intrinsics)
+        distortion = DistortionEstimate(self.distortion, np.array(values), full[m:, m:].copy())
         values = {f.name: getattr(result, f.name) for f in fields(TrackResult)}
         values.update(intrinsics_covariance=full[:m, :m].copy(),
                       intrinsics_names=tuple(result.intrinsics_names[:m]))
@@ -182,7 +183,8 @@ class _RadialWorldProjector(_WorldProjector):
         predicted = cam[:2] / cam[2]
         r2 = predicted[0] * predicted[0] + predicted[1] * predicted[1]
         if self._fisheye:
-            predicted *= lens_factor(r2, k1, k2)
+            k3 = float(params[self._pinhole + 2]) if self._terms > 2 else 0.0
+            predicted *= lens_factor(r2, k1, k2, k3)
         else:
             predicted *= 1.0 + r2 * (k1 + k2 * r2)
         predicted[0] *= fx
