@@ -248,7 +248,8 @@ def test_auto_few_landmarks_test_is_barrel_sided():
     With the fewest spare equations a barrel k1 is tested one-sided, a pincushion one at 1 %.
 
     n = 8 (5 spare equations): barrel at the one-sided 10 % (F > 2.18), pincushion at 1 %
-    (F > 16.3); n = 12 (13): two-sided 10 % either way; n = 20 (29): 2.5 % either way
+    (F > 16.3); n = 12 (13): two-sided 20 % either way (F > 1.82; 10 % left 1.12 x the
+    floor's error on two of bench.distortion's n = 12 cells); n = 20 (29): 2.5 % either way
     (F > 5.59).
     """
     from scipy.special import fdtri
@@ -262,7 +263,9 @@ def test_auto_few_landmarks_test_is_barrel_sided():
     assert fdtri(1, 5, 1.0 - pose_radial._k1_alpha(pincushion, 5)) == pytest.approx(
         16.26, abs=0.01)
     assert pose_radial._k1_alpha(barrel, 13) == pose_radial._k1_alpha(pincushion, 13) == \
-        pytest.approx(0.1)
+        pytest.approx(0.2)
+    assert fdtri(1, 13, 1.0 - pose_radial._k1_alpha(barrel, 13)) == pytest.approx(1.82,
+                                                                                 abs=0.01)
     assert pose_radial._k1_alpha(barrel, 29) == pose_radial._k1_alpha(pincushion, 29) == \
         pose_radial.K1_MANY_ALPHA
     assert fdtri(1, 29, 1.0 - pose_radial.K1_MANY_ALPHA) == pytest.approx(5.59, abs=0.01)

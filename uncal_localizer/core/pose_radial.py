@@ -10,7 +10,7 @@ Pose with radial lens distortion: ``solve_pose(..., distortion=...)`` beyond 'no
   where the pinhole RANSAC finds no consensus on distorted pixels), then the pinhole fit
   reached from it with k1 dropped; k1 is kept when a nested F test on the same landmarks
   (likelihood ratio; chi2 with known sigmas) says it explains more than noise would
-  (with few landmarks K1_SELECTION_ALPHA, with the fewest one-sided for a barrel k1;
+  (with few landmarks K1_MID_ALPHA, with the fewest one-sided for a barrel k1;
   else K1_MANY_ALPHA); the one-parameter lens kept is the division model refined from
   the radial1 fit unless plumb_bob k1 fits clearly better (PLUMB_BOB_MARGIN), published
   as its nearest plumb_bob [k1, k2] (``publish``); k2 likewise after it
@@ -64,6 +64,14 @@ SELECTION_ALPHA = 1e-2
 # has the power (10 % there cost 1.06 x on undistorted data for nothing); it is run at
 # K1_MANY_ALPHA there.
 K1_SELECTION_ALPHA = 0.1
+# The level between K1_SIDED_DOF and K1_LAX_DOF spare equations (n = 9-12 with free
+# internals). Measured at n = 12 on 200 scenes a cell, seeds 17 / 29 / 41, x the ML floor
+# (undistorted: x the pinhole fit), 10 % -> 20 %: distorted cells' mean 1.043 -> 1.017, above
+# 1.10 in 3 of 15 cells -> 1 (division k = -0.1 1.12 / 0.99 / 1.08 -> 1.04 / 0.99 / 1.08,
+# Brown k1 = -0.15 1.12 / 1.13 / 1.08 -> 1.06 / 1.14 / 1.02, +0.15 1.09 / 1.05 / 1.02 ->
+# 1.07 / 1.00 / 0.96); undistorted 1.01 / 1.03 / 1.09 -> 1.00 / 1.06 / 1.08 (30 %: seed 17
+# 1.02, its distorted cells 1.02-1.04).
+K1_MID_ALPHA = 0.2
 K1_LAX_DOF = 13
 # Level of the nested test that frees k1 beyond K1_LAX_DOF spare equations. The flag's 1 %
 # (F > 7.6 at n = 20) left a pincushion lens Brown k1 = +0.15 to the pinhole fit on views
@@ -622,13 +630,13 @@ def _k1_alpha(fit, dof: int) -> float:
 
     ``dof``: the radial1 fit's spare equations. Up to K1_SIDED_DOF a barrel k1 (k1 < 0) is
     tested one-sided at K1_SELECTION_ALPHA (the two-sided F critical value at twice it), a
-    pincushion one at SELECTION_ALPHA; up to K1_LAX_DOF either at K1_SELECTION_ALPHA; beyond,
+    pincushion one at SELECTION_ALPHA; up to K1_LAX_DOF either at K1_MID_ALPHA; beyond,
     at K1_MANY_ALPHA.
     """
     if dof > K1_LAX_DOF:
         return K1_MANY_ALPHA
     if dof > K1_SIDED_DOF:
-        return K1_SELECTION_ALPHA
+        return K1_MID_ALPHA
     k1, _ = distortion_coefficients(fit.intrinsics)
     return 2.0 * K1_SELECTION_ALPHA if k1 < 0.0 else SELECTION_ALPHA
 
@@ -641,7 +649,7 @@ def _auto_cold(points, pixels, pinhole_solve, pinhole: CameraModel, sigmas, imag
     The radial1 fit comes first (its 1-D radial start needs no pinhole consensus), then the
     pinhole model refined from it with k1 dropped, by least squares on its inliers (not a
     second RANSAC, which finds no consensus on distorted pixels and costs several pinhole
-    solves); the nested F test (K1_SELECTION_ALPHA up to K1_LAX_DOF spare equations, else
+    solves); the nested F test (``_k1_alpha``: up to K1_LAX_DOF spare equations, else
     K1_MANY_ALPHA) compares the two there. A
     radial fit with a larger residual sum than that pinhole fit sits in a worse local
     minimum: it is refitted from the pinhole fit (k1 = 0) and tested again. With many
