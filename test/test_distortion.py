@@ -264,8 +264,8 @@ def test_auto_few_landmarks_test_is_barrel_sided():
         16.26, abs=0.01)
     assert pose_radial._k1_alpha(barrel, 13) == pose_radial._k1_alpha(pincushion, 13) == \
         pytest.approx(0.2)
-    assert fdtri(1, 13, 1.0 - pose_radial._k1_alpha(barrel, 13)) == pytest.approx(1.82,
-                                                                                 abs=0.01)
+    critical = fdtri(1, 13, 1.0 - pose_radial._k1_alpha(barrel, 13))
+    assert critical == pytest.approx(1.82, abs=0.01)
     assert pose_radial._k1_alpha(barrel, 29) == pose_radial._k1_alpha(pincushion, 29) == \
         pose_radial.K1_MANY_ALPHA
     assert fdtri(1, 29, 1.0 - pose_radial.K1_MANY_ALPHA) == pytest.approx(5.59, abs=0.01)
