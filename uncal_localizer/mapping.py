@@ -35,9 +35,9 @@ import numpy as np
 
 from .core.candidate import Intrinsics
 from .core.errors import LocalizationError
-from .core.radial import RADIAL_TERMS
 from .core.rotations import quaternion_to_rotation, rotation_to_quaternion
-from .core.structure import STRUCTURE_MODELS, StructureResult, triangulate, View
+from .core.structure import (STRUCTURE_DISTORTIONS, STRUCTURE_MODELS, StructureResult,
+                             triangulate, View)
 from .files.atomic_file import atomic_write
 from .lens import lens_from_parameters, LensCorrection
 from .maps.landmark_map import LandmarkMap
@@ -198,10 +198,11 @@ class MapBuilderConfig:
     are refused. An estimate is exported only when its baseline is at least
     ``min_baseline_deg`` and the largest axis of its covariance at most
     ``max_position_sigma_m`` (1 sigma). Lens distortion: ``distortion`` 'radial1' /
-    'radial2' estimates plumb_bob k1 (k2) with the internals in every solve (per view with
-    'free'); a lens known from a calibration (``distortion_coefficients`` in
-    ``distortion_model``, with its K in ``intrinsics``) is undistorted as views arrive
-    (``lens.LensCorrection``), so keyframes hold pinhole pixels of that K.
+    'radial2' estimates plumb_bob k1 (k2), 'fisheye1' / 'fisheye2' the equidistant lens's,
+    with the internals in every solve (per view with 'free'); a lens known from a
+    calibration (``distortion_coefficients`` in ``distortion_model``, with its K in
+    ``intrinsics``) is undistorted as views arrive (``lens.LensCorrection``), so keyframes
+    hold pinhole pixels of that K.
     """
 
     model: str = 'free'
@@ -223,12 +224,12 @@ class MapBuilderConfig:
 
     def __post_init__(self) -> None:
         """Refuse inconsistent settings with a message naming the setting."""
-        if self.distortion not in RADIAL_TERMS:
+        if self.distortion not in STRUCTURE_DISTORTIONS:
             raise MappingError(f'distortion {self.distortion!r} is not one of '
-                               f'{tuple(RADIAL_TERMS)}')
+                               f'{STRUCTURE_DISTORTIONS}')
         if self.distortion != 'none' and (self.model == 'calibrated'
                                           or self.distortion_coefficients):
-            raise MappingError('distortion radial1 / radial2 estimates the lens: not with '
+            raise MappingError(f'distortion {self.distortion} estimates the lens: not with '
                                'model calibrated nor with known distortion_coefficients')
         try:
             self.lens()

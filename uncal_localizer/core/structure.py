@@ -21,6 +21,12 @@ Intrinsics models for ``triangulate`` (``model``):
 * ``'calibrated'``: internals given (one Intrinsics or one per view); every point on its
   own: 2 m >= 3, i.e. 2 views per point (not on the baseline).
 
+Lens (``distortion``): after the internals of each view, 1 or 2 coefficients of plumb_bob
+(``radial``: u = fx a L + u0 with L = 1 + k1 r^2 + k2 r^4) or of the equidistant fisheye
+(``fisheye``: L = theta_d / r, theta_d = theta (1 + k1 theta^2 + k2 theta^4)); the
+Jacobians take L, 2 dL / dr^2 and dL / dk from the lens (``_lens``), the linear start
+undistorts with the lens at its current coefficients.
+
 Estimation: a linear start (alternation of linear mid-point triangulation given the
 internals and per-view linear least squares u = fx a + u0, v = fy b + v0 given the points,
 both exact linear problems; started from a 1-D search over the focal scale, the direction
@@ -54,12 +60,21 @@ from .cameras import camera_to_world_covariance
 from .candidate import Candidate, Intrinsics
 from .errors import (ConvergenceError, DegenerateConfigurationError, DuplicateIdError,
                      LocalizationError, NonFiniteInputError, ShapeMismatchError)
+from .fisheye import _lens as equidistant_lens
+from .fisheye import (fisheye_coefficients, FISHEYE_DISTORTIONS, FISHEYE_TERMS,
+                      FisheyeIntrinsics, SERIES_RADIUS)
+from .fisheye import undistort_normalised as undistort_equidistant
 from .pose import solve_pose
-from .radial import distortion_coefficients, RADIAL_TERMS, RadialIntrinsics, undistort_normalised
+from .radial import (distortion_coefficients, DISTORTIONS, RADIAL_TERMS, RadialIntrinsics,
+                     undistort_normalised)
 from .refine import robust_weights
 from .rotations import angle_between, exp_so3, is_rotation
 
 STRUCTURE_MODELS = ('free', 'shared', 'calibrated')
+# Lenses ``triangulate`` estimates: plumb_bob (radial1 / radial2, core.radial) and the
+# equidistant fisheye (fisheye1 / fisheye2, core.fisheye), each with its coefficient count.
+STRUCTURE_DISTORTIONS = DISTORTIONS + FISHEYE_DISTORTIONS
+DISTORTION_TERMS = {**RADIAL_TERMS, **FISHEYE_TERMS}
 DEFAULT_INLIER_THRESHOLD_PX = 3.0
 # Outlier cut in units of the (estimated) pixel sigma, on the 2-D error norm.
 OUTLIER_SIGMAS = 4.0
@@ -189,6 +204,8 @@ class _Data:
     n_views: int
     given_sigmas: bool
     local: List[np.ndarray]    # per view: observation row of each of its pixels
+    # Lens of the coefficients after the internals: 'plumb_bob' or 'equidistant'.
+    lens: str = 'plumb_bob'
 
     @property
     def n_points(self) -> int:
@@ -278,16 +295,45 @@ def _sum_rows(index: np.ndarray, values: np.ndarray, size: int) -> np.ndarray:
     return out.reshape((size,) + values.shape[1:])
 
 
-def _lens(k: np.ndarray, a: np.ndarray, b: np.ndarray):
-    """Return (L, r^2) of plumb_bob's radial factor for internals rows k (fx, fy, u0, v0, k..)."""
+def _lens(data: _Data, k: np.ndarray, a: np.ndarray, b: np.ndarray):
+    """
+    Return (L, 2 dL / dr^2, dL / dk (M, terms), r^2) for internals rows k (fx, fy, u0, v0, k..).
+
+    plumb_bob: L = 1 + k1 r^2 + k2 r^4 (core.radial); equidistant: L = theta_d / r
+    (core.fisheye's lens function, with its series near the axis). With no coefficient
+    L = 1.
+    """
     r2 = a * a + b * b
     terms = k.shape[1] - 4
     if terms == 0:
-        return np.ones_like(r2), r2
-    lens = 1.0 + k[:, 4] * r2
-    if terms > 1:
-        lens += k[:, 5] * r2 * r2
-    return lens, r2
+        return np.ones_like(r2), np.zeros_like(r2), np.zeros((len(r2), 0)), r2
+    k1 = k[:, 4]
+    k2 = k[:, 5] if terms > 1 else np.zeros_like(k1)
+    if data.lens == 'plumb_bob':
+        lens = 1.0 + r2 * (k1 + k2 * r2)
+        slope = 2.0 * (k1 + 2.0 * k2 * r2)
+        partial = np.column_stack((r2, r2 * r2))[:, :terms]
+        return lens, slope, partial, r2
+    lens, slope, first, t2 = (np.empty_like(r2) for _ in range(4))
+    # The lens function takes one set of coefficients, or arrays of them away from the
+    # axis (its series branch is per set): rows near the axis go by their set.
+    near = np.sqrt(r2) < SERIES_RADIUS
+    groups = [~near]
+    if near.any():
+        sets, inverse = np.unique(k[near][:, 4:], axis=0, return_inverse=True)
+        rows = np.flatnonzero(near)
+        groups += [(rows[inverse.reshape(-1) == g], sets[g]) for g in range(len(sets))]
+    for group in groups:
+        if isinstance(group, tuple):
+            rows, coefficients = group
+            c1 = float(coefficients[0])
+            c2 = float(coefficients[1]) if terms > 1 else 0.0
+        else:
+            rows, c1, c2 = group, k1[group], k2[group]
+        lens[rows], slope[rows], first[rows], t2[rows] = equidistant_lens(r2[rows], c1, c2)
+    # dL / dk1 = theta^3 / r, dL / dk2 = theta^5 / r.
+    partial = np.column_stack((first, first * t2))[:, :terms]
+    return lens, slope, partial, r2
 
 
 def _project(data: _Data, points, internals, rotation, translation):
@@ -299,7 +345,7 @@ def _project(data: _Data, points, internals, rotation, translation):
         a = cam[:, 0] / cam[:, 2]
         b = cam[:, 1] / cam[:, 2]
         if k.shape[1] > 4:
-            lens, _ = _lens(k, a, b)
+            lens = _lens(data, k, a, b)[0]
             a, b = a * lens, b * lens
     return cam, np.column_stack((k[:, 0] * a + k[:, 2], k[:, 1] * b + k[:, 3]))
 
@@ -351,9 +397,8 @@ def _linearise(data: _Data, layout: _Layout, points, internals, rotation, transl
     terms = k.shape[1] - 4
     if terms:
         # d(u, v) / d X_cam = diag(fx, fy) (L I + L'' (a, b)^T (a, b)) (1 / z) [I | -(a, b)]
-        # with L'' = 2 (k1 + 2 k2 r^2), as radial.RadialProjector.
-        lens, r2 = _lens(k, a, b)
-        slope = 2.0 * (k[:, 4] + (2.0 * k[:, 5] * r2 if terms > 1 else 0.0))
+        # with L'' = 2 dL / dr^2 (plumb_bob: 2 (k1 + 2 k2 r^2)), as radial.RadialProjector.
+        lens, slope, partial, _ = _lens(data, k, a, b)
         m11, m12, m22 = lens + slope * a * a, slope * a * b, lens + slope * b * b
         d[:, 0, 0] = k[:, 0] * m11 / z
         d[:, 0, 1] = k[:, 0] * m12 / z
@@ -362,7 +407,7 @@ def _linearise(data: _Data, layout: _Layout, points, internals, rotation, transl
         d[:, 1, 1] = k[:, 1] * m22 / z
         d[:, 1, 2] = -k[:, 1] * (m12 * a + m22 * b) / z
     else:
-        lens = r2 = None
+        lens = partial = None
         d[:, 0, 0] = k[:, 0] / z
         d[:, 0, 2] = -k[:, 0] * a / z
         d[:, 1, 1] = k[:, 1] / z
@@ -376,9 +421,8 @@ def _linearise(data: _Data, layout: _Layout, points, internals, rotation, transl
         ji[:, 0, 2] = 1.0
         ji[:, 1, 3] = 1.0
         for term in range(layout.terms):
-            power = r2 ** (term + 1)
-            ji[:, 0, 4 + term] = k[:, 0] * a * power
-            ji[:, 1, 4 + term] = k[:, 1] * b * power
+            ji[:, 0, 4 + term] = k[:, 0] * a * partial[:, term]
+            ji[:, 1, 4 + term] = k[:, 1] * b * partial[:, term]
         blocks.append(ji)
     if layout.unknown is not None:
         # Left perturbation in the camera frame: X_cam <- X_cam + tau + omega x X_cam, so
@@ -599,12 +643,20 @@ def _midpoint(data: _Data, internals, rotation, translation, weight):
     k = internals[data.view]
     ab = np.column_stack(((data.uv[:, 0] - k[:, 2]) / k[:, 0],
                           (data.uv[:, 1] - k[:, 3]) / k[:, 1]))
-    if k.shape[1] > 4 and np.any(k[:, 4:]):
+    fisheye = data.lens == 'equidistant'
+    # An equidistant lens with k = 0 is still a lens (theta_d = theta); plumb_bob's is not.
+    if k.shape[1] > 4 and (fisheye or np.any(k[:, 4:])):
         k2 = k[:, 5] if k.shape[1] > 5 else np.zeros(len(k))
+        undistort = undistort_equidistant if fisheye else undistort_normalised
         for group in np.unique(data.view):  # the coefficients differ between views
             rows = data.view == group
-            ab[rows] = undistort_normalised(ab[rows], float(k[rows][0, 4]),
-                                            float(k2[rows][0]))
+            ab[rows] = undistort(ab[rows], float(k[rows][0, 4]), float(k2[rows][0]))
+        # A pixel the lens cannot reach (beyond 90 degrees, or where theta_d folds back)
+        # has no ray: it sits out.
+        bad = ~np.isfinite(ab).all(axis=1)
+        if bad.any():
+            ab[bad] = 0.0
+            weight = np.where(bad, 0.0, weight)
     rays = np.column_stack((ab, np.ones(len(data.view))))
     dirs = np.einsum('mji,mj->mi', rotation[data.view], rays)
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
@@ -630,7 +682,7 @@ def _fit_internals(data: _Data, model: str, points, rotation, translation, weigh
     size = data.n_views if model == 'free' else 1
     out = previous.copy()
     # With radial terms the coefficients are held (u = fx a L + u0 is linear in fx, u0).
-    lens = _lens(previous[data.view], cam[:, 0] / z, cam[:, 1] / z)[0]
+    lens = _lens(data, previous[data.view], cam[:, 0] / z, cam[:, 1] / z)[0]
     for axis in range(2):
         a = cam[:, axis] / z * lens
         obs = data.uv[:, axis]
@@ -838,7 +890,7 @@ def _solve_structure(data: _Data, model: str, internals0, search: bool, min_view
     """
     Run pruning, linear start, robust LM and outlier rejection; return the state.
 
-    ``internals0`` is (N, 4 + terms): radial terms (plumb_bob k1, k2) after the pinhole
+    ``internals0`` is (N, 4 + terms): lens terms (k1, k2 of ``data.lens``) after the pinhole
     internals are estimated with them (the linear start holds them at their start).
     """
     per_view = internals0.shape[1]
@@ -958,7 +1010,11 @@ def _assemble(data: _Data, model: str, fit: _Fit, mask, layout, undetermined, un
             unused.setdefault(k, 'none of its landmarks is determined')
             continue
         row = [float(x) for x in fit.internals[k]]
-        intrinsics.append(Intrinsics(*row) if len(row) == 4 else RadialIntrinsics(*row))
+        if len(row) == 4:
+            intrinsics.append(Intrinsics(*row))
+        else:
+            lens = FisheyeIntrinsics if data.lens == 'equidistant' else RadialIntrinsics
+            intrinsics.append(lens(*row))
         if model == 'free':
             intr_cov.append(cam_cov[q * k:q * k + q, q * k:q * k + q])
         elif model == 'shared':
@@ -993,10 +1049,14 @@ def triangulate(views: Sequence[View], *, model: str = 'free',
     views a landmark needs to be estimated (default 3 for 'free', 2 otherwise); the others
     are reported in ``undetermined`` with the reason. ``robust``: Huber IRLS and rejection
     of observations off by more than max(``inlier_threshold_px``, 4 sigma), reported in
-    ``inliers``. ``distortion``: 'none', or 'radial1' / 'radial2' to estimate plumb_bob k1
-    (k2) with the internals (per view with 'free', one lens with 'shared'; started at the
-    coefficients of a given RadialIntrinsics, else 0); ``intrinsics`` are then
-    RadialIntrinsics and ``intrinsics_covariances`` cover (fx, fy, u0, v0, k1[, k2]). A lens
+    ``inliers``. ``distortion``: 'none', 'radial1' / 'radial2' to estimate plumb_bob k1
+    (k2), or 'fisheye1' / 'fisheye2' the equidistant (Kannala-Brandt, cv2.fisheye) lens's
+    k1 (k2) (``core.fisheye``: theta_d = theta (1 + k1 theta^2 + k2 theta^4), for wide
+    lenses whose points lie far off axis), with the internals (per view with 'free', one
+    lens with 'shared'; started at the coefficients of a given RadialIntrinsics, or
+    FisheyeIntrinsics for the fisheye, else 0: with k = 0 the equidistant lens is the ideal
+    fisheye); ``intrinsics`` are then RadialIntrinsics (FisheyeIntrinsics, CameraInfo
+    'equidistant') and ``intrinsics_covariances`` cover (fx, fy, u0, v0, k1[, k2]). A lens
     known from a calibration is undistorted before (``radial.undistort_pixels`` or the
     structure node's distortion_coefficients). Raises TwoViewAmbiguityError for 'free' on 2
     views (appendix), InsufficientConstraintsError when the pixels are fewer than the
@@ -1007,9 +1067,9 @@ def triangulate(views: Sequence[View], *, model: str = 'free',
     """
     if model not in STRUCTURE_MODELS:
         raise LocalizationError(f'unknown model {model!r}; use one of {STRUCTURE_MODELS}')
-    if distortion not in RADIAL_TERMS:
+    if distortion not in DISTORTION_TERMS:
         raise LocalizationError(f'unknown distortion {distortion!r}; use one of '
-                                f'{tuple(RADIAL_TERMS)}')
+                                f'{STRUCTURE_DISTORTIONS}')
     if distortion != 'none' and model == 'calibrated':
         raise LocalizationError(
             "model 'calibrated' holds the internals fixed: with distortion to estimate use "
@@ -1028,10 +1088,12 @@ def triangulate(views: Sequence[View], *, model: str = 'free',
         min_views = 3 if model == 'free' else 2
     if min_views < 2:
         raise LocalizationError('min_views must be at least 2 (one view gives only a ray)')
+    if distortion in FISHEYE_DISTORTIONS:
+        data.lens = 'equidistant'
     internals0, search = _initial_internals(data, model, intrinsics)
-    terms = RADIAL_TERMS[distortion]
+    terms = DISTORTION_TERMS[distortion]
     if terms:
-        start = _start_coefficients(intrinsics, data.n_views)
+        start = _start_coefficients(intrinsics, data.n_views, data.lens)
         internals0 = np.column_stack((internals0, start[:, :terms]))
     fit, mask, layout, undetermined, unused = _solve_structure(
         data, model, internals0, search, min_views, robust, inlier_threshold_px,
@@ -1042,12 +1104,18 @@ def triangulate(views: Sequence[View], *, model: str = 'free',
     return result
 
 
-def _start_coefficients(intrinsics, n_views: int) -> np.ndarray:
-    """Return (N, 2) plumb_bob (k1, k2) to start from: a given RadialIntrinsics', else 0."""
+def _start_coefficients(intrinsics, n_views: int, lens: str) -> np.ndarray:
+    """
+    Return (N, 2) coefficients (k1, k2) of ``lens`` to start from.
+
+    A given RadialIntrinsics' for plumb_bob, FisheyeIntrinsics' for equidistant; 0 for
+    anything else (the coefficients of one lens mean nothing in the other).
+    """
     if intrinsics is None:
         return np.zeros((n_views, 2))
     rows = [intrinsics] * n_views if isinstance(intrinsics, Intrinsics) else list(intrinsics)
-    return np.array([distortion_coefficients(k) for k in rows], dtype=float)
+    read = fisheye_coefficients if lens == 'equidistant' else distortion_coefficients
+    return np.array([read(k) for k in rows], dtype=float)
 
 
 def _pose_starts(points, pixels, model: str, internals: Optional[np.ndarray], robust: bool):
