@@ -14,8 +14,9 @@ from uncal_localizer.core.structure import (_flatten, _Layout, _linearise, _proj
                                             _start_coefficients, STRUCTURE_DISTORTIONS,
                                             triangulate, View)
 from uncal_localizer.core.synthetic import look_at
-from uncal_localizer.mapping import (MapBuilderConfig, MappingError, solve_job,
+from uncal_localizer.mapping import (MapBuilder, MapBuilderConfig, MappingError, solve_job,
                                      TriangulationJob)
+from uncal_localizer.nodes.structure import builder_config, STRUCTURE_PARAMETERS
 
 
 def _scene(rng: np.random.Generator, n_views: int, n_points: int, noise: float = 0.0,
@@ -233,3 +234,35 @@ def test_the_map_builder_solves_with_the_fisheye_lens():
     assert error == ''
     assert isinstance(result.intrinsics[0], FisheyeIntrinsics)
     assert _errors(result, points).max() < 1e-7
+
+
+def _node_params(**values) -> dict:
+    """Return the structure node's defaults with ``values`` (read as its parameters)."""
+    params = {spec.name: spec.default for spec in STRUCTURE_PARAMETERS}
+    params.update(values)
+    return params
+
+
+@pytest.mark.parametrize('values', [
+    # The lens estimated with the internals (one lens: model shared).
+    {'model': 'shared', 'distortion': 'fisheye2'},
+    # The lens known: its calibration undistorts the detections as they arrive.
+    {'model': 'shared', 'distortion_model': 'equidistant',
+     'intrinsics': (290.0, 290.0, 424.0, 400.0),
+     'distortion_coefficients': (0.02, -0.01, 0.0, 0.0)},
+])
+def test_the_structure_node_maps_through_a_fisheye(values):
+    """The node's parameters (builder_config) through MapBuilder: the map to 1e-6 m."""
+    spec = next(s for s in STRUCTURE_PARAMETERS if s.name == 'distortion')
+    assert {'fisheye1', 'fisheye2'} <= set(spec.choices)
+    builder = MapBuilder(builder_config(_node_params(**values)))
+    rng = np.random.default_rng(3)
+    points, views, _, _ = _scene(rng, 8, 16, shared=True)
+    for k, view in enumerate(views):
+        builder.add_view(k * 100_000_000, view.rotation, view.translation, view.ids,
+                         view.pixels, None)
+    builder.triangulate_ready()
+    found = builder.determined()
+    assert len(found) >= 12
+    errors = [np.linalg.norm(e.position - points[i]) for i, e in found.items()]
+    assert max(errors) < 1e-6

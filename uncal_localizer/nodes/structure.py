@@ -31,6 +31,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ..core.rotations import rotation_to_quaternion
+from ..core.structure import STRUCTURE_DISTORTIONS
 from ..detections.errors import MalformedMessageError
 from ..detections.frame import DetectionFrame
 from ..detections.pointcloud import decode_pointcloud
@@ -68,9 +69,10 @@ STRUCTURE_PARAMETERS = (
     ParameterSpec('intrinsics', (), 'fx, fy, u0, v0 in pixels: required by model '
                   'calibrated, a starting point otherwise.', array='double', read_only=True),
     ParameterSpec('distortion', 'none', 'Lens distortion to estimate with the internals in '
-                  'every solve: none (pinhole, or a known lens), radial1 (plumb_bob k1) or '
-                  'radial2 (k1, k2); per view with model free.',
-                  choices=('none', 'radial1', 'radial2'), read_only=True),
+                  'every solve: none (pinhole, or a known lens), radial1 (plumb_bob k1), '
+                  'radial2 (k1, k2), or fisheye1 / fisheye2 (the equidistant lens\'s k1 / '
+                  'k1, k2, for wide lenses); per view with model free.',
+                  choices=STRUCTURE_DISTORTIONS, read_only=True),
     ParameterSpec('distortion_model', 'plumb_bob', 'Model of distortion_coefficients: '
                   'plumb_bob, rational_polynomial or equidistant, as CameraInfo.',
                   choices=('plumb_bob', 'rational_polynomial', 'equidistant'),
