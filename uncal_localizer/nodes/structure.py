@@ -70,7 +70,7 @@ STRUCTURE_PARAMETERS = (
                   'calibrated, a starting point otherwise.', array='double', read_only=True),
     ParameterSpec('distortion', 'none', 'Lens distortion to estimate with the internals in '
                   'every solve: none (pinhole, or a known lens), radial1 (plumb_bob k1), '
-                  'radial2 (k1, k2), or fisheye1 / fisheye2 (the equidistant lens\'s k1 / '
+                  "radial2 (k1, k2), or fisheye1 / fisheye2 (the equidistant lens's k1 / "
                   'k1, k2, for wide lenses); per view with model free.',
                   choices=STRUCTURE_DISTORTIONS, read_only=True),
     ParameterSpec('distortion_model', 'plumb_bob', 'Model of distortion_coefficients: '
