@@ -9,7 +9,9 @@ from the reference trajectory's poses (``/ground_truth/pose``, TagSLAM's) with u
 internals, and compared with the map (``map.yaml``, TagSLAM's tag corners): the median and
 p95 corner error in metres, per lens (``distortion`` none, radial2, fisheye1, fisheye2),
 and the calibration's lens undone with its K given (model calibrated) as the reference.
-Also on the corners every lens determined (``common``), so fewer points do not flatter one.
+Also on the corners every lens determined (``common``), so fewer points do not flatter one,
+and through the structure node's path (``MapBuilder``: keyframes, 60 views a solve, the
+export gates).
 Not part of the tests (``test_real_structure_fisheye.py`` checks its figures).
 """
 
@@ -27,6 +29,7 @@ from uncal_localizer.core.candidate import Intrinsics
 from uncal_localizer.core.structure import triangulate, View
 from uncal_localizer.detections.pointcloud import decode_pointcloud
 from uncal_localizer.lens import LensCorrection
+from uncal_localizer.mapping import MapBuilder, MapBuilderConfig
 import yaml
 
 SEQUENCE = Path(__file__).resolve().parents[2] / 'shared' / 'data' / 'sequences' / 'darien_stairs'
@@ -124,18 +127,43 @@ def run(views: Sequence[View], positions: Dict[int, np.ndarray], model: str,
         solve(views, positions, 'known')]
 
 
+def mapped(views: Sequence[View], positions: Dict[int, np.ndarray], distortion: str,
+           model: str = 'shared') -> LensFigures:
+    """
+    Return the figures of the structure node's path: ``MapBuilder`` fed every view.
+
+    Its defaults otherwise: keyframes, at most 60 views a solve, a landmark exported once
+    its baseline and 1-sigma pass (``determined``); two rounds of ``triangulate_ready``.
+    """
+    started = time.perf_counter()
+    builder = MapBuilder(MapBuilderConfig(model=model, distortion=distortion))
+    for k, view in enumerate(views):
+        builder.add_view(k * 200_000_000, view.rotation, view.translation, view.ids,
+                         view.pixels, None)
+    errors = []
+    for _ in range(2):
+        report = builder.triangulate_ready()
+        errors.append(report.error)
+    found = builder.determined()
+    return LensFigures(distortion, f'{model} map',
+                       {int(i): float(np.linalg.norm(e.position - positions[i]))
+                        for i, e in found.items()}, float('nan'),
+                       time.perf_counter() - started,
+                       '' if found else '; '.join(e for e in errors if e) or 'no landmark')
+
+
 def format_rows(rows: Sequence[LensFigures]) -> str:
     """Return the table of ``rows``: all determined corners, then the common ones."""
     solved = [r for r in rows if not r.error]
     common = sorted(set.intersection(*(set(r.errors) for r in solved))) if solved else []
-    lines = [f'{"distortion":>10} {"model":>10} {"corners":>7} {"median m":>9} {"p95 m":>8} '
+    lines = [f'{"distortion":>10} {"model":>12} {"corners":>7} {"median m":>9} {"p95 m":>8} '
              f'{"common":>6} {"median m":>9} {"p95 m":>8} {"rms px":>7} {"s":>6}']
     for r in rows:
         model = 'calibrated' if r.distortion == 'known' else r.model
         if r.error:
-            lines.append(f'{r.distortion:>10} {model:>10} refused: {r.error[:70]}')
+            lines.append(f'{r.distortion:>10} {model:>12} refused: {r.error[:70]}')
             continue
-        lines.append(f'{r.distortion:>10} {model:>10} {len(r.errors):>7} {r.median():>9.4f} '
+        lines.append(f'{r.distortion:>10} {model:>12} {len(r.errors):>7} {r.median():>9.4f} '
                      f'{r.p95():>8.4f} {len(common):>6} {r.median(common):>9.4f} '
                      f'{r.p95(common):>8.4f} {r.rms_px:>7.2f} {r.seconds:>6.1f}')
     return '\n'.join(lines)
@@ -161,6 +189,8 @@ def main(argv=None) -> int:
     shared = views[::args.step]
     print(f'\nmodel shared, {len(shared)} views:')
     print(format_rows(run(shared, positions, 'shared')))
+    print("\nthe structure node's path (MapBuilder, model shared), every view:")
+    print(format_rows([mapped(views, positions, d) for d in LENSES]))
     if args.free_step:
         free = views[::args.free_step]
         print(f'\nmodel free, {len(free)} views:')

@@ -42,3 +42,22 @@ def test_the_fisheye_lens_recovers_the_corners_to_the_calibration(figures):
     assert fisheye.median() < 1.6 * known.median()
     # Its residuals are the detector's, not the lens's misfit (radial2 1.28 px).
     assert fisheye.rms_px < 0.4 < 1.0 < radial.rms_px
+
+
+def test_the_structure_node_maps_the_fisheye_with_its_lens():
+    """
+    The node's path (MapBuilder: keyframes, 60 views a solve, the export gates), shared.
+
+    Measured: fisheye2 exports 76 corners at 1.3 / 3.6 mm, radial2 71 at 6.6 / 38.6 mm
+    (fisheye2 1.3 / 3.8 mm on those 71), none 65 at 86 / 306 mm.
+    """
+    views, positions = structure_lens.read_sequence()
+    fisheye = structure_lens.mapped(views, positions, 'fisheye2')
+    radial = structure_lens.mapped(views, positions, 'radial2')
+    print(structure_lens.format_rows([radial, fisheye]))
+    assert not (fisheye.error or radial.error)
+    assert len(fisheye.errors) >= 70
+    common = sorted(set(fisheye.errors) & set(radial.errors))
+    assert fisheye.median() < 0.002 and fisheye.p95() < 0.006
+    assert radial.median(common) > 3.0 * fisheye.median(common)
+    assert radial.p95(common) > 5.0 * fisheye.p95(common)
