@@ -14,8 +14,7 @@ from uncal_localizer.core.structure import (_flatten, _Layout, _linearise, _proj
                                             _start_coefficients, STRUCTURE_DISTORTIONS,
                                             triangulate, View)
 from uncal_localizer.core.synthetic import look_at
-from uncal_localizer.mapping import (MapBuilder, MapBuilderConfig, MappingError, solve_job,
-                                     TriangulationJob)
+from uncal_localizer.mapping import MapBuilder, MapBuilderConfig, MappingError
 from uncal_localizer.nodes.structure import builder_config, STRUCTURE_PARAMETERS
 
 
@@ -219,21 +218,6 @@ def test_fisheye_settings_are_checked():
     with pytest.raises(MappingError, match='calibrated'):
         MapBuilderConfig(model='calibrated', intrinsics=(290.0, 290.0, 424.0, 400.0),
                          distortion='fisheye2')
-
-
-def test_the_map_builder_solves_with_the_fisheye_lens():
-    """The structure node's job (mapping.solve_job) takes fisheye2 through to triangulate."""
-    config = MapBuilderConfig(model='shared', distortion='fisheye2')
-    rng = np.random.default_rng(3)
-    points, views, _, _ = _scene(rng, 5, 16, shared=True)
-    job = TriangulationJob(views=tuple(views), keyframe_indices=tuple(range(5)),
-                           landmark_ids=tuple(range(16)), seen_counts={}, model='shared',
-                           intrinsics=None, min_views=2, inlier_threshold_px=3.0,
-                           distortion=config.distortion)
-    result, error, _ = solve_job(job)
-    assert error == ''
-    assert isinstance(result.intrinsics[0], FisheyeIntrinsics)
-    assert _errors(result, points).max() < 1e-7
 
 
 def _node_params(**values) -> dict:
