@@ -7,7 +7,7 @@ tags. The tag corners (landmarks 10 T + 1..4; the centres 10 T are intersections
 distorted corners' diagonals, not images of a point, and are left out) are triangulated
 from the reference trajectory's poses (``/ground_truth/pose``, TagSLAM's) with unknown
 internals, and compared with the map (``map.yaml``, TagSLAM's tag corners): the median and
-p95 corner error in metres, per lens (``distortion`` none, radial2, fisheye1, fisheye2),
+p95 corner error in metres, per lens (``distortion`` none, radial2, fisheye1 to fisheye3),
 and the calibration's lens undone with its K given (model calibrated) as the reference.
 Also on the corners every lens determined (``common``), so fewer points do not flatter one,
 and through the structure node's path (``MapBuilder``: keyframes, 60 views a solve, the
@@ -37,7 +37,7 @@ SEQUENCE = Path(__file__).resolve().parents[2] / 'shared' / 'data' / 'sequences'
 CALIBRATION = Intrinsics(286.712, 286.784, 420.914, 396.892)
 EQUIDISTANT = (-0.006671324837952852, 0.03932977095246315, -0.03556782007217407,
                0.005536118987947702)
-LENSES = ('none', 'radial2', 'fisheye1', 'fisheye2')
+LENSES = ('none', 'radial2', 'fisheye1', 'fisheye2', 'fisheye3')
 
 
 @dataclass(frozen=True)

@@ -4,8 +4,8 @@ A real fisheye (../shared/data/sequences/darien_stairs, skipped when absent): st
 The tag corners triangulated from the reference trajectory with unknown internals
 (``bench.structure_lens``, model shared on all 390 views) against the map. Measured
 (median / p95 corner error, m): distortion none 0.110 / 0.397, radial2 0.0054 / 0.0196,
-fisheye1 0.0015 / 0.0054, fisheye2 0.0012 / 0.0026; the calibration's lens undone with its
-K given 0.0009 / 0.0024. The thresholds are those figures with margin; before fisheye1 /
+fisheye1 0.0015 / 0.0054, fisheye2 0.0012 / 0.0026, fisheye3 0.0009 / 0.0023; the
+calibration's lens undone with its K given 0.0009 / 0.0024. The thresholds are those figures with margin; before fisheye1 /
 fisheye2 existed in triangulate the fisheye solve was refused (unknown distortion).
 """
 
@@ -21,7 +21,7 @@ pytestmark = pytest.mark.skipif(not (structure_lens.SEQUENCE / 'bag').is_dir(),
 def figures():
     """Return the figures of every lens (one solve each, about 10 s in all)."""
     views, positions = structure_lens.read_sequence()
-    rows = structure_lens.run(views, positions, 'shared', ('radial2', 'fisheye2'))
+    rows = structure_lens.run(views, positions, 'shared', ('radial2', 'fisheye2', 'fisheye3'))
     print(structure_lens.format_rows(rows))
     return {row.distortion: row for row in rows}
 
@@ -42,6 +42,15 @@ def test_the_fisheye_lens_recovers_the_corners_to_the_calibration(figures):
     assert fisheye.median() < 1.6 * known.median()
     # Its residuals are the detector's, not the lens's misfit (radial2 1.28 px).
     assert fisheye.rms_px < 0.4 < 1.0 < radial.rms_px
+
+
+def test_k3_reaches_the_calibration(figures):
+    """fisheye3: 0.9 / 2.3 mm, the calibration's 0.9 / 2.4; fisheye2's 1.2 mm is its k1, k2."""
+    third, second, known = figures['fisheye3'], figures['fisheye2'], figures['known']
+    assert not third.error and len(third.errors) >= 90
+    assert third.median() < 1.15 * known.median()
+    assert third.median() < 0.85 * second.median()
+    assert third.p95() < 0.003
 
 
 def test_the_structure_node_maps_the_fisheye_with_its_lens():

@@ -1,4 +1,4 @@
-"""Structure through an equidistant (fisheye) lens per view (issue 17 item 3): fisheye1/2."""
+"""Structure through an equidistant (fisheye) lens per view (issue 17 item 3): fisheye1-3."""
 
 from typing import List, Tuple
 
@@ -25,7 +25,8 @@ def _scene(rng: np.random.Generator, n_views: int, n_points: int, noise: float =
     Points in a 2 m cube seen from 0.9-1.3 m through fisheye lenses (cv2.fisheye).
 
     Returns (points, views, lenses, angles off axis in degrees of every observation): the
-    lenses see the points up to 72 degrees off axis (median about 35). ``terms`` 1: k2 = 0.
+    lenses see the points up to 72 degrees off axis (median about 35). ``terms`` 1: k2 = 0;
+    3: a k3 as well.
     """
     points = rng.uniform(-1.0, 1.0, (n_points, 3))
     views, lenses, angles = [], [], []
@@ -41,13 +42,15 @@ def _scene(rng: np.random.Generator, n_views: int, n_points: int, noise: float =
             rng.uniform(-0.03, 0.05), rng.uniform(-0.02, 0.01))
         if terms == 1:
             k = FisheyeIntrinsics(k.fx, k.fy, k.u0, k.v0, k.k1, 0.0)
+        elif terms == 3:
+            k = FisheyeIntrinsics(k.fx, k.fy, k.u0, k.v0, k.k1, k.k2, -0.01)
         cam = points @ rotation.T + translation
         angle = np.degrees(np.arctan2(np.linalg.norm(cam[:, :2], axis=1), cam[:, 2]))
         seen = angle < 72.0
         matrix = np.array([[k.fx, 0.0, k.u0], [0.0, k.fy, k.v0], [0.0, 0.0, 1.0]])
         pixels, _ = cv2.fisheye.projectPoints(
             points[seen].reshape(-1, 1, 3), cv2.Rodrigues(rotation)[0],
-            translation.reshape(3, 1), matrix, np.array([k.k1, k.k2, 0.0, 0.0]))
+            translation.reshape(3, 1), matrix, np.array(k.equidistant))
         pixels = pixels.reshape(-1, 2) + noise * rng.standard_normal((int(seen.sum()), 2))
         views.append(View(rotation, translation, np.flatnonzero(seen), pixels))
         lenses.append(k)
@@ -80,6 +83,7 @@ def _jacobians(data, layout, points, internals):
 
 @pytest.mark.parametrize('lens,model,terms', [
     ('equidistant', 'free', 1), ('equidistant', 'free', 2), ('equidistant', 'shared', 2),
+    ('equidistant', 'free', 3), ('equidistant', 'shared', 3),
     ('plumb_bob', 'free', 2), ('plumb_bob', 'shared', 1)])
 def test_jacobians_match_central_differences(lens, model, terms):
     """Points and internals (with k1, k2), one point on a view's axis (the series branch)."""
@@ -92,7 +96,7 @@ def test_jacobians_match_central_differences(lens, model, terms):
     data = _flatten(views)
     data.lens = lens
     layout = _Layout(model, data.n_views, None, terms)
-    rows = np.array([[k.fx, k.fy, k.u0, k.v0, k.k1, k.k2][:4 + terms] for k in lenses])
+    rows = np.array([[k.fx, k.fy, k.u0, k.v0, k.k1, k.k2, -0.02][:4 + terms] for k in lenses])
     if lens == 'plumb_bob':
         rows[:, 4:] = rng.uniform(-0.2, 0.1, (len(rows), terms))
     if model == 'shared':
@@ -130,10 +134,11 @@ def test_jacobians_match_central_differences(lens, model, terms):
 
 
 @pytest.mark.parametrize('model,distortion', [
-    ('free', 'fisheye1'), ('free', 'fisheye2'), ('shared', 'fisheye1'), ('shared', 'fisheye2')])
+    ('free', 'fisheye1'), ('free', 'fisheye2'), ('shared', 'fisheye1'), ('shared', 'fisheye2'),
+    ('shared', 'fisheye3')])
 def test_noise_free_fisheye_views_are_exact(model, distortion):
     rng = np.random.default_rng(11)
-    terms = 1 if distortion == 'fisheye1' else 2
+    terms = int(distortion[-1])
     points, views, lenses, angles = _scene(rng, 5, 16, shared=(model == 'shared'),
                                            terms=terms)
     assert angles.max() > 60.0
@@ -144,8 +149,9 @@ def test_noise_free_fisheye_views_are_exact(model, distortion):
                                            result.intrinsics_covariances):
         assert isinstance(estimate, FisheyeIntrinsics)
         assert estimate.camera_info[0] == 'equidistant'
-        np.testing.assert_allclose([estimate.fx, estimate.u0, estimate.k1, estimate.k2],
-                                   [truth.fx, truth.u0, truth.k1, truth.k2], atol=1e-6)
+        np.testing.assert_allclose([estimate.fx, estimate.u0, estimate.k1, estimate.k2,
+                                    estimate.k3],
+                                   [truth.fx, truth.u0, truth.k1, truth.k2, truth.k3], atol=1e-6)
         assert covariance.shape == (4 + terms, 4 + terms)
 
 
@@ -190,9 +196,9 @@ def test_start_coefficients_come_from_the_lens_of_their_kind():
     fisheye = FisheyeIntrinsics(300.0, 300.0, 420.0, 400.0, 0.03, -0.01)
     radial = RadialIntrinsics(300.0, 300.0, 420.0, 400.0, -0.2, 0.05)
     np.testing.assert_allclose(_start_coefficients(fisheye, 2, 'equidistant'),
-                               [[0.03, -0.01], [0.03, -0.01]])
+                               [[0.03, -0.01, 0.0], [0.03, -0.01, 0.0]])
     np.testing.assert_allclose(_start_coefficients([radial, fisheye], 2, 'equidistant'),
-                               [[0.0, 0.0], [0.03, -0.01]])
+                               [[0.0, 0.0, 0.0], [0.03, -0.01, 0.0]])
     np.testing.assert_allclose(_start_coefficients([radial, fisheye], 2, 'plumb_bob'),
                                [[-0.2, 0.05], [0.0, 0.0]])
 
@@ -210,9 +216,9 @@ def test_fisheye_settings_are_checked():
     rng = np.random.default_rng(1)
     _, views, lenses, _ = _scene(rng, 3, 10)
     assert set(STRUCTURE_DISTORTIONS) == {'none', 'radial1', 'radial2', 'fisheye1',
-                                          'fisheye2'}
+                                          'fisheye2', 'fisheye3'}
     with pytest.raises(LocalizationError, match='unknown distortion'):
-        triangulate(views, distortion='fisheye3')
+        triangulate(views, distortion='fisheye4')
     with pytest.raises(LocalizationError, match='calibrated'):
         triangulate(views, model='calibrated', intrinsics=lenses, distortion='fisheye1')
     with pytest.raises(MappingError, match='calibrated'):

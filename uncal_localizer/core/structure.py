@@ -309,6 +309,7 @@ def _lens(data: _Data, k: np.ndarray, a: np.ndarray, b: np.ndarray):
         return np.ones_like(r2), np.zeros_like(r2), np.zeros((len(r2), 0)), r2
     k1 = k[:, 4]
     k2 = k[:, 5] if terms > 1 else np.zeros_like(k1)
+    k3 = k[:, 6] if terms > 2 else np.zeros_like(k1)
     if data.lens == 'plumb_bob':
         lens = 1.0 + r2 * (k1 + k2 * r2)
         slope = 2.0 * (k1 + 2.0 * k2 * r2)
@@ -328,11 +329,13 @@ def _lens(data: _Data, k: np.ndarray, a: np.ndarray, b: np.ndarray):
             rows, coefficients = group
             c1 = float(coefficients[0])
             c2 = float(coefficients[1]) if terms > 1 else 0.0
+            c3 = float(coefficients[2]) if terms > 2 else 0.0
         else:
-            rows, c1, c2 = group, k1[group], k2[group]
-        lens[rows], slope[rows], first[rows], t2[rows] = equidistant_lens(r2[rows], c1, c2)
-    # dL / dk1 = theta^3 / r, dL / dk2 = theta^5 / r.
-    partial = np.column_stack((first, first * t2))[:, :terms]
+            rows, c1, c2, c3 = group, k1[group], k2[group], k3[group]
+        lens[rows], slope[rows], first[rows], t2[rows] = equidistant_lens(r2[rows], c1, c2,
+                                                                          c3)
+    # dL / dk1 = theta^3 / r, dL / dk2 = theta^5 / r, dL / dk3 = theta^7 / r.
+    partial = np.column_stack((first, first * t2, first * t2 * t2))[:, :terms]
     return lens, slope, partial, r2
 
 
@@ -1106,13 +1109,14 @@ def triangulate(views: Sequence[View], *, model: str = 'free',
 
 def _start_coefficients(intrinsics, n_views: int, lens: str) -> np.ndarray:
     """
-    Return (N, 2) coefficients (k1, k2) of ``lens`` to start from.
+    Return (N, 2) coefficients (k1, k2) of ``lens`` to start from ((N, 3) with k3 for the
+    equidistant lens).
 
     A given RadialIntrinsics' for plumb_bob, FisheyeIntrinsics' for equidistant; 0 for
     anything else (the coefficients of one lens mean nothing in the other).
     """
     if intrinsics is None:
-        return np.zeros((n_views, 2))
+        return np.zeros((n_views, 3))
     rows = [intrinsics] * n_views if isinstance(intrinsics, Intrinsics) else list(intrinsics)
     read = fisheye_coefficients if lens == 'equidistant' else distortion_coefficients
     return np.array([read(k) for k in rows], dtype=float)
