@@ -5,8 +5,9 @@ The tag corners triangulated from the reference trajectory with unknown internal
 (``bench.structure_lens``, model shared on all 390 views) against the map. Measured
 (median / p95 corner error, m): distortion none 0.110 / 0.397, radial2 0.0054 / 0.0196,
 fisheye1 0.0015 / 0.0054, fisheye2 0.0012 / 0.0026, fisheye3 0.0009 / 0.0023; the
-calibration's lens undone with its K given 0.0009 / 0.0024. The thresholds are those figures with margin; before fisheye1 /
-fisheye2 existed in triangulate the fisheye solve was refused (unknown distortion).
+calibration's lens undone with its K given 0.0009 / 0.0024. The thresholds are those
+figures with margin; before fisheye1 / fisheye2 existed in triangulate the fisheye solve
+was refused (unknown distortion).
 """
 
 import pytest

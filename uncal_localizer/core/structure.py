@@ -1109,8 +1109,7 @@ def triangulate(views: Sequence[View], *, model: str = 'free',
 
 def _start_coefficients(intrinsics, n_views: int, lens: str) -> np.ndarray:
     """
-    Return (N, 2) coefficients (k1, k2) of ``lens`` to start from ((N, 3) with k3 for the
-    equidistant lens).
+    Return the coefficients of ``lens`` to start from: (N, 2) plumb_bob, (N, 3) equidistant.
 
     A given RadialIntrinsics' for plumb_bob, FisheyeIntrinsics' for equidistant; 0 for
     anything else (the coefficients of one lens mean nothing in the other).
