@@ -20,6 +20,7 @@ from scipy.special import chdtri
 from .core.association.cold_start import (localize_anonymous, MAX_CLUTTER_SHARE,
                                           verify_from_pose)
 from .core.association.index import build_index, InvariantIndex, map_digest
+from .core.association.lens_memory import LensMemory
 from .core.association.predicted import (AMBIGUITY_MARGIN, associate,
                                          DEFAULT_GATE_PROBABILITY, PixelCovariance, Predictor)
 from .core.association.squares import image_squares, map_squares, ORDERS
@@ -290,12 +291,16 @@ class AnonymousAssociator:
                  inlier_threshold_px: float, min_inliers: int, time_budget_s: float,
                  rng: np.random.Generator, motion: str = 'free',
                  camera_in_base: Optional[np.ndarray] = None,
-                 max_clutter_share: float = MAX_CLUTTER_SHARE) -> tuple:
+                 max_clutter_share: float = MAX_CLUTTER_SHARE,
+                 lens: Optional[LensMemory] = None) -> tuple:
         """
         Return (Association, ColdStartResult or None) of a cold start from the index.
 
         ``motion='planar'`` with the mount ``camera_in_base`` searches with the four
         unknowns of a ground robot (core.association.cold_start.localize_anonymous).
+        ``lens``: a fisheye lens an earlier track estimated; the search then runs on the
+        pixels undistorted through it (``lens_memory``), the association is the raw
+        pixels' all the same (the cold start's pose is the undistorted image's).
         """
         started = time.perf_counter()
         none = np.full(len(pixels), -1, dtype=np.int64)
@@ -303,13 +308,21 @@ class AnonymousAssociator:
             return Association(none, METHOD_INDEX, 'no_index'), None
         if image_size is None:
             return Association(none, METHOD_INDEX, 'no_image_size'), None
-        result = localize_anonymous(self.index, pixels, image_size, sigma_px=sigma_px,
+        seen, usable = (pixels, None) if lens is None or lens.intrinsics is None else \
+            lens.undistort(pixels)
+        if usable is not None:
+            seen = seen[usable]
+        result = localize_anonymous(self.index, seen, image_size, sigma_px=sigma_px,
                                     inlier_threshold_px=inlier_threshold_px,
                                     min_inliers=max(min_inliers, MIN_INDEX_INLIERS),
                                     time_budget_s=time_budget_s, rng=rng, motion=motion,
                                     camera_in_base=camera_in_base,
                                     max_clutter_share=max_clutter_share)
-        return Association(result.association.copy(), METHOD_INDEX, result.status, 0,
+        association = result.association.copy()
+        if usable is not None:
+            association = none.copy()
+            association[usable] = result.association
+        return Association(association, METHOD_INDEX, result.status, 0,
                            time.perf_counter() - started), result
 
     def by_pose(self, start: Candidate, pixels: np.ndarray, image_size: Optional[tuple], *,

@@ -14,6 +14,7 @@ import numpy as np
 from .anonymous import (anonymous_index, AnonymousAssociator, Association,
                         frame_mode_variance, METHOD_NONE, MIN_INDEX_INLIERS)
 from .core.association.index import InvariantIndex
+from .core.association.lens_memory import LensMemory
 from .core.cameras import make_camera_model
 from .core.candidate import Candidate, Intrinsics
 from .core.errors import LocalizationError
@@ -196,6 +197,9 @@ class LocalizerPipeline:
         self._next_lens_check_ns = 0
         self._radial_flagged = False
         self._next_index_ns = 0
+        # The fisheye lens the last fisheye track estimated: later cold starts from the
+        # index search through it (core.association.lens_memory).
+        self._track_lens = LensMemory()
         self._anonymous = (AnonymousAssociator(landmark_map, anonymous_index(landmark_map, index))
                            if landmark_map.has_anonymous else None)
         # Frame mode: tag centres computed from their corners are left out, and the
@@ -225,6 +229,7 @@ class LocalizerPipeline:
         self._reset_trackers()
         self._radial_flagged = False
         self._next_lens_check_ns = 0
+        self._track_lens.forget()
         if self._tracker is not None:
             self._tracker.consistency.reset()
         self._frame_covariance.reset()
@@ -380,7 +385,7 @@ class LocalizerPipeline:
             # At most once a second while a track lasts: the search may take its budget.
             self._next_index_ns = stamp + LENS_CHECK_NS
             spent = association.seconds
-            fresh, _ = self._cold_association(seen, sigmas)
+            fresh, _ = self._cold_association(seen, sigmas, stamp)
             fresh.seconds += spent
             if fresh.status == 'localized':
                 association = fresh
@@ -390,7 +395,7 @@ class LocalizerPipeline:
                 result.detections += k
                 result.association = Association(none, METHOD_NONE, 'identified')
                 return result
-            association, _ = self._cold_association(seen, sigmas)
+            association, _ = self._cold_association(seen, sigmas, stamp)
             if association.status != 'localized':
                 self._latest_input_ns = stamp
                 return FrameResult(stamp_ns=stamp, state=self._after_failure(),
@@ -402,19 +407,31 @@ class LocalizerPipeline:
         result.detections = len(frame.ids) + k
         result.solve_time_s += association.seconds
         result.association = association
+        if result.accepted and result.estimate is not None:
+            self._track_lens.remember(result.estimate.intrinsics)
         return result
 
-    def _cold_association(self, pixels: np.ndarray, sigmas: Optional[np.ndarray]) -> tuple:
-        """Return (Association, ColdStartResult or None) of a search of the index."""
+    def _cold_association(self, pixels: np.ndarray, sigmas: Optional[np.ndarray],
+                          stamp_ns: int) -> tuple:
+        """
+        Return (Association, ColdStartResult or None) of a search of the index.
+
+        Through the fisheye lens the last fisheye track estimated, if any
+        (``core.association.lens_memory``).
+        """
         cfg = self.config
         sigma = 1.0 if sigmas is None else float(np.median(sigmas))
-        return self._anonymous.by_index(pixels, cfg.image_size, sigma_px=sigma,
-                                        inlier_threshold_px=cfg.inlier_threshold_px,
-                                        min_inliers=cfg.min_inliers,
-                                        time_budget_s=cfg.anonymous_time_budget_s,
-                                        rng=self._rng, motion=cfg.motion,
-                                        camera_in_base=cfg.camera_in_base,
-                                        max_clutter_share=cfg.anonymous_max_clutter_share)
+        lens = self._track_lens if self._track_lens.intrinsics is not None else None
+        answer = self._anonymous.by_index(pixels, cfg.image_size, sigma_px=sigma,
+                                          inlier_threshold_px=cfg.inlier_threshold_px,
+                                          min_inliers=cfg.min_inliers,
+                                          time_budget_s=cfg.anonymous_time_budget_s,
+                                          rng=self._rng, motion=cfg.motion,
+                                          camera_in_base=cfg.camera_in_base,
+                                          max_clutter_share=cfg.anonymous_max_clutter_share,
+                                          lens=lens)
+        self._track_lens.searched(stamp_ns, answer[0].status == 'localized')
+        return answer
 
     def _known(self, frame: DetectionFrame) -> Optional[tuple]:
         """
