@@ -25,6 +25,8 @@ from .core.association.predicted import (AMBIGUITY_MARGIN, associate,
                                          DEFAULT_GATE_PROBABILITY, PixelCovariance, Predictor)
 from .core.association.squares import image_squares, map_squares, ORDERS
 from .core.candidate import Candidate, Intrinsics
+from .core.errors import LocalizationError
+from .core.pose import solve_pose
 from .maps.landmark_map import LandmarkMap
 
 METHOD_NONE = 'none'
@@ -292,7 +294,7 @@ class AnonymousAssociator:
                  rng: np.random.Generator, motion: str = 'free',
                  camera_in_base: Optional[np.ndarray] = None,
                  max_clutter_share: float = MAX_CLUTTER_SHARE,
-                 lens: Optional[LensMemory] = None) -> tuple:
+                 lens: Optional[LensMemory] = None, confirm: bool = False) -> tuple:
         """
         Return (Association, ColdStartResult or None) of a cold start from the index.
 
@@ -301,6 +303,8 @@ class AnonymousAssociator:
         ``lens``: a fisheye lens an earlier track estimated; the search then runs on the
         pixels undistorted through it (``lens_memory``), the association is the raw
         pixels' all the same (the cold start's pose is the undistorted image's).
+        ``confirm`` (without a lens): a localized answer whose association fits a fisheye
+        (``solve_pose`` distortion auto) is searched again through that lens.
         """
         started = time.perf_counter()
         none = np.full(len(pixels), -1, dtype=np.int64)
@@ -308,22 +312,73 @@ class AnonymousAssociator:
             return Association(none, METHOD_INDEX, 'no_index'), None
         if image_size is None:
             return Association(none, METHOD_INDEX, 'no_image_size'), None
-        seen, usable = (pixels, None) if lens is None or lens.intrinsics is None else \
-            lens.undistort(pixels)
-        if usable is not None:
-            seen = seen[usable]
-        result = localize_anonymous(self.index, seen, image_size, sigma_px=sigma_px,
-                                    inlier_threshold_px=inlier_threshold_px,
-                                    min_inliers=max(min_inliers, MIN_INDEX_INLIERS),
-                                    time_budget_s=time_budget_s, rng=rng, motion=motion,
-                                    camera_in_base=camera_in_base,
-                                    max_clutter_share=max_clutter_share)
-        association = result.association.copy()
-        if usable is not None:
-            association = none.copy()
-            association[usable] = result.association
+        search = dict(sigma_px=sigma_px, inlier_threshold_px=inlier_threshold_px,
+                      min_inliers=max(min_inliers, MIN_INDEX_INLIERS),
+                      time_budget_s=time_budget_s, rng=rng, motion=motion,
+                      camera_in_base=camera_in_base, max_clutter_share=max_clutter_share)
+        through = lens if lens is not None and lens.intrinsics is not None else None
+        association, result = self._search(pixels, image_size, through, search)
+        if through is None and confirm and result.status == 'localized':
+            association, result = self._confirmed(pixels, image_size, association, result,
+                                                  search, rng)
         return Association(association, METHOD_INDEX, result.status, 0,
                            time.perf_counter() - started), result
+
+    def _search(self, pixels: np.ndarray, image_size: tuple, lens: Optional[LensMemory],
+                search: dict) -> tuple:
+        """Return (association (n,), ColdStartResult) of the index, through ``lens``."""
+        seen, usable = (pixels, None) if lens is None else lens.undistort(pixels)
+        if usable is not None:
+            seen = seen[usable]
+        result = localize_anonymous(self.index, seen, image_size, **search)
+        association = result.association.copy()
+        if usable is not None:
+            association = np.full(len(pixels), -1, dtype=np.int64)
+            association[usable] = result.association
+        return association, result
+
+    def _confirmed(self, pixels: np.ndarray, image_size: tuple, association: np.ndarray,
+                   result, search: dict, rng: np.random.Generator) -> tuple:
+        """
+        Return (association, ColdStartResult) of a pinhole search checked for a lens.
+
+        The index and the square search hold for pinhole images: through an unknown
+        fisheye (raw darien_stairs, every id hidden) the free pinhole fit absorbed the
+        lens over a few tags and took whole tags for the tag one step away (0.26-1.7 m
+        off), where the twin test that refuses a shifted staircase compares poses that
+        each explain another part of the image. When the association's own fit says the
+        lens distorts (``solve_pose`` distortion auto), the equidistant lens it fits
+        (``fisheye2``) undistorts the pixels and the index is searched again: that answer
+        is kept when it explains more detections than the pinhole one (or all of them);
+        a lens that explains no more, or no lens, leaves the frame ambiguous (no pose).
+        """
+        matched = np.flatnonzero(association >= 0)
+        order = np.argsort(self.ids)
+        rows = order[np.minimum(np.searchsorted(self.ids[order], association[matched]),
+                                len(order) - 1)]
+        if not len(matched) or np.any(self.ids[rows] != association[matched]):
+            return association, result
+        points, seen = self.positions[rows], pixels[matched]
+        fit = dict(model='free', image_size=image_size,
+                   inlier_threshold_px=search['inlier_threshold_px'], rng=rng)
+        try:
+            if solve_pose(points, seen, distortion='auto', **fit).distortion is None:
+                return association, result
+        except LocalizationError:
+            return association, result
+        lens = LensMemory()
+        try:
+            lens.remember(solve_pose(points, seen, distortion='fisheye2', **fit).intrinsics)
+        except LocalizationError:
+            pass
+        if lens.intrinsics is not None:
+            again, answer = self._search(pixels, image_size, lens, search)
+            explained = np.count_nonzero(again >= 0)
+            if answer.status == 'localized' and (explained > len(matched)
+                                                 or explained == len(pixels)):
+                return again, answer
+        none = np.full(len(pixels), -1, dtype=np.int64)
+        return none, replace(result, status='ambiguous', pose=None, association=none)
 
     def by_pose(self, start: Candidate, pixels: np.ndarray, image_size: Optional[tuple], *,
                 sigma_px: float, inlier_threshold_px: float, min_inliers: int,

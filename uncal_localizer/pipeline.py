@@ -18,7 +18,7 @@ from .core.association.lens_memory import LensMemory
 from .core.cameras import make_camera_model
 from .core.candidate import Candidate, Intrinsics
 from .core.errors import LocalizationError
-from .core.fisheye import FisheyeIntrinsics
+from .core.fisheye import FISHEYE_DISTORTIONS, FisheyeIntrinsics
 from .core.frame_covariance import FrameCovariance
 from .core.internals_prior import InternalsPrior
 from .core.pose import PoseEstimate, solve_pose
@@ -429,7 +429,8 @@ class LocalizerPipeline:
                                           rng=self._rng, motion=cfg.motion,
                                           camera_in_base=cfg.camera_in_base,
                                           max_clutter_share=cfg.anonymous_max_clutter_share,
-                                          lens=lens)
+                                          lens=lens,
+                                          confirm=cfg.distortion in ('auto',) + FISHEYE_DISTORTIONS)
         self._track_lens.searched(stamp_ns, answer[0].status == 'localized')
         return answer
 
