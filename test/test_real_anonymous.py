@@ -29,8 +29,8 @@ pytestmark = pytest.mark.skipif(not SEQUENCES.is_dir(), reason=f'{SEQUENCES} is 
 
 
 def _run(case: str, share: float, every: int = 1, window: slice = slice(None),
-         **values) -> dict:
-    """Replay the undistorted bag with ``share`` of the landmarks anonymous; the figures."""
+         bag: str = 'bag_undistorted', **values) -> dict:
+    """Replay ``bag`` (undistorted unless told) with ``share`` of the landmarks anonymous."""
     folder = SEQUENCES / case
     params, given = replay.load_parameters(str(folder / 'map.yaml'), None, 'localizer')
     # The cold start's search budget (2 s by default) is a time, and a loaded machine
@@ -45,7 +45,7 @@ def _run(case: str, share: float, every: int = 1, window: slice = slice(None),
     pipeline = LocalizerPipeline(replace(full, anonymous_ids=hidden), pipeline_config(params))
     made = right = anonymous = 0
     errors, nees, published = [], [], 0
-    with BagReader(str(folder / 'bag_undistorted')) as reader:
+    with BagReader(str(folder / bag)) as reader:
         topic = reader.topics['/detections']
         read = replay.frame_reader(reader, replay.make_decoder(topic.msgtype, params, given))
         truth = replay._read_truth(reader, '/ground_truth/pose')
@@ -148,3 +148,23 @@ def test_at_a_low_frame_rate_new_tracks_anchor_nothing_wrong_nor_understate():
     # own (mean 3.1, max 8.7; with the pooled noise a pose 13 mm off had NEES 18.9).
     assert np.mean(figures['nees']) < 4.5
     assert np.max(figures['nees']) < 16.27
+
+
+def test_through_the_raw_fisheye_every_tag_anonymous_nothing_wrong():
+    # The raw stairs bag (848 x 800, points up to 73 degrees off axis), the lens unknown
+    # (distortion auto fits the equidistant lens). Before the cold starts searched through
+    # a fisheye lens (core.association.lens_memory, AnonymousAssociator._confirmed): 296
+    # of 431 frames, 36 of 4,394 associations wrong (whole tags taken for the one a step
+    # away, poses 0.26-1.7 m off, NEES up to 235), 4.7 % of the poses above NEES 16.3.
+    # Measured since: 344 published, 5,672 associations, 0 wrong, error median 7.8 mm,
+    # p95 43 mm, max 89 mm, NEES mean 0.40, none above 16.3.
+    figures = _run('darien_stairs', 1.0, bag='bag', distortion='auto')
+    print({k: v for k, v in figures.items() if k not in ('errors', 'nees')},
+          np.percentile(figures['errors'], [50, 95, 100]), np.mean(figures['nees']))
+    assert figures['made'] - figures['right'] <= 0.001 * figures['made']
+    assert figures['published'] >= 0.75 * figures['frames']
+    assert figures['made'] >= 0.8 * figures['anonymous']
+    assert np.median(figures['errors']) < 0.012
+    assert np.percentile(figures['errors'], 95) < 0.07
+    assert figures['errors'].max() < 0.2
+    assert np.mean(figures['nees'] > 16.27) <= 0.01

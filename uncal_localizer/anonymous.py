@@ -348,9 +348,12 @@ class AnonymousAssociator:
         off), where the twin test that refuses a shifted staircase compares poses that
         each explain another part of the image. When the association's own fit says the
         lens distorts (``solve_pose`` distortion auto), the equidistant lens it fits
-        (``fisheye2``) undistorts the pixels and the index is searched again: that answer
-        is kept when it explains more detections than the pinhole one (or all of them);
-        a lens that explains no more, or no lens, leaves the frame ambiguous (no pose).
+        (``fisheye2``) undistorts the pixels and the index is searched again. The answer
+        that explains more detections is kept; two that explain as many and name another
+        landmark for a detection, or a lens that gives no answer, leave the frame
+        ambiguous (no pose). On the undistorted stairs (a pinhole-like lens fitted) the
+        two agree; on the raw ones the lens's answer explained 13-17 of 15-20 detections
+        where the pinhole one took 12-13 wrong, or named 1 of 12 otherwise.
         """
         matched = np.flatnonzero(association >= 0)
         order = np.argsort(self.ids)
@@ -373,10 +376,13 @@ class AnonymousAssociator:
             pass
         if lens.intrinsics is not None:
             again, answer = self._search(pixels, image_size, lens, search)
-            explained = np.count_nonzero(again >= 0)
-            if answer.status == 'localized' and (explained > len(matched)
-                                                 or explained == len(pixels)):
-                return again, answer
+            if answer.status == 'localized':
+                explained = np.count_nonzero(again >= 0)
+                both = (again >= 0) & (association >= 0)
+                if explained > len(matched):
+                    return again, answer
+                if np.all(again[both] == association[both]):
+                    return association, result
         none = np.full(len(pixels), -1, dtype=np.int64)
         return none, replace(result, status='ambiguous', pose=None, association=none)
 

@@ -429,8 +429,8 @@ class LocalizerPipeline:
                                           rng=self._rng, motion=cfg.motion,
                                           camera_in_base=cfg.camera_in_base,
                                           max_clutter_share=cfg.anonymous_max_clutter_share,
-                                          lens=lens,
-                                          confirm=cfg.distortion in ('auto',) + FISHEYE_DISTORTIONS)
+                                          lens=lens, confirm=cfg.distortion in
+                                          ('auto',) + FISHEYE_DISTORTIONS)
         self._track_lens.searched(stamp_ns, answer[0].status == 'localized')
         return answer
 
