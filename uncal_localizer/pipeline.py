@@ -14,7 +14,7 @@ import numpy as np
 from .anonymous import (anonymous_index, AnonymousAssociator, Association,
                         frame_mode_variance, METHOD_NONE, MIN_INDEX_INLIERS)
 from .core.association.index import InvariantIndex
-from .core.association.lens_memory import LensMemory
+from .core.association.lens_memory import lens_spread_px, LensMemory
 from .core.cameras import make_camera_model
 from .core.candidate import Candidate, Intrinsics
 from .core.errors import LocalizationError
@@ -408,7 +408,8 @@ class LocalizerPipeline:
         result.solve_time_s += association.seconds
         result.association = association
         if result.accepted and result.estimate is not None:
-            self._track_lens.remember(result.estimate.intrinsics)
+            self._track_lens.remember(result.estimate.intrinsics,
+                                      lens_spread_px(result.estimate))
         return result
 
     def _cold_association(self, pixels: np.ndarray, sigmas: Optional[np.ndarray],

@@ -11,7 +11,9 @@ the 36 wrong associations came from such cold starts (whole tags taken for the t
 step away, poses 0.26-1.7 m off), each after a fisheye track had ended.
 
 A fisheye track (``tracking_lens.RadialTracker`` with ``fisheye1`` / ``fisheye2``)
-estimates that lens with the pose: ``LensMemory`` keeps its last accepted internals, and a
+estimates that lens with the pose: ``LensMemory`` keeps the best determined of its
+accepted internals (``lens_spread_px``: a frame of few tags fitted u0 30 px off and
+k2 = 0.83, and the cold start through that lens took 9 of 9 wrong, 2.3 m off), and a
 later cold start searches the pixels undistorted through them (the pinhole image of the
 same K, as a calibrated lens's ``lens.LensCorrection`` gives), where the index's
 invariants and the square search hold again. The association found is per detection, so
@@ -23,12 +25,14 @@ ROS-free.
 """
 
 from dataclasses import dataclass
+import math
 from typing import Optional
 
 import numpy as np
 
 from ..candidate import Intrinsics
 from ..fisheye import FisheyeIntrinsics, undistort_pixels
+from ..pose import PoseEstimate
 
 FORGET_AFTER_NS = 10_000_000_000
 
@@ -39,18 +43,29 @@ class LensMemory:
 
     intrinsics: Optional[FisheyeIntrinsics] = None
     failing_since_ns: Optional[int] = None
+    spread_px: float = float('inf')
 
-    def remember(self, intrinsics: Intrinsics) -> None:
-        """Keep ``intrinsics`` when they are a fisheye lens's (a track's accepted frame)."""
-        if isinstance(intrinsics, FisheyeIntrinsics) and intrinsics.fx > 0.0 and \
-                intrinsics.fy > 0.0:
-            self.intrinsics = intrinsics
-            self.failing_since_ns = None
+    def remember(self, intrinsics: Intrinsics, spread_px: float = float('inf')) -> None:
+        """
+        Keep fisheye ``intrinsics`` determined to ``spread_px`` unless a sharper lens is kept.
+
+        Other internals (a pinhole's, plumb_bob's) are ignored; a lens of unknown spread
+        (inf) replaces only a lens of unknown spread.
+        """
+        if not (isinstance(intrinsics, FisheyeIntrinsics) and intrinsics.fx > 0.0
+                and intrinsics.fy > 0.0):
+            return
+        if self.intrinsics is not None and not spread_px <= self.spread_px:
+            return
+        self.intrinsics = intrinsics
+        self.spread_px = float(spread_px)
+        self.failing_since_ns = None
 
     def forget(self) -> None:
         """Forget the lens (a reset)."""
         self.intrinsics = None
         self.failing_since_ns = None
+        self.spread_px = float('inf')
 
     def searched(self, stamp_ns: int, found: bool) -> None:
         """Note a cold start with the lens; forget it after FORGET_AFTER_NS of failures."""
@@ -74,3 +89,24 @@ class LensMemory:
             return pixels, np.ones(len(pixels), bool)
         seen = undistort_pixels(pixels, self.intrinsics)
         return seen, np.isfinite(seen).all(axis=1)
+
+
+def lens_spread_px(estimate: PoseEstimate) -> float:
+    """
+    Return how well a fisheye estimate fixes its lens: a pixel standard deviation.
+
+    sqrt(fx^2 var(k1 + k2) + var(u0) + var(v0)): the spread of a point 1 rad (57 degrees)
+    off axis, theta_d = theta (1 + k1 theta^2 + k2 theta^4), from the coefficients, plus the
+    principal point's (held internals count 0). inf without a fisheye distortion estimate.
+    """
+    distortion = estimate.distortion
+    if distortion is None or not isinstance(estimate.intrinsics, FisheyeIntrinsics):
+        return float('inf')
+    coefficients = np.asarray(distortion.covariance, dtype=float)
+    variance = float(np.sum(coefficients)) * estimate.intrinsics.fx ** 2
+    names = tuple(estimate.intrinsics_names)
+    covariance = np.asarray(estimate.intrinsics_covariance, dtype=float)
+    for name in ('u0', 'v0'):
+        if name in names and covariance.ndim == 2:
+            variance += float(covariance[names.index(name), names.index(name)])
+    return math.sqrt(variance) if math.isfinite(variance) and variance >= 0.0 else float('inf')
