@@ -2,10 +2,14 @@
 
 import numpy as np
 
-from uncal_localizer.core.association.lens_memory import FORGET_AFTER_NS, LensMemory
+from dataclasses import replace
+
+from uncal_localizer.core.association.lens_memory import (FORGET_AFTER_NS, lens_spread_px,
+                                                          LensMemory)
 from uncal_localizer.core.candidate import Intrinsics
 from uncal_localizer.core.fisheye import FisheyeIntrinsics
-from uncal_localizer.core.radial import RadialIntrinsics
+from uncal_localizer.core.pose import PoseEstimate
+from uncal_localizer.core.radial import DistortionEstimate, RadialIntrinsics
 
 LENS = FisheyeIntrinsics(288.7, 288.9, 417.8, 399.4, -0.001, 0.02)
 
@@ -54,3 +58,27 @@ def test_forgotten_after_searches_that_find_nothing_for_a_while():
     memory.remember(LENS)
     memory.forget()
     assert memory.intrinsics is None and memory.failing_since_ns is None
+
+
+def test_the_sharpest_lens_is_kept():
+    memory = LensMemory()
+    memory.remember(LENS, 4.0)
+    wild = replace(LENS, u0=451.5, k1=-0.172, k2=0.827)
+    memory.remember(wild, 489.0)  # a frame of two tags: the real stairs, every 4th frame
+    assert memory.intrinsics == LENS
+    sharper = replace(LENS, k2=0.021)
+    memory.remember(sharper, 3.0)
+    assert memory.intrinsics == sharper and memory.spread_px == 3.0
+
+
+def test_the_lens_spread_is_the_pixel_spread_one_radian_off_axis():
+    covariance = np.diag([4.0, 9.0, 16.0, 25.0])  # fx, fy, u0, v0
+    distortion = DistortionEstimate('fisheye2', np.array([LENS.k1, LENS.k2]),
+                                    np.array([[1e-4, -5e-5], [-5e-5, 1e-4]]))
+    estimate = PoseEstimate(np.eye(3), np.zeros(3), LENS, np.eye(6), covariance,
+                            np.ones(8, bool), 0.5, 3, False, (), 'free', 'reprojection',
+                            True, intrinsics_names=('fx', 'fy', 'u0', 'v0'),
+                            distortion=distortion)
+    expected = np.sqrt(LENS.fx ** 2 * 1e-4 + 16.0 + 25.0)  # var(k1 + k2) = 1e-4
+    assert abs(lens_spread_px(estimate) - expected) < 1e-9
+    assert lens_spread_px(replace(estimate, distortion=None)) == float('inf')

@@ -156,8 +156,9 @@ def test_through_the_raw_fisheye_every_tag_anonymous_nothing_wrong():
     # a fisheye lens (core.association.lens_memory, AnonymousAssociator._confirmed): 296
     # of 431 frames, 36 of 4,394 associations wrong (whole tags taken for the one a step
     # away, poses 0.26-1.7 m off, NEES up to 235), 4.7 % of the poses above NEES 16.3.
-    # Measured since: 344 published, 5,672 associations, 0 wrong, error median 7.8 mm,
-    # p95 43 mm, max 89 mm, NEES mean 0.40, none above 16.3.
+    # Measured since: 351 published, 5,725 associations, 0 wrong, error median 8.1 mm,
+    # p95 43 mm, max 89 mm, NEES mean 0.39, none above 16.3 (every 4th frame: 54 of 108,
+    # 980 associations, 0 wrong; before 29, 22 of 465 wrong).
     figures = _run('darien_stairs', 1.0, bag='bag', distortion='auto')
     print({k: v for k, v in figures.items() if k not in ('errors', 'nees')},
           np.percentile(figures['errors'], [50, 95, 100]), np.mean(figures['nees']))
