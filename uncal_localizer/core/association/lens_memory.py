@@ -6,7 +6,7 @@ pinhole internals, not for a lens: through an uncalibrated fisheye (the raw dari
 sequence, points up to 73 degrees off axis) a square marker's image is not a square's
 perspective image, the cold start's free pinhole fit absorbs the lens over a few tags
 only, and the twin test that refuses a staircase shifted by one step compares poses that
-each explain a different part of the image. Measured there with every id hidden: 29 of
+each explain a different part of the image. Measured there with every id hidden: 31 of
 the 36 wrong associations came from such cold starts (whole tags taken for the tag one
 step away, poses 0.26-1.7 m off), each after a fisheye track had ended.
 
@@ -19,7 +19,9 @@ same K, as a calibrated lens's ``lens.LensCorrection`` gives), where the index's
 invariants and the square search hold again. The association found is per detection, so
 it holds for the raw pixels the track then starts on. A lens is forgotten after
 FORGET_AFTER_NS of cold starts that find nothing with it (a zoom or a changed lens while
-no track ran: the raw pixels are searched again), and at a reset.
+no track ran: the raw pixels are searched again), and at a reset. Before any fisheye
+track, ``anonymous.AnonymousAssociator._confirmed`` checks a pinhole answer through the
+lens its own association fits.
 
 ROS-free.
 """
