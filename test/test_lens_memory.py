@@ -1,8 +1,8 @@
-"""The fisheye lens a track estimated, kept for later cold starts (core.association.lens_memory)."""
-
-import numpy as np
+"""The fisheye lens a track estimated, kept for the cold starts after it (lens_memory)."""
 
 from dataclasses import replace
+
+import numpy as np
 
 from uncal_localizer.core.association.lens_memory import (FORGET_AFTER_NS, lens_spread_px,
                                                           LensMemory)

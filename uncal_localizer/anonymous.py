@@ -312,10 +312,10 @@ class AnonymousAssociator:
             return Association(none, METHOD_INDEX, 'no_index'), None
         if image_size is None:
             return Association(none, METHOD_INDEX, 'no_image_size'), None
-        search = dict(sigma_px=sigma_px, inlier_threshold_px=inlier_threshold_px,
-                      min_inliers=max(min_inliers, MIN_INDEX_INLIERS),
-                      time_budget_s=time_budget_s, rng=rng, motion=motion,
-                      camera_in_base=camera_in_base, max_clutter_share=max_clutter_share)
+        search = {'sigma_px': sigma_px, 'inlier_threshold_px': inlier_threshold_px,
+                  'min_inliers': max(min_inliers, MIN_INDEX_INLIERS),
+                  'time_budget_s': time_budget_s, 'rng': rng, 'motion': motion,
+                  'camera_in_base': camera_in_base, 'max_clutter_share': max_clutter_share}
         through = lens if lens is not None and lens.intrinsics is not None else None
         association, result = self._search(pixels, image_size, through, search)
         if through is None and confirm and result.status == 'localized':
@@ -362,8 +362,8 @@ class AnonymousAssociator:
         if not len(matched) or np.any(self.ids[rows] != association[matched]):
             return association, result
         points, seen = self.positions[rows], pixels[matched]
-        fit = dict(model='free', image_size=image_size,
-                   inlier_threshold_px=search['inlier_threshold_px'], rng=rng)
+        fit = {'model': 'free', 'image_size': image_size,
+               'inlier_threshold_px': search['inlier_threshold_px'], 'rng': rng}
         try:
             if solve_pose(points, seen, distortion='auto', **fit).distortion is None:
                 return association, result
