@@ -862,15 +862,16 @@ def _tracked_distortion(setting: str, selected: str) -> str:
     ``auto``: k1 and k2 ('radial2') whenever the cold start found distortion at all: one
     frame's F test often keeps k2 out where the frames pooled by the filter fix it
     (bench.tracking, distorted_fixed: k2 = 0.05 tracked 0.55 x the bound, 0.63 without;
-    on k2 = 0 it costs 0.52 against 0.50); likewise 'fisheye3' when it selected the fisheye
-    lens: the frames pooled fix k3, which one frame cannot (darien_stairs, tracking: 0.0074
-    / 0.037 m against fisheye2's 0.0074 / 0.042 m and fisheye1's 0.0100 / 0.041 m; with
-    ``fixed_lens`` 0.0062 / 0.034 m against 0.0070 / 0.038 m).
+    on k2 = 0 it costs 0.52 against 0.50); likewise 'fisheye2' when it selected the fisheye
+    lens (darien_stairs, tracking: 0.0074 / 0.042 m against fisheye1's 0.0100 / 0.041 m).
+    Not 'fisheye3': with ids it tracks the stairs a little better (0.0074 / 0.037 m), but
+    with every id hidden its young tracks' k3 let 2 wrong associations and 3.8 % of the
+    poses above NEES 16.3 through (fisheye2: 0 wrong, none above; test_real_anonymous).
     ``radial1`` / ``radial2`` / ``fisheye1`` / ``fisheye2`` / ``fisheye3``: as set.
     """
     if setting != 'auto':
         return selected
-    return 'fisheye3' if selected.startswith('fisheye') else 'radial2'
+    return 'fisheye2' if selected.startswith('fisheye') else 'radial2'
 
 
 def _internals_prior(config: PipelineConfig) -> dict:
