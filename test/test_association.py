@@ -141,6 +141,33 @@ def test_cold_start_finds_the_pose_and_the_association():
     assert result.stats.tried >= 1 and result.stats.seconds > 0.0
 
 
+def test_a_clutter_detection_the_free_internals_absorb_is_dropped():
+    """
+    bench.anonymous's room, M = 100, seed 20, frame 36: 12 true detections and a clutter one.
+
+    The pose once published matched the clutter detection to a landmark beside the 12 true
+    matches (1.72 px RMS, inside the chi^2 test; 0.18 m off, 3.5 x the error bound): the
+    other matches predict it 32 px away. Now it is dropped and the pose is the true one.
+    """
+    from bench.anonymous import scaled_room
+    rng = np.random.default_rng(20)
+    room = scaled_room(100)
+    positions = room_map(rng, 100, room)
+    index = build_index(np.arange(100), positions)
+    for _ in range(37):
+        frame = anonymous_frame(rng, positions, room=room)
+    result = localize_anonymous(index, frame.pixels, frame.image_size,
+                                rng=np.random.default_rng(36), time_budget_s=30.0)
+    assert result.status == 'localized'
+    matched = result.association >= 0
+    assert np.array_equal(result.association[matched], frame.truth_index[matched])
+    assert np.count_nonzero(matched) == 12
+    true = frame.truth_index >= 0
+    bound = cramer_rao_bound(frame.camera, positions[frame.truth_index[true]], 1.0)
+    error = np.linalg.norm(result.pose.camera_position - frame.camera.camera_position)
+    assert error < 3.0 * bound.position_rms
+
+
 def test_planar_cold_start_uses_the_mount_and_returns_a_planar_pose():
     rng = np.random.default_rng(1)
     positions = room_map(rng, 100)

@@ -198,6 +198,9 @@ FOCAL_SLACK = 3  # hypotheses this many detections short with Zhang's focal try 
 # in this upper tail: one wrong match absorbed by the free internals shows up there
 # (bench rooms: 2.2 px RMS at sigma 0.5 px, 0.9 m off).
 CHI2_TAIL = 1e-4
+# A match whose deletion lowers the final fit's residual sum by more than chi2(2)'s point
+# at this tail over the number of matches is dropped (``_Checker._without_misfits``).
+MISFIT_TAIL = 0.01
 # Square markers (``squares``): the rough support of their hypotheses counts the detections
 # near the projections of the marker's SQUARE_NEARBY nearest landmarks.
 SQUARE_NEARBY = 48
@@ -1146,7 +1149,56 @@ class _Checker:
             return accepted if self._passes(accepted.pose, accepted.association) else None
         if not self._passes(pose, association):
             return None
-        return self._extended(_Accepted(pose, association))
+        pose, association = self._without_misfits(pose, association)
+        if pose is None or not self._passes(pose, association):
+            return None
+        extended = self._extended(_Accepted(pose, association))
+        if extended.pose is pose:
+            return extended
+        pose, association = self._without_misfits(extended.pose, extended.association)
+        if pose is None or not self._passes(pose, association):
+            return None
+        return _Accepted(pose, association)
+
+    def _without_misfits(self, pose: PoseEstimate, association: np.ndarray) -> tuple:
+        """
+        Return (pose, association) without the matches the others do not predict, or Nones.
+
+        Each match is weighed by how much its deletion lowers the residual sum (a least-
+        squares refit of the free camera without it, at the known ``sigma_px``), against
+        chi2(2) at MISFIT_TAIL over the number of matches; the worst one beyond is dropped
+        and the pose refitted, until none is (or fewer than min_inliers are left: None).
+        The chi^2 test of the whole fit misses one wrong match the free internals absorb
+        (bench rooms, M = 100, seed 20, frame 36: a clutter detection matched to a
+        landmark with 12 true matches, 1.72 px RMS, 0.18 m off, 3.5 x the error bound;
+        refitted without it the others predict it 32 px away and the sum drops by 21
+        sigma^2; the true matches' largest drop 17, 8.5 once it is gone).
+        """
+        positions, pixels = self.index.positions, self.pixels
+        model = self.models['free']
+        while True:
+            used = np.flatnonzero(association >= 0)
+            points, seen = positions[association[used]], pixels[used]
+            start = pose.as_candidate()
+            whole = refine(points, seen, start, model, robust_loss='linear', max_iterations=10)
+            rss = float(np.sum(whole.residuals ** 2))
+            drops = np.zeros(len(used))
+            for i in range(len(used)):
+                keep = np.arange(len(used)) != i
+                part = refine(points[keep], seen[keep], whole.candidate, model,
+                              robust_loss='linear', max_iterations=10)
+                drops[i] = rss - float(np.sum(part.residuals ** 2))
+            worst = int(np.argmax(drops))
+            if drops[worst] / self.sigma_px ** 2 <= chi2.isf(MISFIT_TAIL / len(used), 2):
+                return pose, association
+            trial = association.copy()
+            trial[used[worst]] = -1
+            if np.count_nonzero(trial >= 0) < self.min_inliers:
+                return None, None
+            pose, association = _fit(positions, pixels, trial, pose.as_candidate(),
+                                     self.image_size, self.threshold, self.rng, self.mount)
+            if pose is None:
+                return None, None
 
     def _passes(self, pose: PoseEstimate, association: np.ndarray) -> bool:
         """Say whether a final fit passes step 4's tests (min_inliers, chi^2, off-plane)."""
