@@ -97,8 +97,9 @@ def lens_spread_px(estimate: PoseEstimate) -> float:
     """
     Return how well a fisheye estimate fixes its lens: a pixel standard deviation.
 
-    sqrt(fx^2 var(k1 + k2) + var(u0) + var(v0)): the spread of a point 1 rad (57 degrees)
-    off axis, theta_d = theta (1 + k1 theta^2 + k2 theta^4), from the coefficients, plus the
+    sqrt(fx^2 var(k1 + k2 + k3) + var(u0) + var(v0)): the spread of a point 1 rad (57
+    degrees) off axis, theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6), from the
+    coefficients (those estimated), plus the
     principal point's (held internals count 0). inf without a fisheye distortion estimate.
     """
     distortion = estimate.distortion
