@@ -168,6 +168,32 @@ def test_a_clutter_detection_the_free_internals_absorb_is_dropped():
     assert error < 3.0 * bound.position_rms
 
 
+def test_the_accepted_pose_takes_a_true_detection_four_thresholds_off():
+    """
+    The same room, frame 37: 11 right matches predicted the 12th landmark 17 px away.
+
+    With the extension gate at 3 thresholds (15 px) it was left out and the pose published
+    0.14 m off, 3.9 x the error bound; the next detection is 51 px from that prediction.
+    """
+    from bench.anonymous import scaled_room
+    rng = np.random.default_rng(20)
+    room = scaled_room(100)
+    positions = room_map(rng, 100, room)
+    index = build_index(np.arange(100), positions)
+    for _ in range(38):
+        frame = anonymous_frame(rng, positions, room=room)
+    result = localize_anonymous(index, frame.pixels, frame.image_size,
+                                rng=np.random.default_rng(37), time_budget_s=30.0)
+    assert result.status == 'localized'
+    matched = result.association >= 0
+    assert np.array_equal(result.association[matched], frame.truth_index[matched])
+    assert np.count_nonzero(matched) == 12
+    true = frame.truth_index >= 0
+    bound = cramer_rao_bound(frame.camera, positions[frame.truth_index[true]], 1.0)
+    error = np.linalg.norm(result.pose.camera_position - frame.camera.camera_position)
+    assert error < 3.0 * bound.position_rms
+
+
 def test_planar_cold_start_uses_the_mount_and_returns_a_planar_pose():
     rng = np.random.default_rng(1)
     positions = room_map(rng, 100)

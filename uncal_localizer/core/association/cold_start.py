@@ -119,7 +119,12 @@ REMATCH_GATES = (3.0, 1.0, 1.0)  # x inlier_threshold_px: the rematch rounds
 # localized right (planar, seed 19, M = 1,000): hence only as the fallback. The rounds at
 # the inlier threshold keep the unique rule, and the final fit its tests.
 MUTUAL_GATE = 1.0
-EXTEND_GATE = 3.0  # x inlier_threshold_px: the accepted pose's last rematch (``_extended``)
+# x inlier_threshold_px: the accepted pose's last rematch (``_extended``). 4, not 3: a
+# pose of 11 right matches (bench room, M = 100, seed 20, frame 37) predicted the 12th
+# landmark 17 px from its detection (the next detection 51 px away) and was published
+# 0.14 m off, 3.9 x the error bound; with it the pose is within the bound. Seeds 19-21 at
+# M = 100 and 19-20 at M = 1,000 are otherwise unchanged.
+EXTEND_GATE = 4.0
 # The camera models of the first fit and of the fit after each rematch. The first matches
 # lie mostly on the group's plane, where free internals leave a one-parameter family of
 # poses (the fit slid 1-4 m along it and never met the landmarks off the plane): square
