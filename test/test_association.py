@@ -141,49 +141,26 @@ def test_cold_start_finds_the_pose_and_the_association():
     assert result.stats.tried >= 1 and result.stats.seconds > 0.0
 
 
-def test_a_clutter_detection_the_free_internals_absorb_is_dropped():
+@pytest.mark.parametrize('number', [36, 37])
+def test_seed_20s_near_misses_are_localized_right(number):
     """
-    bench.anonymous's room, M = 100, seed 20, frame 36: 12 true detections and a clutter one.
+    bench.anonymous's room, M = 100, seed 20: two frames once published off their bound.
 
-    The pose once published matched the clutter detection to a landmark beside the 12 true
-    matches (1.72 px RMS, inside the chi^2 test; 0.18 m off, 3.5 x the error bound): the
-    other matches predict it 32 px away. Now it is dropped and the pose is the true one.
-    """
-    from bench.anonymous import scaled_room
-    rng = np.random.default_rng(20)
-    room = scaled_room(100)
-    positions = room_map(rng, 100, room)
-    index = build_index(np.arange(100), positions)
-    for _ in range(37):
-        frame = anonymous_frame(rng, positions, room=room)
-    result = localize_anonymous(index, frame.pixels, frame.image_size,
-                                rng=np.random.default_rng(36), time_budget_s=30.0)
-    assert result.status == 'localized'
-    matched = result.association >= 0
-    assert np.array_equal(result.association[matched], frame.truth_index[matched])
-    assert np.count_nonzero(matched) == 12
-    true = frame.truth_index >= 0
-    bound = cramer_rao_bound(frame.camera, positions[frame.truth_index[true]], 1.0)
-    error = np.linalg.norm(result.pose.camera_position - frame.camera.camera_position)
-    assert error < 3.0 * bound.position_rms
-
-
-def test_the_accepted_pose_takes_a_true_detection_four_thresholds_off():
-    """
-    The same room, frame 37: 11 right matches predicted the 12th landmark 17 px away.
-
-    With the extension gate at 3 thresholds (15 px) it was left out and the pose published
-    0.14 m off, 3.9 x the error bound; the next detection is 51 px from that prediction.
+    Frame 36: a clutter detection matched to a landmark beside the 12 true matches (1.72
+    px RMS, inside the chi^2 test; 0.18 m off, 3.5 x the error bound); the other matches
+    predict it 32 px away, and it is now dropped (``_without_misfits``). Frame 37: 11
+    right matches predicted the 12th landmark 17 px away, beyond the extension's 15 px
+    (0.14 m off, 3.9 x the bound; the next detection 51 px away); EXTEND_GATE 4 takes it.
     """
     from bench.anonymous import scaled_room
     rng = np.random.default_rng(20)
     room = scaled_room(100)
     positions = room_map(rng, 100, room)
     index = build_index(np.arange(100), positions)
-    for _ in range(38):
+    for _ in range(number + 1):
         frame = anonymous_frame(rng, positions, room=room)
     result = localize_anonymous(index, frame.pixels, frame.image_size,
-                                rng=np.random.default_rng(37), time_budget_s=30.0)
+                                rng=np.random.default_rng(number), time_budget_s=30.0)
     assert result.status == 'localized'
     matched = result.association >= 0
     assert np.array_equal(result.association[matched], frame.truth_index[matched])
