@@ -141,6 +141,40 @@ def test_cold_start_finds_the_pose_and_the_association():
     assert result.stats.tried >= 1 and result.stats.seconds > 0.0
 
 
+def _seed_20_room_frame(number: int) -> tuple:
+    """Return (positions, index, frame) of bench.anonymous's room, M = 100, seed 20."""
+    from bench.anonymous import scaled_room
+    rng = np.random.default_rng(20)
+    room = scaled_room(100)
+    positions = room_map(rng, 100, room)
+    index = build_index(np.arange(100), positions)
+    for _ in range(number + 1):
+        frame = anonymous_frame(rng, positions, room=room)
+    return positions, index, frame
+
+
+def test_two_absorbed_wrong_matches_are_not_published():
+    """
+    Seed 20's frame 15: 11 matches, 2 of them wrong, absorbed by the free internals.
+
+    It was published 0.46 m off (6.6 x the error bound) at 1.69 px RMS: chi^2 31.2 on 12
+    dof, inside CHI2_TAIL, and no single match stands out (``_without_misfits``). Its
+    chi^2 lies in SUSPECT_TAIL, so it is not published; the true pose (12 matches) is not
+    reached by the search (its hypotheses fail their focal-only fits), so nothing is.
+    """
+    positions, index, frame = _seed_20_room_frame(15)
+    result = localize_anonymous(index, frame.pixels, frame.image_size,
+                                rng=np.random.default_rng(15), time_budget_s=2.0,
+                                max_hypotheses=400)
+    if result.status == 'localized':
+        true = frame.truth_index >= 0
+        bound = cramer_rao_bound(frame.camera, positions[frame.truth_index[true]], 1.0)
+        error = np.linalg.norm(result.pose.camera_position - frame.camera.camera_position)
+        assert error < 3.0 * bound.position_rms
+    else:
+        assert result.pose is None and np.all(result.association == -1)
+
+
 @pytest.mark.parametrize('number', [36, 37])
 def test_seed_20s_near_misses_are_localized_right(number):
     """
@@ -152,13 +186,7 @@ def test_seed_20s_near_misses_are_localized_right(number):
     right matches predicted the 12th landmark 17 px away, beyond the extension's 15 px
     (0.14 m off, 3.9 x the bound; the next detection 51 px away); EXTEND_GATE 4 takes it.
     """
-    from bench.anonymous import scaled_room
-    rng = np.random.default_rng(20)
-    room = scaled_room(100)
-    positions = room_map(rng, 100, room)
-    index = build_index(np.arange(100), positions)
-    for _ in range(number + 1):
-        frame = anonymous_frame(rng, positions, room=room)
+    positions, index, frame = _seed_20_room_frame(number)
     result = localize_anonymous(index, frame.pixels, frame.image_size,
                                 rng=np.random.default_rng(number), time_budget_s=30.0)
     assert result.status == 'localized'

@@ -203,6 +203,15 @@ FOCAL_SLACK = 3  # hypotheses this many detections short with Zhang's focal try 
 # in this upper tail: one wrong match absorbed by the free internals shows up there
 # (bench rooms: 2.2 px RMS at sigma 0.5 px, 0.9 m off).
 CHI2_TAIL = 1e-4
+# A 6-DOF pose whose chi^2 lies in this upper tail neither ends the search nor sets its bar
+# (``_Search``), and is not published (``localize_anonymous``): two wrong matches among 11
+# absorbed by the free internals leave no one match that the others fail to predict
+# (bench rooms, M = 100, seed 20, frame 15: 0.46 m off, 6.6 x the error bound, 1.69 px
+# RMS, chi^2 31.2 on 12 dof, upper tail 1.8e-3; the largest leave-one-out drop 11.2
+# sigma^2, the wrong pair's leave-two-out drop 17.9, third of 55 pairs). True poses fall
+# in the tail as often as its share (bench rooms, seeds 19-21 M = 100 and 19-20 M =
+# 1,000: 2 of 190, at 5.7e-3 and 6.0e-3); a live track refused so starts a frame later.
+SUSPECT_TAIL = 0.01
 # A match whose deletion lowers the final fit's residual sum by more than chi2(2)'s point
 # at this tail over the number of matches is dropped (``_Checker._without_misfits``).
 MISFIT_TAIL = 0.01
@@ -1205,6 +1214,21 @@ class _Checker:
             if pose is None:
                 return None, None
 
+    def suspect(self, accepted: _Accepted) -> bool:
+        """
+        Say whether a 6-DOF pose's chi^2 (2 k - 10 dof) lies in the SUSPECT_TAIL upper tail.
+
+        Planar poses are never suspect: their fit has fewer unknowns, so the 6-DOF count
+        of degrees of freedom puts true poses in that tail (seed 19, M = 100 and 1,000: 5
+        of 80 true poses at 1.59-1.66 px), and PLANAR_EARLY_EXIT_MARGIN holds their
+        absorbed wrong matches back.
+        """
+        if self.mount is not None:
+            return False
+        explained = accepted.support
+        chi2_value = explained * accepted.pose.rms_px ** 2 / self.sigma_px ** 2
+        return chi2_value > _chi2_gate(SUSPECT_TAIL, 2 * explained - 10)
+
     def _passes(self, pose: PoseEstimate, association: np.ndarray) -> bool:
         """Say whether a final fit passes step 4's tests (min_inliers, chi^2, off-plane)."""
         explained = int(np.count_nonzero(association >= 0))
@@ -1290,7 +1314,11 @@ class _Search:
         if (self.finished or now - self.verifying > seconds
                 or now + TIME_MARGIN * self.chunk > self.budget):
             return True
-        return any(a.support >= self.strong for a in self.accepted)
+        return any(self.ends(a) for a in self.accepted)
+
+    def ends(self, accepted: _Accepted) -> bool:
+        """Say whether an accepted pose ends the search: strong, its chi^2 not suspect."""
+        return accepted.support >= self.strong and not self.check.suspect(accepted)
 
     def add(self, count: int, parts: list) -> None:
         """Merge a chunk's hypotheses into the ranked pool."""
@@ -1341,7 +1369,7 @@ class _Search:
             self.verifying += took
             if entry is None:
                 continue
-            if self.bar is None:
+            if self.bar is None and not self.check.suspect(entry):
                 self.bar = pool.support[number] - RIVAL_SUPPORT_SLACK
             same = [i for i, a in enumerate(self.accepted)
                     if not _distinct(a.association, entry.association)]
@@ -1655,7 +1683,7 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
         for lo in range(0, len(keys.reach), scale * CHUNK_KEYS)]
     for tails, pick in chunks:
         if search.stop_generating(GENERATION_SHARE * time_budget_s):
-            if not any(a.support >= search.strong for a in accepted):
+            if not any(search.ends(a) for a in accepted):
                 search.cut = True  # image groups left unexamined for lack of time
             break
         began = time.perf_counter()
@@ -1692,6 +1720,8 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
         # the near misses (one wrong match absorbed by the free internals, 1.2 x the
         # error bound) that the pose explaining more, not reached in time, would have
         # replaced. Not published.
+        return ColdStartResult('not_found', None, none, stats)
+    if check.suspect(best):
         return ColdStartResult('not_found', None, none, stats)
     rivals = [a for a in accepted[1:] if a.support >= best.support - AMBIGUITY_SLACK]
     if rivals or best.twin:
