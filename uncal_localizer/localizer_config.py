@@ -133,8 +133,9 @@ LOCALIZER_PARAMETERS = (
                   read_only=True),
     ParameterSpec('fixed_lens', False, 'The lens neither zooms nor refocuses (a fixed-focus '
                   'camera): tracking gives the internals and distortion coefficients a '
-                  'thousandth of the zoom-lens process noise, so the track learns them over '
-                  'all its frames; a detected change (a swapped camera) still releases them. '
+                  'tenth of the zoom-lens process noise (FIXED_LENS_NOISE), so the track '
+                  'learns them over all its frames; a detected change (a swapped camera) '
+                  'still releases them. '
                   'False: they may change at any time.', read_only=True),
     ParameterSpec('distortion_model', 'plumb_bob', 'Model of distortion_coefficients: '
                   'plumb_bob (k1, k2, p1, p2, k3), rational_polynomial (8) or equidistant '
