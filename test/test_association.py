@@ -153,33 +153,16 @@ def _seed_20_room_frame(number: int) -> tuple:
     return positions, index, frame
 
 
-def test_two_absorbed_wrong_matches_are_not_published():
-    """
-    Seed 20's frame 15: 11 matches, 2 of them wrong, absorbed by the free internals.
-
-    It was published 0.46 m off (6.6 x the error bound) at 1.69 px RMS: chi^2 31.2 on 12
-    dof, inside CHI2_TAIL, and no single match stands out (``_without_misfits``). Its
-    chi^2 lies in SUSPECT_TAIL, so it is not published; the true pose (12 matches) is not
-    reached by the search (its hypotheses fail their focal-only fits), so nothing is.
-    """
-    positions, index, frame = _seed_20_room_frame(15)
-    result = localize_anonymous(index, frame.pixels, frame.image_size,
-                                rng=np.random.default_rng(15), time_budget_s=2.0,
-                                max_hypotheses=400)
-    if result.status == 'localized':
-        true = frame.truth_index >= 0
-        bound = cramer_rao_bound(frame.camera, positions[frame.truth_index[true]], 1.0)
-        error = np.linalg.norm(result.pose.camera_position - frame.camera.camera_position)
-        assert error < 3.0 * bound.position_rms
-    else:
-        assert result.pose is None and np.all(result.association == -1)
-
-
-@pytest.mark.parametrize('number', [36, 37])
+@pytest.mark.parametrize('number', [15, 36, 37])
 def test_seed_20s_near_misses_are_localized_right(number):
     """
-    bench.anonymous's room, M = 100, seed 20: two frames once published off their bound.
+    bench.anonymous's room, M = 100, seed 20: three frames once published off their bound.
 
+    Frame 15: 11 matches, two of them detections shifted to a landmark 16-20 px from their
+    own, absorbed by the free internals (1.69 px RMS, chi^2 31.2 on 12 dof: inside
+    CHI2_TAIL; no single match stands out), 0.46 m off, 6.6 x the bound. Its chi^2 lies in
+    SUSPECT_TAIL, and without its contested matches it leads to the 12 true ones
+    (``_Checker._unless_repaired``).
     Frame 36: a clutter detection matched to a landmark beside the 12 true matches (1.72
     px RMS, inside the chi^2 test; 0.18 m off, 3.5 x the error bound); the other matches
     predict it 32 px away, and it is now dropped (``_without_misfits``). Frame 37: 11
@@ -197,6 +180,28 @@ def test_seed_20s_near_misses_are_localized_right(number):
     bound = cramer_rao_bound(frame.camera, positions[frame.truth_index[true]], 1.0)
     error = np.linalg.norm(result.pose.camera_position - frame.camera.camera_position)
     assert error < 3.0 * bound.position_rms
+
+
+def test_a_suspect_6dof_pose_is_not_published_a_planar_one_is(monkeypatch):
+    """
+    Refuse every 6-DOF pose when SUSPECT_TAIL is near 1, but no planar one.
+
+    Every 6-DOF pose is then suspect: none is published, not even the true one of frame
+    37. Planar poses are exempt (their fit has fewer unknowns).
+    """
+    from uncal_localizer.core.association import cold_start
+    monkeypatch.setattr(cold_start, 'SUSPECT_TAIL', 0.999)
+    _, index, frame = _seed_20_room_frame(37)
+    result = localize_anonymous(index, frame.pixels, frame.image_size,
+                                rng=np.random.default_rng(37), time_budget_s=1.0,
+                                max_hypotheses=100)
+    assert result.status == 'not_found' and result.pose is None
+    positions = room_map(np.random.default_rng(1), 100)
+    planar = anonymous_frame(np.random.default_rng(9), positions, camera_in_base=PLANAR_MOUNT)
+    result = localize_anonymous(build_index(np.arange(100), positions), planar.pixels,
+                                planar.image_size, time_budget_s=30.0, motion='planar',
+                                camera_in_base=PLANAR_MOUNT)
+    assert result.status == 'localized'
 
 
 def test_planar_cold_start_uses_the_mount_and_returns_a_planar_pose():

@@ -516,6 +516,19 @@ def _detection_table(pixels: np.ndarray, gate: float, centre: tuple) -> np.ndarr
     return table
 
 
+def _in_front(candidate: Candidate, positions: np.ndarray) -> tuple:
+    """Return (pinhole projections (k, 2), map indices (k,)) of the landmarks in front."""
+    cam = positions @ candidate.rotation.T + candidate.translation
+    front = cam[:, 2] > 1e-9
+    if not front.any():
+        return np.zeros((0, 2)), np.zeros(0, np.int64)
+    k = candidate.intrinsics
+    with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
+        proj = np.column_stack((k.fx * cam[front, 0] / cam[front, 2] + k.u0,
+                                k.fy * cam[front, 1] / cam[front, 2] + k.v0))
+    return proj, np.flatnonzero(front)
+
+
 def _guided(candidate: Candidate, positions: np.ndarray, pixels: np.ndarray, gate: float,
             tree: cKDTree, mutual: bool = False) -> np.ndarray:
     """
@@ -525,16 +538,10 @@ def _guided(candidate: Candidate, positions: np.ndarray, pixels: np.ndarray, gat
     ``gate`` (for the rough pose's coarse gate: at M = 1,000 a rough pose projects many
     landmarks close together, and uniqueness within 32 px left 4-7 of 12 true matches).
     """
-    cam = positions @ candidate.rotation.T + candidate.translation
-    front = cam[:, 2] > 1e-9
     association = np.full(len(pixels), -1, dtype=np.int64)
-    if not front.any():
+    proj, landmark = _in_front(candidate, positions)
+    if not len(landmark):
         return association
-    k = candidate.intrinsics
-    with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
-        proj = np.column_stack((k.fx * cam[front, 0] / cam[front, 2] + k.u0,
-                                k.fy * cam[front, 1] / cam[front, 2] + k.v0))
-    landmark = np.flatnonzero(front)
     # Only landmarks projected within ``gate`` of the detections' bounding box can match
     # (at M = 1,000 a few dozen of the landmarks in front: the trees stay small).
     low, high = pixels.min(axis=0) - gate, pixels.max(axis=0) + gate
@@ -1137,20 +1144,9 @@ class _Checker:
                                          self.threshold)
         if camera is None:
             return None
-        for gate, name in zip(REMATCH_GATES, REMATCH_MODELS[1:]):
-            # A fit of the first matches can predict the others a few thresholds off:
-            # match wide first, then at the inlier threshold.
-            association = _guided(camera, positions, pixels, gate * self.threshold, self.tree)
-            if gate > MUTUAL_GATE and np.count_nonzero(association >= 0) < bar:
-                association = _guided(camera, positions, pixels, gate * self.threshold,
-                                      self.tree, mutual=True)
-            if np.count_nonzero(association >= 0) < bar:
-                return None
-            camera, association = _quick_fit(positions, pixels, association, camera,
-                                             self.models[name], self.image_size,
-                                             self.threshold)
-            if camera is None:
-                return None
+        camera, association = self._rematched(camera, bar)
+        if camera is None:
+            return None
         pose, association = _fit(positions, pixels, association, camera, self.image_size,
                                  self.threshold, self.rng, self.mount)
         if pose is None:
@@ -1167,12 +1163,84 @@ class _Checker:
         if pose is None or not self._passes(pose, association):
             return None
         extended = self._extended(_Accepted(pose, association))
-        if extended.pose is pose:
-            return extended
-        pose, association = self._without_misfits(extended.pose, extended.association)
-        if pose is None or not self._passes(pose, association):
-            return None
-        return _Accepted(pose, association)
+        if extended.pose is not pose:
+            pose, association = self._without_misfits(extended.pose, extended.association)
+            if pose is None or not self._passes(pose, association):
+                return None
+            extended = _Accepted(pose, association)
+        return self._unless_repaired(extended)
+
+    def _rematched(self, camera: Candidate, bar: int) -> tuple:
+        """
+        Return (camera, association) after the rematch rounds from a first fit, or Nones.
+
+        A fit of the first matches can predict the others a few thresholds off: match
+        wide first (REMATCH_GATES), then at the inlier threshold, refitting each time.
+        """
+        positions, pixels = self.index.positions, self.pixels
+        association = None
+        for gate, name in zip(REMATCH_GATES, REMATCH_MODELS[1:]):
+            association = _guided(camera, positions, pixels, gate * self.threshold, self.tree)
+            if gate > MUTUAL_GATE and np.count_nonzero(association >= 0) < bar:
+                association = _guided(camera, positions, pixels, gate * self.threshold,
+                                      self.tree, mutual=True)
+            if np.count_nonzero(association >= 0) < bar:
+                return None, None
+            camera, association = _quick_fit(positions, pixels, association, camera,
+                                             self.models[name], self.image_size,
+                                             self.threshold)
+            if camera is None:
+                return None, None
+        return camera, association
+
+    def _unless_repaired(self, accepted: _Accepted) -> _Accepted:
+        """
+        Return the pose a suspect one leads to without its contested matches, if better.
+
+        A suspect pose (SUSPECT_TAIL) may hold matches shifted to a neighbouring landmark
+        (bench rooms, M = 100, seed 20, frame 15: two detections matched to landmarks 16-20
+        px from their own, the free internals bent to fit them, 0.46 m off). Its matches
+        that another landmark's prediction or another detection contests within
+        EXTEND_GATE thresholds are dropped, the rest refitted as a hypothesis' first
+        matches are (the focal model: they may lie on one plane, as frame 15's 7 do), then
+        matched again through the rematch rounds and fitted as verify does (frame 15: the
+        12 true matches, 1.15 px, 0.08 m off); the result replaces the pose when it passes
+        step 4's tests, is not suspect and explains at least as many.
+        """
+        if not self.suspect(accepted):
+            return accepted
+        positions, pixels = self.index.positions, self.pixels
+        old = accepted.association
+        gate = EXTEND_GATE * self.threshold
+        proj, landmark = _in_front(accepted.pose, positions)
+        where = np.full(len(positions), -1, dtype=np.int64)
+        where[landmark] = np.arange(len(landmark))
+        keep = old.copy()
+        for i in np.flatnonzero(old >= 0):
+            near_pixel = np.linalg.norm(proj - pixels[i], axis=1) < gate
+            own = where[old[i]]
+            near_landmark = (np.linalg.norm(pixels - proj[own], axis=1) < gate
+                             if own >= 0 else np.zeros(len(pixels), bool))
+            if np.count_nonzero(near_pixel) > 1 or np.count_nonzero(near_landmark) > 1:
+                keep[i] = -1
+        camera, _ = _quick_fit(positions, pixels, keep, accepted.pose.as_candidate(),
+                               self.models[REMATCH_MODELS[0]], self.image_size, self.threshold)
+        if camera is None:
+            return accepted
+        camera, rematched = self._rematched(camera, self.min_inliers)
+        if camera is None:
+            return accepted
+        pose, rematched = _fit(positions, pixels, rematched, camera, self.image_size,
+                               self.threshold, self.rng, self.mount)
+        if pose is None or not self._passes(pose, rematched):
+            return accepted
+        pose, rematched = self._without_misfits(pose, rematched)
+        if pose is None or not self._passes(pose, rematched):
+            return accepted
+        repaired = self._extended(_Accepted(pose, rematched))
+        if self.suspect(repaired) or repaired.support < accepted.support:
+            return accepted
+        return repaired
 
     def _without_misfits(self, pose: PoseEstimate, association: np.ndarray) -> tuple:
         """
