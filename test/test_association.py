@@ -141,13 +141,13 @@ def test_cold_start_finds_the_pose_and_the_association():
     assert result.stats.tried >= 1 and result.stats.seconds > 0.0
 
 
-def _seed_20_room_frame(number: int) -> tuple:
-    """Return (positions, index, frame) of bench.anonymous's room, M = 100, seed 20."""
+def _seed_20_room_frame(number: int, m: int = 100) -> tuple:
+    """Return (positions, index, frame) of bench.anonymous's room of m, seed 20."""
     from bench.anonymous import scaled_room
     rng = np.random.default_rng(20)
-    room = scaled_room(100)
-    positions = room_map(rng, 100, room)
-    index = build_index(np.arange(100), positions)
+    room = scaled_room(m)
+    positions = room_map(rng, m, room)
+    index = build_index(np.arange(m), positions)
     for _ in range(number + 1):
         frame = anonymous_frame(rng, positions, room=room)
     return positions, index, frame
@@ -161,7 +161,7 @@ def test_seed_20s_near_misses_are_localized_right(number):
     Frame 15: 11 matches, two of them detections shifted to a landmark 16-20 px from their
     own, absorbed by the free internals (1.69 px RMS, chi^2 31.2 on 12 dof: inside
     CHI2_TAIL; no single match stands out), 0.46 m off, 6.6 x the bound. Its chi^2 lies in
-    SUSPECT_TAIL, and without its contested matches it leads to the 12 true ones
+    SUSPECT_TAIL, and its least contested matches lead to the 12 true ones
     (``_Checker._unless_repaired``).
     Frame 36: a clutter detection matched to a landmark beside the 12 true matches (1.72
     px RMS, inside the chi^2 test; 0.18 m off, 3.5 x the error bound); the other matches
@@ -176,6 +176,28 @@ def test_seed_20s_near_misses_are_localized_right(number):
     matched = result.association >= 0
     assert np.array_equal(result.association[matched], frame.truth_index[matched])
     assert np.count_nonzero(matched) == 12
+    true = frame.truth_index >= 0
+    bound = cramer_rao_bound(frame.camera, positions[frame.truth_index[true]], 1.0)
+    error = np.linalg.norm(result.pose.camera_position - frame.camera.camera_position)
+    assert error < 3.0 * bound.position_rms
+
+
+def test_a_weak_pose_with_a_shifted_match_gives_way_to_the_true_one():
+    """
+    M = 1,000, seed 20, frame 39, with a search that completes (30 s budget).
+
+    It published 10 matches, one a detection taken for the landmark 24 px from its own
+    (the free internals bent to fit it), 0.40 m off, 4.1 x the bound: weak (below
+    min_inliers + EARLY_EXIT_MARGIN), published because nothing cut the search. Its 7
+    least contested matches lead to 11 true ones (``_Checker._unless_repaired``).
+    """
+    positions, index, frame = _seed_20_room_frame(39, 1000)
+    result = localize_anonymous(index, frame.pixels, frame.image_size,
+                                rng=np.random.default_rng(39), time_budget_s=30.0)
+    assert result.status == 'localized'
+    matched = result.association >= 0
+    assert np.array_equal(result.association[matched], frame.truth_index[matched])
+    assert np.count_nonzero(matched) >= 11
     true = frame.truth_index >= 0
     bound = cramer_rao_bound(frame.camera, positions[frame.truth_index[true]], 1.0)
     error = np.linalg.norm(result.pose.camera_position - frame.camera.camera_position)

@@ -125,6 +125,12 @@ MUTUAL_GATE = 1.0
 # 0.14 m off, 3.9 x the error bound; with it the pose is within the bound. Seeds 19-21 at
 # M = 100 and 19-20 at M = 1,000 are otherwise unchanged.
 EXTEND_GATE = 4.0
+# ``_Checker._unless_repaired``: the least contested matches it refits (the free camera's
+# 10 unknowns and two spare equations; frame 39 of seed 20, M = 1,000, keeps 7 of 10, the
+# wrong one third most contested), then its rematch rounds (x the inlier threshold).
+REPAIR_KEEP = 7
+REPAIR_GATES = (3.0, 1.0)
+REPAIR_MODELS = ('free', 'free')
 # The camera models of the first fit and of the fit after each rematch. The first matches
 # lie mostly on the group's plane, where free internals leave a one-parameter family of
 # poses (the fit slid 1-4 m along it and never met the landmarks off the plane): square
@@ -204,7 +210,8 @@ FOCAL_SLACK = 3  # hypotheses this many detections short with Zhang's focal try 
 # (bench rooms: 2.2 px RMS at sigma 0.5 px, 0.9 m off).
 CHI2_TAIL = 1e-4
 # A 6-DOF pose whose chi^2 lies in this upper tail neither ends the search nor sets its bar
-# (``_Search``), and is not published (``localize_anonymous``): two wrong matches among 11
+# (``_Search``), and is not published (``localize_anonymous``) unless its least contested
+# matches lead to a pose that is not (``_Checker._unless_repaired``): two wrong matches among 11
 # absorbed by the free internals leave no one match that the others fail to predict
 # (bench rooms, M = 100, seed 20, frame 15: 0.46 m off, 6.6 x the error bound, 1.69 px
 # RMS, chi^2 31.2 on 12 dof, upper tail 1.8e-3; the largest leave-one-out drop 11.2
@@ -1170,16 +1177,18 @@ class _Checker:
             extended = _Accepted(pose, association)
         return self._unless_repaired(extended)
 
-    def _rematched(self, camera: Candidate, bar: int) -> tuple:
+    def _rematched(self, camera: Candidate, bar: int, gates: tuple = REMATCH_GATES,
+                   models: tuple = REMATCH_MODELS[1:]) -> tuple:
         """
         Return (camera, association) after the rematch rounds from a first fit, or Nones.
 
         A fit of the first matches can predict the others a few thresholds off: match
-        wide first (REMATCH_GATES), then at the inlier threshold, refitting each time.
+        wide first (``gates``, x the inlier threshold), then at the inlier threshold,
+        refitting each time with the round's model.
         """
         positions, pixels = self.index.positions, self.pixels
         association = None
-        for gate, name in zip(REMATCH_GATES, REMATCH_MODELS[1:]):
+        for gate, name in zip(gates, models):
             association = _guided(camera, positions, pixels, gate * self.threshold, self.tree)
             if gate > MUTUAL_GATE and np.count_nonzero(association >= 0) < bar:
                 association = _guided(camera, positions, pixels, gate * self.threshold,
@@ -1195,50 +1204,66 @@ class _Checker:
 
     def _unless_repaired(self, accepted: _Accepted) -> _Accepted:
         """
-        Return the pose a suspect one leads to without its contested matches, if better.
+        Return the pose a suspect or weak one leads to from its least contested matches.
 
-        A suspect pose (SUSPECT_TAIL) may hold matches shifted to a neighbouring landmark
-        (bench rooms, M = 100, seed 20, frame 15: two detections matched to landmarks 16-20
-        px from their own, the free internals bent to fit them, 0.46 m off). Its matches
-        that another landmark's prediction or another detection contests within
-        EXTEND_GATE thresholds are dropped, the rest refitted as a hypothesis' first
-        matches are (the focal model: they may lie on one plane, as frame 15's 7 do), then
-        matched again through the rematch rounds and fitted as verify does (frame 15: the
-        12 true matches, 1.15 px, 0.08 m off); the result replaces the pose when it passes
-        step 4's tests, is not suspect and explains at least as many.
+        A 6-DOF pose that is suspect (SUSPECT_TAIL) or weak (explaining fewer than
+        min_inliers + EARLY_EXIT_MARGIN, published only when its search completes) may
+        hold detections shifted to a neighbouring landmark, with the free internals bent
+        to fit them (bench rooms, seed 20: M = 100, frame 15, two matched to landmarks
+        16-20 px from their own, 0.46 m off; M = 1,000 with a 30 s budget, frame 39, one
+        24 px off, 0.40 m off). Each match is contested by the nearest other landmark's
+        prediction to its detection, or other detection to its landmark's prediction;
+        the REPAIR_KEEP least contested are refitted as a hypothesis' first matches are
+        (the focal model: they may lie on one plane, as frame 15's do), matched again
+        (REPAIR_GATES, the free model), refitted, extended and tested as verify does
+        (frame 15: the 12 true matches, 0.08 m off; frame 39: 11, 0.035 m). The result
+        replaces the pose when it passes, is not suspect and explains as many as a
+        suspect pose or more than a weak one.
         """
-        if not self.suspect(accepted):
+        weak = self.mount is None and accepted.support < self.min_inliers + EARLY_EXIT_MARGIN
+        if not (self.suspect(accepted) or weak):
             return accepted
         positions, pixels = self.index.positions, self.pixels
         old = accepted.association
-        gate = EXTEND_GATE * self.threshold
         proj, landmark = _in_front(accepted.pose, positions)
         where = np.full(len(positions), -1, dtype=np.int64)
         where[landmark] = np.arange(len(landmark))
-        keep = old.copy()
-        for i in np.flatnonzero(old >= 0):
-            near_pixel = np.linalg.norm(proj - pixels[i], axis=1) < gate
+        used = np.flatnonzero(old >= 0)
+        rival = np.full(len(used), np.inf)
+        for row, i in enumerate(used):
             own = where[old[i]]
-            near_landmark = (np.linalg.norm(pixels - proj[own], axis=1) < gate
-                             if own >= 0 else np.zeros(len(pixels), bool))
-            if np.count_nonzero(near_pixel) > 1 or np.count_nonzero(near_landmark) > 1:
-                keep[i] = -1
+            to_landmarks = np.linalg.norm(proj - pixels[i], axis=1)
+            to_landmarks[own] = np.inf
+            to_detections = np.linalg.norm(pixels - proj[own], axis=1)
+            to_detections[i] = np.inf
+            rival[row] = min(to_landmarks.min(initial=np.inf), to_detections.min())
+        keep = np.full_like(old, -1)
+        least = used[np.argsort(-rival, kind='stable')[:REPAIR_KEEP]]
+        keep[least] = old[least]
         camera, _ = _quick_fit(positions, pixels, keep, accepted.pose.as_candidate(),
                                self.models[REMATCH_MODELS[0]], self.image_size, self.threshold)
         if camera is None:
             return accepted
-        camera, rematched = self._rematched(camera, self.min_inliers)
+        camera, rematched = self._rematched(camera, self.min_inliers - FIRST_FIT_SLACK,
+                                            REPAIR_GATES, REPAIR_MODELS)
         if camera is None:
             return accepted
         pose, rematched = _fit(positions, pixels, rematched, camera, self.image_size,
                                self.threshold, self.rng, self.mount)
+        if pose is None:
+            return accepted
+        # Extended before it is tested (as planar motion's verification does): the refit
+        # of the uncontested matches can leave one of the frame's true ones a few
+        # thresholds out (seed 20, M = 1,000, frame 39: 9 of 12).
+        repaired = self._extended(_Accepted(pose, rematched), tested=False)
+        if not self._passes(repaired.pose, repaired.association):
+            return accepted
+        pose, rematched = self._without_misfits(repaired.pose, repaired.association)
         if pose is None or not self._passes(pose, rematched):
             return accepted
-        pose, rematched = self._without_misfits(pose, rematched)
-        if pose is None or not self._passes(pose, rematched):
-            return accepted
-        repaired = self._extended(_Accepted(pose, rematched))
-        if self.suspect(repaired) or repaired.support < accepted.support:
+        repaired = _Accepted(pose, rematched)
+        need = accepted.support + (0 if self.suspect(accepted) else 1)
+        if self.suspect(repaired) or repaired.support < need:
             return accepted
         return repaired
 
@@ -1309,7 +1334,7 @@ class _Checker:
         on_main = np.bincount(matched_planes[matched_planes >= 0]).max(initial=0)
         return len(matched_planes) - on_main >= MIN_OFF_PLANE
 
-    def _extended(self, accepted: _Accepted) -> _Accepted:
+    def _extended(self, accepted: _Accepted, tested: bool = True) -> _Accepted:
         """
         Return the accepted pose refitted with the detections it left out, when they fit.
 
@@ -1319,7 +1344,8 @@ class _Checker:
         within EXTEND_GATE thresholds of exactly one unused landmark's prediction is
         added and the pose refitted from the accepted one; the refit is kept only when it
         keeps every match it had, explains more and passes the same tests (a clutter
-        detection that does not fit is dropped by the refit's inlier threshold).
+        detection that does not fit is dropped by the refit's inlier threshold; ``tested``
+        False: the caller tests it).
         """
         positions, pixels = self.index.positions, self.pixels
         old = accepted.association
@@ -1334,7 +1360,7 @@ class _Checker:
                           self.image_size, self.threshold, self.rng, self.mount)
         if (pose is None or np.any(kept[old >= 0] != old[old >= 0])
                 or np.count_nonzero(kept >= 0) <= np.count_nonzero(old >= 0)
-                or not self._passes(pose, kept)):
+                or tested and not self._passes(pose, kept)):
             return accepted
         return _Accepted(pose, kept)
 
