@@ -10,6 +10,7 @@ anonymous detection (in the message's order) the map id it was matched to, or -1
 """
 
 from dataclasses import dataclass, replace
+import math
 import time
 from typing import Optional
 
@@ -325,8 +326,15 @@ class AnonymousAssociator:
                            time.perf_counter() - started), result
 
     def _search(self, pixels: np.ndarray, image_size: tuple, lens: Optional[LensMemory],
-                search: dict) -> tuple:
-        """Return (association (n,), ColdStartResult) of the index, through ``lens``."""
+                search: dict, held: bool = True) -> tuple:
+        """
+        Return (association (n,), ColdStartResult) of the index, through ``lens``.
+
+        ``held``: the answer through a lens must also be the lens's (``_lens_explains``),
+        else it is not_found. ``_confirmed`` searches without: its lens is fitted to the
+        very answer it checks (a pinhole answer's few tags, fx 308 / fy 320 where the
+        track's lens has 287), and its own rule decides between the two answers.
+        """
         seen, usable = (pixels, None) if lens is None else lens.undistort(pixels)
         if usable is not None:
             seen = seen[usable]
@@ -335,7 +343,51 @@ class AnonymousAssociator:
         if usable is not None:
             association = np.full(len(pixels), -1, dtype=np.int64)
             association[usable] = result.association
+            if held and result.status == 'localized':
+                kept = self._lens_explains(lens, pixels, association, result, len(seen),
+                                           search)
+                if kept is None:
+                    none = np.full(len(pixels), -1, dtype=np.int64)
+                    return none, replace(result, status='not_found', pose=None,
+                                         association=np.full(len(seen), -1, dtype=np.int64))
+                association = np.where(kept, association, -1)
+                result = replace(result, association=association[usable])
         return association, result
+
+    def _rows(self, ids: np.ndarray) -> Optional[np.ndarray]:
+        """Return the rows of ``ids`` among the anonymous landmarks, or None if one is not."""
+        order = np.argsort(self.ids)
+        rows = order[np.minimum(np.searchsorted(self.ids[order], ids), len(order) - 1)]
+        return rows if np.all(self.ids[rows] == ids) else None
+
+    def _lens_explains(self, lens: LensMemory, pixels: np.ndarray, association: np.ndarray,
+                       result, searched: int, search: dict) -> Optional[np.ndarray]:
+        """
+        Return (n,) bool: the matches of a localized answer the lens explains, or None.
+
+        The search fits free pinhole internals to the undistorted pixels; they are the
+        lens's only when the association is right: the lens held (``LensMemory.explained``,
+        the pose refitted from the search's) must explain as many matches within the
+        inlier threshold as the search needs of the ``searched`` detections (min_inliers
+        and the clutter rule), else None; the matches it does not explain are left out.
+        Raw darien_stairs, every id hidden, frame mode: a staircase shifted by a tag (16 of
+        18 wrong, fitted fx 546 against the lens's 287, published 1.9 m off) had 1 match
+        within; a tag's corners swapped (fitted fx 475, 0.95 m off) left the 2 out.
+        """
+        matched = np.flatnonzero(association >= 0)
+        rows = self._rows(association[matched])
+        if rows is None or result.pose is None:
+            return None
+        bar = max(search['min_inliers'],
+                  math.ceil((1.0 - search['max_clutter_share']) * searched - 1e-9))
+        explained = lens.explained(self.positions[rows], pixels[matched],
+                                   result.pose.as_candidate(), search['inlier_threshold_px'],
+                                   search['sigma_px'])
+        if int(np.count_nonzero(explained)) < bar:
+            return None
+        kept = np.zeros(len(pixels), bool)
+        kept[matched[explained]] = True
+        return kept
 
     def _confirmed(self, pixels: np.ndarray, image_size: tuple, association: np.ndarray,
                    result, search: dict, rng: np.random.Generator) -> tuple:
@@ -356,10 +408,8 @@ class AnonymousAssociator:
         where the pinhole one took 12-13 wrong, or named 1 of 12 otherwise.
         """
         matched = np.flatnonzero(association >= 0)
-        order = np.argsort(self.ids)
-        rows = order[np.minimum(np.searchsorted(self.ids[order], association[matched]),
-                                len(order) - 1)]
-        if not len(matched) or np.any(self.ids[rows] != association[matched]):
+        rows = self._rows(association[matched])
+        if not len(matched) or rows is None:
             return association, result
         points, seen = self.positions[rows], pixels[matched]
         fit = {'model': 'free', 'image_size': image_size,
@@ -375,7 +425,7 @@ class AnonymousAssociator:
         except LocalizationError:
             pass
         if lens.intrinsics is not None:
-            again, answer = self._search(pixels, image_size, lens, search)
+            again, answer = self._search(pixels, image_size, lens, search, held=False)
             if answer.status == 'localized':
                 explained = np.count_nonzero(again >= 0)
                 both = (again >= 0) & (association >= 0)

@@ -23,6 +23,13 @@ no track ran: the raw pixels are searched again), and at a reset. Before any fis
 track, ``anonymous.AnonymousAssociator._confirmed`` checks a pinhole answer through the
 lens its own association fits.
 
+The search through the lens fits free pinhole internals to the undistorted pixels, and
+those can absorb the lens's error elsewhere: a wrong association whose fit needs other
+internals than the lens's (frame mode, every id hidden: a staircase shifted by a tag
+fitted at fx 546 where the lens has 287, 16 of 18 matches wrong, 1.9 m off) was
+accepted. ``LensMemory.explained`` refits the association's pose with the lens held and
+says which matches it explains on the raw pixels.
+
 ROS-free.
 """
 
@@ -32,11 +39,17 @@ from typing import Optional
 
 import numpy as np
 
-from ..candidate import Intrinsics
-from ..fisheye import FisheyeIntrinsics, undistort_pixels
+from ..cameras import make_camera_model
+from ..candidate import Candidate, Intrinsics
+from ..errors import LocalizationError
+from ..fisheye import FisheyeIntrinsics, make_fisheye_model, undistort_pixels
 from ..pose import PoseEstimate
+from ..refine import refine
 
 FORGET_AFTER_NS = 10_000_000_000
+# Information (per unit^2) that holds the lens's internals in ``explained``'s refit.
+HELD_INFORMATION = 1e12
+HELD_ITERATIONS = 30
 
 
 @dataclass
@@ -91,6 +104,41 @@ class LensMemory:
             return pixels, np.ones(len(pixels), bool)
         seen = undistort_pixels(pixels, self.intrinsics)
         return seen, np.isfinite(seen).all(axis=1)
+
+    def explained(self, points: np.ndarray, pixels: np.ndarray, start: Candidate,
+                  threshold_px: float, sigma_px: float = 1.0) -> np.ndarray:
+        """
+        Return (n,) bool: the raw ``pixels`` the lens explains as images of ``points``.
+
+        The pose (from ``start``'s rotation and translation) is refitted to the raw pixels
+        through the lens with its internals held (a Cauchy loss at half ``threshold_px``,
+        so a stray match does not drag the others), and a match is explained when its
+        residual is under ``threshold_px``. All False without a lens or when the fit
+        fails. Measured on the raw darien_stairs frames with every id hidden (frame mode,
+        the cold starts through the lens): right associations 1.3-4.5 px at most
+        (0.4-2.5 px RMS); the shifted staircase the free internals absorbed 33 px (1 of 18
+        within 4 px), a tag's corners swapped 9.4 px (3 of 11).
+        """
+        points = np.asarray(points, dtype=float).reshape(-1, 3)
+        pixels = np.asarray(pixels, dtype=float).reshape(-1, 2)
+        none = np.zeros(len(pixels), bool)
+        lens = self.intrinsics
+        if lens is None or len(points) != len(pixels) or len(points) < 3:
+            return none
+        model = make_fisheye_model(make_camera_model('free'), 'fisheye3')
+        mean = model.pack(lens)
+        try:
+            fit = refine(points, pixels, Candidate(start.rotation, start.translation, lens),
+                         model, sigmas=np.full(len(points), float(sigma_px)),
+                         robust_loss='cauchy', loss_scale_px=0.5 * threshold_px,
+                         max_iterations=HELD_ITERATIONS,
+                         prior=(mean, HELD_INFORMATION * np.eye(len(mean))))
+        except (LocalizationError, np.linalg.LinAlgError, ValueError):
+            return none
+        residual = np.asarray(fit.residuals, dtype=float).reshape(-1, 2)
+        if not np.isfinite(fit.params).all() or not np.isfinite(residual).all():
+            return none
+        return np.einsum('ij,ij->i', residual, residual) < threshold_px ** 2
 
 
 def lens_spread_px(estimate: PoseEstimate) -> float:
