@@ -288,8 +288,14 @@ class LocalizerPipeline:
         self._last = None
         self._reset_trackers()
 
-    def process(self, frame: DetectionFrame) -> FrameResult:
-        """Estimate the pose for one frame; never raises on bad content."""
+    def process(self, frame: DetectionFrame, start_lens: Optional[str] = None) -> FrameResult:
+        """
+        Estimate the pose for one frame; never raises on bad content.
+
+        ``start_lens``: the distortion a distorted track started on this frame takes instead
+        of the config's (``process_mixed``: a cold start the remembered fisheye lens
+        explains starts a fisheye track).
+        """
         stamp = frame.stamp_ns
         if self._latest_input_ns is not None and stamp < self._latest_input_ns:
             self.reset()  # time went backwards (a looped bag): start over cleanly
@@ -313,7 +319,8 @@ class LocalizerPipeline:
             pixels = lens.undistort(pixels)
         if self._tracker is not None:
             if lens is None and self.config.distortion != 'none' and not self._active.tracking:
-                return self._start_distorted(frame, found, unknown, points, pixels, sigmas)
+                return self._start_distorted(frame, found, unknown, points, pixels, sigmas,
+                                             start_lens)
             return self._with_lens(self._track(frame, found, unknown, points, pixels, sigmas))
         keep = self._predicted_agreement(points, pixels, stamp)
         if keep is not None:
@@ -382,6 +389,11 @@ class LocalizerPipeline:
         identified = 0 if known is None else len(known[0])
         association = self._associate_predicted(stamp, seen, sigmas,
                                                 max(cfg.min_inliers - identified, 0), known)
+        # A cold start through the remembered fisheye lens (which its association must fit:
+        # ``AnonymousAssociator._lens_explains``) starts a distorted track in that lens.
+        lensed = 'fisheye2' if cfg.distortion == 'auto' and \
+            self._track_lens.intrinsics is not None else None
+        through_lens = None
         if association is not None and identified + association.associated < \
                 cfg.min_inliers and k >= MIN_INDEX_INLIERS and self.config.image_size and \
                 stamp >= self._next_index_ns:
@@ -393,7 +405,7 @@ class LocalizerPipeline:
             fresh, _ = self._cold_association(seen, sigmas, stamp)
             fresh.seconds += spent
             if fresh.status == 'localized':
-                association = fresh
+                association, through_lens = fresh, lensed
         if association is None:
             if identified >= cfg.min_inliers:
                 result = self.process(frame)
@@ -401,6 +413,7 @@ class LocalizerPipeline:
                 result.association = Association(none, METHOD_NONE, 'identified')
                 return result
             association, _ = self._cold_association(seen, sigmas, stamp)
+            through_lens = lensed
             if association.status != 'localized':
                 self._latest_input_ns = stamp
                 return FrameResult(stamp_ns=stamp, state=self._after_failure(),
@@ -408,7 +421,8 @@ class LocalizerPipeline:
                                        association.status, association.status),
                                    detections=len(frame.ids) + k, cold_start=True,
                                    solve_time_s=association.seconds, association=association)
-        result = self.process(_combined(frame, pixels, sigmas, association.landmark_ids))
+        result = self.process(_combined(frame, pixels, sigmas, association.landmark_ids),
+                              start_lens=through_lens)
         result.detections = len(frame.ids) + k
         result.solve_time_s += association.seconds
         result.association = association
@@ -531,7 +545,8 @@ class LocalizerPipeline:
 
     def _start_distorted(self, frame: DetectionFrame, found: np.ndarray, unknown: int,
                          points: np.ndarray, pixels: np.ndarray,
-                         sigmas: Optional[np.ndarray]) -> FrameResult:
+                         sigmas: Optional[np.ndarray],
+                         start_lens: Optional[str] = None) -> FrameResult:
         """
         Start the track with estimated distortion (tracking mode): a frame-mode cold solve.
 
@@ -542,7 +557,8 @@ class LocalizerPipeline:
         pinhole lens), the pinhole track starts as usual.
         """
         started = time.perf_counter()
-        result, reason = self._distorted_start(frame, found, unknown, points, pixels, sigmas)
+        result, reason = self._distorted_start(frame, found, unknown, points, pixels, sigmas,
+                                               start_lens)
         if result is not None:
             return result
         if self.config.distortion == 'auto':
@@ -556,21 +572,33 @@ class LocalizerPipeline:
 
     def _distorted_start(self, frame: DetectionFrame, found: np.ndarray, unknown: int,
                          points: np.ndarray, pixels: np.ndarray,
-                         sigmas: Optional[np.ndarray]) -> tuple:
+                         sigmas: Optional[np.ndarray],
+                         start_lens: Optional[str] = None) -> tuple:
         """
         Return (the distorted track's first result, '') or (None, why it did not start).
 
         The cold solve with ``distortion`` must select a distortion (auto: its model
         selection says it pays) and pass the gates; then the RadialTracker of
-        ``_tracked_distortion`` starts from it on this frame.
+        ``_tracked_distortion`` starts from it on this frame. ``start_lens`` is solved
+        first where given (the config's distortion if it fails): one frame's model
+        selection of auto took plumb_bob k1, k2 for 10 landmarks the remembered fisheye
+        lens explained (raw darien_stairs, every 2nd frame, every id hidden), and that
+        track's prediction swapped a tag's centre and corner 4 frames later.
         """
-        try:
-            estimate = self._solve(points, pixels, sigmas, frame.stamp_ns, cold=True)
-        except REFUSALS as error:
-            return None, _reason(error)
-        reason = self._gate(estimate)
-        if estimate.distortion is None or reason:
-            return None, reason or 'no distortion estimated'
+        estimate, reason = None, ''
+        for distortion in ((start_lens,) if start_lens else ()) + (None,):
+            try:
+                estimate = self._solve(points, pixels, sigmas, frame.stamp_ns, cold=True,
+                                       distortion=distortion)
+            except REFUSALS as error:
+                estimate, reason = None, _reason(error)
+                continue
+            reason = self._gate(estimate)
+            if estimate.distortion is not None and not reason:
+                break
+            reason = reason or 'no distortion estimated'
+        if estimate is None or reason:
+            return None, reason
         self._reset_trackers()
         self._active = self._radial_tracker(_tracked_distortion(self.config.distortion,
                                                                 estimate.distortion.model))
@@ -742,12 +770,13 @@ class LocalizerPipeline:
         return self._last
 
     def _solve(self, points: np.ndarray, pixels: np.ndarray, sigmas: Optional[np.ndarray],
-               stamp_ns: int, cold: bool = False) -> PoseEstimate:
+               stamp_ns: int, cold: bool = False,
+               distortion: Optional[str] = None) -> PoseEstimate:
         cfg = self.config
         prior = None if cold else self._prior(stamp_ns)
         # A known lens undistorted the pixels already; planar motion has no distortion model.
         distortion = 'none' if self._lens is not None or cfg.motion != 'free' \
-            else cfg.distortion
+            else distortion or cfg.distortion
         return solve_pose(points, pixels, prior=prior, model=cfg.model,
                           sigmas=sigmas, image_size=cfg.image_size,
                           principal_point=cfg.principal_point, intrinsics=cfg.intrinsics,
