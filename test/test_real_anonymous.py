@@ -169,3 +169,33 @@ def test_through_the_raw_fisheye_every_tag_anonymous_nothing_wrong():
     assert np.percentile(figures['errors'], 95) < 0.07
     assert figures['errors'].max() < 0.2
     assert np.mean(figures['nees'] > 16.27) <= 0.01
+
+
+@pytest.mark.parametrize('window,every,values', [
+    # Frame mode, each frame a cold start through the lens a frame before fitted: frame
+    # 280 published a tag's corners swapped (the free pinhole internals of the undistorted
+    # search fitted fx 475 where the lens has 287; 0.95 m off, NEES 40), 283 and 285 a
+    # tag's centre taken for its corner. Measured here before: 10 published, 4 of 121
+    # wrong, max error 0.95 m; after (the lens held must explain the answer,
+    # AnonymousAssociator._lens_explains; no square's centre for a corner, _roles_kept):
+    # 8 published, 107 associations, 0 wrong, max 0.037 m. Over the 431 frames: 19 of
+    # 5,157 wrong (292 published, NEES mean 23, max error 1.87 m) -> 0 of 5,126 (289,
+    # NEES mean 2.2, max 0.10 m).
+    (slice(268, 286), 1, {'mode': 'frame'}),
+    # Every 2nd frame, tracking: frame 368's pinhole cold start (no lens yet) swapped
+    # tag 2's centre and corners (2 wrong, 0.26 m off, NEES 42); before: 9 published,
+    # 2 of 132 wrong, max 0.26 m; after: 10, 154, 0 wrong, max 0.019 m. Over the
+    # sequence (every 2nd frame): 2 of 2,028 wrong (frame 384: a plumb_bob track auto
+    # chose for a start through the fisheye lens swapped a corner and centre; the track
+    # now starts in the lens's model) -> 0 of 2,043, 129 published both.
+    (slice(360, 392), 2, {}),
+])
+def test_through_the_raw_fisheye_cold_starts_swap_no_tags(window, every, values):
+    figures = _run('darien_stairs', 1.0, every=every, window=window, bag='bag',
+                   distortion='auto', **values)
+    print({k: v for k, v in figures.items() if k not in ('errors', 'nees')},
+          figures['errors'].round(3), figures['nees'].round(1))
+    assert figures['made'] >= 100
+    assert figures['right'] == figures['made']
+    assert figures['published'] >= 0.4 * figures['frames']
+    assert figures['errors'].max() < 0.1

@@ -322,8 +322,46 @@ class AnonymousAssociator:
         if through is None and confirm and result.status == 'localized':
             association, result = self._confirmed(pixels, image_size, association, result,
                                                   search, rng)
+        if result.status == 'localized' and not self._roles_kept(pixels, association):
+            association = np.full(len(pixels), -1, dtype=np.int64)
+            result = replace(result, status='not_found', pose=None,
+                             association=np.full(len(result.association), -1, np.int64))
         return Association(association, METHOD_INDEX, result.status, 0,
                            time.perf_counter() - started), result
+
+    def _roles_kept(self, pixels: np.ndarray, association: np.ndarray) -> bool:
+        """
+        Say whether no square marker's centre and corner trade places in ``association``.
+
+        A detection that is only ever an image square's centre (``squares.image_squares``:
+        on both diagonals of four others, which a tag's centre is through any lens) images
+        a map square's centre, a corner a corner. Raw darien_stairs, every id hidden: the
+        free internals absorbed a small tag's centre taken for its corner and a corner for
+        its centre, through the remembered lens (frame mode, frame 283: 0.145 m off) and
+        before any (a pinhole answer, frame 135 of a replay started at 135: 4 of 19
+        wrong, 0.34 m off, NEES 359). Such an answer is not one a pose stands behind.
+        """
+        image = _disjoint(pixels, image_squares(pixels))
+        if not len(image) or not len(self._squares.rows):
+            return True
+        centre = np.zeros(len(pixels), bool)
+        corner = np.zeros(len(pixels), bool)
+        centre[image[:, 4]] = True
+        corner[image[:, :4].ravel()] = True
+        order = np.argsort(self.ids)
+        is_centre = np.zeros(len(self.ids), bool)
+        is_corner = np.zeros(len(self.ids), bool)
+        is_centre[self._squares.rows[:, 4]] = True
+        is_corner[self._squares.rows[:, :4].ravel()] = True
+        matched = np.flatnonzero(association >= 0)
+        rows = order[np.minimum(np.searchsorted(self.ids[order], association[matched]),
+                                len(order) - 1)]
+        detection_centre = centre[matched] & ~corner[matched]
+        detection_corner = corner[matched] & ~centre[matched]
+        landmark_centre = is_centre[rows] & ~is_corner[rows]
+        landmark_corner = is_corner[rows] & ~is_centre[rows]
+        return not np.any((detection_centre & landmark_corner)
+                          | (detection_corner & landmark_centre))
 
     def _search(self, pixels: np.ndarray, image_size: tuple, lens: Optional[LensMemory],
                 search: dict, held: bool = True) -> tuple:
@@ -463,6 +501,26 @@ class AnonymousAssociator:
         status = 'associated' if result.status == 'localized' else result.status
         return Association(result.association.copy(), METHOD_PREDICTION, status, 0,
                            time.perf_counter() - started)
+
+
+def _disjoint(pixels: np.ndarray, squares: np.ndarray) -> np.ndarray:
+    """
+    Return the image squares that share no detection, tightest first.
+
+    ``image_squares`` also finds squares across markers (a corner of one tag on the
+    diagonals of four corners of its neighbours: raw darien_stairs frame 283 held 2 such
+    among 3 tags); a marker's own square is the tightest about its centre.
+    """
+    if not len(squares):
+        return squares
+    spread = np.linalg.norm(pixels[squares[:, :4]] - pixels[squares[:, 4:5]], axis=2).sum(axis=1)
+    used = np.zeros(len(pixels), bool)
+    kept = []
+    for row in squares[np.argsort(spread, kind='stable')]:
+        if not used[row].any():
+            used[row] = True
+            kept.append(row)
+    return np.array(kept, np.int64).reshape(-1, 5)
 
 
 def zoom_scale(predicted: np.ndarray, pixels: np.ndarray, centre: np.ndarray,
