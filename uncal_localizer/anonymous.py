@@ -10,6 +10,7 @@ anonymous detection (in the message's order) the map id it was matched to, or -1
 """
 
 from dataclasses import dataclass, replace
+import math
 import time
 from typing import Optional
 
@@ -321,12 +322,57 @@ class AnonymousAssociator:
         if through is None and confirm and result.status == 'localized':
             association, result = self._confirmed(pixels, image_size, association, result,
                                                   search, rng)
+        if result.status == 'localized' and not self._roles_kept(pixels, association):
+            association = np.full(len(pixels), -1, dtype=np.int64)
+            result = replace(result, status='not_found', pose=None,
+                             association=np.full(len(result.association), -1, np.int64))
         return Association(association, METHOD_INDEX, result.status, 0,
                            time.perf_counter() - started), result
 
+    def _roles_kept(self, pixels: np.ndarray, association: np.ndarray) -> bool:
+        """
+        Say whether no square marker's centre and corner trade places in ``association``.
+
+        A detection that is only ever an image square's centre (``squares.image_squares``:
+        on both diagonals of four others, which a tag's centre is through any lens) images
+        a map square's centre, a corner a corner. Raw darien_stairs, every id hidden: the
+        free internals absorbed a small tag's centre taken for its corner and a corner for
+        its centre, through the remembered lens (frame mode, frame 283: 0.145 m off) and
+        before any (a pinhole answer, frame 135 of a replay started at 135: 4 of 19
+        wrong, 0.34 m off, NEES 359). Such an answer is not one a pose stands behind.
+        """
+        image = _disjoint(pixels, image_squares(pixels))
+        if not len(image) or not len(self._squares.rows):
+            return True
+        centre = np.zeros(len(pixels), bool)
+        corner = np.zeros(len(pixels), bool)
+        centre[image[:, 4]] = True
+        corner[image[:, :4].ravel()] = True
+        order = np.argsort(self.ids)
+        is_centre = np.zeros(len(self.ids), bool)
+        is_corner = np.zeros(len(self.ids), bool)
+        is_centre[self._squares.rows[:, 4]] = True
+        is_corner[self._squares.rows[:, :4].ravel()] = True
+        matched = np.flatnonzero(association >= 0)
+        rows = order[np.minimum(np.searchsorted(self.ids[order], association[matched]),
+                                len(order) - 1)]
+        detection_centre = centre[matched] & ~corner[matched]
+        detection_corner = corner[matched] & ~centre[matched]
+        landmark_centre = is_centre[rows] & ~is_corner[rows]
+        landmark_corner = is_corner[rows] & ~is_centre[rows]
+        return not np.any((detection_centre & landmark_corner)
+                          | (detection_corner & landmark_centre))
+
     def _search(self, pixels: np.ndarray, image_size: tuple, lens: Optional[LensMemory],
-                search: dict) -> tuple:
-        """Return (association (n,), ColdStartResult) of the index, through ``lens``."""
+                search: dict, held: bool = True) -> tuple:
+        """
+        Return (association (n,), ColdStartResult) of the index, through ``lens``.
+
+        ``held``: the answer through a lens must also be the lens's (``_lens_explains``),
+        else it is not_found. ``_confirmed`` searches without: its lens is fitted to the
+        very answer it checks (a pinhole answer's few tags, fx 308 / fy 320 where the
+        track's lens has 287), and its own rule decides between the two answers.
+        """
         seen, usable = (pixels, None) if lens is None else lens.undistort(pixels)
         if usable is not None:
             seen = seen[usable]
@@ -335,7 +381,51 @@ class AnonymousAssociator:
         if usable is not None:
             association = np.full(len(pixels), -1, dtype=np.int64)
             association[usable] = result.association
+            if held and result.status == 'localized':
+                kept = self._lens_explains(lens, pixels, association, result, len(seen),
+                                           search)
+                if kept is None:
+                    none = np.full(len(pixels), -1, dtype=np.int64)
+                    return none, replace(result, status='not_found', pose=None,
+                                         association=np.full(len(seen), -1, dtype=np.int64))
+                association = np.where(kept, association, -1)
+                result = replace(result, association=association[usable])
         return association, result
+
+    def _rows(self, ids: np.ndarray) -> Optional[np.ndarray]:
+        """Return the rows of ``ids`` among the anonymous landmarks, or None if one is not."""
+        order = np.argsort(self.ids)
+        rows = order[np.minimum(np.searchsorted(self.ids[order], ids), len(order) - 1)]
+        return rows if np.all(self.ids[rows] == ids) else None
+
+    def _lens_explains(self, lens: LensMemory, pixels: np.ndarray, association: np.ndarray,
+                       result, searched: int, search: dict) -> Optional[np.ndarray]:
+        """
+        Return (n,) bool: the matches of a localized answer the lens explains, or None.
+
+        The search fits free pinhole internals to the undistorted pixels; they are the
+        lens's only when the association is right: the lens held (``LensMemory.explained``,
+        the pose refitted from the search's) must explain as many matches within the
+        inlier threshold as the search needs of the ``searched`` detections (min_inliers
+        and the clutter rule), else None; the matches it does not explain are left out.
+        Raw darien_stairs, every id hidden, frame mode: a staircase shifted by a tag (16 of
+        18 wrong, fitted fx 546 against the lens's 287, published 1.9 m off) had 1 match
+        within; a tag's corners swapped (fitted fx 475, 0.95 m off) left the 2 out.
+        """
+        matched = np.flatnonzero(association >= 0)
+        rows = self._rows(association[matched])
+        if rows is None or result.pose is None:
+            return None
+        bar = max(search['min_inliers'],
+                  math.ceil((1.0 - search['max_clutter_share']) * searched - 1e-9))
+        explained = lens.explained(self.positions[rows], pixels[matched],
+                                   result.pose.as_candidate(), search['inlier_threshold_px'],
+                                   search['sigma_px'])
+        if int(np.count_nonzero(explained)) < bar:
+            return None
+        kept = np.zeros(len(pixels), bool)
+        kept[matched[explained]] = True
+        return kept
 
     def _confirmed(self, pixels: np.ndarray, image_size: tuple, association: np.ndarray,
                    result, search: dict, rng: np.random.Generator) -> tuple:
@@ -356,10 +446,8 @@ class AnonymousAssociator:
         where the pinhole one took 12-13 wrong, or named 1 of 12 otherwise.
         """
         matched = np.flatnonzero(association >= 0)
-        order = np.argsort(self.ids)
-        rows = order[np.minimum(np.searchsorted(self.ids[order], association[matched]),
-                                len(order) - 1)]
-        if not len(matched) or np.any(self.ids[rows] != association[matched]):
+        rows = self._rows(association[matched])
+        if not len(matched) or rows is None:
             return association, result
         points, seen = self.positions[rows], pixels[matched]
         fit = {'model': 'free', 'image_size': image_size,
@@ -375,7 +463,7 @@ class AnonymousAssociator:
         except LocalizationError:
             pass
         if lens.intrinsics is not None:
-            again, answer = self._search(pixels, image_size, lens, search)
+            again, answer = self._search(pixels, image_size, lens, search, held=False)
             if answer.status == 'localized':
                 explained = np.count_nonzero(again >= 0)
                 both = (again >= 0) & (association >= 0)
@@ -413,6 +501,26 @@ class AnonymousAssociator:
         status = 'associated' if result.status == 'localized' else result.status
         return Association(result.association.copy(), METHOD_PREDICTION, status, 0,
                            time.perf_counter() - started)
+
+
+def _disjoint(pixels: np.ndarray, squares: np.ndarray) -> np.ndarray:
+    """
+    Return the image squares that share no detection, tightest first.
+
+    ``image_squares`` also finds squares across markers (a corner of one tag on the
+    diagonals of four corners of its neighbours: raw darien_stairs frame 283 held 2 such
+    among 3 tags); a marker's own square is the tightest about its centre.
+    """
+    if not len(squares):
+        return squares
+    spread = np.linalg.norm(pixels[squares[:, :4]] - pixels[squares[:, 4:5]], axis=2).sum(axis=1)
+    used = np.zeros(len(pixels), bool)
+    kept = []
+    for row in squares[np.argsort(spread, kind='stable')]:
+        if not used[row].any():
+            used[row] = True
+            kept.append(row)
+    return np.array(kept, np.int64).reshape(-1, 5)
 
 
 def zoom_scale(predicted: np.ndarray, pixels: np.ndarray, centre: np.ndarray,
