@@ -1,5 +1,7 @@
 """The real localizer executable over real DDS: detections in, gated pose out."""
 
+import time
+
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 import numpy as np
@@ -126,17 +128,24 @@ def test_survives_bad_input_and_still_answers(localizer, probe, scene):
     bad_inputs = [garbage, PointCloud2(),
                   _cloud(ids + 10_000, scene.pixels, 5_000_000_000),
                   _cloud(ids[:3], scene.pixels[:3], 5_000_000_000)]
-    for msg in bad_inputs:
-        publisher.publish(msg)
     nan_cloud = _cloud(ids, scene.pixels, 5_000_000_000)
     raw = bytearray(nan_cloud.data)
     for i in range(len(ids)):  # overwrite u of every point with NaN (float64 at offset 8)
         raw[i * nan_cloud.point_step + 8:i * nan_cloud.point_step + 16] = \
             np.float64(np.nan).tobytes()
     nan_cloud.data = bytes(raw)
-    publisher.publish(nan_cloud)
+    sent = {'at': -1.0}
+
+    def send_bad_inputs():
+        # Best-effort QoS: a message sent before the node's side of the match is complete
+        # is lost (under load the node counted none), so they are sent again each 0.5 s.
+        if time.monotonic() - sent['at'] >= 0.5:
+            sent['at'] = time.monotonic()
+            for msg in bad_inputs + [nan_cloud]:
+                publisher.publish(msg)
+
     assert probe.wait_for(lambda: any(int(_diagnostic(d, 'malformed_messages') or 0) >= 1
-                                      for d in diags), 10.0), process.log()
+                                      for d in diags), 10.0, send_bad_inputs), process.log()
     assert process.alive(), process.log()
 
     stamp = {'ns': 6_000_000_000}
