@@ -334,7 +334,7 @@ def camera_info(seed: int, scenes: int) -> dict:
     different K is taken out, i.e. how far from a pinhole image the rectification is).
     """
     from uncal_localizer.core.cameras import make_camera_model
-    from uncal_localizer.core.radial import make_radial_model, RadialIntrinsics
+    from uncal_localizer.core.cameras.radial import make_radial_model, RadialIntrinsics
     from uncal_localizer.core.refine import refine
     rng = np.random.default_rng([seed, 30, 500])
     model = make_radial_model(make_camera_model('free', image_size=SIZE), 'radial1')

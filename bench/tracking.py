@@ -45,11 +45,11 @@ from scipy.stats import chi2
 
 from uncal_localizer.core.bounds import cramer_rao_bound
 from uncal_localizer.core.cameras import CameraModel
+from uncal_localizer.core.cameras.radial import (distortion_coefficients, make_radial_model,
+                                                 RadialCameraModel)
 from uncal_localizer.core.candidate import Intrinsics
 from uncal_localizer.core.errors import LocalizationError
 from uncal_localizer.core.pose import solve_pose
-from uncal_localizer.core.radial import (distortion_coefficients, make_radial_model,
-                                         RadialCameraModel)
 from uncal_localizer.core.tracking import Tracker, TrackerConfig
 from uncal_localizer.core.tracking_lens import RadialTracker
 from uncal_localizer.detections.frame import DetectionFrame

@@ -7,13 +7,13 @@ import pytest
 
 from uncal_localizer import solve_pose
 from uncal_localizer.core.cameras import make_camera_model
+from uncal_localizer.core.cameras.radial import (distort_normalised, make_radial_model, project,
+                                                 RadialIntrinsics, undistort_normalised,
+                                                 undistort_pixels)
 from uncal_localizer.core.candidate import Candidate, Intrinsics
 from uncal_localizer.core.errors import LocalizationError
 from uncal_localizer.core.pose_radial import (DistortionUnobservableError, RADIAL_FLAG,
                                               TooFewForDistortionError)
-from uncal_localizer.core.radial import (distort_normalised, make_radial_model, project,
-                                         RadialIntrinsics, undistort_normalised,
-                                         undistort_pixels)
 from uncal_localizer.core.solvers import radial1d
 from uncal_localizer.core.synthetic import random_scene, SceneConfig
 
@@ -415,7 +415,7 @@ def test_auto_cold_start_skips_the_pinhole_refit_for_a_clear_distortion(monkeypa
     the cold start near radial1's cost where the answer is not in doubt.
     """
     from uncal_localizer.core import pose_radial
-    from uncal_localizer.core.radial import RadialCameraModel
+    from uncal_localizer.core.cameras.radial import RadialCameraModel
     rng = np.random.default_rng(24)
     scene, pixels, _ = distorted_scene(rng, 30, -0.3)
     noisy = pixels + rng.standard_normal(pixels.shape)

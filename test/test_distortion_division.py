@@ -7,10 +7,10 @@ import pytest
 
 from uncal_localizer import solve_pose
 from uncal_localizer.core.cameras import make_camera_model
+from uncal_localizer.core.cameras.radial import (conversion_radii, division_to_plumb_bob,
+                                                 DivisionIntrinsics, RadialIntrinsics)
 from uncal_localizer.core.candidate import Candidate, Intrinsics
 from uncal_localizer.core.pose_radial import division_model
-from uncal_localizer.core.radial import (conversion_radii, division_to_plumb_bob,
-                                         DivisionIntrinsics, RadialIntrinsics)
 from uncal_localizer.core.synthetic import random_scene, SceneConfig
 
 SIZE = (640, 480)

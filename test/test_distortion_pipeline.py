@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 from uncal_localizer.bags.cdr import OutputEncoder
+from uncal_localizer.core.cameras.radial import RadialIntrinsics
 from uncal_localizer.core.pose_radial import RADIAL_FLAG
-from uncal_localizer.core.radial import RadialIntrinsics
 from uncal_localizer.detections.frame import DetectionFrame
 from uncal_localizer.lens import LensCorrection
 from uncal_localizer.localizer_config import localizer_parameters, pipeline_config

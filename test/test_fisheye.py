@@ -9,15 +9,15 @@ import pytest
 
 from uncal_localizer import solve_pose
 from uncal_localizer.core.cameras import make_camera_model
+from uncal_localizer.core.cameras.fisheye import (distort_normalised, FisheyeIntrinsics, monotonic,
+                                                  project, undistort_normalised, undistort_pixels,
+                                                  upgrade)
+from uncal_localizer.core.cameras.radial import (make_radial_model, project as radial_project,
+                                                 RadialIntrinsics)
 from uncal_localizer.core.candidate import Candidate, Intrinsics
 from uncal_localizer.core.errors import LocalizationError
-from uncal_localizer.core.fisheye import (distort_normalised, FisheyeIntrinsics, monotonic,
-                                          project, undistort_normalised, undistort_pixels,
-                                          upgrade)
 from uncal_localizer.core.pose_radial import (DistortionUnobservableError,
                                               TooFewForDistortionError)
-from uncal_localizer.core.radial import (make_radial_model, project as radial_project,
-                                         RadialIntrinsics)
 from uncal_localizer.core.solvers import radial1d
 from uncal_localizer.core.synthetic import random_scene, SceneConfig
 from uncal_localizer.core.tracking import TrackerConfig

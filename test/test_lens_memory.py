@@ -6,10 +6,10 @@ import numpy as np
 
 from uncal_localizer.core.association.lens_memory import (FORGET_AFTER_NS, lens_spread_px,
                                                           LensMemory)
+from uncal_localizer.core.cameras.fisheye import FisheyeIntrinsics
+from uncal_localizer.core.cameras.radial import DistortionEstimate, RadialIntrinsics
 from uncal_localizer.core.candidate import Intrinsics
-from uncal_localizer.core.fisheye import FisheyeIntrinsics
 from uncal_localizer.core.pose import PoseEstimate
-from uncal_localizer.core.radial import DistortionEstimate, RadialIntrinsics
 
 LENS = FisheyeIntrinsics(288.7, 288.9, 417.8, 399.4, -0.001, 0.02)
 

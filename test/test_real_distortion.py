@@ -58,7 +58,7 @@ def _run(tmp_path, case: str, out=None, **values) -> replay.ReplayReport:
     ('darien_wall', {'mode': 'tracking', 'model': 'focal', 'distortion': 'radial1'}, 0.85,
      0.12),
     ('darien_stairs', {'mode': 'frame', 'distortion': 'radial2'}, 0.75, 0.04),
-    # The equidistant lens (core.fisheye) on the fisheye: measured 82.4 %, 0.0100 m
+    # The equidistant lens (core.cameras.fisheye) on the fisheye: measured 82.4 %, 0.0100 m
     # (fisheye1), 83.3 %, 0.0086 m (fisheye2); plumb_bob radial2 77.5 %, 0.018 m.
     ('darien_stairs', {'mode': 'frame', 'distortion': 'fisheye1'}, 0.8, 0.013),
     ('darien_stairs', {'mode': 'frame', 'distortion': 'fisheye2'}, 0.8, 0.012),
@@ -130,7 +130,7 @@ def test_frame_mode_covariance_holds_the_error(tmp_path, case, values, nees_mean
     # on the stairs (0.031 / 0.158 m, NEES 3.41 while the track check weighed the track
     # against a cold start without the residuals' correlation; with the lens frozen at the
     # cold start 88.6 %, 0.20 / 0.51 m and 84.5 %, 0.050 / 0.49 m). The stairs since auto
-    # chooses the equidistant lens (core.fisheye, tracked as fisheye2): 89.3 %,
+    # chooses the equidistant lens (core.cameras.fisheye, tracked as fisheye2): 89.3 %,
     # 0.0074 / 0.042 m, NEES 0.47; fisheye3 set: 0.0074 / 0.037 m, NEES 0.31.
     ('darien_wall', {}, 0.97, 0.09, 0.35, 1.0),
     ('darien_stairs', {}, 0.85, 0.011, 0.06, 1.0),

@@ -20,10 +20,10 @@ from scipy.special import chdtri, fdtri
 from uncal_localizer import solve_pose
 from uncal_localizer.core import pose, pose_radial
 from uncal_localizer.core.cameras import make_camera_model, project_with_jacobian
+from uncal_localizer.core.cameras.radial import (_nearest_plumb_bob, conversion_radii,
+                                                 division_lens, DivisionCameraModel,
+                                                 make_radial_model)
 from uncal_localizer.core.candidate import Intrinsics
-from uncal_localizer.core.radial import (_nearest_plumb_bob, conversion_radii,
-                                         division_lens, DivisionCameraModel,
-                                         make_radial_model)
 from uncal_localizer.core.refine import refine
 from uncal_localizer.core.rotations import exp_so3
 from uncal_localizer.core.solvers import radial1d

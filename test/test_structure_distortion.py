@@ -6,8 +6,8 @@ from typing import List, Tuple
 import numpy as np
 import pytest
 
+from uncal_localizer.core.cameras.radial import project, RadialIntrinsics, undistort_pixels
 from uncal_localizer.core.errors import LocalizationError
-from uncal_localizer.core.radial import project, RadialIntrinsics, undistort_pixels
 from uncal_localizer.core.structure import triangulate, View
 from uncal_localizer.core.synthetic import look_at
 from uncal_localizer.mapping import MapBuilder, MapBuilderConfig, MappingError

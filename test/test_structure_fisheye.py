@@ -6,10 +6,10 @@ import cv2
 import numpy as np
 import pytest
 
+from uncal_localizer.core.cameras.fisheye import FisheyeIntrinsics, undistort_pixels
+from uncal_localizer.core.cameras.radial import RadialIntrinsics
 from uncal_localizer.core.candidate import Intrinsics
 from uncal_localizer.core.errors import LocalizationError
-from uncal_localizer.core.fisheye import FisheyeIntrinsics, undistort_pixels
-from uncal_localizer.core.radial import RadialIntrinsics
 from uncal_localizer.core.structure import (_flatten, _Layout, _linearise, _project,
                                             _start_coefficients, STRUCTURE_DISTORTIONS,
                                             triangulate, View)

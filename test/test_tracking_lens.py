@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from uncal_localizer.core.cameras import CameraModel
-from uncal_localizer.core.radial import make_radial_model, RadialIntrinsics
+from uncal_localizer.core.cameras.radial import make_radial_model, RadialIntrinsics
 from uncal_localizer.core.rotations import exp_so3
 from uncal_localizer.core.synthetic import look_at
 from uncal_localizer.core.tracking import Tracker, TrackerConfig

@@ -16,15 +16,15 @@ from .anonymous import (anonymous_index, AnonymousAssociator, Association,
 from .core.association.index import InvariantIndex
 from .core.association.lens_memory import lens_spread_px, LensMemory
 from .core.cameras import make_camera_model
+from .core.cameras.fisheye import FISHEYE_DISTORTIONS, FisheyeIntrinsics
+from .core.cameras.radial import project as project_distorted
+from .core.cameras.radial import RadialIntrinsics
 from .core.candidate import Candidate, Intrinsics
 from .core.errors import LocalizationError
-from .core.fisheye import FISHEYE_DISTORTIONS, FisheyeIntrinsics
 from .core.frame_covariance import FrameCovariance
 from .core.internals_prior import InternalsPrior
 from .core.pose import PoseEstimate, solve_pose
 from .core.pose_radial import flag_pinhole, RADIAL_FLAG
-from .core.radial import project as project_distorted
-from .core.radial import RadialIntrinsics
 from .core.tracking import Tracker, TrackerConfig
 from .core.tracking_lens import LensNoise, RadialTracker
 from .detections.anonymous import MixedDetections

@@ -46,10 +46,10 @@ import math
 import numpy as np
 
 from .cameras import make_camera_model
+from .cameras.radial import make_radial_model
 from .candidate import Candidate
 from .errors import ConvergenceError, TooFewLandmarksError
 from .internals_prior import InternalsPrior
-from .radial import make_radial_model
 from .validation import check_intrinsics
 
 FREE = make_camera_model('free')

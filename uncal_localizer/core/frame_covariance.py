@@ -43,9 +43,9 @@ import math
 
 import numpy as np
 
+from .cameras.radial import project
 from .consistency import ConsistencyConfig, ResidualCorrelation
 from .pose import PoseEstimate
-from .radial import project
 
 # A frame's own pixel variance (px^2) at or below which its fit is exact, not measured.
 EXACT_FIT_PX2 = 1e-12

@@ -17,10 +17,10 @@ import cv2
 import numpy as np
 
 from .cameras import CameraModel, make_camera_model
+from .cameras.radial import DistortionEstimate
 from .candidate import Candidate, Intrinsics
 from .errors import ConvergenceError, LocalizationError
 from .internals_prior import DEFAULT_ASPECT_STD, InternalsPrior
-from .radial import DistortionEstimate
 from .ransac import ransac as run_ransac
 from .refine import refine, RefineResult, ROBUST_LOSSES
 from .rotations import exp_so3, rotation_to_quaternion
@@ -514,7 +514,7 @@ def _solve_distortion(points, pixels, sigmas, distortion: str, *, prior, model: 
                       **options) -> PoseEstimate:
     """Solve with distortion 'radial1', 'radial2' or 'auto' (see ``pose_radial``)."""
     from . import pose_radial
-    from .radial import make_radial_model
+    from .cameras.radial import make_radial_model
     if distortion not in pose_radial.DISTORTION_CHOICES:
         raise LocalizationError(f'unknown distortion {distortion!r}; use one of '
                                 f'{pose_radial.DISTORTION_CHOICES}')

@@ -30,17 +30,16 @@ import numpy as np
 from scipy.linalg.lapack import dgesv as _dgesv
 from scipy.special import chdtri as _chdtri, fdtri as _fdtri
 
-from . import fisheye
-from .cameras import CameraModel
+from .cameras import CameraModel, fisheye
+from .cameras.fisheye import (FISHEYE_DISTORTIONS, FisheyeCameraModel, FisheyeIntrinsics,
+                              make_fisheye_model)
+from .cameras.radial import (conversion_radii, distortion_coefficients, DistortionEstimate,
+                             DISTORTIONS, division_to_plumb_bob, division_valid,
+                             DivisionCameraModel, DivisionIntrinsics, make_radial_model,
+                             MIN_RADIAL_LANDMARKS, project, RadialCameraModel, RadialIntrinsics)
 from .candidate import Candidate, Intrinsics
 from .errors import (ConvergenceError, DegenerateConfigurationError, LocalizationError,
                      TooFewLandmarksError)
-from .fisheye import (FISHEYE_DISTORTIONS, FisheyeCameraModel, FisheyeIntrinsics,
-                      make_fisheye_model)
-from .radial import (conversion_radii, distortion_coefficients, DistortionEstimate,
-                     DISTORTIONS, division_to_plumb_bob, division_valid, DivisionCameraModel,
-                     DivisionIntrinsics, make_radial_model, MIN_RADIAL_LANDMARKS,
-                     project, RadialCameraModel, RadialIntrinsics)
 from .refine import refine
 from .solvers import radial1d
 from .validation import intrinsics_plausible, layout_rank

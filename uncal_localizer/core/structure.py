@@ -57,22 +57,21 @@ import scipy.sparse as sp
 
 from . import lm_rules as rules
 from .cameras import camera_to_world_covariance
+from .cameras.fisheye import (equidistant_lens, fisheye_coefficients, FISHEYE_DISTORTIONS,
+                              FISHEYE_TERMS, FisheyeIntrinsics, SERIES_RADIUS)
+from .cameras.fisheye import undistort_normalised as undistort_equidistant
+from .cameras.radial import (distortion_coefficients, DISTORTIONS, RADIAL_TERMS, RadialIntrinsics,
+                             undistort_normalised)
 from .candidate import Candidate, Intrinsics
 from .errors import (ConvergenceError, DegenerateConfigurationError, DuplicateIdError,
                      LocalizationError, NonFiniteInputError, ShapeMismatchError)
-from .fisheye import _lens as equidistant_lens
-from .fisheye import (fisheye_coefficients, FISHEYE_DISTORTIONS, FISHEYE_TERMS,
-                      FisheyeIntrinsics, SERIES_RADIUS)
-from .fisheye import undistort_normalised as undistort_equidistant
 from .pose import solve_pose
-from .radial import (distortion_coefficients, DISTORTIONS, RADIAL_TERMS, RadialIntrinsics,
-                     undistort_normalised)
 from .refine import robust_weights
 from .rotations import angle_between, exp_so3, is_rotation
 
 STRUCTURE_MODELS = ('free', 'shared', 'calibrated')
-# Lenses ``triangulate`` estimates: plumb_bob (radial1 / radial2, core.radial) and the
-# equidistant fisheye (fisheye1 / fisheye2, core.fisheye), each with its coefficient count.
+# Lenses ``triangulate`` estimates: plumb_bob (radial1 / radial2, core.cameras.radial) and the
+# equidistant fisheye (fisheye1 / fisheye2, core.cameras.fisheye), each with its coefficient count.
 STRUCTURE_DISTORTIONS = DISTORTIONS + FISHEYE_DISTORTIONS
 DISTORTION_TERMS = {**RADIAL_TERMS, **FISHEYE_TERMS}
 DEFAULT_INLIER_THRESHOLD_PX = 3.0
@@ -299,8 +298,8 @@ def _lens(data: _Data, k: np.ndarray, a: np.ndarray, b: np.ndarray):
     """
     Return (L, 2 dL / dr^2, dL / dk (M, terms), r^2) for internals rows k (fx, fy, u0, v0, k..).
 
-    plumb_bob: L = 1 + k1 r^2 + k2 r^4 (core.radial); equidistant: L = theta_d / r
-    (core.fisheye's lens function, with its series near the axis). With no coefficient
+    plumb_bob: L = 1 + k1 r^2 + k2 r^4 (core.cameras.radial); equidistant: L = theta_d / r
+    (core.cameras.fisheye's lens function, with its series near the axis). With no coefficient
     L = 1.
     """
     r2 = a * a + b * b
@@ -1054,7 +1053,7 @@ def triangulate(views: Sequence[View], *, model: str = 'free',
     of observations off by more than max(``inlier_threshold_px``, 4 sigma), reported in
     ``inliers``. ``distortion``: 'none', 'radial1' / 'radial2' to estimate plumb_bob k1
     (k2), or 'fisheye1' / 'fisheye2' the equidistant (Kannala-Brandt, cv2.fisheye) lens's
-    k1 (k2) (``core.fisheye``: theta_d = theta (1 + k1 theta^2 + k2 theta^4), for wide
+    k1 (k2) (``core.cameras.fisheye``: theta_d = theta (1 + k1 theta^2 + k2 theta^4), for wide
     lenses whose points lie far off axis), with the internals (per view with 'free', one
     lens with 'shared'; started at the coefficients of a given RadialIntrinsics, or
     FisheyeIntrinsics for the fisheye, else 0: with k = 0 the equidistant lens is the ideal

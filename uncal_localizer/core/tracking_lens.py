@@ -40,10 +40,11 @@ from typing import Optional
 import numpy as np
 
 from .cameras import CameraModel
-from .fisheye import fisheye_coefficients, FISHEYE_DISTORTIONS, FisheyeCameraModel, lens_factor
+from .cameras.fisheye import (fisheye_coefficients, FISHEYE_DISTORTIONS, FisheyeCameraModel,
+                              lens_factor)
+from .cameras.radial import (distortion_coefficients, DistortionEstimate, make_radial_model,
+                             RadialCameraModel)
 from .pose import PoseEstimate
-from .radial import (distortion_coefficients, DistortionEstimate, make_radial_model,
-                     RadialCameraModel)
 from .tracking import _State, _WorldProjector, Tracker, TrackerConfig, TrackResult
 
 # The equidistant lens of ``fisheye`` rides the same way (its k1, k2, k3 after the internals).

@@ -11,8 +11,8 @@ from typing import Callable, Dict, Optional, Tuple
 
 import numpy as np
 
+from ..core.cameras.radial import RadialIntrinsics
 from ..core.candidate import Candidate, Intrinsics
-from ..core.radial import RadialIntrinsics
 from ..core.synthetic import look_at
 from ..maps.landmark_map import LandmarkMap
 

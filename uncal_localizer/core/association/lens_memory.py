@@ -40,9 +40,9 @@ from typing import Optional
 import numpy as np
 
 from ..cameras import make_camera_model
+from ..cameras.fisheye import FisheyeIntrinsics, make_fisheye_model, undistort_pixels
 from ..candidate import Candidate, Intrinsics
 from ..errors import LocalizationError
-from ..fisheye import FisheyeIntrinsics, make_fisheye_model, undistort_pixels
 from ..pose import PoseEstimate
 from ..refine import refine
 

@@ -25,8 +25,8 @@ from typing import List, Optional, Tuple
 import numpy as np
 from scipy.linalg.lapack import dgelsd, dgelsd_lwork, dgesdd
 
+from ..cameras.radial import RadialIntrinsics
 from ..candidate import Candidate
-from ..radial import RadialIntrinsics
 
 MIN_POINTS = 7
 

@@ -15,7 +15,7 @@ fisheye. ``'fisheye1'`` frees k1 (k2 = k3 = 0), ``'fisheye2'`` k1 and k2, ``'fis
 all three (a lens seen far off axis: on darien_stairs, 73 degrees, the best k1, k2 lens
 misses the calibration's by up to 0.8 px at the edge, k1, k2, k3 by 0.14), with the
 pinhole internals
-of ``cameras`` (free, square, focal) before them in the parameter vector; the names follow
+of ``pinhole`` (free, square, focal) before them in the parameter vector; the names follow
 ``radial1`` / ``radial2`` (one or two coefficients of the lens polynomial).
 
 The projection and its Jacobian are ``radial.RadialProjector``'s with this lens
@@ -26,13 +26,13 @@ theta^3 / r, theta^5 / r and theta^7 / r. The cold start is the 1-D radial camer
 
 from dataclasses import dataclass
 import math
-from typing import List, Tuple
+from typing import List, Tuple, Union
 
 import numpy as np
 
-from .cameras import CameraModel, pinhole_values
-from .candidate import Candidate, Intrinsics
+from .pinhole import CameraModel, pinhole_values
 from .radial import RadialCameraModel, RadialProjector
+from ..candidate import Candidate, Intrinsics
 
 FISHEYE_DISTORTIONS = ('fisheye1', 'fisheye2', 'fisheye3')
 FISHEYE_TERMS = {'fisheye1': 1, 'fisheye2': 2, 'fisheye3': 3}
@@ -82,11 +82,22 @@ def fisheye_coefficients(intrinsics: Intrinsics) -> Tuple[float, float, float]:
 
 def lens_factor(r2: np.ndarray, k1: float, k2: float, k3: float = 0.0) -> np.ndarray:
     """Return L = theta_d / r at squared normalised radii ``r2``."""
-    return _lens(np.asarray(r2, dtype=float), k1, k2, k3)[0]
+    return equidistant_lens(np.asarray(r2, dtype=float), k1, k2, k3)[0]
 
 
-def _lens(r2: np.ndarray, k1: float, k2: float, k3: float = 0.0) -> tuple:
-    """Return (L, 2 dL / dr^2, theta^3 / r, theta^2) at squared radii r2 (see module doc)."""
+def equidistant_lens(r2: np.ndarray, k1: Union[float, np.ndarray], k2: Union[float, np.ndarray],
+                     k3: Union[float, np.ndarray] = 0.0) -> tuple:
+    """
+    Return (L, 2 dL / dr^2, theta^3 / r, theta^2) of the equidistant lens at squared radii r2.
+
+    L = theta_d / r is the factor the lens scales the normalised coordinates by (see the
+    module doc), 2 dL / dr^2 its slope for the Jacobians, theta^3 / r = dL / dk1 and
+    theta^2 the ratio dL / dk2 over dL / dk1 (theta^4 for k3). The projector and the
+    structure solver share it so that both see one lens. Below ``SERIES_RADIUS`` the values
+    come from the series in r^2, which takes one set of coefficients (floats); away from the
+    axis k1, k2, k3 may also be arrays of r2's shape (one set per point, as ``structure``
+    passes them).
+    """
     r = np.sqrt(r2)
     small = r < SERIES_RADIUS
     safe = np.where(small, 1.0, r)
@@ -235,7 +246,7 @@ class FisheyeProjector(RadialProjector):
         terms = self.model.terms
         k2 = float(params[m + 1]) if terms > 1 else 0.0
         k3 = float(params[m + 2]) if terms > 2 else 0.0
-        lens, slope, first, t2 = _lens(r2, float(params[m]), k2, k3)
+        lens, slope, first, t2 = equidistant_lens(r2, float(params[m]), k2, k3)
         self._ratio = t2
         return lens, slope, first
 

@@ -10,10 +10,10 @@ which is OpenCV's and ROS CameraInfo's ``plumb_bob`` with D = [k1, k2, 0, 0, 0] 
 radial terms; tangential p1 = p2 = 0 and k3 = 0). The estimate is published in that model
 as it is, so image_proc, ``cv2.undistortPoints`` and every rectifier read it unchanged.
 ``'radial1'`` frees k1 (k2 = 0), ``'radial2'`` both; they combine with the pinhole models of
-``cameras`` (free, square, focal): the distortion coefficients follow the internals in the
+``pinhole`` (free, square, focal): the distortion coefficients follow the internals in the
 parameter vector.
 
-The Jacobians are those of ``cameras.Projector`` (camera-frame tau, omega inner-loop
+The Jacobians are those of ``pinhole.Projector`` (camera-frame tau, omega inner-loop
 parameterisation, columns tau, omega, internals) with the distortion's chain rule:
 d(u, v) / d(a, b) = diag(fx, fy) (L I + 2 L' (a, b)^T (a, b)), L' = k1 + 2 k2 r^2.
 """
@@ -24,9 +24,9 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-from .cameras import _INTERNAL_NAMES, CameraModel, pinhole_values
-from .candidate import Intrinsics
-from .errors import LocalizationError
+from .pinhole import _INTERNAL_NAMES, CameraModel, pinhole_values
+from ..candidate import Intrinsics
+from ..errors import LocalizationError
 
 DISTORTIONS = ('none', 'radial1', 'radial2')
 RADIAL_TERMS = {'none': 0, 'radial1': 1, 'radial2': 2}
@@ -244,7 +244,7 @@ def project(points_world: np.ndarray, rotation: np.ndarray, translation: np.ndar
     k1, k2 = distortion_coefficients(intrinsics)
     if k1 or k2:
         ab = distort_normalised(ab, k1, k2)
-    elif hasattr(intrinsics, 'distort'):  # another lens model (core.fisheye)
+    elif hasattr(intrinsics, 'distort'):  # another lens model (core.cameras.fisheye)
         ab = intrinsics.distort(ab)
     k = intrinsics
     out = np.empty((len(ab), 2))
@@ -257,7 +257,7 @@ def undistort_pixels(pixels: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
     """Return the pinhole pixels (same K) of (n, 2) plumb_bob-distorted radial pixels."""
     k1, k2 = distortion_coefficients(intrinsics)
     pix = np.asarray(pixels, dtype=float)
-    other = hasattr(intrinsics, 'undistort')  # another lens model (core.fisheye)
+    other = hasattr(intrinsics, 'undistort')  # another lens model (core.cameras.fisheye)
     if not (k1 or k2 or other):
         return pix.copy()
     k = intrinsics
@@ -266,7 +266,7 @@ def undistort_pixels(pixels: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
     return np.column_stack((k.fx * ab[:, 0] + k.u0, k.fy * ab[:, 1] + k.v0))
 
 
-# The distorted Jacobian as a matrix product, as cameras.Projector: with the lens L(r^2),
+# The distorted Jacobian as a matrix product, as pinhole.Projector: with the lens L(r^2),
 # its s = 2 dL / dr^2, P = L + s (a^2, b^2), Q = s a b, E = L + s r^2 and F = E + s, every
 # entry of (u; v) and of the transposed Jacobian is fx, fy, u0, v0 or 1 times one of these
 # per-point monomials (C1, C2, C3: the coefficients' factors, r^2 and r^4 for plumb_bob, dL /
@@ -380,7 +380,7 @@ class RadialProjector:
         table = self._table @ params[:self._m]
         table += self._table0
         out = table.reshape(-1, self._used) @ mono
-        # (u; v) as (a L, b L) f + c, as cameras.Projector (the residuals' last bits kept).
+        # (u; v) as (a L, b L) f + c, as pinhole.Projector (the residuals' last bits kept).
         fx, fy, u0, v0 = self.model.expand(params)
         focal, centre = self._focal, self._centre
         focal[0, 0], focal[1, 0] = fx, fy

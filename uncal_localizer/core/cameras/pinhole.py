@@ -27,9 +27,9 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-from .candidate import Intrinsics
-from .errors import ImplausibleIntrinsicsError, LocalizationError
-from .rotations import exp_so3
+from ..candidate import Intrinsics
+from ..errors import ImplausibleIntrinsicsError, LocalizationError
+from ..rotations import exp_so3
 
 MODEL_NAMES = ('free', 'square', 'focal', 'calibrated')
 
