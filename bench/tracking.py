@@ -26,7 +26,7 @@ and ``distorted_fixed``, k1 = -0.25, k2 = 0.05): the bound is the single-frame C
 distorted model with the data's terms (radial1 for k2 = 0, else radial2: pose, fx, fy, u0,
 v0 and the coefficients unknown), and the trackers are the pinhole Tracker (what tracking
 mode had without distortion in its state), ``RadialTracker`` with radial1 and radial2
-(core.tracking_lens) and the pipeline in tracking mode with ``distortion: auto`` (the cold
+(core.tracking.lens) and the pipeline in tracking mode with ``distortion: auto`` (the cold
 start's model selection picks the tracker); frame mode solves with distortion 'auto'
 (target: tracker / CRB <= 0.6, NEES mean <= 5).
 
@@ -51,7 +51,7 @@ from uncal_localizer.core.candidate import Intrinsics
 from uncal_localizer.core.errors import LocalizationError
 from uncal_localizer.core.pose import solve_pose
 from uncal_localizer.core.tracking import Tracker, TrackerConfig
-from uncal_localizer.core.tracking_lens import RadialTracker
+from uncal_localizer.core.tracking.lens import RadialTracker
 from uncal_localizer.detections.frame import DetectionFrame
 from uncal_localizer.pipeline import LocalizerPipeline, PipelineConfig
 from uncal_localizer.simulation.scenarios import build, Scenario, SCENARIOS, SimFrame

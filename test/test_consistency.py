@@ -1,12 +1,12 @@
-"""Reported covariances stay honest when errors repeat over frames (core.consistency)."""
+"""Reported covariances stay honest when errors repeat over frames (core.tracking.consistency)."""
 
 import os
 
 import numpy as np
 import pytest
 
-from uncal_localizer.core.consistency import ConsistencyConfig, ResidualCorrelation
 from uncal_localizer.core.tracking import Tracker, TrackerConfig
+from uncal_localizer.core.tracking.consistency import ConsistencyConfig, ResidualCorrelation
 from uncal_localizer.simulation.scenarios import build
 
 SEQUENCES = '/work/shared/data/sequences'

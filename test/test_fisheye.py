@@ -21,7 +21,7 @@ from uncal_localizer.core.pose_radial import (DistortionUnobservableError,
 from uncal_localizer.core.solvers import radial1d
 from uncal_localizer.core.synthetic import random_scene, SceneConfig
 from uncal_localizer.core.tracking import TrackerConfig
-from uncal_localizer.core.tracking_lens import RadialTracker
+from uncal_localizer.core.tracking.lens import RadialTracker
 from uncal_localizer.pipeline import PipelineConfig
 
 SIZE = (848, 800)

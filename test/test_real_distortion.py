@@ -53,7 +53,7 @@ def _run(tmp_path, case: str, out=None, **values) -> replay.ReplayReport:
     # 0.18 m (0.08 m held, 12 px from the true point, but with NEES 25 where it is now 4).
     ('darien_wall', {'mode': 'frame', 'model': 'focal', 'distortion': 'radial2'}, 0.95, 0.25),
     # Tracking: 99.3 % (NEES 5.1, understated) before the reported covariance carried the
-    # residuals' autocorrelation (core.consistency); 86.7 % (NEES 0.41) since, the poses
+    # residuals' autocorrelation (core.tracking.consistency); 86.7 % (NEES 0.41) since, the poses
     # whose inflated position std passes max_position_std_m (1 m) held back.
     ('darien_wall', {'mode': 'tracking', 'model': 'focal', 'distortion': 'radial1'}, 0.85,
      0.12),
@@ -150,6 +150,6 @@ def test_real_lens_tracked_by_the_filter(tmp_path, case, values, availability, m
     assert report.position_error_m.median < median
     assert report.position_error_m.p95 < p95
     # The published covariance stands behind the pose: camera-centre NEES (3 dof); 1.0 and
-    # 69 before core.consistency.
+    # 69 before core.tracking.consistency.
     assert report.position_nees.mean <= nees_mean
     assert report.position_nees.share_above_limit < 0.025

@@ -356,10 +356,10 @@ def test_track_checks_run_on_weak_frames_only(thickness_m, weak):
 
 def test_gate_bounds_never_pass_a_landmark_its_distance_would_gate():
     """_below's |r|^2 / sigma^2 (and / (sigma^2 - tr B)) bounds imply the exact distances."""
-    from uncal_localizer.core import tracking
+    from uncal_localizer.core.tracking import tracker
 
     rng = np.random.default_rng(7)
-    gate = float(tracking.chi2.ppf(0.999, 2))
+    gate = float(tracker.chi2.ppf(0.999, 2))
     checked = {+1: 0, -1: 0}
     for _ in range(400):
         n = 20
@@ -367,17 +367,17 @@ def test_gate_bounds_never_pass_a_landmark_its_distance_would_gate():
         jac_t = rng.normal(size=(6, 2 * n))
         scale = rng.uniform(0.001, 0.05)
         half = rng.normal(size=(6, 6))
-        blocks = tracking._blocks(jac_t, scale * half @ half.T / 6.0)
+        blocks = tracker._blocks(jac_t, scale * half @ half.T / 6.0)
         residuals = rng.normal(size=2 * n) * np.sqrt(np.concatenate((variances, variances)))
         residuals *= rng.uniform(0.3, 1.5)
-        if tracking._below(residuals, variances, gate):
+        if tracker._below(residuals, variances, gate):
             checked[+1] += 1
-            assert np.all(tracking._mahalanobis(residuals, blocks, variances, +1) < gate)
+            assert np.all(tracker._mahalanobis(residuals, blocks, variances, +1) < gate)
         traces = blocks[0] + blocks[1]
-        if traces.max() < tracking.HAT_LIMIT * variances.min() and \
-                tracking._below(residuals, variances - traces, gate):
+        if traces.max() < tracker.HAT_LIMIT * variances.min() and \
+                tracker._below(residuals, variances - traces, gate):
             checked[-1] += 1
-            fitted = tracking._mahalanobis(residuals, blocks, variances, -1, clamp=False)
+            fitted = tracker._mahalanobis(residuals, blocks, variances, -1, clamp=False)
             assert np.all(fitted < gate)
     # Both bounds decided often enough for the check to mean something.
     assert min(checked.values()) > 50

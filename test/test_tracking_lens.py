@@ -10,7 +10,7 @@ from uncal_localizer.core.cameras.radial import make_radial_model, RadialIntrins
 from uncal_localizer.core.rotations import exp_so3
 from uncal_localizer.core.synthetic import look_at
 from uncal_localizer.core.tracking import Tracker, TrackerConfig
-from uncal_localizer.core.tracking_lens import _RadialWorldProjector, LensNoise, RadialTracker
+from uncal_localizer.core.tracking.lens import _RadialWorldProjector, LensNoise, RadialTracker
 from uncal_localizer.detections.frame import DetectionFrame
 from uncal_localizer.pipeline import LocalizerPipeline, PipelineConfig
 from uncal_localizer.simulation.scenarios import build

@@ -6,7 +6,7 @@ mapped through the calibration's undistortion into the pinhole image of K_cal (O
 ``undistortPoints`` with P = K_cal; ``fisheye.undistortPoints`` for ``equidistant``), and
 the solver estimates the pinhole internals of that image as usual, in frame and tracking
 mode alike (the tracker sees pinhole pixels and needs no change). An estimated distortion
-is not applied here: tracking mode carries it in the filter state (``core.tracking_lens``).
+is not applied here: tracking mode carries it in the filter state (``core.tracking.lens``).
 
 What camera_info then publishes: the estimated K with this D and its distortion model.
 With K unchanged since the calibration that is exact; after a zoom it is the calibration's

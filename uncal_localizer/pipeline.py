@@ -26,7 +26,7 @@ from .core.internals_prior import InternalsPrior
 from .core.pose import PoseEstimate, solve_pose
 from .core.pose_radial import flag_pinhole, RADIAL_FLAG
 from .core.tracking import Tracker, TrackerConfig
-from .core.tracking_lens import LensNoise, RadialTracker
+from .core.tracking.lens import LensNoise, RadialTracker
 from .detections.anonymous import MixedDetections
 from .detections.frame import DetectionFrame
 from .detections.tag_centres import derived_centres, map_tags
@@ -162,7 +162,7 @@ class FrameResult:
     distortion: tuple = ()
     association: Optional[Association] = None
     # The factor in the published covariance for errors one frame's fit cannot see
-    # (tracking: core.consistency's autocorrelation time; frame: core.frame_covariance).
+    # (tracking: core.tracking.consistency's autocorrelation time; frame: core.frame_covariance).
     covariance_inflation: float = 1.0
 
     @property
@@ -254,7 +254,7 @@ class LocalizerPipeline:
             tracker = self._radial[distortion] = RadialTracker(
                 self.config.model, self._tracker.config, distortion, _lens_noise(self.config))
             # One residual-correlation monitor for the lens the trackers share: a switch
-            # between them keeps what it measured (core.consistency).
+            # between them keeps what it measured (core.tracking.consistency).
             tracker.consistency = self._tracker.consistency
         return tracker
 
@@ -552,7 +552,7 @@ class LocalizerPipeline:
 
         When the cold solve (distortion ``radial1`` / ``radial2``, or ``auto`` where it pays)
         passes the gates with distortion, the RadialTracker (k1, or k1 and k2, in the
-        filter state: ``core.tracking_lens``) starts from it and tracks the distortion with
+        filter state: ``core.tracking.lens``) starts from it and tracks the distortion with
         the pose and the internals from then on. Without distortion found (auto on a
         pinhole lens), the pinhole track starts as usual.
         """

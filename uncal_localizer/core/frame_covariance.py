@@ -20,7 +20,7 @@ camera-centre NEES against the reference; 3 is honest): darien_stairs (fisheye) 
   earlier ones keeps its own.
 * **A lens or map misfit that repeats.** Neighbouring landmarks of one frame share the
   misfit, which no statistic of one frame can see; it shows as residuals correlated over
-  frames. The tracker's monitor (``core.consistency``) measures that correlation; its
+  frames. The tracker's monitor (``core.tracking.consistency``) measures that correlation; its
   pooled lag-one value rho estimates the share of the whitened residual variance that
   persists from frame to frame, so a frame's variance is multiplied by the ratio of all
   of it to its white part, 1 / (1 - rho) (at most ``consistency.max_inflation``). The
@@ -44,8 +44,8 @@ import math
 import numpy as np
 
 from .cameras.radial import project
-from .consistency import ConsistencyConfig, ResidualCorrelation
 from .pose import PoseEstimate
+from .tracking.consistency import ConsistencyConfig, ResidualCorrelation
 
 # A frame's own pixel variance (px^2) at or below which its fit is exact, not measured.
 EXACT_FIT_PX2 = 1e-12

@@ -39,13 +39,13 @@ from typing import Optional
 
 import numpy as np
 
-from .cameras import CameraModel
-from .cameras.fisheye import (fisheye_coefficients, FISHEYE_DISTORTIONS, FisheyeCameraModel,
-                              lens_factor)
-from .cameras.radial import (distortion_coefficients, DistortionEstimate, make_radial_model,
-                             RadialCameraModel)
-from .pose import PoseEstimate
-from .tracking import _State, _WorldProjector, Tracker, TrackerConfig, TrackResult
+from .tracker import _State, _WorldProjector, Tracker, TrackerConfig, TrackResult
+from ..cameras import CameraModel
+from ..cameras.fisheye import (fisheye_coefficients, FISHEYE_DISTORTIONS, FisheyeCameraModel,
+                               lens_factor)
+from ..cameras.radial import (distortion_coefficients, DistortionEstimate, make_radial_model,
+                              RadialCameraModel)
+from ..pose import PoseEstimate
 
 # The equidistant lens of ``fisheye`` rides the same way (its k1, k2, k3 after the internals).
 LENS_DISTORTIONS = ('radial1', 'radial2') + FISHEYE_DISTORTIONS

@@ -91,16 +91,16 @@ import numpy as np
 from scipy.linalg.lapack import dposv as _dposv, dpotrf as _dpotrf, dpotri as _dpotri
 from scipy.stats import chi2
 
-from .cameras import CameraModel, make_camera_model, project_with_jacobian, Projector
-from .candidate import Intrinsics
 from .consistency import ConsistencyConfig, ResidualCorrelation
-from .errors import LocalizationError
-from .internals_prior import DEFAULT_ASPECT_STD, InternalsPrior
-from .pose import PoseEstimate, solve_pose
-from .ransac import ransac
-from .rotations import exp_so3, log_so3
-from .validation import (check_arrays, intrinsics_plausible, layout_rank, layout_spectrum,
-                         thinness_without)
+from ..cameras import CameraModel, make_camera_model, project_with_jacobian, Projector
+from ..candidate import Intrinsics
+from ..errors import LocalizationError
+from ..internals_prior import DEFAULT_ASPECT_STD, InternalsPrior
+from ..pose import PoseEstimate, solve_pose
+from ..ransac import ransac
+from ..rotations import exp_so3, log_so3
+from ..validation import (check_arrays, intrinsics_plausible, layout_rank, layout_spectrum,
+                          thinness_without)
 
 MOTION_MODELS = ('constant_velocity', 'random_walk')
 INTERNALS_MODELS = ('constant_rate', 'random_walk')
@@ -262,7 +262,7 @@ class TrackerConfig:
     aspect: float = 1.0
     aspect_std: float = DEFAULT_ASPECT_STD
     seed: int = 0
-    # Reported covariances inflated for residuals correlated over frames (core.consistency).
+    # Reported covariances inflated for residuals correlated over frames (tracking.consistency).
     consistency: ConsistencyConfig = ConsistencyConfig()
 
     def __post_init__(self) -> None:
@@ -474,7 +474,7 @@ class Tracker:
     """
 
     # The distortion of the cold solves (solve_pose's): the pinhole tracker's is 'none';
-    # tracking_lens.RadialTracker solves with its radial terms.
+    # lens.RadialTracker solves with its radial terms.
     cold_distortion = 'none'
 
     def __init__(self, model: str = 'free', config: TrackerConfig = TrackerConfig()) -> None:
@@ -835,7 +835,7 @@ class Tracker:
 
         A wrong (re-)initialisation on a weak frame can stay self-consistent for a while.
         The track loses when the two positions differ beyond chi2_3 at 1 - nis_alpha
-        (both covariances, times the residuals' correlation factor of core.consistency;
+        (both covariances, times the residuals' correlation factor of tracking.consistency;
         the cold start's is its MAP start's, with the internals prior)
         and the cold start explains more landmarks within ``inlier_threshold_px`` (or as
         many with a 20 % lower RMS, when its inliers are spread in depth: a thin layout fits
@@ -851,7 +851,7 @@ class Tracker:
         difference = cold.vector[0:3] - state.vector[0:3]
         # Both covariances treat the frames' residuals as independent; where they repeat
         # (the lens or map misfit a real camera leaves), both are too small by the same
-        # factor as the published covariance (core.consistency).
+        # factor as the published covariance (tracking.consistency).
         spread = self.consistency.inflation() * (state.covariance[:3, :3]
                                                  + cold.covariance[:3, :3])
         try:
@@ -1628,7 +1628,7 @@ class Tracker:
         velocity = vector[self._velocity].copy() if self._velocity is not None else zero
         omega = vector[self._omega].copy() if self._velocity is not None else zero
         # The filter fuses frames as independent; errors repeating over frames are not
-        # averaged down: the reported covariance is inflated (core.consistency).
+        # averaged down: the reported covariance is inflated (tracking.consistency).
         inflation = self.consistency.inflation()
         return TrackResult(state.stamp_ns, status, rotation, -rotation @ vector[0:3],
                            self.model.unpack(vector[self._internals]),
