@@ -39,7 +39,8 @@ from typing import Optional
 
 import numpy as np
 
-from .tracker import _State, _WorldProjector, Tracker, TrackerConfig, TrackResult
+from .config import TrackerConfig
+from .tracker import _State, _WorldProjector, Tracker, TrackResult
 from ..cameras import CameraModel
 from ..cameras.fisheye import (fisheye_coefficients, FISHEYE_DISTORTIONS, FisheyeCameraModel,
                                lens_factor)
