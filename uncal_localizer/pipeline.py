@@ -16,17 +16,17 @@ from .anonymous import (anonymous_index, AnonymousAssociator, Association,
 from .core.association.index import InvariantIndex
 from .core.association.lens_memory import lens_spread_px, LensMemory
 from .core.cameras import make_camera_model
+from .core.cameras.fisheye import FISHEYE_DISTORTIONS, FisheyeIntrinsics
+from .core.cameras.radial import project as project_distorted
+from .core.cameras.radial import RadialIntrinsics
 from .core.candidate import Candidate, Intrinsics
 from .core.errors import LocalizationError
-from .core.fisheye import FISHEYE_DISTORTIONS, FisheyeIntrinsics
 from .core.frame_covariance import FrameCovariance
 from .core.internals_prior import InternalsPrior
 from .core.pose import PoseEstimate, solve_pose
 from .core.pose_radial import flag_pinhole, RADIAL_FLAG
-from .core.radial import project as project_distorted
-from .core.radial import RadialIntrinsics
 from .core.tracking import Tracker, TrackerConfig
-from .core.tracking_lens import LensNoise, RadialTracker
+from .core.tracking.lens import LensNoise, RadialTracker
 from .detections.anonymous import MixedDetections
 from .detections.frame import DetectionFrame
 from .detections.tag_centres import derived_centres, map_tags
@@ -162,7 +162,7 @@ class FrameResult:
     distortion: tuple = ()
     association: Optional[Association] = None
     # The factor in the published covariance for errors one frame's fit cannot see
-    # (tracking: core.consistency's autocorrelation time; frame: core.frame_covariance).
+    # (tracking: core.tracking.consistency's autocorrelation time; frame: core.frame_covariance).
     covariance_inflation: float = 1.0
 
     @property
@@ -254,7 +254,7 @@ class LocalizerPipeline:
             tracker = self._radial[distortion] = RadialTracker(
                 self.config.model, self._tracker.config, distortion, _lens_noise(self.config))
             # One residual-correlation monitor for the lens the trackers share: a switch
-            # between them keeps what it measured (core.consistency).
+            # between them keeps what it measured (core.tracking.consistency).
             tracker.consistency = self._tracker.consistency
         return tracker
 
@@ -552,7 +552,7 @@ class LocalizerPipeline:
 
         When the cold solve (distortion ``radial1`` / ``radial2``, or ``auto`` where it pays)
         passes the gates with distortion, the RadialTracker (k1, or k1 and k2, in the
-        filter state: ``core.tracking_lens``) starts from it and tracks the distortion with
+        filter state: ``core.tracking.lens``) starts from it and tracks the distortion with
         the pose and the internals from then on. Without distortion found (auto on a
         pinhole lens), the pinhole track starts as usual.
         """
