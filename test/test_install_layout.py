@@ -13,8 +13,10 @@ import pytest
 SOURCE = Path(__file__).resolve().parents[1]
 PACKAGE = 'uncal_localizer'
 COLCON = Path(sys.executable).with_name('colcon')
-SKIP_COPY = shutil.ignore_patterns('.venv', '.git', 'build', 'install', 'log', '*.egg-info',
-                                   '__pycache__', '.pytest_cache', '.hypothesis', 'bench_out')
+# (.venv-robot: 766 MB that the copy used to take along on every run in a developer's tree.)
+SKIP_COPY = shutil.ignore_patterns('.venv', '.venv-robot', '.git', 'build', 'install', 'log',
+                                   '*.egg-info', '__pycache__', '.pytest_cache', '.hypothesis',
+                                   'bench_out', 'demo_out')
 
 
 @pytest.fixture(scope='module')

@@ -10,7 +10,7 @@ each explain a different part of the image. Measured there with every id hidden:
 the 36 wrong associations came from such cold starts (whole tags taken for the tag one
 step away, poses 0.26-1.7 m off), each after a fisheye track had ended.
 
-A fisheye track (``tracking_lens.RadialTracker`` with ``fisheye1`` / ``fisheye2``)
+A fisheye track (``tracking.lens.RadialTracker`` with ``fisheye1`` / ``fisheye2``)
 estimates that lens with the pose: ``LensMemory`` keeps the best determined of its
 accepted internals (``lens_spread_px``: a frame of few tags fitted u0 30 px off and
 k2 = 0.83, and the cold start through that lens took 9 of 9 wrong, 2.3 m off), and a
