@@ -348,14 +348,12 @@ class AnonymousAssociator:
         corner = np.zeros(len(pixels), bool)
         centre[image[:, 4]] = True
         corner[image[:, :4].ravel()] = True
-        order = np.argsort(self.ids)
         is_centre = np.zeros(len(self.ids), bool)
         is_corner = np.zeros(len(self.ids), bool)
         is_centre[self._squares.rows[:, 4]] = True
         is_corner[self._squares.rows[:, :4].ravel()] = True
         matched = np.flatnonzero(association >= 0)
-        rows = order[np.minimum(np.searchsorted(self.ids[order], association[matched]),
-                                len(order) - 1)]
+        rows = self._nearest_rows(association[matched])
         detection_centre = centre[matched] & ~corner[matched]
         detection_corner = corner[matched] & ~centre[matched]
         landmark_centre = is_centre[rows] & ~is_corner[rows]
@@ -392,10 +390,14 @@ class AnonymousAssociator:
                 result = replace(result, association=association[usable])
         return association, result
 
+    def _nearest_rows(self, ids: np.ndarray) -> np.ndarray:
+        """Return the rows of ``ids`` among the anonymous landmarks (sorted search, clipped)."""
+        order = np.argsort(self.ids)
+        return order[np.minimum(np.searchsorted(self.ids[order], ids), len(order) - 1)]
+
     def _rows(self, ids: np.ndarray) -> Optional[np.ndarray]:
         """Return the rows of ``ids`` among the anonymous landmarks, or None if one is not."""
-        order = np.argsort(self.ids)
-        rows = order[np.minimum(np.searchsorted(self.ids[order], ids), len(order) - 1)]
+        rows = self._nearest_rows(ids)
         return rows if np.all(self.ids[rows] == ids) else None
 
     def _lens_explains(self, lens: LensMemory, pixels: np.ndarray, association: np.ndarray,
