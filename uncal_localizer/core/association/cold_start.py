@@ -1146,16 +1146,7 @@ class _Checker:
         if np.count_nonzero(association >= 0) < bar - FIRST_FIT_SLACK:
             return None
         self.full_fits += 1
-        camera, association = _quick_fit(positions, pixels, association, rough,
-                                         self.models[REMATCH_MODELS[0]], self.image_size,
-                                         self.threshold)
-        if camera is None:
-            return None
-        camera, association = self._rematched(camera, bar)
-        if camera is None:
-            return None
-        pose, association = _fit(positions, pixels, association, camera, self.image_size,
-                                 self.threshold, self.rng, self.mount)
+        pose, association = self._refitted(rough, association, bar)
         if pose is None:
             return None
         if self.mount is not None:
@@ -1177,17 +1168,22 @@ class _Checker:
             extended = _Accepted(pose, association)
         return self._unless_repaired(extended)
 
-    def _rematched(self, camera: Candidate, bar: int, gates: tuple = REMATCH_GATES,
-                   models: tuple = REMATCH_MODELS[1:]) -> tuple:
+    def _refitted(self, start: Candidate, association: np.ndarray, bar: int,
+                  gates: tuple = REMATCH_GATES, models: tuple = REMATCH_MODELS[1:]) -> tuple:
         """
-        Return (camera, association) after the rematch rounds from a first fit, or Nones.
+        Return (solve_pose's estimate, association) from first matches, or Nones.
 
-        A fit of the first matches can predict the others a few thresholds off: match
-        wide first (``gates``, x the inlier threshold), then at the inlier threshold,
-        refitting each time with the round's model.
+        The first matches are fitted with the focal model (they may lie on one plane). A
+        fit of them can predict the others a few thresholds off: match wide first
+        (``gates``, x the inlier threshold), then at the inlier threshold, refitting each
+        time with the round's model; then the final fit (``_fit``).
         """
         positions, pixels = self.index.positions, self.pixels
-        association = None
+        camera, association = _quick_fit(positions, pixels, association, start,
+                                         self.models[REMATCH_MODELS[0]], self.image_size,
+                                         self.threshold)
+        if camera is None:
+            return None, None
         for gate, name in zip(gates, models):
             association = _guided(camera, positions, pixels, gate * self.threshold, self.tree)
             if gate > MUTUAL_GATE and np.count_nonzero(association >= 0) < bar:
@@ -1200,7 +1196,8 @@ class _Checker:
                                              self.threshold)
             if camera is None:
                 return None, None
-        return camera, association
+        return _fit(positions, pixels, association, camera, self.image_size, self.threshold,
+                    self.rng, self.mount)
 
     def _unless_repaired(self, accepted: _Accepted) -> _Accepted:
         """
@@ -1240,22 +1237,15 @@ class _Checker:
         keep = np.full_like(old, -1)
         least = used[np.argsort(-rival, kind='stable')[:REPAIR_KEEP]]
         keep[least] = old[least]
-        camera, _ = _quick_fit(positions, pixels, keep, accepted.pose.as_candidate(),
-                               self.models[REMATCH_MODELS[0]], self.image_size, self.threshold)
-        if camera is None:
-            return accepted
-        camera, rematched = self._rematched(camera, self.min_inliers - FIRST_FIT_SLACK,
-                                            REPAIR_GATES, REPAIR_MODELS)
-        if camera is None:
-            return accepted
-        pose, rematched = _fit(positions, pixels, rematched, camera, self.image_size,
-                               self.threshold, self.rng, self.mount)
+        pose, rematched = self._refitted(accepted.pose.as_candidate(), keep,
+                                         self.min_inliers - FIRST_FIT_SLACK, REPAIR_GATES,
+                                         REPAIR_MODELS)
         if pose is None:
             return accepted
         # Extended before it is tested (as planar motion's verification does): the refit
         # of the uncontested matches can leave one of the frame's true ones a few
         # thresholds out (seed 20, M = 1,000, frame 39: 9 of 12).
-        repaired = self._extended(_Accepted(pose, rematched), tested=False)
+        repaired = self._extended(_Accepted(pose, rematched))
         if not self._passes(repaired.pose, repaired.association):
             return accepted
         pose, rematched = self._without_misfits(repaired.pose, repaired.association)
@@ -1334,7 +1324,7 @@ class _Checker:
         on_main = np.bincount(matched_planes[matched_planes >= 0]).max(initial=0)
         return len(matched_planes) - on_main >= MIN_OFF_PLANE
 
-    def _extended(self, accepted: _Accepted, tested: bool = True) -> _Accepted:
+    def _extended(self, accepted: _Accepted) -> _Accepted:
         """
         Return the accepted pose refitted with the detections it left out, when they fit.
 
@@ -1344,8 +1334,7 @@ class _Checker:
         within EXTEND_GATE thresholds of exactly one unused landmark's prediction is
         added and the pose refitted from the accepted one; the refit is kept only when it
         keeps every match it had, explains more and passes the same tests (a clutter
-        detection that does not fit is dropped by the refit's inlier threshold; ``tested``
-        False: the caller tests it).
+        detection that does not fit is dropped by the refit's inlier threshold).
         """
         positions, pixels = self.index.positions, self.pixels
         old = accepted.association
@@ -1360,7 +1349,7 @@ class _Checker:
                           self.image_size, self.threshold, self.rng, self.mount)
         if (pose is None or np.any(kept[old >= 0] != old[old >= 0])
                 or np.count_nonzero(kept >= 0) <= np.count_nonzero(old >= 0)
-                or tested and not self._passes(pose, kept)):
+                or not self._passes(pose, kept)):
             return accepted
         return _Accepted(pose, kept)
 
