@@ -298,8 +298,12 @@ def _associate_once(predicted, joint_covariance, pixels, variances, gate: float,
     rows, cols = rows[good], cols[good]
     ambiguous = np.zeros(k, bool)
     # Each assigned detection with one landmark in its gate and each landmark with one
-    # detection: no runner-up at all (the usual case), nothing to weigh.
-    if len(rows) and (feasible.sum(axis=1).max() > 1 or feasible.sum(axis=0).max() > 1):
+    # detection: no runner-up at all (the usual case), nothing to weigh. That is the case
+    # exactly when every feasible pair is assigned: a detection (or landmark) with two
+    # feasible pairs has one left out, and a feasible pair left out has its detection or
+    # its landmark assigned elsewhere (were both free, or held by infeasible pairs, the
+    # optimal assignment would have taken it: infeasible pairs cost more than any set).
+    if len(rows) and np.count_nonzero(feasible) > len(rows):
         # Infeasible pairs cost _INFEASIBLE: never a runner-up within the margin.
         best = cost[rows, cols]
         others_col = cost[rows]
@@ -410,7 +414,11 @@ def _distances(predicted: np.ndarray, blocks: tuple, pixels: np.ndarray,
     det = a * b - cov_uv * cov_uv
     with np.errstate(divide='ignore', invalid='ignore'):
         d2 = (b / det) * du * du - (2.0 * cov_uv / det) * du * dv + (a / det) * dv * dv
-    d2[~np.isfinite(d2) | np.broadcast_to(det <= 0.0, d2.shape)] = np.inf
+    bad = ~np.isfinite(d2)
+    if not (det > 0.0).all():  # a singular block: no detection can image it
+        bad |= np.broadcast_to(det <= 0.0, d2.shape)
+    if bad.any():
+        d2[bad] = np.inf
     return d2
 
 

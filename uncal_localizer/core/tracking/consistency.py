@@ -109,6 +109,7 @@ class ResidualCorrelation:
         # The history rows of the last frame's points, keyed by the points' bytes: a camera
         # sees the same landmarks frame after frame.
         self._rows: Optional[tuple] = None
+        self._ones: Optional[np.ndarray] = None
         self._inflation: Optional[tuple] = None
         # For each frame % max_lag: the slot of each lag 1..max_lag and the lag of each slot.
         self._ring = [_ring_order(r, lags) for r in range(lags)]
@@ -169,10 +170,10 @@ class ResidualCorrelation:
     def observe(self, points: np.ndarray, whitened: np.ndarray,
                 inliers: Optional[np.ndarray] = None) -> None:
         """Pool one frame: (n, 3) world points, (n, 2) residuals / sigma, inlier mask."""
-        ids = self._rows_of(points)
+        ids, columns = self._rows_of(points)
         current = whitened.T                                          # (2, n)
         if inliers is not None and not np.all(inliers):
-            ids = ids[inliers]
+            ids = columns = ids[inliers]
             current = current[:, inliers]
         if not len(ids):
             return
@@ -183,39 +184,61 @@ class ResidualCorrelation:
         # The history is a ring over frames: slot = frame % max_lag, (slots, 2, landmarks).
         # The pooled sums are formed per slot and put in lag order after (slots: the slot of
         # each lag); an entry counts when its slot was last written at frame - lag.
+        # ``columns`` is a slice when the rows are consecutive (a steady view): views, no
+        # gathers.
         slots, lag_of_slot = self._ring[frame % lags]
-        valid = (np.take(self._frame_of, ids, axis=1) == frame - lag_of_slot).astype(float)
-        earlier = np.take(self._history, ids, axis=2)                 # (slots, 2, n)
-        earlier *= valid[:, None, :]
+        seen = self._frame_of[:, columns] == frame - lag_of_slot      # (slots, n)
+        earlier = self._history[:, :, columns]                        # (slots, 2, n)
+        if seen.all():
+            # Every entry counts (the same landmarks for max_lag frames): nothing to blank,
+            # and every lag pools all n landmarks.
+            valid = self._all_valid(len(ids))
+            pairs = float(len(ids))
+        else:
+            valid = seen.astype(float)
+            earlier = earlier * valid[:, None, :]
+            pairs = valid.sum(axis=1)
         earlier = earlier.reshape(lags, -1)                           # (slots, 2 n)
         flat = current.ravel()
         fresh = np.empty((4, lags))
         np.matmul(earlier, flat, out=fresh[0])
         np.einsum('ij,ij->i', earlier, earlier, out=fresh[1])
         np.matmul(valid, np.einsum('cn,cn->n', current, current), out=fresh[2])
-        np.sum(valid, axis=1, out=fresh[3])
+        fresh[3] = pairs
         sums = self._sums
         sums *= self.config.forgetting
         sums += fresh[:, slots]
         slot = frame % lags
-        self._history[slot][:, ids] = current
-        self._frame_of[slot, ids] = frame
+        self._history[slot][:, columns] = current
+        self._frame_of[slot, columns] = frame
 
-    def _rows_of(self, points: np.ndarray) -> np.ndarray:
+    def _all_valid(self, n: int) -> np.ndarray:
+        """Return a read-only (max_lag, n) array of ones: every lag's n entries counted."""
+        ones = self._ones
+        if ones is None or ones.shape != (self.config.max_lag, n):
+            ones = self._ones = np.ones((self.config.max_lag, n))
+            ones.flags.writeable = False
+        return ones
+
+    def _rows_of(self, points: np.ndarray) -> tuple:
         """
-        Return the history rows of the (n, 3) points, registering new landmarks in order.
+        Return the history rows of the (n, 3) points, and them as a slice when consecutive.
 
-        Every point of the frame gets a row (inlier or not): rows are only bookkeeping, and
-        the frame's rows are then reused while the points are the same.
+        New landmarks are registered in order. Every point of the frame gets a row (inlier
+        or not): rows are only bookkeeping, and the frame's rows are then reused while the
+        points are the same.
         """
         key = (points.shape, points.dtype.str, points.tobytes())
         cached = self._rows
         if cached is not None and cached[0] == key:
-            return cached[1]
+            return cached[1], cached[2]
         rows = np.array([self._landmark(point.tobytes()) for point in points], dtype=np.intp)
         rows.flags.writeable = False
-        self._rows = (key, rows)
-        return rows
+        columns = rows
+        if len(rows) and np.array_equal(rows, np.arange(rows[0], rows[0] + len(rows))):
+            columns = slice(int(rows[0]), int(rows[0]) + len(rows))
+        self._rows = (key, rows, columns)
+        return rows, columns
 
     def _landmark(self, key: bytes) -> int:
         """Return the landmark's row in the history, adding one for a new landmark."""
