@@ -234,13 +234,14 @@ class AnonymousAssociator:
                                time.perf_counter() - started)
 
         def visible(pixels: np.ndarray, depth: np.ndarray) -> np.ndarray:
-            keep = (depth > 0.0) & np.isfinite(pixels).all(axis=1)
-            if image_size is not None:
-                width, height = image_size
-                slack = 0.1 * max(width, height)
-                keep &= ((pixels[:, 0] > -slack) & (pixels[:, 0] < width + slack)
-                         & (pixels[:, 1] > -slack) & (pixels[:, 1] < height + slack))
-            return keep
+            if image_size is None:
+                return (depth > 0.0) & np.isfinite(pixels).all(axis=1)
+            # The bounds exclude what is not finite as well (NaN and inf fail them).
+            width, height = image_size
+            slack = 0.1 * max(width, height)
+            u, v = pixels[:, 0], pixels[:, 1]
+            return ((depth > 0.0) & (u > -slack) & (u < width + slack)
+                    & (v > -slack) & (v < height + slack))
 
         with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
             predicted, joint, _, rows = self._predictor(rotation, camera_position, model,

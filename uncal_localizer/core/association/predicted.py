@@ -158,8 +158,8 @@ class Predictor:
         # Interleaved rows u0 v0 u1 v1 ... of the visible landmarks in the camera-frame
         # (tau, omega) columns; J_world = J_cam G with G = diag(-R, -R, I) (as
         # cameras.camera_to_world_jacobian), so the factor is J_cam (G L).
-        interleaved = np.empty((2 * len(rows), cols))
-        interleaved[0::2], interleaved[1::2] = jac_t[:cols, rows].T, jac_t[:cols, m + rows].T
+        interleaved = (jac_t[:cols].reshape(cols, 2, m)[:, :, rows]
+                       .transpose(2, 1, 0).reshape(2 * len(rows), cols))
         root = _square_root(covariance[:cols, :cols])
         root[0:3] = -rotation @ root[0:3]
         root[3:6] = -rotation @ root[3:6]

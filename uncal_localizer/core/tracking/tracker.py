@@ -371,6 +371,7 @@ class Tracker:
         self._principal_density = np.where(self._focal, 0.0, cfg.principal_point_noise_px ** 2)
         # The principal point's level and rate entries, for its adaptive noise.
         self._pp_rows = None
+        self._pp_flat: Optional[tuple] = None  # _pp_entries' cache
         centre = np.flatnonzero(~self._focal)
         if self._rates is not None and len(centre):
             self._pp_rows = (6 + centre, self._rates.start + centre)
@@ -1024,17 +1025,29 @@ class Tracker:
         if self._pp_rows is not None:
             extra = self._pp_density - self.config.principal_point_noise_px ** 2
             if extra > 0.0:
-                level, rate = self._pp_rows
-                covariance[level, level] += extra * dt ** 3 / 3.0
-                covariance[level, rate] += extra * dt ** 2 / 2.0
-                covariance[rate, level] += extra * dt ** 2 / 2.0
-                covariance[rate, rate] += extra * dt
+                # White-noise acceleration of that density on the principal point (as
+                # _add_noise): its (level, level), (level, rate), (rate, level) and
+                # (rate, rate) entries, in one indexed add (they are distinct entries).
+                entries, count = self._pp_entries(len(covariance))
+                covariance.flat[entries] += np.repeat(
+                    [extra * dt ** 3 / 3.0, extra * dt ** 2 / 2.0, extra * dt ** 2 / 2.0,
+                     extra * dt], count)
         if focal_pattern is not None:
             gains = self._noise_gains(vector)
             covariance += focal_pattern * np.multiply.outer(gains, gains)
         covariance += covariance.T
         covariance *= 0.5
         return rotation, vector, covariance
+
+    def _pp_entries(self, n: int) -> tuple:
+        """Return (flat indices in an (n, n) covariance, count) of _propagate's pp entries."""
+        cached = self._pp_flat
+        if cached is None or cached[0] is not self._pp_rows or cached[1] != n:
+            level, rate = self._pp_rows
+            entries = np.concatenate((level * n + level, level * n + rate, rate * n + level,
+                                      rate * n + rate))
+            cached = self._pp_flat = (self._pp_rows, n, entries, len(level))
+        return cached[2], cached[3]
 
     def _learn_zoom_coupling(self, fit: _Fit) -> None:
         """Update kappa's least-squares sums with the fit's principal point and focal rates."""
