@@ -146,3 +146,29 @@ def test_pooled_sums_follow_landmarks_that_come_and_go():
     assert monitor.inflation(0.5) == pytest.approx(
         min(max(1.0 + 2.0 * (0.5 ** np.arange(1, count + 1)) @ rho[:count], 1.0), 100.0),
         rel=1e-12)
+
+
+def test_pooled_sums_of_a_steady_view_match_the_reference():
+    # The same landmarks frame after frame (their rows consecutive, every lag counting: the
+    # monitor's slice path), then some frames with outliers, then the same landmarks in
+    # another order (rows gathered) and a frame that brings a new one.
+    lags, forgetting = 4, 0.95
+    monitor = ResidualCorrelation(ConsistencyConfig(max_lag=lags, forgetting=forgetting,
+                                                    min_pairs=0.0))
+    rng = np.random.default_rng(12)
+    landmarks = rng.normal(size=(13, 3))
+    order = np.arange(12)
+    pooled = []
+    for count in range(40):
+        seen = order if count < 30 else rng.permutation(order)
+        if count == 35:
+            seen = np.append(seen, 12)
+        whitened = rng.normal(size=(len(seen), 2)) + 0.3
+        inliers = np.ones(len(seen), bool) if count < 20 or count % 3 else rng.random(
+            len(seen)) < 0.8
+        monitor.observe(landmarks[seen], whitened, inliers)
+        pooled.append({int(i): w for i, w, keep in zip(seen, whitened, inliers) if keep})
+        if count in (lags + 1, 19, 29, 39):
+            reference = _reference_sums(pooled, lags, forgetting)
+            np.testing.assert_allclose(monitor._sums, reference, rtol=1e-12, atol=1e-12)
+    assert monitor._sums[3, 0] > 0.0
