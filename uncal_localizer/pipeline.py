@@ -462,6 +462,8 @@ class LocalizerPipeline:
         there are none. The pixel variance is the tracker's (or 1 px^2) where the frame
         gives no sigma.
         """
+        if not len(frame.ids):  # every detection anonymous: nothing to look up
+            return None
         index, found = self.landmark_map.lookup(frame.ids)
         if not found.any():
             return None
