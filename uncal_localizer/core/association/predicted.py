@@ -158,8 +158,8 @@ class Predictor:
         # Interleaved rows u0 v0 u1 v1 ... of the visible landmarks in the camera-frame
         # (tau, omega) columns; J_world = J_cam G with G = diag(-R, -R, I) (as
         # cameras.camera_to_world_jacobian), so the factor is J_cam (G L).
-        interleaved = np.empty((2 * len(rows), cols))
-        interleaved[0::2], interleaved[1::2] = jac_t[:cols, rows].T, jac_t[:cols, m + rows].T
+        interleaved = (jac_t[:cols].reshape(cols, 2, m)[:, :, rows]
+                       .transpose(2, 1, 0).reshape(2 * len(rows), cols))
         root = _square_root(covariance[:cols, :cols])
         root[0:3] = -rotation @ root[0:3]
         root[3:6] = -rotation @ root[3:6]
@@ -298,8 +298,12 @@ def _associate_once(predicted, joint_covariance, pixels, variances, gate: float,
     rows, cols = rows[good], cols[good]
     ambiguous = np.zeros(k, bool)
     # Each assigned detection with one landmark in its gate and each landmark with one
-    # detection: no runner-up at all (the usual case), nothing to weigh.
-    if len(rows) and (feasible.sum(axis=1).max() > 1 or feasible.sum(axis=0).max() > 1):
+    # detection: no runner-up at all (the usual case), nothing to weigh. That is the case
+    # exactly when every feasible pair is assigned: a detection (or landmark) with two
+    # feasible pairs has one left out, and a feasible pair left out has its detection or
+    # its landmark assigned elsewhere (were both free, or held by infeasible pairs, the
+    # optimal assignment would have taken it: infeasible pairs cost more than any set).
+    if len(rows) and np.count_nonzero(feasible) > len(rows):
         # Infeasible pairs cost _INFEASIBLE: never a runner-up within the margin.
         best = cost[rows, cols]
         others_col = cost[rows]
@@ -410,7 +414,11 @@ def _distances(predicted: np.ndarray, blocks: tuple, pixels: np.ndarray,
     det = a * b - cov_uv * cov_uv
     with np.errstate(divide='ignore', invalid='ignore'):
         d2 = (b / det) * du * du - (2.0 * cov_uv / det) * du * dv + (a / det) * dv * dv
-    d2[~np.isfinite(d2) | np.broadcast_to(det <= 0.0, d2.shape)] = np.inf
+    bad = ~np.isfinite(d2)
+    if not (det > 0.0).all():  # a singular block: no detection can image it
+        bad |= np.broadcast_to(det <= 0.0, d2.shape)
+    if bad.any():
+        d2[bad] = np.inf
     return d2
 
 
