@@ -15,9 +15,14 @@ from uncal_localizer.simulation.scenarios import build
 
 
 def _scene(rng: np.random.Generator, n_views: int, n_points: int, noise: float = 0.0,
-           shared: bool = False, k2: float = 0.0
+           shared: bool = False, k2: float = 0.0, aspect: float = 0.0
            ) -> Tuple[np.ndarray, List[View], List[RadialIntrinsics]]:
-    """Points in a 2 m cube seen from 2.5-4 m through barrel lenses (k1 per view)."""
+    """
+    Points in a 2 m cube seen from 2.5-4 m through barrel lenses (k1 per view).
+
+    ``aspect`` > 0: fy within fx (1 +- aspect) (the same draws), as real pixels are nearly
+    square; 0: fx and fy drawn apart in 420-600 px.
+    """
     points = rng.uniform(-1.0, 1.0, (n_points, 3))
     views, lenses = [], []
     for _ in range(n_views):
@@ -30,6 +35,8 @@ def _scene(rng: np.random.Generator, n_views: int, n_points: int, noise: float =
             k = RadialIntrinsics(500.0, 490.0, 320.0, 240.0, -0.2, k2)
         else:
             base = rng.uniform([420, 420, 300, 220], [600, 600, 340, 260])
+            if aspect:
+                base[1] = base[0] * (1.0 + aspect * ((base[1] - 420.0) / 90.0 - 1.0))
             k = RadialIntrinsics(*base, rng.uniform(-0.3, -0.1), k2)
         pixels = project(points, rotation, translation, k)
         pixels += noise * rng.standard_normal(pixels.shape)

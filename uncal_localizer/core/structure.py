@@ -61,7 +61,7 @@ from .cameras.fisheye import (equidistant_lens, fisheye_coefficients, FISHEYE_DI
                               FISHEYE_TERMS, FisheyeIntrinsics, SERIES_RADIUS)
 from .cameras.fisheye import undistort_normalised as undistort_equidistant
 from .cameras.radial import (distortion_coefficients, DISTORTIONS, RADIAL_TERMS, RadialIntrinsics,
-                             undistort_normalised)
+                             undistort_normalised, undistort_pixels)
 from .candidate import Candidate, Intrinsics
 from .errors import (ConvergenceError, DegenerateConfigurationError, DuplicateIdError,
                      LocalizationError, NonFiniteInputError, ShapeMismatchError)
@@ -89,6 +89,8 @@ FOCAL_GRID = tuple(float(x) for x in np.geomspace(0.7, 30.0, 12))
 ALTERNATIONS = 30
 # Fewest determined points a view needs for its internals ('free').
 MIN_POINTS_PER_VIEW = 3
+# Rays the fallback pose start of a station through a wide lens uses: within 80 degrees.
+MAX_START_TAN = float(np.tan(np.radians(80.0)))
 
 
 class StructureError(LocalizationError):
@@ -170,8 +172,11 @@ class InterpolationResult:
     Pose of the station that had none, with the structure and all internals (Sec. 2.3).
 
     ``covariance`` is 6x6 in REP 103 order (camera position, then rotation about the world
-    axes), marginalised over structure and internals. ``alternatives`` are other poses that
-    fit about equally well (``ambiguous``), e.g. the roots of a minimal case.
+    axes), marginalised over structure, internals and lens coefficients. ``intrinsics`` is
+    the station's, a RadialIntrinsics / FisheyeIntrinsics with ``distortion``'s coefficients
+    (``structure.intrinsics`` / ``intrinsics_covariances``: every station's, this one last).
+    ``alternatives`` are other poses that fit about equally well (``ambiguous``), e.g. the
+    roots of a minimal case.
     """
 
     rotation: np.ndarray
@@ -182,6 +187,7 @@ class InterpolationResult:
     rms_px: float
     ambiguous: bool
     alternatives: Tuple['InterpolationResult', ...] = field(default=())
+    distortion: str = 'none'
 
     @property
     def camera_position(self) -> np.ndarray:
@@ -978,6 +984,34 @@ def _solve_structure(data: _Data, model: str, internals0, search: bool, min_view
     return fit, mask, layout, undetermined, unused
 
 
+def _intrinsics_of(row: np.ndarray, lens: str) -> Intrinsics:
+    """Return the internals of one row (fx, fy, u0, v0[, k..]) in ``lens``'s class."""
+    values = [float(x) for x in row]
+    if len(values) == 4:
+        return Intrinsics(*values)
+    return (FisheyeIntrinsics if lens == 'equidistant' else RadialIntrinsics)(*values)
+
+
+def _row_of(intrinsics: Intrinsics, lens: str, terms: int) -> np.ndarray:
+    """Return the row (fx, fy, u0, v0, then ``terms`` coefficients of ``lens``) of internals."""
+    read = fisheye_coefficients if lens == 'equidistant' else distortion_coefficients
+    coefficients = np.zeros(3)
+    coefficients[:len(read(intrinsics))] = read(intrinsics)
+    return np.concatenate((intrinsics.as_array(), coefficients[:terms]))
+
+
+def _check_distortion(model: str, distortion: str) -> str:
+    """Return the lens of ``distortion`` ('plumb_bob' or 'equidistant'), or refuse it."""
+    if distortion not in DISTORTION_TERMS:
+        raise LocalizationError(f'unknown distortion {distortion!r}; use one of '
+                                f'{STRUCTURE_DISTORTIONS}')
+    if distortion != 'none' and model == 'calibrated':
+        raise LocalizationError(
+            "model 'calibrated' holds the internals fixed: with distortion to estimate use "
+            "model 'shared' or 'free', or undistort the pixels with the known calibration")
+    return 'equidistant' if distortion in FISHEYE_DISTORTIONS else 'plumb_bob'
+
+
 def _assemble(data: _Data, model: str, fit: _Fit, mask, layout, undetermined, unused,
               cov_layout_unknown=False):
     base = mask / 1.0
@@ -1011,12 +1045,7 @@ def _assemble(data: _Data, model: str, fit: _Fit, mask, layout, undetermined, un
             intr_cov.append(None)
             unused.setdefault(k, 'none of its landmarks is determined')
             continue
-        row = [float(x) for x in fit.internals[k]]
-        if len(row) == 4:
-            intrinsics.append(Intrinsics(*row))
-        else:
-            lens = FisheyeIntrinsics if data.lens == 'equidistant' else RadialIntrinsics
-            intrinsics.append(lens(*row))
+        intrinsics.append(_intrinsics_of(fit.internals[k], data.lens))
         if model == 'free':
             intr_cov.append(cam_cov[q * k:q * k + q, q * k:q * k + q])
         elif model == 'shared':
@@ -1069,13 +1098,7 @@ def triangulate(views: Sequence[View], *, model: str = 'free',
     """
     if model not in STRUCTURE_MODELS:
         raise LocalizationError(f'unknown model {model!r}; use one of {STRUCTURE_MODELS}')
-    if distortion not in DISTORTION_TERMS:
-        raise LocalizationError(f'unknown distortion {distortion!r}; use one of '
-                                f'{STRUCTURE_DISTORTIONS}')
-    if distortion != 'none' and model == 'calibrated':
-        raise LocalizationError(
-            "model 'calibrated' holds the internals fixed: with distortion to estimate use "
-            "model 'shared' or 'free', or undistort the pixels with the known calibration")
+    lens = _check_distortion(model, distortion)
     if not inlier_threshold_px > 0:
         raise LocalizationError('inlier_threshold_px must be positive (pixels)')
     views = list(views)
@@ -1090,8 +1113,7 @@ def triangulate(views: Sequence[View], *, model: str = 'free',
         min_views = 3 if model == 'free' else 2
     if min_views < 2:
         raise LocalizationError('min_views must be at least 2 (one view gives only a ray)')
-    if distortion in FISHEYE_DISTORTIONS:
-        data.lens = 'equidistant'
+    data.lens = lens
     internals0, search = _initial_internals(data, model, intrinsics)
     terms = DISTORTION_TERMS[distortion]
     if terms:
@@ -1120,8 +1142,39 @@ def _start_coefficients(intrinsics, n_views: int, lens: str) -> np.ndarray:
     return np.array([read(k) for k in rows], dtype=float)
 
 
-def _pose_starts(points, pixels, model: str, internals: Optional[np.ndarray], robust: bool):
-    """Return candidate (R, t, internals (4,)) for the unknown station from known points."""
+def _pose_starts(points, pixels, model: str, internals: Optional[np.ndarray], robust: bool,
+                 lens: str = 'plumb_bob'):
+    """
+    Return candidate (R, t, internals row) for the unknown station from known points.
+
+    ``internals``: the station's row (fx, fy, u0, v0[, k..]) to start from ('shared',
+    'calibrated'; for 'free' with a lens, the known stations' median as a guess of its
+    lens). With lens coefficients the pixels are undistorted with that row first (pixels
+    the lens cannot reach sit out), so that the pinhole solvers apply; 'free' keeps the
+    guess's coefficients with the pinhole internals ``solve_pose`` fits to those pixels.
+    """
+    if internals is not None and len(internals) > 4:
+        guess = _intrinsics_of(internals, lens)
+        flat = undistort_pixels(pixels, guess)
+        rays = (flat - guess.as_array()[2:]) / guess.as_array()[:2]
+        reached = np.isfinite(rays).all(axis=1)
+        try:
+            found = _pose_starts(points[reached], flat[reached], model,
+                                 None if model == 'free' else internals[:4], robust)
+        except LocalizationError:
+            # A wide lens's far-off-axis pixels, undistorted, span many image widths, and
+            # solve_pose refuses its fit as implausible: then the pose alone from the rays of
+            # the guessed lens (within MAX_START_ANGLE of the axis), internals as guessed.
+            near = reached & (np.einsum('ij,ij->i', rays, rays) < MAX_START_TAN ** 2)
+            if np.count_nonzero(near) < 4:
+                raise
+            ok, rvec, tvec = cv2.solvePnP(points[near].astype(np.float64),
+                                          rays[near].astype(np.float64), np.eye(3), None,
+                                          flags=cv2.SOLVEPNP_SQPNP)
+            if not ok:
+                raise
+            found = [(cv2.Rodrigues(rvec)[0], tvec.reshape(3), internals)]
+        return [(rot, tra, np.concatenate((k[:4], internals[4:]))) for rot, tra, k in found]
     n = len(points)
     if model == 'free':
         estimate = solve_pose(points, pixels, model='free', ransac=robust and n > 6,
@@ -1143,27 +1196,46 @@ def _pose_starts(points, pixels, model: str, internals: Optional[np.ndarray], ro
     return out
 
 
-def _interpolation_counts(model: str, n_views: int, n_points: int, n_unknown_view: int,
-                          observations: int) -> None:
-    unknowns = {'free': 4 * n_views, 'shared': 4, 'calibrated': 0}[model] + 3 * n_points + 6
+def _station_points(model: str, terms: int) -> int:
+    """
+    Return the points the unknown station must see: its own unknowns over 2, rounded up.
+
+    Its pixels are the only ones involving its pose (6) and, with 'free', its internals
+    (4 + terms): 'free' 5 (pinhole), 6 (1 or 2 coefficients), 7 (3); otherwise 3.
+    """
+    own = 6 + (4 + terms if model == 'free' else 0)
+    return max(3, -(-own // 2))
+
+
+def _interpolation_counts(model: str, n_views: int, n_points: int,
+                          n_unknown_view: Optional[int], observations: int,
+                          terms: int = 0) -> None:
+    per_view = 4 + terms
+    unknowns = {'free': per_view * n_views, 'shared': per_view,
+                'calibrated': 0}[model] + 3 * n_points + 6
     if model == 'free' and n_views < 4:
         raise TwoViewAmbiguityError(
             f"interpolate_pose(model='free') got {n_views} stations: with free internals the "
             'known stations must fix the structure, and 2 never do (appendix), so at least '
             "4 stations are needed (3 known + 1 unknown); or use model='shared'")
     if 2 * observations < unknowns:
+        lens = f' and {terms} lens coefficient(s) per {"view" if model == "free" else "lens"}'
         raise InsufficientConstraintsError(
             f'interpolate_pose: {2 * observations} pixel coordinates for {unknowns} unknowns '
-            f'(N = {n_views} stations, n = {n_points} points): Sec. 2.3 needs 2 N (n - 2) >= '
-            '3 n + 6 (N = 4, n >= 5; N = 5, n >= 4; N = 8, n >= 3); add stations or points')
-    need = 5 if model == 'free' else 3
-    if n_unknown_view < need:
+            f'(N = {n_views} stations, n = {n_points} points'
+            + (lens if terms else '') + '): Sec. 2.3 needs 2 N (n - 2) >= '
+            '3 n + 6 (N = 4, n >= 5; N = 5, n >= 4; N = 8, n >= 3) for pinhole internals; add '
+            'stations or points')
+    need = _station_points(model, terms)
+    if n_unknown_view is not None and n_unknown_view < need:
         raise InsufficientConstraintsError(
             f'interpolate_pose: the unknown station sees {n_unknown_view} determined points; '
-            f'with model {model!r} it needs {need}. Its pixels are the only ones involving its '
+            f'with model {model!r}' + (f' and {terms} lens coefficient(s)' if terms else '')
+            + f' it needs {need}. Its pixels are the only ones involving its '
             'pose: with free internals they give 2 n - 4 invariants (Eq. 5) for 6 pose '
             'unknowns, so the count of Sec. 2.3 is necessary but not sufficient (N = 5, '
-            "n = 4 and N = 8, n = 3 need model='shared')")
+            "n = 4 and N = 8, n = 3 need model='shared'); its own lens coefficients need "
+            'one more point each two')
 
 
 def interpolate_pose(views_known: Sequence[View], view_unknown: Observations, *,
@@ -1172,7 +1244,7 @@ def interpolate_pose(views_known: Sequence[View], view_unknown: Observations, *,
                      eliminate_structure: bool = False, prior: Optional[Candidate] = None,
                      robust: bool = True,
                      inlier_threshold_px: float = DEFAULT_INLIER_THRESHOLD_PX,
-                     max_iterations: int = 100) -> InterpolationResult:
+                     max_iterations: int = 100, distortion: str = 'none') -> InterpolationResult:
     """
     Pose of one station with unknown pose, with the structure and internals (Sec. 2.3).
 
@@ -1184,20 +1256,30 @@ def interpolate_pose(views_known: Sequence[View], view_unknown: Observations, *,
     projection over the 6 pose parameters, structure and internals eliminated by an inner
     triangulation for every pose hypothesis (``eliminate_structure=True``). Several
     equally good poses (minimal cases) are returned as ``alternatives``; with ``prior``
-    the one nearest to it is chosen. Raises TwoViewAmbiguityError /
-    InsufficientConstraintsError when the counts fail (see the module docstring), and
-    NotConvergedError when no start's fit met its convergence test at a finite cost.
+    the one nearest to it is chosen. ``distortion``: as ``triangulate``'s ('radial1' /
+    'radial2' plumb_bob, 'fisheye1' to 'fisheye3' equidistant), in every station, the
+    unknown one included (its own lens with 'free', the common one with 'shared'; with
+    'free' it starts from the known stations' median lens). The unknown station's pose is
+    started on its pixels undistorted with that lens; ``intrinsics`` of the result and of
+    ``structure`` are then RadialIntrinsics / FisheyeIntrinsics with the coefficients, and
+    the pose covariance is marginalised over them too. Raises TwoViewAmbiguityError /
+    InsufficientConstraintsError when the counts fail (see the module docstring; with
+    'free' a lens of t coefficients makes the unknown station need ceil((10 + t) / 2)
+    points), LocalizationError for an unknown distortion or one to estimate with
+    'calibrated', and NotConvergedError when no start's fit met its convergence test at a
+    finite cost.
     """
     if model not in STRUCTURE_MODELS:
         raise LocalizationError(f'unknown model {model!r}; use one of {STRUCTURE_MODELS}')
+    lens = _check_distortion(model, distortion)
+    terms = DISTORTION_TERMS[distortion]
     known = list(views_known)
     ids, pix, sig = _check_view_arrays(view_unknown.ids, view_unknown.pixels,
                                        getattr(view_unknown, 'sigmas', None), 'view_unknown')
     n_views = len(known) + 1
     n_all = len(set(ids.tolist()))
     obs = len(ids) + sum(len(v.ids) for v in known)
-    _interpolation_counts(model, n_views, n_all, len(ids) if model != 'free' else max(
-        len(ids), 5), obs)
+    _interpolation_counts(model, n_views, n_all, None, obs, terms)
     cal = None
     if intrinsics is not None and not isinstance(intrinsics, Intrinsics):
         intrinsics = list(intrinsics)
@@ -1210,15 +1292,17 @@ def interpolate_pose(views_known: Sequence[View], view_unknown: Observations, *,
         intrinsics_known = intrinsics
     base = triangulate(known, model=model, intrinsics=intrinsics_known, robust=robust,
                        inlier_threshold_px=inlier_threshold_px,
-                       min_views=3 if model == 'free' else 2)
+                       min_views=3 if model == 'free' else 2, distortion=distortion)
     usable = np.array([i in base.positions for i in ids.tolist()])
-    _interpolation_counts(model, n_views, n_all, int(np.count_nonzero(usable)), obs)
+    _interpolation_counts(model, n_views, n_all, int(np.count_nonzero(usable)), obs, terms)
     pts = np.array([base.positions[i] for i in ids[usable].tolist()])
-    first = next(k for k in base.intrinsics if k is not None)
-    shared_k = first.as_array() if model != 'free' else None
+    rows = [_row_of(k, lens, terms) for k in base.intrinsics if k is not None]
+    shared_k = rows[0] if model != 'free' else None
     if model == 'calibrated':
-        shared_k = (cal or first).as_array()
-    starts = _pose_starts(pts, pix[usable], model, shared_k, robust)
+        shared_k = cal.as_array() if cal is not None else rows[0]
+    elif model == 'free' and terms:
+        shared_k = np.median(rows, axis=0)
+    starts = _pose_starts(pts, pix[usable], model, shared_k, robust, lens)
     if not starts:
         raise DegenerateConfigurationError('no pose of the unknown station puts the points in '
                                            'front of it')
@@ -1231,16 +1315,17 @@ def interpolate_pose(views_known: Sequence[View], view_unknown: Observations, *,
         raise ShapeMismatchError('give sigmas for every station or for none')
     all_views.append(placeholder)
     data = _flatten(all_views)
+    data.lens = lens
     unknown = n_views - 1
     keep = np.array([data.point_ids[j] in base.positions for j in data.point])
     mask = keep.copy()
     for k, rows in enumerate(data.local[:-1]):
         mask[rows] &= base.inliers[k]
     points0 = np.array([base.positions.get(i, np.zeros(3)) for i in data.point_ids])
-    layout = _Layout(model, n_views, unknown)
+    layout = _Layout(model, n_views, unknown, terms)
     results, failures = [], []
     for rot0, tra0, k0 in starts:
-        internals = np.array([(k.as_array() if k is not None else k0)
+        internals = np.array([(_row_of(k, lens, terms) if k is not None else k0)
                               for k in base.intrinsics] + [k0], dtype=float)
         rotation = data.rotation.copy()
         translation = data.translation.copy()
@@ -1274,17 +1359,21 @@ def interpolate_pose(views_known: Sequence[View], view_unknown: Observations, *,
             raise DegenerateConfigurationError('no start converged with the points in front')
         raise _not_converged(f'interpolate_pose (none of {len(starts)} starts converged; '
                              'the best one)', min(failures, key=lambda f: f.cost))
+    # triangulate reports the undetermined points by id, _assemble takes them by index.
+    index = {i: j for j, i in enumerate(data.point_ids)}
+    undetermined = {index[i]: why for i, why in base.undetermined.items() if i in index}
     estimates = []
     for fit, fit_mask in results:
         structure, cam_cov = _assemble(data, model, fit, fit_mask, layout,
-                                       dict(base.undetermined), {})
+                                       dict(undetermined), {})
         pose_cov = camera_to_world_covariance(
             cam_cov[layout.n_internal:layout.n_internal + 6,
                     layout.n_internal:layout.n_internal + 6], fit.rotation[unknown])
         estimates.append(InterpolationResult(
             rotation=fit.rotation[unknown].copy(), translation=fit.translation[unknown].copy(),
             intrinsics=structure.intrinsics[unknown], covariance=pose_cov,
-            structure=structure, rms_px=structure.rms_px, ambiguous=False))
+            structure=structure, rms_px=structure.rms_px, ambiguous=False,
+            distortion=distortion))
     estimates.sort(key=lambda e: e.rms_px)
     best = estimates[0]
     spread = float(np.sqrt(np.mean(np.sum((pts - pts.mean(axis=0)) ** 2, axis=1))))
@@ -1303,7 +1392,8 @@ def interpolate_pose(views_known: Sequence[View], view_unknown: Observations, *,
         best, distinct = pool[0], pool[1:]
     return InterpolationResult(best.rotation, best.translation, best.intrinsics,
                                best.covariance, best.structure, best.rms_px,
-                               ambiguous=bool(distinct), alternatives=tuple(distinct))
+                               ambiguous=bool(distinct), alternatives=tuple(distinct),
+                               distortion=distortion)
 
 
 def _variable_projection(data: _Data, model: str, layout: _Layout, points, internals,
