@@ -80,8 +80,12 @@ def stations(views: Sequence[View], window: int, step: int, every: int
 
 
 def held_out(views: Sequence[View], plan, distortion: str, model: str = 'shared',
-             case: Case = CASES['stairs']) -> HeldOut:
-    """Return the figures of one lens ('known': the calibration undone, model calibrated)."""
+             case: Case = CASES['stairs'], eliminate: bool = False) -> HeldOut:
+    """
+    Return the figures of one lens ('known': the calibration undone, model calibrated).
+
+    ``eliminate``: interpolate_pose's variable-projection path (eliminate_structure).
+    """
     figures = HeldOut(distortion, 'calibrated' if distortion == 'known' else model)
     lens = case.calibration
     if distortion == 'known':
@@ -94,11 +98,13 @@ def held_out(views: Sequence[View], plan, distortion: str, model: str = 'shared'
             if distortion == 'known':
                 found = interpolate_pose([views[k] for k in known],
                                          Observations(target.ids, target.pixels),
-                                         model='calibrated', intrinsics=lens.intrinsics)
+                                         model='calibrated', intrinsics=lens.intrinsics,
+                                         eliminate_structure=eliminate)
             else:
                 found = interpolate_pose([views[k] for k in known],
                                          Observations(target.ids, target.pixels),
-                                         model=model, distortion=distortion)
+                                         model=model, distortion=distortion,
+                                         eliminate_structure=eliminate)
         except Exception as error:  # a refusal is a figure too: count it, do not stop
             figures.refused[h] = f'{type(error).__name__}: {error}'
             continue
@@ -112,9 +118,11 @@ def held_out(views: Sequence[View], plan, distortion: str, model: str = 'shared'
     return figures
 
 
-def run(views, plan, model: str = 'shared', case: Case = CASES['stairs']) -> List[HeldOut]:
+def run(views, plan, model: str = 'shared', case: Case = CASES['stairs'],
+        eliminate: bool = False) -> List[HeldOut]:
     """Return the figures of every lens of ``case`` and of its known calibration."""
-    return [held_out(views, plan, d, model, case) for d in case.lenses + ('known',)]
+    return [held_out(views, plan, d, model, case, eliminate)
+            for d in case.lenses + ('known',)]
 
 
 def format_rows(rows: Sequence[HeldOut]) -> str:
@@ -148,6 +156,8 @@ def main(argv=None) -> int:
     parser.add_argument('--every', type=int, default=None,
                         help='every n-th view is held out (stairs 10, wall 20)')
     parser.add_argument('--model', default='shared', choices=('shared', 'free'))
+    parser.add_argument('--eliminate', action='store_true',
+                        help='the variable-projection path (eliminate_structure=True; slow)')
     args = parser.parse_args(argv)
     case = CASES[args.case]
     if not (case.folder / 'bag').is_dir():
@@ -158,8 +168,9 @@ def main(argv=None) -> int:
     views, _ = read_sequence(case.folder)
     plan = stations(views, window, step, case.every if args.every is None else args.every)
     print(f'{case.folder.name}: {len(plan)} held-out stations, {len(plan[0][1])} known each '
-          f'(window {window}, step {step}), model {args.model}')
-    rows = run(views, plan, args.model, case)
+          f'(window {window}, step {step}), model {args.model}'
+          + (', eliminate_structure' if args.eliminate else ''))
+    rows = run(views, plan, args.model, case, args.eliminate)
     print(format_rows(rows))
     for r in rows:
         for h, why in list(r.refused.items())[:3]:

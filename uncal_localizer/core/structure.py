@@ -44,7 +44,10 @@ the Schur-complemented normal matrix: sigma^2 (V_j^-1 + V_j^-1 W_j^T S^-1 W_j V_
 3 n + 6 (N = 4, n >= 5; N = 5, n >= 4; N = 8, n >= 3). That count is necessary but not
 sufficient with free internals: the unknown station's pixels are the only ones that
 involve its pose, and give 2 n - 4 invariants (Eq. 5) for 6 pose unknowns, so it must see
-n >= 5 points; (N = 5, n = 4) and (N = 8, n = 3) are solvable with model='shared'.
+n >= 5 points; (N = 5, n = 4) and (N = 8, n = 3) are solvable with model='shared'. With a
+lens of t coefficients (``distortion``, as ``triangulate``'s, in every station) the count
+gains t per lens (per station with 'free') and a free unknown station, with its own 6 + 4
++ t unknowns, must see ceil((10 + t) / 2) points (6 for t = 1, 2; 7 for t = 3).
 """
 
 from dataclasses import dataclass, field
@@ -1164,7 +1167,7 @@ def _pose_starts(points, pixels, model: str, internals: Optional[np.ndarray], ro
         except LocalizationError:
             # A wide lens's far-off-axis pixels, undistorted, span many image widths, and
             # solve_pose refuses its fit as implausible: then the pose alone from the rays of
-            # the guessed lens (within MAX_START_ANGLE of the axis), internals as guessed.
+            # the guessed lens (within 80 degrees of the axis), internals as guessed.
             near = reached & (np.einsum('ij,ij->i', rays, rays) < MAX_START_TAN ** 2)
             if np.count_nonzero(near) < 4:
                 raise
