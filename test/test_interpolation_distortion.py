@@ -82,9 +82,9 @@ def test_the_lens_model_recovers_the_undistorted_fit(model, distortion):
     0.5 px noise, 12 scenes: the pinhole fit of the distorted pixels is off, the lens not.
 
     'Undistorted' is the pinhole fit of the same noisy pixels undistorted with the true
-    lenses (the floor). Measured (median camera-centre error, m, seeds 100-111): free
-    radial1 none 0.070 / radial1 0.028 / undistorted 0.022 (20 scenes); the fisheye
-    lenses are off by 10-30 times with 'none'.
+    lenses (the floor). Measured (median camera-centre error in m, none / lens /
+    undistorted): free radial1 0.057 / 0.024 / 0.024, shared radial2 0.027 / 0.0073 /
+    0.0077, free fisheye2 0.134 / 0.0057 / 0.0066, shared fisheye2 0.081 / 0.0028 / 0.0037.
     """
     scene, terms = SCENES[distortion]
     errors = {'none': [], 'lens': [], 'undistorted': []}
@@ -109,8 +109,10 @@ def test_the_pose_covariance_does_not_understate_the_error(model, distortion, el
     """
     NEES of the camera centre (3 dof, expectation 3) over seeded noisy scenes.
 
-    Measured mean (40 scenes, seeds 200-239): free radial1 3.2, free fisheye2 4.1 (the
-    undistorted pinhole fit of the same fisheye pixels 5.1).
+    Measured mean / median: free radial1 2.39 / 2.12 (24 scenes), shared fisheye2
+    2.47 / 2.10 (24), free fisheye2 by variable projection 3.99 / 2.02 (16); over 40 other
+    seeds (200-239) free radial1 3.2 and free fisheye2 4.1 (the pinhole fit of the same
+    fisheye pixels undistorted with the true lenses: 5.1).
     """
     scene, terms = SCENES[distortion]
     nees = []
