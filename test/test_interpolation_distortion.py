@@ -111,8 +111,8 @@ def test_the_pose_covariance_does_not_understate_the_error(model, distortion, el
 
     Measured mean / median: free radial1 2.39 / 2.12 (24 scenes), shared fisheye2
     2.47 / 2.10 (24), free fisheye2 by variable projection 3.99 / 2.02 (16); over 40 other
-    seeds (200-239) free radial1 3.2 and free fisheye2 4.1 (the pinhole fit of the same
-    fisheye pixels undistorted with the true lenses: 5.1).
+    seeds (200-239) free fisheye2 4.1 (the pinhole fit of the same pixels undistorted with
+    the true lenses: 5.1).
     """
     scene, terms = SCENES[distortion]
     nees = []
