@@ -11,7 +11,8 @@ best-first, interleaved with their generation (``_Search``):
 
 1. the least-squares homography of the 5 pairs (2 spare equations);
 2. with square pixels and the principal point at the image centre, the homography gives
-   a rough pose (Zhang's orthogonality constraint for f; [r1 r2 t] from H);
+   a rough pose (Zhang's orthogonality constraint for f; the rotation from H's first-order
+   part at the group's centroid, ``plane_pose.ippe_poses``);
 3. rough support: the detections the rough pose explains among the group's nearby
    landmarks (screened with the nearest SCREEN_LANDMARKS first; the focal length of
    FOCAL_GRID that explains most kept; a hypothesis whose pose misses its own five
@@ -56,6 +57,7 @@ from .five_point import (all_orders, features, invariants, log_jacobian, neighbo
                          vertex_keys)
 from .index import InvariantIndex, NEARBY_LANDMARKS, quadratic_coefficients
 from .planar import image_pairs, landmark_pairs, pair_hypotheses, refine_roots
+from .plane_pose import ippe_poses
 from .rough_pose import own_errors, resolved_translations
 from .squares import (image_squares, map_squares, ORDERS, square_hypotheses,
                       twin_motions)
@@ -67,6 +69,14 @@ from ..refine import refine
 
 MAX_ASPECT_ERROR = 0.2  # |fy / fx - 1| (issue 19's gate)
 COARSE_GATE_SHARE = 0.04  # of the image diagonal: the homography pose is rough
+# Of the image diagonal: the gate of the five-point hypotheses' rough support (6-DOF; the
+# first guided matches keep COARSE_GATE_SHARE, as does planar motion, whose pair search
+# ranks within shares of it). IPPE's rough poses put 9.4 of a frame's 12 true landmarks
+# within 16 px of their detections (bench rooms, M = 1,000, seed 19, every true hypothesis
+# at the true focal length; the Gram-Schmidt poses before it 4.2), so the ranking's gate
+# can be narrower than the coarse one, which cuts the chance matches that ranked false
+# hypotheses level with true ones.
+RANK_GATE_SHARE = 0.025
 # Map error on the log-invariants (added to the propagated pixel noise), the chi^2 (2 dof)
 # of a key match, and the widest tolerance worth a lookup.
 DEFAULT_RADIUS = 0.01
@@ -348,8 +358,8 @@ def _rough_poses(index: InvariantIndex, pixels: np.ndarray, key_rows: np.ndarray
 
     Steps 1-2 of the module docstring for all hypotheses at once: the least-squares
     homography of the five pairs (``_five_point_homographies``), Zhang's
-    focal length from it (square pixels, principal point ``centre``), then the rotation
-    by Gram-Schmidt and the translation.
+    focal length from it (square pixels, principal point ``centre``), then the pose
+    (``plane_pose.ippe_poses``).
     """
     hc, solvable, zhang = _homographies(index, pixels, key_rows, source, groups, centre,
                                         diagonal)
@@ -400,43 +410,7 @@ def _poses(index: InvariantIndex, groups: np.ndarray, hc: np.ndarray, solvable: 
         return np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0, bool)
     origins = np.stack([p.origin for p in index.planes])[index.group_plane[groups]]
     bases = np.stack([p.basis for p in index.planes])[index.group_plane[groups]]
-    return _plane_poses(index.group_coords[groups], hc, solvable, f, origins, bases)
-
-
-def _plane_poses(src: np.ndarray, hc: np.ndarray, solvable: np.ndarray, f: np.ndarray,
-                 origins: np.ndarray, bases: np.ndarray) -> tuple:
-    """Return ``_poses``' tuple for plane coords ``src`` (h, 5, 2) of planes (origin, basis)."""
-    # Component arrays (h,) rather than batched 3 x 3 products: half the time (equal to
-    # rounding).
-    (m00, m01, m02), (m10, m11, m12) = (hc[:, i, :].T / f for i in range(2))
-    m20, m21, m22 = hc[:, 2, :].T
-    scale = 2.0 / (np.sqrt(m00 * m00 + m10 * m10 + m20 * m20)
-                   + np.sqrt(m01 * m01 + m11 * m11 + m21 * m21))
-    depth = (src[:, :, 0] * m20[:, None] + src[:, :, 1] * m21[:, None] + m22[:, None]) * \
-        scale[:, None]
-    flip = np.all(depth < 0.0, axis=1)
-    valid = solvable & (flip | np.all(depth > 0.0, axis=1))
-    scale = np.where(flip, -scale, scale)
-    r1 = [m00 * scale, m10 * scale, m20 * scale]
-    r2 = [m01 * scale, m11 * scale, m21 * scale]
-    t = np.column_stack((m02 * scale, m12 * scale, m22 * scale))
-    norm = np.sqrt(r1[0] * r1[0] + r1[1] * r1[1] + r1[2] * r1[2])
-    r1 = [c / norm for c in r1]
-    dot = r1[0] * r2[0] + r1[1] * r2[1] + r1[2] * r2[2]
-    r2 = [c - dot * d for c, d in zip(r2, r1)]
-    norm = np.sqrt(r2[0] * r2[0] + r2[1] * r2[1] + r2[2] * r2[2])
-    r2 = [c / norm for c in r2]
-    r3 = [r1[1] * r2[2] - r1[2] * r2[1], r1[2] * r2[0] - r1[0] * r2[2],
-          r1[0] * r2[1] - r1[1] * r2[0]]
-    # R = [r1 r2 r3] @ basis, t_world = t - R @ origin.
-    b = [[bases[:, k, j] for j in range(3)] for k in range(3)]
-    rows = [[r1[i] * b[0][j] + r2[i] * b[1][j] + r3[i] * b[2][j] for j in range(3)]
-            for i in range(3)]
-    rotation = np.stack([np.stack(row, axis=1) for row in rows], axis=1)
-    translation = t - np.column_stack([
-        row[0] * origins[:, 0] + row[1] * origins[:, 1] + row[2] * origins[:, 2]
-        for row in rows])
-    return rotation, translation, f, valid
+    return ippe_poses(index.group_coords[groups], hc, solvable, f, origins, bases)
 
 
 def _rough_support(index: InvariantIndex, pixels: np.ndarray, groups: np.ndarray,
@@ -1593,8 +1567,8 @@ def _square_search(index: InvariantIndex, pixels: np.ndarray, check: '_Checker',
         return False
     hc, solvable, zhang = _plane_homographies(coords, pixels[rows], centre, diagonal)
     focal = [zhang] + [np.full(len(rows), share * diagonal) for share in FOCAL_SHARES]
-    rough = [_plane_poses(coords, hc, solvable, f, squares.origins[which],
-                          squares.bases[which]) for f in focal]
+    rough = [ippe_poses(coords, hc, solvable, f, squares.origins[which],
+                        squares.bases[which]) for f in focal]
     rotation = np.concatenate([r[0] for r in rough])
     translation = np.concatenate([r[1] for r in rough])
     f = np.concatenate([r[2] for r in rough])
@@ -1753,7 +1727,8 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     if motion == 'free':
         search.cut = _square_search(index, pixels, check, accepted, start,
                                     SQUARE_SHARE * time_budget_s, centre, diagonal, coarse)
-    table = _detection_table(pixels, coarse, centre)
+    rank = coarse if mount is not None else RANK_GATE_SHARE * diagonal
+    table = _detection_table(pixels, rank, centre)
     pair_search = None
     if mount is not None:
         pair_search = _pair_search(index, pixels, mount, check, accepted, start,
@@ -1771,7 +1746,7 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
             break
         began = time.perf_counter()
         count, parts = _generate_chunk(index, pixels, keys, pick, mount, min_inliers, centre,
-                                       diagonal, coarse, tails, table)
+                                       diagonal, rank, tails, table)
         search.chunk = max(search.chunk, time.perf_counter() - began)
         search.add(count, parts)
         search.verify(VERIFY_PER_CHUNK)

@@ -1,17 +1,14 @@
 """
-The rough pose of a five-point hypothesis re-solved from its own five pairs.
+The translation that puts a group's landmarks on given image points, rotation and focal held.
 
-The cold start's rough pose (``cold_start._plane_poses``) decomposes the least-squares
-homography of the five pairs with a fixed focal length: the rotation by Gram-Schmidt,
-the translation from the homography's third column. When the five points are nearly
-collinear in the image or the group is distant, the homography is ill-determined along
-one direction and that decomposition misses the group's OWN detections by tens to
-thousands of pixels (bench rooms, M = 1,000, seed 19: the true hypotheses of frames 3
-and 9 missed theirs by 40-2,000 px and explained 0-6 detections: never ranked high
-enough to be verified). The rotation is usually good enough; the translation that puts
-the five landmarks on their five detections given that rotation and focal length is a
-linear least-squares problem of 10 equations in 3 unknowns (``resolved_translations``),
-and with it the same true hypotheses explain 8-9 detections.
+A linear least-squares problem of 2 k equations in 3 unknowns (``resolved_translations``).
+``plane_pose.ippe_poses`` takes its translations from it (the group put on its
+homography's images). The cold start also re-solves it from the five detections
+themselves when a rough pose misses them: when the five points are nearly collinear in
+the image or the group is distant, the homography is ill-determined along one direction
+(bench rooms, M = 1,000, seed 19: the Gram-Schmidt poses the cold start used before IPPE
+missed the own detections of frames 3 and 9 by 40-2,000 px and explained 0-6 detections;
+re-solved, 8-9).
 """
 
 import numpy as np
