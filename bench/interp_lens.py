@@ -11,7 +11,7 @@ lens (stairs: ``distortion`` none, radial2, fisheye2, fisheye3; wall: none, radi
 radial2), and with the calibration's lens undone and its K given (model calibrated) as
 the reference. Figures: the held-out camera centre's distance to the reference (median,
 p95 in metres), its NEES (3 dof) against the pose covariance, and the refusals.
-Not part of the tests (``test_real_interpolation_fisheye.py`` checks its figures).
+Not part of the tests (``test_real_interpolation_lens.py`` checks its figures).
 """
 
 import argparse
