@@ -10,7 +10,7 @@ leaves ill-determined, and its errors grew fast with a wrong focal length. Measu
 every true hypothesis of bench.anonymous's rooms (scratch scripts outside the tree), the
 frame's true landmarks predicted within 32 px of their detections: M = 1,000, seed 19,
 10.3 of 12 on average against 7.7 at the true focal length, 9.2 against 3.8 at 1.25 x it,
-and within 16 px 9.4 against 4.2; M = 100, seed 21, 10 or more in 93 % of the hypotheses
+and within 16 px 9.4 against 4.2; M = 100, seed 21, 10 or more in 92 % of the hypotheses
 against 82 % (87 % against 78 % at 1.25 x). The rotation itself is not closer (median
 6.8 against 4.6 degrees there): what the ranking and the first matches need is the
 landmarks' predicted pixels.
