@@ -188,6 +188,41 @@ def test_seed_20s_near_misses_are_localized_right(number):
     assert error < 3.0 * bound.position_rms
 
 
+def test_the_extension_takes_a_true_match_predicted_beyond_three_thresholds():
+    """
+    bench.anonymous's room, M = 100, seed 20, frame 37, each true detection left out in turn.
+
+    The pose of the other 11 true matches, its predictions shifted 17 px (beyond the
+    rematch's 3 thresholds of 5 px, within EXTEND_GATE's 4: frame 37's case before the IPPE
+    rough poses, when its 11 right matches predicted the 12th 17 px away), is extended
+    (``_Checker._extended``): the left-out match must come back, right, and the refit
+    explain all 12. At EXTEND_GATE 3 it came back for 1 of the 12.
+    """
+    import dataclasses
+    from uncal_localizer.core.candidate import Intrinsics
+    from uncal_localizer.core.pose import solve_pose
+    positions, index, frame = _seed_20_room_frame(37)
+    check = cold_start._checker(index, frame.pixels, frame.image_size, 5.0, 9,
+                                cold_start.MAX_CLUTTER_SHARE, 1.0, np.random.default_rng(0),
+                                None)
+    true = np.flatnonzero(frame.truth_index >= 0)
+    back = 0
+    for left_out in true:
+        rest = true[true != left_out]
+        pose = solve_pose(positions[frame.truth_index[rest]], frame.pixels[rest], model='free',
+                          image_size=frame.image_size, rng=np.random.default_rng(0))
+        association = np.full(len(frame.pixels), -1)
+        association[rest] = frame.truth_index[rest]
+        k = pose.intrinsics
+        shifted = dataclasses.replace(pose, intrinsics=Intrinsics(k.fx, k.fy, k.u0 + 17.0, k.v0))
+        extended = check._extended(cold_start._Accepted(shifted, association))
+        made = extended.association >= 0
+        assert np.array_equal(extended.association[made], frame.truth_index[made])
+        assert np.all(made[rest])
+        back += int(made[left_out])
+    assert back >= 10
+
+
 def test_a_weak_pose_with_a_shifted_match_gives_way_to_the_true_one():
     """
     M = 1,000, seed 20, frame 39, with a search that completes (30 s budget).
