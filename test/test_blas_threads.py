@@ -120,8 +120,10 @@ def test_the_localizer_executable_runs_one_blas_thread_unless_told(params, tmp_p
         probe.close()
         codes = {name: node.stop() for name, node in nodes.items()}
     print(f'threads: {threads}')
-    assert codes == {'default': 0, 'one': 0, 'user': 0}, {
-        name: node.log() for name, node in nodes.items() if codes[name] != 0}
+    if codes != {'default': 0, 'one': 0, 'user': 0}:
+        # The whole log of each node that did not stop cleanly (an assertion's repr cuts it).
+        pytest.fail(f'exit codes {codes}\n' + '\n'.join(
+            f'--- {name} ---\n{node.log()}' for name, node in nodes.items() if codes[name] != 0))
     assert 'OPENBLAS_NUM_THREADS' not in environ['default']  # not re-executed
     assert environ['user'].get('OPENBLAS_NUM_THREADS') == '2'  # the user's value wins
     assert 'OMP_NUM_THREADS' not in environ['user']
