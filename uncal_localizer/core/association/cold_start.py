@@ -888,8 +888,10 @@ def _generate_chunk(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
     """
     Return (hypotheses looked up, promising parts) of the image groups ``pick``.
 
-    ``tails``: the shell of key distances looked up (``_query_hypotheses``); ``table``:
-    the pixels' ``_detection_table`` at the ``coarse`` gate (built when None).
+    ``coarse``: the rough support's gate (localize_anonymous passes RANK_GATE_SHARE of the
+    diagonal for 6-DOF, COARSE_GATE_SHARE for planar motion); ``tails``: the shell of key
+    distances looked up (``_query_hypotheses``); ``table``: the pixels'
+    ``_detection_table`` at that gate (built when None).
 
     Lookup, rough pose, the mount's test (planar motion), rough support, and near a
     fronto-parallel view (where Zhang's focal is ill-determined) the hypotheses a few
