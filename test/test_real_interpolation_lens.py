@@ -57,3 +57,33 @@ def test_the_barrel_pinhole_station_is_found_with_radial2():
     assert first.median() > 2.0 * radial.median()
     assert none.median() > 30.0 * radial.median()
     assert np.median(list(radial.nees.values())) < 3.0
+
+
+def _free(name: str, distortion: str):
+    case = interp_lens.CASES[name]
+    if not (case.folder / 'bag').is_dir():
+        pytest.skip(f'{case.folder} is absent')
+    views, _ = interp_lens.read_sequence(case.folder)
+    plan = interp_lens.stations(views, case.window, case.step, case.every)
+    return len(plan), interp_lens.held_out(views, plan, distortion, 'free', case)
+
+
+def test_free_internals_before_the_wall_are_refused_and_honest_on_the_stairs():
+    """
+    A station with its own free internals: refused before a wall, honest off one.
+
+    darien_wall's three tags lie on one plane (thickness 0.0014-0.0025 of their extent):
+    before MIN_FREE_THICKNESS, ``radial2`` gave 6 of 13 stations at 0.54 / 5.2 m (median
+    / p95) with a camera-centre NEES median of 5.3 (up to 25). Now each of them is
+    refused as a plane, or by triangulate on its known stations, as before. The stairs'
+    3-D layouts keep most of their stations (``fisheye2``: 17 of 35 at 4.0 / 19.5 mm,
+    NEES median 2.24; the thin ones, which gave up to 41 mm, are refused).
+    """
+    stations, wall = _free('wall', 'radial2')
+    assert stations == 13 and not wall.errors
+    planes = [why for why in wall.refused.values() if 'nearly on one plane' in why]
+    assert len(planes) >= 6, wall.refused
+    stations, stairs = _free('stairs', 'fisheye2')
+    assert len(stairs.errors) >= 15
+    assert stairs.median() < 0.006 and stairs.p95() < 0.025
+    assert np.median(list(stairs.nees.values())) < 4.0

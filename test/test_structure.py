@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from uncal_localizer.core.candidate import Candidate, Intrinsics
+from uncal_localizer.core.errors import DegenerateConfigurationError
 from uncal_localizer.core.structure import (InsufficientConstraintsError, interpolate_pose,
                                             Observations, triangulate, TwoViewAmbiguityError,
                                             View)
@@ -169,3 +170,48 @@ def test_interpolation_refused(model, n_views, n_points, error):
     _, known, unknown, _ = _interpolation_case(50, n_views, n_points, model == 'shared')
     with pytest.raises(error):
         interpolate_pose(known, unknown, model=model)
+
+
+def _flat_case(seed: int, thickness: float, shared: bool):
+    """Return 5 known stations and a sixth before a 2 m square of 16 points ``thickness`` deep."""
+    rng = np.random.default_rng(seed)
+    points = rng.uniform(-1.0, 1.0, (16, 3)) * [1.0, 1.0, thickness]
+    views = []
+    for index in range(6):
+        direction = rng.standard_normal(3)
+        direction[2] = abs(direction[2]) + 1.0
+        centre = direction / np.linalg.norm(direction) * rng.uniform(4.0, 6.0)
+        rotation = look_at(centre, rng.uniform(-0.3, 0.3, 3), roll=rng.uniform(-3.0, 3.0))
+        translation = -rotation @ centre
+        k = Intrinsics(800.0, 780.0, 320.0, 240.0) if shared else Intrinsics(
+            *rng.uniform([650, 650, 290, 210], [950, 950, 350, 270]))
+        cam = points @ rotation.T + translation
+        pixels = np.column_stack((k.fx * cam[:, 0] / cam[:, 2] + k.u0,
+                                  k.fy * cam[:, 1] / cam[:, 2] + k.v0))
+        views.append(View(rotation, translation, np.arange(16),
+                          pixels + 0.5 * rng.standard_normal(pixels.shape)))
+    last = views[-1]
+    return views[:-1], Observations(last.ids, last.pixels), -last.rotation.T @ last.translation
+
+
+def test_free_internals_of_a_station_before_a_plane_are_refused():
+    """
+    A station of free internals seeing a (nearly) flat layout is refused, not overconfident.
+
+    One view of a plane leaves two of its internals undetermined: 5 mm deep on 2 m the old
+    code fitted them from the depth noise and gave a camera centre 0.3-1.5 m off with a
+    covariance it understated (MIN_FREE_THICKNESS). The refusal names the way out: one
+    camera for every station (model shared) is determined there, and a layout 0.4 m deep
+    is not refused (its covariance covers its error).
+    """
+    for seed in range(3):
+        known, unknown, _ = _flat_case(seed, 0.005, shared=False)
+        with pytest.raises(DegenerateConfigurationError, match="nearly on one plane.*'shared'"):
+            interpolate_pose(known, unknown, model='free')
+        known, unknown, centre = _flat_case(seed, 0.005, shared=True)
+        found = interpolate_pose(known, unknown, model='shared')
+        assert np.linalg.norm(found.camera_position - centre) < 0.05
+        known, unknown, centre = _flat_case(seed, 0.4, shared=False)
+        found = interpolate_pose(known, unknown, model='free')
+        error = found.camera_position - centre
+        assert error @ np.linalg.solve(found.covariance[:3, :3], error) < 16.3  # chi2_3 0.999

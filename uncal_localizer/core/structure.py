@@ -71,6 +71,7 @@ from .errors import (ConvergenceError, DegenerateConfigurationError, DuplicateId
 from .pose import solve_pose
 from .refine import robust_weights
 from .rotations import angle_between, exp_so3, is_rotation
+from .validation import thinness_without
 
 STRUCTURE_MODELS = ('free', 'shared', 'calibrated')
 # Lenses ``triangulate`` estimates: plumb_bob (radial1 / radial2, core.cameras.radial) and the
@@ -94,6 +95,15 @@ ALTERNATIONS = 30
 MIN_POINTS_PER_VIEW = 3
 # Rays the fallback pose start of a station through a wide lens uses: within 80 degrees.
 MAX_START_TAN = float(np.tan(np.radians(80.0)))
+# Thinnest layout (smallest / largest singular value of the centred points, the two most
+# out-of-plane left out: validation.thinness_without) whose landmarks fix the free
+# internals of a station of unknown pose (interpolate_pose). One view of a plane leaves
+# two of them undetermined; near one the fit trades them for depth and its linearised
+# covariance understates the error. Pinhole scenes, cubes squashed to a thickness of about
+# 0.028 / 0.024 / 0.008 (100 / 40 / 40 seeded scenes): camera-centre NEES mean 3.5 / 4.7 /
+# 10.9 on 3 dof; darien_wall (0.0014-0.0025; 0.020 fitted without its lens): NEES median
+# 5.3, up to 25.
+MIN_FREE_THICKNESS = 0.03
 
 
 class StructureError(LocalizationError):
@@ -1241,6 +1251,25 @@ def _interpolation_counts(model: str, n_views: int, n_points: int,
             'one more point each two')
 
 
+def _check_free_layout(points: np.ndarray) -> None:
+    """
+    Refuse a station of unknown pose and free internals whose landmarks are (nearly) a plane.
+
+    Its thickness leaves out the two landmarks farthest off the plane (one for five
+    landmarks, as four must remain): one or two off a plane fix the internals with no
+    redundancy, so the covariance cannot show how weakly (darien_stairs' held-out station
+    340: 0.12 with all its 8 landmarks, 0.0097 without two, NEES 11.3 on 3 dof).
+    """
+    thickness = float(np.sqrt(thinness_without(points, min(2, len(points) - 4))))
+    if thickness < MIN_FREE_THICKNESS:
+        raise DegenerateConfigurationError(
+            f'the unknown station sees its landmarks nearly on one plane (thickness '
+            f'{thickness:.2g} of their extent, below {MIN_FREE_THICKNESS:g} without the two '
+            'farthest off it: MIN_FREE_THICKNESS): its own free internals are not determined '
+            "by them, and its pose would trade them for depth; use model='shared' (one camera "
+            "for every station) or 'calibrated' (internals known)")
+
+
 def interpolate_pose(views_known: Sequence[View], view_unknown: Observations, *,
                      model: str = 'free',
                      intrinsics: Optional[Union[Intrinsics, Sequence[Intrinsics]]] = None,
@@ -1268,9 +1297,10 @@ def interpolate_pose(views_known: Sequence[View], view_unknown: Observations, *,
     the pose covariance is marginalised over them too. Raises TwoViewAmbiguityError /
     InsufficientConstraintsError when the counts fail (see the module docstring; with
     'free' a lens of t coefficients makes the unknown station need ceil((10 + t) / 2)
-    points), LocalizationError for an unknown distortion or one to estimate with
-    'calibrated', and NotConvergedError when no start's fit met its convergence test at a
-    finite cost.
+    points), DegenerateConfigurationError with 'free' when the unknown station's landmarks
+    are too thin a layout to fix its own internals (MIN_FREE_THICKNESS), LocalizationError
+    for an unknown distortion or one to estimate with 'calibrated', and NotConvergedError
+    when no start's fit met its convergence test at a finite cost.
     """
     if model not in STRUCTURE_MODELS:
         raise LocalizationError(f'unknown model {model!r}; use one of {STRUCTURE_MODELS}')
@@ -1299,6 +1329,8 @@ def interpolate_pose(views_known: Sequence[View], view_unknown: Observations, *,
     usable = np.array([i in base.positions for i in ids.tolist()])
     _interpolation_counts(model, n_views, n_all, int(np.count_nonzero(usable)), obs, terms)
     pts = np.array([base.positions[i] for i in ids[usable].tolist()])
+    if model == 'free':
+        _check_free_layout(pts)
     rows = [_row_of(k, lens, terms) for k in base.intrinsics if k is not None]
     shared_k = rows[0] if model != 'free' else None
     if model == 'calibrated':
