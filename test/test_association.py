@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from uncal_localizer.core.association import anonymous_mask, build_index, localize_anonymous
-from uncal_localizer.core.association import cold_start
+from uncal_localizer.core.association import cold_start, lookup
 from uncal_localizer.core.association.five_point import (all_orders, features, hull_orders,
                                                          invariants, log_jacobian,
                                                          neighbour_groups, ordered_groups,
@@ -395,8 +395,8 @@ def test_hypotheses_of_all_image_groups_are_ranked_together():
     frame = anonymous_frame(np.random.default_rng(11), positions)
     width, height = frame.image_size
     diagonal = math.hypot(width, height)
-    keys = cold_start._image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
-                                  cold_start.DEFAULT_RADIUS, 1.0)
+    keys = lookup.image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
+                             lookup.DEFAULT_RADIUS, 1.0)
     assert len(keys.reach) > 2 * cold_start.CHUNK_KEYS
     pool = cold_start._generate(index, frame.pixels, keys, None, 9,
                                 (width / 2, height / 2), diagonal,
@@ -418,13 +418,13 @@ def test_an_obliquely_seen_group_is_still_looked_up():
     seen = set(frame.truth_index[frame.truth_index >= 0].tolist())
     stored = [g for g, members in enumerate(index.groups) if set(members.tolist()) <= seen]
     assert len(stored) == 1
-    keys = cold_start._image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
-                                  cold_start.DEFAULT_RADIUS, 1.0)
+    keys = lookup.image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
+                             lookup.DEFAULT_RADIUS, 1.0)
     mapped = frame.truth_index[keys.rows]
     mine = [u for u in range(len(keys.reach))
             if set(mapped[keys.orders[u, 0]].tolist()) == set(index.groups[stored[0]].tolist())]
     assert len(mine) == 1 and keys.reach[mine[0]] > 1.6
-    source, groups = cold_start._query_hypotheses(index, keys, np.array(mine))
+    source, groups = lookup.query_hypotheses(index, keys, np.array(mine))
     assert len(groups) < 200  # the ellipsoid, not its longest axis, sets the cost
     true = np.all(mapped[source] == index.groups[groups], axis=1)
     assert np.array_equal(np.unique(groups[true]), stored)
@@ -438,9 +438,9 @@ def test_a_strong_pose_ends_the_generation_and_a_twin_is_still_found():
     positions = room_map(rng, 100)
     index = build_index(np.arange(100), positions)
     frame = anonymous_frame(np.random.default_rng(11), positions, sigma_px=0.5)
-    keys = cold_start._image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
-                                  cold_start.DEFAULT_RADIUS, 0.5)
-    every = len(cold_start._query_hypotheses(index, keys, np.arange(len(keys.reach)))[1])
+    keys = lookup.image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
+                             lookup.DEFAULT_RADIUS, 0.5)
+    every = len(lookup.query_hypotheses(index, keys, np.arange(len(keys.reach)))[1])
     result = localize_anonymous(index, frame.pixels, frame.image_size, sigma_px=0.5,
                                 time_budget_s=30.0)
     assert result.status == 'localized'
@@ -452,9 +452,9 @@ def test_a_strong_pose_ends_the_generation_and_a_twin_is_still_found():
     positions = np.vstack((half, half * [-1.0, -1.0, 1.0] + [lx, ly, 0.0]))
     index = build_index(np.arange(100), positions)
     frame = anonymous_frame(np.random.default_rng(5), positions, clutter=0.0, sigma_px=0.3)
-    keys = cold_start._image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
-                                  cold_start.DEFAULT_RADIUS, 0.3)
-    every = len(cold_start._query_hypotheses(index, keys, np.arange(len(keys.reach)))[1])
+    keys = lookup.image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
+                             lookup.DEFAULT_RADIUS, 0.3)
+    every = len(lookup.query_hypotheses(index, keys, np.arange(len(keys.reach)))[1])
     result = localize_anonymous(index, frame.pixels, frame.image_size, sigma_px=0.3,
                                 time_budget_s=30.0)
     assert result.status == 'ambiguous' and result.stats.hypotheses < every
@@ -467,8 +467,8 @@ def test_the_rough_pose_uses_all_five_pairs():
     index, frame = _bench_room_frame(16)
     width, height = frame.image_size
     diagonal = math.hypot(width, height)
-    keys = cold_start._image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
-                                  cold_start.DEFAULT_RADIUS, 1.0)
+    keys = lookup.image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
+                             lookup.DEFAULT_RADIUS, 1.0)
     pool = cold_start._generate(index, frame.pixels, keys, None, 9,
                                 (width / 2, height / 2), diagonal,
                                 cold_start.COARSE_GATE_SHARE * diagonal,
@@ -522,15 +522,15 @@ def test_the_wider_image_ring_holds_a_group_the_nearest_neighbours_miss():
                 for u in range(len(keys.reach))]
         return [u for u, s in enumerate(sets) if s == stored[0]]
 
-    args = (frame.pixels, cold_start.IMAGE_NEIGHBOURS, cold_start.DEFAULT_RADIUS, 1.0)
-    assert not holds(cold_start._image_keys(*args))
-    wider = cold_start._image_keys(*args, ring_neighbours=cold_start.IMAGE_RING_NEIGHBOURS)
+    args = (frame.pixels, cold_start.IMAGE_NEIGHBOURS, lookup.DEFAULT_RADIUS, 1.0)
+    assert not holds(lookup.image_keys(*args))
+    wider = lookup.image_keys(*args, ring_neighbours=cold_start.IMAGE_RING_NEIGHBOURS)
     found = holds(wider)
     assert len(found) == 1
     # After the nearest groups of its hull size (hull sizes come first: triangles, the
     # best yield of true hypotheses per stored key hit, before quadrilaterals, pentagons).
     hull = wider.hulls[found[0]]
-    nearest = cold_start._image_keys(*args)
+    nearest = lookup.image_keys(*args)
     assert np.all(wider.hulls[:found[0]] <= hull)
     assert np.count_nonzero(wider.hulls[:found[0]] == hull) >= np.count_nonzero(
         nearest.hulls == hull)
@@ -570,12 +570,12 @@ def test_the_inner_shell_of_key_distances_holds_the_true_hypotheses_among_few():
     # The staged lookup: the shells of LOOKUP_STAGES split the full gate's hypotheses
     # exactly, and the innermost holds a true hypothesis with a minority of all hits.
     index, frame = _bench_room_frame(2)
-    keys = cold_start._image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
-                                  cold_start.DEFAULT_RADIUS, 1.0)
+    keys = lookup.image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
+                             lookup.DEFAULT_RADIUS, 1.0)
     pick = np.arange(len(keys.reach))
-    every = cold_start._query_hypotheses(index, keys, pick)
+    every = lookup.query_hypotheses(index, keys, pick)
     bounds = (None,) + cold_start.LOOKUP_STAGES
-    shells = [cold_start._query_hypotheses(index, keys, pick, (lower, upper))
+    shells = [lookup.query_hypotheses(index, keys, pick, (lower, upper))
               for lower, upper in zip(bounds[:-1], bounds[1:])]
     assert sum(len(s[1]) for s in shells) == len(every[1])
     inner_rows, inner_groups = shells[0]

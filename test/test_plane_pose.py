@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from uncal_localizer.core.association import build_index, cold_start
+from uncal_localizer.core.association import build_index, cold_start, lookup
 from uncal_localizer.core.association.plane_pose import ippe_poses
 from uncal_localizer.core.association.scenes import anonymous_frame, room_map
 from uncal_localizer.core.rotations import exp_so3
@@ -84,10 +84,10 @@ def test_the_true_hypotheses_rough_poses_predict_their_frames_landmarks():
         pixels, truth = frame.pixels, frame.truth_index
         size = frame.image_size
         centre, diagonal = (0.5 * size[0], 0.5 * size[1]), float(np.hypot(*size))
-        keys = cold_start._image_keys(pixels, cold_start.IMAGE_NEIGHBOURS,
-                                      cold_start.DEFAULT_RADIUS, 1.0,
-                                      cold_start.IMAGE_RING_NEIGHBOURS)
-        source, groups = cold_start._query_hypotheses(index, keys, np.arange(len(keys.reach)))
+        keys = lookup.image_keys(pixels, cold_start.IMAGE_NEIGHBOURS,
+                                 lookup.DEFAULT_RADIUS, 1.0,
+                                 cold_start.IMAGE_RING_NEIGHBOURS)
+        source, groups = lookup.query_hypotheses(index, keys, np.arange(len(keys.reach)))
         true = np.all(truth[keys.rows[source]] == index.groups[groups], axis=1)
         source, groups = source[true], groups[true]
         hc, solvable, _ = cold_start._homographies(index, pixels, keys.rows, source, groups,

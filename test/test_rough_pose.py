@@ -5,7 +5,7 @@ import math
 import numpy as np
 from scipy.spatial import cKDTree
 
-from uncal_localizer.core.association import build_index, cold_start
+from uncal_localizer.core.association import build_index, cold_start, lookup
 from uncal_localizer.core.association.rough_pose import resolved_translations
 from uncal_localizer.core.association.scenes import anonymous_frame, ROOM, room_map
 from uncal_localizer.core.candidate import Candidate, Intrinsics
@@ -50,10 +50,10 @@ def _pooled_true(index, frame) -> tuple:
     """Return (support, error of the pose verified from it) of the pooled true hypotheses."""
     width, height = frame.image_size
     diagonal = math.hypot(width, height)
-    keys = cold_start._image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
-                                  cold_start.DEFAULT_RADIUS, 1.0,
-                                  cold_start.IMAGE_RING_NEIGHBOURS)
-    rows, groups = cold_start._query_hypotheses(index, keys, np.arange(len(keys.reach)))
+    keys = lookup.image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
+                             lookup.DEFAULT_RADIUS, 1.0,
+                             cold_start.IMAGE_RING_NEIGHBOURS)
+    rows, groups = lookup.query_hypotheses(index, keys, np.arange(len(keys.reach)))
     true_rows = rows[np.all(frame.truth_index[keys.rows[rows]] == index.groups[groups],
                             axis=1)]
     assert len(true_rows)
