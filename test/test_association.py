@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from uncal_localizer.core.association import anonymous_mask, build_index, localize_anonymous
-from uncal_localizer.core.association import cold_start, lookup
+from uncal_localizer.core.association import cold_start, lookup, search
 from uncal_localizer.core.association.five_point import (all_orders, features, hull_orders,
                                                          invariants, log_jacobian,
                                                          neighbour_groups, ordered_groups,
@@ -215,7 +215,7 @@ def test_the_extension_takes_a_true_match_predicted_beyond_three_thresholds():
         association[rest] = frame.truth_index[rest]
         k = pose.intrinsics
         shifted = dataclasses.replace(pose, intrinsics=Intrinsics(k.fx, k.fy, k.u0 + 17.0, k.v0))
-        extended = check._extended(cold_start._Accepted(shifted, association))
+        extended = check._extended(search.Accepted(shifted, association))
         made = extended.association >= 0
         assert np.array_equal(extended.association[made], frame.truth_index[made])
         assert np.all(made[rest])
@@ -252,8 +252,8 @@ def test_a_suspect_6dof_pose_is_not_published_a_planar_one_is(monkeypatch):
     Every 6-DOF pose is then suspect: none is published, not even the true one of frame
     37. Planar poses are exempt (their fit has fewer unknowns).
     """
-    from uncal_localizer.core.association import cold_start
-    monkeypatch.setattr(cold_start, 'SUSPECT_TAIL', 0.999)
+    from uncal_localizer.core.association import verification
+    monkeypatch.setattr(verification, 'SUSPECT_TAIL', 0.999)
     _, index, frame = _seed_20_room_frame(37)
     result = localize_anonymous(index, frame.pixels, frame.image_size,
                                 rng=np.random.default_rng(37), time_budget_s=1.0,
@@ -364,7 +364,7 @@ def test_coarse_guided_matching_keeps_mutual_nearest_pairs():
     # within a 32 px gate neither pair is unique, but each pair is mutually nearest.
     from scipy.spatial import cKDTree
 
-    from uncal_localizer.core.association.cold_start import _guided
+    from uncal_localizer.core.association.verification import _guided
     from uncal_localizer.core.candidate import Candidate, Intrinsics
     camera = Candidate(np.eye(3), np.zeros(3), Intrinsics(500.0, 500.0, 320.0, 240.0))
     positions = np.array([[0.0, 0.0, 5.0], [12.0 / 100.0, 0.0, 5.0], [0.0, 3.0, 5.0]])
@@ -499,7 +499,7 @@ def test_a_weak_pose_is_not_published_when_a_limit_cut_the_search():
     done = localize_anonymous(index, frame.pixels, frame.image_size, sigma_px=0.5,
                               min_inliers=11, time_budget_s=60.0, max_hypotheses=10 ** 6)
     assert done.status == 'localized'
-    assert np.count_nonzero(done.association >= 0) < 11 + cold_start.EARLY_EXIT_MARGIN
+    assert np.count_nonzero(done.association >= 0) < 11 + search.EARLY_EXIT_MARGIN
     assert np.linalg.norm(done.pose.camera_position - frame.camera.camera_position) < 0.05
     tried = done.stats.tried
     cut = localize_anonymous(index, frame.pixels, frame.image_size, sigma_px=0.5,

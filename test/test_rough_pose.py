@@ -5,7 +5,7 @@ import math
 import numpy as np
 from scipy.spatial import cKDTree
 
-from uncal_localizer.core.association import build_index, cold_start, lookup
+from uncal_localizer.core.association import build_index, cold_start, lookup, verification
 from uncal_localizer.core.association.rough_pose import resolved_translations
 from uncal_localizer.core.association.scenes import anonymous_frame, ROOM, room_map
 from uncal_localizer.core.candidate import Candidate, Intrinsics
@@ -66,11 +66,11 @@ def _pooled_true(index, frame) -> tuple:
     true = np.flatnonzero(np.all(frame.truth_index[keys.rows[source]]
                                  == index.groups[pooled], axis=1))
     # The verification of the bench (min_inliers 9, 30 % clutter: 10 of 16 needed).
-    check = cold_start._Checker(index, frame.pixels, cKDTree(frame.pixels), (width, height),
-                                (width / 2, height / 2), diagonal,
-                                cold_start.COARSE_GATE_SHARE * diagonal, 5.0,
-                                max(9, math.ceil(0.6 * len(frame.pixels) - 1e-9)), 1.0,
-                                np.random.default_rng(0))
+    check = verification.Checker(index, frame.pixels, cKDTree(frame.pixels), (width, height),
+                                 (width / 2, height / 2), diagonal,
+                                 cold_start.COARSE_GATE_SHARE * diagonal, 5.0,
+                                 max(9, math.ceil(0.6 * len(frame.pixels) - 1e-9)), 1.0,
+                                 np.random.default_rng(0))
     errors = []
     for row in true:
         accepted = check.verify(Candidate(rotation[row], translation[row], Intrinsics(

@@ -7,7 +7,7 @@ up in the index (``index``); each hit is a hypothesis "these 5 detections image 
 coplanar landmarks"; the lookup passes over all image groups once per shell of key
 distances (LOOKUP_STAGES, inner first). The hypotheses (as many as GENERATION_SHARE of
 the budget allows) are ranked together by the rough support of step 3 and verified
-best-first, interleaved with their generation (``_Search``):
+best-first, interleaved with their generation (``Search``):
 
 1. the least-squares homography of the 5 pairs (2 spare equations);
 2. with square pixels and the principal point at the image centre, the homography gives
@@ -33,14 +33,11 @@ associate the detections differently and explain about as many of them, the answ
 Planar motion (the mount known): the pair search of ``planar`` runs first (two detections
 imaging two nearby landmarks fix x, y, yaw and f; no complete stored group is needed),
 its hypotheses ranked by rough support at finer gates (PAIR_RANK_GATES) and verified by
-the same ``_Checker``; the five-point search above gets the time it leaves. The
+the same ``verification.Checker``; the five-point search above gets the time it leaves. The
 verification's rounds before the final fit need min_inliers only (not
-MAX_CLUTTER_SHARE's bar), and the final pose is extended (``_Checker._extended``) before
+MAX_CLUTTER_SHARE's bar), and the final pose is extended (``Checker._extended``) before
 it is tested. Under both motions the wide rematch falls back to mutual nearest pairs
 (MUTUAL_GATE).
-MIN_OFF_PLANE holds under planar motion too: with it relaxed to 0 (the mount fixes the
-one-parameter family of one plane) 2 of the 3 poses it newly accepted had a wrong match
-(bench rooms, seeds 19-21, M = 100 and 1,000, 3 s budget).
 """
 
 from dataclasses import dataclass
@@ -50,22 +47,21 @@ from typing import List, Optional
 
 import numpy as np
 from scipy.spatial import cKDTree
-from scipy.stats import chi2
 
 from .index import InvariantIndex, NEARBY_LANDMARKS
-from .lookup import chi2_gate, DEFAULT_RADIUS, image_keys, ImageKeys, LOOKUP_TAIL, query_hypotheses
+from .lookup import DEFAULT_RADIUS, image_keys, ImageKeys, LOOKUP_TAIL, query_hypotheses
 from .planar import image_pairs, landmark_pairs, pair_hypotheses, refine_roots
 from .plane_pose import ippe_poses
 from .rough_pose import own_errors, resolved_translations
+from .search import (Accepted, AMBIGUITY_SLACK, distinct, EARLY_EXIT_MARGIN, join,
+                     PLANAR_EARLY_EXIT_MARGIN, Pool, RIVAL_SUPPORT_SLACK, Search, TIME_MARGIN,
+                     VERIFY_PER_CHUNK)
 from .squares import (image_squares, map_squares, ORDERS, square_hypotheses,
                       twin_motions)
-from ..cameras import make_camera_model
+from .verification import Checker, FIRST_FIT_SLACK
 from ..candidate import Candidate, Intrinsics
-from ..errors import LocalizationError
-from ..pose import PoseEstimate, solve_pose
-from ..refine import refine
+from ..pose import PoseEstimate
 
-MAX_ASPECT_ERROR = 0.2  # |fy / fx - 1| (issue 19's gate)
 COARSE_GATE_SHARE = 0.04  # of the image diagonal: the homography pose is rough
 # Of the image diagonal: the gate of the five-point hypotheses' rough support (6-DOF; the
 # first guided matches keep COARSE_GATE_SHARE, as does planar motion, whose pair search
@@ -97,51 +93,12 @@ IMAGE_NEIGHBOURS = 7  # an image group: a detection and 4 of its nearest neighbo
 # within the chi^2 median, quadrilaterals 0.2-0.4, pentagons 0.05-0.2; the hits to the
 # first true image group, median over frames, 8,000 in the old order, 1,800-2,800).
 IMAGE_RING_NEIGHBOURS = 8
-AMBIGUITY_SLACK = 1
-# Free internals need depth: with fewer matched landmarks off the plane holding most of
-# them, a wrong association still fits (bench rooms: fx 1040 for a true 460 px, 3.4 m off).
-MIN_OFF_PLANE = 3
-REMATCH_GATES = (3.0, 1.0, 1.0)  # x inlier_threshold_px: the rematch rounds
-# A rematch round wider than this (x inlier_threshold_px) whose unique matches are fewer
-# than the round's bar matches mutual nearest pairs instead. In a dense view two true
-# landmarks often project within the wide round's 3 thresholds of each other and the
-# unique rule drops both (bench rooms, M = 1,000, planar motion, seed 21: 6 of 12 true
-# matches of a rough pose 2 px off dropped, the frame refused; 6-DOF, seed 19, frames 5
-# and 12: 8 and 9 of 11-12 true matches kept from the TRUE camera, refused, while the
-# rounds at the inlier threshold then found 10 unique ones). Mutual matching in every
-# wide round also took a clutter detection next to a true one in a frame the unique rule
-# localized right (planar, seed 19, M = 1,000): hence only as the fallback. The rounds at
-# the inlier threshold keep the unique rule, and the final fit its tests.
-MUTUAL_GATE = 1.0
-# x inlier_threshold_px: the accepted pose's last rematch (``_extended``). 4, not 3: a
-# pose of 11 right matches (bench room, M = 100, seed 20, frame 37) predicted the 12th
-# landmark 17 px from its detection (the next detection 51 px away) and was published
-# 0.14 m off, 3.9 x the error bound; with it the pose is within the bound. Seeds 19-21 at
-# M = 100 and 19-20 at M = 1,000 are otherwise unchanged.
-EXTEND_GATE = 4.0
-# ``_Checker._unless_repaired``: the least contested matches it refits (the free camera's
-# 10 unknowns and two spare equations; frame 39 of seed 20, M = 1,000, keeps 7 of 10, the
-# wrong one third most contested), then its rematch rounds (x the inlier threshold).
-REPAIR_KEEP = 7
-REPAIR_GATES = (3.0, 1.0)
-REPAIR_MODELS = ('free', 'free')
-# The camera models of the first fit and of the fit after each rematch. The first matches
-# lie mostly on the group's plane, where free internals leave a one-parameter family of
-# poses (the fit slid 1-4 m along it and never met the landmarks off the plane): square
-# pixels and the principal point at the centre, as the rough pose, fix it until the wide
-# rematch has found those landmarks.
-REMATCH_MODELS = ('focal', 'focal', 'free', 'free')
 # Focal lengths (x image diagonal) tried for the rough pose when Zhang's explains too few.
 FOCAL_SHARES = (0.4, 0.6, 0.9, 1.4)
 # Focal lengths (x image diagonal) tried on every hypothesis that passes the screen: a
 # geometric grid, sqrt(2) apart (within 19 % of any focal length in 0.3..2.3 diagonals;
 # the first fit, with square pixels and a centred principal point, corrects the rest).
 FOCAL_GRID = tuple(0.35 * 2.0 ** (k / 2.0) for k in range(6))
-# The first fit may start from this many matches fewer than min_inliers: the wide
-# rematch of REMATCH_GATES finds the rest (the final pose still needs min_inliers).
-FIRST_FIT_SLACK = 2
-MIN_FIT_MATCHES = 6  # the free camera's 10 unknowns need 5 landmarks; one spare
-QUICK_ITERATIONS = 15
 # Planar motion: how far a rough pose's axes (world z components) and height (share of
 # its distance to the group) may stray from the mount's.
 PLANAR_AXIS_TOLERANCE = 0.3
@@ -161,27 +118,6 @@ PAIR_SCREEN_ITERATIONS = 1
 # M = 1,000, 40 frames: the best true pair hypothesis ranked first in every frame, tied
 # with at most 6 others; at the coarse gate up to 175 false ones ranked above or level).
 PAIR_RANK_GATES = (0.5, 0.25)
-# After a pose is accepted, hypotheses of rough support at least its own minus this are
-# still verified (a symmetric twin's rough support is as high).
-RIVAL_SUPPORT_SLACK = 2
-# While image groups are still being generated, this many of the best unverified
-# hypotheses are verified after each chunk; a pose explaining min_inliers +
-# EARLY_EXIT_MARGIN detections ends the generation (``_Search``). Wrong poses that pass
-# the verification explain few detections beyond min_inliers (bench pools: 9 or 10 of
-# 16, true ones 11-12): they never end it, and are not published when a limit cut the
-# search short.
-VERIFY_PER_CHUNK = 8
-# No chunk or verification starts unless TIME_MARGIN x the longest one so far still fits
-# in the budget: on this shared machine one operation can take twice its usual time.
-TIME_MARGIN = 1.5
-EARLY_EXIT_MARGIN = 2
-# Planar motion ends it one detection later: a wrong pose explaining 11 (seed 20, M = 100,
-# frame 25: a clutter detection matched to a landmark whose detection lay 75 px away,
-# absorbed by the free internals, 0.21 m off with a 0.02 m std) ended the search before
-# the true pose explaining 12 made it ambiguous. A search the budget cuts still publishes
-# from EARLY_EXIT_MARGIN (``localize_anonymous``): at M = 1,000 refusing those cost 10 of
-# 120 true poses (seeds 20-22).
-PLANAR_EARLY_EXIT_MARGIN = 3
 # The rough support is screened with the group's SCREEN_LANDMARKS nearest landmarks, at
 # SCREEN_SLACK detections below the full count's bar (bench rooms: a true hypothesis keeps
 # 9-13 of its 11-15 there; 5 % of all hypotheses pass).
@@ -199,23 +135,6 @@ SCREEN_SLACK = 1
 RESOLVED_OWN_GATE = 0.25
 RESOLVED_MARGIN = 1
 FOCAL_SLACK = 3  # hypotheses this many detections short with Zhang's focal try FOCAL_SHARES
-# The final fit's chi^2 (sum of squared pixel errors / sigma^2, 2k - 10 dof) must not lie
-# in this upper tail: one wrong match absorbed by the free internals shows up there
-# (bench rooms: 2.2 px RMS at sigma 0.5 px, 0.9 m off).
-CHI2_TAIL = 1e-4
-# A 6-DOF pose whose chi^2 lies in this upper tail neither ends the search nor sets its bar
-# (``_Search``), and is not published (``localize_anonymous``) unless its least contested
-# matches lead to a pose that is not (``_Checker._unless_repaired``): two wrong matches among 11
-# absorbed by the free internals leave no one match that the others fail to predict
-# (bench rooms, M = 100, seed 20, frame 15: 0.46 m off, 6.6 x the error bound, 1.69 px
-# RMS, chi^2 31.2 on 12 dof, upper tail 1.8e-3; the largest leave-one-out drop 11.2
-# sigma^2, the wrong pair's leave-two-out drop 17.9, third of 55 pairs). True poses fall
-# in the tail as often as its share (bench rooms, seeds 19-21 M = 100 and 19-20 M =
-# 1,000: 2 of 190, at 5.7e-3 and 6.0e-3); a live track refused so starts a frame later.
-SUSPECT_TAIL = 0.01
-# A match whose deletion lowers the final fit's residual sum by more than chi2(2)'s point
-# at this tail over the number of matches is dropped (``_Checker._without_misfits``).
-MISFIT_TAIL = 0.01
 # Square markers (``squares``): the rough support of their hypotheses counts the detections
 # near the projections of the marker's SQUARE_NEARBY nearest landmarks.
 SQUARE_NEARBY = 48
@@ -262,17 +181,6 @@ class ColdStartResult:
     def ambiguous(self) -> bool:
         """Return whether two distinct poses explained the pixels about equally well."""
         return self.status == 'ambiguous'
-
-
-@dataclass
-class _Accepted:
-    pose: PoseEstimate
-    association: np.ndarray  # (n,) map index or -1
-    twin: bool = False  # a twin pose explains as many (``twin_motions``, ``_square_search``)
-
-    @property
-    def support(self) -> int:
-        return int(np.count_nonzero(self.association >= 0))
 
 
 def _five_point_homographies(source: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -481,96 +389,6 @@ def _detection_table(pixels: np.ndarray, gate: float, centre: tuple) -> np.ndarr
     return table
 
 
-def _in_front(candidate: Candidate, positions: np.ndarray) -> tuple:
-    """Return (pinhole projections (k, 2), map indices (k,)) of the landmarks in front."""
-    cam = positions @ candidate.rotation.T + candidate.translation
-    front = cam[:, 2] > 1e-9
-    if not front.any():
-        return np.zeros((0, 2)), np.zeros(0, np.int64)
-    k = candidate.intrinsics
-    with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
-        proj = np.column_stack((k.fx * cam[front, 0] / cam[front, 2] + k.u0,
-                                k.fy * cam[front, 1] / cam[front, 2] + k.v0))
-    return proj, np.flatnonzero(front)
-
-
-def _guided(candidate: Candidate, positions: np.ndarray, pixels: np.ndarray, gate: float,
-            tree: cKDTree, mutual: bool = False) -> np.ndarray:
-    """
-    Return (n,) map index per detection, or -1: the one landmark within ``gate``, unique.
-
-    ``mutual``: instead, a detection and a landmark that are each other's nearest within
-    ``gate`` (for the rough pose's coarse gate: at M = 1,000 a rough pose projects many
-    landmarks close together, and uniqueness within 32 px left 4-7 of 12 true matches).
-    """
-    association = np.full(len(pixels), -1, dtype=np.int64)
-    proj, landmark = _in_front(candidate, positions)
-    if not len(landmark):
-        return association
-    # Only landmarks projected within ``gate`` of the detections' bounding box can match
-    # (at M = 1,000 a few dozen of the landmarks in front: the trees stay small).
-    low, high = pixels.min(axis=0) - gate, pixels.max(axis=0) + gate
-    with np.errstate(invalid='ignore'):
-        near = np.isfinite(proj).all(axis=1) & np.all((proj >= low) & (proj <= high), axis=1)
-    proj, landmark = proj[near], landmark[near]
-    if not len(proj):
-        return association
-    if mutual:
-        _, det = tree.query(proj, distance_upper_bound=gate)
-        _, back = cKDTree(proj).query(pixels, distance_upper_bound=gate)
-        for i in np.flatnonzero(det < len(pixels)):
-            if back[det[i]] == i:
-                association[det[i]] = landmark[i]
-        return association
-    dist, det = tree.query(proj, k=min(2, len(pixels)), distance_upper_bound=gate)
-    dist = dist.reshape(len(proj), -1)
-    det = det.reshape(len(proj), -1)
-    hit = np.isfinite(dist[:, 0])
-    clear = hit if dist.shape[1] == 1 else hit & ~np.isfinite(dist[:, 1])
-    for i in np.flatnonzero(clear):
-        d = int(det[i, 0])
-        if association[d] == -1:
-            association[d] = landmark[i]
-        else:
-            association[d] = -2  # two landmarks claim it: leave it out
-    association[association == -2] = -1
-    return association
-
-
-def _plausible(pose, image_size: tuple, positions: np.ndarray) -> bool:
-    """Say whether a camera (PoseEstimate or Candidate) passes issue 19's gates."""
-    k = pose.intrinsics
-    if not (k.fx > 0.0 and k.fy > 0.0) or abs(k.fy / k.fx - 1.0) >= MAX_ASPECT_ERROR:
-        return False
-    if not (0.0 <= k.u0 <= image_size[0] and 0.0 <= k.v0 <= image_size[1]):
-        return False
-    depth = positions @ pose.rotation[2] + pose.translation[2]
-    return bool(np.all(depth > 0.0))
-
-
-def _fit(positions, pixels, association, start, image_size, threshold, rng, mount=None):
-    """Return (solve_pose's estimate, kept association) from ``start``, or (None, None)."""
-    used = np.flatnonzero(association >= 0)
-    try:
-        if mount is None:
-            pose = solve_pose(positions[association[used]], pixels[used], prior=start,
-                              model='free', image_size=image_size,
-                              inlier_threshold_px=threshold, rng=rng)
-        else:
-            pose = solve_pose(positions[association[used]], pixels[used], prior=start,
-                              model='free', image_size=image_size,
-                              inlier_threshold_px=threshold, rng=rng, motion='planar',
-                              camera_in_base=mount)
-    except LocalizationError:
-        return None, None
-    if pose.status != 'converged' or not _plausible(pose, image_size,
-                                                    positions[association[used]]):
-        return None, None
-    kept = association.copy()
-    kept[used[~pose.inliers]] = -1
-    return pose, kept
-
-
 def _fits_mount(rough: tuple, mount: np.ndarray, group_points: np.ndarray) -> np.ndarray:
     """
     Return the hypotheses whose rough pose the mount allows: (h,) bool.
@@ -588,58 +406,6 @@ def _fits_mount(rough: tuple, mount: np.ndarray, group_points: np.ndarray) -> np
     return (valid & (np.abs(rotation[:, 0, 2] - axes[2, 0]) < PLANAR_AXIS_TOLERANCE)
             & (np.abs(rotation[:, 2, 2] - axes[2, 2]) < PLANAR_AXIS_TOLERANCE)
             & (height < PLANAR_HEIGHT_TOLERANCE * distance))
-
-
-def _quick_fit(positions, pixels, association, start: Candidate, model, image_size,
-               threshold):
-    """
-    Return (camera, kept association) of a robust refinement from ``start``, or (None, None).
-
-    The verification's fit: one Levenberg-Marquardt run with a redescending (Cauchy) loss
-    over pose + free internals, the plausibility gates, the detections within
-    ``threshold`` kept. (solve_pose's RANSAC fallback and distortion test would cost
-    tens of ms a hypothesis; the accepted pose is refitted by solve_pose at the end.)
-    """
-    used = np.flatnonzero(association >= 0)
-    if len(used) < MIN_FIT_MATCHES:
-        return None, None
-    points = positions[association[used]]
-    if np.count_nonzero(points @ start.rotation[2] + start.translation[2] > 0.0) < len(used):
-        return None, None
-    try:
-        result = refine(points, pixels[used], start, model, robust_loss='cauchy',
-                        loss_scale_px=0.5 * threshold, max_iterations=QUICK_ITERATIONS)
-    except (LocalizationError, np.linalg.LinAlgError, ValueError):
-        return None, None
-    camera = result.candidate
-    if not np.isfinite(result.params).all() or not _plausible(camera, image_size, points):
-        return None, None
-    residual = result.residuals
-    within = residual[:, 0] ** 2 + residual[:, 1] ** 2 < threshold ** 2
-    kept = association.copy()
-    kept[used[~within]] = -1
-    return camera, kept
-
-
-def _distinct(a: np.ndarray, b: np.ndarray) -> bool:
-    """Say whether two associations differ on at least 3 commonly matched detections."""
-    both = (a >= 0) & (b >= 0)
-    differ = np.count_nonzero(both & (a != b))
-    only = np.count_nonzero((a >= 0) != (b >= 0))
-    return differ >= 3 or (differ + only >= 3 and differ > 0)
-
-
-@dataclass(frozen=True)
-class _Pool:
-    """The promising hypotheses of all image groups generated, best rough support first."""
-
-    hypotheses: int  # generated (before the rough-support cut)
-    source: np.ndarray  # (h,) ordered image row
-    groups: np.ndarray  # (h,) map group
-    support: np.ndarray  # (h,) detections the rough pose explains
-    focal: np.ndarray  # (h,) the rough pose's focal length
-    rotation: np.ndarray  # (h, 3, 3)
-    translation: np.ndarray  # (h, 3)
 
 
 def _generate_chunk(index: InvariantIndex, pixels: np.ndarray, keys: ImageKeys,
@@ -815,17 +581,9 @@ def _resolved(index: InvariantIndex, pixels: np.ndarray, keys: ImageKeys,
     return rotation, np.where(good[:, None], solved, 0.0), f, good
 
 
-def _join(parts: list) -> tuple:
-    """Return the columns of ``parts`` concatenated (empty columns when there are none)."""
-    if not parts:
-        return (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64),
-                np.zeros(0), np.zeros((0, 3, 3)), np.zeros((0, 3)))
-    return tuple(np.concatenate(column) for column in zip(*parts))
-
-
 def _generate(index: InvariantIndex, pixels: np.ndarray, keys: ImageKeys, mount,
               min_inliers: int, centre: tuple, diagonal: float, coarse: float,
-              start: float, seconds: float) -> _Pool:
+              start: float, seconds: float) -> Pool:
     """
     Return the promising hypotheses of the image groups, ranked by rough support.
 
@@ -842,362 +600,9 @@ def _generate(index: InvariantIndex, pixels: np.ndarray, keys: ImageKeys, mount,
                                        mount, min_inliers, centre, diagonal, coarse)
         total += count
         parts.extend(chunk)
-    joined = _join(parts)
+    joined = join(parts)
     order = np.argsort(-joined[2], kind='stable')
-    return _Pool(total, *(column[order] for column in joined))
-
-
-class _Checker:
-    """Verify one hypothesis (steps 1-4 of the module docstring) against the detections."""
-
-    def __init__(self, index, pixels, tree, image_size, centre, diagonal, coarse,
-                 inlier_threshold_px, min_inliers, sigma_px, rng, mount=None, floor=None):
-        self.index, self.pixels, self.tree = index, pixels, tree
-        self.image_size, self.centre, self.diagonal = image_size, centre, diagonal
-        self.coarse, self.threshold = coarse, inlier_threshold_px
-        self.min_inliers, self.sigma_px, self.rng = min_inliers, sigma_px, rng
-        # ``min_inliers`` is the accepted pose's bar (MAX_CLUTTER_SHARE included); ``floor``
-        # the caller's min_inliers without the clutter rule. Planar motion holds the
-        # matches before the final fit to the floor only: see ``verify``.
-        self.floor = min_inliers if floor is None else min(floor, min_inliers)
-        self.models = {name: make_camera_model(name, image_size=image_size)
-                       for name in set(REMATCH_MODELS)}
-        self.mount = mount
-        self.full_fits = 0
-
-    def verify(self, rough: Candidate) -> Optional[_Accepted]:
-        """
-        Return the accepted pose a hypothesis' rough camera ``rough`` leads to, or None.
-
-        (The rough camera comes from the hypothesis' homography: ``_rough_poses``.)
-        """
-        pixels, positions = self.pixels, self.index.positions
-        # Planar motion: the rounds before the final fit need only the floor. Their
-        # square-pixel fits drop true matches the free internals of the final fit
-        # explain (bench rooms, seed 19, M = 1,000, the principal point 10 px off centre:
-        # frame 19 kept 9 of 12 true matches from the true camera, frame 15's true pair
-        # hypothesis 9 in the wide rematch and all 12 a round later), and the extension
-        # after the final fit finds them again; the accepted pose is held to the full bar.
-        bar = self.min_inliers if self.mount is None else self.floor
-        association = _guided(rough, positions, pixels, self.coarse, self.tree, mutual=True)
-        if np.count_nonzero(association >= 0) < bar - FIRST_FIT_SLACK:
-            return None
-        self.full_fits += 1
-        pose, association = self._refitted(rough, association, bar)
-        if pose is None:
-            return None
-        if self.mount is not None:
-            # Planar motion: extended first, then tested (``_extended``'s refit passes the
-            # same tests); frame 14 of the same run: 11 of 12 true matches from the true
-            # camera, 2 off the main plane (MIN_OFF_PLANE 3); extended, all 12.
-            accepted = self._extended(_Accepted(pose, association))
-            return accepted if self._passes(accepted.pose, accepted.association) else None
-        if not self._passes(pose, association):
-            return None
-        pose, association = self._without_misfits(pose, association)
-        if pose is None or not self._passes(pose, association):
-            return None
-        extended = self._extended(_Accepted(pose, association))
-        if extended.pose is not pose:
-            pose, association = self._without_misfits(extended.pose, extended.association)
-            if pose is None or not self._passes(pose, association):
-                return None
-            extended = _Accepted(pose, association)
-        return self._unless_repaired(extended)
-
-    def _refitted(self, start: Candidate, association: np.ndarray, bar: int,
-                  gates: tuple = REMATCH_GATES, models: tuple = REMATCH_MODELS[1:]) -> tuple:
-        """
-        Return (solve_pose's estimate, association) from first matches, or Nones.
-
-        The first matches are fitted with the focal model (they may lie on one plane). A
-        fit of them can predict the others a few thresholds off: match wide first
-        (``gates``, x the inlier threshold), then at the inlier threshold, refitting each
-        time with the round's model; then the final fit (``_fit``).
-        """
-        positions, pixels = self.index.positions, self.pixels
-        camera, association = _quick_fit(positions, pixels, association, start,
-                                         self.models[REMATCH_MODELS[0]], self.image_size,
-                                         self.threshold)
-        if camera is None:
-            return None, None
-        for gate, name in zip(gates, models):
-            association = _guided(camera, positions, pixels, gate * self.threshold, self.tree)
-            if gate > MUTUAL_GATE and np.count_nonzero(association >= 0) < bar:
-                association = _guided(camera, positions, pixels, gate * self.threshold,
-                                      self.tree, mutual=True)
-            if np.count_nonzero(association >= 0) < bar:
-                return None, None
-            camera, association = _quick_fit(positions, pixels, association, camera,
-                                             self.models[name], self.image_size,
-                                             self.threshold)
-            if camera is None:
-                return None, None
-        return _fit(positions, pixels, association, camera, self.image_size, self.threshold,
-                    self.rng, self.mount)
-
-    def _unless_repaired(self, accepted: _Accepted) -> _Accepted:
-        """
-        Return the pose a suspect or weak one leads to from its least contested matches.
-
-        A 6-DOF pose that is suspect (SUSPECT_TAIL) or weak (explaining fewer than
-        min_inliers + EARLY_EXIT_MARGIN, published only when its search completes) may
-        hold detections shifted to a neighbouring landmark, with the free internals bent
-        to fit them (bench rooms, seed 20: M = 100, frame 15, two matched to landmarks
-        16-20 px from their own, 0.46 m off; M = 1,000 with a 30 s budget, frame 39, one
-        24 px off, 0.40 m off). Each match is contested by the nearest other landmark's
-        prediction to its detection, or other detection to its landmark's prediction;
-        the REPAIR_KEEP least contested are refitted as a hypothesis' first matches are
-        (the focal model: they may lie on one plane, as frame 15's do), matched again
-        (REPAIR_GATES, the free model), refitted, extended and tested as verify does
-        (frame 15: the 12 true matches, 0.08 m off; frame 39: 11, 0.035 m). The result
-        replaces the pose when it passes, is not suspect and explains as many as a
-        suspect pose or more than a weak one.
-        """
-        weak = self.mount is None and accepted.support < self.min_inliers + EARLY_EXIT_MARGIN
-        if not (self.suspect(accepted) or weak):
-            return accepted
-        positions, pixels = self.index.positions, self.pixels
-        old = accepted.association
-        proj, landmark = _in_front(accepted.pose, positions)
-        where = np.full(len(positions), -1, dtype=np.int64)
-        where[landmark] = np.arange(len(landmark))
-        used = np.flatnonzero(old >= 0)
-        rival = np.full(len(used), np.inf)
-        for row, i in enumerate(used):
-            own = where[old[i]]
-            to_landmarks = np.linalg.norm(proj - pixels[i], axis=1)
-            to_landmarks[own] = np.inf
-            to_detections = np.linalg.norm(pixels - proj[own], axis=1)
-            to_detections[i] = np.inf
-            rival[row] = min(to_landmarks.min(initial=np.inf), to_detections.min())
-        keep = np.full_like(old, -1)
-        least = used[np.argsort(-rival, kind='stable')[:REPAIR_KEEP]]
-        keep[least] = old[least]
-        pose, rematched = self._refitted(accepted.pose.as_candidate(), keep,
-                                         self.min_inliers - FIRST_FIT_SLACK, REPAIR_GATES,
-                                         REPAIR_MODELS)
-        if pose is None:
-            return accepted
-        # Extended before it is tested (as planar motion's verification does): the refit
-        # of the uncontested matches can leave one of the frame's true ones a few
-        # thresholds out (seed 20, M = 1,000, frame 39: 9 of 12).
-        repaired = self._extended(_Accepted(pose, rematched))
-        if not self._passes(repaired.pose, repaired.association):
-            return accepted
-        pose, rematched = self._without_misfits(repaired.pose, repaired.association)
-        if pose is None or not self._passes(pose, rematched):
-            return accepted
-        repaired = _Accepted(pose, rematched)
-        need = accepted.support + (0 if self.suspect(accepted) else 1)
-        if self.suspect(repaired) or repaired.support < need:
-            return accepted
-        return repaired
-
-    def _without_misfits(self, pose: PoseEstimate, association: np.ndarray) -> tuple:
-        """
-        Return (pose, association) without the matches the others do not predict, or Nones.
-
-        Each match is weighed by how much its deletion lowers the residual sum (a least-
-        squares refit of the free camera without it, at the known ``sigma_px``), against
-        chi2(2) at MISFIT_TAIL over the number of matches; the worst one beyond is dropped
-        and the pose refitted, until none is (or fewer than min_inliers are left: None).
-        The chi^2 test of the whole fit misses one wrong match the free internals absorb
-        (bench rooms, M = 100, seed 20, frame 36: a clutter detection matched to a
-        landmark with 12 true matches, 1.72 px RMS, 0.18 m off, 3.5 x the error bound;
-        refitted without it the others predict it 32 px away and the sum drops by 21
-        sigma^2; the true matches' largest drop 17, 8.5 once it is gone).
-        """
-        positions, pixels = self.index.positions, self.pixels
-        model = self.models['free']
-        while True:
-            used = np.flatnonzero(association >= 0)
-            points, seen = positions[association[used]], pixels[used]
-            start = pose.as_candidate()
-            whole = refine(points, seen, start, model, robust_loss='linear', max_iterations=10)
-            rss = float(np.sum(whole.residuals ** 2))
-            drops = np.zeros(len(used))
-            for i in range(len(used)):
-                keep = np.arange(len(used)) != i
-                part = refine(points[keep], seen[keep], whole.candidate, model,
-                              robust_loss='linear', max_iterations=10)
-                drops[i] = rss - float(np.sum(part.residuals ** 2))
-            worst = int(np.argmax(drops))
-            if drops[worst] / self.sigma_px ** 2 <= chi2.isf(MISFIT_TAIL / len(used), 2):
-                return pose, association
-            trial = association.copy()
-            trial[used[worst]] = -1
-            if np.count_nonzero(trial >= 0) < self.min_inliers:
-                return None, None
-            pose, association = _fit(positions, pixels, trial, pose.as_candidate(),
-                                     self.image_size, self.threshold, self.rng, self.mount)
-            if pose is None:
-                return None, None
-
-    def suspect(self, accepted: _Accepted) -> bool:
-        """
-        Say whether a 6-DOF pose's chi^2 (2 k - 10 dof) lies in the SUSPECT_TAIL upper tail.
-
-        Planar poses are never suspect: their fit has fewer unknowns, so the 6-DOF count
-        of degrees of freedom puts true poses in that tail (seed 19, M = 100 and 1,000: 5
-        of 80 true poses at 1.59-1.66 px), and PLANAR_EARLY_EXIT_MARGIN holds their
-        absorbed wrong matches back.
-        """
-        if self.mount is not None:
-            return False
-        explained = accepted.support
-        chi2_value = explained * accepted.pose.rms_px ** 2 / self.sigma_px ** 2
-        return chi2_value > chi2_gate(SUSPECT_TAIL, 2 * explained - 10)
-
-    def _passes(self, pose: PoseEstimate, association: np.ndarray) -> bool:
-        """Say whether a final fit passes step 4's tests (min_inliers, chi^2, off-plane)."""
-        explained = int(np.count_nonzero(association >= 0))
-        if explained < self.min_inliers:
-            return False
-        dof = 2 * explained - 10
-        if explained * pose.rms_px ** 2 / self.sigma_px ** 2 > chi2.isf(CHI2_TAIL, dof):
-            return False  # residuals too large for the noise: a wrong match is being absorbed
-        matched_planes = self.index.landmark_plane[association[association >= 0]]
-        on_main = np.bincount(matched_planes[matched_planes >= 0]).max(initial=0)
-        return len(matched_planes) - on_main >= MIN_OFF_PLANE
-
-    def _extended(self, accepted: _Accepted) -> _Accepted:
-        """
-        Return the accepted pose refitted with the detections it left out, when they fit.
-
-        The final fit of k matches can predict a landmark it did not use a few thresholds
-        off (bench rooms, M = 100: 11 of 12 true matches, the 12th 10.8 px from its
-        prediction, the pose 1.02 x the error bound). A detection that is the only one
-        within EXTEND_GATE thresholds of exactly one unused landmark's prediction is
-        added and the pose refitted from the accepted one; the refit is kept only when it
-        keeps every match it had, explains more and passes the same tests (a clutter
-        detection that does not fit is dropped by the refit's inlier threshold).
-        """
-        positions, pixels = self.index.positions, self.pixels
-        old = accepted.association
-        wide = _guided(accepted.pose, positions, pixels, EXTEND_GATE * self.threshold,
-                       self.tree)
-        add = (wide >= 0) & (old < 0) & ~np.isin(wide, old[old >= 0])
-        if not add.any():
-            return accepted
-        trial = old.copy()
-        trial[add] = wide[add]
-        pose, kept = _fit(positions, pixels, trial, accepted.pose.as_candidate(),
-                          self.image_size, self.threshold, self.rng, self.mount)
-        if (pose is None or np.any(kept[old >= 0] != old[old >= 0])
-                or np.count_nonzero(kept >= 0) <= np.count_nonzero(old >= 0)
-                or not self._passes(pose, kept)):
-            return accepted
-        return _Accepted(pose, kept)
-
-
-class _Search:
-    """
-    The growing pool of promising hypotheses and its best-first verification.
-
-    ``add`` merges a chunk's hypotheses (ranked by rough support; ties keep the
-    generation order), ``verify`` verifies the best unverified ones. A hypothesis
-    already explained by an accepted pose is skipped. After the first accepted pose,
-    only hypotheses of rough support within RIVAL_SUPPORT_SLACK of its own are still
-    verified (the bar), and an accepted pose explaining at least ``strong`` detections
-    stops the generation of further image groups (``stop_generating``): a symmetric
-    twin of that pose, the one hypothesis that could make the frame ambiguous, comes
-    from the same image group - the map symmetry that maps the pose's landmarks onto the
-    twin's keeps every key, so the image group that matched the pose's landmarks matched
-    the twin's in the same lookup, with the same rough support - and is therefore already
-    in the pool above the bar. No operation starts that the time budget has no room for
-    (TIME_MARGIN x the longest verification, or chunk, so far).
-    """
-
-    def __init__(self, index, keys, check, accepted, start, budget, max_tried, strong):
-        self.index, self.keys, self.check, self.accepted = index, keys, check, accepted
-        self.start, self.budget, self.max_tried, self.strong = start, budget, max_tried, strong
-        self.hypotheses = 0
-        self.pool = _Pool(0, *_join([]))
-        self.done = np.zeros(0, bool)  # verified (or skipped) per pool row
-        self.tried = self.skipped = 0
-        self.bar = None
-        self.longest = 0.0  # seconds of the longest verification so far
-        self.verifying = 0.0  # seconds spent verifying
-        self.chunk = 0.0  # seconds of the longest chunk generated so far
-        self.finished = False  # the bar or a limit ended the verification
-        self.cut = False  # a limit (time, max_tried) left hypotheses unverified
-
-    def stop_generating(self, seconds: float) -> bool:
-        """
-        Say whether no further image groups are to be generated.
-
-        ``seconds``: the generation's share of the budget, counted without the time the
-        verifications between chunks took (they are the final phase's, done early).
-        """
-        now = time.perf_counter() - self.start
-        if (self.finished or now - self.verifying > seconds
-                or now + TIME_MARGIN * self.chunk > self.budget):
-            return True
-        return any(self.ends(a) for a in self.accepted)
-
-    def ends(self, accepted: _Accepted) -> bool:
-        """Say whether an accepted pose ends the search: strong, its chi^2 not suspect."""
-        return accepted.support >= self.strong and not self.check.suspect(accepted)
-
-    def add(self, count: int, parts: list) -> None:
-        """Merge a chunk's hypotheses into the ranked pool."""
-        self.hypotheses += count
-        new = _join(parts)
-        if not len(new[0]):
-            return
-        old = (self.pool.source, self.pool.groups, self.pool.support, self.pool.focal,
-               self.pool.rotation, self.pool.translation)
-        joined = [np.concatenate(pair) for pair in zip(old, new)]
-        done = np.concatenate((self.done, np.zeros(len(new[0]), bool)))
-        # Old rows first in the concatenation: a stable sort keeps the generation order.
-        order = np.argsort(-joined[2], kind='stable')
-        self.pool = _Pool(self.hypotheses, *(column[order] for column in joined))
-        self.done = done[order]
-
-    def verify(self, count: Optional[int]) -> None:
-        """Verify up to ``count`` (None: all) of the best unverified hypotheses."""
-        index, keys, pool = self.index, self.keys, self.pool
-        for number in np.flatnonzero(~self.done):
-            if self.finished or count is not None and count <= 0:
-                return
-            now = time.perf_counter() - self.start
-            if self.tried >= self.max_tried or now + TIME_MARGIN * self.longest > self.budget:
-                self.finished = self.cut = True
-                return
-            if self.bar is not None and pool.support[number] < self.bar:
-                if count is None:
-                    self.finished = True
-                return  # (while generating, better hypotheses may still come)
-            self.done[number] = True
-            det_rows, group = keys.rows[pool.source[number]], pool.groups[number]
-            members = index.groups[group]
-            if any(np.array_equal(a.association[det_rows], members) for a in self.accepted):
-                self.skipped += 1
-                continue
-            self.tried += 1
-            if count is not None:
-                count -= 1
-            f = float(pool.focal[number])
-            centre = self.check.centre
-            began = time.perf_counter()
-            entry = self.check.verify(Candidate(pool.rotation[number],
-                                                pool.translation[number],
-                                                Intrinsics(f, f, centre[0], centre[1])))
-            took = time.perf_counter() - began
-            self.longest = max(self.longest, took)
-            self.verifying += took
-            if entry is None:
-                continue
-            if self.bar is None and not self.check.suspect(entry):
-                self.bar = pool.support[number] - RIVAL_SUPPORT_SLACK
-            same = [i for i, a in enumerate(self.accepted)
-                    if not _distinct(a.association, entry.association)]
-            if same:
-                if entry.support > self.accepted[same[0]].support:
-                    self.accepted[same[0]] = entry
-            else:
-                self.accepted.append(entry)
+    return Pool(total, *(column[order] for column in joined))
 
 
 def _rough_of(hyp) -> tuple:
@@ -1207,7 +612,7 @@ def _rough_of(hyp) -> tuple:
 
 @dataclass(frozen=True)
 class _PairMap:
-    """The pair search's stand-in for the index in ``_Search`` and ``_rough_support``."""
+    """The pair search's stand-in for the index in ``Search`` and ``_rough_support``."""
 
     groups: np.ndarray  # (p, 2) landmark pairs (A, B)
     positions: np.ndarray
@@ -1216,21 +621,21 @@ class _PairMap:
 
 @dataclass(frozen=True)
 class _PairRows:
-    """The pair search's stand-in for the image keys in ``_Search``: detection pairs."""
+    """The pair search's stand-in for the image keys in ``Search``: detection pairs."""
 
     rows: np.ndarray  # (q, 2)
 
 
 def _pair_search(index: InvariantIndex, pixels: np.ndarray, mount: np.ndarray,
-                 check: '_Checker', accepted: list, start: float, budget: float,
-                 max_tried: int, strong: int, table: np.ndarray) -> '_Search':
+                 check: 'Checker', accepted: list, start: float, budget: float,
+                 max_tried: int, strong: int, table: np.ndarray) -> 'Search':
     """
     Return the planar pair search after its generation (``planar.pair_hypotheses``).
 
     Each chunk's hypotheses are screened and ranked by rough support like the five-point
     ones (SCREEN_LANDMARKS nearest the pair's first landmark, then NEARBY_LANDMARKS) and
     merged into the search's pool; its best VERIFY_PER_CHUNK unverified are verified by
-    the same ``_Checker`` after each chunk. A strong pose ends the generation: a symmetric
+    the same ``Checker`` after each chunk. A strong pose ends the generation: a symmetric
     twin (an isometry of the map keeping heights, the only kind the mount cannot tell
     apart) maps the pair onto a pair of the same distance and heights, nearest neighbours
     onto nearest neighbours, so it comes from the same image pair with the same support.
@@ -1243,8 +648,8 @@ def _pair_search(index: InvariantIndex, pixels: np.ndarray, mount: np.ndarray,
     near = np.asarray(near, dtype=np.int32).reshape(len(positions), k)
     tables = _PairMap(pairs, positions, near[pairs[:, 0]])
     detection_pairs = image_pairs(pixels, diagonal)
-    search = _Search(tables, _PairRows(detection_pairs), check, accepted, start, budget,
-                     max_tried, strong)
+    search = Search(tables, _PairRows(detection_pairs), check, accepted, start, budget,
+                    max_tried, strong)
     needed = check.min_inliers - FIRST_FIT_SLACK
     screen = needed - SCREEN_SLACK
     fine_tables = [_detection_table(pixels, share * coarse, centre) for share in PAIR_RANK_GATES]
@@ -1287,7 +692,7 @@ def _pair_search(index: InvariantIndex, pixels: np.ndarray, mount: np.ndarray,
     return search
 
 
-def _with_twins(check: '_Checker', squares, entry: _Accepted) -> _Accepted:
+def _with_twins(check: 'Checker', squares, entry: Accepted) -> Accepted:
     """
     Return ``entry``, marked a twin when a rigid motion of the map explains as much.
 
@@ -1303,12 +708,12 @@ def _with_twins(check: '_Checker', squares, entry: _Accepted) -> _Accepted:
         rival = check.verify(Candidate(moved, pose.translation - moved @ turn,
                                        pose.intrinsics))
         if rival is not None and rival.support >= entry.support - AMBIGUITY_SLACK and \
-                _distinct(rival.association, entry.association):
-            return _Accepted(entry.pose, entry.association, twin=True)
+                distinct(rival.association, entry.association):
+            return Accepted(entry.pose, entry.association, twin=True)
     return entry
 
 
-def _square_search(index: InvariantIndex, pixels: np.ndarray, check: '_Checker',
+def _square_search(index: InvariantIndex, pixels: np.ndarray, check: 'Checker',
                    accepted: list, start: float, budget: float, centre: tuple,
                    diagonal: float, coarse: float) -> bool:
     """
@@ -1318,7 +723,7 @@ def _square_search(index: InvariantIndex, pixels: np.ndarray, check: '_Checker',
     map square
     (four rotations, both orientations), a rough pose per focal length (Zhang's and
     FOCAL_SHARES), ranked by how many detections the nearest SQUARE_NEARBY landmarks
-    explain within the coarse gate; verified (``_Checker.verify``) while the budget lasts,
+    explain within the coarse gate; verified (``Checker.verify``) while the budget lasts,
     down to RIVAL_SUPPORT_SLACK below the first accepted one's rough support. An accepted
     pose whose matches a rigid motion of the map takes onto other landmarks
     (``twin_motions``) is verified from the camera moved by it too: a twin that explains
@@ -1381,7 +786,7 @@ def _square_search(index: InvariantIndex, pixels: np.ndarray, check: '_Checker',
         if bar is None:
             bar = support[number] - RIVAL_SUPPORT_SLACK
         same = [i for i, a in enumerate(accepted)
-                if not _distinct(a.association, entry.association)]
+                if not distinct(a.association, entry.association)]
         if same:
             if entry.support > accepted[same[0]].support:
                 accepted[same[0]] = entry
@@ -1416,14 +821,14 @@ def _checked_input(pixels, image_size: tuple, sigma_px: float, motion: str, came
 
 def _checker(index: InvariantIndex, pixels: np.ndarray, size: tuple, threshold: float,
              min_inliers: int, max_clutter_share: float, sigma_px: float,
-             rng: np.random.Generator, mount) -> _Checker:
+             rng: np.random.Generator, mount) -> Checker:
     """Return the verification of hypotheses against ``pixels`` (steps 1-4, the clutter rule)."""
     width, height = size
     diagonal = math.hypot(width, height)
     needed = max(min_inliers, math.ceil((1.0 - max_clutter_share) * len(pixels) - 1e-9))
-    return _Checker(index, pixels, cKDTree(pixels), size, (0.5 * width, 0.5 * height),
-                    diagonal, COARSE_GATE_SHARE * diagonal, threshold, needed, sigma_px, rng,
-                    mount, min_inliers)
+    return Checker(index, pixels, cKDTree(pixels), size, (0.5 * width, 0.5 * height),
+                   diagonal, COARSE_GATE_SHARE * diagonal, threshold, needed, sigma_px, rng,
+                   mount, min_inliers)
 
 
 def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tuple, *,
@@ -1474,10 +879,10 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     near = IMAGE_NEIGHBOURS if image_neighbours is None else image_neighbours
     keys = image_keys(pixels, near, radius, sigma_px,
                       IMAGE_RING_NEIGHBOURS if image_neighbours is None else 0)
-    accepted: List[_Accepted] = []
-    search = _Search(index, keys, check, accepted, start, time_budget_s, max_hypotheses,
-                     min_inliers + (EARLY_EXIT_MARGIN if mount is None
-                                    else PLANAR_EARLY_EXIT_MARGIN))
+    accepted: List[Accepted] = []
+    search = Search(index, keys, check, accepted, start, time_budget_s, max_hypotheses,
+                    min_inliers + (EARLY_EXIT_MARGIN if mount is None
+                                   else PLANAR_EARLY_EXIT_MARGIN))
     # Generation and verification interleave: after each chunk of image groups the best
     # VERIFY_PER_CHUNK unverified hypotheses of everything generated so far are verified
     # (a true one from an early chunk ends the search then, not after all chunks); once
@@ -1563,7 +968,7 @@ def verify_from_pose(index: InvariantIndex, pixels: np.ndarray, image_size: tupl
 
     Frame mode has no tracker whose prediction is tight enough to associate by itself:
     the last pose only proposes. From ``start`` the detections are matched and refitted
-    as one hypothesis of ``localize_anonymous`` is (``_Checker.verify``: guided mutual
+    as one hypothesis of ``localize_anonymous`` is (``Checker.verify``: guided mutual
     matches, rematches, the chi^2 of the fit at ``sigma_px``, MIN_OFF_PLANE, the clutter
     rule), and a rigid motion of the map explaining as much (a square marker turned:
     ``_with_twins``) makes the answer ambiguous. On the real darien_stairs tags with every
