@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from uncal_localizer.core.association import anonymous_mask, build_index, localize_anonymous
-from uncal_localizer.core.association import cold_start, lookup, search
+from uncal_localizer.core.association import cold_start, generation, lookup, search
 from uncal_localizer.core.association.five_point import (all_orders, features, hull_orders,
                                                          invariants, log_jacobian,
                                                          neighbour_groups, ordered_groups,
@@ -480,7 +480,7 @@ def test_the_rough_pose_uses_all_five_pairs():
     centre = -pool.rotation[best].T @ pool.translation[best]
     assert np.linalg.norm(centre - frame.camera.camera_position) < 0.6
     # Noise-free pairs: the homography reproduces all five.
-    h = cold_start._five_point_homographies(index.group_coords[pool.groups[:3]],
+    h = generation._five_point_homographies(index.group_coords[pool.groups[:3]],
                                             index.group_coords[pool.groups[:3]] * 2.0 + 1.0)
     src = np.concatenate((index.group_coords[pool.groups[:3]], np.ones((3, 5, 1))), axis=2)
     image = np.einsum('hij,hkj->hki', h, src)
@@ -702,7 +702,7 @@ def test_the_eliminated_homography_is_the_least_squares_one_of_all_eight_unknown
     ones = np.concatenate((source, np.ones((200, 5, 1))), axis=2)
     image = np.einsum('hij,hkj->hki', truth, ones)
     target = image[..., :2] / image[..., 2:] + 0.01 * rng.standard_normal((200, 5, 2))
-    got = cold_start._five_point_homographies(source, target)
+    got = generation._five_point_homographies(source, target)
     for h, src, dst in zip(got, source, target):
         mean = src.mean(axis=0)
         x, y = (src - mean).T

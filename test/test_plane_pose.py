@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from uncal_localizer.core.association import build_index, cold_start, lookup
+from uncal_localizer.core.association import build_index, cold_start, generation, lookup
 from uncal_localizer.core.association.plane_pose import ippe_poses
 from uncal_localizer.core.association.scenes import anonymous_frame, room_map
 from uncal_localizer.core.rotations import exp_so3
@@ -90,12 +90,12 @@ def test_the_true_hypotheses_rough_poses_predict_their_frames_landmarks():
         source, groups = lookup.query_hypotheses(index, keys, np.arange(len(keys.reach)))
         true = np.all(truth[keys.rows[source]] == index.groups[groups], axis=1)
         source, groups = source[true], groups[true]
-        hc, solvable, _ = cold_start._homographies(index, pixels, keys.rows, source, groups,
+        hc, solvable, _ = generation._homographies(index, pixels, keys.rows, source, groups,
                                                    centre, diagonal)
         seen = truth >= 0
         for ratio in counts:
             f = np.full(len(groups), ratio * frame.camera.intrinsics.fx)
-            rotation, translation, _, valid = cold_start._poses(index, groups, hc, solvable, f)
+            rotation, translation, _, valid = generation._poses(index, groups, hc, solvable, f)
             cam = np.einsum('hij,kj->hki', rotation, positions[truth[seen]]) \
                 + translation[:, None, :]
             with np.errstate(divide='ignore', invalid='ignore'):

@@ -5,7 +5,8 @@ import math
 import numpy as np
 from scipy.spatial import cKDTree
 
-from uncal_localizer.core.association import build_index, cold_start, lookup, verification
+from uncal_localizer.core.association import (build_index, cold_start, generation, lookup,
+                                              verification)
 from uncal_localizer.core.association.rough_pose import resolved_translations
 from uncal_localizer.core.association.scenes import anonymous_frame, ROOM, room_map
 from uncal_localizer.core.candidate import Candidate, Intrinsics
@@ -58,9 +59,9 @@ def _pooled_true(index, frame) -> tuple:
                             axis=1)]
     assert len(true_rows)
     owners = np.flatnonzero(np.isin(keys.orders, true_rows).any(axis=1))
-    _, parts = cold_start._generate_chunk(index, frame.pixels, keys, owners, None, 9,
-                                          (width / 2, height / 2), diagonal,
-                                          cold_start.COARSE_GATE_SHARE * diagonal)
+    _, parts = generation.generate_chunk(index, frame.pixels, keys, owners, None, 9,
+                                         (width / 2, height / 2), diagonal,
+                                         cold_start.COARSE_GATE_SHARE * diagonal)
     source, pooled, support, focal, rotation, translation = (
         np.concatenate([p[k] for p in parts]) for k in range(6))
     true = np.flatnonzero(np.all(frame.truth_index[keys.rows[source]]
