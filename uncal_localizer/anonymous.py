@@ -34,7 +34,7 @@ METHOD_NONE = 'none'
 METHOD_PREDICTION = 'prediction'
 METHOD_INDEX = 'index'
 # Fewest landmarks a cold start from the index must explain: fewer let a wrong
-# association fit with free internals (bench rooms, see core.association.cold_start).
+# association fit with free internals (bench rooms, see core.association.verification).
 MIN_INDEX_INLIERS = 9
 # Zoom-step search: agreement radius, and the variance (px^2) the 2 % factor grid and the
 # principal point's drift add to a scaled prediction.

@@ -1,7 +1,7 @@
 """
 The fisheye lens a track estimated, remembered for the cold starts after it ends.
 
-The invariants index and the square search (``cold_start``, ``squares``) hold for any
+The invariants index and the square search (``cold_start``, ``square_search``) hold for any
 pinhole internals, not for a lens: through an uncalibrated fisheye (the raw darien_stairs
 sequence, points up to 73 degrees off axis) a square marker's image is not a square's
 perspective image, the cold start's free pinhole fit absorbs the lens over a few tags

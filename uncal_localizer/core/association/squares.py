@@ -7,7 +7,8 @@ the same shape. But one marker seen in the image fixes a camera up to which map 
 is, its rotation (four, cyclic) and the focal length: a handful of hypotheses per
 marker pair, each a rough pose from the homography of the five points. Landmarks spread
 over many small planes (tags on a staircase) leave the index few complete groups to look
-up, and these hypotheses are what the cold start then has (``cold_start``).
+up, and these hypotheses are what the cold start then has (``cold_start``; ranked and
+verified by ``square_search``).
 
 ROS-free; O(m) to find the map's squares (4 nearest neighbours of each landmark), O(k) the
 image's.
