@@ -5,7 +5,8 @@ import math
 import numpy as np
 from scipy.spatial import cKDTree
 
-from uncal_localizer.core.association import build_index, cold_start
+from uncal_localizer.core.association import (build_index, cold_start, generation, lookup,
+                                              verification)
 from uncal_localizer.core.association.rough_pose import resolved_translations
 from uncal_localizer.core.association.scenes import anonymous_frame, ROOM, room_map
 from uncal_localizer.core.candidate import Candidate, Intrinsics
@@ -50,27 +51,27 @@ def _pooled_true(index, frame) -> tuple:
     """Return (support, error of the pose verified from it) of the pooled true hypotheses."""
     width, height = frame.image_size
     diagonal = math.hypot(width, height)
-    keys = cold_start._image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
-                                  cold_start.DEFAULT_RADIUS, 1.0,
-                                  cold_start.IMAGE_RING_NEIGHBOURS)
-    rows, groups = cold_start._query_hypotheses(index, keys, np.arange(len(keys.reach)))
+    keys = lookup.image_keys(frame.pixels, cold_start.IMAGE_NEIGHBOURS,
+                             lookup.DEFAULT_RADIUS, 1.0,
+                             cold_start.IMAGE_RING_NEIGHBOURS)
+    rows, groups = lookup.query_hypotheses(index, keys, np.arange(len(keys.reach)))
     true_rows = rows[np.all(frame.truth_index[keys.rows[rows]] == index.groups[groups],
                             axis=1)]
     assert len(true_rows)
     owners = np.flatnonzero(np.isin(keys.orders, true_rows).any(axis=1))
-    _, parts = cold_start._generate_chunk(index, frame.pixels, keys, owners, None, 9,
-                                          (width / 2, height / 2), diagonal,
-                                          cold_start.COARSE_GATE_SHARE * diagonal)
+    _, parts = generation.generate_chunk(index, frame.pixels, keys, owners, None, 9,
+                                         (width / 2, height / 2), diagonal,
+                                         cold_start.COARSE_GATE_SHARE * diagonal)
     source, pooled, support, focal, rotation, translation = (
         np.concatenate([p[k] for p in parts]) for k in range(6))
     true = np.flatnonzero(np.all(frame.truth_index[keys.rows[source]]
                                  == index.groups[pooled], axis=1))
     # The verification of the bench (min_inliers 9, 30 % clutter: 10 of 16 needed).
-    check = cold_start._Checker(index, frame.pixels, cKDTree(frame.pixels), (width, height),
-                                (width / 2, height / 2), diagonal,
-                                cold_start.COARSE_GATE_SHARE * diagonal, 5.0,
-                                max(9, math.ceil(0.6 * len(frame.pixels) - 1e-9)), 1.0,
-                                np.random.default_rng(0))
+    check = verification.Checker(index, frame.pixels, cKDTree(frame.pixels), (width, height),
+                                 (width / 2, height / 2), diagonal,
+                                 cold_start.COARSE_GATE_SHARE * diagonal, 5.0,
+                                 max(9, math.ceil(0.6 * len(frame.pixels) - 1e-9)), 1.0,
+                                 np.random.default_rng(0))
     errors = []
     for row in true:
         accepted = check.verify(Candidate(rotation[row], translation[row], Intrinsics(

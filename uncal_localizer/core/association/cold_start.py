@@ -3,11 +3,11 @@ Cold start from anonymous pixels: query the invariants index, verify, refuse amb
 
 On-line stage of the paper's Sec. 5. For each detection and 4 of its ``image_neighbours``
 nearest detections, the five-point invariants in every hull-consistent order are looked
-up in the index (``index``); each hit is a hypothesis "these 5 detections image these 5
-coplanar landmarks"; the lookup passes over all image groups once per shell of key
+up in the index (``index``, ``lookup``); each hit is a hypothesis "these 5 detections image
+these 5 coplanar landmarks"; the lookup passes over all image groups once per shell of key
 distances (LOOKUP_STAGES, inner first). The hypotheses (as many as GENERATION_SHARE of
 the budget allows) are ranked together by the rough support of step 3 and verified
-best-first, interleaved with their generation (``_Search``):
+best-first, interleaved with their generation (``search.Search``):
 
 1. the least-squares homography of the 5 pairs (2 spare equations);
 2. with square pixels and the principal point at the image centre, the homography gives
@@ -33,14 +33,21 @@ associate the detections differently and explain about as many of them, the answ
 Planar motion (the mount known): the pair search of ``planar`` runs first (two detections
 imaging two nearby landmarks fix x, y, yaw and f; no complete stored group is needed),
 its hypotheses ranked by rough support at finer gates (PAIR_RANK_GATES) and verified by
-the same ``_Checker``; the five-point search above gets the time it leaves. The
-verification's rounds before the final fit need min_inliers only (not
-MAX_CLUTTER_SHARE's bar), and the final pose is extended (``_Checker._extended``) before
+the same ``verification.Checker``; the five-point search above gets the time it leaves.
+The verification's rounds before the final fit need min_inliers only (not
+MAX_CLUTTER_SHARE's bar), and the final pose is extended (``Checker._extended``) before
 it is tested. Under both motions the wide rematch falls back to mutual nearest pairs
 (MUTUAL_GATE).
-MIN_OFF_PLANE holds under planar motion too: with it relaxed to 0 (the mount fixes the
-one-parameter family of one plane) 2 of the 3 poses it newly accepted had a wrong match
-(bench rooms, seeds 19-21, M = 100 and 1,000, 3 s budget).
+
+One module a stage: ``lookup`` (the image groups' keys, the chi^2 gates, the index's
+hits), ``generation`` (steps 1-3: homographies, rough poses, rough support, a chunk's
+promising hypotheses), ``search`` (the pool, the accepted poses, their best-first
+verification and its rules), ``verification`` (step 4 and what follows it: guided
+matching, the fits, extension, repair), ``pair_search`` (planar motion's pairs) and
+``square_search`` (square markers and their twins). This module holds the results, the
+input checks, the search's schedule (the lookup stages and chunks, the shares of the
+budget) and the public API. A constant lives in the module that uses it; one that several
+stages use lives in the lowest of them, which its module docstring names.
 """
 
 from dataclasses import dataclass
@@ -50,24 +57,19 @@ from typing import List, Optional
 
 import numpy as np
 from scipy.spatial import cKDTree
-from scipy.special import chdtri
-from scipy.stats import chi2
 
-from .five_point import (all_orders, features, invariants, log_jacobian, neighbour_groups,
-                         vertex_keys)
-from .index import InvariantIndex, NEARBY_LANDMARKS, quadratic_coefficients
-from .planar import image_pairs, landmark_pairs, pair_hypotheses, refine_roots
-from .plane_pose import ippe_poses
-from .rough_pose import own_errors, resolved_translations
-from .squares import (image_squares, map_squares, ORDERS, square_hypotheses,
-                      twin_motions)
-from ..cameras import make_camera_model
-from ..candidate import Candidate, Intrinsics
-from ..errors import LocalizationError
-from ..pose import PoseEstimate, solve_pose
-from ..refine import refine
+from .generation import detection_table, generate_chunk
+from .index import InvariantIndex
+from .lookup import DEFAULT_RADIUS, image_keys, ImageKeys, LOOKUP_TAIL
+from .pair_search import pair_search
+from .search import (Accepted, AMBIGUITY_SLACK, EARLY_EXIT_MARGIN, join,
+                     PLANAR_EARLY_EXIT_MARGIN, Pool, Search, VERIFY_PER_CHUNK)
+from .square_search import square_search, with_twins
+from .squares import map_squares
+from .verification import Checker
+from ..candidate import Candidate
+from ..pose import PoseEstimate
 
-MAX_ASPECT_ERROR = 0.2  # |fy / fx - 1| (issue 19's gate)
 COARSE_GATE_SHARE = 0.04  # of the image diagonal: the homography pose is rough
 # Of the image diagonal: the gate of the five-point hypotheses' rough support (6-DOF; the
 # first guided matches keep COARSE_GATE_SHARE, as does planar motion, whose pair search
@@ -77,10 +79,6 @@ COARSE_GATE_SHARE = 0.04  # of the image diagonal: the homography pose is rough
 # can be narrower than the coarse one, which cuts the chance matches that ranked false
 # hypotheses level with true ones.
 RANK_GATE_SHARE = 0.025
-# Map error on the log-invariants (added to the propagated pixel noise), the chi^2 (2 dof)
-# of a key match, and the widest tolerance worth a lookup.
-DEFAULT_RADIUS = 0.01
-LOOKUP_TAIL = 3e-4  # a true key falls outside its chi^2 gate this rarely (first order)
 # The lookup runs in stages over all image groups, each the shell of key distances between
 # the previous stage's gate and its own (upper chi^2 tails; the last is LOOKUP_TAIL). A
 # stored key is uniform in the gate, the true one concentrated at its centre (bench
@@ -89,17 +87,7 @@ LOOKUP_TAIL = 3e-4  # a true key falls outside its chi^2 gate this rarely (first
 # of the hits (M = 1,000: 300-550 thousand hypotheses a frame, 3-10 s to rank them all).
 LOOKUP_STAGES = (0.5, 0.1, LOOKUP_TAIL)
 STAGE_CHUNK_SCALE = (4, 2, 1)  # x CHUNK_KEYS: the inner shells hold fewer hits per group
-# The gate is an ellipsoid: an oblique view stretches a key's noise along one direction
-# only (bench rooms, M = 100: 5 frames in 40 whose only stored group seen had a radius
-# of 2.0-4.7 along it and 42-71 stored keys inside the ellipsoid, as many as a radius
-# of 0.3). What a lookup costs is the keys inside the ellipsoid, not its longest axis;
-# past MAX_LOOKUP_RADIUS first order no longer holds (a true key fell outside its gate).
-MAX_LOOKUP_RADIUS = 5.0
-# Keys with a longer axis than this are matched against every stored key of their hull
-# size (one matrix product) instead of the KD-tree's ball, which would return most.
-BALL_LOOKUP_RADIUS = 1.0
-PRODUCT_COLUMNS = 64  # image keys per product with all stored keys (memory: M x 64)
-# Image keys are turned into hypotheses in chunks (in _image_keys' order) until all are
+# Image keys are turned into hypotheses in chunks (in image_keys' order) until all are
 # done or GENERATION_SHARE of the time budget is spent; the rest is for verification.
 CHUNK_KEYS = 32
 GENERATION_SHARE = 0.6
@@ -113,130 +101,7 @@ IMAGE_NEIGHBOURS = 7  # an image group: a detection and 4 of its nearest neighbo
 # within the chi^2 median, quadrilaterals 0.2-0.4, pentagons 0.05-0.2; the hits to the
 # first true image group, median over frames, 8,000 in the old order, 1,800-2,800).
 IMAGE_RING_NEIGHBOURS = 8
-AMBIGUITY_SLACK = 1
-# Free internals need depth: with fewer matched landmarks off the plane holding most of
-# them, a wrong association still fits (bench rooms: fx 1040 for a true 460 px, 3.4 m off).
-MIN_OFF_PLANE = 3
-REMATCH_GATES = (3.0, 1.0, 1.0)  # x inlier_threshold_px: the rematch rounds
-# A rematch round wider than this (x inlier_threshold_px) whose unique matches are fewer
-# than the round's bar matches mutual nearest pairs instead. In a dense view two true
-# landmarks often project within the wide round's 3 thresholds of each other and the
-# unique rule drops both (bench rooms, M = 1,000, planar motion, seed 21: 6 of 12 true
-# matches of a rough pose 2 px off dropped, the frame refused; 6-DOF, seed 19, frames 5
-# and 12: 8 and 9 of 11-12 true matches kept from the TRUE camera, refused, while the
-# rounds at the inlier threshold then found 10 unique ones). Mutual matching in every
-# wide round also took a clutter detection next to a true one in a frame the unique rule
-# localized right (planar, seed 19, M = 1,000): hence only as the fallback. The rounds at
-# the inlier threshold keep the unique rule, and the final fit its tests.
-MUTUAL_GATE = 1.0
-# x inlier_threshold_px: the accepted pose's last rematch (``_extended``). 4, not 3: a
-# pose of 11 right matches (bench room, M = 100, seed 20, frame 37) predicted the 12th
-# landmark 17 px from its detection (the next detection 51 px away) and was published
-# 0.14 m off, 3.9 x the error bound; with it the pose is within the bound. Seeds 19-21 at
-# M = 100 and 19-20 at M = 1,000 are otherwise unchanged.
-EXTEND_GATE = 4.0
-# ``_Checker._unless_repaired``: the least contested matches it refits (the free camera's
-# 10 unknowns and two spare equations; frame 39 of seed 20, M = 1,000, keeps 7 of 10, the
-# wrong one third most contested), then its rematch rounds (x the inlier threshold).
-REPAIR_KEEP = 7
-REPAIR_GATES = (3.0, 1.0)
-REPAIR_MODELS = ('free', 'free')
-# The camera models of the first fit and of the fit after each rematch. The first matches
-# lie mostly on the group's plane, where free internals leave a one-parameter family of
-# poses (the fit slid 1-4 m along it and never met the landmarks off the plane): square
-# pixels and the principal point at the centre, as the rough pose, fix it until the wide
-# rematch has found those landmarks.
-REMATCH_MODELS = ('focal', 'focal', 'free', 'free')
-# Focal lengths (x image diagonal) tried for the rough pose when Zhang's explains too few.
-FOCAL_SHARES = (0.4, 0.6, 0.9, 1.4)
-# Focal lengths (x image diagonal) tried on every hypothesis that passes the screen: a
-# geometric grid, sqrt(2) apart (within 19 % of any focal length in 0.3..2.3 diagonals;
-# the first fit, with square pixels and a centred principal point, corrects the rest).
-FOCAL_GRID = tuple(0.35 * 2.0 ** (k / 2.0) for k in range(6))
-# The first fit may start from this many matches fewer than min_inliers: the wide
-# rematch of REMATCH_GATES finds the rest (the final pose still needs min_inliers).
-FIRST_FIT_SLACK = 2
-MIN_FIT_MATCHES = 6  # the free camera's 10 unknowns need 5 landmarks; one spare
-QUICK_ITERATIONS = 15
-# Planar motion: how far a rough pose's axes (world z components) and height (share of
-# its distance to the group) may stray from the mount's.
-PLANAR_AXIS_TOLERANCE = 0.3
-PLANAR_HEIGHT_TOLERANCE = 0.45
-# Planar motion: the pair search (``planar``) runs first, in chunks of PAIR_CHUNK image
-# pairs, for at most PAIR_GENERATION_SHARE of the budget (bench rooms, M = 1,000: all image
-# pairs take 0.3-0.5 s at load 3-4; cut at 0.4 s, the true pair was often not generated).
-# While generating, only hypotheses whose rough support reaches min_inliers +
-# EARLY_EXIT_MARGIN are verified. The screen (SCREEN_LANDMARKS) uses roots refined by
-# PAIR_SCREEN_ITERATIONS regula falsi steps (0: frame 15 of seed 19 lost its true pair
-# there), the survivors ``planar.ROOT_ITERATIONS``.
-PAIR_CHUNK = 4
-PAIR_GENERATION_SHARE = 0.6
-PAIR_SCREEN_ITERATIONS = 1
-# The pair hypotheses kept (rough support >= min_inliers - FIRST_FIT_SLACK at the coarse
-# gate) are ranked by their support within these shares of the coarse gate (bench rooms,
-# M = 1,000, 40 frames: the best true pair hypothesis ranked first in every frame, tied
-# with at most 6 others; at the coarse gate up to 175 false ones ranked above or level).
-PAIR_RANK_GATES = (0.5, 0.25)
-# After a pose is accepted, hypotheses of rough support at least its own minus this are
-# still verified (a symmetric twin's rough support is as high).
-RIVAL_SUPPORT_SLACK = 2
-# While image groups are still being generated, this many of the best unverified
-# hypotheses are verified after each chunk; a pose explaining min_inliers +
-# EARLY_EXIT_MARGIN detections ends the generation (``_Search``). Wrong poses that pass
-# the verification explain few detections beyond min_inliers (bench pools: 9 or 10 of
-# 16, true ones 11-12): they never end it, and are not published when a limit cut the
-# search short.
-VERIFY_PER_CHUNK = 8
-# No chunk or verification starts unless TIME_MARGIN x the longest one so far still fits
-# in the budget: on this shared machine one operation can take twice its usual time.
-TIME_MARGIN = 1.5
-EARLY_EXIT_MARGIN = 2
-# Planar motion ends it one detection later: a wrong pose explaining 11 (seed 20, M = 100,
-# frame 25: a clutter detection matched to a landmark whose detection lay 75 px away,
-# absorbed by the free internals, 0.21 m off with a 0.02 m std) ended the search before
-# the true pose explaining 12 made it ambiguous. A search the budget cuts still publishes
-# from EARLY_EXIT_MARGIN (``localize_anonymous``): at M = 1,000 refusing those cost 10 of
-# 120 true poses (seeds 20-22).
-PLANAR_EARLY_EXIT_MARGIN = 3
-# The rough support is screened with the group's SCREEN_LANDMARKS nearest landmarks, at
-# SCREEN_SLACK detections below the full count's bar (bench rooms: a true hypothesis keeps
-# 9-13 of its 11-15 there; 5 % of all hypotheses pass).
-SCREEN_LANDMARKS = 20
-SCREEN_SLACK = 1
-# A hypothesis whose homography pose (Zhang's focal length) puts one of its own five
-# landmarks more than RESOLVED_OWN_GATE x the coarse gate from its detection (a thin or
-# distant group: 19-2,000 px on the bench rooms) also enters the pool with its translation
-# re-solved from the five pairs (``rough_pose``, ``_resolved_parts``), when all five then
-# lie within that gate (bench rooms, M = 1,000, seed 19: 0.4-1 % of all hypotheses; the
-# true ones of frame 9 at 2.7-4.6 px) and its rough support reaches RESOLVED_MARGIN above
-# the bar. Without the own-point gate the re-solved hypotheses flooded the pool (4-6 x
-# more promising, twice the verifications) and slowed generation; replacing the
-# homography poses instead of adding to them lost a frame found before (frame 1).
-RESOLVED_OWN_GATE = 0.25
-RESOLVED_MARGIN = 1
-FOCAL_SLACK = 3  # hypotheses this many detections short with Zhang's focal try FOCAL_SHARES
-# The final fit's chi^2 (sum of squared pixel errors / sigma^2, 2k - 10 dof) must not lie
-# in this upper tail: one wrong match absorbed by the free internals shows up there
-# (bench rooms: 2.2 px RMS at sigma 0.5 px, 0.9 m off).
-CHI2_TAIL = 1e-4
-# A 6-DOF pose whose chi^2 lies in this upper tail neither ends the search nor sets its bar
-# (``_Search``), and is not published (``localize_anonymous``) unless its least contested
-# matches lead to a pose that is not (``_Checker._unless_repaired``): two wrong matches among 11
-# absorbed by the free internals leave no one match that the others fail to predict
-# (bench rooms, M = 100, seed 20, frame 15: 0.46 m off, 6.6 x the error bound, 1.69 px
-# RMS, chi^2 31.2 on 12 dof, upper tail 1.8e-3; the largest leave-one-out drop 11.2
-# sigma^2, the wrong pair's leave-two-out drop 17.9, third of 55 pairs). True poses fall
-# in the tail as often as its share (bench rooms, seeds 19-21 M = 100 and 19-20 M =
-# 1,000: 2 of 190, at 5.7e-3 and 6.0e-3); a live track refused so starts a frame later.
-SUSPECT_TAIL = 0.01
-# A match whose deletion lowers the final fit's residual sum by more than chi2(2)'s point
-# at this tail over the number of matches is dropped (``_Checker._without_misfits``).
-MISFIT_TAIL = 0.01
-# Square markers (``squares``): the rough support of their hypotheses counts the detections
-# near the projections of the marker's SQUARE_NEARBY nearest landmarks.
-SQUARE_NEARBY = 48
 SQUARE_SHARE = 0.5  # of the time budget: the square markers' search, before the index's
-SQUARE_TRIES = 8  # pairings verified per image square no accepted pose explains
 # An accepted pose explains at least 1 - MAX_CLUTTER_SHARE of the detections. Real tags
 # with their ids hidden (the undistorted darien_stairs sequence: 15-35 detections, none
 # clutter) gave poses 0.3-3.7 m off that explained 9-11 of 20 and 9-10 of 35 within the
@@ -280,795 +145,13 @@ class ColdStartResult:
         return self.status == 'ambiguous'
 
 
-@dataclass
-class _Accepted:
-    pose: PoseEstimate
-    association: np.ndarray  # (n,) map index or -1
-    twin: bool = False  # a twin pose explains as many (``twin_motions``, ``_square_search``)
-
-    @property
-    def support(self) -> int:
-        return int(np.count_nonzero(self.association >= 0))
-
-
-def _five_point_homographies(source: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """
-    Return (h, 3, 3) least-squares homographies taking ``source`` (h, 5, 2) to ``target``.
-
-    All five pairs, not four: the exact homography of four noisy pairs leaves the fifth
-    unused and, for a small group, amplifies the noise past the coarse gate (bench rooms,
-    M = 100: 4 frames in 40 whose only true hypothesis' rough pose, even at the true
-    focal length, was 1-3.5 m off and explained 5-6 detections; with all five pairs
-    0.03-0.6 m and 11-12). Linear (DLT with H_33 = 1) in coordinates centred on each
-    group's source centroid, which lies in front of the camera (so H_33 != 0 there).
-
-    The 10 equations in 8 unknowns are solved by elimination, not as an 8 x 8 system: the
-    equations of u are P h1 = u + D_u Q g and those of v P h2 = v + D_v Q g, with
-    P = [x y 1] the centred source points, Q = [x y], D_u = diag(u) and g = (h31, h32).
-    For a given g, h1 and h2 are P's least-squares solutions, leaving the residuals
-    -M (u + D_u Q g) and -M (v + D_v Q g) (M: the projector off P's columns); g is then
-    a 2 x 2 least-squares problem. The same minimiser as the normal equations of all 8
-    unknowns (to rounding), in closed form on (5, h) arrays: np.linalg.solve on the
-    8 x 8 systems was a sixth of a cold start's generation at M = 1,000.
-    """
-    src, dst = np.asarray(source, dtype=float), np.asarray(target, dtype=float)
-    mean = src.mean(axis=1)
-    # (5, h) layout: the sums over the five points are then four vector additions.
-    x, y = np.ascontiguousarray((src - mean[:, None, :]).transpose(2, 1, 0))
-    u, v = np.ascontiguousarray(dst.transpose(2, 1, 0))
-    sxx, sxy, syy = (x * x).sum(axis=0), (x * y).sum(axis=0), (y * y).sum(axis=0)
-    with np.errstate(invalid='ignore', over='ignore', divide='ignore'):
-        det = sxx * syy - sxy * sxy
-
-        def solve(w: np.ndarray) -> tuple:
-            # P's least-squares coefficients of w (x, y centred: the mean is apart).
-            a, b = (x * w).sum(axis=0), (y * w).sum(axis=0)
-            return (syy * a - sxy * b) / det, (sxx * b - sxy * a) / det, w.mean(axis=0)
-
-        def off(w: np.ndarray) -> np.ndarray:
-            cx, cy, c1 = solve(w)
-            return w - c1 - cx * x - cy * y  # M w
-
-        ux, uy, ru, vx, vy, rv = (off(w) for w in (u * x, u * y, u, v * x, v * y, v))
-        n11 = (ux * ux + vx * vx).sum(axis=0)
-        n12 = (ux * uy + vx * vy).sum(axis=0)
-        n22 = (uy * uy + vy * vy).sum(axis=0)
-        r1 = -(ux * ru + vx * rv).sum(axis=0)
-        r2 = -(uy * ru + vy * rv).sum(axis=0)
-        nd = n11 * n22 - n12 * n12
-        g1, g2 = (n22 * r1 - n12 * r2) / nd, (n11 * r2 - n12 * r1) / nd
-        h11, h12, h13 = solve(u * (1.0 + g1 * x + g2 * y))
-        h21, h22, h23 = solve(v * (1.0 + g1 * x + g2 * y))
-        # Undo the centring: H [[1, 0, -mx], [0, 1, -my], [0, 0, 1]].
-        mx, my = mean[:, 0], mean[:, 1]
-        out = np.stack((h11, h12, h13 - h11 * mx - h12 * my,
-                        h21, h22, h23 - h21 * mx - h22 * my,
-                        g1, g2, 1.0 - g1 * mx - g2 * my), axis=1)
-    return out.reshape(-1, 3, 3)
-
-
-def _rough_poses(index: InvariantIndex, pixels: np.ndarray, key_rows: np.ndarray,
-                 source: np.ndarray, groups: np.ndarray, centre: tuple,
-                 diagonal: float, focal: Optional[np.ndarray] = None) -> tuple:
-    """
-    Return (rotation (h, 3, 3), translation (h, 3), f (h,), valid (h,)) per hypothesis.
-
-    Hypothesis i: detections ``key_rows[source[i]]`` image map group ``groups[i]``.
-    ``focal`` (h,) replaces Zhang's focal estimate when given (nan: keep Zhang's).
-
-    Steps 1-2 of the module docstring for all hypotheses at once: the least-squares
-    homography of the five pairs (``_five_point_homographies``), Zhang's
-    focal length from it (square pixels, principal point ``centre``), then the pose
-    (``plane_pose.ippe_poses``).
-    """
-    hc, solvable, zhang = _homographies(index, pixels, key_rows, source, groups, centre,
-                                        diagonal)
-    f = zhang if focal is None else np.where(np.isnan(focal), zhang, focal)
-    return _poses(index, groups, hc, solvable, f)
-
-
-def _homographies(index: InvariantIndex, pixels: np.ndarray, key_rows: np.ndarray,
-                  source: np.ndarray, groups: np.ndarray, centre: tuple,
-                  diagonal: float) -> tuple:
-    """
-    Return (H (h, 3, 3), solvable (h,), Zhang's focal (h,)) per hypothesis.
-
-    H maps plane coordinates to centred pixels (scaled to max |entry| 1); it does not
-    depend on the focal length, so the rough poses of several focal lengths share it.
-    """
-    if not len(groups):
-        return np.zeros((0, 3, 3)), np.zeros(0, bool), np.zeros(0)
-    return _plane_homographies(index.group_coords[groups], pixels[key_rows[source]], centre,
-                               diagonal)
-
-
-def _plane_homographies(coords: np.ndarray, image: np.ndarray, centre: tuple,
-                        diagonal: float) -> tuple:
-    """Return ``_homographies``' tuple for plane coords (h, 5, 2) imaged at (h, 5, 2)."""
-    # Image side in centred pixels / diagonal, map side in plane coordinates: both O(1).
-    image = (image - np.asarray(centre)) / diagonal
-    hc = _five_point_homographies(coords, image)
-    hc[:, :2, :] *= diagonal  # plane coords -> centred pixels
-    hc /= np.maximum(np.abs(hc).max(axis=(1, 2)), 1e-300)[:, None, None]
-    solvable = np.isfinite(hc).all(axis=(1, 2))
-    hc[~solvable] = np.eye(3)
-    h1, h2 = hc[:, :, 0], hc[:, :, 1]
-    a1 = h1[:, 0] * h2[:, 0] + h1[:, 1] * h2[:, 1]
-    a2 = h1[:, 0] ** 2 + h1[:, 1] ** 2 - h2[:, 0] ** 2 - h2[:, 1] ** 2
-    b1, b2 = h1[:, 2] * h2[:, 2], h1[:, 2] ** 2 - h2[:, 2] ** 2
-    with np.errstate(divide='ignore', invalid='ignore'):
-        w = -(a1 * b1 + a2 * b2) / (a1 * a1 + a2 * a2)
-        f = np.where(w > 0.0, 1.0 / np.sqrt(np.abs(w)), diagonal)
-    f = np.where((f > 0.05 * diagonal) & (f < 20.0 * diagonal), f, diagonal)
-    return hc, solvable, f
-
-
-def _poses(index: InvariantIndex, groups: np.ndarray, hc: np.ndarray, solvable: np.ndarray,
-           f: np.ndarray) -> tuple:
-    """Return ``_rough_poses``' tuple from the homographies ``hc`` and focal lengths ``f``."""
-    if not len(groups):
-        return np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0, bool)
-    origins = np.stack([p.origin for p in index.planes])[index.group_plane[groups]]
-    bases = np.stack([p.basis for p in index.planes])[index.group_plane[groups]]
-    return ippe_poses(index.group_coords[groups], hc, solvable, f, origins, bases)
-
-
-def _rough_support(index: InvariantIndex, pixels: np.ndarray, groups: np.ndarray,
-                   rough: tuple, centre: tuple, gate: float,
-                   landmarks: Optional[int] = None,
-                   chunk_cells: int = 2_000_000,
-                   table: Optional[np.ndarray] = None) -> np.ndarray:
-    """
-    Return, per hypothesis, how many detections its rough pose explains within ``gate``.
-
-    Step 3 of the module docstring, without least squares: the group's NEARBY_LANDMARKS
-    (``index.group_nearby``; only the ``landmarks`` nearest when given) projected with
-    the rough pose, detections near a projected landmark counted (``_detection_table``;
-    ``table``: that table, when the caller already built it for these pixels and gate).
-    """
-    rotation, translation, f, valid = rough
-    count = len(groups)
-    support = np.zeros(count, dtype=np.int64)
-    if not count:
-        return support
-    if table is None:
-        table = _detection_table(pixels, gate, centre)
-    cell = 0.5 * gate
-    rows_n, cols_n, words = table.shape
-    nearby = index.group_nearby
-    if nearby.shape[0] != len(index.groups):
-        nearby = np.broadcast_to(np.arange(len(index.positions)), (len(index.groups),
-                                                                   len(index.positions)))
-    if landmarks is not None:
-        nearby = nearby[:, :landmarks]
-    # (m, h) layout: one row per nearby landmark, so that the products and the OR over
-    # the landmarks are operations on whole rows (the same counts, 15 % faster than the
-    # batched 3 x 3 products on (h, m, 3) at M = 1,000).
-    coords32 = [np.ascontiguousarray(index.positions[:, k], dtype=np.float32)
-                for k in range(3)]
-    masks = np.vstack((table.reshape(-1, words), np.zeros((1, words), np.uint64)))
-    outside = rows_n * cols_n
-    per = max(1, chunk_cells // max(1, nearby.shape[1]))
-    for lo in range(0, count, per):
-        sl = slice(lo, min(count, lo + per))
-        near = np.ascontiguousarray(nearby[groups[sl]].T)  # (m, h)
-        points = [c[near] for c in coords32]
-        rot = rotation[sl].astype(np.float32)
-        shift = translation[sl].astype(np.float32)
-        cam = [points[0] * rot[:, k, 0] + points[1] * rot[:, k, 1] + points[2] * rot[:, k, 2]
-               + shift[:, k] for k in range(3)]
-        z = cam[2]
-        front = z > 1e-6
-        # Pixels in cell units: f / cell over the depth, the centre folded into the shift.
-        fz = (f[sl] / cell).astype(np.float32) / np.where(front, z, np.float32(1.0))
-        cu = np.floor(cam[0] * fz + np.float32(centre[0] / cell))
-        cv = np.floor(cam[1] * fz + np.float32(centre[1] / cell))
-        inside = front & (cu >= 0) & (cu < cols_n) & (cv >= 0) & (cv < rows_n)
-        flat = np.where(inside, cv * cols_n + cu, outside).astype(np.int64)
-        hit = np.bitwise_or.reduce(masks[flat], axis=0)  # (h, words)
-        support[sl] = np.unpackbits(hit.view(np.uint8), axis=1).sum(axis=1)
-    support[~valid] = 0
-    return support
-
-
-def _detection_table(pixels: np.ndarray, gate: float, centre: tuple) -> np.ndarray:
-    """
-    Return (rows, cols, words) uint64 bit masks of the detections near each grid cell.
-
-    Bit d of a cell is set when detection d lies within ``gate`` of the centre of the
-    cell, on a grid of ``gate / 2`` pixels over the image the detections span.
-
-    A projected landmark's cell then says in one lookup which detections it may explain
-    (to within half a cell diagonal, enough for ranking rough poses).
-    """
-    cell = 0.5 * gate
-    top = np.maximum(pixels.max(axis=0), 2.0 * np.asarray(centre)) + gate
-    cols, rows = (int(np.ceil(x / cell)) + 1 for x in top)
-    words = (len(pixels) + 63) // 64
-    cu = (np.arange(cols) + 0.5) * cell
-    cv = (np.arange(rows) + 0.5) * cell
-    du = cu[None, :, None] - pixels[None, None, :, 0]
-    dv = cv[:, None, None] - pixels[None, None, :, 1]
-    near = du * du + dv * dv < gate * gate  # (rows, cols, n)
-    table = np.zeros((rows, cols, words), dtype=np.uint64)
-    for d in range(len(pixels)):
-        word, bit = divmod(d, 64)
-        table[:, :, word] |= near[:, :, d].astype(np.uint64) << np.uint64(bit)
-    return table
-
-
-def _in_front(candidate: Candidate, positions: np.ndarray) -> tuple:
-    """Return (pinhole projections (k, 2), map indices (k,)) of the landmarks in front."""
-    cam = positions @ candidate.rotation.T + candidate.translation
-    front = cam[:, 2] > 1e-9
-    if not front.any():
-        return np.zeros((0, 2)), np.zeros(0, np.int64)
-    k = candidate.intrinsics
-    with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
-        proj = np.column_stack((k.fx * cam[front, 0] / cam[front, 2] + k.u0,
-                                k.fy * cam[front, 1] / cam[front, 2] + k.v0))
-    return proj, np.flatnonzero(front)
-
-
-def _guided(candidate: Candidate, positions: np.ndarray, pixels: np.ndarray, gate: float,
-            tree: cKDTree, mutual: bool = False) -> np.ndarray:
-    """
-    Return (n,) map index per detection, or -1: the one landmark within ``gate``, unique.
-
-    ``mutual``: instead, a detection and a landmark that are each other's nearest within
-    ``gate`` (for the rough pose's coarse gate: at M = 1,000 a rough pose projects many
-    landmarks close together, and uniqueness within 32 px left 4-7 of 12 true matches).
-    """
-    association = np.full(len(pixels), -1, dtype=np.int64)
-    proj, landmark = _in_front(candidate, positions)
-    if not len(landmark):
-        return association
-    # Only landmarks projected within ``gate`` of the detections' bounding box can match
-    # (at M = 1,000 a few dozen of the landmarks in front: the trees stay small).
-    low, high = pixels.min(axis=0) - gate, pixels.max(axis=0) + gate
-    with np.errstate(invalid='ignore'):
-        near = np.isfinite(proj).all(axis=1) & np.all((proj >= low) & (proj <= high), axis=1)
-    proj, landmark = proj[near], landmark[near]
-    if not len(proj):
-        return association
-    if mutual:
-        _, det = tree.query(proj, distance_upper_bound=gate)
-        _, back = cKDTree(proj).query(pixels, distance_upper_bound=gate)
-        for i in np.flatnonzero(det < len(pixels)):
-            if back[det[i]] == i:
-                association[det[i]] = landmark[i]
-        return association
-    dist, det = tree.query(proj, k=min(2, len(pixels)), distance_upper_bound=gate)
-    dist = dist.reshape(len(proj), -1)
-    det = det.reshape(len(proj), -1)
-    hit = np.isfinite(dist[:, 0])
-    clear = hit if dist.shape[1] == 1 else hit & ~np.isfinite(dist[:, 1])
-    for i in np.flatnonzero(clear):
-        d = int(det[i, 0])
-        if association[d] == -1:
-            association[d] = landmark[i]
-        else:
-            association[d] = -2  # two landmarks claim it: leave it out
-    association[association == -2] = -1
-    return association
-
-
-def _plausible(pose, image_size: tuple, positions: np.ndarray) -> bool:
-    """Say whether a camera (PoseEstimate or Candidate) passes issue 19's gates."""
-    k = pose.intrinsics
-    if not (k.fx > 0.0 and k.fy > 0.0) or abs(k.fy / k.fx - 1.0) >= MAX_ASPECT_ERROR:
-        return False
-    if not (0.0 <= k.u0 <= image_size[0] and 0.0 <= k.v0 <= image_size[1]):
-        return False
-    depth = positions @ pose.rotation[2] + pose.translation[2]
-    return bool(np.all(depth > 0.0))
-
-
-def _fit(positions, pixels, association, start, image_size, threshold, rng, mount=None):
-    """Return (solve_pose's estimate, kept association) from ``start``, or (None, None)."""
-    used = np.flatnonzero(association >= 0)
-    try:
-        if mount is None:
-            pose = solve_pose(positions[association[used]], pixels[used], prior=start,
-                              model='free', image_size=image_size,
-                              inlier_threshold_px=threshold, rng=rng)
-        else:
-            pose = solve_pose(positions[association[used]], pixels[used], prior=start,
-                              model='free', image_size=image_size,
-                              inlier_threshold_px=threshold, rng=rng, motion='planar',
-                              camera_in_base=mount)
-    except LocalizationError:
-        return None, None
-    if pose.status != 'converged' or not _plausible(pose, image_size,
-                                                    positions[association[used]]):
-        return None, None
-    kept = association.copy()
-    kept[used[~pose.inliers]] = -1
-    return pose, kept
-
-
-def _fits_mount(rough: tuple, mount: np.ndarray, group_points: np.ndarray) -> np.ndarray:
-    """
-    Return the hypotheses whose rough pose the mount allows: (h,) bool.
-
-    The world z components of the camera's x and z axes are the mount's whatever the yaw
-    (R_bc[2, 0], R_bc[2, 2]); the camera's height is the mount's. The rough pose is rough
-    (square pixels, principal point at the centre): the tolerances are wide, and the
-    height's grows with the distance to the group (a focal error scales the depth).
-    """
-    rotation, translation, _, valid = rough
-    axes = mount[:3, :3]
-    centre = -np.einsum('hji,hj->hi', rotation, translation)
-    distance = np.linalg.norm(group_points.mean(axis=1) - centre, axis=1)
-    height = np.abs(centre[:, 2] - mount[2, 3])
-    return (valid & (np.abs(rotation[:, 0, 2] - axes[2, 0]) < PLANAR_AXIS_TOLERANCE)
-            & (np.abs(rotation[:, 2, 2] - axes[2, 2]) < PLANAR_AXIS_TOLERANCE)
-            & (height < PLANAR_HEIGHT_TOLERANCE * distance))
-
-
-def _quick_fit(positions, pixels, association, start: Candidate, model, image_size,
-               threshold):
-    """
-    Return (camera, kept association) of a robust refinement from ``start``, or (None, None).
-
-    The verification's fit: one Levenberg-Marquardt run with a redescending (Cauchy) loss
-    over pose + free internals, the plausibility gates, the detections within
-    ``threshold`` kept. (solve_pose's RANSAC fallback and distortion test would cost
-    tens of ms a hypothesis; the accepted pose is refitted by solve_pose at the end.)
-    """
-    used = np.flatnonzero(association >= 0)
-    if len(used) < MIN_FIT_MATCHES:
-        return None, None
-    points = positions[association[used]]
-    if np.count_nonzero(points @ start.rotation[2] + start.translation[2] > 0.0) < len(used):
-        return None, None
-    try:
-        result = refine(points, pixels[used], start, model, robust_loss='cauchy',
-                        loss_scale_px=0.5 * threshold, max_iterations=QUICK_ITERATIONS)
-    except (LocalizationError, np.linalg.LinAlgError, ValueError):
-        return None, None
-    camera = result.candidate
-    if not np.isfinite(result.params).all() or not _plausible(camera, image_size, points):
-        return None, None
-    residual = result.residuals
-    within = residual[:, 0] ** 2 + residual[:, 1] ** 2 < threshold ** 2
-    kept = association.copy()
-    kept[used[~within]] = -1
-    return camera, kept
-
-
-def _distinct(a: np.ndarray, b: np.ndarray) -> bool:
-    """Say whether two associations differ on at least 3 commonly matched detections."""
-    both = (a >= 0) & (b >= 0)
-    differ = np.count_nonzero(both & (a != b))
-    only = np.count_nonzero((a >= 0) != (b >= 0))
-    return differ >= 3 or (differ + only >= 3 and differ > 0)
-
-
-@dataclass(frozen=True)
-class _ImageKeys:
-    """
-    The image groups: ordering-free keys (smaller hulls, then best-conditioned, first).
-
-    Group u has hull size ``hulls[u]``, key ``keys[u]`` with covariance ``covariance[u]``
-    and lookup radius ``reach[u]``; ``orders[u]`` lists its rows of ``rows`` (the
-    hull-consistent orders, -1 padded) whose five-point features ``features`` (covariance
-    ``feature_covariance``) align a matched map group with the detections.
-    """
-
-    groups: int
-    hulls: np.ndarray  # (u,)
-    keys: np.ndarray  # (u, 5)
-    covariance: np.ndarray  # (u, 5, 5)
-    reach: np.ndarray  # (u,)
-    orders: np.ndarray  # (u, 12)
-    rows: np.ndarray  # (r, 5) detection indices in one order
-    features: np.ndarray  # (r, 4)
-    feature_covariance: np.ndarray  # (r, 2, 2)
-
-
-def _largest_eigenvalue(cov: np.ndarray) -> np.ndarray:
-    """Return the largest eigenvalue of each symmetric matrix in (g, k, k)."""
-    if not len(cov):
-        return np.zeros(0)
-    return np.linalg.eigvalsh(cov)[:, -1]
-
-
-def _image_keys(pixels: np.ndarray, image_neighbours: int, radius: float,
-                sigma_px: float, ring_neighbours: int = 0) -> _ImageKeys:
-    """
-    Return the image groups' keys with their tolerances (smaller hulls first).
-
-    Tolerance: the pixel noise ``sigma_px`` propagated to each key (``vertex_keys``) and
-    each ordered feature (``log_jacobian``), plus ``radius``^2 I for the map's own error.
-    Groups whose lookup radius exceeds MAX_LOOKUP_RADIUS (nearly collinear triples: the
-    key says little) are dropped. ``ring_neighbours`` > ``image_neighbours``: the groups
-    with that many neighbours that are not already in come after the others of their
-    hull size (each part well-conditioned first).
-    """
-    near = neighbour_groups(pixels, image_neighbours)
-    ring = []
-    if ring_neighbours > image_neighbours:
-        ring = sorted(set(neighbour_groups(pixels, ring_neighbours)) - set(near))
-    groups = np.asarray(near + ring, dtype=np.int64).reshape(-1, 5)
-    outer = np.arange(len(groups)) >= len(near)
-    empty = _ImageKeys(len(groups), np.zeros(0, np.int64), np.zeros((0, 5)),
-                       np.zeros((0, 5, 5)), np.zeros(0), np.zeros((0, 12), np.int64),
-                       np.zeros((0, 5), np.int64), np.zeros((0, 4)), np.zeros((0, 2, 2)))
-    if not len(groups):
-        return empty
-    with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
-        # Collinear triples (a tag's centre on its diagonals) give non-finite values;
-        # those groups and orders are dropped below, or align nothing.
-        hulls, keys, cov = vertex_keys(pixels[groups], sigma_px)
-    reach = np.full(len(groups), np.inf)
-    for hull in np.unique(hulls):
-        pick = np.flatnonzero(hulls == hull)
-        block = cov[pick][:, :hull, :hull] + radius ** 2 * np.eye(hull)
-        cov[np.ix_(pick, np.arange(hull), np.arange(hull))] = block
-        with np.errstate(invalid='ignore'):
-            reach[pick] = np.sqrt(_lookup_chi2(int(hull)) * _largest_eigenvalue(block))
-    finite = np.array([np.isfinite(k[:h]).all() for k, h in zip(keys, hulls)], dtype=bool)
-    good = finite & np.isfinite(reach) & (reach <= MAX_LOOKUP_RADIUS)
-    keep = np.flatnonzero(good)[np.lexsort((reach[good], outer[good], hulls[good]))]
-    if not len(keep):
-        return empty
-    _, rows, owner = all_orders(pixels, groups[keep])
-    with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
-        feats = features(invariants(pixels[rows]))
-        jac = log_jacobian(pixels[rows])
-        fcov = sigma_px ** 2 * np.matmul(jac, jac.transpose(0, 2, 1)) + \
-            radius ** 2 * np.eye(2)
-    orders = np.full((len(keep), 12), -1, dtype=np.int64)
-    slot = np.zeros(len(keep), dtype=np.int64)
-    for r, u in enumerate(owner):
-        orders[u, slot[u]] = r
-        slot[u] += 1
-    return _ImageKeys(len(groups), hulls[keep], keys[keep], cov[keep], reach[keep], orders,
-                      rows, feats, fcov)
-
-
-def _positive_definite(matrix: np.ndarray) -> bool:
-    """Say whether a symmetric matrix is positive definite (Cholesky succeeds)."""
-    try:
-        np.linalg.cholesky(matrix)
-    except np.linalg.LinAlgError:
-        return False
-    return bool(np.isfinite(matrix).all())
-
-
-def _inverse_2x2(cov: np.ndarray) -> np.ndarray:
-    """
-    Return the inverses of (o, 2, 2) covariances; NaN where one is singular or not finite.
-
-    A real tag's centre lies on its diagonals: an order of its five points with a collinear
-    triple has an infinite log-invariant Jacobian, so its feature covariance has no inverse;
-    its NaN distances then align nothing (a LinAlgError here had ended the frame's search).
-    """
-    a, b, c, d = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 0], cov[:, 1, 1]
-    with np.errstate(invalid='ignore', over='ignore'):
-        det = a * d - b * c
-        good = np.isfinite(det) & (det > 0.0) & np.isfinite(cov).all(axis=(1, 2))
-        scale = np.where(good, 1.0 / np.where(good, det, 1.0), np.nan)
-    out = np.empty_like(cov)
-    out[:, 0, 0], out[:, 0, 1] = d * scale, -b * scale
-    out[:, 1, 0], out[:, 1, 1] = -c * scale, a * scale
-    return out
-
-
-def _lookup_chi2(dof: int) -> float:
-    """Return the chi^2 gate of a key match with ``dof`` components (LOOKUP_TAIL)."""
-    return _chi2_gate(LOOKUP_TAIL, dof)
-
-
-def _chi2_gate(tail: float, dof: int) -> float:
-    """
-    Return the chi^2(``dof``) quantile with upper tail ``tail``: ``chi2.isf``'s value.
-
-    ``chdtri`` is the function ``chi2.isf`` evaluates, without its argument checks
-    (~0.3 ms a call: the lookup asked for 15 gates per chunk, 5-8 % of its time).
-    """
-    return float(chdtri(dof, tail))
-
-
-def _query_hypotheses(index: InvariantIndex, keys: _ImageKeys, pick: np.ndarray,
-                      tails: tuple = (None, LOOKUP_TAIL)) -> tuple:
-    """
-    Return the hypotheses of the image groups ``pick``: (ordered row (h,), map group (h,)).
-
-    A stored group matches when its vertex key is within the group's chi^2 gate
-    (Mahalanobis; ``tails`` (lower, upper): the upper chi^2 tails of the shell of key
-    distances kept, lower None from 0); its stored order is then aligned with the image
-    order whose five-point features are nearest (the LOOKUP_TAIL gate, 2 dof, and the
-    same signs). Per image group, smallest key distance first; the groups in the order
-    of ``pick``.
-
-    A key with a short gate takes the stored keys in the ball around it (KD-tree); the
-    others' distances to all stored keys of their hull size are one matrix product
-    (``index.key_terms``; at M = 1,000 a third of the image groups are seen so obliquely
-    that the ball around their gate holds most stored keys, and checking those one group
-    at a time was most of the lookup). The hits are then checked exactly.
-    """
-    lower_tail, upper_tail = tails
-    gates = np.array([0.0] + [_chi2_gate(upper_tail, k) for k in range(1, 6)])
-    floors = np.zeros(6) if lower_tail is None else np.array(
-        [0.0] + [_chi2_gate(lower_tail, k) for k in range(1, 6)])
-    # keys.reach is the LOOKUP_TAIL gate's; a narrower gate has a shorter longest axis.
-    shrink = np.sqrt(gates / np.array([1.0] + [_lookup_chi2(k) for k in range(1, 6)]))
-    align_gate = _lookup_chi2(2)
-    inverse = _inverse_2x2(keys.feature_covariance)
-    found_hits, found_keys, found_distance = [], [], []
-    for hull in np.unique(keys.hulls[pick]):
-        hull = int(hull)
-        if hull not in index.trees:
-            continue
-        chosen = pick[keys.hulls[pick] == hull]
-        covariance = keys.covariance[chosen, :hull, :hull]
-        usable = np.array([_positive_definite(c) for c in covariance], dtype=bool)
-        chosen, covariance = chosen[usable], covariance[usable]
-        if not len(chosen):
-            continue
-        weight = np.linalg.inv(covariance)
-        centres = keys.keys[chosen, :hull]
-        tree, members = index.trees[hull]
-        # Keys whose gate is short: the stored keys in the ball around it (the KD-tree).
-        reach = keys.reach[chosen] * shrink[hull]
-        narrow = np.flatnonzero(reach <= BALL_LOOKUP_RADIUS)
-        balls = tree.query_ball_point(centres[narrow], r=reach[narrow]) if len(narrow) else []
-        found = [(np.asarray(ball, dtype=np.int64), np.full(len(ball), c, dtype=np.int64))
-                 for c, ball in zip(narrow.tolist(), balls)]
-        # The others against all stored keys of this hull size in one product (an oblique
-        # view's gate is long along one direction: the ball around it holds most).
-        wide = np.flatnonzero(reach > BALL_LOOKUP_RADIUS)
-        coefficients = quadratic_coefficients(weight[wide], centres[wide])
-        for lo in range(0, len(wide), PRODUCT_COLUMNS):
-            distance = index.key_terms[hull] @ coefficients[lo:lo + PRODUCT_COLUMNS].T
-            stored, column = np.nonzero((distance < gates[hull] + 1e-6)
-                                        & (distance >= floors[hull] - 1e-6))
-            found.append((stored, wide[lo + column]))
-        if not found:
-            continue
-        stored = np.concatenate([f[0] for f in found])
-        column = np.concatenate([f[1] for f in found])
-        delta = index.group_keys[members[stored], :hull] - centres[column]
-        exact = np.einsum('hi,hij,hj->h', delta, weight[column], delta)
-        inside = (exact < gates[hull]) & (exact >= floors[hull])
-        stored, column, exact = stored[inside], column[inside], exact[inside]
-        found_hits.append(members[stored])
-        found_keys.append(chosen[column])
-        found_distance.append(exact)
-    if not found_hits:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    hits = np.concatenate(found_hits)
-    owner = np.concatenate(found_keys)
-    key_distance = np.concatenate(found_distance)
-    # Align: per hit, the image order of its group whose (I1, I2) is nearest the stored
-    # group's, with the same signs (all hits at once; the orders -1 padded, never chosen).
-    rows = keys.orders[owner]  # (h, 12)
-    padded = rows < 0
-    rows = np.where(padded, 0, rows)
-    stored = index.group_features[hits]  # (h, 4)
-    image = keys.features[rows]  # (h, 12, 4)
-    inv = inverse[rows]  # (h, 12, 2, 2)
-    d0 = stored[:, None, 0] - image[..., 0]
-    d1 = stored[:, None, 1] - image[..., 1]
-    with np.errstate(invalid='ignore', over='ignore'):
-        distance = (d0 * (inv[..., 0, 0] * d0 + inv[..., 0, 1] * d1)
-                    + d1 * (inv[..., 1, 0] * d0 + inv[..., 1, 1] * d1))
-    same_signs = (stored[:, None, 2] == image[..., 2]) & (stored[:, None, 3] == image[..., 3])
-    distance = np.where(same_signs & ~padded & np.isfinite(distance), distance, np.inf)
-    best = np.argmin(distance, axis=1)
-    keep = np.flatnonzero(distance[np.arange(len(best)), best] < align_gate)
-    # (A geometric-hashing vote over the pairs ranked the true hypotheses lower on the
-    # bench rooms: it is not used.)
-    # Image groups in the order of ``pick``, each one's hits by key distance (stable).
-    position = np.empty(int(pick.max(initial=-1)) + 1, dtype=np.int64)
-    position[pick] = np.arange(len(pick))
-    keep = keep[np.lexsort((key_distance[keep], position[owner[keep]]))]
-    return rows[keep, best[keep]], hits[keep]
-
-
-@dataclass(frozen=True)
-class _Pool:
-    """The promising hypotheses of all image groups generated, best rough support first."""
-
-    hypotheses: int  # generated (before the rough-support cut)
-    source: np.ndarray  # (h,) ordered image row
-    groups: np.ndarray  # (h,) map group
-    support: np.ndarray  # (h,) detections the rough pose explains
-    focal: np.ndarray  # (h,) the rough pose's focal length
-    rotation: np.ndarray  # (h, 3, 3)
-    translation: np.ndarray  # (h, 3)
-
-
-def _generate_chunk(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
-                    pick: np.ndarray, mount, min_inliers: int, centre: tuple,
-                    diagonal: float, coarse: float, tails: tuple = (None, LOOKUP_TAIL),
-                    table: Optional[np.ndarray] = None) -> tuple:
-    """
-    Return (hypotheses looked up, promising parts) of the image groups ``pick``.
-
-    ``coarse``: the rough support's gate (localize_anonymous passes RANK_GATE_SHARE of the
-    diagonal for 6-DOF, COARSE_GATE_SHARE for planar motion); ``tails``: the shell of key
-    distances looked up (``_query_hypotheses``); ``table``: the pixels'
-    ``_detection_table`` at that gate (built when None).
-
-    Lookup, rough pose, the mount's test (planar motion), rough support, and near a
-    fronto-parallel view (where Zhang's focal is ill-determined) the hypotheses a few
-    detections short re-ranked with fixed focal lengths. Promising: rough support >=
-    min_inliers - FIRST_FIT_SLACK. The parts are column tuples (source, group, support,
-    focal, rotation, translation) in generation order.
-    """
-    needed = min_inliers - FIRST_FIT_SLACK
-    screen = needed - SCREEN_SLACK
-    parts = []
-    source, hyp_groups = _query_hypotheses(index, keys, pick, tails)
-    total = len(hyp_groups)
-    if table is None:
-        table = _detection_table(pixels, coarse, centre)
-    hc, solvable, zhang = _homographies(index, pixels, keys.rows, source, hyp_groups,
-                                        centre, diagonal)
-    rough = _poses(index, hyp_groups, hc, solvable, zhang)
-    if mount is not None:
-        fits = _fits_mount(rough, mount, index.positions[index.groups[hyp_groups]])
-        source, hyp_groups = source[fits], hyp_groups[fits]
-        hc, solvable, zhang = hc[fits], solvable[fits], zhang[fits]
-        rough = tuple(part[fits] for part in rough)
-    # Screen with the group's SCREEN_LANDMARKS nearest landmarks (a true hypothesis'
-    # rough pose explains most of its detections among them), then count the
-    # survivors' support over all NEARBY_LANDMARKS.
-    support = _rough_support(index, pixels, hyp_groups, rough, centre, coarse,
-                             SCREEN_LANDMARKS, table=table)
-    focal = np.full(len(hyp_groups), np.nan)  # nan: Zhang's
-    near = np.flatnonzero((support < screen) & (support >= screen - FOCAL_SLACK))
-    for share in FOCAL_SHARES:
-        if not len(near):
-            break
-        fixed = np.full(len(near), share * diagonal)
-        again = _rough_support(index, pixels, hyp_groups[near], _poses(
-            index, hyp_groups[near], hc[near], solvable[near], fixed), centre, coarse,
-            SCREEN_LANDMARKS, table=table)
-        better = again > support[near]
-        support[near[better]] = again[better]
-        focal[near[better]] = fixed[better]
-    passed = np.flatnonzero(support >= screen)
-    resolved = _resolved_parts(index, pixels, keys, source, hyp_groups, hc, solvable, zhang,
-                               rough, mount, min_inliers, centre, diagonal, coarse, table)
-    hc, solvable = hc[passed], solvable[passed]
-    rotation, translation, f, valid = _poses(
-        index, hyp_groups[passed], hc, solvable,
-        np.where(np.isnan(focal[passed]), zhang[passed], focal[passed]))
-    support = _rough_support(index, pixels, hyp_groups[passed],
-                             (rotation, translation, f, valid), centre, coarse, table=table)
-    # The homography fixes the view of the group's plane whatever the focal length;
-    # the landmarks off that plane move with it. Zhang's estimate from five points
-    # is often far off (bench rooms: 0.83 x the diagonal for a true 0.58, the fit
-    # then settles 4 m away on the plane's one-parameter family), and the rough
-    # support does not single out the right focal length either (chance matches
-    # within the coarse gate): each focal length of FOCAL_GRID is a hypothesis of its
-    # own, ranked with the others by its rough support.
-    candidates = [(support, f, rotation, translation)]
-    for share in FOCAL_GRID:
-        if not len(passed):
-            break
-        fixed = np.full(len(passed), share * diagonal)
-        other = _poses(index, hyp_groups[passed], hc, solvable, fixed)
-        again = _rough_support(index, pixels, hyp_groups[passed], other, centre, coarse,
-                               table=table)
-        if mount is not None:  # a focal length of the grid must fit the mount too
-            again[~_fits_mount(other, mount,
-                               index.positions[index.groups[hyp_groups[passed]]])] = 0
-        candidates.append((again, fixed, other[0], other[1]))
-    for support, f, rotation, translation in candidates:
-        keep = support >= needed
-        parts.append((source[passed[keep]], hyp_groups[passed[keep]], support[keep],
-                      f[keep], rotation[keep], translation[keep]))
-    return total, parts + resolved
-
-
-def _resolved_parts(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
-                    source: np.ndarray, groups: np.ndarray, hc: np.ndarray,
-                    solvable: np.ndarray, zhang: np.ndarray, rough: tuple, mount,
-                    min_inliers: int, centre: tuple, diagonal: float, coarse: float,
-                    table: np.ndarray) -> list:
-    """
-    Return ``_generate_chunk``'s parts of the hypotheses whose rough pose misses its own pairs.
-
-    Hypotheses (``source``, ``groups``; homographies ``hc``; ``rough``: their poses at
-    Zhang's focal length ``zhang``) whose five landmarks that pose puts more than
-    RESOLVED_OWN_GATE x the coarse gate from their detections get their translation
-    re-solved from the five pairs (``rough_pose``), the rotation kept; those whose
-    re-solved pose puts all five within that gate are screened again (Zhang's focal
-    length, then FOCAL_SHARES a few detections short), and the survivors ranked at every
-    focal length of FOCAL_GRID like the others, with re-solved translations, kept at
-    RESOLVED_MARGIN above the bar. In addition to the homography poses, which stay in the
-    pool as they were.
-    """
-    needed = min_inliers - FIRST_FIT_SLACK
-    screen = needed - SCREEN_SLACK
-    gate = RESOLVED_OWN_GATE * coarse
-    image = pixels[keys.rows[source]] - np.asarray(centre)  # (h, 5, 2)
-    points = index.positions[index.groups[groups]]  # (h, 5, 3)
-    rotation, translation, _, valid = rough
-    rows = np.flatnonzero(valid & ~(own_errors(rotation, translation, zhang, points, image)
-                                    <= gate))
-    focal = zhang[rows]
-    solved, own = resolved_translations(rotation[rows], focal, points[rows], image[rows])
-    close = own <= gate
-    support = np.zeros(len(rows), np.int64)
-    support[close] = _rough_support(index, pixels, groups[rows[close]], (
-        rotation[rows[close]], solved[close], focal[close], np.ones(int(close.sum()), bool)),
-        centre, coarse, SCREEN_LANDMARKS, table=table)
-    near = np.flatnonzero(close & (support < screen) & (support >= screen - FOCAL_SLACK))
-    focal = focal.copy()
-    for share in FOCAL_SHARES:
-        if not len(near):
-            break
-        fixed = np.full(len(near), share * diagonal)
-        other = _resolved(index, pixels, keys, source[rows[near]], groups[rows[near]],
-                          _poses(index, groups[rows[near]], hc[rows[near]],
-                                 solvable[rows[near]], fixed), centre, gate)
-        again = _rough_support(index, pixels, groups[rows[near]], other, centre, coarse,
-                               SCREEN_LANDMARKS, table=table)
-        better = again >= screen
-        support[near[better]] = again[better]
-        focal[near[better]] = fixed[better]
-        near = near[~better]
-    kept = rows[support >= screen]
-    focal = focal[support >= screen]
-    parts = []
-    for f in [focal] + [np.full(len(kept), share * diagonal) for share in FOCAL_GRID]:
-        if not len(kept):
-            break
-        # (No own-point gate here: at another focal length the homography's rotation
-        # leaves the five a few pixels further off; frame 3's true hypothesis, 10 px off
-        # at 0.99 diagonals, was verified only from there.)
-        other = _resolved(index, pixels, keys, source[kept], groups[kept],
-                          _poses(index, groups[kept], hc[kept], solvable[kept], f), centre,
-                          np.inf)
-        again = _rough_support(index, pixels, groups[kept], other, centre, coarse,
-                               table=table)
-        if mount is not None:
-            again[~_fits_mount(other, mount, index.positions[index.groups[groups[kept]]])] = 0
-        keep = again >= needed + RESOLVED_MARGIN
-        parts.append((source[kept[keep]], groups[kept[keep]], again[keep], f[keep],
-                      other[0][keep], other[1][keep]))
-    return parts
-
-
-def _resolved(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys,
-              source: np.ndarray, groups: np.ndarray, rough: tuple, centre: tuple,
-              gate: float) -> tuple:
-    """
-    Return ``rough`` with every translation re-solved from the hypothesis' five pairs.
-
-    ``rough``: the (rotation, translation, f, valid) tuple of hypotheses (``source``,
-    ``groups``); a row whose re-solved pose puts one of its five landmarks more than
-    ``gate`` pixels from its detection (or behind the camera) is invalid.
-    """
-    rotation, _, f, valid = rough
-    solved, own = resolved_translations(
-        rotation, f, index.positions[index.groups[groups]],
-        pixels[keys.rows[source]] - np.asarray(centre))
-    good = valid & (own <= gate)
-    return rotation, np.where(good[:, None], solved, 0.0), f, good
-
-
-def _join(parts: list) -> tuple:
-    """Return the columns of ``parts`` concatenated (empty columns when there are none)."""
-    if not parts:
-        return (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64),
-                np.zeros(0), np.zeros((0, 3, 3)), np.zeros((0, 3)))
-    return tuple(np.concatenate(column) for column in zip(*parts))
-
-
-def _generate(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys, mount,
+def _generate(index: InvariantIndex, pixels: np.ndarray, keys: ImageKeys, mount,
               min_inliers: int, centre: tuple, diagonal: float, coarse: float,
-              start: float, seconds: float) -> _Pool:
+              start: float, seconds: float) -> Pool:
     """
     Return the promising hypotheses of the image groups, ranked by rough support.
 
-    Chunks of CHUNK_KEYS image groups (``_generate_chunk``), best-conditioned first,
+    Chunks of CHUNK_KEYS image groups (``generate_chunk``), best-conditioned first,
     until all are done or ``seconds`` after ``start``. Ties keep the generation order
     (better-conditioned group, then smaller key distance).
     """
@@ -1076,557 +159,14 @@ def _generate(index: InvariantIndex, pixels: np.ndarray, keys: _ImageKeys, mount
     for lo in range(0, len(keys.reach), CHUNK_KEYS):
         if time.perf_counter() - start > seconds:
             break
-        count, chunk = _generate_chunk(index, pixels, keys,
-                                       np.arange(lo, min(lo + CHUNK_KEYS, len(keys.reach))),
-                                       mount, min_inliers, centre, diagonal, coarse)
+        count, chunk = generate_chunk(index, pixels, keys,
+                                      np.arange(lo, min(lo + CHUNK_KEYS, len(keys.reach))),
+                                      mount, min_inliers, centre, diagonal, coarse)
         total += count
         parts.extend(chunk)
-    joined = _join(parts)
+    joined = join(parts)
     order = np.argsort(-joined[2], kind='stable')
-    return _Pool(total, *(column[order] for column in joined))
-
-
-class _Checker:
-    """Verify one hypothesis (steps 1-4 of the module docstring) against the detections."""
-
-    def __init__(self, index, pixels, tree, image_size, centre, diagonal, coarse,
-                 inlier_threshold_px, min_inliers, sigma_px, rng, mount=None, floor=None):
-        self.index, self.pixels, self.tree = index, pixels, tree
-        self.image_size, self.centre, self.diagonal = image_size, centre, diagonal
-        self.coarse, self.threshold = coarse, inlier_threshold_px
-        self.min_inliers, self.sigma_px, self.rng = min_inliers, sigma_px, rng
-        # ``min_inliers`` is the accepted pose's bar (MAX_CLUTTER_SHARE included); ``floor``
-        # the caller's min_inliers without the clutter rule. Planar motion holds the
-        # matches before the final fit to the floor only: see ``verify``.
-        self.floor = min_inliers if floor is None else min(floor, min_inliers)
-        self.models = {name: make_camera_model(name, image_size=image_size)
-                       for name in set(REMATCH_MODELS)}
-        self.mount = mount
-        self.full_fits = 0
-
-    def verify(self, rough: Candidate) -> Optional[_Accepted]:
-        """
-        Return the accepted pose a hypothesis' rough camera ``rough`` leads to, or None.
-
-        (The rough camera comes from the hypothesis' homography: ``_rough_poses``.)
-        """
-        pixels, positions = self.pixels, self.index.positions
-        # Planar motion: the rounds before the final fit need only the floor. Their
-        # square-pixel fits drop true matches the free internals of the final fit
-        # explain (bench rooms, seed 19, M = 1,000, the principal point 10 px off centre:
-        # frame 19 kept 9 of 12 true matches from the true camera, frame 15's true pair
-        # hypothesis 9 in the wide rematch and all 12 a round later), and the extension
-        # after the final fit finds them again; the accepted pose is held to the full bar.
-        bar = self.min_inliers if self.mount is None else self.floor
-        association = _guided(rough, positions, pixels, self.coarse, self.tree, mutual=True)
-        if np.count_nonzero(association >= 0) < bar - FIRST_FIT_SLACK:
-            return None
-        self.full_fits += 1
-        pose, association = self._refitted(rough, association, bar)
-        if pose is None:
-            return None
-        if self.mount is not None:
-            # Planar motion: extended first, then tested (``_extended``'s refit passes the
-            # same tests); frame 14 of the same run: 11 of 12 true matches from the true
-            # camera, 2 off the main plane (MIN_OFF_PLANE 3); extended, all 12.
-            accepted = self._extended(_Accepted(pose, association))
-            return accepted if self._passes(accepted.pose, accepted.association) else None
-        if not self._passes(pose, association):
-            return None
-        pose, association = self._without_misfits(pose, association)
-        if pose is None or not self._passes(pose, association):
-            return None
-        extended = self._extended(_Accepted(pose, association))
-        if extended.pose is not pose:
-            pose, association = self._without_misfits(extended.pose, extended.association)
-            if pose is None or not self._passes(pose, association):
-                return None
-            extended = _Accepted(pose, association)
-        return self._unless_repaired(extended)
-
-    def _refitted(self, start: Candidate, association: np.ndarray, bar: int,
-                  gates: tuple = REMATCH_GATES, models: tuple = REMATCH_MODELS[1:]) -> tuple:
-        """
-        Return (solve_pose's estimate, association) from first matches, or Nones.
-
-        The first matches are fitted with the focal model (they may lie on one plane). A
-        fit of them can predict the others a few thresholds off: match wide first
-        (``gates``, x the inlier threshold), then at the inlier threshold, refitting each
-        time with the round's model; then the final fit (``_fit``).
-        """
-        positions, pixels = self.index.positions, self.pixels
-        camera, association = _quick_fit(positions, pixels, association, start,
-                                         self.models[REMATCH_MODELS[0]], self.image_size,
-                                         self.threshold)
-        if camera is None:
-            return None, None
-        for gate, name in zip(gates, models):
-            association = _guided(camera, positions, pixels, gate * self.threshold, self.tree)
-            if gate > MUTUAL_GATE and np.count_nonzero(association >= 0) < bar:
-                association = _guided(camera, positions, pixels, gate * self.threshold,
-                                      self.tree, mutual=True)
-            if np.count_nonzero(association >= 0) < bar:
-                return None, None
-            camera, association = _quick_fit(positions, pixels, association, camera,
-                                             self.models[name], self.image_size,
-                                             self.threshold)
-            if camera is None:
-                return None, None
-        return _fit(positions, pixels, association, camera, self.image_size, self.threshold,
-                    self.rng, self.mount)
-
-    def _unless_repaired(self, accepted: _Accepted) -> _Accepted:
-        """
-        Return the pose a suspect or weak one leads to from its least contested matches.
-
-        A 6-DOF pose that is suspect (SUSPECT_TAIL) or weak (explaining fewer than
-        min_inliers + EARLY_EXIT_MARGIN, published only when its search completes) may
-        hold detections shifted to a neighbouring landmark, with the free internals bent
-        to fit them (bench rooms, seed 20: M = 100, frame 15, two matched to landmarks
-        16-20 px from their own, 0.46 m off; M = 1,000 with a 30 s budget, frame 39, one
-        24 px off, 0.40 m off). Each match is contested by the nearest other landmark's
-        prediction to its detection, or other detection to its landmark's prediction;
-        the REPAIR_KEEP least contested are refitted as a hypothesis' first matches are
-        (the focal model: they may lie on one plane, as frame 15's do), matched again
-        (REPAIR_GATES, the free model), refitted, extended and tested as verify does
-        (frame 15: the 12 true matches, 0.08 m off; frame 39: 11, 0.035 m). The result
-        replaces the pose when it passes, is not suspect and explains as many as a
-        suspect pose or more than a weak one.
-        """
-        weak = self.mount is None and accepted.support < self.min_inliers + EARLY_EXIT_MARGIN
-        if not (self.suspect(accepted) or weak):
-            return accepted
-        positions, pixels = self.index.positions, self.pixels
-        old = accepted.association
-        proj, landmark = _in_front(accepted.pose, positions)
-        where = np.full(len(positions), -1, dtype=np.int64)
-        where[landmark] = np.arange(len(landmark))
-        used = np.flatnonzero(old >= 0)
-        rival = np.full(len(used), np.inf)
-        for row, i in enumerate(used):
-            own = where[old[i]]
-            to_landmarks = np.linalg.norm(proj - pixels[i], axis=1)
-            to_landmarks[own] = np.inf
-            to_detections = np.linalg.norm(pixels - proj[own], axis=1)
-            to_detections[i] = np.inf
-            rival[row] = min(to_landmarks.min(initial=np.inf), to_detections.min())
-        keep = np.full_like(old, -1)
-        least = used[np.argsort(-rival, kind='stable')[:REPAIR_KEEP]]
-        keep[least] = old[least]
-        pose, rematched = self._refitted(accepted.pose.as_candidate(), keep,
-                                         self.min_inliers - FIRST_FIT_SLACK, REPAIR_GATES,
-                                         REPAIR_MODELS)
-        if pose is None:
-            return accepted
-        # Extended before it is tested (as planar motion's verification does): the refit
-        # of the uncontested matches can leave one of the frame's true ones a few
-        # thresholds out (seed 20, M = 1,000, frame 39: 9 of 12).
-        repaired = self._extended(_Accepted(pose, rematched))
-        if not self._passes(repaired.pose, repaired.association):
-            return accepted
-        pose, rematched = self._without_misfits(repaired.pose, repaired.association)
-        if pose is None or not self._passes(pose, rematched):
-            return accepted
-        repaired = _Accepted(pose, rematched)
-        need = accepted.support + (0 if self.suspect(accepted) else 1)
-        if self.suspect(repaired) or repaired.support < need:
-            return accepted
-        return repaired
-
-    def _without_misfits(self, pose: PoseEstimate, association: np.ndarray) -> tuple:
-        """
-        Return (pose, association) without the matches the others do not predict, or Nones.
-
-        Each match is weighed by how much its deletion lowers the residual sum (a least-
-        squares refit of the free camera without it, at the known ``sigma_px``), against
-        chi2(2) at MISFIT_TAIL over the number of matches; the worst one beyond is dropped
-        and the pose refitted, until none is (or fewer than min_inliers are left: None).
-        The chi^2 test of the whole fit misses one wrong match the free internals absorb
-        (bench rooms, M = 100, seed 20, frame 36: a clutter detection matched to a
-        landmark with 12 true matches, 1.72 px RMS, 0.18 m off, 3.5 x the error bound;
-        refitted without it the others predict it 32 px away and the sum drops by 21
-        sigma^2; the true matches' largest drop 17, 8.5 once it is gone).
-        """
-        positions, pixels = self.index.positions, self.pixels
-        model = self.models['free']
-        while True:
-            used = np.flatnonzero(association >= 0)
-            points, seen = positions[association[used]], pixels[used]
-            start = pose.as_candidate()
-            whole = refine(points, seen, start, model, robust_loss='linear', max_iterations=10)
-            rss = float(np.sum(whole.residuals ** 2))
-            drops = np.zeros(len(used))
-            for i in range(len(used)):
-                keep = np.arange(len(used)) != i
-                part = refine(points[keep], seen[keep], whole.candidate, model,
-                              robust_loss='linear', max_iterations=10)
-                drops[i] = rss - float(np.sum(part.residuals ** 2))
-            worst = int(np.argmax(drops))
-            if drops[worst] / self.sigma_px ** 2 <= chi2.isf(MISFIT_TAIL / len(used), 2):
-                return pose, association
-            trial = association.copy()
-            trial[used[worst]] = -1
-            if np.count_nonzero(trial >= 0) < self.min_inliers:
-                return None, None
-            pose, association = _fit(positions, pixels, trial, pose.as_candidate(),
-                                     self.image_size, self.threshold, self.rng, self.mount)
-            if pose is None:
-                return None, None
-
-    def suspect(self, accepted: _Accepted) -> bool:
-        """
-        Say whether a 6-DOF pose's chi^2 (2 k - 10 dof) lies in the SUSPECT_TAIL upper tail.
-
-        Planar poses are never suspect: their fit has fewer unknowns, so the 6-DOF count
-        of degrees of freedom puts true poses in that tail (seed 19, M = 100 and 1,000: 5
-        of 80 true poses at 1.59-1.66 px), and PLANAR_EARLY_EXIT_MARGIN holds their
-        absorbed wrong matches back.
-        """
-        if self.mount is not None:
-            return False
-        explained = accepted.support
-        chi2_value = explained * accepted.pose.rms_px ** 2 / self.sigma_px ** 2
-        return chi2_value > _chi2_gate(SUSPECT_TAIL, 2 * explained - 10)
-
-    def _passes(self, pose: PoseEstimate, association: np.ndarray) -> bool:
-        """Say whether a final fit passes step 4's tests (min_inliers, chi^2, off-plane)."""
-        explained = int(np.count_nonzero(association >= 0))
-        if explained < self.min_inliers:
-            return False
-        dof = 2 * explained - 10
-        if explained * pose.rms_px ** 2 / self.sigma_px ** 2 > chi2.isf(CHI2_TAIL, dof):
-            return False  # residuals too large for the noise: a wrong match is being absorbed
-        matched_planes = self.index.landmark_plane[association[association >= 0]]
-        on_main = np.bincount(matched_planes[matched_planes >= 0]).max(initial=0)
-        return len(matched_planes) - on_main >= MIN_OFF_PLANE
-
-    def _extended(self, accepted: _Accepted) -> _Accepted:
-        """
-        Return the accepted pose refitted with the detections it left out, when they fit.
-
-        The final fit of k matches can predict a landmark it did not use a few thresholds
-        off (bench rooms, M = 100: 11 of 12 true matches, the 12th 10.8 px from its
-        prediction, the pose 1.02 x the error bound). A detection that is the only one
-        within EXTEND_GATE thresholds of exactly one unused landmark's prediction is
-        added and the pose refitted from the accepted one; the refit is kept only when it
-        keeps every match it had, explains more and passes the same tests (a clutter
-        detection that does not fit is dropped by the refit's inlier threshold).
-        """
-        positions, pixels = self.index.positions, self.pixels
-        old = accepted.association
-        wide = _guided(accepted.pose, positions, pixels, EXTEND_GATE * self.threshold,
-                       self.tree)
-        add = (wide >= 0) & (old < 0) & ~np.isin(wide, old[old >= 0])
-        if not add.any():
-            return accepted
-        trial = old.copy()
-        trial[add] = wide[add]
-        pose, kept = _fit(positions, pixels, trial, accepted.pose.as_candidate(),
-                          self.image_size, self.threshold, self.rng, self.mount)
-        if (pose is None or np.any(kept[old >= 0] != old[old >= 0])
-                or np.count_nonzero(kept >= 0) <= np.count_nonzero(old >= 0)
-                or not self._passes(pose, kept)):
-            return accepted
-        return _Accepted(pose, kept)
-
-
-class _Search:
-    """
-    The growing pool of promising hypotheses and its best-first verification.
-
-    ``add`` merges a chunk's hypotheses (ranked by rough support; ties keep the
-    generation order), ``verify`` verifies the best unverified ones. A hypothesis
-    already explained by an accepted pose is skipped. After the first accepted pose,
-    only hypotheses of rough support within RIVAL_SUPPORT_SLACK of its own are still
-    verified (the bar), and an accepted pose explaining at least ``strong`` detections
-    stops the generation of further image groups (``stop_generating``): a symmetric
-    twin of that pose, the one hypothesis that could make the frame ambiguous, comes
-    from the same image group - the map symmetry that maps the pose's landmarks onto the
-    twin's keeps every key, so the image group that matched the pose's landmarks matched
-    the twin's in the same lookup, with the same rough support - and is therefore already
-    in the pool above the bar. No operation starts that the time budget has no room for
-    (TIME_MARGIN x the longest verification, or chunk, so far).
-    """
-
-    def __init__(self, index, keys, check, accepted, start, budget, max_tried, strong):
-        self.index, self.keys, self.check, self.accepted = index, keys, check, accepted
-        self.start, self.budget, self.max_tried, self.strong = start, budget, max_tried, strong
-        self.hypotheses = 0
-        self.pool = _Pool(0, *_join([]))
-        self.done = np.zeros(0, bool)  # verified (or skipped) per pool row
-        self.tried = self.skipped = 0
-        self.bar = None
-        self.longest = 0.0  # seconds of the longest verification so far
-        self.verifying = 0.0  # seconds spent verifying
-        self.chunk = 0.0  # seconds of the longest chunk generated so far
-        self.finished = False  # the bar or a limit ended the verification
-        self.cut = False  # a limit (time, max_tried) left hypotheses unverified
-
-    def stop_generating(self, seconds: float) -> bool:
-        """
-        Say whether no further image groups are to be generated.
-
-        ``seconds``: the generation's share of the budget, counted without the time the
-        verifications between chunks took (they are the final phase's, done early).
-        """
-        now = time.perf_counter() - self.start
-        if (self.finished or now - self.verifying > seconds
-                or now + TIME_MARGIN * self.chunk > self.budget):
-            return True
-        return any(self.ends(a) for a in self.accepted)
-
-    def ends(self, accepted: _Accepted) -> bool:
-        """Say whether an accepted pose ends the search: strong, its chi^2 not suspect."""
-        return accepted.support >= self.strong and not self.check.suspect(accepted)
-
-    def add(self, count: int, parts: list) -> None:
-        """Merge a chunk's hypotheses into the ranked pool."""
-        self.hypotheses += count
-        new = _join(parts)
-        if not len(new[0]):
-            return
-        old = (self.pool.source, self.pool.groups, self.pool.support, self.pool.focal,
-               self.pool.rotation, self.pool.translation)
-        joined = [np.concatenate(pair) for pair in zip(old, new)]
-        done = np.concatenate((self.done, np.zeros(len(new[0]), bool)))
-        # Old rows first in the concatenation: a stable sort keeps the generation order.
-        order = np.argsort(-joined[2], kind='stable')
-        self.pool = _Pool(self.hypotheses, *(column[order] for column in joined))
-        self.done = done[order]
-
-    def verify(self, count: Optional[int]) -> None:
-        """Verify up to ``count`` (None: all) of the best unverified hypotheses."""
-        index, keys, pool = self.index, self.keys, self.pool
-        for number in np.flatnonzero(~self.done):
-            if self.finished or count is not None and count <= 0:
-                return
-            now = time.perf_counter() - self.start
-            if self.tried >= self.max_tried or now + TIME_MARGIN * self.longest > self.budget:
-                self.finished = self.cut = True
-                return
-            if self.bar is not None and pool.support[number] < self.bar:
-                if count is None:
-                    self.finished = True
-                return  # (while generating, better hypotheses may still come)
-            self.done[number] = True
-            det_rows, group = keys.rows[pool.source[number]], pool.groups[number]
-            members = index.groups[group]
-            if any(np.array_equal(a.association[det_rows], members) for a in self.accepted):
-                self.skipped += 1
-                continue
-            self.tried += 1
-            if count is not None:
-                count -= 1
-            f = float(pool.focal[number])
-            centre = self.check.centre
-            began = time.perf_counter()
-            entry = self.check.verify(Candidate(pool.rotation[number],
-                                                pool.translation[number],
-                                                Intrinsics(f, f, centre[0], centre[1])))
-            took = time.perf_counter() - began
-            self.longest = max(self.longest, took)
-            self.verifying += took
-            if entry is None:
-                continue
-            if self.bar is None and not self.check.suspect(entry):
-                self.bar = pool.support[number] - RIVAL_SUPPORT_SLACK
-            same = [i for i, a in enumerate(self.accepted)
-                    if not _distinct(a.association, entry.association)]
-            if same:
-                if entry.support > self.accepted[same[0]].support:
-                    self.accepted[same[0]] = entry
-            else:
-                self.accepted.append(entry)
-
-
-def _rough_of(hyp) -> tuple:
-    """Return the (rotation, translation, f, valid) tuple of ``_rough_support``."""
-    return (hyp.rotation, hyp.translation, hyp.focal, np.isfinite(hyp.translation).all(axis=1))
-
-
-@dataclass(frozen=True)
-class _PairMap:
-    """The pair search's stand-in for the index in ``_Search`` and ``_rough_support``."""
-
-    groups: np.ndarray  # (p, 2) landmark pairs (A, B)
-    positions: np.ndarray
-    group_nearby: np.ndarray  # (p, k) the landmarks nearest A, nearest first
-
-
-@dataclass(frozen=True)
-class _PairRows:
-    """The pair search's stand-in for the image keys in ``_Search``: detection pairs."""
-
-    rows: np.ndarray  # (q, 2)
-
-
-def _pair_search(index: InvariantIndex, pixels: np.ndarray, mount: np.ndarray,
-                 check: '_Checker', accepted: list, start: float, budget: float,
-                 max_tried: int, strong: int, table: np.ndarray) -> '_Search':
-    """
-    Return the planar pair search after its generation (``planar.pair_hypotheses``).
-
-    Each chunk's hypotheses are screened and ranked by rough support like the five-point
-    ones (SCREEN_LANDMARKS nearest the pair's first landmark, then NEARBY_LANDMARKS) and
-    merged into the search's pool; its best VERIFY_PER_CHUNK unverified are verified by
-    the same ``_Checker`` after each chunk. A strong pose ends the generation: a symmetric
-    twin (an isometry of the map keeping heights, the only kind the mount cannot tell
-    apart) maps the pair onto a pair of the same distance and heights, nearest neighbours
-    onto nearest neighbours, so it comes from the same image pair with the same support.
-    """
-    positions = index.positions
-    centre, diagonal, coarse = check.centre, check.diagonal, check.coarse
-    pairs = landmark_pairs(positions)
-    k = min(NEARBY_LANDMARKS, len(positions))
-    _, near = cKDTree(positions).query(positions, k=k)
-    near = np.asarray(near, dtype=np.int32).reshape(len(positions), k)
-    tables = _PairMap(pairs, positions, near[pairs[:, 0]])
-    detection_pairs = image_pairs(pixels, diagonal)
-    search = _Search(tables, _PairRows(detection_pairs), check, accepted, start, budget,
-                     max_tried, strong)
-    needed = check.min_inliers - FIRST_FIT_SLACK
-    screen = needed - SCREEN_SLACK
-    fine_tables = [_detection_table(pixels, share * coarse, centre) for share in PAIR_RANK_GATES]
-    for lo in range(0, len(detection_pairs), PAIR_CHUNK):
-        if search.stop_generating(PAIR_GENERATION_SHARE * budget):
-            if not any(a.support >= strong for a in accepted):
-                search.cut = True
-            break
-        began = time.perf_counter()
-        # The screen on the grid's interpolated roots, the rest on refined ones (most
-        # hypotheses fail the screen: refining them all was half the generation's time).
-        hyp = pair_hypotheses(pixels, positions, mount, centre, diagonal, pairs,
-                              detection_pairs, np.arange(lo, min(lo + PAIR_CHUNK,
-                                                                 len(detection_pairs))),
-                              iterations=PAIR_SCREEN_ITERATIONS)
-        total = len(hyp)
-        support = _rough_support(tables, pixels, hyp.landmarks, _rough_of(hyp), centre, coarse,
-                                 SCREEN_LANDMARKS, table=table)
-        hyp = refine_roots(hyp.subset(support >= screen), pixels, positions, mount, centre,
-                           pairs, detection_pairs)
-        support = _rough_support(tables, pixels, hyp.landmarks, _rough_of(hyp), centre, coarse,
-                                 table=table)
-        hyp = hyp.subset(support >= needed)
-        # Ranked by the support within half the coarse gate, ties by a quarter of it: at
-        # the coarse gate chance matches tie dozens of false pairs with the true one.
-        fine, finer = (_rough_support(tables, pixels, hyp.landmarks, _rough_of(hyp), centre,
-                                      share * coarse, table=t)
-                       for share, t in zip(PAIR_RANK_GATES, fine_tables))
-        order = np.lexsort((-finer, -fine))
-        hyp = hyp.subset(order)
-        search.chunk = max(search.chunk, time.perf_counter() - began)
-        search.add(total, [(hyp.detections, hyp.landmarks, fine[order], hyp.focal,
-                            hyp.rotation, hyp.translation)])
-        # While generating, only hypotheses that already look strong are verified: the
-        # best of the early chunks are mostly false, and the true one ranks first once
-        # all are in (verifying 8 a chunk cost ~0.3 s a frame at M = 1,000).
-        looks_strong = np.count_nonzero(~search.done & (search.pool.support >= strong))
-        if looks_strong:
-            search.verify(min(VERIFY_PER_CHUNK, int(looks_strong)))
-    return search
-
-
-def _with_twins(check: '_Checker', squares, entry: _Accepted) -> _Accepted:
-    """
-    Return ``entry``, marked a twin when a rigid motion of the map explains as much.
-
-    An accepted pose whose matches a rigid motion of the map takes onto other landmarks
-    (``twin_motions``: a square marker turned, a row of markers shifted) is verified from
-    the camera moved by it too; a twin explaining about as many detections (within
-    AMBIGUITY_SLACK) makes it ambiguous.
-    """
-    pose = entry.pose
-    for motion, turn in twin_motions(check.index.positions, squares, entry.association):
-        # The camera composed with the map's motion T^-1: X_cam = R R_T^T (X - t_T) + t.
-        moved = pose.rotation @ motion.T
-        rival = check.verify(Candidate(moved, pose.translation - moved @ turn,
-                                       pose.intrinsics))
-        if rival is not None and rival.support >= entry.support - AMBIGUITY_SLACK and \
-                _distinct(rival.association, entry.association):
-            return _Accepted(entry.pose, entry.association, twin=True)
-    return entry
-
-
-def _square_search(index: InvariantIndex, pixels: np.ndarray, check: '_Checker',
-                   accepted: list, start: float, budget: float, centre: tuple,
-                   diagonal: float, coarse: float) -> bool:
-    """
-    Verify the square markers' hypotheses (``squares``) best-first into ``accepted``.
-
-    Return whether the budget cut the verification short. Each image square against each
-    map square
-    (four rotations, both orientations), a rough pose per focal length (Zhang's and
-    FOCAL_SHARES), ranked by how many detections the nearest SQUARE_NEARBY landmarks
-    explain within the coarse gate; verified (``_Checker.verify``) while the budget lasts,
-    down to RIVAL_SUPPORT_SLACK below the first accepted one's rough support. An accepted
-    pose whose matches a rigid motion of the map takes onto other landmarks
-    (``twin_motions``) is verified from the camera moved by it too: a twin that explains
-    about as many detections makes it ambiguous.
-    """
-    squares = map_squares(index.positions)
-    rows, which, coords = square_hypotheses(squares, image_squares(pixels))
-    if not len(rows):
-        return False
-    hc, solvable, zhang = _plane_homographies(coords, pixels[rows], centre, diagonal)
-    focal = [zhang] + [np.full(len(rows), share * diagonal) for share in FOCAL_SHARES]
-    rough = [ippe_poses(coords, hc, solvable, f, squares.origins[which],
-                        squares.bases[which]) for f in focal]
-    rotation = np.concatenate([r[0] for r in rough])
-    translation = np.concatenate([r[1] for r in rough])
-    f = np.concatenate([r[2] for r in rough])
-    valid = np.concatenate([r[3] for r in rough])
-    nearby = cKDTree(index.positions).query(
-        squares.origins, k=min(SQUARE_NEARBY, len(index.positions)))[1].reshape(
-            len(squares.origins), -1)
-    points = index.positions[nearby[np.tile(which, len(focal))]]  # (h, k, 3)
-    cam = np.einsum('hij,hkj->hki', rotation, points) + translation[:, None, :]
-    with np.errstate(divide='ignore', invalid='ignore'):
-        image = f[:, None, None] * cam[:, :, :2] / cam[:, :, 2:3] + np.asarray(centre)
-    image[~(cam[:, :, 2] > 0.0)] = np.inf
-    tree = cKDTree(pixels)
-    flat = image.reshape(-1, 2)
-    finite = np.isfinite(flat).all(axis=1)
-    hit = np.full(len(flat), len(pixels))
-    hit[finite] = tree.query(flat[finite], distance_upper_bound=coarse)[1]
-    hit = hit.reshape(len(f), -1)
-    support = np.array([len(np.unique(h[h < len(pixels)])) for h in hit])
-    support[~valid] = 0
-    bar, longest = None, 0.0
-    image_square = np.tile(np.arange(len(rows)) // (len(ORDERS) * len(squares.rows)),
-                           len(focal))
-    tries = np.zeros(image_square.max(initial=0) + 1, dtype=np.int64)
-    for number in np.argsort(-support, kind='stable'):
-        if support[number] < max(check.min_inliers - FIRST_FIT_SLACK, 1):
-            return False
-        if bar is not None and support[number] < bar:
-            # Below the rivals' bar: only image squares no accepted pose explains still
-            # get their best pairings verified (a pose that left a marker out may be a
-            # shifted twin of the one explaining all of them).
-            square = image_square[number]
-            if tries[square] >= SQUARE_TRIES or any(
-                    np.all(a.association[rows[number % len(rows)]] >= 0) for a in accepted):
-                continue
-            tries[square] += 1
-        if time.perf_counter() - start + TIME_MARGIN * longest > budget:
-            return True
-        began = time.perf_counter()
-        entry = check.verify(Candidate(rotation[number], translation[number],
-                                       Intrinsics(f[number], f[number], centre[0],
-                                                  centre[1])))
-        longest = max(longest, time.perf_counter() - began)
-        if entry is None:
-            continue
-        entry = _with_twins(check, squares, entry)
-        if bar is None:
-            bar = support[number] - RIVAL_SUPPORT_SLACK
-        same = [i for i, a in enumerate(accepted)
-                if not _distinct(a.association, entry.association)]
-        if same:
-            if entry.support > accepted[same[0]].support:
-                accepted[same[0]] = entry
-        else:
-            accepted.append(entry)
-    return False
+    return Pool(total, *(column[order] for column in joined))
 
 
 def _checked_input(pixels, image_size: tuple, sigma_px: float, motion: str, camera_in_base,
@@ -1655,14 +195,14 @@ def _checked_input(pixels, image_size: tuple, sigma_px: float, motion: str, came
 
 def _checker(index: InvariantIndex, pixels: np.ndarray, size: tuple, threshold: float,
              min_inliers: int, max_clutter_share: float, sigma_px: float,
-             rng: np.random.Generator, mount) -> _Checker:
+             rng: np.random.Generator, mount) -> Checker:
     """Return the verification of hypotheses against ``pixels`` (steps 1-4, the clutter rule)."""
     width, height = size
     diagonal = math.hypot(width, height)
     needed = max(min_inliers, math.ceil((1.0 - max_clutter_share) * len(pixels) - 1e-9))
-    return _Checker(index, pixels, cKDTree(pixels), size, (0.5 * width, 0.5 * height),
-                    diagonal, COARSE_GATE_SHARE * diagonal, threshold, needed, sigma_px, rng,
-                    mount, min_inliers)
+    return Checker(index, pixels, cKDTree(pixels), size, (0.5 * width, 0.5 * height),
+                   diagonal, COARSE_GATE_SHARE * diagonal, threshold, needed, sigma_px, rng,
+                   mount, min_inliers)
 
 
 def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tuple, *,
@@ -1693,7 +233,7 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     ``motion='planar'``: a ground robot (base on the map plane z = 0, world z up) with the
     camera on the known mount ``camera_in_base`` (4x4 T_base_camera, as solve_pose). The
     mount fixes the camera's height, pitch and roll, leaving x, y, yaw and the focal
-    length of the rough pose (four unknowns): the pair search (``_pair_search``) runs
+    length of the rough pose (four unknowns): the pair search (``pair_search``) runs
     first; five-point hypotheses whose rough pose disagrees with the mount
     (PLANAR_AXIS_TOLERANCE, PLANAR_HEIGHT_TOLERANCE) are dropped before they are ranked,
     and the accepted pose is solve_pose's planar fit.
@@ -1711,12 +251,12 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
                      max_clutter_share, sigma_px, rng, mount)
     centre, diagonal, coarse = check.centre, check.diagonal, check.coarse
     near = IMAGE_NEIGHBOURS if image_neighbours is None else image_neighbours
-    keys = _image_keys(pixels, near, radius, sigma_px,
-                       IMAGE_RING_NEIGHBOURS if image_neighbours is None else 0)
-    accepted: List[_Accepted] = []
-    search = _Search(index, keys, check, accepted, start, time_budget_s, max_hypotheses,
-                     min_inliers + (EARLY_EXIT_MARGIN if mount is None
-                                    else PLANAR_EARLY_EXIT_MARGIN))
+    keys = image_keys(pixels, near, radius, sigma_px,
+                      IMAGE_RING_NEIGHBOURS if image_neighbours is None else 0)
+    accepted: List[Accepted] = []
+    search = Search(index, keys, check, accepted, start, time_budget_s, max_hypotheses,
+                    min_inliers + (EARLY_EXIT_MARGIN if mount is None
+                                   else PLANAR_EARLY_EXIT_MARGIN))
     # Generation and verification interleave: after each chunk of image groups the best
     # VERIFY_PER_CHUNK unverified hypotheses of everything generated so far are verified
     # (a true one from an early chunk ends the search then, not after all chunks); once
@@ -1724,18 +264,18 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     # chunk's best was often a false hypothesis while the true one, from a
     # worse-conditioned image group, ranked first overall).
     # The lookup stages (LOOKUP_STAGES) each pass over all image groups, inner shell first.
-    # Square markers first (``_square_search``): where the map has them, their few
+    # Square markers first (``square_search``): where the map has them, their few
     # hypotheses are the strong ones; the index's groups are searched when they give none.
     if motion == 'free':
-        search.cut = _square_search(index, pixels, check, accepted, start,
-                                    SQUARE_SHARE * time_budget_s, centre, diagonal, coarse)
+        search.cut = square_search(index, pixels, check, accepted, start,
+                                   SQUARE_SHARE * time_budget_s, centre, diagonal, coarse)
     rank = coarse if mount is not None else RANK_GATE_SHARE * diagonal
-    table = _detection_table(pixels, rank, centre)
-    pair_search = None
+    table = detection_table(pixels, rank, centre)
+    pairs = None
     if mount is not None:
-        pair_search = _pair_search(index, pixels, mount, check, accepted, start,
-                                   time_budget_s, max_hypotheses, search.strong, table)
-        pair_search.verify(None)
+        pairs = pair_search(index, pixels, mount, check, accepted, start,
+                            time_budget_s, max_hypotheses, search.strong, table)
+        pairs.verify(None)
     chunks = [] if motion == 'free' and accepted else [
         ((lower, upper), np.arange(lo, min(lo + scale * CHUNK_KEYS, len(keys.reach))))
         for lower, upper, scale in zip((None,) + LOOKUP_STAGES[:-1], LOOKUP_STAGES,
@@ -1747,8 +287,8 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
                 search.cut = True  # image groups left unexamined for lack of time
             break
         began = time.perf_counter()
-        count, parts = _generate_chunk(index, pixels, keys, pick, mount, min_inliers, centre,
-                                       diagonal, rank, tails, table)
+        count, parts = generate_chunk(index, pixels, keys, pick, mount, min_inliers, centre,
+                                      diagonal, rank, tails, table)
         search.chunk = max(search.chunk, time.perf_counter() - began)
         search.add(count, parts)
         search.verify(VERIFY_PER_CHUNK)
@@ -1757,12 +297,12 @@ def localize_anonymous(index: InvariantIndex, pixels: np.ndarray, image_size: tu
     n_hypotheses, n_promising = search.hypotheses, len(pool.groups)
     full = check.full_fits
     n_groups = keys.groups
-    if pair_search is not None:
-        n_hypotheses += pair_search.hypotheses
-        n_promising += len(pair_search.pool.groups)
-        tried += pair_search.tried
-        skipped += pair_search.skipped
-        search.cut = search.cut or pair_search.cut
+    if pairs is not None:
+        n_hypotheses += pairs.hypotheses
+        n_promising += len(pairs.pool.groups)
+        tried += pairs.tried
+        skipped += pairs.skipped
+        search.cut = search.cut or pairs.cut
     elapsed = time.perf_counter() - start
     stats = ColdStartStats(n_groups, n_hypotheses, n_promising, tried, skipped, full,
                            len(accepted),
@@ -1802,10 +342,10 @@ def verify_from_pose(index: InvariantIndex, pixels: np.ndarray, image_size: tupl
 
     Frame mode has no tracker whose prediction is tight enough to associate by itself:
     the last pose only proposes. From ``start`` the detections are matched and refitted
-    as one hypothesis of ``localize_anonymous`` is (``_Checker.verify``: guided mutual
+    as one hypothesis of ``localize_anonymous`` is (``Checker.verify``: guided mutual
     matches, rematches, the chi^2 of the fit at ``sigma_px``, MIN_OFF_PLANE, the clutter
     rule), and a rigid motion of the map explaining as much (a square marker turned:
-    ``_with_twins``) makes the answer ambiguous. On the real darien_stairs tags with every
+    ``with_twins``) makes the answer ambiguous. On the real darien_stairs tags with every
     id hidden, associating by the last pose alone gave 122 wrong associations in 431
     frames, published poses up to 0.35 m off with NEES up to 49 (corners of one tag
     swapped, absorbed by the free internals at 6-7 matches). Status 'localized' (with
@@ -1829,7 +369,7 @@ def verify_from_pose(index: InvariantIndex, pixels: np.ndarray, image_size: tupl
     entry = check.verify(start)
     if entry is None:
         return answer('not_found', tried=check.full_fits)
-    entry = _with_twins(check, map_squares(index.positions), entry)
+    entry = with_twins(check, map_squares(index.positions), entry)
     if entry.twin:
         return answer('ambiguous', tried=check.full_fits)
     ids = np.where(entry.association >= 0, index.ids[np.maximum(entry.association, 0)], -1)
