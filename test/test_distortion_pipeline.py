@@ -87,6 +87,7 @@ def test_known_distortion_coefficients_undistort_before_the_solver(mode):
     plain = LocalizerPipeline(scenario.landmark_map, PipelineConfig(
         mode=mode, image_size=(640, 480)))
     errors = {'known': [], 'plain': []}
+    planar_flags = []
     for frame in frames:
         detections = DetectionFrame(frame.stamp_ns, 'camera', frame.ids, frame.pixels)
         for name, pipeline in (('known', known), ('plain', plain)):
@@ -96,8 +97,14 @@ def test_known_distortion_coefficients_undistort_before_the_solver(mode):
                                                    - frame.truth.camera_position))
             if name == 'known' and result.accepted:
                 assert result.distortion == truth.plumb_bob
-                assert RADIAL_FLAG not in result.flags
+                if result.estimate.model == 'focal':  # frame mode: a flat view's MAP fit
+                    planar_flags.append(RADIAL_FLAG in result.flags)
+                else:
+                    assert RADIAL_FLAG not in result.flags
     assert len(errors['known']) >= 38
+    # The score test at a MAP fit of one flat view (the first frame sees a wall) fires on
+    # about 1 % of such fits with no distortion at all, as at model focal's.
+    assert sum(planar_flags) <= 1
     assert np.median(errors['known']) < 0.03
     assert np.median(errors['known']) < 0.25 * np.median(errors['plain'])
 

@@ -5,7 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from uncal_localizer.core.synthetic import random_scene
+from uncal_localizer.core.synthetic import look_at, random_scene
 from uncal_localizer.detections.frame import DetectionFrame
 from uncal_localizer.maps.landmark_map import LandmarkMap
 from uncal_localizer.pipeline import LocalizerPipeline, PipelineConfig
@@ -211,3 +211,38 @@ def test_an_ambiguity_from_a_misfit_names_the_misfit(scene):
     ambiguous = [r for r in reasons if '(ambiguous)' in r]
     assert ambiguous, reasons
     assert all('against inlier_threshold_px 4: a misfit this large' in r for r in ambiguous)
+
+
+@pytest.mark.parametrize('thickness', [0.0, 0.01])
+def test_frame_mode_solves_a_flat_layout_as_the_focal_map_fit(thickness):
+    """
+    Free internals on a (nearly) flat layout: frame mode's focal MAP fit, honest.
+
+    One view of a plane leaves two free internals undetermined. Before, an exact plane was
+    refused and a layout 1 % deep passed the gates in 4 % of its frames with a camera-centre
+    NEES mean of 119 (0.13 m median error now, 3.6 m then). Now both are solved as model
+    focal's MAP fit under the internals prior (principal point 14 px off the centre here).
+    """
+    rng = np.random.default_rng(4)
+    nees, accepted, frames = [], 0, 0
+    for _ in range(12):
+        points = rng.uniform(-1.0, 1.0, (20, 3)) * [1.0, 1.0, thickness]
+        pipeline, ids = _pipeline(points)
+        direction = rng.standard_normal(3)
+        direction[2] = abs(direction[2]) + 1.0
+        centre = direction / np.linalg.norm(direction) * rng.uniform(3.0, 6.0)
+        rotation = look_at(centre, np.zeros(3))
+        for k in range(3):
+            cam = points @ rotation.T - rotation @ centre
+            pixels = np.column_stack((800.0 * cam[:, 0] / cam[:, 2] + 330.0,
+                                      800.0 * cam[:, 1] / cam[:, 2] + 250.0))
+            frames += 1
+            result = pipeline.process(_frame(10**8 * (k + 1), ids,
+                                             pixels + rng.standard_normal(pixels.shape)))
+            if result.accepted:
+                accepted += 1
+                assert result.estimate.model == 'focal'
+                error = result.estimate.camera_position - centre
+                nees.append(error @ np.linalg.solve(result.estimate.covariance[:3, :3], error))
+    assert accepted >= 0.7 * frames
+    assert np.mean(nees) < 5.0 and np.mean(np.array(nees) > 16.3) < 0.05

@@ -44,7 +44,8 @@ def _run(tmp_path, case: str, out=None, **values) -> replay.ReplayReport:
 @pytest.mark.parametrize('case,values,availability,median', [
     # Known calibration: detections undistorted before the solver (frame mode). The wall's
     # frames whose honest position std passes max_position_std_m (1 m) are held back:
-    # measured 76.9 %, 0.27 m (85.4 %, 0.29 m with NEES 2.5 before core.frame_covariance).
+    # measured 90.4 %, 0.25 m, its nearly flat frames solved as the focal MAP fit (76.9 %,
+    # 0.27 m before; 85.4 %, 0.29 m with NEES 2.5 before core.frame_covariance).
     ('darien_wall', dict(WALL_CALIBRATION, mode='frame', distortion='none'), 0.72, 0.4),
     ('darien_stairs', dict(STAIRS_CALIBRATION, mode='frame', distortion='none'), 0.8, 0.01),
     # Estimated plumb_bob: the wall with model focal, which survives its nearly coplanar

@@ -27,6 +27,7 @@ from .core.pose import PoseEstimate, solve_pose
 from .core.pose_radial import flag_pinhole, RADIAL_FLAG
 from .core.tracking import Tracker, TrackerConfig
 from .core.tracking.lens import LensNoise, RadialTracker
+from .core.validation import MIN_FREE_THICKNESS, thinness_without
 from .detections.anonymous import MixedDetections
 from .detections.frame import DetectionFrame
 from .detections.tag_centres import derived_centres, map_tags
@@ -50,6 +51,8 @@ EXACT_FIT_REASON = ('the fit passes exactly through its detections (too few inde
 # What a solve may raise on bad content: a refusal, or arithmetic trouble on degenerate
 # input, which is a refusal too, never a crash.
 REFUSALS = (LocalizationError, ArithmeticError, np.linalg.LinAlgError)
+# Frame mode: the models whose free internals a (nearly) flat layout does not fix.
+THIN_LAYOUT_MODELS = ('free', 'square')
 
 
 @dataclass(frozen=True)
@@ -332,7 +335,11 @@ class LocalizerPipeline:
                            landmark_ids=ids)
         started = time.perf_counter()
         try:
-            estimate = self._solve(points, pixels, sigmas, stamp)
+            thin = self._too_thin(points)
+            estimate = self._solve(points, pixels, sigmas, stamp,
+                                   model='focal' if thin else None)
+            if not thin and self._too_thin(points[np.asarray(estimate.inliers, dtype=bool)]):
+                estimate = self._solve(points, pixels, sigmas, stamp, model='focal')
         except REFUSALS as error:
             return replace(base, state=self._after_failure(), rejected_reason=_reason(error),
                            solve_time_s=time.perf_counter() - started)
@@ -771,15 +778,32 @@ class LocalizerPipeline:
             return None
         return self._last
 
+    def _too_thin(self, points: np.ndarray) -> bool:
+        """
+        Return whether frame mode's free internals rest on too thin a layout of ``points``.
+
+        One view of a plane leaves two free internals undetermined; near one the fit trades
+        them for depth and its linearised covariance understates the error (seeded frames,
+        20 landmarks squashed to a thickness of about 0.017 / 0.006 of their extent: 12 % /
+        4 % of them passed the gates, camera-centre NEES mean 9.6 / 119 on 3 dof, 13 % / 80 %
+        above chi2_3's 99.9 % point). Such a frame is solved as model focal's MAP fit under
+        the internals prior instead (a plane too, which the free model refuses): asked of
+        the matched landmarks before the solve and of its inliers after it.
+        """
+        if self.config.model not in THIN_LAYOUT_MODELS or self.config.motion != 'free':
+            return False
+        return len(points) >= 4 and thinness_without(
+            points, min(2, len(points) - 4)) < MIN_FREE_THICKNESS ** 2
+
     def _solve(self, points: np.ndarray, pixels: np.ndarray, sigmas: Optional[np.ndarray],
-               stamp_ns: int, cold: bool = False,
-               distortion: Optional[str] = None) -> PoseEstimate:
+               stamp_ns: int, cold: bool = False, distortion: Optional[str] = None,
+               model: Optional[str] = None) -> PoseEstimate:
         cfg = self.config
         prior = None if cold else self._prior(stamp_ns)
         # A known lens undistorted the pixels already; planar motion has no distortion model.
         distortion = 'none' if self._lens is not None or cfg.motion != 'free' \
             else distortion or cfg.distortion
-        return solve_pose(points, pixels, prior=prior, model=cfg.model,
+        return solve_pose(points, pixels, prior=prior, model=model or cfg.model,
                           sigmas=sigmas, image_size=cfg.image_size,
                           principal_point=cfg.principal_point, intrinsics=cfg.intrinsics,
                           inlier_threshold_px=cfg.inlier_threshold_px, rng=self._rng,

@@ -71,7 +71,7 @@ from .errors import (ConvergenceError, DegenerateConfigurationError, DuplicateId
 from .pose import solve_pose
 from .refine import robust_weights
 from .rotations import angle_between, exp_so3, is_rotation
-from .validation import thinness_without
+from .validation import MIN_FREE_THICKNESS, thinness_without
 
 STRUCTURE_MODELS = ('free', 'shared', 'calibrated')
 # Lenses ``triangulate`` estimates: plumb_bob (radial1 / radial2, core.cameras.radial) and the
@@ -95,15 +95,6 @@ ALTERNATIONS = 30
 MIN_POINTS_PER_VIEW = 3
 # Rays the fallback pose start of a station through a wide lens uses: within 80 degrees.
 MAX_START_TAN = float(np.tan(np.radians(80.0)))
-# Thinnest layout (smallest / largest singular value of the centred points, the two most
-# out-of-plane left out: validation.thinness_without) whose landmarks fix the free
-# internals of a station of unknown pose (interpolate_pose). One view of a plane leaves
-# two of them undetermined; near one the fit trades them for depth and its linearised
-# covariance understates the error. Pinhole scenes, cubes squashed to a thickness of about
-# 0.028 / 0.024 / 0.008 (100 / 40 / 40 seeded scenes): camera-centre NEES mean 3.5 / 4.7 /
-# 10.9 on 3 dof; darien_wall (0.0014-0.0025; 0.020 fitted without its lens): NEES median
-# 5.3, up to 25.
-MIN_FREE_THICKNESS = 0.03
 
 
 class StructureError(LocalizationError):

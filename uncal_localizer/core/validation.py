@@ -26,6 +26,15 @@ from .errors import (DegenerateConfigurationError, DuplicateIdError, Implausible
                      TooFewLandmarksError)
 
 COPLANAR_TOLERANCE = 1e-3
+# Thinnest layout (smallest / largest singular value of the centred points, the two most
+# out-of-plane left out: thinness_without) whose landmarks fix a view's free internals
+# (interpolate_pose's station of unknown pose; frame mode's solve, pipeline). One view of a
+# plane leaves two of them undetermined; near one the fit trades them for depth and its
+# linearised covariance understates the error. Pinhole scenes, cubes squashed to a
+# thickness of about 0.028 / 0.024 / 0.008 (interpolate_pose, 100 / 40 / 40 seeded scenes):
+# camera-centre NEES mean 3.5 / 4.7 / 10.9 on 3 dof; darien_wall (0.0014-0.0025; 0.020
+# fitted without its lens): NEES median 5.3, up to 25.
+MIN_FREE_THICKNESS = 0.03
 COLLINEAR_TOLERANCE = 1e-3
 MAX_FOCAL_FACTOR = 100.0
 MIN_FOCAL_FACTOR = 0.1
