@@ -338,8 +338,6 @@ class LocalizerPipeline:
             thin = self._too_thin(points)
             estimate = self._solve(points, pixels, sigmas, stamp,
                                    model='focal' if thin else None)
-            if not thin and self._too_thin(points[np.asarray(estimate.inliers, dtype=bool)]):
-                estimate = self._solve(points, pixels, sigmas, stamp, model='focal')
         except REFUSALS as error:
             return replace(base, state=self._after_failure(), rejected_reason=_reason(error),
                            solve_time_s=time.perf_counter() - started)
@@ -787,8 +785,11 @@ class LocalizerPipeline:
         20 landmarks squashed to a thickness of about 0.017 / 0.006 of their extent: 12 % /
         4 % of them passed the gates, camera-centre NEES mean 9.6 / 119 on 3 dof, 13 % / 80 %
         above chi2_3's 99.9 % point). Such a frame is solved as model focal's MAP fit under
-        the internals prior instead (a plane too, which the free model refuses): asked of
-        the matched landmarks before the solve and of its inliers after it.
+        the internals prior instead (a plane too, which the free model refuses). Asked of
+        the matched landmarks, not of a fit's inliers: thin inliers of a thick frame are
+        what wrong ids off the plane leave, and the focal fit of such a frame was
+        confidently wrong (the simulator's 25 %-wrong-id room, 6 seeds: 2 poses 1.7 and
+        3.7 m off at NEES 2e5-9e8, where the free fit published one 2.0 m off).
         """
         if self.config.model not in THIN_LAYOUT_MODELS or self.config.motion != 'free':
             return False
