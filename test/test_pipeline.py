@@ -246,3 +246,20 @@ def test_frame_mode_solves_a_flat_layout_as_the_focal_map_fit(thickness):
                 nees.append(error @ np.linalg.solve(result.estimate.covariance[:3, :3], error))
     assert accepted >= 0.7 * frames
     assert np.mean(nees) < 5.0 and np.mean(np.array(nees) > 16.3) < 0.05
+
+
+def test_a_flat_layout_without_an_image_size_is_refused_with_what_to_give():
+    """Frame mode cannot put focal's prior anywhere without the image: it says what to set."""
+    rng = np.random.default_rng(5)
+    points = rng.uniform(-1.0, 1.0, (20, 3)) * [1.0, 1.0, 0.0]
+    ids = np.arange(len(points))
+    pipeline = LocalizerPipeline(
+        LandmarkMap.from_parameters(ids.tolist(), points.reshape(-1).tolist()),
+        PipelineConfig(mode='frame'))
+    rotation = look_at(np.array([0.5, 0.3, 4.0]), np.zeros(3))
+    cam = points @ rotation.T - rotation @ np.array([0.5, 0.3, 4.0])
+    pixels = np.column_stack((800.0 * cam[:, 0] / cam[:, 2] + 330.0,
+                              800.0 * cam[:, 1] / cam[:, 2] + 250.0))
+    result = pipeline.process(_frame(10**8, ids, pixels + 0.5 * rng.standard_normal(pixels.shape)))
+    assert not result.accepted
+    assert 'one plane' in result.rejected_reason and 'image_width' in result.rejected_reason

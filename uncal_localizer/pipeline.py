@@ -20,14 +20,14 @@ from .core.cameras.fisheye import FISHEYE_DISTORTIONS, FisheyeIntrinsics
 from .core.cameras.radial import project as project_distorted
 from .core.cameras.radial import RadialIntrinsics
 from .core.candidate import Candidate, Intrinsics
-from .core.errors import LocalizationError
+from .core.errors import DegenerateConfigurationError, LocalizationError
 from .core.frame_covariance import FrameCovariance
 from .core.internals_prior import InternalsPrior
 from .core.pose import PoseEstimate, solve_pose
 from .core.pose_radial import flag_pinhole, RADIAL_FLAG
 from .core.tracking import Tracker, TrackerConfig
 from .core.tracking.lens import LensNoise, RadialTracker
-from .core.validation import MIN_FREE_THICKNESS, thinness_without
+from .core.validation import free_layout_thickness, MIN_FREE_THICKNESS
 from .detections.anonymous import MixedDetections
 from .detections.frame import DetectionFrame
 from .detections.tag_centres import derived_centres, map_tags
@@ -335,9 +335,8 @@ class LocalizerPipeline:
                            landmark_ids=ids)
         started = time.perf_counter()
         try:
-            thin = self._too_thin(points)
             estimate = self._solve(points, pixels, sigmas, stamp,
-                                   model='focal' if thin else None)
+                                   model=self._flat_model(points))
         except REFUSALS as error:
             return replace(base, state=self._after_failure(), rejected_reason=_reason(error),
                            solve_time_s=time.perf_counter() - started)
@@ -776,25 +775,32 @@ class LocalizerPipeline:
             return None
         return self._last
 
-    def _too_thin(self, points: np.ndarray) -> bool:
+    def _flat_model(self, points: np.ndarray) -> Optional[str]:
         """
-        Return whether frame mode's free internals rest on too thin a layout of ``points``.
+        Return 'focal' when frame mode's free internals rest on too thin a layout, else None.
 
         One view of a plane leaves two free internals undetermined; near one the fit trades
         them for depth and its linearised covariance understates the error (seeded frames,
-        20 landmarks squashed to a thickness of about 0.017 / 0.006 of their extent: 12 % /
-        4 % of them passed the gates, camera-centre NEES mean 9.6 / 119 on 3 dof, 13 % / 80 %
-        above chi2_3's 99.9 % point). Such a frame is solved as model focal's MAP fit under
-        the internals prior instead (a plane too, which the free model refuses). Asked of
-        the matched landmarks, not of a fit's inliers: thin inliers of a thick frame are
-        what wrong ids off the plane leave, and the focal fit of such a frame was
-        confidently wrong (the simulator's 25 %-wrong-id room, 6 seeds: 2 poses 1.7 and
-        3.7 m off at NEES 2e5-9e8, where the free fit published one 2.0 m off).
+        20 landmarks squashed to 3 % / 1 % of their extent: 12 % / 4 % of them passed the
+        gates, camera-centre NEES mean 9.6 / 119 on 3 dof, 13 % / 80 % above chi2_3's
+        99.9 % point). Such a frame is solved as model focal's MAP fit under the internals
+        prior instead (a plane too, which the free model refuses); without a principal
+        point to put that prior on (image size, principal_point or intrinsics) it is
+        refused. Asked of the matched landmarks, not of a fit's inliers: thin inliers of a
+        thick frame are what wrong ids off the plane leave, and the focal fit of such a
+        frame was confidently wrong (the simulator's 25 %-wrong-id room, 6 seeds: 2 poses
+        1.7 and 3.7 m off at NEES 2e5-9e8, where the free fit published one 2.0 m off).
         """
-        if self.config.model not in THIN_LAYOUT_MODELS or self.config.motion != 'free':
-            return False
-        return len(points) >= 4 and thinness_without(
-            points, min(2, len(points) - 4)) < MIN_FREE_THICKNESS ** 2
+        cfg = self.config
+        if cfg.model not in THIN_LAYOUT_MODELS or cfg.motion != 'free' or \
+                free_layout_thickness(points) >= MIN_FREE_THICKNESS:
+            return None
+        if cfg.image_size is None and cfg.principal_point is None and cfg.intrinsics is None:
+            raise DegenerateConfigurationError(
+                f'the landmarks lie (nearly) on one plane, where model {cfg.model!r} cannot '
+                'fix the internals; give image_width and image_height (or principal_point) '
+                "so frame mode solves such a frame as model 'focal' under its prior")
+        return 'focal'
 
     def _solve(self, points: np.ndarray, pixels: np.ndarray, sigmas: Optional[np.ndarray],
                stamp_ns: int, cold: bool = False, distortion: Optional[str] = None,

@@ -71,7 +71,7 @@ from .errors import (ConvergenceError, DegenerateConfigurationError, DuplicateId
 from .pose import solve_pose
 from .refine import robust_weights
 from .rotations import angle_between, exp_so3, is_rotation
-from .validation import MIN_FREE_THICKNESS, thinness_without
+from .validation import free_layout_thickness, MIN_FREE_THICKNESS
 
 STRUCTURE_MODELS = ('free', 'shared', 'calibrated')
 # Lenses ``triangulate`` estimates: plumb_bob (radial1 / radial2, core.cameras.radial) and the
@@ -1243,15 +1243,8 @@ def _interpolation_counts(model: str, n_views: int, n_points: int,
 
 
 def _check_free_layout(points: np.ndarray) -> None:
-    """
-    Refuse a station of unknown pose and free internals whose landmarks are (nearly) a plane.
-
-    Its thickness leaves out the two landmarks farthest off the plane (one for five
-    landmarks, as four must remain): one or two off a plane fix the internals with no
-    redundancy, so the covariance cannot show how weakly (darien_stairs' held-out station
-    340: 0.12 with all its 8 landmarks, 0.0097 without two, NEES 11.3 on 3 dof).
-    """
-    thickness = float(np.sqrt(thinness_without(points, min(2, len(points) - 4))))
+    """Refuse a station of unknown pose and free internals whose landmarks are (nearly) a plane."""
+    thickness = free_layout_thickness(points)
     if thickness < MIN_FREE_THICKNESS:
         raise DegenerateConfigurationError(
             f'the unknown station sees its landmarks nearly on one plane (thickness '

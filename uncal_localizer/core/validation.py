@@ -30,8 +30,8 @@ COPLANAR_TOLERANCE = 1e-3
 # out-of-plane left out: thinness_without) whose landmarks fix a view's free internals
 # (interpolate_pose's station of unknown pose; frame mode's solve, pipeline). One view of a
 # plane leaves two of them undetermined; near one the fit trades them for depth and its
-# linearised covariance understates the error. Pinhole scenes, cubes squashed to a
-# thickness of about 0.028 / 0.024 / 0.008 (interpolate_pose, 100 / 40 / 40 seeded scenes):
+# linearised covariance understates the error. Pinhole scenes, cubes squashed to a median
+# thickness of 0.035 / 0.021 / 0.007 (interpolate_pose, 100 / 40 / 40 seeded scenes):
 # camera-centre NEES mean 3.5 / 4.7 / 10.9 on 3 dof; darien_wall (0.0014-0.0025; 0.020
 # fitted without its lens): NEES median 5.3, up to 25.
 MIN_FREE_THICKNESS = 0.03
@@ -147,6 +147,22 @@ def thinness_without(points_world: np.ndarray, count: int = 2) -> float:
         points = np.delete(points, int(np.argmax(leverage)), axis=0)
     small, _, large = layout_spectrum(points)[2]
     return small / large if large > 0.0 else 0.0
+
+
+def free_layout_thickness(points_world: np.ndarray) -> float:
+    """
+    Return how thick a layout is for one view's free internals (see MIN_FREE_THICKNESS).
+
+    The smallest / largest singular value of the centred points without the two landmarks
+    farthest off their plane (one for five, as four must remain; thinness_without): one or
+    two off a plane fix the internals with no redundancy, so a fit cannot show how weakly
+    (darien_stairs' held-out station 340: 0.12 with all its 8 landmarks, 0.0097 without
+    two, NEES 11.3 on 3 dof). 0 for fewer than four landmarks.
+    """
+    points = np.asarray(points_world, dtype=float)
+    if len(points) < 4:
+        return 0.0
+    return math.sqrt(thinness_without(points, min(2, len(points) - 4)))
 
 
 def layout_rank(points_world: np.ndarray) -> int:
