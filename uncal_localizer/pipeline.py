@@ -214,6 +214,8 @@ class LocalizerPipeline:
         # covariance accounts for what one frame's residuals cannot measure.
         self._tags = map_tags(landmark_map)
         self._frame_covariance = FrameCovariance()
+        # Frame mode: the last matched landmarks' free_layout_thickness (_flat_model).
+        self._thickness: Optional[tuple] = None
 
     @property
     def tracking_mode(self) -> bool:
@@ -792,8 +794,12 @@ class LocalizerPipeline:
         1.7 and 3.7 m off at NEES 2e5-9e8, where the free fit published one 2.0 m off).
         """
         cfg = self.config
-        if cfg.model not in THIN_LAYOUT_MODELS or cfg.motion != 'free' or \
-                free_layout_thickness(points) >= MIN_FREE_THICKNESS:
+        if cfg.model not in THIN_LAYOUT_MODELS or cfg.motion != 'free':
+            return None
+        key = points.tobytes()  # consecutive frames mostly see the same landmarks
+        if self._thickness is None or self._thickness[0] != key:
+            self._thickness = (key, free_layout_thickness(points))
+        if self._thickness[1] >= MIN_FREE_THICKNESS:
             return None
         if cfg.image_size is None and cfg.principal_point is None and cfg.intrinsics is None:
             raise DegenerateConfigurationError(
